@@ -12,10 +12,15 @@ divided by their mean absolute value s, so that tolerances act on coefficients o
 
 Solvers. Without a robust loss or the non-negativity prior the problem is linear in L: its exact
 solution is one Gauss–Newton step, here a 9 × 9 Cholesky solve per channel of the normal
-equations (lineax), followed by two steps of iterative refinement with the residuals recomputed
-over all pixels (corrected semi-normal equations): forming AᵀA squares the condition number of
-the design matrix, and a single view is ill-conditioned (PAPER.md), so without them float32
-would lose digits. A robust loss (Huber, Cauchy) makes the problem nonlinear; it is solved by
+equations (lineax), followed by iterative refinement with the residuals recomputed over all
+pixels (corrected semi-normal equations): forming AᵀA squares the condition number of the
+design matrix, and a single view is ill-conditioned (PAPER.md), so without it float32 would lose
+digits. With a constant (or per-channel) albedo the normal equations come from sums over the
+pixels, never forming the (M, 9) design: the Gram matrix from 25 moments of the normals, every
+sum accumulated chunk by chunk in one loop over the pixels (:func:`_solve_summed`); one
+refinement step, a second where the system is ill-conditioned. An albedo map builds the design
+(:func:`_solve`), with two refinement steps; tests check the two give the same numbers. A robust
+loss (Huber, Cauchy) makes the problem nonlinear; it is solved by
 iteratively reweighted least squares written as an ``optimistix.fixed_point`` (see
 :func:`_reweighted_least_squares` for why not Levenberg–Marquardt on √(2ρ) residuals). The
 non-negativity prior alone makes the residuals piecewise linear (hinges that switch on and
@@ -31,9 +36,11 @@ Statistics. The covariance is the sandwich (heteroscedasticity-consistent) estim
 removes the bias of dropping only the pixels observed there (see :func:`fit_lighting`).
 
 Validation. Data-dependent checks (non-finite pixel values, no usable pixel) need concrete
-values; :func:`fit_lighting` runs :func:`check_fit_inputs` on concrete inputs, and skips it when
-called under ``jax.jit``/``vmap``/``grad`` tracing (then a non-finite input shows up as a
-failed :attr:`FitResult.result`, never as a silent number: call :func:`check_fit_inputs` first).
+values. On concrete inputs :func:`fit_lighting` runs :func:`check_fit_inputs` when the fit failed
+(bad data always make it fail: every used value enters its sums), or first with ``throw=True``,
+to raise an error that names the input. Under ``jax.jit``/``vmap``/``grad`` tracing it cannot:
+a non-finite input then shows up as a failed :attr:`FitResult.result`, never as a silent number
+(call :func:`check_fit_inputs` first).
 
 Scale ambiguities. Only albedo × lighting is observable: with ``albedo_known=False`` the result
 is the lighting times the (unknown, per channel) albedo scale relative to ``albedo`` and says so
@@ -51,6 +58,7 @@ full coverage); above :data:`WEAK_VARIANCE_INFLATION` it is flagged weakly deter
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from functools import lru_cache, partial
 
@@ -95,8 +103,11 @@ WEAK_VARIANCE_INFLATION = 10.0
 #: times n/G): large enough that the recovered irradiance is non-negative to within a small
 #: fraction of its mean, small enough for Levenberg–Marquardt to converge in a few steps.
 NONNEGATIVE_WEIGHT = 1000.0
-#: Iterative-refinement steps after the normal-equation solve (see the module docstring).
+#: Iterative-refinement steps after the normal-equation solve (see the module docstring). The
+#: summed solver (constant albedo) takes the second only when the Jacobi-scaled normal
+#: equations' condition number exceeds REFINE_CONDITION (one view: about 10³; a sphere: 4).
 REFINEMENT_STEPS = 2
+REFINE_CONDITION = 100.0
 GRID_SIZE = 512
 
 
@@ -477,8 +488,9 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
 
     Checks that some pixel has a valid normal (in the mask), that some of them are not
     saturated, that the used pixels' values and albedos are finite, and that each fit has at
-    least 9 pixels. :func:`fit_lighting` calls this on concrete inputs; call it yourself before
-    fitting under ``jax.jit``, where data cannot be inspected.
+    least 9 pixels. :func:`fit_lighting` calls this on concrete inputs when the fit failed (or
+    first, with ``throw=True``); call it yourself before fitting under ``jax.jit``, where data
+    cannot be inspected.
 
     Parameters
     ----------
@@ -654,10 +666,10 @@ def fit_lighting(
     count, height, width, channels, per_image_normals, albedo_layout = _layout(
         images, normals, mask, saturated, albedo
     )
-    if not _is_traced(images, normals, mask, saturated, albedo):
-        check_fit_inputs(
-            images, normals, mask=mask, saturated=saturated, albedo=albedo, per_image=per_image
-        )
+    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
+    concrete = not _is_traced(*inputs.values())
+    if concrete and throw:  # before a solver can raise an error of its own
+        check_fit_inputs(**inputs, per_image=per_image)
     images = jnp.asarray(images)
     normals = jnp.asarray(normals)
     if not jnp.issubdtype(images.dtype, jnp.floating):
@@ -692,6 +704,11 @@ def fit_lighting(
     mask = None if mask is None else jnp.asarray(mask, dtype=bool)
     saturated = None if saturated is None else jnp.asarray(saturated, dtype=bool)
     result = _fit_jit(images.astype(dtype), normals.astype(dtype), mask, saturated, jnp.asarray(albedo, dtype), config)
+    # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
+    # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
+    # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
+    if concrete and not throw and not np.all(result._successful_numpy()):
+        check_fit_inputs(**inputs, per_image=per_image)
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
     return result
@@ -721,26 +738,35 @@ def _fit_jit(images, normals, mask, saturated, albedo, config: _Config) -> FitRe
         images = images[None]
     count, height, width, channels = images.shape
     pixels = height * width
-    unit, valid = _safe_unit_normals(normals)
-    # The design matrix Â_k Y_k(n)/π (pixel value per unit L_k, white albedo), built in one
-    # pass: the kernel folded into the closed forms of eq 3.
-    kernel = clamped_cosine_coefficients(2, per_coefficient=True) / np.pi
-    terms = _basis_order2(unit[..., 0], unit[..., 1], unit[..., 2])
-    basis = jnp.stack([float(k) * t for k, t in zip(kernel, terms)], axis=-1)  # (..., 9)
+    valid = _valid(normals)
     weights = jnp.broadcast_to(valid, (count, height, width))
     if mask is not None:
         weights = weights & jnp.broadcast_to(mask, weights.shape)
     if saturated is not None:
         weights = weights & ~jnp.broadcast_to(saturated, weights.shape)
     weights = weights.reshape(count, pixels)
+    values = images.reshape(count, pixels, channels)
+    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
+    normals_shape = (count, pixels, 3) if config.per_image_normals else (pixels, 3)
+    normals = normals.reshape(normals_shape)
+
+    if _summable(config):
+        # The plain linear fit with a constant albedo: sums over the pixels, no design matrix.
+        albedo = jnp.broadcast_to(albedo[0, 0], (channels,))
+        if config.per_image:
+            solve = jax.vmap(
+                lambda v, w, n: _summed_censored(v[None], w[None], n, albedo, config),
+                in_axes=(0, 0, 0 if config.per_image_normals else None),
+            )
+            return solve(values, weights, normals)
+        return _summed_censored(values, weights, normals, albedo, config)
+
     # Unused pixels may hold anything (NaN background in an EXR): they must not reach the sums.
     # The double where keeps their cotangents zero too.
-    values = images.reshape(count, pixels, channels)
+    terms, _ = _design_terms(normals)
     values = jnp.where(weights[..., None], values, 0.0)
-    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
-    basis = basis.reshape((count, pixels, 9) if config.per_image_normals else (pixels, 9))
     weights = weights.astype(images.dtype)
-
+    basis = jnp.stack(terms, axis=-1)  # (M, 9) or (N, M, 9)
     if config.per_image:
         albedo_axis = 0 if config.albedo_layout[0] > 1 else None
         basis_axis = 0 if config.per_image_normals else None
@@ -760,25 +786,415 @@ def _fit_jit(images, normals, mask, saturated, albedo, config: _Config) -> FitRe
     return _solve_censored(values, weights, basis, albedo, config)
 
 
+def _summable(config: _Config) -> bool:
+    """Whether the fit is the plain linear one with a constant albedo (:func:`_solve_summed`)."""
+    return (
+        config.robust == "none"
+        and not config.nonnegative
+        and config.method != "levenberg-marquardt"
+        and config.albedo_layout[:2] == (1, 1)
+    )
+
+
 def _solve_censored(values, weights, basis, albedo, config: _Config) -> FitResult:
     """:func:`_solve`, and with a clip level a second solve without the pixels near it."""
     first = _solve(values, weights, basis, albedo, config)
     if config.clip_level is None:
         return first
     prediction = jnp.broadcast_to(albedo, albedo.shape[:2] + (values.shape[-1],)) * (basis @ first.coeffs)[None]
-    threshold = config.clip_level - 3.0 * first.rms  # (C,)
-    keep = jnp.all(prediction < threshold, axis=-1)
-    return _solve(values, weights * keep.astype(weights.dtype), basis, albedo, config)
+    return _solve(values, weights * _below_clip(prediction, first.rms, config), basis, albedo, config)
+
+
+def _below_clip(prediction, rms, config: _Config):
+    """1 where every channel's fitted value (N, M, C) is more than 3 RMS residuals below the clip."""
+    threshold = config.clip_level - 3.0 * rms  # (C,)
+    return jnp.all(prediction < threshold, axis=-1).astype(prediction.dtype)
 
 
 # --- the solver for one problem ------------------------------------------------------------
+
+
+def _valid(normals):
+    """Finite and not zero (as :func:`invlight.irradiance.valid_normals`): normals (..., 3) → (...)."""
+    x, y, z = normals[..., 0], normals[..., 1], normals[..., 2]
+    finite = jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z)
+    return finite & (jnp.where(finite, x * x + y * y + z * z, 0.0) > 0)
+
+
+def _design_terms(normals):
+    """The 9 columns Â_k Y_k(n)/π of the design (pixel value per unit L_k, white albedo).
+
+    normals (..., 3) → a list of 9 (...) arrays and the valid mask (:func:`_valid`). The kernel
+    is folded into the closed forms of eq 3 and the normalisation is one reciprocal square
+    root. Background pixels get the basis of the zero vector; the double ``where`` keeps their
+    cotangents zero (no NaN from NaN normals).
+    """
+    valid = _valid(normals)
+    x, y, z = (jnp.where(valid, normals[..., i], 0.0) for i in range(3))
+    inverse_length = jax.lax.rsqrt(jnp.where(valid, x * x + y * y + z * z, 1.0))
+    terms = _basis_order2(x * inverse_length, y * inverse_length, z * inverse_length)
+    kernel = clamped_cosine_coefficients(2, per_coefficient=True) / np.pi
+    return [float(k) * term for k, term in zip(kernel, terms)], valid
+
+
+@lru_cache(maxsize=None)
+def _monomial_scales() -> tuple:
+    """c_k with column k of the design = c_k q_k for the q_k of :func:`_monomials`."""
+    from invlight import sh
+
+    normalisation = (sh.Y00, sh.Y1, sh.Y1, sh.Y1, sh.Y2_XY, sh.Y2_XY, sh.Y20, sh.Y2_XY, sh.Y22)
+    kernel = clamped_cosine_coefficients(2, per_coefficient=True) / np.pi
+    return tuple(float(a * b) for a, b in zip(kernel, normalisation))
+
+
+def _unit_components(normals, selected):
+    """x, y, z of the unit normals on selected pixels and 0 elsewhere, and the selection as 0/1.
+
+    normals (..., 3), selected (...) bool (valid normals only) → 4 arrays (...). The double
+    ``where`` keeps the cotangents of unselected pixels zero (no NaN from NaN normals).
+    """
+    x, y, z = (jnp.where(selected, normals[..., i], 0.0) for i in range(3))
+    inverse_length = jax.lax.rsqrt(jnp.where(selected, x * x + y * y + z * z, 1.0))
+    return x * inverse_length, y * inverse_length, z * inverse_length, selected.astype(x.dtype)
+
+
+def _monomials(x, y, z, one):
+    """The design's columns up to the constant factors of :func:`_monomial_scales`:
+    q = (1, y, z, x, xy, yz, 3z² − 1, xz, x² − y²) of the unit normal, with the constants
+    written as ``one`` (the selection), so that q = 0 outside it."""
+    return [one, y, z, x, x * y, y * z, 3.0 * z * z - one, x * z, x * x - y * y]
+
+
+def _polynomial_product(a: dict, b: dict) -> dict:
+    """The product of polynomials in (x, y, z) written as {exponents: coefficient}."""
+    out: dict = {}
+    for ea, ca in a.items():
+        for eb, cb in b.items():
+            e = tuple(i + j for i, j in zip(ea, eb))
+            out[e] = out.get(e, 0.0) + ca * cb
+    return out
+
+
+@lru_cache(maxsize=None)
+def _moment_map():
+    """The monomials m of degree 3 and 4, and T (9, 9, 25) with Σ q_i q_j = Σ_m T_ijm Σ m.
+
+    On unit vectors each product q_i q_j of :func:`_monomials` (a polynomial of degree ≤ 4) is
+    a combination of the 25 monomials of degree 3 and 4: multiply its terms of degree d by
+    (x² + y² + z²)^((4 − d)/2) or ^((3 − d)/2), which is 1 there. So the Gram matrix needs 25
+    sums over the pixels instead of 45 (the polynomials of degree ≤ 4 on the sphere span 25
+    dimensions, l ≤ 4). Exact tables, computed once in float64.
+    """
+    x, y, z, one = {(1, 0, 0): 1.0}, {(0, 1, 0): 1.0}, {(0, 0, 1): 1.0}, {(0, 0, 0): 1.0}
+
+    def combination(*terms):
+        out: dict = {}
+        for coefficient, polynomial in terms:
+            for e, c in polynomial.items():
+                out[e] = out.get(e, 0.0) + coefficient * c
+        return out
+
+    square = _polynomial_product
+    q = [one, y, z, x, square(x, y), square(y, z), combination((3.0, square(z, z)), (-1.0, one)),
+         square(x, z), combination((1.0, square(x, x)), (-1.0, square(y, y)))]
+    radius_squared = {(2, 0, 0): 1.0, (0, 2, 0): 1.0, (0, 0, 2): 1.0}
+    exponents = [
+        e for d in (3, 4) for e in sorted((e for e in itertools.product(range(d + 1), repeat=3) if sum(e) == d), reverse=True)
+    ]
+    index = {e: k for k, e in enumerate(exponents)}
+    table = np.zeros((9, 9, len(exponents)))
+    for i in range(9):
+        for j in range(9):
+            for e, c in _polynomial_product(q[i], q[j]).items():
+                degree = sum(e)
+                term = {e: c}
+                for _ in range(((4 if degree % 2 == 0 else 3) - degree) // 2):
+                    term = _polynomial_product(term, radius_squared)
+                for e2, c2 in term.items():
+                    table[i, j, index[e2]] += c2
+    return tuple(exponents), table
+
+
+def _moment_terms(x, y, z):
+    """The monomials of :func:`_moment_map` (degree 3 and 4) of per-pixel x, y, z: 25 arrays,
+    each one multiplication from a lower one (shared by XLA within the fusing sum)."""
+    components = (x, y, z)
+    cache: dict = {}
+
+    def monomial(e):
+        if e not in cache:
+            axis = next(i for i in range(3) if e[i])
+            lower = tuple(v - (i == axis) for i, v in enumerate(e))
+            cache[e] = components[axis] if sum(lower) == 0 else monomial(lower) * components[axis]
+        return cache[e]
+
+    return [monomial(e) for e in _moment_map()[0]]
+
+
+#: Pixels per block of :func:`_pixel_sums`: each block is summed first, then the block sums.
+SUM_BLOCK = 1024
+
+
+def _variadic_sum(arrays, axis: int):
+    zeros = tuple(jnp.zeros((), array.dtype) for array in arrays)
+    return list(jax.lax.reduce(tuple(arrays), zeros, lambda a, b: tuple(x + y for x, y in zip(a, b)), (axis,)))
+
+
+def _block_size(size: int) -> int:
+    """The divisor of ``size`` in [SUM_BLOCK/4, 4 SUM_BLOCK] nearest SUM_BLOCK, else SUM_BLOCK."""
+    divisors = [d for d in range(SUM_BLOCK // 4, 4 * SUM_BLOCK + 1) if size % d == 0]
+    return min(divisors, key=lambda d: abs(math.log(d / SUM_BLOCK))) if divisors else SUM_BLOCK
+
+
+def _pixel_sums(arrays):
+    """The sums over all elements of many arrays of one shape (see :func:`_variadic_pixel_sums`)."""
+    return list(_variadic_pixel_sums(tuple(arrays)))
+
+
+@jax.custom_jvp
+def _variadic_pixel_sums(arrays):
+    """The sums over all elements of many arrays of one shape, in a single pass over the pixels.
+
+    One variadic ``lax.reduce``: XLA fuses the per-pixel products (Gram matrix, right-hand
+    sides, residuals) into one loop instead of writing each of them out (on the CPU, building
+    the (M, 9) design and multiplying it costs several times as much, and separate sums each
+    read the inputs again). Summing blocks of about SUM_BLOCK pixels first, then the block
+    sums, keeps the float32 rounding error near 1e-6 relative (a running sum over 10⁶ pixels
+    loses 1e-2). The block divides the size when it can: a separate sum over a remainder
+    would be a second user of every per-pixel product, which XLA then writes out in full.
+    Returns a tuple of scalars.
+    """
+    flat = [jnp.ravel(array) for array in arrays]
+    size = flat[0].shape[0]
+    block = _block_size(size)
+    blocks = size // block
+    head = blocks * block
+    totals = None
+    if blocks:
+        totals = _variadic_sum(_variadic_sum([a[:head].reshape(blocks, block) for a in flat], 1), 0)
+    if head < size:
+        tail = _variadic_sum([a[head:] for a in flat], 0)
+        totals = tail if totals is None else [x + y for x, y in zip(totals, tail)]
+    return tuple(totals)
+
+
+@_variadic_pixel_sums.defjvp
+def _variadic_pixel_sums_jvp(primals, tangents):
+    # Sums are linear: the tangents' sums, as plain sums (JAX cannot transpose a variadic
+    # reduce whose operands have symbolic-zero tangents, e.g. the selection's, under a loop).
+    (arrays,), (dots,) = primals, tangents
+    return _variadic_pixel_sums(arrays), tuple(jnp.sum(d) for d in dots)
+
+
+#: Pixels per step of :func:`_looped_sums`.
+SUM_CHUNK = 65536
+
+
+def _looped_sums(operands_of, inputs):
+    """Σ over pixels of ``operands_of(*rows)`` for flat per-pixel inputs (P, ...), the last of
+    them the selection (P,) bool, chunk by chunk in a ``lax.fori_loop`` for large P.
+
+    XLA writes out the per-pixel intermediates that several sums share (unit normals,
+    products); over a whole 10⁶-pixel image those are tens of MB of fresh memory on every call,
+    and the page faults cost more than the arithmetic. Chunks of SUM_CHUNK pixels keep them
+    small and in cache. The last chunk starts early to stay inside the arrays (no padded copy)
+    and deselects the pixels the one before it counted.
+    """
+    pixels = inputs[0].shape[0]
+    if pixels <= 2 * SUM_CHUNK:
+        return _pixel_sums(operands_of(*inputs))
+
+    def at(index):
+        start = jnp.minimum(index * SUM_CHUNK, pixels - SUM_CHUNK)
+        rows = [jax.lax.dynamic_slice_in_dim(a, start, SUM_CHUNK, axis=0) for a in inputs]
+        rows[-1] = rows[-1] & (start + jnp.arange(SUM_CHUNK) >= index * SUM_CHUNK)
+        return _pixel_sums(operands_of(*rows))
+
+    def add(index, totals):  # one vector: one addition per step, not one per sum
+        return totals + jnp.stack(at(index))
+
+    # Zeros to start from, not the first chunk: with a constant start XLA hoists the first
+    # chunk's slicing out of it and writes out whole-image components.
+    first = jax.eval_shape(lambda: at(0))
+    totals = jax.lax.fori_loop(0, -(-pixels // SUM_CHUNK), add, jnp.zeros(len(first), first[0].dtype))
+    return list(totals)
+
+
+def _summed_censored(values, selected, normals, albedo, config: _Config) -> FitResult:
+    """:func:`_solve_summed`, and with a clip level a second solve without the pixels near it."""
+    first = _solve_summed(values, selected, normals, albedo, config)
+    if config.clip_level is None:
+        return first
+    q = _monomials(*_unit_components(normals, _valid(normals)))
+    weights = first.coeffs * jnp.asarray(_monomial_scales(), first.coeffs.dtype)[:, None]  # (9, C)
+    prediction = jnp.stack(
+        [albedo[c] * sum(m * weights[k, c] for k, m in enumerate(q)) for c in range(values.shape[-1])], axis=-1
+    )
+    keep = _below_clip(jnp.broadcast_to(prediction, values.shape), first.rms, config) > 0
+    return _solve_summed(values, selected & keep, normals, albedo, config)
+
+
+def _solve_summed(values, selected, normals, albedo, config: _Config) -> FitResult:
+    """The linear fit with a constant albedo, from sums over the pixels (:func:`_pixel_sums`).
+
+    values (N, M, C) (unselected pixels may hold anything, NaN included), selected (N, M)
+    bool (valid normals only), normals (M, 3) or (N, M, 3), albedo (C,). The same solution and
+    statistics as :func:`_solve` (tests compare them), in two or three passes over the pixels
+    (:func:`_looped_sums`): one for the Gram matrix (from 25 moments of the normals, see
+    :func:`_moment_map`) and the right-hand sides, and one per refinement step, which also
+    gives the residual sum of squares. The sums are over the design's columns up to constant
+    factors (:func:`_monomials`), rescaled afterwards.
+    """
+    dtype = values.dtype
+    channels = values.shape[-1]
+    eps = jnp.finfo(dtype).eps
+    factors = jnp.asarray(_monomial_scales(), dtype)  # design column k = factors[k] q_k
+    outer = factors[:, None] * factors[None, :]
+    # Flat per-pixel inputs (P = N·M pixels), the normals repeated per image when shared.
+    flat_normals = jnp.broadcast_to(normals, selected.shape + (3,)).reshape(-1, 3)
+    flat_values = values.reshape(-1, channels)
+    flat_selected = jnp.ravel(selected)
+    inputs = (flat_normals, flat_values, flat_selected)
+
+    def rows_of(rows_normals, rows_values, rows_selected):
+        """The unit normals' components (x, y, z, 1), the monomials q (9 arrays) and the channel
+        values (C arrays) of some pixels, all 0 outside the selection."""
+        components = _unit_components(rows_normals, rows_selected)
+        # The double where keeps cotangents of unused pixels zero (and NaN out of the sums).
+        values_of = [jnp.where(rows_selected, rows_values[:, c], 0.0) for c in range(channels)]
+        return components, _monomials(*components), values_of
+
+    exponents, moment_table = _moment_map()
+    moments = len(exponents)
+
+    def first_operands(*rows):
+        (x, y, z, one), q, v = rows_of(*rows)
+        return (
+            [one]  # the count: exact in float32 up to 2²⁴ pixels
+            + _moment_terms(x, y, z)  # the Gram matrix (see _moment_map)
+            + [m * value for value in v for m in q]
+            + [jnp.abs(value) for value in v]
+        )
+
+    sums = _looped_sums(first_operands, inputs)
+    used = sums[0]
+    n = jnp.maximum(used, 1.0)
+    shared = jnp.asarray(moment_table, dtype) @ jnp.stack(sums[1 : 1 + moments]) * outer
+    rhs_start = 1 + moments
+    rhs_q = jnp.stack(sums[rhs_start : rhs_start + 9 * channels]).reshape(channels, 9)
+    rhs_raw = rhs_q * factors
+    absolute = jnp.stack(sums[rhs_start + 9 * channels :])
+    mean_value = rhs_q[:, 0] / n  # q_0 = 1 on the selection
+    # Work in units of the data scale s (as _solve): coefficients O(1), ridge scale-free.
+    scale = jnp.sum(absolute) / (n * channels)
+    scale = jnp.where(scale > jnp.finfo(dtype).tiny / eps, scale, 1.0)
+    gram = shared[None] * (albedo**2)[:, None, None]
+    ridge = config.ridge * n
+    linear_solve = _normal_equations(gram, ridge)
+    inverse_scale = 1.0 / scale
+
+    def residuals_of(rows, rows_values, coeffs_t):
+        """r_c = v_c/s − a_c d·L_c (0 outside the selection) from monomial rows."""
+        weights = coeffs_t * factors  # (C, 9): the coefficients of the monomials
+        return [
+            v * inverse_scale - albedo[c] * sum(m * weights[c, k] for k, m in enumerate(rows))
+            for c, v in enumerate(rows_values)
+        ]
+
+    def residual_sums(coeffs_t):
+        """a_c Σ d r_c (C, 9) and Σ r_c² (C,) for the residuals r = v/s − a d·L."""
+
+        def operands(*rows):
+            _, q, v = rows_of(*rows)
+            residuals = residuals_of(q, v, coeffs_t)
+            return [m * r for r in residuals for m in q] + [r * r for r in residuals]
+
+        parts = _looped_sums(operands, inputs)
+        gradient = jnp.stack(parts[: 9 * channels]).reshape(channels, 9) * factors * albedo[:, None]
+        return gradient, jnp.stack(parts[9 * channels :])
+
+    def refine(coeffs_t):
+        gradient, squares = residual_sums(coeffs_t)
+        correction = linear_solve(gradient - ridge * coeffs_t)
+        return coeffs_t + correction, gradient, squares, correction
+
+    coeffs_t, gradient, squares, correction = refine(linear_solve(albedo[:, None] * rhs_raw * inverse_scale))
+    # The second refinement step only where the first cannot be enough: an ill-conditioned
+    # system (one view), where the rounding of the float32 sums is amplified.
+    needed = ~jnp.all(_scaled_condition(gram, ridge) <= REFINE_CONDITION)  # NaN refines too
+    coeffs_t, gradient, squares, correction = jax.lax.cond(
+        needed, lambda: refine(coeffs_t), lambda: (coeffs_t, gradient, squares, correction)
+    )
+    # The residual sum of squares at the refined L without another pass over the pixels:
+    # Σ (r − a d·δ)² = Σ r² − 2 δ·(a Aᵀ r) + δᵀ G δ.
+    squares = (
+        squares
+        - 2.0 * jnp.sum(correction * gradient, axis=-1)
+        + jnp.einsum("ck,ckj,cj->c", correction, gram, correction)
+    )
+    rms = jnp.sqrt(jnp.maximum(squares, 0.0) / n) * scale
+    # The sandwich's scores, over a subsample of large problems, recomputed there from the
+    # inputs (had the subsample come from the monomials, XLA would write those out in full).
+    def subsample_scores(pick):
+        _, rows, picked_values = rows_of(*(pick(a) for a in inputs))
+        residuals = residuals_of(rows, picked_values, coeffs_t)
+        design = jnp.stack(rows, axis=-1) * factors  # (S, 9)
+        return jnp.stack([design.T @ (design * ((albedo[c] * r) ** 2)[:, None]) for c, r in enumerate(residuals)])
+
+    scores = _sandwich_scores_subsampled(subsample_scores, flat_selected, used)
+    return _result(
+        coeffs_t.T,
+        gram=gram,
+        hessian=gram + ridge * jnp.eye(9, dtype=dtype),
+        scores=scores,
+        shared=shared,
+        used=used,
+        scale=scale,
+        rms=rms,
+        mean_value=mean_value,
+        robust_scale=jnp.full((channels,), jnp.nan, dtype),
+        outlier_fraction=jnp.full((channels,), jnp.nan, dtype),
+        status=FitStatus.successful,
+        iterations=jnp.where(needed, 3, 2),
+        robust=config.robust,
+        ridge=config.ridge,
+    )
+
+
+def _scaled_condition(gram, ridge):
+    """Condition numbers (C,) of the Jacobi-scaled normal equations (no gradient: a decision)."""
+    gram = jax.lax.stop_gradient(gram)
+    diagonal = jnp.diagonal(gram, axis1=-2, axis2=-1) + ridge
+    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))
+    system = jacobi[:, :, None] * (gram + ridge * jnp.eye(9, dtype=gram.dtype)) * jacobi[:, None, :]
+    eigenvalues = jnp.linalg.eigvalsh(system)
+    return eigenvalues[:, -1] / eigenvalues[:, 0]
+
+
+def _normal_equations(gram, ridge):
+    """A solver of (G + n λ I) x = b per channel for gram (C, 9, 9): (C, 9) → (C, 9).
+
+    One Cholesky factorisation, reused by every call (the refinement steps); Jacobi scaling
+    keeps it well scaled (the Â_l differ by 4×). A failed factorisation shows as non-finite
+    coefficients, caught by :func:`_result` with the reason.
+    """
+    diagonal = jnp.diagonal(gram, axis1=-2, axis2=-1) + ridge
+    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))  # (C, 9)
+    system = jacobi[:, :, None] * (gram + ridge * jnp.eye(9, dtype=gram.dtype)) * jacobi[:, None, :]
+    factorisation = _cholesky_factor(system)
+
+    def solve(vector):
+        return jacobi * _cholesky_solve(system, jacobi * vector, factorisation)
+
+    return solve
 
 
 def _gram(design, omega):
     """Σ_m ω_m d_m d_mᵀ: (9, 9) for ω (M,), (C, 9, 9) for ω (M, C)."""
     if omega.ndim == 1:
         return design.T @ (design * omega[:, None])
-    return jnp.einsum("mk,mc,mj->ckj", design, omega, design)
+    # One product per channel (an einsum of the three lowers to slow broadcasts on the CPU).
+    return jnp.stack([design.T @ (design * omega[:, c : c + 1]) for c in range(omega.shape[-1])])
 
 
 #: The score outer products of the sandwich covariance are summed over every k-th pixel when a
@@ -804,12 +1220,43 @@ def _sandwich_scores(design, weights, squared_scores, used):
 
     if stride == 1:
         return over(1)[0]
-    sub, count = over(stride)
+    return _rescaled(*over(stride), used, lambda: over(1)[0])
+
+
+def _rescaled(subsample, count, used, everything):
+    """A sum over a subsample of ``count`` used pixels scaled to ``used``, or ``everything()``
+    when the subsample holds fewer than 1024 used pixels."""
     return jax.lax.cond(
         count >= jnp.minimum(1024.0, used),
-        lambda: sub * (used / jnp.maximum(count, 1.0)),
-        lambda: over(1)[0],
+        lambda: subsample * (used / jnp.maximum(count, 1.0)),
+        everything,
     )
+
+
+#: Contiguous pixels per run of the subsample of :func:`_sandwich_scores_subsampled`.
+SANDWICH_RUN = 16
+
+
+def _sandwich_scores_subsampled(scores_of, selected, used):
+    """:func:`_sandwich_scores` for the summed solver: ``scores_of(pick)`` computes the scores
+    of the pixels ``pick`` selects from flat (M, ...) arrays; selected (M,) bool.
+
+    The subsample is every k-th run of SANDWICH_RUN contiguous pixels (a strided subsample
+    would read every cache line of the image), about SANDWICH_PIXELS pixels in all.
+    """
+    pixels = selected.shape[0]
+    stride = -(-pixels // SANDWICH_PIXELS)
+    if stride == 1:
+        return scores_of(lambda a: a)
+    runs = pixels // SANDWICH_RUN
+
+    def pick(array):
+        trailing = array.shape[1:]
+        runs_of = array[: runs * SANDWICH_RUN].reshape((runs, SANDWICH_RUN) + trailing)
+        return runs_of[::stride].reshape((-1,) + trailing)
+
+    count = jnp.sum(pick(selected), dtype=jnp.int32).astype(used.dtype)
+    return _rescaled(scores_of(pick), count, used, lambda: scores_of(lambda a: a))
 
 
 def _robust_weights(residuals, sigma, robust):
@@ -866,22 +1313,13 @@ def _solve(values, weights, design, albedo, config: _Config) -> FitResult:
     def predict(coeffs):  # coeffs (9, C) → (N, M, C)
         return albedo * (design @ coeffs)[None]
 
-    # Jacobi scaling keeps the Cholesky factorisation well scaled (Â_l differ by 4×).
-    diagonal = jnp.diagonal(gram, axis1=-2, axis2=-1) + ridge
-    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))  # (C, 9)
-    system = jacobi[:, :, None] * (gram + ridge * jnp.eye(9, dtype=dtype)) * jacobi[:, None, :]
-
-    factorisation = _cholesky_factor(system)  # once; reused by the refinement steps
-
-    def linear_solve(vector):  # vector (C, 9) → (C, 9)
-        return jacobi * _cholesky_solve(system, jacobi * vector, factorisation)
+    linear_solve = _normal_equations(gram, ridge)
 
     coeffs_t = linear_solve(rhs(values))
     for _ in range(REFINEMENT_STEPS):
         coeffs_t = coeffs_t + linear_solve(rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
     coeffs = coeffs_t.T  # (9, C)
-    iterations = jnp.asarray(1 + REFINEMENT_STEPS)
-    # A failed factorisation shows as non-finite coefficients, caught below with the reason.
+    iterations = 1 + REFINEMENT_STEPS
     status = FitStatus.successful
 
     grid_design = jnp.asarray(_grid_design(), dtype)  # (G, 9), a constant
@@ -941,6 +1379,37 @@ def _solve(values, weights, design, albedo, config: _Config) -> FitResult:
     if config.nonnegative:
         hessian = hessian + _penalty_matrix(coeffs, grid_design, mean_albedo, n)
     scores = _sandwich_scores(design, weights, (albedo * robust_weights * residuals) ** 2, used)
+    return _result(
+        coeffs,
+        gram=gram,
+        hessian=hessian,
+        scores=scores,
+        shared=shared,
+        used=used,
+        scale=scale,
+        rms=rms,
+        mean_value=mean_value,
+        robust_scale=robust_scale,
+        outlier_fraction=outlier_fraction,
+        status=status,
+        iterations=iterations,
+        robust=config.robust,
+        ridge=config.ridge,
+    )
+
+
+def _result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, mean_value, robust_scale,
+            outlier_fraction, status, iterations, robust, ridge) -> FitResult:
+    """The :class:`FitResult` from a solution and its sums over the pixels (both solvers').
+
+    coeffs (9, C) in units of the data scale ``scale``; gram (C, 9, 9) the data Gram matrices,
+    hessian (C, 9, 9) the Gauss–Newton matrix with its priors, scores (C, 9, 9) the sandwich's
+    middle, shared (9, 9) the weights-only Gram of the design, used the number of used pixels.
+    """
+    dtype = coeffs.dtype
+    channels = coeffs.shape[-1]
+    eps = jnp.finfo(dtype).eps
+    n = jnp.maximum(used, 1.0)
     # Coverage: the normals' SH Gram matrix, normalised so uniform full-sphere coverage is I
     # (the weights-only Gram of the design with the kernel Â_k/π divided out).
     kernel = _kernel_over_pi(dtype)
@@ -964,12 +1433,13 @@ def _solve(values, weights, design, albedo, config: _Config) -> FitResult:
     inflation = jnp.sum(coverage_vectors**2 / jnp.maximum(coverage_values, tiny), axis=-1)
 
     coeffs = coeffs * scale
+    grid_design = jnp.asarray(_grid_design(), dtype)  # (G, 9), a constant
     irradiance_grid = grid_design @ coeffs * jnp.pi  # E = π × (pixel value per unit albedo)
     min_irradiance = jnp.min(irradiance_grid, axis=0)
     mean_irradiance = 0.5 * jnp.sqrt(jnp.pi) * coeffs[0]  # the sphere average of E: Â_0 Y00 L00
 
     # Failures the solvers do not see: too few pixels, a singular system, non-finite output.
-    singular = jnp.any(gram_eigenvalues[:, 0] <= gram_eigenvalues[:, -1] * eps * 10.0) & (config.ridge == 0)
+    singular = jnp.any(gram_eigenvalues[:, 0] <= gram_eigenvalues[:, -1] * eps * 10.0) & (ridge == 0)
     status = FitStatus.where(singular, FitStatus.degenerate_normals, status)
     status = FitStatus.where(used < 9, FitStatus.too_few_pixels, status)
     finite = jnp.all(jnp.isfinite(coeffs)) & jnp.all(jnp.isfinite(covariance))
@@ -990,7 +1460,7 @@ def _solve(values, weights, design, albedo, config: _Config) -> FitResult:
         coverage_eigenvectors=coverage_vectors,
         min_irradiance=min_irradiance,
         mean_irradiance=mean_irradiance,
-        robust=config.robust,
+        robust=robust,
     )
 
 

@@ -1,0 +1,167 @@
+"""The summed linear solver (constant albedo) against the design-matrix solver, large images.
+
+``fit_lighting`` with a constant (or per-channel) albedo and no robust loss sums over the pixels
+without a design matrix: the Gram matrix from 25 moments of the normals, the sums chunk by chunk
+in a loop for large images (``invlight.fit._looped_sums``). With an albedo *map* it builds the
+(M, 9) design and multiplies it out (``invlight.fit._solve``). An albedo map holding the same
+constant everywhere is the same problem, so every number the two report must agree; the sizes
+here are chosen to take the loop (more than 2 chunks, the last one overlapping its neighbour).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import invlight.fit as fit_module
+from invlight.fit import SUM_CHUNK, fit_lighting
+
+from test_fit import design_numpy, random_lighting, render, sphere_view
+
+#: 2 views of 300 × 300: 180 000 pixels, 3 chunks of SUM_CHUNK, the last one overlapping.
+LARGE = 300
+STATISTICS = ("coeffs", "covariance", "rms", "mean_value", "condition_number", "variance_inflation",
+              "coverage_eigenvalues", "min_irradiance", "mean_irradiance")
+
+
+def _two_views(size, dtype, seed):
+    rng = np.random.default_rng(seed)
+    truth = random_lighting(seed, dtype)
+    normals = np.stack([sphere_view(size, (0.4, 0.1, 1.0), dtype), sphere_view(size, (-0.5, 0.3, -1.0), dtype)])
+    albedo = np.array([0.9, 0.6, 0.4], dtype)
+    images = render(truth, normals, albedo=albedo)
+    images = images + rng.normal(scale=0.01, size=images.shape).astype(dtype)
+    return truth, normals, albedo, images
+
+
+def test_large_problem_takes_the_loop():
+    assert 2 * LARGE * LARGE > 2 * SUM_CHUNK  # the loop path, not one pass
+    assert (2 * LARGE * LARGE) % SUM_CHUNK != 0  # the overlapping last chunk
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("size", [40, LARGE], ids=["one-pass", "looped"])
+def test_summed_solver_equals_the_design_matrix_solver(size, monkeypatch):
+    # All pixels in the sandwich for both (their subsamples differ by design: runs vs stride).
+    monkeypatch.setattr(fit_module, "SANDWICH_PIXELS", 10**8)
+    with jax.enable_x64(True):
+        truth, normals, albedo, images = _two_views(size, np.float64, seed=31)
+        mask = np.ones(images.shape[:3], bool)
+        mask[0, : size // 5] = False
+        summed = fit_lighting(images, normals, albedo=albedo, mask=mask)
+        as_map = np.broadcast_to(albedo, images.shape).copy()
+        designed = fit_lighting(images, normals, albedo=as_map, mask=mask)
+        assert bool(summed.success) and bool(designed.success)
+        assert int(summed.pixels_used) == int(designed.pixels_used) == int(np.sum(mask & np.any(normals != 0, -1)))
+        assert int(summed.iterations) in (2, 3)
+        for name in STATISTICS:
+            np.testing.assert_allclose(
+                np.asarray(getattr(summed, name)), np.asarray(getattr(designed, name)), rtol=1e-9, atol=1e-13,
+                err_msg=name,
+            )
+        # And both are the least-squares solution: numpy's, on the design built independently
+        # (with the paper's constants to 6 digits, hence the tolerance).
+        used = (mask & np.any(normals != 0, -1)).reshape(-1)
+        design = design_numpy(normals.reshape(-1, 3)[used])
+        values = images.reshape(-1, 3)[used] / albedo
+        reference, *_ = np.linalg.lstsq(design, values, rcond=None)
+        np.testing.assert_allclose(np.asarray(summed.coeffs), reference, rtol=5e-6, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_large_float32_single_view_recovers_to_solver_precision():
+    # 640 × 640: 322 000 used pixels in float32 sums over 5 chunks; one view is ill-conditioned
+    # (so the second refinement step runs).
+    truth = random_lighting(32)
+    normals = sphere_view(640, (0.3, -0.2, 1.0))
+    result = fit_lighting(render(truth, normals), normals)
+    assert bool(result.success), result.message
+    assert int(result.iterations) == 3
+    np.testing.assert_allclose(np.asarray(result.coeffs), truth, rtol=0, atol=2e-5)
+    assert float(np.max(np.asarray(result.rms))) < 2e-6
+
+
+@pytest.mark.slow
+def test_large_per_image_fits_equal_separate_fits():
+    # vmap over images of the looped sums and of the conditional refinement.
+    truth, normals, albedo, images = _two_views(LARGE, np.float32, seed=33)
+    batched = fit_lighting(images, normals, albedo=albedo, per_image=True)
+    for i in range(2):
+        single = fit_lighting(images[i], normals[i], albedo=albedo)
+        np.testing.assert_allclose(np.asarray(batched.coeffs[i]), np.asarray(single.coeffs), rtol=0, atol=2e-5)
+        np.testing.assert_allclose(np.asarray(batched[i].rms), np.asarray(single.rms), rtol=1e-4)
+        assert int(batched.iterations[i]) == int(single.iterations) == 3  # one view each
+
+
+@pytest.mark.slow
+def test_large_clip_level_drops_the_pixels_predicted_near_the_clip():
+    truth, normals, albedo, images = _two_views(LARGE, np.float32, seed=34)
+    clip = float(np.quantile(images[np.any(normals != 0, -1)], 0.9))
+    clipped = np.minimum(images, clip)
+    saturated = np.any(clipped >= clip, axis=-1)
+    result = fit_lighting(clipped, normals, albedo=albedo, saturated=saturated, clip_level=clip)
+    as_map = np.broadcast_to(albedo, images.shape).copy()
+    reference = fit_lighting(clipped, normals, albedo=as_map, saturated=saturated, clip_level=clip)
+    assert int(result.pixels_used) == int(reference.pixels_used)
+    assert int(result.pixels_used) < int(np.sum(np.any(normals != 0, -1) & ~saturated))
+    np.testing.assert_allclose(np.asarray(result.coeffs), np.asarray(reference.coeffs), rtol=0, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(result.coeffs), truth, rtol=0, atol=0.02)
+
+
+@pytest.mark.slow
+def test_gradients_of_the_summed_solver_equal_the_design_matrix_solver():
+    # Large enough for the loop; the design-matrix solver's gradients are checked against
+    # finite differences in test_fit.py.
+    with jax.enable_x64(True):
+        truth, normals, albedo, images = _two_views(LARGE, np.float64, seed=35)
+        weights = jnp.asarray(np.random.default_rng(35).normal(size=(9, 3)))
+        as_map = jnp.broadcast_to(jnp.asarray(albedo), images.shape)
+
+        def loss(images_, normals_, albedo_):
+            return jnp.sum(weights * fit_lighting(images_, normals_, albedo=albedo_).coeffs)
+
+        def loss_map(images_, normals_, albedo_):
+            return loss(images_, normals_, jnp.broadcast_to(albedo_, images.shape))
+
+        arguments = (jnp.asarray(images), jnp.asarray(normals), jnp.asarray(albedo))
+        summed = jax.grad(loss, argnums=(0, 1, 2))(*arguments)
+        designed = jax.grad(loss_map, argnums=(0, 1, 2))(*arguments)
+        assert as_map.shape == images.shape
+        for name, a, b in zip(["images", "normals", "albedo"], summed, designed):
+            a, b = np.asarray(a), np.asarray(b)
+            assert np.all(np.isfinite(a)), name
+            np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-12 * np.max(np.abs(b)), err_msg=name)
+
+
+@pytest.mark.slow
+def test_gradients_of_the_summed_solver_match_central_finite_differences():
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(36)
+        truth, normals, albedo, images = _two_views(16, np.float64, seed=36)
+        weights = jnp.asarray(rng.normal(size=(9, 3)))
+
+        def loss(images_, normals_, albedo_):
+            return jnp.sum(weights * fit_lighting(images_, normals_, albedo=albedo_).coeffs)
+
+        arguments = (jnp.asarray(images), jnp.asarray(normals), jnp.asarray(albedo))
+        gradients = jax.grad(loss, argnums=(0, 1, 2))(*arguments)
+        used = np.any(normals != 0, axis=-1)
+        for index, name in enumerate(["images", "normals", "albedo"]):
+            gradient = np.asarray(gradients[index])
+            assert np.all(np.isfinite(gradient)), name
+            if index < 2:
+                assert np.all(gradient[~used] == 0), name  # background pixels do not matter
+                direction = rng.normal(size=arguments[index].shape) * used[..., None]
+            else:
+                direction = rng.normal(size=3)
+
+            def along(t, index=index, direction=direction):
+                moved = list(arguments)
+                moved[index] = arguments[index] + t * direction
+                return float(loss(*moved))
+
+            numeric = (along(1e-6) - along(-1e-6)) / 2e-6
+            analytic = float(np.sum(gradient * direction))
+            assert analytic == pytest.approx(numeric, rel=1e-6, abs=1e-9), (name, analytic, numeric)
