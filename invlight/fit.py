@@ -698,6 +698,7 @@ def fit_lighting(
         throw=bool(throw),
         per_image=bool(per_image),
         per_image_normals=per_image_normals,
+        summed=_summable(robust, bool(nonnegative), method, albedo_layout, height * width * (1 if per_image else count)),
         albedo_layout=albedo_layout,
         clip_level=clip_level,
     )
@@ -730,6 +731,7 @@ class _Config(eqx.Module):
     per_image_normals: bool = eqx.field(static=True)
     albedo_layout: tuple = eqx.field(static=True)
     clip_level: float | None = eqx.field(static=True, default=None)
+    summed: bool = eqx.field(static=True, default=False)
 
 
 @partial(jax.jit, static_argnames=("config",))
@@ -750,7 +752,7 @@ def _fit_jit(images, normals, mask, saturated, albedo, config: _Config) -> FitRe
     normals_shape = (count, pixels, 3) if config.per_image_normals else (pixels, 3)
     normals = normals.reshape(normals_shape)
 
-    if _summable(config):
+    if config.summed:
         # The plain linear fit with a constant albedo: sums over the pixels, no design matrix.
         albedo = jnp.broadcast_to(albedo[0, 0], (channels,))
         if config.per_image:
@@ -786,13 +788,21 @@ def _fit_jit(images, normals, mask, saturated, albedo, config: _Config) -> FitRe
     return _solve_censored(values, weights, basis, albedo, config)
 
 
-def _summable(config: _Config) -> bool:
-    """Whether the fit is the plain linear one with a constant albedo (:func:`_solve_summed`)."""
+#: Pixels per fit above which the constant-albedo linear fit is summed (:func:`_solve_summed`);
+#: smaller fits build the design matrix, whose program compiles in 0.4 s less (a command-line
+#: fit of a few small images is mostly compilation) and runs in a few ms at that size anyway.
+SUMMED_PIXELS = 65536
+
+
+def _summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int) -> bool:
+    """Whether a fit is the plain linear one with a constant albedo and large enough to be
+    solved from sums over the pixels (:func:`_solve_summed`)."""
     return (
-        config.robust == "none"
-        and not config.nonnegative
-        and config.method != "levenberg-marquardt"
-        and config.albedo_layout[:2] == (1, 1)
+        robust == "none"
+        and not nonnegative
+        and method != "levenberg-marquardt"
+        and albedo_layout[:2] == (1, 1)
+        and pixels > SUMMED_PIXELS
     )
 
 

@@ -37,15 +37,18 @@ def _two_views(size, dtype, seed):
 
 
 def test_large_problem_takes_the_loop():
-    assert 2 * LARGE * LARGE > 2 * SUM_CHUNK  # the loop path, not one pass
+    assert 2 * LARGE * LARGE > max(2 * SUM_CHUNK, fit_module.SUMMED_PIXELS)  # summed, looped
     assert (2 * LARGE * LARGE) % SUM_CHUNK != 0  # the overlapping last chunk
+    assert LARGE * LARGE > fit_module.SUMMED_PIXELS  # per image too
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("size", [40, LARGE], ids=["one-pass", "looped"])
 def test_summed_solver_equals_the_design_matrix_solver(size, monkeypatch):
-    # All pixels in the sandwich for both (their subsamples differ by design: runs vs stride).
+    # All pixels in the sandwich for both (their subsamples differ by design: runs vs stride),
+    # and the summed solver for the small size too (it takes over above SUMMED_PIXELS).
     monkeypatch.setattr(fit_module, "SANDWICH_PIXELS", 10**8)
+    monkeypatch.setattr(fit_module, "SUMMED_PIXELS", 0)
     with jax.enable_x64(True):
         truth, normals, albedo, images = _two_views(size, np.float64, seed=31)
         mask = np.ones(images.shape[:3], bool)
@@ -55,7 +58,9 @@ def test_summed_solver_equals_the_design_matrix_solver(size, monkeypatch):
         designed = fit_lighting(images, normals, albedo=as_map, mask=mask)
         assert bool(summed.success) and bool(designed.success)
         assert int(summed.pixels_used) == int(designed.pixels_used) == int(np.sum(mask & np.any(normals != 0, -1)))
-        assert int(summed.iterations) in (2, 3)
+        # Two views cover most of the sphere: one refinement step (the summed solver), against
+        # the design-matrix solver's fixed two.
+        assert int(summed.iterations) == 2 and int(designed.iterations) == 3
         for name in STATISTICS:
             np.testing.assert_allclose(
                 np.asarray(getattr(summed, name)), np.asarray(getattr(designed, name)), rtol=1e-9, atol=1e-13,

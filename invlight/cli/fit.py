@@ -69,11 +69,12 @@ def _coefficient_table(result, title: str):
     import numpy as np
     from rich.table import Table
 
-    from invlight.fit import COEFFICIENT_NAMES
+    from invlight.fit import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
 
     coeffs = np.asarray(result.coeffs, np.float64)
-    errors = np.asarray(result.standard_errors, np.float64)
-    weak = np.asarray(result.weakly_determined)
+    # Host-side numpy: the JAX properties would compile a kernel each for a printout.
+    errors = result._standard_errors_numpy()
+    weak = np.asarray(result.variance_inflation) > WEAK_VARIANCE_INFLATION
     table = Table(title=title, title_justify="left")
     table.add_column("L_lm")
     for channel in "RGB"[: coeffs.shape[-1]]:
@@ -253,7 +254,7 @@ def fit(
             nonnegative=nonnegative,
             per_image=per_image,
         )
-        success = np.atleast_1d(np.asarray(result.success))
+        success = np.atleast_1d(result._successful_numpy())
     fits = [result[i] for i in range(count)] if per_image else [result]
     for i, single in enumerate(fits):
         if not bool(success[i]):
