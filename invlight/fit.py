@@ -409,6 +409,14 @@ class FitResult(eqx.Module):
 # --- input checks ------------------------------------------------------------------------
 
 
+def _to_jax(array):
+    """A JAX array of ``array``: numpy arrays through ``jax.device_put``, which on the CPU can
+    alias them instead of copying (jnp.asarray copies: 5 ms for a 10⁶-pixel fit's inputs)."""
+    if isinstance(array, np.ndarray) and not array.dtype == object:
+        return jax.device_put(array)
+    return jnp.asarray(array)
+
+
 def _is_traced(*arrays) -> bool:
     return any(isinstance(a, jax.core.Tracer) for a in arrays)
 
@@ -670,8 +678,8 @@ def fit_lighting(
     concrete = not _is_traced(*inputs.values())
     if concrete and throw:  # before a solver can raise an error of its own
         check_fit_inputs(**inputs, per_image=per_image)
-    images = jnp.asarray(images)
-    normals = jnp.asarray(normals)
+    images = _to_jax(images)
+    normals = _to_jax(normals)
     if not jnp.issubdtype(images.dtype, jnp.floating):
         images = images.astype(jnp.result_type(float))
     if not jnp.issubdtype(normals.dtype, jnp.floating):
@@ -702,14 +710,19 @@ def fit_lighting(
         albedo_layout=albedo_layout,
         clip_level=clip_level,
     )
-    mask = None if mask is None else jnp.asarray(mask, dtype=bool)
-    saturated = None if saturated is None else jnp.asarray(saturated, dtype=bool)
+    mask = None if mask is None else _to_jax(np.asarray(mask, dtype=bool) if not _is_traced(mask) else mask.astype(bool))
+    saturated = None if saturated is None else _to_jax(
+        np.asarray(saturated, dtype=bool) if not _is_traced(saturated) else saturated.astype(bool)
+    )
     result = _fit_jit(images.astype(dtype), normals.astype(dtype), mask, saturated, jnp.asarray(albedo, dtype), config)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
     if concrete and not throw and not np.all(result._successful_numpy()):
         check_fit_inputs(**inputs, per_image=per_image)
+    if concrete:
+        # Numpy inputs may be aliased, not copied (_to_jax): done before the caller can change them.
+        jax.block_until_ready(result)
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
     return result

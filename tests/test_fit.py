@@ -502,8 +502,16 @@ def test_per_image_needs_enough_pixels_in_every_image():
 # --- gradients ----------------------------------------------------------------------------
 
 
-def _central_difference(function, x, direction, step):
-    return (function(x + step * direction) - function(x - step * direction)) / (2 * step)
+def directional_derivatives(loss, arguments, index, gradient, direction, step=1e-6):
+    """(analytic, numeric): ``gradient`` (of ``loss`` w.r.t. ``arguments[index]``) along
+    ``direction``, and the central difference of ``loss`` along it."""
+    def along(t):
+        moved = list(arguments)
+        moved[index] = arguments[index] + t * direction
+        return float(loss(*moved))
+
+    numeric = (along(step) - along(-step)) / (2 * step)
+    return float(np.sum(gradient * direction)), numeric
 
 
 @pytest.mark.slow
@@ -541,11 +549,6 @@ def test_gradients_match_central_finite_differences(options):
             # Background pixels do not influence the fit at all.
             assert np.all(gradient[~used] == 0), name
             direction = rng.normal(size=arguments[index].shape) * used[..., None]
-            def along(t, index=index):
-                moved = list(arguments)
-                moved[index] = arguments[index] + t * direction
-                return float(loss(*moved))
-            numeric = (along(1e-6) - along(-1e-6)) / 2e-6
-            analytic = float(np.sum(gradient * direction))
+            analytic, numeric = directional_derivatives(loss, arguments, index, gradient, direction)
             assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-8), (name, analytic, numeric)
 

@@ -18,7 +18,7 @@ import pytest
 import invlight.fit as fit_module
 from invlight.fit import SUM_CHUNK, fit_lighting
 
-from test_fit import design_numpy, random_lighting, render, sphere_view
+from test_fit import design_numpy, directional_derivatives, random_lighting, render, sphere_view
 
 #: 2 views of 300 × 300: 180 000 pixels, 3 chunks of SUM_CHUNK, the last one overlapping.
 LARGE = 300
@@ -161,12 +161,5 @@ def test_gradients_of_the_summed_solver_match_central_finite_differences():
                 direction = rng.normal(size=arguments[index].shape) * used[..., None]
             else:
                 direction = rng.normal(size=3)
-
-            def along(t, index=index, direction=direction):
-                moved = list(arguments)
-                moved[index] = arguments[index] + t * direction
-                return float(loss(*moved))
-
-            numeric = (along(1e-6) - along(-1e-6)) / 2e-6
-            analytic = float(np.sum(gradient * direction))
+            analytic, numeric = directional_derivatives(loss, arguments, index, gradient, direction)
             assert analytic == pytest.approx(numeric, rel=1e-6, abs=1e-9), (name, analytic, numeric)
