@@ -688,6 +688,10 @@ def fit_lighting(
     if not isinstance(albedo, (int, float)):
         albedo = jnp.asarray(albedo)
     dtype = jnp.result_type(images, normals, albedo)
+    if jnp.finfo(dtype).bits < 32:
+        # Half-precision data (EXR half) are fitted in float32: float16 sums over more than
+        # 65 504 pixels overflow, and its 3 digits would not hold the normal equations.
+        dtype = jnp.float32
     finfo = jnp.finfo(dtype)
     single_precision = finfo.bits <= 32
     if rtol is None:
@@ -1009,6 +1013,9 @@ def _variadic_pixel_sums_jvp(primals, tangents):
     return _variadic_pixel_sums(arrays), tuple(jnp.sum(d) for d in dots)
 
 
+#: A float32 sum counts exactly up to 2²⁴: above that many pixels the count is taken again.
+FLOAT_COUNT_PIXELS = 2**24
+
 #: Pixels per step of :func:`_looped_sums`.
 SUM_CHUNK = 65536
 
@@ -1093,7 +1100,7 @@ def _solve_summed(values, selected, normals, albedo, config: _Config) -> FitResu
     def first_operands(*rows):
         (x, y, z, one), q, v = rows_of(*rows)
         return (
-            [one]  # the count: exact in float32 up to 2²⁴ pixels
+            [one]  # the count (exact in float32 up to 2²⁴ pixels; counted again above that)
             + _moment_terms(x, y, z)  # the Gram matrix (see _moment_map)
             + [m * value for value in v for m in q]
             + [jnp.abs(value) for value in v]
@@ -1101,6 +1108,8 @@ def _solve_summed(values, selected, normals, albedo, config: _Config) -> FitResu
 
     sums = _looped_sums(first_operands, inputs)
     used = sums[0]
+    if flat_selected.shape[0] > FLOAT_COUNT_PIXELS:
+        used = jnp.sum(flat_selected, dtype=jnp.int32).astype(dtype)
     n = jnp.maximum(used, 1.0)
     shared = jnp.asarray(moment_table, dtype) @ jnp.stack(sums[1 : 1 + moments]) * outer
     rhs_start = 1 + moments

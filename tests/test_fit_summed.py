@@ -44,11 +44,13 @@ def test_large_problem_takes_the_loop():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("size", [40, LARGE], ids=["one-pass", "looped"])
-def test_summed_solver_equals_the_design_matrix_solver(size, monkeypatch):
+def test_summed_solver_equals_the_design_matrix_solver(size, monkeypatch, request):
     # All pixels in the sandwich for both (their subsamples differ by design: runs vs stride),
     # and the summed solver for the small size too (it takes over above SUMMED_PIXELS).
     monkeypatch.setattr(fit_module, "SANDWICH_PIXELS", 10**8)
     monkeypatch.setattr(fit_module, "SUMMED_PIXELS", 0)
+    jax.clear_caches()  # SANDWICH_PIXELS is read when the fit is traced
+    request.addfinalizer(jax.clear_caches)  # and no program traced with it outlives the test
     with jax.enable_x64(True):
         truth, normals, albedo, images = _two_views(size, np.float64, seed=31)
         mask = np.ones(images.shape[:3], bool)
@@ -163,3 +165,31 @@ def test_gradients_of_the_summed_solver_match_central_finite_differences():
                 direction = rng.normal(size=3)
             analytic, numeric = directional_derivatives(loss, arguments, index, gradient, direction)
             assert analytic == pytest.approx(numeric, rel=1e-6, abs=1e-9), (name, analytic, numeric)
+
+
+def test_integer_count_above_float32_exactness(monkeypatch):
+    # Above 2²⁴ pixels the float32 count would round; the integer count then used must agree.
+    truth, normals, albedo, images = _two_views(LARGE, np.float32, seed=38)
+    mask = np.ones(images.shape[:3], bool)
+    mask[1, ::3] = False  # a count that is not a multiple of anything convenient
+    expected = int(np.sum(mask & np.any(normals != 0, -1)))
+    counted = fit_lighting(images, normals, albedo=albedo, mask=mask)
+    monkeypatch.setattr(fit_module, "FLOAT_COUNT_PIXELS", 0)
+    jax.clear_caches()  # the threshold is read when the fit is traced
+    try:
+        recounted = fit_lighting(images, normals, albedo=albedo, mask=mask)
+    finally:
+        jax.clear_caches()  # no program traced with the patched threshold outlives the test
+    assert int(counted.pixels_used) == int(recounted.pixels_used) == expected
+    np.testing.assert_array_equal(np.asarray(counted.coeffs), np.asarray(recounted.coeffs))
+
+
+def test_half_precision_data_are_fitted_in_float32():
+    # float16 sums over more than 65 504 pixels would overflow (the count alone).
+    truth, normals, albedo, images = _two_views(LARGE, np.float32, seed=37)
+    half = fit_lighting(images.astype(np.float16), normals.astype(np.float16), albedo=albedo)
+    assert half.coeffs.dtype == jnp.float32
+    assert bool(half.success), half.message
+    assert int(half.pixels_used) == int(np.sum(np.any(normals != 0, -1)))
+    # The data's own rounding (float16: 3 decimal digits) is what is left.
+    np.testing.assert_allclose(np.asarray(half.coeffs), truth, rtol=0, atol=5e-3)
