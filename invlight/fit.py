@@ -69,7 +69,7 @@ import lineax as lx
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
-from invlight.irradiance import _safe_unit_normals
+from invlight.irradiance import _safe_unit_normals, valid_normals
 from invlight.sh import _basis_order2, clamped_cosine_coefficients
 
 __all__ = [
@@ -149,16 +149,8 @@ def sphere_grid(count: int = GRID_SIZE) -> np.ndarray:
 @lru_cache(maxsize=None)
 def _grid_design() -> np.ndarray:
     """Â_k Y_k(g) / π on :func:`sphere_grid`: (G, 9) float64 (numpy: a constant under jit)."""
-    directions = sphere_grid()
-    x, y, z = directions.T
-    from invlight import sh
-
-    basis = np.stack(
-        [np.full_like(x, sh.Y00), sh.Y1 * y, sh.Y1 * z, sh.Y1 * x, sh.Y2_XY * x * y,
-         sh.Y2_XY * y * z, sh.Y20 * (3 * z * z - 1), sh.Y2_XY * x * z, sh.Y22 * (x * x - y * y)],
-        axis=-1,
-    )
-    return basis * clamped_cosine_coefficients(2, per_coefficient=True) / np.pi
+    x, y, z = sphere_grid().T
+    return np.stack(_monomials(x, y, z, np.ones_like(x)), axis=-1) * np.asarray(_monomial_scales())
 
 
 def _kernel_over_pi(dtype):
@@ -714,10 +706,8 @@ def fit_lighting(
         albedo_layout=albedo_layout,
         clip_level=clip_level,
     )
-    mask = None if mask is None else _to_jax(np.asarray(mask, dtype=bool) if not _is_traced(mask) else mask.astype(bool))
-    saturated = None if saturated is None else _to_jax(
-        np.asarray(saturated, dtype=bool) if not _is_traced(saturated) else saturated.astype(bool)
-    )
+    mask = None if mask is None else _to_jax(mask).astype(bool)
+    saturated = None if saturated is None else _to_jax(saturated).astype(bool)
     result = _fit_jit(images.astype(dtype), normals.astype(dtype), mask, saturated, jnp.asarray(albedo, dtype), config)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
@@ -757,7 +747,7 @@ def _fit_jit(images, normals, mask, saturated, albedo, config: _Config) -> FitRe
         images = images[None]
     count, height, width, channels = images.shape
     pixels = height * width
-    valid = _valid(normals)
+    valid = valid_normals(normals)
     weights = jnp.broadcast_to(valid, (count, height, width))
     if mask is not None:
         weights = weights & jnp.broadcast_to(mask, weights.shape)
@@ -841,25 +831,15 @@ def _below_clip(prediction, rms, config: _Config):
 # --- the solver for one problem ------------------------------------------------------------
 
 
-def _valid(normals):
-    """Finite and not zero (as :func:`invlight.irradiance.valid_normals`): normals (..., 3) → (...)."""
-    x, y, z = normals[..., 0], normals[..., 1], normals[..., 2]
-    finite = jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z)
-    return finite & (jnp.where(finite, x * x + y * y + z * z, 0.0) > 0)
-
-
 def _design_terms(normals):
     """The 9 columns Â_k Y_k(n)/π of the design (pixel value per unit L_k, white albedo).
 
-    normals (..., 3) → a list of 9 (...) arrays and the valid mask (:func:`_valid`). The kernel
-    is folded into the closed forms of eq 3 and the normalisation is one reciprocal square
-    root. Background pixels get the basis of the zero vector; the double ``where`` keeps their
-    cotangents zero (no NaN from NaN normals).
+    normals (..., 3) → a list of 9 (...) arrays and the valid mask (:func:`valid_normals`),
+    the kernel folded into the closed forms of eq 3. Background pixels get the basis of +z
+    (:func:`invlight.irradiance._safe_unit_normals`: their cotangents stay zero).
     """
-    valid = _valid(normals)
-    x, y, z = (jnp.where(valid, normals[..., i], 0.0) for i in range(3))
-    inverse_length = jax.lax.rsqrt(jnp.where(valid, x * x + y * y + z * z, 1.0))
-    terms = _basis_order2(x * inverse_length, y * inverse_length, z * inverse_length)
+    unit, valid = _safe_unit_normals(normals)
+    terms = _basis_order2(unit[..., 0], unit[..., 1], unit[..., 2])
     kernel = clamped_cosine_coefficients(2, per_coefficient=True) / np.pi
     return [float(k) * term for k, term in zip(kernel, terms)], valid
 
@@ -878,7 +858,9 @@ def _unit_components(normals, selected):
     """x, y, z of the unit normals on selected pixels and 0 elsewhere, and the selection as 0/1.
 
     normals (..., 3), selected (...) bool (valid normals only) → 4 arrays (...). The double
-    ``where`` keeps the cotangents of unselected pixels zero (no NaN from NaN normals).
+    ``where`` keeps the cotangents of unselected pixels zero (no NaN from NaN normals). Written
+    per component rather than with :func:`invlight.irradiance._safe_unit_normals`: its (..., 3)
+    form, inside the summed solver's loop, doubled the time of a 10⁶-pixel fit.
     """
     x, y, z = (jnp.where(selected, normals[..., i], 0.0) for i in range(3))
     inverse_length = jax.lax.rsqrt(jnp.where(selected, x * x + y * y + z * z, 1.0))
@@ -1055,7 +1037,7 @@ def _summed_censored(values, selected, normals, albedo, config: _Config) -> FitR
     first = _solve_summed(values, selected, normals, albedo, config)
     if config.clip_level is None:
         return first
-    q = _monomials(*_unit_components(normals, _valid(normals)))
+    q = _monomials(*_unit_components(normals, valid_normals(normals)))
     weights = first.coeffs * jnp.asarray(_monomial_scales(), first.coeffs.dtype)[:, None]  # (9, C)
     prediction = jnp.stack(
         [albedo[c] * sum(m * weights[k, c] for k, m in enumerate(q)) for c in range(values.shape[-1])], axis=-1
@@ -1122,7 +1104,7 @@ def _solve_summed(values, selected, normals, albedo, config: _Config) -> FitResu
     scale = jnp.where(scale > jnp.finfo(dtype).tiny / eps, scale, 1.0)
     gram = shared[None] * (albedo**2)[:, None, None]
     ridge = config.ridge * n
-    linear_solve = _normal_equations(gram, ridge)
+    linear_solve, system = _normal_equations(gram, ridge)
     inverse_scale = 1.0 / scale
 
     def residuals_of(rows, rows_values, coeffs_t):
@@ -1153,7 +1135,8 @@ def _solve_summed(values, selected, normals, albedo, config: _Config) -> FitResu
     coeffs_t, gradient, squares, correction = refine(linear_solve(albedo[:, None] * rhs_raw * inverse_scale))
     # The second refinement step only where the first cannot be enough: an ill-conditioned
     # system (one view), where the rounding of the float32 sums is amplified.
-    needed = ~jnp.all(_scaled_condition(gram, ridge) <= REFINE_CONDITION)  # NaN refines too
+    eigenvalues = jnp.linalg.eigvalsh(jax.lax.stop_gradient(system))  # (C, 9); a decision only
+    needed = ~jnp.all(eigenvalues[:, -1] / eigenvalues[:, 0] <= REFINE_CONDITION)  # NaN refines too
     coeffs_t, gradient, squares, correction = jax.lax.cond(
         needed, lambda: refine(coeffs_t), lambda: (coeffs_t, gradient, squares, correction)
     )
@@ -1193,32 +1176,28 @@ def _solve_summed(values, selected, normals, albedo, config: _Config) -> FitResu
     )
 
 
-def _scaled_condition(gram, ridge):
-    """Condition numbers (C,) of the Jacobi-scaled normal equations (no gradient: a decision)."""
-    gram = jax.lax.stop_gradient(gram)
-    diagonal = jnp.diagonal(gram, axis1=-2, axis2=-1) + ridge
-    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))
-    system = jacobi[:, :, None] * (gram + ridge * jnp.eye(9, dtype=gram.dtype)) * jacobi[:, None, :]
-    eigenvalues = jnp.linalg.eigvalsh(system)
-    return eigenvalues[:, -1] / eigenvalues[:, 0]
+def _jacobi_scaled(matrices):
+    """(d, D M D) for symmetric matrices M (C, 9, 9), D = diag(d), d = diag(M)^(−1/2): a unit
+    diagonal, which keeps a Cholesky factorisation well scaled (the Â_l differ by 4×)."""
+    diagonal = jnp.diagonal(matrices, axis1=-2, axis2=-1)
+    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))  # (C, 9)
+    return jacobi, jacobi[:, :, None] * matrices * jacobi[:, None, :]
 
 
 def _normal_equations(gram, ridge):
-    """A solver of (G + n λ I) x = b per channel for gram (C, 9, 9): (C, 9) → (C, 9).
+    """A solver of (G + n λ I) x = b per channel for gram (C, 9, 9): (C, 9) → (C, 9), and the
+    Jacobi-scaled system it factorises (:func:`_jacobi_scaled`).
 
-    One Cholesky factorisation, reused by every call (the refinement steps); Jacobi scaling
-    keeps it well scaled (the Â_l differ by 4×). A failed factorisation shows as non-finite
-    coefficients, caught by :func:`_result` with the reason.
+    One Cholesky factorisation, reused by every call (the refinement steps). A failed
+    factorisation shows as non-finite coefficients, caught by :func:`_result` with the reason.
     """
-    diagonal = jnp.diagonal(gram, axis1=-2, axis2=-1) + ridge
-    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))  # (C, 9)
-    system = jacobi[:, :, None] * (gram + ridge * jnp.eye(9, dtype=gram.dtype)) * jacobi[:, None, :]
+    jacobi, system = _jacobi_scaled(gram + ridge * jnp.eye(9, dtype=gram.dtype))
     factorisation = _cholesky_factor(system)
 
     def solve(vector):
         return jacobi * _cholesky_solve(system, jacobi * vector, factorisation)
 
-    return solve
+    return solve, system
 
 
 def _gram(design, omega):
@@ -1345,7 +1324,7 @@ def _solve(values, weights, design, albedo, config: _Config) -> FitResult:
     def predict(coeffs):  # coeffs (9, C) → (N, M, C)
         return albedo * (design @ coeffs)[None]
 
-    linear_solve = _normal_equations(gram, ridge)
+    linear_solve, _ = _normal_equations(gram, ridge)
 
     coeffs_t = linear_solve(rhs(values))
     for _ in range(REFINEMENT_STEPS):
@@ -1532,9 +1511,7 @@ def _reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gr
             penalty = _penalty_matrix(y, grid_design, mean_albedo, n)
             matrix = matrix + penalty
             gradient = gradient - jnp.einsum("ckj,jc->ck", penalty, y)
-        diagonal = jnp.diagonal(matrix, axis1=-2, axis2=-1)
-        jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))
-        system = jacobi[:, :, None] * matrix * jacobi[:, None, :]
+        jacobi, system = _jacobi_scaled(matrix)
         return y + (jacobi * _cholesky_solve(system, jacobi * gradient)).T
 
     import optimistix as optx

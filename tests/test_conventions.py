@@ -68,8 +68,8 @@ def test_arrays_are_nine_by_three_and_matrices_three_by_four_by_four():
 
 
 def test_background_is_zero_or_non_finite_normal():
-    n = np.array([[0.0, 0.0, 0.0], [np.nan, 0, 0], [0, 0, 1.0]])
-    np.testing.assert_array_equal(np.asarray(il.valid_normals(n)), [False, False, True])
+    n = np.array([[0.0, 0.0, 0.0], [np.nan, 0, 0], [0, 0, 1.0], [0, -np.inf, 1.0], [0, 2.0, 0]])
+    np.testing.assert_array_equal(np.asarray(il.valid_normals(n)), [False, False, True, False, True])
 
 
 def test_rh01_frame_relation():

@@ -19,30 +19,16 @@ import invlight as il
 from invlight.errors import InvlightError
 from invlight.fit import COEFFICIENT_NAMES, FitResult, check_fit_inputs, fit_lighting
 
-# Closed forms of eq 3 and Â_l (PAPER.md), written out independently of invlight.sh.
+from test_sh import eq3_basis
+
+# Â_l (PAPER.md), and eq 3 from test_sh: both written out independently of invlight.sh.
 A_HAT = np.array([math.pi] + [2 * math.pi / 3] * 3 + [math.pi / 4] * 5)
 
 
 def design_numpy(normals):
     """(P, 9) float64: pixel value per unit L_k for a white surface, Â_k Y_k(n) / π."""
     n = np.asarray(normals, np.float64)
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    x, y, z = n[:, 0], n[:, 1], n[:, 2]
-    basis = np.stack(
-        [
-            np.full_like(x, 0.282095),
-            0.488603 * y,
-            0.488603 * z,
-            0.488603 * x,
-            1.092548 * x * y,
-            1.092548 * y * z,
-            0.315392 * (3 * z * z - 1),
-            1.092548 * x * z,
-            0.546274 * (x * x - y * y),
-        ],
-        axis=-1,
-    )
-    return basis * A_HAT / math.pi
+    return eq3_basis(n / np.linalg.norm(n, axis=-1, keepdims=True)) * A_HAT / math.pi
 
 
 def rotation_to(direction):

@@ -106,10 +106,10 @@ def test_clamped_cosine_coefficients_per_coefficient_layout():
 # --- the basis ----------------------------------------------------------------------------------
 
 
-def test_nine_basis_functions_are_eq3():
-    d = unit_vectors(50)
-    x, y, z = d.T
-    expected = np.stack(
+def eq3_basis(d):
+    """(P, 9) numpy: the nine functions of eq 3 with the paper's printed constants, at unit d."""
+    x, y, z = np.asarray(d, np.float64).T
+    return np.stack(
         [
             np.full_like(x, 0.282095),
             0.488603 * y,
@@ -123,7 +123,11 @@ def test_nine_basis_functions_are_eq3():
         ],
         axis=-1,
     )
-    np.testing.assert_allclose(np.asarray(il.sh_basis(d)), expected, atol=2e-6)
+
+
+def test_nine_basis_functions_are_eq3():
+    d = unit_vectors(50)
+    np.testing.assert_allclose(np.asarray(il.sh_basis(d)), eq3_basis(d), atol=2e-6)
 
 
 def test_general_order_agrees_with_nine_term_fast_path():
