@@ -86,7 +86,7 @@ def coefficients_document(
         Extra JSON-serialisable entries (source file, command, fit statistics).
     """
     # numpy, not JAX: writing a file should not pay for JAX dispatch and compilation
-    from invlight.irradiance import _stack_matrix, quadratic_form_entries
+    from invlight.irradiance import stack_matrix, quadratic_form_entries
 
     array = _as_coefficient_array(coeffs)
     if frame not in FRAMES:
@@ -100,7 +100,7 @@ def coefficients_document(
         "coefficients": array.tolist(),
     }
     if array.shape[0] == 9:
-        document["irradiance_matrix"] = _stack_matrix(np, quadratic_form_entries(array)).tolist()
+        document["irradiance_matrix"] = stack_matrix(np, quadratic_form_entries(array)).tolist()
     reserved = set(document)
     for key, value in (metadata or {}).items():
         if key in reserved:

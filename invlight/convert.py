@@ -23,7 +23,7 @@ import math
 import jax.numpy as jnp
 
 from invlight.errors import InvlightError
-from invlight.sh import _check_coefficients, clamped_cosine_coefficients
+from invlight.sh import check_coefficients, clamped_cosine_coefficients
 
 __all__ = ["CONVENTIONS", "to_convention", "from_convention"]
 
@@ -56,7 +56,7 @@ def to_convention(coeffs, *, convention: str):
     -------
     ((L+1)², C) float
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     scale = jnp.asarray(_band_scale(convention, order), coeffs.dtype)
     return coeffs * scale[:, None]
 
@@ -76,7 +76,7 @@ def from_convention(values, *, convention: str):
     -------
     ((L+1)², C) float
     """
-    values, order = _check_coefficients(values, "values")
+    values, order = check_coefficients(values, "values")
     scale = _band_scale(convention, order)
     if (scale == 0).any():
         raise InvlightError(

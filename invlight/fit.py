@@ -69,8 +69,8 @@ import lineax as lx
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
-from invlight.irradiance import _safe_unit_normals, valid_normals
-from invlight.sh import _basis_order2, clamped_cosine_coefficients
+from invlight.irradiance import safe_unit_normals, valid_normals
+from invlight.sh import basis_order2, clamped_cosine_coefficients
 
 __all__ = [
     "fit_lighting",
@@ -836,10 +836,10 @@ def _design_terms(normals):
 
     normals (..., 3) → a list of 9 (...) arrays and the valid mask (:func:`valid_normals`),
     the kernel folded into the closed forms of eq 3. Background pixels get the basis of +z
-    (:func:`invlight.irradiance._safe_unit_normals`: their cotangents stay zero).
+    (:func:`invlight.irradiance.safe_unit_normals`: their cotangents stay zero).
     """
-    unit, valid = _safe_unit_normals(normals)
-    terms = _basis_order2(unit[..., 0], unit[..., 1], unit[..., 2])
+    unit, valid = safe_unit_normals(normals)
+    terms = basis_order2(unit[..., 0], unit[..., 1], unit[..., 2])
     kernel = clamped_cosine_coefficients(2, per_coefficient=True) / np.pi
     return [float(k) * term for k, term in zip(kernel, terms)], valid
 
@@ -859,7 +859,7 @@ def _unit_components(normals, selected):
 
     normals (..., 3), selected (...) bool (valid normals only) → 4 arrays (...). The double
     ``where`` keeps the cotangents of unselected pixels zero (no NaN from NaN normals). Written
-    per component rather than with :func:`invlight.irradiance._safe_unit_normals`: its (..., 3)
+    per component rather than with :func:`invlight.irradiance.safe_unit_normals`: its (..., 3)
     form, inside the summed solver's loop, doubled the time of a 10⁶-pixel fit.
     """
     x, y, z = (jnp.where(selected, normals[..., i], 0.0) for i in range(3))

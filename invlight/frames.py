@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
-from invlight.sh import _check_coefficients, sh_basis
+from invlight.sh import check_coefficients, sh_basis
 
 __all__ = [
     "FRAMES",
@@ -160,7 +160,7 @@ def rotate_coefficients(coeffs, matrix):
     -------
     ((L+1)², C) float
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     if isinstance(matrix, (np.ndarray, list, tuple)):
         _check_orthogonal_numpy(np.asarray(matrix, dtype=np.float64), "matrix")
     rotation = sh_rotation_matrix(jnp.asarray(matrix, coeffs.dtype), order=order)

@@ -295,7 +295,7 @@ class _ChunkedIntersector:
     RAYS_PER_CALL = 8192
 
     def __init__(self, intersector):
-        self._intersector = intersector
+        self.ray_intersector = intersector
 
     def _chunked(self, method, origins, directions):
         origins = np.asarray(origins)
@@ -307,10 +307,10 @@ class _ChunkedIntersector:
         return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
     def intersects_first(self, origins, directions):
-        return self._chunked(self._intersector.intersects_first, origins, directions)
+        return self._chunked(self.ray_intersector.intersects_first, origins, directions)
 
     def intersects_any(self, origins, directions):
-        return self._chunked(self._intersector.intersects_any, origins, directions).astype(bool)
+        return self._chunked(self.ray_intersector.intersects_any, origins, directions).astype(bool)
 
 
 def _has_embree() -> bool:
@@ -323,7 +323,9 @@ def _has_embree() -> bool:
     return bool(has_embree)
 
 
-def _intersector(mesh, engine: str):
+def ray_intersector(mesh, engine: str):
+    """A trimesh ray intersector for ``mesh``: Embree when ``engine`` is "embree" (or "auto" and
+    embreex is installed), else trimesh's numpy engine fed in chunks of 8192 rays."""
     if engine not in ENGINES:
         raise InvlightError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")
     if engine == "embree" or (engine == "auto" and _has_embree()):
@@ -337,7 +339,8 @@ def _intersector(mesh, engine: str):
     return _ChunkedIntersector(RayMeshIntersector(mesh))
 
 
-def _check_mesh(mesh, name: str = "mesh"):
+def check_mesh(mesh, name: str = "mesh"):
+    """Return ``mesh`` if it is a trimesh.Trimesh with faces and finite vertices; else raise."""
     import trimesh
 
     if not isinstance(mesh, trimesh.Trimesh):
@@ -374,11 +377,11 @@ def render_normals(mesh, camera: Camera, *, smooth: bool = True, engine: str = "
     """
     from trimesh.triangles import points_to_barycentric
 
-    mesh = _check_mesh(mesh)
+    mesh = check_mesh(mesh)
     origins, directions = camera.rays()
     origins_flat = origins.reshape(-1, 3)
     directions_flat = directions.reshape(-1, 3)
-    first = np.asarray(_intersector(mesh, engine).intersects_first(origins_flat, directions_flat))
+    first = np.asarray(ray_intersector(mesh, engine).intersects_first(origins_flat, directions_flat))
     hit_flat = first >= 0
     face_index = first[hit_flat]
     origin = origins_flat[hit_flat]
@@ -529,7 +532,7 @@ def surface_albedo(mesh, gbuffer: GBuffer) -> np.ndarray:
     """
     from invlight.images import srgb_to_linear
 
-    mesh = _check_mesh(mesh)
+    mesh = check_mesh(mesh)
     faces, weights = _barycentric(mesh, gbuffer)
     visual = mesh.visual
     albedo = np.zeros(gbuffer.mask.shape + (3,), np.float32)
@@ -572,7 +575,7 @@ def vertex_irradiance(mesh, coeffs) -> np.ndarray:
     """
     from invlight.irradiance import irradiance
 
-    mesh = _check_mesh(mesh)
+    mesh = check_mesh(mesh)
     normals = np.asarray(mesh.vertex_normals, np.float32)
     return np.asarray(irradiance(np.asarray(coeffs, np.float32), normals), np.float32)
 
@@ -593,7 +596,7 @@ def vertex_shading(mesh, coeffs, *, albedo=1.0) -> np.ndarray:
     """
     from invlight.irradiance import shade
 
-    mesh = _check_mesh(mesh)
+    mesh = check_mesh(mesh)
     normals = np.asarray(mesh.vertex_normals, np.float32)
     albedo = albedo if isinstance(albedo, (int, float)) else np.asarray(albedo, np.float32)
     return np.asarray(shade(np.asarray(coeffs, np.float32), normals, albedo=albedo), np.float32)
@@ -617,7 +620,7 @@ def export_shaded_mesh(path, mesh, colors, *, exposure: float = 0.0) -> Path:
     """
     from invlight.coeffio import atomic_write
 
-    mesh = _check_mesh(mesh)
+    mesh = check_mesh(mesh)
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in (".ply", ".glb"):

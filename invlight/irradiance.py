@@ -19,7 +19,7 @@ from invlight.sh import (
     C3,
     C4,
     C5,
-    _check_coefficients,
+    check_coefficients,
     clamped_cosine_coefficients,
     sh_basis,
 )
@@ -63,7 +63,7 @@ def irradiance_coefficients(coeffs):
     -------
     ((L+1)², C) float
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     kernel = jnp.asarray(clamped_cosine_coefficients(order, per_coefficient=True), coeffs.dtype)
     return coeffs * kernel[:, None]
 
@@ -84,7 +84,7 @@ def irradiance(coeffs, normals):
     (..., C) float
         Irradiance (not divided by π), dtype of the inputs.
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     normals = _check_normals(normals)
     dtype = jnp.result_type(coeffs.dtype, normals.dtype)
     coeffs, normals = coeffs.astype(dtype), normals.astype(dtype)
@@ -110,7 +110,7 @@ def irradiance_polynomial(coeffs, normals):
     -------
     (..., C) float
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     if order != 2:
         raise InvlightError(
             f"coeffs must have shape (9, C) for eq 13; got {describe_shape(coeffs.shape)}"
@@ -143,13 +143,13 @@ def irradiance_matrix(coeffs):
     (C, 4, 4) float
         Usually (3, 4, 4): R, G, B.
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     if order != 2:
         raise InvlightError(
             "coeffs must have shape (9, C) for the quadratic form; "
             f"got {describe_shape(coeffs.shape)}"
         )
-    return _stack_matrix(jnp, quadratic_form_entries(coeffs))
+    return stack_matrix(jnp, quadratic_form_entries(coeffs))
 
 
 def quadratic_form_entries(coeffs):
@@ -164,8 +164,8 @@ def quadratic_form_entries(coeffs):
     ]
 
 
-def _stack_matrix(xp, rows):
-    # (4, 4, C) -> (C, 4, 4)
+def stack_matrix(xp, rows):
+    """Stack the nested rows of :func:`quadratic_form_entries` into (C, 4, 4) with ``xp`` (numpy or jnp)."""
     return xp.moveaxis(xp.stack([xp.stack(row, axis=0) for row in rows], axis=0), -1, 0)
 
 
@@ -225,7 +225,7 @@ def valid_normals(normals):
     return finite & (jnp.where(finite, x * x + y * y + z * z, 0.0) > 0)
 
 
-def _safe_unit_normals(normals):
+def safe_unit_normals(normals):
     """Normalised normals with background replaced by +z, and the valid mask.
 
     The double ``where`` keeps gradients finite: background entries never reach the square root
@@ -280,7 +280,7 @@ def shade(coeffs, normals, *, albedo=1.0):
     (..., C) float
         A white surface under uniform unit radiance (L00 = 2√π) has value 1.
     """
-    coeffs, _ = _check_coefficients(coeffs)
+    coeffs, _ = check_coefficients(coeffs)
     normals = _check_normals(normals)
     channels = coeffs.shape[1]
     pixel_shape = normals.shape[:-1]
@@ -291,7 +291,7 @@ def shade(coeffs, normals, *, albedo=1.0):
         albedo = albedo.reshape(albedo_shape(albedo.shape, pixel_shape, channels))
     dtypes = (coeffs.dtype, normals.dtype) + (() if scalar else (albedo.dtype,))
     dtype = jnp.result_type(*dtypes)
-    unit, valid = _safe_unit_normals(normals.astype(dtype))
+    unit, valid = safe_unit_normals(normals.astype(dtype))
     albedo = albedo if scalar else albedo.astype(dtype)
     values = albedo * irradiance(coeffs.astype(dtype), unit) / jnp.pi
     return jnp.where(valid[..., None], values, jnp.zeros((), dtype))

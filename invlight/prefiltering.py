@@ -40,7 +40,7 @@ from invlight.errors import InvlightError, check_last_axis, describe_shape
 from invlight.frames import FRAMES, change_frame
 from invlight.irradiance import irradiance
 from invlight.sh import (
-    _check_coefficients,
+    check_coefficients,
     clamped_cosine_coefficients,
     num_coefficients,
     sh_basis,
@@ -301,7 +301,7 @@ def irradiance_map(coeffs, *, format: str, shape, frame: str = "world"):
     (H, W, C) float
         Irradiance per pixel direction (not divided by π); 0 outside the map.
     """
-    coeffs, _ = _check_coefficients(coeffs)
+    coeffs, _ = check_coefficients(coeffs)
     frame = _check_frame(frame)
     if frame != "world":
         coeffs = change_frame(coeffs, source=frame, target="world")
@@ -651,7 +651,7 @@ def window_coefficients(coeffs, *, window: str = "hanning", width: Optional[floa
     -------
     ((L+1)², C) float
     """
-    coeffs, order = _check_coefficients(coeffs)
+    coeffs, order = check_coefficients(coeffs)
     factors = window_factors(order, window=window, width=width)
     per_coefficient = np.repeat(factors, [2 * l + 1 for l in range(order + 1)])
     return coeffs * jnp.asarray(per_coefficient, coeffs.dtype)[:, None]

@@ -130,10 +130,10 @@ def render_image(lighting, normals, *, albedo=1.0, mask=None, format=None, shado
     coefficients = _is_coefficients(lighting, format)
     if coefficients:
         from invlight.irradiance import irradiance
-        from invlight.sh import _check_coefficients
+        from invlight.sh import check_coefficients
 
         coeffs = np.asarray(lighting, np.float64)
-        _check_coefficients(coeffs)
+        check_coefficients(coeffs)
         if not np.all(np.isfinite(coeffs)):
             raise InvlightError("lighting coefficients contain NaN or Inf")
         channels = coeffs.shape[1]
@@ -193,9 +193,9 @@ def shadow_directions(lighting, *, format=None, resolution: int = 16):
     centres = np.asarray(pixel_directions(grid, "latlong"), np.float64).reshape(-1, 3)
     cells = np.asarray(solid_angles(grid, "latlong"), np.float64).reshape(-1)
     if _is_coefficients(lighting, format):
-        from invlight.sh import _check_coefficients, sh_basis
+        from invlight.sh import check_coefficients, sh_basis
 
-        coeffs, order = _check_coefficients(np.asarray(lighting, np.float64))
+        coeffs, order = check_coefficients(np.asarray(lighting, np.float64))
         radiance = np.asarray(sh_basis(centres, order=order), np.float64) @ np.asarray(coeffs, np.float64)
         return centres, radiance * cells[:, None]
     image = np.asarray(lighting, np.float64)
@@ -251,10 +251,10 @@ def blocked_irradiance(mesh, points, normals, face_index, directions, intensitie
     -------
     (P, C) float64
     """
-    from invlight.geometry import _check_mesh, _intersector
+    from invlight.geometry import check_mesh, ray_intersector
 
-    mesh = _check_mesh(mesh)
-    intersector = _intersector(mesh, engine)
+    mesh = check_mesh(mesh)
+    intersector = ray_intersector(mesh, engine)
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
     face_index = np.asarray(face_index)

@@ -182,8 +182,19 @@ def _polyval(coefficients, z):
     return result
 
 
-def _basis_order2(x, y, z):
-    # The nine closed forms of eq 3, written out: the fast path used by irradiance and fitting.
+def basis_order2(x, y, z):
+    """The nine closed forms of eq 3 as a list of arrays (the fast path of irradiance and fitting).
+
+    Parameters
+    ----------
+    x, y, z : (...) float
+        Components of unit directions in the world frame.
+
+    Returns
+    -------
+    list of 9 (...) float
+        Y_00, Y_1-1, Y_10, Y_11, Y_2-2, Y_2-1, Y_20, Y_21, Y_22 (k = l(l+1) + m).
+    """
     one = jnp.ones_like(x)
     return [
         Y00 * one,
@@ -223,7 +234,7 @@ def sh_basis(directions, *, order: int = 2):
         raise InvlightError(f"order must be a non-negative integer; got {order}")
     x, y, z = directions[..., 0], directions[..., 1], directions[..., 2]
     if order <= 2:
-        values = _basis_order2(x, y, z)[: num_coefficients(order)]
+        values = basis_order2(x, y, z)[: num_coefficients(order)]
         return jnp.stack(values, axis=-1)
 
     # Re and Im of (x + iy)^m: cos(mφ) sin^m θ and sin(mφ) sin^m θ, as polynomials.
@@ -245,7 +256,7 @@ def sh_basis(directions, *, order: int = 2):
     return jnp.stack(values, axis=-1)
 
 
-def _check_coefficients(coeffs, name: str = "coeffs"):
+def check_coefficients(coeffs, name: str = "coeffs"):
     """Validate a coefficient array ((L+1)², C); return it as a float array and its order."""
     coeffs = jnp.asarray(coeffs)
     if coeffs.ndim != 2:
