@@ -446,6 +446,12 @@ def solid_angles(shape, format: str) -> np.ndarray:
 def valid_pixels(shape, format: str) -> np.ndarray:
     """Pixels that are part of the map (solid angle > 0).
 
+    Parameters
+    ----------
+    shape : (H, W) or (H, W, C) tuple of int
+    format : str
+        One of :data:`FORMATS`.
+
     Returns
     -------
     (H, W) bool

@@ -51,7 +51,13 @@ FRAMES: dict[str, np.ndarray] = {
 
 
 def frame_matrix(frame: str) -> np.ndarray:
-    """The 3 × 3 float64 matrix F of a named frame: d_world = F d_frame."""
+    """The 3 × 3 float64 matrix F of a named frame: d_world = F d_frame.
+
+    Parameters
+    ----------
+    frame : str
+        One of :data:`FRAMES` (world, rh01, openexr, gltf).
+    """
     try:
         return FRAMES[frame].copy()
     except KeyError:

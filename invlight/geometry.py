@@ -162,7 +162,17 @@ def camera_from_dict(document: dict) -> Camera:
 
 def orthographic_camera(eye, *, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), width=128,
                         height=None, view_height=2.2) -> Camera:
-    """An orthographic camera at ``eye`` looking at ``target``; ``height`` defaults to ``width``."""
+    """An orthographic camera at ``eye`` looking at ``target``; ``height`` defaults to ``width``.
+
+    Parameters
+    ----------
+    eye, target, up : (3,) float
+        Position, the point looked at, the approximate up direction (see :class:`Camera`).
+    width, height : int, keyword-only
+        Image size in pixels.
+    view_height : float, keyword-only
+        Height of the view in world units.
+    """
     return Camera(eye=tuple(eye), target=tuple(target), up=tuple(up), width=width,
                   height=width if height is None else height, projection="orthographic",
                   view_height=float(view_height))
@@ -171,7 +181,17 @@ def orthographic_camera(eye, *, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), widt
 def perspective_camera(eye, *, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0), width=128,
                        height=None, fov=40.0) -> Camera:
     """A perspective camera at ``eye`` looking at ``target`` with vertical field of view ``fov``
-    degrees; ``height`` defaults to ``width``."""
+    degrees; ``height`` defaults to ``width``.
+
+    Parameters
+    ----------
+    eye, target, up : (3,) float
+        Position, the point looked at, the approximate up direction (see :class:`Camera`).
+    width, height : int, keyword-only
+        Image size in pixels.
+    fov : float, keyword-only
+        Vertical field of view in degrees.
+    """
     return Camera(eye=tuple(eye), target=tuple(target), up=tuple(up), width=width,
                   height=width if height is None else height, projection="perspective",
                   fov=float(fov))

@@ -617,6 +617,14 @@ def window_factors(order: int, *, window: str = "hanning", width: Optional[float
     all γ: then every non-negative environment map (a positive sum of deltas) gets a
     non-negative windowed irradiance.
 
+    Parameters
+    ----------
+    order : int
+        Highest degree L.
+    window : {"hanning", "lanczos"}, keyword-only
+    width : float, keyword-only, optional
+        The band at which the window reaches 0 (``inf``: no windowing).
+
     Returns
     -------
     (order + 1,) float64

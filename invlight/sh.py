@@ -47,14 +47,32 @@ __all__ = [
 
 
 def sh_index(l: int, m: int) -> int:
-    """Row of coefficient (l, m) in a coefficient array: k = l(l+1) + m."""
+    """Row of coefficient (l, m) in a coefficient array: k = l(l+1) + m.
+
+    Parameters
+    ----------
+    l : int
+        Degree, l ≥ 0.
+    m : int
+        Order, |m| ≤ l.
+    """
     if l < 0 or abs(m) > l:
         raise InvlightError(f"(l, m) must satisfy l >= 0 and |m| <= l; got ({l}, {m})")
     return l * (l + 1) + m
 
 
 def sh_degree_order(k: int) -> tuple[int, int]:
-    """Inverse of :func:`sh_index`: the (l, m) of row k."""
+    """Inverse of :func:`sh_index`: the (l, m) of row k.
+
+    Parameters
+    ----------
+    k : int
+        Row of a coefficient array, k ≥ 0.
+
+    Returns
+    -------
+    (l, m) : tuple of int
+    """
     if k < 0:
         raise InvlightError(f"coefficient index must be >= 0; got {k}")
     l = math.isqrt(k)
@@ -98,6 +116,15 @@ def clamped_cosine_coefficient(l: int) -> float:
     Â_0 = π, Â_1 = 2π/3, Â_l = 0 for odd l > 1, and for even l
     Â_l = 2π (−1)^(l/2 − 1) / ((l + 2)(l − 1)) · l! / (2^l ((l/2)!)²).
     The factorial ratio is evaluated as the exact rational C(l, l/2) / 2^l.
+
+    Parameters
+    ----------
+    l : int
+        Degree, l ≥ 0.
+
+    Returns
+    -------
+    float
     """
     if int(l) != l or l < 0:
         raise InvlightError(f"l must be a non-negative integer; got {l!r}")
@@ -118,6 +145,17 @@ def clamped_cosine_coefficients(order: int, *, per_coefficient: bool = False) ->
 
     With ``per_coefficient=True`` the array has shape ((order + 1)²,), Â_l repeated for each m,
     ready to multiply a coefficient array row by row.
+
+    Parameters
+    ----------
+    order : int
+        Highest degree L.
+    per_coefficient : bool, keyword-only
+        Repeat Â_l for each of the 2l + 1 orders m.
+
+    Returns
+    -------
+    (order + 1,) or ((order + 1)²,) float64
     """
     values = np.array([clamped_cosine_coefficient(l) for l in range(int(order) + 1)])
     if per_coefficient:

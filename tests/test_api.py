@@ -32,5 +32,28 @@ def test_options_are_keyword_only(name):
 
 @pytest.mark.parametrize("name", PUBLIC)
 def test_public_functions_have_docstrings_with_shapes_or_types(name):
-    doc = inspect.getdoc(getattr(invlight, name)) or ""
+    """numpydoc: a summary line, and every parameter of the signature documented by name.
+
+    A parameter counts as documented when a line of the docstring starts with its name (the
+    numpydoc ``name : type`` line, or ``x, y, z : ...`` for several). Functions without
+    parameters need only the summary.
+    """
+    function = getattr(invlight, name)
+    doc = inspect.getdoc(function) or ""
     assert doc.strip(), f"{name} has no docstring"
+    summary = doc.strip().splitlines()[0]
+    assert len(summary.split()) >= 3, f"{name}: the summary line {summary!r} says too little"
+    parameters = [
+        p.name for p in inspect.signature(function).parameters.values()
+        if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+    ]
+    if not parameters:
+        return
+    documented = set()
+    for line in doc.splitlines():
+        head = line.strip().split(" : ")[0]
+        if " : " in line or line.strip().endswith(":"):
+            documented.update(part.strip().lstrip("*") for part in head.split(","))
+    in_prose = {p for p in parameters if f"``{p}``" in doc}
+    missing = [p for p in parameters if p not in documented and p not in in_prose]
+    assert missing == [], f"{name}: parameters {missing} are not documented"

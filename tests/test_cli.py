@@ -7,6 +7,8 @@ import sys
 
 from typer.testing import CliRunner
 
+import pytest
+
 import invlight
 from invlight.cli import app
 from invlight.cli._common import run_command
@@ -20,10 +22,23 @@ def test_version():
     assert result.stdout.strip() == f"invlight {invlight.__version__}"
 
 
+COMMANDS = ("fit", "info", "prefilter", "render", "synth")
+
+
 def test_help_lists_commands():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
-    assert "info" in result.stdout
+    listed = {line.strip("│ ").split(" ")[0] for line in result.stdout.splitlines()}
+    assert set(COMMANDS) <= listed, f"--help lists {sorted(listed & set(COMMANDS))} of {COMMANDS}"
+    registered = sorted(command.name or command.callback.__name__ for command in app.registered_commands)
+    assert registered == sorted(COMMANDS)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help(command):
+    result = runner.invoke(app, [command, "--help"])
+    assert result.exit_code == 0, result.stdout
+    assert f"invlight {command}" in " ".join(result.stdout.split())
 
 
 def test_info_prints_the_paper_constants():
