@@ -47,7 +47,7 @@ def make_sample(directory: Path = HERE / "sample") -> Path:
 def make_bundled_envmap() -> Path:
     """The 128 x 64 map shipped in the package: the 1k map area-averaged over 8 x 8 blocks."""
     from invlight import synth
-    from invlight.images import write_exr
+    from invlight.io import write_exr
 
     image, format, _ = _venice()
     if format != "latlong" or image.shape[:2] != (512, 1024):

@@ -4,11 +4,13 @@ Modules by concept, their public functions re-exported here:
 
 - forward model: ``sh`` (``sh_basis``, Â_l), ``irradiance`` (``irradiance``, ``irradiance_matrix``,
   ``shade``), ``frames`` (``rotate_coefficients``, ``change_frame``), ``convert``;
-- files: ``coeffio`` (coefficient files), ``images`` (EXR/HDR/PFM/PNG/JPEG);
 - environment maps: ``envmap`` (formats, directions, solid angles, resampling) and
   ``prefiltering`` (``prefilter``, irradiance maps, the brute-force reference, error analysis);
+- colour maths: ``color`` (the sRGB transfer function, tone mapping);
+- files: ``io`` (images EXR/HDR/PFM/PNG/JPEG/TIFF, normal maps, coefficient files, environment
+  maps, meshes, fit datasets); ``images``, ``coeffio`` and ``fitio`` are deprecated aliases of it;
 - objects: ``geometry`` (cameras, normals by ray casting), ``render``, ``sensor``, ``synth``;
-- the inverse problem: ``fit`` (``fit_lighting``) and ``fitio`` (reading a dataset).
+- the inverse problem: ``fit`` (``fit_lighting``).
 
 Conventions (frame, coefficient order, pixel values): README.md, "Conventions".
 """
@@ -43,30 +45,31 @@ from invlight.frames import (
     rotation_matrix,
     sh_rotation_matrix,
 )
-from invlight.coeffio import read_coefficients, write_coefficients
+from invlight.io import read_coefficients, write_coefficients
 from invlight.convert import from_convention, to_convention
 # The heavier parts (image codecs, trimesh, optimistix) load on first use (PEP 562), so that
-# `import invlight` and the command line start fast.
+# `import invlight` and the command line start fast. (invlight.io itself is light: OpenCV,
+# OpenEXR and trimesh are imported inside the functions that need them.)
 _LAZY = {
-    "ImageInfo": "images",
-    "linear_to_srgb": "images",
-    "read_image": "images",
-    "read_image_with_info": "images",
-    "read_normal_map": "images",
-    "srgb_to_linear": "images",
-    "tonemap": "images",
-    "write_exr": "images",
-    "write_hdr": "images",
-    "write_image": "images",
-    "write_pfm": "images",
-    "write_png": "images",
-    "write_preview": "images",
+    "ImageInfo": "io",
+    "linear_to_srgb": "color",
+    "read_image": "io",
+    "read_image_with_info": "io",
+    "read_normal_map": "io",
+    "srgb_to_linear": "color",
+    "tonemap": "color",
+    "write_exr": "io",
+    "write_hdr": "io",
+    "write_image": "io",
+    "write_pfm": "io",
+    "write_png": "io",
+    "write_preview": "io",
     "FORMATS": "envmap",
     "EnvironmentMap": "envmap",
     "detect_format": "envmap",
     "direction_to_pixel": "envmap",
     "pixel_directions": "envmap",
-    "read_envmap": "envmap",
+    "read_envmap": "io",
     "resample": "envmap",
     "solid_angles": "envmap",
     "valid_pixels": "envmap",
@@ -81,7 +84,7 @@ _LAZY = {
     "window_factors": "prefiltering",
     "Camera": "geometry",
     "GBuffer": "geometry",
-    "load_mesh": "geometry",
+    "load_mesh": "io",
     "orthographic_camera": "geometry",
     "perspective_camera": "geometry",
     "render_normals": "geometry",

@@ -759,38 +759,17 @@ def resample(image, *, source_format: str, target_format: str, shape, samples: i
 
 
 class EnvironmentMap(NamedTuple):
-    """A map read from a file: ``image, format = read_envmap(path)``."""
+    """A map read from a file: ``image, format = invlight.io.read_envmap(path)``."""
 
     image: np.ndarray
     format: str
 
 
-def read_envmap(path, *, format: str = "auto") -> EnvironmentMap:
-    """Read an environment map and determine its format.
+def __getattr__(name: str):
+    # Compatibility alias (PEP 562): reading a map is file I/O and lives in invlight.io, a layer
+    # above this module; ``invlight.envmap.read_envmap`` still works, imported on first use.
+    if name == "read_envmap":
+        from invlight.io import read_envmap
 
-    Parameters
-    ----------
-    path : str or Path
-        Any image :func:`invlight.images.read_image` reads (EXR, HDR, PFM, PNG, ...).
-    format : str, keyword-only
-        ``"auto"`` (default): from the EXR ``envmap`` attribute, or else the aspect ratio
-        (:func:`detect_format`); or one of :data:`FORMATS`, checked against the image's shape.
-
-    Returns
-    -------
-    EnvironmentMap
-        ``image`` (H, W, 3) float32 linear, ``format`` a name of :data:`FORMATS`.
-    """
-    from invlight.images import read_image_with_info  # the I/O layer; this module stays math
-
-    image, info = read_image_with_info(path)
-    header = getattr(info, "header", None) or {}
-    try:
-        if format == "auto":
-            format = detect_format(image.shape, header=header)
-        else:
-            check_format(format)
-            _tables(map_shape(image.shape), format)  # checks the shape fits the format
-    except InvlightError as error:
-        raise InvlightError(f"{path}: {error}") from None
-    return EnvironmentMap(image, format)
+        return read_envmap
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -24,7 +24,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from invlight.color import linear_to_srgb, srgb_to_linear
 from invlight.errors import InvlightError, describe_shape
+from invlight.io import check_mesh_output, load_mesh, write_mesh
+from invlight.irradiance import irradiance, shade
 
 __all__ = [
     "Camera",
@@ -474,32 +477,6 @@ def primitive(name: str, **parameters):
         raise InvlightError(f"primitive {name!r}: bad parameters {sorted(parameters)} ({error})") from None
 
 
-def load_mesh(path):
-    """Read a mesh file with trimesh (OBJ, PLY, STL, GLB/GLTF, OFF, ...), scenes merged into one mesh.
-
-    Raises
-    ------
-    InvlightError
-        The file is missing, not a mesh trimesh reads, or has no faces.
-    """
-    import trimesh
-
-    path = Path(path)
-    if not path.exists():
-        raise InvlightError(f"{path}: no such file")
-    if path.is_dir():
-        raise InvlightError(f"{path}: is a folder, expected a mesh file (OBJ, PLY, STL, GLB)")
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as error:  # trimesh raises many types for unreadable files
-        raise InvlightError(f"{path}: not a mesh file trimesh can read ({type(error).__name__}: {error})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise InvlightError(f"{path}: contains no triangles")
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise InvlightError(f"{path}: has vertices that are NaN or Inf")
-    return mesh
-
-
 def _barycentric(mesh, gbuffer: GBuffer):
     from trimesh.triangles import points_to_barycentric
 
@@ -530,8 +507,6 @@ def surface_albedo(mesh, gbuffer: GBuffer) -> np.ndarray:
     (H, W, 3) float32
         0 on the background.
     """
-    from invlight.images import srgb_to_linear
-
     mesh = check_mesh(mesh)
     faces, weights = _barycentric(mesh, gbuffer)
     visual = mesh.visual
@@ -573,8 +548,6 @@ def vertex_irradiance(mesh, coeffs) -> np.ndarray:
     -------
     (V, C) float32
     """
-    from invlight.irradiance import irradiance
-
     mesh = check_mesh(mesh)
     normals = np.asarray(mesh.vertex_normals, np.float32)
     return np.asarray(irradiance(np.asarray(coeffs, np.float32), normals), np.float32)
@@ -594,8 +567,6 @@ def vertex_shading(mesh, coeffs, *, albedo=1.0) -> np.ndarray:
     (V, C) float32
         Linear values.
     """
-    from invlight.irradiance import shade
-
     mesh = check_mesh(mesh)
     normals = np.asarray(mesh.vertex_normals, np.float32)
     albedo = albedo if isinstance(albedo, (int, float)) else np.asarray(albedo, np.float32)
@@ -618,13 +589,9 @@ def export_shaded_mesh(path, mesh, colors, *, exposure: float = 0.0) -> Path:
     exposure : float, keyword-only
         Stops.
     """
-    from invlight.coeffio import atomic_write
-
     mesh = check_mesh(mesh)
-    path = Path(path)
+    path = check_mesh_output(path)
     suffix = path.suffix.lower()
-    if suffix not in (".ply", ".glb"):
-        raise InvlightError(f"{path}: mesh output must end in .ply or .glb; got {suffix or 'no suffix'!r}")
     colors = np.asarray(colors, np.float64)
     if colors.shape != (len(mesh.vertices), 3):
         raise InvlightError(
@@ -634,12 +601,9 @@ def export_shaded_mesh(path, mesh, colors, *, exposure: float = 0.0) -> Path:
         raise InvlightError("colors contain NaN or Inf")
     values = np.clip(colors * 2.0 ** exposure, 0.0, 1.0)
     if suffix == ".ply":
-        from invlight.images import linear_to_srgb
-
         values = np.asarray(linear_to_srgb(values), np.float64)
     codes = np.round(np.clip(values, 0.0, 1.0) * 255).astype(np.uint8)
     rgba = np.concatenate([codes, np.full((len(codes), 1), 255, np.uint8)], axis=1)
     coloured = mesh.copy()
     coloured.visual.vertex_colors = rgba
-    data = coloured.export(file_type=suffix[1:])
-    return atomic_write(path, data)
+    return write_mesh(path, coloured)

@@ -25,13 +25,16 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError, check_last_axis, describe_shape
+from invlight.envmap import detect_format, pixel_directions, solid_angles
+from invlight.geometry import GBuffer, check_mesh, ray_intersector
+from invlight.irradiance import albedo_shape, irradiance, valid_normals
+from invlight.prefiltering import brute_force_irradiance
+from invlight.sh import check_coefficients, sh_basis
 
 __all__ = ["render_image", "shadow_directions", "blocked_irradiance"]
 
 
 def _unpack_normals(normals):
-    from invlight.geometry import GBuffer
-
     if isinstance(normals, GBuffer):
         return np.asarray(normals.normals), normals
     array = np.asarray(normals)
@@ -45,8 +48,6 @@ def _albedo(albedo, pixel_shape, channels: int):
         if not math.isfinite(albedo):
             raise InvlightError(f"albedo must be finite; got {albedo!r}")
         return float(albedo)
-    from invlight.irradiance import albedo_shape
-
     array = np.asarray(albedo, np.float32)
     array = array.reshape(albedo_shape(array.shape, pixel_shape, channels))
     if not np.all(np.isfinite(array)):
@@ -108,8 +109,6 @@ def render_image(lighting, normals, *, albedo=1.0, mask=None, format=None, shado
     (..., C) float32
         Linear pixel values.
     """
-    from invlight.irradiance import valid_normals
-
     normals, gbuffer = _unpack_normals(normals)
     pixel_shape = normals.shape[:-1]
     valid = np.asarray(valid_normals(np.asarray(normals, np.float32)))
@@ -129,9 +128,6 @@ def render_image(lighting, normals, *, albedo=1.0, mask=None, format=None, shado
 
     coefficients = _is_coefficients(lighting, format)
     if coefficients:
-        from invlight.irradiance import irradiance
-        from invlight.sh import check_coefficients
-
         coeffs = np.asarray(lighting, np.float64)
         check_coefficients(coeffs)
         if not np.all(np.isfinite(coeffs)):
@@ -141,9 +137,6 @@ def render_image(lighting, normals, *, albedo=1.0, mask=None, format=None, shado
         energy = np.zeros(pixel_shape + (channels,), np.float64)
         energy[valid] = np.asarray(irradiance(coeffs.astype(np.float32), unit[valid].astype(np.float32)))
     else:
-        from invlight.envmap import detect_format
-        from invlight.prefiltering import brute_force_irradiance
-
         image = np.asarray(lighting, np.float32)
         if format == "auto":
             format = detect_format(image.shape)
@@ -185,23 +178,17 @@ def shadow_directions(lighting, *, format=None, resolution: int = 16):
     intensities : (K, C) float64
         ∫_cell L(ω) dω per channel; Σ_k I_k max(n · ω_k, 0) approximates E(n).
     """
-    from invlight.envmap import pixel_directions, solid_angles
-
     if isinstance(resolution, bool) or int(resolution) != resolution or resolution < 2:
         raise InvlightError(f"shadow_resolution must be an integer >= 2; got {resolution!r}")
     grid = (int(resolution), 2 * int(resolution))
     centres = np.asarray(pixel_directions(grid, "latlong"), np.float64).reshape(-1, 3)
     cells = np.asarray(solid_angles(grid, "latlong"), np.float64).reshape(-1)
     if _is_coefficients(lighting, format):
-        from invlight.sh import check_coefficients, sh_basis
-
         coeffs, order = check_coefficients(np.asarray(lighting, np.float64))
         radiance = np.asarray(sh_basis(centres, order=order), np.float64) @ np.asarray(coeffs, np.float64)
         return centres, radiance * cells[:, None]
     image = np.asarray(lighting, np.float64)
     if format == "auto":
-        from invlight.envmap import detect_format
-
         format = detect_format(image.shape)
     directions = np.asarray(pixel_directions(image.shape[:2], format), np.float64)
     weights = np.asarray(solid_angles(image.shape[:2], format), np.float64)
@@ -251,8 +238,6 @@ def blocked_irradiance(mesh, points, normals, face_index, directions, intensitie
     -------
     (P, C) float64
     """
-    from invlight.geometry import check_mesh, ray_intersector
-
     mesh = check_mesh(mesh)
     intersector = ray_intersector(mesh, engine)
     points = np.asarray(points, np.float64)

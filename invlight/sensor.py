@@ -10,7 +10,7 @@ stream (``SeedSequence([seed, stage])``), so switching one stage on or off never
 noise of another.
 
 Values stay linear floats throughout: :func:`quantize` returns the linear value each code
-decodes to, which is what :func:`invlight.images.read_image` returns for the written file.
+decodes to, which is what :func:`invlight.io.read_image` returns for the written file.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from invlight.color import linear_to_srgb, srgb_to_linear
 from invlight.errors import InvlightError, describe_shape
 
 __all__ = [
@@ -181,8 +182,6 @@ def quantize_codes(image, *, bit_depth: int = 8, encoding: str = "srgb") -> np.n
         raise InvlightError(f"encoding must be one of {', '.join(ENCODINGS)}; got {encoding!r}")
     values = np.clip(image.astype(np.float64), 0.0, 1.0)
     if encoding == "srgb":
-        from invlight.images import linear_to_srgb
-
         values = np.asarray(linear_to_srgb(values), np.float64)
     top = 2 ** bit_depth - 1
     return np.round(np.clip(values, 0.0, 1.0) * top).astype(np.uint8 if bit_depth == 8 else np.uint16)
@@ -200,8 +199,6 @@ def quantize(image, *, bit_depth: int = 8, encoding: str = "srgb") -> np.ndarray
     codes = quantize_codes(image, bit_depth=bit_depth, encoding=encoding)
     values = codes.astype(np.float64) / (2 ** bit_depth - 1)
     if encoding == "srgb":
-        from invlight.images import srgb_to_linear
-
         values = np.asarray(srgb_to_linear(values), np.float64)
     return values.astype(np.float32)
 

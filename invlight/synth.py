@@ -6,7 +6,7 @@ A dataset is a folder::
     normals.npy    (H, W, 3) shared by all images, or (N, H, W, 3), map i for image i;
                    background pixels have zero normals
     mask.png       optional, 8-bit, nonzero = use (written for a single shared normal map)
-    truth.json     a coefficient file (invlight.coeffio): the prefiltered coefficients of the
+    truth.json     a coefficient file (invlight.io): the prefiltered coefficients of the
                    lighting in the normals' frame (world), plus every parameter used
 
 The images are rendered from the full environment map by the brute-force integral of eq 1
@@ -49,7 +49,13 @@ from pathlib import Path
 
 import numpy as np
 
+import invlight
+from invlight import geometry, sensor
 from invlight.errors import InvlightError
+from invlight.envmap import pixel_directions, solid_angles
+from invlight.io import read_envmap, write_coefficients, write_exr, write_npy, write_png
+from invlight.prefiltering import prefilter
+from invlight.render import render_image
 
 __all__ = [
     "RECIPES",
@@ -101,8 +107,6 @@ def load_envmap(path, *, format: str = "auto"):
     source : dict
         ``{"name", "md5", "format", "shape", "bundled"}``.
     """
-    from invlight.envmap import read_envmap
-
     path = bundled_envmap_path() if path is None else Path(path)
     bundled = path.resolve() == bundled_envmap_path()
     image, format = read_envmap(path, format=format)
@@ -130,8 +134,6 @@ def downsample_latlong(image, factor: int):
     -------
     (H / factor, W / factor, C) float32
     """
-    from invlight.envmap import solid_angles
-
     image = np.asarray(image, np.float64)
     height, width = image.shape[:2]
     if factor < 1 or height % factor or width % factor:
@@ -165,8 +167,6 @@ def add_sun(image, format: str, *, direction, irradiance, angular_radius: float 
     pixels : int
         How many pixels the sun covers.
     """
-    from invlight.envmap import pixel_directions, solid_angles
-
     image = np.array(image, np.float32)
     direction = np.asarray(direction, np.float64)
     direction = direction / np.linalg.norm(direction)
@@ -262,11 +262,6 @@ def make_dataset(recipe: str, *, envmap=None, envmap_format: str = "latlong", en
     -------
     Dataset
     """
-    import invlight
-    from invlight import geometry, sensor
-    from invlight.prefiltering import prefilter
-    from invlight.render import render_image
-
     if recipe not in RECIPES:
         raise InvlightError(f"recipe must be one of {', '.join(RECIPES)}; got {recipe!r}")
     if renderer not in RENDERERS:
@@ -396,9 +391,6 @@ def write_dataset(dataset: Dataset, directory, *, overwrite: bool = False) -> Pa
         (a ``truth.json``).
     overwrite : bool, keyword-only
     """
-    from invlight.coeffio import write_coefficients
-    from invlight.images import write_exr, write_png
-
     directory = Path(directory)
     if directory.exists():
         if not directory.is_dir():
@@ -426,7 +418,7 @@ def write_dataset(dataset: Dataset, directory, *, overwrite: bool = False) -> Pa
             else:
                 write_png(path, image, bit_depth=8 if dataset.image_format == "png8" else 16)
             names.append(f"images/{name}")
-        np.save(staging / "normals.npy", np.ascontiguousarray(dataset.normals, np.float32))
+        write_npy(staging / "normals.npy", np.ascontiguousarray(dataset.normals, np.float32))
         files = {"images": names, "normals": "normals.npy"}
         if dataset.mask is not None:
             write_png(staging / "mask.png", dataset.mask.astype(np.float32), encoding="linear")

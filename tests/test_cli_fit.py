@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 import invlight as il
 from invlight.cli import app
-from invlight.images import read_image, write_exr, write_png
+from invlight.io import read_image, write_exr, write_png
 
 from test_fit import multiview, random_lighting, render, sphere_view
 
@@ -105,7 +105,7 @@ def test_srgb_png_with_clipped_highlights(tmp_path):
     np.testing.assert_allclose(coeffs, truth, atol=0.01)
     assert document["source"]["encodings"] == ["srgb"]
     # Saturated: code 255 in some channel, i.e. sRGB(v) ≥ 254.5/255.
-    top = il.images.srgb_to_linear(254.5 / 255)
+    top = il.srgb_to_linear(254.5 / 255)
     clipped = int(np.sum(np.any(images >= top, axis=-1) & visible))
     unsaturated = int(visible.sum()) - clipped
     # Integer images clip at 1.0: the fit also drops the pixels it predicts within 3 RMS of it.

@@ -13,8 +13,7 @@ from typer.testing import CliRunner
 
 from invlight import envmap as em
 from invlight.cli import app
-from invlight.coeffio import read_coefficients
-from invlight.images import read_image, write_exr
+from invlight.io import read_coefficients, read_image, write_exr
 
 # The module itself: ``invlight.prefiltering`` may also be re-exported as the function.
 pf = importlib.import_module("invlight.prefiltering")

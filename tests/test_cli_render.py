@@ -11,8 +11,7 @@ from typer.testing import CliRunner
 
 from invlight import geometry, synth
 from invlight.cli import app
-from invlight.coeffio import read_coefficients, write_coefficients
-from invlight.images import read_image
+from invlight.io import read_coefficients, read_image, write_coefficients
 from invlight.irradiance import irradiance
 
 runner = CliRunner()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import invlight as il
-from invlight.coeffio import coefficients_document
+from invlight.io import coefficients_document
 
 
 def coeffs(seed=0):

@@ -195,7 +195,7 @@ def test_vertex_irradiance_and_shading():
 
 
 def test_export_shaded_mesh_writes_srgb_vertex_colours(tmp_path):
-    from invlight.images import linear_to_srgb
+    from invlight.color import linear_to_srgb
 
     mesh = geometry.primitive("icosphere", subdivisions=2)
     colors = np.random.default_rng(0).uniform(0, 1, (len(mesh.vertices), 3))
@@ -215,7 +215,7 @@ def test_export_shaded_mesh_writes_srgb_vertex_colours(tmp_path):
 def test_surface_albedo_from_a_texture_and_from_vertex_colours():
     from PIL import Image
 
-    from invlight.images import srgb_to_linear
+    from invlight.color import srgb_to_linear
 
     mesh = geometry.primitive("icosphere", subdivisions=3)
     texture = np.zeros((8, 8, 3), np.uint8)

@@ -19,15 +19,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from invlight import images
+from invlight import io as images
+from invlight.color import linear_to_srgb, srgb_to_linear, tonemap
 from invlight.errors import InvlightError
-from invlight.images import (
-    linear_to_srgb,
+from invlight.io import (
     read_image,
     read_image_with_info,
     read_normal_map,
-    srgb_to_linear,
-    tonemap,
     write_exr,
     write_hdr,
     write_image,

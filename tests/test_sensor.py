@@ -7,7 +7,7 @@ import pytest
 
 from invlight import sensor
 from invlight.errors import InvlightError
-from invlight.images import srgb_to_linear
+from invlight.color import srgb_to_linear
 
 
 def ramp(height=64, width=64):
@@ -24,7 +24,7 @@ def test_quantisation_levels_are_the_srgb_codes(bit_depth):
     assert len(values) <= top + 1
     assert np.all(np.isin(values, levels))  # every value is exactly a decoded code
     # Rounding in the encoded domain: |srgb(out) − srgb(in)| ≤ half a code step.
-    from invlight.images import linear_to_srgb
+    from invlight.color import linear_to_srgb
 
     source = np.clip(ramp(256, 256), 0, 1)
     assert np.max(np.abs(linear_to_srgb(out.astype(np.float64)) - linear_to_srgb(source.astype(np.float64)))) <= 0.5 / top + 1e-6
@@ -135,7 +135,7 @@ def test_bad_settings_raise_clear_errors():
 
 @pytest.mark.parametrize("bit_depth", [8, 16])
 def test_quantised_values_survive_a_png_round_trip_exactly(tmp_path, bit_depth):
-    from invlight.images import read_image, write_png
+    from invlight.io import read_image, write_png
 
     values = sensor.quantize(ramp(), bit_depth=bit_depth)
     write_png(tmp_path / "ramp.png", values, bit_depth=bit_depth)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from invlight import geometry, synth
-from invlight.coeffio import read_coefficients
+from invlight.io import read_coefficients
 from invlight.errors import InvlightError
-from invlight.images import read_image, read_image_with_info, read_normal_map
+from invlight.io import read_image, read_image_with_info, read_normal_map
 from invlight.irradiance import shade
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data_synth" / "sample"
@@ -173,7 +173,7 @@ def test_committed_sample_is_small_well_covered_and_consistent():
 
 @pytest.mark.shared_data
 def test_sample_comes_from_the_shared_venice_map(shared_data):
-    from invlight.envmap import read_envmap
+    from invlight.io import read_envmap
     from invlight.prefiltering import brute_force_irradiance, prefilter
 
     path = shared_data / "envmaps" / "venice_sunset_1k.hdr"

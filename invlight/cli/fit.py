@@ -136,7 +136,7 @@ def _residual_image(inputs, result, per_image: bool):
 def _write_residuals(path: Path, residual, rms) -> None:
     import numpy as np
 
-    from invlight.images import write_image
+    from invlight.io import write_image
 
     if path.suffix.lower() == ".png":
         # Signed residuals as grey around ½: ±4 RMS spans the range (a PNG cannot hold signs).
@@ -218,7 +218,7 @@ def fit(
     _check_output("--preview", preview, (".png",))
     _check_output("--residuals", residuals, (".exr", ".pfm", ".png"))
 
-    from invlight.fitio import read_fit_inputs
+    from invlight.io import read_fit_inputs
 
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
@@ -274,7 +274,7 @@ def fit(
     }
     written: list[Path] = []
     try:
-        from invlight.coeffio import write_coefficients
+        from invlight.io import write_coefficients
 
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
@@ -282,14 +282,14 @@ def fit(
             stdout.print(single.verdict())
             coeffs = np.asarray(single.coeffs, np.float64)
             if irradiance_map is not None:
-                from invlight.images import write_image
+                from invlight.io import write_image
                 from invlight.prefiltering import irradiance_map as make_irradiance_map
 
                 target = _indexed(irradiance_map, i, len(fits))
                 values = make_irradiance_map(coeffs, format="latlong", shape=(32, 64), frame=frame)
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
-                from invlight.images import write_preview
+                from invlight.io import write_preview
 
                 written.append(write_preview(_indexed(preview, i, len(fits)), _sphere_preview(coeffs, frame)))
             metadata = {

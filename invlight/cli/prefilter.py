@@ -74,9 +74,9 @@ def prefilter(
     from invlight import envmap as envmaps
     from invlight.prefiltering import brute_force_irradiance, irradiance_map
     from invlight.prefiltering import prefilter as prefilter_map
-    from invlight.coeffio import write_coefficients
+    from invlight.io import write_coefficients
     from invlight.frames import FRAMES
-    from invlight.images import write_image, write_preview
+    from invlight.io import write_image, write_preview
     from invlight.irradiance import irradiance_matrix
     from invlight.sh import sh_degree_order
 

@@ -56,7 +56,7 @@ def _albedo(text: str, pixel_shape):
         if len(values) not in (1, 3) or not all(math.isfinite(v) for v in values):
             raise InvlightError(f"--albedo must be a number, r,g,b, or an image file; got {text!r}")
         return values[0] if len(values) == 1 else np.asarray(values, np.float32)
-    from invlight.images import read_image
+    from invlight.io import read_image
 
     texture = read_image(Path(text))
     if texture.shape[:2] != tuple(pixel_shape):
@@ -68,8 +68,7 @@ def _albedo(text: str, pixel_shape):
 
 
 def _read_lighting(path: Path, format: str):
-    from invlight.coeffio import read_coefficients
-    from invlight.envmap import read_envmap
+    from invlight.io import read_coefficients, read_envmap
     from invlight.frames import change_frame
 
     if path.suffix.lower() in (".json", ".npy"):
@@ -162,7 +161,7 @@ def render(
     import numpy as np
 
     from invlight import geometry
-    from invlight.images import read_normal_map, write_image
+    from invlight.io import read_normal_map, write_image
     from invlight.render import render_image
 
     if format not in _FORMAT_CHOICES:

@@ -29,7 +29,7 @@ def synth(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from invlight import synth as synthesis
-    from invlight.coeffio import read_coefficients
+    from invlight.io import read_coefficients
     from invlight.errors import InvlightError
 
     if recipe not in synthesis.RECIPES:

@@ -1,0 +1,104 @@
+"""File I/O: images, normal maps, masks, coefficient files, environment maps, meshes, datasets.
+
+One private module per format or concern, their public names re-exported here:
+
+==================  ==========================================================================
+module              holds
+==================  ==========================================================================
+``_images``         :func:`read_image`, :func:`read_image_with_info`, :class:`ImageInfo`,
+                    :func:`read_normal_map`, :func:`write_image`, :func:`write_preview`: the
+                    generic readers and writers, dispatching on the file's kind
+``_exr``            OpenEXR (OpenEXR's ``File`` API): :func:`write_exr`
+``_hdr``            Radiance RGBE: :func:`write_hdr`
+``_pfm``            PFM: :func:`write_pfm`
+``_raster``         8/16-bit PNG, JPEG, TIFF through OpenCV: :func:`write_png`
+``_coefficients``   the coefficient-file format: :func:`read_coefficients`,
+                    :func:`write_coefficients`, :func:`coefficients_document`
+``_dataset``        a fit's inputs from files: :func:`read_fit_inputs`, :class:`FitInputs`, ...
+``_envmap``         :func:`read_envmap` (an image file plus its map format)
+``_mesh``           :func:`load_mesh`, :func:`write_mesh` (trimesh)
+``_files``          shared helpers: :func:`atomic_write`, :func:`load_npy`,
+                    :func:`check_readable`, :func:`write_npy`
+==================  ==========================================================================
+
+Colour maths (the sRGB transfer function, tone mapping) is :mod:`invlight.color`, re-exported
+here for convenience. This layer sits above the forward model (``sh``, ``irradiance``,
+``frames``, ``convert``, ``envmap``, ``prefiltering``, ``color``) and below rendering and fitting;
+OpenCV, OpenEXR and trimesh are imported only when a file of theirs is read or written.
+"""
+
+from __future__ import annotations
+
+from invlight.color import TONEMAP_METHODS, linear_to_srgb, srgb_to_linear, tonemap
+from invlight.io._coefficients import (
+    COEFFICIENT_FORMAT,
+    COEFFICIENT_FORMAT_VERSION,
+    coefficients_document,
+    read_coefficients,
+    write_coefficients,
+)
+from invlight.io._dataset import FitInputs, collect_image_paths, parse_albedo, read_fit_inputs, read_mask
+from invlight.io._envmap import read_envmap
+from invlight.io._exr import write_exr
+from invlight.io._files import atomic_write, check_readable, load_npy, write_npy
+from invlight.io._hdr import RGBE_DECODES, write_hdr
+from invlight.io._images import (
+    COLORSPACES,
+    IMAGE_SUFFIXES,
+    IMAGE_WRITE_SUFFIXES,
+    ImageInfo,
+    read_image,
+    read_image_with_info,
+    read_normal_map,
+    write_image,
+    write_preview,
+)
+from invlight.io._mesh import MESH_OUTPUT_SUFFIXES, check_mesh_output, load_mesh, write_mesh
+from invlight.io._pfm import write_pfm
+from invlight.io._raster import write_png
+
+__all__ = [
+    # images
+    "ImageInfo",
+    "IMAGE_SUFFIXES",
+    "IMAGE_WRITE_SUFFIXES",
+    "COLORSPACES",
+    "RGBE_DECODES",
+    "read_image",
+    "read_image_with_info",
+    "read_normal_map",
+    "write_image",
+    "write_exr",
+    "write_hdr",
+    "write_pfm",
+    "write_png",
+    "write_preview",
+    # colour maths (from invlight.color)
+    "tonemap",
+    "srgb_to_linear",
+    "linear_to_srgb",
+    "TONEMAP_METHODS",
+    # coefficient files
+    "read_coefficients",
+    "write_coefficients",
+    "coefficients_document",
+    "COEFFICIENT_FORMAT",
+    "COEFFICIENT_FORMAT_VERSION",
+    # fit datasets
+    "FitInputs",
+    "collect_image_paths",
+    "read_fit_inputs",
+    "read_mask",
+    "parse_albedo",
+    # environment maps, meshes
+    "read_envmap",
+    "load_mesh",
+    "write_mesh",
+    "check_mesh_output",
+    "MESH_OUTPUT_SUFFIXES",
+    # shared helpers
+    "atomic_write",
+    "check_readable",
+    "load_npy",
+    "write_npy",
+]

@@ -1,0 +1,174 @@
+"""Coefficient files: the JSON format of CONVENTIONS.md and ((L+1)², 3) ``.npy`` arrays.
+
+JSON files hold radiance coefficients L_lm in a named frame, the three 4 × 4 matrices of eq 12,
+and free-form metadata (what produced the file: source, command, fit statistics). They are
+written atomically: a temporary file in the same folder, then a rename, so a crash never leaves a
+half-written file behind.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from invlight.errors import InvlightError, describe_shape
+from invlight.frames import FRAMES
+from invlight.io._files import atomic_write, check_readable, load_npy, npy_bytes
+from invlight.irradiance import quadratic_form_entries, stack_matrix
+from invlight.sh import order_from_num_coefficients, sh_degree_order
+
+__all__ = [
+    "read_coefficients",
+    "write_coefficients",
+    "coefficients_document",
+    "COEFFICIENT_FORMAT",
+    "COEFFICIENT_FORMAT_VERSION",
+]
+
+COEFFICIENT_FORMAT = "invlight-sh"
+"""The ``"format"`` of a JSON coefficient file."""
+COEFFICIENT_FORMAT_VERSION = 1
+"""The ``"version"`` this invlight writes and reads."""
+
+
+def _as_coefficient_array(coeffs, name: str = "coeffs") -> np.ndarray:
+    array = np.asarray(coeffs, dtype=np.float64)
+    if array.ndim != 2:
+        raise InvlightError(
+            f"{name} must have shape ((L+1)^2, 3), e.g. (9, 3); got {describe_shape(array.shape)}"
+        )
+    order_from_num_coefficients(array.shape[0], name)
+    if not np.all(np.isfinite(array)):
+        raise InvlightError(f"{name} contains NaN or Inf values")
+    return array
+
+
+def coefficients_document(
+    coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None
+) -> dict:
+    """The JSON document (a dict) of CONVENTIONS.md for ``coeffs``.
+
+    Parameters
+    ----------
+    coeffs : ((L+1)², C) float
+        Radiance coefficients L_lm in ``frame``.
+    frame : str, keyword-only
+        A named frame of :data:`invlight.frames.FRAMES`.
+    metadata : mapping, keyword-only
+        Extra JSON-serialisable entries (source file, command, fit statistics).
+    """
+    array = _as_coefficient_array(coeffs)
+    if frame not in FRAMES:
+        raise InvlightError(f"frame must be one of {', '.join(sorted(FRAMES))}; got {frame!r}")
+    order = [list(sh_degree_order(k)) for k in range(array.shape[0])]
+    document: dict[str, Any] = {
+        "format": COEFFICIENT_FORMAT,
+        "version": COEFFICIENT_FORMAT_VERSION,
+        "frame": frame,
+        "order": order,
+        "coefficients": array.tolist(),
+    }
+    if array.shape[0] == 9:
+        # numpy, not JAX: writing a file should not pay for JAX dispatch and compilation
+        document["irradiance_matrix"] = stack_matrix(np, quadratic_form_entries(array)).tolist()
+    reserved = set(document)
+    for key, value in (metadata or {}).items():
+        if key in reserved:
+            raise InvlightError(f"metadata key {key!r} is reserved by the coefficient format")
+        document[key] = value
+    return document
+
+
+def _to_json(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "__array__"):
+        return np.asarray(value).tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def write_coefficients(
+    path, coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None
+) -> Path:
+    """Write a coefficient file: ``.json`` (CONVENTIONS.md) or ``.npy`` ((L+1)², 3) float64.
+
+    Written atomically. ``frame`` and ``metadata`` are stored in JSON files only; a ``.npy``
+    holds world-frame coefficients unless you say otherwise when reading it.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        return atomic_write(path, npy_bytes(_as_coefficient_array(coeffs)))
+    if suffix != ".json":
+        raise InvlightError(f"{path}: coefficient files end in .json or .npy; got {suffix!r}")
+    document = coefficients_document(coeffs, frame=frame, metadata=metadata)
+    text = json.dumps(document, indent=1, default=_to_json, allow_nan=False)
+    return atomic_write(path, text + "\n")
+
+
+def read_coefficients(path, *, with_document: bool = False):
+    """Read a coefficient file (``.json`` of CONVENTIONS.md, or a ((L+1)², 3) ``.npy``).
+
+    Parameters
+    ----------
+    path : str or Path
+    with_document : bool, keyword-only
+        Also return the whole JSON document (for a ``.npy``: ``{"frame": "world"}``).
+
+    Returns
+    -------
+    coeffs : ((L+1)², 3) float64
+        Radiance coefficients in the file's frame (``document["frame"]``).
+    document : dict, only with ``with_document=True``
+    """
+    path = check_readable(path, "a coefficient file (.json or .npy)")
+    suffix = path.suffix.lower()
+    if suffix == ".npy":
+        array = _check_read_array(path, load_npy(path))
+        return (array, {"frame": "world"}) if with_document else array
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InvlightError(f"{path}: not a JSON coefficient file ({error})") from None
+    if not isinstance(document, dict) or document.get("format") != COEFFICIENT_FORMAT:
+        raise InvlightError(f"{path}: not an invlight coefficient file (no \"format\": \"{COEFFICIENT_FORMAT}\")")
+    if document.get("version") != COEFFICIENT_FORMAT_VERSION:
+        raise InvlightError(
+            f"{path}: coefficient file version {document.get('version')!r} is not supported "
+            f"(this invlight reads version {COEFFICIENT_FORMAT_VERSION})"
+        )
+    if document.get("frame", "world") not in FRAMES:
+        raise InvlightError(
+            f"{path}: unknown frame {document.get('frame')!r}; expected one of {', '.join(sorted(FRAMES))}"
+        )
+    try:
+        array = np.asarray(document["coefficients"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise InvlightError(f"{path}: \"coefficients\" must be a list of [r, g, b] rows") from None
+    array = _check_read_array(path, array)
+    order = document.get("order")
+    expected = [list(sh_degree_order(k)) for k in range(array.shape[0])]
+    if order is not None and order != expected:
+        raise InvlightError(f"{path}: \"order\" must list (l, m) as {expected[:3]}...; got {order[:3]}...")
+    return (array, document) if with_document else array
+
+
+def _check_read_array(path: Path, array: np.ndarray) -> np.ndarray:
+    if array.ndim != 2 or array.shape[1] != 3 or math.isqrt(array.shape[0]) ** 2 != array.shape[0]:
+        raise InvlightError(
+            f"{path}: coefficients must have shape (9, 3) (or ((L+1)^2, 3)); got {describe_shape(array.shape)}"
+        )
+    if not np.issubdtype(array.dtype, np.number):
+        raise InvlightError(f"{path}: coefficients must be numbers; got dtype {array.dtype}")
+    array = array.astype(np.float64)
+    if not np.all(np.isfinite(array)):
+        raise InvlightError(f"{path}: coefficients contain NaN or Inf")
+    return array

@@ -1,0 +1,111 @@
+"""Helpers every file format shares: atomic writes, a guarded ``np.load``, readability checks."""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from invlight.errors import InvlightError
+
+__all__ = ["Decoded", "atomic_write", "check_readable", "load_npy", "npy_bytes", "write_npy"]
+
+
+@dataclass
+class Decoded:
+    """A pixel reader's raw result: pixels (H, W, C) as stored, and what the channels are."""
+
+    pixels: np.ndarray  # float32, uint8 or uint16
+    names: tuple  # ("R", "G", "B"[, "A"]) or ("Y"[, "A"]): the channels of ``pixels``
+    header: dict
+    original_channels: tuple
+
+
+def atomic_write(path, data: bytes | str) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename (no partial file).
+
+    The temporary file is in the same folder (a rename within one file system is atomic) and the
+    result gets the permissions a plain ``open()`` would give it (0666 minus the umask).
+
+    Parameters
+    ----------
+    path : str or Path
+    data : bytes or str
+        A str is written as UTF-8.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise InvlightError(f"{path}: folder {directory} does not exist")
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+        # mkstemp creates 0600; give the file the permissions a plain open() would (umask).
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+    return path
+
+
+def check_readable(path, what: str) -> Path:
+    """``Path(path)`` if it is a file this process can open; else raise naming the file.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        What the file should be, for the message (e.g. ``"an image file"``).
+
+    Raises
+    ------
+    InvlightError
+        ``"<path>: no such file"``, ``"<path>: is a folder, expected <what>"`` or
+        ``"<path>: cannot be opened (<reason>)"``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InvlightError(f"{path}: no such file")
+    if path.is_dir():
+        raise InvlightError(f"{path}: is a folder, expected {what}")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as error:
+        raise InvlightError(f"{path}: cannot be opened ({error.strerror})") from None
+    return path
+
+
+def load_npy(path) -> np.ndarray:
+    """``np.load`` of a ``.npy`` file without pickles; a broken file raises InvlightError."""
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as error:  # numpy raises several types for a broken file
+        raise InvlightError(f"{path}: not a readable .npy file ({error})") from None
+
+
+def npy_bytes(array) -> bytes:
+    """The bytes of ``array`` as a ``.npy`` file (what ``np.save`` writes)."""
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def write_npy(path, array) -> Path:
+    """Write ``array`` as a ``.npy`` file (no pickles), atomically."""
+    return atomic_write(path, npy_bytes(array))
