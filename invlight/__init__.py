@@ -45,12 +45,13 @@ from invlight.frames import (
     rotation_matrix,
     sh_rotation_matrix,
 )
-from invlight.io import read_coefficients, write_coefficients
 from invlight.convert import from_convention, to_convention
 # The heavier parts (image codecs, trimesh, optimistix) load on first use (PEP 562), so that
-# `import invlight` and the command line start fast. (invlight.io itself is light: OpenCV,
-# OpenEXR and trimesh are imported inside the functions that need them.)
+# `import invlight` and the command line start fast. (invlight.io also keeps OpenCV, OpenEXR and
+# trimesh inside the functions that need them.)
 _LAZY = {
+    "read_coefficients": "io",
+    "write_coefficients": "io",
     "ImageInfo": "io",
     "linear_to_srgb": "color",
     "read_image": "io",

@@ -18,7 +18,7 @@ from invlight.color import check_image
 from invlight.errors import InvlightError, describe_shape
 from invlight.io._files import Decoded, atomic_write
 
-__all__ = ["read_exr", "read_exr_vectors", "write_exr", "exr_header", "name_list"]
+__all__ = ["read_exr", "read_exr_vectors", "write_exr"]
 
 _HALF_MAX = 65504.0
 _EXR_STRUCTURAL = frozenset(
@@ -54,7 +54,8 @@ def _plain(value):
     return str(value)
 
 
-def exr_header(header: dict) -> dict:
+def _exr_header(header: dict) -> dict:
+    """An OpenEXR header as plain Python values (``envmap`` as ``"latlong"``/``"cube"``)."""
     plain = {str(key): _plain(value) for key, value in header.items()}
     if "envmap" in plain:
         plain["envmap"] = {"ENVMAP_LATLONG": "latlong", "ENVMAP_CUBE": "cube"}.get(
@@ -68,7 +69,8 @@ def _exr_error(path: Path, error: BaseException) -> InvlightError:
     return InvlightError(f"{path}: not a readable OpenEXR file ({type(error).__name__}: {message})")
 
 
-def name_list(names) -> str:
+def _name_list(names) -> str:
+    """Channel names for a message, on one line."""
     # Damaged files hold names with control characters: keep the message on one line.
     return ", ".join(repr(name)[1:-1] for name in names) if names else "no channels"
 
@@ -99,7 +101,7 @@ def _choose_exr_channels(path: Path, names: list[str]) -> tuple[str, list[str], 
             what = (
                 f"several layers have them ({', '.join(c[:-1] for c in candidates)})"
                 if candidates
-                else f"the file has {name_list(names)}"
+                else f"the file has {_name_list(names)}"
             )
             raise InvlightError(f"{path}: expected R, G, B or Y channels (or one layer of them); {what}")
         prefix = candidates[0]
@@ -177,12 +179,13 @@ def _exr_planes(path: Path, choose) -> tuple[dict, list[str], list[np.ndarray], 
 
 
 def read_exr(path: Path) -> Decoded:
+    """Decode part 0 of an OpenEXR image: its R,G,B[,A] or Y[,A] channels (or one layer's)."""
     def choose(names):
         prefix, colour, alpha = _choose_exr_channels(path, names)
         return colour + alpha, prefix
 
     header, names, planes, (chosen, prefix) = _exr_planes(path, choose)
-    plain_header = exr_header(header)
+    plain_header = _exr_header(header)
     if prefix:
         plain_header["layer"] = prefix[:-1]
     logical = tuple(name[len(prefix):] for name in chosen)
@@ -190,6 +193,7 @@ def read_exr(path: Path) -> Decoded:
 
 
 def read_exr_vectors(path: Path) -> np.ndarray:
+    """(H, W, 3) float32 vectors of an EXR: channels R,G,B or X,Y,Z or <layer>.x,y,z (one set)."""
     def choose(names):
         available = set(names)
         for triple in (("R", "G", "B"), ("X", "Y", "Z"), ("x", "y", "z")):
@@ -199,7 +203,7 @@ def read_exr_vectors(path: Path) -> np.ndarray:
                 return ([found[0] + c for c in triple],)
         raise InvlightError(
             f"{path}: expected normal channels R,G,B or X,Y,Z or <layer>.x,y,z (one set); the "
-            f"file has {name_list(names)}"
+            f"file has {_name_list(names)}"
         )
 
     _, _, planes, _ = _exr_planes(path, choose)

@@ -60,6 +60,7 @@ def _parse_rgbe_header(path: Path) -> dict:
 
 
 def read_hdr(path: Path, *, rgbe: str) -> Decoded:
+    """Decode a Radiance file: float32 RGB (``rgbe``: one of :data:`RGBE_DECODES`) and its header."""
     header = _parse_rgbe_header(path)
     with quiet_opencv() as cv2:
         bgr = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)

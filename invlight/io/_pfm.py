@@ -23,6 +23,7 @@ _PFM_HEADER = re.compile(rb"\A(PF|Pf)\s+(\d+)\s+(\d+)\s+([-+]?[0-9]*\.?[0-9]+(?:
 
 
 def read_pfm(path: Path) -> Decoded:
+    """Decode a PFM file: float32 pixels, rows top-down, header ``scale`` and ``byte_order``."""
     data = path.read_bytes()
     match = _PFM_HEADER.match(data[:256])
     if not match:

@@ -32,6 +32,7 @@ def quiet_opencv():
 
 
 def read_raster(path: Path, kind: str) -> Decoded:
+    """Decode a PNG, JPEG or TIFF with OpenCV: uint8/uint16 codes (or float TIFF values), RGB order."""
     with quiet_opencv() as cv2:
         # JPEG: IMREAD_COLOR applies the EXIF orientation (row 0 = top as displayed).
         # PNG/TIFF: IMREAD_UNCHANGED keeps 16 bits and alpha.

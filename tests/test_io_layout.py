@@ -1,0 +1,145 @@
+"""The file-I/O package: its aliases, its public names, and its place in the layering.
+
+``invlight.images``, ``invlight.coeffio`` and ``invlight.fitio`` are deprecated aliases of
+:mod:`invlight.io` (and :mod:`invlight.color`): every name they offer must be the very object of
+its new home, so that old code gets the same functions, not copies that could drift.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import invlight
+import invlight.color
+import invlight.io
+
+PACKAGE = Path(invlight.__file__).parent
+
+ALIASES = {
+    "invlight.images": [
+        "ImageInfo", "IMAGE_SUFFIXES", "read_image", "read_image_with_info", "read_normal_map",
+        "write_image", "write_exr", "write_hdr", "write_pfm", "write_png", "write_preview",
+        "tonemap", "srgb_to_linear", "linear_to_srgb", "TONEMAP_METHODS",
+    ],
+    "invlight.coeffio": [
+        "read_coefficients", "write_coefficients", "coefficients_document", "atomic_write",
+        "load_npy",
+    ],
+    "invlight.fitio": ["FitInputs", "collect_image_paths", "read_fit_inputs", "read_mask", "parse_albedo"],
+}
+
+COLOR_NAMES = {"tonemap", "srgb_to_linear", "linear_to_srgb", "TONEMAP_METHODS"}
+
+
+@pytest.mark.parametrize("alias", sorted(ALIASES))
+def test_alias_modules_expose_the_objects_of_the_new_homes(alias):
+    module = importlib.import_module(alias)
+    names = ALIASES[alias]
+    # Everything the alias lists is offered, and nothing the old module listed is lost.
+    assert set(module.__all__) <= set(names)
+    for name in names:
+        home = invlight.color if name in COLOR_NAMES else invlight.io
+        assert getattr(module, name) is getattr(home, name), f"{alias}.{name}"
+    assert "deprecated alias" in module.__doc__.lower()
+
+
+def test_coeffio_alias_keeps_the_format_constants():
+    import invlight.coeffio as coeffio
+
+    assert coeffio.FORMAT_NAME == invlight.io.COEFFICIENT_FORMAT == "invlight-sh"
+    assert coeffio.FORMAT_VERSION == invlight.io.COEFFICIENT_FORMAT_VERSION == 1
+
+
+def test_readers_moved_out_of_math_modules_stay_importable_there():
+    from invlight.envmap import read_envmap
+    from invlight.geometry import load_mesh
+
+    assert read_envmap is invlight.io.read_envmap
+    assert invlight.envmap.read_envmap is invlight.io.read_envmap
+    assert load_mesh is invlight.io.load_mesh
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        invlight.envmap.nothing  # noqa: B018
+
+
+def test_top_level_names_are_the_objects_of_their_homes():
+    for name, module_name in invlight._LAZY.items():
+        module = importlib.import_module(f"invlight.{module_name}")
+        assert getattr(invlight, name) is getattr(module, name), name
+    for name in ("read_image", "write_image", "read_envmap", "load_mesh", "ImageInfo"):
+        assert invlight._LAZY[name] == "io"
+    for name in ("srgb_to_linear", "linear_to_srgb", "tonemap"):
+        assert invlight._LAZY[name] == "color"
+    assert invlight.read_coefficients is invlight.io.read_coefficients
+
+
+def test_io_names_exist_and_take_options_keyword_only():
+    for name in invlight.io.__all__:
+        value = getattr(invlight.io, name)
+        if not inspect.isfunction(value):
+            continue
+        assert (inspect.getdoc(value) or "").strip(), f"{name} has no docstring"
+        parameters = inspect.signature(value).parameters.values()
+        positional_defaults = [
+            p.name for p in parameters
+            if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and p.default is not p.empty
+        ]
+        assert positional_defaults == [], name
+
+
+def _imports(path: Path) -> list[tuple[str, bool, list[str]]]:
+    """(module, at module top?, imported names) of every ``import``/``from`` in ``path``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    top = set(map(id, tree.body))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, id(node) in top, []) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            found.append((node.module, id(node) in top, [alias.name for alias in node.names]))
+    return found
+
+
+LOWER = {"invlight", "invlight.errors", "invlight.sh", "invlight.irradiance", "invlight.frames",
+         "invlight.convert", "invlight.envmap", "invlight.prefiltering", "invlight.color"}
+
+
+@pytest.mark.parametrize("path", sorted((PACKAGE / "io").glob("*.py")) + [PACKAGE / "color.py"],
+                         ids=lambda p: p.name)
+def test_io_and_color_import_only_lower_layers_and_no_private_names(path):
+    for module, _, names in _imports(path):
+        if not module.startswith("invlight"):
+            continue
+        assert module in LOWER or module.startswith("invlight.io"), f"{path.name} imports {module}"
+        if path.name == "color.py":
+            assert not module.startswith("invlight.io"), "color is below io"
+        assert not [n for n in names if n.startswith("_")], f"{path.name}: {module} {names}"
+
+
+@pytest.mark.parametrize("name", ["envmap", "color", "sh", "irradiance", "frames", "convert", "prefiltering"])
+def test_math_modules_do_not_import_file_io_at_module_level(name):
+    for module, at_top, _ in _imports(PACKAGE / f"{name}.py"):
+        assert not (module.startswith("invlight.io") or module in ("invlight.images", "invlight.coeffio")) or not at_top, (
+            f"{name} imports {module}"
+        )
+
+
+def test_io_modules_are_small():
+    for path in (PACKAGE / "io").glob("*.py"):
+        lines = path.read_text(encoding="utf-8").count("\n")
+        assert lines <= 500, f"{path.name}: {lines} lines"
+
+
+def test_importing_io_loads_no_codec():
+    code = (
+        "import sys, invlight.io, invlight.geometry, invlight.images, invlight.coeffio, invlight.fitio; "
+        "print(sorted(m for m in ('cv2', 'OpenEXR', 'trimesh', 'PIL') if m in sys.modules))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]"
