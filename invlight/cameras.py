@@ -37,7 +37,8 @@ import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
 
-__all__ = ["PinholeCamera", "CAMERA_MODELS", "rotation_from_quaternion", "quaternion_from_rotation"]
+__all__ = ["PinholeCamera", "CAMERA_MODELS", "check_rotation", "rotation_from_quaternion",
+           "quaternion_from_rotation"]
 
 # Which parameters each model may use: (one focal length, distortion names).
 _MODEL_PARAMETERS = {

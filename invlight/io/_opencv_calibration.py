@@ -55,8 +55,9 @@ def _read_filestorage(path: Path) -> dict:
 
     try:
         storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as error:
-        message = str(error).strip().splitlines()[-1]
+    except (cv2.error, SystemError) as error:  # a parse error surfaces as either
+        cause = error.__cause__ or error.__context__ or error
+        message = str(cause).strip().splitlines()[-1] if str(cause).strip() else type(cause).__name__
         raise InvlightError(f"{path}: not a readable OpenCV FileStorage file ({message})") from None
     try:
         if not storage.isOpened():
