@@ -15,7 +15,7 @@ __all__ = ["app", "main"]
 
 # Each module adds its command(s) to `app` when imported. A module that does not exist yet
 # (a command still being built) is skipped, so the CLI keeps working while it grows.
-for _name in ("info", "prefilter", "render", "synth", "fit"):
+for _name in ("info", "prefilter", "render", "synth", "fit", "normals"):
     try:
         importlib.import_module(f"invlight.cli.{_name}")
     except ModuleNotFoundError as _error:
