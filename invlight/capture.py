@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Callable, NamedTuple, Sequence
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -197,9 +197,9 @@ def depth_normals(depth, camera, *, max_relative_jump: float = 0.05, grow: int =
     those points along the image rows and columns, oriented towards the camera. A pixel
     whose left or right (upper or lower) neighbour is missing is background by default: a
     one-sided difference there is first-order and at a silhouette, where the surface is seen
-    edge-on, it is off by degrees (``one_sided=True`` keeps such pixels). It is in the world frame when ``camera`` has a
-    pose (a :class:`~invlight.cameras.PinholeCamera` from a camera file), else in the OpenCV
-    camera frame (x right, y down, z forward).
+    edge-on, it is off by degrees (``one_sided=True`` keeps such pixels). The normal is in
+    the world frame when ``camera`` has a pose (a :class:`~invlight.cameras.PinholeCamera`
+    from a camera file), else in the OpenCV camera frame (x right, y down, z forward).
 
     Holes (depth 0, negative, NaN or Inf) are background. So are depth discontinuities
     (occlusion boundaries, where finite differences would join a foreground and a background
@@ -321,7 +321,8 @@ def depth_normals(depth, camera, *, max_relative_jump: float = 0.05, grow: int =
 def _positive_size(size, what: str = "size") -> tuple[int, int]:
     try:
         width, height = size
-        if isinstance(width, bool) or isinstance(height, bool) or int(width) != width or int(height) != height:
+        if (isinstance(width, bool) or isinstance(height, bool) or int(width) != width
+                or int(height) != height):
             raise ValueError
         width, height = int(width), int(height)
     except (TypeError, ValueError):

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 import trimesh
 from skimage.morphology import erosion
-from typer.testing import CliRunner
 
 from invlight import geometry
 from invlight.cameras import PinholeCamera
@@ -115,6 +114,9 @@ def _camera_file(tmp_path, kind, cameras):
 @pytest.mark.parametrize("kind", ["colmap-text", "colmap-binary", "transforms", "opencv"])
 @pytest.mark.parametrize("smooth", [True, False])
 def test_mesh_normals_from_each_camera_format_match_an_independent_ray_cast(tmp_path, blob, kind, smooth):
+    """Measured: 100% of the interior pixels within 0.5° (max 2.5e-6°, float32 rounding), and
+    the masks equal the reference's everywhere, outline included; required ≥ 99.5% within
+    0.5° away from the outline."""
     original = _capture()
     path = _camera_file(tmp_path, kind, original)
     cameras = read_cameras(path)
@@ -135,17 +137,19 @@ def test_mesh_normals_from_each_camera_format_match_an_independent_ray_cast(tmp_
     # The round trip through the file gives the normals of the cameras written.
     direct = mesh_normals(blob, original[: len(cameras)], smooth=smooth)
     assert np.array_equal(direct.mask, result.mask)
-    np.testing.assert_allclose(direct.normals, result.normals, atol=1e-5)
+    np.testing.assert_array_equal(direct.normals, result.normals)
 
 
 def test_camera_formats_give_the_same_normals(tmp_path, blob):
+    """The poses read back differ from the written ones by rounding (1e-16); the normals,
+    masks and depths come out bit for bit the same."""
     results = {kind: mesh_normals(blob, read_cameras(_camera_file(tmp_path, kind, _capture())))
                for kind in ("colmap-text", "colmap-binary", "transforms")}
     first = results["colmap-binary"]
     for kind, result in results.items():
-        assert np.array_equal(result.mask, first.mask), kind
-        np.testing.assert_allclose(result.normals, first.normals, atol=1e-5, err_msg=kind)
-        np.testing.assert_allclose(result.depth, first.depth, rtol=1e-6, err_msg=kind)
+        for field in ("normals", "mask", "depth"):
+            np.testing.assert_array_equal(getattr(result, field), getattr(first, field),
+                                          err_msg=f"{kind} {field}")
 
 
 def test_mesh_depth_is_z_along_the_optical_axis(blob):
@@ -179,7 +183,7 @@ def test_depth_normals_of_an_analytic_sphere_match_its_normals():
     160 × 120 camera (the sphere is about 80 px across).
 
     Measured: the pixels kept are 95.4% of the sphere's (the outline ring has no central
-    difference); angle error median 0.028°, 99th percentile 1.98°, max 5.5° (the grazing
+    difference); angle error median 0.029°, 99th percentile 1.98°, max 5.5° (the grazing
     pixels just inside the outline, where the surface turns within a pixel); over the pixels
     seen within 60° of face-on: median 0.020°, 99th percentile 0.11°. Bounds: 0.05°, 3°, 0.2°.
     """
