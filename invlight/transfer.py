@@ -10,8 +10,8 @@ which is linear in L exactly like the unshadowed model, so a fit can use T where
 nine Y_lm(n) Â_l. Without occlusion (V ≡ 1) T_lm = Â_l Y_lm(n) (eq 7), which
 :func:`unshadowed_transfer` evaluates in closed form.
 
-**Order.** T is computed to any order L_T ((L_T + 1)² entries; the entries do not depend on
-L_T: T of order 4 starts with T of order 2, sample for sample). When the lighting is
+**Order.** T is computed to any order L_T ((L_T + 1)² entries from the same rays: T of order
+4 starts with T of order 2, equal to float32 rounding). When the lighting is
 band-limited to order 2 (the nine coefficients of RH01), E = Σ T_lm L_lm involves only T's
 first 9 entries, exactly: a higher-order T changes nothing. It matters only for higher-order
 light, and then more than without shadows: unshadowed, Â_l falls off fast (Â_3 = 0,
@@ -181,20 +181,22 @@ def _basis(directions, order):
 
 _jit_basis = jax.jit(_basis, static_argnames="order")
 
-#: Directions per call of the jitted basis: one compiled shape per order, however many rays
-#: a block finds blocked (eager JAX would compile each operation anew for every new count).
-_BASIS_BATCH = 1 << 16
+#: Sizes the blocked directions are padded to for the jitted basis: eager JAX would compile
+#: each operation anew for every new count of blocked rays (about 1 s each time), so each call
+#: uses one of four compiled shapes, padding at most 4x (and at most 65 536 directions).
+_BASIS_BATCHES = (1 << 10, 1 << 12, 1 << 14, 1 << 16)
 
 
 def _blocked_basis(directions: np.ndarray, order: int) -> np.ndarray:
-    """sh_basis of (B, 3) float32 directions in fixed-size padded batches; (B, K) float64."""
+    """sh_basis of (B, 3) float32 directions in padded batches of fixed sizes; (B, K) float64."""
     parts = []
-    for start in range(0, len(directions), _BASIS_BATCH):
-        batch = directions[start : start + _BASIS_BATCH]
-        padded = np.zeros((_BASIS_BATCH, 3), np.float32)
+    for start in range(0, len(directions), _BASIS_BATCHES[-1]):
+        batch = directions[start : start + _BASIS_BATCHES[-1]]
+        size = next(size for size in _BASIS_BATCHES if size >= len(batch))
+        padded = np.zeros((size, 3), np.float32)
         padded[: len(batch)] = batch
         parts.append(np.asarray(_jit_basis(padded, order), np.float64)[: len(batch)])
-    return np.concatenate(parts)
+    return np.concatenate(parts) if parts else np.zeros((0, num_coefficients(order)))
 
 
 def _block_rays(origins, normals, tangents, bitangents, shifts, first, count, samples):
