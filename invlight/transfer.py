@@ -50,8 +50,9 @@ and directions below the face's plane are never counted as blocked (the conventi
 away from the face they sit on, and rays just above the shading plane would otherwise hit the
 surface's own neighbourhood and darken a convex mesh (the "shadow terminator" artefact).
 
-**Memory.** Rays go to the engine in blocks of at most ``chunk_rays`` (2²⁰ by default: about
-60 MB of float32 origins and directions, plus the engine's own copies).
+**Memory.** Rays go to the engine in blocks of at most ``chunk_rays`` (2²⁰ by default): about
+140 bytes per ray in flight (float32 origins and directions, trimesh's copies of them, the hit
+and blocked masks; measured peak 143 MB at the default), whatever the number of points.
 """
 
 from __future__ import annotations
@@ -268,7 +269,7 @@ def transfer_vectors(mesh, points, normals, *, order: int = 2, samples: int = 25
         Called as ``progress(done, total)`` (numbers of points finished) after each block of
         rays.
     chunk_rays : int, keyword-only
-        The most rays generated and cast at once (memory bound; about 60 bytes per ray).
+        The most rays generated and cast at once (memory bound; about 140 bytes per ray).
 
     Returns
     -------
@@ -324,12 +325,15 @@ def transfer_vectors(mesh, points, normals, *, order: int = 2, samples: int = 25
             number = min(sample_block, samples - first)
             ray_origins, directions = _block_rays(origins[part], normals[part], tangents[part],
                                                   bitangents[part], shifts[part], first, number, samples)
-            if face_normals is None:
-                cast = None
+            cast = None
+            if face_normals is not None:
+                cast = np.einsum("pic,pc->pi", directions, face_normals[part].astype(np.float32)) > 0
+                if np.all(cast):  # flat shading: every sample is above the face; no copies
+                    cast = None
+            if cast is None:
                 hit = intersector.intersects_any(ray_origins.reshape(-1, 3), directions.reshape(-1, 3))
                 blocked = np.asarray(hit, bool).reshape(directions.shape[:2])
             else:
-                cast = np.einsum("pic,pc->pi", directions, face_normals[part].astype(np.float32)) > 0
                 blocked = np.zeros(cast.shape, bool)
                 if np.any(cast):
                     blocked[cast] = np.asarray(intersector.intersects_any(ray_origins[cast], directions[cast]), bool)
