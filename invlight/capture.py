@@ -26,7 +26,10 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from invlight.cameras import PinholeCamera
 from invlight.errors import InvlightError, describe_shape
+from invlight.geometry import check_mesh, render_normals
+from invlight.io import read_depth_map
 
 __all__ = [
     "CaptureNormals",
@@ -140,7 +143,6 @@ def mesh_normals(mesh, cameras, *, smooth: bool = True, engine: str = "auto",
         Cameras of different sizes; a camera that sees no part of the mesh (named by index and
         image name).
     """
-    from invlight.geometry import check_mesh, render_normals
 
     mesh = check_mesh(mesh)
     names, cameras = _split_cameras(cameras)
@@ -173,7 +175,6 @@ def mesh_normals(mesh, cameras, *, smooth: bool = True, engine: str = "auto",
 
 def _intrinsics_camera(intrinsics, width: int, height: int, what: str):
     """A PinholeCamera (identity pose) from (fx, fy, cx, cy), or the camera itself."""
-    from invlight.cameras import PinholeCamera
 
     if hasattr(intrinsics, "rays"):
         return intrinsics
@@ -446,54 +447,3 @@ def sphere_normals_from_photo(center_xy, radius_px: float, *, size=None, intrins
     return SphereNormals(normals.astype(np.float32), mask)
 
 
-def read_depth_map(path) -> np.ndarray:
-    """A depth map from a ``.npy`` ((H, W), (N, H, W) or (H, W, 1)) or an OpenEXR file.
-
-    An EXR's depth channel is ``Z`` (or ``<layer>.Z``, ``depth``, ``<layer>.V``, ``Y``), or
-    ``R`` of an image whose R, G and B are equal (a grey depth written as colour). NaN and Inf
-    are kept (they mark holes).
-
-    Returns
-    -------
-    (H, W) or (N, H, W) float32
-    """
-    from invlight.coeffio import load_npy
-
-    path = Path(path)
-    if not path.exists():
-        raise InvlightError(f"{path}: depth map does not exist")
-    if not path.is_file():
-        raise InvlightError(f"{path}: depth map is not a file")
-    suffix = path.suffix.lower()
-    if suffix == ".npy":
-        depth = load_npy(path)
-        if depth.ndim == 3 and depth.shape[-1] == 1:
-            depth = depth[..., 0]
-        if depth.ndim not in (2, 3) or not np.issubdtype(depth.dtype, np.number):
-            raise InvlightError(f"{path}: a depth map must be numbers of shape (H, W) or (N, H, W); "
-                                f"got {depth.dtype} {describe_shape(depth.shape)}")
-        return depth.astype(np.float32)
-    if suffix != ".exr":
-        raise InvlightError(f"{path}: depth map must be .npy or .exr")
-    import OpenEXR
-
-    try:
-        with OpenEXR.File(str(path), separate_channels=True) as exr:
-            channels = {name: np.asarray(channel.pixels) for name, channel in exr.channels(0).items()}
-    except Exception as error:  # the bindings raise several types for a broken file
-        raise InvlightError(f"{path}: not a readable OpenEXR file ({error})") from None
-    names = sorted(channels)
-    preferred = ["Z", "depth", "Depth", "Y"]
-    preferred += [n for n in names if n.rsplit(".", 1)[-1] in ("Z", "V", "depth", "Depth")]
-    for name in preferred:
-        if name in channels:
-            return channels[name].astype(np.float32)
-    if {"R", "G", "B"} <= set(channels):
-        r, g, b = (channels[c].astype(np.float32) for c in "RGB")
-        if np.array_equal(r, g, equal_nan=True) and np.array_equal(r, b, equal_nan=True):
-            return r
-        raise InvlightError(f"{path}: R, G, B differ: not a depth map (expected a Z channel)")
-    if len(channels) == 1:
-        return next(iter(channels.values())).astype(np.float32)
-    raise InvlightError(f"{path}: no depth channel (Z, depth, Y, <layer>.Z or <layer>.V); the "
-                        f"file has {', '.join(names)}")

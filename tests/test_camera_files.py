@@ -13,11 +13,11 @@ import pytest
 
 from invlight.cameras import PinholeCamera, rotation_from_quaternion
 from invlight.errors import InvlightError
-from invlight.io._cameras import (check_camera_images, detect_camera_format, read_cameras,
+from invlight.io import (check_camera_images, detect_camera_format, read_cameras,
                                   write_cameras)
-from invlight.io._colmap import read_colmap, write_colmap
-from invlight.io._opencv_calibration import read_opencv_calibration
-from invlight.io._transforms import read_transforms, write_transforms
+from invlight.io import read_colmap, write_colmap
+from invlight.io import read_opencv_calibration
+from invlight.io import read_transforms, write_transforms
 
 # COLMAP's own example (doc/format.rst), with an identity pose for image 2.
 CAMERAS_TXT = """\

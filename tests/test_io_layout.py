@@ -7,7 +7,6 @@ its new home, so that old code gets the same functions, not copies that could dr
 
 from __future__ import annotations
 
-import ast
 import importlib
 import inspect
 import subprocess
@@ -93,47 +92,7 @@ def test_io_names_exist_and_take_options_keyword_only():
         assert positional_defaults == [], name
 
 
-def _imports(path: Path) -> list[tuple[str, bool, list[str]]]:
-    """(module, at module top?, imported names) of every ``import``/``from`` in ``path``."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
-    top = set(map(id, tree.body))
-    found = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            found += [(alias.name, id(node) in top, []) for alias in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            found.append((node.module, id(node) in top, [alias.name for alias in node.names]))
-    return found
-
-
-LOWER = {"invlight", "invlight.errors", "invlight.sh", "invlight.irradiance", "invlight.frames",
-         "invlight.convert", "invlight.envmap", "invlight.prefiltering", "invlight.color"}
-
-
-@pytest.mark.parametrize("path", sorted((PACKAGE / "io").glob("*.py")) + [PACKAGE / "color.py"],
-                         ids=lambda p: p.name)
-def test_io_and_color_import_only_lower_layers_and_no_private_names(path):
-    for module, _, names in _imports(path):
-        if not module.startswith("invlight"):
-            continue
-        assert module in LOWER or module.startswith("invlight.io"), f"{path.name} imports {module}"
-        if path.name == "color.py":
-            assert not module.startswith("invlight.io"), "color is below io"
-        assert not [n for n in names if n.startswith("_")], f"{path.name}: {module} {names}"
-
-
-@pytest.mark.parametrize("name", ["envmap", "color", "sh", "irradiance", "frames", "convert", "prefiltering"])
-def test_math_modules_do_not_import_file_io_at_module_level(name):
-    for module, at_top, _ in _imports(PACKAGE / f"{name}.py"):
-        assert not (module.startswith("invlight.io") or module in ("invlight.images", "invlight.coeffio")) or not at_top, (
-            f"{name} imports {module}"
-        )
-
-
-def test_io_modules_are_small():
-    for path in (PACKAGE / "io").glob("*.py"):
-        lines = path.read_text(encoding="utf-8").count("\n")
-        assert lines <= 500, f"{path.name}: {lines} lines"
+# The layering of io and color (what they may import) is tests/test_architecture.py's.
 
 
 def test_importing_io_loads_no_codec():

@@ -19,7 +19,7 @@ from invlight import geometry
 from invlight.cameras import PinholeCamera
 from invlight.capture import depth_normals, mesh_normals, read_depth_map, sphere_normals_from_photo
 from invlight.errors import InvlightError
-from invlight.io._cameras import read_cameras, write_cameras
+from invlight.io import read_cameras, write_cameras
 
 WIDTH, HEIGHT = 64, 48
 
@@ -297,7 +297,7 @@ def test_read_depth_map_exr_and_npy(tmp_path):
     np.testing.assert_array_equal(read_depth_map(tmp_path / "depth.exr"), depth)
     np.save(tmp_path / "depth.npy", depth[..., None])
     np.testing.assert_array_equal(read_depth_map(tmp_path / "depth.npy"), depth)
-    with pytest.raises(InvlightError, match="does not exist"):
+    with pytest.raises(InvlightError, match="no such file"):
         read_depth_map(tmp_path / "missing.npy")
 
 

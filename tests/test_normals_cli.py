@@ -11,7 +11,7 @@ from invlight import geometry
 from invlight.cameras import PinholeCamera
 from invlight.capture import depth_normals, mesh_normals, sphere_normals_from_photo
 from invlight.cli import app
-from invlight.io._cameras import write_cameras
+from invlight.io import write_cameras
 
 runner = CliRunner()
 W, H = 40, 30

@@ -12,15 +12,27 @@ Three sources, one at a time:
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 from typing import Optional
 
 import typer
 
+from invlight import geometry
+from invlight.capture import camera_label, depth_normals, mesh_normals, sphere_normals_from_photo
 from invlight.cli._common import app, run_command, stderr
 from invlight.errors import InvlightError
+from invlight.io import (
+    atomic_write,
+    check_camera_images,
+    detect_camera_format,
+    image_root_of,
+    image_size,
+    npy_bytes,
+    read_cameras,
+    read_depth_map,
+    resolve_image_path,
+)
 
 _ORDERS = ("name", "file")
 
@@ -46,37 +58,9 @@ def _size(text: str) -> tuple[int, int]:
     return numbers[0], numbers[1]
 
 
-def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file, from its header where possible."""
-    try:
-        from PIL import Image
-
-        with Image.open(path) as handle:
-            return handle.size
-    except Exception:  # EXR, HDR, PFM: PIL cannot open them
-        pass
-    if path.suffix.lower() == ".exr":
-        try:
-            import OpenEXR
-
-            window = OpenEXR.File(str(path), header_only=True).header(0)["dataWindow"]
-            return (int(window[1][0]) - int(window[0][0]) + 1,
-                    int(window[1][1]) - int(window[0][1]) + 1)
-        except Exception:
-            pass
-    from invlight.images import read_image
-
-    image = read_image(path, allow_nonfinite=True)
-    return image.shape[1], image.shape[0]
-
-
 def _check_images(camera_file: Path, cameras, images: Optional[Path]) -> None:
     """Check the images the cameras name: they exist (under --images, or beside the camera
     file when any of them is there) and each has its camera's size."""
-    from invlight.capture import camera_label
-    from invlight.io._cameras import _image_root, check_camera_images, detect_camera_format
-    from invlight.io._transforms import resolve_image_path
-
     kind = detect_camera_format(camera_file)
     if kind == "opencv":
         if images is not None:
@@ -88,7 +72,7 @@ def _check_images(camera_file: Path, cameras, images: Optional[Path]) -> None:
             raise InvlightError(f"{images}: --images folder does not exist")
         root = images
     else:
-        root = _image_root(camera_file, kind)
+        root = image_root_of(camera_file, kind)
         if not any(resolve_image_path(root, name) is not None for name, _ in cameras):
             return  # no images beside the cameras: nothing to check against
     paths = check_camera_images(camera_file, cameras, image_root=root)
@@ -100,22 +84,12 @@ def _check_images(camera_file: Path, cameras, images: Optional[Path]) -> None:
                                 f"{camera.width}x{camera.height}")
 
 
-def _npy_bytes(array) -> bytes:
-    import numpy as np
-
-    buffer = io.BytesIO()
-    np.save(buffer, np.ascontiguousarray(array), allow_pickle=False)
-    return buffer.getvalue()
-
-
 def _write_all(outputs: list[tuple[Path, object]]) -> None:
     """Write every (path, array) atomically; if one fails, remove those already written."""
-    from invlight.coeffio import atomic_write
-
     written = []
     try:
         for path, array in outputs:
-            atomic_write(path, _npy_bytes(array))
+            atomic_write(path, npy_bytes(array))
             written.append(path)
     except BaseException:
         for path in written:
@@ -151,7 +125,6 @@ def _progress_bar():
 
 
 def _load_mesh(text: str):
-    from invlight import geometry
 
     if Path(text).exists() or text not in geometry.PRIMITIVES:
         return geometry.load_mesh(Path(text))
@@ -217,8 +190,6 @@ def normals(
         raise InvlightError("give --cameras or --intrinsics, not both")
 
     if mesh is not None:
-        from invlight.capture import mesh_normals
-        from invlight.io._cameras import read_cameras
 
         if cameras is None:
             raise InvlightError("MESH needs --cameras FILE (the cameras that see it)")
@@ -248,7 +219,6 @@ def normals(
         if value is not None:
             raise InvlightError(f"{option} applies to MESH only")
     if depth is not None:
-        from invlight.capture import depth_normals, read_depth_map
 
         if size is not None:
             raise InvlightError("--size does not apply to --depth (the depth map has one)")
@@ -256,8 +226,7 @@ def normals(
                        [depth] + ([cameras] if cameras is not None else []))
         depth_map = read_depth_map(depth)
         if cameras is not None:
-            from invlight.io._cameras import read_cameras
-
+    
             views = read_cameras(cameras)
             if depth_map.ndim == 3:
                 if len(views) != depth_map.shape[0]:
@@ -292,7 +261,6 @@ def normals(
                      f"{' in the world frame' if cameras is not None else ', camera frame'})")
         return
 
-    from invlight.capture import sphere_normals_from_photo
 
     circle = _numbers("--sphere", sphere, 3, "three numbers cx,cy,r (pixels)")
     if circle[2] <= 0:
@@ -300,7 +268,6 @@ def normals(
     _check_outputs({"--output": output, "--mask": mask}, [cameras] if cameras is not None else [])
     camera = None
     if cameras is not None:
-        from invlight.io._cameras import read_cameras
 
         camera = _pick_camera(read_cameras(cameras), index, cameras, "the photo was taken with")
     elif intrinsics is not None:

@@ -17,6 +17,11 @@ module              holds
 ``_dataset``        a fit's inputs from files: :func:`read_fit_inputs`, :class:`FitInputs`, ...
 ``_envmap``         :func:`read_envmap` (an image file plus its map format)
 ``_mesh``           :func:`load_mesh`, :func:`write_mesh` (trimesh)
+``_cameras``        :func:`read_cameras`, :func:`write_cameras`: camera files told apart by
+                    content (``_colmap``: COLMAP sparse models, text and binary;
+                    ``_transforms``: NeRF / instant-ngp / nerfstudio ``transforms.json``;
+                    ``_opencv_calibration``: OpenCV ``FileStorage`` YAML/XML, JSON, npz)
+``_depth``          :func:`read_depth_map` (``.npy`` or EXR z-depth)
 ``_files``          shared helpers: :func:`atomic_write`, :func:`load_npy`,
                     :func:`check_readable`, :func:`write_npy`
 ==================  ==========================================================================
@@ -37,16 +42,29 @@ from invlight.io._coefficients import (
     read_coefficients,
     write_coefficients,
 )
+from invlight.io._cameras import (
+    CAMERA_FORMATS,
+    check_camera_images,
+    detect_camera_format,
+    image_root_of,
+    read_cameras,
+    write_cameras,
+)
+from invlight.io._colmap import find_colmap_model, read_colmap, write_colmap
+from invlight.io._depth import read_depth_map
+from invlight.io._opencv_calibration import read_opencv_calibration, write_opencv_calibration
+from invlight.io._transforms import read_transforms, resolve_image_path, write_transforms
 from invlight.io._dataset import FitInputs, collect_image_paths, parse_albedo, read_fit_inputs, read_mask
 from invlight.io._envmap import read_envmap
 from invlight.io._exr import write_exr
-from invlight.io._files import atomic_write, check_readable, load_npy, write_npy
+from invlight.io._files import atomic_write, check_readable, load_npy, npy_bytes, write_npy
 from invlight.io._hdr import RGBE_DECODES, write_hdr
 from invlight.io._images import (
     COLORSPACES,
     IMAGE_SUFFIXES,
     IMAGE_WRITE_SUFFIXES,
     ImageInfo,
+    image_size,
     read_image,
     read_image_with_info,
     read_normal_map,
@@ -65,6 +83,7 @@ __all__ = [
     "COLORSPACES",
     "RGBE_DECODES",
     "read_image",
+    "image_size",
     "read_image_with_info",
     "read_normal_map",
     "write_image",
@@ -96,9 +115,26 @@ __all__ = [
     "write_mesh",
     "check_mesh_output",
     "MESH_OUTPUT_SUFFIXES",
+    # cameras (COLMAP, transforms.json, OpenCV calibrations) and depth maps
+    "CAMERA_FORMATS",
+    "read_cameras",
+    "write_cameras",
+    "detect_camera_format",
+    "check_camera_images",
+    "image_root_of",
+    "read_colmap",
+    "write_colmap",
+    "find_colmap_model",
+    "read_transforms",
+    "write_transforms",
+    "resolve_image_path",
+    "read_opencv_calibration",
+    "write_opencv_calibration",
+    "read_depth_map",
     # shared helpers
     "atomic_write",
     "check_readable",
     "load_npy",
     "write_npy",
+    "npy_bytes",
 ]

@@ -24,7 +24,7 @@ from invlight.io._opencv_calibration import (is_filestorage, read_opencv_calibra
                                              write_opencv_calibration)
 from invlight.io._transforms import read_transforms, resolve_image_path, write_transforms
 
-__all__ = ["read_cameras", "write_cameras", "detect_camera_format", "check_camera_images",
+__all__ = ["read_cameras", "write_cameras", "detect_camera_format", "check_camera_images", "image_root_of",
            "CAMERA_FORMATS"]
 
 CAMERA_FORMATS = ("colmap-text", "colmap-binary", "transforms", "opencv")
@@ -75,7 +75,17 @@ def detect_camera_format(path) -> str:
                         f"OpenCV calibration (no 'K' or 'camera_matrix')")
 
 
-def _image_root(path: Path, kind: str) -> Path:
+def image_root_of(path: Path, kind: str) -> Path:
+    """The folder where the images a camera file names are looked for.
+
+    Parameters
+    ----------
+    path : Path
+        The camera file (or COLMAP model folder).
+    kind : str
+        Its format, one of :data:`CAMERA_FORMATS`: a transforms.json's own folder; for COLMAP,
+        ``images/`` beside ``sparse/`` when it exists, else the model's workspace.
+    """
     if kind == "transforms":
         return path if path.is_dir() else path.parent
     model = find_colmap_model(path if path.is_dir() else path.parent)[0]
@@ -105,7 +115,7 @@ def check_camera_images(path, cameras, *, image_root=None) -> list[Path]:
     kind = detect_camera_format(path)
     if kind == "opencv":
         raise InvlightError(f"{path}: an OpenCV calibration names no images")
-    root = Path(image_root) if image_root is not None else _image_root(path, kind)
+    root = Path(image_root) if image_root is not None else image_root_of(path, kind)
     found, missing = [], []
     for name, _ in cameras:
         image = resolve_image_path(root, name)

@@ -44,6 +44,7 @@ from invlight.io._pfm import read_pfm, write_pfm
 from invlight.io._raster import png_bytes, read_raster, write_png
 
 __all__ = [
+    "image_size",
     "ImageInfo",
     "IMAGE_SUFFIXES",
     "read_image",
@@ -435,3 +436,35 @@ def write_image(path, image, **options) -> Path:
 _WRITERS = {".exr": write_exr, ".pfm": write_pfm, ".hdr": write_hdr, ".png": write_png}
 IMAGE_WRITE_SUFFIXES = tuple(_WRITERS)
 """The suffixes :func:`write_image` writes: ``(".exr", ".pfm", ".hdr", ".png")``."""
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file, from its header where possible (else by decoding it).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    (width, height) : tuple of int
+    """
+    path = Path(path)
+    try:
+        from PIL import Image
+
+        with Image.open(path) as handle:
+            return handle.size
+    except Exception:  # EXR, HDR, PFM: PIL cannot open them
+        pass
+    if path.suffix.lower() == ".exr":
+        try:
+            import OpenEXR
+
+            window = OpenEXR.File(str(path), header_only=True).header(0)["dataWindow"]
+            return (int(window[1][0]) - int(window[0][0]) + 1,
+                    int(window[1][1]) - int(window[0][1]) + 1)
+        except Exception:
+            pass
+    image = read_image(path, allow_nonfinite=True)
+    return image.shape[1], image.shape[0]
