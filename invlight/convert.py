@@ -1,6 +1,6 @@
 """Converting coefficients to and from the scalings other tools use.
 
-invlight stores radiance coefficients L_lm (CONVENTIONS.md). Other code stores the same nine
+invlight stores radiance coefficients L_lm (docs/conventions.md). Other code stores the same nine
 numbers pre-multiplied, and mixing them up is a factor of π or of Â_l off. Each convention is a
 per-band scale s_l, so that stored_lm = s_l L_lm:
 

@@ -1,6 +1,6 @@
 """Environment-map formats: pixel ↔ direction mappings, exact solid angles, detection, resampling.
 
-Every format maps pixel (row i, column j) to a unit world direction (z up, CONVENTIONS.md) and
+Every format maps pixel (row i, column j) to a unit world direction (z up, docs/conventions.md) and
 to the exact solid angle of the region of the sphere that the pixel represents; the solid angles
 of a full map sum to 4π. The tables depend only on the map's (H, W) and its format (static
 configuration), so they are computed once in float64 numpy and cached.
@@ -58,7 +58,7 @@ Pixels with zero solid angle (outside the disc or the cross) are not valid: thei
 which overlap the disc are valid; their direction is that of the nearest point of the circle.
 
 Continuous pixel coordinates (:func:`direction_to_pixel`, :func:`resample`) follow
-CONVENTIONS.md: pixel (i, j) covers [i, i + 1) × [j, j + 1) and has its centre at
+docs/conventions.md: pixel (i, j) covers [i, i + 1) × [j, j + 1) and has its centre at
 (i + ½, j + ½), for every format (for the OpenEXR formats too, whose own ``pixelPosition`` is
 this minus ½).
 """
@@ -477,7 +477,7 @@ def _as_directions(directions) -> np.ndarray:
 def direction_to_pixel(directions, shape, format: str):
     """Continuous pixel coordinates (rows, cols) where each direction lies in the map.
 
-    Pixel (i, j) covers [i, i + 1) × [j, j + 1), its centre at (i + ½, j + ½) (CONVENTIONS.md),
+    Pixel (i, j) covers [i, i + 1) × [j, j + 1), its centre at (i + ½, j + ½) (docs/conventions.md),
     so ``floor`` of the result is the pixel index.
 
     Parameters

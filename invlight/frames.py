@@ -12,7 +12,7 @@ polynomials of degree 2L on the sphere. D is differentiable in R, D(R1 R2) = D(R
 the same R that moves the coefficients moves the normals: irradiance(D(R) L, R n) equals
 irradiance(L, n).
 
-Named frames (CONVENTIONS.md), each given by the matrix taking its directions to the world frame:
+Named frames (docs/conventions.md), each given by the matrix taking its directions to the world frame:
 
 - ``"world"``: right-handed, z up.
 - ``"rh01"``: the frame of RH01's prefilter program; d_world = (d.z, −d.x, d.y), a reflection.

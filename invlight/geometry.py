@@ -4,7 +4,7 @@ A :class:`Camera` (orthographic or perspective, look-at, image size) turns pixel
 :func:`sphere_normals` intersects them with an analytic sphere, :func:`render_normals` with a
 trimesh mesh through trimesh's ray engine (Embree when ``embreex`` is installed, trimesh's
 pure-numpy triangle intersector otherwise). Both return a :class:`GBuffer`: world-space unit
-normals (H, W, 3) float32 with zero normals on the background (CONVENTIONS.md), a mask, the
+normals (H, W, 3) float32 with zero normals on the background (docs/conventions.md), a mask, the
 depth along the view axis and the hit points.
 
 Pixel (row i, column j) is sampled at its centre (i + ½, j + ½); row 0 is the top of the image.

@@ -5,7 +5,7 @@ E(n) = [n, 1]ᵀ M [n, 1]  (eq 12), one symmetric 4 × 4 M per colour channel.
 
 All functions are pure JAX: jit-able, vmap-able, differentiable in every array argument, and
 they broadcast over any leading axes of ``normals``. Coefficients are radiance coefficients
-L_lm of shape ((L+1)², C), usually (9, 3) (CONVENTIONS.md).
+L_lm of shape ((L+1)², C), usually (9, 3) (docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -207,7 +207,7 @@ def irradiance_from_matrix(matrices, normals):
 
 
 def valid_normals(normals):
-    """Mask of pixels that carry a normal: finite and not zero (CONVENTIONS.md: background).
+    """Mask of pixels that carry a normal: finite and not zero (docs/conventions.md: background).
 
     Parameters
     ----------
@@ -262,7 +262,7 @@ def albedo_shape(shape, pixel_shape, channels: int) -> tuple:
 
 
 def shade(coeffs, normals, *, albedo=1.0):
-    """Lambertian pixel values: albedo · E(n) / π (CONVENTIONS.md), background 0.
+    """Lambertian pixel values: albedo · E(n) / π (docs/conventions.md), background 0.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Images of Lambertian objects: pixel = albedo · E(n) / π (CONVENTIONS.md).
+"""Images of Lambertian objects: pixel = albedo · E(n) / π (docs/conventions.md).
 
 The lighting is either SH coefficients (the truncated model of eq 7 through
 :func:`invlight.shade`) or a full environment map, whose irradiance is the brute-force integral
@@ -196,7 +196,7 @@ def shadow_directions(lighting, *, format=None, resolution: int = 16):
     directions, weights, radiance = directions[inside], weights[inside], image[inside]
     theta = np.arccos(np.clip(directions[:, 2], -1.0, 1.0))
     phi = np.arctan2(directions[:, 1], directions[:, 0])
-    # The latlong convention (CONVENTIONS.md): θ = π (i + ½)/H, φ = π − 2π (j + ½)/W.
+    # The latlong convention (docs/conventions.md): θ = π (i + ½)/H, φ = π − 2π (j + ½)/W.
     row = np.clip((theta / math.pi * grid[0]).astype(int), 0, grid[0] - 1)
     column = np.clip((np.mod(math.pi - phi, 2 * math.pi) / (2 * math.pi) * grid[1]).astype(int), 0, grid[1] - 1)
     cell = row * grid[1] + column

@@ -150,7 +150,7 @@ def clip_saturation(image, *, level: float = 1.0) -> tuple[np.ndarray, np.ndarra
     clipped : (H, W, C) float
     saturated : (H, W) bool
         True where any channel reached ``level``: such pixels carry no information
-        (CONVENTIONS.md).
+        (docs/conventions.md).
     """
     image = _image(image)
     level = _nonnegative("clip level", level)

@@ -2,7 +2,7 @@
 
 Y_lm(x, y, z) for unit (x, y, z) = (sin θ cos φ, sin θ sin φ, cos θ), z the pole; real,
 orthonormal over the sphere, no Condon–Shortley sign; coefficient index k = l(l+1) + m
-(CONVENTIONS.md). For l ≤ 2:
+(docs/conventions.md). For l ≤ 2:
 
     Y00 = 1/(2√π),  (Y1-1, Y10, Y11) = √(3/4π) (y, z, x),
     (Y2-2, Y2-1, Y21) = ½√(15/π) (xy, yz, xz),  Y20 = ¼√(5/π) (3z² − 1),  Y22 = ¼√(15/π) (x² − y²).
@@ -163,7 +163,7 @@ def clamped_cosine_coefficients(order: int, *, per_coefficient: bool = False) ->
     return values
 
 
-# The constants of eq 3 and eq 12/13, from their closed forms (CONVENTIONS.md: full precision).
+# The constants of eq 3 and eq 12/13, from their closed forms (docs/conventions.md: full precision).
 Y00 = sh_normalisation(0, 0)  # 0.282095
 Y1 = sh_normalisation(1, 1)  # 0.488603
 # Each is the normalisation times the leading coefficient of its reduced Legendre polynomial:

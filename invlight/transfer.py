@@ -4,7 +4,7 @@ With V the visibility of the distant lighting from the surface point x (1 where 
 towards ω escapes the mesh, 0 where the mesh blocks it) and n the shading normal, the shadowed
 irradiance under radiance coefficients L_lm is the dot product
 
-    E(x) = Σ_lm T_lm(x) L_lm,    pixel = albedo · T(x)·L / π    (CONVENTIONS.md),
+    E(x) = Σ_lm T_lm(x) L_lm,    pixel = albedo · T(x)·L / π    (docs/conventions.md),
 
 which is linear in L exactly like the unshadowed model, so a fit can use T where it used the
 nine Y_lm(n) Â_l. Without occlusion (V ≡ 1) T_lm = Â_l Y_lm(n) (eq 7), which

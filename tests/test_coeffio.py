@@ -1,4 +1,4 @@
-"""Coefficient files: the JSON format of CONVENTIONS.md and (9, 3) .npy."""
+"""Coefficient files: the JSON format of docs/conventions.md and (9, 3) .npy."""
 
 from __future__ import annotations
 

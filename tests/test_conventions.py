@@ -1,4 +1,4 @@
-"""One test per convention of CONVENTIONS.md for the forward model and coefficient files.
+"""One test per convention of docs/conventions.md for the forward model and coefficient files.
 
 The environment-map conventions (latlong, angular, mirrorball, cube, crosses, OpenEXR frame) are
 pinned in tests/test_envmap.py; the image conventions (sRGB, row order) in tests/test_images.py.
@@ -82,3 +82,27 @@ def test_coefficient_file_holds_radiance_in_named_frame(tmp_path):
     back, document = il.read_coefficients(path, with_document=True)
     assert document["frame"] == "rh01"
     np.testing.assert_array_equal(back, c)
+
+
+def test_the_conventions_page_is_in_the_repository_and_every_reference_points_at_it(repository):
+    """docs/conventions.md exists, states what the code follows, and nothing cites a page that
+    is not in the repository (the old ``CONVENTIONS.md`` lived outside it)."""
+    page = (repository / "docs" / "conventions.md").read_text(encoding="utf-8")
+    for heading in ("## Frames", "## Spherical harmonics", "## Pixel values", "## Normal maps",
+                    "## Environment-map formats", "## Cameras", "## Coefficient files"):
+        assert heading in page
+    for frame in il.FRAMES:
+        assert f"`{frame}`" in page, f"frame {frame} is not on the conventions page"
+    from invlight.envmap import FORMATS
+
+    for layout in FORMATS:
+        assert f"**{layout}**" in page, f"map format {layout} is not on the conventions page"
+    stale = []
+    for path in sorted(repository.rglob("*")):
+        if ".git" in path.parts or ".venv" in path.parts or not path.is_file():
+            continue
+        if path.suffix not in (".py", ".md", ".ipynb", ".toml") or path.name == "test_conventions.py":
+            continue
+        if "CONVENTIONS.md" in path.read_text(encoding="utf-8", errors="replace"):
+            stale.append(str(path.relative_to(repository)))
+    assert stale == []

@@ -58,7 +58,7 @@ def test_solid_angles_sum_to_four_pi_odd_sizes(format, shape):
 def _numerical_solid_angles(shape, format, samples=96):
     """Independent reference: midpoint sub-sampling of each format's solid-angle density.
 
-    Densities from the formats' definitions (CONVENTIONS.md / ImfEnvmap.cpp), not the module.
+    Densities from the formats' definitions (docs/conventions.md / ImfEnvmap.cpp), not the module.
     """
     height, width = shape
     offsets = (np.arange(samples) + 0.5) / samples

@@ -113,7 +113,7 @@ def test_rotation_is_differentiable():
         assert float(grad) == pytest.approx(float(numeric), rel=1e-6)
 
 
-# --- named frames (CONVENTIONS.md) --------------------------------------------------------------
+# --- named frames (docs/conventions.md) --------------------------------------------------------------
 
 
 def test_rh01_frame_is_the_stated_reflection():

@@ -37,7 +37,7 @@ GRACE_RH01 = np.array(
 
 
 def closed_form_basis(x, y, z):
-    """The nine Y_lm of eq 3 from their closed forms (CONVENTIONS.md), not through invlight."""
+    """The nine Y_lm of eq 3 from their closed forms (docs/conventions.md), not through invlight."""
     return np.array(
         [
             0.5 / math.sqrt(math.pi),
@@ -54,7 +54,7 @@ def closed_form_basis(x, y, z):
 
 
 def slow_pixels(shape, format):
-    """(i, j, direction, solid angle) per pixel from the format formulas of CONVENTIONS.md.
+    """(i, j, direction, solid angle) per pixel from the format formulas of docs/conventions.md.
 
     A plain loop, written from the definitions: latlong's exact band, angular's
     (2π/S)² sin θ/θ at the pixel centre (pixels with r ≤ 1), the vertical cross's exact

@@ -54,7 +54,7 @@ def test_coefficient_rendering_is_albedo_irradiance_over_pi():
 
 
 def test_uniform_white_light_renders_value_one():
-    # CONVENTIONS.md: a white surface under uniform unit radiance has value 1 (both paths).
+    # docs/conventions.md: a white surface under uniform unit radiance has value 1 (both paths).
     normals = fibonacci_normals(200)
     coeffs = np.zeros((9, 3), np.float32)
     coeffs[0] = 2 * math.sqrt(math.pi)

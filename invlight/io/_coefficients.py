@@ -1,4 +1,4 @@
-"""Coefficient files: the JSON format of CONVENTIONS.md and ((L+1)², 3) ``.npy`` arrays.
+"""Coefficient files: the JSON format of docs/conventions.md and ((L+1)², 3) ``.npy`` arrays.
 
 JSON files hold radiance coefficients L_lm in a named frame, the three 4 × 4 matrices of eq 12,
 and free-form metadata (what produced the file: source, command, fit statistics). They are
@@ -50,7 +50,7 @@ def _as_coefficient_array(coeffs, name: str = "coeffs") -> np.ndarray:
 def coefficients_document(
     coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None
 ) -> dict:
-    """The JSON document (a dict) of CONVENTIONS.md for ``coeffs``.
+    """The JSON document (a dict) of docs/conventions.md for ``coeffs``.
 
     Parameters
     ----------
@@ -98,7 +98,7 @@ def _to_json(value):
 def write_coefficients(
     path, coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None
 ) -> Path:
-    """Write a coefficient file: ``.json`` (CONVENTIONS.md) or ``.npy`` ((L+1)², 3) float64.
+    """Write a coefficient file: ``.json`` (docs/conventions.md) or ``.npy`` ((L+1)², 3) float64.
 
     Written atomically. ``frame`` and ``metadata`` are stored in JSON files only; a ``.npy``
     holds world-frame coefficients unless you say otherwise when reading it.
@@ -115,7 +115,7 @@ def write_coefficients(
 
 
 def read_coefficients(path, *, with_document: bool = False):
-    """Read a coefficient file (``.json`` of CONVENTIONS.md, or a ((L+1)², 3) ``.npy``).
+    """Read a coefficient file (``.json`` of docs/conventions.md, or a ((L+1)², 3) ``.npy``).
 
     Parameters
     ----------

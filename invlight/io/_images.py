@@ -1,6 +1,6 @@
 """Image files, whatever their format: reading into linear float32 arrays, and writing.
 
-Every reader returns a float32 ``(H, W, C)`` array, linear (CONVENTIONS.md), row 0 at the top
+Every reader returns a float32 ``(H, W, C)`` array, linear (docs/conventions.md), row 0 at the top
 of the image as displayed, without clamping and without any float16 arithmetic:
 
 =========  ===========================================  =======================================
@@ -373,7 +373,7 @@ def read_normal_map(path) -> np.ndarray:
     -------
     (H, W, 3) or (N, H, W, 3) float32
         As stored (no normalisation). Zero or non-finite normals mark background pixels
-        (CONVENTIONS.md), so NaN is allowed here.
+        (docs/conventions.md), so NaN is allowed here.
     """
     path = check_readable(path, "a normal map (.npy or .exr)")
     suffix = path.suffix.lower()
