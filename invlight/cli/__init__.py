@@ -13,11 +13,6 @@ from invlight.cli._common import app, main
 
 __all__ = ["app", "main"]
 
-# Each module adds its command(s) to `app` when imported. A module that does not exist yet
-# (a command still being built) is skipped, so the CLI keeps working while it grows.
+# Each module adds its command to `app` when imported.
 for _name in ("info", "prefilter", "render", "synth", "fit", "normals"):
-    try:
-        importlib.import_module(f"invlight.cli.{_name}")
-    except ModuleNotFoundError as _error:
-        if _error.name != f"invlight.cli.{_name}":
-            raise
+    importlib.import_module(f"invlight.cli.{_name}")

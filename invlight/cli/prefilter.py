@@ -9,9 +9,9 @@ from typing import Optional
 import typer
 
 from invlight.cli._common import app, run_command, stderr, stdout
+from invlight.cli._options import FRAME_NAMES, MAP_FORMATS, check_frame, check_map_format, listing
 from invlight.errors import InvlightError
 
-_FORMAT_CHOICES = ("auto", "latlong", "exr-latlong", "angular", "mirrorball", "cube", "vcross", "hcross")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -36,11 +36,11 @@ def prefilter(
         "--format",
         "-f",
         help="Map layout: auto (EXR envmap attribute, else aspect ratio: 2:1 latlong, 3:4 "
-        "vcross, 4:3 hcross, 1:6 cube), latlong, exr-latlong, angular, mirrorball, cube, "
-        "vcross, hcross.",
+        f"vcross, 4:3 hcross, 1:6 cube), {listing(MAP_FORMATS[1:])}.",
     ),
     frame: str = typer.Option(
-        "world", "--frame", help="Frame of the coefficients: world (z up) or rh01 (the paper's)."
+        "world", "--frame", help=f"Frame of the coefficients: {listing(FRAME_NAMES)} (docs/conventions.md; "
+        "world is z up, rh01 the paper's)."
     ),
     order: int = typer.Option(2, "--order", help="Highest SH degree L ((L+1)² coefficients)."),
     output: Optional[Path] = typer.Option(
@@ -75,15 +75,12 @@ def prefilter(
     from invlight.prefiltering import brute_force_irradiance, irradiance_map
     from invlight.prefiltering import prefilter as prefilter_map
     from invlight.io import write_coefficients
-    from invlight.frames import FRAMES
     from invlight.io import write_image, write_preview
     from invlight.irradiance import irradiance_matrix
     from invlight.sh import sh_degree_order
 
-    if format not in _FORMAT_CHOICES:
-        raise InvlightError(f"--format must be one of {', '.join(_FORMAT_CHOICES)}; got {format!r}")
-    if frame not in FRAMES:
-        raise InvlightError(f"--frame must be one of {', '.join(sorted(FRAMES))}; got {frame!r}")
+    check_map_format("--format", format)
+    check_frame("--frame", frame)
     if order < 0:
         raise InvlightError(f"--order must be a non-negative integer; got {order}")
     if matrices and order != 2:

@@ -14,11 +14,10 @@ from typing import Optional
 import typer
 
 from invlight.cli._common import app, run_command, stderr
+from invlight.cli._options import (IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
+                                   PROJECTIONS, check_choice, check_map_format, listing)
 from invlight.errors import InvlightError
 
-_FORMAT_CHOICES = ("auto", "latlong", "exr-latlong", "angular", "mirrorball", "cube", "vcross", "hcross")
-_IMAGE_SUFFIXES = (".exr", ".png", ".pfm", ".hdr")
-_MESH_SUFFIXES = (".ply", ".glb")
 
 
 def parse_vector(option: str, text: str) -> tuple[float, float, float]:
@@ -141,9 +140,9 @@ def render(
     normals: Optional[Path] = typer.Option(None, "--normals", help="Normal map (.npy or .exr), (H, W, 3) or (N, H, W, 3)."),
     index: Optional[int] = typer.Option(None, "--index", help="Which map of an (N, H, W, 3) normal file."),
     mesh: Optional[str] = typer.Option(None, "--mesh", help="Mesh file (OBJ, PLY, STL, GLB) or a primitive: "
-                                       "icosphere, uv_sphere, box, capsule, cylinder, cone, torus, blob."),
-    format: str = typer.Option("auto", "--format", "-f", help="Layout of an environment map (auto: from the file)."),
-    camera: str = typer.Option("orthographic", "--camera", help="orthographic or perspective (with --mesh)."),
+                                       f"{listing(PRIMITIVES)}."),
+    format: str = typer.Option("auto", "--format", "-f", help=f"Layout of an environment map: auto (from the file), {listing(MAP_FORMATS[1:])}."),
+    camera: str = typer.Option("orthographic", "--camera", help=f"{listing(PROJECTIONS)} (with --mesh)."),
     eye: Optional[str] = typer.Option(None, "--eye", help="Camera position x,y,z (default: in front, above)."),
     target: Optional[str] = typer.Option(None, "--target", help="Point looked at x,y,z (default: the mesh's centre)."),
     up: str = typer.Option("0,0,1", "--up", help="Camera up direction x,y,z."),
@@ -164,8 +163,7 @@ def render(
     from invlight.io import read_normal_map, write_image
     from invlight.render import render_image
 
-    if format not in _FORMAT_CHOICES:
-        raise InvlightError(f"--format must be one of {', '.join(_FORMAT_CHOICES)}; got {format!r}")
+    check_map_format("--format", format)
     if (normals is None) == (mesh is None):
         raise InvlightError("give exactly one of --normals FILE or --mesh FILE|PRIMITIVE")
     if bit_depth not in (8, 16):
@@ -173,9 +171,9 @@ def render(
     if not math.isfinite(exposure):
         raise InvlightError(f"--exposure must be finite; got {exposure}")
     suffix = output.suffix.lower()
-    mesh_output = suffix in _MESH_SUFFIXES
-    if suffix not in _IMAGE_SUFFIXES + _MESH_SUFFIXES:
-        raise InvlightError(f"{output}: output must end in {', '.join(_IMAGE_SUFFIXES + _MESH_SUFFIXES)}")
+    mesh_output = suffix in MESH_OUTPUT_SUFFIXES
+    if suffix not in IMAGE_WRITE_SUFFIXES + MESH_OUTPUT_SUFFIXES:
+        raise InvlightError(f"{output}: output must end in {', '.join(IMAGE_WRITE_SUFFIXES + MESH_OUTPUT_SUFFIXES)}")
     if mesh_output and mesh is None:
         raise InvlightError(f"{output}: a .ply/.glb output needs --mesh")
     if not output.parent.is_dir():
@@ -185,7 +183,7 @@ def render(
     gbuffer = None
     surface = None
     if mesh is not None:
-        if Path(mesh).exists() or mesh not in geometry.PRIMITIVES:
+        if Path(mesh).exists() or mesh not in PRIMITIVES:
             surface = geometry.load_mesh(Path(mesh))
         else:
             surface = geometry.primitive(mesh)
@@ -205,8 +203,7 @@ def render(
         return
 
     if surface is not None:
-        if camera not in geometry.PROJECTIONS:
-            raise InvlightError(f"--camera must be one of {', '.join(geometry.PROJECTIONS)}; got {camera!r}")
+        check_choice("--camera", camera, PROJECTIONS)
         view = _camera(surface, camera, eye, target, up, size, fov, view_height)
         gbuffer = geometry.render_normals(surface, view, smooth=not flat)
         normal_map = gbuffer.normals

@@ -8,20 +8,21 @@ from typing import Optional
 import typer
 
 from invlight.cli._common import app, run_command, stderr, stdout
+from invlight.cli._options import MAP_FORMATS, check_choice, check_map_format, listing
+from invlight.synth import RECIPES, RENDERERS
 
 
 @app.command()
 @run_command
 def synth(
-    recipe: str = typer.Argument(..., help="sphere, multiview, hard, sample or noisy (see data_synth/README.md)."),
+    recipe: str = typer.Argument(..., help=f"{listing(RECIPES)} (see data_synth/README.md)."),
     output: Path = typer.Option(..., "--output", "-o", help="Dataset folder to create."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random choice (same seed, same bytes)."),
     size: Optional[int] = typer.Option(None, "--size", help="Image width and height in pixels (default per recipe)."),
     envmap: Optional[Path] = typer.Option(None, "--envmap", help="Environment map to light with (default: the bundled "
                                           "128x64 CC0 Venice Sunset)."),
-    format: str = typer.Option("auto", "--format", "-f", help="Layout of --envmap (auto: from the file)."),
-    renderer: str = typer.Option("brute-force", "--renderer", help="brute-force (eq 1 over the full map: ground "
-                                 "truth) or nine-term (the 9-term model of the truth: only sensor errors remain)."),
+    format: str = typer.Option("auto", "--format", "-f", help=f"Layout of --envmap: auto (from the file), {listing(MAP_FORMATS[1:])}."),
+    renderer: str = typer.Option("brute-force", "--renderer", help="; ".join(f"{name}: {what}" for name, what in RENDERERS.items()) + "."),
     force: bool = typer.Option(False, "--force", help="Replace an existing dataset folder."),
 ) -> None:
     """Render a dataset of RECIPE by brute force from a full environment map, with its truth."""
@@ -32,8 +33,8 @@ def synth(
     from invlight.io import read_coefficients
     from invlight.errors import InvlightError
 
-    if recipe not in synthesis.RECIPES:
-        raise InvlightError(f"recipe must be one of {', '.join(synthesis.RECIPES)}; got {recipe!r}")
+    check_choice("RECIPE", recipe, RECIPES)
+    check_map_format("--format", format)
     if seed < 0:
         raise InvlightError(f"--seed must be >= 0; got {seed}")
     with Progress(TextColumn(f"{recipe}: brute-force irradiance"), BarColumn(),

@@ -1,0 +1,64 @@
+"""Option vocabularies of the command line, built from the library's own constants.
+
+The commands take their choices and help texts from here, and validate through the library's
+own checks, so that a new map format, frame or colour space reaches every command at once and
+the help cannot drift from what the library accepts.
+"""
+
+from __future__ import annotations
+
+from invlight.envmap import FORMATS, check_format
+from invlight.errors import InvlightError
+from invlight.frames import FRAMES, frame_matrix
+from invlight.geometry import PRIMITIVES, PROJECTIONS
+from invlight.io import COLORSPACES, IMAGE_WRITE_SUFFIXES, MESH_OUTPUT_SUFFIXES
+
+__all__ = [
+    "MAP_FORMATS",
+    "FRAME_NAMES",
+    "COLORSPACES",
+    "IMAGE_WRITE_SUFFIXES",
+    "MESH_OUTPUT_SUFFIXES",
+    "PROJECTIONS",
+    "PRIMITIVES",
+    "listing",
+    "check_choice",
+    "check_map_format",
+    "check_frame",
+]
+
+#: --format of an environment map: "auto" or one of :data:`invlight.envmap.FORMATS`.
+MAP_FORMATS = ("auto", *FORMATS)
+#: --frame: the named frames of :data:`invlight.frames.FRAMES`, world first.
+FRAME_NAMES = tuple(FRAMES)
+
+
+def listing(choices) -> str:
+    """``"a, b or c"``: a help-text list of the choices."""
+    choices = [str(c) for c in choices]
+    return choices[0] if len(choices) == 1 else ", ".join(choices[:-1]) + " or " + choices[-1]
+
+
+def check_choice(option: str, value: str, choices) -> str:
+    """``value`` if it is one of ``choices``, else an error naming ``option`` and the choices.
+
+    For vocabularies the library checks only deep inside a computation (after files are read):
+    the command checks them first, against the library's own tuple, and fails before any work.
+    """
+    if value not in choices:
+        raise InvlightError(f"{option} must be one of {', '.join(map(str, choices))}; got {value!r}")
+    return value
+
+
+def check_map_format(option: str, value: str) -> str:
+    """An environment map's --format: ``auto`` or a format the library knows (its own check)."""
+    return value if value == "auto" else check_format(value, name=option)
+
+
+def check_frame(option: str, value: str) -> str:
+    """A --frame value, checked by :func:`invlight.frames.frame_matrix`."""
+    try:
+        frame_matrix(value)
+    except InvlightError:
+        raise InvlightError(f"{option} must be one of {', '.join(FRAME_NAMES)}; got {value!r}") from None
+    return value
