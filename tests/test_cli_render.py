@@ -83,7 +83,7 @@ def test_synth_command_writes_a_dataset(tmp_path):
         (["render", "LIGHT", "--mesh", "no_such_mesh.obj", "-o", "out.exr"], "no_such_mesh.obj: no such file"),
         (["render", "LIGHT", "--normals", "NORMALS", "--shadows", "-o", "out.exr"], "--shadows needs --mesh"),
         (["render", "LIGHT", "--normals", "NORMALS", "--format", "latlong", "-o", "out.exr"], "--format applies"),
-        (["synth", "teapot", "-o", "ds"], "RECIPE must be one of"),
+        (["synth", "teapot", "-o", "ds"], "recipe must be one of"),
     ],
 )
 def test_bad_input_gives_one_line_and_no_output(tmp_path, monkeypatch, coefficient_file, arguments, message):

@@ -33,7 +33,7 @@ def synth(
     from invlight.io import read_coefficients
     from invlight.errors import InvlightError
 
-    check_choice("RECIPE", recipe, RECIPES)
+    check_choice("recipe", recipe, RECIPES)
     check_map_format("--format", format)
     if seed < 0:
         raise InvlightError(f"--seed must be >= 0; got {seed}")
