@@ -139,7 +139,7 @@ def test_one_view_srgb_documented_accuracy(one_view):
 def test_one_view_standard_errors_match_the_actual_errors(one_view):
     truth, _, _, _, result = one_view
     coeffs = np.asarray(result.coeffs, np.float64)
-    errors = np.asarray(result._standard_errors_numpy())
+    errors = np.asarray(result.standard_errors)
     z = (coeffs - truth) / errors  # (seeds, 9, 3)
     # With 150 seeds a z-score's standard deviation is estimated to ±0.06 and its mean to
     # ±0.08 (1σ). Every coefficient's z spread within 0.8–1.2 (±3.4σ), pooled within ±0.07;
@@ -156,5 +156,5 @@ def test_dropping_only_observed_saturated_pixels_would_bias_the_fit():
     # The reason for clip_level: without the model-based exclusion the red channel (which
     # clips) is biased by about 2 standard errors, far beyond what the errors allow.
     truth, _, _, _, result = _one_view_experiment(clip_level=None)
-    z = (np.asarray(result.coeffs, np.float64) - truth) / np.asarray(result._standard_errors_numpy())
+    z = (np.asarray(result.coeffs, np.float64) - truth) / np.asarray(result.standard_errors)
     assert np.max(np.abs(z.mean(axis=0)[:, 0])) > 1.0

@@ -1,0 +1,107 @@
+"""Recover the 27 lighting coefficients from images of a Lambertian object (the inverse problem).
+
+    L̂ = argmin_L  Σ_p w_p ρ(v_p − a_p E_L(n_p) / π)  +  n λ ‖L‖²  [+ (μ n / G) Σ_g min(a̅ E_L(g) / π, 0)²]
+
+for pixel values v_p (linear, CONVENTIONS.md), albedo a_p, normals n_p, the 9-term irradiance
+E_L(n) = Σ Â_l L_lm Y_lm(n) (RH01 eq 7), a loss ρ (squared, Huber or Cauchy), ``n`` used pixels,
+an optional ridge λ (relative to the mean squared residual, so it does not depend on the number
+of pixels or, both terms being quadratic, on the brightness) and an optional penalty keeping the
+recovered irradiance non-negative on a fixed grid of G directions g over the sphere (a̅ the mean
+albedo). Each colour channel is an independent 9-parameter problem. Internally the data are
+divided by their mean absolute value s, so that tolerances act on coefficients of order 1.
+
+Solvers. Without a robust loss or the non-negativity prior the problem is linear in L: its exact
+solution is one Gauss–Newton step, here a 9 × 9 Cholesky solve per channel of the normal
+equations (lineax), followed by iterative refinement with the residuals recomputed over all
+pixels (corrected semi-normal equations): forming AᵀA squares the condition number of the
+design matrix, and a single view is ill-conditioned (PAPER.md), so without it float32 would lose
+digits. With a constant (or per-channel) albedo the normal equations come from sums over the
+pixels, never forming the (M, 9) design: the Gram matrix from 25 moments of the normals, every
+sum accumulated chunk by chunk in one loop over the pixels (``_summed``); one
+refinement step, a second where the system is ill-conditioned. An albedo map builds the design
+(``_linear``), with two refinement steps; tests check the two give the same numbers. A robust
+loss (Huber, Cauchy) makes the problem nonlinear; it is solved by
+iteratively reweighted least squares written as an ``optimistix.fixed_point`` (see
+``_robust.reweighted_least_squares`` for why not Levenberg–Marquardt on √(2ρ) residuals). The
+non-negativity prior alone makes the residuals piecewise linear (hinges that switch on and
+off): ``optimistix.least_squares`` with Levenberg–Marquardt, whose damping keeps a step from
+overshooting when the active set changes, started from the linear solution. (With a robust loss
+too, the active hinges enter each reweighted solve.) ``method="levenberg-marquardt"`` forces
+Levenberg–Marquardt for the linear problem as well (tests check both give the same answer).
+Gradients flow through all of them: lineax differentiates its linear solves, and optimistix's
+``ImplicitAdjoint`` differentiates the nonlinear solutions implicitly.
+
+Statistics. The covariance is the sandwich (heteroscedasticity-consistent) estimate; with a
+``clip_level`` a second solve also drops the pixels the model predicts near the clip, which
+removes the bias of dropping only the pixels observed there (see :func:`fit_lighting`).
+
+Validation. Data-dependent checks (non-finite pixel values, no usable pixel) need concrete
+values. On concrete inputs :func:`fit_lighting` runs :func:`check_fit_inputs` when the fit failed
+(bad data always make it fail: every used value enters its sums), or first with ``throw=True``,
+to raise an error that names the input. Under ``jax.jit``/``vmap``/``grad`` tracing it cannot:
+a non-finite input then shows up as a failed :attr:`FitResult.result`, never as a silent number
+(call :func:`check_fit_inputs` first).
+
+Scale ambiguities. Only albedo × lighting is observable: with ``albedo_known=False`` the result
+is the lighting times the (unknown, per channel) albedo scale relative to ``albedo`` and says so
+(:attr:`FitResult.scale_ambiguous`). An unknown camera exposure is the same global scale: pixel
+values scaled by k give coefficients scaled by k.
+
+Conditioning. One view sees at most a hemisphere of normals; there the 9 Y_lm are no longer
+orthogonal and some combinations of coefficients are weakly determined (Ramamoorthi, PAMI 2002).
+The result reports, per coefficient, its variance inflation: the variance of that coefficient
+relative to what the same number of pixels with normals spread uniformly over the sphere would
+give (the diagonal of the inverse of the normals' SH Gram matrix normalised to the identity for
+full coverage); above :data:`WEAK_VARIANCE_INFLATION` it is flagged weakly determined.
+
+
+Package layout (one private module per concern; each imports only those above it in this list):
+``_config`` (vocabulary, :class:`FitThresholds`, the static ``FitConfig``), ``_design`` (design
+terms, monomials, moment map, sphere grid), ``_report`` (report text from a result's numpy
+copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`check_fit_inputs`),
+``_result`` (:class:`FitStatus`, :class:`FitResult`), ``_linalg`` (Gram, Jacobi, Cholesky),
+``_prior`` (non-negativity, Levenberg–Marquardt), ``_robust`` (losses, IRLS), ``_statistics``
+(sandwich covariance, the result's statistics), ``_summed`` and ``_linear`` (the two solvers),
+``_api`` (:func:`fit_lighting`). ``tests/test_fit_package.py`` keeps the graph free of circles.
+"""
+
+from __future__ import annotations
+
+from invlight.fit._api import fit_lighting
+from invlight.fit._config import (
+    COEFFICIENT_NAMES,
+    FLOAT_COUNT_PIXELS,
+    METHODS,
+    REFINE_CONDITION,
+    REFINEMENT_STEPS,
+    ROBUST_LOSSES,
+    SANDWICH_PIXELS,
+    SANDWICH_RUN,
+    SUM_BLOCK,
+    SUM_CHUNK,
+    SUMMED_PIXELS,
+    WEAK_VARIANCE_INFLATION,
+    FitThresholds,
+)
+from invlight.fit._design import GRID_SIZE, sphere_grid
+from invlight.fit._inputs import check_fit_inputs, used_pixels
+from invlight.fit._prior import NONNEGATIVE_WEIGHT
+from invlight.fit._report import format_report
+from invlight.fit._result import FitResult, FitStatus
+from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA
+
+__all__ = [
+    "fit_lighting",
+    "check_fit_inputs",
+    "used_pixels",
+    "FitResult",
+    "FitStatus",
+    "FitThresholds",
+    "format_report",
+    "COEFFICIENT_NAMES",
+    "ROBUST_LOSSES",
+    "METHODS",
+    "WEAK_VARIANCE_INFLATION",
+    "NONNEGATIVE_WEIGHT",
+    "sphere_grid",
+]

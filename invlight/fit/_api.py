@@ -1,0 +1,259 @@
+"""The entry point: :func:`fit_lighting`, its option checks, and the jitted body that lays the
+data out and hands them to the summed or the design-matrix solver."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from invlight.errors import InvlightError
+from invlight.fit._config import METHODS, ROBUST_LOSSES, FitConfig, FitThresholds
+from invlight.fit._design import design_terms
+from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._linear import solve_censored
+from invlight.fit._result import FitResult
+from invlight.fit._summed import summed_censored
+
+
+def fit_lighting(
+    images,
+    normals,
+    *,
+    mask=None,
+    albedo=1.0,
+    albedo_known: bool = True,
+    saturated=None,
+    clip_level: float | None = None,
+    robust: str = "none",
+    robust_scale: float | None = None,
+    ridge: float = 0.0,
+    nonnegative: bool = False,
+    per_image: bool = False,
+    method: str = "auto",
+    max_steps: int = 256,
+    rtol: float | None = None,
+    atol: float | None = None,
+    throw: bool = False,
+    thresholds: FitThresholds | None = None,
+) -> FitResult:
+    """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
+
+    Parameters
+    ----------
+    images : (H, W, C) or (N, H, W, C) float
+        Linear pixel values (CONVENTIONS.md: a point of albedo a has value a E(n)/π). Decode
+        sRGB first (``invlight.images`` readers do). Values of unused pixels are ignored, NaN
+        included.
+    normals : (H, W, 3) or (N, H, W, 3) float
+        One normal map for all images, or one per image; normalised here. Zero or non-finite
+        normals are background. The lighting comes out in the frame of the normals.
+    mask : (H, W) or (N, H, W) bool, keyword-only, optional
+        Pixels to use (True); background normals are excluded regardless.
+    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, keyword-only
+        Known albedo: a constant, per channel, or a map. Default 1.
+    albedo_known : bool, keyword-only
+        False when the albedo is known only up to a scale (per channel): the result is then
+        lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.
+    saturated : (H, W) or (N, H, W) bool, keyword-only, optional
+        Saturated pixels (clipped: no information), excluded.
+    clip_level : float, keyword-only, optional
+        The linear value at which the camera saturates (1.0 for an integer image's top code).
+        Dropping only the pixels observed at the clip biases the fit: near the clip, a pixel
+        stays only when its noise pushed it down. With ``clip_level`` a second solve also drops
+        every pixel whose fitted value in any channel is within 3 RMS residuals of the clip,
+        a selection by the model rather than by the noise, which removes that bias.
+    robust : {"none", "huber", "cauchy"}, keyword-only
+        Loss for outliers the Lambertian model cannot explain (highlights, cast shadows).
+    robust_scale : float, keyword-only, optional
+        Residual scale σ of the robust loss in pixel units; by default estimated from the
+        residuals (1.4826 × their median absolute value, re-estimated once after a first robust
+        fit). The loss bends at 1.345 σ (Huber) or 2.385 σ (Cauchy).
+    ridge : float, keyword-only
+        λ of the ridge penalty λ ‖L‖² added to the mean (over the n used pixels) of the squared
+        residuals, i.e. (AᵀA + n λ I) L = Aᵀ v for least squares. Scale-free: images k times
+        brighter give k times the coefficients.
+    nonnegative : bool, keyword-only
+        Add a penalty keeping the recovered irradiance E ≥ 0 on a grid of 512 directions over
+        the sphere (weight :data:`NONNEGATIVE_WEIGHT`; real light is never negative). It acts
+        where the data do not constrain E, e.g. the hemisphere a single view does not see.
+    per_image : bool, keyword-only
+        One fit per image (batched with ``jax.vmap``; every result array gets a leading N
+        axis) instead of one joint fit over all images.
+    method : {"auto", "normal-equations", "levenberg-marquardt"}, keyword-only
+        "auto" solves the linear problem (no robust loss, no non-negativity) by the normal
+        equations and the others by Levenberg–Marquardt.
+    max_steps : int, keyword-only
+        Levenberg–Marquardt step limit.
+    rtol, atol : float, keyword-only, optional
+        Levenberg–Marquardt tolerances on the coefficients normalised by the data scale
+        (default 1e-5 and 1e-7 in float32, 1e-10 and 1e-12 in float64).
+    throw : bool, keyword-only
+        Raise when the solver fails instead of returning a result with ``success`` False.
+    thresholds : FitThresholds, keyword-only, optional
+        The sizes at which the fit changes how it computes (summed solver, sandwich subsample,
+        loop chunks): the same answer to rounding, another program. Default ``FitThresholds()``.
+
+    Returns
+    -------
+    FitResult
+        ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``), ``success``, ``message``,
+        ``standard_errors``, conditioning and residual statistics.
+
+    Raises
+    ------
+    InvlightError
+        Shapes that do not fit together, unknown option values, and (for concrete inputs, see
+        :func:`check_fit_inputs`) no usable pixel or non-finite used values.
+    """
+    if robust not in ROBUST_LOSSES:
+        raise InvlightError(f"robust must be one of {', '.join(ROBUST_LOSSES)}; got {robust!r}")
+    if method not in METHODS:
+        raise InvlightError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    if method == "normal-equations" and (robust != "none" or nonnegative):
+        raise InvlightError(
+            "method='normal-equations' solves the linear problem only; robust losses and "
+            "nonnegative=True need method='auto' or 'levenberg-marquardt'"
+        )
+    ridge = float(ridge)
+    if not (math.isfinite(ridge) and ridge >= 0):
+        raise InvlightError(f"ridge must be a finite number >= 0; got {ridge}")
+    if robust_scale is not None:
+        robust_scale = float(robust_scale)
+        if not (math.isfinite(robust_scale) and robust_scale > 0):
+            raise InvlightError(f"robust_scale must be a positive number; got {robust_scale}")
+    if clip_level is not None:
+        clip_level = float(clip_level)
+        if not (math.isfinite(clip_level) and clip_level > 0):
+            raise InvlightError(f"clip_level must be a positive number; got {clip_level}")
+    if thresholds is None:
+        thresholds = FitThresholds()
+    elif not isinstance(thresholds, FitThresholds):
+        raise InvlightError(f"thresholds must be a FitThresholds; got {type(thresholds).__name__}")
+    if int(max_steps) < 1:
+        raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
+    count, height, width, channels, per_image_normals, albedo_layout = input_layout(
+        images, normals, mask, saturated, albedo
+    )
+    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
+    concrete = not is_traced(*inputs.values())
+    if concrete and throw:  # before a solver can raise an error of its own
+        check_fit_inputs(**inputs, per_image=per_image)
+    images = to_jax(images)
+    normals = to_jax(normals)
+    if not jnp.issubdtype(images.dtype, jnp.floating):
+        images = images.astype(jnp.result_type(float))
+    if not jnp.issubdtype(normals.dtype, jnp.floating):
+        normals = normals.astype(jnp.result_type(float))
+    # A Python number stays weakly typed: it never promotes float32 data to float64.
+    if not isinstance(albedo, (int, float)):
+        albedo = jnp.asarray(albedo)
+    dtype = jnp.result_type(images, normals, albedo)
+    if jnp.finfo(dtype).bits < 32:
+        # Half-precision data (EXR half) are fitted in float32: float16 sums over more than
+        # 65 504 pixels overflow, and its 3 digits would not hold the normal equations.
+        dtype = jnp.float32
+    finfo = jnp.finfo(dtype)
+    single_precision = finfo.bits <= 32
+    if rtol is None:
+        rtol = 1e-5 if single_precision else 1e-10
+    if atol is None:
+        atol = 1e-7 if single_precision else 1e-12
+    config = FitConfig(
+        robust=robust,
+        robust_scale=robust_scale,
+        ridge=ridge,
+        nonnegative=bool(nonnegative),
+        method=method,
+        max_steps=int(max_steps),
+        rtol=float(rtol),
+        atol=float(atol),
+        throw=bool(throw),
+        per_image=bool(per_image),
+        per_image_normals=per_image_normals,
+        summed=summable(
+            robust, bool(nonnegative), method, albedo_layout, height * width * (1 if per_image else count), thresholds
+        ),
+        albedo_layout=albedo_layout,
+        clip_level=clip_level,
+        thresholds=thresholds,
+    )
+    mask = None if mask is None else to_jax(mask).astype(bool)
+    saturated = None if saturated is None else to_jax(saturated).astype(bool)
+    result = fit_jit(images.astype(dtype), normals.astype(dtype), mask, saturated, jnp.asarray(albedo, dtype), config)
+    # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
+    # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
+    # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
+    if concrete and not throw and not np.all(np.asarray(result.success)):
+        check_fit_inputs(**inputs, per_image=per_image)
+    if concrete:
+        # Numpy inputs may be aliased, not copied (to_jax): done before the caller can change them.
+        jax.block_until_ready(result)
+    if not albedo_known:
+        result = dataclasses.replace(result, scale_ambiguous=True)
+    return result
+
+
+def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int, thresholds) -> bool:
+    """Whether a fit is the plain linear one with a constant albedo and large enough to be
+    solved from sums over the pixels (:func:`invlight.fit._summed.solve_summed`): above
+    ``thresholds.summed_pixels`` pixels."""
+    return (
+        robust == "none"
+        and not nonnegative
+        and method != "levenberg-marquardt"
+        and albedo_layout[:2] == (1, 1)
+        and pixels > thresholds.summed_pixels
+    )
+
+
+@partial(jax.jit, static_argnames=("config",))
+def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig) -> FitResult:
+    if images.ndim == 3:
+        images = images[None]
+    count, height, width, channels = images.shape
+    pixels = height * width
+    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count).reshape(count, pixels)
+    values = images.reshape(count, pixels, channels)
+    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
+    normals_shape = (count, pixels, 3) if config.per_image_normals else (pixels, 3)
+    normals = normals.reshape(normals_shape)
+
+    if config.summed:
+        # The plain linear fit with a constant albedo: sums over the pixels, no design matrix.
+        albedo = jnp.broadcast_to(albedo[0, 0], (channels,))
+        if config.per_image:
+            solve = jax.vmap(
+                lambda v, w, n: summed_censored(v[None], w[None], n, albedo, config),
+                in_axes=(0, 0, 0 if config.per_image_normals else None),
+            )
+            return solve(values, weights, normals)
+        return summed_censored(values, weights, normals, albedo, config)
+
+    # Unused pixels may hold anything (NaN background in an EXR): they must not reach the sums.
+    # The double where keeps their cotangents zero too.
+    terms, _ = design_terms(normals)
+    values = jnp.where(weights[..., None], values, 0.0)
+    weights = weights.astype(images.dtype)
+    basis = jnp.stack(terms, axis=-1)  # (M, 9) or (N, M, 9)
+    if config.per_image:
+        albedo_axis = 0 if config.albedo_layout[0] > 1 else None
+        basis_axis = 0 if config.per_image_normals else None
+        solve = jax.vmap(
+            lambda v, w, b, a: solve_censored(v[None], w[None], b, a[None], config),
+            in_axes=(0, 0, basis_axis, albedo_axis),
+        )
+        albedo_one = albedo if albedo_axis is not None else albedo[0]
+        return solve(values, weights, basis, albedo_one)
+    if config.per_image_normals:
+        # One joint problem over all pixels of all images: stack them as one image.
+        values = values.reshape(1, count * pixels, channels)
+        weights = weights.reshape(1, count * pixels)
+        basis = basis.reshape(count * pixels, 9)
+        if config.albedo_layout[1] > 1 or config.albedo_layout[0] > 1:
+            albedo = jnp.broadcast_to(albedo, (count, pixels, albedo.shape[-1])).reshape(1, count * pixels, -1)
+    return solve_censored(values, weights, basis, albedo, config)

@@ -1,0 +1,212 @@
+"""The fit's inputs: shapes and albedo layouts, the one used-pixel rule, and the data checks.
+
+A pixel is *used* by a fit when its normal is valid (finite and not zero,
+:func:`invlight.irradiance.valid_normals`), it is inside the mask and it is not saturated:
+:func:`used_pixels`, the one place that rule is written (the jitted fit, :func:`check_fit_inputs`
+and the command line's residual image call it). With a ``clip_level`` the fit's second solve
+also drops the pixels the model predicts near the clip (:func:`below_clip`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from invlight.errors import InvlightError, describe_shape
+from invlight.irradiance import valid_normals
+
+
+def to_jax(array):
+    """A JAX array of ``array``: numpy arrays through ``jax.device_put``, which on the CPU can
+    alias them instead of copying (jnp.asarray copies: 5 ms for a 10⁶-pixel fit's inputs)."""
+    if isinstance(array, np.ndarray) and not array.dtype == object:
+        return jax.device_put(array)
+    return jnp.asarray(array)
+
+
+def is_traced(*arrays) -> bool:
+    return any(isinstance(a, jax.core.Tracer) for a in arrays)
+
+
+def input_layout(images, normals, mask, saturated, albedo):
+    """Shapes: (N, H, W, C) images, normals shared or per image; static checks, no data."""
+    image_shape = tuple(np.shape(images))
+    normal_shape = tuple(np.shape(normals))
+    if len(image_shape) not in (3, 4):
+        raise InvlightError(
+            f"images must have shape (H, W, C) or (N, H, W, C); got {describe_shape(image_shape)}"
+        )
+    if len(image_shape) == 3:
+        image_shape = (1,) + image_shape
+    count, height, width, channels = image_shape
+    if channels < 1:
+        raise InvlightError(f"images must have at least one channel; got {describe_shape(image_shape)}")
+    if len(normal_shape) not in (3, 4) or normal_shape[-1] != 3:
+        raise InvlightError(
+            f"normals must have shape (H, W, 3) or (N, H, W, 3); got {describe_shape(normal_shape)}"
+        )
+    if normal_shape[-3:-1] != (height, width):
+        raise InvlightError(
+            f"normals {describe_shape(normal_shape)} do not match the images' size "
+            f"(H, W) = {(height, width)}"
+        )
+    per_image_normals = len(normal_shape) == 4
+    if per_image_normals and normal_shape[0] != count:
+        raise InvlightError(
+            f"normals {describe_shape(normal_shape)} hold {normal_shape[0]} maps for {count} images; "
+            "give one (H, W, 3) map for all images or one per image"
+        )
+    for name, value in (("mask", mask), ("saturated", saturated)):
+        if value is None:
+            continue
+        shape = tuple(np.shape(value))
+        if shape not in ((height, width), (count, height, width)):
+            raise InvlightError(
+                f"{name} must have shape (H, W) = {(height, width)} or (N, H, W) = "
+                f"{(count, height, width)}; got {describe_shape(shape)}"
+            )
+    albedo_shape = tuple(np.shape(albedo))
+    allowed = {
+        (): (1, 1, 1),
+        (channels,): (1, 1, channels),
+        (height, width): (1, height * width, 1),
+        (height, width, channels): (1, height * width, channels),
+        (height, width, 1): (1, height * width, 1),
+        (count, height, width): (count, height * width, 1),
+        (count, height, width, channels): (count, height * width, channels),
+        (count, height, width, 1): (count, height * width, 1),
+    }
+    if albedo_shape not in allowed:
+        raise InvlightError(
+            f"albedo must be a scalar, ({channels},), a map (H, W[, C]) = {(height, width)} or "
+            f"per image (N, H, W[, C]) = {(count, height, width)}; got {describe_shape(albedo_shape)}"
+        )
+    return count, height, width, channels, per_image_normals, allowed[albedo_shape]
+
+
+def valid_normals_numpy(normals) -> np.ndarray:
+    """:func:`invlight.irradiance.valid_normals` on the host: finite and not zero, (...) bool."""
+    normals = np.asarray(normals)
+    # (einsum: numpy's fast path for reductions over a last axis of 3; a non-finite component
+    # makes the sum non-finite.)
+    with np.errstate(all="ignore"):
+        wide = normals.astype(np.float64, copy=False) if normals.dtype == np.float16 else normals
+        finite = np.isfinite(np.einsum("...i->...", wide))
+        return finite & (np.einsum("...i,...i->...", normals, normals) > 0)
+
+
+def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None):
+    """The pixels a fit uses: a valid normal, inside the mask, not saturated.
+
+    Numpy inputs give a numpy array (no JAX dispatch), JAX arrays or tracers a JAX array.
+
+    Parameters
+    ----------
+    normals : (H, W, 3) or (N, H, W, 3) float
+        Zero or non-finite normals are background, never used.
+    mask, saturated : (H, W) or (N, H, W) bool, keyword-only, optional
+        Pixels to use (True), and saturated pixels (excluded).
+    count : int, keyword-only, optional
+        The number N of images, when the normals (and mask) are shared by all of them.
+    valid : (H, W) or (N, H, W) bool, keyword-only, optional
+        The normals' validity when already computed (then ``normals`` is not read).
+
+    Returns
+    -------
+    (N, H, W) bool
+        (H, W) for a single (H, W, 3) map without ``count`` and per-image mask or saturation.
+    """
+    arrays = (normals, mask, saturated, valid)
+    traced = any(isinstance(a, (jax.Array, jax.core.Tracer)) for a in arrays if a is not None)
+    xp = jnp if traced else np
+    if valid is None:
+        valid = valid_normals(normals) if traced else valid_normals_numpy(normals)
+    shape = tuple(valid.shape)
+    for extra in (mask, saturated):
+        if extra is not None and np.ndim(extra) > len(shape):
+            shape = tuple(np.shape(extra))
+    if count is not None:
+        shape = (count,) + shape[-2:]
+    used = xp.broadcast_to(valid, shape)
+    if mask is not None:
+        used = used & xp.broadcast_to(xp.asarray(mask).astype(bool), shape)
+    if saturated is not None:
+        used = used & ~xp.broadcast_to(xp.asarray(saturated).astype(bool), shape)
+    return used
+
+
+def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, per_image=False):
+    """Check the data of a fit (not only shapes), raising :class:`InvlightError` on bad input.
+
+    Checks that some pixel has a valid normal (in the mask), that some of them are not
+    saturated, that the used pixels' values and albedos are finite, and that each fit has at
+    least 9 pixels. :func:`fit_lighting` calls this on concrete inputs when the fit failed (or
+    first, with ``throw=True``); call it yourself before fitting under ``jax.jit``, where data
+    cannot be inspected.
+
+    Parameters
+    ----------
+    images : (H, W, C) or (N, H, W, C) float
+    normals : (H, W, 3) or (N, H, W, 3) float
+    mask, saturated : (H, W) or (N, H, W) bool, optional
+    albedo : float, (C,) or a map, optional
+    per_image : bool
+        Check that each image on its own has enough pixels.
+    """
+    input_layout(images, normals, mask, saturated, albedo)
+    images = np.asarray(images)
+    if images.ndim == 3:
+        images = images[None]
+    count = images.shape[0]
+    normals = np.asarray(normals)
+    valid = valid_normals_numpy(normals)
+    if not np.any(valid):
+        raise InvlightError(
+            f"normals: no pixel has a valid normal (all {valid.size} are zero or not finite)"
+        )
+    used = used_pixels(normals, mask=mask, count=count, valid=valid)
+    if not np.any(used):
+        raise InvlightError(
+            f"mask: no pixel with a valid normal is inside the mask ({int(np.sum(valid))} valid normals)"
+        )
+    candidates = int(np.sum(used))
+    if saturated is not None:
+        used = used_pixels(normals, mask=mask, saturated=saturated, count=count, valid=valid)
+        if not np.any(used):
+            raise InvlightError(
+                f"images: all {candidates} pixels with a valid normal are saturated; nothing to fit "
+                "(lower the exposure, or raise the clip level)"
+            )
+    with np.errstate(all="ignore"):
+        total = np.sum(np.einsum("...c->...", images), where=used)  # fast path: one sum
+    bad = used & ~np.isfinite(images).all(axis=-1) if not np.isfinite(total) else None
+    if bad is not None and np.any(bad):
+        image_index, row, column = (int(i[0]) for i in np.nonzero(bad))
+        raise InvlightError(
+            f"images: {int(np.sum(bad))} used pixels are NaN or Inf (first: image {image_index}, "
+            f"row {row}, column {column}); mask them out or fix the input"
+        )
+    albedo_array = np.asarray(albedo)
+    if albedo_array.ndim >= 2:
+        _, height, width, channels, _, layout = input_layout(images, normals, mask, saturated, albedo)
+        per_pixel = np.broadcast_to(albedo_array.reshape(layout), (count, height * width, layout[2]))
+        bad_albedo = used.reshape(count, -1) & ~np.all(np.isfinite(per_pixel), axis=-1)
+        if np.any(bad_albedo):
+            raise InvlightError(f"albedo: {int(np.sum(bad_albedo))} used pixels have a NaN or Inf albedo")
+    elif not np.all(np.isfinite(albedo_array)):
+        raise InvlightError(f"albedo must be finite; got {albedo_array.tolist()}")
+    per_fit = used.reshape(count, -1).sum(axis=1) if per_image else np.array([used.sum()])
+    if np.any(per_fit < 9):
+        which = int(np.argmin(per_fit))
+        where = f"image {which}" if per_image else "the images"
+        raise InvlightError(
+            f"{where}: only {int(per_fit[which])} usable pixels; fitting 9 coefficients per channel "
+            "needs at least 9 (valid normal, in the mask, not saturated)"
+        )
+
+
+def below_clip(prediction, rms, config):
+    """1 where every channel's fitted value (N, M, C) is more than 3 RMS residuals below the clip."""
+    threshold = config.clip_level - 3.0 * rms  # (C,)
+    return jnp.all(prediction < threshold, axis=-1).astype(prediction.dtype)

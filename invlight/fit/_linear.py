@@ -1,0 +1,151 @@
+"""The design-matrix solver: normal equations with iterative refinement on the (M, 9) design,
+then, for a robust loss, iteratively reweighted least squares (:mod:`invlight.fit._robust`), or
+for the non-negativity prior (or ``method="levenberg-marquardt"``) Levenberg–Marquardt
+(:mod:`invlight.fit._prior`). Any albedo layout; the summed solver covers the plain linear fit
+with a constant albedo on large images."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from invlight.fit._config import REFINEMENT_STEPS
+from invlight.fit._design import sphere_grid_design
+from invlight.fit._inputs import below_clip
+from invlight.fit._linalg import gram_matrix, normal_equations
+from invlight.fit._prior import levenberg_marquardt, penalty_matrix
+from invlight.fit._result import FitResult, FitStatus
+from invlight.fit._robust import (
+    CAUCHY_TUNING,
+    HUBER_TUNING,
+    MAD_TO_SIGMA,
+    reweighted_least_squares,
+    robust_weights,
+    weighted_median_abs,
+)
+from invlight.fit._statistics import assemble_result, sandwich_scores
+
+
+def solve_censored(values, weights, basis, albedo, config) -> FitResult:
+    """:func:`solve`, and with a clip level a second solve without the pixels near it."""
+    first = solve(values, weights, basis, albedo, config)
+    if config.clip_level is None:
+        return first
+    prediction = jnp.broadcast_to(albedo, albedo.shape[:2] + (values.shape[-1],)) * (basis @ first.coeffs)[None]
+    return solve(values, weights * below_clip(prediction, first.rms, config), basis, albedo, config)
+
+
+def solve(values, weights, design, albedo, config) -> FitResult:
+    """One problem: values (N, M, C), weights (N, M), design (M, 9), albedo (Na, Ma, C or 1)."""
+    dtype = values.dtype
+    channels = values.shape[-1]
+    eps = jnp.finfo(dtype).eps
+    used = jnp.sum(weights)
+    n = jnp.maximum(used, 1.0)
+    # Work in units of the data scale s: coefficients O(1), tolerances and ridge scale-free.
+    scale = jnp.sum(weights[..., None] * jnp.abs(values)) / (n * channels)
+    scale = jnp.where(scale > jnp.finfo(dtype).tiny / eps, scale, 1.0)
+    values = values / scale
+    constant_albedo = albedo.shape[0] == 1 and albedo.shape[1] == 1
+    albedo = jnp.broadcast_to(albedo, albedo.shape[:2] + (channels,))
+
+    def omega_of(per_pixel):
+        """Σ_n over images of weights × per_pixel (broadcast to (N, M, C)) → (M, C)."""
+        return jnp.sum(weights[..., None] * per_pixel, axis=0)
+
+    # Normal equations: G_c L_c = b_c.
+    shared = gram_matrix(design, jnp.sum(weights, axis=0))  # also gives the coverage below
+    if constant_albedo:
+        gram = shared[None] * (albedo[0, 0] ** 2)[:, None, None]
+    else:
+        gram = gram_matrix(design, omega_of(albedo**2))
+    ridge = config.ridge * n
+
+    def rhs(residual_values):
+        return (design.T @ omega_of(albedo * residual_values)).T  # (C, 9)
+
+    def predict(coeffs):  # coeffs (9, C) → (N, M, C)
+        return albedo * (design @ coeffs)[None]
+
+    linear_solve, _ = normal_equations(gram, ridge)
+
+    coeffs_t = linear_solve(rhs(values))
+    for _ in range(REFINEMENT_STEPS):
+        coeffs_t = coeffs_t + linear_solve(rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
+    coeffs = coeffs_t.T  # (9, C)
+    iterations = 1 + REFINEMENT_STEPS
+    status = FitStatus.successful
+
+    grid_design = jnp.asarray(sphere_grid_design(), dtype)  # (G, 9), a constant
+    mean_albedo = jnp.sum(weights[..., None] * albedo, axis=(0, 1)) / n
+
+    sigma = jnp.full((channels,), jnp.nan, dtype)
+    if config.robust != "none":
+        if config.robust_scale is not None:
+            sigma = jnp.full((channels,), config.robust_scale, dtype) / scale
+            rounds = 1
+        else:
+            sigma = MAD_TO_SIGMA * weighted_median_abs(values - predict(coeffs), weights, used)
+            rounds = 2  # the scale of least-squares residuals is inflated by the outliers
+        # Noiseless data give σ = 0; a floor keeps the loss defined (1e-4 of the mean value).
+        sigma = jnp.maximum(sigma, 1e-4)
+        total_steps = jnp.asarray(0)
+        for round_index in range(rounds):
+            coeffs, robust_status, steps = reweighted_least_squares(
+                coeffs, values, weights, design, albedo, sigma, grid_design, mean_albedo, n, config
+            )
+            total_steps = total_steps + steps
+            if round_index + 1 < rounds:
+                sigma = jnp.maximum(
+                    MAD_TO_SIGMA * weighted_median_abs(values - predict(coeffs), weights, used), 1e-4
+                )
+        status = FitStatus.where(status == FitStatus.successful, robust_status, status)
+        iterations = total_steps
+    elif config.nonnegative or config.method == "levenberg-marquardt":
+        coeffs, lm_status, steps = levenberg_marquardt(
+            coeffs, values, weights, design, albedo, grid_design, mean_albedo, n, config
+        )
+        status = FitStatus.where(status == FitStatus.successful, lm_status, status)
+        iterations = steps
+
+    # Statistics, in the data's units.
+    residuals = values - predict(coeffs)
+    rms = jnp.sqrt(jnp.sum(weights[..., None] * residuals**2, axis=(0, 1)) / n) * scale
+    mean_value = jnp.sum(weights[..., None] * values, axis=(0, 1)) / n * scale
+    if config.robust != "none":
+        loss_weights = robust_weights(residuals, sigma[None, None, :], config.robust)
+        tuning = HUBER_TUNING if config.robust == "huber" else CAUCHY_TUNING
+        outliers = jnp.abs(residuals) > tuning * sigma
+        outlier_fraction = jnp.sum(weights[..., None] * outliers, axis=(0, 1)) / n
+        robust_scale = sigma * scale
+    else:
+        loss_weights = 1.0  # no (N, M, C) array of ones over all pixels
+        outlier_fraction = jnp.full((channels,), jnp.nan, dtype)
+        robust_scale = sigma
+    # Sandwich covariance H⁻¹ B H⁻¹ n/(n − 9): H the (IRLS-weighted) Gauss–Newton matrix, B the
+    # outer products of the per-pixel scores; consistent under heteroscedastic noise (8-bit
+    # quantisation and shot noise grow with brightness), where σ² G⁻¹ is not.
+    if config.robust == "none" and constant_albedo:
+        hessian = gram
+    else:
+        hessian = gram_matrix(design, omega_of(albedo**2 * loss_weights))
+    hessian = hessian + ridge * jnp.eye(9, dtype=dtype)
+    if config.nonnegative:
+        hessian = hessian + penalty_matrix(coeffs, grid_design, mean_albedo, n)
+    scores = sandwich_scores(design, weights, (albedo * loss_weights * residuals) ** 2, used, config.thresholds)
+    return assemble_result(
+        coeffs,
+        gram=gram,
+        hessian=hessian,
+        scores=scores,
+        shared=shared,
+        used=used,
+        scale=scale,
+        rms=rms,
+        mean_value=mean_value,
+        robust_scale=robust_scale,
+        outlier_fraction=outlier_fraction,
+        status=status,
+        iterations=iterations,
+        robust=config.robust,
+        ridge=config.ridge,
+    )

@@ -1,0 +1,177 @@
+"""Reports of a fit: the coefficient table, the verdict, the weak coefficients, the statistics.
+
+Everything here reads a :class:`~invlight.fit.FitResult` through numpy (host-side copies of
+its arrays, no JAX operation), so a printout never compiles a kernel. The functions take a
+result and do not import its class: :mod:`invlight.fit._result` delegates ``str(result)``,
+``summary()``, ``verdict()``, ``weak_coefficients()`` and ``statistics()`` to them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from invlight.errors import InvlightError
+from invlight.fit._config import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
+
+
+def one_fit(result):
+    """``result`` when it holds a single fit; an error naming the way out when it is batched."""
+    if result.batch_shape:
+        raise InvlightError(
+            f"this result holds {result.batch_shape} fits; pick one with result[i] "
+            "(or use summary(), which lists them all)"
+        )
+    return result
+
+
+def _host(array, dtype=np.float64) -> np.ndarray:
+    return np.asarray(array, dtype=dtype)
+
+
+def weak_coefficients(result) -> list[tuple[str, str]]:
+    """(name, explanation) for each weakly determined coefficient of a single fit."""
+    single = one_fit(result)
+    inflation = _host(single.variance_inflation)
+    vectors = _host(single.coverage_eigenvectors)
+    values = _host(single.coverage_eigenvalues)
+    out = []
+    for k in np.flatnonzero(inflation > WEAK_VARIANCE_INFLATION):
+        # The weak combination that involves this coefficient most.
+        share = vectors[k, :] ** 2 / np.maximum(values, 1e-30)
+        j = int(np.argmax(share))
+        combination = " ".join(
+            f"{'+' if vectors[i, j] >= 0 else '−'}{abs(vectors[i, j]):.2f} {COEFFICIENT_NAMES[i]}"
+            for i in np.argsort(-np.abs(vectors[:, j]))
+            if abs(vectors[i, j]) > 0.2
+        ).lstrip("+")
+        out.append(
+            (
+                COEFFICIENT_NAMES[k],
+                f"{COEFFICIENT_NAMES[k]}: standard error {math.sqrt(inflation[k]):.1f}× that of "
+                f"full-sphere coverage; the normals barely constrain {combination} "
+                f"(coverage eigenvalue {values[j]:.3g} of 1)",
+            )
+        )
+    return out
+
+
+def verdict(result) -> str:
+    """One line: whether the fit succeeded, how well it explains the data, what is weak."""
+    single = one_fit(result)
+    if not bool(np.asarray(single.success)):
+        return f"fit failed: {single.message}"
+    rms = _host(single.rms)
+    mean = _host(single.mean_value)
+    relative = float(np.max(rms / np.maximum(np.abs(mean), 1e-30)))
+    channels = single.coeffs.shape[-1]
+    weak = [name for name, _ in weak_coefficients(single)]
+    parts = []
+    quality = "good fit" if relative < 0.05 else "poor fit"
+    parts.append(f"{quality}: RMS residual {100 * relative:.2g}% of mean")
+    if single.robust != "none":
+        outliers = float(np.max(np.asarray(single.outlier_fraction)))
+        parts.append(f"{100 * outliers:.3g}% of pixels down-weighted ({single.robust})")
+    elif relative >= 0.05:
+        parts.append("outliers or shadows? try robust='huber' or 'cauchy'")
+    if weak:
+        parts.append(
+            f"weakly determined: {', '.join(weak)} (the normals cover only part of the "
+            "sphere, e.g. one view sees a hemisphere)"
+        )
+    else:
+        parts.append(f"all {9 * channels} coefficients determined")
+    low = float(np.min(np.asarray(single.min_irradiance) / np.maximum(np.asarray(single.mean_irradiance), 1e-30)))
+    if low < -0.05:
+        parts.append(
+            f"recovered irradiance negative in some directions (min {100 * low:.2g}% of mean; "
+            "nonnegative=True adds a prior)"
+        )
+    if single.scale_ambiguous:
+        parts.append("albedo unknown: coefficients are albedo × lighting")
+    return "; ".join(parts)
+
+
+def statistics(result) -> dict:
+    """The fit statistics as plain JSON-ready Python values (for coefficient files)."""
+
+    def plain(array):
+        return _host(array).tolist()
+
+    success = np.asarray(result.success)
+    out = {
+        "success": success.tolist() if result.batch_shape else bool(success),
+        "message": result.message,
+        "robust": result.robust,
+        "scale_ambiguous": result.scale_ambiguous,
+        "iterations": np.asarray(result.iterations).tolist(),
+        "pixels_used": np.asarray(result.pixels_used).tolist(),
+        "rms": plain(result.rms),
+        "mean_value": plain(result.mean_value),
+        "standard_errors": plain(result.standard_errors),
+        "condition_number": plain(result.condition_number),
+        "variance_inflation": plain(result.variance_inflation),
+        "weakly_determined": [
+            [COEFFICIENT_NAMES[k] for k in np.flatnonzero(row)]
+            for row in (np.asarray(result.variance_inflation) > WEAK_VARIANCE_INFLATION).reshape(-1, 9)
+        ],
+        "min_irradiance": plain(result.min_irradiance),
+        "mean_irradiance": plain(result.mean_irradiance),
+    }
+    if result.robust != "none":
+        out["robust_scale"] = plain(result.robust_scale)
+        out["outlier_fraction"] = plain(result.outlier_fraction)
+    if not result.batch_shape:
+        out["weakly_determined"] = out["weakly_determined"][0]
+        out["verdict"] = verdict(result)
+    return out
+
+
+def coefficient_table(result) -> list[str]:
+    """The lines of a single fit's coefficient table: a header, then per coefficient its value
+    ± standard error in each channel, weakly determined ones marked "(weak)"."""
+    single = one_fit(result)
+    coeffs = _host(single.coeffs)
+    errors = _host(single.standard_errors)
+    channels = coeffs.shape[-1]
+    labels = "RGB" if channels == 3 else [str(c) for c in range(channels)]
+    weak = set(np.flatnonzero(np.asarray(single.variance_inflation) > WEAK_VARIANCE_INFLATION))
+    lines = ["L_lm  " + "".join(f"{labels[c] + ' ± standard error':>22}" for c in range(channels))]
+    for k, name in enumerate(COEFFICIENT_NAMES):
+        cells = "".join(f"{coeffs[k, c]:>12.5g} ± {errors[k, c]:<7.2g}" for c in range(channels))
+        lines.append(f"{name:<6}{cells}{'  (weak)' if k in weak else ''}".rstrip())
+    return lines
+
+
+def format_report(result, *, title: str | None = None) -> str:
+    """A human-readable report of a fit: coefficients ± standard errors, statistics, verdict.
+
+    Parameters
+    ----------
+    result : FitResult
+        A single fit, or a batched (``per_image=True``) one: then one report per fit, each
+        headed "fit i:".
+    title : str, keyword-only, optional
+        A first line (e.g. what was fitted, in which frame).
+
+    Returns
+    -------
+    str
+        Lines: the title, the coefficient table (:func:`coefficient_table`), pixels used,
+        iterations, RMS residual and condition number, then the verdict (:func:`verdict`).
+    """
+    if result.batch_shape:
+        count = int(np.prod(result.batch_shape))
+        reports = (format_report(result[np.unravel_index(i, result.batch_shape)]) for i in range(count))
+        body = "\n\n".join(f"fit {i}:\n{report}" for i, report in enumerate(reports))
+        return body if title is None else f"{title}\n{body}"
+    lines = [] if title is None else [title]
+    lines += coefficient_table(result)
+    lines.append(
+        f"pixels used {int(result.pixels_used)}, iterations {int(result.iterations)}, "
+        f"RMS residual {', '.join(f'{v:.4g}' for v in np.asarray(result.rms))}, "
+        f"condition number {float(np.max(np.asarray(result.condition_number))):.3g}"
+    )
+    lines.append(verdict(result))
+    return "\n".join(lines)

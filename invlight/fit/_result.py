@@ -1,0 +1,179 @@
+"""What a fit returns: :class:`FitStatus` (why it stopped), :class:`FitResult` (plain data),
+and the conversion of optimistix's outcomes (optimistix imported only when a nonlinear solver
+ran, so that the linear path and the command line start without it)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import lineax as lx
+import numpy as np
+
+from invlight.errors import InvlightError
+from invlight.fit._config import WEAK_VARIANCE_INFLATION
+from invlight.fit._report import format_report, one_fit, statistics, verdict, weak_coefficients
+
+
+class FitStatus(lx.RESULTS):  # pyright: ignore
+    """Why a fit stopped: lineax's and optimistix's outcomes plus the fit's own failures.
+
+    It extends lineax's enumeration with optimistix's messages (copied, so that the linear path
+    never imports optimistix: a command-line fit starts faster) and the fit's own.
+    """
+
+    nonlinear_max_steps_reached = (
+        "The maximum number of steps was reached in the nonlinear solver. "
+        "The problem may not be solveable (e.g., a root-find on a function that has no "
+        "roots), or you may need to increase `max_steps`."
+    )
+    nonlinear_divergence = "Nonlinear solve diverged."
+    nonfinite = "Nonfinite (inf or nan) values detected during solve."
+
+    too_few_pixels = (
+        "fewer than 9 usable pixels: a fit of 9 coefficients per channel needs at least 9 pixels "
+        "with a valid normal, inside the mask and not saturated"
+    )
+    degenerate_normals = (
+        "the normals do not determine all 9 coefficients (singular design matrix): add views "
+        "with other normals, or pass ridge > 0"
+    )
+
+
+
+class FitResult(eqx.Module):
+    """The outcome of :func:`fit_lighting`: coefficients, how the solver stopped, and statistics.
+
+    Plain data: a pytree (equinox Module) that passes through ``jax.jit`` and ``jax.vmap``; a
+    batched fit (``per_image=True``) has one leading axis on every array. Its reports
+    (``str(result)``, :meth:`summary`, :meth:`verdict`, :meth:`statistics`) read host-side
+    copies of the arrays (:func:`invlight.fit.format_report`): printing compiles nothing.
+
+    Attributes
+    ----------
+    coeffs : (..., 9, C) float
+        Radiance coefficients L_lm in the frame of the normals (with ``scale_ambiguous``: times
+        the unknown albedo scale).
+    result : FitStatus
+        Why the solver stopped; ``message`` reads it.
+    success : (...) bool
+        The solver converged and the result is usable (``result`` is ``FitStatus.successful``).
+    iterations : (...) int
+        Levenberg–Marquardt steps, or for the linear solver the number of linear solves
+        (1 + refinement steps).
+    pixels_used : (...) int
+        Pixels (over all images) that entered the fit.
+    rms : (..., C) float
+        Root mean square of the residuals v − a E/π over the used pixels (pixel units).
+    mean_value : (..., C) float
+        Mean pixel value over the used pixels (to read ``rms`` relative to it).
+    robust_scale : (..., C) float
+        The residual scale σ the robust loss used (pixel units); NaN without a robust loss.
+    outlier_fraction : (..., C) float
+        Fraction of used pixels the robust loss down-weighted (|r| > tuning · σ); NaN without.
+    covariance : (..., C, 9, 9) float
+        Covariance of each channel's coefficients: the sandwich (heteroscedasticity-consistent,
+        HC1) estimate H⁻¹ B H⁻¹ n/(n − 9) from the residuals (and the robust weights); above
+        :data:`SANDWICH_PIXELS` pixels (:class:`FitThresholds`), B is summed over a regular
+        subsample and rescaled.
+    standard_errors : (..., 9, C) float
+        The square roots of the covariance diagonals.
+    condition_number : (..., C) float
+        Condition number of each channel's (weighted) design matrix.
+    variance_inflation : (..., 9) float
+        Per coefficient: variance relative to full-sphere coverage with the same pixel count.
+    coverage_eigenvalues : (..., 9) float
+        Eigenvalues (ascending) of the normals' SH Gram matrix, normalised so that uniform
+        full-sphere coverage gives all ones.
+    coverage_eigenvectors : (..., 9, 9) float
+        The matching eigenvectors (columns): combinations of coefficients, weakest first.
+    min_irradiance : (..., C) float
+        The smallest recovered irradiance E over a grid of directions covering the sphere.
+    mean_irradiance : (..., C) float
+        The mean recovered irradiance over the sphere, Â_0 Y00 L00 = (√π / 2) L00.
+    robust : str
+        The loss used (static).
+    scale_ambiguous : bool
+        True when the albedo was not known: ``coeffs`` is albedo × lighting (static).
+    """
+
+    coeffs: jax.Array
+    result: FitStatus
+    success: jax.Array
+    iterations: jax.Array
+    pixels_used: jax.Array
+    rms: jax.Array
+    mean_value: jax.Array
+    robust_scale: jax.Array
+    outlier_fraction: jax.Array
+    covariance: jax.Array
+    standard_errors: jax.Array
+    condition_number: jax.Array
+    variance_inflation: jax.Array
+    coverage_eigenvalues: jax.Array
+    coverage_eigenvectors: jax.Array
+    min_irradiance: jax.Array
+    mean_irradiance: jax.Array
+    robust: str = eqx.field(static=True, default="none")
+    scale_ambiguous: bool = eqx.field(static=True, default=False)
+
+    # --- derived values and reports (invlight.fit._report) ------------------------------------
+    @property
+    def message(self) -> str:
+        """Why the solver stopped ("" when it succeeded); one message per fit when batched."""
+        return FitStatus[self.result]
+
+    @property
+    def weakly_determined(self):
+        """(..., 9) bool: coefficients whose variance inflation exceeds the threshold."""
+        return self.variance_inflation > WEAK_VARIANCE_INFLATION
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return tuple(self.coeffs.shape[:-2])
+
+    def __getitem__(self, index) -> "FitResult":
+        """The ``index``-th fit of a batched (``per_image=True``) result (numpy arrays)."""
+        if not self.batch_shape:
+            raise InvlightError("this result holds a single fit; it cannot be indexed")
+        return jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[index], self)
+
+    def weak_coefficients(self) -> list[tuple[str, str]]:
+        """(name, explanation) for each weakly determined coefficient of a single fit."""
+        return weak_coefficients(self)
+
+    def verdict(self) -> str:
+        """One line: whether the fit succeeded, how well it explains the data, what is weak."""
+        return verdict(one_fit(self))
+
+    def statistics(self) -> dict:
+        """The fit statistics as plain JSON-ready Python values (for coefficient files)."""
+        return statistics(self)
+
+    def summary(self) -> str:
+        """A human-readable table: coefficients ± standard errors, statistics and the verdict."""
+        return format_report(self)
+
+    def __str__(self) -> str:
+        return format_report(self)
+
+
+def from_optimistix(result) -> FitStatus:
+    """An ``optimistix.RESULTS`` item as a :class:`FitStatus` (same names, same messages)."""
+    import optimistix as optx
+
+    status = FitStatus.where(result == optx.RESULTS.successful, FitStatus.successful, FitStatus.nonlinear_divergence)
+    for name in ("nonlinear_max_steps_reached", "nonfinite", "singular", "max_steps_reached", "breakdown", "stagnation"):
+        if hasattr(optx.RESULTS, name) and hasattr(FitStatus, name):
+            status = FitStatus.where(result == getattr(optx.RESULTS, name), getattr(FitStatus, name), status)
+    return status
+
+
+def first_failure(results, channels: int) -> FitStatus:
+    """Combine per-channel outcomes (a vmapped enumeration item): the first failure wins."""
+    def pick(index):
+        return from_optimistix(jax.tree_util.tree_map(lambda leaf: leaf[index], results))
+
+    status = pick(0)
+    for c in range(1, channels):
+        status = FitStatus.where(status == FitStatus.successful, pick(c), status)
+    return status

@@ -1,0 +1,79 @@
+"""Robust losses (Huber, Cauchy): their IRLS weights, the residual scale, and the robust fit by
+iteratively reweighted least squares as an optimistix fixed point."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from invlight.fit._linalg import cholesky_solve, gram_matrix, jacobi_scaled
+from invlight.fit._prior import penalty_matrix
+from invlight.fit._result import from_optimistix
+
+#: Tuning constants (in units of the residuals' robust standard deviation) giving 95% efficiency
+#: under Gaussian noise: the usual choices (Huber 1964; Holland & Welsch 1977).
+HUBER_TUNING = 1.345
+CAUCHY_TUNING = 2.3849
+#: 1/Φ⁻¹(3/4): the median absolute deviation of Gaussian noise times this is its σ.
+MAD_TO_SIGMA = 1.482602218505602
+
+def robust_weights(residuals, sigma, robust):
+    """IRLS weights ψ(r)/r of the loss, in (0, 1]."""
+    if robust == "none":
+        return jnp.ones_like(residuals)
+    u = jnp.abs(residuals) / sigma
+    if robust == "huber":
+        return jnp.minimum(1.0, HUBER_TUNING / jnp.maximum(u, 1e-30))
+    t = (u / CAUCHY_TUNING) ** 2
+    return 1.0 / (1.0 + t)
+
+
+def weighted_median_abs(residuals, weights, used):
+    """Median of |r| over the used entries, per channel: residuals (N, M, C), weights (N, M)."""
+    channels = residuals.shape[-1]
+    flat = jnp.abs(residuals).reshape(-1, channels)
+    inside = (weights.reshape(-1) > 0)[:, None]
+    ordered = jnp.sort(jnp.where(inside, flat, jnp.inf), axis=0)
+    middle = jnp.clip((used - 1) // 2, 0, flat.shape[0] - 1).astype(jnp.int32)
+    upper = jnp.clip(used // 2, 0, flat.shape[0] - 1).astype(jnp.int32)
+    return 0.5 * (ordered[middle] + ordered[upper])
+
+
+def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, grid_design, mean_albedo, n, config):
+    """The robust fit: iteratively reweighted least squares, as an optimistix fixed point.
+
+    y ↦ argmin_L Σ ω(r(y)) r(L)² (+ ridge, + the active non-negativity terms at y), with the
+    IRLS weights ω = ψ(r)/r of the loss. For Huber and Cauchy every step lowers the robust
+    objective (it minimises a quadratic majoriser), so it converges without a step-size control;
+    its fixed points satisfy the M-estimator's equations Σ ψ(r) a d = 0 exactly, and
+    optimistix's implicit adjoint differentiates through them. (Levenberg–Marquardt on the
+    residuals sign(r)√(2ρ(r)) reaches the same point in float64, but in float32 it did not meet
+    its termination test for the Huber loss within 256 steps, and each step costs a Jacobian
+    and a QR factorisation over all pixels, against one 9 × 9 solve per channel here.)
+    """
+    dtype = values.dtype
+    ridge = config.ridge * n
+    eye = jnp.eye(9, dtype=dtype)
+
+    def step(y, args):
+        channel_sigma = sigma  # closed over: see the note at the solve
+        residuals = values - albedo * (design @ y)[None]
+        omega = weights[..., None] * robust_weights(residuals, channel_sigma[None, None, :], config.robust)
+        full_albedo = jnp.broadcast_to(albedo, values.shape)
+        matrix = gram_matrix(design, jnp.sum(omega * full_albedo**2, axis=0)) + ridge * eye
+        # The step in residual form, y + H⁻¹(Aᵀ W r − ridge y − penalty gradient): the same fixed
+        # point as solving H y = Aᵀ W v, without the cancellation that costs float32 digits.
+        gradient = (design.T @ jnp.sum(omega * full_albedo * residuals, axis=0)).T - ridge * y.T
+        if config.nonnegative:
+            penalty = penalty_matrix(y, grid_design, mean_albedo, n)
+            matrix = matrix + penalty
+            gradient = gradient - jnp.einsum("ckj,jc->ck", penalty, y)
+        jacobi, system = jacobi_scaled(matrix)
+        return y + (jacobi * cholesky_solve(system, jacobi * gradient)).T
+
+    import optimistix as optx
+
+    solver = optx.FixedPointIteration(rtol=config.rtol, atol=config.atol)
+    solution = optx.fixed_point(
+        step, solver, coeffs, args=None, max_steps=config.max_steps, throw=config.throw
+    )
+    return solution.value, from_optimistix(solution.result), solution.stats["num_steps"]
