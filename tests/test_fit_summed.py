@@ -2,21 +2,23 @@
 
 ``fit_lighting`` with a constant (or per-channel) albedo and no robust loss sums over the pixels
 without a design matrix: the Gram matrix from 25 moments of the normals, the sums chunk by chunk
-in a loop for large images (``invlight.fit._looped_sums``). With an albedo *map* it builds the
-(M, 9) design and multiplies it out (``invlight.fit._solve``). An albedo map holding the same
+in a loop for large images (``invlight.fit._summed.looped_sums``). With an albedo *map* it builds
+the (M, 9) design and multiplies it out (``invlight.fit._linear.solve``). An albedo map holding the same
 constant everywhere is the same problem, so every number the two report must agree; the sizes
 here are chosen to take the loop (more than 2 chunks, the last one overlapping its neighbour).
+Paths below the default sizes are reached with explicit :class:`invlight.fit.FitThresholds`.
 """
 
 from __future__ import annotations
+
+import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import invlight.fit as fit_module
-from invlight.fit import SUM_CHUNK, fit_lighting
+from invlight.fit import SUM_CHUNK, SUMMED_PIXELS, FitThresholds, fit_lighting
 
 from test_fit import design_numpy, directional_derivatives, random_lighting, render, sphere_view
 
@@ -36,28 +38,53 @@ def _two_views(size, dtype, seed):
     return truth, normals, albedo, images
 
 
+def _loop_lengths(images, normals, thresholds, **options):
+    """The trip counts of the loops in the traced fit (the summed solver's chunk loops)."""
+    jaxpr = str(jax.make_jaxpr(lambda v: fit_lighting(v, normals, thresholds=thresholds, **options).coeffs)(images))
+    return [int(n) for n in re.findall(r"\bscan\[.*?length=(\d+)", jaxpr, flags=re.S)]
+
+
 def test_large_problem_takes_the_loop():
-    assert 2 * LARGE * LARGE > max(2 * SUM_CHUNK, fit_module.SUMMED_PIXELS)  # summed, looped
+    assert FitThresholds().sum_chunk == SUM_CHUNK and FitThresholds().summed_pixels == SUMMED_PIXELS
+    assert 2 * LARGE * LARGE > max(2 * SUM_CHUNK, SUMMED_PIXELS)  # summed, looped
     assert (2 * LARGE * LARGE) % SUM_CHUNK != 0  # the overlapping last chunk
-    assert LARGE * LARGE > fit_module.SUMMED_PIXELS  # per image too
+    assert LARGE * LARGE > SUMMED_PIXELS  # per image too
+    # The LARGE problem at the default thresholds: the pixel passes loop over 3 chunks.
+    _, normals, albedo, images = _two_views(LARGE, np.float32, seed=30)
+    lengths = _loop_lengths(images, normals, FitThresholds(), albedo=albedo)
+    assert lengths and set(lengths) == {-(-2 * LARGE * LARGE // SUM_CHUNK)} == {3}
+    # A small problem with a small chunk: 3200 pixels in 4 chunks of 1000 (the last overlapping),
+    # against one pass (no loop) with the default chunk; the same numbers.
+    with jax.enable_x64(True):
+        _, normals, albedo, images = _two_views(40, np.float64, seed=30)
+        looped_thresholds = FitThresholds(summed_pixels=0, sum_chunk=1000)
+        one_pass_thresholds = FitThresholds(summed_pixels=0)
+        assert set(_loop_lengths(images, normals, looped_thresholds, albedo=albedo)) == {4}
+        assert _loop_lengths(images, normals, one_pass_thresholds, albedo=albedo) == []
+        looped = fit_lighting(images, normals, albedo=albedo, thresholds=looped_thresholds)
+        one_pass = fit_lighting(images, normals, albedo=albedo, thresholds=one_pass_thresholds)
+        assert int(looped.pixels_used) == int(one_pass.pixels_used) == int(np.sum(np.any(normals != 0, -1)))
+        assert int(looped.iterations) == int(one_pass.iterations) == 2  # the summed solver's count
+        for name in STATISTICS:
+            np.testing.assert_allclose(
+                np.asarray(getattr(looped, name)), np.asarray(getattr(one_pass, name)), rtol=1e-10, atol=1e-14,
+                err_msg=name,
+            )
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("size", [40, LARGE], ids=["one-pass", "looped"])
-def test_summed_solver_equals_the_design_matrix_solver(size, monkeypatch, request):
+def test_summed_solver_equals_the_design_matrix_solver(size):
     # All pixels in the sandwich for both (their subsamples differ by design: runs vs stride),
-    # and the summed solver for the small size too (it takes over above SUMMED_PIXELS).
-    monkeypatch.setattr(fit_module, "SANDWICH_PIXELS", 10**8)
-    monkeypatch.setattr(fit_module, "SUMMED_PIXELS", 0)
-    jax.clear_caches()  # SANDWICH_PIXELS is read when the fit is traced
-    request.addfinalizer(jax.clear_caches)  # and no program traced with it outlives the test
+    # and the summed solver for the small size too (it takes over above summed_pixels).
+    thresholds = FitThresholds(sandwich_pixels=10**8, summed_pixels=0)
     with jax.enable_x64(True):
         truth, normals, albedo, images = _two_views(size, np.float64, seed=31)
         mask = np.ones(images.shape[:3], bool)
         mask[0, : size // 5] = False
-        summed = fit_lighting(images, normals, albedo=albedo, mask=mask)
+        summed = fit_lighting(images, normals, albedo=albedo, mask=mask, thresholds=thresholds)
         as_map = np.broadcast_to(albedo, images.shape).copy()
-        designed = fit_lighting(images, normals, albedo=as_map, mask=mask)
+        designed = fit_lighting(images, normals, albedo=as_map, mask=mask, thresholds=thresholds)
         assert bool(summed.success) and bool(designed.success)
         assert int(summed.pixels_used) == int(designed.pixels_used) == int(np.sum(mask & np.any(normals != 0, -1)))
         # Two views cover most of the sphere: one refinement step (the summed solver), against
@@ -167,19 +194,20 @@ def test_gradients_of_the_summed_solver_match_central_finite_differences():
             assert analytic == pytest.approx(numeric, rel=1e-6, abs=1e-9), (name, analytic, numeric)
 
 
-def test_integer_count_above_float32_exactness(monkeypatch):
+def test_integer_count_above_float32_exactness():
     # Above 2²⁴ pixels the float32 count would round; the integer count then used must agree.
     truth, normals, albedo, images = _two_views(LARGE, np.float32, seed=38)
     mask = np.ones(images.shape[:3], bool)
     mask[1, ::3] = False  # a count that is not a multiple of anything convenient
     expected = int(np.sum(mask & np.any(normals != 0, -1)))
     counted = fit_lighting(images, normals, albedo=albedo, mask=mask)
-    monkeypatch.setattr(fit_module, "FLOAT_COUNT_PIXELS", 0)
-    jax.clear_caches()  # the threshold is read when the fit is traced
-    try:
-        recounted = fit_lighting(images, normals, albedo=albedo, mask=mask)
-    finally:
-        jax.clear_caches()  # no program traced with the patched threshold outlives the test
+    recount = FitThresholds(float_count_pixels=0)
+    recounted = fit_lighting(images, normals, albedo=albedo, mask=mask, thresholds=recount)
+    # The threshold reaches the traced program (an integer count of the selection).
+    def program(thresholds):
+        return str(jax.make_jaxpr(lambda v: fit_lighting(v, normals, albedo=albedo, mask=mask, thresholds=thresholds).coeffs)(images))
+
+    assert program(recount) != program(FitThresholds())
     assert int(counted.pixels_used) == int(recounted.pixels_used) == expected
     np.testing.assert_array_equal(np.asarray(counted.coeffs), np.asarray(recounted.coeffs))
 
