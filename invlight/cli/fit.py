@@ -64,29 +64,6 @@ def _indexed(path: Path, index: int, count: int) -> Path:
     return path if count == 1 else path.with_name(f"{path.stem}_{index:03d}{path.suffix}")
 
 
-def _coefficient_table(result, title: str):
-    """A rich table: each coefficient with its standard error per channel, weak ones marked."""
-    import numpy as np
-    from rich.table import Table
-
-    from invlight.fit import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
-
-    coeffs = np.asarray(result.coeffs, np.float64)
-    # Host-side numpy: the JAX properties would compile a kernel each for a printout.
-    errors = result._standard_errors_numpy()
-    weak = np.asarray(result.variance_inflation) > WEAK_VARIANCE_INFLATION
-    table = Table(title=title, title_justify="left")
-    table.add_column("L_lm")
-    for channel in "RGB"[: coeffs.shape[-1]]:
-        table.add_column(f"{channel} ± standard error", justify="right", no_wrap=True)
-    if weak.any():
-        table.add_column("")
-    for k, name in enumerate(COEFFICIENT_NAMES):
-        cells = [f"{coeffs[k, c]:+.5f} ± {errors[k, c]:.1e}" for c in range(coeffs.shape[-1])]
-        table.add_row(name, *cells, *(["weak"] if weak[k] else [""] if weak.any() else []))
-    return table
-
-
 def _sphere_preview(coeffs, frame: str):
     """Two orthographic views of a white sphere lit by ``coeffs``: from +x and from −x."""
     import numpy as np
@@ -116,19 +93,18 @@ def _residual_image(inputs, result, per_image: bool):
 
     import invlight as il
 
+    from invlight.fit import used_pixels
+
     count = inputs.images.shape[0]
     normals = inputs.normals if inputs.normals.ndim == 4 else np.broadcast_to(inputs.normals, inputs.images.shape)
     albedo = inputs.albedo
+    # The fit's own rule: a valid normal, inside the mask, not saturated.
+    used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count)
     tiles = []
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
         model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
-        used = np.asarray(il.valid_normals(normals[i]))
-        if inputs.mask is not None:
-            used &= inputs.mask if inputs.mask.ndim == 2 else inputs.mask[i]
-        if inputs.saturated is not None:
-            used &= ~inputs.saturated[i]
-        residual = np.where(used[..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
+        residual = np.where(used[i][..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
         tiles.append(residual.astype(np.float32))
     return np.concatenate(tiles, axis=1)
 
@@ -254,7 +230,7 @@ def fit(
             nonnegative=nonnegative,
             per_image=per_image,
         )
-        success = np.atleast_1d(result._successful_numpy())
+        success = np.atleast_1d(np.asarray(result.success))
     fits = [result[i] for i in range(count)] if per_image else [result]
     for i, single in enumerate(fits):
         if not bool(success[i]):
@@ -275,11 +251,13 @@ def fit(
     written: list[Path] = []
     try:
         from invlight.coeffio import write_coefficients
+        from invlight.fit import format_report
 
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
-            stdout.print(_coefficient_table(single, f"lighting coefficients L_lm ({frame} frame), {title}"))
-            stdout.print(single.verdict())
+            # Plain text (no rich markup or highlighting): the library's report, as str(result).
+            report = format_report(single, title=f"lighting coefficients L_lm ({frame} frame), {title}")
+            stdout.print(report, markup=False, highlight=False, soft_wrap=True)
             coeffs = np.asarray(single.coeffs, np.float64)
             if irradiance_map is not None:
                 from invlight.images import write_image

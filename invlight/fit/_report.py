@@ -137,9 +137,12 @@ def coefficient_table(result) -> list[str]:
     channels = coeffs.shape[-1]
     labels = "RGB" if channels == 3 else [str(c) for c in range(channels)]
     weak = set(np.flatnonzero(np.asarray(single.variance_inflation) > WEAK_VARIANCE_INFLATION))
+    # Fixed point (aligned decimals) unless the magnitudes call for exponents.
+    largest = float(np.max(np.abs(coeffs), initial=0.0)) if np.all(np.isfinite(coeffs)) else 0.0
+    style = "+.5f" if 1e-2 <= largest < 1e5 else "+.4e"
     lines = ["L_lm  " + "".join(f"{labels[c] + ' ± standard error':>22}" for c in range(channels))]
     for k, name in enumerate(COEFFICIENT_NAMES):
-        cells = "".join(f"{coeffs[k, c]:>12.5g} ± {errors[k, c]:<7.2g}" for c in range(channels))
+        cells = "".join(f"{f'{coeffs[k, c]:{style}} ± {errors[k, c]:.1e}':>22}" for c in range(channels))
         lines.append(f"{name:<6}{cells}{'  (weak)' if k in weak else ''}".rstrip())
     return lines
 
