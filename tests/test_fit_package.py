@@ -136,7 +136,7 @@ def test_a_result_is_plain_data_and_printing_it_compiles_nothing():
     with jax.log_compiles(True):  # the check itself sees a compilation when there is one
         logger.addHandler(handler)
         try:
-            np.asarray(result.weakly_determined)
+            jax.jit(lambda x: x * 3.0 + 1.0)(result.coeffs)  # a new function: always compiles
         finally:
             logger.removeHandler(handler)
     assert compiled
