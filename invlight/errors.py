@@ -8,7 +8,10 @@ line on stderr and a non-zero exit code.
 
 from __future__ import annotations
 
-__all__ = ["InvlightError", "check_last_axis", "describe_shape"]
+import math
+import numbers
+
+__all__ = ["InvlightError", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape"]
 
 
 class InvlightError(ValueError):
@@ -39,3 +42,41 @@ def check_last_axis(name: str, shape, size: int, what: str = "") -> None:
         raise InvlightError(
             f"{name} must have shape (..., {size}){extra}; got {describe_shape(shape)}"
         )
+
+
+def check_clip_level(value, name: str = "clip_level"):
+    """``value`` as a float if it is a clip level (a finite linear value > 0), None for None.
+
+    Parameters
+    ----------
+    value : float or None
+        The linear pixel value at and above which a pixel counts as saturated.
+    name : str
+        How the caller calls it in the message (``clip_level``, ``--clip``).
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not (
+        math.isfinite(value) and value > 0
+    ):
+        raise InvlightError(f"{name} must be a positive linear value (a finite number > 0); got {value!r}")
+    return float(value)
+
+
+def check_ridge(value, name: str = "ridge") -> float:
+    """``value`` as a float if it is a ridge weight (a finite number ≥ 0).
+
+    Parameters
+    ----------
+    value : float
+        The ridge λ of the fit, relative to the mean squared residual.
+    name : str
+        How the caller calls it in the message (``ridge``, ``--ridge``).
+    """
+    try:
+        ridge = float(value)
+    except (TypeError, ValueError):
+        raise InvlightError(f"{name} must be a finite number >= 0; got {value!r}") from None
+    if not (math.isfinite(ridge) and ridge >= 0):
+        raise InvlightError(f"{name} must be a finite number >= 0; got {value!r}")
+    return ridge

@@ -7,9 +7,9 @@ the help cannot drift from what the library accepts.
 
 from __future__ import annotations
 
-from invlight.envmap import FORMATS, check_format
+from invlight.envmap import check_format, FORMATS
 from invlight.errors import InvlightError
-from invlight.frames import FRAMES, frame_matrix
+from invlight.frames import frame_matrix, FRAMES
 from invlight.geometry import PRIMITIVES, PROJECTIONS
 from invlight.io import COLORSPACES, IMAGE_WRITE_SUFFIXES, MESH_OUTPUT_SUFFIXES
 

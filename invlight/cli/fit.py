@@ -11,10 +11,13 @@ from typing import List, Optional
 import typer
 
 from invlight.cli._common import app, run_command, stderr, stdout
-from invlight.errors import InvlightError
+from invlight.cli._options import COLORSPACES, FRAME_NAMES, check_choice, check_frame, listing
+from invlight.errors import InvlightError, check_clip_level, check_ridge
+from invlight.fit import ROBUST_LOSSES
+from invlight.frames import frame_matrix
+from invlight.io import read_fit_inputs, write_coefficients, write_image, write_preview
+from invlight.prefiltering import irradiance_map as make_irradiance_map
 
-_ROBUST = ("none", "huber", "cauchy")
-_COLORSPACES = ("auto", "srgb", "linear")
 _PREVIEW_SIZE = 128
 
 
@@ -42,12 +45,6 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-def _choice(name: str, value: str, choices) -> str:
-    if value not in choices:
-        raise InvlightError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
-    return value
-
-
 def _check_output(option: str, path: Optional[Path], suffixes) -> None:
     """Fail before any work when an output could not be written."""
     if path is None:
@@ -69,7 +66,6 @@ def _sphere_preview(coeffs, frame: str):
     import numpy as np
 
     import invlight as il
-    from invlight.frames import frame_matrix
 
     size = _PREVIEW_SIZE
     rows, columns = np.mgrid[0:size, 0:size]
@@ -112,7 +108,6 @@ def _residual_image(inputs, result, per_image: bool):
 def _write_residuals(path: Path, residual, rms) -> None:
     import numpy as np
 
-    from invlight.io import write_image
 
     if path.suffix.lower() == ".png":
         # Signed residuals as grey around ½: ±4 RMS spans the range (a PNG cannot hold signs).
@@ -142,14 +137,14 @@ def fit(
         "result is then albedo × lighting). Default 1.",
     ),
     colorspace: str = typer.Option(
-        "auto", "--colorspace", help="8/16-bit images: auto or srgb (linearise), linear. EXR/HDR/PFM are linear."
+        "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
     clip: Optional[float] = typer.Option(
         None, "--clip", help="Linear value at or above which a pixel is saturated and excluded "
         "(integer images: the top code always is)."
     ),
     robust: str = typer.Option(
-        "none", "--robust", help="Loss for outliers (highlights, cast shadows): none, huber, cauchy."
+        "none", "--robust", help=f"Loss for outliers (highlights, cast shadows): {listing(ROBUST_LOSSES)}."
     ),
     robust_scale: Optional[float] = typer.Option(
         None, "--robust-scale", help="Residual scale of the robust loss (pixel units); default estimated."
@@ -162,7 +157,8 @@ def fit(
         False, "--per-image", help="One fit per image (writes OUTPUT_000.json, ...) instead of one joint fit."
     ),
     frame: str = typer.Option(
-        "world", "--frame", help="Frame of the normals, and so of the coefficients: world, rh01, openexr."
+        "world", "--frame", help="Frame of the normals, and so of the coefficients: "
+        f"{listing(FRAME_NAMES)} (docs/conventions.md)."
     ),
     irradiance_map: Optional[Path] = typer.Option(
         None, "--irradiance-map", help="Also write the recovered irradiance as a 64×32 lat-long map (.exr, .pfm, .hdr)."
@@ -177,24 +173,20 @@ def fit(
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
     from rich.progress import BarColumn, Progress, TextColumn
 
-    from invlight.frames import FRAMES
 
     if len(paths) < 2:
         raise InvlightError("give IMAGES (a folder or image files) and then NORMALS")
     *image_sources, normals_path = paths
-    _choice("--robust", robust, _ROBUST)
-    _choice("--colorspace", colorspace, _COLORSPACES)
-    _choice("--frame", frame, tuple(sorted(FRAMES)))
-    if clip is not None and not clip > 0:
-        raise InvlightError(f"--clip must be a positive linear value; got {clip}")
-    if ridge < 0:
-        raise InvlightError(f"--ridge must be >= 0; got {ridge}")
+    check_choice("--robust", robust, ROBUST_LOSSES)
+    check_choice("--colorspace", colorspace, COLORSPACES)
+    check_frame("--frame", frame)
+    check_clip_level(clip, "--clip")
+    check_ridge(ridge, "--ridge")
     _check_output("--output", output, (".json", ".npy"))
     _check_output("--irradiance-map", irradiance_map, (".exr", ".pfm", ".hdr"))
     _check_output("--preview", preview, (".png",))
     _check_output("--residuals", residuals, (".exr", ".pfm", ".png"))
 
-    from invlight.io import read_fit_inputs
 
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
@@ -251,7 +243,6 @@ def fit(
     written: list[Path] = []
     try:
         from invlight.fit import format_report
-        from invlight.io import write_coefficients
 
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
@@ -260,14 +251,11 @@ def fit(
             stdout.print(report, markup=False, highlight=False, soft_wrap=True)
             coeffs = np.asarray(single.coeffs, np.float64)
             if irradiance_map is not None:
-                from invlight.io import write_image
-                from invlight.prefiltering import irradiance_map as make_irradiance_map
 
                 target = _indexed(irradiance_map, i, len(fits))
                 values = make_irradiance_map(coeffs, format="latlong", shape=(32, 64), frame=frame)
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
-                from invlight.io import write_preview
 
                 written.append(write_preview(_indexed(preview, i, len(fits)), _sphere_preview(coeffs, frame)))
             metadata = {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from invlight import sh
 from invlight.cli._common import app, run_command, stdout
 
 
@@ -13,7 +14,6 @@ def info() -> None:
     from rich.table import Table
 
     import invlight
-    from invlight import sh
 
     stdout.print(f"invlight {invlight.__version__}, jax {jax.__version__} on {jax.default_backend()}"
                  f" (float64: {jax.config.jax_enable_x64})")

@@ -8,10 +8,19 @@ from typing import Optional
 
 import typer
 
+from invlight import envmap as envmaps
 from invlight.cli._common import app, run_command, stderr, stdout
-from invlight.cli._options import FRAME_NAMES, MAP_FORMATS, check_frame, check_map_format, listing
+from invlight.cli._options import check_frame, check_map_format, FRAME_NAMES, listing, MAP_FORMATS
 from invlight.errors import InvlightError
-
+from invlight.frames import change_frame
+from invlight.io import write_coefficients, write_image, write_preview
+from invlight.irradiance import irradiance_matrix
+from invlight.prefiltering import (
+    brute_force_irradiance,
+    irradiance_map,
+    prefilter as prefilter_map,
+)
+from invlight.sh import sh_degree_order
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -71,13 +80,6 @@ def prefilter(
     from rich.markup import escape
     from rich.table import Table
 
-    from invlight import envmap as envmaps
-    from invlight.prefiltering import brute_force_irradiance, irradiance_map
-    from invlight.prefiltering import prefilter as prefilter_map
-    from invlight.io import write_coefficients
-    from invlight.io import write_image, write_preview
-    from invlight.irradiance import irradiance_matrix
-    from invlight.sh import sh_degree_order
 
     check_map_format("--format", format)
     check_frame("--frame", frame)
@@ -183,6 +185,5 @@ def _command_line(envmap, format, frame, order, output) -> str:
 
 
 def _to_world(coeffs, frame: str):
-    from invlight.frames import change_frame
 
     return change_frame(coeffs, source=frame, target="world")

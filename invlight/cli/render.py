@@ -17,7 +17,8 @@ from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import (IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
                                    PROJECTIONS, check_choice, check_map_format, listing)
 from invlight.errors import InvlightError
-
+from invlight.frames import change_frame
+from invlight.io import read_coefficients, read_envmap, read_image, read_normal_map, write_image
 
 
 def parse_vector(option: str, text: str) -> tuple[float, float, float]:
@@ -55,7 +56,6 @@ def _albedo(text: str, pixel_shape):
         if len(values) not in (1, 3) or not all(math.isfinite(v) for v in values):
             raise InvlightError(f"--albedo must be a number, r,g,b, or an image file; got {text!r}")
         return values[0] if len(values) == 1 else np.asarray(values, np.float32)
-    from invlight.io import read_image
 
     texture = read_image(Path(text))
     if texture.shape[:2] != tuple(pixel_shape):
@@ -67,8 +67,6 @@ def _albedo(text: str, pixel_shape):
 
 
 def _read_lighting(path: Path, format: str):
-    from invlight.io import read_coefficients, read_envmap
-    from invlight.frames import change_frame
 
     if path.suffix.lower() in (".json", ".npy"):
         if format != "auto":
@@ -160,7 +158,6 @@ def render(
     import numpy as np
 
     from invlight import geometry
-    from invlight.io import read_normal_map, write_image
     from invlight.render import render_image
 
     check_map_format("--format", format)

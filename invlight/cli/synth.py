@@ -8,7 +8,9 @@ from typing import Optional
 import typer
 
 from invlight.cli._common import app, run_command, stderr, stdout
-from invlight.cli._options import MAP_FORMATS, check_choice, check_map_format, listing
+from invlight.cli._options import check_choice, check_map_format, listing, MAP_FORMATS
+from invlight.errors import InvlightError
+from invlight.io import read_coefficients
 from invlight.synth import RECIPES, RENDERERS
 
 
@@ -30,8 +32,6 @@ def synth(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from invlight import synth as synthesis
-    from invlight.io import read_coefficients
-    from invlight.errors import InvlightError
 
     check_choice("recipe", recipe, RECIPES)
     check_map_format("--format", format)

@@ -56,7 +56,8 @@ full coverage); above :data:`WEAK_VARIANCE_INFLATION` it is flagged weakly deter
 
 
 Package layout (one private module per concern; each imports only those above it in this list):
-``_config`` (vocabulary, :class:`FitThresholds`, the static ``FitConfig``), ``_design`` (design
+``_vocabulary`` (option values, names, :class:`FitThresholds`; no JAX), ``_config`` (the
+static ``FitConfig``), ``_design`` (design
 terms, monomials, moment map, sphere grid), ``_report`` (report text from a result's numpy
 copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`check_fit_inputs`),
 ``_result`` (:class:`FitStatus`, :class:`FitResult`), ``_linalg`` (Gram, Jacobi, Cholesky),
@@ -67,8 +68,7 @@ copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`c
 
 from __future__ import annotations
 
-from invlight.fit._api import fit_lighting
-from invlight.fit._config import (
+from invlight.fit._vocabulary import (
     COEFFICIENT_NAMES,
     FLOAT_COUNT_PIXELS,
     METHODS,
@@ -83,12 +83,40 @@ from invlight.fit._config import (
     WEAK_VARIANCE_INFLATION,
     FitThresholds,
 )
-from invlight.fit._design import GRID_SIZE, sphere_grid
-from invlight.fit._inputs import check_fit_inputs, used_pixels
-from invlight.fit._prior import NONNEGATIVE_WEIGHT
-from invlight.fit._report import format_report
-from invlight.fit._result import FitResult, FitStatus
-from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA
+
+# The solvers load on first use (PEP 562), as the top-level package's heavy parts do: the
+# command line reads the vocabulary above at start-up, and equinox, lineax and the solver
+# modules cost half a second that `invlight prefilter` should not pay.
+_LAZY = {
+    "fit_lighting": "_api",
+    "GRID_SIZE": "_design",
+    "sphere_grid": "_design",
+    "check_fit_inputs": "_inputs",
+    "used_pixels": "_inputs",
+    "NONNEGATIVE_WEIGHT": "_prior",
+    "format_report": "_report",
+    "FitResult": "_result",
+    "FitStatus": "_result",
+    "CAUCHY_TUNING": "_robust",
+    "HUBER_TUNING": "_robust",
+    "MAD_TO_SIGMA": "_robust",
+}
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'invlight.fit' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"invlight.fit.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "fit_lighting",

@@ -11,8 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from invlight.errors import InvlightError
-from invlight.fit._config import METHODS, ROBUST_LOSSES, FitConfig, FitThresholds
+from invlight.errors import InvlightError, check_clip_level, check_ridge
+from invlight.fit._config import FitConfig
+from invlight.fit._vocabulary import METHODS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._design import design_terms
 from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._linear import solve_censored
@@ -119,17 +120,12 @@ def fit_lighting(
             "method='normal-equations' solves the linear problem only; robust losses and "
             "nonnegative=True need method='auto' or 'levenberg-marquardt'"
         )
-    ridge = float(ridge)
-    if not (math.isfinite(ridge) and ridge >= 0):
-        raise InvlightError(f"ridge must be a finite number >= 0; got {ridge}")
+    ridge = check_ridge(ridge)
     if robust_scale is not None:
         robust_scale = float(robust_scale)
         if not (math.isfinite(robust_scale) and robust_scale > 0):
             raise InvlightError(f"robust_scale must be a positive number; got {robust_scale}")
-    if clip_level is not None:
-        clip_level = float(clip_level)
-        if not (math.isfinite(clip_level) and clip_level > 0):
-            raise InvlightError(f"clip_level must be a positive number; got {clip_level}")
+    clip_level = check_clip_level(clip_level)
     if thresholds is None:
         thresholds = FitThresholds()
     elif not isinstance(thresholds, FitThresholds):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from invlight.fit._config import REFINEMENT_STEPS
+from invlight.fit._vocabulary import REFINEMENT_STEPS
 from invlight.fit._design import sphere_grid_design
 from invlight.fit._inputs import below_clip
 from invlight.fit._linalg import gram_matrix, normal_equations

@@ -32,7 +32,6 @@ def levenberg_marquardt(coeffs, values, weights, design, albedo, grid_design, me
     linear, so the Gauss–Newton matrix changes when a grid point enters or leaves the active
     set; the damping keeps such a step from overshooting.
     """
-    dtype = values.dtype
     sqrt_weights = jnp.sqrt(weights)
     ridge_root = jnp.sqrt(config.ridge * n)
     penalty_root = jnp.sqrt(NONNEGATIVE_WEIGHT * n / grid_design.shape[0])

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._config import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
+from invlight.fit._vocabulary import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
 
 
 def one_fit(result):

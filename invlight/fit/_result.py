@@ -10,7 +10,7 @@ import lineax as lx
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._config import WEAK_VARIANCE_INFLATION
+from invlight.fit._vocabulary import WEAK_VARIANCE_INFLATION
 from invlight.fit._report import format_report, one_fit, statistics, verdict, weak_coefficients
 
 

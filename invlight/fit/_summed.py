@@ -16,7 +16,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from invlight.fit._config import REFINE_CONDITION
+from invlight.fit._vocabulary import REFINE_CONDITION
 from invlight.fit._design import monomial_scales, moment_map, moment_terms, monomials, unit_components
 from invlight.fit._inputs import below_clip
 from invlight.fit._linalg import normal_equations

@@ -102,6 +102,15 @@ def write_coefficients(
 
     Written atomically. ``frame`` and ``metadata`` are stored in JSON files only; a ``.npy``
     holds world-frame coefficients unless you say otherwise when reading it.
+
+    Parameters
+    ----------
+    path : str or Path
+    coeffs : ((L+1)², 3) float
+        Radiance coefficients L_lm in ``frame``.
+    frame : str, keyword-only
+    metadata : mapping, keyword-only, optional
+        Extra JSON entries (see :func:`coefficients_document`).
     """
     path = Path(path)
     suffix = path.suffix.lower()

@@ -29,14 +29,13 @@ Any unreadable, corrupt, truncated or mislabelled file raises
 from __future__ import annotations
 
 import inspect
-import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from invlight.color import srgb_decode_table, tonemap
-from invlight.errors import InvlightError, describe_shape
+from invlight.errors import InvlightError, check_clip_level, describe_shape
 from invlight.io._exr import read_exr, read_exr_vectors, write_exr
 from invlight.io._files import atomic_write, check_readable, load_npy
 from invlight.io._hdr import RGBE_DECODES, read_hdr, write_hdr
@@ -226,6 +225,25 @@ def read_image_with_info(
 ) -> tuple[np.ndarray, ImageInfo]:
     """Read an image as :func:`read_image` does, and describe it.
 
+    Parameters
+    ----------
+    path : str or Path
+    colorspace : {"auto", "srgb", "linear"}, keyword-only
+        How 8/16-bit images decode: ``auto`` and ``srgb`` linearise them with the sRGB transfer
+        function, ``linear`` divides the codes by the top code. EXR/HDR/PFM are always linear.
+    channels : {1, 3, 4}, keyword-only
+        Channels of the result, as for :func:`read_image` (1 needs a grey file: no luminance
+        weights are invented).
+    allow_nonfinite : bool, keyword-only
+        Accept NaN/Inf pixel values instead of raising.
+    rgbe : {"radiance", "opencv"}, keyword-only
+        How Radiance RGBE pixels decode: (m + ½)·2^(e−136) or OpenCV's m·2^(e−136).
+    kind : str, keyword-only, optional
+        The file kind (``exr``, ``hdr``, ``pfm``, ``png``, ``jpeg``, ``tiff``) instead of the
+        suffix's.
+    clip_level : float, keyword-only, optional
+        Linear value at and above which a pixel counts as saturated in :attr:`ImageInfo.saturated`.
+
     Returns
     -------
     image : (H, W, C) float32
@@ -240,8 +258,7 @@ def read_image_with_info(
         raise InvlightError(f"channels must be 1, 3 or 4; got {channels!r}")
     if rgbe not in RGBE_DECODES:
         raise InvlightError(f"rgbe must be one of {', '.join(RGBE_DECODES)}; got {rgbe!r}")
-    if clip_level is not None and not (isinstance(clip_level, numbers.Real) and clip_level > 0):
-        raise InvlightError(f"clip_level must be a positive number or None; got {clip_level!r}")
+    clip_level = check_clip_level(clip_level)
     path = Path(path)
     if kind is None:
         kind = _kind_of(path)
@@ -398,7 +415,14 @@ def read_normal_map(path) -> np.ndarray:
 def write_preview(path, image, *, exposure: float = 0.0, method: str = "reinhard") -> Path:
     """Write a tone-mapped 8-bit sRGB PNG of a linear HDR image, for a person to look at.
 
-    See :func:`tonemap` for ``exposure`` and ``method``. Atomic.
+    Parameters
+    ----------
+    path : str or Path
+        A ``.png`` file, written atomically.
+    image : (H, W, 3) float
+        Linear values.
+    exposure, method : keyword-only
+        See :func:`invlight.color.tonemap`.
     """
     path = Path(path)
     codes = tonemap(image, exposure=exposure, method=method)
@@ -407,6 +431,13 @@ def write_preview(path, image, *, exposure: float = 0.0, method: str = "reinhard
 
 def write_image(path, image, **options) -> Path:
     """Write ``image`` in the format its suffix names: .exr, .pfm, .hdr or .png.
+
+    Parameters
+    ----------
+    path : str or Path
+        The suffix picks the writer; written atomically.
+    image : (H, W) or (H, W, C) float
+        Linear values (NaN and Inf are refused).
 
     ``options`` go to :func:`write_exr`, :func:`write_pfm`, :func:`write_hdr` or
     :func:`write_png`.

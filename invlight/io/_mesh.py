@@ -22,6 +22,10 @@ MESH_OUTPUT_SUFFIXES = (".ply", ".glb")
 def load_mesh(path):
     """Read a mesh file with trimesh (OBJ, PLY, STL, GLB/GLTF, OFF, ...), scenes merged into one mesh.
 
+    Parameters
+    ----------
+    path : str or Path
+
     Returns
     -------
     trimesh.Trimesh

@@ -1,0 +1,93 @@
+"""The fit's vocabulary: option values, coefficient names, thresholds (the bottom of the package).
+
+Plain Python, no JAX or equinox: the command line builds its choices and help from these names
+at start-up, and ``invlight.fit`` imports this module alone until a solver is asked for.
+:class:`FitThresholds` holds the sizes at which the fit changes how it computes (not what):
+they are read when the fit is traced, so they are static fields of ``FitConfig`` (``_config``), the jit
+static argument, and a different value traces a different program (no cache to clear).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from invlight.errors import InvlightError
+
+#: Names of the 9 coefficients in docs/conventions.md order.
+COEFFICIENT_NAMES = ("L00", "L1-1", "L10", "L11", "L2-2", "L2-1", "L20", "L21", "L22")
+ROBUST_LOSSES = ("none", "huber", "cauchy")
+METHODS = ("auto", "normal-equations", "levenberg-marquardt")
+#: A coefficient whose variance is this many times what full-sphere coverage gives is "weak"
+#: (its standard error is > √10 ≈ 3.2× larger). A hemisphere seen head-on gives about 130 for L00
+#: and the coefficient along the view axis, 20 for L22; several views around an object give ≈ 1.
+WEAK_VARIANCE_INFLATION = 10.0
+#: Iterative-refinement steps after the normal-equation solve (see the package docstring). The
+#: summed solver (constant albedo) takes the second only when the Jacobi-scaled normal
+#: equations' condition number exceeds REFINE_CONDITION (one view: about 10³; a sphere: 4).
+REFINEMENT_STEPS = 2
+REFINE_CONDITION = 100.0
+
+# The defaults of FitThresholds (module constants, as before the package split).
+#: Pixels per fit above which the constant-albedo linear fit is summed (the summed solver);
+#: smaller fits build the design matrix, whose program compiles in 0.4 s less (a command-line
+#: fit of a few small images is mostly compilation) and runs in a few ms at that size anyway.
+SUMMED_PIXELS = 65536
+#: The score outer products of the sandwich covariance are summed over a subsample when a
+#: problem has more than this many pixels, and rescaled: the covariance's relative sampling
+#: error from that is about 1/√SANDWICH_PIXELS (0.4%), and a 10⁶-pixel fit saves three 9 × 9
+#: weighted Gram matrices over all pixels.
+SANDWICH_PIXELS = 65536
+#: Contiguous pixels per run of the summed solver's sandwich subsample.
+SANDWICH_RUN = 16
+#: Pixels per step of the summed solver's loop over the pixels.
+SUM_CHUNK = 65536
+#: Pixels per block of a pixel sum: each block is summed first, then the block sums.
+SUM_BLOCK = 1024
+#: A float32 sum counts exactly up to 2²⁴: above that many pixels the count is taken again.
+FLOAT_COUNT_PIXELS = 2**24
+
+
+@dataclasses.dataclass(frozen=True)
+class FitThresholds:
+    """Sizes at which :func:`invlight.fit.fit_lighting` changes how it computes, not what.
+
+    Frozen and hashable: it is part of the fit's static configuration (a different value
+    compiles a different program). The defaults are the module constants of the same names
+    in upper case; tests pass other values to reach a code path on small data
+    (``fit_lighting(..., thresholds=FitThresholds(summed_pixels=0))``).
+
+    Attributes
+    ----------
+    summed_pixels : int
+        Pixels per fit above which the plain linear fit with a constant albedo is solved from
+        sums over the pixels instead of the (M, 9) design matrix.
+    sandwich_pixels : int
+        Pixels above which the sandwich covariance's scores are summed over a subsample of
+        about this many pixels and rescaled.
+    sandwich_run : int
+        Contiguous pixels per run of that subsample (summed solver).
+    sum_chunk : int
+        Pixels per step of the summed solver's loop; problems of at most twice this many are
+        summed in one pass.
+    sum_block : int
+        Target block size of the blocked (pairwise-like) pixel sums.
+    float_count_pixels : int
+        Pixels above which the used-pixel count is taken again as an integer (a float32 sum
+        counts exactly only up to 2²⁴).
+    """
+
+    summed_pixels: int = SUMMED_PIXELS
+    sandwich_pixels: int = SANDWICH_PIXELS
+    sandwich_run: int = SANDWICH_RUN
+    sum_chunk: int = SUM_CHUNK
+    sum_block: int = SUM_BLOCK
+    float_count_pixels: int = FLOAT_COUNT_PIXELS
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise InvlightError(f"FitThresholds.{field.name} must be an integer >= 0; got {value!r}")
+        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block"):
+            if getattr(self, name) < 1:
+                raise InvlightError(f"FitThresholds.{name} must be >= 1; got {getattr(self, name)}")
