@@ -189,3 +189,18 @@ def test_packages_are_split_by_concern(package):
     assert len(modules) >= 5, f"{package} is expected to hold one module per concern"
     long = {name: len(path.read_text().splitlines()) for name, path in modules.items()}
     assert {name: n for name, n in long.items() if n > 550} == {}
+
+
+def test_no_test_module_imports_another():
+    """Shared fixtures and oracles live in tests/helpers.py (and conftest.py), not in a test."""
+    tests = Path(__file__).resolve().parent
+    wrong = []
+    for path in sorted(tests.glob("test_*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            wrong += [f"{path.name}:{node.lineno} imports {n}" for n in names if n.split(".")[0].startswith("test_")]
+    assert wrong == []

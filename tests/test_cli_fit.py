@@ -13,7 +13,7 @@ import invlight as il
 from invlight.cli import app
 from invlight.io import read_image, write_exr, write_png
 
-from test_fit import multiview, random_lighting, render, sphere_view
+from helpers import multiview, random_lighting, render, sphere_view
 
 runner = CliRunner()
 

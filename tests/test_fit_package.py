@@ -71,8 +71,10 @@ def test_the_import_graph_has_no_cycles():
 
     for node in sorted(graph):
         visit(node, [])
-    # The entry point is on top: nothing in the package imports it but __init__.
-    assert [name for name, edges in graph.items() if "_api" in edges] == ["__init__"]
+    # The entry point is on top: nothing in the package imports it (__init__ loads it lazily).
+    assert [name for name, edges in graph.items() if "_api" in edges] == []
+    # The vocabulary is at the bottom: it imports nothing of the package.
+    assert graph["_vocabulary"] == set()
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

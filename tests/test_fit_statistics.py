@@ -16,7 +16,7 @@ from invlight.fit import fit_lighting, sphere_grid
 from invlight.images import srgb_to_linear
 from invlight.sensor import quantize_codes
 
-from test_fit import multiview, render, sphere_view
+from helpers import multiview, render, sphere_view
 
 # --- brute-force renderings of real maps ------------------------------------------------
 

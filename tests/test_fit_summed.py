@@ -20,7 +20,7 @@ import pytest
 
 from invlight.fit import SUM_CHUNK, SUMMED_PIXELS, FitThresholds, fit_lighting
 
-from test_fit import design_numpy, directional_derivatives, random_lighting, render, sphere_view
+from helpers import design_numpy, directional_derivatives, random_lighting, render, sphere_view
 
 #: 2 views of 300 × 300: 180 000 pixels, 3 chunks of SUM_CHUNK, the last one overlapping.
 LARGE = 300

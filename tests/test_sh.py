@@ -12,6 +12,7 @@ import scipy.integrate
 import scipy.special
 
 import invlight as il
+from helpers import eq3_basis
 from invlight import sh
 
 
@@ -104,25 +105,6 @@ def test_clamped_cosine_coefficients_per_coefficient_layout():
 
 
 # --- the basis ----------------------------------------------------------------------------------
-
-
-def eq3_basis(d):
-    """(P, 9) numpy: the nine functions of eq 3 with the paper's printed constants, at unit d."""
-    x, y, z = np.asarray(d, np.float64).T
-    return np.stack(
-        [
-            np.full_like(x, 0.282095),
-            0.488603 * y,
-            0.488603 * z,
-            0.488603 * x,
-            1.092548 * x * y,
-            1.092548 * y * z,
-            0.315392 * (3 * z * z - 1),
-            1.092548 * x * z,
-            0.546274 * (x * x - y * y),
-        ],
-        axis=-1,
-    )
 
 
 def test_nine_basis_functions_are_eq3():

@@ -1,0 +1,104 @@
+"""Fixtures and oracles shared by several test modules (no test module imports another).
+
+Every oracle here is written from the paper (PAPER.md) and docs/conventions.md, independently
+of the invlight code it checks: eq 3 with the paper's printed constants, Â_l of eq 8, sphere
+normals from their closed form, central differences.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+import invlight as il
+
+__all__ = ["A_HAT", "VIEWS", "eq3_basis", "design_numpy", "rotation_to", "sphere_view", "multiview",
+           "random_lighting", "render", "directional_derivatives"]
+
+
+def eq3_basis(d):
+    """(P, 9) numpy: the nine functions of eq 3 with the paper's printed constants, at unit d."""
+    x, y, z = np.asarray(d, np.float64).T
+    return np.stack(
+        [
+            np.full_like(x, 0.282095),
+            0.488603 * y,
+            0.488603 * z,
+            0.488603 * x,
+            1.092548 * x * y,
+            1.092548 * y * z,
+            0.315392 * (3 * z * z - 1),
+            1.092548 * x * z,
+            0.546274 * (x * x - y * y),
+        ],
+        axis=-1,
+    )
+
+
+# Â_l (PAPER.md), written out independently of invlight.sh.
+A_HAT = np.array([math.pi] + [2 * math.pi / 3] * 3 + [math.pi / 4] * 5)
+
+
+def design_numpy(normals):
+    """(P, 9) float64: pixel value per unit L_k for a white surface, Â_k Y_k(n) / π."""
+    n = np.asarray(normals, np.float64)
+    return eq3_basis(n / np.linalg.norm(n, axis=-1, keepdims=True)) * A_HAT / math.pi
+
+
+def rotation_to(direction):
+    """An orthogonal matrix taking +z to ``direction``."""
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, d)
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    return np.stack([u, v, d], axis=1)
+
+
+def sphere_view(size, direction=(0.0, 0.0, 1.0), dtype=np.float32):
+    """Normals (size, size, 3) of a unit sphere seen orthographically from ``direction``.
+
+    Background (outside the disc) is zero. The visible normals cover the hemisphere facing
+    ``direction``, denser toward its centre (foreshortening), as in a photograph.
+    """
+    rows, columns = np.mgrid[0:size, 0:size]
+    u = 2 * (columns + 0.5) / size - 1
+    v = 1 - 2 * (rows + 0.5) / size
+    r2 = u * u + v * v
+    local = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1)
+    world = local @ rotation_to(direction).T
+    world[r2 >= 1] = 0
+    return world.astype(dtype)
+
+
+#: Six views: the normals cover the whole sphere.
+VIEWS = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
+
+
+def multiview(size=32, dtype=np.float32):
+    return np.stack([sphere_view(size, d, dtype) for d in VIEWS])
+
+
+def random_lighting(seed, dtype=np.float32):
+    rng = np.random.default_rng(seed)
+    coeffs = rng.normal(scale=0.3, size=(9, 3))
+    coeffs[0] += 3.0  # keep the irradiance mostly positive, as real lighting is
+    return coeffs.astype(dtype)
+
+
+def render(coeffs, normals, albedo=1.0):
+    return np.array(il.shade(coeffs, normals, albedo=albedo))  # a writable copy
+
+
+def directional_derivatives(loss, arguments, index, gradient, direction, step=1e-6):
+    """(analytic, numeric): ``gradient`` (of ``loss`` w.r.t. ``arguments[index]``) along
+    ``direction``, and the central difference of ``loss`` along it."""
+    def along(t):
+        moved = list(arguments)
+        moved[index] = arguments[index] + t * direction
+        return float(loss(*moved))
+
+    numeric = (along(step) - along(-step)) / (2 * step)
+    return float(np.sum(gradient * direction)), numeric
