@@ -38,9 +38,6 @@ LOCAL_IMPORTS_ALLOWED = {
     # The CLI registers every command at start-up; `invlight prefilter` should not pay for
     # importing equinox and lineax (0.5 s), which only the fit needs.
     ("cli", "fit"): "the fit's solvers import equinox and lineax",
-    ("cli", "synth"): "synth imports the renderer and trimesh",
-    ("cli", "render"): "the renderer imports trimesh's ray engines",
-    ("cli", "geometry"): "geometry imports trimesh on use",
     ("envmap", "io"): ALIASES[("envmap", "io")],
 }
 

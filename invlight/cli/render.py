@@ -13,12 +13,15 @@ from typing import Optional
 
 import typer
 
+from invlight import geometry
 from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import (IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
                                    PROJECTIONS, check_choice, check_map_format, listing)
 from invlight.errors import InvlightError
 from invlight.frames import change_frame
+from invlight.geometry import Camera
 from invlight.io import read_coefficients, read_envmap, read_image, read_normal_map, write_image
+from invlight.render import render_image
 
 
 def parse_vector(option: str, text: str) -> tuple[float, float, float]:
@@ -85,7 +88,6 @@ def _read_lighting(path: Path, format: str):
 def _camera(mesh, projection, eye, target, up, size, fov, view_height):
     import numpy as np
 
-    from invlight.geometry import Camera
 
     centre = np.asarray(mesh.bounds, np.float64).mean(axis=0)
     # The sphere about the bounding box's centre that holds every vertex: the view must fit it.
@@ -157,8 +159,6 @@ def render(
     """Render a Lambertian object (albedo · E / π) lit by coefficients or an environment map."""
     import numpy as np
 
-    from invlight import geometry
-    from invlight.render import render_image
 
     check_map_format("--format", format)
     if (normals is None) == (mesh is None):

@@ -11,6 +11,7 @@ from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import check_choice, check_map_format, listing, MAP_FORMATS
 from invlight.errors import InvlightError
 from invlight.io import read_coefficients
+from invlight import synth as synthesis
 from invlight.synth import RECIPES, RENDERERS
 
 
@@ -31,7 +32,6 @@ def synth(
     import numpy as np
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from invlight import synth as synthesis
 
     check_choice("recipe", recipe, RECIPES)
     check_map_format("--format", format)
