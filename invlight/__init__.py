@@ -8,11 +8,16 @@ Modules by concept, their public functions re-exported here:
   ``prefiltering`` (``prefilter``, irradiance maps, the brute-force reference, error analysis);
 - colour maths: ``color`` (the sRGB transfer function, tone mapping);
 - files: ``io`` (images EXR/HDR/PFM/PNG/JPEG/TIFF, normal maps, coefficient files, environment
-  maps, meshes, fit datasets); ``images``, ``coeffio`` and ``fitio`` are deprecated aliases of it;
-- objects: ``geometry`` (cameras, normals by ray casting), ``render``, ``sensor``, ``synth``;
+  maps, meshes, camera files, depth maps, fit datasets); ``images``, ``coeffio`` and ``fitio``
+  are deprecated aliases of it;
+- cameras: ``cameras`` (``PinholeCamera``: intrinsics, OpenCV extrinsics and distortion);
+- objects: ``geometry`` (look-at cameras, normals by ray casting), ``capture`` (normals of a real
+  capture: mesh and cameras, depth maps, a ball), ``transfer`` (cast-shadow transfer vectors),
+  ``render``, ``sensor``, ``synth``;
 - the inverse problem: ``fit`` (``fit_lighting``).
 
-Conventions (frame, coefficient order, pixel values): README.md, "Conventions".
+Conventions (frames, coefficient order, pixel values, cameras, files): docs/conventions.md.
+The package map and its import rules: docs/architecture.md.
 """
 
 from __future__ import annotations
@@ -93,6 +98,12 @@ _LAZY = {
     "vertex_irradiance": "geometry",
     "vertex_shading": "geometry",
     "render_image": "render",
+    "PinholeCamera": "cameras",
+    "read_cameras": "io",
+    "write_cameras": "io",
+    "mesh_normals": "capture",
+    "depth_normals": "capture",
+    "pixel_transfer": "transfer",
     "FitResult": "fit",
     "FitStatus": "fit",
     "check_fit_inputs": "fit",
@@ -167,6 +178,12 @@ __all__ = [
     "vertex_irradiance",
     "vertex_shading",
     "render_image",
+    "PinholeCamera",
+    "read_cameras",
+    "write_cameras",
+    "mesh_normals",
+    "depth_normals",
+    "pixel_transfer",
     "FitResult",
     "FitStatus",
     "check_fit_inputs",
