@@ -194,7 +194,7 @@ def test_bad_sphere_text(tmp_path, text):
     ([], "give exactly one of"),
     (["--sphere", "1,1,1"], "--sphere needs --size"),
     (["--sphere", "1,1,1", "--size", "4"], "--size must be W,H"),
-    (["--depth", "missing.npy", "--intrinsics", "1,1,1,1"], "missing.npy: depth map does not exist"),
+    (["--depth", "missing.npy", "--intrinsics", "1,1,1,1"], "missing.npy: no such file"),
     (["--sphere", "1,1,1", "--size", "4,4", "--intrinsics", "1,2,3"], "--intrinsics must be four numbers"),
     (["icosphere"], "MESH needs --cameras"),
 ])
