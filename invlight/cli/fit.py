@@ -1,4 +1,10 @@
-"""``invlight fit``: images of a Lambertian object with known normals → SH lighting coefficients."""
+"""``invlight fit``: images of a Lambertian object with known normals → SH lighting coefficients.
+
+Two ways to the normals: ``IMAGES... NORMALS`` (a normal map file), or ``IMAGES... --mesh MESH
+--cameras FILE`` (a real capture: each image is matched to its camera by file name, its size
+checked against the camera's, and the mesh's normals ray cast through every camera on the fly,
+as ``invlight normals`` would write them).
+"""
 
 from __future__ import annotations
 
@@ -10,12 +16,22 @@ from typing import List, Optional
 
 import typer
 
+from invlight.capture import mesh_normals
+from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_NAMES, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import ROBUST_LOSSES
 from invlight.frames import frame_matrix
-from invlight.io import read_fit_inputs, write_coefficients, write_image, write_preview
+from invlight.io import (
+    collect_image_paths,
+    match_images_to_cameras,
+    read_cameras,
+    read_fit_inputs,
+    write_coefficients,
+    write_image,
+    write_preview,
+)
 from invlight.prefiltering import irradiance_map as make_irradiance_map
 
 _PREVIEW_SIZE = 128
@@ -59,6 +75,43 @@ def _check_output(option: str, path: Optional[Path], suffixes) -> None:
 def _indexed(path: Path, index: int, count: int) -> Path:
     """``out.json`` → ``out_003.json`` for per-image outputs (unchanged for a single fit)."""
     return path if count == 1 else path.with_name(f"{path.stem}_{index:03d}{path.suffix}")
+
+
+def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Optional[Path]]:
+    """(image sources, normal map file): the last path is NORMALS unless --mesh computes them."""
+    if mesh is None:
+        if len(paths) < 2:
+            raise InvlightError("give IMAGES (a folder or image files) and then NORMALS, or "
+                                "IMAGES with --mesh MESH --cameras FILE")
+        *image_sources, normals_path = paths
+        return image_sources, normals_path
+    # With --mesh every positional path is an image; a normal map among them is a mistake.
+    for index, path in enumerate(paths):
+        after_folder = index > 0 and paths[0].is_dir()
+        if path.suffix.lower() == ".npy" or after_folder:
+            raise InvlightError(f"{path}: NORMALS given together with --mesh; --mesh MESH "
+                                f"--cameras FILE computes the normals, so give IMAGES only (a "
+                                f"folder or image files)")
+    return list(paths), None
+
+
+def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: str,
+                     cameras: Path, flat: bool):
+    """(N, H, W, 3) normals of ``mesh`` for each image, through the camera naming it."""
+    views = read_cameras(cameras)
+    folder = len(image_sources) == 1 and image_sources[0].is_dir()
+    # A folder is the capture: every camera's image must be in it. Image files are a choice
+    # of images: each needs its camera, and the other cameras are left out.
+    indices = match_images_to_cameras(image_paths, views, cameras, require_all=folder,
+                                      images_label=f"the images in {image_sources[0]}"
+                                      if folder else "the image files given")
+    check_image_sizes(image_paths, indices, views, cameras)
+    surface = load_mesh_argument(mesh)
+    with ray_casting_progress() as bar:
+        task = bar.add_task("cameras", total=len(indices))
+        result = mesh_normals(surface, [views[i] for i in indices], smooth=not flat,
+                              progress=lambda done, total: bar.update(task, completed=done))
+    return result.normals
 
 
 def _sphere_preview(coeffs, frame: str):
@@ -123,12 +176,21 @@ def _write_residuals(path: Path, residual, rms) -> None:
 def fit(
     paths: List[Path] = typer.Argument(
         ...,
-        metavar="IMAGES... NORMALS",
+        metavar="IMAGES... [NORMALS]",
         help="A folder of images (taken in sorted file-name order) or image files (EXR, HDR, "
         "PFM, PNG, JPEG, TIFF), then the normal map (.npy or EXR; (H, W, 3) for all images or "
-        "(N, H, W, 3), map i for image i).",
+        "(N, H, W, 3), map i for image i); no NORMALS with --mesh.",
     ),
     output: Path = typer.Option(..., "--output", "-o", help="Coefficient file to write (.json or .npy)."),
+    mesh: Optional[str] = typer.Option(
+        None, "--mesh", help="Mesh (OBJ, PLY, STL, GLB, ...) in the cameras' world frame: the "
+        "normals are ray cast through --cameras instead of read from NORMALS."),
+    cameras: Optional[Path] = typer.Option(
+        None, "--cameras", help="With --mesh: COLMAP model folder (text or binary) or "
+        "transforms.json naming the images; each image is matched to its camera by file name "
+        "and must have its size."),
+    flat: bool = typer.Option(False, "--flat", help="With --mesh: face normals instead of "
+                              "interpolated vertex normals."),
     mask: Optional[Path] = typer.Option(None, "--mask", help="Mask image or .npy: pixels to use (nonzero)."),
     albedo: Optional[str] = typer.Option(
         None,
@@ -174,9 +236,13 @@ def fit(
     from rich.progress import BarColumn, Progress, TextColumn
 
 
-    if len(paths) < 2:
-        raise InvlightError("give IMAGES (a folder or image files) and then NORMALS")
-    *image_sources, normals_path = paths
+    if mesh is None:
+        for option, value in (("--cameras", cameras), ("--flat", flat or None)):
+            if value is not None:
+                raise InvlightError(f"{option} needs --mesh MESH (the normals are then ray cast)")
+    elif cameras is None:
+        raise InvlightError("--mesh needs --cameras FILE (the cameras that took the images)")
+    image_sources, normals_path = _split_paths(paths, mesh)
     check_choice("--robust", robust, ROBUST_LOSSES)
     check_choice("--colorspace", colorspace, COLORSPACES)
     check_frame("--frame", frame)
@@ -188,18 +254,24 @@ def fit(
     _check_output("--residuals", residuals, (".exr", ".pfm", ".png"))
 
 
+    image_paths = collect_image_paths(image_sources)
+    normals = normals_path
+    if mesh is not None:
+        normals = _capture_normals(image_paths, image_sources, mesh, cameras, flat)
+
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
                   console=stderr, transient=True) as progress:
         task = progress.add_task("", total=None)
         inputs = read_fit_inputs(
-            image_sources,
-            normals_path,
+            image_paths,
+            normals,
             mask=mask,
             albedo=albedo,
             colorspace=colorspace,
             clip_level=clip,
             progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
+            normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
         )
     count = inputs.images.shape[0]
 
@@ -232,10 +304,14 @@ def fit(
     if Path(sys.argv[0]).name in ("invlight", "__main__.py") and sys.argv[1:2] == ["fit"]:
         command = shlex.join(["invlight", *sys.argv[1:]])
     else:  # called in-process (tests, notebooks): the essentials
-        command = shlex.join(["invlight", "fit", *map(str, paths), "-o", str(output)])
+        capture = [] if mesh is None else ["--mesh", mesh, "--cameras", str(cameras)] + (["--flat"] if flat else [])
+        command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
+    normals_source = ({"normals": str(normals_path)} if mesh is None else
+                      {"mesh": mesh, "cameras": str(cameras),
+                       "normals": "face normals" if flat else "interpolated vertex normals"})
     source = {
         "images": [str(p) for p in inputs.paths],
-        "normals": str(normals_path),
+        **normals_source,
         "mask": None if mask is None else str(mask),
         "albedo": "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),

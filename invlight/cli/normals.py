@@ -18,8 +18,8 @@ from typing import Optional
 
 import typer
 
-from invlight import geometry
-from invlight.capture import camera_label, depth_normals, mesh_normals, sphere_normals_from_photo
+from invlight.capture import depth_normals, mesh_normals, sphere_normals_from_photo
+from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
 from invlight.cli._common import app, run_command, stderr
 from invlight.errors import InvlightError
 from invlight.io import (
@@ -27,7 +27,6 @@ from invlight.io import (
     check_camera_images,
     detect_camera_format,
     image_root_of,
-    image_size,
     npy_bytes,
     read_cameras,
     read_depth_map,
@@ -76,12 +75,7 @@ def _check_images(camera_file: Path, cameras, images: Optional[Path]) -> None:
         if not any(resolve_image_path(root, name) is not None for name, _ in cameras):
             return  # no images beside the cameras: nothing to check against
     paths = check_camera_images(camera_file, cameras, image_root=root)
-    for index, (path, (name, camera)) in enumerate(zip(paths, cameras)):
-        width, height = image_size(path)
-        if (width, height) != (camera.width, camera.height):
-            raise InvlightError(f"{path}: image is {width}x{height} but its camera "
-                                f"({camera_label(index, name)} in {camera_file}) is "
-                                f"{camera.width}x{camera.height}")
+    check_image_sizes(paths, range(len(cameras)), cameras, camera_file)
 
 
 def _write_all(outputs: list[tuple[Path, object]]) -> None:
@@ -113,22 +107,6 @@ def _check_outputs(outputs: dict[str, Optional[Path]], inputs: list[Path]) -> No
         if key in resolved_inputs:
             raise InvlightError(f"{path}: {option} would overwrite an input")
         seen[key] = option
-
-
-def _progress_bar():
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    return Progress(TextColumn("ray casting"), BarColumn(),
-                    TextColumn("{task.completed}/{task.total} cameras"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=stderr, transient=True,
-                    disable=not stderr.is_terminal)
-
-
-def _load_mesh(text: str):
-
-    if Path(text).exists() or text not in geometry.PRIMITIVES:
-        return geometry.load_mesh(Path(text))
-    return geometry.primitive(text)
 
 
 def _pick_camera(cameras, index: Optional[int], camera_file: Path, what: str):
@@ -197,12 +175,12 @@ def normals(
             if value is not None:
                 raise InvlightError(f"{option} does not apply to MESH (the cameras file gives them)")
         _check_outputs({"--output": output, "--mask": mask, "--depth": depth}, [cameras])
-        surface = _load_mesh(mesh)
+        surface = load_mesh_argument(mesh)
         views = read_cameras(cameras)
         _check_images(cameras, views, images)
         if order == "name" and all(name is not None for name, _ in views):
             views = sorted(views, key=lambda entry: entry[0])
-        with _progress_bar() as bar:
+        with ray_casting_progress() as bar:
             task = bar.add_task("cameras", total=len(views))
             result = mesh_normals(surface, views, smooth=not flat,
                                   progress=lambda done, total: bar.update(task, completed=done))

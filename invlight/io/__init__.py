@@ -47,6 +47,7 @@ from invlight.io._cameras import (
     check_camera_images,
     detect_camera_format,
     image_root_of,
+    match_images_to_cameras,
     read_cameras,
     write_cameras,
 )
@@ -122,6 +123,7 @@ __all__ = [
     "detect_camera_format",
     "check_camera_images",
     "image_root_of",
+    "match_images_to_cameras",
     "read_colmap",
     "write_colmap",
     "find_colmap_model",

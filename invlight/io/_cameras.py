@@ -15,17 +15,19 @@ Each format's pixel-centre convention is in its module; every camera comes back 
 from __future__ import annotations
 
 import json
-from pathlib import Path
+from pathlib import Path, PurePosixPath
+from typing import Sequence
 
 from invlight.cameras import PinholeCamera
 from invlight.errors import InvlightError
 from invlight.io._colmap import find_colmap_model, read_colmap, write_colmap
 from invlight.io._opencv_calibration import (is_filestorage, read_opencv_calibration,
                                              write_opencv_calibration)
-from invlight.io._transforms import read_transforms, resolve_image_path, write_transforms
+from invlight.io._transforms import (IMAGE_EXTENSIONS, read_transforms, resolve_image_path,
+                                     write_transforms)
 
 __all__ = ["read_cameras", "write_cameras", "detect_camera_format", "check_camera_images", "image_root_of",
-           "CAMERA_FORMATS"]
+           "match_images_to_cameras", "CAMERA_FORMATS"]
 
 CAMERA_FORMATS = ("colmap-text", "colmap-binary", "transforms", "opencv")
 _COLMAP_FILES = ("cameras.txt", "images.txt", "points3D.txt", "cameras.bin", "images.bin",
@@ -126,6 +128,110 @@ def check_camera_images(path, cameras, *, image_root=None) -> list[Path]:
         raise InvlightError(f"{path}: {len(missing)} of {len(found) + len(missing)} images named "
                             f"by the cameras do not exist under {root}: {shown}{more}")
     return found
+
+
+def _name_parts(name: str) -> tuple[str, ...]:
+    """A camera's image name as path components ("./images/a.png" → ("images", "a.png"))."""
+    return tuple(part for part in PurePosixPath(str(name).replace("\\", "/")).parts
+                 if part not in (".", "/"))
+
+
+def _names_file(parts: tuple[str, ...], image: Path) -> bool:
+    """Whether the image name ``parts`` names the file ``image`` by its file name: the same
+    name, or (NeRF's extension-less ``file_path``) the name plus an image extension."""
+    name = parts[-1]
+    if image.name == name:
+        return True
+    extensions = {extension.lower() for extension in IMAGE_EXTENSIONS}
+    return (PurePosixPath(name).suffix.lower() not in extensions
+            and image.suffix.lower() in extensions and image.name == name + image.suffix)
+
+
+def match_images_to_cameras(images: Sequence, cameras, path, *, require_all: bool = False,
+                            images_label: str = "the images given") -> list[int]:
+    """The camera of each image file, matched by file name.
+
+    A camera matches an image when the last component of the name it gives (``images.txt``'s
+    NAME, a transforms.json's ``file_path``) is the image's file name, extension-less names
+    completed by any image extension as :func:`resolve_image_path` does. Several cameras with
+    the same file name (COLMAP names such as ``left/0001.png`` and ``right/0001.png``) are told
+    apart by the folders above it: the camera whose name shares the most trailing folders with
+    the image's path wins.
+
+    Parameters
+    ----------
+    images : sequence of str or Path
+        The image files (e.g. :func:`invlight.io.collect_image_paths`).
+    cameras : sequence of (str or None, PinholeCamera)
+        As :func:`read_cameras` returns them.
+    path : str or Path
+        The camera file (for messages).
+    require_all : bool, keyword-only
+        Also require every camera's image to be among ``images`` (a whole capture folder).
+    images_label : str, keyword-only
+        How messages name ``images`` (e.g. the folder).
+
+    Returns
+    -------
+    list of int
+        For image i, the index of its camera in ``cameras``.
+
+    Raises
+    ------
+    InvlightError
+        An image no camera names (or that two cameras name equally well), two images for one
+        camera, cameras that name no images (an OpenCV calibration matches one image only), or
+        with ``require_all`` a camera whose image is not among ``images``.
+    """
+    path = Path(path)
+    images = [Path(image) for image in images]
+    cameras = list(cameras)
+    if all(name is None for name, _ in cameras):
+        if len(cameras) == 1 and len(images) == 1:
+            return [0]
+        raise InvlightError(f"{path}: its cameras name no images, so {len(images)} images cannot "
+                            f"be matched to them (a camera file without image names, such as an "
+                            f"OpenCV calibration, fits one image with its one camera)")
+    named = [(index, _name_parts(name)) for index, (name, _) in enumerate(cameras)
+             if name is not None and _name_parts(name)]
+    matches: list[int] = []
+    owner: dict[int, Path] = {}
+    for image in images:
+        candidates = [(index, parts) for index, parts in named if _names_file(parts, image)]
+        if not candidates:
+            examples = ", ".join(repr(cameras[index][0]) for index, _ in named[:3])
+            raise InvlightError(f"{image}: no camera in {path} names this image (its "
+                                f"{len(cameras)} cameras name {examples}"
+                                f"{', ...' if len(named) > 3 else ''})")
+        folders = Path(image).resolve().parent.parts[::-1]
+
+        def shared(parts: tuple[str, ...]) -> int:
+            count = 0
+            for mine, theirs in zip(folders, parts[-2::-1]):
+                if mine != theirs:
+                    break
+                count += 1
+            return count
+
+        best = max(shared(parts) for _, parts in candidates)
+        winners = [index for index, parts in candidates if shared(parts) == best]
+        if len(winners) > 1:
+            shown = " and ".join(repr(cameras[index][0]) for index in winners[:2])
+            raise InvlightError(f"{image}: cameras {shown} in {path} both name this image; give "
+                                f"the images in folders that match the cameras' names")
+        if winners[0] in owner:
+            raise InvlightError(f"{image} and {owner[winners[0]]}: both are the image of camera "
+                                f"{winners[0]} ({cameras[winners[0]][0]!r} in {path}); give one")
+        owner[winners[0]] = image
+        matches.append(winners[0])
+    if require_all:
+        missing = [name for index, (name, _) in enumerate(cameras) if index not in owner]
+        if missing:
+            shown = ", ".join(repr(name) for name in missing[:3])
+            more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+            raise InvlightError(f"{path}: {len(missing)} of {len(cameras)} images named by the "
+                                f"cameras are not among {images_label}: {shown}{more}")
+    return matches
 
 
 def read_cameras(path, *, check_images: bool = False, image_root=None

@@ -150,6 +150,7 @@ def read_fit_inputs(
     colorspace: str = "auto",
     clip_level: Optional[float] = None,
     progress: Optional[Callable[[int, int, Path], None]] = None,
+    normals_label: str = "the normal map",
 ) -> FitInputs:
     """Read and check everything a fit needs.
 
@@ -157,8 +158,10 @@ def read_fit_inputs(
     ----------
     images : sequence of str or Path
         A folder (sorted file names) or image files (EXR, HDR, PFM, PNG, JPEG, TIFF).
-    normals : str or Path
-        A ``.npy`` or EXR normal map, (H, W, 3) for all images or (N, H, W, 3).
+    normals : str, Path or array
+        A ``.npy`` or EXR normal map, or the map itself as a float array (for normals computed
+        in memory, e.g. by :func:`invlight.capture.mesh_normals`): (H, W, 3) for all images or
+        (N, H, W, 3), map i for image i.
     mask : str or Path, optional
         (H, W) mask file (see :func:`read_mask`).
     albedo : str, optional
@@ -170,10 +173,20 @@ def read_fit_inputs(
         that clips at white).
     progress : callable, optional
         Called as ``progress(done, total, path)`` after each image.
+    normals_label : str, keyword-only
+        How messages name ``normals`` when it is an array (a file is named by its path).
     """
     paths = collect_image_paths(images)
-    normals_path = check_readable(normals, "a normal map (.npy or .exr)")
-    normal_map = read_normal_map(normals_path)
+    if isinstance(normals, np.ndarray):
+        # Normals computed in memory (e.g. :func:`invlight.capture.mesh_normals`): no file.
+        normals_path, normals_named = normals_label, normals_label
+        normal_map = normals
+        if not np.issubdtype(normal_map.dtype, np.floating):
+            raise InvlightError(f"{normals_path}: a normal map must hold floats; got {normal_map.dtype}")
+    else:
+        normals_path = check_readable(normals, "a normal map (.npy or .exr)")
+        normals_named = f"the normal map {normals_path}"
+        normal_map = read_normal_map(normals_path)
     if normal_map.ndim not in (3, 4) or normal_map.shape[-1] != 3:
         raise InvlightError(
             f"{normals_path}: a normal map must be (H, W, 3) or (N, H, W, 3); got "
@@ -193,8 +206,8 @@ def read_fit_inputs(
         image, info = read_image_with_info(path, colorspace=colorspace, clip_level=clip_level, allow_nonfinite=True)
         if image.shape[:2] != (height, width):
             raise InvlightError(
-                f"{path}: image is {image.shape[1]}×{image.shape[0]} pixels but the normal map "
-                f"{normals_path} is {width}×{height}"
+                f"{path}: image is {image.shape[1]}×{image.shape[0]} pixels but "
+                f"{normals_named} is {width}×{height}"
             )
         stack[index] = image
         if info.saturated is not None:

@@ -1,0 +1,211 @@
+"""``invlight fit IMAGES --mesh MESH --cameras FILE``: normals ray cast on the fly.
+
+A mesh and cameras written as COLMAP text and as transforms.json, images rendered with the
+9-term model from known coefficients through those cameras, written as EXR under the names the
+cameras give. The fit recovers the coefficients and equals ``invlight normals`` followed by
+``invlight fit IMAGES NORMALS`` exactly; every bad input is one line and no output file.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import invlight as il
+from invlight import geometry
+from invlight.cameras import PinholeCamera
+from invlight.capture import mesh_normals
+from invlight.cli import app
+from invlight.io import write_cameras, write_image
+
+from helpers import random_lighting
+
+runner = CliRunner()
+W, H = 48, 36
+#: Noiseless float32 images and the very normals they were rendered with: the recovered
+#: coefficients agree with the truth to float32 rounding (observed 5e-7 for |L| <= 3.1).
+TOLERANCE = 1e-5
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_cache(monkeypatch):
+    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
+
+
+def _views():
+    # Not in name order in the file (c, a, d, b): the folder is read in name order.
+    eyes = {"c.exr": (0.5, -3.0, 1.2), "a.exr": (3.0, 1.0, 1.0), "d.exr": (-0.4, 0.3, -3.2),
+            "b.exr": (-3.0, 1.0, -0.5)}
+    return [(name, PinholeCamera.look_at(eye, width=W, height=H, fx=44.0, k1=-0.03 if name == "a.exr" else 0.0,
+                                         up=(0.0, 1.0, 0.0) if name == "d.exr" else (0.0, 0.0, 1.0)))
+            for name, eye in eyes.items()]
+
+
+def _render(folder, mesh, views, truth):
+    folder.mkdir(exist_ok=True)
+    normals = mesh_normals(mesh, views).normals
+    for (name, _), normal_map in zip(views, normals):
+        image = np.asarray(il.shade(truth, normal_map), np.float32)
+        write_image(folder / name, np.where(np.any(normal_map != 0, -1, keepdims=True), image, 0.0))
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A COLMAP workspace (sparse/0 text, images/) and a transforms.json beside it."""
+    root = tmp_path_factory.mktemp("capture")
+    mesh = geometry.primitive("blob", subdivisions=3)
+    mesh.export(root / "blob.ply")
+    mesh = geometry.load_mesh(root / "blob.ply")  # exactly what the CLI will read
+    truth = random_lighting(7).astype(np.float64)
+    views = _views()
+    (root / "sparse").mkdir()
+    write_cameras(root / "sparse" / "0", views, format="colmap-text")
+    write_cameras(root / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
+    _render(root / "images", mesh, views, truth)
+    return root, truth
+
+
+def _invoke(*arguments):
+    return runner.invoke(app, ["fit", *map(str, arguments)])
+
+
+def _assert_error(result, message, *absent):
+    assert result.exit_code == 1, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("invlight: error: "), result.stderr
+    assert message in lines[0], lines[0]
+    for path in absent:
+        assert not path.exists()
+
+
+@pytest.mark.parametrize("cameras", ["sparse/0", "transforms.json"])
+def test_fit_with_mesh_recovers_the_lighting_and_equals_normals_then_fit(capture, tmp_path, cameras):
+    root, truth = capture
+    output = tmp_path / "mesh.json"
+    result = _invoke(root / "images", "--mesh", root / "blob.ply", "--cameras", root / cameras, "-o", output)
+    assert result.exit_code == 0, result.output
+    coeffs, document = il.read_coefficients(output, with_document=True)
+    np.testing.assert_allclose(coeffs, truth, atol=TOLERANCE)
+    source = document["source"]
+    assert source["mesh"] == str(root / "blob.ply") and source["cameras"] == str(root / cameras)
+    assert source["normals"] == "interpolated vertex normals"
+    assert [p.rsplit("/", 1)[-1] for p in source["images"]] == ["a.exr", "b.exr", "c.exr", "d.exr"]
+    assert "--mesh" in document["command"] and "--cameras" in document["command"]
+
+    # The same through a normals file: identical numbers.
+    normals = tmp_path / "normals.npy"
+    made = runner.invoke(app, ["normals", str(root / "blob.ply"), "--cameras", str(root / cameras), "-o", str(normals)])
+    assert made.exit_code == 0, made.output
+    two_step = tmp_path / "two_step.json"
+    result = _invoke(root / "images", normals, "-o", two_step)
+    assert result.exit_code == 0, result.output
+    again, other = il.read_coefficients(two_step, with_document=True)
+    np.testing.assert_array_equal(coeffs, again)
+    assert document["fit"] == other["fit"]
+
+
+def test_image_files_flat_and_fit_options(capture, tmp_path):
+    """Image files (a subset of the cameras' images), --flat, --per-image, --robust, --albedo, --mask."""
+    root, truth = capture
+    output = tmp_path / "c.json"
+    mask = np.ones((2, H, W), bool)
+    mask[:, : H // 3] = False
+    np.save(tmp_path / "mask.npy", mask)
+    result = _invoke(root / "images" / "c.exr", root / "images" / "a.exr", "--mesh", root / "blob.ply",
+                     "--cameras", root / "transforms.json", "--per-image", "--robust", "huber",
+                     "--albedo", "1", "--mask", tmp_path / "mask.npy", "-o", output)
+    assert result.exit_code == 0, result.output
+    for index, name in enumerate(["c.exr", "a.exr"]):  # the order given
+        coeffs, document = il.read_coefficients(tmp_path / f"c_{index:03d}.json", with_document=True)
+        assert document["source"]["images"][0].endswith(name)
+        assert document["fit"]["success"] is True
+    # Face normals differ from the interpolated ones the images were rendered with: a worse
+    # (but still successful) fit, and the file says which normals were used.
+    flat = tmp_path / "flat.json"
+    result = _invoke(root / "images", "--mesh", root / "blob.ply", "--cameras", root / "sparse" / "0",
+                     "--flat", "-o", flat)
+    assert result.exit_code == 0, result.output
+    coeffs, document = il.read_coefficients(flat, with_document=True)
+    assert document["source"]["normals"] == "face normals"
+    assert 10 * TOLERANCE < np.max(np.abs(coeffs - truth)) < 0.1
+
+
+@pytest.fixture()
+def copy(capture, tmp_path):
+    """A private copy of the capture, to break."""
+    root, _ = capture
+    target = tmp_path / "capture"
+    shutil.copytree(root, target)
+    return target
+
+
+def test_an_image_without_a_camera(copy):
+    shutil.copy(copy / "images" / "a.exr", copy / "images" / "extra.exr")
+    output = copy / "out.json"
+    result = _invoke(copy / "images", "--mesh", copy / "blob.ply", "--cameras", copy / "sparse" / "0", "-o", output)
+    _assert_error(result, "extra.exr: no camera in", output)
+
+
+def test_a_camera_whose_image_is_missing(copy):
+    (copy / "images" / "b.exr").unlink()
+    output = copy / "out.json"
+    result = _invoke(copy / "images", "--mesh", copy / "blob.ply", "--cameras", copy / "transforms.json", "-o", output)
+    _assert_error(result, "1 of 4 images named by the cameras are not among the images in", output)
+    assert "'images/b'" in result.stderr
+
+
+def test_an_image_of_the_wrong_size(copy):
+    write_image(copy / "images" / "c.exr", np.full((H, W + 2, 3), 0.5, np.float32))
+    output = copy / "out.json"
+    result = _invoke(copy / "images", "--mesh", copy / "blob.ply", "--cameras", copy / "sparse" / "0", "-o", output)
+    _assert_error(result, f"c.exr: image is {W + 2}x{H} but its camera (camera 0 (image 'c.exr') in", output)
+    assert f"is {W}x{H}" in result.stderr
+
+
+def test_a_mesh_the_cameras_do_not_see(copy):
+    far = geometry.primitive("icosphere", subdivisions=2)
+    far.apply_translation((100.0, 0.0, 0.0))
+    far.export(copy / "far.ply")
+    output = copy / "out.json"
+    result = _invoke(copy / "images", "--mesh", copy / "far.ply", "--cameras", copy / "sparse" / "0", "-o", output)
+    _assert_error(result, "sees no part of the mesh", output)
+
+
+@pytest.mark.parametrize("extra", [
+    lambda root: [root / "images", root / "normals.npy", "--mesh", root / "blob.ply", "--cameras", root / "sparse" / "0"],
+    lambda root: [root / "images" / "a.exr", root / "normals.npy", "--mesh", root / "blob.ply", "--cameras",
+                  root / "sparse" / "0"],
+])
+def test_normals_given_together_with_mesh(copy, extra):
+    np.save(copy / "normals.npy", np.zeros((4, H, W, 3), np.float32))
+    output = copy / "out.json"
+    result = _invoke(*extra(copy), "-o", output)
+    _assert_error(result, "normals.npy: NORMALS given together with --mesh", output)
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (lambda root: [root / "images", root / "normals.npy", "--cameras", root / "sparse" / "0"],
+     "--cameras needs --mesh MESH"),
+    (lambda root: [root / "images", root / "normals.npy", "--flat"], "--flat needs --mesh MESH"),
+    (lambda root: [root / "images", "--mesh", root / "blob.ply"], "--mesh needs --cameras FILE"),
+    (lambda root: [root / "images", "--mesh", root / "blob.ply", "--cameras", root / "missing"],
+     "missing: camera file does not exist"),
+])
+def test_capture_options_that_do_not_fit_together(copy, arguments, message):
+    np.save(copy / "normals.npy", np.zeros((4, H, W, 3), np.float32))
+    output = copy / "out.json"
+    _assert_error(_invoke(*arguments(copy), "-o", output), message, output)
+
+
+def test_transforms_names_without_extension_are_matched_by_file_name(copy):
+    """file_path 'images/a' (NeRF) names images/a.exr; images elsewhere still match by name."""
+    shutil.move(copy / "images", copy / "photos")
+    output = copy / "out.json"
+    result = _invoke(copy / "photos", "--mesh", copy / "blob.ply", "--cameras", copy / "transforms.json", "-o", output)
+    assert result.exit_code == 0, result.output
+    document = json.loads(output.read_text())
+    assert document["fit"]["success"] is True
