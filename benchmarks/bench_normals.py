@@ -6,9 +6,10 @@ run) builds each camera's rays (lens distortion undone), casts them through trim
 intersector, recomputes each hit in float64 on its face's plane and interpolates the vertex
 normals. The floor is trimesh's Embree ``intersects_first`` alone on exactly those rays (each
 camera's ``rays()``, built before the clock starts), through one intersector whose scene is
-built before the clock starts too. The ratio shows what ray building, the scene builds (one per
-camera, by ``render_normals``), the float64 hit points and the interpolation add on top of ray
-casting. No target in the issue: the figure is reported. Run:
+built before the clock starts too. The ratio shows what ray building (the undistortion of a
+distorted camera's rays included), the float64 hit points and the interpolation add on top of
+ray casting (the Embree scene is the mesh's own, built once per mesh by
+:func:`invlight.geometry.ray_intersector`, so warm runs do not rebuild it). No target in the issue: the figure is reported. Run:
 
     python benchmarks/bench_normals.py              # 10 cameras of 1024 x 768
     python benchmarks/bench_normals.py 4 512 384    # fewer, smaller
@@ -91,8 +92,8 @@ def main(count: int = 10, width: int = 1024, height: int = 768) -> dict:
     print(f"  mesh_normals                       {t_normals:8.2f} s   {rays / t_normals / 1e6:6.2f} Mrays/s")
     print(f"  intersects_first, the same rays    {t_floor:8.2f} s   {rays / t_floor / 1e6:6.2f} Mrays/s")
     print(f"  ratio to Embree's own throughput   {t_normals / t_floor:8.2f} x")
-    print(f"  of which: building the rays        {t_rays:8.2f} s;  an Embree scene build "
-          f"{t_scene * 1e3:.0f} ms (x{count}, one per camera; first call {t_first_call * 1e3:.0f} ms)")
+    print(f"  of which: building the rays        {t_rays:8.2f} s;  Embree scene build "
+          f"{t_scene * 1e3:.0f} ms once per mesh (not timed above; first call {t_first_call * 1e3:.0f} ms)")
     return {"normals": t_normals, "floor": t_floor, "ratio": t_normals / t_floor, "rays": rays,
             "build_rays": t_rays, "scene": t_scene}
 

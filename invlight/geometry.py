@@ -348,7 +348,13 @@ def _has_embree() -> bool:
 
 def ray_intersector(mesh, engine: str):
     """A trimesh ray intersector for ``mesh``: Embree when ``engine`` is "embree" (or "auto" and
-    embreex is installed), else trimesh's numpy engine fed in chunks of 8192 rays."""
+    embreex is installed), else trimesh's numpy engine fed in chunks of 8192 rays.
+
+    The Embree intersector is the mesh's own (``mesh.ray``, kept in the mesh's cache until the
+    mesh changes), so that its scene, a few hundred milliseconds to build for 10⁵ faces, is
+    built once per mesh rather than once per call (per camera in
+    :func:`invlight.capture.mesh_normals`).
+    """
     if engine not in ENGINES:
         raise InvlightError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")
     if engine == "embree" or (engine == "auto" and _has_embree()):
@@ -356,7 +362,8 @@ def ray_intersector(mesh, engine: str):
             from trimesh.ray.ray_pyembree import RayMeshIntersector
         except ImportError:
             raise InvlightError("engine 'embree' needs the embreex package (pip install embreex)") from None
-        return RayMeshIntersector(mesh)
+        own = getattr(mesh, "ray", None)
+        return own if isinstance(own, RayMeshIntersector) else RayMeshIntersector(mesh)
     from trimesh.ray.ray_triangle import RayMeshIntersector
 
     return _ChunkedIntersector(RayMeshIntersector(mesh))

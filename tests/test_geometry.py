@@ -236,3 +236,16 @@ def test_surface_albedo_from_a_texture_and_from_vertex_colours():
     boxed = geometry.render_normals(plain, geometry.orthographic_camera((2.0, 1.0, 1.5), width=24))
     expected = np.asarray(srgb_to_linear(np.array([64, 128, 255]) / 255.0), np.float32)
     np.testing.assert_allclose(geometry.surface_albedo(plain, boxed)[boxed.mask], np.broadcast_to(expected, (boxed.mask.sum(), 3)), atol=1e-6)
+
+
+def test_embree_intersector_is_the_meshs_own_until_the_mesh_changes():
+    """The Embree scene is built once per mesh (not per camera), and rebuilt when it moves."""
+    pytest.importorskip("embreex")
+    mesh = geometry.primitive("icosphere", subdivisions=2)
+    first = geometry.ray_intersector(mesh, "embree")
+    assert geometry.ray_intersector(mesh, "auto") is first
+    origin, direction = np.array([[-5.0, 0.3, 0.2]]), np.array([[1.0, 0.0, 0.0]])
+    before = first.intersects_location(origin, direction)[0][:, 0].min()
+    mesh.apply_translation((1.0, 0.0, 0.0))
+    after = geometry.ray_intersector(mesh, "embree").intersects_location(origin, direction)[0][:, 0].min()
+    assert after == pytest.approx(before + 1.0, abs=1e-5)
