@@ -15,7 +15,7 @@ from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit._config import FitConfig
 from invlight.fit._vocabulary import METHODS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._design import design_terms
-from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels, valid_transfer
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
 from invlight.fit._summed import summed_censored
@@ -25,6 +25,7 @@ def fit_lighting(
     images,
     normals,
     *,
+    transfer=None,
     mask=None,
     albedo=1.0,
     albedo_known: bool = True,
@@ -44,15 +45,38 @@ def fit_lighting(
 ) -> FitResult:
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
+    With ``transfer`` (cast shadows, :mod:`invlight.transfer`) the model is
+    E_L(x_p) = Σ_{k<9} T_k(x_p) L_k instead, pixel = a_p T(x_p)·L / π.
+
     Parameters
     ----------
     images : (H, W, C) or (N, H, W, C) float
         Linear pixel values (docs/conventions.md: a point of albedo a has value a E(n)/π). Decode
         sRGB first (``invlight.images`` readers do). Values of unused pixels are ignored, NaN
         included.
-    normals : (H, W, 3) or (N, H, W, 3) float
+    normals : (H, W, 3) or (N, H, W, 3) float, or None
         One normal map for all images, or one per image; normalised here. Zero or non-finite
-        normals are background. The lighting comes out in the frame of the normals.
+        normals are background. The lighting comes out in the frame of the normals. May be
+        None with ``transfer``; given with it, the normals only select pixels (a background
+        normal is not used) and do not enter the model.
+    transfer : (H, W, K) or (N, H, W, K) float, keyword-only, optional
+        Transfer vectors T_lm(x) = ∫ V(x, ω) max(0, n·ω) Y_lm(ω) dω per pixel, K = (L_T + 1)²
+        ≥ 9, in the frame of the lighting (:func:`invlight.transfer.pixel_transfer`), shared by
+        all images or one map per image: the shadow-aware fit, pixel = albedo · Σ_{k<9} T_k L_k / π.
+        A pixel is used when its first 9 entries are finite and not all zero (and it is in the
+        mask, not saturated). Only those 9 columns enter: the lighting is fitted to order 2, and
+        E = Σ T_lm L_lm of order-2 light involves T's first 9 entries exactly, so entries for
+        l > 2 (a higher-order T) change nothing. What they describe, light of order > 2
+        reaching a shadowed point, is model error of this fit, larger than without shadows
+        (visibility is sharp, so T_lm for l > 2 is not small where Â_l Y_lm(n) is). With
+        T = :func:`invlight.transfer.unshadowed_transfer` (normals) the fit equals the plain
+        normals fit. Always solved on the (M, 9) design matrix (never the summed solver, whose
+        25 moments are moments of normals and do not exist for transfer vectors).
+        Statistics keep their meaning: ``coverage_eigenvalues`` and ``variance_inflation``
+        are relative to the unshadowed full-sphere design (n pixels whose unshadowed normals
+        are spread uniformly over the sphere give the identity and inflation 1), so shadowing,
+        which removes light and makes the rows T_k / Â_k smaller than Y_k(n), shows as more
+        inflation.
     mask : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True); background normals are excluded regardless.
     albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, keyword-only
@@ -133,22 +157,22 @@ def fit_lighting(
     if int(max_steps) < 1:
         raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
-        images, normals, mask, saturated, albedo
+        images, normals, mask, saturated, albedo, transfer
     )
-    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
+    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo, transfer=transfer)
     concrete = not is_traced(*inputs.values())
     if concrete and throw:  # before a solver can raise an error of its own
         check_fit_inputs(**inputs, per_image=per_image)
     images = to_jax(images)
-    normals = to_jax(normals)
     if not jnp.issubdtype(images.dtype, jnp.floating):
         images = images.astype(jnp.result_type(float))
-    if not jnp.issubdtype(normals.dtype, jnp.floating):
-        normals = normals.astype(jnp.result_type(float))
+    normals, transfer = (floating(to_jax(a)) if a is not None else None for a in (normals, transfer))
     # A Python number stays weakly typed: it never promotes float32 data to float64.
     if not isinstance(albedo, (int, float)):
         albedo = jnp.asarray(albedo)
-    dtype = jnp.result_type(images, normals, albedo)
+    # The model's geometry is the transfer when given (the normals then only select pixels).
+    geometry = normals if transfer is None else transfer
+    dtype = jnp.result_type(images, geometry, albedo)
     if jnp.finfo(dtype).bits < 32:
         # Half-precision data (EXR half) are fitted in float32: float16 sums over more than
         # 65 504 pixels overflow, and its 3 digits would not hold the normal equations.
@@ -173,14 +197,15 @@ def fit_lighting(
         per_image_normals=per_image_normals,
         summed=summable(
             robust, bool(nonnegative), method, albedo_layout, height * width * (1 if per_image else count), thresholds
-        ),
+        ) and transfer is None,
         albedo_layout=albedo_layout,
         clip_level=clip_level,
         thresholds=thresholds,
     )
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
-    result = fit_jit(images.astype(dtype), normals.astype(dtype), mask, saturated, jnp.asarray(albedo, dtype), config)
+    normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
+    result = fit_jit(images.astype(dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
@@ -207,17 +232,24 @@ def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, 
     )
 
 
+def floating(array):
+    """``array`` as a floating-point JAX array (integers become the default float)."""
+    return array if jnp.issubdtype(array.dtype, jnp.floating) else array.astype(jnp.result_type(float))
+
+
 @partial(jax.jit, static_argnames=("config",))
-def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig) -> FitResult:
+def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfer=None) -> FitResult:
     if images.ndim == 3:
         images = images[None]
     count, height, width, channels = images.shape
     pixels = height * width
-    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count).reshape(count, pixels)
+    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count, transfer=transfer)
+    weights = weights.reshape(count, pixels)
     values = images.reshape(count, pixels, channels)
     albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
-    normals_shape = (count, pixels, 3) if config.per_image_normals else (pixels, 3)
-    normals = normals.reshape(normals_shape)
+    leading = (count, pixels) if config.per_image_normals else (pixels,)
+    if normals is not None:
+        normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
 
     if config.summed:
         # The plain linear fit with a constant albedo: sums over the pixels, no design matrix.
@@ -232,10 +264,16 @@ def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig) -> FitR
 
     # Unused pixels may hold anything (NaN background in an EXR): they must not reach the sums.
     # The double where keeps their cotangents zero too.
-    terms, _ = design_terms(normals)
+    if transfer is None:
+        terms, _ = design_terms(normals)
+        basis = jnp.stack(terms, axis=-1)  # (M, 9) or (N, M, 9)
+    else:
+        # Column k: pixel value per unit L_k, white albedo, T_k / π; the first 9 entries only.
+        entering = transfer.reshape(leading + (transfer.shape[-1],))[..., :9]
+        rows = valid_transfer(entering)
+        basis = jnp.where(rows[..., None], jnp.where(rows[..., None], entering, 0.0) / jnp.pi, 0.0)
     values = jnp.where(weights[..., None], values, 0.0)
     weights = weights.astype(images.dtype)
-    basis = jnp.stack(terms, axis=-1)  # (M, 9) or (N, M, 9)
     if config.per_image:
         albedo_axis = 0 if config.albedo_layout[0] > 1 else None
         basis_axis = 0 if config.per_image_normals else None

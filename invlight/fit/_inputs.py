@@ -1,7 +1,9 @@
 """The fit's inputs: shapes and albedo layouts, the one used-pixel rule, and the data checks.
 
 A pixel is *used* by a fit when its normal is valid (finite and not zero,
-:func:`invlight.irradiance.valid_normals`), it is inside the mask and it is not saturated:
+:func:`invlight.irradiance.valid_normals`), or, for a shadow-aware fit, its transfer vector is
+(:func:`valid_transfer`: the 9 entries that enter the model finite and not all zero; with both
+given, both must be), it is inside the mask and it is not saturated:
 :func:`used_pixels`, the one place that rule is written (the jitted fit, :func:`check_fit_inputs`
 and the command line's residual image call it). With a ``clip_level`` the fit's second solve
 also drops the pixels the model predicts near the clip (:func:`below_clip`).
@@ -29,10 +31,13 @@ def is_traced(*arrays) -> bool:
     return any(isinstance(a, jax.core.Tracer) for a in arrays)
 
 
-def input_layout(images, normals, mask, saturated, albedo):
-    """Shapes: (N, H, W, C) images, normals shared or per image; static checks, no data."""
+def input_layout(images, normals, mask, saturated, albedo, transfer=None):
+    """Shapes: (N, H, W, C) images, normals (or transfer vectors) shared or per image; static
+    checks, no data. ``per_image_normals`` says whether the design (from ``transfer`` when
+    given, else from ``normals``) is per image."""
     image_shape = tuple(np.shape(images))
-    normal_shape = tuple(np.shape(normals))
+    if normals is None and transfer is None:
+        raise InvlightError("normals are needed (or transfer vectors, transfer=, for a shadow-aware fit)")
     if len(image_shape) not in (3, 4):
         raise InvlightError(
             f"images must have shape (H, W, C) or (N, H, W, C); got {describe_shape(image_shape)}"
@@ -42,21 +47,27 @@ def input_layout(images, normals, mask, saturated, albedo):
     count, height, width, channels = image_shape
     if channels < 1:
         raise InvlightError(f"images must have at least one channel; got {describe_shape(image_shape)}")
-    if len(normal_shape) not in (3, 4) or normal_shape[-1] != 3:
-        raise InvlightError(
-            f"normals must have shape (H, W, 3) or (N, H, W, 3); got {describe_shape(normal_shape)}"
-        )
-    if normal_shape[-3:-1] != (height, width):
-        raise InvlightError(
-            f"normals {describe_shape(normal_shape)} do not match the images' size "
-            f"(H, W) = {(height, width)}"
-        )
-    per_image_normals = len(normal_shape) == 4
-    if per_image_normals and normal_shape[0] != count:
-        raise InvlightError(
-            f"normals {describe_shape(normal_shape)} hold {normal_shape[0]} maps for {count} images; "
-            "give one (H, W, 3) map for all images or one per image"
-        )
+    per_image_normals = None
+    for name, value in (("normals", normals), ("transfer", transfer)):
+        if value is None:
+            continue
+        shape = tuple(np.shape(value))
+        if name == "normals":
+            good, what = len(shape) in (3, 4) and shape[-1] == 3, "(H, W, 3) or (N, H, W, 3)"
+        else:
+            good, what = len(shape) in (3, 4) and shape[-1] >= 9, "(H, W, K) or (N, H, W, K) with K >= 9"
+        if not good:
+            raise InvlightError(f"{name} must have shape {what}; got {describe_shape(shape)}")
+        if shape[-3:-1] != (height, width):
+            raise InvlightError(
+                f"{name} {describe_shape(shape)} do not match the images' size (H, W) = {(height, width)}"
+            )
+        if len(shape) == 4 and shape[0] != count:
+            raise InvlightError(
+                f"{name} {describe_shape(shape)} hold {shape[0]} maps for {count} images; "
+                f"give one (H, W, {shape[-1] if name == 'normals' else 'K'}) map for all images or one per image"
+            )
+        per_image_normals = len(shape) == 4  # the transfer's layout wins: it makes the design
     for name, value in (("mask", mask), ("saturated", saturated)):
         if value is None:
             continue
@@ -96,15 +107,28 @@ def valid_normals_numpy(normals) -> np.ndarray:
         return finite & (np.einsum("...i,...i->...", normals, normals) > 0)
 
 
-def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None):
-    """The pixels a fit uses: a valid normal, inside the mask, not saturated.
+def valid_transfer(transfer):
+    """Transfer rows a fit can use: the first 9 entries (those an order-2 fit reads) finite and
+    not all zero. transfer (..., K) → (...) bool; numpy in, numpy out, JAX in, JAX out."""
+    xp = jnp if isinstance(transfer, (jax.Array, jax.core.Tracer)) else np
+    entering = transfer[..., :9]
+    with np.errstate(all="ignore"):
+        return xp.all(xp.isfinite(entering), axis=-1) & xp.any(entering != 0, axis=-1)
+
+
+def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None, transfer=None):
+    """The pixels a fit uses: a valid normal (or transfer vector), inside the mask, not saturated.
 
     Numpy inputs give a numpy array (no JAX dispatch), JAX arrays or tracers a JAX array.
 
     Parameters
     ----------
-    normals : (H, W, 3) or (N, H, W, 3) float
-        Zero or non-finite normals are background, never used.
+    normals : (H, W, 3) or (N, H, W, 3) float, or None
+        Zero or non-finite normals are background, never used. None with ``transfer``.
+    transfer : (H, W, K) or (N, H, W, K) float, keyword-only, optional
+        Transfer vectors of a shadow-aware fit: a row is used only when :func:`valid_transfer`
+        (its first 9 entries finite, not all zero) and, if ``normals`` are given too, the
+        normal is valid.
     mask, saturated : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True), and saturated pixels (excluded).
     count : int, keyword-only, optional
@@ -117,11 +141,18 @@ def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None):
     (N, H, W) bool
         (H, W) for a single (H, W, 3) map without ``count`` and per-image mask or saturation.
     """
-    arrays = (normals, mask, saturated, valid)
+    arrays = (normals, mask, saturated, valid, transfer)
     traced = any(isinstance(a, (jax.Array, jax.core.Tracer)) for a in arrays if a is not None)
     xp = jnp if traced else np
-    if valid is None:
+    if valid is None and normals is not None:
         valid = valid_normals(normals) if traced else valid_normals_numpy(normals)
+    if transfer is not None:
+        rows = valid_transfer(transfer if traced else np.asarray(transfer))
+        if valid is None:
+            valid = rows
+        else:
+            both = np.broadcast_shapes(tuple(valid.shape), tuple(rows.shape))
+            valid = xp.broadcast_to(valid, both) & xp.broadcast_to(rows, both)
     shape = tuple(valid.shape)
     for extra in (mask, saturated):
         if extra is not None and np.ndim(extra) > len(shape):
@@ -136,7 +167,8 @@ def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None):
     return used
 
 
-def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, per_image=False):
+def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, per_image=False,
+                     transfer=None):
     """Check the data of a fit (not only shapes), raising :class:`InvlightError` on bad input.
 
     Checks that some pixel has a valid normal (in the mask), that some of them are not
@@ -148,34 +180,49 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
     Parameters
     ----------
     images : (H, W, C) or (N, H, W, C) float
-    normals : (H, W, 3) or (N, H, W, 3) float
+    normals : (H, W, 3) or (N, H, W, 3) float, or None (with ``transfer``)
     mask, saturated : (H, W) or (N, H, W) bool, optional
     albedo : float, (C,) or a map, optional
     per_image : bool
         Check that each image on its own has enough pixels.
+    transfer : (H, W, K) or (N, H, W, K) float, optional
+        Transfer vectors of a shadow-aware fit (:func:`valid_transfer` rows are used).
     """
-    input_layout(images, normals, mask, saturated, albedo)
+    input_layout(images, normals, mask, saturated, albedo, transfer)
     images = np.asarray(images)
     if images.ndim == 3:
         images = images[None]
     count = images.shape[0]
-    normals = np.asarray(normals)
-    valid = valid_normals_numpy(normals)
-    if not np.any(valid):
-        raise InvlightError(
-            f"normals: no pixel has a valid normal (all {valid.size} are zero or not finite)"
-        )
-    used = used_pixels(normals, mask=mask, count=count, valid=valid)
+    valid = None
+    if normals is not None:
+        normals = np.asarray(normals)
+        valid = valid_normals_numpy(normals)
+        if not np.any(valid):
+            raise InvlightError(
+                f"normals: no pixel has a valid normal (all {valid.size} are zero or not finite)"
+            )
+    if transfer is not None:
+        rows = valid_transfer(np.asarray(transfer))
+        if not np.any(rows):
+            raise InvlightError(
+                f"transfer: no pixel has a usable transfer vector (all {rows.size} rows are zero or "
+                "not finite in their first 9 entries)"
+            )
+        valid = used_pixels(None, valid=valid, transfer=transfer) if valid is not None else rows
+        if not np.any(valid):
+            raise InvlightError("transfer: no pixel has both a valid normal and a usable transfer vector")
+    what = "a valid normal" if transfer is None else "a usable transfer vector"
+    used = used_pixels(None, mask=mask, count=count, valid=valid)
     if not np.any(used):
         raise InvlightError(
-            f"mask: no pixel with a valid normal is inside the mask ({int(np.sum(valid))} valid normals)"
+            f"mask: no pixel with {what} is inside the mask ({int(np.sum(valid))} such pixels)"
         )
     candidates = int(np.sum(used))
     if saturated is not None:
-        used = used_pixels(normals, mask=mask, saturated=saturated, count=count, valid=valid)
+        used = used_pixels(None, mask=mask, saturated=saturated, count=count, valid=valid)
         if not np.any(used):
             raise InvlightError(
-                f"images: all {candidates} pixels with a valid normal are saturated; nothing to fit "
+                f"images: all {candidates} pixels with {what} are saturated; nothing to fit "
                 "(lower the exposure, or raise the clip level)"
             )
     with np.errstate(all="ignore"):
@@ -189,7 +236,7 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
         )
     albedo_array = np.asarray(albedo)
     if albedo_array.ndim >= 2:
-        _, height, width, channels, _, layout = input_layout(images, normals, mask, saturated, albedo)
+        _, height, width, channels, _, layout = input_layout(images, normals, mask, saturated, albedo, transfer)
         per_pixel = np.broadcast_to(albedo_array.reshape(layout), (count, height * width, layout[2]))
         bad_albedo = used.reshape(count, -1) & ~np.all(np.isfinite(per_pixel), axis=-1)
         if np.any(bad_albedo):
@@ -202,7 +249,7 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
         where = f"image {which}" if per_image else "the images"
         raise InvlightError(
             f"{where}: only {int(per_fit[which])} usable pixels; fitting 9 coefficients per channel "
-            "needs at least 9 (valid normal, in the mask, not saturated)"
+            f"needs at least 9 ({what}, in the mask, not saturated)"
         )
 
 
