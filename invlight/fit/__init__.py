@@ -31,6 +31,12 @@ Levenberg–Marquardt for the linear problem as well (tests check both give the 
 Gradients flow through all of them: lineax differentiates its linear solves, and optimistix's
 ``ImplicitAdjoint`` differentiates the nonlinear solutions implicitly.
 
+Cast shadows. With transfer vectors T (:mod:`invlight.transfer`) instead of normals,
+``fit_lighting(images, None, transfer=T)``, E_L(n_p) above becomes Σ_{k<9} T_k(x_p) L_k: still
+linear in L, solved on the (M, 9) design T/π (the summed solver's 25 moments are moments of
+normals and have no counterpart for T); robust losses, priors, per-image fits, the clip level,
+statistics and gradients are those of the design-matrix path.
+
 Statistics. The covariance is the sandwich (heteroscedasticity-consistent) estimate; with a
 ``clip_level`` a second solve also drops the pixels the model predicts near the clip, which
 removes the bias of dropping only the pixels observed there (see :func:`fit_lighting`).

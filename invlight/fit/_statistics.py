@@ -79,7 +79,9 @@ def assemble_result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, 
     eps = jnp.finfo(dtype).eps
     n = jnp.maximum(used, 1.0)
     # Coverage: the normals' SH Gram matrix, normalised so uniform full-sphere coverage is I
-    # (the weights-only Gram of the design with the kernel Â_k/π divided out).
+    # (the weights-only Gram of the design with the kernel Â_k/π divided out). With transfer
+    # vectors the rows are T_k/Â_k instead of Y_k(n): the same normalisation, so coverage and
+    # variance inflation are relative to the unshadowed full-sphere design.
     kernel = kernel_over_pi(dtype)
     coverage = 4.0 * jnp.pi * shared / (kernel[:, None] * kernel[None, :]) / n
     # One batched eigendecomposition for all the small symmetric matrices (one XLA kernel to
