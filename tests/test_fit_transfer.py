@@ -183,9 +183,9 @@ def test_shadowed_scene_order2_lighting_is_recovered(scene):
     directions). Error: the RMS over the seen pixels' normals of the recovered unshadowed
     irradiance E_L(n) = Σ Â_l L_lm Y_lm(n) minus E_true(n), relative to the RMS of E_true(n).
 
-    Measured (4 views of 32 × 32, T at 256 samples): shadow-aware fit 0.07%; plain normals fit
-    10.0% (biased: it reads shadowed pixels as darker light); the unshadowed sphere fit of the
-    full map, on the same normals, 0.14%. Asserted: shadow-aware ≤ 0.5% and ≤ max(sphere, 0.2%)·2,
+    Measured (4 views of 32 × 32, T at 256 samples): shadow-aware fit 0.094%; plain normals fit
+    9.9% (biased: it reads shadowed pixels as darker light); the unshadowed sphere fit of the
+    full map, on the same normals, 0.127% (48 × 48 views: 0.07%, 10.0%, 0.14%). Asserted: shadow-aware ≤ 0.5% and ≤ max(sphere, 0.2%)·2,
     plain ≥ 20 × shadow-aware.
     """
     from invlight.render import render_image
@@ -219,10 +219,11 @@ def test_shadowed_scene_full_map(scene):
     π · pixel, relative to the RMS of π · pixel; for the sphere, its own E_L̂(n) against its
     brute-force pixels.
 
-    Measured (4 views of 32 × 32, T at 256 samples; 48 × 48 gave 2.1%, 15.3%, 1.2%): shadow-aware
-    fit ≈ 2%, plain fit ≈ 15%, unshadowed sphere fit 1.2% (the order-2 truncation of this map's
-    irradiance), and T_ref·L_true (the best order-2 light can do) ≈ 3.8%: the 0.5% bound holds
-    for order-2 light (test above), not for this map's shadows of its sun.
+    Measured (4 views of 32 × 32, T at 256 samples): shadow-aware fit 2.17%, plain fit 15.2%,
+    unshadowed sphere fit 1.23% (the order-2 truncation of this map's irradiance); with
+    48 × 48 views 2.1%, 15.3%, 1.2%, and T_ref·L_true (the prefiltered truth through a
+    4096-sample T) 3.8%: the 0.5% bound holds for order-2 light (test above), not for the
+    shadows of this map's sun, which no 9-coefficient light can reproduce.
     Asserted: shadow-aware < plain / 4 and < 3 × sphere.
     """
     from invlight.irradiance import irradiance
@@ -254,8 +255,9 @@ def test_shadowed_scene_full_map(scene):
 @pytest.mark.slow
 def test_transfer_converges_with_samples(scene):
     """Error of the shadowed irradiance T·L_true over the seen pixels at 64, 256 and 1024
-    samples against a 4096-sample reference, relative to the reference's RMS. Measured (48 × 48
-    views): 1.24%, 0.42%, 0.15% (about N^(-3/4): the golden-ratio lattice). Asserted: each
+    samples against a 4096-sample reference, relative to the reference's RMS. Measured (4 views
+    of 32 × 32; the same at 48 × 48): 1.23%, 0.43%, 0.15% (about N^(-3/4): the golden-ratio
+    lattice). Asserted: each
     quadrupling at least halves the error, and 1024 samples are within 0.3%."""
     truth, seen = scene["truth"], scene["seen"]
     reference = scene["transfer"](4096)[seen][:, :9] @ truth
