@@ -209,3 +209,40 @@ def test_transforms_names_without_extension_are_matched_by_file_name(copy):
     assert result.exit_code == 0, result.output
     document = json.loads(output.read_text())
     assert document["fit"]["success"] is True
+
+
+@pytest.mark.slow
+def test_shadows_model_the_cast_shadows_that_bias_the_plain_fit(tmp_path):
+    """Images with the blob's own cast shadows (pixel = T·L/π, T ray cast at 64 samples, the
+    seed the CLI uses): ``--shadows --samples 64`` recovers the lighting to float32 rounding,
+    the plain fit, which models no shadow, is off by far more (observed: 2e-6 against 0.1)."""
+    from invlight.transfer import pixel_transfer, shade_transfer
+
+    mesh_path = tmp_path / "blob.ply"
+    geometry.primitive("blob", subdivisions=3).export(mesh_path)
+    mesh = geometry.load_mesh(mesh_path)
+    truth = random_lighting(11).astype(np.float64)
+    views = _views()
+    write_cameras(tmp_path / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
+    (tmp_path / "images").mkdir()
+    for name, camera in views:
+        transfer = pixel_transfer(mesh, geometry.render_normals(mesh, camera), samples=64)
+        image = np.asarray(shade_transfer(truth, transfer), np.float32)
+        write_image(tmp_path / "images" / name, image)
+    arguments = [tmp_path / "images", "--mesh", mesh_path, "--cameras", tmp_path / "transforms.json"]
+    shadowed, plain = tmp_path / "shadowed.json", tmp_path / "plain.json"
+    result = _invoke(*arguments, "--shadows", "--samples", "64", "-o", shadowed)
+    assert result.exit_code == 0, result.output
+    assert _invoke(*arguments, "-o", plain).exit_code == 0
+    coeffs, document = il.read_coefficients(shadowed, with_document=True)
+    np.testing.assert_allclose(coeffs, truth, atol=TOLERANCE)
+    assert document["source"]["shadows"] == "transfer vectors, 64 rays per pixel"
+    assert np.max(np.abs(il.read_coefficients(plain) - truth)) > 100 * TOLERANCE
+
+
+def test_shadows_need_the_mesh(capture, tmp_path):
+    root, _ = capture
+    normals = tmp_path / "n.npy"
+    np.save(normals, np.zeros((H, W, 3), np.float32))
+    _assert_error(_invoke(root / "images", normals, "--shadows", "-o", tmp_path / "x.json"),
+                  "--shadows needs --mesh", tmp_path / "x.json")

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+import numpy as np
 import typer
 
 from invlight.capture import mesh_normals
@@ -23,6 +24,7 @@ from invlight.cli._options import COLORSPACES, FRAME_NAMES, check_choice, check_
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import ROBUST_LOSSES
 from invlight.frames import frame_matrix
+from invlight.geometry import render_normals
 from invlight.io import (
     collect_image_paths,
     match_images_to_cameras,
@@ -33,6 +35,7 @@ from invlight.io import (
     write_preview,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
+from invlight.transfer import pixel_transfer, shade_transfer
 
 _PREVIEW_SIZE = 128
 
@@ -96,8 +99,9 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
 
 
 def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: str,
-                     cameras: Path, flat: bool):
-    """(N, H, W, 3) normals of ``mesh`` for each image, through the camera naming it."""
+                     cameras: Path, flat: bool, shadow_samples: Optional[int] = None):
+    """(N, H, W, 3) normals of ``mesh`` for each image, through the camera naming it, and with
+    ``shadow_samples`` the (N, H, W, 9) transfer vectors of its cast shadows (else None)."""
     views = read_cameras(cameras)
     folder = len(image_sources) == 1 and image_sources[0].is_dir()
     # A folder is the capture: every camera's image must be in it. Image files are a choice
@@ -111,7 +115,16 @@ def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: s
         task = bar.add_task("cameras", total=len(indices))
         result = mesh_normals(surface, [views[i] for i in indices], smooth=not flat,
                               progress=lambda done, total: bar.update(task, completed=done))
-    return result.normals
+    if shadow_samples is None:
+        return result.normals, None
+    transfer = []
+    with ray_casting_progress() as bar:
+        task = bar.add_task("shadows", total=len(indices))
+        for done, index in enumerate(indices):
+            gbuffer = render_normals(surface, views[index][1], smooth=not flat)
+            transfer.append(pixel_transfer(surface, gbuffer, samples=shadow_samples))
+            bar.update(task, completed=done + 1)
+    return result.normals, np.stack(transfer)
 
 
 def _sphere_preview(coeffs, frame: str):
@@ -136,8 +149,9 @@ def _sphere_preview(coeffs, frame: str):
     return np.concatenate(views, axis=1)
 
 
-def _residual_image(inputs, result, per_image: bool):
-    """Per image v − a E/π over the used pixels (0 elsewhere), side by side: (H, N·W, 3)."""
+def _residual_image(inputs, result, per_image: bool, transfer=None):
+    """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere),
+    side by side: (H, N·W, 3)."""
     import numpy as np
 
     import invlight as il
@@ -148,11 +162,15 @@ def _residual_image(inputs, result, per_image: bool):
     normals = inputs.normals if inputs.normals.ndim == 4 else np.broadcast_to(inputs.normals, inputs.images.shape)
     albedo = inputs.albedo
     # The fit's own rule: a valid normal, inside the mask, not saturated.
-    used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count)
+    used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
+                       transfer=transfer)
     tiles = []
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
-        model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
+        if transfer is None:
+            model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
+        else:
+            model = np.asarray(shade_transfer(coeffs, transfer[i], albedo=albedo))
         residual = np.where(used[i][..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
         tiles.append(residual.astype(np.float32))
     return np.concatenate(tiles, axis=1)
@@ -191,6 +209,9 @@ def fit(
         "and must have its size."),
     flat: bool = typer.Option(False, "--flat", help="With --mesh: face normals instead of "
                               "interpolated vertex normals."),
+    shadows: bool = typer.Option(False, "--shadows", help="With --mesh: model the mesh's cast "
+                                 "shadows (transfer vectors ray cast per pixel, pixel = a T·L/π)."),
+    samples: int = typer.Option(256, "--samples", help="With --shadows: visibility rays per pixel."),
     mask: Optional[Path] = typer.Option(None, "--mask", help="Mask image or .npy: pixels to use (nonzero)."),
     albedo: Optional[str] = typer.Option(
         None,
@@ -237,7 +258,7 @@ def fit(
 
 
     if mesh is None:
-        for option, value in (("--cameras", cameras), ("--flat", flat or None)):
+        for option, value in (("--cameras", cameras), ("--flat", flat or None), ("--shadows", shadows or None)):
             if value is not None:
                 raise InvlightError(f"{option} needs --mesh MESH (the normals are then ray cast)")
     elif cameras is None:
@@ -255,9 +276,12 @@ def fit(
 
 
     image_paths = collect_image_paths(image_sources)
-    normals = normals_path
+    if shadows and samples < 1:
+        raise InvlightError(f"--samples must be a positive integer; got {samples}")
+    normals, transfer = normals_path, None
     if mesh is not None:
-        normals = _capture_normals(image_paths, image_sources, mesh, cameras, flat)
+        normals, transfer = _capture_normals(image_paths, image_sources, mesh, cameras, flat,
+                                             samples if shadows else None)
 
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
@@ -293,6 +317,7 @@ def fit(
             ridge=ridge,
             nonnegative=nonnegative,
             per_image=per_image,
+            transfer=transfer,
         )
         success = np.atleast_1d(np.asarray(result.success))
     fits = [result[i] for i in range(count)] if per_image else [result]
@@ -304,11 +329,13 @@ def fit(
     if Path(sys.argv[0]).name in ("invlight", "__main__.py") and sys.argv[1:2] == ["fit"]:
         command = shlex.join(["invlight", *sys.argv[1:]])
     else:  # called in-process (tests, notebooks): the essentials
-        capture = [] if mesh is None else ["--mesh", mesh, "--cameras", str(cameras)] + (["--flat"] if flat else [])
+        capture = [] if mesh is None else ["--mesh", mesh, "--cameras", str(cameras)] + (["--flat"] if flat else []) + (
+            ["--shadows", "--samples", str(samples)] if shadows else [])
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
                       {"mesh": mesh, "cameras": str(cameras),
-                       "normals": "face normals" if flat else "interpolated vertex normals"})
+                       "normals": "face normals" if flat else "interpolated vertex normals",
+                       "shadows": f"transfer vectors, {samples} rays per pixel" if shadows else None})
     source = {
         "images": [str(p) for p in inputs.paths],
         **normals_source,
@@ -341,7 +368,7 @@ def fit(
             }
             written.append(write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame, metadata=metadata))
         if residuals is not None:
-            residual = _residual_image(inputs, result, per_image)
+            residual = _residual_image(inputs, result, per_image, transfer)
             _write_residuals(residuals, residual, np.asarray(result.rms))
             written.append(residuals)
     except BaseException:
