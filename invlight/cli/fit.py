@@ -106,7 +106,7 @@ def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: s
     folder = len(image_sources) == 1 and image_sources[0].is_dir()
     # A folder is the capture: every camera's image must be in it. Image files are a choice
     # of images: each needs its camera, and the other cameras are left out.
-    indices = match_images_to_cameras(image_paths, views, cameras, require_all=folder,
+    indices = match_images_to_cameras(image_paths, views, camera_file=cameras, require_all=folder,
                                       images_label=f"the images in {image_sources[0]}"
                                       if folder else "the image files given")
     check_image_sizes(image_paths, indices, views, cameras)

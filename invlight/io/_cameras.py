@@ -147,7 +147,7 @@ def _names_file(parts: tuple[str, ...], image: Path) -> bool:
             and image.suffix.lower() in extensions and image.name == name + image.suffix)
 
 
-def match_images_to_cameras(images: Sequence, cameras, path, *, require_all: bool = False,
+def match_images_to_cameras(images: Sequence, cameras, *, camera_file, require_all: bool = False,
                             images_label: str = "the images given") -> list[int]:
     """The camera of each image file, matched by file name.
 
@@ -164,7 +164,7 @@ def match_images_to_cameras(images: Sequence, cameras, path, *, require_all: boo
         The image files (e.g. :func:`invlight.io.collect_image_paths`).
     cameras : sequence of (str or None, PinholeCamera)
         As :func:`read_cameras` returns them.
-    path : str or Path
+    camera_file : str or Path, keyword-only
         The camera file (for messages).
     require_all : bool, keyword-only
         Also require every camera's image to be among ``images`` (a whole capture folder).
@@ -183,7 +183,7 @@ def match_images_to_cameras(images: Sequence, cameras, path, *, require_all: boo
         camera, cameras that name no images (an OpenCV calibration matches one image only), or
         with ``require_all`` a camera whose image is not among ``images``.
     """
-    path = Path(path)
+    path = Path(camera_file)
     images = [Path(image) for image in images]
     cameras = list(cameras)
     if all(name is None for name, _ in cameras):
