@@ -20,6 +20,11 @@ Named frames (docs/conventions.md), each given by the matrix taking its directio
 - ``"gltf"``: the y-up world of glTF and three.js (+z toward the viewer), as Blender's glTF
   exporter maps it; d_world = (d.x, −d.z, d.y), a rotation. Blender's own world is z-up and
   already the world frame.
+- ``"unity"``: the left-handed y-up world of Unity and Babylon.js (x right, y up, z forward);
+  d_world = (−d.x, −d.z, d.y), a reflection. It is the ``gltf`` frame with x negated, which is
+  how Babylon's glTF loader brings a right-handed glTF scene into its left-handed world (a root
+  node scaled by (1, 1, −1) and turned 180° about y: @babylonjs/loaders glTF/2.0/glTFLoader.ts,
+  ``GLTFLoaderCoordinateSystemMode.AUTO``) and how UnityGLTF imports one.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ FRAMES: dict[str, np.ndarray] = {
     "rh01": np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
     "openexr": np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
     "gltf": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+    "unity": np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
 }
 
 
@@ -56,7 +62,7 @@ def frame_matrix(frame: str) -> np.ndarray:
     Parameters
     ----------
     frame : str
-        One of :data:`FRAMES` (world, rh01, openexr, gltf).
+        One of :data:`FRAMES` (world, rh01, openexr, gltf, unity).
     """
     try:
         return FRAMES[frame].copy()

@@ -1,0 +1,61 @@
+"""``invlight export`` / ``invlight import``: coefficient files to and from other tools' files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from invlight.cli._common import app, run_command, stderr
+from invlight.cli._options import check_frame, FRAME_NAMES, listing
+from invlight.errors import InvlightError
+from invlight.interop import (
+    check_target,
+    export_lighting,
+    IMPORT_SOURCES,
+    import_lighting,
+    TARGETS,
+    world_coefficients,
+)
+from invlight.io import write_coefficients
+
+_TARGET_HELP = "; ".join(f"{name}: {spec.description} ({'/'.join(spec.suffixes)})"
+                         for name, spec in TARGETS.items())
+
+
+@app.command("export")
+@run_command
+def export_command(
+    coeffs: Path = typer.Argument(..., help="Coefficient file (.json or .npy, order 2)."),
+    to: str = typer.Option(..., "--to", help=f"Target tool: {listing(TARGETS)}."),
+    output: Path = typer.Option(..., "--output", "-o", help="File to write; its suffix picks the kind. " + _TARGET_HELP),
+    frame: Optional[str] = typer.Option(
+        None, "--frame", help=f"Write in this frame instead of the tool's own: {listing(FRAME_NAMES)}."
+    ),
+) -> None:
+    """Write COEFFS as a file of another tool (three.js, Babylon.js, glTF, Filament, Unity, AR, shaders)."""
+    spec = check_target(to, option="--to")
+    if frame is not None:
+        check_frame("--frame", frame)
+    if output.suffix.lower() not in spec.suffixes:
+        raise InvlightError(f"-o {output}: a {to} file ends in {' or '.join(spec.suffixes)}")
+    export_lighting(output, world_coefficients(coeffs), target=to, frame=frame)
+    stderr.print(f"wrote {output} ({spec.description}, frame {frame or spec.frame})")
+
+
+@app.command("import")
+@run_command
+def import_command(
+    file: Path = typer.Argument(..., help="A file of another tool."),
+    source: str = typer.Option(..., "--from", help=f"The tool that wrote FILE: {listing(IMPORT_SOURCES)}."),
+    output: Path = typer.Option(..., "--output", "-o", help="Coefficient file to write (.json or .npy), world frame."),
+) -> None:
+    """Read another tool's lighting FILE back into an invlight coefficient file (world frame)."""
+    check_target(source, option="--from", importing=True)
+    coeffs = import_lighting(file, source=source)
+    write_coefficients(output, coeffs, frame="world",
+                       metadata={"source": str(file), "command": f"invlight import {file} --from {source} -o {output}"}
+                       if output.suffix.lower() == ".json" else None)
+    stderr.print(f"wrote {output}")
+

@@ -1,0 +1,155 @@
+"""Lighting out to the tools people use, and back: three.js, Babylon.js, glTF, Filament, Unity,
+ARCore, ARKit, and GLSL/HLSL/WGSL shaders.
+
+Each tool stores the nine RGB coefficients in its own frame, scaling, sign convention and layout
+(docs/conventions.md, "Export conventions", with the file and line of each tool's source):
+
+==========  =========  ===========================================  =====================
+target      frame      stores                                       file
+==========  =========  ===========================================  =====================
+threejs     gltf       radiance L_lm                                LightProbe JSON, .js
+babylon     unity      radiance, Condon–Shortley signs; E/π poly    JSON
+gltf        gltf       irradiance Â_l L_lm, Condon–Shortley signs   .gltf, .glb
+filament    gltf       E/π polynomial coefficients (pre-scaled)     cmgen ``sh.txt``
+unity       unity      E/π polynomial (SphericalHarmonicsL2)        JSON (+ unity_SH*)
+arcore      gltf       radiance, Condon–Shortley, RGB interleaved   JSON / 27 floats
+arkit       gltf       radiance, planar R[9] G[9] B[9]              JSON / 27 floats
+glsl, wgsl  gltf       eq-12 matrices M (E = [n,1]ᵀ M [n,1])        source
+hlsl        unity      eq-12 matrices M                             source
+==========  =========  ===========================================  =====================
+
+Modules: ``_conventions`` (frames, scalings, layouts: the numbers), ``_formats`` (each tool's
+file, both directions). Files are written atomically through :func:`invlight.io.atomic_write`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from invlight.errors import InvlightError
+from invlight.frames import change_frame
+from invlight.interop._conventions import (
+    CONDON_SHORTLEY,
+    POLYNOMIAL_CONSTANTS,
+    SHADER_TARGETS,
+    TARGETS,
+    Target,
+    check_target,
+    from_tool_values,
+    tool_values,
+)
+from invlight.interop._formats import (
+    BABYLON_HARMONICS,
+    BABYLON_POLYNOMIAL,
+    GLTF_EXTENSION,
+    UNITY_CONSTANTS,
+    decode,
+    encode,
+    irradiance_matrices,
+)
+from invlight.io import atomic_write, check_readable, read_coefficients
+
+__all__ = [
+    "TARGETS",
+    "SHADER_TARGETS",
+    "IMPORT_SOURCES",
+    "Target",
+    "check_target",
+    "CONDON_SHORTLEY",
+    "POLYNOMIAL_CONSTANTS",
+    "BABYLON_HARMONICS",
+    "BABYLON_POLYNOMIAL",
+    "UNITY_CONSTANTS",
+    "GLTF_EXTENSION",
+    "tool_values",
+    "from_tool_values",
+    "irradiance_matrices",
+    "export_text",
+    "export_lighting",
+    "import_lighting",
+    "world_coefficients",
+]
+
+#: The tools whose files can be read back (every target but the shader languages).
+IMPORT_SOURCES = tuple(name for name, spec in TARGETS.items() if spec.importable)
+
+
+def world_coefficients(path) -> np.ndarray:
+    """The (9, 3) world-frame radiance coefficients of a coefficient file (any frame it is in).
+
+    Parameters
+    ----------
+    path : str or Path
+        A coefficient file of docs/conventions.md (``.json`` or ``.npy``).
+    """
+    import jax
+
+    coeffs, document = read_coefficients(path, with_document=True)
+    if coeffs.shape != (9, 3):
+        raise InvlightError(f"{path}: export needs order-2 coefficients (9, 3); got {coeffs.shape}")
+    frame = document.get("frame", "world")
+    if frame == "world":
+        return coeffs
+    with jax.enable_x64(True):
+        return np.asarray(change_frame(coeffs, source=frame, target="world"), np.float64)
+
+
+def export_text(coeffs, *, target: str, suffix: str | None = None, frame: str | None = None):
+    """The contents of ``target``'s file for world-frame ``coeffs`` (str, or bytes for .glb).
+
+    Parameters
+    ----------
+    coeffs : (9, 3) float
+        Radiance coefficients L_lm in the world frame.
+    target : str, keyword-only
+        One of :data:`TARGETS`.
+    suffix : str, keyword-only, optional
+        The file kind (``.gltf``/``.glb``, ``.json``/``.js``, ...); default the target's first.
+    frame : str, keyword-only, optional
+        A named frame to write in instead of the tool's own (the shaders take any).
+    """
+    return encode(coeffs, target=target, suffix=suffix, frame=frame)
+
+
+def export_lighting(path, coeffs, *, target: str, frame: str | None = None) -> Path:
+    """Write ``coeffs`` as ``target``'s file (kind chosen by the suffix), atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+    coeffs : (9, 3) float
+        Radiance coefficients L_lm in the world frame.
+    target : str, keyword-only
+    frame : str, keyword-only, optional
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    spec = check_target(target)
+    suffix = path.suffix.lower()
+    if suffix not in spec.suffixes:
+        raise InvlightError(f"{path}: a {target} file ends in {' or '.join(spec.suffixes)}; got {suffix or 'no suffix'!r}")
+    return atomic_write(path, encode(coeffs, target=target, suffix=suffix, frame=frame))
+
+
+def import_lighting(path, *, source: str) -> np.ndarray:
+    """Read a ``source`` tool's file back into world-frame radiance coefficients.
+
+    Parameters
+    ----------
+    path : str or Path
+    source : str, keyword-only
+        One of :data:`IMPORT_SOURCES`.
+
+    Returns
+    -------
+    (9, 3) float64
+        Radiance coefficients L_lm in the world frame.
+    """
+    check_target(source, option="source", importing=True)
+    path = check_readable(path, f"a {source} file")
+    return decode(path, path.read_bytes(), source=source)

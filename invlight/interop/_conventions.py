@@ -1,0 +1,262 @@
+"""What each tool stores: frame, per-coefficient scaling (signs included), channel layout.
+
+Every tool stores "the same nine numbers" per channel, as value_k = s_k · L_k, where L_k are
+invlight's radiance coefficients re-expressed in the tool's frame (:func:`invlight.change_frame`)
+and s_k a per-coefficient factor built from the scalings of :mod:`invlight.convert`:
+
+- ``radiance``: s_k = 1 (RH01's basis, no Condon–Shortley sign);
+- ``radiance_cs``: s_k = (−1)^m for m odd: the Condon–Shortley basis of Babylon.js and ARCore,
+  whose Y_1−1, Y_11, Y_2−1, Y_21 carry a minus sign;
+- ``irradiance_cs``: s_k = (−1)^m Â_l, the irradiance coefficients E_lm in that basis;
+- ``polynomial``: s_k = Â_l N_k / π, where N_k is the constant of the paper's eq 3 in front of
+  Y_k's polynomial: the coefficients of E(n)/π written as
+  c_0 + c_1 y + c_2 z + c_3 x + c_4 xy + c_5 yz + c_6 (3z² − 1) + c_7 xz + c_8 (x² − y²),
+  which Filament's, Unity's and ARCore's shaders evaluate directly.
+
+The sources (file and line) of each tool's choice are in the comments of :data:`TARGETS` and in
+docs/conventions.md, "Export conventions".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+from invlight.convert import to_convention
+from invlight.errors import InvlightError, describe_shape
+from invlight.frames import change_frame
+from invlight.sh import Y00, Y1, Y2_XY, Y20, Y22
+
+__all__ = [
+    "TARGETS",
+    "SHADER_TARGETS",
+    "Target",
+    "check_target",
+    "tool_values",
+    "from_tool_values",
+    "flatten",
+    "unflatten",
+    "POLYNOMIAL_CONSTANTS",
+    "CONDON_SHORTLEY",
+]
+
+#: N_k of the paper's eq 3: Y_k(n) = N_k · (1, y, z, x, xy, yz, 3z² − 1, xz, x² − y²)_k
+#: (invlight.sh's constants, docs/conventions.md).
+POLYNOMIAL_CONSTANTS = np.array([Y00, Y1, Y1, Y1, Y2_XY, Y2_XY, Y20, Y2_XY, Y22])
+
+#: (−1)^m for odd m, else 1, in invlight's order k = l(l + 1) + m: the sign between RH01's basis
+#: and the Condon–Shortley basis (Babylon's SH3ylmBasisConstants, ARCore's sample factors).
+CONDON_SHORTLEY = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
+
+SCALINGS = ("radiance", "radiance_cs", "irradiance_cs", "polynomial")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One tool's convention.
+
+    Attributes
+    ----------
+    name : str
+    frame : str
+        A named frame of :data:`invlight.frames.FRAMES`.
+    scaling : str
+        One of ``radiance``, ``radiance_cs``, ``irradiance_cs``, ``polynomial`` (module doc).
+    layout : str
+        How 27 floats are laid out: ``interleaved`` (r, g, b of coefficient 0, then of 1, ...),
+        ``planar`` (9 red, 9 green, 9 blue) or ``rows`` (9 rows of [r, g, b]).
+    suffixes : tuple of str
+        File suffixes ``export`` writes (the first is the default).
+    importable : bool
+    description : str
+    """
+
+    name: str
+    frame: str
+    scaling: str
+    layout: str
+    suffixes: tuple
+    importable: bool
+    description: str
+
+
+TARGETS: dict[str, Target] = {
+    # three.js: SphericalHarmonics3 holds radiance in the basis 0.282095, 0.488603 y, z, x, ...
+    # (src/math/SphericalHarmonics3.js:84-109 getAt) and getIrradianceAt applies Â_l itself
+    # (:119-144); toArray/fromArray are coefficient-major, RGB interleaved (:274-300); three's
+    # world is right-handed y-up; the shader returns that irradiance and multiplies it by
+    # BRDF_Lambert = diffuseColor/π (ShaderChunk/lights_pars_begin.glsl.js getLightProbeIrradiance,
+    # bsdfs.glsl.js BRDF_Lambert).
+    "threejs": Target("threejs", "gltf", "radiance", "interleaved", (".json", ".js"), True,
+                      "three.js LightProbe (toJSON object) or a JS module"),
+    # Babylon.js: SphericalHarmonics l00 … l22 in the Condon–Shortley basis
+    # (Maths/sphericalPolynomial.ts SH3ylmBasisConstants, lines 40-50 of the built .pure.js),
+    # radiance (FromHarmonics applies Â_l Y_k / π, lines 375-400); left-handed y-up.
+    "babylon": Target("babylon", "unity", "radiance_cs", "rows", (".json",), True,
+                      "Babylon.js SphericalHarmonics and SphericalPolynomial (JSON)"),
+    # glTF EXT_lights_image_based: "spherical harmonic coefficients for irradiance up to l=2",
+    # 9 × 3 (extensions/2.0/Vendor/EXT_lights_image_based/README.md, Irradiance Coefficients);
+    # read by Babylon's loader into its Condon–Shortley SphericalHarmonics
+    # (loaders glTF/2.0/Extensions/EXT_lights_image_based.ts, lines 99-102 of the .pure.js).
+    "gltf": Target("gltf", "gltf", "irradiance_cs", "rows", (".gltf", ".glb"), True,
+                   "glTF 2.0 with EXT_lights_image_based irradianceCoefficients"),
+    # Filament cmgen --sh-shader: "pre-scaled base" values for the shader polynomial of
+    # shaders/src/light_indirect.fs Irradiance_SphericalHarmonics (E/π; the 1/π of Lambert is
+    # folded in, libs/ibl/src/CubemapSH.cpp preprocessSHForShader); one line per coefficient
+    # "(r, g, b); // Llm, irradiance, pre-scaled base" (tools/cmgen/src/cmgen.cpp outputSh).
+    # Filament's world is right-handed y-up.
+    "filament": Target("filament", "gltf", "polynomial", "rows", (".txt",), True,
+                       "Filament cmgen sh.txt (--sh-shader, pre-scaled for the shader)"),
+    # Unity: SphericalHarmonicsL2 sh[rgb, k] are the coefficients of ShadeSH9's polynomial
+    # (UnityCG.cginc SHEvalLinearL0L1 / SHEvalLinearL2 on unity_SHA*/SHB*/SHC), i.e. the raw
+    # coefficients × N_k / π (the "Unity convention" of pema99's SHTools, SHTools.cs
+    # RawCoefficientsToUnityConvention); ShadeSH9 is multiplied by the albedo: E/π.
+    "unity": Target("unity", "unity", "polynomial", "planar", (".json",), True,
+                    "Unity SphericalHarmonicsL2 and the unity_SHA*/SHB*/SHC constants (JSON)"),
+    # ARCore: 27 floats, coefficient-major RGB interleaved, in the Condon–Shortley basis: the
+    # hello_ar sample multiplies coefficient i by sphericalHarmonicFactors[i / 3] =
+    # (0.282095, −0.325735, 0.325735, −0.325735, 0.273137, −0.273137, 0.078848, −0.273137,
+    # 0.136569) = (−1)^m Â_l N_k / π (HelloArActivity.java updateSphericalHarmonicsCoefficients),
+    # in ARCore's OpenGL world (right-handed, y up).
+    "arcore": Target("arcore", "gltf", "radiance_cs", "interleaved", (".json",), True,
+                     "ARCore getEnvironmentalHdrAmbientSphericalHarmonics (27 floats)"),
+    # ARKit: "3 sets of 9 coefficients", "separate red, green, and blue data planes"
+    # (ARDirectionalLightEstimate.sphericalHarmonicsCoefficients); Apple documents neither the
+    # basis nor the scaling: invlight writes radiance in RH01's basis, ARKit's world is
+    # right-handed y-up (gravity).
+    "arkit": Target("arkit", "gltf", "radiance", "planar", (".json",), True,
+                    "ARKit sphericalHarmonicsCoefficients (27 floats, planar)"),
+    # Shaders: the eq-12 matrices of E(n) = [n, 1]ᵀ M [n, 1] in the engine's frame.
+    "glsl": Target("glsl", "gltf", "radiance", "rows", (".glsl", ".frag"), False,
+                   "GLSL function (OpenGL/WebGL, right-handed y-up)"),
+    "hlsl": Target("hlsl", "unity", "radiance", "rows", (".hlsl",), False,
+                   "HLSL function (Direct3D/Unity, left-handed y-up)"),
+    "wgsl": Target("wgsl", "gltf", "radiance", "rows", (".wgsl",), False,
+                   "WGSL function (WebGPU, right-handed y-up)"),
+}
+
+SHADER_TARGETS = ("glsl", "hlsl", "wgsl")
+
+
+def check_target(name: str, *, option: str = "target", importing: bool = False) -> Target:
+    """The :class:`Target` called ``name``, or an error listing the names.
+
+    Parameters
+    ----------
+    name : str
+    option : str, keyword-only
+        How the caller calls it in the message (``target``, ``--to``, ``--from``).
+    importing : bool, keyword-only
+        Also require that the tool's files can be read back.
+    """
+    choices = [t for t in TARGETS if TARGETS[t].importable or not importing]
+    if name not in choices:
+        extra = " (shader sources are export-only)" if importing and name in TARGETS else ""
+        raise InvlightError(f"{option} must be one of {', '.join(choices)}; got {name!r}{extra}")
+    return TARGETS[name]
+
+
+def _scale(scaling: str) -> np.ndarray:
+    ones = np.ones((9, 1))
+    if scaling == "radiance":
+        return ones[:, 0]
+    if scaling == "radiance_cs":
+        return CONDON_SHORTLEY.copy()
+    if scaling == "irradiance_cs":
+        return CONDON_SHORTLEY * np.asarray(to_convention(ones, convention="irradiance"))[:, 0]
+    if scaling == "polynomial":
+        return POLYNOMIAL_CONSTANTS * np.asarray(to_convention(ones, convention="diffuse"))[:, 0]
+    raise InvlightError(f"scaling must be one of {', '.join(SCALINGS)}; got {scaling!r}")
+
+
+def _check_nine(coeffs, name: str) -> np.ndarray:
+    array = np.asarray(coeffs, dtype=np.float64)
+    if array.shape != (9, 3):
+        raise InvlightError(f"{name} must have shape (9, 3) (order-2 RGB); got {describe_shape(array.shape)}")
+    if not np.all(np.isfinite(array)):
+        raise InvlightError(f"{name} contains NaN or Inf")
+    return array
+
+
+def _frame_change(coeffs: np.ndarray, source: str, target: str) -> np.ndarray:
+    if source == target:
+        return coeffs.copy()
+    # float64 end to end: a round trip through a tool's frame must give the numbers back
+    with jax.enable_x64(True):
+        return np.asarray(change_frame(coeffs, source=source, target=target), np.float64)
+
+
+def tool_values(coeffs, *, target: str, frame: str | None = None) -> np.ndarray:
+    """World-frame radiance coefficients → the (9, 3) numbers a tool stores, s_k · L_k(frame).
+
+    Parameters
+    ----------
+    coeffs : (9, 3) float
+        invlight's radiance coefficients L_lm, world frame.
+    target : str, keyword-only
+        A name of :data:`TARGETS`.
+    frame : str, keyword-only, optional
+        The frame to express them in; default the tool's own (``TARGETS[target].frame``).
+
+    Returns
+    -------
+    (9, 3) float64
+        Rows in invlight's order k = l(l + 1) + m (which every tool here shares), columns R, G, B.
+    """
+    spec = check_target(target)
+    coeffs = _check_nine(coeffs, "coeffs")
+    moved = _frame_change(coeffs, "world", frame or spec.frame)
+    return moved * _scale(spec.scaling)[:, None]
+
+
+def from_tool_values(values, *, target: str, frame: str | None = None) -> np.ndarray:
+    """The inverse of :func:`tool_values`: a tool's (9, 3) numbers → world-frame L_lm.
+
+    Parameters
+    ----------
+    values : (9, 3) float
+    target : str, keyword-only
+    frame : str, keyword-only, optional
+
+    Returns
+    -------
+    (9, 3) float64
+    """
+    spec = check_target(target)
+    values = _check_nine(values, "values")
+    radiance = values / _scale(spec.scaling)[:, None]
+    return _frame_change(radiance, frame or spec.frame, "world")
+
+
+def flatten(values, layout: str) -> list[float]:
+    """(9, 3) → 27 floats in ``layout`` (``interleaved`` or ``planar``); ``rows`` gives 9 lists."""
+    values = np.asarray(values, np.float64)
+    if layout == "interleaved":
+        return values.reshape(27).tolist()
+    if layout == "planar":
+        return values.T.reshape(27).tolist()
+    return values.tolist()
+
+
+def unflatten(numbers, layout: str, *, source: str) -> np.ndarray:
+    """27 floats in ``layout`` → (9, 3); ``source`` names the file or argument in errors."""
+    try:
+        array = np.asarray(numbers, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvlightError(f"{source}: expected numbers; got {str(numbers)[:60]!r}") from None
+    if layout == "rows":
+        if array.shape != (9, 3):
+            raise InvlightError(f"{source}: expected 9 rows of [r, g, b]; got shape {describe_shape(array.shape)}")
+    else:
+        if array.shape != (27,):
+            raise InvlightError(
+                f"{source}: expected 27 floats (9 coefficients × RGB); got {array.size} "
+                f"(shape {describe_shape(array.shape)})"
+            )
+        array = array.reshape(9, 3) if layout == "interleaved" else array.reshape(3, 9).T
+    if not np.all(np.isfinite(array)):
+        index = int(np.flatnonzero(~np.isfinite(array.reshape(-1)))[0])
+        raise InvlightError(f"{source}: value {index} is {array.reshape(-1)[index]} (NaN and Inf are refused)")
+    return np.ascontiguousarray(array)
