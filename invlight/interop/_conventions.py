@@ -8,6 +8,8 @@ and s_k a per-coefficient factor built from the scalings of :mod:`invlight.conve
 - ``radiance_cs``: s_k = (−1)^m for m odd: the Condon–Shortley basis of Babylon.js and ARCore,
   whose Y_1−1, Y_11, Y_2−1, Y_21 carry a minus sign;
 - ``irradiance_cs``: s_k = (−1)^m Â_l, the irradiance coefficients E_lm in that basis;
+- ``diffuse_cs``: s_k = (−1)^m Â_l / π, the coefficients of E/π (the outgoing radiance of a
+  white Lambertian surface) in that basis: Babylon's "Lambertian radiance";
 - ``polynomial``: s_k = Â_l N_k / π, where N_k is the constant of the paper's eq 3 in front of
   Y_k's polynomial: the coefficients of E(n)/π written as
   c_0 + c_1 y + c_2 z + c_3 x + c_4 xy + c_5 yz + c_6 (3z² − 1) + c_7 xz + c_8 (x² − y²),
@@ -50,7 +52,7 @@ POLYNOMIAL_CONSTANTS = np.array([Y00, Y1, Y1, Y1, Y2_XY, Y2_XY, Y20, Y2_XY, Y22]
 #: and the Condon–Shortley basis (Babylon's SH3ylmBasisConstants, ARCore's sample factors).
 CONDON_SHORTLEY = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
 
-SCALINGS = ("radiance", "radiance_cs", "irradiance_cs", "polynomial")
+SCALINGS = ("radiance", "radiance_cs", "irradiance_cs", "diffuse_cs", "polynomial")
 
 
 @dataclass(frozen=True)
@@ -93,8 +95,12 @@ TARGETS: dict[str, Target] = {
                       "three.js LightProbe (toJSON object) or a JS module"),
     # Babylon.js: SphericalHarmonics l00 … l22 in the Condon–Shortley basis
     # (Maths/sphericalPolynomial.ts SH3ylmBasisConstants, lines 40-50 of the built .pure.js),
-    # radiance (FromHarmonics applies Â_l Y_k / π, lines 375-400); left-handed y-up.
-    "babylon": Target("babylon", "unity", "radiance_cs", "rows", (".json",), True,
+    # holding "Lambertian radiance" E/π: its cube-map tool applies convertIncidentRadianceTo-
+    # Irradiance and convertIrradianceToLambertianRadiance before FromHarmonics
+    # (Misc/HighDynamicRange/cubemapToSphericalPolynomial.js lines 263-266), and PBR's default
+    # shader branch (SPHERICAL_HARMONICS, pbrBRDFConfiguration DEFAULT_USE_SPHERICAL_HARMONICS)
+    # evaluates Σ h_k Y_k(n) of those harmonics (harmonicsFunctions.fx); left-handed y-up.
+    "babylon": Target("babylon", "unity", "diffuse_cs", "rows", (".json",), True,
                       "Babylon.js SphericalHarmonics and SphericalPolynomial (JSON)"),
     # glTF EXT_lights_image_based: "spherical harmonic coefficients for irradiance up to l=2",
     # 9 × 3 (extensions/2.0/Vendor/EXT_lights_image_based/README.md, Irradiance Coefficients);
@@ -166,6 +172,8 @@ def _scale(scaling: str) -> np.ndarray:
         return CONDON_SHORTLEY.copy()
     if scaling == "irradiance_cs":
         return CONDON_SHORTLEY * np.asarray(to_convention(ones, convention="irradiance"))[:, 0]
+    if scaling == "diffuse_cs":
+        return CONDON_SHORTLEY * np.asarray(to_convention(ones, convention="diffuse"))[:, 0]
     if scaling == "polynomial":
         return POLYNOMIAL_CONSTANTS * np.asarray(to_convention(ones, convention="diffuse"))[:, 0]
     raise InvlightError(f"scaling must be one of {', '.join(SCALINGS)}; got {scaling!r}")

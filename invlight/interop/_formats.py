@@ -12,8 +12,10 @@ import re
 import uuid
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from invlight.convert import to_convention
 from invlight.errors import InvlightError
 from invlight.frames import FRAMES
 from invlight.interop._conventions import (
@@ -82,10 +84,14 @@ def _threejs(coeffs, frame, suffix):
 
 def _babylon(coeffs, frame, suffix):
     harmonics = tool_values(coeffs, target="babylon", frame=frame)
-    matrices = irradiance_matrices(coeffs, frame) / math.pi  # E/π, Babylon's polynomial
-    m = np.moveaxis(matrices, 0, -1)  # (4, 4, 3)
-    # E/π = Σ p_t t(n) with t = x, y, z, x², y², z², yz, zx, xy; the constant M33 goes into the
-    # squares (x² + y² + z² = 1), as Babylon's updateFromHarmonics puts L00 into xx, yy and zz.
+    # Babylon's SphericalPolynomial of those harmonics, exactly as its FromHarmonics computes it
+    # (Maths/sphericalPolynomial.ts updateFromHarmonics: RH01's eq 13 on the harmonics, / π),
+    # without its rounded constants: the eq-12 form of the harmonics taken as radiance, / π.
+    with jax.enable_x64(True):
+        lambertian = np.asarray(to_convention(np.asarray(coeffs, np.float64), convention="diffuse"))
+    m = np.moveaxis(irradiance_matrices(lambertian, frame) / math.pi, 0, -1)  # (4, 4, 3)
+    # p_x x + … + p_xy xy with the constant M33 in the squares (x² + y² + z² = 1), as
+    # updateFromHarmonics puts l00 into xx, yy and zz.
     polynomial = {
         "x": 2 * m[0, 3], "y": 2 * m[1, 3], "z": 2 * m[2, 3],
         "xx": m[0, 0] + m[3, 3], "yy": m[1, 1] + m[3, 3], "zz": m[2, 2] + m[3, 3],
