@@ -472,6 +472,8 @@ def decode(path, data: bytes, *, source: str) -> np.ndarray:
         A tool of :data:`TARGETS` whose files can be read (not the shader languages).
     """
     check_target(source, option="source", importing=True)
+    if data[:4] == b"glTF" and source != "gltf":
+        raise InvlightError(f"{path}: a binary glTF (.glb) file; expected {TARGETS[source].description}")
     values, frame = _DECODERS[source](Path(path), data)
     if frame not in FRAMES:
         raise InvlightError(f"{path}: unknown frame {frame!r}; expected one of {', '.join(FRAMES)}")
