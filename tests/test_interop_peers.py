@@ -129,12 +129,12 @@ def _lambertian(coeffs):
 def test_babylon_default_shader_branch_renders_e_over_pi(lighting, peers, route):
     """Babylon PBR's default branch (SPHERICAL_HARMONICS): SphericalPolynomial.FromHarmonics of
     our SphericalHarmonics (or FromArray of our SphericalPolynomial), its preScaledHarmonics,
-    and computeEnvironmentIrradiance of harmonicsFunctions.fx give E/π. Babylon's constants
-    (0.886277 for π Y00 in updateFromHarmonics, 0.376127 in FromPolynomial) put its constant
-    term 6e-5 off, hence 2e-4 rather than 1e-5."""
+    and computeEnvironmentIrradiance of harmonicsFunctions.fx give E/π to 1e-5 (measured: 1e-8
+    through FromHarmonics, whose rounded constants FromPolynomial undoes; 7e-6 from our
+    polynomial, through FromPolynomial's 6-digit constants)."""
     coeffs, normals = lighting
     expected = _world_irradiance(coeffs, normals) / np.pi
-    np.testing.assert_allclose(peers["babylon"][route], expected, rtol=2e-4)
+    np.testing.assert_allclose(peers["babylon"][route], expected, rtol=1e-5)
 
 
 def test_babylon_polynomial_branch_convolves_once_more(lighting, peers):
@@ -168,13 +168,15 @@ def test_gltf_file_is_read_by_gltf_transform_and_holds_irradiance_coefficients(l
 def test_babylons_gltf_loader_renders_e_over_pi_from_the_irradiance_coefficients(lighting, peers):
     """Babylon's EXT_lights_image_based loader on the coefficients @gltf-transform read
     (FromArray, ×intensity, convertIrradianceToLambertianRadiance, FromHarmonics), then the
-    default shader branch (preScaledHarmonics): E/π, to Babylon's 6e-5 on the constant term."""
+    default shader branch (preScaledHarmonics): E/π to 1e-5; its polynomial branch: the once
+    more convolved light, with Babylon's 0.886277."""
     coeffs, normals = lighting
     expected = _world_irradiance(coeffs, normals) / np.pi
     for kind in ("gltf", "glb"):
-        np.testing.assert_allclose(peers[kind]["babylon_loader"], expected, rtol=2e-4)
+        np.testing.assert_allclose(peers[kind]["babylon_loader"], expected, rtol=1e-5)
     blurred = _world_irradiance(_lambertian(coeffs), normals) / np.pi
-    np.testing.assert_allclose(peers["gltf"]["babylon_loader_polynomial"], blurred, rtol=2e-4)
+    offset = (BABYLON_PI_Y00 - np.pi * il.sh.Y00) * _lambertian(coeffs)[0] / np.pi
+    np.testing.assert_allclose(peers["gltf"]["babylon_loader_polynomial"], blurred + offset, rtol=1e-5)
 
 
 # ------------------------------------------------------------------------------ shaders (glslang)
