@@ -1,6 +1,6 @@
-"""Exported lighting checked against the peers' own code: three.js, Babylon.js and
-@gltf-transform/core run in node (one process for the whole module, tests/node/evaluate.mjs),
-GLSL and HLSL compiled by glslang.
+"""Exported lighting checked against the peers' own code: three.js, Babylon.js,
+@gltf-transform/core and wgsl_reflect (a WGSL parser and CPU interpreter) run in node (one
+process for the whole module, tests/node/evaluate.mjs), GLSL and HLSL compiled by glslang.
 
 The npm packages (tests/node/package.json, pinned) live in ``$INVLIGHT_NODE_CACHE`` (default
 ``~/.cache/invlight/npm``), installed there by ``.ci/run``; ``glslangValidator`` is Debian's
@@ -30,7 +30,7 @@ from invlight.frames import frame_matrix
 pytestmark = pytest.mark.slow
 
 HERE = Path(__file__).resolve().parent
-PACKAGES = ("three", "@babylonjs/core", "@gltf-transform/core")
+PACKAGES = ("three", "@babylonjs/core", "@gltf-transform/core", "wgsl_reflect")
 #: π Y00 as Babylon's SphericalPolynomial.updateFromHarmonics writes it
 #: (Maths/sphericalPolynomial.pure.js line 386: 0.886277), against π Y00 = 0.886227.
 BABYLON_PI_Y00 = 0.886277
@@ -85,6 +85,7 @@ def peers(lighting, tmp_path_factory):
         "babylon": interop.export_lighting(folder / "babylon.json", coeffs, target="babylon"),
         "gltf": interop.export_lighting(folder / "light.gltf", coeffs, target="gltf"),
         "glb": interop.export_lighting(folder / "light.glb", coeffs, target="gltf"),
+        "wgsl": interop.export_lighting(folder / "light.wgsl", coeffs, target="wgsl"),
     }
     # the JS module and the script import 'three' etc.: they must sit beside the cache's node_modules
     tag = uuid.uuid4().hex[:8]
@@ -219,6 +220,13 @@ def test_hlsl_compiles_with_glslang(shader_sources, tmp_path):
 
 
 _FLOAT = r"[-+]?\d\.\d+e[-+]\d+"
+
+
+def test_wgsl_runs_in_wgsl_reflects_interpreter_and_gives_the_irradiance(lighting, peers):
+    """The WGSL source, with a compute kernel calling invlight_irradiance, parsed and executed
+    on the CPU by wgsl_reflect's WgslExec (f32 arithmetic): E(n) at gltf-frame normals."""
+    coeffs, normals = lighting
+    np.testing.assert_allclose(peers["wgsl"], _world_irradiance(coeffs, normals), rtol=1e-5)
 
 
 @pytest.mark.parametrize("target", ["glsl", "hlsl", "wgsl"])

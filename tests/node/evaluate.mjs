@@ -5,6 +5,7 @@ import { readFileSync } from 'node:fs';
 import { ObjectLoader, Vector3 } from 'three';
 import { SphericalHarmonics, SphericalPolynomial } from '@babylonjs/core/Maths/sphericalPolynomial.js';
 import { NodeIO } from '@gltf-transform/core';
+import { WgslExec, WgslParser } from 'wgsl_reflect/wgsl_reflect.module.js';
 
 const job = JSON.parse(readFileSync(0, 'utf8'));
 const out = {};
@@ -87,5 +88,20 @@ for (const key of ['gltf', 'glb']) {
     babylon_loader: babylonHarmonicsIrradiance(polynomial.preScaledHarmonics, job.normals.gltf),
     babylon_loader_polynomial: babylonPolynomialIrradiance(polynomial, job.normals.gltf),
   };
+}
+if (files.wgsl) {
+  // wgsl_reflect parses the source and runs it on the CPU as a compute dispatch would
+  const kernel = `
+@group(0) @binding(0) var<storage, read> invlight_normals: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> invlight_result: array<vec4<f32>>;
+@compute @workgroup_size(1) fn invlight_test(@builtin(global_invocation_id) id: vec3<u32>) {
+  invlight_result[id.x] = vec4<f32>(invlight_irradiance(invlight_normals[id.x].xyz), 0.0);
+}`;
+  const normals = job.normals.gltf;
+  const input = new Float32Array(normals.flatMap(([x, y, z]) => [x, y, z, 0]));
+  const result = new Float32Array(4 * normals.length);
+  const exec = new WgslExec(new WgslParser().parse(readFileSync(files.wgsl, 'utf8') + kernel));
+  exec.dispatchWorkgroups('invlight_test', normals.length, { 0: { 0: input, 1: result } });
+  out.wgsl = normals.map((_, i) => [result[4 * i], result[4 * i + 1], result[4 * i + 2]]);
 }
 process.stdout.write(JSON.stringify(out));
