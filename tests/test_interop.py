@@ -140,6 +140,39 @@ def test_arkit_coefficients_are_three_planes_of_radiance(lighting):
     np.testing.assert_allclose(tool, radiance, rtol=1e-7)
 
 
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_gltf_carries_the_required_specular_cube_in_rgbd(lighting, tmp_path, suffix):
+    """EXT_lights_image_based requires specularImages (PNG, RGBD when 4 channels): six 16 × 16
+    faces of the 9-term radiance. Decoded as Babylon's fromRGBD (rgb^2.2 / a), they hold the
+    radiance to the 8-bit precision; the centre of face +X, −X, +Y, … looks along that glTF axis."""
+    import io
+
+    import pygltflib
+    from PIL import Image
+
+    coeffs, _ = lighting
+    path = interop.export_lighting(tmp_path / f"light{suffix}", coeffs, target="gltf")
+    document = pygltflib.GLTF2.load(str(path))
+    light = document.extensions[interop.GLTF_EXTENSION]["lights"][0]
+    assert light["specularImageSize"] == 16 and len(light["specularImages"]) == 1
+    blob = document.binary_blob() if suffix == ".glb" else document.get_data_from_buffer_uri(document.buffers[0].uri)
+    faces = []
+    for index in light["specularImages"][0]:
+        view = document.bufferViews[document.images[index].bufferView]
+        image = Image.open(io.BytesIO(blob[view.byteOffset:view.byteOffset + view.byteLength]))
+        assert image.format == "PNG" and image.mode == "RGBA" and image.size == (16, 16)
+        rgbd = np.asarray(image, np.float64) / 255.0
+        faces.append(rgbd[..., :3] ** 2.2 / rgbd[..., 3:])
+    faces = np.stack(faces)
+    expected = interop.specular_faces(coeffs, "gltf")
+    np.testing.assert_allclose(faces, expected, rtol=0.03)
+    axes = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    with jax.enable_x64(True):
+        along = np.asarray(il.sh_basis(axes @ frame_matrix("gltf").T)) @ coeffs
+    centre = faces[:, 7:9, 7:9].mean(axis=(1, 2))
+    np.testing.assert_allclose(centre, along, rtol=0.03)
+
+
 # ------------------------------------------------------------------------------ bad input
 
 

@@ -44,10 +44,13 @@ from invlight.interop._formats import (
     BABYLON_HARMONICS,
     BABYLON_POLYNOMIAL,
     GLTF_EXTENSION,
+    SPECULAR_SIZE,
     UNITY_CONSTANTS,
     decode,
     encode,
     irradiance_matrices,
+    rgbd_encode,
+    specular_faces,
 )
 from invlight.io import atomic_write, check_readable, read_coefficients
 
@@ -66,6 +69,9 @@ __all__ = [
     "tool_values",
     "from_tool_values",
     "irradiance_matrices",
+    "specular_faces",
+    "rgbd_encode",
+    "SPECULAR_SIZE",
     "export_text",
     "export_lighting",
     "import_lighting",

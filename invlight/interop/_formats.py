@@ -17,7 +17,7 @@ import numpy as np
 
 from invlight.convert import to_convention
 from invlight.errors import InvlightError
-from invlight.frames import FRAMES
+from invlight.frames import FRAMES, frame_matrix
 from invlight.interop._conventions import (
     TARGETS,
     check_target,
@@ -27,8 +27,9 @@ from invlight.interop._conventions import (
     unflatten,
 )
 from invlight.irradiance import quadratic_form_entries, stack_matrix
+from invlight.sh import sh_basis
 
-__all__ = ["encode", "decode", "irradiance_matrices", "BABYLON_HARMONICS", "BABYLON_POLYNOMIAL",
+__all__ = ["encode", "decode", "irradiance_matrices", "rgbd_encode", "specular_faces", "SPECULAR_SIZE", "BABYLON_HARMONICS", "BABYLON_POLYNOMIAL",
            "UNITY_CONSTANTS", "GLTF_EXTENSION"]
 
 GENERATOR = "invlight"
@@ -104,25 +105,97 @@ def _babylon(coeffs, frame, suffix):
     })
 
 
-def _gltf_document(coeffs, frame):
+#: Size of the one specular cube level written into glTF files (the extension's "say, 16x16").
+SPECULAR_SIZE = 16
+
+
+def _cube_directions(size: int) -> np.ndarray:
+    """(6, size, size, 3) unit directions of the faces +X, −X, +Y, −Y, +Z, −Z, row 0 first.
+
+    The OpenGL cube-map convention the extension's figure shows (OpenGL 4.6 §8.13, Table 8.19:
+    major axis and (s_c, t_c) per face), then each face flipped about its vertical axis, as
+    EXT_lights_image_based asks ("flipped about its vertical axis to correspond with the way
+    glTF references texture space"). Hand-written: no library here maps glTF cube texels.
+    """
+    coords = 2.0 * (np.arange(size) + 0.5) / size - 1.0
+    t, s = np.meshgrid(coords, coords[::-1], indexing="ij")  # s mirrored: the vertical-axis flip
+    one = np.ones_like(s)
+    faces = [
+        (one, -t, -s), (-one, -t, s),  # +X, −X
+        (s, one, t), (s, -one, -t),  # +Y, −Y
+        (s, -t, one), (-s, -t, -one),  # +Z, −Z
+    ]
+    directions = np.stack([np.stack(face, axis=-1) for face in faces])
+    return directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+
+
+def rgbd_encode(radiance: np.ndarray) -> np.ndarray:
+    """(..., 3) linear values → (..., 4) uint8 RGBD, Babylon's toRGBD (helperFunctions.fx).
+
+    D = floor(max(255 / max(r, g, b), 1)) / 255 (clamped to 1), rgb = (value · D)^(1/2.2);
+    decoding is rgb^2.2 / D.
+    """
+    peak = np.maximum(radiance.max(axis=-1, keepdims=True), 1e-8)
+    d = np.clip(np.floor(np.maximum(255.0 / peak, 1.0)) / 255.0, 0.0, 1.0)
+    rgb = np.clip((radiance * d) ** (1.0 / 2.2), 0.0, 1.0)
+    return np.round(np.concatenate([rgb, d], axis=-1) * 255.0).astype(np.uint8)
+
+
+def specular_faces(coeffs, frame: str, size: int = SPECULAR_SIZE) -> np.ndarray:
+    """(6, size, size, 3) radiance Σ L_k Y_k(d) (≥ 0) of world-frame ``coeffs`` on ``frame``'s cube."""
+    world = _cube_directions(size) @ frame_matrix(frame).T  # d_world = F d_frame
+    with jax.enable_x64(True):
+        radiance = np.asarray(sh_basis(world), np.float64) @ np.asarray(coeffs, np.float64)
+    return np.maximum(radiance, 0.0)
+
+
+def _png(rgba: np.ndarray) -> bytes:
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(rgba, "RGBA").save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def _gltf_document(coeffs, frame, binary: bool):
+    import base64
+
     import pygltflib
 
     values = tool_values(coeffs, target="gltf", frame=frame)
+    # The extension requires a specular cube map (PNG RGBD); all invlight knows of the light is
+    # its 9 terms, so the cube holds their radiance, one 16 × 16 level (roughness 0 … 1 alike).
+    images = [_png(rgbd_encode(face)) for face in specular_faces(coeffs, frame)]
+    blob, views = b"", []
+    for image in images:
+        views.append(pygltflib.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(image)))
+        blob += image + b"\0" * (-len(image) % 4)
+    buffer = pygltflib.Buffer(byteLength=len(blob))
+    if not binary:
+        buffer.uri = "data:application/octet-stream;base64," + base64.b64encode(blob).decode("ascii")
     light = {"name": "invlight", "intensity": 1.0, "rotation": [0.0, 0.0, 0.0, 1.0],
-             "irradianceCoefficients": values.tolist()}
-    return pygltflib.GLTF2(
+             "irradianceCoefficients": values.tolist(),
+             "specularImageSize": SPECULAR_SIZE, "specularImages": [list(range(6))]}
+    document = pygltflib.GLTF2(
         asset=pygltflib.Asset(version="2.0", generator=GENERATOR),
         scene=0,
         scenes=[pygltflib.Scene(nodes=[], extensions={GLTF_EXTENSION: {"light": 0}})],
         extensionsUsed=[GLTF_EXTENSION],
         extensions={GLTF_EXTENSION: {"lights": [light]}},
+        buffers=[buffer], bufferViews=views,
+        images=[pygltflib.Image(mimeType="image/png", bufferView=i) for i in range(6)],
     )
+    if binary:
+        document.set_binary_blob(blob)
+    return document
 
 
 def _gltf(coeffs, frame, suffix):
-    document = _gltf_document(coeffs, frame)
+    document = _gltf_document(coeffs, frame, binary=suffix == ".glb")
     if suffix == ".glb":
-        return b"".join(document.save_to_bytes())  # header, JSON chunk (pygltflib pads it)
+        return b"".join(document.save_to_bytes())  # header, JSON chunk, BIN chunk (pygltflib pads)
     return document.gltf_to_json() + "\n"
 
 
