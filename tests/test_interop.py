@@ -62,6 +62,13 @@ def test_a_frame_override_is_read_back(lighting, tmp_path, frame):
     np.testing.assert_allclose(interop.import_lighting(path, source="unity"), coeffs, atol=1e-12)
 
 
+@pytest.mark.parametrize("target, suffix", [("gltf", ".glb"), ("filament", ".txt"), ("threejs", ".js")])
+def test_a_frame_override_is_refused_where_the_file_cannot_record_it(lighting, target, suffix):
+    coeffs, _ = lighting
+    with pytest.raises(InvlightError, match="no place to record a frame"):
+        interop.export_text(coeffs, target=target, suffix=suffix, frame="world")
+
+
 def test_unity_shadesh9_of_the_seven_constants_is_e_over_pi(lighting):
     """UnityCG.cginc: ShadeSH9 = SHEvalLinearL0L1 + SHEvalLinearL2, i.e.
     dot(unity_SHA, (n, 1)) + dot(unity_SHB, n.xyzz * n.yzzx) + unity_SHC.rgb (n.x² − n.y²),

@@ -304,7 +304,17 @@ def encode(coeffs, *, target: str, suffix: str | None = None, frame: str | None 
         raise InvlightError(
             f"a {target} file ends in {' or '.join(spec.suffixes)}; got {suffix!r}"
         )
-    return _ENCODERS[target](coeffs, frame or spec.frame, suffix)
+    frame = frame or spec.frame
+    if frame != spec.frame and spec.importable and (target, suffix) in _FIXED_FRAME:
+        raise InvlightError(
+            f"a {target} {suffix} file has no place to record a frame: it is always in the "
+            f"{spec.frame!r} frame; got frame {frame!r}"
+        )
+    return _ENCODERS[target](coeffs, frame, suffix)
+
+
+#: Files whose format has no field for invlight's frame name (the JSON ones record it).
+_FIXED_FRAME = {("threejs", ".js"), ("gltf", ".gltf"), ("gltf", ".glb"), ("filament", ".txt")}
 
 
 # ----------------------------------------------------------------------------------- decoders
