@@ -36,6 +36,7 @@ from invlight.io import (
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
 from invlight.transfer import pixel_transfer, shade_transfer
+from invlight.viewer import photo_comparisons, write_viewer
 
 _PREVIEW_SIZE = 128
 
@@ -189,6 +190,24 @@ def _write_residuals(path: Path, residual, rms) -> None:
         write_image(path, residual)
 
 
+def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transfer, index, mesh):
+    """The viewer page of one fit: its images (all, or image ``index`` of a per-image fit)."""
+    from invlight.fit import used_pixels
+
+    chosen = slice(None) if index is None else slice(index, index + 1)
+    count = inputs.images.shape[0]
+    used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
+                       transfer=transfer)[chosen]
+    normals = inputs.normals if inputs.normals.ndim == 3 else inputs.normals[chosen]
+    comparisons = photo_comparisons(coeffs, inputs.images[chosen], None if transfer is not None else normals,
+                                    albedo=inputs.albedo, used=used,
+                                    transfer=None if transfer is None else transfer[chosen],
+                                    names=[p.name for p in inputs.paths[chosen]])
+    return write_viewer(path, coeffs, frame=frame, fit=metadata["fit"], comparisons=comparisons,
+                        mesh=None if mesh is None else load_mesh_argument(mesh),
+                        title=f"invlight fit: {path.stem}", source=metadata["command"])
+
+
 @app.command()
 @run_command
 def fit(
@@ -252,6 +271,10 @@ def fit(
     residuals: Optional[Path] = typer.Option(
         None, "--residuals", help="Also write the residuals v − aE/π (.exr signed; .png grey ±4 RMS)."
     ),
+    report_page: Optional[Path] = typer.Option(
+        None, "--report", help="Also write the viewer page of the fit (.html, as invlight view): "
+        "the lighting in WebGL, the coefficients ± standard errors, the photos beside their re-rendering."
+    ),
 ) -> None:
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
     from rich.progress import BarColumn, Progress, TextColumn
@@ -273,6 +296,7 @@ def fit(
     _check_output("--irradiance-map", irradiance_map, (".exr", ".pfm", ".hdr"))
     _check_output("--preview", preview, (".png",))
     _check_output("--residuals", residuals, (".exr", ".pfm", ".png"))
+    _check_output("--report", report_page, (".html",))
 
 
     image_paths = collect_image_paths(image_sources)
@@ -367,6 +391,9 @@ def fit(
                 "command": command,
             }
             written.append(write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame, metadata=metadata))
+            if report_page is not None:
+                written.append(_write_report(_indexed(report_page, i, len(fits)), coeffs, frame, metadata, inputs,
+                                             transfer, i if per_image else None, mesh))
         if residuals is not None:
             residual = _residual_image(inputs, result, per_image, transfer)
             _write_residuals(residuals, residual, np.asarray(result.rms))
