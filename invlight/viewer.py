@@ -329,7 +329,7 @@ def viewer_page(coeffs, *, frame: str = "world", fit: Optional[Mapping[str, Any]
               "img-src data:; connect-src 'none'; form-action 'none'; base-uri 'none'")
     page = _asset("viewer.html")
     replacements = {
-        "{{policy}}": html.escape(policy, quote=True),
+        "{{policy}}": html.escape(policy, quote=False),  # single quotes are fine inside "..."
         "{{title}}": html.escape(title),
         "{{source}}": html.escape(source or ""),
         "{{frame}}": html.escape(frame),

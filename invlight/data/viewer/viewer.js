@@ -359,6 +359,8 @@ void main() {
     exposureValue.textContent = state.exposure.toFixed(1);
     readout.textContent = `#azimuth=${state.azimuth.toFixed(1)}&elevation=${state.elevation.toFixed(1)}` +
       `&view=${state.view.toFixed(2)}&exposure=${state.exposure.toFixed(1)}`;
+    // A frame counter, for tests and automation waiting for a redraw.
+    document.body.dataset.frames = String(Number(document.body.dataset.frames || 0) + 1);
     return contexts;
   }
   let pending = false;
