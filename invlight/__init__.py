@@ -14,7 +14,8 @@ Modules by concept, their public functions re-exported here:
 - objects: ``geometry`` (look-at cameras, normals by ray casting), ``capture`` (normals of a real
   capture: mesh and cameras, depth maps, a ball), ``transfer`` (cast-shadow transfer vectors),
   ``render``, ``sensor``, ``synth``;
-- the inverse problem: ``fit`` (``fit_lighting``).
+- the inverse problem: ``fit`` (``fit_lighting``);
+- the viewer page: ``viewer`` (``write_viewer``: one self-contained WebGL HTML file).
 
 Conventions (frames, coefficient order, pixel values, cameras, files): docs/conventions.md.
 The package map and its import rules: docs/architecture.md.
@@ -108,6 +109,9 @@ _LAZY = {
     "FitStatus": "fit",
     "check_fit_inputs": "fit",
     "fit_lighting": "fit",
+    "viewer_page": "viewer",
+    "write_viewer": "viewer",
+    "photo_comparisons": "viewer",
 }
 
 
@@ -188,6 +192,9 @@ __all__ = [
     "FitStatus",
     "check_fit_inputs",
     "fit_lighting",
+    "viewer_page",
+    "write_viewer",
+    "photo_comparisons",
 ]
 
 
