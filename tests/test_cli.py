@@ -22,7 +22,7 @@ def test_version():
     assert result.stdout.strip() == f"invlight {invlight.__version__}"
 
 
-COMMANDS = ("fit", "info", "normals", "prefilter", "render", "synth")
+COMMANDS = ("fit", "info", "normals", "prefilter", "render", "synth", "view")
 
 
 def test_help_lists_commands():
