@@ -231,13 +231,19 @@ def test_shadows_model_the_cast_shadows_that_bias_the_plain_fit(tmp_path):
         write_image(tmp_path / "images" / name, image)
     arguments = [tmp_path / "images", "--mesh", mesh_path, "--cameras", tmp_path / "transforms.json"]
     shadowed, plain = tmp_path / "shadowed.json", tmp_path / "plain.json"
-    result = _invoke(*arguments, "--shadows", "--samples", "64", "-o", shadowed)
+    report = tmp_path / "report.html"
+    result = _invoke(*arguments, "--shadows", "--samples", "64", "-o", shadowed, "--report", report)
     assert result.exit_code == 0, result.output
     assert _invoke(*arguments, "-o", plain).exit_code == 0
     coeffs, document = il.read_coefficients(shadowed, with_document=True)
     np.testing.assert_allclose(coeffs, truth, atol=TOLERANCE)
     assert document["source"]["shadows"] == "transfer vectors, 64 rays per pixel"
     assert np.max(np.abs(il.read_coefficients(plain) - truth)) > 100 * TOLERANCE
+    # The report's re-renderings are the shadow model's (a·T·L/π): they explain the photos.
+    page = report.read_text()
+    data = json.loads(page.split('id="invlight-data">', 1)[1].split("</script>", 1)[0])
+    assert len(data["photos"]) == len(views) and data["mesh"]["face_count"] == len(mesh.faces)
+    assert max(max(photo["rms"]) for photo in data["photos"]) < 1e-4
 
 
 def test_shadows_need_the_mesh(capture, tmp_path):
