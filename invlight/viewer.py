@@ -179,7 +179,11 @@ def photo_comparisons(coeffs, images, normals, *, albedo=1.0, used=None, transfe
         else:
             model = np.asarray(shade_transfer(coeffs.astype(np.float32), transfer[i], albedo=albedo), np.float64)
         photo = images[i].astype(np.float64)
-        inside = used[i][..., None] & np.isfinite(photo) & np.isfinite(model)
+        bad = used[i] & ~np.all(np.isfinite(photo), axis=-1)
+        if np.any(bad):
+            raise InvlightError(f"images[{i}] ({names[i]}) has {int(bad.sum())} NaN or Inf pixels "
+                                "where the fit used pixels")
+        inside = np.broadcast_to(used[i][..., None], photo.shape)
         residual = np.where(inside, photo - model, np.nan)
         pixels = max(int(inside[..., 0].sum()), 1)
         rms = np.sqrt(np.nansum(residual**2, axis=(0, 1)) / pixels)

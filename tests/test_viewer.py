@@ -117,6 +117,9 @@ def test_photo_comparisons_residuals_and_block_means():
         np.testing.assert_allclose(comparison.residual[blocks], 0.01, atol=1e-5)
     with pytest.raises(il.InvlightError, match="normals must have shape"):
         photo_comparisons(coeffs, images, normals[:, :8])
+    images[1, 8, 8] = np.nan  # a used pixel (the disc's centre)
+    with pytest.raises(il.InvlightError, match=r"images\[1\] \(b\) has 1 NaN or Inf pixels"):
+        photo_comparisons(coeffs, images, normals, names=["a", "b"])
 
 
 def test_write_viewer_refuses_other_suffixes_and_bad_coefficients(tmp_path):
