@@ -298,11 +298,11 @@ def test_browser_view_and_exposure_follow_the_url_hash(browser_page):
     frames = page.evaluate("document.body.dataset.frames")
     other = {"azimuth": -120.0, "elevation": -40.0, "view": 2.6, "exposure": 1.5}
     page.evaluate(f"window.location.hash = {json.dumps('&'.join(f'{k}={v}' for k, v in other.items()))}")
-    page.wait_for_function(f"document.body.dataset.frames !== {json.dumps(frames)}")
+    page.wait_for_function(f"document.body.dataset.frames !== {json.dumps(frames)}", polling=100)
     assert page.locator("#exposure-value").inner_text() == "1.5"
     assert_sphere_matches(screenshot(page, "#sphere"), browser_page["coeffs"], other)
     page.evaluate(f"window.location.hash = {json.dumps('&'.join(f'{k}={v}' for k, v in VIEW.items()))}")
-    page.wait_for_function("document.getElementById('exposure-value').textContent === '0.0'")
+    page.wait_for_function("document.getElementById('exposure-value').textContent === '0.0'", polling=100)
 
 
 @pytest.mark.slow

@@ -375,7 +375,8 @@ void main() {
     Object.assign(state, data.view, { exposure: state.exposure });
     redraw();
   });
-  window.addEventListener("hashchange", () => { readHash(); redraw(); });
+  // Drawn at once (not on the next animation frame, which a hidden page may never get).
+  window.addEventListener("hashchange", () => { readHash(); draw(); });
   for (const id of ["sphere", "mesh"]) {
     const canvas = document.getElementById(id);
     let last = null;
