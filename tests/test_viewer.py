@@ -26,7 +26,8 @@ from typer.testing import CliRunner
 import invlight as il
 from invlight.cli import app
 from invlight.color import tonemap
-from invlight.geometry import Camera, sphere_normals
+from invlight import geometry
+from invlight.geometry import Camera, render_normals, sphere_normals
 from invlight.io import read_coefficients, write_coefficients, write_exr
 from invlight.prefiltering import irradiance_map
 from invlight.render import render_image
@@ -311,10 +312,20 @@ def test_browser_latlong_panel_mesh_table_and_photos(browser_page):
     shot = screenshot(page, "#latlong")
     reference = np.asarray(irradiance_map(coeffs, format="latlong", shape=LATLONG_SHAPE)) / math.pi
     assert np.abs(shot - tonemap(reference, method="clip").astype(int)).max() <= 2
-    # The mesh (an icosphere) is drawn: most of the view's centre is not background.
-    mesh = screenshot(page, "#mesh")
-    centre = mesh[120:200, 120:200]
-    assert np.mean(np.any(centre != [48, 49, 52], axis=-1)) > 0.99
+    # The mesh (an icosphere, convex: no silhouette inside its outline), centred and scaled
+    # into the unit ball as the page does, ray cast by invlight: the same pixels away from the
+    # outline (the page antialiases its edge).
+    from scipy.ndimage import binary_erosion
+
+    mesh = geometry.primitive("icosphere")
+    vertices = np.asarray(mesh.vertices)
+    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    mesh.vertices = (vertices - centre) / np.max(np.linalg.norm(vertices - centre, axis=1))
+    gbuffer = render_normals(mesh, camera_of(VIEW))
+    inner = binary_erosion(gbuffer.mask, iterations=2)
+    expected = tonemap(render_image(coeffs, gbuffer.normals), exposure=VIEW["exposure"], method="clip")
+    assert inner.sum() > 0.5 * inner.size
+    assert np.abs(screenshot(page, "#mesh") - expected.astype(int))[inner].max() <= 2
     text = page.locator("#coefficients").inner_text()
     assert "R ± standard error" in text and "± 2.0e-3" in text
     assert page.locator("#verdict").inner_text() == "good fit: browser test"
