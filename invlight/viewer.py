@@ -102,7 +102,11 @@ def _check_coefficients(coeffs) -> np.ndarray:
 
 
 def _block_mean(image: np.ndarray, factor: int) -> np.ndarray:
-    """Mean over factor × factor blocks, ignoring NaN (all-NaN blocks stay NaN)."""
+    """Mean over factor × factor blocks, ignoring NaN (all-NaN blocks stay NaN).
+
+    Hand-written because skimage.transform.downscale_local_mean averages NaN (the pixels a fit
+    did not use) into their neighbours.
+    """
     if factor == 1:
         return image.astype(np.float32)
     height, width = image.shape[:2]
