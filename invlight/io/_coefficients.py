@@ -145,29 +145,46 @@ def read_coefficients(path, *, with_document: bool = False):
         return (array, {"frame": "world"}) if with_document else array
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InvlightError(f"{path}: not a JSON coefficient file ({error})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
+        # ValueError: a JSON syntax error, or an integer of more than 4300 digits;
+        # RecursionError: arrays nested thousands deep.
+        raise InvlightError(f"{path}: not a JSON coefficient file ({_first_line(error)})") from None
     if not isinstance(document, dict) or document.get("format") != COEFFICIENT_FORMAT:
         raise InvlightError(f"{path}: not an invlight coefficient file (no \"format\": \"{COEFFICIENT_FORMAT}\")")
     if document.get("version") != COEFFICIENT_FORMAT_VERSION:
         raise InvlightError(
-            f"{path}: coefficient file version {document.get('version')!r} is not supported "
+            f"{path}: coefficient file version {_short(document.get('version'))} is not supported "
             f"(this invlight reads version {COEFFICIENT_FORMAT_VERSION})"
         )
-    if document.get("frame", "world") not in FRAMES:
+    frame = document.get("frame", "world")
+    if not isinstance(frame, str) or frame not in FRAMES:
         raise InvlightError(
-            f"{path}: unknown frame {document.get('frame')!r}; expected one of {', '.join(sorted(FRAMES))}"
+            f"{path}: unknown frame {_short(frame)}; expected one of {', '.join(sorted(FRAMES))}"
         )
     try:
         array = np.asarray(document["coefficients"], dtype=np.float64)
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
         raise InvlightError(f"{path}: \"coefficients\" must be a list of [r, g, b] rows") from None
     array = _check_read_array(path, array)
     order = document.get("order")
     expected = [list(sh_degree_order(k)) for k in range(array.shape[0])]
     if order is not None and order != expected:
-        raise InvlightError(f"{path}: \"order\" must list (l, m) as {expected[:3]}...; got {order[:3]}...")
+        raise InvlightError(f"{path}: \"order\" must list (l, m) as {expected[:3]}...; got {_short(order)}")
     return (array, document) if with_document else array
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0][:200] if text else type(error).__name__
+
+
+def _short(value) -> str:
+    """``repr(value)`` cut to 60 characters, for a message about a document's entry."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return "a deeply nested value"
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _check_read_array(path: Path, array: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
+from invlight.io._exr import check_exr_size
 from invlight.io._files import check_readable, load_npy
 
 __all__ = ["read_depth_map"]
@@ -37,10 +38,14 @@ def read_depth_map(path) -> np.ndarray:
     import OpenEXR
 
     try:
+        check_exr_size(path, OpenEXR.File(str(path), header_only=True))
         with OpenEXR.File(str(path), separate_channels=True) as exr:
             channels = {name: np.asarray(channel.pixels) for name, channel in exr.channels(0).items()}
+    except InvlightError:
+        raise
     except Exception as error:  # the bindings raise several types for a broken file
-        raise InvlightError(f"{path}: not a readable OpenEXR file ({error})") from None
+        message = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
+        raise InvlightError(f"{path}: not a readable OpenEXR file ({message})") from None
     names = sorted(channels)
     preferred = ["Z", "depth", "Depth", "Y"]
     preferred += [n for n in names if n.rsplit(".", 1)[-1] in ("Z", "V", "depth", "Depth")]

@@ -17,8 +17,9 @@ import numpy as np
 from invlight.color import check_image
 from invlight.errors import InvlightError, describe_shape
 from invlight.io._files import Decoded, atomic_write
+from invlight.io._limits import check_array_size, check_image_size
 
-__all__ = ["read_exr", "read_exr_vectors", "write_exr"]
+__all__ = ["check_exr_size", "read_exr", "read_exr_vectors", "write_exr"]
 
 _HALF_MAX = 65504.0
 _EXR_STRUCTURAL = frozenset(
@@ -110,6 +111,27 @@ def _choose_exr_channels(path: Path, names: list[str]) -> tuple[str, list[str], 
     return prefix, colour, alpha
 
 
+def check_exr_size(path: Path, head) -> None:
+    """Check the data windows of every part of an EXR header against the size limits.
+
+    ``head`` is ``OpenEXR.File(path, header_only=True)``. The bindings decode every channel of
+    every part, so the byte limit counts all of them (as float32: the widest pixel type).
+    """
+    total = 0
+    for index, part in enumerate(head.parts):
+        header = part.header
+        window = header.get("dataWindow")
+        if window is None:
+            raise InvlightError(f"{path}: part {index} of the OpenEXR file has no dataWindow")
+        width = int(window[1][0]) - int(window[0][0]) + 1
+        height = int(window[1][1]) - int(window[0][1]) + 1
+        channels = len(header.get("channels", []))
+        check_image_size(path, width, height, channels=channels,
+                         what=f"OpenEXR image (part {index}, {channels} channels)")
+        total += width * height * channels
+    check_array_size(path, (total,), 4, what="set of OpenEXR channel values")
+
+
 def _exr_planes(path: Path, choose) -> tuple[dict, list[str], list[np.ndarray], Any]:
     """Read the channels ``choose(names)`` of part 0 as float32 planes, with every check.
 
@@ -126,6 +148,9 @@ def _exr_planes(path: Path, choose) -> tuple[dict, list[str], list[np.ndarray], 
         header = head.header(0)
         channel_list = list(header.get("channels", []))
         names = [channel.name for channel in channel_list]
+        check_exr_size(path, head)
+    except InvlightError:
+        raise
     except Exception as error:  # the bindings raise RuntimeError, ValueError, UnicodeDecodeError
         raise _exr_error(path, error) from None
     storage = _plain(header.get("type", "scanlineimage"))

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from invlight.errors import InvlightError
+from invlight.io._limits import check_npy_file
 
 __all__ = ["Decoded", "atomic_write", "check_readable", "load_npy", "npy_bytes", "write_npy"]
 
@@ -92,7 +93,12 @@ def check_readable(path, what: str) -> Path:
 
 
 def load_npy(path) -> np.ndarray:
-    """``np.load`` of a ``.npy`` file without pickles; a broken file raises InvlightError."""
+    """``np.load`` of a ``.npy`` file without pickles; a broken file raises InvlightError.
+
+    The header is checked first (:func:`invlight.io.check_npy_file`): a claimed size beyond the
+    byte limit or beyond the file's length is refused before anything is allocated.
+    """
+    check_npy_file(path)
     try:
         return np.load(path, allow_pickle=False)
     except Exception as error:  # numpy raises several types for a broken file

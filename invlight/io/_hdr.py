@@ -11,17 +11,19 @@ import numpy as np
 from invlight.color import check_image
 from invlight.errors import InvlightError, describe_shape
 from invlight.io._files import Decoded, atomic_write
+from invlight.io._limits import check_image_size
 from invlight.io._raster import quiet_opencv
 
-__all__ = ["RGBE_DECODES", "read_hdr", "write_hdr"]
+__all__ = ["RGBE_DECODES", "read_hdr", "rgbe_header", "write_hdr"]
 
 RGBE_DECODES = ("radiance", "opencv")
 """How RGBE mantissas are decoded (see :func:`invlight.io.read_image`)."""
 
-_RESOLUTION = re.compile(rb"^([-+])([XY]) (\d+) ([-+])([XY]) (\d+)$")
+_RESOLUTION = re.compile(rb"^([-+])([XY]) (\d{1,12}) ([-+])([XY]) (\d{1,12})$")
 
 
-def _parse_rgbe_header(path: Path) -> dict:
+def rgbe_header(path: Path) -> dict:
+    """The header of a Radiance file as a dict (``height`` and ``width`` from its size line)."""
     with open(path, "rb") as stream:
         head = stream.read(65536)
     lines = head.split(b"\n")
@@ -61,9 +63,14 @@ def _parse_rgbe_header(path: Path) -> dict:
 
 def read_hdr(path: Path, *, rgbe: str) -> Decoded:
     """Decode a Radiance file: float32 RGB (``rgbe``: one of :data:`RGBE_DECODES`) and its header."""
-    header = _parse_rgbe_header(path)
+    header = rgbe_header(path)
+    check_image_size(path, header["width"], header["height"], channels=3, what="Radiance image")
     with quiet_opencv() as cv2:
-        bgr = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)
+        try:
+            bgr = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)
+        except cv2.error as error:
+            reason = str(error).strip().splitlines()[-1][:200]
+            raise InvlightError(f"{path}: OpenCV could not decode the Radiance pixels ({reason})") from None
     if bgr is None:
         raise InvlightError(
             f"{path}: OpenCV could not decode the Radiance pixels (corrupt or truncated file)"

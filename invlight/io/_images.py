@@ -38,9 +38,9 @@ from invlight.color import srgb_decode_table, tonemap
 from invlight.errors import InvlightError, check_clip_level, describe_shape
 from invlight.io._exr import read_exr, read_exr_vectors, write_exr
 from invlight.io._files import atomic_write, check_readable, load_npy
-from invlight.io._hdr import RGBE_DECODES, read_hdr, write_hdr
+from invlight.io._hdr import RGBE_DECODES, read_hdr, rgbe_header, write_hdr
 from invlight.io._pfm import read_pfm, write_pfm
-from invlight.io._raster import png_bytes, read_raster, write_png
+from invlight.io._raster import png_bytes, raster_header, read_raster, write_png
 
 __all__ = [
     "image_size",
@@ -469,33 +469,44 @@ IMAGE_WRITE_SUFFIXES = tuple(_WRITERS)
 """The suffixes :func:`write_image` writes: ``(".exr", ".pfm", ".hdr", ".png")``."""
 
 
-def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file, from its header where possible (else by decoding it).
+def image_size(path, *, kind: str | None = None) -> tuple[int, int]:
+    """(width, height) of an image file, from its header (PFM: by reading it).
 
     Parameters
     ----------
     path : str or Path
+    kind : str, keyword-only, optional
+        As for :func:`read_image`; default from the suffix.
 
     Returns
     -------
     (width, height) : tuple of int
+
+    Raises
+    ------
+    InvlightError
+        The file is missing, of another kind, or its header is corrupt.
     """
-    path = Path(path)
-    try:
-        from PIL import Image
+    path = check_readable(path, "an image file")
+    kind = _kind_of(path) if kind is None else kind
+    if kind not in _MAGIC:
+        raise InvlightError(f"kind must be one of {', '.join(_MAGIC)} or None; got {kind!r}")
+    _check_magic(path, kind)
+    if kind in ("png", "jpeg", "tiff"):
+        width, height, _ = raster_header(path, kind)
+        return width, height
+    if kind == "hdr":
+        header = rgbe_header(path)
+        return header["width"], header["height"]
+    if kind == "exr":
+        import OpenEXR
 
-        with Image.open(path) as handle:
-            return handle.size
-    except Exception:  # EXR, HDR, PFM: PIL cannot open them
-        pass
-    if path.suffix.lower() == ".exr":
         try:
-            import OpenEXR
-
             window = OpenEXR.File(str(path), header_only=True).header(0)["dataWindow"]
             return (int(window[1][0]) - int(window[0][0]) + 1,
                     int(window[1][1]) - int(window[0][1]) + 1)
-        except Exception:
-            pass
-    image = read_image(path, allow_nonfinite=True)
+        except Exception as error:  # the bindings raise several types for a broken file
+            message = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
+            raise InvlightError(f"{path}: not a readable OpenEXR file ({message})") from None
+    image = read_image(path, allow_nonfinite=True, kind=kind)
     return image.shape[1], image.shape[0]

@@ -10,6 +10,7 @@ import numpy as np
 from invlight.color import check_image
 from invlight.errors import InvlightError
 from invlight.io._files import Decoded, atomic_write
+from invlight.io._limits import check_image_size
 
 __all__ = ["read_pfm", "write_pfm"]
 
@@ -24,26 +25,33 @@ _PFM_HEADER = re.compile(rb"\A(PF|Pf)\s+(\d+)\s+(\d+)\s+([-+]?[0-9]*\.?[0-9]+(?:
 
 def read_pfm(path: Path) -> Decoded:
     """Decode a PFM file: float32 pixels, rows top-down, header ``scale`` and ``byte_order``."""
-    data = path.read_bytes()
-    match = _PFM_HEADER.match(data[:256])
+    with open(path, "rb") as stream:
+        head = stream.read(256)
+    match = _PFM_HEADER.match(head)
     if not match:
         raise InvlightError(
-            f"{path}: PFM header must be 'PF' or 'Pf', width, height, scale; got {data[:40]!r}"
+            f"{path}: PFM header must be 'PF' or 'Pf', width, height, scale; got {head[:40]!r}"
         )
     colour = match.group(1) == b"PF"
     width, height = int(match.group(2)), int(match.group(3))
     scale = float(match.group(4))
+    if not np.isfinite(scale):
+        raise InvlightError(f"{path}: PFM scale must be a finite number; got {match.group(4)[:40]!r}")
     if scale == 0 or width == 0 or height == 0:
         raise InvlightError(f"{path}: PFM width, height and scale must be non-zero; got {width} {height} {scale}")
     count = 3 if colour else 1
+    check_image_size(path, width, height, channels=count, what="PFM image")
     expected = width * height * count * 4
-    body = data[match.end():]
-    if len(body) != expected:
-        state = "truncated" if len(body) < expected else "longer than its header says"
+    found = path.stat().st_size - match.end()
+    if found != expected:
+        state = "truncated" if found < expected else "longer than its header says"
         raise InvlightError(
             f"{path}: PFM file is {state}: {width}×{height}×{count} float32 need {expected} "
-            f"bytes after the header, found {len(body)}"
+            f"bytes after the header, found {found}"
         )
+    body = path.read_bytes()[match.end():]
+    if len(body) != expected:  # the file changed while it was read
+        raise InvlightError(f"{path}: PFM file changed while it was read")
     byte_order = "<" if scale < 0 else ">"  # negative scale: little-endian
     values = np.frombuffer(body, dtype=np.dtype(byte_order + "f4")).reshape(height, width, count)
     pixels = values[::-1].astype(np.float32)  # rows are stored bottom-up

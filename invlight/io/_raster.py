@@ -1,6 +1,8 @@
 """8- and 16-bit rasters (PNG, JPEG, TIFF, also float TIFF) through OpenCV.
 
-Pillow is not used for reading: it decodes 16-bit RGB PNGs to 8 bits.
+Pillow is not used for decoding: it decodes 16-bit RGB PNGs to 8 bits. It reads the PNG and
+JPEG headers (its lazy open decodes no pixel), and tifffile the TIFF headers (Pillow cannot open
+float RGB TIFFs), so that the claimed size is checked before OpenCV allocates for it.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ import numpy as np
 from invlight.color import check_image, linear_to_srgb
 from invlight.errors import InvlightError
 from invlight.io._files import Decoded, atomic_write
+from invlight.io._limits import check_image_size
 
-__all__ = ["quiet_opencv", "read_raster", "png_bytes", "write_png"]
+__all__ = ["quiet_opencv", "raster_header", "read_raster", "png_bytes", "write_png"]
 
 
 @contextlib.contextmanager
@@ -31,13 +34,49 @@ def quiet_opencv():
         logging.setLogLevel(level)
 
 
+def raster_header(path: Path, kind: str) -> tuple[int, int, int]:
+    """(width, height, values per pixel) from a PNG, JPEG or TIFF header, decoding no pixel.
+
+    Raises :class:`InvlightError` when the header cannot be parsed (the file is corrupt or
+    truncated).
+    """
+    try:
+        if kind == "tiff":
+            import tifffile
+
+            with tifffile.TiffFile(path) as tiff:
+                page = tiff.pages[0]
+                width, height = int(page.imagewidth), int(page.imagelength)
+                samples = int(page.samplesperpixel)
+        else:
+            # The plugin classes, not Image.open: they parse the header without Pillow's own
+            # decompression-bomb limit, which would refuse sizes INVLIGHT_MAX_IMAGE_PIXELS allows.
+            from PIL import JpegImagePlugin, PngImagePlugin
+
+            opener = PngImagePlugin.PngImageFile if kind == "png" else JpegImagePlugin.JpegImageFile
+            with opener(str(path)) as image:
+                (width, height), samples = image.size, len(image.getbands())
+    except Exception as error:  # Pillow and tifffile raise many types for a broken header
+        reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
+        raise InvlightError(f"{path}: not a readable {kind} file (corrupt or truncated header: "
+                            f"{reason})") from None
+    return width, height, samples
+
+
 def read_raster(path: Path, kind: str) -> Decoded:
     """Decode a PNG, JPEG or TIFF with OpenCV: uint8/uint16 codes (or float TIFF values), RGB order."""
+    width, height, samples = raster_header(path, kind)
+    # read_image makes float32 values of every channel from the codes.
+    check_image_size(path, width, height, channels=max(samples, 1), what=f"{kind} image")
     with quiet_opencv() as cv2:
         # JPEG: IMREAD_COLOR applies the EXIF orientation (row 0 = top as displayed).
         # PNG/TIFF: IMREAD_UNCHANGED keeps 16 bits and alpha.
         flags = cv2.IMREAD_COLOR if kind == "jpeg" else cv2.IMREAD_UNCHANGED
-        array = cv2.imread(str(path), flags)
+        try:
+            array = cv2.imread(str(path), flags)
+        except cv2.error as error:  # e.g. its own size assertion (validateInputImageSize)
+            reason = str(error).strip().splitlines()[-1][:200]
+            raise InvlightError(f"{path}: OpenCV could not decode the {kind} image ({reason})") from None
     if array is None:
         raise InvlightError(f"{path}: OpenCV could not decode the {kind} image (corrupt or truncated file)")
     if array.ndim == 2:

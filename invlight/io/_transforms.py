@@ -39,6 +39,7 @@ import numpy as np
 from invlight.cameras import PinholeCamera
 from invlight.errors import InvlightError
 from invlight.io._files import atomic_write, check_readable
+from invlight.io._images import image_size
 
 __all__ = ["read_transforms", "write_transforms", "resolve_image_path", "IMAGE_EXTENSIONS"]
 
@@ -71,18 +72,10 @@ def _image_size(path: Path, root: Path, name: str) -> tuple[int, int]:
         raise InvlightError(f"{path}: frame {name!r} gives no image size (w, h) and its image "
                             f"does not exist under {root}")
     try:
-        from PIL import Image
-
-        with Image.open(image) as handle:
-            return handle.size
-    except Exception:  # formats PIL cannot open (EXR, HDR): decode with OpenCV instead
-        import cv2
-
-        array = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
-        if array is None:
-            raise InvlightError(f"{path}: frame {name!r} gives no image size (w, h) and its image "
-                                f"{image} cannot be read") from None
-        return array.shape[1], array.shape[0]
+        return image_size(image)
+    except InvlightError as error:
+        raise InvlightError(f"{path}: frame {name!r} gives no image size (w, h) and its image "
+                            f"cannot be read ({error})") from None
 
 
 def _number(path: Path, where: str, key: str, value) -> float:
