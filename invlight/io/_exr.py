@@ -52,7 +52,10 @@ def _plain(value):
             "mode": _plain(value.mode),
             "rounding": _plain(value.roundingMode),
         }
-    return str(value)
+    try:
+        return str(value)
+    except Exception:  # a damaged attribute whose text is not UTF-8 (the bindings decode it)
+        return f"<unreadable {type(value).__name__}>"
 
 
 def _exr_header(header: dict) -> dict:
@@ -285,6 +288,7 @@ def write_exr(path, image, *, half: bool = False, header: dict | None = None) ->
             value = envmaps[value]
         elif key == "compression":
             name = str(value).upper()
+            name = "NO" if name == "NONE" else name  # OpenEXR calls it NO_COMPRESSION
             name = name if name.endswith("_COMPRESSION") else name + "_COMPRESSION"
             value = getattr(OpenEXR, name, None)
             if not isinstance(value, OpenEXR.Compression):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ import numpy as np
 from invlight.cameras import PinholeCamera
 from invlight.errors import InvlightError
 from invlight.io._files import atomic_write, check_readable
+from invlight.io._limits import npy_header
 
 __all__ = ["read_opencv_calibration", "write_opencv_calibration", "is_filestorage"]
 
@@ -48,6 +50,10 @@ def is_filestorage(head: bytes) -> bool:
     text = head.lstrip(b"\xef\xbb\xbf").lstrip()
     return (text.startswith(b"%YAML") or text.startswith(b"<?xml") or b"opencv_storage" in text
             or b"!!opencv-matrix" in text or b"opencv-matrix" in text)
+
+
+# The largest entry of a calibration is 14 distortion coefficients; more is a damaged file.
+_MAX_ENTRY_VALUES = 64
 
 
 def _read_filestorage(path: Path) -> dict:
@@ -71,8 +77,12 @@ def _read_filestorage(path: Path) -> dict:
                 if node.isInt() or node.isReal():
                     values[key] = node.real()
                 elif node.isSeq():
+                    if node.size() > _MAX_ENTRY_VALUES:
+                        raise InvlightError(f"{path}: entry {name} holds {node.size()} values; a "
+                                            f"calibration entry has at most {_MAX_ENTRY_VALUES}")
                     values[key] = [node.at(i).real() for i in range(node.size())]
                 else:
+                    _check_matrix_node(path, name, node)
                     matrix = node.mat()
                     if matrix is None:
                         raise InvlightError(f"{path}: entry {name} is not a matrix or a number")
@@ -80,8 +90,74 @@ def _read_filestorage(path: Path) -> dict:
                 values[f"{key}_name"] = name
                 break
         return values
+    except cv2.error as error:  # a damaged node: OpenCV asserts while reading it
+        raise InvlightError(f"{path}: not a readable OpenCV FileStorage file "
+                            f"({_cv_reason(error)})") from None
     finally:
         storage.release()
+
+
+def _cv_reason(error: BaseException) -> str:
+    """The useful line of an OpenCV error ("... error: (-215:Assertion failed) ... in function")."""
+    text = str(error).strip()
+    line = text.splitlines()[-1] if text else type(error).__name__
+    return line.split(" error: ", 1)[-1][:200]
+
+
+def _check_matrix_node(path: Path, name: str, node) -> None:
+    """Refuse an ``opencv-matrix`` whose rows × cols × channels is not a calibration's size.
+
+    ``node.mat()`` allocates what the header claims before it reads the data, so a damaged
+    ``rows: 4000000000`` would ask for gigabytes.
+    """
+    if not node.isMap():
+        raise InvlightError(f"{path}: entry {name} is not a matrix or a number")
+    sizes = []
+    for field in ("rows", "cols"):
+        child = node.getNode(field)
+        if child.empty() or not child.isInt():
+            raise InvlightError(f"{path}: entry {name}: the matrix has no integer {field}")
+        sizes.append(int(child.real()))
+    type_node = node.getNode("dt")
+    type_text = type_node.string() if not type_node.empty() and type_node.isString() else ""
+    channels = int(type_text[:-1]) if len(type_text) > 1 and type_text[:-1].isdigit() else 1
+    count = sizes[0] * sizes[1] * channels
+    if min(sizes) < 0 or count > _MAX_ENTRY_VALUES:
+        raise InvlightError(f"{path}: entry {name} claims a {sizes[0]} × {sizes[1]} matrix "
+                            f"({channels} channels); a calibration entry has at most "
+                            f"{_MAX_ENTRY_VALUES} values")
+
+
+def _read_npz(path: Path) -> dict:
+    """The arrays of an ``.npz`` whose names a calibration uses, each header checked first.
+
+    Only those members are read, and each only after its ``.npy`` header says it holds at most
+    :data:`_MAX_ENTRY_VALUES` numbers: a member's header (or its compressed data) can claim
+    gigabytes.
+    """
+    wanted = {name for names in _NAMES.values() for name in names}
+    document = {}
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for member in archive.namelist():
+                name = member[:-4] if member.endswith(".npy") else member
+                if name not in wanted:
+                    continue
+                with archive.open(member) as stream:
+                    shape, _ = npy_header(f"{path}[{member}]", stream)
+                if math.prod(shape) > _MAX_ENTRY_VALUES:
+                    raise InvlightError(f"{path}: entry {name} holds a {shape} array; a "
+                                        f"calibration entry has at most {_MAX_ENTRY_VALUES} values")
+                with archive.open(member) as stream:
+                    # read_array reads the header's count of values, never the whole member.
+                    document[name] = np.lib.format.read_array(stream, allow_pickle=False)
+    except InvlightError:
+        raise
+    except Exception as error:  # zipfile, zlib and numpy raise several types for a broken archive
+        text = str(error).strip()
+        reason = text.splitlines()[0][:200] if text else type(error).__name__
+        raise InvlightError(f"{path}: not a readable .npz file ({reason})") from None
+    return document
 
 
 def _read_plain(path: Path, document) -> dict:
@@ -183,13 +259,7 @@ def read_opencv_calibration(path) -> list[tuple[None, PinholeCamera]]:
     path = check_readable(path, "OpenCV calibration file")
     head = path.read_bytes()[:4096]
     if head.startswith(b"PK"):
-        try:
-            with np.load(path, allow_pickle=False) as archive:
-                values = _read_plain(path, {name: archive[name] for name in archive.files})
-        except InvlightError:
-            raise
-        except Exception as error:  # numpy raises several types for a broken archive
-            raise InvlightError(f"{path}: not a readable .npz file ({error})") from None
+        values = _read_plain(path, _read_npz(path))
     elif is_filestorage(head):
         values = _read_filestorage(path)
     else:
