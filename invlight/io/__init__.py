@@ -24,6 +24,8 @@ module              holds
 ``_depth``          :func:`read_depth_map` (``.npy`` or EXR z-depth)
 ``_files``          shared helpers: :func:`atomic_write`, :func:`load_npy`,
                     :func:`check_readable`, :func:`write_npy`
+``_limits``         the size limits every reader checks against a header before decoding:
+                    :func:`size_limits`, :func:`check_image_size`, :func:`check_npy_file`
 ==================  ==========================================================================
 
 Colour maths (the sRGB transfer function, tone mapping) is :mod:`invlight.color`, re-exported
@@ -60,6 +62,8 @@ from invlight.io._envmap import read_envmap
 from invlight.io._exr import write_exr
 from invlight.io._files import atomic_write, check_readable, load_npy, npy_bytes, write_npy
 from invlight.io._hdr import RGBE_DECODES, write_hdr
+from invlight.io._limits import (MAX_ARRAY_BYTES, MAX_IMAGE_PIXELS, check_array_size,
+                                 check_image_size, check_npy_file, size_limits)
 from invlight.io._images import (
     COLORSPACES,
     IMAGE_SUFFIXES,
@@ -133,6 +137,13 @@ __all__ = [
     "read_opencv_calibration",
     "write_opencv_calibration",
     "read_depth_map",
+    # size limits checked against headers before decoding
+    "MAX_IMAGE_PIXELS",
+    "MAX_ARRAY_BYTES",
+    "size_limits",
+    "check_image_size",
+    "check_array_size",
+    "check_npy_file",
     # shared helpers
     "atomic_write",
     "check_readable",
