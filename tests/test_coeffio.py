@@ -108,3 +108,91 @@ def test_written_files_follow_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+# ---- properties (hypothesis): the reader against arbitrary documents
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from invlight.errors import InvlightError  # noqa: E402
+from invlight.frames import FRAMES  # noqa: E402
+
+_FILES = settings(max_examples=60, deadline=None,
+                  suppress_health_check=[HealthCheck.function_scoped_fixture])
+_FLOATS = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+def _json_values(floats):
+    return st.recursive(
+        st.none() | st.booleans() | st.integers() | floats | st.text(max_size=8),
+        lambda children: st.lists(children, max_size=6) | st.dictionaries(
+            st.text(max_size=8), children, max_size=6),
+        max_leaves=30)
+
+
+_JSON = _json_values(st.floats())  # NaN and Inf too (json.dumps writes them as NaN, Infinity)
+_FINITE_JSON = _json_values(_FLOATS)
+
+
+@st.composite
+def _documents(draw):
+    """JSON documents, most of them close to a coefficient file (so checks past the first run)."""
+    document = draw(st.dictionaries(st.text(max_size=8), _JSON, max_size=4))
+    if draw(st.booleans()):
+        document["format"] = draw(st.sampled_from(["invlight-sh", "invlight-sh", "other"]))
+        document["version"] = draw(st.sampled_from([1, 1, 1, 2, "1", None, 1.0, True]))
+    if draw(st.booleans()):
+        document["frame"] = draw(st.sampled_from(sorted(FRAMES)) | _JSON)
+    if draw(st.booleans()):
+        rows = draw(st.sampled_from([0, 1, 4, 8, 9, 16]))
+        document["coefficients"] = draw(st.lists(
+            st.lists(_FLOATS | st.integers() | _JSON, min_size=3, max_size=3) | _JSON,
+            min_size=rows, max_size=rows))
+    if draw(st.booleans()):
+        document["order"] = draw(_JSON | st.just([[0, 0], [1, -1], [1, 0], [1, 1], [2, -2],
+                                                   [2, -1], [2, 0], [2, 1], [2, 2]]))
+    return document if draw(st.integers(0, 9)) else draw(_JSON)
+
+
+@_FILES
+@given(order=st.integers(0, 3), data=st.data(), frame=st.sampled_from(sorted(FRAMES)),
+       metadata=st.dictionaries(st.text(max_size=8).filter(lambda k: k not in {
+           "format", "version", "frame", "order", "coefficients", "irradiance_matrix"}),
+           _FINITE_JSON, max_size=3))
+def test_property_valid_files_round_trip(tmp_path, order, data, frame, metadata):
+    rows = (order + 1) ** 2
+    values = np.array(data.draw(st.lists(st.lists(_FLOATS, min_size=3, max_size=3),
+                                         min_size=rows, max_size=rows)), np.float64)
+    path = il.write_coefficients(tmp_path / "c.json", values, frame=frame, metadata=metadata)
+    back, document = il.read_coefficients(path, with_document=True)
+    np.testing.assert_array_equal(back, values)
+    assert back.dtype == np.float64 and document["frame"] == frame
+    for key, value in metadata.items():
+        assert document[key] == json.loads(json.dumps(value)), key  # tuples come back as lists
+
+
+def test_metadata_that_json_cannot_hold_is_an_invlight_error(tmp_path):
+    for metadata in ({"fit": {"rms": [float("inf")]}}, {"source": object()}):
+        with pytest.raises(InvlightError, match="c.json: metadata cannot be written as JSON"):
+            il.write_coefficients(tmp_path / "c.json", coeffs(), metadata=metadata)
+        assert list(tmp_path.iterdir()) == []
+
+
+@_FILES
+@given(document=_documents())
+def test_property_arbitrary_json_reads_or_raises_invlight_error(tmp_path, document):
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(document), encoding="utf-8")
+    try:
+        coefficients, read = il.read_coefficients(path, with_document=True)
+    except InvlightError as error:
+        assert str(path) in str(error) and "\n" not in str(error)
+        return
+    # A result is a valid coefficient file: the reader accepted exactly what the format allows.
+    assert read["format"] == "invlight-sh" and read["version"] == 1
+    assert read.get("frame", "world") in FRAMES
+    rows = coefficients.shape[0]
+    assert coefficients.dtype == np.float64 and coefficients.shape == (rows, 3)
+    assert int(np.sqrt(rows)) ** 2 == rows >= 1 and np.isfinite(coefficients).all()
+    np.testing.assert_array_equal(coefficients, np.asarray(document["coefficients"], np.float64))

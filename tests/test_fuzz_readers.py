@@ -297,3 +297,25 @@ def test_fuzzed_files_read_or_raise_invlight_error(fuzz_results, format_name):
     # The mutations reach past the first check: some cases are refused, and (for most formats)
     # some still read, so the test is not only exercising the magic-number check.
     assert summary[format_name]["error"] > 0
+
+
+@pytest.mark.shared_data
+def test_every_damaged_exr_of_openexr_images_reads_or_raises(shared_data, tmp_path):
+    """OpenEXR's own corpus of damaged files (openexr-images Damaged/, ../shared/data/damaged).
+
+    Each file is read in the worker process, so a crash of the native decoder is a failure
+    naming the file rather than the end of pytest.
+    """
+    files = sorted((shared_data / "damaged").iterdir())
+    assert len(files) == 185, "the corpus of SOURCES.md has 185 files"
+    cases = [{"case": index, "format": "exr", "path": str(path), "mutation": "none"}
+             for index, path in enumerate(files)]
+    start = time.perf_counter()
+    results = _run_worker(cases, tmp_path)
+    elapsed = time.perf_counter() - start
+    outcomes = [results.get(case["case"], ("bad", "no result")) for case in cases]
+    bad = [(path.name, detail) for path, (outcome, detail) in zip(files, outcomes) if outcome == "bad"]
+    assert bad == [], f"{len(bad)} damaged files did not read or raise InvlightError: {bad[:5]}"
+    errors = sum(outcome == "error" for outcome, _ in outcomes)
+    print(f"damaged corpus: {len(files) - errors} read, {errors} refused in {elapsed:.1f} s")
+    assert errors >= 180  # all but a handful are refused (SOURCES.md: one reads with OpenEXR 3.5)

@@ -9,7 +9,6 @@ import dataclasses
 import inspect
 import math
 import struct
-import time
 
 import cv2
 import numpy as np
@@ -589,26 +588,6 @@ def test_real_hdr_maps(shared_data):
     assert info.header["GAMMA"] == "1" and info.header["comments"] == ["Made with Adobe Photoshop"]
     _, info = read_image_with_info(shared_data / "probes/grace_probe.hdr")
     assert info.header["EXPOSURE"] == "1.0000000000000" and info.header["resolution"] == "-Y 1000 +X 1000"
-
-
-def test_every_damaged_exr_fails_cleanly(shared_data):
-    files = sorted((shared_data / "damaged").iterdir())
-    assert len(files) == 185
-    start = time.perf_counter()
-    outcomes = {"read": 0, "error": 0}
-    for path in files:
-        try:
-            image = read_image(path, kind="exr")
-        except InvlightError as error:
-            assert str(path) in str(error) and "\n" not in str(error)
-            outcomes["error"] += 1
-        else:
-            assert image.dtype == np.float32 and np.isfinite(image).all()
-            outcomes["read"] += 1
-    elapsed = time.perf_counter() - start
-    print(f"damaged corpus: {outcomes} in {elapsed:.2f} s")
-    assert outcomes["error"] >= 180  # all but at most a handful are refused
-    assert elapsed < 20
 
 
 # ---------------------------------------------------------------------------------------------

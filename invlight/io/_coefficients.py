@@ -119,7 +119,10 @@ def write_coefficients(
     if suffix != ".json":
         raise InvlightError(f"{path}: coefficient files end in .json or .npy; got {suffix!r}")
     document = coefficients_document(coeffs, frame=frame, metadata=metadata)
-    text = json.dumps(document, indent=1, default=_to_json, allow_nan=False)
+    try:
+        text = json.dumps(document, indent=1, default=_to_json, allow_nan=False)
+    except (TypeError, ValueError) as error:  # NaN/Inf or an object JSON cannot hold, in metadata
+        raise InvlightError(f"{path}: metadata cannot be written as JSON ({error})") from None
     return atomic_write(path, text + "\n")
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import zipfile
 from pathlib import Path
 
@@ -90,7 +91,8 @@ def _read_filestorage(path: Path) -> dict:
                 values[f"{key}_name"] = name
                 break
         return values
-    except cv2.error as error:  # a damaged node: OpenCV asserts while reading it
+    except (cv2.error, UnicodeDecodeError) as error:
+        # A damaged node: OpenCV asserts while reading it, or its text is not UTF-8.
         raise InvlightError(f"{path}: not a readable OpenCV FileStorage file "
                             f"({_cv_reason(error)})") from None
     finally:
@@ -120,7 +122,7 @@ def _check_matrix_node(path: Path, name: str, node) -> None:
         sizes.append(int(child.real()))
     type_node = node.getNode("dt")
     type_text = type_node.string() if not type_node.empty() and type_node.isString() else ""
-    channels = int(type_text[:-1]) if len(type_text) > 1 and type_text[:-1].isdigit() else 1
+    channels = int(type_text[:-1]) if re.fullmatch(r"[0-9]{1,4}.", type_text) else 1
     count = sizes[0] * sizes[1] * channels
     if min(sizes) < 0 or count > _MAX_ENTRY_VALUES:
         raise InvlightError(f"{path}: entry {name} claims a {sizes[0]} × {sizes[1]} matrix "
