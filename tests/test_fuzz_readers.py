@@ -26,6 +26,7 @@ import struct
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import cv2
@@ -173,11 +174,32 @@ def _splice(rng: random.Random, data: bytes, other: bytes) -> bytes:
     return data[:start] + other[rng.randrange(len(other) + 1):]
 
 
+def _fix_png_crcs(data: bytes) -> bytes:
+    """Recompute every chunk's CRC, so that a mutation reaches libpng's decoding past the checks."""
+    array = bytearray(data)
+    offset = 8
+    while offset + 12 <= len(array):
+        (length,) = struct.unpack_from(">I", array, offset)
+        end = offset + 8 + length
+        if end + 4 > len(array):
+            break
+        struct.pack_into(">I", array, end, zlib.crc32(bytes(array[offset + 4:end])))
+        offset = end + 4
+    return bytes(array)
+
+
 TEXT_FORMATS = {"hdr", "pfm", "coefficients-json", "colmap-text", "transforms", "opencv-yaml",
                 "opencv-xml", "opencv-json"}
 
 
 def _mutate(rng: random.Random, format_name: str, data: bytes, other: bytes) -> tuple[str, bytes]:
+    kind, mutated = _mutation(rng, format_name, data, other)
+    if format_name in ("png", "mask-png") and rng.random() < 0.7:
+        return kind + " (CRCs fixed)", _fix_png_crcs(mutated)
+    return kind, mutated
+
+
+def _mutation(rng: random.Random, format_name: str, data: bytes, other: bytes) -> tuple[str, bytes]:
     kind = rng.choice(["truncate", "flip", "header", "header", "splice"])
     if kind == "truncate":
         return kind, _truncation(rng, data)

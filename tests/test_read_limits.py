@@ -211,7 +211,7 @@ def test_limits_come_from_the_environment(tmp_path, monkeypatch):
 
 def test_check_image_size_refuses_empty_claims():
     with pytest.raises(InvlightError, match=r"x.hdr: the header claims a 0 × 7 image"):
-        check_image_size("x.hdr", 0, 7)
+        check_image_size("x.hdr", (0, 7))
 
 
 @pytest.mark.parametrize("name", ["claimed.png", "claimed.hdr"])

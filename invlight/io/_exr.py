@@ -129,10 +129,10 @@ def check_exr_size(path: Path, head) -> None:
         width = int(window[1][0]) - int(window[0][0]) + 1
         height = int(window[1][1]) - int(window[0][1]) + 1
         channels = len(header.get("channels", []))
-        check_image_size(path, width, height, channels=channels,
+        check_image_size(path, (width, height), channels=channels,
                          what=f"OpenEXR image (part {index}, {channels} channels)")
         total += width * height * channels
-    check_array_size(path, (total,), 4, what="set of OpenEXR channel values")
+    check_array_size(path, (total,), itemsize=4, what="set of OpenEXR channel values")
 
 
 def _exr_planes(path: Path, choose) -> tuple[dict, list[str], list[np.ndarray], Any]:

@@ -64,7 +64,7 @@ def rgbe_header(path: Path) -> dict:
 def read_hdr(path: Path, *, rgbe: str) -> Decoded:
     """Decode a Radiance file: float32 RGB (``rgbe``: one of :data:`RGBE_DECODES`) and its header."""
     header = rgbe_header(path)
-    check_image_size(path, header["width"], header["height"], channels=3, what="Radiance image")
+    check_image_size(path, (header["width"], header["height"]), channels=3, what="Radiance image")
     with quiet_opencv() as cv2:
         try:
             bgr = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_COLOR)

@@ -192,7 +192,8 @@ def read_image(
     InvlightError
         Missing, unreadable, corrupt, truncated or mislabelled file; unsupported content
         (deep EXR, subsampled or integer channels, luminance/chroma EXR, XYZE .hdr); NaN/Inf
-        values without ``allow_nonfinite``.
+        values without ``allow_nonfinite``; a header claiming more pixels or bytes than
+        :func:`invlight.io.size_limits` allows (checked before decoding).
 
     Notes
     -----

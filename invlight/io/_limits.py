@@ -62,15 +62,15 @@ def size_limits() -> tuple[int, int]:
     return _limit("pixels", MAX_IMAGE_PIXELS), _limit("bytes", MAX_ARRAY_BYTES)
 
 
-def check_image_size(path, width: int, height: int, *, channels: int = 3,
-                     value_bytes: int = 4, what: str = "image") -> None:
+def check_image_size(path, size, *, channels: int = 3, value_bytes: int = 4,
+                     what: str = "image") -> None:
     """Raise :class:`InvlightError` unless a header's claimed size is within the limits.
 
     Parameters
     ----------
     path : str or Path
         The file, for the message.
-    width, height : int
+    size : (width, height) of int
         The size the header claims.
     channels : int, keyword-only
         Values per pixel of the array the reader will build.
@@ -80,7 +80,7 @@ def check_image_size(path, width: int, height: int, *, channels: int = 3,
         What the file holds, for the message.
     """
     max_pixels, max_bytes = size_limits()
-    width, height = int(width), int(height)
+    width, height = (int(value) for value in size)
     if width < 1 or height < 1:
         raise InvlightError(f"{path}: the header claims a {width} × {height} {what}; width and "
                             f"height must be at least 1")
@@ -94,7 +94,7 @@ def check_image_size(path, width: int, height: int, *, channels: int = 3,
             "to read larger files)")
 
 
-def check_array_size(path, shape, itemsize: int, *, what: str = "array") -> None:
+def check_array_size(path, shape, *, itemsize: int, what: str = "array") -> None:
     """Raise :class:`InvlightError` if an array of ``shape`` would exceed the byte limit.
 
     Parameters
@@ -103,7 +103,7 @@ def check_array_size(path, shape, itemsize: int, *, what: str = "array") -> None
         The file, for the message.
     shape : tuple of int
         The shape a header claims.
-    itemsize : int
+    itemsize : int, keyword-only
         Bytes per element.
     what : str, keyword-only
         What the file holds, for the message.
@@ -149,12 +149,28 @@ def npy_header(path, stream) -> tuple[tuple, np.dtype]:
     if dtype.hasobject:
         raise InvlightError(f"{path}: .npy holds Python objects (dtype {dtype}); only numbers "
                             "are read (no pickles)")
-    check_array_size(path, shape, dtype.itemsize)
+    check_array_size(path, shape, itemsize=dtype.itemsize)
     return tuple(int(s) for s in shape), dtype
 
 
 def check_npy_file(path) -> tuple[tuple, np.dtype]:
-    """:func:`npy_header` of a ``.npy`` file, and its length checked against the header."""
+    """:func:`npy_header` of a ``.npy`` file, and its length checked against the header.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    shape : tuple of int
+    dtype : numpy.dtype
+
+    Raises
+    ------
+    InvlightError
+        Not a ``.npy``, objects (pickles), a claim beyond the byte limit, or a file shorter
+        than its header claims.
+    """
     path = Path(path)
     with open(path, "rb") as stream:
         shape, dtype = npy_header(path, stream)

@@ -40,7 +40,7 @@ def read_pfm(path: Path) -> Decoded:
     if scale == 0 or width == 0 or height == 0:
         raise InvlightError(f"{path}: PFM width, height and scale must be non-zero; got {width} {height} {scale}")
     count = 3 if colour else 1
-    check_image_size(path, width, height, channels=count, what="PFM image")
+    check_image_size(path, (width, height), channels=count, what="PFM image")
     expected = width * height * count * 4
     found = path.stat().st_size - match.end()
     if found != expected:

@@ -67,7 +67,7 @@ def read_raster(path: Path, kind: str) -> Decoded:
     """Decode a PNG, JPEG or TIFF with OpenCV: uint8/uint16 codes (or float TIFF values), RGB order."""
     width, height, samples = raster_header(path, kind)
     # read_image makes float32 values of every channel from the codes.
-    check_image_size(path, width, height, channels=max(samples, 1), what=f"{kind} image")
+    check_image_size(path, (width, height), channels=max(samples, 1), what=f"{kind} image")
     with quiet_opencv() as cv2:
         # JPEG: IMREAD_COLOR applies the EXIF orientation (row 0 = top as displayed).
         # PNG/TIFF: IMREAD_UNCHANGED keeps 16 bits and alpha.
