@@ -46,9 +46,7 @@ def _image(path: Path, kind: str):
     if info.saturated is not None and info.saturated.shape != image.shape[:2]:
         return f"saturated mask {info.saturated.shape} for image {image.shape}"
     width, height = image_size(path, kind=kind)
-    # A JPEG's EXIF orientation may turn the decoded image a quarter turn.
-    if (width, height) != (image.shape[1], image.shape[0]) and not (
-            kind == "jpeg" and (height, width) == (image.shape[1], image.shape[0])):
+    if (width, height) != (image.shape[1], image.shape[0]):
         return f"image_size {(width, height)} but the decoded image is {image.shape}"
     return None
 

@@ -227,3 +227,14 @@ def test_cli_fit_prints_one_line_and_exits_1(tmp_path, monkeypatch, name):
     assert lines[-1].startswith(f"invlight: error: {path}: the header claims a {HUGE} × {HUGE}")
     assert "Traceback" not in result.output + result.stderr
     assert not (tmp_path / "coeffs.json").exists()
+
+
+def test_image_size_of_a_jpeg_turned_by_its_exif_orientation(tmp_path):
+    from PIL import Image
+
+    path = tmp_path / "turned.jpg"
+    exif = Image.Exif()
+    exif[0x0112] = 6  # "rotate 90° clockwise to display"
+    Image.fromarray(np.zeros((4, 10, 3), np.uint8)).save(path, exif=exif)
+    assert read_image(path).shape == (10, 4, 3)  # OpenCV applies the orientation
+    assert image_size(path) == (4, 10)  # and so does the header's answer

@@ -34,8 +34,14 @@ def quiet_opencv():
         logging.setLogLevel(level)
 
 
+_EXIF_ORIENTATION = 0x0112
+
+
 def raster_header(path: Path, kind: str) -> tuple[int, int, int]:
     """(width, height, values per pixel) from a PNG, JPEG or TIFF header, decoding no pixel.
+
+    A JPEG's size is as displayed (its EXIF orientation applied), as :func:`read_raster`
+    returns it.
 
     Raises :class:`InvlightError` when the header cannot be parsed (the file is corrupt or
     truncated).
@@ -56,6 +62,10 @@ def raster_header(path: Path, kind: str) -> tuple[int, int, int]:
             opener = PngImagePlugin.PngImageFile if kind == "png" else JpegImagePlugin.JpegImageFile
             with opener(str(path)) as image:
                 (width, height), samples = image.size, len(image.getbands())
+                # OpenCV's IMREAD_COLOR applies a JPEG's EXIF orientation; 5 to 8 turn the
+                # image a quarter turn, so the decoded image is height × width.
+                if kind == "jpeg" and image.getexif().get(_EXIF_ORIENTATION) in (5, 6, 7, 8):
+                    width, height = height, width
     except Exception as error:  # Pillow and tifffile raise many types for a broken header
         reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
         raise InvlightError(f"{path}: not a readable {kind} file (corrupt or truncated header: "
