@@ -11,7 +11,7 @@ file. Anything else fails the test: another exception, a crash of a native decod
 
 The cases run in one child process (tests/fuzz_worker.py), restarted after a case that kills
 it, so a crash or a hang is a failure naming the format and the case, never a dead pytest.
-``INVLIGHT_FUZZ_CASES`` sets the number of cases per format (default 120) and
+``INVLIGHT_FUZZ_CASES`` sets the number of cases per format (default 200) and
 ``INVLIGHT_FUZZ_SEED`` the seed, for longer runs by hand (``INVLIGHT_FUZZ_REPORT=file.json``
 writes every failing case there; the case files stay in pytest's temporary folder).
 """
@@ -40,7 +40,7 @@ from invlight.io import (write_cameras, write_coefficients, write_exr, write_hdr
 pytestmark = pytest.mark.slow
 
 WORKER = Path(__file__).resolve().parent / "fuzz_worker.py"
-CASES = int(os.environ.get("INVLIGHT_FUZZ_CASES", "120"))
+CASES = int(os.environ.get("INVLIGHT_FUZZ_CASES", "200"))
 SEED = int(os.environ.get("INVLIGHT_FUZZ_SEED", "20260101"))
 CASE_TIMEOUT = 10.0  # seconds per case before the worker is ended as hung
 MEMORY_GIB = 2.0  # address space the worker may add after its imports

@@ -158,7 +158,7 @@ def test_npy_headers_claiming_huge_arrays_are_refused(tmp_path, no_decoding):
             reader(path)
         message = str(caught.value)
         assert message.startswith(f"{path}: the header claims a ({HUGE}, {HUGE}, 3) array")
-        assert "1.01e+03 GiB" in message and "INVLIGHT_MAX_ARRAY_BYTES" in message
+        assert "1006 GiB" in message and "INVLIGHT_MAX_ARRAY_BYTES" in message
 
 
 def test_npy_shorter_than_its_header_is_refused_before_loading(tmp_path, no_decoding):
