@@ -29,10 +29,18 @@ from pathlib import Path
 
 import numpy as np
 
-from invlight.cameras import PinholeCamera
-from invlight.errors import InvlightError
-from invlight.io import (image_size, read_cameras, read_coefficients, read_depth_map,
-                         read_image_with_info, read_mask, read_normal_map)
+# The selftest cases need no invlight (importing it, JAX included, takes seconds): the
+# readers are imported once a case of a real format comes (see _load_invlight).
+InvlightError = None
+
+
+def _load_invlight() -> None:
+    global InvlightError, PinholeCamera, image_size, read_cameras, read_coefficients
+    global read_depth_map, read_image_with_info, read_mask, read_normal_map
+    from invlight.cameras import PinholeCamera
+    from invlight.errors import InvlightError
+    from invlight.io import (image_size, read_cameras, read_coefficients, read_depth_map,
+                             read_image_with_info, read_mask, read_normal_map)
 
 IMAGE_KINDS = {"exr", "hdr", "pfm", "png", "jpeg", "tiff"}
 
@@ -99,7 +107,25 @@ def _cameras(path: Path, kind: str):
     return None
 
 
+def _selftest(path: Path, kind: str):
+    """Cases that must fail, to show the harness sees each kind of failure."""
+    if kind == "selftest-allocate":
+        np.ones(2**31, np.float32)  # 8 GiB: beyond the address-space cap
+    elif kind == "selftest-hang":
+        while True:
+            pass
+    elif kind == "selftest-crash":
+        import os
+
+        os.abort()
+    elif kind == "selftest-other-error":
+        raise KeyError("not an InvlightError")
+    return None
+
+
 READERS = {
+    **{name: _selftest for name in ("selftest-allocate", "selftest-hang", "selftest-crash",
+                                     "selftest-other-error", "selftest-read")},
     **{kind: _image for kind in IMAGE_KINDS},
     "normals-npy": _normals, "normals-exr": _normals,
     "mask-npy": _mask, "mask-png": _mask,
@@ -112,17 +138,19 @@ READERS = {
 
 
 def run_case(format_name: str, path: Path) -> tuple[str, str]:
+    if InvlightError is None and not format_name.startswith("selftest-"):
+        _load_invlight()
     try:
         problem = READERS[format_name](path, format_name)
-    except InvlightError as error:
+    except BaseException as error:  # noqa: BLE001 - anything else is what the fuzzer looks for
+        if InvlightError is None or not isinstance(error, InvlightError):
+            frames = traceback.extract_tb(error.__traceback__)
+            where = f"{Path(frames[-1].filename).name}:{frames[-1].lineno}" if frames else "?"
+            return "bad", f"{type(error).__name__} at {where}: {str(error)[:300]}"
         message = str(error)
         if "\n" in message or str(path) not in message:
             return "bad", f"InvlightError not naming the file on one line: {message[:300]!r}"
         return "error", message[:300]
-    except BaseException as error:  # noqa: BLE001 - anything else is what the fuzzer looks for
-        frames = traceback.extract_tb(error.__traceback__)
-        where = f"{Path(frames[-1].filename).name}:{frames[-1].lineno}" if frames else "?"
-        return "bad", f"{type(error).__name__} at {where}: {str(error)[:300]}"
     return ("bad", problem) if problem else ("read", "")
 
 
@@ -139,10 +167,12 @@ def main(argv) -> None:
     results = open(argv[2], "a", encoding="utf-8")
     timeout = float(argv[3]) if len(argv) > 3 else 5.0
     memory = float(argv[4]) if len(argv) > 4 else 2.0
-    import cv2  # noqa: F401 - loaded before the cap, as the readers would load it
-    import OpenEXR  # noqa: F401
-    import PIL.Image  # noqa: F401
-    import tifffile  # noqa: F401
+    if any(not entry["format"].startswith("selftest-") for entry in manifest):
+        _load_invlight()
+        import cv2  # noqa: F401 - loaded before the cap, as the readers would load them
+        import OpenEXR  # noqa: F401
+        import PIL.Image  # noqa: F401
+        import tifffile  # noqa: F401
     cap = _address_space() + int(memory * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     signal.signal(signal.SIGALRM, signal.SIG_DFL)

@@ -243,7 +243,8 @@ def _make_cases(folder: Path, seeds: dict[str, list[Path]], count: int, seed: in
     return cases
 
 
-def _run_worker(cases: list[dict], folder: Path) -> dict[int, tuple[str, str]]:
+def _run_worker(cases: list[dict], folder: Path, *, timeout: float = CASE_TIMEOUT
+                ) -> dict[int, tuple[str, str]]:
     """Outcome of every case; a case that ends the worker is recorded as a crash or hang."""
     results: dict[int, tuple[str, str]] = {}
     remaining = list(cases)
@@ -253,7 +254,7 @@ def _run_worker(cases: list[dict], folder: Path) -> dict[int, tuple[str, str]]:
         manifest.write_text(json.dumps(remaining))
         output = folder / f"results-{restarts}.jsonl"
         process = subprocess.run(
-            [sys.executable, str(WORKER), str(manifest), str(output), str(CASE_TIMEOUT),
+            [sys.executable, str(WORKER), str(manifest), str(output), str(timeout),
              str(MEMORY_GIB)], capture_output=True, text=True, timeout=600, env=os.environ)
         started = None
         lines = output.read_text().splitlines() if output.exists() else []
@@ -319,6 +320,23 @@ def test_fuzzed_files_read_or_raise_invlight_error(fuzz_results, format_name):
     # The mutations reach past the first check: some cases are refused, and (for most formats)
     # some still read, so the test is not only exercising the magic-number check.
     assert summary[format_name]["error"] > 0
+
+
+def test_the_harness_reports_allocations_hangs_crashes_and_other_exceptions(tmp_path):
+    """The worker's address-space cap, per-case timer and restart work: each failure is
+    reported on its own case, and the cases after a crash still run."""
+    (tmp_path / "x").write_bytes(b"")
+    kinds = ["selftest-read", "selftest-allocate", "selftest-other-error", "selftest-hang",
+             "selftest-read", "selftest-crash", "selftest-read"]
+    cases = [{"case": index, "format": kind, "path": str(tmp_path / "x")}
+             for index, kind in enumerate(kinds)]
+    results = _run_worker(cases, tmp_path, timeout=1.0)
+    outcomes = [results[index] for index in range(len(kinds))]
+    assert [outcome for outcome, _ in outcomes] == ["read", "bad", "bad", "bad", "read", "bad", "read"]
+    assert outcomes[1][1].startswith("MemoryError")
+    assert outcomes[2][1].startswith("KeyError")
+    assert outcomes[3][1].startswith("hang (per-case timer)")
+    assert outcomes[5][1].startswith("crash (exit -6)")
 
 
 @pytest.mark.shared_data
