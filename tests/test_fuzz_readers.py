@@ -282,18 +282,25 @@ def _run_worker(cases: list[dict], folder: Path, *, timeout: float = CASE_TIMEOU
 
 
 @pytest.fixture(scope="module")
-def fuzz_results(tmp_path_factory):
+def fuzz_results(tmp_path_factory, request):
     folder = tmp_path_factory.mktemp("fuzz")
     seeds = _seeds(folder / "seeds")
     (folder / "cases").mkdir()
     cases = _make_cases(folder / "cases", seeds, CASES, SEED)
+    try:  # OpenEXR's damaged corpus runs in the same worker (one start, one JAX import)
+        damaged = sorted((request.getfixturevalue("shared_data") / "damaged").iterdir())
+    except pytest.skip.Exception:
+        damaged = []
+    cases += [{"case": len(cases) + index, "format": "exr", "path": str(path),
+               "mutation": "damaged corpus"} for index, path in enumerate(damaged)]
     start = time.perf_counter()
     results = _run_worker(cases, folder)
     elapsed = time.perf_counter() - start
     summary: dict[str, dict[str, int]] = {}
     for case in cases:
         outcome = results.get(case["case"], ("bad", "no result"))[0]
-        summary.setdefault(case["format"], {"read": 0, "error": 0, "bad": 0})[outcome] += 1
+        name = "damaged" if case["mutation"] == "damaged corpus" else case["format"]
+        summary.setdefault(name, {"read": 0, "error": 0, "bad": 0})[outcome] += 1
     print(f"fuzz: {len(cases)} cases in {elapsed:.1f} s: {summary}")
     report = os.environ.get("INVLIGHT_FUZZ_REPORT")
     if report:  # every failing case, for a long run by hand
@@ -312,7 +319,8 @@ FORMATS = ["exr", "hdr", "pfm", "png", "jpeg", "tiff", "normals-npy", "normals-e
 @pytest.mark.parametrize("format_name", FORMATS)
 def test_fuzzed_files_read_or_raise_invlight_error(fuzz_results, format_name):
     cases, results, summary = fuzz_results
-    mine = [case for case in cases if case["format"] == format_name]
+    mine = [case for case in cases
+            if case["format"] == format_name and case["mutation"] != "damaged corpus"]
     assert len(mine) == CASES
     bad = [(case["mutation"], case["path"], results.get(case["case"], ("bad", "no result"))[1])
            for case in mine if results.get(case["case"], ("bad",))[0] == "bad"]
@@ -340,22 +348,18 @@ def test_the_harness_reports_allocations_hangs_crashes_and_other_exceptions(tmp_
 
 
 @pytest.mark.shared_data
-def test_every_damaged_exr_of_openexr_images_reads_or_raises(shared_data, tmp_path):
+def test_every_damaged_exr_of_openexr_images_reads_or_raises(shared_data, fuzz_results):
     """OpenEXR's own corpus of damaged files (openexr-images Damaged/, ../shared/data/damaged).
 
-    Each file is read in the worker process, so a crash of the native decoder is a failure
-    naming the file rather than the end of pytest.
+    Each file is read in the worker process (with the fuzz cases), so a crash of the native
+    decoder is a failure naming the file rather than the end of pytest.
     """
-    files = sorted((shared_data / "damaged").iterdir())
-    assert len(files) == 185, "the corpus of SOURCES.md has 185 files"
-    cases = [{"case": index, "format": "exr", "path": str(path), "mutation": "none"}
-             for index, path in enumerate(files)]
-    start = time.perf_counter()
-    results = _run_worker(cases, tmp_path)
-    elapsed = time.perf_counter() - start
-    outcomes = [results.get(case["case"], ("bad", "no result")) for case in cases]
-    bad = [(path.name, detail) for path, (outcome, detail) in zip(files, outcomes) if outcome == "bad"]
+    cases, results, summary = fuzz_results
+    damaged = [case for case in cases if case["mutation"] == "damaged corpus"]
+    assert len(damaged) == 185, "the corpus of SOURCES.md has 185 files"
+    outcomes = [results.get(case["case"], ("bad", "no result")) for case in damaged]
+    bad = [(Path(case["path"]).name, detail)
+           for case, (outcome, detail) in zip(damaged, outcomes) if outcome == "bad"]
     assert bad == [], f"{len(bad)} damaged files did not read or raise InvlightError: {bad[:5]}"
-    errors = sum(outcome == "error" for outcome, _ in outcomes)
-    print(f"damaged corpus: {len(files) - errors} read, {errors} refused in {elapsed:.1f} s")
-    assert errors >= 180  # all but a handful are refused (SOURCES.md: one reads with OpenEXR 3.5)
+    # All but a handful are refused (SOURCES.md: one reads with OpenEXR 3.5's File API).
+    assert summary["damaged"]["error"] >= 180
