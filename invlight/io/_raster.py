@@ -53,7 +53,8 @@ def raster_header(path: Path, kind: str) -> tuple[int, int, int]:
             with tifffile.TiffFile(path) as tiff:
                 page = tiff.pages[0]
                 width, height = int(page.imagewidth), int(page.imagelength)
-                samples = int(page.samplesperpixel)
+                # OpenCV expands a palette to colour
+                samples = 3 if int(page.photometric) == 3 else int(page.samplesperpixel)
         else:
             # The plugin classes, not Image.open: they parse the header without Pillow's own
             # decompression-bomb limit, which would refuse sizes INVLIGHT_MAX_IMAGE_PIXELS allows.
@@ -62,6 +63,8 @@ def raster_header(path: Path, kind: str) -> tuple[int, int, int]:
             opener = PngImagePlugin.PngImageFile if kind == "png" else JpegImagePlugin.JpegImageFile
             with opener(str(path)) as image:
                 (width, height), samples = image.size, len(image.getbands())
+                if kind == "jpeg" or image.mode in ("P", "PA"):
+                    samples = 4 if image.mode == "PA" else max(samples, 3)  # as OpenCV decodes
                 # OpenCV's IMREAD_COLOR applies a JPEG's EXIF orientation; 5 to 8 turn the
                 # image a quarter turn, so the decoded image is height × width.
                 if kind == "jpeg" and image.getexif().get(_EXIF_ORIENTATION) in (5, 6, 7, 8):
