@@ -67,7 +67,7 @@ def _normals(path: Path, kind: str):
 
 
 def _mask(path: Path, kind: str):
-    mask = read_mask(path)
+    mask = read_mask(path)  # a NaN in a numeric mask is refused, not taken as "used"
     if mask.dtype != bool or mask.ndim not in (2, 3):
         return f"mask {mask.dtype} {mask.shape}"
     return None

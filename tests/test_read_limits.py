@@ -238,3 +238,15 @@ def test_image_size_of_a_jpeg_turned_by_its_exif_orientation(tmp_path):
     Image.fromarray(np.zeros((4, 10, 3), np.uint8)).save(path, exif=exif)
     assert read_image(path).shape == (10, 4, 3)  # OpenCV applies the orientation
     assert image_size(path) == (4, 10)  # and so does the header's answer
+
+
+def test_a_mask_with_nan_is_refused_not_taken_as_used(tmp_path):
+    # Found while writing the fuzz checks: NaN != 0, so a NaN entry silently counted as used.
+    values = np.ones((3, 4), np.float32)
+    values[1, 2] = np.nan
+    path = write_npy(tmp_path / "mask.npy", values)
+    with pytest.raises(InvlightError, match=r"mask.npy: a mask must hold finite numbers; 1 are "
+                                            r"NaN or Inf \(first at index \(1, 2\)\)"):
+        read_mask(path)
+    np.testing.assert_array_equal(read_mask(write_npy(tmp_path / "ok.npy", np.nan_to_num(values))),
+                                  np.nan_to_num(values) != 0)

@@ -103,6 +103,12 @@ def read_mask(path) -> np.ndarray:
                 f"{path}: a mask must be (H, W) or (N, H, W) bools or numbers; got "
                 f"{describe_shape(array.shape)} {array.dtype}"
             )
+        if np.issubdtype(array.dtype, np.inexact) and not np.all(np.isfinite(array)):
+            # NaN != 0 would silently count as "used"
+            bad = np.argwhere(~np.isfinite(array))[0].tolist()
+            raise InvlightError(f"{path}: a mask must hold finite numbers; "
+                                f"{int((~np.isfinite(array)).sum())} are NaN or Inf (first at "
+                                f"index {tuple(bad)})")
         return np.asarray(array != 0)
     # Linear decoding: a mask's codes are labels, not sRGB intensities.
     image = read_image(path, colorspace="linear", channels=1)
