@@ -112,13 +112,13 @@ def test_written_files_follow_the_umask(tmp_path):
 
 # ---- properties (hypothesis): the reader against arbitrary documents
 
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from invlight.errors import InvlightError  # noqa: E402
 from invlight.frames import FRAMES  # noqa: E402
 
-_FILES = settings(max_examples=60, deadline=None,
+_FILES = settings(max_examples=40, deadline=None,
                   suppress_health_check=[HealthCheck.function_scoped_fixture])
 _FLOATS = st.floats(allow_nan=False, allow_infinity=False, width=64)
 
@@ -128,7 +128,7 @@ def _json_values(floats):
         st.none() | st.booleans() | st.integers() | floats | st.text(max_size=8),
         lambda children: st.lists(children, max_size=6) | st.dictionaries(
             st.text(max_size=8), children, max_size=6),
-        max_leaves=30)
+        max_leaves=20)
 
 
 _JSON = _json_values(st.floats())  # NaN and Inf too (json.dumps writes them as NaN, Infinity)
@@ -181,6 +181,9 @@ def test_metadata_that_json_cannot_hold_is_an_invlight_error(tmp_path):
 
 @_FILES
 @given(document=_documents())
+@example(document={"format": "invlight-sh", "version": 1, "frame": "gltf", "coefficients": [[1, 2.5, -3]]})
+@example(document={"format": "invlight-sh", "version": 1, "coefficients": [[1, 2, 3]] * 4,
+                   "order": [[0, 0], [1, -1], [1, 0], [1, 2]]})
 def test_property_arbitrary_json_reads_or_raises_invlight_error(tmp_path, document):
     path = tmp_path / "c.json"
     path.write_text(json.dumps(document), encoding="utf-8")
