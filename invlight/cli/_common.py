@@ -7,18 +7,116 @@ import sys
 from typing import Callable, Optional
 
 import typer
+import typer.core
 from rich.console import Console
 
 from invlight import __version__
 from invlight.errors import InvlightError
 
-app = typer.Typer(
+try:  # typer >= 0.22 carries its own copy of click
+    from typer._click.exceptions import ClickException, NoArgsIsHelpError
+except ImportError:  # pragma: no cover - older typer, on the click package
+    from click.exceptions import ClickException, NoArgsIsHelpError
+
+#: Exit codes of the command line (README "Exit codes").
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def usage_name(parameter) -> str:
+    """How the usage line and the help name a positional argument: its metavar as written
+    (``IMAGES... [NORMALS]``), else NAME, [NAME] when optional, NAME... when it repeats."""
+    if parameter.metavar is not None:
+        return parameter.metavar
+    name = parameter.name.upper()
+    name = name if parameter.required else f"[{name}]"
+    return name + ("..." if parameter.nargs != 1 else "")
+
+
+class Command(typer.core.TyperCommand):
+    """A command whose help reads as plain text in the usual Unix style.
+
+    typer's own layout writes required arguments as ``{NAME}...``, repeats a metavar's ``...``
+    and shows every option's Python type, flags included (``--nonnegative <bool>``); here the
+    usage line and the argument list use :func:`usage_name`, options keep typer's value
+    placeholders (``--clip <float>``) and flags show none (typer already omits them in plain
+    mode, which the app uses: ``rich_markup_mode=None``).
+    """
+
+    def collect_usage_pieces(self, ctx) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for parameter in self.get_params(ctx):
+            if parameter.param_type_name == "argument":
+                pieces.append(usage_name(parameter))
+            else:
+                pieces.extend(parameter.get_usage_pieces(ctx))
+        return pieces
+
+    def format_options(self, ctx, formatter) -> None:
+        arguments, options = [], []
+        for parameter in self.get_params(ctx):
+            record = parameter.get_help_record(ctx)
+            if record is None:
+                continue
+            if parameter.param_type_name == "argument":
+                # The name as the usage line writes it, without typer's "<list[Path]>".
+                arguments.append((usage_name(parameter), record[1]))
+            else:
+                options.append(record)
+        for title, records in (("Arguments", arguments), ("Options", options)):
+            if records:
+                with formatter.section(title):
+                    formatter.write_dl(records)
+
+
+class Group(typer.core.TyperGroup):
+    """The ``invlight`` group: usage errors as one line ``invlight: error: ...``, exit 2.
+
+    typer prints a parse error (``--clip abc``, a missing argument, an unknown option) as a
+    usage block and a boxed panel; here it is one line on stderr, as for every other error,
+    with a pointer to the command's ``--help``. ``invlight`` alone still prints the help.
+    """
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        try:
+            result = super().main(args=args, prog_name=prog_name, complete_var=complete_var,
+                                  standalone_mode=False, **extra)
+        except NoArgsIsHelpError as error:
+            typer.echo(error.ctx.get_help() if error.ctx is not None else str(error))
+            result = EXIT_OK
+        except ClickException as error:
+            command = error.ctx.command_path if getattr(error, "ctx", None) is not None else "invlight"
+            message = " ".join(error.format_message().split())
+            parameter = getattr(error, "param", None)
+            if parameter is not None and parameter.param_type_name == "argument":
+                # Name the argument as the usage line does (LIGHTING, not 'lighting').
+                message = message.replace(f"'{parameter.name}'", f"'{usage_name(parameter)}'")
+            hint = f" (see '{command} --help')" if getattr(error, "ctx", None) is not None else ""
+            typer.echo(f"invlight: error: {message}{hint}", err=True)
+            result = error.exit_code
+        except typer.Abort:
+            typer.echo("invlight: error: aborted", err=True)
+            result = EXIT_ERROR
+        if not standalone_mode:
+            return result
+        sys.exit(result if isinstance(result, int) else EXIT_OK)
+
+
+class Typer(typer.Typer):
+    """The app: every command is a :class:`Command` unless it names another class."""
+
+    def command(self, *args, cls=None, **kwargs):
+        return super().command(*args, cls=cls or Command, **kwargs)
+
+
+app = Typer(
     name="invlight",
     help="Spherical-harmonic irradiance: prefilter environment maps, render, and recover "
     "lighting from images of Lambertian objects (Ramamoorthi & Hanrahan 2001).",
+    cls=Group,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
 
 #: Progress bars and messages go to stderr, results to stdout or files.
