@@ -173,13 +173,14 @@ def _cube_layout(shape: tuple[int, int], format: str):
     """(faces, face size s, edge_grid) of a cube-like format; checks the shape."""
     height, width = shape
     if format == "cube":
-        size = min(width, height // 6)
-        if size < 2:
+        # OpenEXR's CubeMap::sizeOfFace takes min(W, H / 6) of any image; a shape that is not
+        # 1:6 is not a cube map (a 2:1 lat-long map read as one gives wrong numbers), so refuse.
+        if height != 6 * width or width < 2:
             raise InvlightError(
-                f"a cube map needs six faces of at least 2 × 2 pixels stacked vertically; "
-                f"got an image of {height} × {width}"
+                f"a cube map is six square faces of at least 2 × 2 pixels stacked vertically, "
+                f"1:6 (width:height); got {width} × {height}"
             )
-        return _EXR_CUBE, size, True
+        return _EXR_CUBE, width, True
     columns, rows = (3, 4) if format == "vcross" else (4, 3)
     if width * rows != height * columns:
         raise InvlightError(
@@ -553,8 +554,51 @@ def _cube_face_coordinates(d, faces):
 # --- detection ----------------------------------------------------------------------------------
 
 
-def detect_format(shape, *, header=None) -> str:
-    """The format of a map from its EXR ``envmap`` header attribute, or else its aspect ratio.
+#: The fraction of the used pixels' mean value below which unused cells or corners count as
+#: empty in :func:`detect_format` (real maps: 0 to 1.5 %; a photograph: tens of percent).
+EMPTY_FRACTION = 0.05
+
+
+def _cells_unused(format: str):
+    """(row, column) tiles of a cross that hold no face."""
+    faces = _VCROSS if format == "vcross" else _HCROSS
+    rows, columns = (4, 3) if format == "vcross" else (3, 4)
+    used = {(face.tile_row, face.tile_col) for face in faces}
+    return [(r, c) for r in range(rows) for c in range(columns) if (r, c) not in used]
+
+
+def _emptiness(image, format: str) -> float:
+    """How full the parts of ``image`` that ``format`` leaves unused are: the largest mean
+    |value| of a cross's unused cells, or the mean of a disc format's corners (pixel centres
+    5 % of the radius outside the disc: rim pixels blur into them), over the used pixels' mean."""
+    magnitude = np.max(np.abs(np.nan_to_num(np.asarray(image, np.float64), posinf=0, neginf=0)), axis=-1)
+    height, width = magnitude.shape
+    if format in ("vcross", "hcross"):
+        size = width // (3 if format == "vcross" else 4)
+        unused = np.zeros(magnitude.shape, bool)
+        fullest = 0.0
+        for r, c in _cells_unused(format):
+            cell = magnitude[r * size:(r + 1) * size, c * size:(c + 1) * size]
+            unused[r * size:(r + 1) * size, c * size:(c + 1) * size] = True
+            fullest = max(fullest, float(cell.mean()))
+        used_mean = float(magnitude[~unused].mean())
+    else:
+        centres = 2.0 * (np.arange(height) + 0.5) / height - 1.0
+        radius = np.hypot(centres[None, :], centres[:, None])
+        fullest = float(magnitude[radius > 1.05].mean())
+        used_mean = float(magnitude[radius < 1.0].mean())
+    return fullest / used_mean if used_mean > 0 else (0.0 if fullest == 0 else math.inf)
+
+
+def detect_format(shape, *, header=None, image=None) -> str:
+    """The format of a map from its EXR ``envmap`` header attribute, or else its shape and,
+    given the pixels, its content.
+
+    The aspect ratio alone takes any 4:3 photograph for a horizontal cross. With ``image``,
+    a cross is accepted only if its six unused cells are empty, and a square image is called
+    a probe or mirror ball only if its corners (outside the disc) are empty, as in every real
+    map (empty: a mean below :data:`EMPTY_FRACTION` of the used pixels'). Otherwise the error
+    lists each format considered and why it did not fit.
 
     Parameters
     ----------
@@ -562,6 +606,8 @@ def detect_format(shape, *, header=None) -> str:
     header : mapping, optional
         An image header; its ``"envmap"`` entry (OpenEXR's attribute: latlong or cube) decides
         when present: latlong → ``"exr-latlong"``, cube → ``"cube"``.
+    image : (H, W, C) array, optional, keyword-only
+        The map's pixels, for the content checks (without it, the shape decides alone).
 
     Returns
     -------
@@ -571,8 +617,8 @@ def detect_format(shape, *, header=None) -> str:
     Raises
     ------
     InvlightError
-        For a square map (angular or mirrorball: say which with ``format=``) and any other
-        aspect ratio.
+        For a square map (angular or mirrorball: say which with ``format=``) and for a shape
+        or content no format fits, naming each format and why.
     """
     height, width = map_shape(shape)
     envmap = None if header is None else header.get("envmap")
@@ -583,22 +629,42 @@ def detect_format(shape, *, header=None) -> str:
         if "cube" in text:
             return "cube"
         raise InvlightError(f"unknown OpenEXR envmap attribute {envmap!r}: expected latlong or cube")
+    if image is not None and tuple(np.shape(image)[:2]) != (height, width):
+        raise InvlightError(f"image {describe_shape(np.shape(image))} does not have the shape {(height, width)}")
     if width == 2 * height:
         return "latlong"
-    if 3 * height == 4 * width:
-        return "vcross"
-    if 4 * height == 3 * width:
-        return "hcross"
     if height == 6 * width:
         return "cube"
+    reasons = {
+        "latlong": "needs 2:1 (width:height)",
+        "cube": "needs 1:6 (OpenEXR's six faces stacked)",
+    }
+    for format, (columns, rows) in (("vcross", (3, 4)), ("hcross", (4, 3))):
+        if width * rows != height * columns or width % columns:
+            reasons[format] = f"needs {columns}:{rows} with a width divisible by {columns}"
+            continue
+        if image is None:
+            return format
+        fullness = _emptiness(image, format)
+        if fullness <= EMPTY_FRACTION:
+            return format
+        reasons[format] = (f"{columns}:{rows} fits, but the cross's six unused cells are not empty "
+                           f"(the fullest holds {100 * fullness:.3g}% of the faces' mean value)")
     if height == width:
-        raise InvlightError(
-            f"a square map ({height} × {width}) is angular or mirrorball: give the format "
-            "(--format angular or --format mirrorball)"
-        )
+        corners = None if image is None else _emptiness(image, "angular")
+        if corners is None or corners <= EMPTY_FRACTION:
+            raise InvlightError(
+                f"a square map ({height} × {width}) is angular or mirrorball: give the format "
+                "(--format angular or --format mirrorball)"
+            )
+        reasons["angular, mirrorball"] = (f"square, but the corners outside the disc are not empty "
+                                          f"({100 * corners:.3g}% of the disc's mean value)")
+    else:
+        reasons["angular, mirrorball"] = "need a square image"
+    listed = "; ".join(f"{name}: {why}" for name, why in reasons.items())
     raise InvlightError(
-        f"cannot tell the environment-map format of a {height} × {width} image from its shape "
-        f"(2:1 latlong, 3:4 vcross, 4:3 hcross, 1:6 cube): give the format (--format)"
+        f"a {width} × {height} image (width × height) fits no environment-map format ({listed}); "
+        "it may not be an environment map; give --format to read it as one anyway"
     )
 
 

@@ -10,12 +10,40 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 
-__all__ = ["InvlightError", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape"]
+__all__ = ["InvlightError", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape",
+           "plain_numbers"]
+
+# numpy >= 2 writes scalars as np.float64(0.5), np.int64(3), np.True_ in repr (and so in tuples
+# and lists of them); a message shows the number.
+_NUMPY_SCALAR_REPR = re.compile(r"np\.(?:float|int|uint|complex)(?:16|32|64|128)?\(([^()]*)\)")
+_NUMPY_BOOL_REPR = re.compile(r"np\.(True|False)_")
 
 
 class InvlightError(ValueError):
-    """Bad input to invlight: the message says which argument or file, and why."""
+    """Bad input to invlight: the message says which argument or file, and why.
+
+    Numbers in the message read as numbers: numpy scalar reprs (``np.float64(0.0)``, which
+    ``f"{value!r}"`` or a tuple of numpy scalars produces) are written plainly (``0.0``).
+    """
+
+    def __init__(self, message="", *args):
+        if isinstance(message, str):
+            message = _NUMPY_BOOL_REPR.sub(r"\1", _NUMPY_SCALAR_REPR.sub(r"\1", message))
+        super().__init__(message, *args)
+
+
+def plain_numbers(values) -> str:
+    """``(0, 0, 1.5)``: a vector or number as a message shows it (shortest round-trip digits,
+    integral values without a decimal point), whatever its numpy type."""
+    def one(value) -> str:
+        number = float(value)
+        return str(int(number)) if number.is_integer() and abs(number) < 1e15 else repr(number)
+
+    if isinstance(values, numbers.Number) or getattr(values, "ndim", None) == 0:
+        return one(values)
+    return "(" + ", ".join(one(v) for v in values) + ")"
 
 
 def describe_shape(shape) -> str:

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from invlight.color import linear_to_srgb, srgb_to_linear
-from invlight.errors import InvlightError, describe_shape
+from invlight.errors import InvlightError, describe_shape, plain_numbers
 from invlight.io import check_mesh_output, load_mesh, write_mesh
 from invlight.irradiance import irradiance, shade
 
@@ -107,11 +107,12 @@ class Camera:
             raise InvlightError(f"camera fov must be in (0, 180) degrees; got {self.fov!r}")
         forward = target - eye
         if np.linalg.norm(forward) == 0:
-            raise InvlightError(f"camera eye and target must differ; both are {tuple(eye)}")
+            raise InvlightError(f"camera eye and target must differ; both are {plain_numbers(eye)}")
         forward = forward / np.linalg.norm(forward)
         if np.linalg.norm(np.cross(forward, up)) < 1e-6 * max(np.linalg.norm(up), 1e-300):
             raise InvlightError(
-                f"camera up {tuple(up)} must not be parallel to the view direction {tuple(forward)}"
+                f"camera up {plain_numbers(up)} must not be parallel to the view direction "
+                f"{plain_numbers(np.round(forward, 6))}"
             )
 
     def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

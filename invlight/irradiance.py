@@ -11,6 +11,7 @@ L_lm of shape ((L+1)², C), usually (9, 3) (docs/conventions.md).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from invlight.errors import InvlightError, check_last_axis, describe_shape
 from invlight.sh import (
@@ -32,6 +33,7 @@ __all__ = [
     "irradiance_polynomial",
     "shade",
     "valid_normals",
+    "check_normal_encoding",
     "albedo_shape",
 ]
 
@@ -223,6 +225,53 @@ def valid_normals(normals):
     x, y, z = normals[..., 0], normals[..., 1], normals[..., 2]
     finite = jnp.isfinite(x) & jnp.isfinite(y) & jnp.isfinite(z)
     return finite & (jnp.where(finite, x * x + y * y + z * z, 0.0) > 0)
+
+
+#: How many normals :func:`check_normal_encoding` looks at (a regular subsample of larger maps).
+ENCODING_SAMPLES = 65536
+
+
+def check_normal_encoding(normals, *, name: str = "normals") -> None:
+    """Refuse normals that are colours: every component ≥ 0 and lengths far from 1.
+
+    A normal map saved as an image stores c = (n + 1)/2 (every channel in [0, 1]); an image
+    passed where normals belong looks the same. Real unit normals seen by a camera point both
+    left and right, so some component is negative, and their lengths are 1. Such input would
+    otherwise reach the fit as a "singular design matrix". Host-side numpy on a regular
+    subsample of at most :data:`ENCODING_SAMPLES` normals (cheap on any map).
+
+    Parameters
+    ----------
+    normals : (..., 3) float
+        Zero or non-finite normals (background) are ignored.
+    name : str, keyword-only
+        How the message names them (a file name, "normals").
+
+    Raises
+    ------
+    InvlightError
+        When the valid normals all have components ≥ 0 and 1% of their lengths lie outside
+        [0.95, 1.05]; the message says how to decode them.
+    """
+    array = np.asarray(normals)
+    if array.ndim < 1 or array.shape[-1] != 3 or array.size == 0:
+        return
+    flat = array.reshape(-1, 3)
+    sample = flat[:: max(1, len(flat) // ENCODING_SAMPLES)].astype(np.float64)
+    sample = sample[np.all(np.isfinite(sample), axis=1) & np.any(sample != 0, axis=1)]
+    if len(sample) < 2 or np.any(sample < 0):
+        return
+    lengths = np.sqrt(np.sum(sample * sample, axis=1))
+    low, high = np.percentile(lengths, [1, 99])
+    if 0.95 <= low and high <= 1.05:
+        return
+    raise InvlightError(
+        f"{name}: every normal has all three components >= 0 and their lengths run from "
+        f"{low:.3g} to {high:.3g}, not 1: these look like normals stored as colours "
+        "c = (n + 1)/2 (a normal-map image), or an image given as the normals; decode them with "
+        "n = 2 c - 1 (8-bit codes: c = code / 255 first), set the background to (0, 0, 0) and "
+        "give unit vectors (docs/conventions.md, normal maps)"
+    )
 
 
 def safe_unit_normals(normals):

@@ -139,7 +139,7 @@ def render_image(lighting, normals, *, albedo=1.0, mask=None, format=None, shado
     else:
         image = np.asarray(lighting, np.float32)
         if format == "auto":
-            format = detect_format(image.shape)
+            format = detect_format(image.shape, image=image)
         channels = image.shape[-1]
         albedo = _albedo(albedo, pixel_shape, channels)
         energy = np.zeros(pixel_shape + (channels,), np.float64)
@@ -189,7 +189,7 @@ def shadow_directions(lighting, *, format=None, resolution: int = 16):
         return centres, radiance * cells[:, None]
     image = np.asarray(lighting, np.float64)
     if format == "auto":
-        format = detect_format(image.shape)
+        format = detect_format(image.shape, image=image)
     directions = np.asarray(pixel_directions(image.shape[:2], format), np.float64)
     weights = np.asarray(solid_angles(image.shape[:2], format), np.float64)
     inside = np.isfinite(weights) & (weights > 0) & np.all(np.isfinite(directions), axis=-1)

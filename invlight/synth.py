@@ -62,6 +62,7 @@ __all__ = [
     "Dataset",
     "make_dataset",
     "write_dataset",
+    "check_destination",
     "generate",
     "bundled_envmap_path",
     "load_envmap",
@@ -377,6 +378,29 @@ def make_dataset(recipe: str, *, envmap=None, envmap_format: str = "latlong", en
     return Dataset(images, normals.astype(np.float32), mask, coefficients, image_format, metadata)
 
 
+def check_destination(directory, *, overwrite: bool = False) -> Path:
+    """``directory`` as a Path if a dataset may be written there, else :class:`InvlightError`.
+
+    It must not exist, or be an empty folder, or (with ``overwrite``) hold an earlier dataset
+    (a ``truth.json``), and its parent folder must exist. :func:`generate` checks this before
+    rendering, so that a refused destination costs no work; :func:`write_dataset` again when it
+    writes.
+    """
+    directory = Path(directory)
+    if directory.exists():
+        if not directory.is_dir():
+            raise InvlightError(f"{directory}: exists and is not a folder")
+        if any(directory.iterdir()):
+            if not overwrite:
+                raise InvlightError(f"{directory}: folder is not empty (use overwrite / --force)")
+            if not (directory / "truth.json").exists():
+                raise InvlightError(f"{directory}: not empty and not an invlight dataset (no truth.json); not overwriting")
+    parent = directory.resolve().parent
+    if not parent.is_dir():
+        raise InvlightError(f"{directory}: folder {parent} does not exist")
+    return directory
+
+
 def write_dataset(dataset: Dataset, directory, *, overwrite: bool = False) -> Path:
     """Write ``dataset`` as a folder (layout in the module docstring).
 
@@ -391,18 +415,8 @@ def write_dataset(dataset: Dataset, directory, *, overwrite: bool = False) -> Pa
         (a ``truth.json``).
     overwrite : bool, keyword-only
     """
-    directory = Path(directory)
-    if directory.exists():
-        if not directory.is_dir():
-            raise InvlightError(f"{directory}: exists and is not a folder")
-        if any(directory.iterdir()):
-            if not overwrite:
-                raise InvlightError(f"{directory}: folder is not empty (use overwrite / --force)")
-            if not (directory / "truth.json").exists():
-                raise InvlightError(f"{directory}: not empty and not an invlight dataset (no truth.json); not overwriting")
+    directory = check_destination(directory, overwrite=overwrite)
     parent = directory.resolve().parent
-    if not parent.is_dir():
-        raise InvlightError(f"{directory}: folder {parent} does not exist")
     staging = Path(tempfile.mkdtemp(prefix=f".{directory.name}.", dir=parent))
     try:
         (staging / "images").mkdir()
@@ -458,6 +472,7 @@ def generate(recipe: str, directory, *, seed: int = 0, size: int | None = None, 
     """
     if recipe not in RECIPES:
         raise InvlightError(f"recipe must be one of {', '.join(RECIPES)}; got {recipe!r}")
+    check_destination(directory, overwrite=overwrite)  # before the minutes of rendering
     image, format, source = load_envmap(envmap, format=envmap_format)
     dataset = make_dataset(recipe, envmap=image, envmap_format=format, envmap_source=source,
                            seed=seed, size=size, renderer=renderer, progress=progress)

@@ -357,7 +357,7 @@ def test_detect_format_from_aspect_and_header():
     assert em.detect_format((1536, 256), header={"envmap": "cube"}) == "cube"
     with pytest.raises(InvlightError, match="--format"):
         em.detect_format((1000, 1000))
-    with pytest.raises(InvlightError, match="500 × 700"):
+    with pytest.raises(InvlightError, match=r"700 × 500 image \(width × height\)"):
         em.detect_format((500, 700))
 
 

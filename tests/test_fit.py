@@ -311,7 +311,10 @@ def test_single_view_reports_the_weak_combination_along_the_view_axis():
     gram = 4 * math.pi * basis.T @ basis / used.sum()
     np.testing.assert_allclose(np.asarray(result.variance_inflation), np.diag(np.linalg.inv(gram)), rtol=1e-3)
     verdict = result.verdict()
-    assert "weakly determined: L00" in verdict and "hemisphere" in verdict
+    # One sentence: the small residual and the weak coverage, never "good fit" beside "weak".
+    assert verdict.startswith("the model explains the pixels (RMS residual"), verdict
+    assert f"but {len(weak)} of 9 coefficients per channel are weakly determined (L00" in verdict
+    assert "hemisphere" in verdict and "good fit" not in verdict
     explanation = dict(result.weak_coefficients())["L11"]
     assert "L00" in explanation and "full-sphere" in explanation
     # condition number of the design matrix, against numpy

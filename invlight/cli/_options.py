@@ -16,6 +16,7 @@ from invlight.io import COLORSPACES, IMAGE_WRITE_SUFFIXES, MESH_OUTPUT_SUFFIXES
 __all__ = [
     "MAP_FORMATS",
     "FRAME_NAMES",
+    "FRAME_HELP",
     "COLORSPACES",
     "IMAGE_WRITE_SUFFIXES",
     "MESH_OUTPUT_SUFFIXES",
@@ -37,6 +38,11 @@ def listing(choices) -> str:
     """``"a, b or c"``: a help-text list of the choices."""
     choices = [str(c) for c in choices]
     return choices[0] if len(choices) == 1 else ", ".join(choices[:-1]) + " or " + choices[-1]
+
+
+#: The one description of the frames every command's help uses.
+FRAME_HELP = (f"{listing(FRAME_NAMES)}; world is right-handed with z up, rh01 the paper's "
+              "(docs/conventions.md, frames).")
 
 
 def check_choice(option: str, value: str, choices) -> str:

@@ -20,7 +20,7 @@ import typer
 from invlight.capture import mesh_normals
 from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
 from invlight.cli._common import app, run_command, stderr, stdout
-from invlight.cli._options import COLORSPACES, FRAME_NAMES, check_choice, check_frame, listing
+from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import ROBUST_LOSSES
 from invlight.frames import frame_matrix
@@ -239,9 +239,9 @@ def fit(
     per_image: bool = typer.Option(
         False, "--per-image", help="One fit per image (writes OUTPUT_000.json, ...) instead of one joint fit."
     ),
-    frame: str = typer.Option(
-        "world", "--frame", help="Frame of the normals, and so of the coefficients: "
-        f"{listing(FRAME_NAMES)} (docs/conventions.md)."
+    frame: Optional[str] = typer.Option(
+        None, "--frame", help=f"Frame the normals are in, and so the coefficients: {FRAME_HELP} "
+        "Default world (with --mesh: the cameras' world frame)."
     ),
     irradiance_map: Optional[Path] = typer.Option(
         None, "--irradiance-map", help="Also write the recovered irradiance as a 64×32 lat-long map (.exr, .pfm, .hdr)."
@@ -266,7 +266,8 @@ def fit(
     image_sources, normals_path = _split_paths(paths, mesh)
     check_choice("--robust", robust, ROBUST_LOSSES)
     check_choice("--colorspace", colorspace, COLORSPACES)
-    check_frame("--frame", frame)
+    frame_given = frame is not None
+    frame = check_frame("--frame", frame) if frame_given else "world"
     check_clip_level(clip, "--clip")
     check_ridge(ridge, "--ridge")
     _check_output("--output", output, (".json", ".npy"))
@@ -298,6 +299,9 @@ def fit(
             normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
         )
     count = inputs.images.shape[0]
+    for path, transparent in inputs.alpha_masked:
+        stderr.print(f"{path.name}: alpha used as a mask ({transparent} pixels not opaque, left out)",
+                     markup=False, highlight=False, soft_wrap=True)
 
     with stderr.status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
         import numpy as np
@@ -325,6 +329,12 @@ def fit(
         if not bool(success[i]):
             where = f"{inputs.paths[i].name}: " if per_image else ""
             raise InvlightError(f"{where}fit failed: {single.message}")
+        if not single.has_signal:
+            names = [inputs.paths[i].name] if per_image else [p.name for p in inputs.paths]
+            shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+            raise InvlightError(
+                f"{shown}: no signal: the {int(single.pixels_used)} used pixels are 0 in every "
+                "channel (all-black images? check the exposure and the files); nothing to fit")
 
     if Path(sys.argv[0]).name in ("invlight", "__main__.py") and sys.argv[1:2] == ["fit"]:
         command = shlex.join(["invlight", *sys.argv[1:]])
@@ -343,6 +353,13 @@ def fit(
         "albedo": "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
+    # The frame is the normals': name where that comes from, not only the label.
+    if mesh is not None:
+        frame_title = f"{frame} frame: the frame of the cameras in {cameras.name}"
+    elif frame_given:
+        frame_title = f"{frame} frame, as --frame says {normals_path.name} is"
+    else:
+        frame_title = f"the frame of {normals_path.name}, taken as world (--frame names another)"
     written: list[Path] = []
     try:
         from invlight.fit import format_report
@@ -350,7 +367,7 @@ def fit(
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
-            report = format_report(single, title=f"lighting coefficients L_lm ({frame} frame), {title}")
+            report = format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}")
             stdout.print(report, markup=False, highlight=False, soft_wrap=True)
             coeffs = np.asarray(single.coeffs, np.float64)
             if irradiance_map is not None:

@@ -10,7 +10,7 @@ import typer
 
 from invlight import envmap as envmaps
 from invlight.cli._common import app, run_command, stderr, stdout
-from invlight.cli._options import check_frame, check_map_format, FRAME_NAMES, listing, MAP_FORMATS
+from invlight.cli._options import check_frame, check_map_format, FRAME_HELP, listing, MAP_FORMATS
 from invlight.errors import InvlightError
 from invlight.frames import change_frame
 from invlight.io import write_coefficients, write_image, write_preview
@@ -48,8 +48,7 @@ def prefilter(
         f"vcross, 4:3 hcross, 1:6 cube), {listing(MAP_FORMATS[1:])}.",
     ),
     frame: str = typer.Option(
-        "world", "--frame", help=f"Frame of the coefficients: {listing(FRAME_NAMES)} (docs/conventions.md; "
-        "world is z up, rh01 the paper's)."
+        "world", "--frame", help=f"Frame of the coefficients: {FRAME_HELP}"
     ),
     order: int = typer.Option(2, "--order", help="Highest SH degree L ((L+1)² coefficients)."),
     output: Optional[Path] = typer.Option(

@@ -15,7 +15,7 @@ import typer
 
 from invlight import geometry
 from invlight.cli._common import app, run_command, stderr
-from invlight.cli._options import (IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
+from invlight.cli._options import (FRAME_HELP, IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
                                    PROJECTIONS, check_choice, check_map_format, listing)
 from invlight.errors import InvlightError
 from invlight.frames import change_frame
@@ -137,8 +137,11 @@ def render(
     lighting: Path = typer.Argument(..., help="Coefficient file (.json/.npy) or environment map (.exr, .hdr, ...)."),
     output: Path = typer.Option(..., "--output", "-o",
                                 help="Image (.exr linear, .png sRGB, .pfm, .hdr) or, with --mesh, a vertex-coloured .ply/.glb."),
-    normals: Optional[Path] = typer.Option(None, "--normals", help="Normal map (.npy or .exr), (H, W, 3) or (N, H, W, 3)."),
-    index: Optional[int] = typer.Option(None, "--index", help="Which map of an (N, H, W, 3) normal file."),
+    normals: Optional[Path] = typer.Option(None, "--normals", help="Normal map (.npy or .exr), (H, W, 3) or (N, H, W, 3): "
+                                           "unit normals in the world frame, the lighting's (a coefficient file in "
+                                           f"another frame is rotated to world first; frames: {FRAME_HELP}) "
+                                           "An (N, H, W, 3) file renders every map: OUTPUT_000.png, OUTPUT_001.png, ..."),
+    index: Optional[int] = typer.Option(None, "--index", help="Render only this map of an (N, H, W, 3) normal file (to OUTPUT)."),
     mesh: Optional[str] = typer.Option(None, "--mesh", help="Mesh file (OBJ, PLY, STL, GLB) or a primitive: "
                                        f"{listing(PRIMITIVES)}."),
     format: str = typer.Option("auto", "--format", "-f", help=f"Layout of an environment map: auto (from the file), {listing(MAP_FORMATS[1:])}."),
@@ -210,10 +213,13 @@ def render(
         normal_map = read_normal_map(normals)
         if normal_map.ndim == 4:
             if index is None:
-                raise InvlightError(f"{normals}: holds {normal_map.shape[0]} normal maps; choose one with --index")
-            if not 0 <= index < normal_map.shape[0]:
+                # Every map, one image each: OUTPUT_000.png, OUTPUT_001.png, ...
+                targets = [output.with_name(f"{output.stem}_{i:03d}{output.suffix}")
+                           for i in range(normal_map.shape[0])]
+            elif not 0 <= index < normal_map.shape[0]:
                 raise InvlightError(f"--index must be in [0, {normal_map.shape[0] - 1}]; got {index}")
-            normal_map = normal_map[index]
+            else:
+                normal_map = normal_map[index]
         elif index is not None:
             raise InvlightError(f"--index applies to (N, H, W, 3) normal files; {normals} holds one map")
     if albedo == "mesh":
@@ -221,14 +227,25 @@ def render(
             raise InvlightError("--albedo mesh needs --mesh (a mesh with vertex colours or a texture)")
         albedo_value = geometry.surface_albedo(surface, gbuffer)
     else:
-        albedo_value = _albedo(albedo, normal_map.shape[:2])
-    # Only the brute-force integral over a map is slow enough for a progress bar.
-    with _progress_bar() if map_format is not None else _NoProgress() as bar:
-        task = bar.add_task("irradiance", total=int(np.prod(normal_map.shape[:2])))
-        image = render_image(light, gbuffer if gbuffer is not None else normal_map, albedo=albedo_value,
-                             format=map_format, shadows=shadows, mesh=surface,
-                             progress=lambda done, total: bar.update(task, completed=done, total=total))
-    image = image * np.float32(2.0 ** exposure)
+        albedo_value = _albedo(albedo, normal_map.shape[-3:-1])
+    maps = [gbuffer if gbuffer is not None else normal_map] if normal_map.ndim == 3 else list(normal_map)
+    if normal_map.ndim == 3:
+        targets = [output]
     options = {"bit_depth": bit_depth} if suffix == ".png" else {}
-    write_image(output, image, **options)
-    stderr.print(f"wrote {output} ({image.shape[1]}x{image.shape[0]})")
+    written: list[Path] = []
+    try:
+        for target, source in zip(targets, maps):
+            # Only the brute-force integral over a map is slow enough for a progress bar.
+            with _progress_bar() if map_format is not None else _NoProgress() as bar:
+                task = bar.add_task("irradiance", total=int(np.prod(normal_map.shape[-3:-1])))
+                image = render_image(light, source, albedo=albedo_value, format=map_format, shadows=shadows,
+                                     mesh=surface,
+                                     progress=lambda done, total: bar.update(task, completed=done, total=total))
+            image = image * np.float32(2.0 ** exposure)
+            written.append(write_image(target, image, **options))
+    except BaseException:
+        for path in written:  # all the maps or none
+            Path(path).unlink(missing_ok=True)
+        raise
+    for path in written:
+        stderr.print(f"wrote {path} ({image.shape[1]}x{image.shape[0]})")

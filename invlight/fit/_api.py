@@ -12,10 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, check_clip_level, check_ridge
+from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import FitConfig
 from invlight.fit._vocabulary import METHODS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._design import design_terms
-from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels, valid_transfer
+from invlight.fit._inputs import check_fit_inputs, check_image_values, input_layout, is_traced, to_jax, used_pixels, valid_transfer
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
 from invlight.fit._summed import summed_censored
@@ -50,13 +51,16 @@ def fit_lighting(
 
     Parameters
     ----------
-    images : (H, W, C) or (N, H, W, C) float
+    images : (H, W), (H, W, C) or (N, H, W, C) float
         Linear pixel values (docs/conventions.md: a point of albedo a has value a E(n)/π). Decode
-        sRGB first (``invlight.images`` readers do). Values of unused pixels are ignored, NaN
-        included.
+        sRGB first (``invlight.io`` readers do): integer arrays (8/16-bit codes) are refused. A
+        2-D (H, W) array is one grey image, fitted as one channel (C = 1), as the command line
+        fits a grey file (its coefficient file repeats that channel as R = G = B). Values of
+        unused pixels are ignored, NaN included.
     normals : (H, W, 3) or (N, H, W, 3) float, or None
         One normal map for all images, or one per image; normalised here. Zero or non-finite
-        normals are background. The lighting comes out in the frame of the normals. May be
+        normals are background. Normals that are colours, c = (n + 1)/2 (every component ≥ 0,
+        lengths far from 1: :func:`invlight.irradiance.check_normal_encoding`), are refused. The lighting comes out in the frame of the normals. May be
         None with ``transfer``; given with it, the normals only select pixels (a background
         normal is not used) and do not enter the model.
     transfer : (H, W, K) or (N, H, W, K) float, keyword-only, optional
@@ -156,9 +160,12 @@ def fit_lighting(
         raise InvlightError(f"thresholds must be a FitThresholds; got {type(thresholds).__name__}")
     if int(max_steps) < 1:
         raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
+    images = check_image_values(images)
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
         images, normals, mask, saturated, albedo, transfer
     )
+    if normals is not None and not is_traced(normals):
+        check_normal_encoding(normals, name="normals")
     inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo, transfer=transfer)
     concrete = not is_traced(*inputs.values())
     if concrete and throw:  # before a solver can raise an error of its own

@@ -31,6 +31,28 @@ def is_traced(*arrays) -> bool:
     return any(isinstance(a, jax.core.Tracer) for a in arrays)
 
 
+def check_image_values(images):
+    """``images`` as fit_lighting takes them: floats, a 2-D (H, W) grey image as (H, W, 1).
+
+    Integer arrays are codes of an 8/16-bit file, not linear values: fitted as they are they
+    give lighting 255 (or 65535) times too bright and, in sRGB, bent. They are refused with
+    the way to decode them. Only the dtype and the shape are looked at (no pass over the data).
+    """
+    if not hasattr(images, "dtype"):
+        images = np.asarray(images)
+    if jnp.issubdtype(images.dtype, jnp.integer) or jnp.issubdtype(images.dtype, jnp.bool_):
+        top = f" (0-{np.iinfo(images.dtype).max})" if jnp.issubdtype(images.dtype, jnp.integer) else ""
+        raise InvlightError(
+            f"images: got integer codes ({images.dtype}{top}), but a fit needs linear values; read "
+            "files with invlight.io.read_image (it decodes sRGB and 16-bit codes), or decode "
+            "arrays yourself: invlight.color.srgb_to_linear(codes / 255.0) for 8-bit sRGB, "
+            "codes / 65535.0 for linear 16-bit"
+        )
+    if images.ndim == 2:
+        return images[..., None]
+    return images
+
+
 def input_layout(images, normals, mask, saturated, albedo, transfer=None):
     """Shapes: (N, H, W, C) images, normals (or transfer vectors) shared or per image; static
     checks, no data. ``per_image_normals`` says whether the design (from ``transfer`` when
@@ -59,8 +81,11 @@ def input_layout(images, normals, mask, saturated, albedo, transfer=None):
         if not good:
             raise InvlightError(f"{name} must have shape {what}; got {describe_shape(shape)}")
         if shape[-3:-1] != (height, width):
+            grey_stack = np.ndim(images) == 3 and shape[-3:-1] == tuple(np.shape(images))[1:3]
             raise InvlightError(
                 f"{name} {describe_shape(shape)} do not match the images' size (H, W) = {(height, width)}"
+                + ("; if the images are a stack of N grey (H, W) images, give them a channel "
+                   "axis: images[..., None]" if grey_stack else "")
             )
         if len(shape) == 4 and shape[0] != count:
             raise InvlightError(

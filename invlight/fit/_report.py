@@ -57,40 +57,67 @@ def weak_coefficients(result) -> list[tuple[str, str]]:
     return out
 
 
+def has_signal(result) -> np.ndarray:
+    """Whether the used pixels hold a signal: some channel's mean value is above 0, per fit.
+
+    Lit Lambertian pixels are never negative, so images whose used pixels average 0 or less in
+    every channel (all black: a wrong exposure, an empty render, the wrong file) say nothing
+    about the lighting, however well 0 coefficients "fit" them.
+
+    Returns
+    -------
+    (...) bool
+        One value per fit (batch shape).
+    """
+    return np.any(_host(result.mean_value) > 0, axis=-1)
+
+
 def verdict(result) -> str:
-    """One line: whether the fit succeeded, how well it explains the data, what is weak."""
+    """One sentence: whether the fit succeeded, how well it explains the data, what is weak.
+
+    The residual and the coverage are two halves of one sentence ("good fit: ..., and all 27
+    coefficients determined" or "the model explains the pixels ..., but k of 9 coefficients
+    per channel are weakly determined (...)"), so that a small residual on a single view never
+    reads as a verdict on the whole lighting.
+    """
     single = one_fit(result)
     if not bool(np.asarray(single.success)):
         return f"fit failed: {single.message}"
+    if not bool(has_signal(single)):
+        return (f"no signal: the {int(single.pixels_used)} used pixels average 0 in every channel "
+                "(all-black images? check the exposure and the files); the coefficients say "
+                "nothing about the lighting")
     rms = _host(single.rms)
     mean = _host(single.mean_value)
     relative = float(np.max(rms / np.maximum(np.abs(mean), 1e-30)))
     channels = single.coeffs.shape[-1]
     weak = [name for name, _ in weak_coefficients(single)]
-    parts = []
-    quality = "good fit" if relative < 0.05 else "poor fit"
-    parts.append(f"{quality}: RMS residual {100 * relative:.2g}% of mean")
+    good = relative < 0.05
+    residual = f"RMS residual {100 * relative:.2g}% of mean"
     if single.robust != "none":
         outliers = float(np.max(np.asarray(single.outlier_fraction)))
-        parts.append(f"{100 * outliers:.3g}% of pixels down-weighted ({single.robust})")
-    elif relative >= 0.05:
-        parts.append("outliers or shadows? try robust='huber' or 'cauchy'")
-    if weak:
-        parts.append(
-            f"weakly determined: {', '.join(weak)} (the normals cover only part of the "
-            "sphere, e.g. one view sees a hemisphere)"
-        )
+        residual += f", {100 * outliers:.3g}% of pixels down-weighted ({single.robust})"
+    elif not good:
+        residual += "; outliers or shadows? try robust='huber' or 'cauchy'"
+    coverage = (f"{len(weak)} of 9 coefficients per channel are weakly determined ({', '.join(weak)}): "
+                "the normals cover only part of the sphere (e.g. one view sees a hemisphere), so "
+                "the lighting is known only where they point")
+    if not weak:
+        sentence = f"{'good' if good else 'poor'} fit: {residual}, and all {9 * channels} coefficients determined"
+    elif good:
+        sentence = f"the model explains the pixels ({residual}), but {coverage}"
     else:
-        parts.append(f"all {9 * channels} coefficients determined")
+        sentence = f"poor fit ({residual}), and {coverage}"
+    notes = []
     low = float(np.min(np.asarray(single.min_irradiance) / np.maximum(np.asarray(single.mean_irradiance), 1e-30)))
     if low < -0.05:
-        parts.append(
+        notes.append(
             f"recovered irradiance negative in some directions (min {100 * low:.2g}% of mean; "
             "nonnegative=True adds a prior)"
         )
     if single.scale_ambiguous:
-        parts.append("albedo unknown: coefficients are albedo × lighting")
-    return "; ".join(parts)
+        notes.append("albedo unknown: coefficients are albedo × lighting")
+    return "; ".join([sentence, *notes])
 
 
 def statistics(result) -> dict:

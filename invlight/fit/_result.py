@@ -11,7 +11,7 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._vocabulary import WEAK_VARIANCE_INFLATION
-from invlight.fit._report import format_report, one_fit, statistics, verdict, weak_coefficients
+from invlight.fit._report import format_report, has_signal, one_fit, statistics, verdict, weak_coefficients
 
 
 class FitStatus(lx.RESULTS):  # pyright: ignore
@@ -126,6 +126,13 @@ class FitResult(eqx.Module):
     def weakly_determined(self):
         """(..., 9) bool: coefficients whose variance inflation exceeds the threshold."""
         return self.variance_inflation > WEAK_VARIANCE_INFLATION
+
+    @property
+    def has_signal(self):
+        """Whether the used pixels hold a signal (some channel's mean value above 0): bool, or
+        (N,) bool when batched. False for all-black images; the verdict then says so."""
+        value = has_signal(self)
+        return bool(value) if value.ndim == 0 else value
 
     @property
     def batch_shape(self) -> tuple[int, ...]:

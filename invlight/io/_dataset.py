@@ -29,7 +29,8 @@ class FitInputs:
     images : (N, H, W, 3) float32
         Linear values.
     normals : (H, W, 3) or (N, H, W, 3) float32
-    mask : (H, W) bool or None
+    mask : (H, W) or (N, H, W) bool or None
+        The mask file's, and-ed with the images' alpha (see ``alpha_masked``).
     saturated : (N, H, W) bool or None
         Pixels at the top code of an integer image or at/above the clip level.
     albedo : float, (3,) or (H, W[, 3]) float32
@@ -42,6 +43,10 @@ class FitInputs:
         The image files, in the order of ``images``.
     encodings : list of str
         Per image: "srgb" (linearised) or "linear".
+    alpha_masked : list of (Path, int)
+        Images with an alpha channel that is not opaque everywhere, and how many of their
+        pixels it leaves out: alpha is a mask (only pixels with alpha 1 are used, see
+        :func:`read_fit_inputs`), combined with ``mask``.
     """
 
     images: np.ndarray
@@ -53,6 +58,7 @@ class FitInputs:
     clip_level: Optional[float]
     paths: list
     encodings: list
+    alpha_masked: list = dataclasses.field(default_factory=list)
 
 
 def collect_image_paths(sources: Sequence) -> list[Path]:
@@ -175,6 +181,14 @@ def read_fit_inputs(
         Called as ``progress(done, total, path)`` after each image.
     normals_label : str, keyword-only
         How messages name ``normals`` when it is an array (a file is named by its path).
+
+    Notes
+    -----
+    Grey images are read as R = G = B (one channel of light, repeated). An image with an
+    alpha channel (RGBA PNG/TIFF, EXR with ``A``) uses it as a mask: only fully opaque pixels
+    (alpha 1) are fitted, since a partly transparent pixel mixes the object with whatever was
+    behind it; the mask is combined with ``mask`` and listed in
+    :attr:`FitInputs.alpha_masked`.
     """
     paths = collect_image_paths(images)
     if isinstance(normals, np.ndarray):
@@ -202,8 +216,21 @@ def read_fit_inputs(
     saturated = np.zeros((len(paths), height, width), bool)
     encodings = []
     integer = False
+    opaque_masks = None
+    alpha_masked: list = []
     for index, path in enumerate(paths):
-        image, info = read_image_with_info(path, colorspace=colorspace, clip_level=clip_level, allow_nonfinite=True)
+        image, info = read_image_with_info(path, colorspace=colorspace, clip_level=clip_level,
+                                           allow_nonfinite=True, channels=4)
+        # A file without alpha reads as alpha 1 everywhere (OpenEXR's rule): then no mask.
+        with np.errstate(invalid="ignore"):
+            opaque = image[..., 3] >= 1.0
+        image = image[..., :3]
+        if not opaque.all():
+            if opaque_masks is None:
+                opaque_masks = np.ones((len(paths), height, width), bool)
+            if opaque.shape == (height, width):
+                opaque_masks[index] = opaque
+            alpha_masked.append((path, int(np.sum(~opaque))))
         if image.shape[:2] != (height, width):
             raise InvlightError(
                 f"{path}: image is {image.shape[1]}×{image.shape[0]} pixels but "
@@ -224,6 +251,8 @@ def read_fit_inputs(
                 f"{mask}: mask is {describe_shape(mask_array.shape)} but the images are "
                 f"{len(paths)} × {(height, width)}"
             )
+    if opaque_masks is not None:
+        mask_array = opaque_masks if mask_array is None else (mask_array & opaque_masks)
     albedo_value, known = parse_albedo(albedo)
     if isinstance(albedo_value, np.ndarray) and albedo_value.ndim == 3:
         if albedo_value.shape[:2] != (height, width):
@@ -256,4 +285,5 @@ def read_fit_inputs(
         clip_level=clip_level if clip_level is not None else (1.0 if integer else None),
         paths=paths,
         encodings=encodings,
+        alpha_masked=alpha_masked,
     )

@@ -17,8 +17,10 @@ def read_envmap(path, *, format: str = "auto") -> EnvironmentMap:
     path : str or Path
         Any image :func:`invlight.io.read_image` reads (EXR, HDR, PFM, PNG, ...).
     format : str, keyword-only
-        ``"auto"`` (default): from the EXR ``envmap`` attribute, or else the aspect ratio
-        (:func:`invlight.envmap.detect_format`); or one of :data:`invlight.envmap.FORMATS`, checked against the image's shape.
+        ``"auto"`` (default): from the EXR ``envmap`` attribute, or else the shape and the
+        content (a cross's unused cells, a probe's corners must be empty:
+        :func:`invlight.envmap.detect_format`); or one of :data:`invlight.envmap.FORMATS`,
+        checked against the image's shape only (an explicit format wins over the content).
 
     Returns
     -------
@@ -29,7 +31,7 @@ def read_envmap(path, *, format: str = "auto") -> EnvironmentMap:
     header = getattr(info, "header", None) or {}
     try:
         if format == "auto":
-            format = detect_format(image.shape, header=header)
+            format = detect_format(image.shape, header=header, image=image)
         else:
             solid_angles(image.shape, check_format(format))  # checks the shape fits the format
     except InvlightError as error:

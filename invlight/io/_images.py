@@ -36,6 +36,7 @@ import numpy as np
 
 from invlight.color import srgb_decode_table, tonemap
 from invlight.errors import InvlightError, check_clip_level, describe_shape
+from invlight.irradiance import check_normal_encoding
 from invlight.io._exr import read_exr, read_exr_vectors, write_exr
 from invlight.io._files import atomic_write, check_readable, load_npy
 from invlight.io._hdr import RGBE_DECODES, read_hdr, write_hdr
@@ -409,6 +410,7 @@ def read_normal_map(path) -> np.ndarray:
             f"{path}: normal map must have shape (H, W, 3) or (N, H, W, 3); got "
             f"{describe_shape(array.shape)}"
         )
+    check_normal_encoding(array, name=str(path))
     return array
 
 
