@@ -78,7 +78,8 @@ def test_optional_outputs(exr_dataset, tmp_path):
     mean = np.sum(irradiance * weights, axis=(0, 1)) / np.sum(weights)
     np.testing.assert_allclose(mean, np.sqrt(np.pi) / 2 * truth[0], rtol=2e-3)
     preview = read_image(paths["sphere.png"])
-    assert preview.shape == (128, 256, 3) and preview.max() > 0.1
+    # A labelled picture (two spheres, titles, a colour bar): wider than tall, and lit.
+    assert preview.shape[2] == 3 and preview.shape[1] > preview.shape[0] >= 128 and preview.max() > 0.1
     residuals = read_image(paths["residuals.exr"])
     assert residuals.shape == (24, 4 * 24, 3)
     assert np.max(np.abs(residuals)) < 1e-5  # noiseless data: residuals at float32 rounding

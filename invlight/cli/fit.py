@@ -32,7 +32,8 @@ from invlight.io import (
     read_fit_inputs,
     write_coefficients,
     write_image,
-    write_preview,
+    write_labelled_panels,
+    write_signed_panels,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
 from invlight.transfer import pixel_transfer, shade_transfer
@@ -128,7 +129,7 @@ def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: s
 
 
 def _sphere_preview(coeffs, frame: str):
-    """Two orthographic views of a white sphere lit by ``coeffs``: from +x and from −x."""
+    """Two orthographic views (H, W, 3) of a white sphere lit by ``coeffs``: from +x and from −x."""
     import numpy as np
 
     import invlight as il
@@ -146,12 +147,12 @@ def _sphere_preview(coeffs, frame: str):
         world[r2 >= 1] = 0
         normals = world @ frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
         views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
-    return np.concatenate(views, axis=1)
+    return views
 
 
 def _residual_image(inputs, result, per_image: bool, transfer=None):
-    """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere),
-    side by side: (H, N·W, 3)."""
+    """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere):
+    a list of N (H, W, 3) arrays."""
     import numpy as np
 
     import invlight as il
@@ -173,20 +174,20 @@ def _residual_image(inputs, result, per_image: bool, transfer=None):
             model = np.asarray(shade_transfer(coeffs, transfer[i], albedo=albedo))
         residual = np.where(used[i][..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
         tiles.append(residual.astype(np.float32))
-    return np.concatenate(tiles, axis=1)
+    return tiles
 
 
-def _write_residuals(path: Path, residual, rms) -> None:
+def _write_residuals(path: Path, tiles, rms, names) -> None:
     import numpy as np
 
-
     if path.suffix.lower() == ".png":
-        # Signed residuals as grey around ½: ±4 RMS spans the range (a PNG cannot hold signs).
+        # A picture: per image and channel, blue below the model and red above, ±4 RMS.
         spread = 4.0 * max(float(np.max(rms)), 1e-12)
-        shown = np.clip(0.5 + 0.5 * residual / spread, 0.0, 1.0)
-        write_image(path, shown.astype(np.float32), encoding="linear")
-    else:
-        write_image(path, residual)
+        write_signed_panels(path, tiles, titles=names, spread=spread,
+                            title="residuals v − a E/π over the used pixels (0 elsewhere)",
+                            value_label=f"pixel value − model (linear; ends at ±4 RMS = ±{spread:.3g})")
+    else:  # the numbers: the images side by side, (H, N·W, 3)
+        write_image(path, np.concatenate(tiles, axis=1))
 
 
 @app.command()
@@ -247,10 +248,12 @@ def fit(
         None, "--irradiance-map", help="Also write the recovered irradiance as a 64×32 lat-long map (.exr, .pfm, .hdr)."
     ),
     preview: Optional[Path] = typer.Option(
-        None, "--preview", help="Also write a PNG of a white sphere under the recovered lighting (front and back)."
+        None, "--preview", help="Also write a PNG of a white sphere under the recovered lighting, from +x and −x, "
+        "titled, with a colour bar of the linear values."
     ),
     residuals: Optional[Path] = typer.Option(
-        None, "--residuals", help="Also write the residuals v − aE/π (.exr signed; .png grey ±4 RMS)."
+        None, "--residuals", help="Also write the residuals v − aE/π: .exr/.pfm the signed values (images side "
+        "by side), .png a picture per image and channel with a colour bar (blue −, red +, ±4 RMS)."
     ),
 ) -> None:
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
@@ -377,7 +380,12 @@ def fit(
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
 
-                written.append(write_preview(_indexed(preview, i, len(fits)), _sphere_preview(coeffs, frame)))
+                front, back = _sphere_preview(coeffs, frame)
+                written.append(write_labelled_panels(
+                    _indexed(preview, i, len(fits)), [front, back],
+                    titles=["seen from +x (world)", "seen from −x (world), z up"],
+                    title=f"a white sphere under the recovered lighting ({title})",
+                    value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
                 "fit": single.statistics(),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
@@ -385,8 +393,8 @@ def fit(
             }
             written.append(write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame, metadata=metadata))
         if residuals is not None:
-            residual = _residual_image(inputs, result, per_image, transfer)
-            _write_residuals(residuals, residual, np.asarray(result.rms))
+            tiles = _residual_image(inputs, result, per_image, transfer)
+            _write_residuals(residuals, tiles, np.asarray(result.rms), [p.name for p in inputs.paths])
             written.append(residuals)
     except BaseException:
         for path in written:  # no partial set of outputs

@@ -13,7 +13,7 @@ from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import check_frame, check_map_format, FRAME_HELP, listing, MAP_FORMATS
 from invlight.errors import InvlightError
 from invlight.frames import change_frame
-from invlight.io import write_coefficients, write_image, write_preview
+from invlight.io import write_coefficients, write_image, write_labelled_panels
 from invlight.irradiance import irradiance_matrix
 from invlight.prefiltering import (
     brute_force_irradiance,
@@ -67,7 +67,7 @@ def prefilter(
         None, "--reference", help="Write the brute-force irradiance map (eq 1 over the full map; slow)."
     ),
     preview: Optional[Path] = typer.Option(
-        None, "--preview", help="Write a tone-mapped PNG: the map (top) and E/π (bottom), lat-long."
+        None, "--preview", help="Write a PNG: the map and E/π side by side (lat-long), titled, with a colour bar."
     ),
     matrices: bool = typer.Option(
         False, "--matrices", help="Also print the three 4×4 matrices M of eq 12 (order 2 only)."
@@ -166,13 +166,12 @@ def prefilter(
             samples=max(1, min(4, image.shape[0] // latlong[0])),
         )
         shown_irradiance = irradiance_map(world, format="latlong", shape=latlong)
-        stacked = np.concatenate(
-            [np.asarray(shown_map), np.asarray(shown_irradiance) / np.pi], axis=0
-        )
-        # expose so that the map's mean lands at mid-grey: maps differ by orders of magnitude
-        mean = float(np.mean(stacked))
-        exposure = float(np.log2(0.18 / mean)) if mean > 0 and np.isfinite(mean) else 0.0
-        write_preview(preview, stacked, exposure=exposure)
+        # One colour bar for both: a Lambertian surface under the map has the values E/π.
+        write_labelled_panels(
+            preview, [np.asarray(shown_map), np.asarray(shown_irradiance) / np.pi],
+            titles=[f"the map ({map_format}, shown lat-long)", f"E/π from the {len(coeffs)} coefficients"],
+            title=f"{envmap.name}: radiance and the irradiance it gives (frame world, z up)",
+            value_label="linear value (white: the 99.5th percentile)")
         stderr.print(f"wrote {preview}")
 
 
