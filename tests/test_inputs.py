@@ -206,3 +206,35 @@ def test_generate_refuses_a_full_destination_before_rendering(tmp_path, monkeypa
     with pytest.raises(InvlightError, match="not an invlight dataset"):
         synth.generate("sphere", tmp_path / "out", overwrite=True)
     assert (tmp_path / "out" / "notes.txt").read_text() == "mine"
+
+
+def test_labelled_pictures_carry_titles_and_a_colour_bar(tmp_path):
+    from invlight.color import linear_to_srgb
+    from invlight.io import labelled_panels_figure, signed_panels_figure, write_signed_panels
+
+    ramp = np.tile(np.linspace(0, 2, 16, dtype=np.float32)[None, :, None], (8, 1, 3))
+    figure = labelled_panels_figure([ramp, ramp], titles=["front", "back"], title="a sphere", value_label="radiance")
+    panels, bar = figure.axes[:2], figure.axes[2]
+    assert [axis.get_title() for axis in panels] == ["front", "back"]
+    assert figure._suptitle.get_text() == "a sphere" and bar.get_ylabel() == "radiance"
+    white = float(np.percentile(ramp, 99.5))
+    np.testing.assert_allclose(bar.get_ylim(), (0.0, white))
+    # Shown as sRGB of value / white: a pixel and the colour bar at its value look the same.
+    shown = panels[0].get_images()[0].get_array()
+    np.testing.assert_allclose(shown[0, 5], np.asarray(linear_to_srgb(min(ramp[0, 5, 0] / white, 1.0))), atol=1e-6)
+
+    residual = np.zeros((6, 6, 3), np.float32)
+    residual[0, 0] = (-1.0, 0.5, 3.0)
+    figure = signed_panels_figure([residual, -residual], titles=["a.exr", "b.exr"], title="residuals",
+                                  value_label="v - model", spread=2.0)
+    rows = [axis.get_ylabel() for axis in figure.axes[:6] if axis.get_ylabel()]
+    assert rows == ["R", "G", "B"]  # row labels on the first column
+    assert [axis.get_title() for axis in figure.axes[:6] if axis.get_title()] == ["a.exr", "b.exr"]
+    bar = figure.axes[-1]
+    assert bar.get_ylabel() == "v - model"
+    np.testing.assert_allclose(bar.get_ylim(), (-2.0, 2.0))
+    path = write_signed_panels(tmp_path / "r.png", [residual], titles=["a"], title="t", value_label="v", spread=1.0)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and b"Matplotlib" in path.read_bytes()[:200]
+    with pytest.raises(InvlightError, match="spread must be a positive number"):
+        write_signed_panels(tmp_path / "bad.png", [residual], titles=["a"], title="t", value_label="v", spread=0)
+    assert not (tmp_path / "bad.png").exists()

@@ -23,7 +23,8 @@ module              holds
                     ``_opencv_calibration``: OpenCV ``FileStorage`` YAML/XML, JSON, npz)
 ``_depth``          :func:`read_depth_map` (``.npy`` or EXR z-depth)
 ``_figures``        labelled pictures (titles, colour bars; matplotlib):
-                    :func:`write_labelled_panels`, :func:`write_signed_panels`
+                    :func:`write_labelled_panels`, :func:`write_signed_panels` (and
+                    the figures themselves)
 ``_files``          shared helpers: :func:`atomic_write`, :func:`load_npy`,
                     :func:`check_readable`, :func:`write_npy`
 ==================  ==========================================================================
@@ -60,7 +61,7 @@ from invlight.io._transforms import read_transforms, resolve_image_path, write_t
 from invlight.io._dataset import FitInputs, collect_image_paths, parse_albedo, read_fit_inputs, read_mask
 from invlight.io._envmap import read_envmap
 from invlight.io._exr import write_exr
-from invlight.io._figures import write_labelled_panels, write_signed_panels
+from invlight.io._figures import labelled_panels_figure, signed_panels_figure, write_labelled_panels, write_signed_panels
 from invlight.io._files import atomic_write, check_readable, load_npy, npy_bytes, write_npy
 from invlight.io._hdr import RGBE_DECODES, write_hdr
 from invlight.io._images import (
@@ -98,6 +99,8 @@ __all__ = [
     "write_preview",
     "write_labelled_panels",
     "write_signed_panels",
+    "labelled_panels_figure",
+    "signed_panels_figure",
     # colour maths (from invlight.color)
     "tonemap",
     "srgb_to_linear",

@@ -18,7 +18,7 @@ from invlight.color import linear_to_srgb
 from invlight.errors import InvlightError, describe_shape
 from invlight.io._files import atomic_write
 
-__all__ = ["write_labelled_panels", "write_signed_panels"]
+__all__ = ["labelled_panels_figure", "signed_panels_figure", "write_labelled_panels", "write_signed_panels"]
 
 _DPI = 100
 
@@ -53,6 +53,13 @@ def _check_panels(panels, titles, channels: int | None = 3) -> list[np.ndarray]:
 
 def write_labelled_panels(path, panels: Sequence, *, titles: Sequence[str], title: str,
                           value_label: str, white: float | None = None) -> Path:
+    """Write :func:`labelled_panels_figure` to ``path`` (a ``.png``, atomically); returns the Path."""
+    return _save(labelled_panels_figure(panels, titles=titles, title=title, value_label=value_label,
+                                        white=white), path)
+
+
+def labelled_panels_figure(panels: Sequence, *, titles: Sequence[str], title: str, value_label: str,
+                           white: float | None = None):
     """Linear RGB images side by side, titled, with a colour bar from 0 to ``white``.
 
     Each channel is shown as ``linear_to_srgb(value / white)`` (clipped at 1): the colour bar,
@@ -60,8 +67,6 @@ def write_labelled_panels(path, panels: Sequence, *, titles: Sequence[str], titl
 
     Parameters
     ----------
-    path : str or Path
-        A ``.png`` file, written atomically.
     panels : sequence of (H, W, 3) float
         Linear values; NaN and Inf are shown black.
     titles : sequence of str
@@ -76,7 +81,7 @@ def write_labelled_panels(path, panels: Sequence, *, titles: Sequence[str], titl
 
     Returns
     -------
-    Path
+    matplotlib.figure.Figure
     """
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
@@ -99,11 +104,18 @@ def write_labelled_panels(path, panels: Sequence, *, titles: Sequence[str], titl
     bar = figure.colorbar(ScalarMappable(Normalize(0.0, white), ramp), ax=list(axes), shrink=0.85)
     bar.set_label(value_label, fontsize=8)
     figure.suptitle(title, fontsize=10)
-    return _save(figure, path)
+    return figure
 
 
 def write_signed_panels(path, panels: Sequence, *, titles: Sequence[str], title: str,
                         value_label: str, spread: float, channel_names: Sequence[str] = ("R", "G", "B")) -> Path:
+    """Write :func:`signed_panels_figure` to ``path`` (a ``.png``, atomically); returns the Path."""
+    return _save(signed_panels_figure(panels, titles=titles, title=title, value_label=value_label,
+                                      spread=spread, channel_names=channel_names), path)
+
+
+def signed_panels_figure(panels: Sequence, *, titles: Sequence[str], title: str, value_label: str,
+                         spread: float, channel_names: Sequence[str] = ("R", "G", "B")):
     """Signed values (residuals) per channel and panel in a diverging colour map, ±``spread``.
 
     One row per channel, one column per panel; blue is negative, red positive, white 0, and
@@ -111,8 +123,6 @@ def write_signed_panels(path, panels: Sequence, *, titles: Sequence[str], title:
 
     Parameters
     ----------
-    path : str or Path
-        A ``.png`` file, written atomically.
     panels : sequence of (H, W, C) float
     titles : sequence of str
         One per panel (the column headings).
@@ -126,7 +136,7 @@ def write_signed_panels(path, panels: Sequence, *, titles: Sequence[str], title:
 
     Returns
     -------
-    Path
+    matplotlib.figure.Figure
     """
     arrays = _check_panels(panels, titles, channels=None)
     channels = arrays[0].shape[-1]
@@ -153,4 +163,4 @@ def write_signed_panels(path, panels: Sequence, *, titles: Sequence[str], title:
     bar = figure.colorbar(image, ax=axes.ravel().tolist(), shrink=0.85, extend="both")
     bar.set_label(value_label, fontsize=8)
     figure.suptitle(title, fontsize=10)
-    return _save(figure, path)
+    return figure
