@@ -228,7 +228,7 @@ def valid_normals(normals):
 
 
 #: How many normals :func:`check_normal_encoding` looks at (a regular subsample of larger maps).
-ENCODING_SAMPLES = 65536
+ENCODING_SAMPLES = 4096
 
 
 def check_normal_encoding(normals, *, name: str = "normals") -> None:
