@@ -96,7 +96,10 @@ def test_bad_input_is_one_line_and_exit_one(latlong_map, arguments, message):
 
 def test_square_map_without_format_asks_for_it(tmp_path):
     path = tmp_path / "probe.exr"
-    write_exr(path, np.ones((16, 16, 3), np.float32))
+    # A probe: light inside the disc, empty corners (a square with full corners is no probe).
+    centres = 2 * (np.arange(16) + 0.5) / 16 - 1
+    inside = np.hypot(centres[None, :], centres[:, None]) < 1
+    write_exr(path, np.where(inside[..., None], 1.0, 0.0).astype(np.float32) * np.ones((16, 16, 3), np.float32))
     result = runner.invoke(app, ["prefilter", str(path)])
     assert result.exit_code == 1 and "--format angular" in result.stderr
     result = runner.invoke(app, ["prefilter", str(path), "--format", "angular"])

@@ -76,7 +76,8 @@ def test_synth_command_writes_a_dataset(tmp_path):
         (["render", "missing.json", "--normals", "n.npy", "-o", "out.exr"], "missing.json: no such file"),
         (["render", "LIGHT", "-o", "out.exr"], "exactly one of --normals"),
         (["render", "LIGHT", "--normals", "NORMALS", "--mesh", "box", "-o", "out.exr"], "exactly one of --normals"),
-        (["render", "LIGHT", "--normals", "NORMALS4", "-o", "out.exr"], "choose one with --index"),
+        # (An (N, H, W, 3) file without --index renders every map: tests/test_cli_inputs.py.)
+        (["render", "LIGHT", "--normals", "NORMALS4", "--index", "5", "-o", "out.exr"], "--index must be in [0, 1]; got 5"),
         (["render", "LIGHT", "--normals", "NORMALS", "--albedo", "1,2", "-o", "out.exr"], "--albedo"),
         (["render", "LIGHT", "--normals", "NORMALS", "-o", "out.jpg"], "output must end in"),
         (["render", "LIGHT", "--mesh", "box", "--eye", "1,2", "-o", "out.exr"], "--eye must be three numbers"),
