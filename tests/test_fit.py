@@ -399,7 +399,9 @@ def _nan_image():
 BAD_INPUTS = [
     ("2-channel normals", dict(normals=GOOD_NORMALS[..., :2]), r"normals must have shape \(H, W, 3\)"),
     ("4-channel normals", dict(normals=np.concatenate([GOOD_NORMALS, GOOD_NORMALS[..., :1]], -1)), r"got \(16, 16, 4\)"),
-    ("flat image", dict(images=GOOD_IMAGE.reshape(-1, 3)), r"images must have shape \(H, W, C\)"),
+    # (A 2-D array is one grey image: tests/test_inputs.py.)
+    ("flat image", dict(images=GOOD_IMAGE.reshape(-1)), r"images must have shape \(H, W\) \(one grey image\), \(H, W, C\)"),
+    ("pixel list", dict(images=GOOD_IMAGE.reshape(-1, 3)), r"do not match the images' size \(H, W\) = \(256, 3\)"),
     ("size mismatch", dict(normals=sphere_view(12)), r"do not match the images' size"),
     ("count mismatch", dict(images=np.stack([GOOD_IMAGE] * 3), normals=np.stack([GOOD_NORMALS] * 2)), r"hold 2 maps for 3 images"),
     ("mask shape", dict(mask=np.ones((16, 15), bool)), r"mask must have shape"),

@@ -62,7 +62,8 @@ def input_layout(images, normals, mask, saturated, albedo, transfer=None):
         raise InvlightError("normals are needed (or transfer vectors, transfer=, for a shadow-aware fit)")
     if len(image_shape) not in (3, 4):
         raise InvlightError(
-            f"images must have shape (H, W, C) or (N, H, W, C); got {describe_shape(image_shape)}"
+            f"images must have shape (H, W) (one grey image), (H, W, C) or (N, H, W, C); got "
+            f"{describe_shape(image_shape)}"
         )
     if len(image_shape) == 3:
         image_shape = (1,) + image_shape
