@@ -336,7 +336,7 @@ def fit(
             names = [inputs.paths[i].name] if per_image else [p.name for p in inputs.paths]
             shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
             raise InvlightError(
-                f"{shown}: no signal: the {int(single.pixels_used)} used pixels are 0 in every "
+                f"{shown}: no signal: the {int(single.pixels_used)} used pixels average 0 or less in every "
                 "channel (all-black images? check the exposure and the files); nothing to fit")
 
     if Path(sys.argv[0]).name in ("invlight", "__main__.py") and sys.argv[1:2] == ["fit"]:

@@ -84,7 +84,7 @@ def verdict(result) -> str:
     if not bool(np.asarray(single.success)):
         return f"fit failed: {single.message}"
     if not bool(has_signal(single)):
-        return (f"no signal: the {int(single.pixels_used)} used pixels average 0 in every channel "
+        return (f"no signal: the {int(single.pixels_used)} used pixels average 0 or less in every channel "
                 "(all-black images? check the exposure and the files); the coefficients say "
                 "nothing about the lighting")
     rms = _host(single.rms)
