@@ -311,7 +311,10 @@ def test_single_view_reports_the_weak_combination_along_the_view_axis():
     gram = 4 * math.pi * basis.T @ basis / used.sum()
     np.testing.assert_allclose(np.asarray(result.variance_inflation), np.diag(np.linalg.inv(gram)), rtol=1e-3)
     verdict = result.verdict()
-    assert "weakly determined: L00" in verdict and "hemisphere" in verdict
+    # One sentence: the small residual and the weak coverage, never "good fit" beside "weak".
+    assert verdict.startswith("the model explains the pixels (RMS residual"), verdict
+    assert f"but {len(weak)} of 9 coefficients per channel are weakly determined (L00" in verdict
+    assert "hemisphere" in verdict and "good fit" not in verdict
     explanation = dict(result.weak_coefficients())["L11"]
     assert "L00" in explanation and "full-sphere" in explanation
     # condition number of the design matrix, against numpy
@@ -396,7 +399,9 @@ def _nan_image():
 BAD_INPUTS = [
     ("2-channel normals", dict(normals=GOOD_NORMALS[..., :2]), r"normals must have shape \(H, W, 3\)"),
     ("4-channel normals", dict(normals=np.concatenate([GOOD_NORMALS, GOOD_NORMALS[..., :1]], -1)), r"got \(16, 16, 4\)"),
-    ("flat image", dict(images=GOOD_IMAGE.reshape(-1, 3)), r"images must have shape \(H, W, C\)"),
+    # (A 2-D array is one grey image: tests/test_inputs.py.)
+    ("flat image", dict(images=GOOD_IMAGE.reshape(-1)), r"images must have shape \(H, W\) \(one grey image\), \(H, W, C\)"),
+    ("pixel list", dict(images=GOOD_IMAGE.reshape(-1, 3)), r"do not match the images' size \(H, W\) = \(256, 3\)"),
     ("size mismatch", dict(normals=sphere_view(12)), r"do not match the images' size"),
     ("count mismatch", dict(images=np.stack([GOOD_IMAGE] * 3), normals=np.stack([GOOD_NORMALS] * 2)), r"hold 2 maps for 3 images"),
     ("mask shape", dict(mask=np.ones((16, 15), bool)), r"mask must have shape"),

@@ -20,7 +20,7 @@ import typer
 from invlight.capture import mesh_normals
 from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
 from invlight.cli._common import app, run_command, stderr, stdout
-from invlight.cli._options import COLORSPACES, FRAME_NAMES, check_choice, check_frame, listing
+from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import ROBUST_LOSSES
 from invlight.frames import frame_matrix
@@ -32,7 +32,8 @@ from invlight.io import (
     read_fit_inputs,
     write_coefficients,
     write_image,
-    write_preview,
+    write_labelled_panels,
+    write_signed_panels,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
 from invlight.transfer import pixel_transfer, shade_transfer
@@ -129,7 +130,7 @@ def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: s
 
 
 def _sphere_preview(coeffs, frame: str):
-    """Two orthographic views of a white sphere lit by ``coeffs``: from +x and from −x."""
+    """Two orthographic views (H, W, 3) of a white sphere lit by ``coeffs``: from +x and from −x."""
     import numpy as np
 
     import invlight as il
@@ -147,12 +148,12 @@ def _sphere_preview(coeffs, frame: str):
         world[r2 >= 1] = 0
         normals = world @ frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
         views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
-    return np.concatenate(views, axis=1)
+    return views
 
 
 def _residual_image(inputs, result, per_image: bool, transfer=None):
-    """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere),
-    side by side: (H, N·W, 3)."""
+    """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere):
+    a list of N (H, W, 3) arrays."""
     import numpy as np
 
     import invlight as il
@@ -174,20 +175,20 @@ def _residual_image(inputs, result, per_image: bool, transfer=None):
             model = np.asarray(shade_transfer(coeffs, transfer[i], albedo=albedo))
         residual = np.where(used[i][..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
         tiles.append(residual.astype(np.float32))
-    return np.concatenate(tiles, axis=1)
+    return tiles
 
 
-def _write_residuals(path: Path, residual, rms) -> None:
+def _write_residuals(path: Path, tiles, rms, names) -> None:
     import numpy as np
 
-
     if path.suffix.lower() == ".png":
-        # Signed residuals as grey around ½: ±4 RMS spans the range (a PNG cannot hold signs).
+        # A picture: per image and channel, blue below the model and red above, ±4 RMS.
         spread = 4.0 * max(float(np.max(rms)), 1e-12)
-        shown = np.clip(0.5 + 0.5 * residual / spread, 0.0, 1.0)
-        write_image(path, shown.astype(np.float32), encoding="linear")
-    else:
-        write_image(path, residual)
+        write_signed_panels(path, tiles, titles=names, spread=spread,
+                            title="residuals v − a E/π over the used pixels (0 elsewhere)",
+                            value_label=f"pixel value − model (linear; ends at ±4 RMS = ±{spread:.3g})")
+    else:  # the numbers: the images side by side, (H, N·W, 3)
+        write_image(path, np.concatenate(tiles, axis=1))
 
 
 def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transfer, index, mesh):
@@ -258,18 +259,20 @@ def fit(
     per_image: bool = typer.Option(
         False, "--per-image", help="One fit per image (writes OUTPUT_000.json, ...) instead of one joint fit."
     ),
-    frame: str = typer.Option(
-        "world", "--frame", help="Frame of the normals, and so of the coefficients: "
-        f"{listing(FRAME_NAMES)} (docs/conventions.md)."
+    frame: Optional[str] = typer.Option(
+        None, "--frame", help=f"Frame the normals are in, and so the coefficients: {FRAME_HELP} "
+        "Default world (with --mesh: the cameras' world frame)."
     ),
     irradiance_map: Optional[Path] = typer.Option(
         None, "--irradiance-map", help="Also write the recovered irradiance as a 64×32 lat-long map (.exr, .pfm, .hdr)."
     ),
     preview: Optional[Path] = typer.Option(
-        None, "--preview", help="Also write a PNG of a white sphere under the recovered lighting (front and back)."
+        None, "--preview", help="Also write a PNG of a white sphere under the recovered lighting, from +x and −x, "
+        "titled, with a colour bar of the linear values."
     ),
     residuals: Optional[Path] = typer.Option(
-        None, "--residuals", help="Also write the residuals v − aE/π (.exr signed; .png grey ±4 RMS)."
+        None, "--residuals", help="Also write the residuals v − aE/π: .exr/.pfm the signed values (images side "
+        "by side), .png a picture per image and channel with a colour bar (blue −, red +, ±4 RMS)."
     ),
     report_page: Optional[Path] = typer.Option(
         None, "--report", help="Also write the viewer page of the fit (.html, as invlight view): "
@@ -289,7 +292,8 @@ def fit(
     image_sources, normals_path = _split_paths(paths, mesh)
     check_choice("--robust", robust, ROBUST_LOSSES)
     check_choice("--colorspace", colorspace, COLORSPACES)
-    check_frame("--frame", frame)
+    frame_given = frame is not None
+    frame = check_frame("--frame", frame) if frame_given else "world"
     check_clip_level(clip, "--clip")
     check_ridge(ridge, "--ridge")
     _check_output("--output", output, (".json", ".npy"))
@@ -322,6 +326,9 @@ def fit(
             normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
         )
     count = inputs.images.shape[0]
+    for path, transparent in inputs.alpha_masked:
+        stderr.print(f"{path.name}: alpha used as a mask ({transparent} pixels not opaque, left out)",
+                     markup=False, highlight=False, soft_wrap=True)
 
     with stderr.status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
         import numpy as np
@@ -349,6 +356,12 @@ def fit(
         if not bool(success[i]):
             where = f"{inputs.paths[i].name}: " if per_image else ""
             raise InvlightError(f"{where}fit failed: {single.message}")
+        if not single.has_signal:
+            names = [inputs.paths[i].name] if per_image else [p.name for p in inputs.paths]
+            shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+            raise InvlightError(
+                f"{shown}: no signal: the {int(single.pixels_used)} used pixels average 0 or less in every "
+                "channel (all-black images? check the exposure and the files); nothing to fit")
 
     if Path(sys.argv[0]).name in ("invlight", "__main__.py") and sys.argv[1:2] == ["fit"]:
         command = shlex.join(["invlight", *sys.argv[1:]])
@@ -367,6 +380,13 @@ def fit(
         "albedo": "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
+    # The frame is the normals': name where that comes from, not only the label.
+    if mesh is not None:
+        frame_title = f"{frame} frame: the frame of the cameras in {cameras.name}"
+    elif frame_given:
+        frame_title = f"{frame} frame, as --frame says {normals_path.name} is"
+    else:
+        frame_title = f"the frame of {normals_path.name}, taken as world (--frame names another)"
     written: list[Path] = []
     try:
         from invlight.fit import format_report
@@ -374,7 +394,7 @@ def fit(
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
-            report = format_report(single, title=f"lighting coefficients L_lm ({frame} frame), {title}")
+            report = format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}")
             stdout.print(report, markup=False, highlight=False, soft_wrap=True)
             coeffs = np.asarray(single.coeffs, np.float64)
             if irradiance_map is not None:
@@ -384,7 +404,12 @@ def fit(
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
 
-                written.append(write_preview(_indexed(preview, i, len(fits)), _sphere_preview(coeffs, frame)))
+                front, back = _sphere_preview(coeffs, frame)
+                written.append(write_labelled_panels(
+                    _indexed(preview, i, len(fits)), [front, back],
+                    titles=["seen from +x (world)", "seen from −x (world), z up"],
+                    title=f"a white sphere under the recovered lighting ({title})",
+                    value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
                 "fit": single.statistics(),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
@@ -395,8 +420,8 @@ def fit(
                 written.append(_write_report(_indexed(report_page, i, len(fits)), coeffs, frame, metadata, inputs,
                                              transfer, i if per_image else None, mesh))
         if residuals is not None:
-            residual = _residual_image(inputs, result, per_image, transfer)
-            _write_residuals(residuals, residual, np.asarray(result.rms))
+            tiles = _residual_image(inputs, result, per_image, transfer)
+            _write_residuals(residuals, tiles, np.asarray(result.rms), [p.name for p in inputs.paths])
             written.append(residuals)
     except BaseException:
         for path in written:  # no partial set of outputs
