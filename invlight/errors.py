@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import numbers
 
-__all__ = ["InvlightError", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape"]
+__all__ = ["InvlightError", "check_choice", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape"]
 
 
 class InvlightError(ValueError):
@@ -42,6 +42,23 @@ def check_last_axis(name: str, shape, size: int, what: str = "") -> None:
         raise InvlightError(
             f"{name} must have shape (..., {size}){extra}; got {describe_shape(shape)}"
         )
+
+
+def check_choice(option: str, value, choices):
+    """``value`` if it is one of ``choices``, else an error naming ``option`` and the choices.
+
+    Parameters
+    ----------
+    option : str
+        How the caller calls the option in the message (``--robust``, ``robust``).
+    value : object
+        The value that arrived.
+    choices : sequence
+        The library's own vocabulary (``ROBUST_LOSSES``, ``COLORSPACES``, ...).
+    """
+    if value not in choices:
+        raise InvlightError(f"{option} must be one of {', '.join(map(str, choices))}; got {value!r}")
+    return value
 
 
 def check_clip_level(value, name: str = "clip_level"):

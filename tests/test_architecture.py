@@ -25,6 +25,7 @@ LAYERS = {
     "prefiltering": 1, "cameras": 1,
     "io": 2, "images": 2, "coeffio": 2, "fitio": 2,
     "geometry": 3, "render": 3, "sensor": 3, "synth": 3, "fit": 3, "capture": 3, "transfer": 3,
+    "batch": 3,
     "cli": 4, "__main__": 4,
 }
 

@@ -14,5 +14,5 @@ from invlight.cli._common import app, main
 __all__ = ["app", "main"]
 
 # Each module adds its command to `app` when imported.
-for _name in ("info", "prefilter", "render", "synth", "fit", "normals"):
+for _name in ("info", "prefilter", "render", "synth", "fit", "normals", "batch"):
     importlib.import_module(f"invlight.cli.{_name}")

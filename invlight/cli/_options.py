@@ -8,7 +8,7 @@ the help cannot drift from what the library accepts.
 from __future__ import annotations
 
 from invlight.envmap import check_format, FORMATS
-from invlight.errors import InvlightError
+from invlight.errors import InvlightError, check_choice  # check_choice: re-exported for the commands
 from invlight.frames import frame_matrix, FRAMES
 from invlight.geometry import PRIMITIVES, PROJECTIONS
 from invlight.io import COLORSPACES, IMAGE_WRITE_SUFFIXES, MESH_OUTPUT_SUFFIXES
@@ -37,17 +37,6 @@ def listing(choices) -> str:
     """``"a, b or c"``: a help-text list of the choices."""
     choices = [str(c) for c in choices]
     return choices[0] if len(choices) == 1 else ", ".join(choices[:-1]) + " or " + choices[-1]
-
-
-def check_choice(option: str, value: str, choices) -> str:
-    """``value`` if it is one of ``choices``, else an error naming ``option`` and the choices.
-
-    For vocabularies the library checks only deep inside a computation (after files are read):
-    the command checks them first, against the library's own tuple, and fails before any work.
-    """
-    if value not in choices:
-        raise InvlightError(f"{option} must be one of {', '.join(map(str, choices))}; got {value!r}")
-    return value
 
 
 def check_map_format(option: str, value: str) -> str:

@@ -96,7 +96,8 @@ def _to_json(value):
 
 
 def write_coefficients(
-    path, coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None
+    path, coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None,
+    exclusive: bool = False,
 ) -> Path:
     """Write a coefficient file: ``.json`` (docs/conventions.md) or ``.npy`` ((L+1)², 3) float64.
 
@@ -111,16 +112,19 @@ def write_coefficients(
     frame : str, keyword-only
     metadata : mapping, keyword-only, optional
         Extra JSON entries (see :func:`coefficients_document`).
+    exclusive : bool, keyword-only
+        Never replace an existing file: raise ``FileExistsError`` instead (see
+        :func:`invlight.io.atomic_write`).
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npy":
-        return atomic_write(path, npy_bytes(_as_coefficient_array(coeffs)))
+        return atomic_write(path, npy_bytes(_as_coefficient_array(coeffs)), exclusive=exclusive)
     if suffix != ".json":
         raise InvlightError(f"{path}: coefficient files end in .json or .npy; got {suffix!r}")
     document = coefficients_document(coeffs, frame=frame, metadata=metadata)
     text = json.dumps(document, indent=1, default=_to_json, allow_nan=False)
-    return atomic_write(path, text + "\n")
+    return atomic_write(path, text + "\n", exclusive=exclusive)
 
 
 def read_coefficients(path, *, with_document: bool = False):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import io
 import os
 import tempfile
@@ -25,7 +26,7 @@ class Decoded:
     original_channels: tuple
 
 
-def atomic_write(path, data: bytes | str) -> Path:
+def atomic_write(path, data: bytes | str, *, exclusive: bool = False) -> Path:
     """Write ``data`` to ``path`` through a temporary file and a rename (no partial file).
 
     The temporary file is in the same folder (a rename within one file system is atomic) and the
@@ -36,10 +37,21 @@ def atomic_write(path, data: bytes | str) -> Path:
     path : str or Path
     data : bytes or str
         A str is written as UTF-8.
+    exclusive : bool, keyword-only
+        Never replace an existing ``path``: the complete temporary file is published with a
+        hard link, which fails when ``path`` exists (then ``FileExistsError``, and ``path`` is
+        left as it was). Batches use it so that an item run twice (its first worker died after
+        writing) is never written twice. On a file system without hard links, an existence
+        check and a rename.
 
     Returns
     -------
     Path
+
+    Raises
+    ------
+    FileExistsError
+        With ``exclusive=True``, when ``path`` already exists.
     """
     path = Path(path)
     if isinstance(data, str):
@@ -55,12 +67,29 @@ def atomic_write(path, data: bytes | str) -> Path:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(temporary, 0o666 & ~umask)
-        os.replace(temporary, path)
+        if exclusive:
+            _publish_exclusive(temporary, path)
+        else:
+            os.replace(temporary, path)
     except BaseException:
         if os.path.exists(temporary):
             os.unlink(temporary)
         raise
     return path
+
+
+def _publish_exclusive(temporary: str, path: Path) -> None:
+    """Give the complete ``temporary`` the name ``path`` unless ``path`` exists (then raise)."""
+    try:
+        os.link(temporary, path)  # atomic, and fails with FileExistsError when path exists
+    except FileExistsError:
+        raise FileExistsError(errno.EEXIST, "file exists", str(path)) from None
+    except OSError:  # no hard links here (some network or FAT file systems)
+        if path.exists():
+            raise FileExistsError(errno.EEXIST, "file exists", str(path)) from None
+        os.replace(temporary, path)
+        return
+    os.unlink(temporary)
 
 
 def check_readable(path, what: str) -> Path:

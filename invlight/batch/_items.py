@@ -1,0 +1,302 @@
+"""What a worker runs for one item: read, fit (or prefilter), publish ``OUTDIR/<id>.json``, report.
+
+Each function returns the item's record (a dict of plain values, see :data:`RECORD_FIELDS`) and
+never raises for a bad item: its error becomes the record's one-line ``error``. The item's file
+is written atomically and exclusively (:func:`invlight.io.atomic_write`): an item run a second
+time, because the worker of its first run died after writing, finds its file and reports it
+instead of writing it again.
+
+Workers are long-lived processes, so JAX's compiled programs stay in them from item to item:
+each worker compiles once per input shape, not once per item. :func:`compilation_count` counts
+the XLA compilations of this process (JAX's ``/jax/core/compile/backend_compile_duration``
+monitoring event), and every record says how many happened during its item.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+import invlight.fit as fit_package  # the solvers load on first use, in the worker (PEP 562)
+from invlight import envmap as envmaps
+from invlight.errors import InvlightError, check_choice
+from invlight.frames import FRAMES
+from invlight.io import read_coefficients, read_envmap, read_fit_inputs, write_coefficients
+from invlight.prefiltering import prefilter
+
+__all__ = [
+    "PrefilterItem",
+    "RECORD_FIELDS",
+    "STATUSES",
+    "compilation_count",
+    "fit_item",
+    "prefilter_item",
+    "finished_record",
+    "failed_record",
+    "output_path",
+    "check_prefilter_options",
+    "one_line",
+]
+
+#: An item's status in its record and in the summary.
+STATUSES = ("ok", "failed", "skipped")
+
+#: The fields of a record: ``coefficients`` and ``standard_errors`` are ((L+1)², 3) lists
+#: (standard errors and ``verdict`` for fits only), ``compilations`` the XLA compilations the
+#: item's worker did while running it, ``worker`` its ``host:pid``.
+RECORD_FIELDS = ("id", "status", "error", "seconds", "coefficients", "standard_errors", "verdict",
+                 "compilations", "worker", "output")
+
+#: The JAX monitoring event recorded for every XLA compilation (or persistent-cache load).
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+
+_compilations = [0]  # this process's count: one list, shared by every item the process runs
+_listening = [False]
+
+
+def compilation_count() -> int:
+    """The number of XLA compilations this process has done since its first item.
+
+    Returns
+    -------
+    int
+        Counted by a JAX monitoring listener installed on the first call.
+    """
+    if not _listening[0]:
+        import jax
+
+        def count(event: str, duration: float, **kwargs) -> None:
+            if event == COMPILE_EVENT:
+                _compilations[0] += 1
+
+        jax.monitoring.register_event_duration_secs_listener(count)
+        _listening[0] = True
+    return _compilations[0]
+
+
+@dataclass(frozen=True)
+class PrefilterItem:
+    """One environment map of a batch: ``OUTDIR/<id>.json`` from ``path``.
+
+    Attributes
+    ----------
+    id : str
+        The map's file name without its suffix.
+    path : str
+        The map file.
+    format, frame : str
+        As ``invlight prefilter --format/--frame``.
+    order : int
+        Highest SH degree L.
+    """
+
+    id: str
+    path: str
+    format: str = "auto"
+    frame: str = "world"
+    order: int = 2
+    error: Optional[str] = None
+
+    def fingerprint(self) -> dict:
+        """What the output depends on, as JSON values (a rerun skips a file recording it)."""
+        return {"map": self.path, "format": self.format, "frame": self.frame, "order": self.order}
+
+    def command(self) -> str:
+        """The ``invlight prefilter`` command that writes this item's file on its own."""
+        import shlex
+
+        return shlex.join(["invlight", "prefilter", self.path, "--format", self.format, "--frame",
+                           self.frame, "--order", str(self.order), "-o", f"{self.id}.json"])
+
+
+def one_line(error: BaseException) -> str:
+    """An exception as the one line of a record's ``error``: the library's message for bad
+    input, ``<file>: <reason>`` for OS errors, ``<Type>: <message>`` for anything else."""
+    if isinstance(error, InvlightError):
+        text = str(error)
+    elif isinstance(error, OSError) and error.filename is not None:
+        text = f"{error.filename}: {error.strerror or error}"
+    else:
+        text = f"{type(error).__name__}: {error}"
+    return " ".join(text.split())
+
+
+def output_path(outdir, item_id: str) -> Path:
+    """``OUTDIR/<id>.json``."""
+    return Path(outdir) / f"{item_id}.json"
+
+
+def _worker() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def failed_record(item_id: str, error: str, *, seconds: float = 0.0, compilations=None) -> dict:
+    """The record of an item that failed with the one-line ``error``."""
+    return dict.fromkeys(RECORD_FIELDS) | {"id": item_id, "status": "failed", "error": error,
+                                           "seconds": float(seconds), "compilations": compilations}
+
+
+def finished_record(path, fingerprint: dict, *, status: str = "skipped") -> Optional[dict]:
+    """The record of ``path`` if it is a valid item file written for ``fingerprint``, else None.
+
+    Parameters
+    ----------
+    path : Path
+        ``OUTDIR/<id>.json``.
+    fingerprint : dict
+        The item's :meth:`fingerprint`: a file written for another row (the manifest changed)
+        does not count.
+    status : str, keyword-only
+        The record's status (``skipped`` for a rerun, ``ok`` for a second run of one item).
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        coeffs, document = read_coefficients(path, with_document=True)
+    except InvlightError:
+        return None
+    batch = document.get("batch")
+    if not isinstance(batch, dict) or batch.get("fingerprint") != fingerprint:
+        return None
+    fit = document.get("fit") or {}
+    return dict.fromkeys(RECORD_FIELDS) | {
+        "id": batch.get("id", path.stem), "status": status, "seconds": float(batch.get("seconds", 0.0)),
+        "coefficients": coeffs.tolist(), "standard_errors": fit.get("standard_errors"),
+        "verdict": fit.get("verdict"), "worker": batch.get("worker"), "output": str(path),
+        "compilations": None if status == "skipped" else 0,
+    }
+
+
+def _publish(path: Path, coeffs, frame: str, metadata: dict, fingerprint: dict) -> Optional[dict]:
+    """Write the item's file exclusively; the existing file's record if an earlier run of the
+    same item wrote it first (None when written here)."""
+    try:
+        write_coefficients(path, coeffs, frame=frame, metadata=metadata, exclusive=True)
+    except FileExistsError:
+        existing = finished_record(path, fingerprint, status="ok")
+        if existing is None:
+            raise InvlightError(f"{path}: exists and is not this item's output; remove it") from None
+        return existing
+    return None
+
+
+def fit_item(item, outdir: str) -> dict:
+    """Fit one manifest row and write ``OUTDIR/<id>.json``; its record (never raises).
+
+    Parameters
+    ----------
+    item : FitItem
+        The row (:func:`invlight.batch.read_manifest`).
+    outdir : str
+        The batch's output folder.
+
+    Returns
+    -------
+    dict
+        The record (:data:`RECORD_FIELDS`).
+    """
+    start = time.perf_counter()
+    compiled = compilation_count()
+    path = output_path(outdir, item.id)
+    try:
+        if item.error is not None:
+            raise InvlightError(item.error)
+        done = finished_record(path, item.fingerprint(), status="ok")
+        if done is not None:  # an earlier run of this item wrote it, then its worker died
+            return done | {"compilations": compilation_count() - compiled}
+        options = item.fit_arguments()
+        frame = options.pop("frame", "world")
+        inputs = read_fit_inputs(list(item.images), item.normals, mask=options.pop("mask", None),
+                                 albedo=options.pop("albedo", None),
+                                 colorspace=options.pop("colorspace", "auto"),
+                                 clip_level=options.pop("clip_level", None))
+        result = fit_package.fit_lighting(
+            inputs.images, inputs.normals, mask=inputs.mask, albedo=inputs.albedo,
+            albedo_known=inputs.albedo_known, saturated=inputs.saturated,
+            clip_level=inputs.clip_level if inputs.saturated is not None else None, **options)
+        if not bool(np.asarray(result.success)):
+            raise InvlightError(f"fit failed: {result.message}")
+        statistics = result.statistics()
+        seconds = time.perf_counter() - start
+        metadata = {
+            "fit": statistics,
+            "source": {"images": [str(p) for p in inputs.paths], "normals": item.normals,
+                       "encodings": sorted(set(inputs.encodings))},
+            "command": item.command(),
+            "batch": {"id": item.id, "row": item.row, "fingerprint": item.fingerprint(),
+                      "seconds": seconds, "worker": _worker()},
+        }
+        coeffs = np.asarray(result.coeffs, np.float64)
+        existing = _publish(path, coeffs, frame, metadata, item.fingerprint())
+        if existing is not None:
+            return existing | {"compilations": compilation_count() - compiled}
+        return dict.fromkeys(RECORD_FIELDS) | {
+            "id": item.id, "status": "ok", "seconds": seconds, "coefficients": coeffs.tolist(),
+            "standard_errors": statistics["standard_errors"], "verdict": statistics["verdict"],
+            "compilations": compilation_count() - compiled, "worker": _worker(), "output": str(path),
+        }
+    except Exception as error:  # a bad item never stops the batch: its error is its record
+        return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
+                             compilations=compilation_count() - compiled) | {"worker": _worker()}
+
+
+def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
+    """Prefilter one environment map (RH01 eq 10) into ``OUTDIR/<id>.json``; its record.
+
+    Parameters
+    ----------
+    item : PrefilterItem
+    outdir : str
+        The batch's output folder.
+
+    Returns
+    -------
+    dict
+        The record (:data:`RECORD_FIELDS`; no standard errors or verdict).
+    """
+    start = time.perf_counter()
+    compiled = compilation_count()
+    path = output_path(outdir, item.id)
+    try:
+        if item.error is not None:
+            raise InvlightError(item.error)
+        done = finished_record(path, item.fingerprint(), status="ok")
+        if done is not None:
+            return done | {"compilations": compilation_count() - compiled}
+        image, map_format = read_envmap(item.path, format=item.format)
+        coeffs = np.asarray(prefilter(image, format=map_format, frame=item.frame, order=item.order), np.float64)
+        if not np.all(np.isfinite(coeffs)):
+            raise InvlightError(f"{item.path}: prefiltering gave NaN or Inf coefficients")
+        seconds = time.perf_counter() - start
+        metadata = {
+            "source": item.path, "command": item.command(), "envmap_format": map_format,
+            "envmap_shape": list(image.shape[:2]), "sh_order": item.order,
+            "batch": {"id": item.id, "fingerprint": item.fingerprint(), "seconds": seconds,
+                      "worker": _worker()},
+        }
+        existing = _publish(path, coeffs, item.frame, metadata, item.fingerprint())
+        if existing is not None:
+            return existing | {"compilations": compilation_count() - compiled}
+        return dict.fromkeys(RECORD_FIELDS) | {
+            "id": item.id, "status": "ok", "seconds": seconds, "coefficients": coeffs.tolist(),
+            "compilations": compilation_count() - compiled, "worker": _worker(), "output": str(path),
+        }
+    except Exception as error:  # a bad map never stops the batch
+        return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
+                             compilations=compilation_count() - compiled) | {"worker": _worker()}
+
+
+def check_prefilter_options(format: str, frame: str, order: int) -> None:
+    """The batch's --format, --frame and --order, checked before any map is read."""
+    if format != "auto":
+        envmaps.check_format(format, name="format")
+    check_choice("frame", frame, tuple(FRAMES))
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
+        raise InvlightError(f"order must be a non-negative integer; got {order!r}")

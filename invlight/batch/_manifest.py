@@ -1,0 +1,326 @@
+"""Manifests: one row per fit (CSV or JSON lines), read into :class:`FitItem` values.
+
+A row's columns are ``id``, ``images``, ``normals`` and any option of ``invlight fit`` under its
+command-line name without the dashes (``robust``, ``robust-scale`` or ``robust_scale``, ``clip``,
+...). Each value is checked here with the library's own checks and vocabularies, and a bad
+value makes that row's item fail with the message; it never stops the others.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Optional
+
+from invlight.errors import InvlightError, check_choice, check_clip_level, check_ridge
+from invlight.fit import ROBUST_LOSSES
+from invlight.frames import FRAMES
+from invlight.io import COLORSPACES, check_readable, parse_albedo
+
+__all__ = [
+    "FitItem",
+    "UnreadableRow",
+    "FIT_OPTIONS",
+    "NOT_PER_ROW",
+    "ID_PATTERN",
+    "read_manifest",
+    "manifest_items",
+    "default_id",
+]
+
+#: A manifest ``id`` names the file ``OUTDIR/<id>.json``: letters, digits, ``.``, ``_``, ``-``,
+#: not starting with a dot (no folders, no hidden files).
+ID_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,199}")
+
+#: Separator of several image paths in one CSV ``images`` cell (JSON lines take a list).
+IMAGES_SEPARATOR = ";"
+
+
+def default_id(row: int) -> str:
+    """The id of the ``row``-th data row (from 0) without an ``id`` column: ``000042``."""
+    return f"{row:06d}"
+
+
+def _positive(name: str, value) -> float:
+    number = _number(name, value)
+    if not (math.isfinite(number) and number > 0):
+        raise InvlightError(f"{name} must be a positive number; got {value!r}")
+    return number
+
+
+def _number(name: str, value) -> float:
+    if isinstance(value, bool):
+        raise InvlightError(f"{name} must be a number; got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise InvlightError(f"{name} must be a number; got {value!r}") from None
+
+
+def _flag(name: str, value) -> bool:
+    """A switch: JSON true/false, or in CSV true/false, yes/no, 1/0 (any case)."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("true", "yes", "1"):
+        return True
+    if text in ("false", "no", "0"):
+        return False
+    raise InvlightError(f"{name} is a switch: true or false (yes/no, 1/0); got {value!r}")
+
+
+def _text(name: str, value) -> str:
+    if not isinstance(value, str):
+        raise InvlightError(f"{name} must be a path; got {value!r}")
+    return value
+
+
+def _albedo(name: str, value, base: Path):
+    """As ``--albedo``: a number, r,g,b, 'unknown' or a map file (relative to the manifest)."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    text = str(value) if number else _text(name, value)
+    if _looks_like_path(text):
+        return str(_resolve(text, base))  # read (and checked) by the worker that fits the row
+    try:
+        parse_albedo(text)
+    except InvlightError as error:
+        raise InvlightError(f"{name}: {error}") from None
+    return text
+
+
+def _looks_like_path(text: str) -> bool:
+    """Whether an --albedo value names a map file rather than a number, r,g,b or 'unknown'."""
+    if text.strip().lower() == "unknown":
+        return False
+    try:
+        [float(part) for part in text.split(",")]
+        return False
+    except ValueError:
+        return True
+
+
+def _resolve(text: str, base: Path) -> Path:
+    path = Path(text).expanduser()
+    return path if path.is_absolute() else base / path
+
+
+#: The options of ``invlight fit`` a manifest row may set: column name (the option's name without
+#: the dashes) → ``(parse(column, value, base) -> value, fit argument)``. Values are checked with
+#: the library's own vocabularies and checks; ``tests/test_batch.py`` keeps the column names
+#: equal to the command's options, less :data:`NOT_PER_ROW`.
+FIT_OPTIONS: dict[str, tuple[Callable[[str, Any, Path], Any], str]] = {
+    "mask": (lambda name, value, base: str(_resolve(_text(name, value), base)), "mask"),
+    "albedo": (_albedo, "albedo"),
+    "colorspace": (lambda name, value, base: check_choice(name, value, COLORSPACES), "colorspace"),
+    "clip": (lambda name, value, base: check_clip_level(_number(name, value), name), "clip_level"),
+    "robust": (lambda name, value, base: check_choice(name, value, ROBUST_LOSSES), "robust"),
+    "robust-scale": (lambda name, value, base: _positive(name, value), "robust_scale"),
+    "ridge": (lambda name, value, base: check_ridge(value, name), "ridge"),
+    "nonnegative": (lambda name, value, base: _flag(name, value), "nonnegative"),
+    "frame": (lambda name, value, base: check_choice(name, value, tuple(FRAMES)), "frame"),
+}
+
+#: ``invlight fit`` options a row cannot set, with the reason (the message of the row's error).
+NOT_PER_ROW = {
+    "output": "a batch item writes OUTDIR/<id>.json",
+    "irradiance-map": "a batch item writes its coefficient file only",
+    "preview": "a batch item writes its coefficient file only",
+    "residuals": "a batch item writes its coefficient file only",
+    "per-image": "a batch item is one fit: give one row per image",
+    "mesh": "not in batches yet: write the normals with `invlight normals` and give a normals column",
+    "cameras": "not in batches yet: write the normals with `invlight normals` and give a normals column",
+    "flat": "not in batches yet (it goes with mesh)",
+    "shadows": "not in batches yet (it goes with mesh)",
+    "samples": "not in batches yet (it goes with mesh and shadows)",
+}
+
+
+@dataclass(frozen=True)
+class UnreadableRow:
+    """A manifest line that could not be read as a row: its item fails with ``message``."""
+
+    message: str
+
+
+@dataclass(frozen=True)
+class FitItem:
+    """One row of a manifest: what to fit, or why it cannot be.
+
+    Attributes
+    ----------
+    id : str
+        The output's name, ``OUTDIR/<id>.json``.
+    row : int
+        The data row, from 0 (header and blank lines not counted).
+    images : tuple of str
+        A folder or image files, as absolute paths (relative ones are relative to the manifest).
+    normals : str
+        The normal map file.
+    options : dict
+        Checked ``invlight fit`` options by column name (``{"robust": "huber", ...}``).
+    error : str or None
+        Why the row cannot be fitted (its item then fails with this message).
+    """
+
+    id: str
+    row: int
+    images: tuple = ()
+    normals: Optional[str] = None
+    options: dict = field(default_factory=dict)
+    error: Optional[str] = None
+
+    def fit_arguments(self) -> dict:
+        """The options as keyword arguments of :func:`invlight.fit.fit_lighting` and
+        :func:`invlight.io.read_fit_inputs` (``clip`` → ``clip_level``, ...)."""
+        return {FIT_OPTIONS[name][1]: value for name, value in self.options.items()}
+
+    def fingerprint(self) -> dict:
+        """What the item's output depends on, as JSON values: a rerun skips an item whose file
+        records the same fingerprint."""
+        return {"images": list(self.images), "normals": self.normals,
+                "options": {name: self.options[name] for name in sorted(self.options)}}
+
+    def command(self) -> str:
+        """The ``invlight fit`` command that fits this item on its own."""
+        import shlex
+
+        words = ["invlight", "fit", *self.images, str(self.normals)]
+        for name in sorted(self.options):
+            value = self.options[name]
+            if isinstance(value, bool):
+                words += [f"--{name}"] if value else []
+            else:
+                words += [f"--{name}", str(value)]
+        return shlex.join(words + ["-o", f"{self.id}.json"])
+
+
+def _column(key) -> str:
+    """A column name as the command's option: ``--robust_scale`` → ``robust-scale``."""
+    return str(key).strip().lstrip("-").replace("_", "-").lower()
+
+
+def _item(row: int, values: Mapping[str, Any], base: Path) -> FitItem:
+    """The item of one row (with ``error`` set when the row is bad)."""
+    cells = {_column(k): v for k, v in values.items() if k is not None and v is not None and v != ""}
+    raw_id = cells.pop("id", None)
+    item_id = default_id(row) if raw_id is None else str(raw_id).strip()
+    try:
+        if not ID_PATTERN.fullmatch(item_id):
+            raise InvlightError(f"id {item_id!r} is not a file name: use letters, digits, '.', '_' "
+                                f"and '-' (not starting with '.')")
+        images = cells.pop("images", None)
+        normals = cells.pop("normals", None)
+        if images is None:
+            raise InvlightError("no images (a folder, or image files separated by ';')")
+        if isinstance(images, str):
+            images = [part.strip() for part in images.split(IMAGES_SEPARATOR) if part.strip()]
+        elif not (isinstance(images, list) and all(isinstance(p, str) for p in images)):
+            raise InvlightError(f"images must be a path or a list of paths; got {images!r}")
+        if normals is None:
+            raise InvlightError("no normals (a .npy or EXR normal map)")
+        options = {}
+        for name, value in cells.items():
+            if name in NOT_PER_ROW:
+                raise InvlightError(f"{name}: {NOT_PER_ROW[name]}")
+            if name not in FIT_OPTIONS:
+                raise InvlightError(f"unknown option {name!r}; a row takes id, images, normals and "
+                                    f"{', '.join(FIT_OPTIONS)}")
+            options[name] = FIT_OPTIONS[name][0](name, value, base)
+        return FitItem(id=item_id, row=row, images=tuple(str(_resolve(p, base)) for p in images),
+                       normals=str(_resolve(_text("normals", normals), base)), options=options)
+    except InvlightError as error:
+        return FitItem(id=item_id, row=row, error=f"row {row}: {error}")
+
+
+def manifest_items(rows: Iterable[Mapping[str, Any]], *, base=".", name: str = "the manifest") -> list[FitItem]:
+    """The items of manifest rows (mappings column → value), paths relative to ``base``.
+
+    Parameters
+    ----------
+    rows : iterable of mapping
+        One mapping per fit: ``id`` (optional), ``images``, ``normals`` and options.
+    base : str or Path, keyword-only
+        Folder that relative paths are relative to.
+    name : str, keyword-only
+        How messages name the manifest.
+
+    Returns
+    -------
+    list of FitItem
+        One per row; a bad row gives an item with ``error`` set.
+
+    Raises
+    ------
+    InvlightError
+        Two rows with one id (they would write one file).
+    """
+    base = Path(base)
+    items = []
+    for row, values in enumerate(rows):
+        if isinstance(values, UnreadableRow):
+            items.append(FitItem(id=default_id(row), row=row, error=f"row {row}: {values.message}"))
+            continue
+        if not isinstance(values, Mapping):
+            items.append(FitItem(id=default_id(row), row=row,
+                                 error=f"row {row}: expected an object of columns; got {values!r}"))
+            continue
+        items.append(_item(row, values, base))
+    seen: dict[str, int] = {}
+    for item in items:
+        if item.id in seen:
+            raise InvlightError(f"{name}: rows {seen[item.id]} and {item.row} have the same "
+                                f"id {item.id!r} (each id names one output file)")
+        seen[item.id] = item.row
+    return items
+
+
+def read_manifest(path) -> list[FitItem]:
+    """Read a manifest: CSV with a header row, or JSON lines (``.jsonl``, ``.ndjson``).
+
+    Parameters
+    ----------
+    path : str or Path
+        The manifest. Relative paths in it are relative to its folder. In CSV, several image
+        files in one ``images`` cell are separated by ``;``; empty cells are options not set.
+
+    Returns
+    -------
+    list of FitItem
+        One per data row (blank lines skipped); a bad row gives an item with ``error`` set.
+
+    Raises
+    ------
+    InvlightError
+        An unreadable or empty manifest, a CSV without an ``images`` column, or two rows with
+        one id.
+    """
+    path = check_readable(path, "a manifest (CSV or JSON lines)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise InvlightError(f"{path}: not a text manifest ({error})") from None
+    if path.suffix.lower() in (".jsonl", ".ndjson", ".json"):
+        rows: list = []
+        for line_number, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as error:
+                rows.append(UnreadableRow(f"line {line_number} is not JSON ({error.msg})"))
+    elif path.suffix.lower() == ".csv":
+        reader = csv.DictReader(line for line in text.splitlines() if line.strip())
+        columns = [_column(c) for c in (reader.fieldnames or [])]
+        if "images" not in columns:
+            raise InvlightError(f"{path}: a CSV manifest needs a header row with an images column "
+                                f"(and normals); got columns {reader.fieldnames}")
+        rows = list(reader)
+    else:
+        raise InvlightError(f"{path}: a manifest ends in .csv or .jsonl (JSON lines); got {path.suffix!r}")
+    if not rows:
+        raise InvlightError(f"{path}: the manifest has no rows")
+    return manifest_items(rows, base=path.parent, name=str(path))

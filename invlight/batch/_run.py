@@ -1,0 +1,297 @@
+"""Running a batch on ``dask.distributed``: the cluster, resuming, the items, the summary.
+
+Dask does the scheduling, the retries of the items of a worker that died (its
+``distributed.scheduler.allowed-failures``, 3 by default: an item that kills three workers fails
+with ``KilledWorker``) and the transport; this module only decides what to run and collects the
+records.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+from invlight.batch._items import (
+    PrefilterItem,
+    check_prefilter_options,
+    failed_record,
+    finished_record,
+    fit_item,
+    one_line,
+    output_path,
+    prefilter_item,
+)
+from invlight.batch._manifest import FitItem, ID_PATTERN, manifest_items, read_manifest
+from invlight.batch._summary import write_summary
+from invlight.errors import InvlightError
+
+__all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
+           "default_workers", "CONNECT_TIMEOUT"]
+
+#: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
+CONNECT_TIMEOUT = 10.0
+
+
+@dataclass
+class BatchResult:
+    """What a batch did: one record per item, in manifest order.
+
+    Attributes
+    ----------
+    records : list of dict
+        ``id``, ``status`` (ok / failed / skipped), ``error``, ``seconds``, ``coefficients``,
+        ``standard_errors``, ``verdict``, ``compilations``, ``worker``, ``output``.
+    outdir : Path
+    summary : list of Path
+        ``summary.parquet`` and ``summary.csv``.
+    """
+
+    records: list
+    outdir: Path
+    summary: list = field(default_factory=list)
+
+    def count(self, status: str) -> int:
+        """How many items have ``status`` (``"ok"``, ``"failed"`` or ``"skipped"``)."""
+        return sum(record["status"] == status for record in self.records)
+
+    @property
+    def failed(self) -> list:
+        """The records of the failed items."""
+        return [record for record in self.records if record["status"] == "failed"]
+
+
+def default_workers() -> int:
+    """The local cluster's size: one single-threaded worker process per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Optional[int] = None,
+                connect_timeout: float = CONNECT_TIMEOUT):
+    """A ``dask.distributed.Client``: ``client`` itself, one connected to ``scheduler``, or one of
+    a local cluster of ``workers`` worker processes (default :func:`default_workers`), closed
+    on exit (the local cluster with it).
+
+    Parameters
+    ----------
+    client : dask.distributed.Client, keyword-only, optional
+        Used as it is, and left open.
+    scheduler : str, keyword-only, optional
+        Address of a running scheduler, ``tcp://HOST:PORT``; its workers must import invlight
+        and see the manifest's files under the same paths.
+    workers : int, keyword-only, optional
+        Size of the local cluster (one thread each: a JAX fit keeps one core busy).
+    connect_timeout : float, keyword-only
+        Seconds to wait for ``scheduler``.
+
+    Raises
+    ------
+    InvlightError
+        Both ``scheduler`` and ``workers``, a bad ``workers``, or no scheduler reachable at
+        ``scheduler`` within ``connect_timeout`` seconds.
+    """
+    if client is not None:
+        yield client
+        return
+    if scheduler is not None and workers is not None:
+        raise InvlightError("give workers (a local cluster) or scheduler (an existing one), not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InvlightError(f"workers must be a positive integer; got {workers!r}")
+    if not (isinstance(connect_timeout, (int, float)) and connect_timeout > 0):
+        raise InvlightError(f"connect_timeout must be a positive number of seconds; got {connect_timeout!r}")
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            connected = Client(scheduler, timeout=connect_timeout, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as error:
+            raise InvlightError(f"scheduler {scheduler}: no Dask scheduler reachable within "
+                                f"{connect_timeout:g} s ({one_line(error)})") from None
+        try:
+            yield connected
+        finally:
+            connected.close()
+        return
+    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                           processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        local = Client(cluster, set_as_default=False)
+        try:
+            yield local
+        finally:
+            local.close()
+    finally:
+        cluster.close()
+
+
+def _remove_leftovers(outdir: Path, ids) -> None:
+    """Remove the temporary files of item writes that a killed worker left (``.<id>.json.*.tmp``)."""
+    wanted = {f"{item_id}.json" for item_id in ids}
+    for path in outdir.glob(".*.tmp"):
+        name = path.name[1:].rsplit(".", 2)[0]
+        if name in wanted:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+
+
+def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume: bool,
+         progress: Optional[Callable], client, scheduler, workers, connect_timeout,
+         standard_errors: bool) -> BatchResult:
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise InvlightError(f"{outdir}: exists and is not a folder (the batch's output folder)")
+    outdir.mkdir(parents=True, exist_ok=True)
+    ids = [item.id for item in items]
+    _remove_leftovers(outdir, ids)
+    records: dict[str, dict] = {}
+    todo = []
+    for item in items:
+        path = output_path(outdir, item.id)
+        if item.error is not None:
+            records[item.id] = failed_record(item.id, item.error)
+            continue
+        done = finished_record(path, item.fingerprint()) if resume else None
+        if done is not None:
+            records[item.id] = done
+            continue
+        if path.exists() or path.is_symlink():
+            path.unlink()  # stale: another row's output, a broken file, or resume=False
+        todo.append(item)
+    total = len(items)
+    finished = [0]
+
+    def report(record):
+        finished[0] += 1
+        if progress is not None:
+            progress(finished[0], total, record)
+
+    for item in items:
+        if item.id in records:
+            report(records[item.id])
+    if todo:
+        from dask.distributed import as_completed
+
+        with dask_client(client=client, scheduler=scheduler, workers=workers,
+                         connect_timeout=connect_timeout) as session:
+            run = uuid.uuid4().hex[:8]
+            futures = {session.submit(function, item, str(outdir), key=f"invlight-{kind}-{item.id}-{run}",
+                                      pure=False): item for item in todo}
+            for future in as_completed(futures, loop=session.loop):
+                item = futures[future]
+                try:
+                    record = future.result()
+                except Exception as error:  # KilledWorker, a lost scheduler: this item only
+                    record = failed_record(item.id, one_line(error))
+                records[item.id] = record
+                report(record)
+                future.release()
+    _remove_leftovers(outdir, ids)
+    ordered = [records[item_id] for item_id in ids]
+    summary = write_summary(outdir, ordered, standard_errors=standard_errors)
+    return BatchResult(records=ordered, outdir=outdir, summary=summary)
+
+
+def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
+              workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
+              resume: bool = True, progress: Optional[Callable] = None) -> BatchResult:
+    """Fit every row of ``manifest`` on a Dask cluster: ``OUTDIR/<id>.json`` and the summary.
+
+    Parameters
+    ----------
+    manifest : str, Path, or sequence of mapping or FitItem
+        A manifest file (CSV or JSON lines, :func:`read_manifest`), or its rows (relative paths
+        relative to the current folder).
+    outdir : str or Path
+        Output folder (created): one coefficient file per item (the ``invlight fit`` file with
+        a ``"batch"`` entry), ``summary.parquet`` and ``summary.csv``.
+    client, scheduler, workers, connect_timeout : keyword-only
+        Where to run (:func:`dask_client`): default a local cluster sized to the machine.
+    resume : bool, keyword-only
+        Skip items whose file exists and was written for the same row (status ``skipped``);
+        False refits everything.
+    progress : callable, keyword-only, optional
+        ``progress(done, total, record)`` after each item.
+
+    Returns
+    -------
+    BatchResult
+        One record per row; a bad row is a failed record, never an exception.
+
+    Raises
+    ------
+    InvlightError
+        An unreadable manifest, two rows with one id, an output folder that is a file, or no
+        cluster (an unreachable ``scheduler``).
+    """
+    if isinstance(manifest, (str, os.PathLike)):
+        items = read_manifest(manifest)
+    else:
+        rows = list(manifest)
+        items = rows if rows and all(isinstance(r, FitItem) for r in rows) else manifest_items(rows)
+    return _run(items, Path(outdir), fit_item, kind="fit", resume=resume, progress=progress,
+                client=client, scheduler=scheduler, workers=workers,
+                connect_timeout=connect_timeout, standard_errors=True)
+
+
+def prefilter_items(maps: Sequence, *, format: str = "auto", frame: str = "world", order: int = 2) -> list:
+    """One :class:`PrefilterItem` per map, named by its file name without the suffix.
+
+    Raises
+    ------
+    InvlightError
+        Bad options, or two maps with one name (they would write one file).
+    """
+    check_prefilter_options(format, frame, order)
+    items, seen = [], {}
+    for path in maps:
+        path = Path(path)
+        item_id = path.stem
+        if item_id in seen:
+            raise InvlightError(f"{seen[item_id]} and {path} would both write {item_id}.json; "
+                                f"give maps with different file names")
+        seen[item_id] = path
+        error = None if ID_PATTERN.fullmatch(item_id) else (
+            f"{path}: its name {item_id!r} is not an item id (letters, digits, '.', '_', '-')")
+        items.append(PrefilterItem(id=item_id, path=str(path.absolute()), format=format, frame=frame,
+                                   order=int(order), error=error))
+    if not items:
+        raise InvlightError("no environment maps given")
+    return items
+
+
+def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str = "world",
+                    order: int = 2, client=None, scheduler: Optional[str] = None,
+                    workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
+                    resume: bool = True, progress: Optional[Callable] = None) -> BatchResult:
+    """Prefilter every map (RH01 eq 10) on a Dask cluster: ``OUTDIR/<name>.json`` and the summary.
+
+    Parameters
+    ----------
+    maps : sequence of str or Path
+        Environment map files; each writes ``OUTDIR/<file name without suffix>.json``.
+    outdir : str or Path
+        Output folder (created).
+    format, frame : str, keyword-only
+        As ``invlight prefilter --format/--frame``.
+    order : int, keyword-only
+        Highest SH degree L.
+    client, scheduler, workers, connect_timeout, resume, progress : keyword-only
+        As :func:`fit_batch`.
+
+    Returns
+    -------
+    BatchResult
+    """
+    items = prefilter_items(maps, format=format, frame=frame, order=order)
+    return _run(items, Path(outdir), prefilter_item, kind="prefilter", resume=resume,
+                progress=progress, client=client, scheduler=scheduler, workers=workers,
+                connect_timeout=connect_timeout, standard_errors=False)
+
