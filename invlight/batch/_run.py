@@ -148,9 +148,11 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InvlightError(f"{outdir}: exists and is not a folder (the batch's output folder)")
-    outdir.mkdir(parents=True, exist_ok=True)
+    if not outdir.parent.is_dir():
+        raise InvlightError(f"{outdir}: folder {outdir.parent} does not exist")
     ids = [item.id for item in items]
-    _remove_leftovers(outdir, ids)
+    if outdir.is_dir():
+        _remove_leftovers(outdir, ids)
     records: dict[str, dict] = {}
     todo = []
     for item in items:
@@ -162,8 +164,6 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
         if done is not None:
             records[item.id] = done
             continue
-        if path.exists() or path.is_symlink():
-            path.unlink()  # stale: another row's output, a broken file, or resume=False
         todo.append(item)
     total = len(items)
     finished = [0]
@@ -179,8 +179,14 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     if todo:
         from dask.distributed import as_completed
 
+        # The cluster first: a batch that cannot run (no scheduler) leaves no folder or file.
         with dask_client(client=client, scheduler=scheduler, workers=workers,
                          connect_timeout=connect_timeout) as session:
+            outdir.mkdir(exist_ok=True)
+            for item in todo:
+                path = output_path(outdir, item.id)
+                if path.exists() or path.is_symlink():
+                    path.unlink()  # stale: another row's output, a broken file, or resume=False
             run = uuid.uuid4().hex[:8]
             futures = {session.submit(function, item, str(outdir), key=f"invlight-{kind}-{item.id}-{run}",
                                       pure=False): item for item in todo}
@@ -193,6 +199,7 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
                 records[item.id] = record
                 report(record)
                 future.release()
+    outdir.mkdir(exist_ok=True)
     _remove_leftovers(outdir, ids)
     ordered = [records[item_id] for item_id in ids]
     summary = write_summary(outdir, ordered, standard_errors=standard_errors)

@@ -1,0 +1,378 @@
+"""Batches on dask.distributed (invlight.batch, `invlight batch`): manifests, bad rows, resuming,
+the summary, warm workers, a worker killed mid-batch, an unreachable scheduler.
+
+One local cluster of two single-threaded worker processes serves the whole module (starting
+workers and compiling the fit in them is most of the cost); images are 16 × 16.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from invlight import batch
+from invlight.errors import InvlightError
+from invlight.io import read_coefficients, write_coefficients, write_image
+from invlight.irradiance import quadratic_form_entries, stack_matrix
+
+SIZE = 16
+
+
+def sphere_normals(size: int) -> np.ndarray:
+    """(size, size, 3) orthographic view of the unit sphere from +z, zero off the disc."""
+    rows, columns = np.mgrid[0:size, 0:size]
+    u = 2 * (columns + 0.5) / size - 1
+    v = 1 - 2 * (rows + 0.5) / size
+    r2 = u * u + v * v
+    normals = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1).astype(np.float32)
+    normals[r2 >= 1] = 0
+    return normals
+
+
+def make_views(folder: Path, count: int, size: int, *, seed: int) -> list[np.ndarray]:
+    """``count`` EXR renders of a white sphere under random 9-term lighting; the lightings."""
+    normals = sphere_normals(size)
+    np.save(folder / f"normals{size}.npy", normals)
+    rng = np.random.default_rng(seed)
+    truths = []
+    for i in range(count):
+        coeffs = np.zeros((9, 3))
+        coeffs[0] = 2 + rng.random(3)
+        coeffs[1:4] = 0.3 * rng.normal(size=(3, 3))
+        # E(n) = [n, 1]ᵀ M [n, 1] (RH01 eq 12) in numpy: no JAX compilation in the test process.
+        matrices = stack_matrix(np, quadratic_form_entries(coeffs))  # (3, 4, 4)
+        homogeneous = np.concatenate([normals, np.ones(normals.shape[:-1] + (1,))], axis=-1)
+        irradiance = np.einsum("...i,cij,...j->...c", homogeneous, matrices, homogeneous)
+        image = np.where(np.any(normals != 0, axis=-1, keepdims=True), irradiance / np.pi, 0).astype(np.float32)
+        write_image(folder / f"view{size}_{i}.exr", image)
+        truths.append(coeffs)
+    return truths
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("batch_data")
+    truths = make_views(folder, 10, SIZE, seed=1)
+    make_views(folder, 2, 20, seed=2)
+    return folder, truths
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    """A local cluster of 2 worker processes, sharing a fresh JAX compilation cache (so that a
+    worker restarted after the kill test loads the fit instead of compiling it again)."""
+    from dask.distributed import Client, LocalCluster
+
+    cache = tmp_path_factory.mktemp("jax_cache")
+    env = {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+           "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.CRITICAL, env=env)
+    session = Client(cluster, set_as_default=False)
+    yield session
+    session.close()
+    cluster.close()
+
+
+def rows(folder: Path, ids, size: int = SIZE) -> list[dict]:
+    return [{"id": f"{name}", "images": str(folder / f"view{size}_{i}.exr"),
+             "normals": str(folder / f"normals{size}.npy")} for i, name in ids]
+
+
+def assert_clean(outdir: Path, ids) -> None:
+    """Exactly one readable file per id, the summary, and no temporary file."""
+    names = sorted(p.name for p in outdir.iterdir())
+    assert [n for n in names if n.endswith(".tmp")] == []
+    assert sorted(n for n in names if n.endswith(".json")) == sorted(f"{i}.json" for i in ids)
+    assert {"summary.parquet", "summary.csv"} <= set(names)
+
+
+# -- manifests (no cluster) -----------------------------------------------------------------
+
+def test_manifest_columns_are_the_fit_commands_options():
+    """A row takes every `invlight fit` option (named as on the command line) but the per-run
+    outputs: the vocabulary is the command's, and cannot drift from it."""
+    import typer.main
+
+    from invlight.cli import app
+
+    command = typer.main.get_command(app).commands["fit"]
+    options = {name.lstrip("-") for param in command.params if param.param_type_name == "option"
+               for name in param.opts if name.startswith("--")}
+    assert options == set(batch.FIT_OPTIONS) | set(batch.NOT_PER_ROW)
+
+
+def test_manifest_rows_are_checked_row_by_row(tmp_path):
+    text = "\n".join([
+        "id,images,normals,robust,robust_scale,clip,nonnegative,frame",
+        "a,x.exr,n.npy,huber,0.1,1.0,yes,rh01",      # good, relative paths
+        "b,x.exr;y.exr,n.npy,l2,,,,",                # unknown loss
+        "c,x.exr,n.npy,,-1,,,",                      # bad scale
+        "d,x.exr,n.npy,,,,maybe,",                   # bad switch
+        "e,x.exr,n.npy,,,,,up",                      # bad frame
+        "../f,x.exr,n.npy,,,,,",                     # id is not a file name
+        ",x.exr,,,,,,",                              # no normals; id defaults to the row number
+    ]) + "\n"
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(text)
+    items = batch.read_manifest(manifest)
+    assert [item.id for item in items] == ["a", "b", "c", "d", "e", "../f", "000006"]
+    good = items[0]
+    assert good.error is None
+    assert good.images == (str(tmp_path / "x.exr"),) and good.normals == str(tmp_path / "n.npy")
+    assert good.fit_arguments() == {"robust": "huber", "robust_scale": 0.1, "clip_level": 1.0,
+                                    "nonnegative": True, "frame": "rh01"}
+    assert "--robust huber" in good.command() and "--nonnegative" in good.command()
+    assert items[1].error == "row 1: robust must be one of none, huber, cauchy; got 'l2'"
+    assert "robust-scale must be a positive number" in items[2].error
+    assert "nonnegative is a switch" in items[3].error
+    assert "frame must be one of world" in items[4].error
+    assert "is not a file name" in items[5].error
+    assert "no normals" in items[6].error
+
+
+def test_manifest_json_lines_and_whole_manifest_errors(tmp_path):
+    manifest = tmp_path / "m.jsonl"
+    manifest.write_text('{"id": "a", "images": ["x.exr", "y.exr"], "normals": "n.npy", "ridge": 0.01}\n'
+                        "\n{not json\n"
+                        '{"id": "b", "images": "x.exr", "normals": "n.npy", "per-image": true}\n'
+                        '{"id": "c", "images": "x.exr", "normals": "n.npy", "shininess": 3}\n')
+    a, broken, b, c = batch.read_manifest(manifest)
+    assert a.images == (str(tmp_path / "x.exr"), str(tmp_path / "y.exr")) and a.options == {"ridge": 0.01}
+    assert broken.id == "000001" and "line 3 is not JSON" in broken.error
+    assert "per-image: a batch item is one fit" in b.error
+    assert "unknown option 'shininess'" in c.error
+    twice = tmp_path / "twice.csv"
+    twice.write_text("id,images,normals\nx,a.exr,n.npy\nx,b.exr,n.npy\n")
+    with pytest.raises(InvlightError, match="rows 0 and 1 have the same id 'x'"):
+        batch.read_manifest(twice)
+    with pytest.raises(InvlightError, match="needs a header row with an images column"):
+        (tmp_path / "no_header.csv").write_text("a.exr,n.npy\n")
+        batch.read_manifest(tmp_path / "no_header.csv")
+    with pytest.raises(InvlightError, match="no such file"):
+        batch.read_manifest(tmp_path / "missing.csv")
+
+
+def test_exclusive_write_never_replaces(tmp_path):
+    path = tmp_path / "a.json"
+    write_coefficients(path, np.zeros((9, 3)), exclusive=True)
+    with pytest.raises(FileExistsError):
+        write_coefficients(path, np.ones((9, 3)), exclusive=True)
+    assert np.all(read_coefficients(path) == 0) and [p.name for p in tmp_path.iterdir()] == ["a.json"]
+
+
+def test_an_item_run_twice_reports_its_file_and_does_not_write_it_again(tmp_path):
+    """What a worker does when the first run of its item wrote the file and then died."""
+    item = batch.manifest_items(rows(tmp_path, [(0, "a")]))[0]
+    path = tmp_path / "a.json"
+    coeffs = np.arange(27.0).reshape(9, 3)
+    write_coefficients(path, coeffs, metadata={"fit": {"standard_errors": np.ones((9, 3)).tolist(), "verdict": "v"},
+                                               "batch": {"id": "a", "fingerprint": item.fingerprint(), "seconds": 1.5}})
+    before = path.stat()
+    record = batch.fit_item(item, str(tmp_path))
+    assert record["status"] == "ok" and record["coefficients"] == coeffs.tolist() and record["seconds"] == 1.5
+    assert path.stat().st_ino == before.st_ino and path.stat().st_mtime_ns == before.st_mtime_ns
+
+
+# -- batches on the cluster -------------------------------------------------------------------
+
+def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_path):
+    folder, truths = data
+    good = rows(folder, [(i, f"good{i}") for i in range(4)])
+    bad = [
+        {"id": "missing", "images": str(folder / "nope.exr"), "normals": str(folder / "normals16.npy")},
+        {"id": "shape", "images": str(folder / "view16_0.exr"), "normals": str(folder / "normals20.npy")},
+        {"id": "option", "images": str(folder / "view16_0.exr"), "normals": str(folder / "normals16.npy"),
+         "robust": "l2"},
+    ]
+    outdir = tmp_path / "out"
+    seen = []
+    result = batch.fit_batch(good[:2] + bad + good[2:], outdir, client=client,
+                             progress=lambda done, total, record: seen.append((done, total, record["id"])))
+    assert [done for done, _, _ in seen] == list(range(1, 8)) and {total for _, total, _ in seen} == {7}
+    status = {r["id"]: r["status"] for r in result.records}
+    assert status == {"good0": "ok", "good1": "ok", "missing": "failed", "shape": "failed",
+                      "option": "failed", "good2": "ok", "good3": "ok"}
+    errors = {r["id"]: r["error"] for r in result.failed}
+    assert errors["missing"] == f"{folder / 'nope.exr'}: no such file"
+    assert "view16_0.exr: image is 16×16 pixels but the normal map" in errors["shape"]
+    assert errors["option"] == "row 4: robust must be one of none, huber, cauchy; got 'l2'"
+    for i in range(4):
+        coeffs, document = read_coefficients(outdir / f"good{i}.json", with_document=True)
+        np.testing.assert_allclose(coeffs, truths[i], atol=2e-4)  # noise-free 9-term renders
+        assert document["batch"]["id"] == f"good{i}" and document["fit"]["success"] is True
+    assert_clean(outdir, [f"good{i}" for i in range(4)])
+
+    # The summary: one row per item in manifest order, the records' numbers.
+    import pyarrow.csv as pa_csv
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(outdir / "summary.parquet")
+    assert table.column("id").to_pylist() == [r["id"] for r in result.records]
+    assert table.column("status").to_pylist() == [r["status"] for r in result.records]
+    assert table.column("error").to_pylist() == [r["error"] for r in result.records]
+    ok = [i for i, r in enumerate(result.records) if r["status"] == "ok"]
+    l21 = table.column("L21_G").to_pylist()
+    assert [l21[i] for i in ok] == [result.records[i]["coefficients"][7][1] for i in ok]
+    assert table.column("se_L00_R").null_count == 3 and table.column("verdict").null_count == 3
+    assert all(table.column("seconds").to_pylist()[i] > 0 for i in ok)
+    csv = pa_csv.read_csv(outdir / "summary.csv")
+    assert csv.column_names == table.column_names and csv.column("status").to_pylist() == table.column("status").to_pylist()
+    np.testing.assert_allclose(csv.column("L21_G").to_pylist()[ok[0]], l21[ok[0]], rtol=1e-15)
+
+    # A rerun resumes: the items with files are skipped (their files untouched), the failed
+    # ones run again; a changed row is fitted again.
+    stamps = {p.name: p.stat().st_mtime_ns for p in outdir.glob("*.json")}
+    changed = good[:2] + bad + [dict(good[2], images=str(folder / "view16_9.exr")), good[3]]
+    again = batch.fit_batch(changed, outdir, client=client)
+    assert [r["status"] for r in again.records] == ["skipped", "skipped", "failed", "failed", "failed",
+                                                    "ok", "skipped"]
+    assert again.records[0]["coefficients"] == result.records[0]["coefficients"]
+    for name in ("good0.json", "good1.json", "good3.json"):
+        assert (outdir / name).stat().st_mtime_ns == stamps[name]
+    np.testing.assert_allclose(read_coefficients(outdir / "good2.json"), truths[9], atol=2e-4)
+
+
+def test_workers_compile_once_per_input_shape(client, data, tmp_path):
+    """Counted with JAX's compilation monitoring event, per item on its worker: of the items of
+    one shape, only each worker's first compiles anything; a new shape compiles again."""
+    folder, _ = data
+    items = rows(folder, [(i, f"s{i}") for i in range(8)])
+    result = batch.fit_batch(items, tmp_path / "warm", client=client)
+    assert {r["status"] for r in result.records} == {"ok"}
+    by_worker: dict[str, list] = {}
+    for record in result.records:
+        by_worker.setdefault(record["worker"], []).append(record["compilations"])
+    for counts in by_worker.values():
+        assert sum(count > 0 for count in counts) <= 1, by_worker  # warm from earlier tests: 0
+    warm_worker = max(by_worker, key=lambda w: len(by_worker[w]))
+    # 20 × 20 images: another program. One item at a time, so the count is unambiguous.
+    bigger = batch.fit_batch(rows(folder, [(0, "b0"), (1, "b1")], size=20), tmp_path / "bigger",
+                             client=client)
+    counts = {r["worker"]: [] for r in bigger.records}
+    for record in bigger.records:
+        counts[record["worker"]].append(record["compilations"])
+    assert all(c[0] > 0 and all(x == 0 for x in c[1:]) for c in counts.values()), counts
+    assert warm_worker  # the workers report who they are (host:pid)
+
+
+def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):
+    from invlight.cli import app
+
+    folder, _ = data
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("id,images,normals,colorspace\n"
+                        f"one,{folder / 'view16_0.exr'},{folder / 'normals16.npy'},linear\n"
+                        f"two,{folder / 'view16_1.exr'},{folder / 'missing.npy'},\n")
+    outdir = tmp_path / "out"
+    address = client.scheduler.address
+    run = CliRunner().invoke(app, ["batch", "fit", str(manifest), "-o", str(outdir), "--scheduler", address])
+    assert run.exit_code == 1
+    last = run.output.strip().splitlines()[-1]
+    assert last.startswith("invlight: error: 1 of 2 items failed (first: two: ") and "missing.npy: no such file" in last
+    assert (outdir / "one.json").exists() and not (outdir / "two.json").exists()
+    manifest.write_text("id,images,normals,colorspace\n"
+                        f"one,{folder / 'view16_0.exr'},{folder / 'normals16.npy'},linear\n")
+    run = CliRunner().invoke(app, ["batch", "fit", str(manifest), "-o", str(outdir), "--scheduler", address])
+    assert run.exit_code == 0, run.output
+    assert "0 ok, 1 skipped, 0 failed" in run.output
+
+
+def test_batch_prefilter_equals_prefilter(client, tmp_path):
+    from invlight.io import read_envmap
+    from invlight.prefiltering import prefilter
+
+    rng = np.random.default_rng(3)
+    maps = []
+    for name in ("sky", "room"):
+        shape = (8, 16)
+        maps.append(tmp_path / f"{name}.exr")
+        write_image(maps[-1], rng.random(shape + (3,)).astype(np.float32))
+    broken = tmp_path / "broken.exr"
+    broken.write_text("not an image")
+    result = batch.prefilter_batch(maps + [broken], tmp_path / "out", frame="rh01", client=client)
+    assert [r["status"] for r in result.records] == ["ok", "ok", "failed"]
+    assert "broken.exr" in result.records[2]["error"]
+    for path in maps:
+        image, format = read_envmap(path)
+        expected = np.asarray(prefilter(image, format=format, frame="rh01"), np.float64)
+        np.testing.assert_allclose(read_coefficients(tmp_path / "out" / f"{path.stem}.json"), expected, rtol=1e-6, atol=1e-7)
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "out" / "summary.parquet")
+    assert "se_L00_R" not in table.column_names and table.column("L22_B").null_count == 1
+    with pytest.raises(InvlightError, match="would both write sky.json"):
+        batch.prefilter_items([maps[0], tmp_path / "other" / "sky.hdr"])
+
+
+def test_unreachable_scheduler_is_one_line_and_exit_1_within_the_timeout(data, tmp_path):
+    """Nothing listens on the port: the connection is refused until --connect-timeout (2 s)."""
+    folder, _ = data
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(f"images,normals\n{folder / 'view16_0.exr'},{folder / 'normals16.npy'}\n")
+    started = time.perf_counter()
+    with pytest.raises(InvlightError, match=rf"scheduler tcp://127.0.0.1:{port}: no Dask scheduler reachable within 2 s"):
+        batch.fit_batch(manifest, tmp_path / "out", scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=2)
+    assert time.perf_counter() - started < 2 + 5
+    assert not (tmp_path / "out").exists()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    run = subprocess.run([sys.executable, "-m", "invlight", "batch", "fit", str(manifest), "-o", str(tmp_path / "out"),
+                          "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "2"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 1
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"invlight: error: scheduler tcp://127.0.0.1:{port}: no Dask "
+                                                   "scheduler reachable within 2 s"), run.stderr
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path):
+    """SIGKILL to a worker process that is fitting: Dask runs its items again elsewhere; every
+    item ends ok with one file, no file written before the kill is written again, and the
+    temporary file a killed write leaves (planted here) is gone."""
+    folder, _ = data
+    ids = [f"k{i}" for i in range(10)]
+    items = rows(folder, list(enumerate(ids)))
+    outdir = tmp_path / "out"
+    outdir.mkdir()
+    leftover = outdir / ".k3.json.x1y2z3.tmp"
+    leftover.write_text('{"format": "invlight-sh", "coeff')
+    killed: dict = {}
+
+    def progress(done, total, record):
+        if killed:
+            return
+        busy = {address: keys for address, keys in client.processing().items() if keys}
+        if not busy:
+            return
+        address, keys = next(iter(busy.items()))
+        pid = client.run(os.getpid, workers=[address])[address]
+        killed.update(pid=pid, keys=list(keys),
+                      files={p.name: p.stat().st_ino for p in outdir.glob("*.json")})
+        os.kill(pid, signal.SIGKILL)
+
+    result = batch.fit_batch(items, outdir, client=client, progress=progress)
+    assert killed, "no worker was busy to be killed"
+    assert [r["status"] for r in result.records] == ["ok"] * len(ids), result.failed
+    assert_clean(outdir, ids)
+    for name, inode in killed["files"].items():
+        assert (outdir / name).stat().st_ino == inode  # written once, before the kill
+    killed_ids = {key.split("-")[2] for key in killed["keys"]}
+    assert killed_ids and all((outdir / f"{i}.json").exists() for i in killed_ids)
+    with pytest.raises(ProcessLookupError):  # the kill did happen
+        os.kill(killed["pid"], 0)
