@@ -213,11 +213,12 @@ def _is_concrete(array) -> bool:
     return not isinstance(array, jax.core.Tracer)
 
 
-def _check_image(image, name: str = "image"):
+def _check_image(image, name: str = "image", *, batched: bool = False):
     image = jnp.asarray(image)
-    if image.ndim != 3:
+    if image.ndim != 3 and not (batched and image.ndim == 4):
+        expected = "(H, W, C) or (N, H, W, C)" if batched else "(H, W, C)"
         raise InvlightError(
-            f"{name} must have shape (H, W, C); got {describe_shape(image.shape)}"
+            f"{name} must have shape {expected}; got {describe_shape(image.shape)}"
         )
     if not jnp.issubdtype(image.dtype, jnp.floating):
         image = image.astype(jnp.result_type(float))
@@ -241,9 +242,11 @@ def prefilter(image, *, format: str, frame: str = "world", order: int = 2):
 
     Parameters
     ----------
-    image : (H, W, C) float
-        Linear radiance (C channels, usually RGB). Pixels outside the map (disc, cross) have
-        zero weight.
+    image : (H, W, C) or (N, H, W, C) float
+        Linear radiance (C channels, usually RGB), or a batch of N maps of one format and size
+        (``jax.vmap``; a batch sharded over devices on its first axis, a
+        ``jax.sharding.NamedSharding``, keeps that sharding in the result). Pixels outside the
+        map (disc, cross) have zero weight.
     format : str, keyword-only
         One of :data:`invlight.envmap.FORMATS`.
     frame : str, keyword-only
@@ -255,7 +258,7 @@ def prefilter(image, *, format: str, frame: str = "world", order: int = 2):
 
     Returns
     -------
-    ((order + 1)², C) float
+    ((order + 1)², C) or (N, (order + 1)², C) float
         Radiance coefficients L_lm, dtype of ``image`` (float32 stays float32).
 
     Raises
@@ -264,18 +267,23 @@ def prefilter(image, *, format: str, frame: str = "world", order: int = 2):
         Bad shape or option; on concrete input, non-finite pixels (under ``jit`` they make
         the coefficients NaN instead).
     """
-    image = _check_image(image)
-    shape = map_shape(image.shape, name="image")
+    image = _check_image(image, batched=True)
+    shape = map_shape(image.shape[-3:], name="image")
     format = check_format(format)
     order = _check_order(order)
     frame = _check_frame(frame)
     tables = _device_tables(shape, format, order, frame, image.shape[-1], image.dtype.name)
-    if format in _SEPARABLE:
-        coeffs = _apply_separable(image, *tables)
+    apply = _apply_separable if format in _SEPARABLE else _apply_dense
+    if image.ndim == 4:
+        coeffs = jax.vmap(apply, in_axes=(0,) + (None,) * len(tables))(image, *tables)
     else:
-        coeffs = _apply_dense(image, *tables)
+        coeffs = apply(image, *tables)
     if _is_concrete(coeffs) and not bool(_all_finite(coeffs)):
-        _raise_non_finite(image, "image", "prefiltering")
+        if image.ndim == 3:
+            _raise_non_finite(image, "image", "prefiltering")
+        for index in range(image.shape[0]):
+            if not bool(_all_finite(coeffs[index])):
+                _raise_non_finite(image[index], f"image[{index}]", "prefiltering")
     return coeffs
 
 

@@ -31,10 +31,15 @@ from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
 
 __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
-           "default_workers", "CONNECT_TIMEOUT"]
+           "default_workers", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT"]
 
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
+
+#: Environment of the local cluster's workers: one XLA thread each. Dask already sets
+#: OMP/MKL/OpenBLAS to one thread in the processes it starts (one worker per core); XLA's CPU
+#: pool would otherwise take every core in every worker and oversubscribe them.
+WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}
 
 
 @dataclass
@@ -121,7 +126,8 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
             connected.close()
         return
     cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                           processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+                           processes=True, dashboard_address=None, silence_logs=logging.ERROR,
+                           env=_worker_environment())
     try:
         local = Client(cluster, set_as_default=False)
         try:
@@ -130,6 +136,12 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
             local.close()
     finally:
         cluster.close()
+
+
+def _worker_environment() -> dict:
+    """:data:`WORKER_ENVIRONMENT`, XLA flags of this process's environment kept (before ours)."""
+    flags = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), WORKER_ENVIRONMENT["XLA_FLAGS"]]))
+    return dict(WORKER_ENVIRONMENT, XLA_FLAGS=flags)
 
 
 def _remove_leftovers(outdir: Path, ids) -> None:

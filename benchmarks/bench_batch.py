@@ -1,0 +1,103 @@
+"""Speed of ``invlight.batch.fit_batch`` on 2 workers against a plain loop in one process.
+
+200 per-image fits of 256 × 256 EXR views of a sphere (normals shared, one ``.npy``), from files:
+each item reads its image and the normal map, fits, and writes its coefficient file. Both sides
+do exactly the same work per item (:func:`invlight.batch.fit_item`) and are timed warm (the
+loop after one item has compiled the fit; the cluster after each worker has fitted one item),
+so the ratio is the parallel speed-up of the batch, not start-up or compilation; the cold batch
+(cluster start, imports and compilation in the workers included) is reported beside it.
+Target: ≥ 1.7× the loop on 2 cores.
+
+Run: ``python benchmarks/bench_batch.py [ITEMS]`` (from the repository; default 200).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIZE = 256
+
+
+def make_dataset(folder: Path, count: int) -> list[dict]:
+    """``count`` noisy 256 × 256 EXR renders under random 9-term light and their manifest rows."""
+    from invlight.io import write_image
+    from invlight.irradiance import quadratic_form_entries, stack_matrix
+
+    rows, columns = np.mgrid[0:SIZE, 0:SIZE]
+    u, v = 2 * (columns + 0.5) / SIZE - 1, 1 - 2 * (rows + 0.5) / SIZE
+    r2 = u * u + v * v
+    normals = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1).astype(np.float32)
+    normals[r2 >= 1] = 0
+    np.save(folder / "normals.npy", normals)
+    homogeneous = np.concatenate([normals, np.ones((SIZE, SIZE, 1), np.float32)], axis=-1)
+    rng = np.random.default_rng(0)
+    manifest = []
+    for i in range(count):
+        coeffs = np.zeros((9, 3))
+        coeffs[0] = 2 + rng.random(3)
+        coeffs[1:] = 0.3 * rng.normal(size=(8, 3))
+        matrices = stack_matrix(np, quadratic_form_entries(coeffs))
+        image = np.einsum("...i,cij,...j->...c", homogeneous, matrices, homogeneous) / np.pi
+        image = image + rng.normal(scale=0.01, size=image.shape)
+        image[r2 >= 1] = 0
+        write_image(folder / f"view_{i:03d}.exr", image.astype(np.float32))
+        manifest.append({"id": f"v{i:03d}", "images": str(folder / f"view_{i:03d}.exr"),
+                         "normals": str(folder / "normals.npy")})
+    return manifest
+
+
+def main(count: int = 200) -> None:
+    from invlight import batch
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
+    try:
+        rows = make_dataset(folder, count)
+        items = batch.manifest_items(rows)
+
+        loop_dir = folder / "loop"
+        loop_dir.mkdir()
+        batch.fit_item(batch.manifest_items([dict(rows[0], id="warm")])[0], str(loop_dir))  # compile
+        start, cpu = time.perf_counter(), time.process_time()
+        records = [batch.fit_item(item, str(loop_dir)) for item in items]
+        loop, loop_cpu = time.perf_counter() - start, time.process_time() - cpu
+        assert all(r["status"] == "ok" for r in records), [r["error"] for r in records if r["error"]]
+
+        start = time.perf_counter()
+        with batch.dask_client(workers=2) as client:
+            started = time.perf_counter() - start
+            warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
+            batch.fit_batch(warm, folder / "warm", client=client)  # one item per worker: compile
+            cold = time.perf_counter() - start
+            cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
+            timed = time.perf_counter()
+            result = batch.fit_batch(items, folder / "batch", client=client)
+            parallel = time.perf_counter() - timed
+            worker_cpu = sum(client.run(time.process_time).values()) - sum(cpu.values())
+        assert result.count("ok") == count, result.failed[:3]
+        per_worker = {}
+        for record in result.records:
+            per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1
+        print(f"{count} per-image fits of {SIZE}x{SIZE} from EXR files, {time.strftime('%H:%M UTC', time.gmtime())}")
+        print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
+        print(f"  fit_batch, 2 workers (warm):     {parallel:7.2f} s  {count / parallel:6.1f} items/s  "
+              f"= {loop / parallel:.2f}x the loop (target >= 1.7x)")
+        # On a machine shared with other jobs the wall-time ratio says more about the load than
+        # about the batch; CPU seconds per item say whether a worker does the loop's work at the
+        # loop's cost (then, on 2 free cores, 2 workers give ~2x).
+        print(f"  CPU per item: loop {1000 * loop_cpu / count:.0f} ms, workers {1000 * worker_cpu / count:.0f} ms "
+              f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+        print(f"  cluster start {started:.1f} s, + first item per worker (imports, compile) {cold - started:.1f} s; "
+              f"items per worker {sorted(per_worker.values())}")
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 200)
