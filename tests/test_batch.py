@@ -185,6 +185,15 @@ def test_an_item_run_twice_reports_its_file_and_does_not_write_it_again(tmp_path
     assert path.stat().st_ino == before.st_ino and path.stat().st_mtime_ns == before.st_mtime_ns
 
 
+def test_cluster_arguments_are_checked_before_anything_starts():
+    for arguments, message in (({"workers": 0}, "workers must be a positive integer; got 0"),
+                               ({"workers": 2, "scheduler": "tcp://127.0.0.1:1"}, "not both"),
+                               ({"scheduler": "tcp://127.0.0.1:1", "connect_timeout": -1}, "connect_timeout")):
+        with pytest.raises(InvlightError, match=message):
+            with batch.dask_client(**arguments):
+                pass
+
+
 # -- batches on the cluster -------------------------------------------------------------------
 
 def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_path):

@@ -36,10 +36,13 @@ __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "da
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
 
-#: Environment of the local cluster's workers: one XLA thread each. Dask already sets
-#: OMP/MKL/OpenBLAS to one thread in the processes it starts (one worker per core); XLA's CPU
-#: pool would otherwise take every core in every worker and oversubscribe them.
-WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"}
+#: Environment of the local cluster's workers: one XLA thread each (Dask already sets
+#: OMP/MKL/OpenBLAS to one thread in the processes it starts, one worker per core; XLA's CPU
+#: pool would otherwise take every core in every worker and oversubscribe them), and no
+#: statistical profiler (a thread sampling every worker's stack every 10 ms, for the dashboard
+#: this cluster does not have).
+WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+                      "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
 
 
 @dataclass
@@ -125,9 +128,16 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
         finally:
             connected.close()
         return
-    cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
-                           processes=True, dashboard_address=None, silence_logs=logging.ERROR,
-                           env=_worker_environment())
+    import dask
+
+    # Dask sets MALLOC_TRIM_THRESHOLD_=65536 in its workers (to hand memory back sooner); setting
+    # it at all turns off glibc's dynamic mmap threshold, so every image-sized array is a fresh
+    # mmap and its pages are faulted in again: a fit then costs ~1.6x the CPU it costs in a
+    # plain process. None unsets it (Dask's own rule for pre-spawn-environ).
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                               processes=True, dashboard_address=None, silence_logs=logging.ERROR,
+                               env=_worker_environment())
     try:
         local = Client(cluster, set_as_default=False)
         try:
