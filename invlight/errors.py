@@ -12,7 +12,7 @@ import math
 import numbers
 import re
 
-__all__ = ["InvlightError", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape",
+__all__ = ["InvlightError", "check_choice", "check_clip_level", "check_last_axis", "check_ridge", "describe_shape",
            "plain_numbers"]
 
 # numpy >= 2 writes scalars as np.float64(0.5), np.int64(3), np.True_ in repr (and so in tuples
@@ -70,6 +70,23 @@ def check_last_axis(name: str, shape, size: int, what: str = "") -> None:
         raise InvlightError(
             f"{name} must have shape (..., {size}){extra}; got {describe_shape(shape)}"
         )
+
+
+def check_choice(option: str, value, choices):
+    """``value`` if it is one of ``choices``, else an error naming ``option`` and the choices.
+
+    Parameters
+    ----------
+    option : str
+        How the caller calls the option in the message (``--robust``, ``robust``).
+    value : object
+        The value that arrived.
+    choices : sequence
+        The library's own vocabulary (``ROBUST_LOSSES``, ``COLORSPACES``, ...).
+    """
+    if value not in choices:
+        raise InvlightError(f"{option} must be one of {', '.join(map(str, choices))}; got {value!r}")
+    return value
 
 
 def check_clip_level(value, name: str = "clip_level"):
