@@ -438,9 +438,9 @@ def write_image(path, image, **options) -> Path:
         The suffix picks the writer; written atomically.
     image : (H, W) or (H, W, C) float
         Linear values (NaN and Inf are refused).
-
-    ``options`` go to :func:`write_exr`, :func:`write_pfm`, :func:`write_hdr` or
-    :func:`write_png`.
+    **options
+        Passed to :func:`write_exr`, :func:`write_pfm`, :func:`write_hdr` or
+        :func:`write_png`.
     """
     path = Path(path)
     writers = _WRITERS
