@@ -45,7 +45,7 @@ plugins:
         python:
           paths: ["."]
           options:
-            extensions: ["docs/hooks/lazy_exports.py:LazyExports"]
+            extensions: ["docs/hooks/griffe_extensions.py:LazyExports", "docs/hooks/griffe_extensions.py:SphinxRoles"]
             docstring_style: numpy
             filters: public
             members_order: source
