@@ -97,7 +97,7 @@ def test_rgba_alpha_is_a_mask_and_grey_images_are_r_equals_g_equals_b(views, tmp
     assert "v0.exr: alpha used as a mask (" in result.stderr and "pixels not opaque, left out)" in result.stderr
     np.testing.assert_allclose(il.read_coefficients(output), truth, atol=1e-4)
     # The fit table names the frame the normals are in, here by default.
-    assert "lighting coefficients L_lm (the frame of normals.npy, taken as world (--frame names another))" in result.stdout
+    assert "lighting coefficients L_lm (the frame of normals.npy, taken as world; --frame names another)" in result.stdout
 
     # Grey files: one channel of light, repeated R = G = B; fit_lighting on (H, W) arrays agrees.
     grey_folder = tmp_path / "grey"

@@ -386,7 +386,7 @@ def fit(
     elif frame_given:
         frame_title = f"{frame} frame, as --frame says {normals_path.name} is"
     else:
-        frame_title = f"the frame of {normals_path.name}, taken as world (--frame names another)"
+        frame_title = f"the frame of {normals_path.name}, taken as world; --frame names another"
     written: list[Path] = []
     try:
         from invlight.fit import format_report
