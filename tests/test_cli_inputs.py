@@ -190,7 +190,7 @@ def test_render_renders_every_map_of_a_stack(light, tmp_path):
 
 
 def test_help_names_the_frames_the_same_way_and_render_says_its_frame():
-    frames = "world, rh01, openexr or gltf; world is right-handed with z up, rh01 the paper's"
+    frames = "world, rh01, openexr, gltf or unity; world is right-handed with z up, rh01 the paper's"
     for command in ("fit", "prefilter"):
         text = " ".join(runner.invoke(app, [command, "--help"], terminal_width=200).stdout.split())
         assert frames in text, command
