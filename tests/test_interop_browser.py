@@ -82,7 +82,7 @@ function compile(gl, type, source) {
 }
 
 // One RGBA32F texel per normal in, one RGBA32F pixel per result out, for each value of `mode`.
-window.runGlsl = (fragmentSource, normals, side) => {
+window.runGlsl = async (fragmentSource, normals, side) => {
     const canvas = document.createElement("canvas");
     canvas.width = canvas.height = side;
     const gl = canvas.getContext("webgl2");
@@ -122,8 +122,21 @@ window.runGlsl = (fragmentSource, normals, side) => {
     for (const [mode, name] of [[0, "irradiance"], [1, "diffuse"]]) {
         gl.uniform1i(gl.getUniformLocation(program, "mode"), mode);
         gl.drawArrays(gl.TRIANGLES, 0, 3);
+        // Read back through a pixel-pack buffer once a fence has passed: a synchronous
+        // readPixels into client memory makes Chromium log "GPU stall due to ReadPixels".
+        const pack = gl.createBuffer();
+        gl.bindBuffer(gl.PIXEL_PACK_BUFFER, pack);
+        gl.bufferData(gl.PIXEL_PACK_BUFFER, 16 * side * side, gl.STREAM_READ);
+        gl.readPixels(0, 0, side, side, gl.RGBA, gl.FLOAT, 0);
+        const fence = gl.fenceSync(gl.SYNC_GPU_COMMANDS_COMPLETE, 0);
+        gl.flush();
+        while (gl.clientWaitSync(fence, 0, 0) === gl.TIMEOUT_EXPIRED) {
+            await new Promise((resolve) => setTimeout(resolve, 1));
+        }
+        gl.deleteSync(fence);
         const pixels = new Float32Array(4 * side * side);
-        gl.readPixels(0, 0, side, side, gl.RGBA, gl.FLOAT, pixels);
+        gl.getBufferSubData(gl.PIXEL_PACK_BUFFER, 0, pixels);
+        gl.bindBuffer(gl.PIXEL_PACK_BUFFER, null);
         results[name] = Array.from(pixels);
     }
     const error = gl.getError();
@@ -216,11 +229,13 @@ def exported(lighting, tmp_path_factory):
     folder = tmp_path_factory.mktemp("shaders")
     write_coefficients(folder / "coeffs.json", coeffs)
     sources = {}
-    for target, name in (("glsl", "light.glsl"), ("wgsl", "light.wgsl")):
+    for key, target, options in (("glsl", "glsl", []), ("wgsl", "wgsl", []),
+                                 ("glsl unity", "glsl", ["--frame", "unity"])):
+        path = folder / f"light-{key.replace(' ', '-')}.{target}"
         result = runner.invoke(app, ["export", str(folder / "coeffs.json"), "--to", target,
-                                     "-o", str(folder / name)])
+                                     "-o", str(path), *options])
         assert result.exit_code == 0, result.output
-        sources[target] = (folder / name).read_text()
+        sources[key] = path.read_text()
     return sources
 
 
@@ -286,6 +301,19 @@ def test_glsl_export_evaluated_in_webgl2_equals_invlights_irradiance(lighting, e
     # The frame matters: the world-frame normals themselves would not give the same light.
     assert not np.allclose(_world_irradiance(coeffs, normals @ frame_matrix("gltf")),
                            _world_irradiance(coeffs, normals_world), rtol=1e-3)
+
+
+def test_glsl_export_in_another_frame_takes_normals_in_that_frame(lighting, exported, browser):
+    """``--frame unity`` (left-handed, a reflection of the world): the same check with the
+    normals in the unity frame."""
+    page, messages = browser
+    messages.clear()
+    coeffs, normals = lighting
+    texels, normals_world = _frame_normals(normals, "unity")
+    source = GLSL_PRELUDE + exported["glsl unity"] + GLSL_MAIN
+    result = page.evaluate("([source, normals, side]) => runGlsl(source, normals, side)",
+                           [source, texels, SIDE])
+    _check_result(result, messages, _world_irradiance(coeffs, normals_world), SIDE * SIDE)
 
 
 def test_glsl_that_does_not_compile_fails_with_the_browsers_info_log(exported, browser):
