@@ -181,7 +181,8 @@ def test_render_renders_every_map_of_a_stack(light, tmp_path):
     for i in range(3):
         image = read_image(tmp_path / f"view_{i:03d}.exr")
         np.testing.assert_allclose(image, np.asarray(il.shade(coeffs, normals[i])), atol=1e-5)
-        assert f"wrote {tmp_path / f'view_{i:03d}.exr'}" in " ".join(result.stderr.split())
+        # The console wraps long paths at any character: compare without whitespace.
+        assert f"wrote{tmp_path / f'view_{i:03d}.exr'}" in "".join(result.stderr.split())
     assert not (tmp_path / "view.exr").exists()
     # --index still picks one map, written to OUTPUT itself.
     assert invoke("render", light, "--normals", tmp_path / "stack.npy", "--index", "1", "-o",
