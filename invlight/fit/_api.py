@@ -13,7 +13,8 @@ import numpy as np
 
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit._config import FitConfig
-from invlight.fit._vocabulary import METHODS, ROBUST_LOSSES, FitThresholds
+from invlight.fit._vocabulary import METHODS, MODELS, ROBUST_LOSSES, FitThresholds
+from invlight.fit._directional import fit_directional
 from invlight.fit._design import design_terms
 from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels, valid_transfer
 from invlight.fit._linear import solve_censored
@@ -42,7 +43,11 @@ def fit_lighting(
     atol: float | None = None,
     throw: bool = False,
     thresholds: FitThresholds | None = None,
-) -> FitResult:
+    model: str = "sh",
+    lights: int = 1,
+    ambient: str = "constant",
+    starts: int = 5,
+):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
     With ``transfer`` (cast shadows, :mod:`invlight.transfer`) the model is
@@ -123,11 +128,29 @@ def fit_lighting(
         The sizes at which the fit changes how it computes (summed solver, sandwich subsample,
         loop chunks): the same answer to rounding, another program. Default ``FitThresholds()``.
 
+    model : {"sh", "directional"}, keyword-only
+        "sh": the 9 coefficients per channel above. "directional": ``lights`` distant lights
+        (direction, intensity per channel; attached shadows max(0, n·ω) exact) plus an
+        ``ambient`` term, fitted by Levenberg–Marquardt from several starts
+        (:mod:`invlight.fit._directional`); returns a :class:`LightsResult`. With it ``mask``,
+        ``albedo``, ``albedo_known``, ``saturated``, ``robust``, ``robust_scale``,
+        ``per_image``, ``max_steps``, ``rtol``, ``atol`` and ``throw`` apply; ``transfer``,
+        ``ridge``, ``nonnegative``, ``clip_level`` and ``method`` are SH-model options.
+    lights : int, keyword-only
+        Number K of distant lights of ``model="directional"``.
+    ambient : {"constant", "linear", "none"}, keyword-only
+        The directional model's ambient: a constant radiance A_00, radiance of order l ≤ 1
+        (A_00 … A_11), or none.
+    starts : int, keyword-only
+        Starts of the directional model's solve (the best is kept): a guard against local minima.
+
     Returns
     -------
-    FitResult
+    FitResult or LightsResult
         ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``), ``success``, ``message``,
-        ``standard_errors``, conditioning and residual statistics.
+        ``standard_errors``, conditioning and residual statistics; for ``model="directional"``
+        a :class:`LightsResult` (directions, intensities, ambient, their standard errors, and
+        ``coeffs``: the SH projection of the whole model).
 
     Raises
     ------
@@ -150,6 +173,21 @@ def fit_lighting(
         if not (math.isfinite(robust_scale) and robust_scale > 0):
             raise InvlightError(f"robust_scale must be a positive number; got {robust_scale}")
     clip_level = check_clip_level(clip_level)
+    if model not in MODELS:
+        raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    if model == "directional":
+        if transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto":
+            raise InvlightError(
+                "model='directional' does not take transfer, ridge, nonnegative, clip_level or method "
+                "(options of the SH model)"
+            )
+        if int(max_steps) < 1:
+            raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
+        return fit_directional(
+            images, normals, mask=mask, albedo=albedo, albedo_known=albedo_known, saturated=saturated,
+            robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights, ambient=ambient,
+            starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw,
+        )
     if thresholds is None:
         thresholds = FitThresholds()
     elif not isinstance(thresholds, FitThresholds):

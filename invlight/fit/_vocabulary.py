@@ -17,6 +17,10 @@ from invlight.errors import InvlightError
 COEFFICIENT_NAMES = ("L00", "L1-1", "L10", "L11", "L2-2", "L2-1", "L20", "L21", "L22")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
 METHODS = ("auto", "normal-equations", "levenberg-marquardt")
+#: Lighting models of ``fit_lighting``: 9 SH coefficients per channel, or distant lights + ambient.
+MODELS = ("sh", "directional")
+#: Ambient terms of ``model="directional"``: none, a constant radiance, or l ≤ 1 radiance.
+AMBIENT_MODELS = ("constant", "linear", "none")
 #: A coefficient whose variance is this many times what full-sphere coverage gives is "weak"
 #: (its standard error is > √10 ≈ 3.2× larger). A hemisphere seen head-on gives about 130 for L00
 #: and the coefficient along the view axis, 20 for L22; several views around an object give ≈ 1.

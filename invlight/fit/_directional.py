@@ -1,0 +1,413 @@
+"""``model="directional"``: K distant lights plus an ambient, fitted by Levenberg–Marquardt.
+
+    min_{ω, I, A}  Σ_p Σ_c ρ(v_pc − a_pc/π (Σ_k I_kc max(0, n_p·ω_k) + Σ_lm Â_l A_lm,c Y_lm(n_p)))
+
+The model is linear in the intensities I and the ambient A and nonlinear in the directions ω.
+Each direction is parametrised by two tangent-plane coordinates around its start,
+ω = normalize(ω₀ + α t₁ + β t₂) (t₁, t₂ ⟂ ω₀): no pole, no singularity within 90° of the start,
+and at α = β = 0 the coordinates are angles in radians, which gives the standard errors in
+degrees directly (the covariance is re-evaluated in coordinates around the solution).
+
+Starts (guard against local minima): the luminance-weighted l = 1 vector of an l ≤ 1 linear fit
+(the SH fit's dominant direction; an order-2 fit's l = 1 band is biased on one view, see the
+DiLiGenT README), and that start rotated by 20° in four azimuths; for K > 1 the other lights start
+40° away at spread azimuths. Each start's I and A come from the linear least-squares solve with
+its directions fixed; all starts are refined on a regular subsample of at most
+:data:`START_PIXELS` pixels, and the best (lowest loss) is refined on every pixel.
+
+Robust losses: Levenberg–Marquardt on the residuals sign(r)·√(2ρ(r)) (whose sum of squares is the
+robust objective), σ from the least-squares fit's residuals (1.4826 × median |r|), started from
+the least-squares fit. A Cauchy fit that does not converge falls back to Huber, and Huber to the
+least-squares fit; ``LightsResult.fallback`` says which, and the result is still a success.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from invlight.errors import InvlightError
+from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._lights import AMBIENT_TERMS, LightsResult
+from invlight.fit._vocabulary import AMBIENT_MODELS
+from invlight.fit._result import FitStatus, from_optimistix
+from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
+from invlight.sh import basis_order2
+
+#: Pixels of the subsample on which every start is refined before the best one sees all pixels.
+START_PIXELS = 4096
+#: Rec. 709 luminance weights: the colour-free start direction of an RGB fit.
+LUMINANCE = (0.2126, 0.7152, 0.0722)
+#: Â_0, Â_1 (RH01 eq 8): the ambient's irradiance is Σ Â_l A_lm Y_lm(n).
+A0, A1 = jnp.pi, 2.0 * jnp.pi / 3.0
+
+
+class DirectionalConfig(eqx.Module):
+    """Static configuration (a jit static argument)."""
+
+    lights: int = eqx.field(static=True)
+    ambient: str = eqx.field(static=True)
+    robust: str = eqx.field(static=True)
+    robust_scale: float | None = eqx.field(static=True)
+    per_image: bool = eqx.field(static=True)
+    per_image_normals: bool = eqx.field(static=True)
+    albedo_layout: tuple = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    rtol: float = eqx.field(static=True)
+    atol: float = eqx.field(static=True)
+    starts: int = eqx.field(static=True, default=5)
+
+
+def tangent_basis(direction):
+    """Two unit vectors t₁, t₂ with (t₁, t₂, d) orthonormal, smooth away from d = −z: (3,) → 2 × (3,)."""
+    x, y, z = direction[0], direction[1], direction[2]
+    # Frisvad's / Duff et al.'s branchless basis (JCGT 2017), with the sign branch for z < 0.
+    sign = jnp.where(z >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    t1 = jnp.stack([1.0 + sign * x * x * a, sign * b, -sign * x])
+    t2 = jnp.stack([b, sign + y * y * a, -y])
+    return t1, t2
+
+
+def directions_of(angles, origins):
+    """ω_k = normalize(ω₀_k + α_k t₁_k + β_k t₂_k): angles (K, 2), origins (K, 3) → (K, 3)."""
+    t1, t2 = jax.vmap(tangent_basis)(origins)
+    moved = origins + angles[:, :1] * t1 + angles[:, 1:] * t2
+    return moved / jnp.linalg.norm(moved, axis=-1, keepdims=True)
+
+
+def ambient_basis(normals, ambient: str):
+    """(P, A) columns Â_l Y_lm(n) of the ambient irradiance."""
+    terms = AMBIENT_TERMS[ambient]
+    if terms == 0:
+        return jnp.zeros(normals.shape[:-1] + (0,), normals.dtype)
+    x, y, z = normals[..., 0], normals[..., 1], normals[..., 2]
+    y_lm = basis_order2(x, y, z)
+    columns = [A0 * y_lm[0]] + [A1 * y_lm[k] for k in (1, 2, 3)]
+    return jnp.stack(columns[:terms], axis=-1)
+
+
+def shading(directions, normals):
+    """(P, K) attached-shadow cosines max(0, n·ω_k)."""
+    return jnp.maximum(normals @ directions.T, 0.0)
+
+
+def linear_part(directions, values, weights, normals, albedo, ambient: str, robust_weights=None):
+    """I (K, C) and A (A, C) of the weighted least-squares fit with the directions fixed."""
+    columns = jnp.concatenate([shading(directions, normals), ambient_basis(normals, ambient)], axis=-1) / jnp.pi
+    omega = weights[:, None] if robust_weights is None else weights[:, None] * robust_weights
+    design = albedo[:, :, None] * columns[:, None, :]  # (P, C, K + A)
+    gram = jnp.einsum("pc,pci,pcj->cij", omega, design, design)
+    rhs = jnp.einsum("pc,pci,pc->ci", omega, design, values)
+    size = gram.shape[-1]
+    # A tiny Tikhonov term relative to the diagonal: two lights started at one direction (or an
+    # ambient equal to a light's cosine on these normals) would make the system singular.
+    jitter = 1e-7 * jnp.trace(gram, axis1=1, axis2=2)[:, None, None] / size * jnp.eye(size, dtype=gram.dtype)
+    solution = jnp.linalg.solve(gram + jitter, rhs[..., None])[..., 0]  # (C, K + A)
+    return solution[:, : directions.shape[0]].T, solution[:, directions.shape[0]:].T
+
+
+def predict(params, origins, normals, albedo, ambient: str):
+    """(P, C) model values a/π (Σ I max(0, n·ω) + ambient)."""
+    directions = directions_of(params["angles"], origins)
+    irradiance = shading(directions, normals) @ params["intensities"] + ambient_basis(normals, ambient) @ params["ambient"]
+    return albedo * irradiance / jnp.pi
+
+
+def transformed(residuals, sigma, robust: str):
+    """sign(r)·√(2ρ(r)) for the loss ρ (σ-scaled), r itself where ρ is quadratic (NaN-free
+    derivatives at r = 0: the double ``where`` keeps the other branch's cotangent finite)."""
+    if robust == "none":
+        return residuals
+    u = residuals / sigma
+    if robust == "huber":
+        k = HUBER_TUNING
+        outer = jnp.abs(u) > k
+        safe = jnp.where(outer, jnp.abs(u), k + 1.0)
+        bent = jnp.sign(u) * sigma * jnp.sqrt(2.0 * k * safe - k * k)
+        return jnp.where(outer, bent, residuals)
+    c = CAUCHY_TUNING
+    small = jnp.abs(u) < 1e-3
+    safe = jnp.where(small, 1.0, u)
+    bent = jnp.sign(safe) * sigma * c * jnp.sqrt(jnp.log1p((safe / c) ** 2))
+    return jnp.where(small, residuals, bent)
+
+
+def least_squares(params, origins, values, weights, normals, albedo, sigma, robust, config, max_steps):
+    """One Levenberg–Marquardt solve from ``params``: (params, FitStatus, steps, loss)."""
+    import optimistix as optx  # heavy: loaded when a nonlinear solver runs
+
+    root = jnp.sqrt(weights)[:, None]
+
+    def residual_fn(y, args):
+        return root * transformed(values - predict(y, origins, normals, albedo, config.ambient), sigma, robust)
+
+    solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
+    solution = optx.least_squares(residual_fn, solver, params, max_steps=max_steps, throw=False)
+    value = solution.value
+    loss = jnp.sum(residual_fn(value, None) ** 2)
+    status = from_optimistix(solution.result)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(value)]))
+    status = FitStatus.where(finite & jnp.isfinite(loss), status, FitStatus.nonfinite)
+    return value, status, solution.stats["num_steps"], loss
+
+
+def start_directions(values, weights, normals, albedo, config):
+    """(S, K, 3) start directions: the l ≤ 1 fit's dominant direction and its rotations."""
+    basis = ambient_basis(normals, "linear") / jnp.pi  # (P, 4): Â_l Y_lm / π
+    design = albedo[:, :, None] * basis[:, None, :]
+    omega = weights[:, None]
+    gram = jnp.einsum("pc,pci,pcj->cij", omega, design, design)
+    rhs = jnp.einsum("pc,pci,pc->ci", omega, design, values)
+    coefficients = jnp.linalg.solve(gram + 1e-9 * jnp.eye(4, dtype=gram.dtype) * jnp.trace(gram, axis1=1, axis2=2)[:, None, None], rhs[..., None])[..., 0]
+    channels = values.shape[-1]
+    luminance = jnp.asarray(LUMINANCE, values.dtype) if channels == 3 else jnp.full((channels,), 1.0 / channels, values.dtype)
+    band1 = luminance @ coefficients[:, 1:]  # (L1-1, L10, L11) → (y, z, x)
+    vector = jnp.stack([band1[2], band1[0], band1[1]])
+    # No l = 1 signal (a constant image): start at the mean normal (the view direction).
+    mean_normal = jnp.sum(weights[:, None] * normals, axis=0)
+    vector = jnp.where(jnp.linalg.norm(vector) > 1e-12, vector, mean_normal + jnp.asarray([0.0, 0.0, 1e-12], values.dtype))
+    dominant = vector / jnp.linalg.norm(vector)
+    t1, t2 = tangent_basis(dominant)
+
+    def rotated(polar_degrees, azimuth):
+        polar = jnp.deg2rad(polar_degrees)
+        return jnp.cos(polar) * dominant + jnp.sin(polar) * (jnp.cos(azimuth) * t1 + jnp.sin(azimuth) * t2)
+
+    starts = []
+    for s in range(config.starts):
+        first_polar, first_azimuth = (0.0, 0.0) if s == 0 else (20.0, 2 * jnp.pi * (s - 1) / max(config.starts - 1, 1))
+        lights = [rotated(first_polar, first_azimuth)]
+        for k in range(1, config.lights):
+            lights.append(rotated(40.0, 2 * jnp.pi * (k - 1) / max(config.lights - 1, 1) + 0.7 * s))
+        starts.append(jnp.stack(lights))
+    return jnp.stack(starts)
+
+
+def solve_directional(values, weights, normals, albedo, config: DirectionalConfig):
+    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → LightsResult."""
+    dtype = values.dtype
+    channels = values.shape[-1]
+    used = jnp.sum(weights)
+    n = jnp.maximum(used, 1.0)
+    scale = jnp.sum(weights[:, None] * jnp.abs(values)) / (n * channels)
+    scale = jnp.where(scale > jnp.finfo(dtype).tiny / jnp.finfo(dtype).eps, scale, 1.0)
+    values = values / scale
+    normals = jnp.where(weights[:, None] > 0, normals, 0.0)
+
+    def initial(origins):
+        intensities, ambient = linear_part(origins, values, weights, normals, albedo, config.ambient)
+        return {"angles": jnp.zeros((config.lights, 2), dtype), "intensities": intensities, "ambient": ambient}
+
+    no_sigma = jnp.ones((channels,), dtype)
+    origins_all = start_directions(values, weights, normals, albedo, config)  # (S, K, 3)
+
+    # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
+    stride = max(1, values.shape[0] // START_PIXELS)
+    sub = slice(None, None, stride)
+
+    def refine_start(origins):
+        params, status, _, loss = least_squares(
+            initial(origins), origins, values[sub], weights[sub], normals[sub], albedo[sub], no_sigma, "none", config,
+            config.max_steps)
+        # A start whose solve went non-finite never wins (one that ran out of steps may still).
+        return directions_of(params["angles"], origins), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
+
+    if config.starts > 1:
+        candidates, losses = jax.vmap(refine_start)(origins_all)
+        best = jnp.argmin(losses)
+        origins = jax.lax.stop_gradient(candidates[best])
+    else:
+        origins = origins_all[0]
+
+    params, status, steps, _ = least_squares(
+        initial(origins), origins, values, weights, normals, albedo, no_sigma, "none", config, config.max_steps)
+    fallback = jnp.asarray(0)
+    sigma = jnp.full((channels,), jnp.nan, dtype)
+    if config.robust != "none":
+        if config.robust_scale is not None:
+            sigma = jnp.full((channels,), config.robust_scale, dtype) / scale
+        else:
+            residuals = values - predict(params, origins, normals, albedo, config.ambient)
+            sigma = MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used)
+        sigma = jnp.maximum(sigma, 1e-4)
+        least = (params, status, steps)
+        robust_params, robust_status, robust_steps, _ = least_squares(
+            params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps)
+        ok = robust_status == FitStatus.successful
+        if config.robust == "cauchy":
+            huber_params, huber_status, huber_steps, _ = least_squares(
+                params, origins, values, weights, normals, albedo, sigma, "huber", config, config.max_steps)
+            huber_ok = huber_status == FitStatus.successful
+            pick_huber = ~ok & huber_ok
+            robust_params = jax.tree_util.tree_map(lambda h, r: jnp.where(pick_huber, h, r), huber_params, robust_params)
+            robust_steps = jnp.where(pick_huber, huber_steps, robust_steps)
+            robust_status = FitStatus.where(pick_huber, huber_status, robust_status)
+            fallback = jnp.where(pick_huber, 1, fallback)
+            ok = ok | huber_ok
+        # Neither robust fit converged: the least-squares fit, said in ``fallback``.
+        params = jax.tree_util.tree_map(lambda r, s: jnp.where(ok, r, s), robust_params, least[0])
+        status = FitStatus.where(ok, robust_status, least[1])
+        steps = jnp.where(ok, robust_steps, least[2])
+        fallback = jnp.where(ok, fallback, 2)
+    directions = directions_of(params["angles"], origins)
+
+    # Covariance in coordinates around the solution: Gauss–Newton (JᵀJ)⁻¹ s² of the (transformed)
+    # residuals, s² their mean square over m − p degrees of freedom.
+    centred = {"angles": jnp.zeros_like(params["angles"]), "intensities": params["intensities"], "ambient": params["ambient"]}
+    root = jnp.sqrt(weights)[:, None]
+    effective = config.robust
+    sigma_used = jnp.where(jnp.isfinite(sigma), sigma, 1.0)
+
+    def residual_vector(y):
+        r = values - predict(y, directions, normals, albedo, config.ambient)
+        if effective != "none":
+            r = transformed(r, sigma_used, effective)
+        return (root * r).reshape(-1)
+
+    flat, unflatten = ravel_pytree(centred)
+    jacobian = jax.jacfwd(lambda f: residual_vector(unflatten(f)))(flat)
+    residual = residual_vector(centred)
+    count = n * channels
+    size = flat.shape[0]
+    s2 = jnp.sum(residual**2) / jnp.maximum(count - size, 1.0)
+    normal_matrix = jacobian.T @ jacobian
+    covariance = jnp.linalg.pinv(normal_matrix, hermitian=True) * s2
+    variances = unflatten(jnp.diag(covariance))
+    direction_errors = jnp.degrees(jnp.sqrt(jnp.sum(variances["angles"], axis=-1)))
+    intensity_errors = jnp.sqrt(variances["intensities"]) * scale
+    ambient_errors = jnp.sqrt(variances["ambient"]) * scale
+
+    intensities = params["intensities"] * scale
+    ambient = params["ambient"] * scale
+    coeffs = sh_projection(directions, intensities, ambient)
+    plain = values - predict(params, origins, normals, albedo, config.ambient)
+    rms = jnp.sqrt(jnp.sum(weights[:, None] * plain**2, axis=0) / n) * scale
+    mean_value = jnp.sum(weights[:, None] * values, axis=0) / n * scale
+    enough = used > size / channels
+    status = FitStatus.where(enough, status, FitStatus.too_few_pixels)
+    success = status == FitStatus.successful
+    return LightsResult(
+        directions=directions,
+        intensities=intensities,
+        ambient=ambient,
+        coeffs=coeffs,
+        direction_errors=direction_errors,
+        intensity_errors=intensity_errors,
+        ambient_errors=ambient_errors,
+        success=success,
+        result=status,
+        iterations=steps,
+        pixels_used=used.astype(jnp.int32),
+        rms=rms,
+        mean_value=mean_value,
+        robust_scale=sigma * scale,
+        fallback=fallback,
+        robust=config.robust,
+        ambient_model=config.ambient,
+    )
+
+
+def sh_projection(directions, intensities, ambient):
+    """The 9 × C radiance SH coefficients of the model: Σ_k I_k Y_lm(ω_k) (a delta's projection)
+    plus the ambient's A_lm. directions (K, 3), intensities (K, C), ambient (A, C) → (9, C)."""
+    y_lm = jnp.stack(basis_order2(directions[:, 0], directions[:, 1], directions[:, 2]), axis=-1)  # (K, 9)
+    coeffs = y_lm.T @ intensities
+    return coeffs.at[: ambient.shape[0]].add(ambient)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> LightsResult:
+    if images.ndim == 3:
+        images = images[None]
+    count, height, width, channels = images.shape
+    pixels = height * width
+    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count).reshape(count, pixels)
+    values = images.reshape(count, pixels, channels)
+    values = jnp.where(weights[..., None], values, 0.0)
+    weights = weights.astype(images.dtype)
+    normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
+    normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1, keepdims=True), 1e-30)
+    normals = jnp.where(jnp.isfinite(normals), normals, 0.0)
+    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
+    albedo = jnp.broadcast_to(albedo, (albedo.shape[0], pixels, channels))
+    if config.per_image:
+        albedo_axis = 0 if albedo.shape[0] > 1 else None
+        normals_axis = 0 if config.per_image_normals else None
+        return jax.vmap(
+            lambda v, w, nrm, a: solve_directional(v, w, nrm, a, config),
+            in_axes=(0, 0, normals_axis, albedo_axis),
+        )(values, weights, normals, albedo if albedo_axis is not None else albedo[0])
+    # One joint problem over all images: stack their pixels.
+    normals = jnp.broadcast_to(normals, (count, pixels, 3)).reshape(count * pixels, 3)
+    albedo = jnp.broadcast_to(albedo, (count, pixels, channels)).reshape(count * pixels, channels)
+    return solve_directional(values.reshape(count * pixels, channels), weights.reshape(-1), normals, albedo, config)
+
+
+def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
+                    robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
+                    rtol=None, atol=None, throw=False) -> LightsResult:
+    """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
+
+    The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
+    """
+    if isinstance(lights, bool) or not isinstance(lights, (int, np.integer)) or int(lights) < 1:
+        raise InvlightError(f"lights must be a positive integer (the number of distant lights); got {lights!r}")
+    if ambient not in AMBIENT_MODELS:
+        raise InvlightError(f"ambient must be one of {', '.join(AMBIENT_MODELS)}; got {ambient!r}")
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or int(starts) < 1:
+        raise InvlightError(f"starts must be a positive integer; got {starts!r}")
+    if normals is None:
+        raise InvlightError("model='directional' needs normals (cast shadows through transfer= are an SH-model feature)")
+    count, height, width, channels, per_image_normals, albedo_layout = input_layout(
+        images, normals, mask, saturated, albedo
+    )
+    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
+    concrete = not is_traced(*inputs.values())
+    if concrete and throw:
+        check_fit_inputs(**inputs, per_image=per_image)
+    images = to_jax(images)
+    if not jnp.issubdtype(images.dtype, jnp.floating):
+        images = images.astype(jnp.result_type(float))
+    normals = to_jax(normals)
+    if not jnp.issubdtype(normals.dtype, jnp.floating):
+        normals = normals.astype(jnp.result_type(float))
+    if not isinstance(albedo, (int, float)):
+        albedo = jnp.asarray(albedo)
+    dtype = jnp.result_type(images, normals, albedo)
+    if jnp.finfo(dtype).bits < 32:
+        dtype = jnp.float32
+    single_precision = jnp.finfo(dtype).bits <= 32
+    config = DirectionalConfig(
+        lights=int(lights),
+        ambient=ambient,
+        robust=robust,
+        robust_scale=robust_scale,
+        per_image=bool(per_image),
+        per_image_normals=bool(per_image_normals),
+        albedo_layout=albedo_layout,
+        max_steps=int(max_steps),
+        rtol=float(rtol if rtol is not None else (1e-5 if single_precision else 1e-10)),
+        atol=float(atol if atol is not None else (1e-7 if single_precision else 1e-12)),
+        starts=int(starts),
+    )
+    mask = None if mask is None else to_jax(mask).astype(bool)
+    saturated = None if saturated is None else to_jax(saturated).astype(bool)
+    result = fit_directional_jit(images.astype(dtype), normals.astype(dtype), mask, saturated,
+                                 jnp.asarray(albedo, dtype), config)
+    if concrete and not np.all(np.asarray(result.success)):
+        check_fit_inputs(**inputs, per_image=per_image)
+        if throw:
+            raise InvlightError(f"directional fit failed: {result.message if not per_image else 'see result.message'}")
+    if concrete:
+        jax.block_until_ready(result)
+    if not albedo_known:
+        result = dataclasses.replace(result, scale_ambiguous=True)
+    return result
