@@ -22,7 +22,7 @@ from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_cas
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_NAMES, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
-from invlight.fit import ROBUST_LOSSES
+from invlight.fit import AMBIENT_MODELS, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
 from invlight.geometry import render_normals
 from invlight.io import (
@@ -252,6 +252,14 @@ def fit(
     residuals: Optional[Path] = typer.Option(
         None, "--residuals", help="Also write the residuals v − aE/π (.exr signed; .png grey ±4 RMS)."
     ),
+    model: str = typer.Option(
+        "sh", "--model", help=f"Lighting model: {listing(MODELS)} (distant lights + ambient; the file "
+        "gains \"lights\" and keeps the 9 × 3 SH projection)."
+    ),
+    lights: int = typer.Option(1, "--lights", help="With --model directional: the number of distant lights."),
+    ambient: str = typer.Option(
+        "constant", "--ambient", help=f"With --model directional: the ambient, {listing(AMBIENT_MODELS)}."
+    ),
 ) -> None:
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
     from rich.progress import BarColumn, Progress, TextColumn
@@ -265,6 +273,17 @@ def fit(
         raise InvlightError("--mesh needs --cameras FILE (the cameras that took the images)")
     image_sources, normals_path = _split_paths(paths, mesh)
     check_choice("--robust", robust, ROBUST_LOSSES)
+    check_choice("--model", model, MODELS)
+    check_choice("--ambient", ambient, AMBIENT_MODELS)
+    if lights < 1:
+        raise InvlightError(f"--lights must be a positive integer; got {lights}")
+    if model == "directional":
+        for option, value in (("--shadows", shadows or None), ("--ridge", ridge or None),
+                              ("--nonnegative", nonnegative or None), ("--residuals", residuals)):
+            if value is not None:
+                raise InvlightError(f"{option} is an option of --model sh; it does not apply to --model directional")
+    elif lights != 1 or ambient != "constant":
+        raise InvlightError("--lights and --ambient need --model directional")
     check_choice("--colorspace", colorspace, COLORSPACES)
     check_frame("--frame", frame)
     check_clip_level(clip, "--clip")
@@ -304,14 +323,16 @@ def fit(
 
         from invlight.fit import fit_lighting
 
+        directional = {} if model == "sh" else {"model": model, "lights": lights, "ambient": ambient}
         result = fit_lighting(
             inputs.images,
             inputs.normals,
+            **directional,
             mask=inputs.mask,
             albedo=inputs.albedo,
             albedo_known=inputs.albedo_known,
             saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None else None,
+            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" else None,
             robust=robust,
             robust_scale=robust_scale,
             ridge=ridge,
@@ -331,6 +352,8 @@ def fit(
     else:  # called in-process (tests, notebooks): the essentials
         capture = [] if mesh is None else ["--mesh", mesh, "--cameras", str(cameras)] + (["--flat"] if flat else []) + (
             ["--shadows", "--samples", str(samples)] if shadows else [])
+        if model != "sh":
+            capture += ["--model", model, "--lights", str(lights), "--ambient", ambient]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
                       {"mesh": mesh, "cameras": str(cameras),
@@ -345,12 +368,15 @@ def fit(
     }
     written: list[Path] = []
     try:
-        from invlight.fit import format_report
+        from invlight.fit import format_lights, format_report
 
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
-            report = format_report(single, title=f"lighting coefficients L_lm ({frame} frame), {title}")
+            if model == "sh":
+                report = format_report(single, title=f"lighting coefficients L_lm ({frame} frame), {title}")
+            else:
+                report = format_lights(single, title=f"directional lights ({frame} frame), {title}")
             stdout.print(report, markup=False, highlight=False, soft_wrap=True)
             coeffs = np.asarray(single.coeffs, np.float64)
             if irradiance_map is not None:
@@ -362,6 +388,7 @@ def fit(
 
                 written.append(write_preview(_indexed(preview, i, len(fits)), _sphere_preview(coeffs, frame)))
             metadata = {
+                **({} if model == "sh" else {"lights": single.lights()}),
                 "fit": single.statistics(),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,

@@ -9,9 +9,7 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._result import FitStatus
-
-#: What ``LightsResult.fallback`` codes mean (the robust fit's outcome).
-FALLBACKS = ("none", "huber", "least-squares")
+from invlight.fit._vocabulary import FALLBACKS
 
 #: Ambient models of ``model="directional"``: how many radiance SH coefficients per channel.
 AMBIENT_TERMS = {"none": 0, "constant": 1, "linear": 4}

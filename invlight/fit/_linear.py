@@ -6,6 +6,9 @@ with a constant albedo on large images."""
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 
 from invlight.fit._vocabulary import REFINEMENT_STEPS
@@ -74,6 +77,7 @@ def solve(values, weights, design, albedo, config) -> FitResult:
     coeffs = coeffs_t.T  # (9, C)
     iterations = 1 + REFINEMENT_STEPS
     status = FitStatus.successful
+    fallback = jnp.asarray(0)
 
     grid_design = jnp.asarray(sphere_grid_design(), dtype)  # (G, 9), a constant
     mean_albedo = jnp.sum(weights[..., None] * albedo, axis=(0, 1)) / n
@@ -88,17 +92,40 @@ def solve(values, weights, design, albedo, config) -> FitResult:
             rounds = 2  # the scale of least-squares residuals is inflated by the outliers
         # Noiseless data give σ = 0; a floor keeps the loss defined (1e-4 of the mean value).
         sigma = jnp.maximum(sigma, 1e-4)
+        least_squares_coeffs = coeffs
         total_steps = jnp.asarray(0)
+        converged = jnp.asarray(True)
         for round_index in range(rounds):
             coeffs, robust_status, steps = reweighted_least_squares(
                 coeffs, values, weights, design, albedo, sigma, grid_design, mean_albedo, n, config
             )
+            converged = converged & (robust_status == FitStatus.successful)
             total_steps = total_steps + steps
             if round_index + 1 < rounds:
                 sigma = jnp.maximum(
                     MAD_TO_SIGMA * weighted_median_abs(values - predict(coeffs), weights, used), 1e-4
                 )
-        status = FitStatus.where(status == FitStatus.successful, robust_status, status)
+        # IRLS converges linearly, and slowly when many pixels sit where the loss bends (the
+        # DiLiGenT reading figure: 14% highlights and interreflections, one ill-conditioned view:
+        # its Cauchy fit needs ~400 steps). A fit that does not converge falls back rather than
+        # fail on valid data: Cauchy to Huber (convex: one minimum) from the least-squares start,
+        # then to the least-squares fit itself, and the result says which (``fallback``).
+        fallback = jnp.where(converged, 0, 2)
+        if config.robust == "cauchy":
+            huber_config = dataclasses.replace(config, robust="huber")
+
+            def huber_fit(_):
+                return reweighted_least_squares(
+                    least_squares_coeffs, values, weights, design, albedo, sigma, grid_design, mean_albedo, n,
+                    huber_config)
+
+            huber_coeffs, huber_status, huber_steps = jax.lax.cond(
+                converged, lambda _: (coeffs, robust_status, jnp.asarray(0, total_steps.dtype)), huber_fit, None)
+            use_huber = ~converged & (huber_status == FitStatus.successful)
+            coeffs = jnp.where(use_huber, huber_coeffs, coeffs)
+            total_steps = total_steps + jnp.where(converged, 0, huber_steps)
+            fallback = jnp.where(use_huber, 1, fallback)
+        coeffs = jnp.where(fallback == 2, least_squares_coeffs, coeffs)
         iterations = total_steps
     elif config.nonnegative or config.method == "levenberg-marquardt":
         coeffs, lm_status, steps = levenberg_marquardt(
@@ -112,8 +139,13 @@ def solve(values, weights, design, albedo, config) -> FitResult:
     rms = jnp.sqrt(jnp.sum(weights[..., None] * residuals**2, axis=(0, 1)) / n) * scale
     mean_value = jnp.sum(weights[..., None] * values, axis=(0, 1)) / n * scale
     if config.robust != "none":
+        # The weights of the loss whose fit is returned (a fallback's, ones for least squares).
         loss_weights = robust_weights(residuals, sigma[None, None, :], config.robust)
+        if config.robust == "cauchy":
+            loss_weights = jnp.where(fallback == 1, robust_weights(residuals, sigma[None, None, :], "huber"), loss_weights)
+        loss_weights = jnp.where(fallback == 2, 1.0, loss_weights)
         tuning = HUBER_TUNING if config.robust == "huber" else CAUCHY_TUNING
+        tuning = jnp.where(fallback == 1, HUBER_TUNING, tuning)
         outliers = jnp.abs(residuals) > tuning * sigma
         outlier_fraction = jnp.sum(weights[..., None] * outliers, axis=(0, 1)) / n
         robust_scale = sigma * scale
@@ -148,4 +180,5 @@ def solve(values, weights, design, albedo, config) -> FitResult:
         iterations=iterations,
         robust=config.robust,
         ridge=config.ridge,
+        fallback=fallback,
     )

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._vocabulary import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
+from invlight.fit._vocabulary import COEFFICIENT_NAMES, FALLBACKS, WEAK_VARIANCE_INFLATION
 
 
 def one_fit(result):
@@ -73,6 +73,9 @@ def verdict(result) -> str:
     if single.robust != "none":
         outliers = float(np.max(np.asarray(single.outlier_fraction)))
         parts.append(f"{100 * outliers:.3g}% of pixels down-weighted ({single.robust})")
+        fallback = FALLBACKS[int(np.asarray(single.fallback))]
+        if fallback != "none":
+            parts.append(f"the {single.robust} fit did not converge within max_steps: the {fallback} fit is returned")
     elif relative >= 0.05:
         parts.append("outliers or shadows? try robust='huber' or 'cauchy'")
     if weak:
@@ -120,6 +123,9 @@ def statistics(result) -> dict:
         "mean_irradiance": plain(result.mean_irradiance),
     }
     if result.robust != "none":
+        out["fallback"] = [FALLBACKS[int(code)] for code in np.ravel(result.fallback)]
+        if not result.batch_shape:
+            out["fallback"] = out["fallback"][0]
         out["robust_scale"] = plain(result.robust_scale)
         out["outlier_fraction"] = plain(result.outlier_fraction)
     if not result.batch_shape:

@@ -90,6 +90,11 @@ class FitResult(eqx.Module):
         The smallest recovered irradiance E over a grid of directions covering the sphere.
     mean_irradiance : (..., C) float
         The mean recovered irradiance over the sphere, Â_0 Y00 L00 = (√π / 2) L00.
+    fallback : (...) int
+        For a robust loss, index into :data:`FALLBACKS`: 0 it converged; 1 a Cauchy fit did not
+        (its iteratively reweighted least squares reached ``max_steps``) and the Huber fit is
+        returned; 2 neither did and the least-squares fit (the robust fits' start) is returned.
+        0 without a robust loss.
     robust : str
         The loss used (static).
     scale_ambiguous : bool
@@ -113,6 +118,7 @@ class FitResult(eqx.Module):
     coverage_eigenvectors: jax.Array
     min_irradiance: jax.Array
     mean_irradiance: jax.Array
+    fallback: jax.Array
     robust: str = eqx.field(static=True, default="none")
     scale_ambiguous: bool = eqx.field(static=True, default=False)
 

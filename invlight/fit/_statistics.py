@@ -67,7 +67,7 @@ def sandwich_scores_subsampled(scores_of, selected, used, thresholds):
 
 
 def assemble_result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, mean_value, robust_scale,
-                    outlier_fraction, status, iterations, robust, ridge) -> FitResult:
+                    outlier_fraction, status, iterations, robust, ridge, fallback=0) -> FitResult:
     """The :class:`FitResult` from a solution and its sums over the pixels (both solvers').
 
     coeffs (9, C) in units of the data scale ``scale``; gram (C, 9, 9) the data Gram matrices,
@@ -133,5 +133,6 @@ def assemble_result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, 
         coverage_eigenvectors=coverage_vectors,
         min_irradiance=min_irradiance,
         mean_irradiance=mean_irradiance,
+        fallback=jnp.asarray(fallback, jnp.int32),
         robust=robust,
     )

@@ -17,6 +17,10 @@ from invlight.errors import InvlightError
 COEFFICIENT_NAMES = ("L00", "L1-1", "L10", "L11", "L2-2", "L2-1", "L20", "L21", "L22")
 ROBUST_LOSSES = ("none", "huber", "cauchy")
 METHODS = ("auto", "normal-equations", "levenberg-marquardt")
+#: What a robust fit's ``fallback`` codes mean: 0 the requested loss converged; 1 a Cauchy fit
+#: did not and the Huber fit (from the least-squares start) is returned; 2 no robust fit did and
+#: the least-squares fit is returned.
+FALLBACKS = ("none", "huber", "least-squares")
 #: Lighting models of ``fit_lighting``: 9 SH coefficients per channel, or distant lights + ambient.
 MODELS = ("sh", "directional")
 #: Ambient terms of ``model="directional"``: none, a constant radiance, or l ≤ 1 radiance.

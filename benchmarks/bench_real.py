@@ -1,0 +1,157 @@
+"""Accuracy on real photographs: DiLiGenT's ball, bear, cat and reading figure (issue 11).
+
+1. Light calibration, each photo alone: ``fit_lighting(model="directional", per_image=True,
+   albedo_known=False)`` (the CLI's ``--model directional --per-image --albedo unknown``) on
+   every photo of an object (``images_all/``, ``lights_all.json``), normals given, saturated
+   pixels (code 65535 in any channel) out; least squares and Cauchy. Reported: mean / median /
+   max direction error (degrees) against the calibrated directions, and the scale-invariant
+   intensity error (one least-squares scale per object and channel, mean over lights and
+   channels of |s Î − I| / I). Targets (issue 11): ball < 1.43°, bear < 1.56°, intensity
+   ≤ 0.015; cat and reading are reported.
+2. Weighted sums of 6–8 photos (seeded): a real photo under several lamps at once, with exactly
+   known irradiance E(n) = Σ w_k I_k max(0, n·ω_k). Today's 9-term fit (albedo unknown, least
+   squares and Cauchy) against the 9-term floor (the best 9-term irradiance fit to the exact E on
+   the same normals), both as scale-free relative RMS errors of the irradiance over the seen
+   normals.
+
+Run: ``python benchmarks/bench_real.py [--objects ball,bear] [--every K] [--sums 5]`` (from the
+repository). Skips with a message when ``../shared/data/diligent`` is absent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+DATA = REPOSITORY.parent / "shared" / "data" / "diligent"
+OBJECTS = ("ball", "bear", "cat", "reading")
+TARGETS = {"ball": 1.43, "bear": 1.56, "cat": 4.08, "reading": 4.50}
+
+
+def load_object(name: str, every: int = 1):
+    from invlight.io import read_image
+
+    folder = DATA / name
+    records = json.loads((folder / "lights_all.json").read_text())["images"][::every]
+    normals = np.load(folder / "normals.npy")
+    images, saturated = [], []
+    for record in records:
+        image = read_image(folder / record["file"], colorspace="linear")
+        images.append(image)
+        saturated.append(np.any(image >= 1.0, axis=-1))
+    directions = np.array([record["direction"] for record in records], np.float64)
+    directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+    intensities = np.array([record["intensity_rgb"] for record in records], np.float64)
+    return normals, np.stack(images), np.stack(saturated), directions, intensities
+
+
+def angles_degrees(a, b):
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def scale_invariant_intensity_error(fitted, true):
+    """Mean over lights and channels of |s_c Î − I| / I, s_c fitted by least squares per channel."""
+    scale = np.sum(fitted * true, axis=0) / np.sum(fitted * fitted, axis=0)
+    return float(np.mean(np.abs(scale * fitted - true) / true))
+
+
+def calibration(name: str, every: int, robust: str):
+    from invlight.fit import fit_lighting
+
+    normals, images, saturated, directions, intensities = load_object(name, every)
+    start = time.perf_counter()
+    result = fit_lighting(images, normals, saturated=saturated, model="directional", per_image=True,
+                          albedo_known=False, robust=robust)
+    seconds = time.perf_counter() - start
+    errors = angles_degrees(np.asarray(result.directions[:, 0], np.float64), directions)
+    intensity = scale_invariant_intensity_error(np.asarray(result.intensities[:, 0], np.float64), intensities)
+    fallbacks = np.bincount(np.asarray(result.fallback), minlength=3)
+    return {
+        "object": name, "robust": robust, "photos": len(errors), "failed": int(np.sum(~np.asarray(result.success))),
+        "mean": float(errors.mean()), "median": float(np.median(errors)), "max": float(errors.max()),
+        "intensity": intensity, "fallbacks": fallbacks.tolist(), "seconds": seconds,
+    }
+
+
+def nine_term_floor(normals, irradiance):
+    """The best 9-term irradiance fit Σ Â_l L_lm Y_lm(n) to ``irradiance`` (M, C) on ``normals``."""
+    from invlight.sh import clamped_cosine_coefficients, sh_basis
+
+    basis = np.asarray(sh_basis(normals, order=2), np.float64) * np.asarray(
+        clamped_cosine_coefficients(2, per_coefficient=True), np.float64)
+    solution, *_ = np.linalg.lstsq(basis, irradiance, rcond=None)
+    return basis @ solution
+
+
+def scale_free_error(estimate, truth):
+    """min_s ‖s Ê − E‖ / ‖E‖ per channel, averaged over channels."""
+    scale = np.sum(estimate * truth, axis=0) / np.sum(estimate * estimate, axis=0)
+    return float(np.mean(np.linalg.norm(scale * estimate - truth, axis=0) / np.linalg.norm(truth, axis=0)))
+
+
+def weighted_sums(name: str, count: int, seed: int = 11):
+    from invlight.fit import fit_lighting
+    from invlight.irradiance import irradiance
+
+    normals, images, saturated, directions, intensities = load_object(name)
+    valid = np.any(normals != 0, axis=-1)
+    generator = np.random.default_rng(seed)
+    rows = []
+    for _ in range(count):
+        chosen = generator.choice(len(images), size=int(generator.integers(6, 9)), replace=False)
+        weights = generator.uniform(0.3, 1.0, size=len(chosen))
+        weights /= weights.sum()
+        photo = np.tensordot(weights, images[chosen].astype(np.float64), axes=1).astype(np.float32)
+        out = np.any(saturated[chosen], axis=0)
+        seen = valid & ~out
+        n = normals[seen].astype(np.float64)
+        exact = sum(w * intensities[k] * np.maximum(n @ directions[k], 0.0)[:, None] for w, k in zip(weights, chosen))
+        floor = scale_free_error(nine_term_floor(n, exact), exact)
+        row = {"images": len(chosen), "floor": floor}
+        for robust in ("none", "cauchy"):
+            result = fit_lighting(photo, normals, saturated=out, albedo_known=False, robust=robust)
+            if not bool(result.success):
+                row[robust] = f"failed: {result.message}"
+                continue
+            fitted = np.asarray(irradiance(np.asarray(result.coeffs), n), np.float64)
+            row[robust] = scale_free_error(fitted, exact)
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", default=",".join(OBJECTS))
+    parser.add_argument("--every", type=int, default=1, help="use every K-th photo of images_all/")
+    parser.add_argument("--sums", type=int, default=5, help="weighted sums per object (0: skip)")
+    parser.add_argument("--robust", default="none,cauchy")
+    args = parser.parse_args(argv)
+    if not DATA.is_dir():
+        print(f"skipped: the DiLiGenT data are not at {DATA} (see issue 11)")
+        return 0
+    sys.path.insert(0, str(REPOSITORY))
+    for name in args.objects.split(","):
+        for robust in args.robust.split(","):
+            row = calibration(name, args.every, robust)
+            print(f"{name:8s} {robust:7s} {row['photos']} photos: direction error mean {row['mean']:.2f}° "
+                  f"(median {row['median']:.2f}°, max {row['max']:.2f}°; best published {TARGETS[name]}°), "
+                  f"intensity error {row['intensity']:.4f}, failed {row['failed']}, fallbacks "
+                  f"(none, huber, least-squares) {row['fallbacks']}, {row['seconds']:.0f} s", flush=True)
+        if args.sums:
+            for row in weighted_sums(name, args.sums):
+                cells = ", ".join(
+                    f"{key} {value:.4f} ({value / row['floor']:.2f}× floor)" if isinstance(value, float) else f"{key} {value}"
+                    for key, value in row.items() if key not in ("images", "floor"))
+                print(f"{name:8s} sum of {row['images']}: 9-term floor {row['floor']:.4f}; {cells}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

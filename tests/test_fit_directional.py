@@ -1,0 +1,171 @@
+"""model="directional": distant lights + ambient (invlight.fit._directional).
+
+Checks: a brute-force sun + sky render gives the sun's direction within 1°; exact renders of two
+lights are recovered; the SH projection is Σ I Y(ω) + A (an independent sh_basis evaluation);
+per-image fits with unknown albedo; a robust loss ignores highlights that bias least squares;
+gradients (an exact property: d/dt of the intensities of t·images at t = 1 is the intensities);
+coefficient files keep the SH projection and gain "lights"; bad options are InvlightErrors.
+Each distinct configuration compiles an optimistix program (tens of seconds on a loaded
+machine), so the tests share a few fits.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from invlight.envmap import pixel_directions, solid_angles
+from invlight.errors import InvlightError
+from invlight.fit import FALLBACKS, LightsResult, fit_lighting
+from invlight.io import read_coefficients, write_coefficients
+from invlight.render import render_image
+from invlight.sh import sh_basis
+from invlight.synth import add_sun
+
+
+def sphere_normals(size):
+    """One orthographic view of a unit sphere, (size, size, 3), +z towards the camera."""
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    x, y = np.meshgrid(c, -c)
+    r2 = x * x + y * y
+    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1).astype(np.float32)
+    normals[r2 >= 1] = 0
+    return normals
+
+
+def angle_degrees(a, b):
+    a = np.asarray(a, np.float64) / np.linalg.norm(a)
+    b = np.asarray(b, np.float64) / np.linalg.norm(b)
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1, 1))))
+
+
+def point_lights_render(normals, directions, intensities, ambient_irradiance, albedo=1.0):
+    """a/π (Σ I max(0, n·ω) + E_ambient), 0 on the background (the model, written directly)."""
+    valid = np.any(normals != 0, axis=-1)
+    shade = sum(np.maximum(normals @ d, 0)[..., None] * np.asarray(i) for d, i in zip(directions, intensities))
+    image = np.asarray(albedo) * (shade + np.asarray(ambient_irradiance)) / np.pi
+    return np.where(valid[..., None], image, 0).astype(np.float32)
+
+
+@pytest.mark.slow
+def test_sun_and_sky_brute_force_gives_the_sun_within_one_degree():
+    shape = (64, 128)
+    directions = np.asarray(pixel_directions(shape, "latlong"), np.float64)
+    up = np.nan_to_num(directions[..., 1])
+    # A bluish sky brighter towards the zenith, zero below the horizon (not of order 1: its
+    # l >= 2 part is model error here, the reason for the 1° tolerance).
+    sky = ((0.15 + 0.1 * np.clip(up, 0, None)) * (up > -0.2))[..., None] * np.array([0.6, 0.8, 1.0])
+    sun = np.array([0.5, 0.4, 0.75]) / np.linalg.norm([0.5, 0.4, 0.75])
+    envmap, _ = add_sun(sky.astype(np.float32), "latlong", direction=sun, irradiance=[3.0, 2.7, 2.2],
+                        angular_radius=2.0)
+    # The painted sun covers whole pixels: its true direction is their radiance-weighted mean.
+    weights = np.asarray(solid_angles(shape, "latlong"))[..., None] * (envmap - sky)
+    true_sun = np.nansum(weights[..., 1:2] * np.nan_to_num(directions), axis=(0, 1))
+    normals = sphere_normals(40)
+    image = np.asarray(render_image(envmap, normals, format="latlong"), np.float32)  # eq 1, brute force
+    result = fit_lighting(image, normals, model="directional", ambient="linear")
+    assert isinstance(result, LightsResult)
+    assert bool(result.success), result.message
+    error = angle_degrees(result.directions[0], true_sun)
+    assert error < 1.0, error
+    # The sun's irradiance (3.0, 2.7, 2.2) within 3% (the sky's l >= 2 part again).
+    np.testing.assert_allclose(result.intensities[0], [3.0, 2.7, 2.2], rtol=0.03)
+
+
+@pytest.fixture(scope="module")
+def two_lights():
+    normals = sphere_normals(32)
+    directions = [np.array([0.3, 0.2, 0.93]), np.array([-0.6, 0.1, 0.79])]
+    directions = [d / np.linalg.norm(d) for d in directions]
+    intensities = [np.array([2.0, 1.6, 1.2]), np.array([0.7, 0.8, 1.0])]
+    ambient = np.array([0.3, 0.35, 0.4])  # irradiance of a constant radiance A00: E = √π/2 · A00
+    image = point_lights_render(normals, directions, intensities, ambient)
+    result = fit_lighting(image, normals, model="directional", lights=2)
+    return normals, directions, intensities, ambient, image, result
+
+
+@pytest.mark.slow
+def test_two_exact_lights_are_recovered(two_lights):
+    normals, directions, intensities, ambient, image, result = two_lights
+    assert bool(result.success), result.message
+    found = np.asarray(result.directions)
+    order = np.argsort([-angle_degrees(found[0], directions[0])])  # either order of the lights
+    pairs = [(0, 0), (1, 1)] if angle_degrees(found[0], directions[0]) < 5 else [(0, 1), (1, 0)]
+    del order
+    for fitted, true in pairs:
+        assert angle_degrees(found[fitted], directions[true]) < 0.05
+        np.testing.assert_allclose(result.intensities[fitted], intensities[true], rtol=2e-3)
+    np.testing.assert_allclose(np.asarray(result.ambient[0]) * np.sqrt(np.pi) / 2, ambient, rtol=5e-3)
+    assert np.all(np.asarray(result.direction_errors) < 0.05)
+    assert int(result.fallback) == 0 and FALLBACKS[0] == "none"
+
+
+@pytest.mark.slow
+def test_sh_projection_and_coefficient_file(two_lights, tmp_path):
+    _, _, _, _, _, result = two_lights
+    directions = np.asarray(result.directions, np.float64)
+    # Independent evaluation: a delta light's radiance coefficients are I Y_lm(ω).
+    expected = np.asarray(sh_basis(jnp.asarray(directions), order=2), np.float64).T @ np.asarray(result.intensities)
+    expected[0] += np.asarray(result.ambient[0])
+    np.testing.assert_allclose(result.coeffs, expected, rtol=1e-5, atol=1e-6)
+    path = write_coefficients(tmp_path / "lights.json", np.asarray(result.coeffs),
+                              metadata={"lights": result.lights(), "fit": result.statistics()})
+    np.testing.assert_allclose(read_coefficients(path), expected, rtol=1e-5, atol=1e-6)
+    document = json.loads(path.read_text())
+    assert [entry["type"] for entry in document["lights"]] == ["directional", "directional", "ambient"]
+    assert np.allclose(document["lights"][0]["direction"], directions[0])
+    assert document["fit"]["fallback"] == "none" and document["fit"]["model"] == "directional"
+    assert "light 1: direction" in str(result)
+
+
+@pytest.mark.slow
+def test_per_image_unknown_albedo_robust_and_gradient():
+    normals = sphere_normals(32)
+    valid = np.any(normals != 0, axis=-1)
+    lights = [np.array([0.2, -0.3, 0.93]), np.array([-0.4, 0.5, 0.77])]
+    lights = [d / np.linalg.norm(d) for d in lights]
+    albedo = np.array([0.5, 0.6, 0.7])
+    images = np.stack([point_lights_render(normals, [d], [np.array([1.0, 1.0, 1.0])], 0.1, albedo) for d in lights])
+    # Highlights: a bright blob around each light's mirror direction (what a shiny ball shows).
+    for image, light in zip(images, lights):
+        half = light + np.array([0, 0, 1.0])
+        half /= np.linalg.norm(half)
+        image[(normals @ half > 0.97) & valid] += 0.6
+    plain = fit_lighting(images, normals, model="directional", per_image=True, albedo_known=False)
+    robust = fit_lighting(images, normals, model="directional", per_image=True, albedo_known=False, robust="cauchy")
+    assert robust.scale_ambiguous and "albedo unknown" in robust[0].verdict()
+    for i, light in enumerate(lights):
+        assert bool(robust.success[i]), robust[i].message
+        assert angle_degrees(robust.directions[i, 0], light) < 0.2
+        # The unknown albedo scale rides on the intensity: albedo × I = albedo here.
+        np.testing.assert_allclose(robust.intensities[i, 0], albedo, rtol=0.01)
+        assert angle_degrees(plain.directions[i, 0], light) > 2 * angle_degrees(robust.directions[i, 0], light)
+
+    # Gradients: the intensities scale with the images, the directions do not, so at t = 1
+    # d/dt Σ I(t v) = Σ I and d/dt ω(t v) = 0 (exact; implicit differentiation through LM).
+    def intensities_of(t):
+        return jnp.sum(fit_lighting(t * jnp.asarray(images[0]), normals, model="directional").intensities)
+
+    def direction_of(t):
+        return fit_lighting(t * jnp.asarray(images[0]), normals, model="directional").directions[0, 0]
+
+    value, slope = jax.value_and_grad(intensities_of)(1.0)
+    np.testing.assert_allclose(slope, value, rtol=1e-3)
+    assert abs(float(jax.grad(direction_of)(1.0))) < 1e-3
+
+
+def test_bad_options_are_clear_errors():
+    normals = sphere_normals(8)
+    image = np.zeros((8, 8, 3), np.float32)
+    with pytest.raises(InvlightError, match="lights must be a positive integer"):
+        fit_lighting(image, normals, model="directional", lights=0)
+    with pytest.raises(InvlightError, match="ambient must be one of"):
+        fit_lighting(image, normals, model="directional", ambient="sky")
+    with pytest.raises(InvlightError, match="model must be one of"):
+        fit_lighting(image, normals, model="spot")
+    with pytest.raises(InvlightError, match="does not take"):
+        fit_lighting(image, normals, model="directional", ridge=0.1)

@@ -1,0 +1,67 @@
+"""Robust fits that do not converge fall back instead of failing (issue 11).
+
+The iteratively reweighted least squares of a robust SH fit converges linearly, slowly when many
+pixels sit where the loss bends (DiLiGenT's reading figure, image 052: its Cauchy fit needs about
+400 steps, more than the default 256). Such a fit now falls back: Cauchy to Huber (from the
+least-squares start), then to the least-squares fit, succeeds, and says so in ``fallback``, the
+verdict and the statistics.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from invlight.fit import FALLBACKS, fit_lighting
+from invlight.irradiance import shade
+
+READING = Path(__file__).resolve().parents[2] / "shared" / "data" / "diligent" / "reading"
+
+
+def outlier_image(size=24, seed=3):
+    generator = np.random.default_rng(seed)
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    x, y = np.meshgrid(c, -c)
+    r2 = x * x + y * y
+    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1).astype(np.float32)
+    normals[r2 >= 1] = 0
+    coeffs = np.zeros((9, 3), np.float32)
+    coeffs[0] = 1.5
+    coeffs[1:4] = [[0.3, 0.2, 0.1], [0.6, 0.5, 0.4], [0.2, 0.3, 0.2]]
+    image = np.asarray(shade(coeffs, normals), np.float32) / np.pi
+    image += generator.normal(0, 0.005, image.shape).astype(np.float32)
+    image[generator.random(image.shape[:2]) < 0.15] += 0.5  # highlights
+    return np.where(np.any(normals != 0, -1)[..., None], image, 0).astype(np.float32), normals
+
+
+def test_a_robust_fit_out_of_steps_falls_back_to_least_squares():
+    image, normals = outlier_image()
+    plain = fit_lighting(image, normals, method="levenberg-marquardt")
+    robust = fit_lighting(image, normals, robust="cauchy", max_steps=1)  # cannot converge in 1 step
+    assert bool(robust.success), robust.message
+    assert FALLBACKS[int(robust.fallback)] == "least-squares"
+    np.testing.assert_allclose(robust.coeffs, fit_lighting(image, normals).coeffs, rtol=1e-5, atol=1e-6)
+    del plain
+    assert "the cauchy fit did not converge within max_steps: the least-squares fit is returned" in robust.verdict()
+    assert robust.statistics()["fallback"] == "least-squares"
+    converged = fit_lighting(image, normals, robust="cauchy")
+    assert int(converged.fallback) == 0 and bool(converged.success)
+    assert converged.statistics()["fallback"] == "none"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not READING.is_dir(), reason=f"the DiLiGenT reading figure is not at {READING}")
+def test_the_reading_figure_cauchy_fit_no_longer_fails():
+    from invlight.io import read_image
+
+    normals = np.load(READING / "normals.npy")
+    image = read_image(READING / "images" / "052.png", colorspace="linear")
+    result = fit_lighting(image, normals, saturated=np.any(image >= 1.0, axis=-1), robust="cauchy",
+                          albedo_known=False)
+    assert bool(result.success), result.message
+    # Without the fallback this fit ended with "The maximum number of steps was reached".
+    assert FALLBACKS[int(result.fallback)] in ("huber", "least-squares"), FALLBACKS[int(result.fallback)]
+    print("reading 052 cauchy:", FALLBACKS[int(result.fallback)], int(result.iterations))
