@@ -84,6 +84,8 @@ def two_lights():
     intensities = [np.array([2.0, 1.6, 1.2]), np.array([0.7, 0.8, 1.0])]
     ambient = np.array([0.3, 0.35, 0.4])  # irradiance of a constant radiance A00: E = √π/2 · A00
     image = point_lights_render(normals, directions, intensities, ambient)
+    noise = np.random.default_rng(0).normal(0, 1e-3, image.shape).astype(np.float32)
+    image = np.where(image > 0, image + noise, 0).astype(np.float32)  # 0.3-1% of the pixel values
     result = fit_lighting(image, normals, model="directional", lights=2)
     return normals, directions, intensities, ambient, image, result
 
@@ -93,13 +95,15 @@ def test_two_exact_lights_are_recovered(two_lights):
     normals, directions, intensities, ambient, image, result = two_lights
     assert bool(result.success), result.message
     found = np.asarray(result.directions)
-    order = np.argsort([-angle_degrees(found[0], directions[0])])  # either order of the lights
     pairs = [(0, 0), (1, 1)] if angle_degrees(found[0], directions[0]) < 5 else [(0, 1), (1, 0)]
-    del order
     for fitted, true in pairs:
         assert angle_degrees(found[fitted], directions[true]) < 0.05
-        np.testing.assert_allclose(result.intensities[fitted], intensities[true], rtol=2e-3)
-    np.testing.assert_allclose(np.asarray(result.ambient[0]) * np.sqrt(np.pi) / 2, ambient, rtol=5e-3)
+        # Noise 1e-3: within 4 standard errors, and those are small (< 0.3% of the intensity).
+        error = np.abs(np.asarray(result.intensities[fitted]) - intensities[true])
+        standard_error = np.asarray(result.intensity_errors[fitted])
+        assert np.all(error < 4 * standard_error), (error, standard_error)
+        assert np.all(standard_error < 3e-3 * intensities[true])
+    np.testing.assert_allclose(np.asarray(result.ambient[0]) * np.sqrt(np.pi) / 2, ambient, rtol=1e-2)
     assert np.all(np.asarray(result.direction_errors) < 0.05)
     assert int(result.fallback) == 0 and FALLBACKS[0] == "none"
 
@@ -169,3 +173,36 @@ def test_bad_options_are_clear_errors():
         fit_lighting(image, normals, model="spot")
     with pytest.raises(InvlightError, match="does not take"):
         fit_lighting(image, normals, model="directional", ridge=0.1)
+
+
+@pytest.mark.slow
+def test_cli_model_directional_writes_lights_and_the_sh_projection(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from invlight.cli import app
+    from invlight.io import write_exr
+
+    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
+    normals = sphere_normals(32)
+    light = np.array([0.2, -0.3, 0.93]) / np.linalg.norm([0.2, -0.3, 0.93])
+    image = point_lights_render(normals, [light], [np.array([1.0, 0.9, 0.8])], np.array([0.2, 0.2, 0.2]))
+    write_exr(tmp_path / "photo.exr", image)
+    np.save(tmp_path / "normals.npy", normals)
+    runner = CliRunner()
+    output = tmp_path / "light.json"
+    result = runner.invoke(app, ["fit", str(tmp_path / "photo.exr"), str(tmp_path / "normals.npy"), "-o", str(output),
+                                 "--model", "directional"])
+    assert result.exit_code == 0, result.output
+    document = json.loads(output.read_text())
+    assert angle_degrees(document["lights"][0]["direction"], light) < 0.05
+    assert document["fit"]["model"] == "directional" and "--model directional" in document["command"]
+    coeffs = read_coefficients(output)
+    expected = np.asarray(sh_basis(jnp.asarray(document["lights"][0]["direction"]), order=2))[:, None] * np.asarray(
+        document["lights"][0]["intensity"])
+    expected[0] += np.asarray(document["lights"][1]["coefficients"][0])
+    np.testing.assert_allclose(coeffs, expected, rtol=1e-4, atol=1e-6)
+    assert "light 0: direction" in result.stdout
+    refused = runner.invoke(app, ["fit", str(tmp_path / "photo.exr"), str(tmp_path / "normals.npy"), "-o",
+                                  str(tmp_path / "x.json"), "--model", "directional", "--residuals", str(tmp_path / "r.exr")])
+    assert refused.exit_code == 1 and "--residuals is an option of --model sh" in refused.output
+    assert not (tmp_path / "x.json").exists()

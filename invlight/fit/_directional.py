@@ -394,8 +394,11 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
         per_image_normals=bool(per_image_normals),
         albedo_layout=albedo_layout,
         max_steps=int(max_steps),
-        rtol=float(rtol if rtol is not None else (1e-5 if single_precision else 1e-10)),
-        atol=float(atol if atol is not None else (1e-7 if single_precision else 1e-12)),
+        # Looser than the SH fit's defaults in float32: Levenberg–Marquardt's steps on the
+        # direction angles jitter at ~1e-7 from rounding, and with 1e-5 / 1e-7 a fit already exact
+        # to 0.01° ran out of steps (1e-6 rad is 6e-5°).
+        rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
+        atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
         starts=int(starts),
     )
     mask = None if mask is None else to_jax(mask).astype(bool)
