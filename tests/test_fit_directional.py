@@ -139,6 +139,9 @@ def test_per_image_unknown_albedo_robust_and_gradient():
         half = light + np.array([0, 0, 1.0])
         half /= np.linalg.norm(half)
         image[(normals @ half > 0.97) & valid] += 0.6
+    # Noise (1% of the mean value) gives the robust loss a scale.
+    noise = np.random.default_rng(1).normal(0, 2e-3, images.shape).astype(np.float32)
+    images = np.where(valid[..., None], images + noise, 0).astype(np.float32)
     plain = fit_lighting(images, normals, model="directional", per_image=True, albedo_known=False)
     robust = fit_lighting(images, normals, model="directional", per_image=True, albedo_known=False, robust="cauchy")
     assert robust.scale_ambiguous and "albedo unknown" in robust[0].verdict()

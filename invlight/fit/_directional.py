@@ -241,6 +241,18 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         least = (params, status, steps)
         robust_params, robust_status, robust_steps, _ = least_squares(
             params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps)
+        if config.robust_scale is None:
+            # The least-squares residuals' scale is inflated by the outliers (highlights): σ is
+            # re-estimated once from the robust fit's residuals and the fit repeated from there.
+            residuals = values - predict(robust_params, origins, normals, albedo, config.ambient)
+            sigma = jnp.maximum(MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used), 1e-4)
+            again, again_status, again_steps, _ = least_squares(
+                robust_params, origins, values, weights, normals, albedo, sigma, config.robust, config,
+                config.max_steps)
+            first_ok = robust_status == FitStatus.successful
+            robust_params = again
+            robust_status = FitStatus.where(first_ok, again_status, robust_status)
+            robust_steps = robust_steps + again_steps
         ok = robust_status == FitStatus.successful
         if config.robust == "cauchy":
             huber_params, huber_status, huber_steps, _ = least_squares(
