@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._vocabulary import COEFFICIENT_NAMES, WEAK_VARIANCE_INFLATION
+from invlight.fit._vocabulary import COEFFICIENT_NAMES, FALLBACKS, WEAK_VARIANCE_INFLATION
 
 
 def one_fit(result):
@@ -93,10 +93,14 @@ def verdict(result) -> str:
     channels = single.coeffs.shape[-1]
     weak = [name for name, _ in weak_coefficients(single)]
     good = relative < 0.05
+    fallback_note = None
     residual = f"RMS residual {100 * relative:.2g}% of mean"
     if single.robust != "none":
         outliers = float(np.max(np.asarray(single.outlier_fraction)))
         residual += f", {100 * outliers:.3g}% of pixels down-weighted ({single.robust})"
+        fallback = FALLBACKS[int(np.asarray(single.fallback))]
+        if fallback != "none":
+            fallback_note = f"the {single.robust} fit did not converge within max_steps: the {fallback} fit is returned"
     elif not good:
         residual += "; outliers or shadows? try robust='huber' or 'cauchy'"
     coverage = (f"{len(weak)} of 9 coefficients per channel are weakly determined ({', '.join(weak)}): "
@@ -108,7 +112,7 @@ def verdict(result) -> str:
         sentence = f"the model explains the pixels ({residual}), but {coverage}"
     else:
         sentence = f"poor fit ({residual}), and {coverage}"
-    notes = []
+    notes = [] if fallback_note is None else [fallback_note]
     low = float(np.min(np.asarray(single.min_irradiance) / np.maximum(np.asarray(single.mean_irradiance), 1e-30)))
     if low < -0.05:
         notes.append(
@@ -147,6 +151,9 @@ def statistics(result) -> dict:
         "mean_irradiance": plain(result.mean_irradiance),
     }
     if result.robust != "none":
+        out["fallback"] = [FALLBACKS[int(code)] for code in np.ravel(result.fallback)]
+        if not result.batch_shape:
+            out["fallback"] = out["fallback"][0]
         out["robust_scale"] = plain(result.robust_scale)
         out["outlier_fraction"] = plain(result.outlier_fraction)
     if not result.batch_shape:
