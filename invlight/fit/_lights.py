@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from invlight.errors import InvlightError
+from invlight.fit._report import has_signal
 from invlight.fit._result import FitStatus
 from invlight.fit._vocabulary import FALLBACKS
 
@@ -89,6 +90,13 @@ class LightsResult(eqx.Module):
     def batch_shape(self) -> tuple[int, ...]:
         return tuple(self.coeffs.shape[:-2])
 
+    @property
+    def has_signal(self):
+        """Whether the used pixels hold a signal (some channel's mean value above 0), as
+        :attr:`FitResult.has_signal`: bool, or (N,) bool when batched."""
+        value = has_signal(self)
+        return bool(value) if value.ndim == 0 else value
+
     def __getitem__(self, index) -> "LightsResult":
         """The ``index``-th fit of a batched (``per_image=True``) result (numpy arrays)."""
         if not self.batch_shape:
@@ -165,6 +173,9 @@ def lights_verdict(result: LightsResult) -> str:
     single = _single(result)
     if not bool(single.success):
         return f"failed: {FitStatus[result.result]}"
+    if not bool(has_signal(single)):
+        return (f"no signal: the {int(single.pixels_used)} used pixels average 0 or less in every channel "
+                "(all-black images? check the exposure and the files); the lights say nothing")
     relative = float(np.mean(single.rms) / max(float(np.mean(np.abs(single.mean_value))), 1e-30))
     parts = [f"{'good' if relative < 0.1 else 'poor'} fit: RMS residual {100 * relative:.2g}% of mean"]
     fallback = FALLBACKS[int(single.fallback)]
