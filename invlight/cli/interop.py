@@ -15,8 +15,10 @@ from invlight.interop import (
     export_lighting,
     IMPORT_SOURCES,
     import_lighting,
+    MAIN_LIGHT_KEYS,
+    strongest_light,
     TARGETS,
-    world_coefficients,
+    world_lighting,
 )
 from invlight.io import write_coefficients
 
@@ -40,8 +42,11 @@ def export_command(
         check_frame("--frame", frame)
     if output.suffix.lower() not in spec.suffixes:
         raise InvlightError(f"-o {output}: a {to} file ends in {' or '.join(spec.suffixes)}")
-    export_lighting(output, world_coefficients(coeffs), target=to, frame=frame)
-    stderr.print(f"wrote {output} ({spec.description}, frame {frame or spec.frame})")
+    world, lights = world_lighting(coeffs)
+    light = strongest_light(lights) if to in MAIN_LIGHT_KEYS else None
+    export_lighting(output, world, target=to, frame=frame, light=light)
+    carried = f", main light of {len(lights)}" if light is not None else ""
+    stderr.print(f"wrote {output} ({spec.description}, frame {frame or spec.frame}{carried})")
 
 
 @app.command("import")
@@ -53,9 +58,13 @@ def import_command(
 ) -> None:
     """Read another tool's lighting FILE back into an invlight coefficient file (world frame)."""
     check_target(source, option="--from", importing=True)
-    coeffs = import_lighting(file, source=source)
-    write_coefficients(output, coeffs, frame="world",
-                       metadata={"source": str(file), "command": f"invlight import {file} --from {source} -o {output}"}
-                       if output.suffix.lower() == ".json" else None)
+    coeffs, light = import_lighting(file, source=source, with_light=True)
+    metadata = None
+    if output.suffix.lower() == ".json":
+        metadata = {"source": str(file), "command": f"invlight import {file} --from {source} -o {output}"}
+        if light is not None:  # docs/conventions.md "Coefficient files": the lights entry, world frame
+            metadata["lights"] = [{"type": "directional", "direction": light["direction"].tolist(),
+                                   "intensity": light["intensity"].tolist()}]
+    write_coefficients(output, coeffs, frame="world", metadata=metadata)
     stderr.print(f"wrote {output}")
 

@@ -13,7 +13,10 @@ gltf        gltf       irradiance Â_l L_lm, Condon–Shortley signs   .gltf, .g
 filament    gltf       E/π polynomial coefficients (pre-scaled)     cmgen ``sh.txt``
 unity       unity      E/π polynomial (SphericalHarmonicsL2)        JSON (+ unity_SH*)
 arcore      gltf       radiance, Condon–Shortley, RGB interleaved   JSON / 27 floats
+                       (+ mainLightDirection, mainLightIntensity;
+                       the harmonics then exclude the main light)
 arkit       gltf       radiance, planar R[9] G[9] B[9]              JSON / 27 floats
+                       (+ primaryLightDirection, primaryLightIntensity)
 glsl, wgsl  gltf       eq-12 matrices M (E = [n,1]ᵀ M [n,1])        source
 hlsl        unity      eq-12 matrices M                             source
 ==========  =========  ===========================================  =====================
@@ -32,12 +35,17 @@ from invlight.errors import InvlightError
 from invlight.frames import change_frame
 from invlight.interop._conventions import (
     CONDON_SHORTLEY,
+    LUMINANCE,
+    MAIN_LIGHT_KEYS,
     POLYNOMIAL_CONSTANTS,
     SHADER_TARGETS,
     TARGETS,
     Target,
     check_target,
+    from_main_light_values,
     from_tool_values,
+    main_light_values,
+    strongest_light,
     tool_values,
 )
 from invlight.interop._formats import (
@@ -52,7 +60,8 @@ from invlight.interop._formats import (
     rgbd_encode,
     specular_faces,
 )
-from invlight.io import atomic_write, check_readable, read_coefficients
+from invlight.frames import frame_matrix
+from invlight.io import atomic_write, check_readable, read_coefficients, read_lights
 
 __all__ = [
     "TARGETS",
@@ -76,6 +85,12 @@ __all__ = [
     "export_lighting",
     "import_lighting",
     "world_coefficients",
+    "world_lighting",
+    "LUMINANCE",
+    "MAIN_LIGHT_KEYS",
+    "strongest_light",
+    "main_light_values",
+    "from_main_light_values",
 ]
 
 #: The tools whose files can be read back (every target but the shader languages).
@@ -102,7 +117,33 @@ def world_coefficients(path) -> np.ndarray:
         return np.asarray(change_frame(coeffs, source=frame, target="world"), np.float64)
 
 
-def export_text(coeffs, *, target: str, suffix: str | None = None, frame: str | None = None):
+def world_lighting(path):
+    """The world-frame coefficients and directional lights of a coefficient file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A coefficient file (``.json`` or ``.npy``); its ``"lights"`` entry is read by
+        :func:`invlight.io.read_lights` (unit, finite directions, or an error naming the file).
+
+    Returns
+    -------
+    coeffs : (9, 3) float64
+        Radiance L_lm of the whole model, world frame (:func:`world_coefficients`).
+    lights : list of dict
+        ``{"direction": (3,) towards the light, "intensity": (3,)}``, world frame; ``[]`` for a
+        file without lights.
+    """
+    coeffs = world_coefficients(path)
+    _, document = read_coefficients(path, with_document=True)
+    matrix = frame_matrix(document.get("frame", "world"))  # d_world = F d_frame
+    lights = [{"direction": matrix @ light["direction"], "intensity": light["intensity"]}
+              for light in read_lights(path, document)]
+    return coeffs, lights
+
+
+def export_text(coeffs, *, target: str, suffix: str | None = None, frame: str | None = None,
+                light=None):
     """The contents of ``target``'s file for world-frame ``coeffs`` (str, or bytes for .glb).
 
     Parameters
@@ -115,11 +156,14 @@ def export_text(coeffs, *, target: str, suffix: str | None = None, frame: str | 
         The file kind (``.gltf``/``.glb``, ``.json``/``.js``, ...); default the target's first.
     frame : str, keyword-only, optional
         A named frame to write in instead of the tool's own (the shaders take any).
+    light : dict, keyword-only, optional
+        The main light (``{"direction", "intensity"}``, world frame) for ``arcore``/``arkit``;
+        ``coeffs`` then hold the whole model, light included (see :func:`main_light_values`).
     """
-    return encode(coeffs, target=target, suffix=suffix, frame=frame)
+    return encode(coeffs, target=target, suffix=suffix, frame=frame, light=light)
 
 
-def export_lighting(path, coeffs, *, target: str, frame: str | None = None) -> Path:
+def export_lighting(path, coeffs, *, target: str, frame: str | None = None, light=None) -> Path:
     """Write ``coeffs`` as ``target``'s file (kind chosen by the suffix), atomically.
 
     Parameters
@@ -129,6 +173,8 @@ def export_lighting(path, coeffs, *, target: str, frame: str | None = None) -> P
         Radiance coefficients L_lm in the world frame.
     target : str, keyword-only
     frame : str, keyword-only, optional
+    light : dict, keyword-only, optional
+        The main light, world frame (``arcore``, ``arkit``; see :func:`export_text`).
 
     Returns
     -------
@@ -139,10 +185,10 @@ def export_lighting(path, coeffs, *, target: str, frame: str | None = None) -> P
     suffix = path.suffix.lower()
     if suffix not in spec.suffixes:
         raise InvlightError(f"{path}: a {target} file ends in {' or '.join(spec.suffixes)}; got {suffix or 'no suffix'!r}")
-    return atomic_write(path, encode(coeffs, target=target, suffix=suffix, frame=frame))
+    return atomic_write(path, encode(coeffs, target=target, suffix=suffix, frame=frame, light=light))
 
 
-def import_lighting(path, *, source: str) -> np.ndarray:
+def import_lighting(path, *, source: str, with_light: bool = False):
     """Read a ``source`` tool's file back into world-frame radiance coefficients.
 
     Parameters
@@ -150,12 +196,17 @@ def import_lighting(path, *, source: str) -> np.ndarray:
     path : str or Path
     source : str, keyword-only
         One of :data:`IMPORT_SOURCES`.
+    with_light : bool, keyword-only
+        Also return the file's main light (ARCore, ARKit), or None.
 
     Returns
     -------
-    (9, 3) float64
-        Radiance coefficients L_lm in the world frame.
+    coeffs : (9, 3) float64
+        Radiance coefficients L_lm in the world frame, of the whole lighting (an ARCore file's
+        ambient plus its main light's projection I ⊗ Y(ω)).
+    light : dict or None, only with ``with_light=True``
+        ``{"direction": (3,) towards the light, "intensity": (3,)}``, world frame.
     """
     check_target(source, option="source", importing=True)
     path = check_readable(path, f"a {source} file")
-    return decode(path, path.read_bytes(), source=source)
+    return decode(path, path.read_bytes(), source=source, with_light=with_light)

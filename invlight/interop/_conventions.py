@@ -28,7 +28,7 @@ import numpy as np
 
 from invlight.convert import to_convention
 from invlight.errors import InvlightError, describe_shape
-from invlight.frames import change_frame
+from invlight.frames import change_frame, frame_matrix
 from invlight.sh import Y00, Y1, Y2_XY, Y20, Y22
 
 __all__ = [
@@ -42,6 +42,11 @@ __all__ = [
     "unflatten",
     "POLYNOMIAL_CONSTANTS",
     "CONDON_SHORTLEY",
+    "LUMINANCE",
+    "MAIN_LIGHT_KEYS",
+    "strongest_light",
+    "main_light_values",
+    "from_main_light_values",
 ]
 
 #: N_k of the paper's eq 3: Y_k(n) = N_k · (1, y, z, x, xy, yz, 3z² − 1, xz, x² − y²)_k
@@ -268,3 +273,135 @@ def unflatten(numbers, layout: str, *, source: str) -> np.ndarray:
         index = int(np.flatnonzero(~np.isfinite(array.reshape(-1)))[0])
         raise InvlightError(f"{source}: value {index} is {array.reshape(-1)[index]} (NaN and Inf are refused)")
     return np.ascontiguousarray(array)
+
+
+# --------------------------------------------------------------------------- the main light
+
+#: Rec. 709 / sRGB relative luminance weights (ITU-R BT.709-6, item 3.2): how the strongest of
+#: several lights is chosen, and ARKit's scalar ``primaryLightIntensity`` made from RGB.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+#: The main-light fields of the AR targets: (direction key, intensity key).
+#: ARCore: ArLightEstimate_getEnvironmentalHdrMainLightDirection / ...MainLightIntensity (3 floats
+#: each); ARKit: ARDirectionalLightEstimate.primaryLightDirection (simd_float3) and
+#: primaryLightIntensity (one CGFloat).
+MAIN_LIGHT_KEYS = {
+    "arcore": ("mainLightDirection", "mainLightIntensity"),
+    "arkit": ("primaryLightDirection", "primaryLightIntensity"),
+}
+
+
+def strongest_light(lights):
+    """The light of largest luminance ``LUMINANCE · intensity`` (the first of equals), or None.
+
+    Parameters
+    ----------
+    lights : list of dict
+        ``{"direction": (3,), "intensity": (3,)}`` items (:func:`invlight.io.read_lights`).
+    """
+    if not lights:
+        return None
+    strengths = [float(LUMINANCE @ np.asarray(light["intensity"], np.float64)) for light in lights]
+    return lights[int(np.argmax(strengths))]
+
+
+def _basis_at(direction: np.ndarray) -> np.ndarray:
+    # numpy float64, not invlight.sh_basis: an export must not pay for JAX dispatch, and the
+    # round trip must be exact; the same eq-3 polynomial (N_k of POLYNOMIAL_CONSTANTS).
+    x, y, z = direction
+    return POLYNOMIAL_CONSTANTS * np.array([1.0, y, z, x, x * y, y * z, 3 * z * z - 1, x * z, x * x - y * y])
+
+
+def _check_light(direction, intensity, source: str):
+    direction = np.asarray(direction, np.float64)
+    intensity = np.asarray(intensity, np.float64)
+    if direction.shape != (3,) or not np.all(np.isfinite(direction)):
+        raise InvlightError(f"{source}: the main light's direction must be 3 finite numbers; got {direction.tolist()}")
+    norm = float(np.linalg.norm(direction))
+    if abs(norm - 1.0) > 1e-5:
+        raise InvlightError(
+            f"{source}: the main light's direction must be a unit vector (towards the light); "
+            f"got {direction.tolist()} of length {norm:.6g}"
+        )
+    if intensity.shape not in ((), (3,)) or not np.all(np.isfinite(intensity)):
+        raise InvlightError(f"{source}: the main light's intensity must be finite; got {intensity.tolist()}")
+    return direction, intensity
+
+
+def main_light_values(coeffs, light, *, target: str, frame: str | None = None):
+    """World-frame coefficients and main light → what ARCore / ARKit store.
+
+    ARCore's ambient harmonics are the light *without* the main light: hello_ar's
+    environmental_hdr.frag states "E(spherical harmonics) + E(main light) == E(cubemap)" and adds
+    the two (``Pbr_CalculateMainLightRadiance`` + ``Pbr_CalculateEnvironmentalRadiance``), so the
+    ambient written is ``coeffs − I ⊗ Y(ω)``. ARKit's harmonics "represent the influence of
+    multiple light sources" and ``primaryLightDirection``/``primaryLightIntensity`` are a summary
+    for renderers without environment lighting (ARDirectionalLightEstimate documentation), so its
+    harmonics are ``coeffs`` unchanged and its scalar intensity is ``LUMINANCE · I``.
+
+    Parameters
+    ----------
+    coeffs : (9, 3) float
+        Radiance coefficients L_lm of the whole model, world frame.
+    light : dict
+        ``{"direction": (3,) unit vector towards the light, "intensity": (3,)}``, world frame.
+    target : {"arcore", "arkit"}, keyword-only
+    frame : str, keyword-only, optional
+        Default the tool's own.
+
+    Returns
+    -------
+    values : (9, 3) float64
+        The harmonics the tool stores (:func:`tool_values` of the ambient or of ``coeffs``).
+    direction : (3,) float64
+        Towards the light, in ``frame``.
+    intensity : (3,) float64 (ARCore) or float (ARKit)
+    """
+    spec = check_target(target)
+    if target not in MAIN_LIGHT_KEYS:
+        raise InvlightError(f"only {', '.join(MAIN_LIGHT_KEYS)} files carry a main light; got target {target!r}")
+    coeffs = _check_nine(coeffs, "coeffs")
+    direction, intensity = _check_light(light["direction"], light["intensity"], "light")
+    if intensity.shape != (3,):
+        raise InvlightError(f"light: intensity must be 3 numbers (r, g, b); got {intensity.tolist()}")
+    moved = frame_matrix(frame or spec.frame).T @ direction  # d_frame = Fᵀ d_world
+    if target == "arcore":
+        ambient = coeffs - np.outer(_basis_at(direction), intensity)
+        return tool_values(ambient, target=target, frame=frame), moved, intensity.copy()
+    return tool_values(coeffs, target=target, frame=frame), moved, float(LUMINANCE @ intensity)
+
+
+def from_main_light_values(values, direction, intensity, *, target: str, frame: str | None = None,
+                           source: str = "values"):
+    """The inverse of :func:`main_light_values`: world-frame coefficients and light.
+
+    Parameters
+    ----------
+    values : (9, 3) float
+    direction : (3,) float
+        Towards the light, in ``frame``.
+    intensity : (3,) float (ARCore) or float (ARKit: read back as grey, [s, s, s])
+    target : {"arcore", "arkit"}, keyword-only
+    frame : str, keyword-only, optional
+    source : str, keyword-only
+        The file or argument, for messages.
+
+    Returns
+    -------
+    coeffs : (9, 3) float64
+        World-frame radiance of the whole model (for ARCore: ambient + I ⊗ Y(ω)).
+    light : dict
+        ``{"direction": (3,), "intensity": (3,)}`` in the world frame.
+    """
+    spec = check_target(target, option="source", importing=True)
+    direction, intensity = _check_light(direction, intensity, source)
+    if target == "arcore" and intensity.shape != (3,):
+        raise InvlightError(f"{source}: mainLightIntensity must be 3 numbers (r, g, b); got {intensity.tolist()}")
+    if target == "arkit" and intensity.shape != ():
+        raise InvlightError(f"{source}: primaryLightIntensity must be one number; got {intensity.tolist()}")
+    world = frame_matrix(frame or spec.frame) @ direction
+    intensity = np.broadcast_to(intensity, (3,)).astype(np.float64)
+    coeffs = from_tool_values(values, target=target, frame=frame)
+    if target == "arcore":
+        coeffs = coeffs + np.outer(_basis_at(world), intensity)
+    return coeffs, {"direction": world, "intensity": intensity}

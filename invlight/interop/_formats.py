@@ -19,10 +19,13 @@ from invlight.convert import to_convention
 from invlight.errors import InvlightError
 from invlight.frames import FRAMES, frame_matrix
 from invlight.interop._conventions import (
+    MAIN_LIGHT_KEYS,
     TARGETS,
     check_target,
     flatten,
+    from_main_light_values,
     from_tool_values,
+    main_light_values,
     tool_values,
     unflatten,
 )
@@ -228,11 +231,20 @@ def _unity(coeffs, frame, suffix):
 
 
 def _ar(name, key):
-    def encode(coeffs, frame, suffix):
+    def encode(coeffs, frame, suffix, light=None):
         spec = TARGETS[name]
+        if light is None:
+            return _json({
+                "tool": name, "frame": frame, "layout": spec.layout,
+                key: flatten(tool_values(coeffs, target=name, frame=frame), spec.layout),
+            })
+        values, direction, intensity = main_light_values(coeffs, light, target=name, frame=frame)
+        direction_key, intensity_key = MAIN_LIGHT_KEYS[name]
         return _json({
             "tool": name, "frame": frame, "layout": spec.layout,
-            key: flatten(tool_values(coeffs, target=name, frame=frame), spec.layout),
+            key: flatten(values, spec.layout),
+            direction_key: direction.tolist(),
+            intensity_key: intensity.tolist() if isinstance(intensity, np.ndarray) else intensity,
         })
     return encode
 
@@ -284,7 +296,7 @@ _ENCODERS = {
 }
 
 
-def encode(coeffs, *, target: str, suffix: str | None = None, frame: str | None = None):
+def encode(coeffs, *, target: str, suffix: str | None = None, frame: str | None = None, light=None):
     """The file contents (str or bytes) of world-frame ``coeffs`` for ``target``.
 
     Parameters
@@ -297,8 +309,14 @@ def encode(coeffs, *, target: str, suffix: str | None = None, frame: str | None 
         its first.
     frame : str, keyword-only, optional
         Override the tool's frame (a named frame of :data:`invlight.frames.FRAMES`).
+    light : dict, keyword-only, optional
+        The main light ``{"direction": (3,) towards the light, "intensity": (3,)}`` in the world
+        frame, for the targets of :data:`MAIN_LIGHT_KEYS` (ARCore, ARKit); ``coeffs`` are then
+        the whole model's projection (light included).
     """
     spec = check_target(target)
+    if light is not None and target not in MAIN_LIGHT_KEYS:
+        raise InvlightError(f"only {', '.join(MAIN_LIGHT_KEYS)} files carry a main light; got target {target!r}")
     suffix = (suffix or spec.suffixes[0]).lower()
     if suffix not in spec.suffixes:
         raise InvlightError(
@@ -310,6 +328,8 @@ def encode(coeffs, *, target: str, suffix: str | None = None, frame: str | None 
             f"a {target} {suffix} file has no place to record a frame: it is always in the "
             f"{spec.frame!r} frame; got frame {frame!r}"
         )
+    if light is not None:
+        return _ENCODERS[target](coeffs, frame, suffix, light)
     return _ENCODERS[target](coeffs, frame, suffix)
 
 
@@ -515,7 +535,7 @@ def _decode_ar(name, key):
         except UnicodeDecodeError:
             raise InvlightError(f"{path}: not a text or JSON file; expected {spec.description}") from None
         stripped = text.strip()
-        frame = spec.frame
+        frame, light = spec.frame, None
         if stripped.startswith("{"):
             document = _load_json(path, data, spec.description)
             tool = _tool_of(document)
@@ -524,6 +544,7 @@ def _decode_ar(name, key):
             numbers, frame = document[key], document.get("frame", spec.frame)
             if document.get("layout", spec.layout) != spec.layout:
                 raise InvlightError(f"{path}: layout {document.get('layout')!r}; {name} stores {spec.layout}")
+            light = _main_light_fields(path, document, name)
         elif stripped.startswith("["):
             numbers = _load_json(path, data, spec.description)
         else:  # a plain dump of the float[27]: whitespace or commas
@@ -531,8 +552,26 @@ def _decode_ar(name, key):
                 numbers = [float(v) for v in re.split(r"[\s,;]+", stripped) if v]
             except ValueError:
                 raise InvlightError(f"{path}: not a list of numbers; expected {spec.description}") from None
-        return unflatten(numbers, spec.layout, source=str(path)), frame
+        return unflatten(numbers, spec.layout, source=str(path)), frame, light
     return decode
+
+
+def _main_light_fields(path, document, name):
+    """(direction, intensity) as stored, or None when the file has neither field."""
+    direction_key, intensity_key = MAIN_LIGHT_KEYS[name]
+    present = [key for key in (direction_key, intensity_key) if key in document]
+    if not present:
+        return None
+    if len(present) == 1:
+        missing = intensity_key if present[0] == direction_key else direction_key
+        raise InvlightError(f"{path}: {present[0]} without {missing}; a main light needs both")
+    values = []
+    for key in (direction_key, intensity_key):
+        try:
+            values.append(np.asarray(document[key], dtype=np.float64))
+        except (TypeError, ValueError):
+            raise InvlightError(f"{path}: {key} must be numbers; got {str(document[key])[:60]!r}") from None
+    return tuple(values)
 
 
 _DECODERS = {
@@ -543,7 +582,7 @@ _DECODERS = {
 }
 
 
-def decode(path, data: bytes, *, source: str) -> np.ndarray:
+def decode(path, data: bytes, *, source: str, with_light: bool = False):
     """World-frame radiance coefficients (9, 3) from the bytes of a ``source`` tool's file.
 
     Parameters
@@ -553,11 +592,25 @@ def decode(path, data: bytes, *, source: str) -> np.ndarray:
     data : bytes
     source : str, keyword-only
         A tool of :data:`TARGETS` whose files can be read (not the shader languages).
+    with_light : bool, keyword-only
+        Also return the file's main light (ARCore, ARKit; else None).
+
+    Returns
+    -------
+    coeffs : (9, 3) float64
+        World-frame radiance of the whole lighting (for ARCore: ambient + main light).
+    light : dict or None, only with ``with_light=True``
+        ``{"direction": (3,), "intensity": (3,)}`` in the world frame.
     """
     check_target(source, option="source", importing=True)
     if data[:4] == b"glTF" and source != "gltf":
         raise InvlightError(f"{path}: a binary glTF (.glb) file; expected {TARGETS[source].description}")
-    values, frame = _DECODERS[source](Path(path), data)
+    values, frame, *rest = _DECODERS[source](Path(path), data)
     if frame not in FRAMES:
         raise InvlightError(f"{path}: unknown frame {frame!r}; expected one of {', '.join(FRAMES)}")
-    return from_tool_values(values, target=source, frame=frame)
+    stored = rest[0] if rest else None
+    if stored is None:
+        coeffs, light = from_tool_values(values, target=source, frame=frame), None
+    else:
+        coeffs, light = from_main_light_values(values, *stored, target=source, frame=frame, source=str(path))
+    return (coeffs, light) if with_light else coeffs

@@ -13,7 +13,8 @@ module              holds
 ``_pfm``            PFM: :func:`write_pfm`
 ``_raster``         8/16-bit PNG, JPEG, TIFF through OpenCV: :func:`write_png`
 ``_coefficients``   the coefficient-file format: :func:`read_coefficients`,
-                    :func:`write_coefficients`, :func:`coefficients_document`
+                    :func:`read_lights`, :func:`write_coefficients`,
+                    :func:`coefficients_document`
 ``_dataset``        a fit's inputs from files: :func:`read_fit_inputs`, :class:`FitInputs`, ...
 ``_envmap``         :func:`read_envmap` (an image file plus its map format)
 ``_mesh``           :func:`load_mesh`, :func:`write_mesh` (trimesh)
@@ -45,6 +46,7 @@ from invlight.io._coefficients import (
     COEFFICIENT_FORMAT_VERSION,
     coefficients_document,
     read_coefficients,
+    read_lights,
     write_coefficients,
 )
 from invlight.io._cameras import (
@@ -112,6 +114,7 @@ __all__ = [
     "TONEMAP_METHODS",
     # coefficient files
     "read_coefficients",
+    "read_lights",
     "write_coefficients",
     "coefficients_document",
     "COEFFICIENT_FORMAT",

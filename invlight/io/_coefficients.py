@@ -23,6 +23,7 @@ from invlight.sh import order_from_num_coefficients, sh_degree_order
 
 __all__ = [
     "read_coefficients",
+    "read_lights",
     "write_coefficients",
     "coefficients_document",
     "COEFFICIENT_FORMAT",
@@ -204,4 +205,65 @@ def _check_read_array(path: Path, array: np.ndarray) -> np.ndarray:
     array = array.astype(np.float64)
     if not np.all(np.isfinite(array)):
         raise InvlightError(f"{path}: coefficients contain NaN or Inf")
+    return array
+
+
+#: How far from 1 the norm of a stored light direction may be (a fit's float32 normalisation
+#: written as JSON is within 1e-7).
+UNIT_TOLERANCE = 1e-5
+
+
+def read_lights(path, document: Mapping[str, Any]) -> list[dict]:
+    """The directional lights of a coefficient file's ``"lights"`` entry, checked.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file the document came from, for messages.
+    document : mapping
+        The document :func:`read_coefficients` returns with ``with_document=True``.
+
+    Returns
+    -------
+    list of dict
+        One ``{"direction": (3,) float64 unit vector towards the light, "intensity": (3,)
+        float64}`` per ``"type": "directional"`` item, in the file's frame and order; ``[]``
+        when the file has no ``"lights"``. Ambient items are not returned: the file's
+        ``"coefficients"`` already hold them (docs/conventions.md, "Coefficient files").
+    """
+    entry = document.get("lights")
+    if entry is None:
+        return []
+    if not isinstance(entry, list):
+        raise InvlightError(f"{path}: \"lights\" must be a list of light objects; got {_short(entry)}")
+    lights = []
+    for index, item in enumerate(entry):
+        if not isinstance(item, dict) or item.get("type") not in ("directional", "ambient"):
+            raise InvlightError(
+                f"{path}: lights[{index}] must be an object with \"type\" \"directional\" or "
+                f"\"ambient\"; got {_short(item)}"
+            )
+        if item["type"] != "directional":
+            continue
+        direction = _light_vector(path, index, item, "direction")
+        norm = float(np.linalg.norm(direction))
+        if abs(norm - 1.0) > UNIT_TOLERANCE:
+            raise InvlightError(
+                f"{path}: lights[{index}].direction must be a unit vector (towards the light); "
+                f"got {direction.tolist()} of length {norm:.6g}"
+            )
+        lights.append({"direction": direction, "intensity": _light_vector(path, index, item, "intensity")})
+    return lights
+
+
+def _light_vector(path, index: int, item: Mapping[str, Any], key: str) -> np.ndarray:
+    value = item.get(key)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        array = None
+    if array is None or array.shape != (3,):
+        raise InvlightError(f"{path}: lights[{index}].{key} must be 3 numbers; got {_short(value)}")
+    if not np.all(np.isfinite(array)):
+        raise InvlightError(f"{path}: lights[{index}].{key} contains NaN or Inf: {array.tolist()}")
     return array
