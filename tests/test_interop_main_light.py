@@ -214,3 +214,13 @@ def test_an_ar_file_with_a_bad_main_light_is_refused(tmp_path):
         interop.import_lighting(path, source="arkit")
     with pytest.raises(InvlightError, match="only arcore, arkit files carry a main light"):
         interop.export_text(np.eye(9, 3), target="unity", light={"direction": [0, 0, 1], "intensity": [1, 1, 1]})
+
+
+def test_other_targets_export_the_whole_projection_of_a_file_with_lights(scene, tmp_path):
+    """Only ARCore and ARKit have a main-light field: the others write the file's coefficients
+    (the whole model, lights included) exactly as for a file without lights."""
+    ambient, _ = scene
+    source, coeffs = _write_model(tmp_path / "c.json", "world", [_unit([0, 1, 1])], [np.ones(3)], ambient)
+    result = runner.invoke(app, ["export", str(source), "--to", "unity", "-o", str(tmp_path / "u.json")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "u.json").read_text() == interop.export_text(coeffs, target="unity")

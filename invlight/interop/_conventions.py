@@ -130,13 +130,14 @@ TARGETS: dict[str, Target] = {
     # hello_ar sample multiplies coefficient i by sphericalHarmonicFactors[i / 3] =
     # (0.282095, −0.325735, 0.325735, −0.325735, 0.273137, −0.273137, 0.078848, −0.273137,
     # 0.136569) = (−1)^m Â_l N_k / π (HelloArActivity.java updateSphericalHarmonicsCoefficients),
-    # in ARCore's OpenGL world (right-handed, y up).
+    # in ARCore's OpenGL world (right-handed, y up). With a main light (MAIN_LIGHT_KEYS,
+    # main_light_values) the harmonics exclude it, as hello_ar's environmental_hdr.frag adds them.
     "arcore": Target("arcore", "gltf", "radiance_cs", "interleaved", (".json",), True,
                      "ARCore getEnvironmentalHdrAmbientSphericalHarmonics (27 floats)"),
     # ARKit: "3 sets of 9 coefficients", "separate red, green, and blue data planes"
     # (ARDirectionalLightEstimate.sphericalHarmonicsCoefficients); Apple documents neither the
     # basis nor the scaling: invlight writes radiance in RH01's basis, ARKit's world is
-    # right-handed y-up (gravity).
+    # right-handed y-up (gravity). primaryLightDirection/Intensity are extra (main_light_values).
     "arkit": Target("arkit", "gltf", "radiance", "planar", (".json",), True,
                     "ARKit sphericalHarmonicsCoefficients (27 floats, planar)"),
     # Shaders: the eq-12 matrices of E(n) = [n, 1]ᵀ M [n, 1] in the engine's frame.
