@@ -130,12 +130,16 @@ NOT_PER_ROW = {
     "irradiance-map": "a batch item writes its coefficient file only",
     "preview": "a batch item writes its coefficient file only",
     "residuals": "a batch item writes its coefficient file only",
+    "report": "a batch item writes its coefficient file only",
     "per-image": "a batch item is one fit: give one row per image",
     "mesh": "not in batches yet: write the normals with `invlight normals` and give a normals column",
     "cameras": "not in batches yet: write the normals with `invlight normals` and give a normals column",
     "flat": "not in batches yet (it goes with mesh)",
     "shadows": "not in batches yet (it goes with mesh)",
     "samples": "not in batches yet (it goes with mesh and shadows)",
+    "model": "not in batches yet: the summary table has columns for the SH fit only (--model sh)",
+    "lights": "not in batches yet (it goes with --model directional)",
+    "ambient": "not in batches yet (it goes with --model directional)",
 }
 
 
