@@ -187,6 +187,38 @@ def _publish(path: Path, coeffs, frame: str, metadata: dict, fingerprint: dict) 
     return None
 
 
+def _run_item(item, outdir: str, work) -> dict:
+    """What every item does around its own ``work``: resume, time, count compilations, publish
+    ``OUTDIR/<id>.json`` exclusively and turn any error into the item's record (never raises).
+
+    ``work()`` returns ``(coeffs, frame, metadata, fields)``: the (9, C) float64 coefficients,
+    their frame, the file's metadata (its ``"batch"`` entry started with the item's id), and the
+    record's own fields; the seconds, fingerprint and worker are added here.
+    """
+    start = time.perf_counter()
+    compiled = compilation_count()
+    path = output_path(outdir, item.id)
+    try:
+        if item.error is not None:
+            raise InvlightError(item.error)
+        done = finished_record(path, item.fingerprint(), status="ok")
+        if done is not None:  # an earlier run of this item wrote it, then its worker died
+            return done | {"compilations": compilation_count() - compiled}
+        coeffs, frame, metadata, fields = work()
+        seconds = time.perf_counter() - start
+        metadata["batch"].update(fingerprint=item.fingerprint(), seconds=seconds, worker=_worker())
+        existing = _publish(path, coeffs, frame, metadata, item.fingerprint())
+        if existing is not None:
+            return existing | {"compilations": compilation_count() - compiled}
+        return dict.fromkeys(RECORD_FIELDS) | {
+            "id": item.id, "status": "ok", "seconds": seconds, "coefficients": coeffs.tolist(), **fields,
+            "compilations": compilation_count() - compiled, "worker": _worker(), "output": str(path),
+        }
+    except Exception as error:  # a bad item never stops the batch: its error is its record
+        return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
+                             compilations=compilation_count() - compiled) | {"worker": _worker()}
+
+
 def fit_item(item, outdir: str) -> dict:
     """Fit one manifest row and write ``OUTDIR/<id>.json``; its record (never raises).
 
@@ -202,15 +234,8 @@ def fit_item(item, outdir: str) -> dict:
     dict
         The record (:data:`RECORD_FIELDS`).
     """
-    start = time.perf_counter()
-    compiled = compilation_count()
-    path = output_path(outdir, item.id)
-    try:
-        if item.error is not None:
-            raise InvlightError(item.error)
-        done = finished_record(path, item.fingerprint(), status="ok")
-        if done is not None:  # an earlier run of this item wrote it, then its worker died
-            return done | {"compilations": compilation_count() - compiled}
+
+    def work():
         options = item.fit_arguments()
         frame = options.pop("frame", "world")
         inputs = read_fit_inputs(list(item.images), item.normals, mask=options.pop("mask", None),
@@ -224,27 +249,17 @@ def fit_item(item, outdir: str) -> dict:
         if not bool(np.asarray(result.success)):
             raise InvlightError(f"fit failed: {result.message}")
         statistics = result.statistics()
-        seconds = time.perf_counter() - start
         metadata = {
             "fit": statistics,
             "source": {"images": [str(p) for p in inputs.paths], "normals": item.normals,
                        "encodings": sorted(set(inputs.encodings))},
             "command": item.command(),
-            "batch": {"id": item.id, "row": item.row, "fingerprint": item.fingerprint(),
-                      "seconds": seconds, "worker": _worker()},
+            "batch": {"id": item.id, "row": item.row},
         }
-        coeffs = np.asarray(result.coeffs, np.float64)
-        existing = _publish(path, coeffs, frame, metadata, item.fingerprint())
-        if existing is not None:
-            return existing | {"compilations": compilation_count() - compiled}
-        return dict.fromkeys(RECORD_FIELDS) | {
-            "id": item.id, "status": "ok", "seconds": seconds, "coefficients": coeffs.tolist(),
-            "standard_errors": statistics["standard_errors"], "verdict": statistics["verdict"],
-            "compilations": compilation_count() - compiled, "worker": _worker(), "output": str(path),
-        }
-    except Exception as error:  # a bad item never stops the batch: its error is its record
-        return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
-                             compilations=compilation_count() - compiled) | {"worker": _worker()}
+        fields = {"standard_errors": statistics["standard_errors"], "verdict": statistics["verdict"]}
+        return np.asarray(result.coeffs, np.float64), frame, metadata, fields
+
+    return _run_item(item, outdir, work)
 
 
 def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
@@ -261,36 +276,20 @@ def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
     dict
         The record (:data:`RECORD_FIELDS`; no standard errors or verdict).
     """
-    start = time.perf_counter()
-    compiled = compilation_count()
-    path = output_path(outdir, item.id)
-    try:
-        if item.error is not None:
-            raise InvlightError(item.error)
-        done = finished_record(path, item.fingerprint(), status="ok")
-        if done is not None:
-            return done | {"compilations": compilation_count() - compiled}
+
+    def work():
         image, map_format = read_envmap(item.path, format=item.format)
         coeffs = np.asarray(prefilter(image, format=map_format, frame=item.frame, order=item.order), np.float64)
         if not np.all(np.isfinite(coeffs)):
             raise InvlightError(f"{item.path}: prefiltering gave NaN or Inf coefficients")
-        seconds = time.perf_counter() - start
         metadata = {
             "source": item.path, "command": item.command(), "envmap_format": map_format,
             "envmap_shape": list(image.shape[:2]), "sh_order": item.order,
-            "batch": {"id": item.id, "fingerprint": item.fingerprint(), "seconds": seconds,
-                      "worker": _worker()},
+            "batch": {"id": item.id},
         }
-        existing = _publish(path, coeffs, item.frame, metadata, item.fingerprint())
-        if existing is not None:
-            return existing | {"compilations": compilation_count() - compiled}
-        return dict.fromkeys(RECORD_FIELDS) | {
-            "id": item.id, "status": "ok", "seconds": seconds, "coefficients": coeffs.tolist(),
-            "compilations": compilation_count() - compiled, "worker": _worker(), "output": str(path),
-        }
-    except Exception as error:  # a bad map never stops the batch
-        return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
-                             compilations=compilation_count() - compiled) | {"worker": _worker()}
+        return coeffs, item.frame, metadata, {}
+
+    return _run_item(item, outdir, work)
 
 
 def check_prefilter_options(format: str, frame: str, order: int) -> None:
