@@ -16,8 +16,10 @@ from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import FitConfig
 from invlight.fit._vocabulary import METHODS, MODELS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._directional import fit_directional
-from invlight.fit._design import design_terms
-from invlight.fit._inputs import check_fit_inputs, check_image_values, input_layout, is_traced, to_jax, used_pixels, valid_transfer
+from invlight.fit._design import design_terms, sphere_grid_design
+from invlight.fit._inputs import (
+    check_fit_inputs, check_image_values, check_light_order, input_layout, is_traced, to_jax, used_pixels, valid_transfer,
+)
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
 from invlight.fit._summed import summed_censored
@@ -28,6 +30,7 @@ def fit_lighting(
     normals,
     *,
     transfer=None,
+    light_order: int = 2,
     mask=None,
     albedo=1.0,
     albedo_known: bool = True,
@@ -52,7 +55,7 @@ def fit_lighting(
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
     With ``transfer`` (cast shadows, :mod:`invlight.transfer`) the model is
-    E_L(x_p) = Σ_{k<9} T_k(x_p) L_k instead, pixel = a_p T(x_p)·L / π.
+    E_L(x_p) = Σ_{k<K} T_k(x_p) L_k instead, pixel = a_p T(x_p)·L / π, K = (``light_order`` + 1)².
 
     Parameters
     ----------
@@ -71,9 +74,10 @@ def fit_lighting(
     transfer : (H, W, K) or (N, H, W, K) float, keyword-only, optional
         Transfer vectors T_lm(x) = ∫ V(x, ω) max(0, n·ω) Y_lm(ω) dω per pixel, K = (L_T + 1)²
         ≥ 9, in the frame of the lighting (:func:`invlight.transfer.pixel_transfer`), shared by
-        all images or one map per image: the shadow-aware fit, pixel = albedo · Σ_{k<9} T_k L_k / π.
-        A pixel is used when its first 9 entries are finite and not all zero (and it is in the
-        mask, not saturated). Only those 9 columns enter: the lighting is fitted to order 2, and
+        all images or one map per image: the shadow-aware fit, pixel = albedo · Σ_{k<9} T_k L_k / π
+        (with ``light_order`` L: Σ_{k<(L+1)²}). A pixel is used when the entries that enter are
+        finite and not all zero (and it is in the mask, not saturated). By default only the first
+        9 columns enter: the lighting is fitted to order 2, and
         E = Σ T_lm L_lm of order-2 light involves T's first 9 entries exactly, so entries for
         l > 2 (a higher-order T) change nothing. What they describe, light of order > 2
         reaching a shadowed point, is model error of this fit, larger than without shadows
@@ -86,6 +90,18 @@ def fit_lighting(
         are spread uniformly over the sphere give the identity and inflation 1), so shadowing,
         which removes light and makes the rows T_k / Â_k smaller than Y_k(n), shows as more
         inflation.
+    light_order : int, keyword-only
+        The order L of the fitted light, (L + 1)² coefficients per channel: 2 (default, the
+        9 of RH01), or with ``transfer`` of order L_T any 2 ≤ L ≤ L_T. Cast shadows make light
+        above order 2 observable: a shadow edge is sharp, so T_lm for l > 2 is not small, and
+        a shadowed scene under a real map (a sun) is fitted better with L = 4 to 8 than with 2
+        (tests/test_fit_transfer.py: 2.2% → 0.8% RMS of the shadowed irradiance at L = 8).
+        Higher orders are less well determined: the normals of the seen points and the
+        occluders around them decide which combinations are seen (``variance_inflation``,
+        the verdict's weak coefficients); ``ridge`` regularises them all. Without transfer
+        vectors the light stays of order 2 (Â_l = 0 for odd l ≥ 3: normals alone cannot see
+        it), and a larger value is an error. ``coeffs`` then has (L + 1)² rows, the first 9 its
+        order-2 part, and every statistic describes the whole vector.
     mask : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True); background normals are excluded regardless.
     albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, keyword-only
@@ -151,7 +167,8 @@ def fit_lighting(
     Returns
     -------
     FitResult or LightsResult
-        ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``), ``success``, ``message``,
+        ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``; (L + 1)² rows with ``light_order``
+        L), ``success``, ``message``,
         ``standard_errors``, conditioning and residual statistics; for ``model="directional"``
         a :class:`LightsResult` (directions, intensities, ambient, their standard errors, and
         ``coeffs``: the SH projection of the whole model).
@@ -179,11 +196,13 @@ def fit_lighting(
     clip_level = check_clip_level(clip_level)
     if model not in MODELS:
         raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    light_order = check_light_order(light_order)
     if model == "directional":
-        if transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto":
+        if (transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto"
+                or light_order != 2):
             raise InvlightError(
-                "model='directional' does not take transfer, ridge, nonnegative, clip_level or method "
-                "(options of the SH model)"
+                "model='directional' does not take transfer, ridge, nonnegative, clip_level, method or "
+                "light_order (options of the SH model)"
             )
         if int(max_steps) < 1:
             raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
@@ -200,14 +219,14 @@ def fit_lighting(
         raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
     images = check_image_values(images)
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
-        images, normals, mask, saturated, albedo, transfer
+        images, normals, mask, saturated, albedo, transfer, light_order
     )
     if normals is not None and not is_traced(normals):
         check_normal_encoding(normals, name="normals")
     inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo, transfer=transfer)
     concrete = not is_traced(*inputs.values())
     if concrete and throw:  # before a solver can raise an error of its own
-        check_fit_inputs(**inputs, per_image=per_image)
+        check_fit_inputs(**inputs, per_image=per_image, light_order=light_order)
     images = to_jax(images)
     if not jnp.issubdtype(images.dtype, jnp.floating):
         images = images.astype(jnp.result_type(float))
@@ -246,7 +265,9 @@ def fit_lighting(
         albedo_layout=albedo_layout,
         clip_level=clip_level,
         thresholds=thresholds,
+        light_order=light_order,
     )
+    sphere_grid_design(light_order)  # a numpy constant of the program, computed outside the trace
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
@@ -255,7 +276,7 @@ def fit_lighting(
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
     if concrete and not throw and not np.all(np.asarray(result.success)):
-        check_fit_inputs(**inputs, per_image=per_image)
+        check_fit_inputs(**inputs, per_image=per_image, light_order=light_order)
     if concrete:
         # Numpy inputs may be aliased, not copied (to_jax): done before the caller can change them.
         jax.block_until_ready(result)
@@ -288,7 +309,8 @@ def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfe
         images = images[None]
     count, height, width, channels = images.shape
     pixels = height * width
-    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count, transfer=transfer)
+    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count, transfer=transfer,
+                          light_order=config.light_order)
     weights = weights.reshape(count, pixels)
     values = images.reshape(count, pixels, channels)
     albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
@@ -313,9 +335,10 @@ def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfe
         terms, _ = design_terms(normals)
         basis = jnp.stack(terms, axis=-1)  # (M, 9) or (N, M, 9)
     else:
-        # Column k: pixel value per unit L_k, white albedo, T_k / π; the first 9 entries only.
-        entering = transfer.reshape(leading + (transfer.shape[-1],))[..., :9]
-        rows = valid_transfer(entering)
+        # Column k: pixel value per unit L_k, white albedo, T_k / π; the first (L + 1)² entries only.
+        size = (config.light_order + 1) ** 2
+        entering = transfer.reshape(leading + (transfer.shape[-1],))[..., :size]
+        rows = valid_transfer(entering, config.light_order)
         basis = jnp.where(rows[..., None], jnp.where(rows[..., None], entering, 0.0) / jnp.pi, 0.0)
     values = jnp.where(weights[..., None], values, 0.0)
     weights = weights.astype(images.dtype)
@@ -332,7 +355,7 @@ def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfe
         # One joint problem over all pixels of all images: stack them as one image.
         values = values.reshape(1, count * pixels, channels)
         weights = weights.reshape(1, count * pixels)
-        basis = basis.reshape(count * pixels, 9)
+        basis = basis.reshape(count * pixels, basis.shape[-1])
         if config.albedo_layout[1] > 1 or config.albedo_layout[0] > 1:
             albedo = jnp.broadcast_to(albedo, (count, pixels, albedo.shape[-1])).reshape(1, count * pixels, -1)
     return solve_censored(values, weights, basis, albedo, config)

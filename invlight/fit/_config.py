@@ -25,3 +25,5 @@ class FitConfig(eqx.Module):
     clip_level: float | None = eqx.field(static=True, default=None)
     summed: bool = eqx.field(static=True, default=False)
     thresholds: FitThresholds = eqx.field(static=True, default=FitThresholds())
+    #: The order L of the fitted light: (L + 1)² coefficients per channel (> 2 with transfer only).
+    light_order: int = eqx.field(static=True, default=2)

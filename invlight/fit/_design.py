@@ -35,14 +35,40 @@ def sphere_grid(count: int = GRID_SIZE) -> np.ndarray:
 
 
 @lru_cache(maxsize=None)
-def sphere_grid_design() -> np.ndarray:
-    """Â_k Y_k(g) / π on :func:`sphere_grid`: (G, 9) float64 (numpy: a constant under jit)."""
+def sphere_grid_design(order: int = 2) -> np.ndarray:
+    """Â_k Y_k(g) / π on :func:`sphere_grid`: (G, (order + 1)²) float64 (numpy: a constant under
+    jit), the unshadowed pixel value per unit L_k of a white point facing g; its columns of odd
+    l ≥ 3 are zero (Â_l = 0)."""
     x, y, z = sphere_grid().T
-    return np.stack(monomials(x, y, z, np.ones_like(x)), axis=-1) * np.asarray(monomial_scales())
+    order2 = np.stack(monomials(x, y, z, np.ones_like(x)), axis=-1) * np.asarray(monomial_scales())
+    if order == 2:
+        return order2
+    kernel = clamped_cosine_coefficients(order, per_coefficient=True) / np.pi
+    # Evaluated once, in float64 (fit_lighting fills this cache before tracing its program).
+    with jax.enable_x64(True):
+        higher = np.asarray(sh.sh_basis(np.asarray(sphere_grid()), order=order), np.float64) * kernel
+    # The first 9 columns from the closed forms, as at order 2 (the same values to rounding).
+    return np.concatenate([order2, higher[:, 9:]], axis=-1)
 
 
-def kernel_over_pi(dtype):
-    return jnp.asarray(clamped_cosine_coefficients(2, per_coefficient=True) / np.pi, dtype)
+def coverage_scales(order: int = 2) -> np.ndarray:
+    """s_k / π, the per-coefficient scales the coverage divides the design's rows by: ((order + 1)²,).
+
+    For l ≤ 2, s_l = Â_l, so that unshadowed rows Â_l Y_lm(n) become Y_lm(n) and uniform
+    full-sphere coverage gives the identity (the order-2 meaning, unchanged). For l ≥ 3 there is
+    no unshadowed reference (Â_l is 0 for odd l and small for even l: without shadows these
+    coefficients are unobservable), so s_l = Â_2 = π/4: a transfer row T_lm, l ≥ 3, as large
+    as an unshadowed l = 2 row counts as full coverage, and a variance inflation of 10 means a
+    standard error √10 times that of an l = 2 coefficient under full-sphere coverage.
+    """
+    kernel = np.asarray(clamped_cosine_coefficients(order, per_coefficient=True), np.float64)
+    degree = np.repeat(np.arange(order + 1), 2 * np.arange(order + 1) + 1)
+    return np.where(degree <= 2, kernel, kernel[4] if order >= 2 else np.pi / 4) / np.pi
+
+
+def kernel_over_pi(dtype, order: int = 2):
+    """:func:`coverage_scales` as a JAX array of ``dtype`` (Â_k/π for order 2)."""
+    return jnp.asarray(coverage_scales(order), dtype)
 
 
 def design_terms(normals):

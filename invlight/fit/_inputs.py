@@ -2,14 +2,16 @@
 
 A pixel is *used* by a fit when its normal is valid (finite and not zero,
 :func:`invlight.irradiance.valid_normals`), or, for a shadow-aware fit, its transfer vector is
-(:func:`valid_transfer`: the 9 entries that enter the model finite and not all zero; with both
-given, both must be), it is inside the mask and it is not saturated:
+(:func:`valid_transfer`: the (L + 1)² entries that enter the model of order-L light, 9 by
+default, finite and not all zero; with both given, both must be), it is inside the mask and it is not saturated:
 :func:`used_pixels`, the one place that rule is written (the jitted fit, :func:`check_fit_inputs`
 and the command line's residual image call it). With a ``clip_level`` the fit's second solve
 also drops the pixels the model predicts near the clip (:func:`below_clip`).
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
@@ -53,10 +55,18 @@ def check_image_values(images):
     return images
 
 
-def input_layout(images, normals, mask, saturated, albedo, transfer=None):
+def input_layout(images, normals, mask, saturated, albedo, transfer=None, light_order: int = 2):
     """Shapes: (N, H, W, C) images, normals (or transfer vectors) shared or per image; static
     checks, no data. ``per_image_normals`` says whether the design (from ``transfer`` when
-    given, else from ``normals``) is per image."""
+    given, else from ``normals``) is per image. ``light_order`` L > 2 needs ``transfer`` with
+    K ≥ (L + 1)² entries."""
+    light_order = check_light_order(light_order)
+    if light_order > 2 and transfer is None:
+        raise InvlightError(
+            f"light_order={light_order} needs transfer vectors (transfer=, of order >= {light_order}): "
+            "without cast shadows the irradiance of light above order 2 is Â_l L_lm Y_lm(n) with "
+            "Â_l = 0 for odd l and tiny for even l, so normals alone cannot determine it"
+        )
     image_shape = tuple(np.shape(images))
     if normals is None and transfer is None:
         raise InvlightError("normals are needed (or transfer vectors, transfer=, for a shadow-aware fit)")
@@ -81,6 +91,14 @@ def input_layout(images, normals, mask, saturated, albedo, transfer=None):
             good, what = len(shape) in (3, 4) and shape[-1] >= 9, "(H, W, K) or (N, H, W, K) with K >= 9"
         if not good:
             raise InvlightError(f"{name} must have shape {what}; got {describe_shape(shape)}")
+        needed = (light_order + 1) ** 2
+        if name == "transfer" and shape[-1] < needed:
+            raise InvlightError(
+                f"transfer {describe_shape(shape)} is of order {math.isqrt(shape[-1]) - 1} "
+                f"({shape[-1]} entries), but light_order={light_order} needs transfer of order >= "
+                f"{light_order} ((L + 1)^2 = {needed} entries): compute it with "
+                f"invlight.transfer.pixel_transfer(..., order={light_order})"
+            )
         if shape[-3:-1] != (height, width):
             grey_stack = np.ndim(images) == 3 and shape[-3:-1] == tuple(np.shape(images))[1:3]
             raise InvlightError(
@@ -133,16 +151,25 @@ def valid_normals_numpy(normals) -> np.ndarray:
         return finite & (np.einsum("...i,...i->...", normals, normals) > 0)
 
 
-def valid_transfer(transfer):
-    """Transfer rows a fit can use: the first 9 entries (those an order-2 fit reads) finite and
-    not all zero. transfer (..., K) → (...) bool; numpy in, numpy out, JAX in, JAX out."""
+def check_light_order(light_order) -> int:
+    """``light_order`` as an int >= 2, or an error naming what arrived."""
+    if isinstance(light_order, bool) or not isinstance(light_order, (int, np.integer)) or light_order < 2:
+        raise InvlightError(f"light_order must be an integer >= 2; got {light_order!r}")
+    return int(light_order)
+
+
+def valid_transfer(transfer, light_order: int = 2):
+    """Transfer rows a fit can use: the first (L + 1)² entries (those a fit of order-L light
+    reads, 9 by default) finite and not all zero. transfer (..., K) → (...) bool; numpy in,
+    numpy out, JAX in, JAX out."""
     xp = jnp if isinstance(transfer, (jax.Array, jax.core.Tracer)) else np
-    entering = transfer[..., :9]
+    entering = transfer[..., : (light_order + 1) ** 2]
     with np.errstate(all="ignore"):
         return xp.all(xp.isfinite(entering), axis=-1) & xp.any(entering != 0, axis=-1)
 
 
-def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None, transfer=None):
+def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None, transfer=None,
+                light_order: int = 2):
     """The pixels a fit uses: a valid normal (or transfer vector), inside the mask, not saturated.
 
     Numpy inputs give a numpy array (no JAX dispatch), JAX arrays or tracers a JAX array.
@@ -153,14 +180,16 @@ def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None, t
         Zero or non-finite normals are background, never used. None with ``transfer``.
     transfer : (H, W, K) or (N, H, W, K) float, keyword-only, optional
         Transfer vectors of a shadow-aware fit: a row is used only when :func:`valid_transfer`
-        (its first 9 entries finite, not all zero) and, if ``normals`` are given too, the
-        normal is valid.
+        (its first (L + 1)² entries finite, not all zero) and, if ``normals`` are given too,
+        the normal is valid.
     mask, saturated : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True), and saturated pixels (excluded).
     count : int, keyword-only, optional
         The number N of images, when the normals (and mask) are shared by all of them.
     valid : (H, W) or (N, H, W) bool, keyword-only, optional
         The normals' validity when already computed (then ``normals`` is not read).
+    light_order : int, keyword-only
+        The order L of the fitted light (2, or more with ``transfer``).
 
     Returns
     -------
@@ -173,7 +202,7 @@ def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None, t
     if valid is None and normals is not None:
         valid = valid_normals(normals) if traced else valid_normals_numpy(normals)
     if transfer is not None:
-        rows = valid_transfer(transfer if traced else np.asarray(transfer))
+        rows = valid_transfer(transfer if traced else np.asarray(transfer), light_order)
         if valid is None:
             valid = rows
         else:
@@ -194,12 +223,12 @@ def used_pixels(normals, *, mask=None, saturated=None, count=None, valid=None, t
 
 
 def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, per_image=False,
-                     transfer=None):
+                     transfer=None, light_order: int = 2):
     """Check the data of a fit (not only shapes), raising :class:`InvlightError` on bad input.
 
     Checks that some pixel has a valid normal (in the mask), that some of them are not
     saturated, that the used pixels' values and albedos are finite, and that each fit has at
-    least 9 pixels. :func:`fit_lighting` calls this on concrete inputs when the fit failed (or
+    least as many pixels as coefficients per channel (9 for order-2 light). :func:`fit_lighting` calls this on concrete inputs when the fit failed (or
     first, with ``throw=True``); call it yourself before fitting under ``jax.jit``, where data
     cannot be inspected.
 
@@ -213,8 +242,12 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
         Check that each image on its own has enough pixels.
     transfer : (H, W, K) or (N, H, W, K) float, optional
         Transfer vectors of a shadow-aware fit (:func:`valid_transfer` rows are used).
+    light_order : int, optional
+        The order L of the fitted light ((L + 1)² coefficients per channel; > 2 with ``transfer``).
     """
-    input_layout(images, normals, mask, saturated, albedo, transfer)
+    input_layout(images, normals, mask, saturated, albedo, transfer, light_order)
+    light_order = int(light_order)
+    size = (light_order + 1) ** 2
     images = np.asarray(images)
     if images.ndim == 3:
         images = images[None]
@@ -228,13 +261,13 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
                 f"normals: no pixel has a valid normal (all {valid.size} are zero or not finite)"
             )
     if transfer is not None:
-        rows = valid_transfer(np.asarray(transfer))
+        rows = valid_transfer(np.asarray(transfer), light_order)
         if not np.any(rows):
             raise InvlightError(
                 f"transfer: no pixel has a usable transfer vector (all {rows.size} rows are zero or "
-                "not finite in their first 9 entries)"
+                f"not finite in their first {size} entries)"
             )
-        valid = used_pixels(None, valid=valid, transfer=transfer) if valid is not None else rows
+        valid = used_pixels(None, valid=valid, transfer=transfer, light_order=light_order) if valid is not None else rows
         if not np.any(valid):
             raise InvlightError("transfer: no pixel has both a valid normal and a usable transfer vector")
     what = "a valid normal" if transfer is None else "a usable transfer vector"
@@ -262,7 +295,8 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
         )
     albedo_array = np.asarray(albedo)
     if albedo_array.ndim >= 2:
-        _, height, width, channels, _, layout = input_layout(images, normals, mask, saturated, albedo, transfer)
+        _, height, width, channels, _, layout = input_layout(images, normals, mask, saturated, albedo, transfer,
+                                                             light_order)
         per_pixel = np.broadcast_to(albedo_array.reshape(layout), (count, height * width, layout[2]))
         bad_albedo = used.reshape(count, -1) & ~np.all(np.isfinite(per_pixel), axis=-1)
         if np.any(bad_albedo):
@@ -270,12 +304,12 @@ def check_fit_inputs(images, normals, *, mask=None, saturated=None, albedo=1.0, 
     elif not np.all(np.isfinite(albedo_array)):
         raise InvlightError(f"albedo must be finite; got {albedo_array.tolist()}")
     per_fit = used.reshape(count, -1).sum(axis=1) if per_image else np.array([used.sum()])
-    if np.any(per_fit < 9):
+    if np.any(per_fit < size):
         which = int(np.argmin(per_fit))
         where = f"image {which}" if per_image else "the images"
         raise InvlightError(
-            f"{where}: only {int(per_fit[which])} usable pixels; fitting 9 coefficients per channel "
-            f"needs at least 9 ({what}, in the mask, not saturated)"
+            f"{where}: only {int(per_fit[which])} usable pixels; fitting {size} coefficients per channel "
+            f"needs at least {size} ({what}, in the mask, not saturated)"
         )
 
 

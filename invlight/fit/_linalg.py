@@ -1,5 +1,5 @@
 """Small dense linear algebra of the normal equations: Gram matrices, Jacobi scaling, and
-lineax Cholesky solves of the per-channel 9 × 9 systems (differentiable in matrix and vector)."""
+lineax Cholesky solves of the per-channel K × K systems (K = 9 for order-2 light) (differentiable in matrix and vector)."""
 
 from __future__ import annotations
 
@@ -9,21 +9,21 @@ import lineax as lx
 
 
 def jacobi_scaled(matrices):
-    """(d, D M D) for symmetric matrices M (C, 9, 9), D = diag(d), d = diag(M)^(−1/2): a unit
+    """(d, D M D) for symmetric matrices M (C, K, K), D = diag(d), d = diag(M)^(−1/2): a unit
     diagonal, which keeps a Cholesky factorisation well scaled (the Â_l differ by 4×)."""
     diagonal = jnp.diagonal(matrices, axis1=-2, axis2=-1)
-    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))  # (C, 9)
+    jacobi = 1.0 / jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))  # (C, K)
     return jacobi, jacobi[:, :, None] * matrices * jacobi[:, None, :]
 
 
 def normal_equations(gram, ridge):
-    """A solver of (G + n λ I) x = b per channel for gram (C, 9, 9): (C, 9) → (C, 9), and the
+    """A solver of (G + n λ I) x = b per channel for gram (C, K, K): (C, K) → (C, K), and the
     Jacobi-scaled system it factorises (:func:`jacobi_scaled`).
 
     One Cholesky factorisation, reused by every call (the refinement steps). A failed
     factorisation shows as non-finite coefficients, caught by :func:`assemble_result` with the reason.
     """
-    jacobi, system = jacobi_scaled(gram + ridge * jnp.eye(9, dtype=gram.dtype))
+    jacobi, system = jacobi_scaled(gram + ridge * jnp.eye(gram.shape[-1], dtype=gram.dtype))
     factorisation = cholesky_factor(system)
 
     def solve(vector):
@@ -33,7 +33,7 @@ def normal_equations(gram, ridge):
 
 
 def gram_matrix(design, omega):
-    """Σ_m ω_m d_m d_mᵀ: (9, 9) for ω (M,), (C, 9, 9) for ω (M, C)."""
+    """Σ_m ω_m d_m d_mᵀ: (K, K) for ω (M,), (C, K, K) for ω (M, C)."""
     if omega.ndim == 1:
         return design.T @ (design * omega[:, None])
     # One product per channel (an einsum of the three lowers to slow broadcasts on the CPU).
@@ -45,12 +45,12 @@ def _operator(matrix):
 
 
 def cholesky_factor(matrices):
-    """lineax Cholesky states of (C, 9, 9) symmetric positive definite matrices."""
+    """lineax Cholesky states of (C, K, K) symmetric positive definite matrices."""
     return jax.vmap(lambda matrix: lx.Cholesky().init(_operator(matrix), {}))(matrices)
 
 
 def cholesky_solve(matrices, vectors, factorisation=None):
-    """Solve M x = b per channel for symmetric positive definite 9 × 9 M: (C, 9, 9), (C, 9).
+    """Solve M x = b per channel for symmetric positive definite K × K M: (C, K, K), (C, K).
 
     lineax's Cholesky solver, which differentiates the solution with respect to M and b; a
     factorisation from :func:`cholesky_factor` is reused when given.

@@ -7,6 +7,7 @@ with a constant albedo on large images."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
@@ -38,8 +39,11 @@ def solve_censored(values, weights, basis, albedo, config) -> FitResult:
 
 
 def solve(values, weights, design, albedo, config) -> FitResult:
-    """One problem: values (N, M, C), weights (N, M), design (M, 9), albedo (Na, Ma, C or 1)."""
+    """One problem: values (N, M, C), weights (N, M), design (M, K), albedo (Na, Ma, C or 1).
+
+    K = 9 columns for order-2 light, (L + 1)² for a shadow-aware fit of order-L light."""
     dtype = values.dtype
+    size = design.shape[-1]
     channels = values.shape[-1]
     eps = jnp.finfo(dtype).eps
     used = jnp.sum(weights)
@@ -66,7 +70,7 @@ def solve(values, weights, design, albedo, config) -> FitResult:
     def rhs(residual_values):
         return (design.T @ omega_of(albedo * residual_values)).T  # (C, 9)
 
-    def predict(coeffs):  # coeffs (9, C) → (N, M, C)
+    def predict(coeffs):  # coeffs (K, C) → (N, M, C)
         return albedo * (design @ coeffs)[None]
 
     linear_solve, _ = normal_equations(gram, ridge)
@@ -74,12 +78,12 @@ def solve(values, weights, design, albedo, config) -> FitResult:
     coeffs_t = linear_solve(rhs(values))
     for _ in range(REFINEMENT_STEPS):
         coeffs_t = coeffs_t + linear_solve(rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
-    coeffs = coeffs_t.T  # (9, C)
+    coeffs = coeffs_t.T  # (K, C)
     iterations = 1 + REFINEMENT_STEPS
     status = FitStatus.successful
     fallback = jnp.asarray(0)
 
-    grid_design = jnp.asarray(sphere_grid_design(), dtype)  # (G, 9), a constant
+    grid_design = jnp.asarray(sphere_grid_design(math.isqrt(size) - 1), dtype)  # (G, K), a constant
     mean_albedo = jnp.sum(weights[..., None] * albedo, axis=(0, 1)) / n
 
     sigma = jnp.full((channels,), jnp.nan, dtype)
@@ -160,7 +164,7 @@ def solve(values, weights, design, albedo, config) -> FitResult:
         hessian = gram
     else:
         hessian = gram_matrix(design, omega_of(albedo**2 * loss_weights))
-    hessian = hessian + ridge * jnp.eye(9, dtype=dtype)
+    hessian = hessian + ridge * jnp.eye(size, dtype=dtype)
     if config.nonnegative:
         hessian = hessian + penalty_matrix(coeffs, grid_design, mean_albedo, n)
     scores = sandwich_scores(design, weights, (albedo * loss_weights * residuals) ** 2, used, config.thresholds)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._vocabulary import COEFFICIENT_NAMES, FALLBACKS, WEAK_VARIANCE_INFLATION
+from invlight.fit._vocabulary import FALLBACKS, WEAK_VARIANCE_INFLATION, coefficient_names
 
 
 def one_fit(result):
@@ -30,26 +30,32 @@ def _host(array, dtype=np.float64) -> np.ndarray:
     return np.asarray(array, dtype=dtype)
 
 
+def names_of(result) -> tuple[str, ...]:
+    """The names of a result's coefficients: 9 (order-2 light) or (L + 1)² (``light_order=L``)."""
+    return coefficient_names(math.isqrt(np.shape(result.coeffs)[-2]) - 1)
+
+
 def weak_coefficients(result) -> list[tuple[str, str]]:
     """(name, explanation) for each weakly determined coefficient of a single fit."""
     single = one_fit(result)
     inflation = _host(single.variance_inflation)
     vectors = _host(single.coverage_eigenvectors)
     values = _host(single.coverage_eigenvalues)
+    names = names_of(single)
     out = []
     for k in np.flatnonzero(inflation > WEAK_VARIANCE_INFLATION):
         # The weak combination that involves this coefficient most.
         share = vectors[k, :] ** 2 / np.maximum(values, 1e-30)
         j = int(np.argmax(share))
         combination = " ".join(
-            f"{'+' if vectors[i, j] >= 0 else '−'}{abs(vectors[i, j]):.2f} {COEFFICIENT_NAMES[i]}"
+            f"{'+' if vectors[i, j] >= 0 else '−'}{abs(vectors[i, j]):.2f} {names[i]}"
             for i in np.argsort(-np.abs(vectors[:, j]))
             if abs(vectors[i, j]) > 0.2
         ).lstrip("+")
         out.append(
             (
-                COEFFICIENT_NAMES[k],
-                f"{COEFFICIENT_NAMES[k]}: standard error {math.sqrt(inflation[k]):.1f}× that of "
+                names[k],
+                f"{names[k]}: standard error {math.sqrt(inflation[k]):.1f}× that of "
                 f"full-sphere coverage; the normals barely constrain {combination} "
                 f"(coverage eigenvalue {values[j]:.3g} of 1)",
             )
@@ -90,7 +96,7 @@ def verdict(result) -> str:
     rms = _host(single.rms)
     mean = _host(single.mean_value)
     relative = float(np.max(rms / np.maximum(np.abs(mean), 1e-30)))
-    channels = single.coeffs.shape[-1]
+    size, channels = single.coeffs.shape[-2:]
     weak = [name for name, _ in weak_coefficients(single)]
     good = relative < 0.05
     fallback_note = None
@@ -103,11 +109,11 @@ def verdict(result) -> str:
             fallback_note = f"the {single.robust} fit did not converge within max_steps: the {fallback} fit is returned"
     elif not good:
         residual += "; outliers or shadows? try robust='huber' or 'cauchy'"
-    coverage = (f"{len(weak)} of 9 coefficients per channel are weakly determined ({', '.join(weak)}): "
+    coverage = (f"{len(weak)} of {size} coefficients per channel are weakly determined ({', '.join(weak)}): "
                 "the normals cover only part of the sphere (e.g. one view sees a hemisphere), so "
                 "the lighting is known only where they point")
     if not weak:
-        sentence = f"{'good' if good else 'poor'} fit: {residual}, and all {9 * channels} coefficients determined"
+        sentence = f"{'good' if good else 'poor'} fit: {residual}, and all {size * channels} coefficients determined"
     elif good:
         sentence = f"the model explains the pixels ({residual}), but {coverage}"
     else:
@@ -131,6 +137,7 @@ def statistics(result) -> dict:
         return _host(array).tolist()
 
     success = np.asarray(result.success)
+    names = names_of(result)
     out = {
         "success": success.tolist() if result.batch_shape else bool(success),
         "message": result.message,
@@ -144,12 +151,14 @@ def statistics(result) -> dict:
         "condition_number": plain(result.condition_number),
         "variance_inflation": plain(result.variance_inflation),
         "weakly_determined": [
-            [COEFFICIENT_NAMES[k] for k in np.flatnonzero(row)]
-            for row in (np.asarray(result.variance_inflation) > WEAK_VARIANCE_INFLATION).reshape(-1, 9)
+            [names[k] for k in np.flatnonzero(row)]
+            for row in (np.asarray(result.variance_inflation) > WEAK_VARIANCE_INFLATION).reshape(-1, len(names))
         ],
         "min_irradiance": plain(result.min_irradiance),
         "mean_irradiance": plain(result.mean_irradiance),
     }
+    if len(names) > 9:
+        out["light_order"] = math.isqrt(len(names)) - 1
     if result.robust != "none":
         out["fallback"] = [FALLBACKS[int(code)] for code in np.ravel(result.fallback)]
         if not result.batch_shape:
@@ -175,7 +184,7 @@ def coefficient_table(result) -> list[str]:
     largest = float(np.max(np.abs(coeffs), initial=0.0)) if np.all(np.isfinite(coeffs)) else 0.0
     style = "+.5f" if 1e-2 <= largest < 1e5 else "+.4e"
     lines = ["L_lm  " + "".join(f"{labels[c] + ' ± standard error':>22}" for c in range(channels))]
-    for k, name in enumerate(COEFFICIENT_NAMES):
+    for k, name in enumerate(names_of(single)):
         cells = "".join(f"{f'{coeffs[k, c]:{style}} ± {errors[k, c]:.1e}':>22}" for c in range(channels))
         lines.append(f"{name:<6}{cells}{'  (weak)' if k in weak else ''}".rstrip())
     return lines

@@ -4,6 +4,8 @@ ran, so that the linear path and the command line start without it)."""
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import lineax as lx
@@ -30,12 +32,14 @@ class FitStatus(lx.RESULTS):  # pyright: ignore
     nonfinite = "Nonfinite (inf or nan) values detected during solve."
 
     too_few_pixels = (
-        "fewer than 9 usable pixels: a fit of 9 coefficients per channel needs at least 9 pixels "
-        "with a valid normal, inside the mask and not saturated"
+        "fewer usable pixels than coefficients per channel (9 for order-2 light, (L + 1)^2 for "
+        "light_order L): the fit needs at least that many pixels with a valid normal (or transfer "
+        "vector), inside the mask and not saturated"
     )
     degenerate_normals = (
-        "the normals do not determine all 9 coefficients (singular design matrix): add views "
-        "with other normals, or pass ridge > 0"
+        "the normals (or transfer vectors) do not determine all coefficients (singular design "
+        "matrix): add views with other normals, or pass ridge > 0 (light_order > 2: also a "
+        "lower light_order)"
     )
 
 
@@ -50,9 +54,13 @@ class FitResult(eqx.Module):
 
     Attributes
     ----------
-    coeffs : (..., 9, C) float
+    coeffs : (..., K, C) float
         Radiance coefficients L_lm in the frame of the normals (with ``scale_ambiguous``: times
-        the unknown albedo scale).
+        the unknown albedo scale). K = 9 (order-2 light, the default) or (L + 1)² for a
+        shadow-aware fit with ``light_order=L``; its first 9 rows are then the order-2 part of
+        that light (``coeffs[..., :9, :]``, what order-2 tools read). Every statistic below has
+        K where the order-2 fit has 9: it describes the one joint estimate of all K coefficients
+        (the covariance of the first 9 is the leading block of ``covariance``).
     result : FitStatus
         Why the solver stopped; ``message`` reads it.
     success : (...) bool
@@ -70,21 +78,23 @@ class FitResult(eqx.Module):
         The residual scale σ the robust loss used (pixel units); NaN without a robust loss.
     outlier_fraction : (..., C) float
         Fraction of used pixels the robust loss down-weighted (|r| > tuning · σ); NaN without.
-    covariance : (..., C, 9, 9) float
+    covariance : (..., C, K, K) float
         Covariance of each channel's coefficients: the sandwich (heteroscedasticity-consistent,
-        HC1) estimate H⁻¹ B H⁻¹ n/(n − 9) from the residuals (and the robust weights); above
+        HC1) estimate H⁻¹ B H⁻¹ n/(n − K) from the residuals (and the robust weights); above
         :data:`SANDWICH_PIXELS` pixels (:class:`FitThresholds`), B is summed over a regular
         subsample and rescaled.
-    standard_errors : (..., 9, C) float
+    standard_errors : (..., K, C) float
         The square roots of the covariance diagonals.
     condition_number : (..., C) float
         Condition number of each channel's (weighted) design matrix.
-    variance_inflation : (..., 9) float
-        Per coefficient: variance relative to full-sphere coverage with the same pixel count.
-    coverage_eigenvalues : (..., 9) float
+    variance_inflation : (..., K) float
+        Per coefficient: variance relative to full-sphere coverage with the same pixel count
+        (for l ≥ 3, relative to rows as large as the unshadowed l = 2 ones:
+        :func:`invlight.fit._design.coverage_scales`, since without shadows they are unobservable).
+    coverage_eigenvalues : (..., K) float
         Eigenvalues (ascending) of the normals' SH Gram matrix, normalised so that uniform
         full-sphere coverage gives all ones.
-    coverage_eigenvectors : (..., 9, 9) float
+    coverage_eigenvectors : (..., K, K) float
         The matching eigenvectors (columns): combinations of coefficients, weakest first.
     min_irradiance : (..., C) float
         The smallest recovered irradiance E over a grid of directions covering the sphere.
@@ -129,8 +139,14 @@ class FitResult(eqx.Module):
         return FitStatus[self.result]
 
     @property
+    def light_order(self) -> int:
+        """The order L of the fitted light: ``coeffs`` has (L + 1)² rows (2 unless a shadow-aware
+        fit asked for more)."""
+        return math.isqrt(self.coeffs.shape[-2]) - 1
+
+    @property
     def weakly_determined(self):
-        """(..., 9) bool: coefficients whose variance inflation exceeds the threshold."""
+        """(..., K) bool: coefficients whose variance inflation exceeds the threshold."""
         return self.variance_inflation > WEAK_VARIANCE_INFLATION
 
     @property

@@ -52,7 +52,7 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
     """
     dtype = values.dtype
     ridge = config.ridge * n
-    eye = jnp.eye(9, dtype=dtype)
+    eye = jnp.eye(design.shape[-1], dtype=dtype)
 
     def step(y, args):
         channel_sigma = sigma  # closed over: see the note at the solve

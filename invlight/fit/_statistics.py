@@ -4,6 +4,8 @@ return (:func:`assemble_result`)."""
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -13,9 +15,9 @@ from invlight.fit._result import FitResult, FitStatus
 
 
 def sandwich_scores(design, weights, squared_scores, used, thresholds):
-    """Σ_p w_p s_pc d_p d_pᵀ per channel (C, 9, 9), over a strided subsample of large problems.
+    """Σ_p w_p s_pc d_p d_pᵀ per channel (C, K, K), over a strided subsample of large problems.
 
-    design (M, 9), weights (N, M), squared_scores (N, M, C). Falls back to all pixels when the
+    design (M, K), weights (N, M), squared_scores (N, M, C). Falls back to all pixels when the
     subsample holds fewer than 1024 used pixels (a small object in a large image). The
     subsample is every k-th pixel, k the smallest stride leaving at most
     ``thresholds.sandwich_pixels`` (:class:`~invlight.fit.FitThresholds`).
@@ -70,19 +72,23 @@ def assemble_result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, 
                     outlier_fraction, status, iterations, robust, ridge, fallback=0) -> FitResult:
     """The :class:`FitResult` from a solution and its sums over the pixels (both solvers').
 
-    coeffs (9, C) in units of the data scale ``scale``; gram (C, 9, 9) the data Gram matrices,
-    hessian (C, 9, 9) the Gauss–Newton matrix with its priors, scores (C, 9, 9) the sandwich's
-    middle, shared (9, 9) the weights-only Gram of the design, used the number of used pixels.
+    coeffs (K, C) in units of the data scale ``scale``, K = (L + 1)² for light of order L (9
+    unless a shadow-aware fit asked for more); gram (C, K, K) the data Gram matrices, hessian
+    (C, K, K) the Gauss–Newton matrix with its priors, scores (C, K, K) the sandwich's middle,
+    shared (K, K) the weights-only Gram of the design, used the number of used pixels.
     """
     dtype = coeffs.dtype
-    channels = coeffs.shape[-1]
+    size, channels = coeffs.shape[-2:]
+    order = math.isqrt(size) - 1
     eps = jnp.finfo(dtype).eps
     n = jnp.maximum(used, 1.0)
     # Coverage: the normals' SH Gram matrix, normalised so uniform full-sphere coverage is I
     # (the weights-only Gram of the design with the kernel Â_k/π divided out). With transfer
     # vectors the rows are T_k/Â_k instead of Y_k(n): the same normalisation, so coverage and
-    # variance inflation are relative to the unshadowed full-sphere design.
-    kernel = kernel_over_pi(dtype)
+    # variance inflation are relative to the unshadowed full-sphere design. Light of order > 2
+    # (transfer only) divides its rows l ≥ 3 by Â_2 instead, Â_l being 0 for odd l
+    # (invlight.fit._design.coverage_scales says why).
+    kernel = kernel_over_pi(dtype, order)
     coverage = 4.0 * jnp.pi * shared / (kernel[:, None] * kernel[None, :]) / n
     # One batched eigendecomposition for all the small symmetric matrices (one XLA kernel to
     # compile): the data Gram matrices (conditioning), H (its inverse), and the coverage.
@@ -96,14 +102,14 @@ def assemble_result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, 
     hessian_inverse = jnp.einsum(
         "cij,cj,ckj->cik", hessian_vectors, 1.0 / jnp.maximum(hessian_values, tiny), hessian_vectors
     )
-    dof = n / jnp.maximum(n - 9.0, 1.0)
+    dof = n / jnp.maximum(n - float(size), 1.0)
     covariance = hessian_inverse @ scores @ hessian_inverse * dof * scale**2
     covariance = 0.5 * (covariance + jnp.swapaxes(covariance, -1, -2))
     coverage_values, coverage_vectors = eigenvalues[-1], eigenvectors[-1]
     inflation = jnp.sum(coverage_vectors**2 / jnp.maximum(coverage_values, tiny), axis=-1)
 
     coeffs = coeffs * scale
-    grid_design = jnp.asarray(sphere_grid_design(), dtype)  # (G, 9), a constant
+    grid_design = jnp.asarray(sphere_grid_design(order), dtype)  # (G, K), a constant
     irradiance_grid = grid_design @ coeffs * jnp.pi  # E = π × (pixel value per unit albedo)
     min_irradiance = jnp.min(irradiance_grid, axis=0)
     mean_irradiance = 0.5 * jnp.sqrt(jnp.pi) * coeffs[0]  # the sphere average of E: Â_0 Y00 L00
@@ -111,10 +117,10 @@ def assemble_result(coeffs, *, gram, hessian, scores, shared, used, scale, rms, 
     # Failures the solvers do not see: too few pixels, a singular system, non-finite output.
     singular = jnp.any(gram_eigenvalues[:, 0] <= gram_eigenvalues[:, -1] * eps * 10.0) & (ridge == 0)
     status = FitStatus.where(singular, FitStatus.degenerate_normals, status)
-    status = FitStatus.where(used < 9, FitStatus.too_few_pixels, status)
+    status = FitStatus.where(used < size, FitStatus.too_few_pixels, status)
     finite = jnp.all(jnp.isfinite(coeffs)) & jnp.all(jnp.isfinite(covariance))
-    status = FitStatus.where(finite | (used < 9) | singular, status, FitStatus.nonfinite)
-    diagonal = jnp.diagonal(covariance, axis1=-2, axis2=-1)  # (C, 9)
+    status = FitStatus.where(finite | (used < size) | singular, status, FitStatus.nonfinite)
+    diagonal = jnp.diagonal(covariance, axis1=-2, axis2=-1)  # (C, K)
     return FitResult(
         coeffs=coeffs,
         result=status,

@@ -15,6 +15,13 @@ from invlight.errors import InvlightError
 
 #: Names of the 9 coefficients in docs/conventions.md order.
 COEFFICIENT_NAMES = ("L00", "L1-1", "L10", "L11", "L2-2", "L2-1", "L20", "L21", "L22")
+
+
+def coefficient_names(order: int = 2) -> tuple[str, ...]:
+    """Names "Llm" of the (order + 1)² coefficients in docs/conventions.md order (k = l(l+1) + m):
+    :data:`COEFFICIENT_NAMES` for order 2, then "L3-3", ..., "L33", and so on."""
+    return tuple(f"L{l}{m}" for l in range(order + 1) for m in range(-l, l + 1))
+
 ROBUST_LOSSES = ("none", "huber", "cauchy")
 METHODS = ("auto", "normal-equations", "levenberg-marquardt")
 #: What a robust fit's ``fallback`` codes mean: 0 the requested loss converged; 1 a Cauchy fit
