@@ -270,8 +270,12 @@ def _coefficient_rows(coeffs, fit: Optional[Mapping[str, Any]]) -> list[dict]:
     weak: set = set()
     if fit:
         errors = np.asarray(fit.get("standard_errors"), np.float64) if fit.get("standard_errors") is not None else None
-        if errors is not None and errors.shape != (9, 3):
+        # A fit of light of order > 2 (light_order) has (L+1)² rows: its first 9 are the file's
+        # order-2 "coefficients".
+        if errors is not None and (errors.ndim != 2 or errors.shape[0] < 9 or errors.shape[1] != 3):
             errors = None
+        elif errors is not None:
+            errors = errors[:9]
         weak = set(fit.get("weakly_determined") or [])
     return [{"name": name, "values": coeffs[k].tolist(),
              "errors": None if errors is None else errors[k].tolist(), "weak": name in weak}

@@ -199,3 +199,34 @@ def test_property_arbitrary_json_reads_or_raises_invlight_error(tmp_path, docume
     assert coefficients.dtype == np.float64 and coefficients.shape == (rows, 3)
     assert int(np.sqrt(rows)) ** 2 == rows >= 1 and np.isfinite(coefficients).all()
     np.testing.assert_array_equal(coefficients, np.asarray(document["coefficients"], np.float64))
+
+
+def test_higher_order_light_entry_round_trips_and_is_checked(tmp_path):
+    """A fit of order-4 light: "coefficients" stay its 9 × 3 order-2 part (what every reader
+    takes), "higher_order_coefficients" hold all 25 rows, read back exactly; broken entries
+    (shape, NaN, first rows that differ) are refused on reading, naming the file and the key."""
+    light = np.random.default_rng(3).normal(size=(25, 3))
+    path = il.write_coefficients(tmp_path / "c.json", light[:9], frame="rh01", higher_order=light)
+    back, document = il.read_coefficients(path, with_document=True)
+    np.testing.assert_array_equal(back, light[:9])
+    np.testing.assert_array_equal(il.io.read_higher_order(path, document), light)
+    assert il.io.read_higher_order(path, {"coefficients": light[:9].tolist()}) is None
+    with pytest.raises(il.InvlightError, match=r"first 9 rows must equal \"coefficients\""):
+        il.write_coefficients(tmp_path / "d.json", light[:9] + 1.0, higher_order=light)
+    with pytest.raises(il.InvlightError, match=r"with L >= 3"):
+        il.write_coefficients(tmp_path / "d.json", light[:9], higher_order=light[:12])
+    with pytest.raises(il.InvlightError, match=r"\.npy coefficient file holds one array"):
+        il.write_coefficients(tmp_path / "d.npy", light[:9], higher_order=light)
+    assert not (tmp_path / "d.json").exists() and not (tmp_path / "d.npy").exists()
+    original = json.loads(path.read_text())
+    for broken, message in [
+        (light[:16, :2].tolist(), r"shape \(\(L\+1\)\^2, 3\)"),
+        (light[:10].tolist(), r"got \(10, 3\)"),
+        ([[1.0, 2.0, "x"]] * 16, r"must be a list of \[r, g, b\] rows"),
+        (np.where(np.arange(25)[:, None] == 20, np.nan, light).tolist(), r"NaN or Inf"),
+        ((light + np.eye(25, 3)).tolist(), r"first 9 rows must equal"),
+    ]:
+        text = json.dumps(dict(original, higher_order_coefficients=broken))  # NaN as JSON5 NaN
+        (tmp_path / "bad.json").write_text(text)
+        with pytest.raises(il.InvlightError, match=r"bad\.json: \"higher_order_coefficients\".*" + message):
+            il.read_coefficients(tmp_path / "bad.json")

@@ -24,6 +24,7 @@ from invlight.sh import order_from_num_coefficients, sh_degree_order
 __all__ = [
     "read_coefficients",
     "read_lights",
+    "read_higher_order",
     "write_coefficients",
     "coefficients_document",
     "COEFFICIENT_FORMAT",
@@ -48,8 +49,38 @@ def _as_coefficient_array(coeffs, name: str = "coeffs") -> np.ndarray:
     return array
 
 
+#: The entry of a coefficient file holding a light of order > 2 (a shadow-aware fit's
+#: ``light_order``): its ((L+1)², 3) coefficients, whose first 9 rows are ``"coefficients"``.
+HIGHER_ORDER_KEY = "higher_order_coefficients"
+
+
+def _check_higher_order(where: str, higher, coeffs: np.ndarray) -> np.ndarray:
+    """``higher`` as a ((L+1)², 3) float64 array, L ≥ 3, whose first 9 rows match ``coeffs``."""
+    try:
+        array = np.asarray(higher, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError, RecursionError):
+        raise InvlightError(f"{where} must be a list of [r, g, b] rows; got {_short(higher)}") from None
+    if (array.ndim != 2 or array.shape[1] != coeffs.shape[1] or array.shape[0] <= 9
+            or math.isqrt(array.shape[0]) ** 2 != array.shape[0]):
+        raise InvlightError(
+            f"{where} must have shape ((L+1)^2, {coeffs.shape[1]}) with L >= 3, e.g. (16, 3) or (81, 3); "
+            f"got {describe_shape(array.shape)}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise InvlightError(f"{where} contains NaN or Inf values")
+    if coeffs.shape[0] != 9:
+        raise InvlightError(f"{where} goes with 9 \"coefficients\" (their order-2 part); got {coeffs.shape[0]}")
+    tolerance = 1e-9 * max(float(np.max(np.abs(coeffs))), 1e-300)
+    if not np.all(np.abs(array[:9] - coeffs) <= tolerance):
+        raise InvlightError(
+            f"{where}: its first 9 rows must equal \"coefficients\" (the light's order-2 part); "
+            f"they differ by up to {float(np.max(np.abs(array[:9] - coeffs))):.3g}"
+        )
+    return array
+
+
 def coefficients_document(
-    coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None
+    coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None, higher_order=None,
 ) -> dict:
     """The JSON document (a dict) of docs/conventions.md for ``coeffs``.
 
@@ -61,6 +92,10 @@ def coefficients_document(
         A named frame of :data:`invlight.frames.FRAMES`.
     metadata : mapping, keyword-only
         Extra JSON-serialisable entries (source file, command, fit statistics).
+    higher_order : ((L+1)², C) float, L ≥ 3, keyword-only, optional
+        The whole light of a fit of order L > 2 (``fit_lighting(..., light_order=L)``), stored
+        as ``"higher_order_coefficients"``; ``coeffs`` must be its first 9 rows (order-2
+        readers read those).
     """
     array = _as_coefficient_array(coeffs)
     if frame not in FRAMES:
@@ -76,7 +111,9 @@ def coefficients_document(
     if array.shape[0] == 9:
         # numpy, not JAX: writing a file should not pay for JAX dispatch and compilation
         document["irradiance_matrix"] = stack_matrix(np, quadratic_form_entries(array)).tolist()
-    reserved = set(document)
+    if higher_order is not None:
+        document[HIGHER_ORDER_KEY] = _check_higher_order("higher_order", higher_order, array).tolist()
+    reserved = set(document) | {HIGHER_ORDER_KEY}
     for key, value in (metadata or {}).items():
         if key in reserved:
             raise InvlightError(f"metadata key {key!r} is reserved by the coefficient format")
@@ -98,7 +135,7 @@ def _to_json(value):
 
 def write_coefficients(
     path, coeffs, *, frame: str = "world", metadata: Mapping[str, Any] | None = None,
-    exclusive: bool = False,
+    exclusive: bool = False, higher_order=None,
 ) -> Path:
     """Write a coefficient file: ``.json`` (docs/conventions.md) or ``.npy`` ((L+1)², 3) float64.
 
@@ -116,14 +153,22 @@ def write_coefficients(
     exclusive : bool, keyword-only
         Never replace an existing file: raise ``FileExistsError`` instead (see
         :func:`invlight.io.atomic_write`).
+    higher_order : ((L+1)², 3) float, L ≥ 3, keyword-only, optional
+        JSON only: the whole light of a fit of order L > 2, whose first 9 rows are ``coeffs``
+        (see :func:`coefficients_document`; read back with :func:`read_higher_order`).
     """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npy":
+        if higher_order is not None:
+            raise InvlightError(
+                f"{path}: a .npy coefficient file holds one array; write the light of order > 2 to a "
+                ".json file (its \"higher_order_coefficients\"), or its whole array to the .npy"
+            )
         return atomic_write(path, npy_bytes(_as_coefficient_array(coeffs)), exclusive=exclusive)
     if suffix != ".json":
         raise InvlightError(f"{path}: coefficient files end in .json or .npy; got {suffix!r}")
-    document = coefficients_document(coeffs, frame=frame, metadata=metadata)
+    document = coefficients_document(coeffs, frame=frame, metadata=metadata, higher_order=higher_order)
     try:
         text = json.dumps(document, indent=1, default=_to_json, allow_nan=False)
     except (TypeError, ValueError) as error:  # NaN/Inf or an object JSON cannot hold, in metadata
@@ -178,7 +223,35 @@ def read_coefficients(path, *, with_document: bool = False):
     expected = [list(sh_degree_order(k)) for k in range(array.shape[0])]
     if order is not None and order != expected:
         raise InvlightError(f"{path}: \"order\" must list (l, m) as {expected[:3]}...; got {_short(order)}")
+    if HIGHER_ORDER_KEY in document:  # checked here, so that no reader accepts a broken file
+        _check_higher_order(f"{path}: \"{HIGHER_ORDER_KEY}\"", document[HIGHER_ORDER_KEY], array)
     return (array, document) if with_document else array
+
+
+def read_higher_order(path, document: Mapping[str, Any]):
+    """The light of order > 2 of a coefficient file's ``"higher_order_coefficients"``, checked.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file the document came from, for messages.
+    document : mapping
+        The document :func:`read_coefficients` returns with ``with_document=True``.
+
+    Returns
+    -------
+    ((L+1)², 3) float64 or None
+        Radiance coefficients of order L ≥ 3 in the file's frame (their first 9 rows are its
+        ``"coefficients"``), or None when the file holds order-2 light only.
+    """
+    entry = document.get(HIGHER_ORDER_KEY)
+    if entry is None:
+        return None
+    try:
+        coeffs = np.asarray(document["coefficients"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError, OverflowError, RecursionError):
+        raise InvlightError(f"{path}: \"coefficients\" must be a list of [r, g, b] rows") from None
+    return _check_higher_order(f"{path}: \"{HIGHER_ORDER_KEY}\"", entry, _check_read_array(Path(path), coeffs))
 
 
 def _first_line(error: BaseException) -> str:
