@@ -252,3 +252,59 @@ def test_shadows_need_the_mesh(capture, tmp_path):
     np.save(normals, np.zeros((H, W, 3), np.float32))
     _assert_error(_invoke(root / "images", normals, "--shadows", "-o", tmp_path / "x.json"),
                   "--shadows needs --mesh", tmp_path / "x.json")
+
+
+@pytest.mark.slow
+def test_light_order_fits_higher_order_light_through_the_shadows(tmp_path):
+    """Images of the blob under order-3 light through its own order-3 transfer (64 samples, the
+    CLI's seed): ``--shadows --samples 64 --light-order 3`` recovers all 16 × 3 coefficients
+    ("higher_order_coefficients"; "coefficients" its first 9 rows) where an order-2 fit of the
+    same images cannot (it reads the order-3 light as model error)."""
+    from invlight.transfer import pixel_transfer, shade_transfer
+
+    mesh_path = tmp_path / "blob.ply"
+    geometry.primitive("blob", subdivisions=3).export(mesh_path)
+    mesh = geometry.load_mesh(mesh_path)
+    rng = np.random.default_rng(12)
+    truth = np.concatenate([random_lighting(11).astype(np.float64), rng.normal(scale=0.3, size=(7, 3))])
+    views = _views()
+    write_cameras(tmp_path / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
+    (tmp_path / "images").mkdir()
+    for name, camera in views:
+        transfer = pixel_transfer(mesh, geometry.render_normals(mesh, camera), samples=64, order=3)
+        write_image(tmp_path / "images" / name, np.asarray(shade_transfer(truth, transfer), np.float32))
+    arguments = [tmp_path / "images", "--mesh", mesh_path, "--cameras", tmp_path / "transforms.json", "--shadows",
+                 "--samples", "64"]
+    higher, order2 = tmp_path / "higher.json", tmp_path / "order2.json"
+    result = _invoke(*arguments, "--light-order", "3", "-o", higher)
+    assert result.exit_code == 0, result.output
+    assert "L3-3" in result.stdout and "L33" in result.stdout
+    assert _invoke(*arguments, "-o", order2).exit_code == 0
+    coeffs, document = il.read_coefficients(higher, with_document=True)
+    light = il.io.read_higher_order(higher, document)
+    errors = {"order 3": float(np.max(np.abs(light - truth))),
+              "order 2": float(np.max(np.abs(il.read_coefficients(order2) - truth[:9])))}
+    print("blob, order-3 light: max coefficient error", errors)
+    np.testing.assert_array_equal(coeffs, light[:9])
+    assert document["fit"]["light_order"] == 3 and "--light-order" in document["command"]
+    assert errors["order 3"] < 1e-3 and errors["order 2"] > 10 * errors["order 3"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--light-order", "3"], "--light-order 3 needs --shadows"),
+    (["--shadows", "--light-order", "1"], "--light-order must be an integer >= 2"),
+    (["--shadows", "--light-order", "4", "--report", "r.html"], "--report shows order-2 light"),
+])
+def test_light_order_errors(capture, tmp_path, extra, message):
+    root, _ = capture
+    output = tmp_path / "x.json"
+    arguments = [root / "images", "--mesh", root / "blob.ply", "--cameras", root / "sparse" / "0"]
+    _assert_error(_invoke(*arguments, *[tmp_path / e if e.endswith(".html") else e for e in extra], "-o", output),
+                  message, output)
+
+
+def test_light_order_needs_a_json_output(capture, tmp_path):
+    root, _ = capture
+    output = tmp_path / "x.npy"
+    _assert_error(_invoke(root / "images", "--mesh", root / "blob.ply", "--cameras", root / "sparse" / "0",
+                          "--shadows", "--light-order", "3", "-o", output), "a .npy holds one 9 × 3 array", output)

@@ -101,9 +101,10 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
 
 
 def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: str,
-                     cameras: Path, flat: bool, shadow_samples: Optional[int] = None):
+                     cameras: Path, flat: bool, shadow_samples: Optional[int] = None, order: int = 2):
     """(N, H, W, 3) normals of ``mesh`` for each image, through the camera naming it, and with
-    ``shadow_samples`` the (N, H, W, 9) transfer vectors of its cast shadows (else None)."""
+    ``shadow_samples`` the (N, H, W, (order + 1)²) transfer vectors of its cast shadows (else
+    None)."""
     views = read_cameras(cameras)
     folder = len(image_sources) == 1 and image_sources[0].is_dir()
     # A folder is the capture: every camera's image must be in it. Image files are a choice
@@ -124,7 +125,7 @@ def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: s
         task = bar.add_task("shadows", total=len(indices))
         for done, index in enumerate(indices):
             gbuffer = render_normals(surface, views[index][1], smooth=not flat)
-            transfer.append(pixel_transfer(surface, gbuffer, samples=shadow_samples))
+            transfer.append(pixel_transfer(surface, gbuffer, samples=shadow_samples, order=order))
             bar.update(task, completed=done + 1)
     return result.normals, np.stack(transfer)
 
@@ -151,7 +152,7 @@ def _sphere_preview(coeffs, frame: str):
     return views
 
 
-def _residual_image(inputs, result, per_image: bool, transfer=None):
+def _residual_image(inputs, result, per_image: bool, transfer=None, light_order: int = 2):
     """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere):
     a list of N (H, W, 3) arrays."""
     import numpy as np
@@ -165,7 +166,7 @@ def _residual_image(inputs, result, per_image: bool, transfer=None):
     albedo = inputs.albedo
     # The fit's own rule: a valid normal, inside the mask, not saturated.
     used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
-                       transfer=transfer)
+                       transfer=transfer, light_order=light_order)
     tiles = []
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
@@ -209,6 +210,26 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
                         title=f"invlight fit: {path.stem}", source=metadata["command"])
 
 
+def _check_light_order(light_order: int, *, shadows: bool, model: str, output: Path, report_page) -> None:
+    """--light-order: an order >= 2; above 2 only with --shadows, --model sh, a .json output and no --report."""
+    if light_order < 2:
+        raise InvlightError(f"--light-order must be an integer >= 2; got {light_order}")
+    if light_order == 2:
+        return
+    if not shadows:
+        raise InvlightError(
+            f"--light-order {light_order} needs --shadows (with --mesh and --cameras): without cast shadows "
+            "light above order 2 does not change a Lambertian image enough to be fitted (Â_l = 0 for odd l)")
+    if model != "sh":
+        raise InvlightError("--light-order is an option of --model sh")
+    if output.suffix.lower() != ".json":
+        raise InvlightError(
+            f"--output {output}: --light-order {light_order} writes its (L+1)² × 3 light as the "
+            "\"higher_order_coefficients\" of a .json coefficient file; a .npy holds one 9 × 3 array")
+    if report_page is not None:
+        raise InvlightError("--report shows order-2 light; it does not take --light-order > 2 (yet)")
+
+
 @app.command()
 @run_command
 def fit(
@@ -232,6 +253,11 @@ def fit(
     shadows: bool = typer.Option(False, "--shadows", help="With --mesh: model the mesh's cast "
                                  "shadows (transfer vectors ray cast per pixel, pixel = a T·L/π)."),
     samples: int = typer.Option(256, "--samples", help="With --shadows: visibility rays per pixel."),
+    light_order: int = typer.Option(
+        2, "--light-order", help="With --shadows: fit the light to this SH order L >= 2, (L+1)² "
+        "coefficients per channel (the transfer vectors are computed to order L). Cast shadows make "
+        "light above order 2 observable; the file keeps the 9 × 3 order-2 part as \"coefficients\" "
+        "and gains \"higher_order_coefficients\" (.json only)."),
     mask: Optional[Path] = typer.Option(None, "--mask", help="Mask image or .npy: pixels to use (nonzero)."),
     albedo: Optional[str] = typer.Option(
         None,
@@ -322,13 +348,15 @@ def fit(
     _check_output("--report", report_page, (".html",))
 
 
+    _check_light_order(light_order, shadows=shadows, model=model, output=output, report_page=report_page)
+
     image_paths = collect_image_paths(image_sources)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer = normals_path, None
     if mesh is not None:
         normals, transfer = _capture_normals(image_paths, image_sources, mesh, cameras, flat,
-                                             samples if shadows else None)
+                                             samples if shadows else None, order=light_order)
 
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
@@ -370,6 +398,7 @@ def fit(
             nonnegative=nonnegative,
             per_image=per_image,
             transfer=transfer,
+            **({} if light_order == 2 else {"light_order": light_order}),
         )
         success = np.atleast_1d(np.asarray(result.success))
     fits = [result[i] for i in range(count)] if per_image else [result]
@@ -388,7 +417,8 @@ def fit(
         command = shlex.join(["invlight", *sys.argv[1:]])
     else:  # called in-process (tests, notebooks): the essentials
         capture = [] if mesh is None else ["--mesh", mesh, "--cameras", str(cameras)] + (["--flat"] if flat else []) + (
-            ["--shadows", "--samples", str(samples)] if shadows else [])
+            ["--shadows", "--samples", str(samples)] if shadows else []) + (
+            ["--light-order", str(light_order)] if light_order != 2 else [])
         if model != "sh":
             capture += ["--model", model, "--lights", str(lights), "--ambient", ambient]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
@@ -422,15 +452,19 @@ def fit(
             else:
                 report = format_lights(single, title=f"directional lights ({frame_title}), {title}")
             stdout.print(report, markup=False, highlight=False, soft_wrap=True)
-            coeffs = np.asarray(single.coeffs, np.float64)
+            # Light of order > 2 (--light-order): the file's "coefficients" are its order-2 part,
+            # what every reader of 9 × 3 files takes; the whole light is an entry of its own.
+            light = np.asarray(single.coeffs, np.float64)
+            coeffs = light[:9]
+            higher_order = light if light.shape[0] > 9 else None
             if irradiance_map is not None:
 
                 target = _indexed(irradiance_map, i, len(fits))
-                values = make_irradiance_map(coeffs, format="latlong", shape=(32, 64), frame=frame)
+                values = make_irradiance_map(light, format="latlong", shape=(32, 64), frame=frame)
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
 
-                front, back = _sphere_preview(coeffs, frame)
+                front, back = _sphere_preview(light, frame)
                 written.append(write_labelled_panels(
                     _indexed(preview, i, len(fits)), [front, back],
                     titles=["seen from +x (world)", "seen from −x (world), z up"],
@@ -442,12 +476,13 @@ def fit(
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,
             }
-            written.append(write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame, metadata=metadata))
+            written.append(write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame, metadata=metadata,
+                                              higher_order=higher_order))
             if report_page is not None:
                 written.append(_write_report(_indexed(report_page, i, len(fits)), coeffs, frame, metadata, inputs,
                                              transfer, i if per_image else None, mesh))
         if residuals is not None:
-            tiles = _residual_image(inputs, result, per_image, transfer)
+            tiles = _residual_image(inputs, result, per_image, transfer, light_order)
             _write_residuals(residuals, tiles, np.asarray(result.rms), [p.name for p in inputs.paths])
             written.append(residuals)
     except BaseException:
