@@ -151,7 +151,8 @@ def scene():
         mesh=mesh, gbuffers=gbuffers, envmap=envmap, format=format, normals=normals,
         seen=np.any(normals != 0, axis=-1),
         truth=np.asarray(prefilter(envmap, format=format), np.float64),
-        transfer=lambda samples: np.stack([pixel_transfer(mesh, g, samples=samples) for g in gbuffers]).astype(np.float64),
+        transfer=lambda samples, order=2: np.stack(
+            [pixel_transfer(mesh, g, samples=samples, order=order) for g in gbuffers]).astype(np.float64),
     )
 
 
@@ -219,12 +220,29 @@ def test_shadowed_scene_full_map(scene):
     π · pixel, relative to the RMS of π · pixel; for the sphere, its own E_L̂(n) against its
     brute-force pixels.
 
-    Measured (4 views of 32 × 32, T at 256 samples): shadow-aware fit 2.17%, plain fit 15.2%,
-    unshadowed sphere fit 1.23% (the order-2 truncation of this map's irradiance); with
-    48 × 48 views 2.1%, 15.3%, 1.2%, and T_ref·L_true (the prefiltered truth through a
-    4096-sample T) 3.8%: the 0.5% bound holds for order-2 light (test above), not for the
-    shadows of this map's sun, which no 9-coefficient light can reproduce.
-    Asserted: shadow-aware < plain / 4 and < 3 × sphere.
+    Measured (4 views of 32 × 32, 3288 seen pixels, T of order 8 at 1024 samples): shadow-aware
+    fit of order-8 light (``light_order=8``, 81 coefficients) 0.58%; of order-2 light 2.12%
+    (2.17% with T at 256 samples); plain fit 15.2%; unshadowed order-2 sphere fit 1.23% (the
+    order-2 truncation of this map's irradiance; a sphere cannot see light above order 2).
+    The shadow-aware error against the light order L (T at 256 / 1024 / 4096 samples):
+    L = 2: 2.17 / 2.12 / 2.11%, 4: 1.10 / 0.98 / 0.97%, 6: 0.87 / 0.69 / 0.67%,
+    8: 0.78 / 0.58 / 0.56%; at 1024 samples L = 10: 0.53%, 12: 0.49%, 14: 0.45%.
+    **The issue's 0.5% is not reached at a reasonable order**, and where the in-sample figure
+    passes it (L ≥ 12, 169 coefficients from 3288 pixels) it is fitting noise: leaving each
+    view out and predicting it from the other three gives 0.76% (L = 8), 0.70% (12), 0.65%
+    (14). Why (measured): (a) the brute-force images are themselves approximate at that
+    level: shadow_resolution 32 against 64 changes them by 0.32% RMS (the fit against the
+    64-row images: 0.52% at L = 8, 0.37% at L = 14); (b) the true light through an accurate T
+    (T·L_true, L_true the map's prefiltered coefficients of order L, T at 1024 samples) still
+    misses by 0.70% at L = 8 and 0.56% at L = 14: this sun's sharp shadows need light above
+    order 14; (c) the transfer's Monte Carlo noise is small beside these from 1024 samples
+    (0.58% → 0.56% at 4096). The unshadowed irradiance E_L̂(n) of the full map over the seen
+    normals is not a meaningful figure here (the ground hides the lower hemisphere from every
+    point): 11.1% (L = 2), 3.4% (L = 8) against the brute-force E(n), plain fit 8.4%; with
+    ridge=1e-6 at L = 8, 0.78% (and the shadowed figure 0.60%): the ridge pulls the light no
+    seen point receives to 0.
+    Asserted: order 8 ≤ 0.7%, < order 2 / 3, < the sphere fit / 2; order 2 < plain / 4 and
+    < 3 × sphere.
     """
     from invlight.irradiance import irradiance
     from invlight.render import render_image
@@ -235,19 +253,24 @@ def test_shadowed_scene_full_map(scene):
         for g in scene["gbuffers"]
     ]).astype(np.float64)
     normals, seen = scene["normals"], scene["seen"]
-    transfer = scene["transfer"](256)
+    transfer = scene["transfer"](1024, 8)  # its first 9 entries: T of order 2 (float32 rounding)
     with jax.enable_x64(True):
         shadowed = fit_lighting(images, None, transfer=transfer)
+        higher = fit_lighting(images, None, transfer=transfer, light_order=8)
         plain = fit_lighting(images, normals)
         sphere, sphere_normals, sphere_images = sphere_fit(scene)
+    assert bool(higher.success) and higher.coeffs.shape == (81, 3)
     measured = np.pi * images[seen]
     shadow_error = rms_relative(transfer[seen][:, :9] @ np.asarray(shadowed.coeffs), measured)
+    higher_error = rms_relative(transfer[seen] @ np.asarray(higher.coeffs), measured)
     plain_error = rms_relative(np.asarray(irradiance(np.asarray(plain.coeffs), normals[seen])), measured)
     on_sphere = np.any(sphere_normals != 0, axis=-1)
     sphere_error = rms_relative(
         np.asarray(irradiance(np.asarray(sphere.coeffs), sphere_normals[on_sphere])), np.pi * sphere_images[on_sphere])
-    print(f"full map, shadowed irradiance: shadow-aware {shadow_error:.4%}, plain {plain_error:.4%}, "
-          f"sphere {sphere_error:.4%}")
+    print(f"full map, shadowed irradiance: shadow-aware order 8 {higher_error:.4%}, order 2 {shadow_error:.4%}, "
+          f"plain {plain_error:.4%}, sphere {sphere_error:.4%}")
+    assert higher_error <= 0.007
+    assert higher_error < shadow_error / 3 and higher_error < sphere_error / 2
     assert shadow_error < plain_error / 4
     assert shadow_error < 3 * sphere_error
 
@@ -265,3 +288,138 @@ def test_transfer_converges_with_samples(scene):
     print("transfer error at 64, 256, 1024 samples:", [f"{e:.4%}" for e in errors])
     assert errors[1] < errors[0] / 2 and errors[2] < errors[1] / 2
     assert errors[2] < 0.003
+
+
+# --- light of order > 2 (light_order) ------------------------------------------------------------
+
+def shadowed_random_transfer(normals, order, seed=0):
+    """A transfer of order ``order`` whose rows l >= 3 are not small (as sharp visibility makes
+    them): the unshadowed one plus random entries for l >= 3 on the seen pixels."""
+    rng = np.random.default_rng(seed)
+    transfer = np.asarray(unshadowed_transfer(normals, order=order))
+    seen = np.any(normals != 0, axis=-1)[..., None]
+    return transfer + seen * rng.normal(scale=0.3, size=transfer.shape) * (np.arange(transfer.shape[-1]) >= 9)
+
+
+def test_light_order_recovers_the_light_and_its_statistics():
+    """Order-3 light through an order-4 transfer, with noise: the coefficients, the sandwich
+    standard errors (HC1, n/(n − 16)) and the variance inflation equal those of an independent
+    numpy least-squares fit of the same (M, 16) design to 1e-8; noiseless data give the light to
+    1e-12; the report names all 16 coefficients."""
+    with jax.enable_x64(True):
+        normals = multiview(8, np.float64)
+        transfer = shadowed_random_transfer(normals, 4)
+        rng = np.random.default_rng(1)
+        light = rng.normal(size=(16, 3))
+        light[0] += 6.0
+        exact = transfer[..., :16] @ light / np.pi
+        noisy = exact + rng.normal(scale=0.01, size=exact.shape)
+        result = fit_lighting(noisy, None, transfer=transfer, light_order=3)
+        clean = fit_lighting(exact, None, transfer=transfer, light_order=3)
+    assert bool(result.success) and result.light_order == 3 and result.coeffs.shape == (16, 3)
+    assert np.max(np.abs(np.asarray(clean.coeffs) - light)) < 1e-12
+    seen = np.any(normals != 0, axis=-1)
+    design, values = transfer[seen][:, :16] / np.pi, noisy[seen]
+    coeffs, *_ = np.linalg.lstsq(design, values, rcond=None)
+    assert relative(result.coeffs, coeffs) < 1e-8
+    n = design.shape[0]
+    bread = np.linalg.inv(design.T @ design)
+    residuals = values - design @ coeffs
+    errors = np.stack([np.sqrt(np.diag(bread @ (design.T * residuals[:, c] ** 2) @ design @ bread) * n / (n - 16))
+                       for c in range(3)], axis=-1)
+    assert relative(result.standard_errors, errors) < 1e-8
+    # Coverage rows T_k / s_k, s_l = Â_l for l <= 2 and Â_2 = π/4 above; inflation diag(C⁻¹).
+    scales = np.array([np.pi] + [2 * np.pi / 3] * 3 + [np.pi / 4] * 12)
+    rows = transfer[seen][:, :16] / scales
+    coverage = 4 * np.pi * rows.T @ rows / n
+    assert relative(result.variance_inflation, np.diag(np.linalg.inv(coverage))) < 1e-8
+    report = str(result)
+    assert "L3-3" in report and "L33" in report and ("all 48 coefficients" in report or "of 16 coefficients" in report)
+    assert result.statistics()["light_order"] == 3 and np.shape(result.statistics()["standard_errors"]) == (16, 3)
+
+
+@pytest.mark.slow  # four float64 fits of order 3 (about 15 s on 2 cores)
+@pytest.mark.parametrize("options", [
+    {"robust": "huber"}, {"per_image": True}, {"nonnegative": True, "clip_level": 1e6, "ridge": 1e-9},
+    {"albedo": "map", "mask": True},
+], ids=["huber", "per_image", "nonnegative,clip,ridge", "albedo-map,mask"])
+def test_light_order_options(options):
+    """Noiseless order-3 light: every option of the shadow-aware fit recovers it at order 3
+    (robust losses, per image, the non-negativity prior, the clip level, albedo maps, masks)."""
+    with jax.enable_x64(True):
+        normals = multiview(8, np.float64)
+        transfer = shadowed_random_transfer(normals, 3, seed=3)
+        rng = np.random.default_rng(4)
+        light = rng.normal(scale=0.3, size=(16, 3))
+        light[0] += 6.0
+        options = dict(options)
+        albedo = rng.uniform(0.5, 1.0, normals.shape[:3] + (1,)) if options.pop("albedo", None) else 1.0
+        mask = rng.uniform(size=normals.shape[:3]) > 0.2 if options.pop("mask", None) else None
+        images = albedo * (transfer @ light) / np.pi
+        result = fit_lighting(images, None, transfer=transfer, light_order=3, albedo=albedo, mask=mask, **options)
+    assert np.all(np.asarray(result.success))
+    coeffs = np.asarray(result.coeffs).reshape(-1, 16, 3)
+    assert np.max(np.abs(coeffs - light)) < 1e-6
+    assert np.all(np.isfinite(np.asarray(result.standard_errors)))
+
+
+@pytest.mark.slow  # compiles an order-3 fit and its gradient in float64
+def test_gradients_at_light_order_3():
+    """Central differences (float64) of a scalar of the 16 fitted coefficients, with respect to
+    the images and the transfer (whose entries beyond 16 do not enter: zero gradient)."""
+    with jax.enable_x64(True):
+        normals = multiview(8, np.float64)
+        transfer = shadowed_random_transfer(normals, 4, seed=6)
+        rng = np.random.default_rng(7)
+        images = transfer[..., :16] @ rng.normal(size=(16, 3)) / np.pi + rng.normal(scale=0.01, size=normals.shape)
+        weights = jnp.asarray(rng.normal(size=(16, 3)))
+
+        def loss(images, transfer):
+            return jnp.sum(fit_lighting(images, None, transfer=transfer, light_order=3).coeffs * weights)
+
+        arguments = (jnp.asarray(images), jnp.asarray(transfer))
+        gradients = jax.grad(loss, argnums=(0, 1))(*arguments)
+        for index, gradient in enumerate(gradients):
+            assert np.all(np.isfinite(np.asarray(gradient)))
+            direction = rng.normal(size=arguments[index].shape)
+            if index == 1:
+                direction = direction * np.any(normals != 0, axis=-1)[..., None]
+            analytic, numeric = directional_derivatives(loss, arguments, index, np.asarray(gradient), direction)
+            assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-9), index
+        assert np.all(np.asarray(gradients[1])[..., 16:] == 0)
+
+
+def test_light_order_errors():
+    """light_order above the transfer's order, without transfer, of the wrong type, or with the
+    directional model: one clear error naming the argument."""
+    images, normals = noisy_multiview(size=8)
+    transfer = np.asarray(unshadowed_transfer(normals, order=3))
+    with pytest.raises(InvlightError, match=r"transfer \(6, 8, 8, 16\) is of order 3 .* light_order=4 needs transfer of order >= 4"):
+        fit_lighting(images, None, transfer=transfer, light_order=4)
+    with pytest.raises(InvlightError, match=r"light_order=3 needs transfer vectors"):
+        fit_lighting(images, normals, light_order=3)
+    for bad in (1, 2.5, True, "3"):
+        with pytest.raises(InvlightError, match=r"light_order must be an integer >= 2"):
+            fit_lighting(images, None, transfer=transfer, light_order=bad)
+    with pytest.raises(InvlightError, match=r"light_order"):
+        fit_lighting(images, normals, model="directional", light_order=3)
+    with pytest.raises(InvlightError, match=r"fitting 16 coefficients per channel needs at least 16"):
+        check_fit_inputs(images, None, transfer=transfer, light_order=3,
+                         mask=np.zeros(images.shape[:3], bool) | (np.arange(8) == 0)[:, None], per_image=True)
+
+
+def test_unobservable_higher_order_light_fails_clearly():
+    """Unshadowed transfer of order 3 (T_3m = Â_3 Y_3m = 0: nothing to see): the fit fails
+    with the singular-design message, not NaN silently; a ridge makes it succeed, with the
+    order-3 coefficients 0 and the order-2 ones those of the normals fit."""
+    with jax.enable_x64(True):
+        images, normals = noisy_multiview(size=8)
+        transfer = np.asarray(unshadowed_transfer(normals, order=3))
+        failed = fit_lighting(images, None, transfer=transfer, light_order=3)
+        ridged = fit_lighting(images, None, transfer=transfer, light_order=3, ridge=1e-12)
+        plain = fit_lighting(images, normals, ridge=1e-12)
+    assert not bool(failed.success) and "singular design matrix" in failed.message
+    assert "fit failed" in failed.verdict()
+    assert bool(ridged.success) and np.all(np.isfinite(np.asarray(ridged.coeffs)))
+    assert np.max(np.abs(np.asarray(ridged.coeffs)[9:])) < 1e-12
+    assert relative(np.asarray(ridged.coeffs)[:9], plain.coeffs) < 1e-9

@@ -83,7 +83,7 @@ def fit_lighting(
         reaching a shadowed point, is model error of this fit, larger than without shadows
         (visibility is sharp, so T_lm for l > 2 is not small where Â_l Y_lm(n) is). With
         T = :func:`invlight.transfer.unshadowed_transfer` (normals) the fit equals the plain
-        normals fit. Always solved on the (M, 9) design matrix (never the summed solver, whose
+        normals fit. Always solved on the (M, K) design matrix (never the summed solver, whose
         25 moments are moments of normals and do not exist for transfer vectors).
         Statistics keep their meaning: ``coverage_eigenvalues`` and ``variance_inflation``
         are relative to the unshadowed full-sphere design (n pixels whose unshadowed normals
@@ -95,10 +95,14 @@ def fit_lighting(
         9 of RH01), or with ``transfer`` of order L_T any 2 ≤ L ≤ L_T. Cast shadows make light
         above order 2 observable: a shadow edge is sharp, so T_lm for l > 2 is not small, and
         a shadowed scene under a real map (a sun) is fitted better with L = 4 to 8 than with 2
-        (tests/test_fit_transfer.py: 2.2% → 0.8% RMS of the shadowed irradiance at L = 8).
-        Higher orders are less well determined: the normals of the seen points and the
-        occluders around them decide which combinations are seen (``variance_inflation``,
-        the verdict's weak coefficients); ``ridge`` regularises them all. Without transfer
+        (tests/test_fit_transfer.py: the shadowed irradiance's RMS error falls from 2.1% at
+        L = 2 to 0.58% at L = 8, T at 1024 samples; T's Monte Carlo noise then matters: 0.78%
+        at 256 samples). Higher orders are less well determined: the normals of the seen
+        points and the occluders around them decide which combinations are seen
+        (``variance_inflation``, the verdict's weak coefficients), and light from directions
+        no seen point receives (below a ground plane) is not seen at all. ``ridge`` (e.g.
+        1e-6) pulls what the data do not decide to 0; a design that is singular without it
+        fails (``success`` False, the message says so) rather than return a result. Without transfer
         vectors the light stays of order 2 (Â_l = 0 for odd l ≥ 3: normals alone cannot see
         it), and a larger value is an error. ``coeffs`` then has (L + 1)² rows, the first 9 its
         order-2 part, and every statistic describes the whole vector.
