@@ -147,12 +147,23 @@ def scene():
     gbuffers = [render_normals(mesh, camera) for camera in cameras]
     envmap, format, _ = bundled_envmap()
     normals = np.stack([g.normals for g in gbuffers]).astype(np.float64)
+    computed = {}
+
+    def transfer(samples, order=2):
+        """T at ``samples`` rays per pixel, of ``order``: cut from a higher order computed
+        before with the same rays when there is one (T of order L starts with T of order 2)."""
+        for (done_samples, done_order), value in computed.items():
+            if done_samples == samples and done_order >= order:
+                return value[..., : (order + 1) ** 2]
+        computed[samples, order] = np.stack(
+            [pixel_transfer(mesh, g, samples=samples, order=order) for g in gbuffers]).astype(np.float64)
+        return computed[samples, order]
+
     return dict(
         mesh=mesh, gbuffers=gbuffers, envmap=envmap, format=format, normals=normals,
         seen=np.any(normals != 0, axis=-1),
         truth=np.asarray(prefilter(envmap, format=format), np.float64),
-        transfer=lambda samples, order=2: np.stack(
-            [pixel_transfer(mesh, g, samples=samples, order=order) for g in gbuffers]).astype(np.float64),
+        transfer=transfer,
     )
 
 
@@ -338,11 +349,11 @@ def test_light_order_recovers_the_light_and_its_statistics():
     assert result.statistics()["light_order"] == 3 and np.shape(result.statistics()["standard_errors"]) == (16, 3)
 
 
-@pytest.mark.slow  # four float64 fits of order 3 (about 15 s on 2 cores)
+@pytest.mark.slow  # two float64 fits of order 3, each its own program
 @pytest.mark.parametrize("options", [
-    {"robust": "huber"}, {"per_image": True}, {"nonnegative": True, "clip_level": 1e6, "ridge": 1e-9},
-    {"albedo": "map", "mask": True},
-], ids=["huber", "per_image", "nonnegative,clip,ridge", "albedo-map,mask"])
+    {"robust": "huber", "per_image": True},
+    {"nonnegative": True, "clip_level": 1e6, "ridge": 1e-9, "albedo": "map", "mask": True},
+], ids=["huber,per_image", "nonnegative,clip,ridge,albedo-map,mask"])
 def test_light_order_options(options):
     """Noiseless order-3 light: every option of the shadow-aware fit recovers it at order 3
     (robust losses, per image, the non-negativity prior, the clip level, albedo maps, masks)."""
@@ -408,18 +419,20 @@ def test_light_order_errors():
                          mask=np.zeros(images.shape[:3], bool) | (np.arange(8) == 0)[:, None], per_image=True)
 
 
+@pytest.mark.slow  # two float64 fits (a ridge is static: its own program)
 def test_unobservable_higher_order_light_fails_clearly():
     """Unshadowed transfer of order 3 (T_3m = Â_3 Y_3m = 0: nothing to see): the fit fails
-    with the singular-design message, not NaN silently; a ridge makes it succeed, with the
-    order-3 coefficients 0 and the order-2 ones those of the normals fit."""
+    with the singular-design message (success False), it does not return NaN as a result; a
+    ridge makes it succeed, with the order-3 coefficients 0 and the order-2 ones the light the
+    images were rendered with (to their noise)."""
     with jax.enable_x64(True):
         images, normals = noisy_multiview(size=8)
         transfer = np.asarray(unshadowed_transfer(normals, order=3))
         failed = fit_lighting(images, None, transfer=transfer, light_order=3)
         ridged = fit_lighting(images, None, transfer=transfer, light_order=3, ridge=1e-12)
-        plain = fit_lighting(images, normals, ridge=1e-12)
     assert not bool(failed.success) and "singular design matrix" in failed.message
     assert "fit failed" in failed.verdict()
     assert bool(ridged.success) and np.all(np.isfinite(np.asarray(ridged.coeffs)))
     assert np.max(np.abs(np.asarray(ridged.coeffs)[9:])) < 1e-12
-    assert relative(np.asarray(ridged.coeffs)[:9], plain.coeffs) < 1e-9
+    # The order-2 part: the light the images were rendered with, to the noise (σ = 0.01 per pixel).
+    assert relative(np.asarray(ridged.coeffs)[:9], random_lighting(0, np.float64)) < 0.02

@@ -32,14 +32,13 @@ class FitStatus(lx.RESULTS):  # pyright: ignore
     nonfinite = "Nonfinite (inf or nan) values detected during solve."
 
     too_few_pixels = (
-        "fewer usable pixels than coefficients per channel (9 for order-2 light, (L + 1)^2 for "
-        "light_order L): the fit needs at least that many pixels with a valid normal (or transfer "
-        "vector), inside the mask and not saturated"
+        "fewer than 9 usable pixels (with light_order L: (L + 1)^2): a fit of 9 coefficients per "
+        "channel needs at least 9 pixels with a valid normal, inside the mask and not saturated"
     )
     degenerate_normals = (
-        "the normals (or transfer vectors) do not determine all coefficients (singular design "
-        "matrix): add views with other normals, or pass ridge > 0 (light_order > 2: also a "
-        "lower light_order)"
+        "the normals do not determine all 9 coefficients (singular design matrix): add views "
+        "with other normals, or pass ridge > 0 (with light_order L > 2: the transfer vectors do "
+        "not determine all (L + 1)^2; a ridge or a lower light_order)"
     )
 
 
