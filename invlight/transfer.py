@@ -17,7 +17,9 @@ first 9 entries, exactly: a higher-order T changes nothing. It matters only for 
 light, and then more than without shadows: unshadowed, Â_l falls off fast (Â_3 = 0,
 Â_4 = −π/24), but visibility is sharp, so T_lm for l > 2 is not small, and lighting above
 order 2 reaches a shadowed point. A 9-coefficient fit of shadowed pixels therefore sees that
-light as model error; fitting order L_L light needs T to order L_L.
+light as model error; fitting order L_L light needs T to order L_L
+(``fit_lighting(images, None, transfer=T, light_order=L_L)``, ``invlight fit --shadows
+--light-order L_L``).
 
 **Estimator.** Per point, ``samples`` directions ω_i cosine-weighted over the hemisphere of n
 (pdf cos θ / π) and the control variate Â_l Y_lm(n) (the exact V ≡ 1 integral):
