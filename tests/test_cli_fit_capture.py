@@ -259,7 +259,8 @@ def test_light_order_fits_higher_order_light_through_the_shadows(tmp_path):
     """Images of the blob under order-3 light through its own order-3 transfer (64 samples, the
     CLI's seed): ``--shadows --samples 64 --light-order 3`` recovers all 16 × 3 coefficients
     ("higher_order_coefficients"; "coefficients" its first 9 rows) where an order-2 fit of the
-    same images cannot (it reads the order-3 light as model error)."""
+    same images cannot (it reads the order-3 light as model error). Measured: largest coefficient
+    error 2.6e-6 at order 3 (float32 images), 8.6e-3 at order 2."""
     from invlight.transfer import pixel_transfer, shade_transfer
 
     mesh_path = tmp_path / "blob.ply"
@@ -287,7 +288,7 @@ def test_light_order_fits_higher_order_light_through_the_shadows(tmp_path):
     print("blob, order-3 light: max coefficient error", errors)
     np.testing.assert_array_equal(coeffs, light[:9])
     assert document["fit"]["light_order"] == 3 and "--light-order" in document["command"]
-    assert errors["order 3"] < 1e-3 and errors["order 2"] > 10 * errors["order 3"]
+    assert errors["order 3"] < 1e-4 and errors["order 2"] > 100 * errors["order 3"]
 
 
 @pytest.mark.parametrize("extra, message", [
