@@ -327,6 +327,11 @@ def test_light_order_recovers_the_light_and_its_statistics():
         noisy = exact + rng.normal(scale=0.01, size=exact.shape)
         result = fit_lighting(noisy, None, transfer=transfer, light_order=3)
         clean = fit_lighting(exact, None, transfer=transfer, light_order=3)
+        # Under the caller's jit, at an order no other test fits (so its statistics' grid, a
+        # constant, is first made inside that trace): order-3 light is order-4 light with l = 4 zero.
+        jitted = jax.jit(lambda v, t: fit_lighting(v, None, transfer=t, light_order=4).coeffs)
+        padded = np.concatenate([light, np.zeros((9, 3))])
+        assert np.max(np.abs(np.asarray(jitted(exact, transfer)) - padded)) < 1e-11
     assert bool(result.success) and result.light_order == 3 and result.coeffs.shape == (16, 3)
     assert np.max(np.abs(np.asarray(clean.coeffs) - light)) < 1e-12
     seen = np.any(normals != 0, axis=-1)

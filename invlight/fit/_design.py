@@ -44,8 +44,9 @@ def sphere_grid_design(order: int = 2) -> np.ndarray:
     if order == 2:
         return order2
     kernel = clamped_cosine_coefficients(order, per_coefficient=True) / np.pi
-    # Evaluated once, in float64 (fit_lighting fills this cache before tracing its program).
-    with jax.enable_x64(True):
+    # Evaluated once, in float64, eagerly even when first asked for inside a caller's jax.jit
+    # (a constant of the program, like the order-2 closed forms above).
+    with jax.ensure_compile_time_eval(), jax.enable_x64(True):
         higher = np.asarray(sh.sh_basis(np.asarray(sphere_grid()), order=order), np.float64) * kernel
     # The first 9 columns from the closed forms, as at order 2 (the same values to rounding).
     return np.concatenate([order2, higher[:, 9:]], axis=-1)
