@@ -231,46 +231,45 @@ def test_shadowed_scene_full_map(scene):
     π · pixel, relative to the RMS of π · pixel; for the sphere, its own E_L̂(n) against its
     brute-force pixels.
 
-    Measured (4 views of 32 × 32, 3288 seen pixels, T of order 8 at 1024 samples): shadow-aware
-    fit of order-8 light (``light_order=8``, 81 coefficients) 0.58%; of order-2 light 2.12%
-    (2.17% with T at 256 samples); plain fit 15.2%; unshadowed order-2 sphere fit 1.23% (the
-    order-2 truncation of this map's irradiance; a sphere cannot see light above order 2).
-    The shadow-aware error against the light order L (T at 256 / 1024 / 4096 samples):
-    L = 2: 2.17 / 2.12 / 2.11%, 4: 1.10 / 0.98 / 0.97%, 6: 0.87 / 0.69 / 0.67%,
-    8: 0.78 / 0.58 / 0.56%; at 1024 samples L = 10: 0.53%, 12: 0.49%, 14: 0.45%.
-    **The issue's 0.5% is not reached at a reasonable order**, and where the in-sample figure
-    passes it (L ≥ 12, 169 coefficients from 3288 pixels) it is fitting noise: leaving each
-    view out and predicting it from the other three gives 0.76% (L = 8), 0.70% (12), 0.65%
-    (14). Why (measured): (a) the brute-force images are themselves approximate at that
-    level: shadow_resolution 32 against 64 changes them by 0.32% RMS (the fit against the
-    64-row images: 0.52% at L = 8, 0.37% at L = 14); (b) the true light through an accurate T
-    (T·L_true, L_true the map's prefiltered coefficients of order L, T at 1024 samples) still
-    misses by 0.70% at L = 8 and 0.56% at L = 14: this sun's sharp shadows need light above
-    order 14; (c) the transfer's Monte Carlo noise is small beside these from 1024 samples
-    (0.58% → 0.56% at 4096). The unshadowed irradiance E_L̂(n) of the full map over the seen
-    normals is not a meaningful figure here (the ground hides the lower hemisphere from every
-    point): 11.1% (L = 2), 3.4% (L = 8) against the brute-force E(n), plain fit 8.4%; with
-    ridge=1e-6 at L = 8, 0.78% (and the shadowed figure 0.60%): the ridge pulls the light no
-    seen point receives to 0.
-    Asserted: order 8 ≤ 0.7%, < order 2 / 3, < the sphere fit / 2; order 2 < plain / 4 and
-    < 3 × sphere.
+    The images are exact brute force: ``shadow_resolution=64`` makes every pixel of the
+    128 × 64 map its own shadow direction (a 32-row grid merges them and moves the images by
+    0.32% RMS, more than the effect measured here; 128 rows give the same images as 64).
+
+    Measured (4 views of 32 × 32, 3288 seen pixels, T of order 10 at 1024 samples): the
+    shadow-aware fit of order-10 light (``light_order=10``, 121 coefficients) 0.46%; order 8
+    0.52%, order 12 0.41%; of order-2 light 2.09%; plain fit 15.2%; unshadowed order-2 sphere fit
+    1.23% (the order-2 truncation of this map's irradiance; a sphere cannot see light above
+    order 2). Against the former 32-row images the light orders 2 / 4 / 6 / 8 gave
+    2.12 / 0.98 / 0.69 / 0.58% (T at 1024 samples; 4096 samples change them by < 0.03%: the
+    transfer's Monte Carlo noise is not what limits). The sharp shadows of this sun need light
+    of high order: the map's own coefficients of order L through T miss by 0.70% at L = 8,
+    0.56% at L = 14. What the higher light means: it is the light that reproduces these
+    shadows at these points, not a better estimate of the map above order 2 in general
+    (leaving one view out and predicting it from the other three, with the 32-row images:
+    0.76% at L = 8, 0.70% at L = 12). The unshadowed irradiance E_L̂(n) of the full map over
+    the seen normals is not a meaningful figure here (the ground hides the lower hemisphere
+    from every point: 11.1% at L = 2, 3.4% at L = 8 against the brute-force E(n), plain fit
+    8.4%; with ridge=1e-6 at L = 8, 0.78%: the ridge pulls the light no seen point receives
+    to 0).
+    Asserted: order 10 ≤ 0.5% (the issue's target), < order 2 / 3, < the sphere fit / 2;
+    order 2 < plain / 4 and < 3 × sphere.
     """
     from invlight.irradiance import irradiance
     from invlight.render import render_image
 
     images = np.stack([
         render_image(scene["envmap"], g, format=scene["format"], shadows=True, mesh=scene["mesh"],
-                     shadow_resolution=32)
+                     shadow_resolution=64)
         for g in scene["gbuffers"]
     ]).astype(np.float64)
     normals, seen = scene["normals"], scene["seen"]
-    transfer = scene["transfer"](1024, 8)  # its first 9 entries: T of order 2 (float32 rounding)
+    transfer = scene["transfer"](1024, 10)  # its first 9 entries: T of order 2 (float32 rounding)
     with jax.enable_x64(True):
         shadowed = fit_lighting(images, None, transfer=transfer)
-        higher = fit_lighting(images, None, transfer=transfer, light_order=8)
+        higher = fit_lighting(images, None, transfer=transfer, light_order=10)
         plain = fit_lighting(images, normals)
         sphere, sphere_normals, sphere_images = sphere_fit(scene)
-    assert bool(higher.success) and higher.coeffs.shape == (81, 3)
+    assert bool(higher.success) and higher.coeffs.shape == (121, 3)
     measured = np.pi * images[seen]
     shadow_error = rms_relative(transfer[seen][:, :9] @ np.asarray(shadowed.coeffs), measured)
     higher_error = rms_relative(transfer[seen] @ np.asarray(higher.coeffs), measured)
@@ -278,9 +277,9 @@ def test_shadowed_scene_full_map(scene):
     on_sphere = np.any(sphere_normals != 0, axis=-1)
     sphere_error = rms_relative(
         np.asarray(irradiance(np.asarray(sphere.coeffs), sphere_normals[on_sphere])), np.pi * sphere_images[on_sphere])
-    print(f"full map, shadowed irradiance: shadow-aware order 8 {higher_error:.4%}, order 2 {shadow_error:.4%}, "
+    print(f"full map, shadowed irradiance: shadow-aware order 10 {higher_error:.4%}, order 2 {shadow_error:.4%}, "
           f"plain {plain_error:.4%}, sphere {sphere_error:.4%}")
-    assert higher_error <= 0.007
+    assert higher_error <= 0.005
     assert higher_error < shadow_error / 3 and higher_error < sphere_error / 2
     assert shadow_error < plain_error / 4
     assert shadow_error < 3 * sphere_error
