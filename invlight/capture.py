@@ -22,19 +22,24 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
 from invlight.cameras import PinholeCamera
 from invlight.errors import InvlightError, describe_shape
-from invlight.geometry import check_mesh, render_normals
-from invlight.io import read_depth_map
+from invlight.geometry import check_mesh, load_mesh_or_primitive, render_normals
+from invlight.io import collect_image_paths, image_size, match_images_to_cameras, read_cameras, read_depth_map
+from invlight.transfer import pixel_transfer
 
 __all__ = [
     "CaptureNormals",
+    "ImageNormals",
     "SphereNormals",
     "mesh_normals",
+    "image_normals",
+    "capture_source",
+    "check_image_sizes",
     "depth_normals",
     "sphere_normals_from_photo",
     "read_depth_map",
@@ -58,6 +63,28 @@ class CaptureNormals(NamedTuple):
     normals: np.ndarray
     mask: np.ndarray
     depth: np.ndarray
+
+
+class ImageNormals(NamedTuple):
+    """The normals (and cast-shadow transfer) of a capture's images, in the images' order.
+
+    Attributes
+    ----------
+    paths : list of Path
+        The image files, as :func:`invlight.io.collect_image_paths` lists them.
+    normals : (N, H, W, 3) float32
+        World-frame unit normals of image i's pixels; (0, 0, 0) on the background.
+    transfer : (N, H, W, 9) float32 or None
+        Transfer vectors with the mesh's visibility (:func:`invlight.transfer.pixel_transfer`),
+        or None without ``shadow_samples``.
+    cameras : list of int
+        For image i, the index of its camera in the camera file.
+    """
+
+    paths: list
+    normals: np.ndarray
+    transfer: Optional[np.ndarray]
+    cameras: list
 
 
 class SphereNormals(NamedTuple):
@@ -171,6 +198,122 @@ def mesh_normals(mesh, cameras, *, smooth: bool = True, engine: str = "auto",
         if progress is not None:
             progress(index + 1, count)
     return CaptureNormals(normals, mask, depth)
+
+
+def check_image_sizes(paths: Sequence, indices: Sequence[int], cameras, camera_file) -> None:
+    """Each image ``paths[i]`` has the size of its camera ``cameras[indices[i]]``.
+
+    Parameters
+    ----------
+    paths : sequence of str or Path
+        Image files (only their headers are read).
+    indices : sequence of int
+        For image i, the index of its camera.
+    cameras : sequence of (str or None, camera)
+        As :func:`invlight.io.read_cameras` returns them.
+    camera_file : str or Path
+        The camera file (for messages).
+
+    Raises
+    ------
+    InvlightError
+        One line naming the image, both sizes and the camera.
+    """
+    for path, index in zip(paths, indices):
+        name, camera = cameras[index]
+        width, height = image_size(path)
+        if (width, height) != (camera.width, camera.height):
+            raise InvlightError(f"{path}: image is {width}x{height} but its camera "
+                                f"({camera_label(index, name)} in {camera_file}) is "
+                                f"{camera.width}x{camera.height}")
+
+
+def image_normals(images: Sequence, mesh, cameras, *, smooth: bool = True,
+                  shadow_samples: Optional[int] = None,
+                  progress: Optional[Callable[[str, int, int], None]] = None) -> ImageNormals:
+    """The normals of ``mesh`` in every image of a capture, through the camera that took it.
+
+    What ``invlight fit IMAGES --mesh MESH --cameras FILE`` (and a batch manifest's ``mesh``
+    and ``cameras`` columns) fit with: each image is matched to its camera by file name
+    (:func:`invlight.io.match_images_to_cameras`), its size checked against the camera's
+    (:func:`check_image_sizes`), and the mesh ray cast through each camera
+    (:func:`mesh_normals`).
+
+    Parameters
+    ----------
+    images : sequence of str or Path
+        One folder (the capture: every camera's image must be in it, in sorted file-name
+        order) or image files (a choice of the capture's images: each needs its camera, and
+        the other cameras are left out).
+    mesh : trimesh.Trimesh, str or Path
+        The mesh, in the cameras' world frame, or a file or primitive name
+        (:func:`invlight.geometry.load_mesh_or_primitive`).
+    cameras : str or Path
+        A COLMAP model folder (text or binary), a transforms.json or an OpenCV calibration
+        (:func:`invlight.io.read_cameras`).
+    smooth : bool, keyword-only
+        Interpolated vertex normals (default), or face normals.
+    shadow_samples : int, optional, keyword-only
+        Also ray cast the transfer vectors of the mesh's cast shadows, with this many
+        visibility rays per pixel (:func:`invlight.transfer.pixel_transfer`, its fixed seed).
+    progress : callable(stage, done, total), optional, keyword-only
+        Called after each camera; ``stage`` is ``"normals"``, then ``"shadows"``.
+
+    Returns
+    -------
+    ImageNormals
+        ``paths``, ``normals`` (N, H, W, 3), ``transfer`` (N, H, W, 9) or None, ``cameras``.
+
+    Raises
+    ------
+    InvlightError
+        An image without a camera, a camera of the folder without its image, an image of
+        another size than its camera, a camera that sees no part of the mesh, a bad file.
+    """
+    sources = [Path(source) for source in ([images] if isinstance(images, (str, Path)) else images)]
+    if shadow_samples is not None and (isinstance(shadow_samples, bool) or not isinstance(shadow_samples, (int, np.integer))
+                                       or shadow_samples < 1):
+        raise InvlightError(f"shadow_samples must be a positive integer; got {shadow_samples!r}")
+    paths = collect_image_paths(sources)
+    views = read_cameras(cameras)
+    folder = len(sources) == 1 and sources[0].is_dir()
+    indices = match_images_to_cameras(paths, views, camera_file=cameras, require_all=folder,
+                                      images_label=f"the images in {sources[0]}" if folder
+                                      else "the image files given")
+    check_image_sizes(paths, indices, views, cameras)
+    surface = mesh if hasattr(mesh, "faces") else load_mesh_or_primitive(mesh)
+    chosen = [views[i] for i in indices]
+    normals = mesh_normals(surface, chosen, smooth=smooth,
+                           progress=None if progress is None else lambda done, total: progress("normals", done, total))
+    if shadow_samples is None:
+        return ImageNormals(paths, normals.normals, None, list(indices))
+    transfer = []
+    for done, (_, camera) in enumerate(chosen):
+        # mesh_normals keeps only the normals; the transfer needs each pixel's point and face.
+        gbuffer = render_normals(surface, camera, smooth=smooth)
+        transfer.append(pixel_transfer(surface, gbuffer, samples=int(shadow_samples)))
+        if progress is not None:
+            progress("shadows", done + 1, len(chosen))
+    return ImageNormals(paths, normals.normals, np.stack(transfer), list(indices))
+
+
+def capture_source(mesh, cameras, *, smooth: bool = True, shadow_samples: Optional[int] = None) -> dict:
+    """The ``"source"`` entries of a coefficient file fitted from a mesh and cameras.
+
+    Parameters
+    ----------
+    mesh : str or Path
+    cameras : str or Path
+    smooth, shadow_samples : as for :func:`image_normals`
+
+    Returns
+    -------
+    dict
+        ``mesh``, ``cameras``, ``normals`` (which normals) and ``shadows`` (None without).
+    """
+    return {"mesh": str(mesh), "cameras": str(cameras),
+            "normals": "interpolated vertex normals" if smooth else "face normals",
+            "shadows": None if shadow_samples is None else f"transfer vectors, {shadow_samples} rays per pixel"}
 
 
 def _intrinsics_camera(intrinsics, width: int, height: int, what: str):

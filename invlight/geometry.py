@@ -41,6 +41,7 @@ __all__ = [
     "primitive",
     "PRIMITIVES",
     "load_mesh",
+    "load_mesh_or_primitive",
     "surface_albedo",
     "vertex_irradiance",
     "vertex_shading",
@@ -503,6 +504,26 @@ def primitive(name: str, **parameters):
         return builders[name](**parameters)
     except TypeError as error:
         raise InvlightError(f"primitive {name!r}: bad parameters {sorted(parameters)} ({error})") from None
+
+
+def load_mesh_or_primitive(text):
+    """A mesh file, or a primitive's name (:data:`PRIMITIVES`) when no such file exists.
+
+    How every mesh argument is read (``invlight fit --mesh``, ``invlight normals MESH``, a
+    batch manifest's ``mesh`` column): a file named ``box`` wins over the primitive.
+
+    Parameters
+    ----------
+    text : str or Path
+        A mesh file (OBJ, PLY, STL, GLB, ...) or ``icosphere``, ``box``, ...
+
+    Returns
+    -------
+    trimesh.Trimesh
+    """
+    if Path(text).exists() or str(text) not in PRIMITIVES:
+        return load_mesh(Path(text))
+    return primitive(str(text))
 
 
 def _barycentric(mesh, gbuffer: GBuffer):

@@ -1,25 +1,13 @@
 """Pieces shared by the commands that start from a capture (``invlight normals``, ``invlight
-fit --mesh``): the mesh argument, the ray-casting progress bar, the image-size check."""
+fit --mesh``): the ray-casting progress bar. Reading the mesh argument and checking image
+sizes are the library's (:func:`invlight.geometry.load_mesh_or_primitive`,
+:func:`invlight.capture.check_image_sizes`), shared with batch manifests."""
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Sequence
-
-from invlight import geometry
-from invlight.capture import camera_label
 from invlight.cli._common import stderr
-from invlight.errors import InvlightError
-from invlight.io import image_size
 
-__all__ = ["load_mesh_argument", "ray_casting_progress", "check_image_sizes"]
-
-
-def load_mesh_argument(text: str):
-    """A mesh file, or a primitive name (icosphere, box, ...) when no such file exists."""
-    if Path(text).exists() or text not in geometry.PRIMITIVES:
-        return geometry.load_mesh(Path(text))
-    return geometry.primitive(text)
+__all__ = ["ray_casting_progress", "stage_progress"]
 
 
 def ray_casting_progress():
@@ -27,19 +15,19 @@ def ray_casting_progress():
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     return Progress(TextColumn("ray casting"), BarColumn(),
-                    TextColumn("{task.completed}/{task.total} cameras"), TimeElapsedColumn(),
+                    TextColumn("{task.completed}/{task.total} {task.description}"), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=stderr, transient=True,
                     disable=not stderr.is_terminal)
 
 
-def check_image_sizes(paths: Sequence[Path], indices: Sequence[int], cameras,
-                      camera_file: Path) -> None:
-    """Each image ``paths[i]`` has the size of its camera ``cameras[indices[i]]`` (a (name,
-    camera) pair); else one line naming the image, both sizes and the camera."""
-    for path, index in zip(paths, indices):
-        name, camera = cameras[index]
-        width, height = image_size(path)
-        if (width, height) != (camera.width, camera.height):
-            raise InvlightError(f"{path}: image is {width}x{height} but its camera "
-                                f"({camera_label(index, name)} in {camera_file}) is "
-                                f"{camera.width}x{camera.height}")
+def stage_progress(bar):
+    """A ``progress(stage, done, total)`` callback (:func:`invlight.capture.image_normals`)
+    showing each stage as a task of ``bar``: "cameras" for the normals, "shadows"."""
+    tasks: dict = {}
+
+    def update(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            tasks[stage] = bar.add_task("cameras" if stage == "normals" else stage, total=total)
+        bar.update(tasks[stage], completed=done)
+
+    return update

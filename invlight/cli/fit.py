@@ -14,21 +14,18 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-import numpy as np
 import typer
 
-from invlight.capture import mesh_normals
-from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
+from invlight.capture import capture_source, image_normals
+from invlight.cli._capture import ray_casting_progress, stage_progress
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
-from invlight.geometry import render_normals
+from invlight.geometry import load_mesh_or_primitive
 from invlight.io import (
     collect_image_paths,
-    match_images_to_cameras,
-    read_cameras,
     read_fit_inputs,
     write_coefficients,
     write_image,
@@ -36,7 +33,7 @@ from invlight.io import (
     write_signed_panels,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
-from invlight.transfer import pixel_transfer, shade_transfer
+from invlight.transfer import shade_transfer
 from invlight.viewer import photo_comparisons, write_viewer
 
 _PREVIEW_SIZE = 128
@@ -98,35 +95,6 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
                                 f"--cameras FILE computes the normals, so give IMAGES only (a "
                                 f"folder or image files)")
     return list(paths), None
-
-
-def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: str,
-                     cameras: Path, flat: bool, shadow_samples: Optional[int] = None):
-    """(N, H, W, 3) normals of ``mesh`` for each image, through the camera naming it, and with
-    ``shadow_samples`` the (N, H, W, 9) transfer vectors of its cast shadows (else None)."""
-    views = read_cameras(cameras)
-    folder = len(image_sources) == 1 and image_sources[0].is_dir()
-    # A folder is the capture: every camera's image must be in it. Image files are a choice
-    # of images: each needs its camera, and the other cameras are left out.
-    indices = match_images_to_cameras(image_paths, views, camera_file=cameras, require_all=folder,
-                                      images_label=f"the images in {image_sources[0]}"
-                                      if folder else "the image files given")
-    check_image_sizes(image_paths, indices, views, cameras)
-    surface = load_mesh_argument(mesh)
-    with ray_casting_progress() as bar:
-        task = bar.add_task("cameras", total=len(indices))
-        result = mesh_normals(surface, [views[i] for i in indices], smooth=not flat,
-                              progress=lambda done, total: bar.update(task, completed=done))
-    if shadow_samples is None:
-        return result.normals, None
-    transfer = []
-    with ray_casting_progress() as bar:
-        task = bar.add_task("shadows", total=len(indices))
-        for done, index in enumerate(indices):
-            gbuffer = render_normals(surface, views[index][1], smooth=not flat)
-            transfer.append(pixel_transfer(surface, gbuffer, samples=shadow_samples))
-            bar.update(task, completed=done + 1)
-    return result.normals, np.stack(transfer)
 
 
 def _sphere_preview(coeffs, frame: str):
@@ -205,7 +173,7 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
                                     transfer=None if transfer is None else transfer[chosen],
                                     names=[p.name for p in inputs.paths[chosen]])
     return write_viewer(path, coeffs, frame=frame, fit=metadata["fit"], comparisons=comparisons,
-                        mesh=None if mesh is None else load_mesh_argument(mesh),
+                        mesh=None if mesh is None else load_mesh_or_primitive(mesh),
                         title=f"invlight fit: {path.stem}", source=metadata["command"])
 
 
@@ -322,13 +290,16 @@ def fit(
     _check_output("--report", report_page, (".html",))
 
 
-    image_paths = collect_image_paths(image_sources)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer = normals_path, None
-    if mesh is not None:
-        normals, transfer = _capture_normals(image_paths, image_sources, mesh, cameras, flat,
-                                             samples if shadows else None)
+    if mesh is None:
+        image_paths = collect_image_paths(image_sources)
+    else:
+        with ray_casting_progress() as bar:
+            image_paths, normals, transfer, _ = image_normals(
+                image_sources, mesh, cameras, smooth=not flat, shadow_samples=samples if shadows else None,
+                progress=stage_progress(bar))
 
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
@@ -393,9 +364,7 @@ def fit(
             capture += ["--model", model, "--lights", str(lights), "--ambient", ambient]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
-                      {"mesh": mesh, "cameras": str(cameras),
-                       "normals": "face normals" if flat else "interpolated vertex normals",
-                       "shadows": f"transfer vectors, {samples} rays per pixel" if shadows else None})
+                      capture_source(mesh, cameras, smooth=not flat, shadow_samples=samples if shadows else None))
     source = {
         "images": [str(p) for p in inputs.paths],
         **normals_source,

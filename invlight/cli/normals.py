@@ -18,10 +18,11 @@ from typing import Optional
 
 import typer
 
-from invlight.capture import depth_normals, mesh_normals, sphere_normals_from_photo
-from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
+from invlight.capture import check_image_sizes, depth_normals, mesh_normals, sphere_normals_from_photo
+from invlight.cli._capture import ray_casting_progress
 from invlight.cli._common import app, run_command, stderr
 from invlight.errors import InvlightError
+from invlight.geometry import load_mesh_or_primitive
 from invlight.io import (
     atomic_write,
     check_camera_images,
@@ -175,7 +176,7 @@ def normals(
             if value is not None:
                 raise InvlightError(f"{option} does not apply to MESH (the cameras file gives them)")
         _check_outputs({"--output": output, "--mask": mask, "--depth": depth}, [cameras])
-        surface = load_mesh_argument(mesh)
+        surface = load_mesh_or_primitive(mesh)
         views = read_cameras(cameras)
         _check_images(cameras, views, images)
         if order == "name" and all(name is not None for name, _ in views):

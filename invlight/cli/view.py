@@ -13,11 +13,11 @@ from typing import List, Optional
 
 import typer
 
-from invlight.cli._capture import load_mesh_argument
 from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import COLORSPACES, check_choice, listing
 from invlight.errors import InvlightError
 from invlight.fit import used_pixels
+from invlight.geometry import load_mesh_or_primitive
 from invlight.io import read_coefficients, read_fit_inputs
 from invlight.viewer import photo_comparisons, write_viewer
 
@@ -71,7 +71,7 @@ def view(
                            count=inputs.images.shape[0])
         comparisons = photo_comparisons(values, inputs.images, inputs.normals, albedo=inputs.albedo,
                                         used=used, names=[p.name for p in inputs.paths])
-    surface = load_mesh_argument(mesh) if mesh is not None else None
+    surface = load_mesh_or_primitive(mesh) if mesh is not None else None
     write_viewer(output, values, frame=frame, fit=fit, mesh=surface, comparisons=comparisons,
                  title=f"invlight: {coeffs.name}", source=str(document.get("command") or coeffs))
     stderr.print(f"wrote {output}")
