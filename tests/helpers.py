@@ -13,8 +13,8 @@ import numpy as np
 
 import invlight as il
 
-__all__ = ["A_HAT", "VIEWS", "eq3_basis", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives"]
+__all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
+           "random_lighting", "render", "directional_derivatives", "capture_views", "render_capture"]
 
 
 def eq3_basis(d):
@@ -34,6 +34,16 @@ def eq3_basis(d):
         ],
         axis=-1,
     )
+
+
+def eq3_exact(d):
+    """(P, 9) numpy: eq 3 with its constants in closed form (√(1/4π), √(3/4π), √(15/4π),
+    √(5/16π), √(15/16π)), for float32-exact renders at unit d."""
+    x, y, z = np.asarray(d, np.float64).T
+    c0, c1, c2 = 0.5 / math.sqrt(math.pi), math.sqrt(3 / (4 * math.pi)), 0.5 * math.sqrt(15 / math.pi)
+    c20, c22 = 0.25 * math.sqrt(5 / math.pi), 0.25 * math.sqrt(15 / math.pi)
+    return np.stack([np.full_like(x, c0), c1 * y, c1 * z, c1 * x, c2 * x * y, c2 * y * z,
+                     c20 * (3 * z * z - 1), c2 * x * z, c22 * (x * x - y * y)], axis=-1)
 
 
 # Â_l (PAPER.md), written out independently of invlight.sh.
@@ -102,3 +112,40 @@ def directional_derivatives(loss, arguments, index, gradient, direction, step=1e
 
     numeric = (along(step) - along(-step)) / (2 * step)
     return float(np.sum(gradient * direction)), numeric
+
+
+def capture_views(width, height):
+    """Four (image name, PinholeCamera) of a capture around the origin, one with lens distortion
+    (k1) and one with another up vector; not in name order (c, a, d, b), as a folder is read."""
+    from invlight.cameras import PinholeCamera
+
+    eyes = {"c.exr": (0.5, -3.0, 1.2), "a.exr": (3.0, 1.0, 1.0), "d.exr": (-0.4, 0.3, -3.2),
+            "b.exr": (-3.0, 1.0, -0.5)}
+    focal = 44.0 * width / 48  # the blob fills about the same part of any image size
+    return [(name, PinholeCamera.look_at(eye, width=width, height=height, fx=focal,
+                                         k1=-0.03 if name == "a.exr" else 0.0,
+                                         up=(0.0, 1.0, 0.0) if name == "d.exr" else (0.0, 0.0, 1.0)))
+            for name, eye in eyes.items()]
+
+
+def render_capture(folder, mesh, views, truth, *, shadow_samples=None):
+    """EXR images of ``mesh`` through ``views`` under the 9-term lighting ``truth``, named as the
+    views say, in ``folder``: pixel = E(n)/π with the interpolated vertex normals, or with
+    ``shadow_samples`` T·L/π with the transfer vectors ray cast at that many samples."""
+    from invlight.capture import mesh_normals
+    from invlight.geometry import render_normals
+    from invlight.io import write_image
+    from invlight.transfer import pixel_transfer
+
+    # In numpy (eq 3 with exact constants, Â_l of eq 8): no JAX compilation in the test process.
+    folder.mkdir(exist_ok=True)
+    normals = mesh_normals(mesh, views).normals
+    for (name, camera), normal_map in zip(views, normals):
+        valid = np.any(normal_map != 0, axis=-1)
+        if shadow_samples is None:
+            transfer = np.zeros(normal_map.shape[:-1] + (9,))
+            transfer[valid] = eq3_exact(normal_map[valid]) * A_HAT  # Â_l Y_lm(n)
+        else:
+            transfer = pixel_transfer(mesh, render_normals(mesh, camera), samples=shadow_samples)
+        image = np.einsum("...k,kc->...c", transfer, np.asarray(truth, np.float64)) / math.pi
+        write_image(folder / name, np.where(valid[..., None], image, 0.0).astype(np.float32))

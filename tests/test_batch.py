@@ -2,7 +2,8 @@
 the summary, warm workers, a worker killed mid-batch, an unreachable scheduler.
 
 One local cluster of two single-threaded worker processes serves the whole module (starting
-workers and compiling the fit in them is most of the cost); images are 16 × 16.
+workers and compiling the fit in them is most of the cost); images are 16 × 16 (a capture's,
+fitted from a mesh and cameras, 24 × 18).
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from invlight import batch
+from invlight import batch, geometry
 from invlight.errors import InvlightError
-from invlight.io import read_coefficients, write_coefficients, write_image
+from invlight.io import read_coefficients, write_cameras, write_coefficients, write_image
 from invlight.irradiance import quadratic_form_entries, stack_matrix
+
+from helpers import capture_views, random_lighting, render_capture
 
 SIZE = 16
 
@@ -110,7 +113,7 @@ def test_manifest_columns_are_the_fit_commands_options():
     command = typer.main.get_command(app).commands["fit"]
     options = {name.lstrip("-") for param in command.params if param.param_type_name == "option"
                for name in param.opts if name.startswith("--")}
-    assert options == set(batch.FIT_OPTIONS) | set(batch.NOT_PER_ROW)
+    assert options == set(batch.FIT_OPTIONS) | set(batch.CAPTURE_OPTIONS) | set(batch.NOT_PER_ROW)
 
 
 def test_manifest_rows_are_checked_row_by_row(tmp_path):
@@ -140,6 +143,39 @@ def test_manifest_rows_are_checked_row_by_row(tmp_path):
     assert "frame must be one of world" in items[4].error
     assert "is not a file name" in items[5].error
     assert "no normals" in items[6].error
+
+
+def test_manifest_capture_columns_follow_the_fit_commands_rules(tmp_path):
+    """mesh + cameras instead of normals, as `invlight fit --mesh --cameras`: the same pairings
+    are required, and the item's command and fingerprint say how its normals were made."""
+    (tmp_path / "scan.ply").write_text("ply")  # only the path matters here
+    text = "\n".join([
+        "id,images,normals,mesh,cameras,flat,shadows,samples",
+        "a,photos,,scan.ply,sparse/0,yes,true,64",   # good: relative paths, face normals, shadows
+        "b,photos,,icosphere,cams.json,,,",          # a primitive's name, as --mesh takes
+        "c,photos,n.npy,scan.ply,sparse/0,,,",       # normals and mesh
+        "d,photos,,scan.ply,,,,",                    # mesh without cameras
+        "e,photos,n.npy,,sparse/0,,,",               # cameras without mesh
+        "f,photos,,scan.ply,sparse/0,,,8",           # samples without shadows
+        "g,photos,,scan.ply,sparse/0,,true,0",       # bad samples
+        "h,photos,n.npy,,,no,,",                     # flat: no is not given
+    ]) + "\n"
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(text)
+    a, b, c, d, e, f, g, h = batch.read_manifest(manifest)
+    assert a.error is None and a.normals is None
+    assert (a.mesh, a.cameras) == (str(tmp_path / "scan.ply"), str(tmp_path / "sparse" / "0"))
+    assert a.capture_arguments() == {"smooth": False, "shadow_samples": 64}
+    assert a.command() == (f"invlight fit {tmp_path / 'photos'} --mesh {tmp_path / 'scan.ply'} --cameras "
+                           f"{tmp_path / 'sparse' / '0'} --flat --shadows --samples 64 -o a.json")
+    assert a.fingerprint()["capture"] == {"smooth": False, "shadow_samples": 64}
+    assert b.error is None and b.mesh == "icosphere" and b.capture_arguments() == {"smooth": True, "shadow_samples": None}
+    assert "normals given together with mesh" in c.error
+    assert "mesh needs a cameras column" in d.error
+    assert "cameras needs a mesh column" in e.error
+    assert "samples goes with shadows" in f.error
+    assert "samples must be a positive integer; got '0'" in g.error
+    assert h.error is None and "mesh" not in h.fingerprint()  # rows with normals keep their fingerprint
 
 
 def test_manifest_json_lines_and_whole_manifest_errors(tmp_path):
@@ -274,6 +310,60 @@ def test_workers_compile_once_per_input_shape(client, data, tmp_path):
         counts[record["worker"]].append(record["compilations"])
     assert all(c[0] > 0 and all(x == 0 for x in c[1:]) for c in counts.values()), counts
     assert warm_worker  # the workers report who they are (host:pid)
+
+
+CAPTURE_W, CAPTURE_H = 24, 18
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A blob mesh, its 4 cameras as COLMAP text and as transforms.json, and its images under
+    known lighting: plain (E/π) in plain/, with the blob's cast shadows (T·L/π, 8 rays per
+    pixel) in shadowed/; in bad/, an image of the wrong size."""
+    root = tmp_path_factory.mktemp("capture")
+    geometry.primitive("blob", subdivisions=3).export(root / "blob.ply")
+    mesh = geometry.load_mesh(root / "blob.ply")  # exactly what the items read
+    views = capture_views(CAPTURE_W, CAPTURE_H)
+    (root / "sparse").mkdir()
+    write_cameras(root / "sparse" / "0", views, format="colmap-text")
+    write_cameras(root / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
+    truth = random_lighting(7).astype(np.float64)
+    render_capture(root / "plain", mesh, views, truth)
+    render_capture(root / "shadowed", mesh, views, truth, shadow_samples=8)
+    (root / "bad").mkdir()
+    write_image(root / "bad" / "a.exr", np.full((CAPTURE_H, CAPTURE_W + 2, 3), 0.5, np.float32))
+    return root, truth
+
+
+def test_batch_items_from_a_mesh_and_cameras(client, capture, tmp_path):
+    """Rows with mesh and cameras columns fit as `invlight fit --mesh --cameras` does: the
+    noiseless renders give back their lighting (observed 5e-7; float32 rounding), with shadows
+    too; an image whose size is not its camera's is that item's error."""
+    root, truth = capture
+    manifest = tmp_path / "m.jsonl"
+    rows_ = [
+        {"id": "plain", "images": str(root / "plain"), "mesh": str(root / "blob.ply"),
+         "cameras": str(root / "sparse" / "0")},
+        {"id": "shadowed", "images": str(root / "shadowed"), "mesh": str(root / "blob.ply"),
+         "cameras": str(root / "transforms.json"), "shadows": True, "samples": 8},
+        {"id": "size", "images": [str(root / "bad" / "a.exr")], "mesh": str(root / "blob.ply"),
+         "cameras": str(root / "sparse" / "0")},
+    ]
+    manifest.write_text("".join(json.dumps(row) + "\n" for row in rows_))
+    result = batch.fit_batch(manifest, tmp_path / "out", client=client)
+    records = {r["id"]: r for r in result.records}
+    assert [records[i]["status"] for i in ("plain", "shadowed", "size")] == ["ok", "ok", "failed"], result.failed
+    assert records["size"]["error"] == (f"{root / 'bad' / 'a.exr'}: image is {CAPTURE_W + 2}x{CAPTURE_H} but its "
+                                        f"camera (camera 1 (image 'a.exr') in {root / 'sparse' / '0'}) is "
+                                        f"{CAPTURE_W}x{CAPTURE_H}")
+    for name, shadows in (("plain", None), ("shadowed", "transfer vectors, 8 rays per pixel")):
+        coeffs, document = read_coefficients(tmp_path / "out" / f"{name}.json", with_document=True)
+        np.testing.assert_allclose(coeffs, truth, atol=1e-5)
+        source = document["source"]
+        assert source["mesh"] == str(root / "blob.ply") and source["shadows"] == shadows
+        assert [Path(p).name for p in source["images"]] == ["a.exr", "b.exr", "c.exr", "d.exr"]
+        assert "--mesh" in document["command"] and "--cameras" in document["command"]
+    assert_clean(tmp_path / "out", ["plain", "shadowed"])
 
 
 def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):

@@ -17,12 +17,10 @@ from typer.testing import CliRunner
 
 import invlight as il
 from invlight import geometry
-from invlight.cameras import PinholeCamera
-from invlight.capture import mesh_normals
 from invlight.cli import app
 from invlight.io import write_cameras, write_image
 
-from helpers import random_lighting
+from helpers import capture_views, random_lighting, render_capture
 
 runner = CliRunner()
 W, H = 48, 36
@@ -36,23 +34,6 @@ def _no_persistent_cache(monkeypatch):
     monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
 
 
-def _views():
-    # Not in name order in the file (c, a, d, b): the folder is read in name order.
-    eyes = {"c.exr": (0.5, -3.0, 1.2), "a.exr": (3.0, 1.0, 1.0), "d.exr": (-0.4, 0.3, -3.2),
-            "b.exr": (-3.0, 1.0, -0.5)}
-    return [(name, PinholeCamera.look_at(eye, width=W, height=H, fx=44.0, k1=-0.03 if name == "a.exr" else 0.0,
-                                         up=(0.0, 1.0, 0.0) if name == "d.exr" else (0.0, 0.0, 1.0)))
-            for name, eye in eyes.items()]
-
-
-def _render(folder, mesh, views, truth):
-    folder.mkdir(exist_ok=True)
-    normals = mesh_normals(mesh, views).normals
-    for (name, _), normal_map in zip(views, normals):
-        image = np.asarray(il.shade(truth, normal_map), np.float32)
-        write_image(folder / name, np.where(np.any(normal_map != 0, -1, keepdims=True), image, 0.0))
-
-
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
     """A COLMAP workspace (sparse/0 text, images/) and a transforms.json beside it."""
@@ -61,11 +42,11 @@ def capture(tmp_path_factory):
     mesh.export(root / "blob.ply")
     mesh = geometry.load_mesh(root / "blob.ply")  # exactly what the CLI will read
     truth = random_lighting(7).astype(np.float64)
-    views = _views()
+    views = capture_views(W, H)
     (root / "sparse").mkdir()
     write_cameras(root / "sparse" / "0", views, format="colmap-text")
     write_cameras(root / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
-    _render(root / "images", mesh, views, truth)
+    render_capture(root / "images", mesh, views, truth)
     return root, truth
 
 
@@ -216,19 +197,13 @@ def test_shadows_model_the_cast_shadows_that_bias_the_plain_fit(tmp_path):
     """Images with the blob's own cast shadows (pixel = T·L/π, T ray cast at 64 samples, the
     seed the CLI uses): ``--shadows --samples 64`` recovers the lighting to float32 rounding,
     the plain fit, which models no shadow, is off by far more (observed: 2e-6 against 0.1)."""
-    from invlight.transfer import pixel_transfer, shade_transfer
-
     mesh_path = tmp_path / "blob.ply"
     geometry.primitive("blob", subdivisions=3).export(mesh_path)
     mesh = geometry.load_mesh(mesh_path)
     truth = random_lighting(11).astype(np.float64)
-    views = _views()
+    views = capture_views(W, H)
     write_cameras(tmp_path / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
-    (tmp_path / "images").mkdir()
-    for name, camera in views:
-        transfer = pixel_transfer(mesh, geometry.render_normals(mesh, camera), samples=64)
-        image = np.asarray(shade_transfer(truth, transfer), np.float32)
-        write_image(tmp_path / "images" / name, image)
+    render_capture(tmp_path / "images", mesh, views, truth, shadow_samples=64)
     arguments = [tmp_path / "images", "--mesh", mesh_path, "--cameras", tmp_path / "transforms.json"]
     shadowed, plain = tmp_path / "shadowed.json", tmp_path / "plain.json"
     report = tmp_path / "report.html"

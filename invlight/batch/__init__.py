@@ -24,7 +24,14 @@ from invlight.batch._items import (
     fit_item,
     prefilter_item,
 )
-from invlight.batch._manifest import FIT_OPTIONS, NOT_PER_ROW, FitItem, manifest_items, read_manifest
+from invlight.batch._manifest import (
+    CAPTURE_OPTIONS,
+    FIT_OPTIONS,
+    NOT_PER_ROW,
+    FitItem,
+    manifest_items,
+    read_manifest,
+)
 from invlight.batch._run import (
     CONNECT_TIMEOUT,
     BatchResult,
@@ -54,6 +61,7 @@ __all__ = [
     "FitItem",
     "PrefilterItem",
     "FIT_OPTIONS",
+    "CAPTURE_OPTIONS",
     "NOT_PER_ROW",
     "RECORD_FIELDS",
     "STATUSES",

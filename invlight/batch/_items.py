@@ -25,6 +25,7 @@ import numpy as np
 
 import invlight.fit as fit_package  # the solvers load on first use, in the worker (PEP 562)
 from invlight import envmap as envmaps
+from invlight.capture import capture_source, image_normals
 from invlight.errors import InvlightError, check_choice
 from invlight.frames import FRAMES
 from invlight.io import read_coefficients, read_envmap, read_fit_inputs, write_coefficients
@@ -238,20 +239,27 @@ def fit_item(item, outdir: str) -> dict:
     def work():
         options = item.fit_arguments()
         frame = options.pop("frame", "world")
-        inputs = read_fit_inputs(list(item.images), item.normals, mask=options.pop("mask", None),
+        images, normals, transfer, label = list(item.images), item.normals, None, "the normal map"
+        source = {"normals": item.normals}
+        if item.mesh is not None:  # as `invlight fit IMAGES --mesh MESH --cameras FILE`
+            capture = item.capture_arguments()
+            images, normals, transfer, _ = image_normals(images, item.mesh, item.cameras, **capture)
+            label, source = f"the normals of {item.mesh}", capture_source(item.mesh, item.cameras, **capture)
+        inputs = read_fit_inputs(images, normals, mask=options.pop("mask", None),
                                  albedo=options.pop("albedo", None),
                                  colorspace=options.pop("colorspace", "auto"),
-                                 clip_level=options.pop("clip_level", None))
+                                 clip_level=options.pop("clip_level", None), normals_label=label)
         result = fit_package.fit_lighting(
             inputs.images, inputs.normals, mask=inputs.mask, albedo=inputs.albedo,
             albedo_known=inputs.albedo_known, saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None else None, **options)
+            clip_level=inputs.clip_level if inputs.saturated is not None else None, transfer=transfer,
+            **options)
         if not bool(np.asarray(result.success)):
             raise InvlightError(f"fit failed: {result.message}")
         statistics = result.statistics()
         metadata = {
             "fit": statistics,
-            "source": {"images": [str(p) for p in inputs.paths], "normals": item.normals,
+            "source": {"images": [str(p) for p in inputs.paths], **source,
                        "encodings": sorted(set(inputs.encodings))},
             "command": item.command(),
             "batch": {"id": item.id, "row": item.row},

@@ -1,8 +1,9 @@
 """Manifests: one row per fit (CSV or JSON lines), read into :class:`FitItem` values.
 
-A row's columns are ``id``, ``images``, ``normals`` and any option of ``invlight fit`` under its
-command-line name without the dashes (``robust``, ``robust-scale`` or ``robust_scale``, ``clip``,
-...). Each value is checked here with the library's own checks and vocabularies, and a bad
+A row's columns are ``id``, ``images``, ``normals`` (or ``mesh`` and ``cameras``: the normals are
+then ray cast through the cameras, as ``invlight fit --mesh --cameras`` does) and any option of
+``invlight fit`` under its command-line name without the dashes (``robust``, ``robust-scale`` or
+``robust_scale``, ``clip``, ``flat``, ``shadows``, ...). Each value is checked here with the library's own checks and vocabularies, and a bad
 value makes that row's item fail with the message; it never stops the others.
 """
 
@@ -19,12 +20,14 @@ from typing import Any, Callable, Iterable, Mapping, Optional
 from invlight.errors import InvlightError, check_choice, check_clip_level, check_ridge
 from invlight.fit import ROBUST_LOSSES
 from invlight.frames import FRAMES
+from invlight.geometry import PRIMITIVES
 from invlight.io import COLORSPACES, check_readable, parse_albedo
 
 __all__ = [
     "FitItem",
     "UnreadableRow",
     "FIT_OPTIONS",
+    "CAPTURE_OPTIONS",
     "NOT_PER_ROW",
     "ID_PATTERN",
     "read_manifest",
@@ -79,6 +82,20 @@ def _text(name: str, value) -> str:
     return value
 
 
+def _samples(name: str, value) -> int:
+    number = _number(name, value)
+    if not (number.is_integer() and number >= 1):
+        raise InvlightError(f"{name} must be a positive integer; got {value!r}")
+    return int(number)
+
+
+def _mesh(name: str, value, base: Path) -> str:
+    """A mesh file (relative to the manifest) or a primitive's name, as ``--mesh`` takes."""
+    text = _text(name, value)
+    path = _resolve(text, base)
+    return text if text in PRIMITIVES and not path.exists() else str(path)
+
+
 def _albedo(name: str, value, base: Path):
     """As ``--albedo``: a number, r,g,b, 'unknown' or a map file (relative to the manifest)."""
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -124,6 +141,21 @@ FIT_OPTIONS: dict[str, tuple[Callable[[str, Any, Path], Any], str]] = {
     "frame": (lambda name, value, base: check_choice(name, value, tuple(FRAMES)), "frame"),
 }
 
+#: The options of ``invlight fit --mesh MESH --cameras FILE`` a row with ``mesh`` and ``cameras``
+#: columns may set: column → ``(parse(column, value, base) -> value, argument of
+#: :func:`invlight.capture.image_normals`)``; ``mesh`` and ``cameras`` are paths relative to the
+#: manifest (``mesh`` may also name a primitive, as ``--mesh`` does).
+CAPTURE_OPTIONS: dict[str, tuple[Callable[[str, Any, Path], Any], str]] = {
+    "mesh": (_mesh, "mesh"),
+    "cameras": (lambda name, value, base: str(_resolve(_text(name, value), base)), "cameras"),
+    "flat": (lambda name, value, base: _flag(name, value), "smooth"),
+    "shadows": (lambda name, value, base: _flag(name, value), "shadow_samples"),
+    "samples": (lambda name, value, base: _samples(name, value), "shadow_samples"),
+}
+
+#: Visibility rays per pixel of ``shadows`` without ``samples``: ``invlight fit --samples``'s default.
+DEFAULT_SAMPLES = 256
+
 #: ``invlight fit`` options a row cannot set, with the reason (the message of the row's error).
 NOT_PER_ROW = {
     "output": "a batch item writes OUTDIR/<id>.json",
@@ -132,11 +164,6 @@ NOT_PER_ROW = {
     "residuals": "a batch item writes its coefficient file only",
     "report": "a batch item writes its coefficient file only",
     "per-image": "a batch item is one fit: give one row per image",
-    "mesh": "not in batches yet: write the normals with `invlight normals` and give a normals column",
-    "cameras": "not in batches yet: write the normals with `invlight normals` and give a normals column",
-    "flat": "not in batches yet (it goes with mesh)",
-    "shadows": "not in batches yet (it goes with mesh)",
-    "samples": "not in batches yet (it goes with mesh and shadows)",
     "model": "not in batches yet: the summary table has columns for the SH fit only (--model sh)",
     "lights": "not in batches yet (it goes with --model directional)",
     "ambient": "not in batches yet (it goes with --model directional)",
@@ -162,12 +189,17 @@ class FitItem:
         The data row, from 0 (header and blank lines not counted).
     images : tuple of str
         A folder or image files, as absolute paths (relative ones are relative to the manifest).
-    normals : str
-        The normal map file.
+    normals : str or None
+        The normal map file (None when ``mesh`` and ``cameras`` give the normals).
     options : dict
         Checked ``invlight fit`` options by column name (``{"robust": "huber", ...}``).
     error : str or None
         Why the row cannot be fitted (its item then fails with this message).
+    mesh, cameras : str or None
+        The mesh (a file, or a primitive's name) and the camera file whose rays give the
+        normals (:func:`invlight.capture.image_normals`), instead of ``normals``.
+    capture : dict
+        Checked :data:`CAPTURE_OPTIONS` other than mesh and cameras (``{"flat": True, ...}``).
     """
 
     id: str
@@ -176,23 +208,43 @@ class FitItem:
     normals: Optional[str] = None
     options: dict = field(default_factory=dict)
     error: Optional[str] = None
+    mesh: Optional[str] = None
+    cameras: Optional[str] = None
+    capture: dict = field(default_factory=dict)
 
     def fit_arguments(self) -> dict:
         """The options as keyword arguments of :func:`invlight.fit.fit_lighting` and
         :func:`invlight.io.read_fit_inputs` (``clip`` → ``clip_level``, ...)."""
         return {FIT_OPTIONS[name][1]: value for name, value in self.options.items()}
 
+    def capture_arguments(self) -> dict:
+        """``smooth`` and ``shadow_samples`` of :func:`invlight.capture.image_normals` (and of
+        :func:`invlight.capture.capture_source`) for a row with ``mesh`` and ``cameras``."""
+        shadows = self.capture.get("shadows", False)
+        return {"smooth": not self.capture.get("flat", False),
+                "shadow_samples": self.capture.get("samples", DEFAULT_SAMPLES) if shadows else None}
+
     def fingerprint(self) -> dict:
         """What the item's output depends on, as JSON values: a rerun skips an item whose file
         records the same fingerprint."""
-        return {"images": list(self.images), "normals": self.normals,
-                "options": {name: self.options[name] for name in sorted(self.options)}}
+        fingerprint = {"images": list(self.images), "normals": self.normals,
+                       "options": {name: self.options[name] for name in sorted(self.options)}}
+        if self.mesh is not None:  # rows with a normals column keep the fingerprint they had
+            fingerprint.update(mesh=self.mesh, cameras=self.cameras, capture=self.capture_arguments())
+        return fingerprint
 
     def command(self) -> str:
         """The ``invlight fit`` command that fits this item on its own."""
         import shlex
 
-        words = ["invlight", "fit", *self.images, str(self.normals)]
+        if self.mesh is None:
+            words = ["invlight", "fit", *self.images, str(self.normals)]
+        else:
+            capture = self.capture_arguments()
+            words = ["invlight", "fit", *self.images, "--mesh", self.mesh, "--cameras", str(self.cameras)]
+            words += [] if capture["smooth"] else ["--flat"]
+            if capture["shadow_samples"] is not None:
+                words += ["--shadows", "--samples", str(capture["shadow_samples"])]
         for name in sorted(self.options):
             value = self.options[name]
             if isinstance(value, bool):
@@ -224,18 +276,36 @@ def _item(row: int, values: Mapping[str, Any], base: Path) -> FitItem:
             images = [part.strip() for part in images.split(IMAGES_SEPARATOR) if part.strip()]
         elif not (isinstance(images, list) and all(isinstance(p, str) for p in images)):
             raise InvlightError(f"images must be a path or a list of paths; got {images!r}")
-        if normals is None:
-            raise InvlightError("no normals (a .npy or EXR normal map)")
+        capture = {name: CAPTURE_OPTIONS[name][0](name, cells.pop(name), base)
+                   for name in list(cells) if name in CAPTURE_OPTIONS}
+        mesh, cameras = capture.pop("mesh", None), capture.pop("cameras", None)
+        # The rules of `invlight fit`: NORMALS, or --mesh with --cameras (and their options).
+        if mesh is not None and normals is not None:
+            raise InvlightError("normals given together with mesh: mesh and cameras give the normals "
+                                "(ray cast through the cameras), so give one or the other")
+        if mesh is None:
+            given = {"cameras": cameras, "flat": capture.get("flat") or None,
+                     "shadows": capture.get("shadows") or None, "samples": capture.get("samples")}
+            for name, value in given.items():
+                if value is not None:
+                    raise InvlightError(f"{name} needs a mesh column (the normals are then ray cast)")
+            if normals is None:
+                raise InvlightError("no normals (a .npy or EXR normal map, or mesh and cameras columns)")
+        elif cameras is None:
+            raise InvlightError("mesh needs a cameras column (the cameras that took the images)")
+        if "samples" in capture and not capture.get("shadows", False):
+            raise InvlightError("samples goes with shadows (the visibility rays per pixel)")
         options = {}
         for name, value in cells.items():
             if name in NOT_PER_ROW:
                 raise InvlightError(f"{name}: {NOT_PER_ROW[name]}")
             if name not in FIT_OPTIONS:
-                raise InvlightError(f"unknown option {name!r}; a row takes id, images, normals and "
-                                    f"{', '.join(FIT_OPTIONS)}")
+                raise InvlightError(f"unknown option {name!r}; a row takes id, images, normals (or "
+                                    f"{', '.join(CAPTURE_OPTIONS)}) and {', '.join(FIT_OPTIONS)}")
             options[name] = FIT_OPTIONS[name][0](name, value, base)
         return FitItem(id=item_id, row=row, images=tuple(str(_resolve(p, base)) for p in images),
-                       normals=str(_resolve(_text("normals", normals), base)), options=options)
+                       normals=None if normals is None else str(_resolve(_text("normals", normals), base)),
+                       options=options, mesh=mesh, cameras=cameras, capture=capture)
     except InvlightError as error:
         return FitItem(id=item_id, row=row, error=f"row {row}: {error}")
 

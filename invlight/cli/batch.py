@@ -64,8 +64,9 @@ def _run(run) -> None:
 def fit(
     manifest: Path = typer.Argument(..., help="CSV (header row) or JSON lines (.jsonl): one row per "
                                     "fit with id, images (a folder or files, ';'-separated in CSV), "
-                                    "normals and any `invlight fit` option by name "
-                                    f"({', '.join(batches.FIT_OPTIONS)})."),
+                                    "normals (or mesh and cameras, as fit --mesh --cameras) and any "
+                                    "`invlight fit` option by name "
+                                    f"({', '.join([*batches.FIT_OPTIONS, *batches.CAPTURE_OPTIONS])})."),
     output: Path = typer.Option(..., "--output", "-o", help="Output folder: <id>.json per item, "
                                 "summary.parquet, summary.csv."),
     workers: Optional[int] = typer.Option(None, "--workers", help=_WORKERS_HELP),
