@@ -41,7 +41,7 @@ import numpy as np
 from invlight.errors import InvlightError, describe_shape
 from invlight.fit import COEFFICIENT_NAMES, used_pixels
 from invlight.frames import change_frame, frame_matrix
-from invlight.io import atomic_write
+from invlight.io import atomic_write, json_default
 from invlight.irradiance import quadratic_form_entries, shade, stack_matrix
 from invlight.prefiltering import irradiance_map
 from invlight.transfer import shade_transfer
@@ -241,19 +241,9 @@ def _mesh_data(mesh, frame: str) -> dict:
             "faces": _base64(faces, "<u4"), "vertex_count": len(vertices), "face_count": len(faces)}
 
 
-def _plain(value):
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
 def _script_json(document) -> str:
     """JSON that can sit inside a <script> element: no "<", so never "</script>"."""
-    text = json.dumps(document, default=_plain, allow_nan=False, separators=(",", ":"))
+    text = json.dumps(document, default=json_default, allow_nan=False, separators=(",", ":"))
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 

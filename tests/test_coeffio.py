@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import invlight as il
-from invlight.io import coefficients_document
+from invlight.io import coefficients_document, json_default
 
 
 def coeffs(seed=0):
@@ -36,6 +36,20 @@ def test_json_document_layout_is_conventions(tmp_path):
     matrices = np.asarray(document["irradiance_matrix"])
     assert matrices.shape == (3, 4, 4)
     np.testing.assert_allclose(matrices, il.irradiance_matrix(c.astype(np.float32)), rtol=1e-5, atol=1e-6)
+
+
+def test_json_default_writes_numpy_values_paths_and_arrays():
+    """The one JSON default of the coefficient files and the viewer page."""
+    from pathlib import Path
+
+    import jax.numpy as jnp
+
+    values = {"f": np.float32(1.5), "i": np.int64(3), "b": np.bool_(True), "a": np.arange(3),
+              "p": Path("a/b.json"), "j": jnp.asarray([0.25, 2.0])}
+    assert json.loads(json.dumps(values, default=json_default)) == {
+        "f": 1.5, "i": 3, "b": True, "a": [0, 1, 2], "p": "a/b.json", "j": [0.25, 2.0]}
+    with pytest.raises(TypeError, match="not JSON serialisable: object"):
+        json.dumps({"x": object()}, default=json_default)
 
 
 def test_npy_round_trip_and_reading_plain_arrays(tmp_path):

@@ -26,6 +26,7 @@ __all__ = [
     "read_lights",
     "write_coefficients",
     "coefficients_document",
+    "json_default",
     "COEFFICIENT_FORMAT",
     "COEFFICIENT_FORMAT_VERSION",
 ]
@@ -84,8 +85,26 @@ def coefficients_document(
     return document
 
 
-def _to_json(value):
-    if isinstance(value, (np.floating, np.integer)):
+def json_default(value):
+    """The ``default=`` of :func:`json.dumps` for the values invlight's documents hold.
+
+    Parameters
+    ----------
+    value : numpy scalar, numpy or JAX array, Path
+        A value :mod:`json` cannot write itself.
+
+    Returns
+    -------
+    int, float, bool, str or list
+        NumPy scalars as Python numbers (``np.bool_`` as bool), arrays (anything with
+        ``__array__``) as nested lists, paths as strings.
+
+    Raises
+    ------
+    TypeError
+        Any other type (as :func:`json.dumps` expects of ``default``).
+    """
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
         return value.item()
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -125,7 +144,7 @@ def write_coefficients(
         raise InvlightError(f"{path}: coefficient files end in .json or .npy; got {suffix!r}")
     document = coefficients_document(coeffs, frame=frame, metadata=metadata)
     try:
-        text = json.dumps(document, indent=1, default=_to_json, allow_nan=False)
+        text = json.dumps(document, indent=1, default=json_default, allow_nan=False)
     except (TypeError, ValueError) as error:  # NaN/Inf or an object JSON cannot hold, in metadata
         raise InvlightError(f"{path}: metadata cannot be written as JSON ({error})") from None
     return atomic_write(path, text + "\n", exclusive=exclusive)
