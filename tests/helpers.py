@@ -14,7 +14,7 @@ import numpy as np
 import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives", "capture_views", "render_capture"]
+           "random_lighting", "render", "directional_derivatives", "capture_views", "render_capture", "unit_vectors"]
 
 
 def eq3_basis(d):
@@ -89,6 +89,12 @@ VIEWS = [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)]
 
 def multiview(size=32, dtype=np.float32):
     return np.stack([sphere_view(size, d, dtype) for d in VIEWS])
+
+
+def unit_vectors(count, seed=0, dtype=np.float64):
+    """(count, 3) unit vectors, uniform on the sphere (normalised Gaussians of ``seed``)."""
+    v = np.random.default_rng(seed).normal(size=(count, 3))
+    return (v / np.linalg.norm(v, axis=-1, keepdims=True)).astype(dtype)
 
 
 def random_lighting(seed, dtype=np.float32):

@@ -13,6 +13,8 @@ from invlight import envmap as em
 from invlight.errors import InvlightError
 from invlight.frames import frame_matrix
 
+from helpers import unit_vectors
+
 # One small shape per format (cube: 6 faces of 8; crosses: faces of 8).
 SHAPES = {
     "latlong": (16, 32),
@@ -24,11 +26,6 @@ SHAPES = {
     "hcross": (24, 32),
 }
 ODD = {"angular": (25, 25), "mirrorball": (25, 25), "latlong": (15, 30)}
-
-
-def unit_vectors(count, seed=0):
-    v = np.random.default_rng(seed).normal(size=(count, 3))
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def angle_between(a, b):

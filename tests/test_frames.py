@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 import invlight as il
 
+from helpers import unit_vectors
+
 
 def random_orthogonal(seed, reflect=False):
     rng = np.random.default_rng(seed)
@@ -21,11 +23,6 @@ def random_orthogonal(seed, reflect=False):
     if reflect:
         q = q @ np.diag([1.0, 1.0, -1.0])
     return q
-
-
-def unit_vectors(count, seed=0):
-    v = np.random.default_rng(seed).normal(size=(count, 3))
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def directional(direction, order=2):

@@ -20,16 +20,14 @@ from invlight.cli import app
 from invlight.errors import InvlightError
 from invlight.frames import frame_matrix
 
+from helpers import random_lighting, unit_vectors
+
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
 def lighting():
-    rng = np.random.default_rng(7)
-    coeffs = rng.normal(scale=0.3, size=(9, 3))
-    coeffs[0] += (3.0, 2.6, 2.2)
-    normals = rng.normal(size=(40, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    coeffs, normals = random_lighting(7, np.float64), unit_vectors(40, seed=7)
     return coeffs, normals
 
 

@@ -26,6 +26,8 @@ import invlight as il
 from invlight import interop
 from invlight.frames import frame_matrix
 
+from helpers import random_lighting, unit_vectors
+
 #: one node process (~10 s with JAX's first compilations) for the whole module
 pytestmark = pytest.mark.slow
 
@@ -64,11 +66,7 @@ def _in_frame(normals_world, frame):
 
 @pytest.fixture(scope="module")
 def lighting():
-    rng = np.random.default_rng(13)
-    coeffs = rng.normal(scale=0.3, size=(9, 3))
-    coeffs[0] += (3.0, 2.6, 2.2)
-    normals = rng.normal(size=(64, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    coeffs, normals = random_lighting(13, np.float64), unit_vectors(64, seed=13)
     # E well above 0 everywhere, so that 1e-5 relative means 1e-5 of the light
     assert _world_irradiance(coeffs, normals).min() > 0.2 * _world_irradiance(coeffs, normals).max()
     return coeffs, normals

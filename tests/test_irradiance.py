@@ -13,14 +13,10 @@ from jax.test_util import check_grads
 import invlight as il
 from invlight import sh
 
+from helpers import unit_vectors
+
 UNIFORM = np.zeros((9, 3), np.float32)
 UNIFORM[0] = 2 * math.sqrt(math.pi)  # uniform unit radiance: L00 = ∫ 1 · Y00 = 4π · 1/(2√π)
-
-
-def unit_vectors(count, seed=0, dtype=np.float32):
-    rng = np.random.default_rng(seed)
-    v = rng.normal(size=(count, 3))
-    return (v / np.linalg.norm(v, axis=-1, keepdims=True)).astype(dtype)
 
 
 def random_coeffs(seed=0, rows=9, dtype=np.float32):
@@ -31,7 +27,7 @@ def random_coeffs(seed=0, rows=9, dtype=np.float32):
 
 
 def test_uniform_unit_radiance_gives_pi_everywhere():
-    n = unit_vectors(1000)
+    n = unit_vectors(1000, dtype=np.float32)
     np.testing.assert_allclose(il.irradiance(UNIFORM, n), math.pi, rtol=1e-6)
     np.testing.assert_allclose(
         il.irradiance_from_matrix(il.irradiance_matrix(UNIFORM), n), math.pi, rtol=1e-6
@@ -42,7 +38,7 @@ def test_uniform_unit_radiance_gives_pi_everywhere():
 
 
 def test_white_surface_under_uniform_light_has_value_one():
-    n = unit_vectors(100)
+    n = unit_vectors(100, dtype=np.float32)
     np.testing.assert_allclose(il.shade(UNIFORM, n), 1.0, rtol=1e-6)
     np.testing.assert_allclose(il.shade(UNIFORM, n, albedo=0.25), 0.25, rtol=1e-6)
 
@@ -62,7 +58,7 @@ def test_eq7_equals_eq12_equals_eq13():
 
 
 def test_eq7_equals_eq12_in_float32():
-    n = unit_vectors(500)
+    n = unit_vectors(500, dtype=np.float32)
     c = random_coeffs()
     a = il.irradiance(c, n)
     b = il.irradiance_from_matrix(il.irradiance_matrix(c), n)
@@ -157,7 +153,7 @@ def test_any_order_matches_addition_theorem(order):
 
 
 def test_irradiance_is_linear_in_coefficients():
-    n = unit_vectors(64)
+    n = unit_vectors(64, dtype=np.float32)
     a, b = random_coeffs(1), random_coeffs(2)
     np.testing.assert_allclose(
         il.irradiance(2.0 * a - 3.0 * b, n), 2.0 * il.irradiance(a, n) - 3.0 * il.irradiance(b, n),
@@ -169,7 +165,7 @@ def test_irradiance_is_linear_in_coefficients():
 
 
 def test_shade_is_albedo_times_irradiance_over_pi():
-    n = unit_vectors(12).reshape(3, 4, 3)
+    n = unit_vectors(12, dtype=np.float32).reshape(3, 4, 3)
     c = random_coeffs(3)
     e = np.asarray(il.irradiance(c, n))
     per_channel = np.array([0.2, 0.5, 0.9], np.float32)
@@ -182,13 +178,13 @@ def test_shade_is_albedo_times_irradiance_over_pi():
 
 
 def test_shade_normalises_normals():
-    n = unit_vectors(10)
+    n = unit_vectors(10, dtype=np.float32)
     c = random_coeffs(4)
     np.testing.assert_allclose(il.shade(c, 3.5 * n), il.shade(c, n), rtol=1e-5, atol=1e-6)
 
 
 def background_normals():
-    n = unit_vectors(6)
+    n = unit_vectors(6, dtype=np.float32)
     n[1] = 0.0
     n[3] = np.nan
     n[4] = [np.inf, 0.0, 0.0]
@@ -244,7 +240,7 @@ def test_check_grads_shade():
 
 
 def test_float32_gradients_match_float64():
-    n32 = unit_vectors(16)
+    n32 = unit_vectors(16, dtype=np.float32)
     c32 = random_coeffs(10)
     g32 = jax.grad(lambda c: jnp.sum(il.shade(c, n32) ** 2))(c32)
     with jax.enable_x64(True):
@@ -257,7 +253,7 @@ def test_float32_gradients_match_float64():
 
 @pytest.mark.parametrize("shape", [(), (7,), (5, 6), (2, 5, 6)])
 def test_batch_shapes_and_jit_equals_eager(shape):
-    n = unit_vectors(int(np.prod(shape, dtype=int)) or 1).reshape(shape + (3,))
+    n = unit_vectors(int(np.prod(shape, dtype=int)) or 1, dtype=np.float32).reshape(shape + (3,))
     c = random_coeffs(11)
     for function in (il.irradiance, il.shade, il.irradiance_polynomial):
         eager = function(c, n)
@@ -269,7 +265,7 @@ def test_batch_shapes_and_jit_equals_eager(shape):
 
 
 def test_vmap_over_lightings_and_images():
-    n = unit_vectors(20).reshape(4, 5, 3)
+    n = unit_vectors(20, dtype=np.float32).reshape(4, 5, 3)
     cs = np.stack([random_coeffs(s) for s in range(3)])
     batched = jax.vmap(lambda c: il.shade(c, n))(cs)
     for k in range(3):
@@ -280,7 +276,7 @@ def test_vmap_over_lightings_and_images():
 
 
 def test_dtype_preserved():
-    n = unit_vectors(4)
+    n = unit_vectors(4, dtype=np.float32)
     c = random_coeffs(12)
     for function in (il.irradiance, il.shade):
         assert function(c, n).dtype == jnp.float32
@@ -295,7 +291,7 @@ def test_dtype_preserved():
 
 
 def test_float32_close_to_float64():
-    n = unit_vectors(100)
+    n = unit_vectors(100, dtype=np.float32)
     c = random_coeffs(13)
     e32 = np.asarray(il.irradiance(c, n))
     with jax.enable_x64(True):

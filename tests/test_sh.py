@@ -12,14 +12,8 @@ import scipy.integrate
 import scipy.special
 
 import invlight as il
-from helpers import eq3_basis
+from helpers import eq3_basis, unit_vectors
 from invlight import sh
-
-
-def unit_vectors(count, seed=0):
-    rng = np.random.default_rng(seed)
-    v = rng.normal(size=(count, 3))
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def sphere_quadrature(degree):
