@@ -25,6 +25,8 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+import lazy_loader
+
 from invlight.errors import InvlightError
 from invlight.sh import (
     clamped_cosine_coefficient,
@@ -198,15 +200,9 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    module_name = _LAZY.get(name)
-    if module_name is None:
-        raise AttributeError(f"module 'invlight' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"invlight.{module_name}"), name)
-    globals()[name] = value
-    return value
+# lazy_loader (scikit-image's): the one lazy-attribute mechanism of invlight and invlight.fit.
+__getattr__ = lazy_loader.attach(
+    __name__, submod_attrs={module: [n for n, m in _LAZY.items() if m == module] for module in set(_LAZY.values())})[0]
 
 
 def __dir__():

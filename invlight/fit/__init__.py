@@ -74,6 +74,8 @@ copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`c
 
 from __future__ import annotations
 
+import lazy_loader
+
 from invlight.fit._vocabulary import (
     COEFFICIENT_NAMES,
     FLOAT_COUNT_PIXELS,
@@ -114,15 +116,9 @@ _LAZY = {
 }
 
 
-def __getattr__(name):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'invlight.fit' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"invlight.fit.{module}"), name)
-    globals()[name] = value
-    return value
+# The same mechanism as invlight's own lazy attributes (lazy_loader, scikit-image's).
+__getattr__ = lazy_loader.attach(
+    __name__, submod_attrs={module: [n for n, m in _LAZY.items() if m == module] for module in set(_LAZY.values())})[0]
 
 
 def __dir__():
