@@ -292,3 +292,24 @@ def test_failed_fit_exits_non_zero_without_output(tmp_path):
     assert result.exit_code == 1
     assert "fit failed: the normals do not determine all 9 coefficients" in result.stderr
     assert not (tmp_path / "c.json").exists()
+
+
+def test_preview_views_are_not_mirrored():
+    """--preview's spheres are seen by invlight.geometry.Camera (right = forward × up,
+    docs/conventions.md's world frame, z up): from +x the image's right edge is the +y side of
+    the sphere and its top +z; from −x the right edge is −y. A hand-made view that put −y on
+    the right from +x (as the preview once did) fails here."""
+    from invlight.cli.fit import PREVIEW_VIEWS
+    from invlight.geometry import sphere_normals
+
+    expected = {"+x": ((1, 0, 0), (0, 1, 0)), "−x": ((-1, 0, 0), (0, -1, 0))}
+    assert [title.split()[2] for title, _ in PREVIEW_VIEWS] == list(expected)
+    for (title, camera), (centre, right) in zip(PREVIEW_VIEWS, expected.values()):
+        normals = sphere_normals(camera).normals
+        size = normals.shape[0]
+        middle = normals[size // 2]
+        edge = middle[np.flatnonzero(np.any(middle != 0, axis=-1))[-1]]  # rightmost sphere pixel
+        np.testing.assert_allclose(edge, right, atol=0.2, err_msg=title)
+        top = normals[np.flatnonzero(np.any(normals[:, size // 2] != 0, axis=-1))[0], size // 2]
+        np.testing.assert_allclose(top, (0, 0, 1), atol=0.2, err_msg=title)
+        np.testing.assert_allclose(normals[size // 2, size // 2], centre, atol=0.02, err_msg=title)

@@ -23,7 +23,7 @@ from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_f
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
-from invlight.geometry import load_mesh_or_primitive
+from invlight.geometry import load_mesh_or_primitive, orthographic_camera, sphere_normals
 from invlight.io import (
     collect_image_paths,
     read_fit_inputs,
@@ -97,23 +97,23 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
     return list(paths), None
 
 
+#: The two views of ``--preview``: (panel title, orthographic camera of the unit sphere), the
+#: cameras of :class:`invlight.geometry.Camera` (right = forward × up: seen from +x, +y is on
+#: the right), so the preview is not mirrored against the renders and normal maps.
+PREVIEW_VIEWS = tuple(
+    (title, orthographic_camera(eye, width=_PREVIEW_SIZE, view_height=2.0))
+    for title, eye in (("seen from +x (world)", (3.0, 0.0, 0.0)), ("seen from −x (world), z up", (-3.0, 0.0, 0.0))))
+
+
 def _sphere_preview(coeffs, frame: str):
-    """Two orthographic views (H, W, 3) of a white sphere lit by ``coeffs``: from +x and from −x."""
+    """The :data:`PREVIEW_VIEWS` (H, W, 3) of a white unit sphere lit by ``coeffs``."""
     import numpy as np
 
     import invlight as il
 
-    size = _PREVIEW_SIZE
-    rows, columns = np.mgrid[0:size, 0:size]
-    u = 2 * (columns + 0.5) / size - 1
-    v = 1 - 2 * (rows + 0.5) / size
-    r2 = u * u + v * v
-    depth = np.sqrt(np.clip(1 - r2, 0, None))
     views = []
-    for sign in (1.0, -1.0):
-        # World frame, z up; the camera on the ±x axis looking at the origin, image right = ∓y.
-        world = np.stack([sign * depth, -sign * u, v], axis=-1)
-        world[r2 >= 1] = 0
+    for _, camera in PREVIEW_VIEWS:
+        world = sphere_normals(camera).normals  # world frame; (0, 0, 0) off the sphere
         normals = world @ frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
         views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
     return views
@@ -399,10 +399,11 @@ def fit(
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
 
-                front, back = _sphere_preview(coeffs, frame)
+                # A labelled figure, not io.write_preview's tone-mapped PNG: its colour bar
+                # reads the linear values, which a tone curve would not keep.
                 written.append(write_labelled_panels(
-                    _indexed(preview, i, len(fits)), [front, back],
-                    titles=["seen from +x (world)", "seen from −x (world), z up"],
+                    _indexed(preview, i, len(fits)), _sphere_preview(coeffs, frame),
+                    titles=[title for title, _ in PREVIEW_VIEWS],
                     title=f"a white sphere under the recovered lighting ({title})",
                     value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
