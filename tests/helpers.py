@@ -14,7 +14,7 @@ import numpy as np
 import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives", "capture_views", "render_capture", "unit_vectors"]
+           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors"]
 
 
 def eq3_basis(d):
@@ -132,6 +132,16 @@ def capture_views(width, height):
                                          k1=-0.03 if name == "a.exr" else 0.0,
                                          up=(0.0, 1.0, 0.0) if name == "d.exr" else (0.0, 0.0, 1.0)))
             for name, eye in eyes.items()]
+
+
+def write_capture_cameras(root, views):
+    """``views`` as a COLMAP text model in ``root/sparse/0`` (image names as given) and as
+    ``root/transforms.json`` (NeRF file paths ``images/<name without extension>``)."""
+    from invlight.io import write_cameras
+
+    (root / "sparse").mkdir(exist_ok=True)
+    write_cameras(root / "sparse" / "0", views, format="colmap-text")
+    write_cameras(root / "transforms.json", [(f"images/{name.rsplit('.', 1)[0]}", camera) for name, camera in views])
 
 
 def render_capture(folder, mesh, views, truth, *, shadow_samples=None):

@@ -20,7 +20,7 @@ from invlight import geometry
 from invlight.cli import app
 from invlight.io import write_cameras, write_image
 
-from helpers import capture_views, random_lighting, render_capture
+from helpers import capture_views, random_lighting, render_capture, write_capture_cameras
 
 runner = CliRunner()
 W, H = 48, 36
@@ -43,9 +43,7 @@ def capture(tmp_path_factory):
     mesh = geometry.load_mesh(root / "blob.ply")  # exactly what the CLI will read
     truth = random_lighting(7).astype(np.float64)
     views = capture_views(W, H)
-    (root / "sparse").mkdir()
-    write_cameras(root / "sparse" / "0", views, format="colmap-text")
-    write_cameras(root / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
+    write_capture_cameras(root, views)
     render_capture(root / "images", mesh, views, truth)
     return root, truth
 
