@@ -24,10 +24,10 @@ from typer.testing import CliRunner
 
 from invlight import batch, geometry
 from invlight.errors import InvlightError
-from invlight.io import read_coefficients, write_cameras, write_coefficients, write_image
+from invlight.io import read_coefficients, write_coefficients, write_image
 from invlight.irradiance import quadratic_form_entries, stack_matrix
 
-from helpers import capture_views, random_lighting, render_capture
+from helpers import capture_views, random_lighting, render_capture, write_capture_cameras
 
 SIZE = 16
 
@@ -324,9 +324,7 @@ def capture(tmp_path_factory):
     geometry.primitive("blob", subdivisions=3).export(root / "blob.ply")
     mesh = geometry.load_mesh(root / "blob.ply")  # exactly what the items read
     views = capture_views(CAPTURE_W, CAPTURE_H)
-    (root / "sparse").mkdir()
-    write_cameras(root / "sparse" / "0", views, format="colmap-text")
-    write_cameras(root / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
+    write_capture_cameras(root, views)
     truth = random_lighting(7).astype(np.float64)
     render_capture(root / "plain", mesh, views, truth)
     render_capture(root / "shadowed", mesh, views, truth, shadow_samples=8)
@@ -364,6 +362,17 @@ def test_batch_items_from_a_mesh_and_cameras(client, capture, tmp_path):
         assert [Path(p).name for p in source["images"]] == ["a.exr", "b.exr", "c.exr", "d.exr"]
         assert "--mesh" in document["command"] and "--cameras" in document["command"]
     assert_clean(tmp_path / "out", ["plain", "shadowed"])
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is Linux's")
+def test_local_workers_are_pinned_to_one_core_each(client):
+    """What dask_client does to its local cluster: XLA's intra-op pool is sized by the cores a
+    process may use, so each worker gets one core (distinct ones while there are enough)."""
+    batch.pin_workers_to_cores(client)
+    affinities = list(client.run(lambda: sorted(os.sched_getaffinity(0))).values())
+    assert all(len(cores) == 1 for cores in affinities), affinities
+    if len(os.sched_getaffinity(0)) >= len(affinities):
+        assert len({cores[0] for cores in affinities}) == len(affinities), affinities
 
 
 def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):

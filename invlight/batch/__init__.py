@@ -38,6 +38,7 @@ from invlight.batch._run import (
     dask_client,
     default_workers,
     fit_batch,
+    pin_workers_to_cores,
     prefilter_batch,
     prefilter_items,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "compilation_count",
     "dask_client",
     "default_workers",
+    "pin_workers_to_cores",
     "summary_table",
     "write_summary",
     "coefficient_columns",

@@ -31,18 +31,44 @@ from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
 
 __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
-           "default_workers", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT"]
+           "default_workers", "pin_workers_to_cores", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT"]
 
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
 
-#: Environment of the local cluster's workers: one XLA thread each (Dask already sets
-#: OMP/MKL/OpenBLAS to one thread in the processes it starts, one worker per core; XLA's CPU
-#: pool would otherwise take every core in every worker and oversubscribe them), and no
-#: statistical profiler (a thread sampling every worker's stack every 10 ms, for the dashboard
-#: this cluster does not have).
-WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+#: Environment of the local cluster's workers: no multi-threaded Eigen in XLA's kernels (Dask
+#: already sets OMP/MKL/OpenBLAS to one thread in the processes it starts), and no statistical
+#: profiler (a thread sampling every worker's stack every 10 ms, for the dashboard this cluster
+#: does not have). No XLA flag bounds the CPU client's intra-op pool (measured with jaxlib 0.10:
+#: with this flag two ``tf_XLAEigen`` threads still ran 55% of a 256 × 256 fit's CPU time), so
+#: the workers are also pinned to one core each (:func:`pin_workers_to_cores`).
+WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
                       "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
+
+
+def pin_workers_to_cores(client) -> None:
+    """Pin every worker of ``client``'s local cluster, now and restarted, to one core of this
+    process's CPU set (worker ``i`` to core ``i mod cores``), on Linux; elsewhere, nothing.
+
+    XLA's CPU client sizes its intra-op thread pool by the cores its process may use
+    (``sched_getaffinity``), so a worker pinned before its first computation runs its fits on
+    one core: without pinning, 2 workers on 2 cores each ran 3 busy threads. The plugin runs at
+    each worker's start, before any item.
+    """
+    if not hasattr(os, "sched_getaffinity"):
+        return
+    from distributed import WorkerPlugin
+
+    cores = sorted(os.sched_getaffinity(0))
+
+    class OneCore(WorkerPlugin):  # pickled by value (cloudpickle): a local class is fine
+        name = "invlight-one-core"
+
+        def setup(self, worker) -> None:
+            index = worker.name if isinstance(worker.name, int) else abs(hash(worker.name))
+            os.sched_setaffinity(0, {cores[index % len(cores)]})
+
+    client.register_plugin(OneCore())
 
 
 @dataclass
@@ -83,7 +109,7 @@ def default_workers() -> int:
 
 @contextlib.contextmanager
 def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Optional[int] = None,
-                connect_timeout: float = CONNECT_TIMEOUT):
+                connect_timeout: float = CONNECT_TIMEOUT, pin_cores: bool = True):
     """A ``dask.distributed.Client``: ``client`` itself, one connected to ``scheduler``, or one of
     a local cluster of ``workers`` worker processes (default :func:`default_workers`), closed
     on exit (the local cluster with it).
@@ -99,6 +125,9 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
         Size of the local cluster (one thread each: a JAX fit keeps one core busy).
     connect_timeout : float, keyword-only
         Seconds to wait for ``scheduler``.
+    pin_cores : bool, keyword-only
+        Pin each local worker to one core (:func:`pin_workers_to_cores`; default). False
+        leaves XLA's intra-op pool free to use every core in every worker (for comparison).
 
     Raises
     ------
@@ -141,6 +170,8 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
     try:
         local = Client(cluster, set_as_default=False)
         try:
+            if pin_cores:
+                pin_workers_to_cores(local)
             yield local
         finally:
             local.close()
