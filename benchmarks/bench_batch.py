@@ -8,14 +8,19 @@ so the ratio is the parallel speed-up of the batch, not start-up or compilation;
 (cluster start, imports and compilation in the workers included) is reported beside it.
 Target: ≥ 1.7× the loop on 2 cores.
 
-Run: ``python benchmarks/bench_batch.py [ITEMS]`` (from the repository; default 200).
+The loop is what a user's own loop gets: one process whose XLA may use every core for a fit's
+operations (its intra-op pool). The workers are pinned to one core each (``dask_client``'s
+default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
+on both cores oversubscribe them.
+
+Run: ``python benchmarks/bench_batch.py [ITEMS] [--quick] [--unpinned]`` (from the repository;
+default 200 items; ``--quick``: 20, a check that it runs end to end in about a minute).
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -53,7 +58,7 @@ def make_dataset(folder: Path, count: int) -> list[dict]:
     return manifest
 
 
-def main(count: int = 200) -> None:
+def main(count: int = 200, *, pin_cores: bool = True) -> None:
     from invlight import batch
 
     folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
@@ -70,7 +75,7 @@ def main(count: int = 200) -> None:
         assert all(r["status"] == "ok" for r in records), [r["error"] for r in records if r["error"]]
 
         start = time.perf_counter()
-        with batch.dask_client(workers=2) as client:
+        with batch.dask_client(workers=2, pin_cores=pin_cores) as client:
             started = time.perf_counter() - start
             warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
             batch.fit_batch(warm, folder / "warm", client=client)  # one item per worker: compile
@@ -80,13 +85,16 @@ def main(count: int = 200) -> None:
             result = batch.fit_batch(items, folder / "batch", client=client)
             parallel = time.perf_counter() - timed
             worker_cpu = sum(client.run(time.process_time).values()) - sum(cpu.values())
+            affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
+                if hasattr(os, "sched_getaffinity") else "n/a"
         assert result.count("ok") == count, result.failed[:3]
         per_worker = {}
         for record in result.records:
             per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1
         print(f"{count} per-image fits of {SIZE}x{SIZE} from EXR files, {time.strftime('%H:%M UTC', time.gmtime())}")
         print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
-        print(f"  fit_batch, 2 workers (warm):     {parallel:7.2f} s  {count / parallel:6.1f} items/s  "
+        print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}):")
+        print(f"                                   {parallel:7.2f} s  {count / parallel:6.1f} items/s  "
               f"= {loop / parallel:.2f}x the loop (target >= 1.7x)")
         # On a machine shared with other jobs the wall-time ratio says more about the load than
         # about the batch; CPU seconds per item say whether a worker does the loop's work at the
@@ -100,4 +108,11 @@ def main(count: int = 200) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 200)
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("items", nargs="?", type=int, default=200)
+    parser.add_argument("--quick", action="store_true", help="20 items: check that it runs end to end")
+    parser.add_argument("--unpinned", action="store_true", help="workers not pinned to one core each")
+    arguments = parser.parse_args()
+    main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned)
