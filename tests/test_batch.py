@@ -240,19 +240,23 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
         {"id": "shape", "images": str(folder / "view16_0.exr"), "normals": str(folder / "normals20.npy")},
         {"id": "option", "images": str(folder / "view16_0.exr"), "normals": str(folder / "normals16.npy"),
          "robust": "l2"},
+        {"id": "black", "images": str(tmp_path / "black.exr"), "normals": str(folder / "normals16.npy")},
     ]
+    write_image(tmp_path / "black.exr", np.zeros((SIZE, SIZE, 3), np.float32))
     outdir = tmp_path / "out"
     seen = []
     result = batch.fit_batch(good[:2] + bad + good[2:], outdir, client=client,
                              progress=lambda done, total, record: seen.append((done, total, record["id"])))
-    assert [done for done, _, _ in seen] == list(range(1, 8)) and {total for _, total, _ in seen} == {7}
+    assert [done for done, _, _ in seen] == list(range(1, 9)) and {total for _, total, _ in seen} == {8}
     status = {r["id"]: r["status"] for r in result.records}
     assert status == {"good0": "ok", "good1": "ok", "missing": "failed", "shape": "failed",
-                      "option": "failed", "good2": "ok", "good3": "ok"}
+                      "option": "failed", "black": "failed", "good2": "ok", "good3": "ok"}
     errors = {r["id"]: r["error"] for r in result.failed}
     assert errors["missing"] == f"{folder / 'nope.exr'}: no such file"
     assert "view16_0.exr: image is 16×16 pixels but the normal map" in errors["shape"]
     assert errors["option"] == "row 4: robust must be one of none, huber, cauchy; got 'l2'"
+    assert errors["black"].startswith(f"{tmp_path / 'black.exr'}: no signal: the ")  # as invlight fit
+    assert not (outdir / "black.json").exists()
     for i in range(4):
         coeffs, document = read_coefficients(outdir / f"good{i}.json", with_document=True)
         np.testing.assert_allclose(coeffs, truths[i], atol=2e-4)  # noise-free 9-term renders
@@ -270,7 +274,7 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     ok = [i for i, r in enumerate(result.records) if r["status"] == "ok"]
     l21 = table.column("L21_G").to_pylist()
     assert [l21[i] for i in ok] == [result.records[i]["coefficients"][7][1] for i in ok]
-    assert table.column("se_L00_R").null_count == 3 and table.column("verdict").null_count == 3
+    assert table.column("se_L00_R").null_count == 4 and table.column("verdict").null_count == 4
     assert all(table.column("seconds").to_pylist()[i] > 0 for i in ok)
     csv = pa_csv.read_csv(outdir / "summary.csv")
     assert csv.column_names == table.column_names and csv.column("status").to_pylist() == table.column("status").to_pylist()
@@ -281,7 +285,7 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     stamps = {p.name: p.stat().st_mtime_ns for p in outdir.glob("*.json")}
     changed = good[:2] + bad + [dict(good[2], images=str(folder / "view16_9.exr")), good[3]]
     again = batch.fit_batch(changed, outdir, client=client)
-    assert [r["status"] for r in again.records] == ["skipped", "skipped", "failed", "failed", "failed",
+    assert [r["status"] for r in again.records] == ["skipped", "skipped", "failed", "failed", "failed", "failed",
                                                     "ok", "skipped"]
     assert again.records[0]["coefficients"] == result.records[0]["coefficients"]
     for name in ("good0.json", "good1.json", "good3.json"):

@@ -257,6 +257,8 @@ def fit_item(item, outdir: str) -> dict:
         if not bool(np.asarray(result.success)):
             raise InvlightError(f"fit failed: {result.message}")
         statistics = result.statistics()
+        if not result.has_signal:  # as `invlight fit`: all-black images are an error, not a lighting
+            raise InvlightError(f"{item.images[0]}{' ...' if len(item.images) > 1 else ''}: {statistics['verdict']}")
         metadata = {
             "fit": statistics,
             "source": {"images": [str(p) for p in inputs.paths], **source,
