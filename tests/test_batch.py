@@ -2,7 +2,8 @@
 the summary, warm workers, a worker killed mid-batch, an unreachable scheduler.
 
 One local cluster of two single-threaded worker processes serves the whole module (starting
-workers and compiling the fit in them is most of the cost); images are 16 × 16.
+workers and compiling the fit in them is most of the cost); images are 16 × 16 (a capture's,
+fitted from a mesh and cameras, 24 × 18).
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from invlight import batch
+from invlight import batch, geometry
 from invlight.errors import InvlightError
 from invlight.io import read_coefficients, write_coefficients, write_image
 from invlight.irradiance import quadratic_form_entries, stack_matrix
+
+from helpers import capture_views, random_lighting, render_capture, write_capture_cameras
 
 SIZE = 16
 
@@ -110,7 +113,7 @@ def test_manifest_columns_are_the_fit_commands_options():
     command = typer.main.get_command(app).commands["fit"]
     options = {name.lstrip("-") for param in command.params if param.param_type_name == "option"
                for name in param.opts if name.startswith("--")}
-    assert options == set(batch.FIT_OPTIONS) | set(batch.NOT_PER_ROW)
+    assert options == set(batch.FIT_OPTIONS) | set(batch.CAPTURE_OPTIONS) | set(batch.NOT_PER_ROW)
 
 
 def test_manifest_rows_are_checked_row_by_row(tmp_path):
@@ -140,6 +143,39 @@ def test_manifest_rows_are_checked_row_by_row(tmp_path):
     assert "frame must be one of world" in items[4].error
     assert "is not a file name" in items[5].error
     assert "no normals" in items[6].error
+
+
+def test_manifest_capture_columns_follow_the_fit_commands_rules(tmp_path):
+    """mesh + cameras instead of normals, as `invlight fit --mesh --cameras`: the same pairings
+    are required, and the item's command and fingerprint say how its normals were made."""
+    (tmp_path / "scan.ply").write_text("ply")  # only the path matters here
+    text = "\n".join([
+        "id,images,normals,mesh,cameras,flat,shadows,samples",
+        "a,photos,,scan.ply,sparse/0,yes,true,64",   # good: relative paths, face normals, shadows
+        "b,photos,,icosphere,cams.json,,,",          # a primitive's name, as --mesh takes
+        "c,photos,n.npy,scan.ply,sparse/0,,,",       # normals and mesh
+        "d,photos,,scan.ply,,,,",                    # mesh without cameras
+        "e,photos,n.npy,,sparse/0,,,",               # cameras without mesh
+        "f,photos,,scan.ply,sparse/0,,,8",           # samples without shadows
+        "g,photos,,scan.ply,sparse/0,,true,0",       # bad samples
+        "h,photos,n.npy,,,no,,",                     # flat: no is not given
+    ]) + "\n"
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(text)
+    a, b, c, d, e, f, g, h = batch.read_manifest(manifest)
+    assert a.error is None and a.normals is None
+    assert (a.mesh, a.cameras) == (str(tmp_path / "scan.ply"), str(tmp_path / "sparse" / "0"))
+    assert a.capture_arguments() == {"smooth": False, "shadow_samples": 64}
+    assert a.command() == (f"invlight fit {tmp_path / 'photos'} --mesh {tmp_path / 'scan.ply'} --cameras "
+                           f"{tmp_path / 'sparse' / '0'} --flat --shadows --samples 64 -o a.json")
+    assert a.fingerprint()["capture"] == {"smooth": False, "shadow_samples": 64}
+    assert b.error is None and b.mesh == "icosphere" and b.capture_arguments() == {"smooth": True, "shadow_samples": None}
+    assert "normals given together with mesh" in c.error
+    assert "mesh needs a cameras column" in d.error
+    assert "cameras needs a mesh column" in e.error
+    assert "samples goes with shadows" in f.error
+    assert "samples must be a positive integer; got '0'" in g.error
+    assert h.error is None and "mesh" not in h.fingerprint()  # rows with normals keep their fingerprint
 
 
 def test_manifest_json_lines_and_whole_manifest_errors(tmp_path):
@@ -204,19 +240,23 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
         {"id": "shape", "images": str(folder / "view16_0.exr"), "normals": str(folder / "normals20.npy")},
         {"id": "option", "images": str(folder / "view16_0.exr"), "normals": str(folder / "normals16.npy"),
          "robust": "l2"},
+        {"id": "black", "images": str(tmp_path / "black.exr"), "normals": str(folder / "normals16.npy")},
     ]
+    write_image(tmp_path / "black.exr", np.zeros((SIZE, SIZE, 3), np.float32))
     outdir = tmp_path / "out"
     seen = []
     result = batch.fit_batch(good[:2] + bad + good[2:], outdir, client=client,
                              progress=lambda done, total, record: seen.append((done, total, record["id"])))
-    assert [done for done, _, _ in seen] == list(range(1, 8)) and {total for _, total, _ in seen} == {7}
+    assert [done for done, _, _ in seen] == list(range(1, 9)) and {total for _, total, _ in seen} == {8}
     status = {r["id"]: r["status"] for r in result.records}
     assert status == {"good0": "ok", "good1": "ok", "missing": "failed", "shape": "failed",
-                      "option": "failed", "good2": "ok", "good3": "ok"}
+                      "option": "failed", "black": "failed", "good2": "ok", "good3": "ok"}
     errors = {r["id"]: r["error"] for r in result.failed}
     assert errors["missing"] == f"{folder / 'nope.exr'}: no such file"
     assert "view16_0.exr: image is 16×16 pixels but the normal map" in errors["shape"]
     assert errors["option"] == "row 4: robust must be one of none, huber, cauchy; got 'l2'"
+    assert errors["black"].startswith(f"{tmp_path / 'black.exr'}: no signal: the ")  # as invlight fit
+    assert not (outdir / "black.json").exists()
     for i in range(4):
         coeffs, document = read_coefficients(outdir / f"good{i}.json", with_document=True)
         np.testing.assert_allclose(coeffs, truths[i], atol=2e-4)  # noise-free 9-term renders
@@ -234,7 +274,7 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     ok = [i for i, r in enumerate(result.records) if r["status"] == "ok"]
     l21 = table.column("L21_G").to_pylist()
     assert [l21[i] for i in ok] == [result.records[i]["coefficients"][7][1] for i in ok]
-    assert table.column("se_L00_R").null_count == 3 and table.column("verdict").null_count == 3
+    assert table.column("se_L00_R").null_count == 4 and table.column("verdict").null_count == 4
     assert all(table.column("seconds").to_pylist()[i] > 0 for i in ok)
     csv = pa_csv.read_csv(outdir / "summary.csv")
     assert csv.column_names == table.column_names and csv.column("status").to_pylist() == table.column("status").to_pylist()
@@ -245,7 +285,7 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     stamps = {p.name: p.stat().st_mtime_ns for p in outdir.glob("*.json")}
     changed = good[:2] + bad + [dict(good[2], images=str(folder / "view16_9.exr")), good[3]]
     again = batch.fit_batch(changed, outdir, client=client)
-    assert [r["status"] for r in again.records] == ["skipped", "skipped", "failed", "failed", "failed",
+    assert [r["status"] for r in again.records] == ["skipped", "skipped", "failed", "failed", "failed", "failed",
                                                     "ok", "skipped"]
     assert again.records[0]["coefficients"] == result.records[0]["coefficients"]
     for name in ("good0.json", "good1.json", "good3.json"):
@@ -274,6 +314,69 @@ def test_workers_compile_once_per_input_shape(client, data, tmp_path):
         counts[record["worker"]].append(record["compilations"])
     assert all(c[0] > 0 and all(x == 0 for x in c[1:]) for c in counts.values()), counts
     assert warm_worker  # the workers report who they are (host:pid)
+
+
+CAPTURE_W, CAPTURE_H = 24, 18
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A blob mesh, its 4 cameras as COLMAP text and as transforms.json, and its images under
+    known lighting: plain (E/π) in plain/, with the blob's cast shadows (T·L/π, 8 rays per
+    pixel) in shadowed/; in bad/, an image of the wrong size."""
+    root = tmp_path_factory.mktemp("capture")
+    geometry.primitive("blob", subdivisions=3).export(root / "blob.ply")
+    mesh = geometry.load_mesh(root / "blob.ply")  # exactly what the items read
+    views = capture_views(CAPTURE_W, CAPTURE_H)
+    write_capture_cameras(root, views)
+    truth = random_lighting(7).astype(np.float64)
+    render_capture(root / "plain", mesh, views, truth)
+    render_capture(root / "shadowed", mesh, views, truth, shadow_samples=8)
+    (root / "bad").mkdir()
+    write_image(root / "bad" / "a.exr", np.full((CAPTURE_H, CAPTURE_W + 2, 3), 0.5, np.float32))
+    return root, truth
+
+
+def test_batch_items_from_a_mesh_and_cameras(client, capture, tmp_path):
+    """Rows with mesh and cameras columns fit as `invlight fit --mesh --cameras` does: the
+    noiseless renders give back their lighting (observed 5e-7; float32 rounding), with shadows
+    too; an image whose size is not its camera's is that item's error."""
+    root, truth = capture
+    manifest = tmp_path / "m.jsonl"
+    rows_ = [
+        {"id": "plain", "images": str(root / "plain"), "mesh": str(root / "blob.ply"),
+         "cameras": str(root / "sparse" / "0")},
+        {"id": "shadowed", "images": str(root / "shadowed"), "mesh": str(root / "blob.ply"),
+         "cameras": str(root / "transforms.json"), "shadows": True, "samples": 8},
+        {"id": "size", "images": [str(root / "bad" / "a.exr")], "mesh": str(root / "blob.ply"),
+         "cameras": str(root / "sparse" / "0")},
+    ]
+    manifest.write_text("".join(json.dumps(row) + "\n" for row in rows_))
+    result = batch.fit_batch(manifest, tmp_path / "out", client=client)
+    records = {r["id"]: r for r in result.records}
+    assert [records[i]["status"] for i in ("plain", "shadowed", "size")] == ["ok", "ok", "failed"], result.failed
+    assert records["size"]["error"] == (f"{root / 'bad' / 'a.exr'}: image is {CAPTURE_W + 2}x{CAPTURE_H} but its "
+                                        f"camera (camera 1 (image 'a.exr') in {root / 'sparse' / '0'}) is "
+                                        f"{CAPTURE_W}x{CAPTURE_H}")
+    for name, shadows in (("plain", None), ("shadowed", "transfer vectors, 8 rays per pixel")):
+        coeffs, document = read_coefficients(tmp_path / "out" / f"{name}.json", with_document=True)
+        np.testing.assert_allclose(coeffs, truth, atol=1e-5)
+        source = document["source"]
+        assert source["mesh"] == str(root / "blob.ply") and source["shadows"] == shadows
+        assert [Path(p).name for p in source["images"]] == ["a.exr", "b.exr", "c.exr", "d.exr"]
+        assert "--mesh" in document["command"] and "--cameras" in document["command"]
+    assert_clean(tmp_path / "out", ["plain", "shadowed"])
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is Linux's")
+def test_local_workers_are_pinned_to_one_core_each(client):
+    """What dask_client does to its local cluster: XLA's intra-op pool is sized by the cores a
+    process may use, so each worker gets one core (distinct ones while there are enough)."""
+    batch.pin_workers_to_cores(client)
+    affinities = list(client.run(lambda: sorted(os.sched_getaffinity(0))).values())
+    assert all(len(cores) == 1 for cores in affinities), affinities
+    if len(os.sched_getaffinity(0)) >= len(affinities):
+        assert len({cores[0] for cores in affinities}) == len(affinities), affinities
 
 
 def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):

@@ -24,13 +24,21 @@ from invlight.batch._items import (
     fit_item,
     prefilter_item,
 )
-from invlight.batch._manifest import FIT_OPTIONS, NOT_PER_ROW, FitItem, manifest_items, read_manifest
+from invlight.batch._manifest import (
+    CAPTURE_OPTIONS,
+    FIT_OPTIONS,
+    NOT_PER_ROW,
+    FitItem,
+    manifest_items,
+    read_manifest,
+)
 from invlight.batch._run import (
     CONNECT_TIMEOUT,
     BatchResult,
     dask_client,
     default_workers,
     fit_batch,
+    pin_workers_to_cores,
     prefilter_batch,
     prefilter_items,
 )
@@ -47,6 +55,7 @@ __all__ = [
     "compilation_count",
     "dask_client",
     "default_workers",
+    "pin_workers_to_cores",
     "summary_table",
     "write_summary",
     "coefficient_columns",
@@ -54,6 +63,7 @@ __all__ = [
     "FitItem",
     "PrefilterItem",
     "FIT_OPTIONS",
+    "CAPTURE_OPTIONS",
     "NOT_PER_ROW",
     "RECORD_FIELDS",
     "STATUSES",

@@ -14,21 +14,18 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-import numpy as np
 import typer
 
-from invlight.capture import mesh_normals
-from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_casting_progress
+from invlight.capture import capture_source, image_normals
+from invlight.cli._capture import ray_casting_progress, stage_progress
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
-from invlight.geometry import render_normals
+from invlight.geometry import load_mesh_or_primitive, orthographic_camera, sphere_normals
 from invlight.io import (
     collect_image_paths,
-    match_images_to_cameras,
-    read_cameras,
     read_fit_inputs,
     write_coefficients,
     write_image,
@@ -36,7 +33,7 @@ from invlight.io import (
     write_signed_panels,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
-from invlight.transfer import pixel_transfer, shade_transfer
+from invlight.transfer import shade_transfer
 from invlight.viewer import photo_comparisons, write_viewer
 
 _PREVIEW_SIZE = 128
@@ -100,53 +97,23 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
     return list(paths), None
 
 
-def _capture_normals(image_paths: list[Path], image_sources: list[Path], mesh: str,
-                     cameras: Path, flat: bool, shadow_samples: Optional[int] = None, order: int = 2):
-    """(N, H, W, 3) normals of ``mesh`` for each image, through the camera naming it, and with
-    ``shadow_samples`` the (N, H, W, (order + 1)²) transfer vectors of its cast shadows (else
-    None)."""
-    views = read_cameras(cameras)
-    folder = len(image_sources) == 1 and image_sources[0].is_dir()
-    # A folder is the capture: every camera's image must be in it. Image files are a choice
-    # of images: each needs its camera, and the other cameras are left out.
-    indices = match_images_to_cameras(image_paths, views, camera_file=cameras, require_all=folder,
-                                      images_label=f"the images in {image_sources[0]}"
-                                      if folder else "the image files given")
-    check_image_sizes(image_paths, indices, views, cameras)
-    surface = load_mesh_argument(mesh)
-    with ray_casting_progress() as bar:
-        task = bar.add_task("cameras", total=len(indices))
-        result = mesh_normals(surface, [views[i] for i in indices], smooth=not flat,
-                              progress=lambda done, total: bar.update(task, completed=done))
-    if shadow_samples is None:
-        return result.normals, None
-    transfer = []
-    with ray_casting_progress() as bar:
-        task = bar.add_task("shadows", total=len(indices))
-        for done, index in enumerate(indices):
-            gbuffer = render_normals(surface, views[index][1], smooth=not flat)
-            transfer.append(pixel_transfer(surface, gbuffer, samples=shadow_samples, order=order))
-            bar.update(task, completed=done + 1)
-    return result.normals, np.stack(transfer)
+#: The two views of ``--preview``: (panel title, orthographic camera of the unit sphere), the
+#: cameras of :class:`invlight.geometry.Camera` (right = forward × up: seen from +x, +y is on
+#: the right), so the preview is not mirrored against the renders and normal maps.
+PREVIEW_VIEWS = tuple(
+    (title, orthographic_camera(eye, width=_PREVIEW_SIZE, view_height=2.0))
+    for title, eye in (("seen from +x (world)", (3.0, 0.0, 0.0)), ("seen from −x (world), z up", (-3.0, 0.0, 0.0))))
 
 
 def _sphere_preview(coeffs, frame: str):
-    """Two orthographic views (H, W, 3) of a white sphere lit by ``coeffs``: from +x and from −x."""
+    """The :data:`PREVIEW_VIEWS` (H, W, 3) of a white unit sphere lit by ``coeffs``."""
     import numpy as np
 
     import invlight as il
 
-    size = _PREVIEW_SIZE
-    rows, columns = np.mgrid[0:size, 0:size]
-    u = 2 * (columns + 0.5) / size - 1
-    v = 1 - 2 * (rows + 0.5) / size
-    r2 = u * u + v * v
-    depth = np.sqrt(np.clip(1 - r2, 0, None))
     views = []
-    for sign in (1.0, -1.0):
-        # World frame, z up; the camera on the ±x axis looking at the origin, image right = ∓y.
-        world = np.stack([sign * depth, -sign * u, v], axis=-1)
-        world[r2 >= 1] = 0
+    for _, camera in PREVIEW_VIEWS:
+        world = sphere_normals(camera).normals  # world frame; (0, 0, 0) off the sphere
         normals = world @ frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
         views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
     return views
@@ -206,7 +173,7 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
                                     transfer=None if transfer is None else transfer[chosen],
                                     names=[p.name for p in inputs.paths[chosen]])
     return write_viewer(path, coeffs, frame=frame, fit=metadata["fit"], comparisons=comparisons,
-                        mesh=None if mesh is None else load_mesh_argument(mesh),
+                        mesh=None if mesh is None else load_mesh_or_primitive(mesh),
                         title=f"invlight fit: {path.stem}", source=metadata["command"])
 
 
@@ -350,13 +317,17 @@ def fit(
 
     _check_light_order(light_order, shadows=shadows, model=model, output=output, report_page=report_page)
 
-    image_paths = collect_image_paths(image_sources)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer = normals_path, None
-    if mesh is not None:
-        normals, transfer = _capture_normals(image_paths, image_sources, mesh, cameras, flat,
-                                             samples if shadows else None, order=light_order)
+    if mesh is None:
+        image_paths = collect_image_paths(image_sources)
+    else:
+        with ray_casting_progress() as bar:
+            image_paths, normals, transfer, _ = image_normals(
+                image_sources, mesh, cameras, smooth=not flat, shadow_samples=samples if shadows else None,
+                order=light_order,
+                progress=stage_progress(bar))
 
     _enable_compilation_cache()
     with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
@@ -423,9 +394,7 @@ def fit(
             capture += ["--model", model, "--lights", str(lights), "--ambient", ambient]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
-                      {"mesh": mesh, "cameras": str(cameras),
-                       "normals": "face normals" if flat else "interpolated vertex normals",
-                       "shadows": f"transfer vectors, {samples} rays per pixel" if shadows else None})
+                      capture_source(mesh, cameras, smooth=not flat, shadow_samples=samples if shadows else None))
     source = {
         "images": [str(p) for p in inputs.paths],
         **normals_source,
@@ -464,10 +433,11 @@ def fit(
                 written.append(write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
 
-                front, back = _sphere_preview(light, frame)
+                # A labelled figure, not io.write_preview's tone-mapped PNG: its colour bar
+                # reads the linear values, which a tone curve would not keep.
                 written.append(write_labelled_panels(
-                    _indexed(preview, i, len(fits)), [front, back],
-                    titles=["seen from +x (world)", "seen from −x (world), z up"],
+                    _indexed(preview, i, len(fits)), _sphere_preview(light, frame),
+                    titles=[title for title, _ in PREVIEW_VIEWS],
                     title=f"a white sphere under the recovered lighting ({title})",
                     value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
