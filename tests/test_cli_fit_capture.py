@@ -241,7 +241,7 @@ def test_light_order_fits_higher_order_light_through_the_shadows(tmp_path):
     mesh = geometry.load_mesh(mesh_path)
     rng = np.random.default_rng(12)
     truth = np.concatenate([random_lighting(11).astype(np.float64), rng.normal(scale=0.3, size=(7, 3))])
-    views = _views()
+    views = capture_views(W, H)
     write_cameras(tmp_path / "transforms.json", [(f"images/{name[:-4]}", camera) for name, camera in views])
     (tmp_path / "images").mkdir()
     for name, camera in views:

@@ -167,6 +167,7 @@ NOT_PER_ROW = {
     "model": "not in batches yet: the summary table has columns for the SH fit only (--model sh)",
     "lights": "not in batches yet (it goes with --model directional)",
     "ambient": "not in batches yet (it goes with --model directional)",
+    "light-order": "not in batches yet: the summary table has columns for 9 coefficients (order-2 light) only",
 }
 
 
