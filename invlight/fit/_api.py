@@ -14,8 +14,9 @@ import numpy as np
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import FitConfig
-from invlight.fit._vocabulary import METHODS, MODELS, ROBUST_LOSSES, FitThresholds
+from invlight.fit._vocabulary import EXPOSURES, METHODS, MODELS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._directional import fit_directional
+from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms
 from invlight.fit._inputs import check_fit_inputs, check_image_values, input_layout, is_traced, to_jax, used_pixels, valid_transfer
 from invlight.fit._linear import solve_censored
@@ -48,6 +49,7 @@ def fit_lighting(
     lights: int = 1,
     ambient: str = "constant",
     starts: int = 5,
+    exposure: str = "shared",
 ):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
@@ -147,6 +149,15 @@ def fit_lighting(
         (A_00 … A_11), or none.
     starts : int, keyword-only
         Starts of the directional model's solve (the best is kept): a guard against local minima.
+    exposure : {"shared", "per-image"}, keyword-only
+        "shared": one exposure for all images (its scale is the lighting's). "per-image": each
+        image i of the joint fit has its own unknown gain g_i (auto-exposure, shutter, ISO),
+        pixel = g_i a E/π, fitted with the lighting; g_0 = 1 (only g_i × lighting is observable:
+        ``coeffs`` is the lighting at the first image's exposure). The result's ``exposure``,
+        ``exposure_errors`` and ``exposure_linked`` hold the gains, their standard errors and
+        whether each is observable (:mod:`invlight.fit._exposure`: a linear start, then
+        Gauss–Newton on (L, log g) with the robust loss's weights). SH model only; not with
+        ``per_image``, ``nonnegative`` or ``method`` other than "auto".
 
     Returns
     -------
@@ -179,6 +190,7 @@ def fit_lighting(
     clip_level = check_clip_level(clip_level)
     if model not in MODELS:
         raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    check_exposure(exposure, model=model, per_image=per_image, nonnegative=nonnegative, method=method)
     if model == "directional":
         if transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto":
             raise InvlightError(
@@ -242,10 +254,11 @@ def fit_lighting(
         per_image_normals=per_image_normals,
         summed=summable(
             robust, bool(nonnegative), method, albedo_layout, height * width * (1 if per_image else count), thresholds
-        ) and transfer is None,
+        ) and transfer is None and exposure == "shared",
         albedo_layout=albedo_layout,
         clip_level=clip_level,
         thresholds=thresholds,
+        exposure=exposure,
     )
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
@@ -262,6 +275,25 @@ def fit_lighting(
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
     return result
+
+
+def check_exposure(exposure, *, model: str, per_image: bool, nonnegative: bool, method: str) -> None:
+    """The ``exposure`` option and the options it does not combine with (clear errors)."""
+    if exposure not in EXPOSURES:
+        raise InvlightError(f"exposure must be one of {', '.join(EXPOSURES)}; got {exposure!r}")
+    if exposure == "shared":
+        return
+    if model != "sh":
+        raise InvlightError(f"exposure='per-image' is not supported with model={model!r} (SH model only)")
+    if per_image:
+        raise InvlightError(
+            "exposure='per-image' fits one gain per image of a joint fit; with per_image=True each "
+            "image is fitted alone and its gain is the lighting's scale: use one or the other"
+        )
+    if nonnegative:
+        raise InvlightError("exposure='per-image' is not supported with nonnegative=True")
+    if method != "auto":
+        raise InvlightError(f"exposure='per-image' has its own solver; it is not supported with method={method!r}")
 
 
 def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int, thresholds) -> bool:
@@ -319,6 +351,8 @@ def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfe
         basis = jnp.where(rows[..., None], jnp.where(rows[..., None], entering, 0.0) / jnp.pi, 0.0)
     values = jnp.where(weights[..., None], values, 0.0)
     weights = weights.astype(images.dtype)
+    if config.exposure == "per-image":
+        return solve_exposure_censored(values, weights, basis, albedo, config)
     if config.per_image:
         albedo_axis = 0 if config.albedo_layout[0] > 1 else None
         basis_axis = 0 if config.per_image_normals else None

@@ -25,3 +25,4 @@ class FitConfig(eqx.Module):
     clip_level: float | None = eqx.field(static=True, default=None)
     summed: bool = eqx.field(static=True, default=False)
     thresholds: FitThresholds = eqx.field(static=True, default=FitThresholds())
+    exposure: str = eqx.field(static=True, default="shared")

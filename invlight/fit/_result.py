@@ -95,6 +95,19 @@ class FitResult(eqx.Module):
         (its iteratively reweighted least squares reached ``max_steps``) and the Huber fit is
         returned; 2 neither did and the least-squares fit (the robust fits' start) is returned.
         0 without a robust loss.
+    exposure : (..., N) float or None
+        With ``exposure="per-image"``: the fitted gain g_i of each image relative to the first
+        (g_0 = 1 exactly: only g_i × lighting is observable, so ``coeffs`` is the lighting at the
+        first image's exposure). None otherwise.
+    exposure_errors : (..., N) float or None
+        Standard errors of the gains (0 for the first), from the joint sandwich covariance of
+        lighting and log gains (delta method); ``covariance`` and ``standard_errors`` then
+        include the gains' uncertainty. None without ``exposure="per-image"``.
+    exposure_linked : (..., N) bool or None
+        Whether image i shares normal directions with the first image, directly or through
+        other images (:func:`invlight.fit._exposure.linked_images`): an image that is not has an
+        unobservable gain (its value rests on the 9-term model's extrapolation), which the
+        verdict says. None without ``exposure="per-image"``.
     robust : str
         The loss used (static).
     scale_ambiguous : bool
@@ -119,6 +132,9 @@ class FitResult(eqx.Module):
     min_irradiance: jax.Array
     mean_irradiance: jax.Array
     fallback: jax.Array
+    exposure: jax.Array | None = None
+    exposure_errors: jax.Array | None = None
+    exposure_linked: jax.Array | None = None
     robust: str = eqx.field(static=True, default="none")
     scale_ambiguous: bool = eqx.field(static=True, default=False)
 

@@ -23,6 +23,9 @@ METHODS = ("auto", "normal-equations", "levenberg-marquardt")
 FALLBACKS = ("none", "huber", "least-squares")
 #: Lighting models of ``fit_lighting``: 9 SH coefficients per channel, or distant lights + ambient.
 MODELS = ("sh", "directional")
+#: Exposure of the images of a joint fit: one shared (its scale is the lighting's), or an
+#: unknown gain per image fitted with the lighting (the first image's gain is 1).
+EXPOSURES = ("shared", "per-image")
 #: Ambient terms of ``model="directional"``: none, a constant radiance, or l ≤ 1 radiance.
 AMBIENT_MODELS = ("constant", "linear", "none")
 #: A coefficient whose variance is this many times what full-sphere coverage gives is "weak"
