@@ -140,6 +140,7 @@ NOT_PER_ROW = {
     "model": "not in batches yet: the summary table has columns for the SH fit only (--model sh)",
     "lights": "not in batches yet (it goes with --model directional)",
     "ambient": "not in batches yet (it goes with --model directional)",
+    "exposure": "not in batches yet: the summary table has no columns for the gains of --exposure per-image",
 }
 
 

@@ -22,7 +22,7 @@ from invlight.cli._capture import check_image_sizes, load_mesh_argument, ray_cas
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.errors import InvlightError, check_clip_level, check_ridge
-from invlight.fit import AMBIENT_MODELS, MODELS, ROBUST_LOSSES
+from invlight.fit import AMBIENT_MODELS, EXPOSURES, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
 from invlight.geometry import render_normals
 from invlight.io import (
@@ -173,6 +173,8 @@ def _residual_image(inputs, result, per_image: bool, transfer=None):
             model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
         else:
             model = np.asarray(shade_transfer(coeffs, transfer[i], albedo=albedo))
+        if getattr(result, "exposure", None) is not None:  # exposure per image: g_i a E/π
+            model = model * float(np.asarray(result.exposure)[i])
         residual = np.where(used[i][..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
         tiles.append(residual.astype(np.float32))
     return tiles
@@ -259,6 +261,10 @@ def fit(
     per_image: bool = typer.Option(
         False, "--per-image", help="One fit per image (writes OUTPUT_000.json, ...) instead of one joint fit."
     ),
+    exposure: str = typer.Option(
+        "shared", "--exposure", help=f"Exposure of the images of a joint fit: {listing(EXPOSURES)} (an unknown "
+        "gain per image, fitted with the lighting; the first image's is 1; the file gains \"exposure\")."
+    ),
     frame: Optional[str] = typer.Option(
         None, "--frame", help=f"Frame the normals are in, and so the coefficients: {FRAME_HELP} "
         "Default world (with --mesh: the cameras' world frame)."
@@ -301,6 +307,15 @@ def fit(
     check_choice("--robust", robust, ROBUST_LOSSES)
     check_choice("--model", model, MODELS)
     check_choice("--ambient", ambient, AMBIENT_MODELS)
+    check_choice("--exposure", exposure, EXPOSURES)
+    if exposure == "per-image":
+        if per_image:
+            raise InvlightError("--exposure per-image fits one gain per image of a joint fit; it does not "
+                                "combine with --per-image (each image alone: its gain is the lighting's scale)")
+        for option, value in (("--model directional", model == "directional" or None),
+                              ("--nonnegative", nonnegative or None)):
+            if value is not None:
+                raise InvlightError(f"--exposure per-image is not supported with {option}")
     if lights < 1:
         raise InvlightError(f"--lights must be a positive integer; got {lights}")
     if model == "directional":
@@ -370,6 +385,7 @@ def fit(
             nonnegative=nonnegative,
             per_image=per_image,
             transfer=transfer,
+            **({} if exposure == "shared" else {"exposure": exposure}),
         )
         success = np.atleast_1d(np.asarray(result.success))
     fits = [result[i] for i in range(count)] if per_image else [result]
@@ -391,6 +407,8 @@ def fit(
             ["--shadows", "--samples", str(samples)] if shadows else [])
         if model != "sh":
             capture += ["--model", model, "--lights", str(lights), "--ambient", ambient]
+        if exposure != "shared":
+            capture += ["--exposure", exposure]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
                       {"mesh": mesh, "cameras": str(cameras),
@@ -418,7 +436,8 @@ def fit(
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
             if model == "sh":
-                report = format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}")
+                report = format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}",
+                                       image_names=[p.name for p in inputs.paths])
             else:
                 report = format_lights(single, title=f"directional lights ({frame_title}), {title}")
             stdout.print(report, markup=False, highlight=False, soft_wrap=True)
@@ -438,6 +457,7 @@ def fit(
                     value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
                 **({} if model == "sh" else {"lights": single.lights()}),
+                **({} if exposure == "shared" else {"exposure": single.exposure_entry([p.name for p in inputs.paths])}),
                 "fit": single.statistics(),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,

@@ -65,8 +65,6 @@ from invlight.fit._statistics import assemble_result, rescaled
 #: used pixels.
 OVERLAP_CELLS = (12, 6)
 OVERLAP_PIXELS = 3
-#: A gain whose standard error exceeds this fraction of it is reported as weakly determined.
-WEAK_GAIN_ERROR = 0.1
 
 
 def solve_exposure_censored(values, weights, basis, albedo, config) -> FitResult:

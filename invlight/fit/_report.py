@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._vocabulary import COEFFICIENT_NAMES, FALLBACKS, WEAK_VARIANCE_INFLATION
+from invlight.fit._vocabulary import COEFFICIENT_NAMES, FALLBACKS, WEAK_GAIN_ERROR, WEAK_VARIANCE_INFLATION
 
 
 def one_fit(result):
@@ -121,7 +121,64 @@ def verdict(result) -> str:
         )
     if single.scale_ambiguous:
         notes.append("albedo unknown: coefficients are albedo × lighting")
+    notes.extend(exposure_notes(single))
     return "; ".join([sentence, *notes])
+
+
+def exposure_notes(result) -> list[str]:
+    """The verdict's notes on the gains of an ``exposure="per-image"`` fit (none otherwise):
+    the scale convention, unobservable gains (images not linked to the first by shared
+    normals) and weakly determined ones (standard error above :data:`WEAK_GAIN_ERROR`)."""
+    if result.exposure is None:
+        return []
+    gains = _host(result.exposure)
+    errors = _host(result.exposure_errors)
+    linked = np.asarray(result.exposure_linked, bool)
+    notes = [f"exposure per image: {len(gains)} gains relative to image 0's (coefficients at its exposure)"]
+    unlinked = [str(i) for i in np.flatnonzero(~linked)]
+    if unlinked:
+        notes.append(
+            f"the gain{'s' if len(unlinked) > 1 else ''} of image{'s' if len(unlinked) > 1 else ''} "
+            f"{', '.join(unlinked)} {'are' if len(unlinked) > 1 else 'is'} unobservable: no normal direction "
+            "is seen both there and in image 0 (or in an image linked to it), so the value rests on the "
+            "9-term model's extrapolation; add views that overlap")
+    relative = errors / np.maximum(np.abs(gains), 1e-300)
+    weak = [str(i) for i in np.flatnonzero(linked & ~(relative <= WEAK_GAIN_ERROR))]
+    if weak:
+        notes.append(f"gains of images {', '.join(weak)} weakly determined (standard error above "
+                     f"{100 * WEAK_GAIN_ERROR:.0f}% of the gain)")
+    return notes
+
+
+def exposure_entry(result, names=None) -> dict:
+    """The coefficient file's ``"exposure"`` entry of a single ``exposure="per-image"`` fit.
+
+    Parameters
+    ----------
+    result : FitResult
+    names : sequence of str, optional
+        The images' names, in the fit's order (default "0", "1", ...).
+
+    Returns
+    -------
+    dict
+        ``{"reference": names[0], "images": names, "gains": (N,), "standard_errors": (N,),
+        "linked": (N,) bool}`` as plain lists (docs/conventions.md, "Coefficient files").
+    """
+    single = one_fit(result)
+    if single.exposure is None:
+        raise InvlightError("this fit has no exposure per image (fit with exposure='per-image')")
+    gains = _host(single.exposure).tolist()
+    names = [str(i) for i in range(len(gains))] if names is None else [str(name) for name in names]
+    if len(names) != len(gains):
+        raise InvlightError(f"names: expected {len(gains)} image names (one per gain); got {len(names)}")
+    return {
+        "reference": names[0],
+        "images": names,
+        "gains": gains,
+        "standard_errors": _host(single.exposure_errors).tolist(),
+        "linked": np.asarray(single.exposure_linked, bool).tolist(),
+    }
 
 
 def statistics(result) -> dict:
@@ -156,6 +213,9 @@ def statistics(result) -> dict:
             out["fallback"] = out["fallback"][0]
         out["robust_scale"] = plain(result.robust_scale)
         out["outlier_fraction"] = plain(result.outlier_fraction)
+    if result.exposure is not None:
+        out["exposure_gains"] = plain(result.exposure)
+        out["exposure_standard_errors"] = plain(result.exposure_errors)
     if not result.batch_shape:
         out["weakly_determined"] = out["weakly_determined"][0]
         out["verdict"] = verdict(result)
@@ -181,7 +241,7 @@ def coefficient_table(result) -> list[str]:
     return lines
 
 
-def format_report(result, *, title: str | None = None) -> str:
+def format_report(result, *, title: str | None = None, image_names=None) -> str:
     """A human-readable report of a fit: coefficients ± standard errors, statistics, verdict.
 
     Parameters
@@ -189,6 +249,8 @@ def format_report(result, *, title: str | None = None) -> str:
     result : FitResult
         A single fit, or a batched (``per_image=True``) one: then one report per fit, each
         headed "fit i:".
+    image_names : sequence of str, keyword-only, optional
+        Names of the images of an ``exposure="per-image"`` fit, for its line of gains.
     title : str, keyword-only, optional
         A first line (e.g. what was fitted, in which frame).
 
@@ -196,7 +258,8 @@ def format_report(result, *, title: str | None = None) -> str:
     -------
     str
         Lines: the title, the coefficient table (:func:`coefficient_table`), pixels used,
-        iterations, RMS residual and condition number, then the verdict (:func:`verdict`).
+        iterations, RMS residual and condition number, with ``exposure="per-image"`` the gains
+        ± standard errors, then the verdict (:func:`verdict`).
     """
     if result.batch_shape:
         count = int(np.prod(result.batch_shape))
@@ -210,5 +273,11 @@ def format_report(result, *, title: str | None = None) -> str:
         f"RMS residual {', '.join(f'{v:.4g}' for v in np.asarray(result.rms))}, "
         f"condition number {float(np.max(np.asarray(result.condition_number))):.3g}"
     )
+    if result.exposure is not None:
+        gains, errors = _host(result.exposure), _host(result.exposure_errors)
+        names = [str(i) for i in range(len(gains))] if image_names is None else list(image_names)
+        cells = [f"{names[0]} 1 (reference)"] + [
+            f"{names[i]} {gains[i]:.5g} ± {errors[i]:.2g}" for i in range(1, len(gains))]
+        lines.append("exposure gains: " + ", ".join(cells))
     lines.append(verdict(result))
     return "\n".join(lines)

@@ -11,7 +11,7 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._vocabulary import WEAK_VARIANCE_INFLATION
-from invlight.fit._report import format_report, has_signal, one_fit, statistics, verdict, weak_coefficients
+from invlight.fit._report import exposure_entry, format_report, has_signal, one_fit, statistics, verdict, weak_coefficients
 
 
 class FitStatus(lx.RESULTS):  # pyright: ignore
@@ -177,6 +177,11 @@ class FitResult(eqx.Module):
     def statistics(self) -> dict:
         """The fit statistics as plain JSON-ready Python values (for coefficient files)."""
         return statistics(self)
+
+    def exposure_entry(self, names=None) -> dict:
+        """The coefficient file's ``"exposure"`` entry of a single ``exposure="per-image"`` fit:
+        gains, standard errors and ``linked`` in image order (:func:`invlight.fit._report.exposure_entry`)."""
+        return exposure_entry(self, names)
 
     def summary(self) -> str:
         """A human-readable table: coefficients ± standard errors, statistics and the verdict."""

@@ -26,6 +26,8 @@ MODELS = ("sh", "directional")
 #: Exposure of the images of a joint fit: one shared (its scale is the lighting's), or an
 #: unknown gain per image fitted with the lighting (the first image's gain is 1).
 EXPOSURES = ("shared", "per-image")
+#: A fitted gain whose standard error exceeds this fraction of it is weakly determined.
+WEAK_GAIN_ERROR = 0.1
 #: Ambient terms of ``model="directional"``: none, a constant radiance, or l ≤ 1 radiance.
 AMBIENT_MODELS = ("constant", "linear", "none")
 #: A coefficient whose variance is this many times what full-sphere coverage gives is "weak"

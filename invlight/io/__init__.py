@@ -13,7 +13,7 @@ module              holds
 ``_pfm``            PFM: :func:`write_pfm`
 ``_raster``         8/16-bit PNG, JPEG, TIFF through OpenCV: :func:`write_png`
 ``_coefficients``   the coefficient-file format: :func:`read_coefficients`,
-                    :func:`read_lights`, :func:`write_coefficients`,
+                    :func:`read_lights`, :func:`read_exposure`, :func:`write_coefficients`,
                     :func:`coefficients_document`
 ``_dataset``        a fit's inputs from files: :func:`read_fit_inputs`, :class:`FitInputs`, ...
 ``_envmap``         :func:`read_envmap` (an image file plus its map format)
@@ -46,6 +46,7 @@ from invlight.io._coefficients import (
     COEFFICIENT_FORMAT_VERSION,
     coefficients_document,
     read_coefficients,
+    read_exposure,
     read_lights,
     write_coefficients,
 )
@@ -115,6 +116,7 @@ __all__ = [
     # coefficient files
     "read_coefficients",
     "read_lights",
+    "read_exposure",
     "write_coefficients",
     "coefficients_document",
     "COEFFICIENT_FORMAT",

@@ -24,6 +24,7 @@ from invlight.sh import order_from_num_coefficients, sh_degree_order
 __all__ = [
     "read_coefficients",
     "read_lights",
+    "read_exposure",
     "write_coefficients",
     "coefficients_document",
     "COEFFICIENT_FORMAT",
@@ -178,6 +179,8 @@ def read_coefficients(path, *, with_document: bool = False):
     expected = [list(sh_degree_order(k)) for k in range(array.shape[0])]
     if order is not None and order != expected:
         raise InvlightError(f"{path}: \"order\" must list (l, m) as {expected[:3]}...; got {_short(order)}")
+    if "exposure" in document:
+        read_exposure(path, document)  # a malformed entry is refused, not passed on
     return (array, document) if with_document else array
 
 
@@ -267,3 +270,60 @@ def _light_vector(path, index: int, item: Mapping[str, Any], key: str) -> np.nda
     if not np.all(np.isfinite(array)):
         raise InvlightError(f"{path}: lights[{index}].{key} contains NaN or Inf: {array.tolist()}")
     return array
+
+
+def read_exposure(path, document: Mapping[str, Any]) -> dict | None:
+    """The gains of a coefficient file's ``"exposure"`` entry (an ``exposure="per-image"``
+    fit), checked.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file the document came from, for messages.
+    document : mapping
+        The document :func:`read_coefficients` returns with ``with_document=True``.
+
+    Returns
+    -------
+    dict or None
+        ``{"reference": str, "images": list of N str, "gains": (N,) float64, "standard_errors":
+        (N,) float64, "linked": (N,) bool}`` in the fit's image order (the first image's gain
+        is 1: the coefficients are the lighting at its exposure); None when the file has no
+        ``"exposure"``.
+    """
+    entry = document.get("exposure")
+    if entry is None:
+        return None
+    if not isinstance(entry, dict):
+        raise InvlightError(f"{path}: \"exposure\" must be an object with images, gains and standard_errors; "
+                            f"got {_short(entry)}")
+    images = entry.get("images")
+    if not isinstance(images, list) or not images or not all(isinstance(name, str) for name in images):
+        raise InvlightError(f"{path}: exposure.images must be a non-empty list of image names; got {_short(images)}")
+    count = len(images)
+    reference = entry.get("reference", images[0])
+    if reference != images[0]:
+        raise InvlightError(f"{path}: exposure.reference must be the first image, {images[0]!r}; got {_short(reference)}")
+    out = {"reference": reference, "images": list(images)}
+    for key in ("gains", "standard_errors"):
+        value = entry.get(key)
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError, RecursionError):
+            array = None
+        if array is None or array.shape != (count,):
+            raise InvlightError(f"{path}: exposure.{key} must be {count} numbers (one per image); got {_short(value)}")
+        if not np.all(np.isfinite(array)):
+            raise InvlightError(f"{path}: exposure.{key} contains NaN or Inf: {array.tolist()}")
+        out[key] = array
+    if not np.all(out["gains"] > 0):
+        raise InvlightError(f"{path}: exposure.gains must be positive; got {out['gains'].tolist()}")
+    if abs(out["gains"][0] - 1.0) > 1e-9:
+        raise InvlightError(f"{path}: exposure.gains[0] must be 1 (the reference image); got {out['gains'][0]}")
+    if not np.all(out["standard_errors"] >= 0):
+        raise InvlightError(f"{path}: exposure.standard_errors must be >= 0; got {out['standard_errors'].tolist()}")
+    linked = entry.get("linked", [True] * count)
+    if not isinstance(linked, list) or len(linked) != count or not all(isinstance(v, bool) for v in linked):
+        raise InvlightError(f"{path}: exposure.linked must be {count} booleans (one per image); got {_short(linked)}")
+    out["linked"] = np.asarray(linked, bool)
+    return out
