@@ -167,6 +167,10 @@ def test_gains_of_images_that_share_no_normals_are_said_to_be_unobservable():
         assert np.all(np.isfinite(np.asarray(result.exposure_errors)))
         assert np.all(np.isfinite(np.asarray(result.exposure)))
         assert "gains of images 1, 2, 3, 4, 5 are unobservable" in result.verdict()
+        # An image without any used pixel has no gain at all: an error naming it.
+        mask[3] = False
+        with pytest.raises(InvlightError, match="image 3 has no usable pixel"):
+            fit(images, normals, albedo, mask)
 
 
 def test_options_the_exposure_does_not_combine_with_are_refused():

@@ -51,7 +51,9 @@ a non-finite input then shows up as a failed :attr:`FitResult.result`, never as 
 Scale ambiguities. Only albedo × lighting is observable: with ``albedo_known=False`` the result
 is the lighting times the (unknown, per channel) albedo scale relative to ``albedo`` and says so
 (:attr:`FitResult.scale_ambiguous`). An unknown camera exposure is the same global scale: pixel
-values scaled by k give coefficients scaled by k.
+values scaled by k give coefficients scaled by k. Exposures that differ between the images of a
+joint fit are fitted with ``exposure="per-image"`` (``_exposure``): a gain per image, the
+first's 1.
 
 Conditioning. One view sees at most a hemisphere of normals; there the 9 Y_lm are no longer
 orthogonal and some combinations of coefficients are weakly determined (Ramamoorthi, PAMI 2002).
@@ -69,7 +71,7 @@ copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`c
 ``_result`` (:class:`FitStatus`, :class:`FitResult`), ``_linalg`` (Gram, Jacobi, Cholesky),
 ``_prior`` (non-negativity, Levenberg–Marquardt), ``_robust`` (losses, IRLS), ``_statistics``
 (sandwich covariance, the result's statistics), ``_summed`` and ``_linear`` (the two solvers),
-``_api`` (:func:`fit_lighting`). ``tests/test_fit_package.py`` keeps the graph free of circles.
+``_exposure`` (a gain per image), ``_api`` (:func:`fit_lighting`). ``tests/test_fit_package.py`` keeps the graph free of circles.
 """
 
 from __future__ import annotations

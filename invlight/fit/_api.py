@@ -269,6 +269,8 @@ def fit_lighting(
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
     if concrete and not throw and not np.all(np.asarray(result.success)):
         check_fit_inputs(**inputs, per_image=per_image)
+        if exposure == "per-image":
+            check_exposure_inputs(**inputs)
     if concrete:
         # Numpy inputs may be aliased, not copied (to_jax): done before the caller can change them.
         jax.block_until_ready(result)
@@ -294,6 +296,20 @@ def check_exposure(exposure, *, model: str, per_image: bool, nonnegative: bool, 
         raise InvlightError("exposure='per-image' is not supported with nonnegative=True")
     if method != "auto":
         raise InvlightError(f"exposure='per-image' has its own solver; it is not supported with method={method!r}")
+
+
+def check_exposure_inputs(images, normals, mask, saturated, albedo, transfer) -> None:
+    """An image without a used pixel has no gain to fit: name it (concrete inputs)."""
+    count = 1 if np.ndim(images) == 3 else np.shape(images)[0]
+    used = used_pixels(normals, mask=mask, saturated=saturated, count=count, transfer=transfer)
+    used = np.asarray(used).reshape(count, -1).sum(axis=1)
+    empty = np.flatnonzero(used == 0)
+    if empty.size:
+        which = f"images {', '.join(map(str, empty))} have" if empty.size > 1 else f"image {empty[0]} has"
+        raise InvlightError(
+            f"{which} no usable pixel (valid normal, in the mask, not saturated): exposure='per-image' "
+            "cannot fit a gain there; leave such images out"
+        )
 
 
 def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int, thresholds) -> bool:

@@ -145,6 +145,9 @@ def _blocks(design, omega, albedo, unit, gains, residuals):
     # L–log g: ∂r/∂L_ck = −g_i a d_k, ∂r/∂φ_i = −g_i a d·L.
     light_gain = jnp.einsum("ipk,ipc->cki", design, omega * albedo**2 * unit) * gains_sq  # (C, 9, N)
     gain_gain = gains_sq * jnp.sum(omega * (albedo * unit) ** 2, axis=(1, 2))  # (N,)
+    # An image without a used pixel would make the matrix singular (NaN everywhere): its gain
+    # stays where it is (a unit diagonal, zero gradient) and the result says too_few_pixels.
+    gain_gain = jnp.where(jnp.sum(omega, axis=(1, 2)) > 0, gain_gain, 1.0)
     light_gradient = jnp.einsum("ipk,ipc->ck", design, omega * albedo * residuals * gains[:, None, None])
     gain_gradient = gains * jnp.sum(omega * albedo * unit * residuals, axis=(1, 2))
     size = 9 * channels
@@ -181,6 +184,7 @@ def linear_start(values, weights, design, albedo):
     light_light = gram_matrix(flat, (omega * albedo**2).reshape(-1, channels))
     light_gain = -jnp.einsum("ipk,ipc->cki", design, omega * albedo * values).reshape(size, count)
     gain_gain = jnp.sum(omega * values**2, axis=(1, 2))
+    gain_gain = jnp.where(jnp.sum(weights, axis=1) > 0, gain_gain, 1.0)  # as in _blocks
     matrix = jnp.zeros((size + count, size + count), values.dtype)
     matrix = matrix.at[:size, :size].set(jax.scipy.linalg.block_diag(*light_light))
     matrix = matrix.at[:size, size:].set(light_gain).at[size:, :size].set(light_gain.T)
@@ -206,8 +210,11 @@ def gauss_newton(start, values, weights, design, albedo, sigma, robust, config):
     size = 9 * channels
     ridge = config.ridge * jnp.maximum(jnp.sum(weights), 1.0)
 
+    def unpack(y):
+        return y[:size].reshape(channels, 9).T, y[size:]
+
     def step(y, args):
-        coeffs, log_gains = y
+        coeffs, log_gains = unpack(y)
         gains = jnp.exp(jnp.concatenate([jnp.zeros((1,), values.dtype), log_gains]))
         unit = unit_prediction(design, coeffs)
         residuals = values - gains[:, None, None] * albedo * unit
@@ -217,12 +224,13 @@ def gauss_newton(start, values, weights, design, albedo, sigma, robust, config):
         matrix = matrix.at[:size, :size].add(ridge * jnp.eye(size, dtype=values.dtype))
         gradient = gradient.at[:size].add(-ridge * coeffs.T.reshape(-1))
         reduced, reduced_gradient = _free(matrix, gradient, size)
-        delta = _solve_spd(reduced, reduced_gradient)
-        return coeffs + delta[:size].reshape(channels, 9).T, log_gains + delta[size:]
+        return y + _solve_spd(reduced, reduced_gradient)
 
+    # One flat vector: L channel-major, then the log gains (the layout of _blocks).
+    packed = jnp.concatenate([start[0].T.reshape(-1), start[1]])
     solver = optx.FixedPointIteration(rtol=config.rtol, atol=config.atol)
-    solution = optx.fixed_point(step, solver, start, args=None, max_steps=config.max_steps, throw=config.throw)
-    return solution.value, from_optimistix(solution.result), solution.stats["num_steps"]
+    solution = optx.fixed_point(step, solver, packed, args=None, max_steps=config.max_steps, throw=config.throw)
+    return unpack(solution.value), from_optimistix(solution.result), solution.stats["num_steps"]
 
 
 def fit_rounds(start, values, weights, design, albedo, used, scale, config):
