@@ -2,7 +2,7 @@
 
 One small float64 problem (six 10 × 10 views of a sphere, an albedo map, a mask) serves most
 tests, so that its program compiles once: gains ×0.3–3 recovered, unit gains against the plain
-joint fit, standard errors against Monte Carlo, gradients against central differences, a
+joint fit (numpy least squares), standard errors against Monte Carlo, gradients against central differences, a
 robust fit with outliers, and gains that are unobservable. The command line and the bad
 options follow.
 """
@@ -23,7 +23,7 @@ from invlight.errors import InvlightError
 from invlight.fit import fit_lighting
 from invlight.io import read_coefficients, read_exposure, write_image
 
-from helpers import directional_derivatives, multiview, random_lighting, render
+from helpers import design_numpy, directional_derivatives, multiview, random_lighting, render
 
 GAINS = np.array([1.0, 0.3, 3.0, 0.7, 2.0, 1.4])
 NOISE = 0.005
@@ -74,26 +74,39 @@ def test_gains_of_0_3_to_3_are_recovered_to_half_a_percent():
         np.testing.assert_allclose(np.asarray(exact.coeffs), truth, atol=1e-9)
 
 
+def plain_joint_fit(images, normals, albedo, inside):
+    """The plain joint fit (one shared exposure) in numpy: least squares on the design built from
+    the paper (helpers.design_numpy), per channel, and its homoscedastic standard errors."""
+    rows = design_numpy(normals[inside]) * np.broadcast_to(albedo, inside.shape)[inside][:, None]
+    values = images[inside]  # (P, 3)
+    coeffs, *_ = np.linalg.lstsq(rows, values, rcond=None)
+    residuals = values - rows @ coeffs
+    variance = np.sum(residuals**2, axis=0) / (len(rows) - 9)
+    errors = np.sqrt(np.diag(np.linalg.inv(rows.T @ rows))[:, None] * variance[None, :])
+    return coeffs, errors
+
+
 def test_unit_gains_give_the_plain_joint_fit():
     with jax.enable_x64(True):
         ones = np.ones(6)
         exact, normals, albedo, truth, inside = problem(gains=ones, noise=0.0)
-        plain = fit_lighting(exact, normals, albedo=albedo, mask=inside)
         joint = fit(exact, normals, albedo, inside)
         np.testing.assert_allclose(np.asarray(joint.exposure), ones, atol=1e-10)
-        np.testing.assert_allclose(np.asarray(joint.coeffs), np.asarray(plain.coeffs), atol=1e-10)
+        # (The oracle's basis has the paper's printed 6-digit constants: agreement to 1e-5.)
+        np.testing.assert_allclose(np.asarray(joint.coeffs), plain_joint_fit(exact, normals, albedo, inside)[0],
+                                   rtol=1e-5, atol=1e-6)
         # With noise: gains within 4 standard errors of 1, and the lighting within 3 standard
         # errors of the plain fit's: both are unbiased, the plain one efficient when the gains
         # are 1, so their difference has variance var(joint) − var(plain) < var(joint) (Hausman).
         noisy = problem(seed=3, gains=ones)[0]
-        plain = fit_lighting(noisy, normals, albedo=albedo, mask=inside)
+        plain, plain_errors = plain_joint_fit(noisy, normals, albedo, inside)
         joint = fit(noisy, normals, albedo, inside)
         gains, gain_errors = np.asarray(joint.exposure), np.asarray(joint.exposure_errors)
         assert np.all(np.abs(gains[1:] - 1) < 4 * gain_errors[1:])
-        joint_errors, plain_errors = np.asarray(joint.standard_errors), np.asarray(plain.standard_errors)
-        assert np.all(np.abs(np.asarray(joint.coeffs) - np.asarray(plain.coeffs)) < 3 * joint_errors)
+        joint_errors = np.asarray(joint.standard_errors)
+        assert np.all(np.abs(np.asarray(joint.coeffs) - plain) < 3 * joint_errors)
         # The gains trade scale with the light's brightness: L00 is less certain than with known
-        # gains; the other coefficients' errors are about the same (both are estimates).
+        # gains; the other coefficients' errors are about the same (noise is homoscedastic here).
         assert np.all(joint_errors[0] > 1.5 * plain_errors[0])
         np.testing.assert_allclose(joint_errors[1:], plain_errors[1:], rtol=0.25)
 
