@@ -2,9 +2,9 @@
 
 One small float64 problem (six 10 × 10 views of a sphere, an albedo map, a mask) serves most
 tests, so that its program compiles once: gains ×0.3–3 recovered, unit gains against the plain
-joint fit (numpy least squares), standard errors against Monte Carlo, gradients against central differences, a
-robust fit with outliers, and gains that are unobservable. The command line and the bad
-options follow.
+joint fit (numpy least squares), standard errors against Monte Carlo, gradients against
+central differences, and gains that are unobservable. The command line's test is also the
+robust one (float32, Cauchy, outliers); the bad options follow.
 """
 
 from __future__ import annotations
@@ -150,21 +150,6 @@ def test_gradients_with_respect_to_the_images_match_central_differences():
         assert analytic == pytest.approx(numeric, rel=1e-5)
 
 
-def test_a_robust_loss_ignores_outliers_that_bias_least_squares():
-    with jax.enable_x64(True):
-        images, normals, albedo, truth, inside = problem(seed=11)
-        rng = np.random.default_rng(12)
-        highlights = (rng.random(inside.shape) < 0.05) & inside
-        images[highlights] += 1.5
-        least_squares = fit(images, normals, albedo, inside)
-        robust = fit(images, normals, albedo, inside, robust="cauchy")
-        assert np.max(np.abs(np.asarray(least_squares.exposure) / GAINS - 1)) > 0.02
-        assert bool(robust.success) and int(robust.fallback) == 0
-        np.testing.assert_allclose(np.asarray(robust.exposure), GAINS, rtol=5e-3)
-        np.testing.assert_allclose(np.asarray(robust.coeffs), truth, atol=0.03)
-        assert 0.02 < float(np.max(np.asarray(robust.outlier_fraction))) < 0.2
-
-
 def test_gains_of_images_that_share_no_normals_are_said_to_be_unobservable():
     """Image 0 keeps its normals within 53° of +x, image 1 within 53° of −x, the others
     |x| < 0.2: no 30° cell is shared with image 0, so no gain but its own is observable."""
@@ -208,30 +193,42 @@ def _no_persistent_cache(monkeypatch):
     monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
 
 
-def test_command_line_writes_the_exposure_entry(tmp_path):
+def test_command_line_writes_the_exposure_entry_and_a_robust_fit_ignores_outliers(tmp_path):
+    """float32 EXR views with gains ×0.4–2.5 and 3% highlights (+1, values ≈ 0.3–3): a Cauchy
+    fit (the robust test of this file: one compiled program for both) recovers the gains."""
     truth = random_lighting(40).astype(np.float64)
     normals = multiview(16)[[0, 2, 4, 5]]
     gains = [1.0, 0.4, 2.5, 1.3]
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    highlights = (np.random.default_rng(8).random(inside.shape) < 0.03) & inside
     (tmp_path / "images").mkdir()
     for index, (image, gain) in enumerate(zip(render(truth.astype(np.float32), normals), gains)):
-        write_image(tmp_path / "images" / f"view_{index}.exr", image * np.float32(gain))
+        image = image * np.float32(gain) + np.float32(1.0) * highlights[index][..., None]
+        write_image(tmp_path / "images" / f"view_{index}.exr", image)
     np.save(tmp_path / "normals.npy", normals)
     output = tmp_path / "c.json"
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "-o", str(output),
-                                 "--exposure", "per-image", "--residuals", str(tmp_path / "r.exr")])
+                                 "--exposure", "per-image", "--robust", "cauchy", "--residuals", str(tmp_path / "r.exr")])
     assert result.exit_code == 0, result.output
     coeffs, document = read_coefficients(output, with_document=True)
     entry = read_exposure(output, document)
     assert entry["images"] == [f"view_{i}.exr" for i in range(4)] and entry["reference"] == "view_0.exr"
-    np.testing.assert_allclose(entry["gains"], gains, rtol=1e-4)  # float32, noiseless
+    # Least squares on these images is 3.2% off in the gains and 0.12 in the coefficients
+    # (measured); the Cauchy fit is exact to float32 rounding.
+    np.testing.assert_allclose(entry["gains"], gains, rtol=1e-4)
     assert entry["standard_errors"][0] == 0 and np.all(entry["standard_errors"] >= 0)
     assert entry["linked"].tolist() == [True] * 4
     np.testing.assert_allclose(coeffs, truth, atol=1e-3)
+    fit_entry = document["fit"]
+    assert fit_entry["fallback"] == "none" and 0.01 < max(fit_entry["outlier_fraction"]) < 0.1
+    assert fit_entry["exposure_gains"] == entry["gains"].tolist()
     assert "exposure gains: view_0.exr 1 (reference), view_1.exr 0.4" in result.stdout
     assert "--exposure per-image" in document["command"]
-    # The residuals are those of g_i a E/π: near zero on every image.
+    # The residuals are those of g_i a E/π: near zero but at the highlights.
     residuals = il.io.read_image(tmp_path / "r.exr")
-    assert float(np.max(np.abs(residuals))) < 1e-3 * float(np.max(gains))
+    clean = np.concatenate(list(inside & ~highlights), axis=1)
+    assert float(np.median(np.abs(residuals[clean]))) < 1e-2 * float(np.max(gains))
+    assert float(np.min(np.max(residuals, axis=-1)[np.concatenate(list(highlights), axis=1)])) > 0.5
 
     # A malformed entry is refused by the reader, naming the key.
     for key, value, message in [("gains", [1.0, 0.4], "exposure.gains must be 4 numbers"),
