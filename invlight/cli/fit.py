@@ -202,10 +202,17 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
     used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
                        transfer=transfer)[chosen]
     normals = inputs.normals if inputs.normals.ndim == 3 else inputs.normals[chosen]
-    comparisons = photo_comparisons(coeffs, inputs.images[chosen], None if transfer is not None else normals,
+    photos, names = inputs.images[chosen], [p.name for p in inputs.paths[chosen]]
+    if "exposure" in metadata:
+        # Exposure per image: each photo is shown at the reference exposure (divided by its
+        # gain), beside the one re-rendering of the coefficients, and named so.
+        gains = np.asarray(metadata["exposure"]["gains"], np.float32)[chosen]
+        photos = photos / gains[:, None, None, None]
+        names = [name if i == 0 else f"{name} ÷ gain {gain:.4g}" for i, (name, gain) in enumerate(zip(names, gains))]
+    comparisons = photo_comparisons(coeffs, photos, None if transfer is not None else normals,
                                     albedo=inputs.albedo, used=used,
                                     transfer=None if transfer is None else transfer[chosen],
-                                    names=[p.name for p in inputs.paths[chosen]])
+                                    names=names)
     return write_viewer(path, coeffs, frame=frame, fit=metadata["fit"], comparisons=comparisons,
                         mesh=None if mesh is None else load_mesh_argument(mesh),
                         title=f"invlight fit: {path.stem}", source=metadata["command"])
