@@ -168,6 +168,7 @@ NOT_PER_ROW = {
     "lights": "not in batches yet (it goes with --model directional)",
     "ambient": "not in batches yet (it goes with --model directional)",
     "light-order": "not in batches yet: the summary table has columns for 9 coefficients (order-2 light) only",
+    "exposure": "not in batches yet: the summary table has no columns for the gains of --exposure per-image",
 }
 
 

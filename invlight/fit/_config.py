@@ -27,3 +27,4 @@ class FitConfig(eqx.Module):
     thresholds: FitThresholds = eqx.field(static=True, default=FitThresholds())
     #: The order L of the fitted light: (L + 1)² coefficients per channel (> 2 with transfer only).
     light_order: int = eqx.field(static=True, default=2)
+    exposure: str = eqx.field(static=True, default="shared")

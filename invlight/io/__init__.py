@@ -14,6 +14,7 @@ module              holds
 ``_raster``         8/16-bit PNG, JPEG, TIFF through OpenCV: :func:`write_png`
 ``_coefficients``   the coefficient-file format: :func:`read_coefficients`,
                     :func:`read_lights`, :func:`read_higher_order`, :func:`write_coefficients`,
+                    :func:`read_lights`, :func:`read_exposure`, :func:`write_coefficients`,
                     :func:`coefficients_document`
 ``_dataset``        a fit's inputs from files: :func:`read_fit_inputs`, :class:`FitInputs`, ...
 ``_envmap``         :func:`read_envmap` (an image file plus its map format)
@@ -48,6 +49,7 @@ from invlight.io._coefficients import (
     json_default,
     read_coefficients,
     read_higher_order,
+    read_exposure,
     read_lights,
     write_coefficients,
 )
@@ -118,6 +120,7 @@ __all__ = [
     "read_coefficients",
     "read_lights",
     "read_higher_order",
+    "read_exposure",
     "write_coefficients",
     "json_default",
     "coefficients_document",
