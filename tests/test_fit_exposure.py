@@ -208,7 +208,8 @@ def test_command_line_writes_the_exposure_entry_and_a_robust_fit_ignores_outlier
     np.save(tmp_path / "normals.npy", normals)
     output = tmp_path / "c.json"
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "-o", str(output),
-                                 "--exposure", "per-image", "--robust", "cauchy", "--residuals", str(tmp_path / "r.exr")])
+                                 "--exposure", "per-image", "--robust", "cauchy", "--residuals", str(tmp_path / "r.exr"),
+                                 "--report", str(tmp_path / "report.html")])
     assert result.exit_code == 0, result.output
     coeffs, document = read_coefficients(output, with_document=True)
     entry = read_exposure(output, document)
@@ -229,6 +230,11 @@ def test_command_line_writes_the_exposure_entry_and_a_robust_fit_ignores_outlier
     clean = np.concatenate(list(inside & ~highlights), axis=1)
     assert float(np.median(np.abs(residuals[clean]))) < 1e-2 * float(np.max(gains))
     assert float(np.min(np.max(residuals, axis=-1)[np.concatenate(list(highlights), axis=1)])) > 0.5
+    # The report shows each photo at the reference exposure, named so.
+    page = (tmp_path / "report.html").read_text()
+    data = json.loads(page.split('id="invlight-data">', 1)[1].split("</script>", 1)[0])
+    assert [photo["name"] for photo in data["photos"]] == ["view_0.exr", "view_1.exr ÷ gain 0.4", "view_2.exr ÷ gain 2.5",
+                                                           "view_3.exr ÷ gain 1.3"]
 
     # A malformed entry is refused by the reader, naming the key.
     for key, value, message in [("gains", [1.0, 0.4], "exposure.gains must be 4 numbers"),

@@ -163,6 +163,8 @@ def _write_residuals(path: Path, tiles, rms, names) -> None:
 
 def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transfer, index, mesh):
     """The viewer page of one fit: its images (all, or image ``index`` of a per-image fit)."""
+    import numpy as np
+
     from invlight.fit import used_pixels
 
     chosen = slice(None) if index is None else slice(index, index + 1)

@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._vocabulary import COEFFICIENT_NAMES, FALLBACKS, WEAK_GAIN_ERROR, WEAK_VARIANCE_INFLATION, coefficient_names
+from invlight.fit._vocabulary import FALLBACKS, WEAK_GAIN_ERROR, WEAK_VARIANCE_INFLATION, coefficient_names
 
 
 def one_fit(result):
