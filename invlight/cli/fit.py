@@ -209,6 +209,96 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
                         title=f"invlight fit: {path.stem}", source=metadata["command"])
 
 
+def _reading_progress():
+    from rich.progress import BarColumn, Progress, TextColumn
+
+    return Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
+                    console=stderr, transient=True)
+
+
+def _report_alpha(alpha_masked) -> None:
+    for path, transparent in alpha_masked:
+        stderr.print(f"{path.name}: alpha used as a mask ({transparent} pixels not opaque, left out)",
+                     markup=False, highlight=False, soft_wrap=True)
+
+
+def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip, robust, robust_scale, ridge,
+                   nonnegative, per_image, transfer, model, lights, ambient):
+    """Every image read into memory (:func:`invlight.io.read_fit_inputs`), then one fit."""
+    with _reading_progress() as progress:
+        task = progress.add_task("", total=None)
+        inputs = read_fit_inputs(
+            image_paths,
+            normals,
+            mask=mask,
+            albedo=albedo,
+            colorspace=colorspace,
+            clip_level=clip,
+            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
+            normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
+        )
+    count = inputs.images.shape[0]
+    _report_alpha(inputs.alpha_masked)
+
+    with stderr.status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
+        from invlight.fit import fit_lighting
+
+        directional = {} if model == "sh" else {"model": model, "lights": lights, "ambient": ambient}
+        result = fit_lighting(
+            inputs.images,
+            inputs.normals,
+            **directional,
+            mask=inputs.mask,
+            albedo=inputs.albedo,
+            albedo_known=inputs.albedo_known,
+            saturated=inputs.saturated,
+            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" else None,
+            robust=robust,
+            robust_scale=robust_scale,
+            ridge=ridge,
+            nonnegative=nonnegative,
+            per_image=per_image,
+            transfer=transfer,
+        )
+    return inputs, result
+
+
+def _check_streamable(**options) -> None:
+    """--stream fits the plain least-squares SH model from sums: name an option it cannot take."""
+    flags = {"mesh": "--mesh", "robust": "--robust", "robust_scale": "--robust-scale", "nonnegative": "--nonnegative",
+             "per_image": "--per-image", "residuals": "--residuals", "report_page": "--report", "model": "--model"}
+    for name, value in options.items():
+        if value is not None:
+            raise InvlightError(
+                f"{flags[name]} does not work with --stream: a streamed fit accumulates the normal equations of "
+                "the plain least-squares SH fit one image at a time (robust losses and the prior would need a pass "
+                "over the files per iteration; residuals and the report page need the images in memory; per-image "
+                "fits of many files: invlight batch fit)")
+
+
+def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, ridge):
+    """The joint fit over the images read one at a time (:class:`invlight.io.ImageStream`).
+
+    As in memory, the clip level's second solve runs when some pixel was saturated: known after
+    a first pass, so then the fit makes two more passes (the clipped fit's own two).
+    """
+    from invlight.fit import fit_lighting
+    from invlight.io import ImageStream
+
+    with _reading_progress() as progress:
+        task = progress.add_task("", total=None)
+        stream = ImageStream(
+            image_paths, normals_path, mask=mask, albedo=albedo, colorspace=colorspace, clip_level=clip,
+            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name))
+        result = fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge)
+        if stream.saturated_seen and stream.clip_level is not None:
+            progress.reset(task)
+            result = fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge,
+                                  clip_level=stream.clip_level)
+    _report_alpha(stream.alpha_masked)
+    return stream, result
+
+
 @app.command()
 @run_command
 def fit(
@@ -286,10 +376,13 @@ def fit(
     ambient: str = typer.Option(
         "constant", "--ambient", help=f"With --model directional: the ambient, {listing(AMBIENT_MODELS)}."
     ),
+    stream: bool = typer.Option(
+        False, "--stream", help="Read the images one at a time (and an (N, H, W, 3) .npy map by map), "
+        "accumulating the fit's normal equations: memory does not grow with the number of images. The plain "
+        "least-squares SH fit only (no --robust, --nonnegative, --per-image, --residuals, --report, --mesh)."
+    ),
 ) -> None:
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
-    from rich.progress import BarColumn, Progress, TextColumn
-
 
     if mesh is None:
         for option, value in (("--cameras", cameras), ("--flat", flat or None), ("--shadows", shadows or None)):
@@ -322,6 +415,10 @@ def fit(
     _check_output("--report", report_page, (".html",))
 
 
+    if stream:
+        _check_streamable(mesh=mesh, robust=robust if robust != "none" else None, robust_scale=robust_scale,
+                          nonnegative=nonnegative or None, per_image=per_image or None, residuals=residuals,
+                          report_page=report_page, model=model if model != "sh" else None)
     image_paths = collect_image_paths(image_sources)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
@@ -331,47 +428,17 @@ def fit(
                                              samples if shadows else None)
 
     _enable_compilation_cache()
-    with Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
-                  console=stderr, transient=True) as progress:
-        task = progress.add_task("", total=None)
-        inputs = read_fit_inputs(
-            image_paths,
-            normals,
-            mask=mask,
-            albedo=albedo,
-            colorspace=colorspace,
-            clip_level=clip,
-            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
-            normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
-        )
-    count = inputs.images.shape[0]
-    for path, transparent in inputs.alpha_masked:
-        stderr.print(f"{path.name}: alpha used as a mask ({transparent} pixels not opaque, left out)",
-                     markup=False, highlight=False, soft_wrap=True)
-
-    with stderr.status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
-        import numpy as np
-
-        from invlight.fit import fit_lighting
-
-        directional = {} if model == "sh" else {"model": model, "lights": lights, "ambient": ambient}
-        result = fit_lighting(
-            inputs.images,
-            inputs.normals,
-            **directional,
-            mask=inputs.mask,
-            albedo=inputs.albedo,
-            albedo_known=inputs.albedo_known,
-            saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" else None,
-            robust=robust,
-            robust_scale=robust_scale,
-            ridge=ridge,
-            nonnegative=nonnegative,
-            per_image=per_image,
-            transfer=transfer,
-        )
-        success = np.atleast_1d(np.asarray(result.success))
+    if stream:
+        inputs, result = _fit_streamed(image_paths, normals_path, mask=mask, albedo=albedo, colorspace=colorspace,
+                                       clip=clip, ridge=ridge)
+        count = len(inputs)
+    else:
+        inputs, result = _fit_in_memory(image_paths, normals, mesh=mesh, mask=mask, albedo=albedo,
+                                        colorspace=colorspace, clip=clip, robust=robust, robust_scale=robust_scale,
+                                        ridge=ridge, nonnegative=nonnegative, per_image=per_image, transfer=transfer,
+                                        model=model, lights=lights, ambient=ambient)
+        count = inputs.images.shape[0]
+    success = np.atleast_1d(np.asarray(result.success))
     fits = [result[i] for i in range(count)] if per_image else [result]
     for i, single in enumerate(fits):
         if not bool(success[i]):

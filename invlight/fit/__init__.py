@@ -69,7 +69,8 @@ copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`c
 ``_result`` (:class:`FitStatus`, :class:`FitResult`), ``_linalg`` (Gram, Jacobi, Cholesky),
 ``_prior`` (non-negativity, Levenberg–Marquardt), ``_robust`` (losses, IRLS), ``_statistics``
 (sandwich covariance, the result's statistics), ``_summed`` and ``_linear`` (the two solvers),
-``_api`` (:func:`fit_lighting`). ``tests/test_fit_package.py`` keeps the graph free of circles.
+``_stream`` (:func:`fit_stream`: the joint fit over a stream of chunks, float64 normal
+equations accumulated chunk by chunk), ``_api`` (:func:`fit_lighting`). ``tests/test_fit_package.py`` keeps the graph free of circles.
 """
 
 from __future__ import annotations
@@ -98,6 +99,7 @@ from invlight.fit._vocabulary import (
 # modules cost half a second that `invlight prefilter` should not pay.
 _LAZY = {
     "fit_lighting": "_api",
+    "fit_stream": "_stream",
     "GRID_SIZE": "_design",
     "sphere_grid": "_design",
     "check_fit_inputs": "_inputs",
@@ -131,6 +133,7 @@ def __dir__():
 
 __all__ = [
     "fit_lighting",
+    "fit_stream",
     "check_fit_inputs",
     "used_pixels",
     "FitResult",

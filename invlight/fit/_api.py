@@ -21,6 +21,7 @@ from invlight.fit._inputs import check_fit_inputs, check_image_values, input_lay
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
 from invlight.fit._summed import summed_censored
+from invlight.fit._stream import is_chunk_source, streamed_fit_lighting
 
 
 def fit_lighting(
@@ -56,12 +57,15 @@ def fit_lighting(
 
     Parameters
     ----------
-    images : (H, W), (H, W, C) or (N, H, W, C) float
+    images : (H, W), (H, W, C) or (N, H, W, C) float, or an iterable of chunks
         Linear pixel values (docs/conventions.md: a point of albedo a has value a E(n)/π). Decode
         sRGB first (``invlight.io`` readers do): integer arrays (8/16-bit codes) are refused. A
         2-D (H, W) array is one grey image, fitted as one channel (C = 1), as the command line
         fits a grey file (its coefficient file repeats that channel as R = G = B). Values of
-        unused pixels are ignored, NaN included.
+        unused pixels are ignored, NaN included. An iterable of chunks ``(images, normals[,
+        mask[, albedo]])`` (a list of such tuples, a generator, or a reader such as
+        :class:`invlight.io.ImageStream`) with ``normals=None`` is a streamed joint fit
+        (:func:`invlight.fit.fit_stream`): memory does not grow with the number of images.
     normals : (H, W, 3) or (N, H, W, 3) float, or None
         One normal map for all images, or one per image; normalised here. Zero or non-finite
         normals are background. Normals that are colours, c = (n + 1)/2 (every component ≥ 0,
@@ -162,6 +166,11 @@ def fit_lighting(
         Shapes that do not fit together, unknown option values, and (for concrete inputs, see
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
+    if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
+        return streamed_fit_lighting(
+            images, normals, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
+            throw=throw, thresholds=thresholds, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
+            robust_scale=robust_scale, nonnegative=nonnegative, per_image=per_image, method=method, model=model)
     if robust not in ROBUST_LOSSES:
         raise InvlightError(f"robust must be one of {', '.join(ROBUST_LOSSES)}; got {robust!r}")
     if method not in METHODS:

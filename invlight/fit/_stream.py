@@ -1,0 +1,381 @@
+"""The streamed joint fit: the plain linear fit from chunks of images, its normal equations
+accumulated chunk by chunk in float64, so that memory does not grow with the number of images.
+
+The in-memory solvers (``_summed``, ``_linear``) see every pixel at once. Here each chunk
+(some images and their normals) contributes its sums to AᵀA and Aᵀv and is dropped:
+
+- pass 1 (every fit): per channel the Gram matrix Σ a² d dᵀ (C, 9, 9), the right-hand side
+  Σ a d v (C, 9), Σ v², Σ v, Σ |v|, the used-pixel count and the weights-only Gram Σ d dᵀ
+  (coverage), all float64, where d is the design row Â_k Y_k(n)/π of the unit normal. The
+  solution is one 9 × 9 solve per channel; the residual sum of squares comes from the same sums,
+  Σ r² = Σ v² − 2 L·b + Lᵀ G L (float64: its cancellation costs ~1e-16 Σ v², far below any
+  residual of real data), so the RMS residual needs no second pass.
+- the sandwich covariance's middle Σ (a r)² d dᵀ needs the residuals at the solution: the rows
+  (d, v, a) of a bounded, regular subsample of the used pixels are kept while streaming (every
+  s-th used pixel; when the subsample outgrows 2 × ``thresholds.sandwich_pixels`` every other
+  row is dropped and s doubles), and the scores are summed over it at the end and rescaled, as
+  the in-memory solver subsamples large problems. Up to ``sandwich_pixels`` used pixels every
+  pixel is kept: then the standard errors are exactly the in-memory ones.
+- with a ``clip_level``, a second pass over the chunks drops the pixels the first solution
+  predicts within 3 RMS residuals of the clip (the in-memory rule, :func:`below_clip`) and
+  accumulates the sums again. It needs a source that can be iterated twice (a list, or a
+  reader such as :class:`invlight.io.ImageStream`); a one-shot iterator is refused up front.
+
+Robust losses, the non-negativity prior, per-image fits, transfer vectors and the directional
+model are refused: IRLS would need a pass over the files per iteration and per-image fits are
+independent problems (``invlight batch``); their error says so.
+
+Hand-written rather than delegated: the sums are a few BLAS products per chunk (numpy), and no
+maintained library accumulates normal equations over a stream of arrays with bounded memory
+(Dask's ``da.linalg.lstsq`` builds a tall-skinny QR of the whole design, which is the memory
+this avoids, and would not keep the fit's statistics).
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from invlight.errors import InvlightError, check_clip_level, check_ridge, describe_shape
+from invlight.irradiance import check_normal_encoding
+from invlight.fit._vocabulary import FitThresholds
+from invlight.fit._design import monomial_scales, monomials
+from invlight.fit._inputs import check_image_values, valid_normals_numpy
+from invlight.fit._result import FitResult, FitStatus
+from invlight.fit._statistics import assemble_result
+
+
+def is_chunk_source(images) -> bool:
+    """Whether ``images`` is a source of chunks for :func:`fit_stream` rather than an array:
+    an iterator or generator, a reader object (iterable, not an array or a list), or a list or
+    tuple whose first element is a tuple ``(images, normals, ...)``."""
+    if hasattr(images, "shape") or hasattr(images, "__array__") or isinstance(images, (str, bytes)):
+        return False
+    if isinstance(images, (list, tuple)):
+        return bool(images) and isinstance(images[0], tuple)
+    return isinstance(images, collections.abc.Iterable)
+
+
+def fit_stream(chunks, *, albedo=1.0, albedo_known: bool = True, clip_level: float | None = None,
+               ridge: float = 0.0, throw: bool = False, thresholds: FitThresholds | None = None) -> FitResult:
+    """L̂ = argmin_L Σ_p (v_p − a_p E_L(n_p)/π)² (+ n λ ‖L‖²) over a stream of image chunks.
+
+    The joint fit of :func:`invlight.fit.fit_lighting` (same model, same answer to float
+    tolerance, same statistics) without holding the images: each chunk's normal equations are
+    accumulated in float64 and the chunk dropped (see this module's notes), so memory does not
+    grow with the number of images. ``fit_lighting(chunks, None, ...)`` calls this.
+
+    Parameters
+    ----------
+    chunks : iterable of tuples
+        Each ``(images, normals)``, ``(images, normals, mask)`` or ``(images, normals, mask,
+        albedo)`` (``mask`` or ``albedo`` may be None): images (H, W), (H, W, C) or
+        (n, H, W, C) float; normals (H, W, 3) shared by the chunk's images or (n, H, W, 3);
+        mask (H, W) or (n, H, W) bool (saturated pixels are simply left out of it); albedo a
+        float, (C,), or a map (H, W[, C]) / (n, H, W[, C]) overriding the ``albedo`` keyword
+        for that chunk. Chunks may differ in size; C must not. With ``clip_level`` the source
+        is iterated twice (a list, or a reader such as :class:`invlight.io.ImageStream`).
+    albedo : float or (C,) float, keyword-only
+        The albedo of chunks that do not give their own. Default 1.
+    albedo_known : bool, keyword-only
+        As in :func:`~invlight.fit.fit_lighting` (False: lighting × the albedo scale).
+    clip_level : float, keyword-only, optional
+        As in :func:`~invlight.fit.fit_lighting`: a second pass drops the pixels whose fitted
+        value is within 3 RMS residuals of the clip.
+    ridge : float, keyword-only
+        λ as in :func:`~invlight.fit.fit_lighting`.
+    throw : bool, keyword-only
+        Raise when the fit fails (degenerate normals, too few pixels) instead of returning a
+        result with ``success`` False.
+    thresholds : FitThresholds, keyword-only, optional
+        ``sandwich_pixels`` bounds the subsample kept for the sandwich covariance.
+
+    Returns
+    -------
+    FitResult
+        ``coeffs`` (9, C) in the dtype of the first chunk's data (float16 as float32),
+        ``robust_scale`` and ``outlier_fraction`` NaN (no robust loss), as the in-memory fit.
+
+    Raises
+    ------
+    InvlightError
+        A chunk that is not a tuple of 2 to 4 arrays, shapes that do not fit together (naming
+        the chunk), integer images, normals that are colours, a NaN or Inf pixel value or
+        albedo where the fit would use it, a one-shot iterator with ``clip_level``, no usable
+        pixel.
+    """
+    ridge = check_ridge(ridge)
+    clip_level = check_clip_level(clip_level)
+    if thresholds is None:
+        thresholds = FitThresholds()
+    elif not isinstance(thresholds, FitThresholds):
+        raise InvlightError(f"thresholds must be a FitThresholds; got {type(thresholds).__name__}")
+    if clip_level is not None and iter(chunks) is chunks:
+        raise InvlightError(
+            "clip_level needs a second pass over the chunks, but they come from a one-shot iterator "
+            "(a generator?); pass a list of chunks or a reader that can be iterated again "
+            "(invlight.io.ImageStream)")
+    default_albedo = np.asarray(albedo, np.float64)
+    if default_albedo.ndim > 1:
+        raise InvlightError("albedo (the keyword) of a streamed fit must be a number or one value per "
+                            f"channel; got {describe_shape(default_albedo.shape)} (give albedo maps in the "
+                            "chunks: (images, normals, mask, albedo))")
+    if not np.all(np.isfinite(default_albedo)):
+        raise InvlightError(f"albedo must be finite; got {default_albedo.tolist()}")
+
+    first = accumulate(chunks, default_albedo, thresholds, None)
+    coeffs, rms = first.solve(ridge)
+    if clip_level is not None:
+        rule = (clip_level, coeffs, rms)
+        final = accumulate(chunks, default_albedo, thresholds, rule)
+        coeffs, rms = final.solve(ridge)
+    else:
+        final = first
+    result = final.result(coeffs, rms, ridge)
+    if throw and not bool(result.success):
+        raise InvlightError(f"streamed fit failed: {result.message}")
+    if not albedo_known:
+        result = dataclasses.replace(result, scale_ambiguous=True)
+    return result
+
+
+def design_rows(normals):
+    """The design rows d (U, 9) float64 of valid normals (U, 3): Â_k Y_k(n̂)/π."""
+    normals = normals.astype(np.float64)
+    unit = normals / np.sqrt(np.einsum("pi,pi->p", normals, normals))[:, None]
+    x, y, z = unit.T
+    rows = np.empty((unit.shape[0], 9))
+    for k, (column, factor) in enumerate(zip(monomials(x, y, z, 1.0), monomial_scales())):
+        rows[:, k] = column * factor
+    return rows
+
+
+def chunk_layout(index: int, chunk, channels, default_albedo):
+    """One chunk checked and flattened: (values (P, C), normals (P, 3), selected (P,) bool,
+    albedo (P, C) or (C,) float64, dtype), P the chunk's pixels."""
+    where = f"chunk {index}"
+    if not isinstance(chunk, (tuple, list)) or not 2 <= len(chunk) <= 4:
+        got = f"a {type(chunk).__name__} of {len(chunk)}" if isinstance(chunk, (tuple, list)) else type(chunk).__name__
+        raise InvlightError(f"{where}: a chunk must be a tuple (images, normals[, mask[, albedo]]); got {got}")
+    images, normals, mask, albedo = (tuple(chunk) + (None, None))[:4]
+    if images is None or normals is None:
+        raise InvlightError(f"{where}: a chunk needs images and normals; got None")
+    try:
+        images = check_image_values(np.asarray(images))
+    except InvlightError as error:
+        raise InvlightError(f"{where}: {error}") from None
+    if not np.issubdtype(images.dtype, np.floating):
+        raise InvlightError(f"{where}: images must be floats; got {images.dtype}")
+    if images.ndim == 3:
+        images = images[None]
+    if images.ndim != 4:
+        raise InvlightError(f"{where}: images must be (H, W), (H, W, C) or (n, H, W, C); got "
+                            f"{describe_shape(images.shape)}")
+    count, height, width, chunk_channels = images.shape
+    if channels is not None and chunk_channels != channels:
+        raise InvlightError(f"{where}: images have {chunk_channels} channels, the chunks before {channels}")
+    normals = np.asarray(normals)
+    if not np.issubdtype(normals.dtype, np.floating):
+        raise InvlightError(f"{where}: normals must be floats; got {normals.dtype}")
+    if normals.shape not in ((height, width, 3), (count, height, width, 3)):
+        raise InvlightError(f"{where}: normals must be (H, W, 3) or (n, H, W, 3) = {(count, height, width, 3)} "
+                            f"for images {describe_shape(images.shape)}; got {describe_shape(normals.shape)}")
+    try:
+        check_normal_encoding(normals, name="normals")
+    except InvlightError as error:
+        raise InvlightError(f"{where}: {error}") from None
+    pixels = count * height * width
+    flat_normals = np.broadcast_to(normals, (count, height, width, 3)).reshape(pixels, 3)
+    selected = valid_normals_numpy(flat_normals)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape not in ((height, width), (count, height, width)):
+            raise InvlightError(f"{where}: mask must be (H, W) or (n, H, W) = {(count, height, width)}; got "
+                                f"{describe_shape(mask.shape)}")
+        selected &= np.broadcast_to(mask.astype(bool), (count, height, width)).reshape(pixels)
+    values = images.reshape(pixels, chunk_channels)
+    if albedo is None:
+        albedo = default_albedo
+    albedo = np.asarray(albedo, np.float64)
+    if albedo.ndim <= 1:
+        if albedo.shape not in ((), (1,), (chunk_channels,)):
+            raise InvlightError(f"{where}: albedo must be a number, (C,) = ({chunk_channels},) or a map; got "
+                                f"{describe_shape(albedo.shape)}")
+        albedo = np.broadcast_to(albedo, (chunk_channels,))
+        if not np.all(np.isfinite(albedo)):
+            raise InvlightError(f"{where}: albedo must be finite; got {albedo.tolist()}")
+    else:
+        maps = albedo if albedo.shape[-1] == chunk_channels and albedo.ndim in (3, 4) else albedo[..., None]
+        if maps.shape[:-1] not in ((height, width), (count, height, width)):
+            raise InvlightError(f"{where}: an albedo map must be (H, W[, C]) or (n, H, W[, C]) for images "
+                                f"{describe_shape(images.shape)}; got {describe_shape(albedo.shape)}")
+        albedo = np.broadcast_to(maps, (count, height, width, chunk_channels)).reshape(pixels, chunk_channels)
+    return values, flat_normals, selected, albedo, np.result_type(images.dtype, normals.dtype)
+
+
+@dataclasses.dataclass
+class Sums:
+    """The float64 sums of one pass over the chunks (see the module's notes)."""
+
+    channels: int
+    dtype: object
+    budget: int
+    used: int = 0
+    gram: np.ndarray = None  # (C, 9, 9) Σ a² d dᵀ
+    shared: np.ndarray = None  # (9, 9) Σ d dᵀ
+    rhs: np.ndarray = None  # (C, 9) Σ a d v
+    squares: np.ndarray = None  # (C,) Σ v²
+    total: np.ndarray = None  # (C,) Σ v
+    absolute: float = 0.0  # Σ |v| over channels
+    stride: int = 1
+    kept: list = dataclasses.field(default_factory=list)  # (indices, rows, values, albedo) per chunk
+    kept_count: int = 0
+
+    def __post_init__(self):
+        channels = self.channels
+        self.gram = np.zeros((channels, 9, 9))
+        self.shared = np.zeros((9, 9))
+        self.rhs = np.zeros((channels, 9))
+        self.squares = np.zeros(channels)
+        self.total = np.zeros(channels)
+
+    def add(self, rows, values, albedo):
+        """Add the used pixels of one chunk: rows (U, 9), values (U, C), albedo (U, C) or (C,)."""
+        self.shared += rows.T @ rows
+        if albedo.ndim == 1:
+            self.gram += (albedo**2)[:, None, None] * (rows.T @ rows)[None]
+            self.rhs += albedo[:, None] * (rows.T @ values).T
+        else:
+            for c in range(self.channels):
+                self.gram[c] += rows.T @ (rows * (albedo[:, c] ** 2)[:, None])
+            self.rhs += (rows.T @ (values * albedo)).T
+        self.squares += np.einsum("pc,pc->c", values, values)
+        self.total += values.sum(axis=0)
+        self.absolute += float(np.abs(values).sum())
+        # The sandwich subsample: used pixels whose running index is a multiple of the stride.
+        indices = np.arange(self.used, self.used + rows.shape[0])
+        self.used += rows.shape[0]
+        pick = indices % self.stride == 0
+        if np.any(pick):
+            per_pixel = albedo[pick] if albedo.ndim == 2 else np.broadcast_to(albedo, (int(pick.sum()), self.channels))
+            self.kept.append((indices[pick], rows[pick], values[pick], np.array(per_pixel)))
+            self.kept_count += int(pick.sum())
+        while self.kept_count > 2 * self.budget:
+            self.stride *= 2
+            self.kept = [tuple(a[part[0] % self.stride == 0] for a in part) for part in self.kept]
+            self.kept = [part for part in self.kept if part[0].size]
+            self.kept_count = sum(part[0].size for part in self.kept)
+
+    def solve(self, ridge: float):
+        """(coeffs (9, C), rms (C,)) float64 of the accumulated normal equations."""
+        n = max(self.used, 1)
+        hessian = self.gram + ridge * n * np.eye(9)
+        try:
+            coeffs = np.linalg.solve(hessian, self.rhs[..., None])[..., 0]  # (C, 9)
+        except np.linalg.LinAlgError:  # a singular system: assemble_result names it
+            coeffs = np.full((self.channels, 9), np.nan)
+        squares = (self.squares - 2.0 * np.einsum("ck,ck->c", coeffs, self.rhs)
+                   + np.einsum("ck,ckj,cj->c", coeffs, self.gram, coeffs))
+        return coeffs.T, np.sqrt(np.maximum(squares, 0.0) / n)
+
+    def result(self, coeffs, rms, ridge: float) -> FitResult:
+        """The :class:`FitResult` of ``coeffs`` (9, C): the sandwich from the kept subsample."""
+        dtype = self.dtype
+        scores = np.zeros((self.channels, 9, 9))
+        if self.kept_count:
+            rows = np.concatenate([part[1] for part in self.kept])
+            values = np.concatenate([part[2] for part in self.kept])
+            albedo = np.concatenate([part[3] for part in self.kept])
+            weighted = (albedo * (values - albedo * (rows @ coeffs))) ** 2  # (S, C): (a r)²
+            for c in range(self.channels):
+                scores[c] = rows.T @ (rows * weighted[:, c : c + 1])
+            scores *= self.used / self.kept_count
+        n = max(self.used, 1)
+
+        def cast(array):
+            return jnp.asarray(array, dtype)
+
+        return finish(
+            cast(coeffs),
+            gram=cast(self.gram),
+            hessian=cast(self.gram + ridge * n * np.eye(9)),
+            scores=cast(scores),
+            shared=cast(self.shared),
+            used=cast(float(self.used)),
+            scale=cast(1.0),
+            rms=cast(rms),
+            mean_value=cast(self.total / n),
+            robust_scale=jnp.full((self.channels,), jnp.nan, dtype),
+            outlier_fraction=jnp.full((self.channels,), jnp.nan, dtype),
+            ridge=ridge,
+        )
+
+
+@partial(jax.jit, static_argnames=("ridge",))
+def finish(coeffs, *, ridge, **sums) -> FitResult:
+    """:func:`assemble_result` of a streamed solution, jitted: one compilation per shape instead
+    of one per operation."""
+    return assemble_result(coeffs, **sums, status=FitStatus.successful, iterations=1, robust="none", ridge=ridge)
+
+
+def accumulate(chunks, default_albedo, thresholds, clip_rule) -> Sums:
+    """One pass over ``chunks``: their :class:`Sums`; ``clip_rule`` (clip, coeffs, rms) drops
+    the pixels predicted within 3 RMS of the clip (the second pass of a clipped fit)."""
+    sums = None
+    for index, chunk in enumerate(chunks):
+        values, normals, selected, albedo, dtype = chunk_layout(
+            index, chunk, None if sums is None else sums.channels, default_albedo)
+        if sums is None:
+            dtype = jnp.float32 if np.finfo(dtype).bits < 32 else dtype
+            sums = Sums(channels=values.shape[-1], dtype=dtype, budget=thresholds.sandwich_pixels)
+        values = values[selected].astype(np.float64)
+        albedo = albedo[selected] if albedo.ndim == 2 else albedo
+        if not np.isfinite(values.sum()):
+            bad = ~np.all(np.isfinite(values), axis=-1)
+            raise InvlightError(f"chunk {index}: {int(bad.sum())} used pixels (valid normal, in the mask) are "
+                                "NaN or Inf; mask them out or fix the images")
+        if albedo.ndim == 2 and not np.all(np.isfinite(albedo)):
+            raise InvlightError(f"chunk {index}: {int(np.sum(~np.isfinite(albedo).all(-1)))} used pixels have a "
+                                "NaN or Inf albedo")
+        rows = design_rows(normals[selected])
+        if clip_rule is not None:
+            clip, coeffs, rms = clip_rule
+            prediction = albedo * (rows @ coeffs)
+            keep = np.all(prediction < clip - 3.0 * rms, axis=-1)
+            rows, values = rows[keep], values[keep]
+            albedo = albedo[keep] if albedo.ndim == 2 else albedo
+        sums.add(rows, values, albedo)
+    if sums is None:
+        raise InvlightError("the stream of chunks is empty: no images to fit")
+    if sums.used == 0:
+        raise InvlightError("no pixel of the chunks has a valid normal inside the mask; nothing to fit")
+    if sums.used < 9:
+        raise InvlightError(f"the chunks have only {sums.used} usable pixels; fitting 9 coefficients per channel "
+                            "needs at least 9 (valid normal, in the mask, not saturated)")
+    return sums
+
+
+def streamed_fit_lighting(chunks, normals, *, albedo, albedo_known, clip_level, ridge, throw, thresholds,
+                          **others) -> FitResult:
+    """:func:`fit_stream` for ``fit_lighting(chunks, None, ...)``: the options a streamed fit
+    cannot take (``others`` away from their defaults) are refused by name."""
+    if normals is not None:
+        raise InvlightError("fit_lighting was given a stream of chunks: the normals come in the chunks "
+                            "(images, normals[, mask[, albedo]]), so pass normals=None")
+    defaults = dict(transfer=None, mask=None, saturated=None, robust="none", robust_scale=None, nonnegative=False,
+                    per_image=False, method="auto", model="sh")
+    refused = [name for name, value in others.items() if name in defaults and value is not defaults[name]
+               and value != defaults[name]]
+    if refused:
+        raise InvlightError(
+            f"a streamed fit (chunks of images) does not take {', '.join(refused)}: it accumulates the normal "
+            "equations of the plain least-squares SH fit (robust losses and the prior would need a pass over "
+            "the data per iteration, per-image fits are independent fits: invlight batch); give mask and "
+            "saturation per chunk as (images, normals, mask)")
+    return fit_stream(chunks, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
+                      throw=throw, thresholds=thresholds)
