@@ -26,6 +26,7 @@ from invlight.fit import AMBIENT_MODELS, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
 from invlight.geometry import render_normals
 from invlight.io import (
+    ImageStream,
     collect_image_paths,
     match_images_to_cameras,
     read_cameras,
@@ -283,7 +284,6 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
     a first pass, so then the fit makes two more passes (the clipped fit's own two).
     """
     from invlight.fit import fit_lighting
-    from invlight.io import ImageStream
 
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
