@@ -122,6 +122,22 @@ def test_stream_clip_level_second_pass_equals_the_in_memory_fit(data, references
         fit_lighting(iter(chunks_of(1, images, normals)), None, clip_level=clip)
 
 
+@pytest.mark.slow  # two compilations of the float64 loop
+def test_compiled_chunk_sums_equal_the_numpy_ones(data):
+    """Chunks above ``summed_pixels`` are summed by one compiled float64 loop (here with steps
+    of 256 pixels), smaller ones in numpy: the same numbers."""
+    images, normals = data
+    rng = np.random.default_rng(4)
+    mask = rng.random(images.shape[:3]) > 0.2
+    albedo = rng.uniform(0.3, 0.9, size=images.shape)
+    clip = float(np.quantile(images[np.any(normals != 0, axis=-1)], 0.8))
+    compiled = FitThresholds(summed_pixels=100, sum_chunk=256)
+    with jax.enable_x64(True):
+        for chunks, options in [([(images, normals)], {}),
+                                ([(images * albedo, normals, mask, albedo)], {"clip_level": clip})]:
+            assert_same(fit_stream(chunks, thresholds=compiled, **options), fit_stream(chunks, **options), rtol=1e-12)
+
+
 def test_bounded_sandwich_subsample(data):
     """Above ``sandwich_pixels`` used pixels a regular subsample (every 2^k-th) of at most twice
     that many is kept: the coefficients are unchanged, the standard errors a sampling estimate."""

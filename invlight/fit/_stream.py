@@ -44,10 +44,11 @@ import numpy as np
 from invlight.errors import InvlightError, check_clip_level, check_ridge, describe_shape
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._vocabulary import FitThresholds
-from invlight.fit._design import monomial_scales, monomials
+from invlight.fit._design import moment_map, moment_terms, monomial_scales, monomials, unit_components
 from invlight.fit._inputs import check_image_values, valid_normals_numpy
 from invlight.fit._result import FitResult, FitStatus
 from invlight.fit._statistics import assemble_result
+from invlight.fit._summed import looped_sums
 
 
 def is_chunk_source(images) -> bool:
@@ -226,12 +227,12 @@ class Sums:
     dtype: object
     budget: int
     used: int = 0
+    candidates: int = 0  # pixels with a valid normal in the mask (before a clip rule)
     gram: np.ndarray = None  # (C, 9, 9) Σ a² d dᵀ
     shared: np.ndarray = None  # (9, 9) Σ d dᵀ
     rhs: np.ndarray = None  # (C, 9) Σ a d v
     squares: np.ndarray = None  # (C,) Σ v²
     total: np.ndarray = None  # (C,) Σ v
-    absolute: float = 0.0  # Σ |v| over channels
     stride: int = 1
     kept: list = dataclasses.field(default_factory=list)  # (indices, rows, values, albedo) per chunk
     kept_count: int = 0
@@ -244,32 +245,53 @@ class Sums:
         self.squares = np.zeros(channels)
         self.total = np.zeros(channels)
 
-    def add(self, rows, values, albedo):
-        """Add the used pixels of one chunk: rows (U, 9), values (U, C), albedo (U, C) or (C,)."""
-        self.shared += rows.T @ rows
-        if albedo.ndim == 1:
-            self.gram += (albedo**2)[:, None, None] * (rows.T @ rows)[None]
-            self.rhs += albedo[:, None] * (rows.T @ values).T
+    def add(self, parts, albedo):
+        """Add one chunk's sums (:func:`chunk_sums`); albedo (C,) for a constant one, else None."""
+        factors = np.asarray(monomial_scales())
+        outer = factors[:, None] * factors[None, :]
+        table = moment_map()[1]
+        shared = table @ parts["moments"] * outer
+        self.shared += shared
+        if albedo is not None:
+            self.gram += (albedo**2)[:, None, None] * shared[None]
+            self.rhs += albedo[:, None] * parts["rhs"] * factors
         else:
-            for c in range(self.channels):
-                self.gram[c] += rows.T @ (rows * (albedo[:, c] ** 2)[:, None])
-            self.rhs += (rows.T @ (values * albedo)).T
-        self.squares += np.einsum("pc,pc->c", values, values)
-        self.total += values.sum(axis=0)
-        self.absolute += float(np.abs(values).sum())
-        # The sandwich subsample: used pixels whose running index is a multiple of the stride.
-        indices = np.arange(self.used, self.used + rows.shape[0])
-        self.used += rows.shape[0]
-        pick = indices % self.stride == 0
-        if np.any(pick):
-            per_pixel = albedo[pick] if albedo.ndim == 2 else np.broadcast_to(albedo, (int(pick.sum()), self.channels))
-            self.kept.append((indices[pick], rows[pick], values[pick], np.array(per_pixel)))
-            self.kept_count += int(pick.sum())
-        while self.kept_count > 2 * self.budget:
-            self.stride *= 2
-            self.kept = [tuple(a[part[0] % self.stride == 0] for a in part) for part in self.kept]
-            self.kept = [part for part in self.kept if part[0].size]
-            self.kept_count = sum(part[0].size for part in self.kept)
+            self.gram += np.einsum("ijm,cm->cij", table, parts["albedo_moments"]) * outer
+            self.rhs += parts["rhs"] * factors
+        self.squares += parts["squares"]
+        self.total += parts["total"]
+        self.used += int(round(float(parts["count"])))
+
+    def keep_subsample(self, normals, values, albedo, selected, clip_rule):
+        """Keep the rows of every ``stride``-th candidate pixel of one chunk (those a clip rule
+        keeps), for the sandwich; halve the subsample when it outgrows 2 × ``budget``."""
+        candidates = np.flatnonzero(selected)
+        # Thin out first (stride doubled) when this chunk would overflow, so that a large chunk
+        # never has more than 2 × budget rows built.
+        while self.kept_count + candidates.size / self.stride > 2 * self.budget:
+            self.halve()
+        first = (-self.candidates) % self.stride
+        picks = candidates[first :: self.stride]
+        indices = self.candidates + first + self.stride * np.arange(picks.size)
+        self.candidates += candidates.size
+        if not picks.size:
+            return
+        rows = design_rows(normals[picks])
+        picked_values = values[picks].astype(np.float64)
+        picked_albedo = albedo[picks] if albedo.ndim == 2 else np.broadcast_to(albedo, (picks.size, self.channels))
+        if clip_rule is not None:
+            clip, coeffs, rms = clip_rule
+            keep = np.all(picked_albedo * (rows @ coeffs) < clip - 3.0 * rms, axis=-1)
+            indices, rows, picked_values, picked_albedo = indices[keep], rows[keep], picked_values[keep], picked_albedo[keep]
+        self.kept.append((indices, rows, picked_values, np.array(picked_albedo, np.float64)))
+        self.kept_count += indices.size
+
+    def halve(self):
+        """Double the subsample's stride: keep the rows whose running index it divides."""
+        self.stride *= 2
+        self.kept = [tuple(a[part[0] % self.stride == 0] for a in part) for part in self.kept]
+        self.kept = [part for part in self.kept if part[0].size]
+        self.kept_count = sum(part[0].size for part in self.kept)
 
     def solve(self, ridge: float):
         """(coeffs (9, C), rms (C,)) float64 of the accumulated normal equations."""
@@ -323,6 +345,101 @@ def finish(coeffs, *, ridge, **sums) -> FitResult:
     return assemble_result(coeffs, **sums, status=FitStatus.successful, iterations=1, robust="none", ridge=ridge)
 
 
+def padded_size(pixels: int, step: int) -> int:
+    """The pixel count a chunk is padded to (unselected pixels): a power of two up to ``step``,
+    else a multiple of it, so that chunks of many sizes share a few compiled programs."""
+    if pixels <= step:
+        return 1 << max(0, (pixels - 1).bit_length())
+    return -(-pixels // step) * step
+
+
+@partial(jax.jit, static_argnames=("per_pixel_albedo", "clipped", "thresholds"))
+def chunk_sums_jit(normals, values, albedo, selected, coeffs, threshold, *, per_pixel_albedo, clipped, thresholds):
+    """One chunk's sums in float64 (see :func:`chunk_sums`), one fused loop over its pixels
+    (:func:`invlight.fit._summed.looped_sums`, the summed solver's reduction)."""
+    channels = values.shape[-1]
+    factors = jnp.asarray(monomial_scales(), jnp.float64)
+    weights = coeffs * factors[:, None]  # (9, C): the coefficients of the monomials
+
+    def operands(*rows):
+        rows_normals, rows_values, rows_selected = rows[0], rows[1], rows[-1]
+        x, y, z, one = unit_components(rows_normals.astype(jnp.float64), rows_selected)
+        a = rows[2].astype(jnp.float64) if per_pixel_albedo else None
+        q = monomials(x, y, z, one)
+        if clipped:  # the second pass: only pixels predicted more than 3 RMS below the clip
+            keep = jnp.ones_like(one, dtype=bool)
+            for c in range(channels):
+                prediction = sum(m * weights[k, c] for k, m in enumerate(q))
+                keep &= (prediction * (a[:, c] if per_pixel_albedo else 1.0)) < threshold[c]
+            x, y, z, one = (jnp.where(keep, t, 0.0) for t in (x, y, z, one))
+            q = monomials(x, y, z, one)
+        v = [jnp.where(one > 0, rows_values[:, c].astype(jnp.float64), 0.0) for c in range(channels)]
+        moments = moment_terms(x, y, z)
+        out = {"count": one, "moments": moments, "squares": [t * t for t in v], "total": v}
+        if per_pixel_albedo:
+            out["albedo_moments"] = [[m * a[:, c] ** 2 for m in moments] for c in range(channels)]
+            out["rhs"] = [[m * t * a[:, c] for m in q] for c, t in enumerate(v)]
+        else:
+            out["rhs"] = [[m * t for m in q] for t in v]
+        return out
+
+    inputs = (normals, values, albedo, selected) if per_pixel_albedo else (normals, values, selected)
+    return looped_sums(operands, inputs, thresholds)
+
+
+def chunk_sums(normals, values, albedo, selected, clip_rule, thresholds) -> dict:
+    """Σ over one chunk's selected pixels, float64 numpy: count, the 25 moments of the unit
+    normals (and with an albedo map Σ a_c² m per channel), Σ q_k v_c (a_c q_k v_c with a map),
+    Σ v_c², Σ v_c. normals (P, 3), values (P, C), albedo (P, C) or (C,), selected (P,) bool."""
+    pixels, channels = values.shape
+    per_pixel = albedo.ndim == 2
+    if pixels <= thresholds.summed_pixels:
+        return chunk_sums_numpy(normals, values, albedo, selected, clip_rule)
+    size = padded_size(pixels, thresholds.sum_chunk)
+    if size != pixels:
+        def pad(array):
+            return np.concatenate([array, np.zeros((size - pixels,) + array.shape[1:], array.dtype)])
+        normals, values, selected = pad(normals), pad(values), pad(selected)
+        albedo = pad(albedo) if per_pixel else albedo
+    if clip_rule is None:
+        coeffs, threshold = np.zeros((9, channels)), np.zeros(channels)
+    else:
+        clip, coeffs, rms = clip_rule
+        threshold = clip - 3.0 * rms
+    with jax.enable_x64(True):
+        parts = chunk_sums_jit(normals, values, albedo if per_pixel else np.zeros((), np.float32), selected,
+                               np.asarray(coeffs, np.float64), np.asarray(threshold, np.float64),
+                               per_pixel_albedo=per_pixel, clipped=clip_rule is not None, thresholds=thresholds)
+        # Nested lists of scalars ([channel][k]) become (C, k) arrays.
+        return {name: np.asarray(jax.device_get(value), np.float64) for name, value in parts.items()}
+
+def chunk_sums_numpy(normals, values, albedo, selected, clip_rule) -> dict:
+    """:func:`chunk_sums` in numpy, for chunks of at most ``thresholds.summed_pixels`` pixels:
+    there a compiled program would cost more (one compilation per chunk size) than it saves."""
+    normals = normals[selected].astype(np.float64)
+    values = values[selected].astype(np.float64)
+    albedo = albedo[selected] if albedo.ndim == 2 else albedo
+    with np.errstate(all="ignore"):
+        x, y, z = (normals / np.sqrt(np.einsum("pi,pi->p", normals, normals))[:, None]).T
+        one = np.ones_like(x)
+        if clip_rule is not None:
+            clip, coeffs, rms = clip_rule
+            rows = np.stack(monomials(x, y, z, one), axis=-1) * np.asarray(monomial_scales())
+            keep = np.all(np.broadcast_to(albedo, values.shape) * (rows @ coeffs) < clip - 3.0 * rms, axis=-1)
+            x, y, z, one, values = x[keep], y[keep], z[keep], one[keep], values[keep]
+            albedo = albedo[keep] if albedo.ndim == 2 else albedo
+        q = np.stack(monomials(x, y, z, one))  # (9, U)
+        moments = np.stack(moment_terms(x, y, z))  # (25, U)
+        parts = {"count": float(one.size), "moments": moments.sum(axis=1), "squares": np.sum(values**2, axis=0),
+                 "total": values.sum(axis=0)}
+        if albedo.ndim == 2:
+            parts["albedo_moments"] = (moments @ albedo**2).T
+            parts["rhs"] = (q @ (values * albedo)).T
+        else:
+            parts["rhs"] = (q @ values).T
+    return parts
+
+
 def accumulate(chunks, default_albedo, thresholds, clip_rule) -> Sums:
     """One pass over ``chunks``: their :class:`Sums`; ``clip_rule`` (clip, coeffs, rms) drops
     the pixels predicted within 3 RMS of the clip (the second pass of a clipped fit)."""
@@ -333,23 +450,21 @@ def accumulate(chunks, default_albedo, thresholds, clip_rule) -> Sums:
         if sums is None:
             dtype = jnp.float32 if np.finfo(dtype).bits < 32 else dtype
             sums = Sums(channels=values.shape[-1], dtype=dtype, budget=thresholds.sandwich_pixels)
-        values = values[selected].astype(np.float64)
-        albedo = albedo[selected] if albedo.ndim == 2 else albedo
-        if not np.isfinite(values.sum()):
-            bad = ~np.all(np.isfinite(values), axis=-1)
-            raise InvlightError(f"chunk {index}: {int(bad.sum())} used pixels (valid normal, in the mask) are "
-                                "NaN or Inf; mask them out or fix the images")
-        if albedo.ndim == 2 and not np.all(np.isfinite(albedo)):
-            raise InvlightError(f"chunk {index}: {int(np.sum(~np.isfinite(albedo).all(-1)))} used pixels have a "
-                                "NaN or Inf albedo")
-        rows = design_rows(normals[selected])
-        if clip_rule is not None:
-            clip, coeffs, rms = clip_rule
-            prediction = albedo * (rows @ coeffs)
-            keep = np.all(prediction < clip - 3.0 * rms, axis=-1)
-            rows, values = rows[keep], values[keep]
-            albedo = albedo[keep] if albedo.ndim == 2 else albedo
-        sums.add(rows, values, albedo)
+        parts = chunk_sums(normals, values, albedo, selected, clip_rule, thresholds)
+        if not (np.all(np.isfinite(parts["squares"])) and np.all(np.isfinite(parts["rhs"]))):
+            # Only now look at the data, to say which pixels are bad.
+            with np.errstate(invalid="ignore"):
+                bad_values = selected & ~np.all(np.isfinite(values), axis=-1)
+                if np.any(bad_values):
+                    raise InvlightError(f"chunk {index}: {int(bad_values.sum())} used pixels (valid normal, in the "
+                                        "mask) are NaN or Inf; mask them out or fix the images")
+                if albedo.ndim == 2:
+                    bad_albedo = selected & ~np.all(np.isfinite(albedo), axis=-1)
+                    raise InvlightError(f"chunk {index}: {int(bad_albedo.sum())} used pixels have a NaN or Inf "
+                                        "albedo")
+            raise InvlightError(f"chunk {index}: the sums over its pixels are not finite (values too large?)")
+        sums.add(parts, albedo if albedo.ndim == 1 else None)
+        sums.keep_subsample(normals, values, albedo, selected, clip_rule)
     if sums is None:
         raise InvlightError("the stream of chunks is empty: no images to fit")
     if sums.used == 0:

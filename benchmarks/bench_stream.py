@@ -1,0 +1,189 @@
+"""Streamed joint fits larger than memory: ``invlight fit IMAGES NORMALS --stream`` on 48 and
+200 views of 1024 × 1024 (5 × 10⁷ and 2 × 10⁸ pixels) from EXR files, normals in one
+(N, H, W, 3) ``.npy``.
+
+Measured in the same run, on the same files:
+
+- the fit: ``invlight fit --stream`` in a subprocess (a fresh Python: start-up, imports and the
+  one small compilation included), its wall time and its peak resident memory (``ru_maxrss``
+  of that child alone, read by a wrapper process);
+- the read floor: the same files read once each with the same readers
+  (:func:`invlight.io.read_image_with_info` for the images, :class:`invlight.io.NpyMaps` for the
+  normals), timed inside a subprocess (imports excluded: in the floor's favour).
+
+Targets (issue 14): peak memory ≤ 1 GB for both sizes, wall time ≤ 2 × the read floor.
+``--in-memory`` also runs the in-memory fit on the same files (the memory it needs).
+
+The views: a unit sphere filling the frame, seen from Fibonacci directions, lit by a random
+9-term lighting, float32 EXR (ZIP), Gaussian noise σ = 0.01. Files are written into a temporary
+folder and removed; ``--distinct K`` writes only K distinct views and links the others to them
+(for a short disk; the files read are then fewer distinct inodes but as many reads).
+
+Run: ``python benchmarks/bench_stream.py`` (the lead's full run; 48 and 200 views), or
+``--quick`` (8 views) on a busy machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+READ_FLOOR = """
+import sys, time
+from pathlib import Path
+from invlight.io import NpyMaps, collect_image_paths, read_image_with_info
+folder, normals = Path(sys.argv[1]), sys.argv[2]
+start = time.perf_counter()
+maps = NpyMaps(normals)
+total = 0.0
+for index, path in enumerate(collect_image_paths([folder])):
+    image, _ = read_image_with_info(path, allow_nonfinite=True, channels=4)
+    total += float(image[0, 0, 0]) + float(maps[index][0, 0, 0])
+print(time.perf_counter() - start)
+"""
+
+PEAK = """
+import resource, subprocess, sys, time
+start = time.perf_counter()
+code = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+seconds = time.perf_counter() - start
+if code.returncode:
+    sys.exit(code.stderr)
+print(seconds, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+"""
+
+
+def fibonacci_directions(count):
+    index = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * index / count
+    radius = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + math.sqrt(5.0)) * index
+    return np.stack([radius * np.cos(phi), radius * np.sin(phi), z], axis=-1)
+
+
+def sphere_normals(size, direction):
+    """(size, size, 3) float32 normals of a unit sphere seen along −direction; 0 off the disc."""
+    rows, columns = np.mgrid[0:size, 0:size]
+    u = 2 * (columns + 0.5) / size - 1
+    v = 1 - 2 * (rows + 0.5) / size
+    r2 = u * u + v * v
+    local = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1)
+    w = np.asarray(direction, np.float64)
+    helper = np.array([1.0, 0, 0]) if abs(w[0]) < 0.9 else np.array([0, 1.0, 0])
+    a = np.cross(helper, w)
+    a /= np.linalg.norm(a)
+    b = np.cross(w, a)
+    world = local @ np.stack([a, b, w])
+    world[r2 >= 1] = 0
+    return world.astype(np.float32)
+
+
+def write_views(folder: Path, count: int, size: int, distinct: int, truth):
+    import invlight as il
+    from invlight.io import write_exr
+
+    images = folder / "images"
+    images.mkdir()
+    normals_path = folder / "normals.npy"
+    stack = np.lib.format.open_memmap(normals_path, mode="w+", dtype=np.float32, shape=(count, size, size, 3))
+    rng = np.random.default_rng(0)
+    directions = fibonacci_directions(distinct)
+    for index in range(count):
+        source = index % distinct
+        target = images / f"view_{index:04d}.exr"
+        if index < distinct:
+            normals = sphere_normals(size, directions[source])
+            image = np.asarray(il.shade(truth, normals)) + rng.normal(scale=0.01, size=normals.shape).astype(np.float32)
+            image[~np.any(normals != 0, axis=-1)] = 0.0
+            write_exr(target, image)
+        else:
+            os.link(images / f"view_{source:04d}.exr", target)
+            normals = stack[source]
+        stack[index] = normals
+    stack.flush()
+    del stack
+    return images, normals_path
+
+
+def measure(count: int, size: int, distinct: int, in_memory: bool, keep: Path | None):
+    import invlight as il
+
+    rng = np.random.default_rng(1)
+    truth = rng.normal(scale=0.3, size=(9, 3)).astype(np.float32)
+    truth[0] += 3.0
+    folder = Path(tempfile.mkdtemp(prefix="bench_stream_", dir=keep))
+    environment = dict(os.environ, PYTHONPATH=str(REPOSITORY), INVLIGHT_COMPILATION_CACHE="")
+    try:
+        start = time.perf_counter()
+        images, normals = write_views(folder, count, size, min(distinct, count), truth)
+        written = time.perf_counter() - start
+        gigabytes = sum(p.stat().st_size for p in images.iterdir()) / 1e9 + normals.stat().st_size / 1e9
+
+        def floor():
+            out = subprocess.run([sys.executable, "-c", READ_FLOOR, str(images), str(normals)], env=environment,
+                                 capture_output=True, text=True, check=True)
+            return float(out.stdout.split()[-1])
+
+        def fit(*extra):
+            output = folder / "coeffs.json"
+            out = subprocess.run([sys.executable, "-c", PEAK, sys.executable, "-m", "invlight", "fit", str(images),
+                                  str(normals), *extra, "-o", str(output)], env=environment, capture_output=True,
+                                 text=True)
+            if out.returncode:
+                raise SystemExit(f"invlight fit {' '.join(extra)} failed: {out.stderr.strip()}")
+            seconds, kilobytes = out.stdout.split()
+            coeffs = il.read_coefficients(output)
+            return float(seconds), int(kilobytes) / 1e6, float(np.max(np.abs(coeffs - truth)))
+
+        floor_before = floor()
+        seconds, peak, error = fit("--stream")
+        floor_after = floor()
+        read_floor = min(floor_before, floor_after)
+        print(f"{count} views of {size}×{size} ({count * size * size / 1e6:.0f} Mpixels, {gigabytes:.2f} GB of "
+              f"files, {min(distinct, count)} distinct; written in {written:.0f} s)")
+        print(f"  read floor (images + normal maps, once): {floor_before:.2f} s before the fit, {floor_after:.2f} s "
+              "after")
+        print(f"  invlight fit --stream: {seconds:.2f} s wall = {seconds / read_floor:.2f} × the read floor "
+              f"(target ≤ 2), peak RSS {peak:.2f} GB (target ≤ 1), max |L − truth| {error:.1e}")
+        row = {"views": count, "size": size, "stream_seconds": seconds, "read_floor": read_floor,
+               "ratio": seconds / read_floor, "peak_gb": peak, "error": error}
+        if in_memory:
+            seconds, peak, error = fit()
+            print(f"  invlight fit (in memory): {seconds:.2f} s wall, peak RSS {peak:.2f} GB, "
+                  f"max |L − truth| {error:.1e}")
+            row.update(memory_seconds=seconds, memory_peak_gb=peak)
+        return row
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="8 views (a busy machine)")
+    parser.add_argument("--views", type=int, nargs="*", help="view counts (default 48 200)")
+    parser.add_argument("--size", type=int, default=1024)
+    parser.add_argument("--distinct", type=int, default=10**9, help="distinct views written (the rest linked)")
+    parser.add_argument("--in-memory", action="store_true", help="also the in-memory fit of the same files")
+    parser.add_argument("--tmp", type=Path, default=None, help="folder for the temporary files")
+    parser.add_argument("--json", type=Path, default=None, help="write the figures here")
+    arguments = parser.parse_args()
+    views = arguments.views or ([8] if arguments.quick else [48, 200])
+    rows = [measure(count, arguments.size, arguments.distinct, arguments.in_memory, arguments.tmp) for count in views]
+    if arguments.json:
+        arguments.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
