@@ -248,7 +248,8 @@ def test_cli_stream_names_a_bad_file(files, tmp_path):
                  {"RGB": image}).write(str(folder / "view_2.exr"))
     result = CliRunner().invoke(app, ["fit", str(folder), str(files / "normals.npy"), "--stream",
                                       "-o", str(tmp_path / "c.json")])
-    assert result.exit_code == 1 and "view_2.exr: 1 pixels with a valid normal are NaN" in result.output
+    assert result.exit_code == 1 and "view_2.exr, map 2 of the normal map" in result.output
+    assert "1 used pixels (valid normal, in the mask) are NaN or Inf" in result.output
     assert not (tmp_path / "c.json").exists()
     np.save(tmp_path / "three.npy", np.zeros((3, 16, 16, 3), np.float32))
     result = CliRunner().invoke(app, ["fit", str(folder), str(tmp_path / "three.npy"), "--stream",

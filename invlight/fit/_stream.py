@@ -80,7 +80,9 @@ def fit_stream(chunks, *, albedo=1.0, albedo_known: bool = True, clip_level: flo
         mask (H, W) or (n, H, W) bool (saturated pixels are simply left out of it); albedo a
         float, (C,), or a map (H, W[, C]) / (n, H, W[, C]) overriding the ``albedo`` keyword
         for that chunk. Chunks may differ in size; C must not. With ``clip_level`` the source
-        is iterated twice (a list, or a reader such as :class:`invlight.io.ImageStream`).
+        is iterated twice (a list, or a reader such as :class:`invlight.io.ImageStream`). A
+        reader with a method ``chunk_name(index)`` has its chunks named so in errors (a file),
+        others as "chunk <index>".
     albedo : float or (C,) float, keyword-only
         The albedo of chunks that do not give their own. Default 1.
     albedo_known : bool, keyword-only
@@ -156,10 +158,9 @@ def design_rows(normals):
     return rows
 
 
-def chunk_layout(index: int, chunk, channels, default_albedo):
+def chunk_layout(where: str, chunk, channels, default_albedo):
     """One chunk checked and flattened: (values (P, C), normals (P, 3), selected (P,) bool,
-    albedo (P, C) or (C,) float64, dtype), P the chunk's pixels."""
-    where = f"chunk {index}"
+    albedo (P, C) or (C,) float64, dtype), P the chunk's pixels; ``where`` names it in errors."""
     if not isinstance(chunk, (tuple, list)) or not 2 <= len(chunk) <= 4:
         got = f"a {type(chunk).__name__} of {len(chunk)}" if isinstance(chunk, (tuple, list)) else type(chunk).__name__
         raise InvlightError(f"{where}: a chunk must be a tuple (images, normals[, mask[, albedo]]); got {got}")
@@ -387,14 +388,16 @@ def chunk_sums_jit(normals, values, albedo, selected, coeffs, threshold, *, per_
     return looped_sums(operands, inputs, thresholds)
 
 
-def chunk_sums(normals, values, albedo, selected, clip_rule, thresholds) -> dict:
-    """Σ over one chunk's selected pixels, float64 numpy: count, the 25 moments of the unit
+def chunk_sums(normals, values, albedo, selected, clip_rule, thresholds):
+    """A function returning Σ over one chunk's selected pixels, float64 numpy (the compiled
+    sums run asynchronously: the caller reads the next chunk meanwhile): count, the 25 moments of the unit
     normals (and with an albedo map Σ a_c² m per channel), Σ q_k v_c (a_c q_k v_c with a map),
     Σ v_c², Σ v_c. normals (P, 3), values (P, C), albedo (P, C) or (C,), selected (P,) bool."""
     pixels, channels = values.shape
     per_pixel = albedo.ndim == 2
     if pixels <= thresholds.summed_pixels:
-        return chunk_sums_numpy(normals, values, albedo, selected, clip_rule)
+        parts = chunk_sums_numpy(normals, values, albedo, selected, clip_rule)
+        return lambda: parts
     size = padded_size(pixels, thresholds.sum_chunk)
     if size != pixels:
         def pad(array):
@@ -410,8 +413,11 @@ def chunk_sums(normals, values, albedo, selected, clip_rule, thresholds) -> dict
         parts = chunk_sums_jit(normals, values, albedo if per_pixel else np.zeros((), np.float32), selected,
                                np.asarray(coeffs, np.float64), np.asarray(threshold, np.float64),
                                per_pixel_albedo=per_pixel, clipped=clip_rule is not None, thresholds=thresholds)
-        # Nested lists of scalars ([channel][k]) become (C, k) arrays.
+
+    def resolve():  # waits for the device; nested lists of scalars ([channel][k]) become (C, k)
         return {name: np.asarray(jax.device_get(value), np.float64) for name, value in parts.items()}
+
+    return resolve
 
 def chunk_sums_numpy(normals, values, albedo, selected, clip_rule) -> dict:
     """:func:`chunk_sums` in numpy, for chunks of at most ``thresholds.summed_pixels`` pixels:
@@ -440,31 +446,44 @@ def chunk_sums_numpy(normals, values, albedo, selected, clip_rule) -> dict:
     return parts
 
 
+def finish_chunk(sums, where, resolve, values, normals, selected, albedo, clip_rule) -> None:
+    """Add a chunk's sums (once computed) and its subsample rows to ``sums``; non-finite sums
+    are traced back to the chunk's bad pixels."""
+    parts = resolve()
+    if not (np.all(np.isfinite(parts["squares"])) and np.all(np.isfinite(parts["rhs"]))):
+        # Only now look at the data, to say which pixels are bad.
+        with np.errstate(invalid="ignore"):
+            bad_values = selected & ~np.all(np.isfinite(values), axis=-1)
+            if np.any(bad_values):
+                raise InvlightError(f"{where}: {int(bad_values.sum())} used pixels (valid normal, in the "
+                                    "mask) are NaN or Inf; mask them out or fix the images")
+            if albedo.ndim == 2:
+                bad_albedo = selected & ~np.all(np.isfinite(albedo), axis=-1)
+                raise InvlightError(f"{where}: {int(bad_albedo.sum())} used pixels have a NaN or Inf albedo")
+        raise InvlightError(f"{where}: the sums over its pixels are not finite (values too large?)")
+    sums.add(parts, albedo if albedo.ndim == 1 else None)
+    sums.keep_subsample(normals, values, albedo, selected, clip_rule)
+
+
 def accumulate(chunks, default_albedo, thresholds, clip_rule) -> Sums:
     """One pass over ``chunks``: their :class:`Sums`; ``clip_rule`` (clip, coeffs, rms) drops
     the pixels predicted within 3 RMS of the clip (the second pass of a clipped fit)."""
-    sums = None
+    sums = pending = None
+    name_of = getattr(chunks, "chunk_name", None)  # a reader's name for a chunk (its file)
     for index, chunk in enumerate(chunks):
+        where = f"chunk {index}" if name_of is None else name_of(index)
         values, normals, selected, albedo, dtype = chunk_layout(
-            index, chunk, None if sums is None else sums.channels, default_albedo)
+            where, chunk, None if sums is None else sums.channels, default_albedo)
         if sums is None:
             dtype = jnp.float32 if np.finfo(dtype).bits < 32 else dtype
             sums = Sums(channels=values.shape[-1], dtype=dtype, budget=thresholds.sandwich_pixels)
-        parts = chunk_sums(normals, values, albedo, selected, clip_rule, thresholds)
-        if not (np.all(np.isfinite(parts["squares"])) and np.all(np.isfinite(parts["rhs"]))):
-            # Only now look at the data, to say which pixels are bad.
-            with np.errstate(invalid="ignore"):
-                bad_values = selected & ~np.all(np.isfinite(values), axis=-1)
-                if np.any(bad_values):
-                    raise InvlightError(f"chunk {index}: {int(bad_values.sum())} used pixels (valid normal, in the "
-                                        "mask) are NaN or Inf; mask them out or fix the images")
-                if albedo.ndim == 2:
-                    bad_albedo = selected & ~np.all(np.isfinite(albedo), axis=-1)
-                    raise InvlightError(f"chunk {index}: {int(bad_albedo.sum())} used pixels have a NaN or Inf "
-                                        "albedo")
-            raise InvlightError(f"chunk {index}: the sums over its pixels are not finite (values too large?)")
-        sums.add(parts, albedo if albedo.ndim == 1 else None)
-        sums.keep_subsample(normals, values, albedo, selected, clip_rule)
+        # The device sums this chunk while the next one is read (asynchronous dispatch).
+        if pending is not None:
+            finish_chunk(sums, *pending, clip_rule)
+        pending = (where, chunk_sums(normals, values, albedo, selected, clip_rule, thresholds),
+                   values, normals, selected, albedo)
+    if pending is not None:
+        finish_chunk(sums, *pending, clip_rule)
     if sums is None:
         raise InvlightError("the stream of chunks is empty: no images to fit")
     if sums.used == 0:

@@ -17,7 +17,6 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
-from invlight.irradiance import check_normal_encoding
 from invlight.io._dataset import collect_image_paths, parse_albedo, read_mask
 from invlight.io._files import check_readable
 from invlight.io._images import read_image_with_info, read_normal_map
@@ -88,7 +87,8 @@ class ImageStream:
     :func:`invlight.fit.fit_lighting` (``fit_lighting(stream, None)``) for a joint fit whose
     memory does not grow with the number of images. Files are read and checked as
     :func:`invlight.io.read_fit_inputs` reads them (the same decoding, alpha as a mask,
-    saturation, the NaN check of used pixels naming the file), one at a time.
+    saturation), one at a time; the fit's checks of a chunk (a NaN or Inf used pixel, normals
+    that are colours) name its file (:meth:`chunk_name`).
 
     Parameters
     ----------
@@ -167,6 +167,11 @@ class ImageStream:
     def __len__(self) -> int:
         return len(self.paths)
 
+    def chunk_name(self, index: int) -> str:
+        """How errors name chunk ``index``: its image file (and normal map)."""
+        which = f", map {index} of {self.normals_name}" if len(self.maps.shape) == 4 else ""
+        return f"{self.paths[index]}{which}"
+
     @property
     def clip_level(self) -> Optional[float]:
         if self.given_clip_level is not None:
@@ -177,9 +182,7 @@ class ImageStream:
         """The (H, W, 3) float32 normals of image ``index``."""
         if len(self.maps.shape) == 3:
             return self.maps
-        normals = np.asarray(self.maps[index], np.float32)
-        check_normal_encoding(normals, name=f"{self.normals_name}, map {index}")
-        return normals
+        return np.asarray(self.maps[index], np.float32)
 
     def __iter__(self):
         encodings, alpha_masked = [], []
@@ -202,14 +205,6 @@ class ImageStream:
             self.integer_seen = self.integer_seen or info.bit_depth is not None
             encodings.append(info.encoding)
             normals = self.normals_of(index)
-            # The file named where a used pixel (valid normal, in the masks) is NaN or Inf.
-            with np.errstate(invalid="ignore"):
-                bad = used & np.all(np.isfinite(normals), axis=-1) & np.any(normals != 0, axis=-1) \
-                    & ~np.all(np.isfinite(image), axis=-1)
-            if bad.any():
-                row, column = (int(a[0]) for a in np.nonzero(bad))
-                raise InvlightError(f"{path}: {int(bad.sum())} pixels with a valid normal are NaN or Inf (first at "
-                                    f"row {row}, column {column}); mask them out or fix the image")
             yield image[None], normals, used[None], self.albedo
             if self.progress is not None:
                 self.progress(index + 1, len(self.paths), path)
