@@ -1,5 +1,7 @@
 """Inputs sharded over devices on their batch axis (jax.sharding.NamedSharding): per-image fits,
-batched prefiltering and irradiance give the unsharded numbers and keep the batch axis sharded.
+batched prefiltering and irradiance give the unsharded numbers and keep the batch axis sharded;
+a joint fit of sharded images sums its normal equations across devices (shard_map, psum) and
+gives the unsharded numbers, replicated.
 
 The device test runs in a subprocess with 4 CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=4``: the flag must be set before JAX starts).
@@ -64,6 +66,25 @@ SCRIPT = textwrap.dedent(
         assert on_batch_axis(batch), batch.sharding
         single = np.stack([np.asarray(prefilter(m, format=format)) for m in maps])
         np.testing.assert_allclose(np.asarray(batch), single, rtol=1e-5, atol=1e-6)
+    # A joint fit of images sharded over devices: per-device sums of the normal equations added
+    # by psum (shard_map); the summed solver forced on these small images.
+    from invlight.fit import FitThresholds
+    summed = FitThresholds(summed_pixels=0)
+    joint_images = images + rng.normal(scale=0.01, size=images.shape).astype(np.float32)
+    joint = fit_lighting(jax.device_put(joint_images, sharded), jax.device_put(normals, sharded), thresholds=summed)
+    reference = fit_lighting(joint_images, normals, thresholds=summed)
+    assert joint.coeffs.sharding.is_fully_replicated and len(joint.coeffs.sharding.device_set) == 4
+    for name in ("coeffs", "standard_errors", "rms", "pixels_used", "condition_number"):
+        np.testing.assert_allclose(np.asarray(getattr(joint, name)), np.asarray(getattr(reference, name)),
+                                   rtol=2e-5, atol=1e-6, err_msg=name)
+    # One shared normal map (replicated) and the clip level's second solve.
+    one_view = np.asarray(il.shade(coeffs[0], normals[0])) + rng.normal(scale=0.01, size=(8,) + normals.shape[1:])
+    one_view = one_view.astype(np.float32)
+    clip = float(np.quantile(one_view, 0.9))
+    joint = fit_lighting(jax.device_put(one_view, sharded), normals[0], thresholds=summed, clip_level=clip)
+    reference = fit_lighting(one_view, normals[0], thresholds=summed, clip_level=clip)
+    assert int(joint.pixels_used) == int(reference.pixels_used) < 8 * 144
+    np.testing.assert_allclose(np.asarray(joint.coeffs), np.asarray(reference.coeffs), rtol=2e-5, atol=1e-5)
     print("sharded ok")
     """
 )

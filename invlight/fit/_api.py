@@ -22,6 +22,7 @@ from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
 from invlight.fit._summed import summed_censored
 from invlight.fit._stream import is_chunk_source, streamed_fit_lighting
+from invlight.fit._sharded import fit_sharded, sharded_batch_axis
 
 
 def fit_lighting(
@@ -259,7 +260,11 @@ def fit_lighting(
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
-    result = fit_jit(images.astype(dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
+    solve = fit_jit
+    axis = sharded_batch_axis(images) if config.summed and not config.per_image else None
+    if axis is not None:  # a joint fit of images sharded over devices: per-device sums, psum
+        solve = partial(fit_sharded, axis=axis)
+    result = solve(images.astype(dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).

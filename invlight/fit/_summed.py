@@ -112,9 +112,9 @@ def looped_sums(operands_of, inputs, thresholds):
     return jax.tree_util.tree_unflatten(treedef, list(totals))
 
 
-def summed_censored(values, selected, normals, albedo, config) -> FitResult:
+def summed_censored(values, selected, normals, albedo, config, sum_pixels=looped_sums) -> FitResult:
     """:func:`solve_summed`, and with a clip level a second solve without the pixels near it."""
-    first = solve_summed(values, selected, normals, albedo, config)
+    first = solve_summed(values, selected, normals, albedo, config, sum_pixels)
     if config.clip_level is None:
         return first
     q = monomials(*unit_components(normals, valid_normals(normals)))
@@ -123,10 +123,10 @@ def summed_censored(values, selected, normals, albedo, config) -> FitResult:
         [albedo[c] * sum(m * weights[k, c] for k, m in enumerate(q)) for c in range(values.shape[-1])], axis=-1
     )
     keep = below_clip(jnp.broadcast_to(prediction, values.shape), first.rms, config) > 0
-    return solve_summed(values, selected & keep, normals, albedo, config)
+    return solve_summed(values, selected & keep, normals, albedo, config, sum_pixels)
 
 
-def solve_summed(values, selected, normals, albedo, config) -> FitResult:
+def solve_summed(values, selected, normals, albedo, config, sum_pixels=looped_sums) -> FitResult:
     """The linear fit with a constant albedo, from sums over the pixels (:func:`pixel_sums`).
 
     values (N, M, C) (unselected pixels may hold anything, NaN included), selected (N, M)
@@ -137,6 +137,9 @@ def solve_summed(values, selected, normals, albedo, config) -> FitResult:
     per refinement step, which also gives the residual sum of squares. The sums are over the
     design's columns up to constant factors (:func:`invlight.fit._design.monomials`), rescaled
     afterwards.
+
+    ``sum_pixels`` takes the passes' sums (:func:`looped_sums` by default; for pixels sharded
+    over devices, per-device sums added by ``psum``: :mod:`invlight.fit._sharded`).
     """
     dtype = values.dtype
     channels = values.shape[-1]
@@ -169,7 +172,7 @@ def solve_summed(values, selected, normals, albedo, config) -> FitResult:
             "absolute": [jnp.abs(value) for value in v],  # Σ |v_c|: the data scale
         }
 
-    sums = looped_sums(first_operands, inputs, thresholds)
+    sums = sum_pixels(first_operands, inputs, thresholds)
     used = sums["count"]
     if flat_selected.shape[0] > thresholds.float_count_pixels:
         used = jnp.sum(flat_selected, dtype=jnp.int32).astype(dtype)
@@ -207,7 +210,7 @@ def solve_summed(values, selected, normals, albedo, config) -> FitResult:
                 "squares": [r * r for r in residuals],
             }
 
-        parts = looped_sums(operands, inputs, thresholds)
+        parts = sum_pixels(operands, inputs, thresholds)
         gradient = jnp.stack([jnp.stack(row) for row in parts["gradient"]]) * factors * albedo[:, None]
         return gradient, jnp.stack(parts["squares"])
 
