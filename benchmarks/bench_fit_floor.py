@@ -1,0 +1,97 @@
+"""The in-memory fit against the read floor (issue 14), measured side by side in one run.
+
+1. One joint fit of 10⁶ pixels (1000 × 1000, RGB float32, one normal map), warm (compiled
+   once, then timed), against the read floor: numpy's ``sum`` of the images and of the normals,
+   once each (the least any fit must do: read every input byte). Target ≤ 5× the floor.
+2. 100 per-image fits of 100 × 100 in one call (``per_image=True``, (100, 100, 100, 3) images
+   and normals), against the same kind of floor for those arrays. Reported.
+
+Each is split into where the time goes: the whole ``fit_lighting`` call, its compiled program
+alone (``fit_jit`` on device arrays already converted: the XLA-CPU part), and so the Python side
+(option and input checks, conversions). Best of ``--repeat`` runs, and the median.
+
+Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def timed(function, repeat):
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        out = function()
+        if hasattr(out, "coeffs"):
+            out.coeffs.block_until_ready()
+        times.append(time.perf_counter() - start)
+    return min(times), float(np.median(times))
+
+
+def problem(count, height, width, seed=0):
+    import invlight as il
+
+    rng = np.random.default_rng(seed)
+    normals = rng.normal(size=(count, height, width, 3)).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    truth = rng.normal(scale=0.3, size=(9, 3)).astype(np.float32)
+    truth[0] += 3.0
+    images = np.asarray(il.shade(truth, normals)) + rng.normal(scale=0.01, size=normals.shape).astype(np.float32)
+    return images.astype(np.float32), normals, truth
+
+
+def measure(title, images, normals, repeat, **options):
+    import jax
+    import jax.numpy as jnp
+
+    from invlight.fit import fit_lighting
+    from invlight.fit._api import fit_jit
+
+    floor, floor_median = timed(lambda: (images.sum(), normals.sum()), repeat)
+    fit_lighting(images, normals, **options)  # compile
+    whole, whole_median = timed(lambda: fit_lighting(images, normals, **options), repeat)
+    # The compiled program alone, as fit_lighting calls it (same static configuration).
+    captured = {}
+    original = fit_jit
+
+    def spy(*arguments, **keywords):
+        captured["call"] = (arguments, keywords)
+        return original(*arguments, **keywords)
+
+    import invlight.fit._api as api
+
+    api.fit_jit = spy
+    try:
+        fit_lighting(images, normals, **options)
+    finally:
+        api.fit_jit = original
+    arguments, keywords = captured["call"]
+    arguments = tuple(jax.device_put(a) if isinstance(a, (np.ndarray, jax.Array)) else a for a in arguments)
+    program, program_median = timed(lambda: jax.block_until_ready(original(*arguments, **keywords)), repeat)
+    print(f"{title}")
+    print(f"  read floor (numpy sum of images and normals, once): {floor * 1e3:.2f} ms (median {floor_median * 1e3:.2f})")
+    print(f"  fit_lighting: {whole * 1e3:.2f} ms (median {whole_median * 1e3:.2f}) = {whole / floor:.1f} × the floor")
+    print(f"    of which the compiled program: {program * 1e3:.2f} ms = {program / floor:.1f} × the floor; "
+          f"Python side (checks, conversions, dispatch): {(whole - program) * 1e3:.2f} ms")
+    del jnp
+    return {"floor": floor, "fit": whole, "program": program, "ratio": whole / floor}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=20)
+    arguments = parser.parse_args()
+    images, normals, _ = problem(1, 1000, 1000)
+    measure("joint fit of 10⁶ pixels (1000 × 1000 RGB float32), target ≤ 5× the floor", images[0], normals[0],
+            arguments.repeat)
+    images, normals, _ = problem(100, 100, 100, seed=1)
+    measure("100 per-image fits of 100 × 100 in one call (reported)", images, normals, arguments.repeat,
+            per_image=True)
+
+
+if __name__ == "__main__":
+    main()
