@@ -11,11 +11,12 @@ The in-memory solvers (``_summed``, ``_linear``) see every pixel at once. Here e
   Σ r² = Σ v² − 2 L·b + Lᵀ G L (float64: its cancellation costs ~1e-16 Σ v², far below any
   residual of real data), so the RMS residual needs no second pass.
 - the sandwich covariance's middle Σ (a r)² d dᵀ needs the residuals at the solution: the rows
-  (d, v, a) of a bounded, regular subsample of the used pixels are kept while streaming (every
-  s-th used pixel; when the subsample outgrows 2 × ``thresholds.sandwich_pixels`` every other
-  row is dropped and s doubles), and the scores are summed over it at the end and rescaled, as
-  the in-memory solver subsamples large problems. Up to ``sandwich_pixels`` used pixels every
-  pixel is kept: then the standard errors are exactly the in-memory ones.
+  (d, v, a) of a bounded, regular subsample of the used pixels are kept while streaming (the
+  used ones among every s-th pixel; s doubles, and every other kept row is dropped, whenever
+  the pixels seen would outgrow 2 × ``thresholds.sandwich_pixels`` rows), and the scores are
+  summed over it at the end and rescaled, as the in-memory solver subsamples large problems.
+  Up to 2 × ``sandwich_pixels`` pixels in all every used pixel is kept: then the standard
+  errors are exactly the in-memory ones.
 - with a ``clip_level``, a second pass over the chunks drops the pixels the first solution
   predicts within 3 RMS residuals of the clip (the in-memory rule, :func:`below_clip`) and
   accumulates the sums again. It needs a source that can be iterated twice (a list, or a
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, check_clip_level, check_ridge, describe_shape
-from invlight.irradiance import check_normal_encoding
+from invlight.irradiance import check_normal_encoding, valid_normals
 from invlight.fit._vocabulary import FitThresholds
 from invlight.fit._design import moment_map, moment_terms, monomial_scales, monomials, unit_components
 from invlight.fit._inputs import check_image_values, valid_normals_numpy
@@ -159,8 +160,9 @@ def design_rows(normals):
 
 
 def chunk_layout(where: str, chunk, channels, default_albedo):
-    """One chunk checked and flattened: (values (P, C), normals (P, 3), selected (P,) bool,
-    albedo (P, C) or (C,) float64, dtype), P the chunk's pixels; ``where`` names it in errors."""
+    """One chunk checked and flattened: (values (P, C), normals (P, 3), selected (P,) bool (the
+    mask; the normals' validity is taken where the sums are), albedo (P, C) or (C,) float64,
+    dtype), P the chunk's pixels; ``where`` names it in errors."""
     if not isinstance(chunk, (tuple, list)) or not 2 <= len(chunk) <= 4:
         got = f"a {type(chunk).__name__} of {len(chunk)}" if isinstance(chunk, (tuple, list)) else type(chunk).__name__
         raise InvlightError(f"{where}: a chunk must be a tuple (images, normals[, mask[, albedo]]); got {got}")
@@ -193,13 +195,13 @@ def chunk_layout(where: str, chunk, channels, default_albedo):
         raise InvlightError(f"{where}: {error}") from None
     pixels = count * height * width
     flat_normals = np.broadcast_to(normals, (count, height, width, 3)).reshape(pixels, 3)
-    selected = valid_normals_numpy(flat_normals)
+    selected = np.ones(pixels, bool)
     if mask is not None:
         mask = np.asarray(mask)
         if mask.shape not in ((height, width), (count, height, width)):
             raise InvlightError(f"{where}: mask must be (H, W) or (n, H, W) = {(count, height, width)}; got "
                                 f"{describe_shape(mask.shape)}")
-        selected &= np.broadcast_to(mask.astype(bool), (count, height, width)).reshape(pixels)
+        selected = np.broadcast_to(mask.astype(bool), (count, height, width)).reshape(pixels)
     values = images.reshape(pixels, chunk_channels)
     if albedo is None:
         albedo = default_albedo
@@ -228,7 +230,7 @@ class Sums:
     dtype: object
     budget: int
     used: int = 0
-    candidates: int = 0  # pixels with a valid normal in the mask (before a clip rule)
+    candidates: int = 0  # pixels seen (the subsample's running index)
     gram: np.ndarray = None  # (C, 9, 9) Σ a² d dᵀ
     shared: np.ndarray = None  # (9, 9) Σ d dᵀ
     rhs: np.ndarray = None  # (C, 9) Σ a d v
@@ -266,15 +268,18 @@ class Sums:
     def keep_subsample(self, normals, values, albedo, selected, clip_rule):
         """Keep the rows of every ``stride``-th candidate pixel of one chunk (those a clip rule
         keeps), for the sandwich; halve the subsample when it outgrows 2 × ``budget``."""
-        candidates = np.flatnonzero(selected)
+        pixels = selected.shape[0]
         # Thin out first (stride doubled) when this chunk would overflow, so that a large chunk
-        # never has more than 2 × budget rows built.
-        while self.kept_count + candidates.size / self.stride > 2 * self.budget:
+        # never has more than 2 × budget rows built. The stride runs over all pixels (used or
+        # not, as the in-memory subsample): no pass over the chunk to find the used ones.
+        while self.kept_count + pixels / self.stride > 2 * self.budget:
             self.halve()
         first = (-self.candidates) % self.stride
-        picks = candidates[first :: self.stride]
-        indices = self.candidates + first + self.stride * np.arange(picks.size)
-        self.candidates += candidates.size
+        picks = np.arange(first, pixels, self.stride)
+        indices = self.candidates + picks
+        self.candidates += pixels
+        used = selected[picks] & valid_normals_numpy(normals[picks])
+        picks, indices = picks[used], indices[used]
         if not picks.size:
             return
         rows = design_rows(normals[picks])
@@ -363,7 +368,8 @@ def chunk_sums_jit(normals, values, albedo, selected, coeffs, threshold, *, per_
     weights = coeffs * factors[:, None]  # (9, C): the coefficients of the monomials
 
     def operands(*rows):
-        rows_normals, rows_values, rows_selected = rows[0], rows[1], rows[-1]
+        rows_normals, rows_values = rows[0], rows[1]
+        rows_selected = rows[-1] & valid_normals(rows_normals)
         x, y, z, one = unit_components(rows_normals.astype(jnp.float64), rows_selected)
         a = rows[2].astype(jnp.float64) if per_pixel_albedo else None
         q = monomials(x, y, z, one)
@@ -422,6 +428,7 @@ def chunk_sums(normals, values, albedo, selected, clip_rule, thresholds):
 def chunk_sums_numpy(normals, values, albedo, selected, clip_rule) -> dict:
     """:func:`chunk_sums` in numpy, for chunks of at most ``thresholds.summed_pixels`` pixels:
     there a compiled program would cost more (one compilation per chunk size) than it saves."""
+    selected = selected & valid_normals_numpy(normals)
     normals = normals[selected].astype(np.float64)
     values = values[selected].astype(np.float64)
     albedo = albedo[selected] if albedo.ndim == 2 else albedo
@@ -453,6 +460,7 @@ def finish_chunk(sums, where, resolve, values, normals, selected, albedo, clip_r
     if not (np.all(np.isfinite(parts["squares"])) and np.all(np.isfinite(parts["rhs"]))):
         # Only now look at the data, to say which pixels are bad.
         with np.errstate(invalid="ignore"):
+            selected = selected & valid_normals_numpy(normals)
             bad_values = selected & ~np.all(np.isfinite(values), axis=-1)
             if np.any(bad_values):
                 raise InvlightError(f"{where}: {int(bad_values.sum())} used pixels (valid normal, in the "
