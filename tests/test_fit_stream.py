@@ -27,6 +27,12 @@ FIELDS = ("coeffs", "standard_errors", "rms", "mean_value", "condition_number", 
           "coverage_eigenvalues", "min_irradiance", "mean_irradiance")
 
 
+@pytest.fixture(autouse=True)
+def _no_persistent_cache(monkeypatch):
+    # The CLI keeps compiled programs in ~/.cache; tests must not write there.
+    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
+
+
 @pytest.fixture(scope="module")
 def data():
     """Six 16 × 16 views (float64) of a sphere under known lighting, with noise."""
@@ -217,8 +223,7 @@ def test_image_stream_equals_read_fit_inputs(files):
     assert stream.encodings == ["linear"] * 4 and not stream.saturated_seen
 
 
-def test_cli_stream_writes_the_in_memory_coefficients(files, tmp_path, monkeypatch):
-    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
+def test_cli_stream_writes_the_in_memory_coefficients(files, tmp_path):
     runner = CliRunner()
     arguments = ["fit", str(files / "images"), str(files / "normals.npy")]
     plain = runner.invoke(app, arguments + ["-o", str(tmp_path / "plain.json")])
@@ -255,3 +260,19 @@ def test_cli_stream_names_a_bad_file(files, tmp_path):
     result = CliRunner().invoke(app, ["fit", str(folder), str(tmp_path / "three.npy"), "--stream",
                                       "-o", str(tmp_path / "c.json")])
     assert result.exit_code == 1 and "holds 3 normal maps for 4 images" in result.output
+
+
+def test_cli_stream_clip_second_pass_equals_in_memory(files, tmp_path):
+    """--clip with saturated pixels: a first pass finds them, then the clipped fit's two passes."""
+    images = np.stack([il.io.read_image(p) for p in sorted((files / "images").iterdir())])
+    normals = np.load(files / "normals.npy")
+    clip = float(np.quantile(images[np.any(normals != 0, axis=-1)], 0.85))
+    runner = CliRunner()
+    arguments = ["fit", str(files / "images"), str(files / "normals.npy"), "--clip", str(clip)]
+    plain = runner.invoke(app, arguments + ["-o", str(tmp_path / "plain.json")])
+    streamed = runner.invoke(app, arguments + ["--stream", "-o", str(tmp_path / "stream.json")])
+    assert plain.exit_code == 0 and streamed.exit_code == 0, streamed.output
+    a, b = (json.loads((tmp_path / name).read_text()) for name in ("plain.json", "stream.json"))
+    assert b["fit"]["pixels_used"] == a["fit"]["pixels_used"] < int(np.sum(np.any(normals != 0, axis=-1)))
+    np.testing.assert_allclose(il.read_coefficients(tmp_path / "stream.json"),
+                               il.read_coefficients(tmp_path / "plain.json"), rtol=1e-4, atol=1e-5)
