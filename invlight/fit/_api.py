@@ -24,6 +24,8 @@ from invlight.fit._inputs import (
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
 from invlight.fit._summed import summed_censored
+from invlight.fit._stream import is_chunk_source, streamed_fit_lighting
+from invlight.fit._sharded import fit_sharded, sharded_batch_axis
 
 
 def fit_lighting(
@@ -61,12 +63,15 @@ def fit_lighting(
 
     Parameters
     ----------
-    images : (H, W), (H, W, C) or (N, H, W, C) float
+    images : (H, W), (H, W, C) or (N, H, W, C) float, or an iterable of chunks
         Linear pixel values (docs/conventions.md: a point of albedo a has value a E(n)/π). Decode
         sRGB first (``invlight.io`` readers do): integer arrays (8/16-bit codes) are refused. A
         2-D (H, W) array is one grey image, fitted as one channel (C = 1), as the command line
         fits a grey file (its coefficient file repeats that channel as R = G = B). Values of
-        unused pixels are ignored, NaN included.
+        unused pixels are ignored, NaN included. An iterable of chunks ``(images, normals[,
+        mask[, albedo]])`` (a list of such tuples, a generator, or a reader such as
+        :class:`invlight.io.ImageStream`) with ``normals=None`` is a streamed joint fit
+        (:func:`invlight.fit.fit_stream`): memory does not grow with the number of images.
     normals : (H, W, 3) or (N, H, W, 3) float, or None
         One normal map for all images, or one per image; normalised here. Zero or non-finite
         normals are background. Normals that are colours, c = (n + 1)/2 (every component ≥ 0,
@@ -194,6 +199,15 @@ def fit_lighting(
         Shapes that do not fit together, unknown option values, and (for concrete inputs, see
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
+    if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
+        if exposure != "shared" or light_order != 2:
+            raise InvlightError(
+                "a streamed fit (images given as chunks) fits order-2 light at one shared exposure; "
+                f"it does not take exposure={exposure!r} or light_order={light_order!r}")
+        return streamed_fit_lighting(
+            images, normals, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
+            throw=throw, thresholds=thresholds, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
+            robust_scale=robust_scale, nonnegative=nonnegative, per_image=per_image, method=method, model=model)
     if robust not in ROBUST_LOSSES:
         raise InvlightError(f"robust must be one of {', '.join(ROBUST_LOSSES)}; got {robust!r}")
     if method not in METHODS:
@@ -289,7 +303,11 @@ def fit_lighting(
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
-    result = fit_jit(images.astype(dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
+    solve = fit_jit
+    axis = sharded_batch_axis(images) if config.summed and not config.per_image else None
+    if axis is not None:  # a joint fit of images sharded over devices: per-device sums, psum
+        solve = partial(fit_sharded, axis=axis)
+    result = solve(images.astype(dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
