@@ -241,7 +241,7 @@ def test_command_line_writes_the_exposure_entry_and_a_robust_fit_ignores_outlier
                                 ("gains", [2.0, 0.4, 2.5, 1.3], r"exposure.gains\[0\] must be 1"),
                                 ("standard_errors", [0, -1, 0, 0], "must be >= 0"),
                                 ("images", "view_0.exr", "non-empty list of image names")]:
-        bad = dict(document, exposure=dict(document["exposure"], **{key: value}))
+        bad = dict(document, per_image_exposure=dict(document["per_image_exposure"], **{key: value}))
         path = tmp_path / "bad.json"
         path.write_text(json.dumps(bad))
         with pytest.raises(InvlightError, match=message):

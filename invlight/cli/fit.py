@@ -174,10 +174,10 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
                        transfer=transfer)[chosen]
     normals = inputs.normals if inputs.normals.ndim == 3 else inputs.normals[chosen]
     photos, names = inputs.images[chosen], [p.name for p in inputs.paths[chosen]]
-    if "exposure" in metadata:
+    if "per_image_exposure" in metadata:
         # Exposure per image: each photo is shown at the reference exposure (divided by its
         # gain), beside the one re-rendering of the coefficients, and named so.
-        gains = np.asarray(metadata["exposure"]["gains"], np.float32)[chosen]
+        gains = np.asarray(metadata["per_image_exposure"]["gains"], np.float32)[chosen]
         photos = photos / gains[:, None, None, None]
         names = [name if i == 0 else f"{name} ÷ gain {gain:.4g}" for i, (name, gain) in enumerate(zip(names, gains))]
     comparisons = photo_comparisons(coeffs, photos, None if transfer is not None else normals,
@@ -542,7 +542,7 @@ def fit(
                     value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
                 **({} if model == "sh" else {"lights": single.lights()}),
-                **({} if exposure == "shared" else {"exposure": single.exposure_entry([p.name for p in inputs.paths])}),
+                **({} if exposure == "shared" else {"per_image_exposure": single.exposure_entry([p.name for p in inputs.paths])}),
                 "fit": single.statistics(),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,

@@ -157,7 +157,7 @@ def exposure_notes(result) -> list[str]:
 
 
 def exposure_entry(result, names=None) -> dict:
-    """The coefficient file's ``"exposure"`` entry of a single ``exposure="per-image"`` fit.
+    """The coefficient file's ``"per_image_exposure"`` entry of a single ``exposure="per-image"`` fit.
 
     Parameters
     ----------

@@ -194,7 +194,7 @@ class FitResult(eqx.Module):
         return statistics(self)
 
     def exposure_entry(self, names=None) -> dict:
-        """The coefficient file's ``"exposure"`` entry of a single ``exposure="per-image"`` fit:
+        """The coefficient file's ``"per_image_exposure"`` entry of a single ``exposure="per-image"`` fit:
         gains, standard errors and ``linked`` in image order (:func:`invlight.fit._report.exposure_entry`)."""
         return exposure_entry(self, names)
 

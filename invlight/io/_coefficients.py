@@ -54,6 +54,9 @@ def _as_coefficient_array(coeffs, name: str = "coeffs") -> np.ndarray:
 #: The entry of a coefficient file holding a light of order > 2 (a shadow-aware fit's
 #: ``light_order``): its ((L+1)², 3) coefficients, whose first 9 rows are ``"coefficients"``.
 HIGHER_ORDER_KEY = "higher_order_coefficients"
+#: The entry of an ``exposure="per-image"`` fit: its images, gains and their standard errors
+#: (not "exposure", which a synthetic truth file uses for its exposure in stops).
+EXPOSURE_KEY = "per_image_exposure"
 
 
 def _check_higher_order(where: str, higher, coeffs: np.ndarray) -> np.ndarray:
@@ -245,7 +248,7 @@ def read_coefficients(path, *, with_document: bool = False):
         raise InvlightError(f"{path}: \"order\" must list (l, m) as {expected[:3]}...; got {_short(order)}")
     if HIGHER_ORDER_KEY in document:  # checked here, so that no reader accepts a broken file
         _check_higher_order(f"{path}: \"{HIGHER_ORDER_KEY}\"", document[HIGHER_ORDER_KEY], array)
-    if "exposure" in document:
+    if EXPOSURE_KEY in document:
         read_exposure(path, document)  # a malformed entry is refused, not passed on
     return (array, document) if with_document else array
 
@@ -365,7 +368,7 @@ def _light_vector(path, index: int, item: Mapping[str, Any], key: str) -> np.nda
 
 
 def read_exposure(path, document: Mapping[str, Any]) -> dict | None:
-    """The gains of a coefficient file's ``"exposure"`` entry (an ``exposure="per-image"``
+    """The gains of a coefficient file's ``"per_image_exposure"`` entry (an ``exposure="per-image"``
     fit), checked.
 
     Parameters
@@ -381,21 +384,21 @@ def read_exposure(path, document: Mapping[str, Any]) -> dict | None:
         ``{"reference": str, "images": list of N str, "gains": (N,) float64, "standard_errors":
         (N,) float64, "linked": (N,) bool}`` in the fit's image order (the first image's gain
         is 1: the coefficients are the lighting at its exposure); None when the file has no
-        ``"exposure"``.
+        ``"per_image_exposure"``.
     """
-    entry = document.get("exposure")
+    entry = document.get(EXPOSURE_KEY)
     if entry is None:
         return None
     if not isinstance(entry, dict):
-        raise InvlightError(f"{path}: \"exposure\" must be an object with images, gains and standard_errors; "
+        raise InvlightError(f"{path}: \"{EXPOSURE_KEY}\" must be an object with images, gains and standard_errors; "
                             f"got {_short(entry)}")
     images = entry.get("images")
     if not isinstance(images, list) or not images or not all(isinstance(name, str) for name in images):
-        raise InvlightError(f"{path}: exposure.images must be a non-empty list of image names; got {_short(images)}")
+        raise InvlightError(f"{path}: {EXPOSURE_KEY}.images must be a non-empty list of image names; got {_short(images)}")
     count = len(images)
     reference = entry.get("reference", images[0])
     if reference != images[0]:
-        raise InvlightError(f"{path}: exposure.reference must be the first image, {images[0]!r}; got {_short(reference)}")
+        raise InvlightError(f"{path}: {EXPOSURE_KEY}.reference must be the first image, {images[0]!r}; got {_short(reference)}")
     out = {"reference": reference, "images": list(images)}
     for key in ("gains", "standard_errors"):
         value = entry.get(key)
@@ -404,18 +407,18 @@ def read_exposure(path, document: Mapping[str, Any]) -> dict | None:
         except (TypeError, ValueError, OverflowError, RecursionError):
             array = None
         if array is None or array.shape != (count,):
-            raise InvlightError(f"{path}: exposure.{key} must be {count} numbers (one per image); got {_short(value)}")
+            raise InvlightError(f"{path}: {EXPOSURE_KEY}.{key} must be {count} numbers (one per image); got {_short(value)}")
         if not np.all(np.isfinite(array)):
-            raise InvlightError(f"{path}: exposure.{key} contains NaN or Inf: {array.tolist()}")
+            raise InvlightError(f"{path}: {EXPOSURE_KEY}.{key} contains NaN or Inf: {array.tolist()}")
         out[key] = array
     if not np.all(out["gains"] > 0):
-        raise InvlightError(f"{path}: exposure.gains must be positive; got {out['gains'].tolist()}")
+        raise InvlightError(f"{path}: {EXPOSURE_KEY}.gains must be positive; got {out['gains'].tolist()}")
     if abs(out["gains"][0] - 1.0) > 1e-9:
-        raise InvlightError(f"{path}: exposure.gains[0] must be 1 (the reference image); got {out['gains'][0]}")
+        raise InvlightError(f"{path}: {EXPOSURE_KEY}.gains[0] must be 1 (the reference image); got {out['gains'][0]}")
     if not np.all(out["standard_errors"] >= 0):
-        raise InvlightError(f"{path}: exposure.standard_errors must be >= 0; got {out['standard_errors'].tolist()}")
+        raise InvlightError(f"{path}: {EXPOSURE_KEY}.standard_errors must be >= 0; got {out['standard_errors'].tolist()}")
     linked = entry.get("linked", [True] * count)
     if not isinstance(linked, list) or len(linked) != count or not all(isinstance(v, bool) for v in linked):
-        raise InvlightError(f"{path}: exposure.linked must be {count} booleans (one per image); got {_short(linked)}")
+        raise InvlightError(f"{path}: {EXPOSURE_KEY}.linked must be {count} booleans (one per image); got {_short(linked)}")
     out["linked"] = np.asarray(linked, bool)
     return out
