@@ -165,6 +165,31 @@ def test_per_image_unknown_albedo_robust_and_gradient():
     assert abs(float(jax.grad(direction_of)(1.0))) < 1e-3
 
 
+@pytest.mark.slow
+def test_a_negative_ambient_is_held_at_zero_in_its_channel_only():
+    # Channel 0 has an unphysical negative offset (an ambient of negative radiance), channels 1
+    # and 2 a real ambient; float32, 32², default options: the CLI test's compiled program.
+    normals = sphere_normals(32)
+    valid = np.any(normals != 0, axis=-1)
+    light = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
+    image = point_lights_render(normals, [light], [np.array([1.0, 0.9, 0.8])], np.array([-0.05, 0.1, 0.15]))
+    result = fit_lighting(image, normals, model="directional")
+    assert bool(result.success), result.message
+    ambient, errors = np.asarray(result.ambient[0]), np.asarray(result.ambient_errors[0])
+    assert ambient[0] == 0.0 and errors[0] == 0.0
+    assert np.all(ambient[1:] > 0) and np.all(errors[1:] > 0)
+    # At the returned direction the linear parameters are numpy's least squares: channel 0
+    # without the ambient column, channels 1 and 2 with it (E = I max(0, n·ω) + √π/2 A00).
+    n, v = normals[valid].astype(np.float64), image[valid].astype(np.float64)
+    cosine = np.maximum(n @ np.asarray(result.directions[0], np.float64), 0.0) / np.pi
+    alone, *_ = np.linalg.lstsq(cosine[:, None], v[:, 0], rcond=None)
+    np.testing.assert_allclose(result.intensities[0, 0], alone[0], rtol=2e-3)
+    with_ambient, *_ = np.linalg.lstsq(np.stack([cosine, np.full_like(cosine, 0.5 / np.sqrt(np.pi))], 1), v[:, 1:],
+                                       rcond=None)
+    np.testing.assert_allclose(result.intensities[0, 1:], with_ambient[0], rtol=2e-3)
+    np.testing.assert_allclose(ambient[1:], with_ambient[1], rtol=2e-2)
+
+
 def test_bad_options_are_clear_errors():
     normals = sphere_normals(8)
     image = np.zeros((8, 8, 3), np.float32)

@@ -19,6 +19,9 @@ Robust losses: Levenberg–Marquardt on the residuals sign(r)·√(2ρ(r)) (whos
 robust objective), σ from the least-squares fit's residuals (1.4826 × median |r|), started from
 the least-squares fit. A Cauchy fit that does not converge falls back to Huber, and Huber to the
 least-squares fit; ``LightsResult.fallback`` says which, and the result is still a success.
+
+The ambient's A00 (its mean radiance) is bounded below by 0 per channel
+(:func:`nonnegative_ambient`), after the least-squares fit and again after the robust one.
 """
 
 from __future__ import annotations
@@ -114,10 +117,12 @@ def linear_part(directions, values, weights, normals, albedo, ambient: str, robu
     return solution[:, : directions.shape[0]].T, solution[:, directions.shape[0]:].T
 
 
-def predict(params, origins, normals, albedo, ambient: str):
-    """(P, C) model values a/π (Σ I max(0, n·ω) + ambient)."""
+def predict(params, origins, normals, albedo, ambient: str, active=None):
+    """(P, C) model values a/π (Σ I max(0, n·ω) + ambient); ``active`` (C,) 0/1 zeroes the ambient
+    of the channels held at the bound A00 = 0 (:func:`nonnegative_ambient`)."""
     directions = directions_of(params["angles"], origins)
-    irradiance = shading(directions, normals) @ params["intensities"] + ambient_basis(normals, ambient) @ params["ambient"]
+    coefficients = params["ambient"] if active is None else params["ambient"] * active
+    irradiance = shading(directions, normals) @ params["intensities"] + ambient_basis(normals, ambient) @ coefficients
     return albedo * irradiance / jnp.pi
 
 
@@ -140,14 +145,15 @@ def transformed(residuals, sigma, robust: str):
     return jnp.where(small, residuals, bent)
 
 
-def least_squares(params, origins, values, weights, normals, albedo, sigma, robust, config, max_steps):
+def least_squares(params, origins, values, weights, normals, albedo, sigma, robust, config, max_steps, active=None):
     """One Levenberg–Marquardt solve from ``params``: (params, FitStatus, steps, loss)."""
     import optimistix as optx  # heavy: loaded when a nonlinear solver runs
 
     root = jnp.sqrt(weights)[:, None]
 
     def residual_fn(y, args):
-        return root * transformed(values - predict(y, origins, normals, albedo, config.ambient), sigma, robust)
+        model = predict(y, origins, normals, albedo, config.ambient, active)
+        return root * transformed(values - model, sigma, robust)
 
     solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
     solution = optx.least_squares(residual_fn, solver, params, max_steps=max_steps, throw=False)
@@ -157,6 +163,36 @@ def least_squares(params, origins, values, weights, normals, albedo, sigma, robu
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(value)]))
     status = FitStatus.where(finite & jnp.isfinite(loss), status, FitStatus.nonfinite)
     return value, status, solution.stats["num_steps"], loss
+
+
+def nonnegative_ambient(params, status, steps, active, solve):
+    """Hold the ambient at the bound A00 ≥ 0: an ambient's mean radiance cannot be negative.
+
+    On a single view with every light near the viewing direction the ambient's columns (Y00, and
+    for ``"linear"`` the Y1m) are nearly the light's cosine: only the thin attached-shadow crescent
+    tells them apart, and there (grazing light, silhouette) the Lambertian model is worst, so an
+    unconstrained fit trades a negative ambient against a larger intensity (DiLiGenT's ball: A00
+    ≈ −3.6% of the light in every channel and photo, the intensities 0.019 off against 0.012 with
+    no ambient). A channel whose A00 comes out negative has its whole ambient fixed at 0 (an l ≤ 1
+    radiance with zero mean and non-negative everywhere is zero) and the fit is repeated from
+    there with that channel's ambient masked (an active-set step for a bound; one pass: a channel
+    once held stays held). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the mask
+    applied. Returns (params, status, steps, active (C,) 0/1).
+    """
+    dtype = params["ambient"].dtype
+    held = active * (params["ambient"][0] >= 0).astype(dtype)
+    clamped = {**params, "ambient": params["ambient"] * held}
+    refit = jnp.any(held < active)
+
+    def again():
+        value, again_status, again_steps, _ = solve(clamped, held)
+        return value, again_status, steps + again_steps
+
+    def keep():
+        return params, status, steps
+
+    value, status, steps = jax.lax.cond(refit, again, keep)
+    return value, status, steps, held
 
 
 def start_directions(values, weights, normals, albedo, config):
@@ -229,34 +265,46 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
 
     params, status, steps, _ = least_squares(
         initial(origins), origins, values, weights, normals, albedo, no_sigma, "none", config, config.max_steps)
+    active = None
+    if AMBIENT_TERMS[config.ambient]:
+        params, status, steps, active = nonnegative_ambient(
+            params, status, steps, jnp.ones((channels,), dtype),
+            lambda start, mask: least_squares(start, origins, values, weights, normals, albedo, no_sigma, "none",
+                                              config, config.max_steps, mask))
     fallback = jnp.asarray(0)
     sigma = jnp.full((channels,), jnp.nan, dtype)
     if config.robust != "none":
         if config.robust_scale is not None:
             sigma = jnp.full((channels,), config.robust_scale, dtype) / scale
         else:
-            residuals = values - predict(params, origins, normals, albedo, config.ambient)
+            residuals = values - predict(params, origins, normals, albedo, config.ambient, active)
             sigma = MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used)
         sigma = jnp.maximum(sigma, 1e-4)
         least = (params, status, steps)
         robust_params, robust_status, robust_steps, _ = least_squares(
-            params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps)
+            params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps, active)
         if config.robust_scale is None:
             # The least-squares residuals' scale is inflated by the outliers (highlights): σ is
             # re-estimated once from the robust fit's residuals and the fit repeated from there.
-            residuals = values - predict(robust_params, origins, normals, albedo, config.ambient)
+            residuals = values - predict(robust_params, origins, normals, albedo, config.ambient, active)
             sigma = jnp.maximum(MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used), 1e-4)
             again, again_status, again_steps, _ = least_squares(
                 robust_params, origins, values, weights, normals, albedo, sigma, config.robust, config,
-                config.max_steps)
+                config.max_steps, active)
             first_ok = robust_status == FitStatus.successful
             robust_params = again
             robust_status = FitStatus.where(first_ok, again_status, robust_status)
             robust_steps = robust_steps + again_steps
+        if active is not None:
+            robust_sigma = sigma
+            robust_params, robust_status, robust_steps, robust_active = nonnegative_ambient(
+                robust_params, robust_status, robust_steps, active,
+                lambda start, mask: least_squares(start, origins, values, weights, normals, albedo, robust_sigma,
+                                                  config.robust, config, config.max_steps, mask))
         ok = robust_status == FitStatus.successful
         if config.robust == "cauchy":
             huber_params, huber_status, huber_steps, _ = least_squares(
-                params, origins, values, weights, normals, albedo, sigma, "huber", config, config.max_steps)
+                params, origins, values, weights, normals, albedo, sigma, "huber", config, config.max_steps, active)
             huber_ok = huber_status == FitStatus.successful
             pick_huber = ~ok & huber_ok
             robust_params = jax.tree_util.tree_map(lambda h, r: jnp.where(pick_huber, h, r), huber_params, robust_params)
@@ -269,6 +317,11 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         status = FitStatus.where(ok, robust_status, least[1])
         steps = jnp.where(ok, robust_steps, least[2])
         fallback = jnp.where(ok, fallback, 2)
+        if active is not None:
+            # The robust fit's own bound (a channel whose robust A00 went negative) where it is
+            # returned; a Huber fallback keeps the least-squares one (it started from there).
+            use_robust = ok & ~pick_huber if config.robust == "cauchy" else ok
+            active = jnp.where(use_robust, robust_active, active)
     directions = directions_of(params["angles"], origins)
 
     # Covariance in coordinates around the solution: Gauss–Newton (JᵀJ)⁻¹ s² of the (transformed)
@@ -279,7 +332,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     sigma_used = jnp.where(jnp.isfinite(sigma), sigma, 1.0)
 
     def residual_vector(y):
-        r = values - predict(y, directions, normals, albedo, config.ambient)
+        r = values - predict(y, directions, normals, albedo, config.ambient, active)
         if effective != "none":
             r = transformed(r, sigma_used, effective)
         return (root * r).reshape(-1)
@@ -298,9 +351,9 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     ambient_errors = jnp.sqrt(variances["ambient"]) * scale
 
     intensities = params["intensities"] * scale
-    ambient = params["ambient"] * scale
+    ambient = (params["ambient"] if active is None else params["ambient"] * active) * scale
     coeffs = sh_projection(directions, intensities, ambient)
-    plain = values - predict(params, origins, normals, albedo, config.ambient)
+    plain = values - predict(params, origins, normals, albedo, config.ambient, active)
     rms = jnp.sqrt(jnp.sum(weights[:, None] * plain**2, axis=0) / n) * scale
     mean_value = jnp.sum(weights[:, None] * values, axis=0) / n * scale
     enough = used > size / channels
