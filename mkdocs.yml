@@ -76,6 +76,7 @@ nav:
       - Prefiltering: notebooks/prefilter.ipynb
       - Rendering: notebooks/render.ipynb
       - From a capture to a fit: notebooks/capture.ipynb
+      - Real photographs (DiLiGenT): notebooks/real_photos.ipynb
   - Command line: cli.md
   - API reference:
       - invlight: api/invlight.md

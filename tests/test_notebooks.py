@@ -19,6 +19,8 @@ import pytest
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 IDS = [p.name for p in NOTEBOOKS]
 PLOTTING = re.compile(r"\bplt\.(subplots|figure|show)\(")
+#: The real photographs of notebooks/real_photos.ipynb, beside the repository.
+DILIGENT = Path(__file__).resolve().parents[2] / "shared" / "data" / "diligent"
 #: Embedded figures stay small enough to read on a code-hosting site and to keep in git.
 MAX_NOTEBOOK_BYTES = 600_000
 
@@ -81,6 +83,8 @@ def test_committed_notebook_is_executed_with_its_figures(path):
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=IDS)
 def test_notebook_runs_and_draws_every_figure(path):
+    if path.name == "real_photos.ipynb" and not DILIGENT.is_dir():
+        pytest.skip("without ../shared/data/diligent the stand-in test below runs this notebook (once in CI)")
     notebook = execute(path)
     assert errors_of(notebook) == []
     assert cells_without_figure(notebook) == []
@@ -102,3 +106,20 @@ def test_prefilter_notebook_without_shared_data_says_so_and_uses_the_bundled_map
     assert "against its resampling to a cube" in text
     # every section still computes something: the error table of each order is printed
     assert all(f"L = {order}:" in text for order in (0, 1, 2, 4))
+
+
+@pytest.mark.slow
+def test_real_photos_notebook_without_diligent_says_so_and_fits_a_stand_in(tmp_path):
+    # A copy two levels under tmp_path has no ../shared/data/diligent beside it.
+    copy = tmp_path / "repository" / "notebooks" / "real_photos.ipynb"
+    copy.parent.mkdir(parents=True)
+    shutil.copy(next(p for p in NOTEBOOKS if p.name == "real_photos.ipynb"), copy)
+    notebook = execute(copy)
+    assert errors_of(notebook) == []
+    assert cells_without_figure(notebook) == []
+    text = stdout_of(notebook)
+    assert "../shared/data/diligent (beside the repository) is absent" in text and "SYNTHETIC stand-in" in text
+    # The stand-in is the model plus highlights and 0.5% noise: its lights come back to within 1°.
+    mean = float(re.search(r"direction error: mean ([0-9.]+)°", text).group(1))
+    assert mean < 1.0, text
+    assert "all converged: True" in text and "cauchy : success True" in text
