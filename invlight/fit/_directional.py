@@ -21,7 +21,8 @@ the least-squares fit. A Cauchy fit that does not converge falls back to Huber, 
 least-squares fit; ``LightsResult.fallback`` says which, and the result is still a success.
 
 The ambient's A00 (its mean radiance) is bounded below by 0 per channel
-(:func:`nonnegative_ambient`), after the least-squares fit and again after the robust one.
+(:func:`nonnegative_ambient`), after the least-squares fit and, for a robust loss, after the
+robust fit (which starts with every channel's ambient free again).
 """
 
 from __future__ import annotations
@@ -153,12 +154,18 @@ def least_squares(params, origins, values, weights, normals, albedo, sigma, robu
 
     def residual_fn(y, args):
         model = predict(y, origins, normals, albedo, config.ambient, active)
-        return root * transformed(values - model, sigma, robust)
+        pixels = root * transformed(values - model, sigma, robust)
+        if active is None:
+            return pixels
+        # A held channel's ambient no longer moves the model: a residual (1 − active)·A pins it
+        # at 0 (where it starts, so it costs nothing) and keeps JᵀJ invertible for the implicit
+        # adjoint (a zero Jacobian column made the gradient's linear solve non-finite).
+        return pixels, (1.0 - active) * y["ambient"]
 
     solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
     solution = optx.least_squares(residual_fn, solver, params, max_steps=max_steps, throw=False)
     value = solution.value
-    loss = jnp.sum(residual_fn(value, None) ** 2)
+    loss = sum(jnp.sum(leaf**2) for leaf in jax.tree_util.tree_leaves(residual_fn(value, None)))
     status = from_optimistix(solution.result)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(value)]))
     status = FitStatus.where(finite & jnp.isfinite(loss), status, FitStatus.nonfinite)
@@ -175,8 +182,7 @@ def nonnegative_ambient(params, status, steps, active, solve):
     ≈ −3.6% of the light in every channel and photo, the intensities 0.019 off against 0.012 with
     no ambient). A channel whose A00 comes out negative has its whole ambient fixed at 0 (an l ≤ 1
     radiance with zero mean and non-negative everywhere is zero) and the fit is repeated from
-    there with that channel's ambient masked (an active-set step for a bound; one pass: a channel
-    once held stays held). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the mask
+    there with that channel's ambient masked (an active-set step for a bound, one pass). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the mask
     applied. Returns (params, status, steps, active (C,) 0/1).
     """
     dtype = params["ambient"].dtype
@@ -281,16 +287,19 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
             sigma = MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used)
         sigma = jnp.maximum(sigma, 1e-4)
         least = (params, status, steps)
+        # The robust fits start with every channel's ambient free: the least-squares fit's bound
+        # may come from the outliers (a highlight inflates the intensity against the ambient).
+        free = None if active is None else jnp.ones_like(active)
         robust_params, robust_status, robust_steps, _ = least_squares(
-            params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps, active)
+            params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps, free)
         if config.robust_scale is None:
             # The least-squares residuals' scale is inflated by the outliers (highlights): σ is
             # re-estimated once from the robust fit's residuals and the fit repeated from there.
-            residuals = values - predict(robust_params, origins, normals, albedo, config.ambient, active)
+            residuals = values - predict(robust_params, origins, normals, albedo, config.ambient, free)
             sigma = jnp.maximum(MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used), 1e-4)
             again, again_status, again_steps, _ = least_squares(
                 robust_params, origins, values, weights, normals, albedo, sigma, config.robust, config,
-                config.max_steps, active)
+                config.max_steps, free)
             first_ok = robust_status == FitStatus.successful
             robust_params = again
             robust_status = FitStatus.where(first_ok, again_status, robust_status)
@@ -298,13 +307,13 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         if active is not None:
             robust_sigma = sigma
             robust_params, robust_status, robust_steps, robust_active = nonnegative_ambient(
-                robust_params, robust_status, robust_steps, active,
+                robust_params, robust_status, robust_steps, free,
                 lambda start, mask: least_squares(start, origins, values, weights, normals, albedo, robust_sigma,
                                                   config.robust, config, config.max_steps, mask))
         ok = robust_status == FitStatus.successful
         if config.robust == "cauchy":
             huber_params, huber_status, huber_steps, _ = least_squares(
-                params, origins, values, weights, normals, albedo, sigma, "huber", config, config.max_steps, active)
+                params, origins, values, weights, normals, albedo, sigma, "huber", config, config.max_steps, free)
             huber_ok = huber_status == FitStatus.successful
             pick_huber = ~ok & huber_ok
             robust_params = jax.tree_util.tree_map(lambda h, r: jnp.where(pick_huber, h, r), huber_params, robust_params)
@@ -318,10 +327,12 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         steps = jnp.where(ok, robust_steps, least[2])
         fallback = jnp.where(ok, fallback, 2)
         if active is not None:
-            # The robust fit's own bound (a channel whose robust A00 went negative) where it is
-            # returned; a Huber fallback keeps the least-squares one (it started from there).
-            use_robust = ok & ~pick_huber if config.robust == "cauchy" else ok
-            active = jnp.where(use_robust, robust_active, active)
+            # The robust fit's own bound where it is returned, none for a Huber fallback, the
+            # least-squares one for the least-squares fallback.
+            if config.robust == "cauchy":
+                active = jnp.where(ok & ~pick_huber, robust_active, jnp.where(pick_huber, free, active))
+            else:
+                active = jnp.where(ok, robust_active, active)
     directions = directions_of(params["angles"], origins)
 
     # Covariance in coordinates around the solution: Gauss–Newton (JᵀJ)⁻¹ s² of the (transformed)
