@@ -33,6 +33,7 @@ from invlight.io import (
     write_coefficients,
     write_image,
     write_labelled_panels,
+    write_npy,
     write_signed_panels,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
@@ -236,9 +237,14 @@ def fit(
     albedo: Optional[str] = typer.Option(
         None,
         "--albedo",
-        help="Known albedo: a number (0.8), r,g,b, a map file (H, W[, 3]), or 'unknown' (the "
-        "result is then albedo × lighting). Default 1.",
+        help="Known albedo: a number (0.8), r,g,b, a map file (H, W[, 3]), 'unknown' (the "
+        "result is then albedo × lighting), or 'estimate' (the images, one view under different "
+        "lighting, share one unknown albedo map, estimated with each image's lighting: one "
+        "coefficient file per image, as --per-image). Default 1.",
     ),
+    albedo_out: Optional[Path] = typer.Option(
+        None, "--albedo-out", help="With --albedo estimate: write the estimated albedo map (.exr or .npy; "
+        "(H, W, 3), mean 1 over the used pixels per channel, 0 elsewhere)."),
     colorspace: str = typer.Option(
         "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
@@ -320,6 +326,14 @@ def fit(
     _check_output("--preview", preview, (".png",))
     _check_output("--residuals", residuals, (".exr", ".pfm", ".png"))
     _check_output("--report", report_page, (".html",))
+    estimate = albedo is not None and albedo.strip().lower() == "estimate"
+    if albedo_out is not None and not estimate:
+        raise InvlightError("--albedo-out needs --albedo estimate (it writes the estimated albedo map)")
+    _check_output("--albedo-out", albedo_out, (".exr", ".npy"))
+    if estimate:
+        if shadows:
+            raise InvlightError("--albedo estimate does not take --shadows (the estimate needs one normal map)")
+        per_image = True  # each image its own lighting, one coefficient file per image
 
 
     image_paths = collect_image_paths(image_sources)
@@ -338,7 +352,7 @@ def fit(
             image_paths,
             normals,
             mask=mask,
-            albedo=albedo,
+            albedo=None if estimate else albedo,
             colorspace=colorspace,
             clip_level=clip,
             progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
@@ -360,10 +374,10 @@ def fit(
             inputs.normals,
             **directional,
             mask=inputs.mask,
-            albedo=inputs.albedo,
+            albedo="estimate" if estimate else inputs.albedo,
             albedo_known=inputs.albedo_known,
             saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" else None,
+            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" and not estimate else None,
             robust=robust,
             robust_scale=robust_scale,
             ridge=ridge,
@@ -372,6 +386,12 @@ def fit(
             transfer=transfer,
         )
         success = np.atleast_1d(np.asarray(result.success))
+    estimated = None
+    if estimate:  # the albedo map joins the inputs: residuals and reports use it
+        import dataclasses
+
+        estimated, result = result, result.lighting
+        inputs = dataclasses.replace(inputs, albedo=estimated.albedo.astype(np.float32), albedo_known=False)
     fits = [result[i] for i in range(count)] if per_image else [result]
     for i, single in enumerate(fits):
         if not bool(success[i]):
@@ -400,7 +420,9 @@ def fit(
         "images": [str(p) for p in inputs.paths],
         **normals_source,
         "mask": None if mask is None else str(mask),
-        "albedo": "unknown" if not inputs.albedo_known else (albedo or "1"),
+        "albedo": ("estimate: one map shared by the images, " + estimated.scale
+                   + (f", written to {albedo_out}" if albedo_out is not None else "")) if estimated is not None
+        else "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
     # The frame is the normals': name where that comes from, not only the label.
@@ -446,6 +468,9 @@ def fit(
             if report_page is not None:
                 written.append(_write_report(_indexed(report_page, i, len(fits)), coeffs, frame, metadata, inputs,
                                              transfer, i if per_image else None, mesh))
+        if albedo_out is not None:
+            written.append(write_image(albedo_out, estimated.albedo.astype(np.float32))
+                           if albedo_out.suffix.lower() == ".exr" else write_npy(albedo_out, estimated.albedo))
         if residuals is not None:
             tiles = _residual_image(inputs, result, per_image, transfer)
             _write_residuals(residuals, tiles, np.asarray(result.rms), [p.name for p in inputs.paths])

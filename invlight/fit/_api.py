@@ -15,6 +15,7 @@ from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import FitConfig
 from invlight.fit._vocabulary import METHODS, MODELS, ROBUST_LOSSES, FitThresholds
+from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._directional import fit_directional
 from invlight.fit._design import design_terms
 from invlight.fit._inputs import check_fit_inputs, check_image_values, input_layout, is_traced, to_jax, used_pixels, valid_transfer
@@ -48,6 +49,7 @@ def fit_lighting(
     lights: int = 1,
     ambient: str = "constant",
     starts: int = 5,
+    albedo_options: dict | None = None,
 ):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
@@ -88,8 +90,14 @@ def fit_lighting(
         inflation.
     mask : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True); background normals are excluded regardless.
-    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, keyword-only
-        Known albedo: a constant, per channel, or a map. Default 1.
+    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, or "estimate", keyword-only
+        Known albedo: a constant, per channel, or a map. Default 1. ``"estimate"``: N ≥ 2
+        images of one view (one (H, W, 3) normal map) under different lighting share one
+        unknown per-pixel albedo, estimated with each image's own lighting
+        (:mod:`invlight.fit._albedo`: alternation, the albedo's smooth factor of the normal
+        fixed by sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult`.
+        ``albedo_options`` passes its settings (``gauge_order``, ``iterations``, ``tolerance``,
+        ``sample_pixels``).
     albedo_known : bool, keyword-only
         False when the albedo is known only up to a scale (per channel): the result is then
         lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.
@@ -150,11 +158,12 @@ def fit_lighting(
 
     Returns
     -------
-    FitResult or LightsResult
+    FitResult, LightsResult or AlbedoResult
         ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``), ``success``, ``message``,
         ``standard_errors``, conditioning and residual statistics; for ``model="directional"``
         a :class:`LightsResult` (directions, intensities, ambient, their standard errors, and
-        ``coeffs``: the SH projection of the whole model).
+        ``coeffs``: the SH projection of the whole model); for ``albedo="estimate"`` an
+        :class:`AlbedoResult` (``albedo`` (H, W, C), ``lighting``: the per-image results).
 
     Raises
     ------
@@ -179,6 +188,15 @@ def fit_lighting(
     clip_level = check_clip_level(clip_level)
     if model not in MODELS:
         raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    if isinstance(albedo, str):
+        if albedo != "estimate":
+            raise InvlightError(f"albedo must be a number, an array or 'estimate'; got {albedo!r}")
+        return estimate_albedo(images, normals, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
+                               robust_scale=robust_scale, ridge=ridge, nonnegative=nonnegative, method=method,
+                               max_steps=max_steps, model=model, lights=lights, ambient=ambient, starts=starts,
+                               clip_level=clip_level, albedo_options=albedo_options)
+    if albedo_options is not None:
+        raise InvlightError("albedo_options applies to albedo='estimate' only")
     if model == "directional":
         if transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto":
             raise InvlightError(
@@ -262,6 +280,25 @@ def fit_lighting(
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
     return result
+
+
+def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, model, lights, ambient, starts,
+                    ridge, nonnegative, method, max_steps, **common):
+    """``albedo="estimate"``: the shared albedo and each image's lighting (:mod:`invlight.fit._albedo`)."""
+    if transfer is not None or clip_level is not None:
+        raise InvlightError("albedo='estimate' does not take transfer or clip_level")
+    options = dict(albedo_options or {})
+    unknown = sorted(set(options) - {"gauge_order", "iterations", "tolerance", "sample_pixels"})
+    if unknown:
+        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: gauge_order, "
+                            "iterations, tolerance, sample_pixels)")
+    if model == "directional":
+        if ridge or nonnegative or method != "auto":
+            raise InvlightError("model='directional' does not take ridge, nonnegative or method (options of the SH model)")
+        per_model = dict(lights=lights, ambient=ambient, starts=starts, max_steps=max_steps)
+    else:
+        per_model = dict(ridge=ridge, nonnegative=nonnegative, method=method, max_steps=max_steps)
+    return fit_shared_albedo(images, normals, model=model, fit=fit_lighting, **common, **per_model, **options)
 
 
 def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int, thresholds) -> bool:

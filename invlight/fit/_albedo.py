@@ -1,0 +1,291 @@
+"""``albedo="estimate"``: one per-pixel albedo map shared by N images of one view, each image
+with its own lighting (photometric-stereo, light-stage, OLAT captures, a time-lapse).
+
+    min_{a, L_1..L_N}  Σ_i Σ_p Σ_c ρ(v_ipc − a_pc m_c(n_p; L_i))
+
+m(n; L_i) is image i's pixel value per unit albedo (E/π of the SH model, or the directional
+model's (Σ_k I_k max(0, n·ω_k) + ambient)/π).
+
+Why more than this. The problem is nearly degenerate: albedo × a smooth function g(n) of the
+normal, with each image's lights moved to make up for g, fits almost as well when all lights are
+within ~45° of the view (DiLiGenT: a naive joint estimate puts the ball's lights 3° off, against
+1° for a uniform albedo). Data alone hardly fix g; a reflectance prior must. The prior here is
+the intrinsic-image one, sparse albedo gradients, applied only where the data are silent: the
+albedo is the per-pixel estimate divided by the factor g(n) = exp(Σ_j c_j f_j(n)) (f_j the real
+SH of orders 1..``gauge_order`` of the normal, 8 functions for order 2) whose removal makes the
+albedo's image-grid gradient sparsest, c = argmin Σ_(p,q) |Δ log a_pq − Δ f_pq · c| over the
+4-neighbour pairs (an L1 regression, by iteratively reweighted least squares; edges across a
+painted boundary are its outliers). A total-variation penalty on every pixel was tried first
+and rejected: it shrinks the contrast of every painted region by about λ·perimeter/area (19%
+mean albedo error on 10-pixel patches), while this choice of a few global coefficients leaves
+the per-pixel estimate unbiased (0.2% on the same test).
+
+Method: alternation (block coordinate descent), each block exact:
+1. lights given the albedo: every image's fit with that albedo known, by the existing solvers
+   (:func:`invlight.fit.fit_lighting`, ``per_image=True``, any model and robust loss), on a
+   regular subsample of at most ``sample_pixels`` used pixels (the lights have ≤ 9 × 3 unknowns
+   per image; the albedo step uses every pixel);
+2. albedo given the lights: per pixel and channel the closed form â = Σ_i ω_i v_i m_i /
+   Σ_i ω_i m_i² (ω the robust loss's IRLS weights at the current residuals, 1 for least
+   squares; saturated pixels have ω = 0 in that image), then divided by g(n) above.
+The albedo's per-channel scale is unobservable (a × s and L / s fit the same): it is fixed by
+the mean albedo over the used pixels = 1 in every channel, so the lights are those of that
+albedo (``scale_ambiguous`` is set on the result). Started from albedo 1; stops when the RMS
+change of the albedo is below ``tolerance`` or after ``iterations`` rounds.
+
+No gradients: the estimate is an alternation with an L1 regression in numpy, not traced by JAX.
+Once the albedo is known, ``fit_lighting(images, normals, albedo=estimate.albedo)`` is an
+ordinary differentiable fit with it held fixed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from invlight.errors import InvlightError
+from invlight.irradiance import shade
+from invlight.sh import sh_basis
+from invlight.fit._directional import ambient_basis
+from invlight.fit._inputs import used_pixels
+from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
+
+#: Default order of the smooth factor g(n) removed from the albedo (SH orders 1..GAUGE_ORDER).
+GAUGE_ORDER = 2
+#: Default cap on the pixels each image's light step uses (a regular subsample of the used pixels).
+SAMPLE_PIXELS = 8192
+#: IRLS rounds of the L1 regression that finds the smooth factor.
+IRLS_ROUNDS = 30
+
+
+@dataclasses.dataclass(frozen=True)
+class AlbedoResult:
+    """The outcome of ``fit_lighting(..., albedo="estimate")``.
+
+    Attributes
+    ----------
+    lighting : FitResult or LightsResult
+        Each image's lighting (a leading N axis, as ``per_image=True`` returns it), fitted with
+        the estimated albedo; ``scale_ambiguous`` is True (lights × the albedo's unknown scale).
+        Its statistics (``pixels_used``, standard errors) are those of the light step's
+        subsample of at most ``sample_pixels`` pixels.
+    albedo : (H, W, C) float64 numpy array
+        The shared albedo, mean 1 over the used pixels in each channel (the unobservable
+        per-channel scale fixed so); 0 outside the used pixels.
+    used : (H, W) bool
+        The pixels the albedo was estimated on (a valid normal, in the mask, not saturated in
+        at least one image).
+    rounds : int
+        Alternation rounds run.
+    change : float
+        RMS relative change of the albedo in the last round.
+    converged : bool
+        ``change`` fell below the tolerance.
+    gauge_order : int
+        Order of the smooth factor g(n) taken out of the albedo (0: none, the naive estimate).
+    """
+
+    lighting: object
+    albedo: np.ndarray
+    used: np.ndarray
+    rounds: int
+    change: float
+    converged: bool
+    gauge_order: int
+    scale: str = "mean albedo over the used pixels = 1 per channel"
+
+    @property
+    def success(self):
+        return self.lighting.success
+
+    @property
+    def coeffs(self):
+        return self.lighting.coeffs
+
+    def __getitem__(self, index):
+        return self.lighting[index]
+
+
+def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
+                      robust_scale=None, gauge_order: int = GAUGE_ORDER, iterations: int = 20,
+                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, fit=None,
+                      **options) -> AlbedoResult:
+    """``fit_lighting(..., albedo="estimate")``: see the module docstring.
+
+    Parameters
+    ----------
+    images : (N, H, W, C) float
+        N ≥ 2 linear images of one view under different lighting.
+    normals : (H, W, 3) float
+        The view's normal map (one for all images: the albedo is a map of its pixels).
+    mask : (H, W) or (N, H, W) bool, optional
+    saturated : (H, W) or (N, H, W) bool, optional
+        Saturated pixels, left out of both steps for that image.
+    model, robust, robust_scale, **options
+        As :func:`invlight.fit.fit_lighting` (``lights``, ``ambient``, ``starts``, ...): the light
+        step's fit.
+    gauge_order : int
+        SH orders 1..``gauge_order`` of the smooth factor g(n) of the normal taken out of the
+        albedo (0 to 4; 0: the naive per-pixel estimate).
+    iterations : int
+        At most this many alternation rounds.
+    tolerance : float
+        Stop when the RMS relative change of the albedo falls below it.
+    sample_pixels : int
+        At most this many used pixels (a regular subsample) in each image's light step.
+    fit : callable
+        The light-step solver, :func:`invlight.fit.fit_lighting` (passed by it: no import cycle).
+
+    Returns
+    -------
+    AlbedoResult
+    """
+    images = np.asarray(images)
+    if images.ndim != 4 or images.shape[0] < 2:
+        raise InvlightError(
+            f"albedo='estimate' needs N >= 2 images of one view as an (N, H, W, C) array; got shape {images.shape}")
+    normals = np.asarray(normals)
+    if normals.ndim != 3 or normals.shape != images.shape[1:3] + (3,):
+        raise InvlightError(
+            f"albedo='estimate' needs one (H, W, 3) normal map for all images (one view), H, W = "
+            f"{images.shape[1:3]}; got normals of shape {normals.shape}")
+    if isinstance(gauge_order, bool) or not isinstance(gauge_order, (int, np.integer)) or not 0 <= gauge_order <= 4:
+        raise InvlightError(f"albedo_gauge_order must be an integer from 0 to 4; got {gauge_order!r}")
+    if int(iterations) < 1 or int(sample_pixels) < 16:
+        raise InvlightError(f"iterations must be >= 1 and sample_pixels >= 16; got {iterations}, {sample_pixels}")
+    count, height, width, channels = images.shape
+    weights = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count)).reshape(count, -1)
+    used = weights.any(axis=0)
+    if not np.any(used):
+        raise InvlightError("albedo='estimate': no usable pixel (every normal is background, masked out or saturated)")
+    index = np.flatnonzero(used)
+    values = images.reshape(count, -1, channels)[:, index].astype(np.float64)
+    weights = weights[:, index]
+    values = np.where(weights[..., None], values, 0.0)
+    if not np.all(np.isfinite(values)):
+        bad = int(np.sum(~np.isfinite(values)))
+        raise InvlightError(f"albedo='estimate': {bad} used pixel values are NaN or Inf")
+    n = normals.reshape(-1, 3)[index].astype(np.float64)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    pixels = index.size
+    sample = np.unique(np.linspace(0, pixels - 1, min(pixels, int(sample_pixels))).round().astype(int))
+    edges = grid_edges(used.reshape(height, width), index)
+    dtype = images.dtype if np.issubdtype(images.dtype, np.floating) and images.dtype.itemsize >= 4 else np.float32
+
+    def light_step(albedo):
+        return fit(values[:, None, sample].astype(dtype), n[None, sample].astype(dtype),
+                   saturated=~weights[:, None, sample], albedo=albedo[None, sample].astype(dtype),
+                   model=model, robust=robust, robust_scale=robust_scale, per_image=True, **options)
+
+    albedo = np.ones((pixels, channels))
+    change, converged, rounds = np.inf, False, 0
+    for rounds in range(1, int(iterations) + 1):
+        lighting = light_step(albedo)
+        if not np.all(np.asarray(lighting.success)):
+            failed = np.flatnonzero(~np.asarray(lighting.success))
+            raise InvlightError(f"albedo='estimate': the light fit of image(s) {failed.tolist()} failed in round "
+                                f"{rounds}: {lighting[int(failed[0])].message}")
+        shading = unit_shading(lighting, n, model)  # (N, M, C)
+        robust_weights = irls_weights(values - albedo * shading, weights, lighting, robust)
+        new = albedo_step(values, shading, weights[..., None] * robust_weights, edges, n, gauge_order)
+        change = float(np.sqrt(np.mean((new - albedo) ** 2)))
+        albedo = new
+        if change < tolerance:
+            converged = True
+            break
+    lighting = light_step(albedo)
+    lighting = dataclasses.replace(lighting, scale_ambiguous=True)
+    full = np.zeros((height * width, channels))
+    full[index] = albedo
+    return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
+                        used=used.reshape(height, width), rounds=rounds, change=change, converged=converged,
+                        gauge_order=int(gauge_order))
+
+
+def grid_edges(used, index):
+    """(E, 2) pairs of positions in ``index`` (the used pixels, row-major) that are 4-neighbours."""
+    height, width = used.shape
+    position = np.full(height * width, -1)
+    position[index] = np.arange(index.size)
+    position = position.reshape(height, width)
+    pairs = []
+    for a, b in ((position[:, :-1], position[:, 1:]), (position[:-1, :], position[1:, :])):
+        keep = (a >= 0) & (b >= 0)
+        pairs.append(np.stack([a[keep], b[keep]], axis=-1))
+    return np.concatenate(pairs)
+
+
+def unit_shading(lighting, normals, model):
+    """(N, M, C) each image's modelled pixel value per unit albedo on ``normals`` (M, 3)."""
+    if model == "sh":
+        coeffs = np.asarray(lighting.coeffs, np.float64)
+        return np.stack([np.asarray(shade(c, normals)) for c in coeffs]).astype(np.float64)
+    directions = np.asarray(lighting.directions, np.float64)  # (N, K, 3)
+    intensities = np.asarray(lighting.intensities, np.float64)  # (N, K, C)
+    ambient = np.asarray(lighting.ambient, np.float64)  # (N, A, C)
+    cosines = np.maximum(np.einsum("pj,nkj->npk", normals, directions), 0.0)
+    irradiance = np.einsum("npk,nkc->npc", cosines, intensities)
+    if ambient.shape[1]:
+        irradiance += np.einsum("pa,nac->npc", np.asarray(ambient_basis(normals, lighting.ambient_model)), ambient)
+    return irradiance / np.pi
+
+
+def irls_weights(residuals, weights, lighting, robust):
+    """(N, M, C) IRLS weights ψ(r)/r of the robust loss at the current residuals (1 for least squares)."""
+    if robust == "none":
+        return np.ones_like(residuals)
+    sigma = np.asarray(lighting.robust_scale, np.float64)[:, None, :]  # (N, 1, C), the light step's σ
+    u = np.abs(residuals) / np.maximum(sigma, 1e-30)
+    if robust == "huber":
+        return np.minimum(1.0, HUBER_TUNING / np.maximum(u, 1e-30))
+    return 1.0 / (1.0 + (u / CAUCHY_TUNING) ** 2)
+
+
+def albedo_step(values, shading, omega, edges, normals, gauge_order):
+    """The albedo given the lights: the closed-form per-pixel estimate divided by the smooth
+    factor g(n) = exp(Σ_j c_j f_j(n)) of the normal (f_j the real SH of orders 1..``gauge_order``)
+    that makes its image-grid gradient sparsest (least absolute edge differences of log albedo),
+    normalised to mean 1 per channel. values, shading, omega (N, M, C); normals (M, 3)."""
+    data = np.sum(omega * shading * shading, axis=0)  # A (M, C)
+    rhs = np.sum(omega * values * shading, axis=0)  # A â
+    seen = data > 0
+    estimate = np.where(seen, rhs / np.where(seen, data, 1.0), np.nan)
+    if gauge_order > 0 and edges.size:
+        estimate = estimate / smooth_factor(estimate, edges, normals, gauge_order)
+    # A pixel lit in no used image has no albedo estimate: it takes the mean (it enters no fit).
+    return normalised(np.where(np.isfinite(estimate), estimate, np.nan), seen)
+
+
+def smooth_factor(estimate, edges, normals, order):
+    """(M, C) g(n) = exp(F(n) c) with c = argmin Σ_e |Δ log â_e − ΔF_e c| per channel (an L1
+    regression of the edge differences by IRLS): the part of the albedo that is a smooth
+    function of the normal, which the data hardly tell from the lighting (module docstring)."""
+    basis = np.asarray(sh_basis(normals, order=order), np.float64)[:, 1:]  # (M, J): no constant
+    difference = basis[edges[:, 0]] - basis[edges[:, 1]]  # (E, J)
+    factor = np.ones_like(estimate)
+    for c in range(estimate.shape[1]):
+        positive = estimate[:, c] > 0
+        keep = positive[edges[:, 0]] & positive[edges[:, 1]]
+        if np.sum(keep) <= 2 * difference.shape[1]:
+            continue
+        logs = np.log(np.where(positive, estimate[:, c], 1.0))
+        target = logs[edges[keep, 0]] - logs[edges[keep, 1]]
+        design = difference[keep]
+        floor = 1e-3 * max(float(np.median(np.abs(target))), 1e-12)
+        weights = np.ones(target.size)
+        coefficients = np.zeros(design.shape[1])
+        for _ in range(IRLS_ROUNDS):
+            weighted = design * weights[:, None]
+            coefficients = np.linalg.lstsq(weighted.T @ design, weighted.T @ target, rcond=None)[0]
+            weights = 1.0 / np.maximum(np.abs(target - design @ coefficients), floor)
+        factor[:, c] = np.exp(basis @ coefficients)
+    return factor
+
+
+def normalised(albedo, seen):
+    """``albedo`` divided per channel by its mean over the pixels with data (the scale fixed);
+    pixels without data (NaN) get 1."""
+    mean = np.array([np.mean(albedo[seen[:, c], c]) if np.any(seen[:, c]) else 1.0 for c in range(albedo.shape[1])])
+    albedo = albedo / np.where(mean > 0, mean, 1.0)
+    return np.where(np.isfinite(albedo), albedo, 1.0)

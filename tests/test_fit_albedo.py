@@ -1,0 +1,157 @@
+"""albedo="estimate" (invlight.fit._albedo): one albedo map shared by several lightings of a view.
+
+Checks: a piecewise-constant albedo (patches of three colours on a sphere) is recovered to 1%
+(up to its per-channel scale) from 6 exact renders under different SH lightings, and each
+image's lighting with it; the naive estimate (no smooth-factor gauge) is not (the degeneracy the
+method exists for); the CLI's --albedo estimate writes one coefficient file per image and the map
+(--albedo-out, EXR) equal to the library's; bad options are one clear line. The SH model is
+used (linear light steps: the whole file compiles a handful of small programs); the
+directional model's light step is the tested ``model="directional"`` fit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import invlight as il
+from invlight.cli import app
+from invlight.errors import InvlightError
+from invlight.fit import AlbedoResult, fit_lighting
+from invlight.io import read_image, write_exr
+from invlight.sh import sh_basis
+
+SIZE = 40
+runner = CliRunner()
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_cache(monkeypatch):
+    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
+
+
+def sphere_normals(size=SIZE):
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    x, y = np.meshgrid(c, -c)
+    r2 = x * x + y * y
+    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
+    normals[r2 >= 1] = 0
+    return normals.astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """(images (6, H, W, 3) float32, normals, true albedo (H, W, 3), lighting (6, 9, 3))."""
+    normals = sphere_normals()
+    rows, columns = np.mgrid[0:SIZE, 0:SIZE]
+    albedo = np.empty((SIZE, SIZE, 3))
+    albedo[...] = (0.8, 0.6, 0.5)
+    albedo[(rows // 10 + columns // 10) % 2 == 1] = (0.4, 0.5, 0.6)
+    albedo[(rows > 24) & (columns > 12) & (columns < 28)] = (0.7, 0.3, 0.2)
+    lightings = []
+    for k in range(6):
+        polar, azimuth = np.radians(15 + 5 * k), 2 * np.pi * k / 6
+        direction = np.array([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)])
+        coeffs = np.outer(np.asarray(sh_basis(direction, order=2)), [3.0, 2.5, 2.0 + 0.1 * k])
+        coeffs[0] += 0.3  # a constant sky
+        lightings.append(coeffs)
+    valid = np.any(normals != 0, axis=-1)
+    images = np.stack([np.where(valid[..., None], np.asarray(il.shade(c.astype(np.float32), normals)) * albedo, 0.0)
+                       for c in lightings]).astype(np.float32)
+    return images, normals, albedo, np.stack(lightings)
+
+
+@pytest.fixture(scope="module")
+def estimate(scene):
+    images, normals, _, _ = scene
+    return fit_lighting(images, normals, albedo="estimate")
+
+
+def relative_albedo_error(estimated, truth, used):
+    """max |â/a − 1| over the used pixels after the best per-channel scale (the unobservable one)."""
+    ratio = estimated[used] / truth[used]
+    return float(np.max(np.abs(ratio / np.median(ratio, axis=0) - 1)))
+
+
+def test_piecewise_constant_albedo_is_recovered_to_one_percent(scene, estimate):
+    images, normals, albedo, lightings = scene
+    assert isinstance(estimate, AlbedoResult)
+    used = estimate.used
+    assert used.sum() == np.sum(np.any(normals != 0, axis=-1))
+    assert relative_albedo_error(estimate.albedo, albedo, used) < 0.01
+    # The scale is fixed as said: mean 1 per channel over the used pixels.
+    np.testing.assert_allclose(estimate.albedo[used].mean(axis=0), 1.0, rtol=1e-9)
+    assert estimate.lighting.scale_ambiguous and estimate.converged
+    # Each image's lighting, times the albedo's per-channel scale (mean true albedo).
+    coeffs = np.asarray(estimate.coeffs, np.float64)
+    truth = lightings * albedo[used].mean(axis=0)
+    assert coeffs.shape == (6, 9, 3)
+    assert np.max(np.abs(coeffs - truth)) < 0.02 * np.max(np.abs(truth))
+
+
+def test_without_the_gauge_the_smooth_factor_is_not_fixed(scene, estimate):
+    # The naive estimate (gauge_order 0) drifts along the near-degenerate direction albedo ×
+    # g(n): it is several times worse than the gauged one (measured 5.6% against 0.2%).
+    images, normals, albedo, _ = scene
+    naive = fit_lighting(images, normals, albedo="estimate", albedo_options={"gauge_order": 0, "iterations": 6})
+    assert relative_albedo_error(naive.albedo, albedo, naive.used) > 3 * relative_albedo_error(
+        estimate.albedo, albedo, estimate.used)
+
+
+def test_cli_writes_one_file_per_image_and_the_albedo_map(scene, estimate, tmp_path):
+    images, normals, _, _ = scene
+    (tmp_path / "images").mkdir()
+    for index, image in enumerate(images):
+        write_exr(tmp_path / "images" / f"photo_{index}.exr", image)
+    np.save(tmp_path / "normals.npy", normals)
+    result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "--albedo",
+                                 "estimate", "--albedo-out", str(tmp_path / "albedo.exr"), "-o",
+                                 str(tmp_path / "c.json")])
+    assert result.exit_code == 0, result.output
+    written = np.asarray(read_image(tmp_path / "albedo.exr"), np.float64)
+    np.testing.assert_allclose(written, estimate.albedo, rtol=1e-5, atol=1e-6)
+    for index in range(6):
+        coeffs, document = il.read_coefficients(tmp_path / f"c_{index:03d}.json", with_document=True)
+        np.testing.assert_allclose(coeffs, np.asarray(estimate.coeffs[index]), rtol=1e-4, atol=1e-5)
+        assert document["source"]["albedo"].startswith("estimate")
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--albedo-out", "{root}/a.exr"], "--albedo-out needs --albedo estimate"),
+    (["--albedo", "estimate", "--albedo-out", "{root}/a.png"], "must end in .exr or .npy"),
+    (["--albedo", "estimate"], "needs N >= 2 images"),
+])
+def test_bad_cli_options_give_one_line_and_no_output(scene, tmp_path, arguments, message):
+    images, normals, _, _ = scene
+    inputs = tmp_path / "inputs"
+    inputs.mkdir()
+    write_exr(inputs / "one.exr", images[0])
+    np.save(inputs / "normals.npy", normals)
+    out = tmp_path / "out"
+    out.mkdir()
+    arguments = [a.format(root=out) for a in arguments]
+    result = runner.invoke(app, ["fit", str(inputs / "one.exr"), str(inputs / "normals.npy"), *arguments,
+                                 "-o", str(out / "c.json")])
+    assert result.exit_code != 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("invlight: error:") and message in lines[0], result.stderr
+    assert list(out.iterdir()) == []
+
+
+def test_bad_library_options_are_invlight_errors(scene):
+    images, normals, _, _ = scene
+    with pytest.raises(InvlightError, match="albedo must be a number, an array or 'estimate'"):
+        fit_lighting(images, normals, albedo="guess")
+    with pytest.raises(InvlightError, match="unknown setting"):
+        fit_lighting(images, normals, albedo="estimate", albedo_options={"smooth": 1})
+    with pytest.raises(InvlightError, match="one .H, W, 3. normal map"):
+        fit_lighting(images, np.broadcast_to(normals, images.shape), albedo="estimate")
+    with pytest.raises(InvlightError, match="gauge_order"):
+        fit_lighting(images, normals, albedo="estimate", albedo_options={"gauge_order": 9})
+    with pytest.raises(InvlightError, match="albedo_options applies"):
+        fit_lighting(images, normals, albedo_options={"gauge_order": 1})
+    bad = images.copy()
+    bad[0, SIZE // 2, SIZE // 2, 0] = np.nan
+    with pytest.raises(InvlightError, match="NaN or Inf"):
+        fit_lighting(bad, normals, albedo="estimate")
