@@ -14,8 +14,17 @@
    the same normals), both as scale-free relative RMS errors of the irradiance over the seen
    normals.
 
-Run: ``python benchmarks/bench_real.py [--objects ball,bear] [--every K] [--sums 5]`` (from the
-repository). Skips with a message when ``../shared/data/diligent`` is absent.
+3. Shared albedo (``--albedo-estimate``): each object's photos together,
+   ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional
+   --albedo estimate``): direction and intensity errors as in 1. Targets (issue 11): cat < 4.08°,
+   reading < 4.50°, none above 10°; ball and bear within 0.5° of their per-photo figures.
+   Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
+   back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
+   with the albedo unknown. Targets: ≤ 2× the floor for the ball, ≤ 5× for the others.
+
+Run: ``python benchmarks/bench_real.py [--objects ball,bear] [--every K] [--sums 5]
+[--albedo-estimate] [--quick]`` (from the repository); ``--quick`` is every 8th photo and 2 sums
+(say which subset a figure used). Skips with a message when ``../shared/data/diligent`` is absent.
 """
 
 from __future__ import annotations
@@ -126,18 +135,99 @@ def weighted_sums(name: str, count: int, seed: int = 11):
     return rows
 
 
+def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None = None):
+    """Section 3: the object's photos together, one shared albedo map; (row, AlbedoResult)."""
+    from invlight.fit import fit_lighting
+
+    normals, images, saturated, directions, intensities = load_object(name, every)
+    options = None if sample_pixels is None else {"sample_pixels": sample_pixels}
+    start = time.perf_counter()
+    estimate = fit_lighting(images, normals, saturated=saturated, model="directional", albedo="estimate",
+                            robust=robust, albedo_options=options)
+    seconds = time.perf_counter() - start
+    lighting = estimate.lighting
+    errors = angles_degrees(np.asarray(lighting.directions[:, 0], np.float64), directions)
+    intensity = scale_invariant_intensity_error(np.asarray(lighting.intensities[:, 0], np.float64), intensities)
+    row = {
+        "object": name, "robust": robust, "photos": len(errors), "mean": float(errors.mean()),
+        "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
+        "intensity": intensity, "rounds": estimate.rounds, "converged": estimate.converged, "seconds": seconds,
+    }
+    return row, estimate
+
+
+def known_albedo_sums(name: str, count: int, albedo_file: Path, seed: int = 12):
+    """Section 3's sums: 6–8 photos (seeded), the 9-term fit with the albedo map of ``albedo_file``
+    known (read as ``--albedo FILE`` reads it) and plain least squares with the albedo unknown."""
+    from invlight.fit import fit_lighting
+    from invlight.io import read_image
+    from invlight.irradiance import irradiance
+
+    albedo = np.asarray(read_image(albedo_file), np.float32)
+    normals, images, saturated, directions, intensities = load_object(name)
+    valid = np.any(normals != 0, axis=-1)
+    generator = np.random.default_rng(seed)
+    rows = []
+    for _ in range(count):
+        chosen = generator.choice(len(images), size=int(generator.integers(6, 9)), replace=False)
+        weights = generator.uniform(0.3, 1.0, size=len(chosen))
+        weights /= weights.sum()
+        photo = np.tensordot(weights, images[chosen].astype(np.float64), axes=1).astype(np.float32)
+        out = np.any(saturated[chosen], axis=0)
+        n = normals[valid & ~out].astype(np.float64)
+        exact = sum(w * intensities[k] * np.maximum(n @ directions[k], 0.0)[:, None] for w, k in zip(weights, chosen))
+        row = {"images": len(chosen), "floor": scale_free_error(nine_term_floor(n, exact), exact)}
+        for label, known in (("least squares, albedo unknown", None), ("albedo map known", albedo)):
+            result = fit_lighting(photo, normals, saturated=out, **(
+                {"albedo_known": False} if known is None else {"albedo": known}))
+            if not bool(result.success):
+                row[label] = f"failed: {result.message}"
+                continue
+            row[label] = scale_free_error(np.asarray(irradiance(np.asarray(result.coeffs), n), np.float64), exact)
+        rows.append(row)
+    return rows
+
+
+def report_shared_albedo(name: str, every: int, robust: str, sums: int) -> None:
+    import tempfile
+
+    from invlight.io import write_image
+
+    row, estimate = shared_albedo(name, every, robust)
+    print(f"{name:8s} shared albedo, {robust}, {row['photos']} photos (every {every}th of images_all/): direction "
+          f"error mean {row['mean']:.2f}° (median {row['median']:.2f}°, max {row['max']:.2f}°, {row['above_10']} above "
+          f"10°; best published {TARGETS[name]}°), intensity error {row['intensity']:.4f}, {row['rounds']} rounds"
+          f"{'' if row['converged'] else ' (not converged)'}, {row['seconds']:.0f} s", flush=True)
+    if not sums:
+        return
+    with tempfile.TemporaryDirectory() as folder:
+        path = write_image(Path(folder) / "albedo.exr", estimate.albedo.astype(np.float32))
+        for cells in known_albedo_sums(name, sums, path):
+            text = ", ".join(f"{key} {value:.4f} ({value / cells['floor']:.2f}× floor)" if isinstance(value, float)
+                             else f"{key} {value}" for key, value in cells.items() if key not in ("images", "floor"))
+            print(f"{name:8s} sum of {cells['images']}: 9-term floor {cells['floor']:.4f}; {text}", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", default=",".join(OBJECTS))
     parser.add_argument("--every", type=int, default=1, help="use every K-th photo of images_all/")
     parser.add_argument("--sums", type=int, default=5, help="weighted sums per object (0: skip)")
     parser.add_argument("--robust", default="none,cauchy")
+    parser.add_argument("--albedo-estimate", action="store_true",
+                        help="section 3 only: the shared albedo (its robust loss: the first of --robust)")
+    parser.add_argument("--quick", action="store_true", help="every 8th photo and 2 sums per object")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.every, args.sums = 8, min(args.sums, 2)
     if not DATA.is_dir():
         print(f"skipped: the DiLiGenT data are not at {DATA} (see issue 11)")
         return 0
     sys.path.insert(0, str(REPOSITORY))
     for name in args.objects.split(","):
+        if args.albedo_estimate:
+            report_shared_albedo(name, args.every, args.robust.split(",")[0], args.sums)
+            continue
         for robust in args.robust.split(","):
             row = calibration(name, args.every, robust)
             print(f"{name:8s} {robust:7s} {row['photos']} photos: direction error mean {row['mean']:.2f}° "
