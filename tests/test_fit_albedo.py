@@ -90,13 +90,29 @@ def test_piecewise_constant_albedo_is_recovered_to_one_percent(scene, estimate):
     assert np.max(np.abs(coeffs - truth)) < 0.02 * np.max(np.abs(truth))
 
 
-def test_without_the_gauge_the_smooth_factor_is_not_fixed(scene, estimate):
-    # The naive estimate (gauge_order 0) drifts along the near-degenerate direction albedo ×
-    # g(n): it is several times worse than the gauged one (measured 5.6% against 0.2%).
+def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, estimate):
+    # regions=0: a free albedo per pixel in the light steps. With the smooth factor g(n) fixed
+    # by sparse gradients it is recovered to 1% (measured 0.2%); the naive estimate
+    # (gauge_order 0) drifts along the near-degenerate direction albedo × g(n) (measured 5.6%).
     images, normals, albedo, _ = scene
-    naive = fit_lighting(images, normals, albedo="estimate", albedo_options={"gauge_order": 0, "iterations": 6})
-    assert relative_albedo_error(naive.albedo, albedo, naive.used) > 3 * relative_albedo_error(
-        estimate.albedo, albedo, estimate.used)
+    gauged = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0})
+    naive = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0, "gauge_order": 0,
+                                                                            "iterations": 6})
+    assert gauged.regions is None
+    gauged_error = relative_albedo_error(gauged.albedo, albedo, gauged.used)
+    assert gauged_error < 0.01
+    assert relative_albedo_error(naive.albedo, albedo, naive.used) > 3 * gauged_error
+
+
+def test_regions_lie_within_one_paint(scene, estimate):
+    # The default light steps use 8 k-means regions of the albedo: with three paints each region
+    # must lie within one (then the region-constant albedo is exact, hence the 1% above).
+    _, _, albedo, _ = scene
+    used, labels = estimate.used, estimate.regions
+    assert labels.shape == used.shape and np.all(labels[~used] == -1) and np.all(labels[used] >= 0)
+    for label in np.unique(labels[used]):
+        paints = np.unique(albedo[labels == label].round(6), axis=0)
+        assert len(paints) == 1, (label, paints)
 
 
 def test_cli_writes_one_file_per_image_and_the_albedo_map(scene, estimate, tmp_path):
@@ -149,6 +165,8 @@ def test_bad_library_options_are_invlight_errors(scene):
         fit_lighting(images, np.broadcast_to(normals, images.shape), albedo="estimate")
     with pytest.raises(InvlightError, match="gauge_order"):
         fit_lighting(images, normals, albedo="estimate", albedo_options={"gauge_order": 9})
+    with pytest.raises(InvlightError, match="regions must be an integer"):
+        fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": -1})
     with pytest.raises(InvlightError, match="albedo_options applies"):
         fit_lighting(images, normals, albedo_options={"gauge_order": 1})
     bad = images.copy()

@@ -20,6 +20,14 @@ and rejected: it shrinks the contrast of every painted region by about λ·perim
 mean albedo error on 10-pixel patches), while this choice of a few global coefficients leaves
 the per-pixel estimate unbiased (0.2% on the same test).
 
+Regions (``regions=K``). Per-pixel freedom still lets the albedo absorb what the Lambertian model
+does not explain (highlights, interreflections), and that leaks into the lights. A painted object
+has a few paints: after the first round the per-pixel albedo is clustered into K regions (k-means
+of its logarithm, SciPy) and the light steps then use an albedo constant over each region, K × C
+unknowns that a smooth g(n) cannot hide in (each region spans many normals). Measured on
+DiLiGenT's cat (every 8th photo, least squares): 5.5° mean light direction error per-pixel,
+4.3° with K = 8 (uniform albedo: 11°).
+
 Method: alternation (block coordinate descent), each block exact:
 1. lights given the albedo: every image's fit with that albedo known, by the existing solvers
    (:func:`invlight.fit.fit_lighting`, ``per_image=True``, any model and robust loss), on a
@@ -53,6 +61,8 @@ from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
 
 #: Default order of the smooth factor g(n) removed from the albedo (SH orders 1..GAUGE_ORDER).
 GAUGE_ORDER = 2
+#: Default number of albedo regions of the light steps (0: a per-pixel albedo); see the module docstring.
+REGIONS = 8
 #: Default cap on the pixels each image's light step uses (a regular subsample of the used pixels).
 SAMPLE_PIXELS = 8192
 #: IRLS rounds of the L1 regression that finds the smooth factor.
@@ -84,6 +94,9 @@ class AlbedoResult:
         ``change`` fell below the tolerance.
     gauge_order : int
         Order of the smooth factor g(n) taken out of the albedo (0: none, the naive estimate).
+    regions : (H, W) int or None
+        With ``regions=K``: the region (k-means cluster of the first round's log albedo) of each
+        used pixel, −1 elsewhere; the lights were fitted with an albedo constant over each.
     """
 
     lighting: object
@@ -93,6 +106,7 @@ class AlbedoResult:
     change: float
     converged: bool
     gauge_order: int
+    regions: np.ndarray | None = None
     scale: str = "mean albedo over the used pixels = 1 per channel"
 
     @property
@@ -108,7 +122,7 @@ class AlbedoResult:
 
 
 def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
-                      robust_scale=None, gauge_order: int = GAUGE_ORDER, iterations: int = 20,
+                      robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int = REGIONS, iterations: int = 8,
                       tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, fit=None,
                       **options) -> AlbedoResult:
     """``fit_lighting(..., albedo="estimate")``: see the module docstring.
@@ -132,6 +146,11 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         At most this many alternation rounds.
     tolerance : float
         Stop when the RMS relative change of the albedo falls below it.
+    regions : int
+        0: a per-pixel albedo in the light steps. K > 0: after the first round the albedo is
+        clustered into K regions (k-means of its logarithm) and the light steps use an albedo
+        constant over each region (its closed form given the lights); the returned map is the
+        per-pixel estimate given the final lights. See the module docstring.
     sample_pixels : int
         At most this many used pixels (a regular subsample) in each image's light step.
     fit : callable
@@ -152,6 +171,8 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
             f"{images.shape[1:3]}; got normals of shape {normals.shape}")
     if isinstance(gauge_order, bool) or not isinstance(gauge_order, (int, np.integer)) or not 0 <= gauge_order <= 4:
         raise InvlightError(f"albedo_gauge_order must be an integer from 0 to 4; got {gauge_order!r}")
+    if isinstance(regions, bool) or not isinstance(regions, (int, np.integer)) or regions < 0:
+        raise InvlightError(f"regions must be an integer >= 0 (0: a per-pixel albedo); got {regions!r}")
     if int(iterations) < 1 or int(sample_pixels) < 16:
         raise InvlightError(f"iterations must be >= 1 and sample_pixels >= 16; got {iterations}, {sample_pixels}")
     count, height, width, channels = images.shape
@@ -179,6 +200,7 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
                    model=model, robust=robust, robust_scale=robust_scale, per_image=True, **options)
 
     albedo = np.ones((pixels, channels))
+    labels = None
     change, converged, rounds = np.inf, False, 0
     for rounds in range(1, int(iterations) + 1):
         lighting = light_step(albedo)
@@ -188,19 +210,35 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
                                 f"{rounds}: {lighting[int(failed[0])].message}")
         shading = unit_shading(lighting, n, model)  # (N, M, C)
         robust_weights = irls_weights(values - albedo * shading, weights, lighting, robust)
-        new = albedo_step(values, shading, weights[..., None] * robust_weights, edges, n, gauge_order)
+        omega = weights[..., None] * robust_weights
+        new = albedo_step(values, shading, omega, edges, n, gauge_order)
+        if regions:
+            if labels is None:
+                labels = albedo_regions(new, int(regions))
+            new = region_albedo(values, shading, omega, labels, new)
         change = float(np.sqrt(np.mean((new - albedo) ** 2)))
         albedo = new
         if change < tolerance:
             converged = True
             break
     lighting = light_step(albedo)
+    if regions:
+        # The lights are those of the region-constant albedo; the map returned is the per-pixel
+        # estimate given those lights (painted detail within a region kept).
+        shading = unit_shading(lighting, n, model)
+        omega = weights[..., None] * irls_weights(values - albedo * shading, weights, lighting, robust)
+        albedo = albedo_step(values, shading, omega, edges, n, gauge_order)
     lighting = dataclasses.replace(lighting, scale_ambiguous=True)
     full = np.zeros((height * width, channels))
     full[index] = albedo
+    label_map = None
+    if labels is not None:
+        label_map = np.full(height * width, -1)
+        label_map[index] = labels
+        label_map = label_map.reshape(height, width)
     return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
                         used=used.reshape(height, width), rounds=rounds, change=change, converged=converged,
-                        gauge_order=int(gauge_order))
+                        gauge_order=int(gauge_order), regions=label_map)
 
 
 def grid_edges(used, index):
@@ -281,6 +319,28 @@ def smooth_factor(estimate, edges, normals, order):
             weights = 1.0 / np.maximum(np.abs(target - design @ coefficients), floor)
         factor[:, c] = np.exp(basis @ coefficients)
     return factor
+
+
+def albedo_regions(albedo, count):
+    """(M,) labels: k-means (SciPy, seeded) of log albedo into ``count`` clusters (paints)."""
+    from scipy.cluster.vq import kmeans2
+
+    logs = np.log(np.clip(albedo, 1e-3, None))
+    _, labels = kmeans2(logs, count, seed=0, minit="++")
+    return labels
+
+
+def region_albedo(values, shading, omega, labels, fallback):
+    """The albedo constant over each region, in closed form given the lights: Σ ω v m / Σ ω m²
+    over the region's pixels and all images; normalised to mean 1 per channel."""
+    count = int(labels.max()) + 1
+    numerator = np.stack([np.bincount(labels, weights=np.sum(omega * values * shading, axis=0)[:, c], minlength=count)
+                          for c in range(values.shape[-1])], -1)
+    denominator = np.stack([np.bincount(labels, weights=np.sum(omega * shading * shading, axis=0)[:, c],
+                                        minlength=count) for c in range(values.shape[-1])], -1)
+    albedo = (numerator / np.where(denominator > 0, denominator, np.nan))[labels]
+    albedo = np.where(np.isfinite(albedo), albedo, fallback)
+    return normalised(albedo, np.ones_like(albedo, bool))
 
 
 def normalised(albedo, seen):

@@ -288,9 +288,9 @@ def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, mo
     if transfer is not None or clip_level is not None:
         raise InvlightError("albedo='estimate' does not take transfer or clip_level")
     options = dict(albedo_options or {})
-    unknown = sorted(set(options) - {"gauge_order", "iterations", "tolerance", "sample_pixels"})
+    unknown = sorted(set(options) - {"gauge_order", "regions", "iterations", "tolerance", "sample_pixels"})
     if unknown:
-        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: gauge_order, "
+        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: gauge_order, regions, "
                             "iterations, tolerance, sample_pixels)")
     if model == "directional":
         if ridge or nonnegative or method != "auto":
