@@ -202,12 +202,20 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
     albedo = np.ones((pixels, channels))
     labels = None
     change, converged, rounds = np.inf, False, 0
+    good = None  # the last round whose light fits all succeeded: (lighting, albedo it was fitted with)
     for rounds in range(1, int(iterations) + 1):
         lighting = light_step(albedo)
         if not np.all(np.asarray(lighting.success)):
             failed = np.flatnonzero(~np.asarray(lighting.success))
+            if good is not None:
+                # A later round's light fit failed (DiLiGenT's reading figure, round 4): the last
+                # round whose fits all succeeded is returned, not converged, rather than an error.
+                lighting, albedo = good
+                rounds -= 1
+                break
             raise InvlightError(f"albedo='estimate': the light fit of image(s) {failed.tolist()} failed in round "
                                 f"{rounds}: {lighting[int(failed[0])].message}")
+        good = (lighting, albedo)
         shading = unit_shading(lighting, n, model)  # (N, M, C)
         robust_weights = irls_weights(values - albedo * shading, weights, lighting, robust)
         omega = weights[..., None] * robust_weights
@@ -221,7 +229,11 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         if change < tolerance:
             converged = True
             break
-    lighting = light_step(albedo)
+    if converged or rounds == int(iterations):
+        lighting = light_step(albedo)
+        if not np.all(np.asarray(lighting.success)):
+            lighting, albedo = good
+            converged = False
     if regions:
         # The lights are those of the region-constant albedo; the map returned is the per-pixel
         # estimate given those lights (painted detail within a region kept).
