@@ -31,6 +31,7 @@ from invlight.io import (
     write_coefficients,
     write_image,
     write_labelled_panels,
+    write_npy,
     write_signed_panels,
 )
 from invlight.prefiltering import irradiance_map as make_irradiance_map
@@ -223,7 +224,8 @@ def _report_alpha(alpha_masked) -> None:
 
 
 def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip, robust, robust_scale, ridge,
-                   nonnegative, per_image, transfer, model, lights, ambient, light_order=2, exposure="shared"):
+                   nonnegative, per_image, transfer, model, lights, ambient, light_order=2, exposure="shared",
+                   estimate=False):
     """Every image read into memory (:func:`invlight.io.read_fit_inputs`), then one fit."""
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
@@ -231,7 +233,7 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
             image_paths,
             normals,
             mask=mask,
-            albedo=albedo,
+            albedo=None if estimate else albedo,
             colorspace=colorspace,
             clip_level=clip,
             progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
@@ -249,10 +251,10 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
             inputs.normals,
             **directional,
             mask=inputs.mask,
-            albedo=inputs.albedo,
+            albedo="estimate" if estimate else inputs.albedo,
             albedo_known=inputs.albedo_known,
             saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" else None,
+            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" and not estimate else None,
             robust=robust,
             robust_scale=robust_scale,
             ridge=ridge,
@@ -269,7 +271,7 @@ def _check_streamable(**options) -> None:
     """--stream fits the plain least-squares SH model from sums: name an option it cannot take."""
     flags = {"mesh": "--mesh", "robust": "--robust", "robust_scale": "--robust-scale", "nonnegative": "--nonnegative",
              "per_image": "--per-image", "residuals": "--residuals", "report_page": "--report", "model": "--model",
-             "exposure": "--exposure per-image"}
+             "exposure": "--exposure per-image", "estimate": "--albedo estimate"}
     for name, value in options.items():
         if value is not None:
             raise InvlightError(
@@ -333,9 +335,14 @@ def fit(
     albedo: Optional[str] = typer.Option(
         None,
         "--albedo",
-        help="Known albedo: a number (0.8), r,g,b, a map file (H, W[, 3]), or 'unknown' (the "
-        "result is then albedo × lighting). Default 1.",
+        help="Known albedo: a number (0.8), r,g,b, a map file (H, W[, 3]), 'unknown' (the "
+        "result is then albedo × lighting), or 'estimate' (the images, one view under different "
+        "lighting, share one unknown albedo map, estimated with each image's lighting: one "
+        "coefficient file per image, as --per-image). Default 1.",
     ),
+    albedo_out: Optional[Path] = typer.Option(
+        None, "--albedo-out", help="With --albedo estimate: write the estimated albedo map (.exr or .npy; "
+        "(H, W, 3), mean 1 over the used pixels per channel, 0 elsewhere)."),
     colorspace: str = typer.Option(
         "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
@@ -433,6 +440,14 @@ def fit(
     _check_output("--preview", preview, (".png",))
     _check_output("--residuals", residuals, (".exr", ".pfm", ".png"))
     _check_output("--report", report_page, (".html",))
+    estimate = albedo is not None and albedo.strip().lower() == "estimate"
+    if albedo_out is not None and not estimate:
+        raise InvlightError("--albedo-out needs --albedo estimate (it writes the estimated albedo map)")
+    _check_output("--albedo-out", albedo_out, (".exr", ".npy"))
+    if estimate:
+        if shadows:
+            raise InvlightError("--albedo estimate does not take --shadows (the estimate needs one normal map)")
+        per_image = True  # each image its own lighting, one coefficient file per image
 
 
     _check_light_order(light_order, shadows=shadows, model=model, output=output, report_page=report_page)
@@ -441,7 +456,7 @@ def fit(
         _check_streamable(mesh=mesh, robust=robust if robust != "none" else None, robust_scale=robust_scale,
                           nonnegative=nonnegative or None, per_image=per_image or None, residuals=residuals,
                           report_page=report_page, model=model if model != "sh" else None,
-                          exposure=exposure if exposure != "shared" else None)
+                          exposure=exposure if exposure != "shared" else None, estimate=estimate or None)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer = normals_path, None
@@ -466,9 +481,15 @@ def fit(
                                         colorspace=colorspace, clip=clip, robust=robust, robust_scale=robust_scale,
                                         ridge=ridge, nonnegative=nonnegative, per_image=per_image, transfer=transfer,
                                         model=model, lights=lights, ambient=ambient, light_order=light_order,
-                                        exposure=exposure)
+                                        exposure=exposure, estimate=estimate)
         count = inputs.images.shape[0]
     success = np.atleast_1d(np.asarray(result.success))
+    estimated = None
+    if estimate:  # the albedo map joins the inputs: residuals and reports use it
+        import dataclasses
+
+        estimated, result = result, result.lighting
+        inputs = dataclasses.replace(inputs, albedo=estimated.albedo.astype(np.float32), albedo_known=False)
     fits = [result[i] for i in range(count)] if per_image else [result]
     for i, single in enumerate(fits):
         if not bool(success[i]):
@@ -498,7 +519,9 @@ def fit(
         "images": [str(p) for p in inputs.paths],
         **normals_source,
         "mask": None if mask is None else str(mask),
-        "albedo": "unknown" if not inputs.albedo_known else (albedo or "1"),
+        "albedo": ("estimate: one map shared by the images, " + estimated.scale
+                   + (f", written to {albedo_out}" if albedo_out is not None else "")) if estimated is not None
+        else "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
     # The frame is the normals': name where that comes from, not only the label.
@@ -552,6 +575,9 @@ def fit(
             if report_page is not None:
                 written.append(_write_report(_indexed(report_page, i, len(fits)), coeffs, frame, metadata, inputs,
                                              transfer, i if per_image else None, mesh))
+        if albedo_out is not None:
+            written.append(write_image(albedo_out, estimated.albedo.astype(np.float32))
+                           if albedo_out.suffix.lower() == ".exr" else write_npy(albedo_out, estimated.albedo))
         if residuals is not None:
             tiles = _residual_image(inputs, result, per_image, transfer, light_order)
             _write_residuals(residuals, tiles, np.asarray(result.rms), [p.name for p in inputs.paths])

@@ -15,6 +15,7 @@ from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import FitConfig
 from invlight.fit._vocabulary import EXPOSURES, METHODS, MODELS, ROBUST_LOSSES, FitThresholds
+from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._directional import fit_directional
 from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms, sphere_grid_design
@@ -55,6 +56,7 @@ def fit_lighting(
     ambient: str = "constant",
     starts: int = 5,
     exposure: str = "shared",
+    albedo_options: dict | None = None,
 ):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
@@ -115,8 +117,14 @@ def fit_lighting(
         order-2 part, and every statistic describes the whole vector.
     mask : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True); background normals are excluded regardless.
-    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, keyword-only
-        Known albedo: a constant, per channel, or a map. Default 1.
+    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, or "estimate", keyword-only
+        Known albedo: a constant, per channel, or a map. Default 1. ``"estimate"``: N ≥ 2
+        images of one view (one (H, W, 3) normal map) under different lighting share one
+        unknown per-pixel albedo, estimated with each image's own lighting
+        (:mod:`invlight.fit._albedo`: alternation, the albedo's smooth factor of the normal
+        fixed by sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult`.
+        ``albedo_options`` passes its settings (``gauge_order``, ``iterations``, ``tolerance``,
+        ``sample_pixels``).
     albedo_known : bool, keyword-only
         False when the albedo is known only up to a scale (per channel): the result is then
         lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.
@@ -186,12 +194,13 @@ def fit_lighting(
 
     Returns
     -------
-    FitResult or LightsResult
+    FitResult, LightsResult or AlbedoResult
         ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``; (L + 1)² rows with ``light_order``
         L), ``success``, ``message``,
         ``standard_errors``, conditioning and residual statistics; for ``model="directional"``
         a :class:`LightsResult` (directions, intensities, ambient, their standard errors, and
-        ``coeffs``: the SH projection of the whole model).
+        ``coeffs``: the SH projection of the whole model); for ``albedo="estimate"`` an
+        :class:`AlbedoResult` (``albedo`` (H, W, C), ``lighting``: the per-image results).
 
     Raises
     ------
@@ -200,10 +209,10 @@ def fit_lighting(
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
     if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
-        if exposure != "shared" or light_order != 2:
+        if exposure != "shared" or light_order != 2 or isinstance(albedo, str):
             raise InvlightError(
                 "a streamed fit (images given as chunks) fits order-2 light at one shared exposure; "
-                f"it does not take exposure={exposure!r} or light_order={light_order!r}")
+                f"it does not take exposure={exposure!r}, light_order={light_order!r} or albedo={albedo!r}")
         return streamed_fit_lighting(
             images, normals, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
             throw=throw, thresholds=thresholds, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
@@ -228,6 +237,18 @@ def fit_lighting(
     light_order = check_light_order(light_order)
     check_exposure(exposure, model=model, per_image=per_image, nonnegative=nonnegative, method=method,
                    light_order=light_order)
+    if isinstance(albedo, str):
+        if albedo != "estimate":
+            raise InvlightError(f"albedo must be a number, an array or 'estimate'; got {albedo!r}")
+        if exposure != "shared" or light_order != 2:
+            raise InvlightError("albedo='estimate' fits order-2 light per image (each image its own lighting, "
+                                f"so its own scale); it does not take exposure={exposure!r} or light_order={light_order}")
+        return estimate_albedo(images, normals, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
+                               robust_scale=robust_scale, ridge=ridge, nonnegative=nonnegative, method=method,
+                               max_steps=max_steps, model=model, lights=lights, ambient=ambient, starts=starts,
+                               clip_level=clip_level, albedo_options=albedo_options)
+    if albedo_options is not None:
+        raise InvlightError("albedo_options applies to albedo='estimate' only")
     if model == "directional":
         if (transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto"
                 or light_order != 2):
@@ -358,6 +379,25 @@ def check_exposure_inputs(images, normals, mask, saturated, albedo, transfer) ->
             f"{which} no usable pixel (valid normal, in the mask, not saturated): exposure='per-image' "
             "cannot fit a gain there; leave such images out"
         )
+
+
+def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, model, lights, ambient, starts,
+                    ridge, nonnegative, method, max_steps, **common):
+    """``albedo="estimate"``: the shared albedo and each image's lighting (:mod:`invlight.fit._albedo`)."""
+    if transfer is not None or clip_level is not None:
+        raise InvlightError("albedo='estimate' does not take transfer or clip_level")
+    options = dict(albedo_options or {})
+    unknown = sorted(set(options) - {"gauge_order", "regions", "iterations", "tolerance", "sample_pixels"})
+    if unknown:
+        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: gauge_order, regions, "
+                            "iterations, tolerance, sample_pixels)")
+    if model == "directional":
+        if ridge or nonnegative or method != "auto":
+            raise InvlightError("model='directional' does not take ridge, nonnegative or method (options of the SH model)")
+        per_model = dict(lights=lights, ambient=ambient, starts=starts, max_steps=max_steps)
+    else:
+        per_model = dict(ridge=ridge, nonnegative=nonnegative, method=method, max_steps=max_steps)
+    return fit_shared_albedo(images, normals, model=model, fit=fit_lighting, **common, **per_model, **options)
 
 
 def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int, thresholds) -> bool:
