@@ -7,6 +7,7 @@ import sys
 
 from typer.testing import CliRunner
 
+import jax
 import pytest
 
 import invlight
@@ -79,6 +80,34 @@ def test_invlight_errors_become_one_line_and_exit_one(capsys):
         raise AssertionError("no exit")
     err = capsys.readouterr().err
     assert err == "invlight: error: normals.npy: expected shape (H, W, 3) got (4, 4)\n"
+
+
+@pytest.mark.parametrize("make_error", [
+    lambda: MemoryError(),
+    # What XLA raises when an allocation fails (the in-memory fit of 200 views of 1024²):
+    lambda: jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 33764151680 bytes."),
+])
+def test_out_of_memory_becomes_one_line(capsys, make_error):
+    import typer
+
+    @run_command
+    def hungry():
+        raise make_error()
+
+    with pytest.raises(typer.Exit) as exit_:
+        hungry()
+    assert exit_.value.exit_code == 1
+    err = capsys.readouterr().err
+    assert err.startswith("invlight: error: out of memory:") and "--stream" in err and err.count("\n") == 1
+
+
+def test_other_exceptions_keep_their_traceback():
+    @run_command
+    def buggy():
+        raise ValueError("a bug")
+
+    with pytest.raises(ValueError, match="a bug"):
+        buggy()
 
 
 def test_console_exit_codes_and_flushed_output_through_a_pipe():

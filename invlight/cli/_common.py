@@ -150,12 +150,18 @@ def fail(message: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
+#: The one line of a command that ran out of memory.
+OUT_OF_MEMORY = ("out of memory: the inputs do not fit in this machine's memory (invlight fit --stream reads "
+                 "one image at a time; invlight batch fit splits the work into items)")
+
+
 def run_command(function: Callable) -> Callable:
     """Decorate a command so that bad input ends in one line and a non-zero exit.
 
     :class:`InvlightError` (bad input, failed fit) and the OS errors of reading/writing files
-    are turned into one line on stderr, exit code 1, never a traceback. Other exceptions are bugs
-    and keep their traceback.
+    are turned into one line on stderr, exit code 1, never a traceback; so is running out of
+    memory (numpy's MemoryError, XLA's RESOURCE_EXHAUSTED). Other exceptions are bugs and keep
+    their traceback.
     """
 
     @functools.wraps(function)
@@ -172,6 +178,14 @@ def run_command(function: Callable) -> Callable:
             fail(f"{error.filename}: permission denied")
         except KeyboardInterrupt:
             fail("interrupted", code=130)
+        except MemoryError:
+            fail(OUT_OF_MEMORY)
+        except Exception as error:
+            # XLA's allocation failure (jax.errors.JaxRuntimeError, RESOURCE_EXHAUSTED): matched by
+            # name, so that the CLI's start does not import JAX. Other exceptions are bugs.
+            if type(error).__name__ == "JaxRuntimeError" and "RESOURCE_EXHAUSTED" in str(error):
+                fail(f"{OUT_OF_MEMORY} ({str(error).split(':', 1)[-1].strip().splitlines()[0]})")
+            raise
 
     return wrapper
 
