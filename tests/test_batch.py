@@ -118,7 +118,7 @@ def test_manifest_columns_are_the_fit_commands_options():
 
 def test_manifest_rows_are_checked_row_by_row(tmp_path):
     text = "\n".join([
-        "id,images,normals,robust,robust_scale,clip,nonnegative,frame",
+        "id,images,normals,robust,robust_scale,clip,nonnegative,frame,albedo",
         "a,x.exr,n.npy,huber,0.1,1.0,yes,rh01",      # good, relative paths
         "b,x.exr;y.exr,n.npy,l2,,,,",                # unknown loss
         "c,x.exr,n.npy,,-1,,,",                      # bad scale
@@ -126,11 +126,12 @@ def test_manifest_rows_are_checked_row_by_row(tmp_path):
         "e,x.exr,n.npy,,,,,up",                      # bad frame
         "../f,x.exr,n.npy,,,,,",                     # id is not a file name
         ",x.exr,,,,,,",                              # no normals; id defaults to the row number
+        "h,x.exr,n.npy,,,,,,estimate",               # albedo estimate: not one fit
     ]) + "\n"
     manifest = tmp_path / "m.csv"
     manifest.write_text(text)
     items = batch.read_manifest(manifest)
-    assert [item.id for item in items] == ["a", "b", "c", "d", "e", "../f", "000006"]
+    assert [item.id for item in items] == ["a", "b", "c", "d", "e", "../f", "000006", "h"]
     good = items[0]
     assert good.error is None
     assert good.images == (str(tmp_path / "x.exr"),) and good.normals == str(tmp_path / "n.npy")
@@ -143,6 +144,7 @@ def test_manifest_rows_are_checked_row_by_row(tmp_path):
     assert "frame must be one of world" in items[4].error
     assert "is not a file name" in items[5].error
     assert "no normals" in items[6].error
+    assert "'estimate' is not a batch option" in items[7].error
 
 
 def test_manifest_capture_columns_follow_the_fit_commands_rules(tmp_path):

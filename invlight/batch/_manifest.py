@@ -100,6 +100,10 @@ def _albedo(name: str, value, base: Path):
     """As ``--albedo``: a number, r,g,b, 'unknown' or a map file (relative to the manifest)."""
     number = isinstance(value, (int, float)) and not isinstance(value, bool)
     text = str(value) if number else _text(name, value)
+    if text.strip().lower() == "estimate":
+        raise InvlightError(f"{name}: 'estimate' is not a batch option: it fits several photos into one shared "
+                            "albedo map and writes a file per photo, where a batch item is one fit (use invlight "
+                            "fit --albedo estimate)")
     if _looks_like_path(text):
         return str(_resolve(text, base))  # read (and checked) by the worker that fits the row
     try:
@@ -167,6 +171,8 @@ NOT_PER_ROW = {
     "model": "not in batches yet: the summary table has columns for the SH fit only (--model sh)",
     "lights": "not in batches yet (it goes with --model directional)",
     "ambient": "not in batches yet (it goes with --model directional)",
+    "albedo-out": "a batch item writes its coefficient file only (and --albedo estimate is not a batch option)",
+    "stream": "a batch item is one fit in memory: split a fit too large for memory with invlight fit --stream",
     "light-order": "not in batches yet: the summary table has columns for 9 coefficients (order-2 light) only",
     "exposure": "not in batches yet: the summary table has no columns for the gains of --exposure per-image",
 }
