@@ -483,3 +483,19 @@ def test_gradients_match_central_finite_differences(options):
             analytic, numeric = directional_derivatives(loss, arguments, index, gradient, direction)
             assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-8), (name, analytic, numeric)
 
+
+
+def test_float32_robust_fit_under_x64():
+    """A float32 robust fit with ``jax_enable_x64`` on (as a float64 caller has it): it failed in
+    optimistix's fixed point (its state float64, the float32 iterate's norm float32); now it
+    succeeds in float32 and equals the same fit without x64 to float32 rounding."""
+    normals = multiview(8)
+    truth = random_lighting(3)
+    images = np.asarray(render(truth, normals), np.float32)
+    images[0, 3, 3] += 2.0  # an outlier for the loss to act on
+    plain = fit_lighting(images, normals, robust="huber")
+    with jax.enable_x64(True):
+        under_x64 = fit_lighting(images, normals, robust="huber")
+    assert bool(under_x64.success) and under_x64.coeffs.dtype == np.float32
+    np.testing.assert_allclose(np.asarray(under_x64.coeffs), np.asarray(plain.coeffs), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(under_x64.coeffs), truth, atol=1e-3)

@@ -55,6 +55,7 @@ from invlight.fit._robust import (
     CAUCHY_TUNING,
     HUBER_TUNING,
     MAD_TO_SIGMA,
+    fixed_point_solver,
     robust_weights,
     weighted_median_abs,
 )
@@ -228,7 +229,7 @@ def gauss_newton(start, values, weights, design, albedo, sigma, robust, config):
 
     # One flat vector: L channel-major, then the log gains (the layout of _blocks).
     packed = jnp.concatenate([start[0].T.reshape(-1), start[1]])
-    solver = optx.FixedPointIteration(rtol=config.rtol, atol=config.atol)
+    solver = fixed_point_solver(config)
     solution = optx.fixed_point(step, solver, packed, args=None, max_steps=config.max_steps, throw=config.throw)
     return unpack(solution.value), from_optimistix(solution.result), solution.stats["num_steps"]
 

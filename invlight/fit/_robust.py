@@ -38,6 +38,23 @@ def weighted_median_abs(residuals, weights, used):
     return 0.5 * (ordered[middle] + ordered[upper])
 
 
+def fixed_point_solver(config):
+    """optimistix's FixedPointIteration at the fit's tolerances, its error norm in JAX's default
+    float type.
+
+    The solver starts its state's relative error as ``jnp.array(inf)``: float64 when
+    ``jax_enable_x64`` is on, while the max norm of a float32 iterate is float32, so a float32
+    fit under x64 failed in ``lax.while_loop`` ("body_fun must have the same input and output
+    structure"). The norm cast to the default float type keeps the two alike.
+    """
+    import optimistix as optx
+
+    def norm(tree):
+        return optx.max_norm(tree).astype(jnp.result_type(float))
+
+    return optx.FixedPointIteration(rtol=config.rtol, atol=config.atol, norm=norm)
+
+
 def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, grid_design, mean_albedo, n, config):
     """The robust fit: iteratively reweighted least squares, as an optimistix fixed point.
 
@@ -72,7 +89,7 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
 
     import optimistix as optx
 
-    solver = optx.FixedPointIteration(rtol=config.rtol, atol=config.atol)
+    solver = fixed_point_solver(config)
     solution = optx.fixed_point(
         step, solver, coeffs, args=None, max_steps=config.max_steps, throw=config.throw
     )
