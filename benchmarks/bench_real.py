@@ -105,20 +105,27 @@ def scale_free_error(estimate, truth):
     return float(np.mean(np.linalg.norm(scale * estimate - truth, axis=0) / np.linalg.norm(truth, axis=0)))
 
 
+def weighted_sum_photos(images, saturated, count: int, seed: int):
+    """``count`` weighted sums of 6–8 of an object's photos (weights 0.3–1, summing to 1), the
+    same for a given ``seed``: yields (chosen indices, weights, the float32 photo, its saturated
+    pixels: those saturated in any chosen photo)."""
+    generator = np.random.default_rng(seed)
+    for _ in range(count):
+        chosen = generator.choice(len(images), size=int(generator.integers(6, 9)), replace=False)
+        weights = generator.uniform(0.3, 1.0, size=len(chosen))
+        weights /= weights.sum()
+        photo = np.tensordot(weights, images[chosen].astype(np.float64), axes=1).astype(np.float32)
+        yield chosen, weights, photo, np.any(saturated[chosen], axis=0)
+
+
 def weighted_sums(name: str, count: int, seed: int = 11):
     from invlight.fit import fit_lighting
     from invlight.irradiance import irradiance
 
     normals, images, saturated, directions, intensities = load_object(name)
     valid = np.any(normals != 0, axis=-1)
-    generator = np.random.default_rng(seed)
     rows = []
-    for _ in range(count):
-        chosen = generator.choice(len(images), size=int(generator.integers(6, 9)), replace=False)
-        weights = generator.uniform(0.3, 1.0, size=len(chosen))
-        weights /= weights.sum()
-        photo = np.tensordot(weights, images[chosen].astype(np.float64), axes=1).astype(np.float32)
-        out = np.any(saturated[chosen], axis=0)
+    for chosen, weights, photo, out in weighted_sum_photos(images, saturated, count, seed):
         seen = valid & ~out
         n = normals[seen].astype(np.float64)
         exact = sum(w * intensities[k] * np.maximum(n @ directions[k], 0.0)[:, None] for w, k in zip(weights, chosen))
@@ -166,14 +173,8 @@ def known_albedo_sums(name: str, count: int, albedo_file: Path, seed: int = 12):
     albedo = np.asarray(read_image(albedo_file), np.float32)
     normals, images, saturated, directions, intensities = load_object(name)
     valid = np.any(normals != 0, axis=-1)
-    generator = np.random.default_rng(seed)
     rows = []
-    for _ in range(count):
-        chosen = generator.choice(len(images), size=int(generator.integers(6, 9)), replace=False)
-        weights = generator.uniform(0.3, 1.0, size=len(chosen))
-        weights /= weights.sum()
-        photo = np.tensordot(weights, images[chosen].astype(np.float64), axes=1).astype(np.float32)
-        out = np.any(saturated[chosen], axis=0)
+    for chosen, weights, photo, out in weighted_sum_photos(images, saturated, count, seed):
         n = normals[valid & ~out].astype(np.float64)
         exact = sum(w * intensities[k] * np.maximum(n @ directions[k], 0.0)[:, None] for w, k in zip(weights, chosen))
         row = {"images": len(chosen), "floor": scale_free_error(nine_term_floor(n, exact), exact)}
