@@ -90,16 +90,23 @@ def test_notebook_runs_and_draws_every_figure(path):
     assert cells_without_figure(notebook) == []
 
 
+def execute_without_shared_data(tmp_path, name: str):
+    """Run a copy of notebook ``name`` two levels under ``tmp_path`` (no ../shared/data beside
+    it): it must run without errors and every cell that should show a figure does."""
+    copy = tmp_path / "repository" / "notebooks" / name
+    copy.parent.mkdir(parents=True)
+    shutil.copy(next(p for p in NOTEBOOKS if p.name == name), copy)
+    notebook = execute(copy)
+    assert errors_of(notebook) == []
+    assert cells_without_figure(notebook) == []
+    return notebook
+
+
 @pytest.mark.slow
 def test_prefilter_notebook_without_shared_data_says_so_and_uses_the_bundled_map(tmp_path):
     # The notebook looks for ../shared/data beside the repository: a copy two levels under
     # tmp_path has none.
-    copy = tmp_path / "repository" / "notebooks" / "prefilter.ipynb"
-    copy.parent.mkdir(parents=True)
-    shutil.copy(next(p for p in NOTEBOOKS if p.name == "prefilter.ipynb"), copy)
-    notebook = execute(copy)
-    assert errors_of(notebook) == []
-    assert cells_without_figure(notebook) == []
+    notebook = execute_without_shared_data(tmp_path, "prefilter.ipynb")
     text = stdout_of(notebook)
     assert "../shared/data (beside the repository) is absent" in text
     assert "grace_probe.hdr is not shipped" in text
@@ -111,12 +118,7 @@ def test_prefilter_notebook_without_shared_data_says_so_and_uses_the_bundled_map
 @pytest.mark.slow
 def test_real_photos_notebook_without_diligent_says_so_and_fits_a_stand_in(tmp_path):
     # A copy two levels under tmp_path has no ../shared/data/diligent beside it.
-    copy = tmp_path / "repository" / "notebooks" / "real_photos.ipynb"
-    copy.parent.mkdir(parents=True)
-    shutil.copy(next(p for p in NOTEBOOKS if p.name == "real_photos.ipynb"), copy)
-    notebook = execute(copy)
-    assert errors_of(notebook) == []
-    assert cells_without_figure(notebook) == []
+    notebook = execute_without_shared_data(tmp_path, "real_photos.ipynb")
     text = stdout_of(notebook)
     assert "../shared/data/diligent (beside the repository) is absent" in text and "SYNTHETIC stand-in" in text
     # The stand-in is the model plus highlights and 0.5% noise: its lights come back to within 1°.
