@@ -440,3 +440,21 @@ def test_unobservable_higher_order_light_fails_clearly():
     assert np.max(np.abs(np.asarray(ridged.coeffs)[9:])) < 1e-12
     # The order-2 part: the light the images were rendered with, to the noise (σ = 0.01 per pixel).
     assert relative(np.asarray(ridged.coeffs)[:9], random_lighting(0, np.float64)) < 0.02
+
+
+def test_verdict_groups_many_weak_coefficients_by_band():
+    """A transfer whose rows l = 3, 4 are small (weak shadows) leaves those 16 coefficients weak
+    (variance inflation 26–157, against about 1 for l ≤ 2): the verdict counts them per band
+    instead of naming all 16, and the count it gives is the number of weak coefficients."""
+    with jax.enable_x64(True):
+        normals = multiview(8, np.float64)
+        rng = np.random.default_rng(2)
+        seen = np.any(normals != 0, axis=-1)[..., None]
+        transfer = np.asarray(unshadowed_transfer(normals, order=4))
+        transfer = transfer + seen * rng.normal(scale=0.02, size=transfer.shape) * (np.arange(25) >= 9)
+        light = rng.normal(size=(25, 3))
+        light[0] += 6.0
+        result = fit_lighting(transfer @ light / np.pi, None, transfer=transfer, light_order=4)
+    weak = [name for name, _ in result.weak_coefficients()]
+    assert len(weak) == 16 and weak[0] == "L3-3" and weak[-1] == "L44"
+    assert "16 of 25 coefficients per channel are weakly determined (bands 3–4: all 16)" in result.verdict()

@@ -63,6 +63,37 @@ def weak_coefficients(result) -> list[tuple[str, str]]:
     return out
 
 
+def weak_list(weak: list[str], names: tuple[str, ...]) -> str:
+    """The weak coefficients' names for the verdict: all of them when there are few (≤ 9), else
+    per band, so that an order-10 fit's 80 weak names do not fill a line ("band 3: L3-3, L30;
+    band 5: 9 of 11; bands 6–10: all 85").
+
+    ``weak`` holds names out of ``names``, the fit's coefficient names in the order of
+    docs/conventions.md (index k = l(l + 1) + m).
+    """
+    if len(weak) <= 9:
+        return ", ".join(weak)
+    bands: dict[int, list[str]] = {}
+    for name in weak:
+        bands.setdefault(math.isqrt(names.index(name)), []).append(name)
+    parts, runs = [], []
+    for band, members in sorted(bands.items()):
+        if len(members) == 2 * band + 1:
+            # Runs of consecutive complete bands read as one "bands a–b: all n".
+            if runs and runs[-1][-1] == band - 1:
+                runs[-1].append(band)
+            else:
+                runs.append([band])
+        elif len(members) <= 3:
+            parts.append(f"band {band}: {', '.join(members)}")
+        else:
+            parts.append(f"band {band}: {len(members)} of {2 * band + 1}")
+    for run in runs:
+        label = f"band {run[0]}" if len(run) == 1 else f"bands {run[0]}–{run[-1]}"
+        parts.append(f"{label}: all {sum(2 * band + 1 for band in run)}")
+    return "; ".join(parts)
+
+
 def has_signal(result) -> np.ndarray:
     """Whether the used pixels hold a signal: some channel's mean value is above 0, per fit.
 
@@ -109,7 +140,7 @@ def verdict(result) -> str:
             fallback_note = f"the {single.robust} fit did not converge within max_steps: the {fallback} fit is returned"
     elif not good:
         residual += "; outliers or shadows? try robust='huber' or 'cauchy'"
-    coverage = (f"{len(weak)} of {size} coefficients per channel are weakly determined ({', '.join(weak)}): "
+    coverage = (f"{len(weak)} of {size} coefficients per channel are weakly determined ({weak_list(weak, names_of(single))}): "
                 "the normals cover only part of the sphere (e.g. one view sees a hemisphere), so "
                 "the lighting is known only where they point")
     if not weak:
