@@ -17,7 +17,7 @@ import pytest
 
 import invlight as il
 from invlight.errors import InvlightError
-from invlight.fit import COEFFICIENT_NAMES, FitResult, check_fit_inputs, fit_lighting
+from invlight.fit import COEFFICIENT_NAMES, FitResult, FitStatus, check_fit_inputs, fit_lighting
 
 from helpers import (
     A_HAT,
@@ -128,6 +128,20 @@ def test_per_image_fits_equal_separate_fits_and_are_batched():
         np.testing.assert_allclose(np.asarray(batched.coeffs[i]), np.asarray(single.coeffs), atol=1e-5)
         np.testing.assert_allclose(np.asarray(batched[i].rms), np.asarray(single.rms), rtol=1e-4)
     assert "fit 2:" in batched.summary()
+
+
+def test_per_image_messages_name_each_fits_outcome():
+    """A batch with one degenerate view (every normal the same: a singular design): its entry of
+    ``message`` and ``result[1].message`` say why (they said "unknown" for an indexed fit), the
+    good view's are ""."""
+    normals = np.stack([sphere_view(16, (0.2, 0.1, 1.0)), np.broadcast_to(np.float32([0, 0, 1]), (16, 16, 3))])
+    images = np.stack([render(random_lighting(3), n) for n in normals])
+    batched = fit_lighting(images, normals, per_image=True)
+    assert [bool(s) for s in np.asarray(batched.success)] == [True, False]
+    degenerate = FitStatus[FitStatus.degenerate_normals]
+    assert batched.message == ["", degenerate]
+    assert batched[0].message == "" and batched[1].message == degenerate
+    assert batched[1].verdict() == f"fit failed: {degenerate}"
 
 
 def test_shared_normals_equal_repeated_per_image_normals():

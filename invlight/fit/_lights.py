@@ -9,7 +9,7 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._report import has_signal
-from invlight.fit._result import FitStatus
+from invlight.fit._result import FitStatus, index_fit, status_message
 from invlight.fit._vocabulary import FALLBACKS
 
 #: Ambient models of ``model="directional"``: how many radiance SH coefficients per channel.
@@ -82,9 +82,10 @@ class LightsResult(eqx.Module):
     scale_ambiguous: bool = eqx.field(static=True, default=False)
 
     @property
-    def message(self) -> str:
-        """Why the solver stopped ("" when it succeeded)."""
-        return FitStatus[self.result]
+    def message(self):
+        """Why the solver stopped ("" when it succeeded): str, or a list of one str per fit when
+        batched."""
+        return status_message(self.result, self.batch_shape)
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -101,7 +102,7 @@ class LightsResult(eqx.Module):
         """The ``index``-th fit of a batched (``per_image=True``) result (numpy arrays)."""
         if not self.batch_shape:
             raise InvlightError("this result holds a single fit; it cannot be indexed")
-        return jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[index], self)
+        return index_fit(self, index)
 
     def lights(self) -> list[dict]:
         """The coefficient file's ``"lights"`` entry of a single fit (:func:`lights_entry`)."""

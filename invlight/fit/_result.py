@@ -43,6 +43,21 @@ class FitStatus(lx.RESULTS):  # pyright: ignore
 
 
 
+def index_fit(result, index):
+    """The ``index``-th fit of a batched result, as numpy arrays. Each leaf stays an ndarray
+    (a 0-d one for scalars): equinox reads an enumeration item's message only from an array, and
+    a numpy scalar made the message of ``result[i]`` "unknown"."""
+    return jax.tree_util.tree_map(lambda leaf: np.asarray(np.asarray(leaf)[index]), result)
+
+
+def status_message(status: FitStatus, batch_shape: tuple[int, ...]):
+    """The message of a fit's ``result`` (``FitStatus``): str, or a list of str over a 1-D batch
+    (nested lists over more axes); "" for success."""
+    if not batch_shape:
+        return FitStatus[status]
+    return [status_message(index_fit(status, i), batch_shape[1:]) for i in range(batch_shape[0])]
+
+
 class FitResult(eqx.Module):
     """The outcome of :func:`fit_lighting`: coefficients, how the solver stopped, and statistics.
 
@@ -149,9 +164,10 @@ class FitResult(eqx.Module):
 
     # --- derived values and reports (invlight.fit._report) ------------------------------------
     @property
-    def message(self) -> str:
-        """Why the solver stopped ("" when it succeeded); one message per fit when batched."""
-        return FitStatus[self.result]
+    def message(self):
+        """Why the solver stopped ("" when it succeeded): str, or a list of one str per fit when
+        batched."""
+        return status_message(self.result, self.batch_shape)
 
     @property
     def light_order(self) -> int:
@@ -179,7 +195,7 @@ class FitResult(eqx.Module):
         """The ``index``-th fit of a batched (``per_image=True``) result (numpy arrays)."""
         if not self.batch_shape:
             raise InvlightError("this result holds a single fit; it cannot be indexed")
-        return jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[index], self)
+        return index_fit(self, index)
 
     def weak_coefficients(self) -> list[tuple[str, str]]:
         """(name, explanation) for each weakly determined coefficient of a single fit."""
