@@ -85,6 +85,20 @@ def test_bad_transfer_inputs():
                          mask=np.zeros(images.shape[:3], bool) | (np.arange(8) == 0)[:, None], per_image=True)
 
 
+def check_against_differences(loss, arguments, gradients, normals, rng):
+    """Each gradient is finite and its derivative along a random direction equals the central
+    difference of ``loss`` (float64). ``arguments[1]`` is the transfer: perturbing a background
+    row (T = 0) would make it a used pixel, a jump rather than a derivative, so only the rows the
+    fit uses move."""
+    for index, gradient in enumerate(gradients):
+        assert np.all(np.isfinite(np.asarray(gradient))), index
+        direction = rng.normal(size=arguments[index].shape)
+        if index == 1:
+            direction = direction * np.any(normals != 0, axis=-1)[..., None]
+        analytic, numeric = directional_derivatives(loss, arguments, index, np.asarray(gradient), direction)
+        assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-9), index
+
+
 @pytest.mark.slow  # compiles the fit and its gradient in float64 (about 20 s on 2 cores)
 @pytest.mark.parametrize("options", [{}, {"robust": "huber"}, {"per_image": True}], ids=["plain", "huber", "per_image"])
 def test_gradients_wrt_transfer_images_and_albedo(options):
@@ -103,14 +117,7 @@ def test_gradients_wrt_transfer_images_and_albedo(options):
 
         arguments = (jnp.asarray(images), jnp.asarray(transfer), jnp.asarray(albedo))
         gradients = jax.grad(loss, argnums=(0, 1, 2))(*arguments)
-        for index, gradient in enumerate(gradients):
-            direction = rng.normal(size=arguments[index].shape)
-            if index == 1:
-                # Perturbing a background row (T = 0) would make it a used pixel: a jump, not a
-                # derivative. Move only the rows the fit uses.
-                direction = direction * np.any(normals != 0, axis=-1)[..., None]
-            analytic, numeric = directional_derivatives(loss, arguments, index, np.asarray(gradient), direction)
-            assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-9), index
+        check_against_differences(loss, arguments, gradients, normals, rng)
         # The 7 entries of order 3 do not enter: their gradient is exactly zero.
         assert np.all(np.asarray(gradients[1])[..., 9:] == 0)
 
@@ -394,13 +401,7 @@ def test_gradients_at_light_order_3():
 
         arguments = (jnp.asarray(images), jnp.asarray(transfer))
         gradients = jax.grad(loss, argnums=(0, 1))(*arguments)
-        for index, gradient in enumerate(gradients):
-            assert np.all(np.isfinite(np.asarray(gradient)))
-            direction = rng.normal(size=arguments[index].shape)
-            if index == 1:
-                direction = direction * np.any(normals != 0, axis=-1)[..., None]
-            analytic, numeric = directional_derivatives(loss, arguments, index, np.asarray(gradient), direction)
-            assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-9), index
+        check_against_differences(loss, arguments, gradients, normals, rng)
         assert np.all(np.asarray(gradients[1])[..., 16:] == 0)
 
 
