@@ -77,6 +77,8 @@ __all__ = [
     "vertex_transfer",
     "unshadowed_transfer",
     "shade_transfer",
+    "light_visibility",
+    "LightVisibility",
     "DEFAULT_CHUNK_RAYS",
 ]
 
@@ -471,3 +473,156 @@ def shade_transfer(coeffs, transfer, *, albedo=1.0):
     dtype = jnp.result_type(coeffs.dtype, transfer.dtype, *(() if scalar else (albedo.dtype,)))
     energy = transfer[..., :terms].astype(dtype) @ coeffs.astype(dtype)
     return (albedo if scalar else albedo.astype(dtype)) * energy / jnp.pi
+
+
+def light_visibility(mesh, points, directions, *, face_index=None, normals=None, engine: str = "auto",
+                     offset: float = 1e-4, chunk_rays: int = DEFAULT_CHUNK_RAYS) -> np.ndarray:
+    """V(x_p, ω_k): whether a ray from each point towards each distant light escapes the mesh.
+
+    The visibility of a point light at infinity (a sun, a lamp far away), by one ray per point
+    and direction: the sharp cast shadow of ``model="directional"``
+    (:func:`invlight.fit.fit_lighting` with ``visibility=``). A transfer vector cannot stand
+    in for it: Σ_lm T_lm(x) Y_lm(ω) is a band-limited, smoothed visibility (7–16% off the
+    ray-cast one at orders 8 to 2, and it would lose the exact attached shadow max(0, n·ω)).
+    The rays follow :func:`invlight.render.blocked_irradiance`: they start at x + ε × the face
+    normal (ε = ``offset`` × ``mesh.scale``), and a direction below the point's face plane or
+    its shading normal is not cast and counts as visible (the cosine max(0, n·ω) already
+    removes it, and a ray there would hit the surface's own neighbourhood).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The occluders.
+    points : (P, 3) float
+        Surface points, world frame (float64 keeps the offset meaningful).
+    directions : (K, 3) or (P, K, 3) float
+        Unit directions towards the lights, one set for all points or one per point.
+    face_index : (P,) int, optional, keyword-only
+        The face of ``mesh`` each point lies on: rays start along its face normal, and
+        directions below its plane are visible. Without it, along ``normals``.
+    normals : (P, 3) float, optional, keyword-only
+        Shading normals: directions with n·ω ≤ 0 are not cast (visible). Needed without
+        ``face_index``.
+    engine : {"auto", "embree", "triangle"}, keyword-only
+    offset : float, keyword-only
+        Ray start offset relative to ``mesh.scale``.
+    chunk_rays : int, keyword-only
+        The most rays cast at once (memory bound).
+
+    Returns
+    -------
+    (P, K) bool
+        True where the light is seen (not blocked).
+    """
+    mesh = check_mesh(mesh)
+    chunk_rays = _positive_int("chunk_rays", chunk_rays)
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvlightError(f"points must have shape (P, 3); got {describe_shape(points.shape)}")
+    count = len(points)
+    directions = np.asarray(directions, np.float64)
+    if directions.ndim == 2 and directions.shape[-1] == 3:
+        directions = np.broadcast_to(directions[None], (count,) + directions.shape)
+    if directions.ndim != 3 or directions.shape[0] != count or directions.shape[2] != 3:
+        raise InvlightError(f"directions must have shape (K, 3) or (P, K, 3) with P = {count}; got "
+                            f"{describe_shape(directions.shape)}")
+    if not np.all(np.isfinite(directions)):
+        raise InvlightError("directions must be finite")
+    if not (isinstance(offset, (int, float)) and not isinstance(offset, bool) and math.isfinite(offset)
+            and offset > 0):
+        raise InvlightError(f"offset must be a finite number > 0 (relative to the mesh size); got {offset!r}")
+    directions = directions / np.maximum(np.linalg.norm(directions, axis=-1, keepdims=True), 1e-300)
+    if face_index is not None:
+        face_index = np.asarray(face_index)
+        if face_index.shape != (count,) or not np.issubdtype(face_index.dtype, np.integer):
+            raise InvlightError(f"face_index must be ({count},) integers, one face per point; got "
+                                f"{describe_shape(face_index.shape)} {face_index.dtype}")
+        if count and (np.any(face_index < 0) or np.any(face_index >= len(mesh.faces))):
+            raise InvlightError(f"face_index must name faces of the mesh (0 … {len(mesh.faces) - 1})")
+        lift = np.asarray(mesh.face_normals, np.float64)[face_index]
+    elif normals is None:
+        raise InvlightError("light_visibility needs face_index or normals (where the rays start from)")
+    else:
+        lift = None
+    cast = np.ones(directions.shape[:2], bool)
+    if normals is not None:
+        normals = np.asarray(normals, np.float64)
+        if normals.shape != points.shape:
+            raise InvlightError(f"normals must have the shape of points {describe_shape(points.shape)}; got "
+                                f"{describe_shape(normals.shape)}")
+        cast &= np.einsum("pkc,pc->pk", directions, normals) > 0
+        if lift is None:
+            lift = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-300)
+    if face_index is not None:
+        cast &= np.einsum("pkc,pc->pk", directions, lift) > 0
+    visible = np.ones(directions.shape[:2], bool)
+    origins = points + (float(offset) * float(mesh.scale)) * lift
+    point_index, light_index = np.nonzero(cast)
+    if point_index.size:
+        intersector = ray_intersector(mesh, engine)
+        for start in range(0, point_index.size, chunk_rays):
+            rows, lights = point_index[start:start + chunk_rays], light_index[start:start + chunk_rays]
+            hit = np.asarray(intersector.intersects_any(origins[rows], directions[rows, lights]), bool)
+            visible[rows[hit], lights[hit]] = False
+    return visible
+
+
+class LightVisibility:
+    """The visibility of distant lights from every pixel of a capture: ``V(directions)``.
+
+    What ``fit_lighting(..., model="directional", visibility=V)`` calls to re-cast the shadow
+    rays at its current light directions (:func:`light_visibility` on each image's surface
+    points). Made by :func:`invlight.capture.image_normals` (``visibility=True``) from a mesh
+    and cameras, or from GBuffers directly.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh the GBuffers were rendered from (and the occluders).
+    gbuffers : sequence of GBuffer
+        One per image, from :func:`invlight.geometry.render_normals`, all of one size (H, W).
+    engine, offset : see :func:`light_visibility`
+
+    Calling it
+    ----------
+    ``V(directions)`` with directions (K, 3) (the same lights for every image) or (N, K, 3)
+    (image i's lights) returns (N, H, W, K) float32: 1 where light k is seen from the pixel's
+    point, 0 where the mesh blocks it, 1 on the background (unused there).
+    """
+
+    def __init__(self, mesh, gbuffers, *, engine: str = "auto", offset: float = 1e-4):
+        self.mesh = check_mesh(mesh)
+        gbuffers = list(gbuffers)
+        if not gbuffers or not all(isinstance(g, GBuffer) for g in gbuffers):
+            raise InvlightError("gbuffers must be a non-empty sequence of GBuffers from render_normals")
+        shapes = {np.shape(g.normals)[:2] for g in gbuffers}
+        if len(shapes) != 1:
+            raise InvlightError(f"gbuffers must share one image size; got {sorted(shapes)}")
+        self.shape = (len(gbuffers),) + shapes.pop()
+        self.engine, self.offset = engine, offset
+        self._valid, self._points, self._normals, self._faces = [], [], [], []
+        for g in gbuffers:
+            normals = np.asarray(g.normals, np.float64)
+            valid = np.asarray(g.mask, bool) & np.all(np.isfinite(normals), axis=-1) & np.any(normals != 0, axis=-1)
+            faces = np.asarray(g.face_index)[valid]
+            if np.any(faces < 0) or np.any(faces >= len(self.mesh.faces)):
+                raise InvlightError("gbuffers must come from render_normals of this mesh (face indices out of range)")
+            self._valid.append(valid)
+            self._points.append(np.asarray(g.points, np.float64)[valid])
+            self._normals.append(normals[valid])
+            self._faces.append(faces)
+
+    def __call__(self, directions) -> np.ndarray:
+        directions = np.asarray(directions, np.float64)
+        count = self.shape[0]
+        if directions.ndim == 2:
+            directions = np.broadcast_to(directions, (count,) + directions.shape)
+        if directions.ndim != 3 or directions.shape[0] != count or directions.shape[2] != 3:
+            raise InvlightError(f"directions must have shape (K, 3) or ({count}, K, 3); got "
+                                f"{describe_shape(directions.shape)}")
+        result = np.ones(self.shape + (directions.shape[1],), np.float32)
+        for i in range(count):
+            result[i][self._valid[i]] = light_visibility(
+                self.mesh, self._points[i], directions[i], face_index=self._faces[i], normals=self._normals[i],
+                engine=self.engine, offset=self.offset)
+        return result

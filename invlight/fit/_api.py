@@ -17,6 +17,7 @@ from invlight.fit._config import FitConfig
 from invlight.fit._vocabulary import EXPOSURES, METHODS, MODELS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._directional import fit_directional
+from invlight.fit._visibility import fit_shadowed_directional
 from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms, sphere_grid_design
 from invlight.fit._inputs import (
@@ -57,6 +58,7 @@ def fit_lighting(
     starts: int = 5,
     exposure: str = "shared",
     albedo_options: dict | None = None,
+    visibility=None,
 ):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
@@ -173,10 +175,21 @@ def fit_lighting(
         ``ambient`` term, fitted by Levenberg–Marquardt from several starts
         (:mod:`invlight.fit._directional`); returns a :class:`LightsResult`. With it ``mask``,
         ``albedo``, ``albedo_known``, ``saturated``, ``robust``, ``robust_scale``,
-        ``per_image``, ``max_steps``, ``rtol``, ``atol`` and ``throw`` apply; ``transfer``,
+        ``per_image``, ``max_steps``, ``rtol``, ``atol``, ``throw`` and ``visibility`` (cast
+        shadows) apply; ``transfer``,
         ``ridge``, ``nonnegative``, ``clip_level`` and ``method`` are SH-model options.
     lights : int, keyword-only
         Number K of distant lights of ``model="directional"``.
+    visibility : callable, keyword-only, optional
+        Cast shadows of ``model="directional"``: ``visibility(directions)``, directions (N, K, 3)
+        (image i's lights) → (N, H, W, K) in [0, 1], the visibility V(x_p, ω_k) of each light
+        from each pixel's surface point, ray cast along the light itself
+        (:class:`invlight.transfer.LightVisibility` from a mesh and the images' GBuffers;
+        :func:`invlight.capture.image_normals` with ``visibility=True``). The model becomes
+        a/π (Σ_k V I_k max(0, n·ω_k) + ambient); V has no gradient, so it is solved by re-casting
+        V at the current directions and re-solving with V fixed until the shadowed pixels no longer
+        change (:mod:`invlight.fit._visibility`; ``shadow_iterations`` and ``shadow_changes`` of the
+        result). ``coeffs`` stays the unshadowed light's SH projection. Not traceable.
     ambient : {"constant", "linear", "none"}, keyword-only
         The directional model's ambient: a constant radiance A_00, radiance of order l ≤ 1
         (A_00 … A_11), or none.
@@ -209,10 +222,10 @@ def fit_lighting(
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
     if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
-        if exposure != "shared" or light_order != 2 or isinstance(albedo, str):
+        if exposure != "shared" or light_order != 2 or isinstance(albedo, str) or visibility is not None:
             raise InvlightError(
                 "a streamed fit (images given as chunks) fits order-2 light at one shared exposure; "
-                f"it does not take exposure={exposure!r}, light_order={light_order!r} or albedo={albedo!r}")
+                f"it does not take exposure={exposure!r}, light_order={light_order!r}, albedo={albedo!r} or visibility")
         return streamed_fit_lighting(
             images, normals, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
             throw=throw, thresholds=thresholds, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
@@ -235,6 +248,9 @@ def fit_lighting(
     if model not in MODELS:
         raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
     light_order = check_light_order(light_order)
+    if visibility is not None and (model != "directional" or isinstance(albedo, str)):
+        raise InvlightError("visibility (cast shadows of distant lights) is an option of model='directional' with a "
+                            "known albedo; the SH model takes cast shadows as transfer=")
     check_exposure(exposure, model=model, per_image=per_image, nonnegative=nonnegative, method=method,
                    light_order=light_order)
     if isinstance(albedo, str):
@@ -258,6 +274,11 @@ def fit_lighting(
             )
         if int(max_steps) < 1:
             raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
+        if visibility is not None:
+            return fit_shadowed_directional(
+                images, normals, visibility, mask=mask, albedo=albedo, albedo_known=albedo_known,
+                saturated=saturated, robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights,
+                ambient=ambient, starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw)
         return fit_directional(
             images, normals, mask=mask, albedo=albedo, albedo_known=albedo_known, saturated=saturated,
             robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights, ambient=ambient,

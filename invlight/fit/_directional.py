@@ -99,8 +99,10 @@ def ambient_basis(normals, ambient: str):
 
 
 def shading(directions, normals):
-    """(P, K) attached-shadow cosines max(0, n·ω_k)."""
-    return jnp.maximum(normals @ directions.T, 0.0)
+    """(P, K) attached-shadow cosines max(0, n·ω_k). Rows (P, 3 + K) carry each light's cast-shadow
+    visibility V_k after the normal (:mod:`invlight.fit._visibility`): then V_k max(0, n·ω_k)."""
+    cosines = jnp.maximum(normals[..., :3] @ directions.T, 0.0)
+    return cosines if normals.shape[-1] == 3 else cosines * normals[..., 3:]
 
 
 def linear_part(directions, values, weights, normals, albedo, ambient: str, robust_weights=None):
@@ -214,7 +216,7 @@ def start_directions(values, weights, normals, albedo, config):
     band1 = luminance @ coefficients[:, 1:]  # (L1-1, L10, L11) → (y, z, x)
     vector = jnp.stack([band1[2], band1[0], band1[1]])
     # No l = 1 signal (a constant image): start at the mean normal (the view direction).
-    mean_normal = jnp.sum(weights[:, None] * normals, axis=0)
+    mean_normal = jnp.sum(weights[:, None] * normals[:, :3], axis=0)
     vector = jnp.where(jnp.linalg.norm(vector) > 1e-12, vector, mean_normal + jnp.asarray([0.0, 0.0, 1e-12], values.dtype))
     dominant = vector / jnp.linalg.norm(vector)
     t1, t2 = tangent_basis(dominant)
@@ -233,8 +235,11 @@ def start_directions(values, weights, normals, albedo, config):
     return jnp.stack(starts)
 
 
-def solve_directional(values, weights, normals, albedo, config: DirectionalConfig):
-    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → LightsResult."""
+def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None):
+    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → LightsResult.
+
+    ``origins`` (K, 3): one start there instead of the start search (the cast-shadow loop's
+    re-solves, :mod:`invlight.fit._visibility`)."""
     dtype = values.dtype
     channels = values.shape[-1]
     used = jnp.sum(weights)
@@ -249,7 +254,9 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         return {"angles": jnp.zeros((config.lights, 2), dtype), "intensities": intensities, "ambient": ambient}
 
     no_sigma = jnp.ones((channels,), dtype)
-    origins_all = start_directions(values, weights, normals, albedo, config)  # (S, K, 3)
+    search = origins is None
+    if search:
+        origins_all = start_directions(values, weights, normals, albedo, config)  # (S, K, 3)
 
     # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
     stride = max(1, values.shape[0] // START_PIXELS)
@@ -262,11 +269,11 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         # A start whose solve went non-finite never wins (one that ran out of steps may still).
         return directions_of(params["angles"], origins), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
 
-    if config.starts > 1:
+    if search and config.starts > 1:
         candidates, losses = jax.vmap(refine_start)(origins_all)
         best = jnp.argmin(losses)
         origins = jax.lax.stop_gradient(candidates[best])
-    else:
+    elif search:
         origins = origins_all[0]
 
     params, status, steps, _ = least_squares(

@@ -60,6 +60,13 @@ class LightsResult(eqx.Module):
     scale_ambiguous : bool (static)
         The albedo was known only up to a per-channel scale: intensities and ambient are times it
         (directions are not affected).
+    shadow_iterations : (...) int or None
+        With cast shadows (``visibility=``, :mod:`invlight.fit._visibility`): the re-solves with
+        the visibility re-cast at the current directions; None without cast shadows.
+    shadow_changes : (...) int or None
+        Used pixels × lights whose visibility at the returned directions differs from the
+        visibility the returned solve held fixed: 0 when the loop converged (the lights are the
+        fit under their own shadows).
     """
 
     directions: jax.Array
@@ -80,6 +87,8 @@ class LightsResult(eqx.Module):
     robust: str = eqx.field(static=True, default="none")
     ambient_model: str = eqx.field(static=True, default="constant")
     scale_ambiguous: bool = eqx.field(static=True, default=False)
+    shadow_iterations: jax.Array | None = None
+    shadow_changes: jax.Array | None = None
 
     @property
     def message(self) -> str:
@@ -165,6 +174,9 @@ def lights_statistics(result: LightsResult) -> dict:
         "robust_scale": [None if not np.isfinite(v) else float(v) for v in single.robust_scale],
         "fallback": FALLBACKS[int(single.fallback)],
         "scale_ambiguous": result.scale_ambiguous,
+        **({} if single.shadow_iterations is None else {"cast_shadows": {
+            "iterations": int(single.shadow_iterations), "converged": int(single.shadow_changes) == 0,
+            "changed_pixels": int(single.shadow_changes)}}),
         "verdict": lights_verdict(result),
     }
 
@@ -183,6 +195,9 @@ def lights_verdict(result: LightsResult) -> str:
         parts.append(f"the {result.robust} fit did not converge: the {fallback} fit is returned")
     if result.scale_ambiguous:
         parts.append("albedo unknown: intensities and ambient are albedo × lighting (directions are not)")
+    if single.shadow_changes is not None and int(single.shadow_changes):
+        parts.append(f"cast shadows not converged: {int(single.shadow_changes)} pixel visibilities still changed "
+                     f"after {int(single.shadow_iterations)} re-solves")
     return "; ".join(parts)
 
 
@@ -207,5 +222,9 @@ def format_lights(result: LightsResult, *, title: str | None = None) -> str:
         f"pixels used {int(single.pixels_used)}, iterations {int(single.iterations)}, RMS residual "
         + ", ".join(f"{v:.4g}" for v in single.rms)
     )
+    if single.shadow_iterations is not None:
+        lines.append(f"cast shadows: {int(single.shadow_iterations)} re-solves with the visibility re-cast, "
+                     + ("converged (the shadowed pixels no longer change)" if int(single.shadow_changes) == 0
+                        else f"not converged ({int(single.shadow_changes)} pixel visibilities still changed)"))
     lines.append(lights_verdict(result))
     return "\n".join(lines)

@@ -1,0 +1,271 @@
+"""Cast shadows in ``model="directional"``: pixel = a/π (Σ_k V(x_p, ω_k) I_k max(0, n_p·ω_k) + ambient).
+
+V(x, ω) is 1 where a ray from the surface point x towards the light ω escapes the mesh and 0
+where the mesh blocks it, ray cast along ω itself (:func:`invlight.transfer.light_visibility`
+through a ``visibility`` callable such as :class:`invlight.transfer.LightVisibility`). A
+transfer vector's Σ_lm T_lm(x) Y_lm(ω) is no substitute: it is a band-limited visibility, 7–16%
+off the ray-cast one at transfer orders 8 to 2, and it would smear the exact attached shadow.
+
+**Why an outer loop.** V is piecewise constant in ω: its derivative is zero except on shadow
+edges, where it does not exist, so no gradient solver can move a light by its cast shadow, and
+a loss with V inside is a staircase in ω. The solve therefore alternates (a fixed point on the
+set of shadowed pixels):
+
+0. the unshadowed fit (V ≡ 1: attached shadows only), with the directional model's start
+   search (the l ≤ 1 fit's dominant direction and four rotations, the guard against local
+   minima) → ω⁰;
+1. i = 1, 2, …: V_i = V(x_p, ω^(i−1)) ray cast at the current directions; Levenberg–Marquardt
+   on (ω, I, A) with V_i fixed, one start at ω^(i−1) → ω^i;
+2. stop when V(x_p, ω^i) = V_i on every used pixel (the returned lights are the least-squares
+   fit under their own shadows: self-consistent), or after :data:`SHADOW_ITERATIONS`
+   re-solves (reported as not converged, with the number of pixels whose visibility still
+   changed).
+
+With V_i fixed the model is the plain directional one with each light's column multiplied by
+V_i, so the re-solves keep everything of :func:`invlight.fit._directional.solve_directional`
+(robust losses and their fallback, the non-negative ambient, standard errors). The standard
+errors hold the shadowed set fixed: they describe the information in the lit pixels' shading,
+not the position of the shadow edges (which, being a staircase, gives no derivative). The
+ambient is not shadowed (no ambient occlusion), and the coefficient file's SH projection is the
+unshadowed light's (the light, not its shadows). The ray casts run in numpy between the
+compiled solves, so this fit is not traceable (no ``jax.jit`` or ``jax.grad`` through it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from invlight.errors import InvlightError, describe_shape
+from invlight.fit._directional import DirectionalConfig, solve_directional, start_directions
+from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._lights import LightsResult
+from invlight.fit._vocabulary import AMBIENT_MODELS
+
+#: The most re-solves with re-cast visibility before the loop stops unconverged.
+SHADOW_ITERATIONS = 12
+#: The band of pixels left out of a re-solve: those whose visibility of a light changes within this
+#: angle of its current direction (the shadow edge is not decided there at the directions'
+#: current precision). Twice the last step's change of direction, within these bounds (degrees).
+BAND_MIN_DEGREES, BAND_MAX_DEGREES = 0.05, 5.0
+#: Directions on the band's cone where the visibility is cast.
+BAND_DIRECTIONS = 6
+
+
+def layout(images, normals, visibility, mask, saturated, albedo, config: DirectionalConfig):
+    """The solver's rows, per image: values (N, P, C), weights (N, P), surface (N, P, 3 + K) (each
+    pixel's unit normal, then each light's visibility from its point), albedo (1 or N, P, C)."""
+    count, height, width, channels = images.shape
+    pixels = height * width
+    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count).reshape(count, pixels)
+    values = jnp.where(weights[..., None], images.reshape(count, pixels, channels), 0.0)
+    weights = weights.astype(images.dtype)
+    normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
+    # The directional fit's own normalisation (fit_directional_jit): background rows become 0.
+    normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1,
+                                                    keepdims=True), 1e-30)
+    normals = jnp.where(jnp.isfinite(normals), normals, 0.0)
+    surface = jnp.concatenate([jnp.broadcast_to(normals, (count, pixels, 3)),
+                               visibility.reshape(count, pixels, -1).astype(images.dtype)], axis=-1)
+    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
+    albedo = jnp.broadcast_to(albedo, (albedo.shape[0], pixels, channels))
+    return values, weights, surface, albedo
+
+
+def joint(values, weights, surface, albedo):
+    """One problem over all images: their pixels stacked."""
+    count, pixels, channels = values.shape
+    albedo = jnp.broadcast_to(albedo, (count, pixels, channels)).reshape(count * pixels, channels)
+    return (values.reshape(count * pixels, channels), weights.reshape(-1), surface.reshape(count * pixels, -1),
+            albedo)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def shadowed_jit(images, normals, visibility, mask, saturated, albedo, origins, config: DirectionalConfig):
+    """One solve with the visibility fixed, from one start: images (N, H, W, C), visibility
+    (N, H, W, K), origins (K, 3) ((N, K, 3) per image) → LightsResult."""
+    values, weights, surface, albedo = layout(images, normals, visibility, mask, saturated, albedo, config)
+    if config.per_image:
+        albedo_axis = 0 if albedo.shape[0] > 1 else None
+        return jax.vmap(
+            lambda v, w, s, a, o: solve_directional(v, w, s, a, config, o), in_axes=(0, 0, 0, albedo_axis, 0),
+        )(values, weights, surface, albedo if albedo_axis is not None else albedo[0], origins)
+    return solve_directional(*joint(values, weights, surface, albedo), config, origins)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def starts_jit(images, normals, visibility, mask, saturated, albedo, config: DirectionalConfig):
+    """The directional model's start directions (:func:`start_directions`): (S, K, 3), per image
+    (N, S, K, 3)."""
+    values, weights, surface, albedo = layout(images, normals, visibility, mask, saturated, albedo, config)
+    if config.per_image:
+        albedo_axis = 0 if albedo.shape[0] > 1 else None
+        return jax.vmap(lambda v, w, s, a: start_directions(v, w, s, a, config), in_axes=(0, 0, 0, albedo_axis))(
+            values, weights, surface, albedo if albedo_axis is not None else albedo[0])
+    return start_directions(*joint(values, weights, surface, albedo), config)
+
+
+def angles_degrees(a, b):
+    """Angles between unit vectors (..., 3) in degrees."""
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def cone_directions(directions, radius_degrees, count: int = BAND_DIRECTIONS):
+    """``count`` directions at ``radius_degrees`` (N,) around each of directions (N, K, 3):
+    (count, N, K, 3), evenly spread in azimuth."""
+    directions = np.asarray(directions, np.float64)
+    helper = np.where(np.abs(directions[..., 2:3]) < 0.9, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    first = np.cross(directions, helper)
+    first /= np.linalg.norm(first, axis=-1, keepdims=True)
+    second = np.cross(directions, first)
+    radius = np.radians(np.asarray(radius_degrees, np.float64))[:, None, None]
+    result = []
+    for j in range(count):
+        azimuth = 2.0 * np.pi * j / count
+        result.append(np.cos(radius) * directions
+                      + np.sin(radius) * (np.cos(azimuth) * first + np.sin(azimuth) * second))
+    return np.stack(result)
+
+
+def visibility_and_band(visibility, directions, radius_degrees, shape):
+    """V at ``directions`` (N, K, 3), and the band (N, H, W) of pixels whose visibility of some
+    light changes within ``radius_degrees`` (N,) of its direction (a shadow edge passes them)."""
+    cast = checked_visibility(visibility, directions, shape)
+    band = np.zeros(shape[:3], bool)
+    for around in cone_directions(directions, radius_degrees):
+        band |= np.any(checked_visibility(visibility, around, shape) != cast, axis=-1)
+    return cast, band
+
+
+def checked_visibility(visibility, directions, shape) -> np.ndarray:
+    """``visibility(directions)`` as (N, H, W, K) float, checked: its shape, finite, in [0, 1]."""
+    values = np.asarray(visibility(np.asarray(directions, np.float64)))
+    if values.shape == shape[1:] and shape[0] == 1:
+        values = values[None]
+    if values.shape != shape:
+        raise InvlightError(f"visibility(directions) must return (N, H, W, K) = {shape} (one value per image, "
+                            f"pixel and light); got {describe_shape(values.shape)}")
+    if not np.all(np.isfinite(values)) or np.any(values < 0) or np.any(values > 1):
+        raise InvlightError("visibility(directions) must return values in [0, 1] (1: the light is seen); got "
+                            "values outside it or NaN/Inf")
+    return values
+
+
+def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1.0, albedo_known=True,
+                             saturated=None, robust="none", robust_scale=None, per_image=False, lights=1,
+                             ambient="constant", starts=5, max_steps=256, rtol=None, atol=None,
+                             throw=False) -> LightsResult:
+    """``fit_lighting(..., model="directional", visibility=V)``: the outer loop of the module
+    docstring. ``visibility(directions)``: directions (N, K, 3) → (N, H, W, K) in [0, 1]."""
+    if not callable(visibility):
+        raise InvlightError("visibility must be a callable V(directions) → (N, H, W, K), e.g. "
+                            f"invlight.transfer.LightVisibility(mesh, gbuffers); got {type(visibility).__name__}")
+    if isinstance(lights, bool) or not isinstance(lights, (int, np.integer)) or int(lights) < 1:
+        raise InvlightError(f"lights must be a positive integer (the number of distant lights); got {lights!r}")
+    if ambient not in AMBIENT_MODELS:
+        raise InvlightError(f"ambient must be one of {', '.join(AMBIENT_MODELS)}; got {ambient!r}")
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or int(starts) < 1:
+        raise InvlightError(f"starts must be a positive integer; got {starts!r}")
+    if normals is None:
+        raise InvlightError("model='directional' with visibility needs normals (the shading of each light)")
+    if is_traced(images, normals, mask, saturated, albedo):
+        raise InvlightError("visibility= ray casts between solves: the fit cannot run under jax.jit or jax.grad "
+                            "(call it with concrete arrays)")
+    count, height, width, channels, _, albedo_layout = input_layout(images, normals, mask, saturated, albedo)
+    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
+    check_fit_inputs(**inputs, per_image=per_image)
+    images = to_jax(images)
+    if not jnp.issubdtype(images.dtype, jnp.floating):
+        images = images.astype(jnp.result_type(float))
+    if images.ndim == 3:
+        images = images[None]
+    normals = to_jax(normals)
+    if not jnp.issubdtype(normals.dtype, jnp.floating):
+        normals = normals.astype(jnp.result_type(float))
+    if not isinstance(albedo, (int, float)):
+        albedo = jnp.asarray(albedo)
+    dtype = jnp.result_type(images, normals, albedo)
+    if jnp.finfo(dtype).bits < 32:
+        dtype = jnp.float32
+    single_precision = jnp.finfo(dtype).bits <= 32
+    config = DirectionalConfig(
+        lights=int(lights), ambient=ambient, robust=robust, robust_scale=robust_scale, per_image=bool(per_image),
+        per_image_normals=np.ndim(normals) == 4, albedo_layout=albedo_layout, max_steps=int(max_steps),
+        # fit_directional's tolerances (float32: LM's angle steps jitter at ~1e-7).
+        rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
+        atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
+        starts=int(starts),
+    )
+    mask = None if mask is None else to_jax(mask).astype(bool)
+    saturated = None if saturated is None else to_jax(saturated).astype(bool)
+    arrays = (images.astype(dtype), normals.astype(dtype))
+    albedo = jnp.asarray(albedo, dtype)
+    shape = (count, height, width, int(lights))
+    used = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count))[..., None]
+
+    def per_image_directions(result):
+        directions = np.asarray(result.directions, np.float64)
+        return directions if per_image else np.broadcast_to(directions, (count,) + directions.shape)
+
+    current = np.ones(shape, np.float32)
+    # Always a mask array (all True at first): one compiled program for every re-solve.
+    user_mask = np.ones((count, height, width), bool) if mask is None else np.broadcast_to(
+        np.asarray(mask, bool), (count, height, width))
+    current_band = np.zeros((count, height, width), bool)
+    solve = lambda visible, band, origins: shadowed_jit(
+        *arrays, jnp.asarray(visible, dtype), jnp.asarray(user_mask & ~band), saturated, albedo, origins, config)
+    # Step 0: unshadowed, from each of the directional model's starts (the guard against local
+    # minima), the best kept per fit. Each start is one run of the one compiled re-solve (the
+    # start search of fit_directional would be a second, larger program: 21 s of compilation
+    # against 9 s on 2 cores).
+    candidates = np.asarray(starts_jit(*arrays, jnp.asarray(current, dtype), jnp.asarray(user_mask), saturated,
+                                       albedo, config))
+    result, best = None, None
+    for index in range(candidates.shape[-3]):
+        trial = solve(current, current_band, jnp.asarray(candidates[..., index, :, :], dtype))
+        loss = np.sum(np.asarray(trial.rms, np.float64) ** 2, axis=-1)
+        loss = np.where(np.asarray(trial.success) & np.isfinite(loss), loss, np.inf)
+        if result is None:
+            result, best = trial, loss
+            continue
+        better = loss < best
+        result = jax.tree_util.tree_map(lambda t, r: jnp.where(better.reshape(better.shape + (1,) * (r.ndim - better.ndim)), t, r), trial, result)
+        best = np.minimum(best, loss)
+    groups = count if per_image else 1
+    iterations = np.zeros(groups, np.int32)
+    changed = np.zeros(groups, np.int64)
+    previous = per_image_directions(result)
+    radius = np.full(count, BAND_MAX_DEGREES)
+    for _ in range(SHADOW_ITERATIONS + 1):
+        if not np.all(np.asarray(result.success)):
+            break  # a failed solve: its directions say nothing about the shadows
+        directions = per_image_directions(result)
+        cast, band = visibility_and_band(visibility, directions, radius, shape)
+        differ = used & ((cast != current) | (band != current_band)[..., None])
+        changed = differ.reshape(count, -1).sum(axis=1) if per_image else np.array([differ.sum()])
+        if not np.any(changed) or np.all(iterations >= SHADOW_ITERATIONS):
+            break
+        iterations += changed > 0
+        current, current_band = cast, band
+        result = solve(current, current_band, jnp.asarray(result.directions, dtype))
+        moved = np.max(angles_degrees(per_image_directions(result), directions), axis=-1)  # (N,)
+        if not per_image:
+            moved = np.full(count, np.max(moved))
+        # The band is the directions' uncertainty: twice the last step, within its bounds.
+        radius = np.clip(2.0 * moved, BAND_MIN_DEGREES, BAND_MAX_DEGREES)
+    jax.block_until_ready(result)
+    scalar = not per_image
+    result = dataclasses.replace(
+        result,
+        shadow_iterations=jnp.asarray(iterations[0] if scalar else iterations),
+        shadow_changes=jnp.asarray((changed[0] if scalar else changed).astype(np.int32)),
+    )
+    if not np.all(np.asarray(result.success)) and throw:
+        raise InvlightError(f"directional fit failed: {result.message if not per_image else 'see result.message'}")
+    if not albedo_known:
+        result = dataclasses.replace(result, scale_ambiguous=True)
+    return result
