@@ -30,7 +30,7 @@ from invlight.cameras import PinholeCamera
 from invlight.errors import InvlightError, describe_shape
 from invlight.geometry import check_mesh, load_mesh_or_primitive, render_normals
 from invlight.io import collect_image_paths, image_size, match_images_to_cameras, read_cameras, read_depth_map
-from invlight.transfer import pixel_transfer
+from invlight.transfer import LightVisibility, pixel_transfer
 
 __all__ = [
     "CaptureNormals",
@@ -79,12 +79,17 @@ class ImageNormals(NamedTuple):
         or None without ``shadow_samples``.
     cameras : list of int
         For image i, the index of its camera in the camera file.
+    visibility : LightVisibility or None
+        The visibility of distant lights from every pixel's point
+        (:class:`invlight.transfer.LightVisibility`: the cast shadows of ``model="directional"``),
+        or None without ``visibility=True``.
     """
 
     paths: list
     normals: np.ndarray
     transfer: Optional[np.ndarray]
     cameras: list
+    visibility: Optional[LightVisibility] = None
 
 
 class SphereNormals(NamedTuple):
@@ -229,7 +234,7 @@ def check_image_sizes(paths: Sequence, indices: Sequence[int], cameras, camera_f
 
 
 def image_normals(images: Sequence, mesh, cameras, *, smooth: bool = True,
-                  shadow_samples: Optional[int] = None, order: int = 2,
+                  shadow_samples: Optional[int] = None, order: int = 2, visibility: bool = False,
                   progress: Optional[Callable[[str, int, int], None]] = None) -> ImageNormals:
     """The normals of ``mesh`` in every image of a capture, through the camera that took it.
 
@@ -258,13 +263,19 @@ def image_normals(images: Sequence, mesh, cameras, *, smooth: bool = True,
         visibility rays per pixel (:func:`invlight.transfer.pixel_transfer`, its fixed seed).
     order : int, keyword-only
         SH order of the transfer vectors (``--light-order``): (order + 1)² entries per pixel.
+    visibility : bool, keyword-only
+        Also return the visibility of distant lights from each pixel's point
+        (:class:`invlight.transfer.LightVisibility`), what ``fit_lighting(...,
+        model="directional", visibility=...)`` re-casts at its light directions
+        (``invlight fit --model directional --shadows``).
     progress : callable(stage, done, total), optional, keyword-only
         Called after each camera; ``stage`` is ``"normals"``, then ``"shadows"``.
 
     Returns
     -------
     ImageNormals
-        ``paths``, ``normals`` (N, H, W, 3), ``transfer`` (N, H, W, (order + 1)²) or None, ``cameras``.
+        ``paths``, ``normals`` (N, H, W, 3), ``transfer`` (N, H, W, (order + 1)²) or None, ``cameras``,
+        ``visibility`` (a LightVisibility, or None).
 
     Raises
     ------
@@ -287,26 +298,37 @@ def image_normals(images: Sequence, mesh, cameras, *, smooth: bool = True,
     chosen = [views[i] for i in indices]
     normals = mesh_normals(surface, chosen, smooth=smooth,
                            progress=None if progress is None else lambda done, total: progress("normals", done, total))
-    if shadow_samples is None:
+    if shadow_samples is None and not visibility:
         return ImageNormals(paths, normals.normals, None, list(indices))
     transfer = []
-    for done, (_, camera) in enumerate(chosen):
-        # mesh_normals keeps only the normals; the transfer needs each pixel's point and face.
-        gbuffer = render_normals(surface, camera, smooth=smooth)
-        transfer.append(pixel_transfer(surface, gbuffer, samples=int(shadow_samples), order=order))
-        if progress is not None:
-            progress("shadows", done + 1, len(chosen))
-    return ImageNormals(paths, normals.normals, np.stack(transfer), list(indices))
+
+    def gbuffers():
+        """One camera's GBuffer at a time (memory): mesh_normals keeps only the normals, and
+        shadows need each pixel's point and face."""
+        for done, (_, camera) in enumerate(chosen):
+            gbuffer = render_normals(surface, camera, smooth=smooth)
+            if shadow_samples is not None:
+                transfer.append(pixel_transfer(surface, gbuffer, samples=int(shadow_samples), order=order))
+                if progress is not None:
+                    progress("shadows", done + 1, len(chosen))
+            yield gbuffer
+
+    lights = LightVisibility(surface, gbuffers()) if visibility else None
+    if not visibility:
+        for _ in gbuffers():
+            pass
+    return ImageNormals(paths, normals.normals, np.stack(transfer) if transfer else None, list(indices), lights)
 
 
-def capture_source(mesh, cameras, *, smooth: bool = True, shadow_samples: Optional[int] = None) -> dict:
+def capture_source(mesh, cameras, *, smooth: bool = True, shadow_samples: Optional[int] = None,
+                   visibility: bool = False) -> dict:
     """The ``"source"`` entries of a coefficient file fitted from a mesh and cameras.
 
     Parameters
     ----------
     mesh : str or Path
     cameras : str or Path
-    smooth, shadow_samples : as for :func:`image_normals`
+    smooth, shadow_samples, visibility : as for :func:`image_normals`
 
     Returns
     -------
@@ -315,7 +337,8 @@ def capture_source(mesh, cameras, *, smooth: bool = True, shadow_samples: Option
     """
     return {"mesh": str(mesh), "cameras": str(cameras),
             "normals": "interpolated vertex normals" if smooth else "face normals",
-            "shadows": None if shadow_samples is None else f"transfer vectors, {shadow_samples} rays per pixel"}
+            "shadows": "visibility of each light, ray cast along its fitted direction" if visibility
+            else None if shadow_samples is None else f"transfer vectors, {shadow_samples} rays per pixel"}
 
 
 def _intrinsics_camera(intrinsics, width: int, height: int, what: str):

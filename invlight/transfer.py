@@ -579,8 +579,9 @@ class LightVisibility:
     ----------
     mesh : trimesh.Trimesh
         The mesh the GBuffers were rendered from (and the occluders).
-    gbuffers : sequence of GBuffer
-        One per image, from :func:`invlight.geometry.render_normals`, all of one size (H, W).
+    gbuffers : iterable of GBuffer
+        One per image, from :func:`invlight.geometry.render_normals`, all of one size (H, W);
+        read once, one at a time.
     engine, offset : see :func:`light_visibility`
 
     Calling it
@@ -592,16 +593,17 @@ class LightVisibility:
 
     def __init__(self, mesh, gbuffers, *, engine: str = "auto", offset: float = 1e-4):
         self.mesh = check_mesh(mesh)
-        gbuffers = list(gbuffers)
-        if not gbuffers or not all(isinstance(g, GBuffer) for g in gbuffers):
-            raise InvlightError("gbuffers must be a non-empty sequence of GBuffers from render_normals")
-        shapes = {np.shape(g.normals)[:2] for g in gbuffers}
-        if len(shapes) != 1:
-            raise InvlightError(f"gbuffers must share one image size; got {sorted(shapes)}")
-        self.shape = (len(gbuffers),) + shapes.pop()
         self.engine, self.offset = engine, offset
+        # Only the used pixels' points, normals and faces are kept (an iterable of GBuffers is
+        # read one at a time).
         self._valid, self._points, self._normals, self._faces = [], [], [], []
+        size = None
         for g in gbuffers:
+            if not isinstance(g, GBuffer):
+                raise InvlightError(f"gbuffers must hold GBuffers from render_normals; got {type(g).__name__}")
+            if size is not None and np.shape(g.normals)[:2] != size:
+                raise InvlightError(f"gbuffers must share one image size; got {size} and {np.shape(g.normals)[:2]}")
+            size = np.shape(g.normals)[:2]
             normals = np.asarray(g.normals, np.float64)
             valid = np.asarray(g.mask, bool) & np.all(np.isfinite(normals), axis=-1) & np.any(normals != 0, axis=-1)
             faces = np.asarray(g.face_index)[valid]
@@ -611,6 +613,9 @@ class LightVisibility:
             self._points.append(np.asarray(g.points, np.float64)[valid])
             self._normals.append(normals[valid])
             self._faces.append(faces)
+        if size is None:
+            raise InvlightError("gbuffers is empty: give one GBuffer per image")
+        self.shape = (len(self._valid),) + tuple(size)
 
     def __call__(self, directions) -> np.ndarray:
         directions = np.asarray(directions, np.float64)

@@ -243,7 +243,7 @@ def fit_item(item, outdir: str) -> dict:
         source = {"normals": item.normals}
         if item.mesh is not None:  # as `invlight fit IMAGES --mesh MESH --cameras FILE`
             capture = item.capture_arguments()
-            images, normals, transfer, _ = image_normals(images, item.mesh, item.cameras, **capture)
+            images, normals, transfer, *_ = image_normals(images, item.mesh, item.cameras, **capture)
             label, source = f"the normals of {item.mesh}", capture_source(item.mesh, item.cameras, **capture)
         inputs = read_fit_inputs(images, normals, mask=options.pop("mask", None),
                                  albedo=options.pop("albedo", None),

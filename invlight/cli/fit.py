@@ -225,7 +225,7 @@ def _report_alpha(alpha_masked) -> None:
 
 def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip, robust, robust_scale, ridge,
                    nonnegative, per_image, transfer, model, lights, ambient, light_order=2, exposure="shared",
-                   estimate=False):
+                   estimate=False, visibility=None):
     """Every image read into memory (:func:`invlight.io.read_fit_inputs`), then one fit."""
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
@@ -263,6 +263,7 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
             transfer=transfer,
             **({} if light_order == 2 else {"light_order": light_order}),
             **({} if exposure == "shared" else {"exposure": exposure}),
+            **({} if visibility is None else {"visibility": visibility}),
         )
     return inputs, result
 
@@ -324,8 +325,9 @@ def fit(
     flat: bool = typer.Option(False, "--flat", help="With --mesh: face normals instead of "
                               "interpolated vertex normals."),
     shadows: bool = typer.Option(False, "--shadows", help="With --mesh: model the mesh's cast "
-                                 "shadows (transfer vectors ray cast per pixel, pixel = a T·L/π)."),
-    samples: int = typer.Option(256, "--samples", help="With --shadows: visibility rays per pixel."),
+                                 "shadows (transfer vectors ray cast per pixel, pixel = a T·L/π; with --model "
+                                 "directional: each light's visibility, ray cast along it at the fitted direction)."),
+    samples: int = typer.Option(256, "--samples", help="With --shadows (SH model): visibility rays per pixel."),
     light_order: int = typer.Option(
         2, "--light-order", help="With --shadows: fit the light to this SH order L >= 2, (L+1)² "
         "coefficients per channel (the transfer vectors are computed to order L). Cast shadows make "
@@ -424,7 +426,7 @@ def fit(
     if lights < 1:
         raise InvlightError(f"--lights must be a positive integer; got {lights}")
     if model == "directional":
-        for option, value in (("--shadows", shadows or None), ("--ridge", ridge or None),
+        for option, value in (("--ridge", ridge or None),
                               ("--nonnegative", nonnegative or None), ("--residuals", residuals)):
             if value is not None:
                 raise InvlightError(f"{option} is an option of --model sh; it does not apply to --model directional")
@@ -459,14 +461,16 @@ def fit(
                           exposure=exposure if exposure != "shared" else None, estimate=estimate or None)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
-    normals, transfer = normals_path, None
+    normals, transfer, visibility = normals_path, None, None
     if mesh is None:
         image_paths = collect_image_paths(image_sources)
     else:
         with ray_casting_progress() as bar:
-            image_paths, normals, transfer, _ = image_normals(
-                image_sources, mesh, cameras, smooth=not flat, shadow_samples=samples if shadows else None,
-                order=light_order,
+            # --model directional --shadows: each light's visibility, re-cast at the fit's directions.
+            image_paths, normals, transfer, _, visibility = image_normals(
+                image_sources, mesh, cameras, smooth=not flat,
+                shadow_samples=samples if shadows and model == "sh" else None,
+                order=light_order, visibility=shadows and model == "directional",
                 progress=stage_progress(bar))
 
     _enable_compilation_cache()
@@ -481,7 +485,7 @@ def fit(
                                         colorspace=colorspace, clip=clip, robust=robust, robust_scale=robust_scale,
                                         ridge=ridge, nonnegative=nonnegative, per_image=per_image, transfer=transfer,
                                         model=model, lights=lights, ambient=ambient, light_order=light_order,
-                                        exposure=exposure, estimate=estimate)
+                                        exposure=exposure, estimate=estimate, visibility=visibility)
         count = inputs.images.shape[0]
     success = np.atleast_1d(np.asarray(result.success))
     estimated = None
@@ -514,7 +518,9 @@ def fit(
             capture += ["--exposure", exposure]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
-                      capture_source(mesh, cameras, smooth=not flat, shadow_samples=samples if shadows else None))
+                      capture_source(mesh, cameras, smooth=not flat,
+                                     shadow_samples=samples if shadows and model == "sh" else None,
+                                     visibility=shadows and model == "directional"))
     source = {
         "images": [str(p) for p in inputs.paths],
         **normals_source,

@@ -206,6 +206,8 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     albedo = jnp.asarray(albedo, dtype)
     shape = (count, height, width, int(lights))
     used = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count))[..., None]
+    # A callable that does not fit the images fails here, before anything is compiled.
+    checked_visibility(visibility, np.broadcast_to([0.0, 0.0, 1.0], (count, int(lights), 3)), shape)
 
     def per_image_directions(result):
         directions = np.asarray(result.directions, np.float64)
