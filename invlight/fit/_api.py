@@ -270,7 +270,7 @@ def fit_lighting(
                 or light_order != 2):
             raise InvlightError(
                 "model='directional' does not take transfer, ridge, nonnegative, clip_level, method or "
-                "light_order (options of the SH model)"
+                "light_order (options of the SH model; its cast shadows come through visibility=)"
             )
         if int(max_steps) < 1:
             raise InvlightError(f"max_steps must be >= 1; got {max_steps}")

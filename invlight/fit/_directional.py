@@ -448,7 +448,7 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or int(starts) < 1:
         raise InvlightError(f"starts must be a positive integer; got {starts!r}")
     if normals is None:
-        raise InvlightError("model='directional' needs normals (cast shadows through transfer= are an SH-model feature)")
+        raise InvlightError("model='directional' needs normals (its cast shadows come through visibility=; transfer= is the SH model's)")
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
         images, normals, mask, saturated, albedo
     )
