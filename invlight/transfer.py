@@ -584,8 +584,8 @@ class LightVisibility:
         read once, one at a time.
     engine, offset : see :func:`light_visibility`
 
-    Calling it
-    ----------
+    Notes
+    -----
     ``V(directions)`` with directions (K, 3) (the same lights for every image) or (N, K, 3)
     (image i's lights) returns (N, H, W, K) float32: 1 where light k is seen from the pixel's
     point, 0 where the mesh blocks it, 1 on the background (unused there).
