@@ -104,6 +104,19 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
     assert errors["shadow-aware"][0] <= 0.5 and errors["shadow-aware"][1] <= 0.01
     assert errors["plain"][0] >= 2.0 and errors["plain"][1] >= 0.02
     assert "cast shadows:" in str(result) and "converged" in str(result)
+    # A visibility that never settles (it flips the shadow at every call): the loop stops after
+    # SHADOW_ITERATIONS re-solves and says it did not converge (the same compiled solve).
+    from invlight.fit._visibility import SHADOW_ITERATIONS
+
+    calls = []
+
+    def flipping(directions):
+        calls.append(None)
+        return np.where(shadowed[..., None] & (len(calls) % 2 == 0), 0.0, 1.0)
+
+    restless = fit_lighting(images, normals, model="directional", visibility=flipping)
+    assert int(restless.shadow_iterations) == SHADOW_ITERATIONS and int(restless.shadow_changes) > 0
+    assert "not converged" in restless.verdict() and restless.statistics()["cast_shadows"]["converged"] is False
 
     output = tmp_path / "sun.json"
     run = CliRunner().invoke(app, ["fit", str(root / "images"), "--mesh", str(root / "scene.ply"), "--cameras",

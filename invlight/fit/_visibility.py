@@ -234,22 +234,22 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
         if result is None:
             result, best = trial, loss
             continue
-        better = loss < best
-        result = jax.tree_util.tree_map(lambda t, r: jnp.where(better.reshape(better.shape + (1,) * (r.ndim - better.ndim)), t, r), trial, result)
+        better = loss < best  # () or (N,): per image of a per-image fit
+        result = jax.tree_util.tree_map(
+            lambda t, r: jnp.where(better.reshape(better.shape + (1,) * (r.ndim - better.ndim)), t, r), trial, result)
         best = np.minimum(best, loss)
     groups = count if per_image else 1
     iterations = np.zeros(groups, np.int32)
     changed = np.zeros(groups, np.int64)
-    previous = per_image_directions(result)
     radius = np.full(count, BAND_MAX_DEGREES)
-    for _ in range(SHADOW_ITERATIONS + 1):
+    for step in range(SHADOW_ITERATIONS + 1):
         if not np.all(np.asarray(result.success)):
             break  # a failed solve: its directions say nothing about the shadows
         directions = per_image_directions(result)
         cast, band = visibility_and_band(visibility, directions, radius, shape)
         differ = used & ((cast != current) | (band != current_band)[..., None])
         changed = differ.reshape(count, -1).sum(axis=1) if per_image else np.array([differ.sum()])
-        if not np.any(changed) or np.all(iterations >= SHADOW_ITERATIONS):
+        if not np.any(changed) or step == SHADOW_ITERATIONS:
             break
         iterations += changed > 0
         current, current_band = cast, band
