@@ -583,17 +583,33 @@ class LightVisibility:
         One per image, from :func:`invlight.geometry.render_normals`, all of one size (H, W);
         read once, one at a time.
     engine, offset : see :func:`light_visibility`
+    penumbra_degrees : float, keyword-only
+        0 (default): a point light, one ray per pixel and light, sharp shadows. Above 0: a disc
+        light of this angular radius (the sun's is 0.27°), V the fraction of ``penumbra_rays``
+        directions spread uniformly over its cone (a golden-angle spiral on the spherical cap)
+        that escape: a soft penumbra. The cosine max(0, n·ω) stays the centre's (exact to
+        1 − cos r, 1e-5 for the sun).
+    penumbra_rays : int, keyword-only
+        Rays per pixel and light of the penumbra (the error of V is about 1/``penumbra_rays``).
 
     Notes
     -----
     ``V(directions)`` with directions (K, 3) (the same lights for every image) or (N, K, 3)
     (image i's lights) returns (N, H, W, K) float32: 1 where light k is seen from the pixel's
-    point, 0 where the mesh blocks it, 1 on the background (unused there).
+    point, 0 where the mesh blocks it (in between in a penumbra), 1 on the background (unused
+    there).
     """
 
-    def __init__(self, mesh, gbuffers, *, engine: str = "auto", offset: float = 1e-4):
+    def __init__(self, mesh, gbuffers, *, engine: str = "auto", offset: float = 1e-4,
+                 penumbra_degrees: float = 0.0, penumbra_rays: int = 32):
         self.mesh = check_mesh(mesh)
         self.engine, self.offset = engine, offset
+        if not (isinstance(penumbra_degrees, (int, float)) and not isinstance(penumbra_degrees, bool)
+                and 0 <= penumbra_degrees < 90):
+            raise InvlightError(f"penumbra_degrees must be a number in [0, 90) (the light's angular radius); "
+                                f"got {penumbra_degrees!r}")
+        self.penumbra_degrees = float(penumbra_degrees)
+        self.penumbra_rays = _positive_int("penumbra_rays", penumbra_rays) if penumbra_degrees > 0 else 1
         # Only the used pixels' points, normals and faces are kept (an iterable of GBuffers is
         # read one at a time).
         self._valid, self._points, self._normals, self._faces = [], [], [], []
@@ -625,9 +641,28 @@ class LightVisibility:
         if directions.ndim != 3 or directions.shape[0] != count or directions.shape[2] != 3:
             raise InvlightError(f"directions must have shape (K, 3) or ({count}, K, 3); got "
                                 f"{describe_shape(directions.shape)}")
-        result = np.ones(self.shape + (directions.shape[1],), np.float32)
+        lights = directions.shape[1]
+        result = np.ones(self.shape + (lights,), np.float32)
         for i in range(count):
-            result[i][self._valid[i]] = light_visibility(
-                self.mesh, self._points[i], directions[i], face_index=self._faces[i], normals=self._normals[i],
-                engine=self.engine, offset=self.offset)
+            cone = self._cone(directions[i])  # (K × rays, 3)
+            seen = light_visibility(self.mesh, self._points[i], cone, face_index=self._faces[i],
+                                    normals=self._normals[i], engine=self.engine, offset=self.offset)
+            result[i][self._valid[i]] = seen.reshape(-1, lights, self.penumbra_rays).mean(axis=-1)
         return result
+
+    def _cone(self, directions):
+        """(K, 3) light directions → (K × rays, 3): each one's cone of rays (itself without a penumbra)."""
+        directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+        if self.penumbra_rays == 1:
+            return directions
+        rays = self.penumbra_rays
+        index = np.arange(rays) + 0.5
+        # Uniform in solid angle over the cap: cos θ uniform in [cos r, 1]; azimuths by the golden angle.
+        cos_theta = 1.0 - (1.0 - math.cos(math.radians(self.penumbra_degrees))) * index / rays
+        sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
+        azimuth = (2.0 * math.pi * _GOLDEN) * np.arange(rays)
+        tangent, bitangent = _tangent_frames(directions)
+        cone = (cos_theta[None, :, None] * directions[:, None, :]
+                + (sin_theta * np.cos(azimuth))[None, :, None] * tangent[:, None, :]
+                + (sin_theta * np.sin(azimuth))[None, :, None] * bitangent[:, None, :])
+        return cone.reshape(-1, 3)

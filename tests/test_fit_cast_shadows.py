@@ -181,3 +181,40 @@ def test_light_visibility_rays():
         light_visibility(box, points, np.ones((3, 2, 3)), normals=up)
     with pytest.raises(InvlightError, match=r"needs face_index or normals"):
         light_visibility(box, points, directions)
+
+
+def test_penumbra_is_the_blocked_fraction_of_the_light_disc():
+    """A disc light straight above (radius 10°) and a box from 1.5 to 2.5 above the ground that
+    ends at x = 0: the visibility of ground points near x = 0 equals the fraction of the cap's
+    directions whose ray passes beside the box, x + h tan θ cos φ ≥ 0 with h the height of the
+    edge it passes (the lower one, 1.5, from under the box; the upper one, 2.5, from beside it),
+    computed here without rays (10⁵ directions uniform in solid angle). 256 rays per pixel:
+    within 0.02; without a penumbra the same points get 0 or 1."""
+    trimesh = pytest.importorskip("trimesh")
+    from invlight.geometry import GBuffer
+    from invlight.transfer import LightVisibility
+
+    ground = trimesh.creation.box(extents=(10.0, 10.0, 0.2))
+    ground.apply_translation((0.0, 0.0, -0.1))
+    box = trimesh.creation.box(extents=(2.0, 4.0, 1.0))
+    box.apply_translation((-1.0, 0.0, 2.0))
+    mesh = trimesh.util.concatenate([ground, box])
+    xs = np.array([-1.0, -0.2, -0.05, 0.0, 0.05, 0.2, 1.0])
+    points = np.stack([xs, np.zeros_like(xs), np.zeros_like(xs)], axis=-1)
+    _, _, faces = trimesh.proximity.closest_point(mesh, points)
+    up = np.tile([0.0, 0.0, 1.0], (len(xs), 1)).astype(np.float32)
+    gbuffer = GBuffer(normals=up[None], mask=np.ones((1, len(xs)), bool), depth=np.ones((1, len(xs)), np.float32),
+                      points=points[None], face_index=np.asarray(faces, np.int64)[None])
+    radius = 10.0
+    soft = LightVisibility(mesh, [gbuffer], penumbra_degrees=radius, penumbra_rays=256)([[0.0, 0.0, 1.0]])
+    sharp = LightVisibility(mesh, [gbuffer])([[0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(0)
+    cos_theta = 1.0 - (1.0 - np.cos(np.radians(radius))) * rng.random(100_000)
+    phi = 2.0 * np.pi * rng.random(100_000)
+    slope = np.sqrt(1.0 - cos_theta**2) / cos_theta * np.cos(phi)
+    reference = np.array([np.mean(x + (1.5 if x <= 0 else 2.5) * slope >= 0.0) for x in xs])
+    np.testing.assert_allclose(soft[0, 0, :, 0], reference, atol=0.02)
+    assert reference[0] == 0.0 and reference[-1] == 1.0 and 0.4 < reference[3] < 0.6
+    assert set(np.unique(sharp)) <= {0.0, 1.0} and sharp[0, 0, 0, 0] == 0.0 and sharp[0, 0, -1, 0] == 1.0
+    with pytest.raises(InvlightError, match=r"penumbra_degrees must be a number in \[0, 90\)"):
+        LightVisibility(mesh, [gbuffer], penumbra_degrees=-1.0)
