@@ -11,15 +11,21 @@ edges, where it does not exist, so no gradient solver can move a light by its ca
 a loss with V inside is a staircase in ω. The solve therefore alternates (a fixed point on the
 set of shadowed pixels):
 
-0. the unshadowed fit (V ≡ 1: attached shadows only), with the directional model's start
-   search (the l ≤ 1 fit's dominant direction and four rotations, the guard against local
-   minima) → ω⁰;
+0. the unshadowed fit (V ≡ 1: attached shadows only) from each of the directional model's
+   starts (the l ≤ 1 fit's dominant direction and four rotations, the guard against local
+   minima; each refined on all pixels), the lowest RMS residual kept → ω⁰;
 1. i = 1, 2, …: V_i = V(x_p, ω^(i−1)) ray cast at the current directions; Levenberg–Marquardt
-   on (ω, I, A) with V_i fixed, one start at ω^(i−1) → ω^i;
-2. stop when V(x_p, ω^i) = V_i on every used pixel (the returned lights are the least-squares
-   fit under their own shadows: self-consistent), or after :data:`SHADOW_ITERATIONS`
-   re-solves (reported as not converged, with the number of pixels whose visibility still
-   changed).
+   on (ω, I, A) with V_i fixed, one start at ω^(i−1) → ω^i. Pixels whose visibility of a light
+   changes within r_i of its direction (cast on a cone of :data:`BAND_DIRECTIONS` directions)
+   are left out of that solve: a shadow edge passes them within the directions' current
+   uncertainty, r_i = twice the last step (5° at first, at least 0.05°). Without that band a
+   few edge pixels of the wrong visibility pull the lights just short of moving the edge past
+   them: a spurious fixed point (measured on the test scene: 0.65° and 1.5% off, RMS residual
+   15× the noise; with the band 0.007° and 0.02%, at the noise);
+2. stop when V(x_p, ω^i) = V_i and the band is unchanged on every used pixel (the returned
+   lights are the least-squares fit under their own shadows: self-consistent), or after
+   :data:`SHADOW_ITERATIONS` re-solves (reported as not converged, with the number of pixels
+   whose visibility still changed).
 
 With V_i fixed the model is the plain directional one with each light's column multiplied by
 V_i, so the re-solves keep everything of :func:`invlight.fit._directional.solve_directional`
