@@ -77,6 +77,8 @@ __all__ = [
     "vertex_transfer",
     "unshadowed_transfer",
     "shade_transfer",
+    "light_visibility",
+    "LightVisibility",
     "DEFAULT_CHUNK_RAYS",
 ]
 
@@ -471,3 +473,196 @@ def shade_transfer(coeffs, transfer, *, albedo=1.0):
     dtype = jnp.result_type(coeffs.dtype, transfer.dtype, *(() if scalar else (albedo.dtype,)))
     energy = transfer[..., :terms].astype(dtype) @ coeffs.astype(dtype)
     return (albedo if scalar else albedo.astype(dtype)) * energy / jnp.pi
+
+
+def light_visibility(mesh, points, directions, *, face_index=None, normals=None, engine: str = "auto",
+                     offset: float = 1e-4, chunk_rays: int = DEFAULT_CHUNK_RAYS) -> np.ndarray:
+    """V(x_p, ω_k): whether a ray from each point towards each distant light escapes the mesh.
+
+    The visibility of a point light at infinity (a sun, a lamp far away), by one ray per point
+    and direction: the sharp cast shadow of ``model="directional"``
+    (:func:`invlight.fit.fit_lighting` with ``visibility=``). A transfer vector cannot stand
+    in for it: Σ_lm T_lm(x) Y_lm(ω) is a band-limited, smoothed visibility (7–16% off the
+    ray-cast one at orders 8 to 2, and it would lose the exact attached shadow max(0, n·ω)).
+    The rays follow :func:`invlight.render.blocked_irradiance`: they start at x + ε × the face
+    normal (ε = ``offset`` × ``mesh.scale``), and a direction below the point's face plane or
+    its shading normal is not cast and counts as visible (the cosine max(0, n·ω) already
+    removes it, and a ray there would hit the surface's own neighbourhood).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The occluders.
+    points : (P, 3) float
+        Surface points, world frame (float64 keeps the offset meaningful).
+    directions : (K, 3) or (P, K, 3) float
+        Unit directions towards the lights, one set for all points or one per point.
+    face_index : (P,) int, optional, keyword-only
+        The face of ``mesh`` each point lies on: rays start along its face normal, and
+        directions below its plane are visible. Without it, along ``normals``.
+    normals : (P, 3) float, optional, keyword-only
+        Shading normals: directions with n·ω ≤ 0 are not cast (visible). Needed without
+        ``face_index``.
+    engine : {"auto", "embree", "triangle"}, keyword-only
+    offset : float, keyword-only
+        Ray start offset relative to ``mesh.scale``.
+    chunk_rays : int, keyword-only
+        The most rays cast at once (memory bound).
+
+    Returns
+    -------
+    (P, K) bool
+        True where the light is seen (not blocked).
+    """
+    mesh = check_mesh(mesh)
+    chunk_rays = _positive_int("chunk_rays", chunk_rays)
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvlightError(f"points must have shape (P, 3); got {describe_shape(points.shape)}")
+    count = len(points)
+    directions = np.asarray(directions, np.float64)
+    if directions.ndim == 2 and directions.shape[-1] == 3:
+        directions = np.broadcast_to(directions[None], (count,) + directions.shape)
+    if directions.ndim != 3 or directions.shape[0] != count or directions.shape[2] != 3:
+        raise InvlightError(f"directions must have shape (K, 3) or (P, K, 3) with P = {count}; got "
+                            f"{describe_shape(directions.shape)}")
+    if not np.all(np.isfinite(directions)):
+        raise InvlightError("directions must be finite")
+    if not (isinstance(offset, (int, float)) and not isinstance(offset, bool) and math.isfinite(offset)
+            and offset > 0):
+        raise InvlightError(f"offset must be a finite number > 0 (relative to the mesh size); got {offset!r}")
+    directions = directions / np.maximum(np.linalg.norm(directions, axis=-1, keepdims=True), 1e-300)
+    if face_index is not None:
+        face_index = np.asarray(face_index)
+        if face_index.shape != (count,) or not np.issubdtype(face_index.dtype, np.integer):
+            raise InvlightError(f"face_index must be ({count},) integers, one face per point; got "
+                                f"{describe_shape(face_index.shape)} {face_index.dtype}")
+        if count and (np.any(face_index < 0) or np.any(face_index >= len(mesh.faces))):
+            raise InvlightError(f"face_index must name faces of the mesh (0 … {len(mesh.faces) - 1})")
+        lift = np.asarray(mesh.face_normals, np.float64)[face_index]
+    elif normals is None:
+        raise InvlightError("light_visibility needs face_index or normals (where the rays start from)")
+    else:
+        lift = None
+    cast = np.ones(directions.shape[:2], bool)
+    if normals is not None:
+        normals = np.asarray(normals, np.float64)
+        if normals.shape != points.shape:
+            raise InvlightError(f"normals must have the shape of points {describe_shape(points.shape)}; got "
+                                f"{describe_shape(normals.shape)}")
+        cast &= np.einsum("pkc,pc->pk", directions, normals) > 0
+        if lift is None:
+            lift = normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-300)
+    if face_index is not None:
+        cast &= np.einsum("pkc,pc->pk", directions, lift) > 0
+    visible = np.ones(directions.shape[:2], bool)
+    origins = points + (float(offset) * float(mesh.scale)) * lift
+    point_index, light_index = np.nonzero(cast)
+    if point_index.size:
+        intersector = ray_intersector(mesh, engine)
+        for start in range(0, point_index.size, chunk_rays):
+            rows, lights = point_index[start:start + chunk_rays], light_index[start:start + chunk_rays]
+            hit = np.asarray(intersector.intersects_any(origins[rows], directions[rows, lights]), bool)
+            visible[rows[hit], lights[hit]] = False
+    return visible
+
+
+class LightVisibility:
+    """The visibility of distant lights from every pixel of a capture: ``V(directions)``.
+
+    What ``fit_lighting(..., model="directional", visibility=V)`` calls to re-cast the shadow
+    rays at its current light directions (:func:`light_visibility` on each image's surface
+    points). Made by :func:`invlight.capture.image_normals` (``visibility=True``) from a mesh
+    and cameras, or from GBuffers directly.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh the GBuffers were rendered from (and the occluders).
+    gbuffers : iterable of GBuffer
+        One per image, from :func:`invlight.geometry.render_normals`, all of one size (H, W);
+        read once, one at a time.
+    engine, offset : see :func:`light_visibility`
+    penumbra_degrees : float, keyword-only
+        0 (default): a point light, one ray per pixel and light, sharp shadows. Above 0: a disc
+        light of this angular radius (the sun's is 0.27°), V the fraction of ``penumbra_rays``
+        directions spread uniformly over its cone (a golden-angle spiral on the spherical cap)
+        that escape: a soft penumbra. The cosine max(0, n·ω) stays the centre's (exact to
+        1 − cos r, 1e-5 for the sun).
+    penumbra_rays : int, keyword-only
+        Rays per pixel and light of the penumbra (the error of V is about 1/``penumbra_rays``).
+
+    Notes
+    -----
+    ``V(directions)`` with directions (K, 3) (the same lights for every image) or (N, K, 3)
+    (image i's lights) returns (N, H, W, K) float32: 1 where light k is seen from the pixel's
+    point, 0 where the mesh blocks it (in between in a penumbra), 1 on the background (unused
+    there).
+    """
+
+    def __init__(self, mesh, gbuffers, *, engine: str = "auto", offset: float = 1e-4,
+                 penumbra_degrees: float = 0.0, penumbra_rays: int = 32):
+        self.mesh = check_mesh(mesh)
+        self.engine, self.offset = engine, offset
+        if not (isinstance(penumbra_degrees, (int, float)) and not isinstance(penumbra_degrees, bool)
+                and 0 <= penumbra_degrees < 90):
+            raise InvlightError(f"penumbra_degrees must be a number in [0, 90) (the light's angular radius); "
+                                f"got {penumbra_degrees!r}")
+        self.penumbra_degrees = float(penumbra_degrees)
+        self.penumbra_rays = _positive_int("penumbra_rays", penumbra_rays) if penumbra_degrees > 0 else 1
+        # Only the used pixels' points, normals and faces are kept (an iterable of GBuffers is
+        # read one at a time).
+        self._valid, self._points, self._normals, self._faces = [], [], [], []
+        size = None
+        for g in gbuffers:
+            if not isinstance(g, GBuffer):
+                raise InvlightError(f"gbuffers must hold GBuffers from render_normals; got {type(g).__name__}")
+            if size is not None and np.shape(g.normals)[:2] != size:
+                raise InvlightError(f"gbuffers must share one image size; got {size} and {np.shape(g.normals)[:2]}")
+            size = np.shape(g.normals)[:2]
+            normals = np.asarray(g.normals, np.float64)
+            valid = np.asarray(g.mask, bool) & np.all(np.isfinite(normals), axis=-1) & np.any(normals != 0, axis=-1)
+            faces = np.asarray(g.face_index)[valid]
+            if np.any(faces < 0) or np.any(faces >= len(self.mesh.faces)):
+                raise InvlightError("gbuffers must come from render_normals of this mesh (face indices out of range)")
+            self._valid.append(valid)
+            self._points.append(np.asarray(g.points, np.float64)[valid])
+            self._normals.append(normals[valid])
+            self._faces.append(faces)
+        if size is None:
+            raise InvlightError("gbuffers is empty: give one GBuffer per image")
+        self.shape = (len(self._valid),) + tuple(size)
+
+    def __call__(self, directions) -> np.ndarray:
+        directions = np.asarray(directions, np.float64)
+        count = self.shape[0]
+        if directions.ndim == 2:
+            directions = np.broadcast_to(directions, (count,) + directions.shape)
+        if directions.ndim != 3 or directions.shape[0] != count or directions.shape[2] != 3:
+            raise InvlightError(f"directions must have shape (K, 3) or ({count}, K, 3); got "
+                                f"{describe_shape(directions.shape)}")
+        lights = directions.shape[1]
+        result = np.ones(self.shape + (lights,), np.float32)
+        for i in range(count):
+            cone = self._cone(directions[i])  # (K × rays, 3)
+            seen = light_visibility(self.mesh, self._points[i], cone, face_index=self._faces[i],
+                                    normals=self._normals[i], engine=self.engine, offset=self.offset)
+            result[i][self._valid[i]] = seen.reshape(-1, lights, self.penumbra_rays).mean(axis=-1)
+        return result
+
+    def _cone(self, directions):
+        """(K, 3) light directions → (K × rays, 3): each one's cone of rays (itself without a penumbra)."""
+        directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+        if self.penumbra_rays == 1:
+            return directions
+        rays = self.penumbra_rays
+        index = np.arange(rays) + 0.5
+        # Uniform in solid angle over the cap: cos θ uniform in [cos r, 1]; azimuths by the golden angle.
+        cos_theta = 1.0 - (1.0 - math.cos(math.radians(self.penumbra_degrees))) * index / rays
+        sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
+        azimuth = (2.0 * math.pi * _GOLDEN) * np.arange(rays)
+        tangent, bitangent = _tangent_frames(directions)
+        cone = (cos_theta[None, :, None] * directions[:, None, :]
+                + (sin_theta * np.cos(azimuth))[None, :, None] * tangent[:, None, :]
+                + (sin_theta * np.sin(azimuth))[None, :, None] * bitangent[:, None, :])
+        return cone.reshape(-1, 3)
