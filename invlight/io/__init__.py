@@ -17,7 +17,7 @@ module              holds
                     :func:`read_lights`, :func:`read_exposure`, :func:`write_coefficients`,
                     :func:`coefficients_document`
 ``_dataset``        a fit's inputs from files: :func:`read_fit_inputs`, :class:`FitInputs`, ...
-``_stream``         the same files as a stream of fit chunks, one image at a time: :class:`ImageStream`, :class:`NpyMaps`
+``_stream``         the same files as a stream of fit chunks, one image at a time: :class:`ImageStream`, :class:`NpyMaps`, :func:`prefetched` (read-ahead thread)
 ``_envmap``         :func:`read_envmap` (an image file plus its map format)
 ``_mesh``           :func:`load_mesh`, :func:`write_mesh` (trimesh)
 ``_cameras``        :func:`read_cameras`, :func:`write_cameras`: camera files told apart by
@@ -68,7 +68,7 @@ from invlight.io._depth import read_depth_map
 from invlight.io._opencv_calibration import read_opencv_calibration, write_opencv_calibration
 from invlight.io._transforms import read_transforms, resolve_image_path, write_transforms
 from invlight.io._dataset import FitInputs, collect_image_paths, parse_albedo, read_fit_inputs, read_mask
-from invlight.io._stream import ImageStream, NpyMaps
+from invlight.io._stream import ImageStream, NpyMaps, prefetched
 from invlight.io._envmap import read_envmap
 from invlight.io._exr import write_exr
 from invlight.io._figures import labelled_panels_figure, signed_panels_figure, write_labelled_panels, write_signed_panels
@@ -134,6 +134,7 @@ __all__ = [
     "read_fit_inputs",
     "ImageStream",
     "NpyMaps",
+    "prefetched",
     "read_mask",
     "parse_albedo",
     # environment maps, meshes

@@ -11,8 +11,10 @@ resident set at one map.
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Iterable, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -22,7 +24,11 @@ from invlight.io._files import check_readable
 from invlight.io._images import read_image_with_info, read_normal_map
 from invlight.io._limits import check_array_size
 
-__all__ = ["ImageStream", "NpyMaps"]
+__all__ = ["ImageStream", "NpyMaps", "prefetched", "PREFETCH_BYTES"]
+
+#: The memory :class:`ImageStream`'s read-ahead may hold by default (images read, waiting to be
+#: summed): enough to keep reading while the fit compiles its sums at the start.
+PREFETCH_BYTES = 256 * 2**20
 
 
 class NpyMaps:
@@ -105,7 +111,11 @@ class ImageStream:
     clip_level : float, optional
         Linear value at and above which a pixel is saturated (left out of its chunk's mask).
     progress : callable, optional
-        ``progress(done, total, path)`` after each image.
+        ``progress(done, total, path)`` after each image (in the iterating thread).
+    prefetch : int, optional
+        Images read ahead by a background thread while the caller works on the current one
+        (:func:`prefetched`); 0 reads in the iterating thread. Default: as many as fit in
+        :data:`PREFETCH_BYTES` (at least 1, at most 8; 8 for 1024 × 1024 images).
 
     Attributes
     ----------
@@ -125,7 +135,10 @@ class ImageStream:
 
     def __init__(self, images: Sequence, normals, *, mask=None, albedo: Optional[str] = None,
                  colorspace: str = "auto", clip_level: Optional[float] = None,
-                 progress: Optional[Callable[[int, int, Path], None]] = None):
+                 progress: Optional[Callable[[int, int, Path], None]] = None,
+                 prefetch: Optional[int] = None):
+        if prefetch is not None and (isinstance(prefetch, bool) or not isinstance(prefetch, int) or prefetch < 0):
+            raise InvlightError(f"prefetch must be a non-negative integer (images read ahead); got {prefetch!r}")
         self.paths = collect_image_paths(images)
         if isinstance(normals, np.ndarray):
             self.normals_name = "the normal map"
@@ -159,6 +172,10 @@ class ImageStream:
             raise InvlightError(f"--albedo {albedo}: map is {self.albedo.shape[1]}×{self.albedo.shape[0]} pixels "
                                 f"but the images are {self.width}×{self.height}")
         self.colorspace, self.given_clip_level, self.progress = colorspace, clip_level, progress
+        if prefetch is None:  # a read chunk: RGBA float32 as decoded, (H, W, 3) float32 normals, mask
+            chunk_bytes = self.height * self.width * (4 * 4 + 3 * 4 + 1)
+            prefetch = max(1, min(8, PREFETCH_BYTES // max(chunk_bytes, 1)))
+        self.prefetch = prefetch
         self.encodings: list = []
         self.alpha_masked: list = []
         self.saturated_seen = False
@@ -184,31 +201,151 @@ class ImageStream:
             return self.maps
         return np.asarray(self.maps[index], np.float32)
 
+    def read_chunk(self, index: int):
+        """Read and check image ``index`` and its normals: ``(chunk, facts)``, the chunk
+        ``(images (1, H, W, 3), normals (H, W, 3), used (1, H, W) bool, albedo)`` and what the
+        pass records of it (``encoding``, ``masked`` pixels left out by alpha, ``saturated``,
+        ``integer``). Touches no state of the stream: the prefetch thread calls it."""
+        path = self.paths[index]
+        image, info = read_image_with_info(path, colorspace=self.colorspace, clip_level=self.given_clip_level,
+                                           allow_nonfinite=True, channels=4)
+        if image.shape[:2] != (self.height, self.width):
+            raise InvlightError(f"{path}: image is {image.shape[1]}×{image.shape[0]} pixels but "
+                                f"{self.normals_name} is {self.width}×{self.height}")
+        with np.errstate(invalid="ignore"):
+            used = image[..., 3] >= 1.0  # alpha is a mask (a file without alpha reads as 1)
+        image = image[..., :3]
+        masked = 0 if used.all() else int(np.sum(~used))
+        if self.mask is not None:
+            used &= self.mask if self.mask.ndim == 2 else self.mask[index]
+        saturated = False
+        if info.saturated is not None:
+            used &= ~info.saturated
+            saturated = bool(info.saturated.any())
+        facts = {"encoding": info.encoding, "masked": masked, "saturated": saturated,
+                 "integer": info.bit_depth is not None}
+        return (image[None], self.normals_of(index), used[None], self.albedo), facts
+
     def __iter__(self):
         encodings, alpha_masked = [], []
-        for index, path in enumerate(self.paths):
-            image, info = read_image_with_info(path, colorspace=self.colorspace, clip_level=self.given_clip_level,
-                                               allow_nonfinite=True, channels=4)
-            if image.shape[:2] != (self.height, self.width):
-                raise InvlightError(f"{path}: image is {image.shape[1]}×{image.shape[0]} pixels but "
-                                    f"{self.normals_name} is {self.width}×{self.height}")
-            with np.errstate(invalid="ignore"):
-                used = image[..., 3] >= 1.0  # alpha is a mask (a file without alpha reads as 1)
-            image = image[..., :3]
-            if not used.all():
-                alpha_masked.append((path, int(np.sum(~used))))
-            if self.mask is not None:
-                used &= self.mask if self.mask.ndim == 2 else self.mask[index]
-            if info.saturated is not None:
-                used &= ~info.saturated
-                self.saturated_seen = self.saturated_seen or bool(info.saturated.any())
-            self.integer_seen = self.integer_seen or info.bit_depth is not None
-            encodings.append(info.encoding)
-            normals = self.normals_of(index)
-            yield image[None], normals, used[None], self.albedo
-            if self.progress is not None:
-                self.progress(index + 1, len(self.paths), path)
+        # The next image is read (decoded, checked) by a thread while the fit sums this one:
+        # OpenEXR's decoding and numpy release the GIL. ``prefetch`` images ahead at most, so
+        # memory stays at a few images.
+        chunks = prefetched(map(self.read_chunk, range(len(self.paths))), depth=self.prefetch) \
+            if self.prefetch else map(self.read_chunk, range(len(self.paths)))
+        try:
+            for index, (chunk, facts) in enumerate(chunks):
+                path = self.paths[index]
+                if facts["masked"]:
+                    alpha_masked.append((path, facts["masked"]))
+                self.saturated_seen = self.saturated_seen or facts["saturated"]
+                self.integer_seen = self.integer_seen or facts["integer"]
+                encodings.append(facts["encoding"])
+                yield chunk
+                if self.progress is not None:
+                    self.progress(index + 1, len(self.paths), path)
+        finally:
+            if hasattr(chunks, "close"):
+                chunks.close()  # a pass left early (an error in the fit) stops the reading thread
         self.encodings, self.alpha_masked = encodings, alpha_masked
+
+def prefetched(items: Iterable, *, depth: int = 1) -> Iterator:
+    """The items of ``items`` in order, produced by a background thread up to ``depth`` ahead.
+
+    For reading files while the caller computes: the producer runs ``next(iter(items))`` in its
+    own thread (OpenEXR's decoding and numpy's work release the GIL, so they run beside the
+    caller's), and blocks once ``depth`` items wait, so at most ``depth`` + 1 items are alive
+    beyond the caller's. An exception raised while producing an item is raised here, in the
+    caller's thread, in that item's place. Closing the returned generator (or leaving a ``for``
+    loop over it by an exception) stops the producer: the thread ends after the item it is
+    producing, and ``items`` is closed if it is a generator.
+
+    Hand-written: ``concurrent.futures`` maps eagerly (it would read every file at once, the
+    memory a stream avoids), and no maintained library has a bounded, closable read-ahead.
+
+    Parameters
+    ----------
+    items : iterable
+    depth : int, keyword-only
+        Items produced ahead of the caller (≥ 1).
+
+    Returns
+    -------
+    iterator
+        The items of ``items``, in order; its ``close()`` stops the producer.
+    """
+    if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
+        raise InvlightError(f"depth must be a positive integer; got {depth!r}")
+    waiting: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def put(entry) -> bool:
+        while not stop.is_set():
+            try:
+                waiting.put(entry, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        source = iter(items)
+        try:
+            while not stop.is_set():
+                try:
+                    item = next(source)
+                except StopIteration:
+                    put((done, None))
+                    return
+                except BaseException as error:  # raised in the caller's thread, in order
+                    put((None, error))
+                    return
+                if not put((item, None)):
+                    return
+        finally:
+            close = getattr(source, "close", None)
+            if close is not None:
+                close()
+
+    thread = threading.Thread(target=produce, name="invlight-prefetch", daemon=True)
+    thread.start()
+    return _Prefetched(waiting, stop, thread, done)
+
+
+class _Prefetched:
+    """The caller's side of :func:`prefetched`: an iterator with ``close``."""
+
+    def __init__(self, waiting: queue.Queue, stop: threading.Event, thread: threading.Thread, done):
+        self.waiting, self.stop, self.thread, self.done = waiting, stop, thread, done
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        if self.stop.is_set():
+            raise StopIteration
+        item, error = self.waiting.get()
+        if error is not None:
+            self.close()
+            raise error
+        if item is self.done:
+            self.close()
+            raise StopIteration
+        return item
+
+    def close(self) -> None:
+        """Stop the producer and wait for its thread (it ends after the item it is producing)."""
+        self.stop.set()
+        while self.thread.is_alive():  # unblock a producer waiting on a full queue
+            try:
+                self.waiting.get(timeout=0.05)
+            except queue.Empty:
+                pass
+        self.thread.join()
+
+    def __del__(self):
+        self.stop.set()  # a producer blocked on a full queue sees it within 50 ms and ends
 
 
 def _is_stack(path: Path) -> bool:
