@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import collections.abc
 import dataclasses
+import threading
 from functools import partial
 
 import jax
@@ -132,7 +133,7 @@ def fit_stream(chunks, *, albedo=1.0, albedo_known: bool = True, clip_level: flo
     if not np.all(np.isfinite(default_albedo)):
         raise InvlightError(f"albedo must be finite; got {default_albedo.tolist()}")
 
-    first = accumulate(chunks, default_albedo, thresholds, None)
+    first = accumulate(chunks, default_albedo, thresholds, None, warm=ridge)
     coeffs, rms = first.solve(ridge)
     if clip_level is not None:
         rule = (clip_level, coeffs, rms)
@@ -324,24 +325,42 @@ class Sums:
                 scores[c] = rows.T @ (rows * weighted[:, c : c + 1])
             scores *= self.used / self.kept_count
         n = max(self.used, 1)
+        return finished_result(self.dtype, coeffs, ridge, gram=self.gram, hessian=self.gram + ridge * n * np.eye(9),
+                               scores=scores, shared=self.shared, used=float(self.used), rms=rms,
+                               mean_value=self.total / n)
 
-        def cast(array):
-            return jnp.asarray(array, dtype)
 
-        return finish(
-            cast(coeffs),
-            gram=cast(self.gram),
-            hessian=cast(self.gram + ridge * n * np.eye(9)),
-            scores=cast(scores),
-            shared=cast(self.shared),
-            used=cast(float(self.used)),
-            scale=cast(1.0),
-            rms=cast(rms),
-            mean_value=cast(self.total / n),
-            robust_scale=jnp.full((self.channels,), jnp.nan, dtype),
-            outlier_fraction=jnp.full((self.channels,), jnp.nan, dtype),
-            ridge=ridge,
-        )
+def finished_result(dtype, coeffs, ridge: float, **sums) -> FitResult:
+    """The :class:`FitResult` of float64 sums (numpy) cast to ``dtype``: :func:`finish`."""
+    channels = coeffs.shape[1]
+    return finish(jnp.asarray(coeffs, dtype), scale=jnp.asarray(1.0, dtype),
+                  robust_scale=jnp.full((channels,), jnp.nan, dtype),
+                  outlier_fraction=jnp.full((channels,), jnp.nan, dtype), ridge=ridge,
+                  **{name: jnp.asarray(value, dtype) for name, value in sums.items()})
+
+
+def warm_finish(dtype, channels: int, ridge: float) -> threading.Thread:
+    """Trace, lower and compile (or load from the compilation cache) :func:`finished_result`
+    for ``channels`` and ``dtype`` in a background thread, on stand-in sums (an identity Gram
+    matrix): JAX's caches then hold the programs when the real sums arrive. This is a second or
+    more of a short streamed fit's fixed cost, done while the files are read (the reading thread
+    and XLA's work release the GIL)."""
+    eye = np.broadcast_to(np.eye(9), (channels, 9, 9))
+    stand_in = dict(gram=eye, hessian=eye, scores=eye, shared=np.eye(9), used=1.0, rms=np.ones(channels),
+                    mean_value=np.ones(channels))
+
+    x64 = bool(jax.config.jax_enable_x64)  # the caller's (thread-local) setting, as its own call will have
+
+    def run():
+        try:
+            with jax.enable_x64(x64):
+                jax.block_until_ready(finished_result(dtype, np.zeros((9, channels)), ridge, **stand_in))
+        except Exception:  # only a warm-up: the real call reports any error
+            pass
+
+    thread = threading.Thread(target=run, name="invlight-warm-finish", daemon=True)
+    thread.start()
+    return thread
 
 
 @partial(jax.jit, static_argnames=("ridge",))
@@ -371,9 +390,10 @@ def finish_chunk(sums, where, resolve, values, normals, selected, albedo, clip_r
     sums.keep_subsample(normals, values, albedo, selected, clip_rule)
 
 
-def accumulate(chunks, default_albedo, thresholds, clip_rule) -> Sums:
+def accumulate(chunks, default_albedo, thresholds, clip_rule, warm=None) -> Sums:
     """One pass over ``chunks``: their :class:`Sums`; ``clip_rule`` (clip, coeffs, rms) drops
-    the pixels predicted within 3 RMS of the clip (the second pass of a clipped fit)."""
+    the pixels predicted within 3 RMS of the clip (the second pass of a clipped fit); ``warm``
+    (the ridge) compiles the result's programs meanwhile (:func:`warm_finish`)."""
     sums = pending = None
     name_of = getattr(chunks, "chunk_name", None)  # a reader's name for a chunk (its file)
     for index, chunk in enumerate(chunks):
@@ -383,6 +403,8 @@ def accumulate(chunks, default_albedo, thresholds, clip_rule) -> Sums:
         if sums is None:
             dtype = jnp.float32 if np.finfo(dtype).bits < 32 else dtype
             sums = Sums(channels=values.shape[-1], dtype=dtype, budget=thresholds.sandwich_pixels)
+            if warm is not None and clip_rule is None:
+                warm_finish(dtype, sums.channels, warm)
         # The device sums this chunk while the next one is read (asynchronous dispatch).
         if pending is not None:
             finish_chunk(sums, *pending, clip_rule)
