@@ -295,6 +295,34 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     np.testing.assert_allclose(read_coefficients(outdir / "good2.json"), truths[9], atol=2e-4)
 
 
+def test_items_per_task_groups_large_batches_only():
+    """Small batches run one item per task; large ones share a task's cost among up to 8."""
+    assert [batch.items_per_task(n, 2) for n in (1, 10, 15, 16, 40, 200, 10**6)] == [1, 1, 1, 1, 2, 8, 8]
+    assert batch.items_per_task(200, 0) == 8 and batch.items_per_task(200, 32) == 1
+
+
+def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
+    """Groups of 3 items per task: every item its own record (a bad one failed, the others
+    ok), its own file, in manifest order; the items of a group ran on one worker, in order."""
+    folder, truths = data
+    items = rows(folder, [(i, f"g{i}") for i in range(7)])
+    items[4] = dict(items[4], images=str(folder / "nope.exr"))
+    seen = []
+    result = batch.fit_batch(items, tmp_path / "out", client=client, items_per_task=3,
+                             progress=lambda done, total, record: seen.append(record["id"]))
+    assert [r["id"] for r in result.records] == [f"g{i}" for i in range(7)]
+    assert [r["status"] for r in result.records] == ["ok"] * 4 + ["failed"] + ["ok"] * 2
+    assert sorted(seen) == sorted(f"g{i}" for i in range(7))
+    for group in ([0, 1, 2], [3, 4, 5], [6]):
+        assert len({result.records[i]["worker"] for i in group}) == 1
+        assert seen.index(f"g{group[0]}") <= seen.index(f"g{group[-1]}")
+    for i in (0, 6):
+        np.testing.assert_allclose(read_coefficients(tmp_path / "out" / f"g{i}.json"), truths[i], atol=2e-4)
+    assert_clean(tmp_path / "out", [f"g{i}" for i in range(7) if i != 4])
+    with pytest.raises(InvlightError, match="items_per_task must be a positive integer; got 0"):
+        batch.fit_batch(items, tmp_path / "out", client=client, items_per_task=0)
+
+
 def test_workers_compile_once_per_input_shape(client, data, tmp_path):
     """Counted with JAX's compilation monitoring event, per item on its worker: of the items of
     one shape, only each worker's first compiles anything; a new shape compiles again."""

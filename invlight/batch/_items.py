@@ -38,6 +38,7 @@ __all__ = [
     "compilation_count",
     "fit_item",
     "prefilter_item",
+    "run_items",
     "finished_record",
     "failed_record",
     "output_path",
@@ -300,6 +301,16 @@ def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
         return coeffs, item.frame, metadata, {}
 
     return _run_item(item, outdir, work)
+
+
+def run_items(function, items, outdir: str) -> list:
+    """``function(item, outdir)`` for each item of a group run as one Dask task: their records.
+
+    Grouping spares each item the scheduling of a task of its own (measured on 2 cores: about
+    10 ms of CPU per task in the worker's event loop, the scheduler and the client, against
+    about 50 ms for a 256 × 256 fit). Each item still publishes its own file and record.
+    """
+    return [function(item, outdir) for item in items]
 
 
 def check_prefilter_options(format: str, frame: str, order: int) -> None:

@@ -25,13 +25,15 @@ from invlight.batch._items import (
     one_line,
     output_path,
     prefilter_item,
+    run_items,
 )
 from invlight.batch._manifest import FitItem, ID_PATTERN, manifest_items, read_manifest
 from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
 
 __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
-           "default_workers", "pin_workers_to_cores", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT"]
+           "default_workers", "pin_workers_to_cores", "items_per_task", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT",
+           "MAX_ITEMS_PER_TASK"]
 
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
@@ -179,6 +181,22 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
         cluster.close()
 
 
+#: The most items one Dask task runs (:func:`items_per_task`).
+MAX_ITEMS_PER_TASK = 8
+
+
+def items_per_task(items: int, workers: int) -> int:
+    """How many items each Dask task of a batch runs: ``items / (8 × workers)``, between 1 and
+    :data:`MAX_ITEMS_PER_TASK`.
+
+    A task costs the worker's event loop, the scheduler and the client about 10 ms of CPU
+    (measured on 2 cores), a fifth of a 256 × 256 fit: grouped, that cost is shared. At least 8
+    tasks per worker keep the workers evenly busy to the end (a task is not split), and a
+    group of at most 8 keeps the progress bar moving; small batches run one item per task.
+    """
+    return max(1, min(MAX_ITEMS_PER_TASK, items // (8 * max(1, workers))))
+
+
 def _worker_environment() -> dict:
     """:data:`WORKER_ENVIRONMENT`, XLA flags of this process's environment kept (before ours)."""
     flags = " ".join(filter(None, [os.environ.get("XLA_FLAGS", ""), WORKER_ENVIRONMENT["XLA_FLAGS"]]))
@@ -197,7 +215,10 @@ def _remove_leftovers(outdir: Path, ids) -> None:
 
 def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume: bool,
          progress: Optional[Callable], client, scheduler, workers, connect_timeout,
-         standard_errors: bool) -> BatchResult:
+         standard_errors: bool, group_size: Optional[int] = None) -> BatchResult:
+    if group_size is not None and (isinstance(group_size, bool) or not isinstance(group_size, int)
+                                   or group_size < 1):
+        raise InvlightError(f"items_per_task must be a positive integer; got {group_size!r}")
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InvlightError(f"{outdir}: exists and is not a folder (the batch's output folder)")
@@ -241,16 +262,33 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
                 if path.exists() or path.is_symlink():
                     path.unlink()  # stale: another row's output, a broken file, or resume=False
             run = uuid.uuid4().hex[:8]
-            futures = {session.submit(function, item, str(outdir), key=f"invlight-{kind}-{item.id}-{run}",
-                                      pure=False): item for item in todo}
-            for future in as_completed(futures, loop=session.loop):
-                item = futures[future]
+            size = group_size or items_per_task(len(todo), sum(session.nthreads().values()))
+
+            def submit(group):  # the key names the group's first item (the killed-worker test reads it)
+                return session.submit(run_items, function, group, str(outdir), pure=False,
+                                      key=f"invlight-{kind}-{group[0].id}-{len(group)}-{run}")
+
+            futures = {submit(todo[i : i + size]): todo[i : i + size] for i in range(0, len(todo), size)}
+            running = as_completed(futures, loop=session.loop)
+            for future in running:
+                group = futures.pop(future)
                 try:
-                    record = future.result()
-                except Exception as error:  # KilledWorker, a lost scheduler: this item only
-                    record = failed_record(item.id, one_line(error))
-                records[item.id] = record
-                report(record)
+                    done = future.result()
+                except Exception as error:  # KilledWorker, a lost scheduler
+                    if len(group) > 1:
+                        # One item of the group may be what kills workers: each item again on
+                        # its own, so that only that one fails (items already written are
+                        # found and reported, not fitted again).
+                        for item in group:
+                            single = submit([item])
+                            futures[single] = [item]
+                            running.add(single)
+                        future.release()
+                        continue
+                    done = [failed_record(group[0].id, one_line(error))]
+                for record in done:
+                    records[record["id"]] = record
+                    report(record)
                 future.release()
     outdir.mkdir(exist_ok=True)
     _remove_leftovers(outdir, ids)
@@ -261,7 +299,8 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
 
 def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
               workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
-              resume: bool = True, progress: Optional[Callable] = None) -> BatchResult:
+              resume: bool = True, progress: Optional[Callable] = None,
+              items_per_task: Optional[int] = None) -> BatchResult:
     """Fit every row of ``manifest`` on a Dask cluster: ``OUTDIR/<id>.json`` and the summary.
 
     Parameters
@@ -279,6 +318,9 @@ def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
         False refits everything.
     progress : callable, keyword-only, optional
         ``progress(done, total, record)`` after each item.
+    items_per_task : int, keyword-only, optional
+        Items run by one Dask task; default :func:`items_per_task` of the batch's size and the
+        cluster's worker threads. A group whose worker dies is run again item by item.
 
     Returns
     -------
@@ -298,7 +340,7 @@ def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
         items = rows if rows and all(isinstance(r, FitItem) for r in rows) else manifest_items(rows)
     return _run(items, Path(outdir), fit_item, kind="fit", resume=resume, progress=progress,
                 client=client, scheduler=scheduler, workers=workers,
-                connect_timeout=connect_timeout, standard_errors=True)
+                connect_timeout=connect_timeout, standard_errors=True, group_size=items_per_task)
 
 
 def prefilter_items(maps: Sequence, *, format: str = "auto", frame: str = "world", order: int = 2) -> list:
@@ -330,7 +372,8 @@ def prefilter_items(maps: Sequence, *, format: str = "auto", frame: str = "world
 def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str = "world",
                     order: int = 2, client=None, scheduler: Optional[str] = None,
                     workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
-                    resume: bool = True, progress: Optional[Callable] = None) -> BatchResult:
+                    resume: bool = True, progress: Optional[Callable] = None,
+                    items_per_task: Optional[int] = None) -> BatchResult:
     """Prefilter every map (RH01 eq 10) on a Dask cluster: ``OUTDIR/<name>.json`` and the summary.
 
     Parameters
@@ -343,7 +386,7 @@ def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str 
         As ``invlight prefilter --format/--frame``.
     order : int, keyword-only
         Highest SH degree L.
-    client, scheduler, workers, connect_timeout, resume, progress : keyword-only
+    client, scheduler, workers, connect_timeout, resume, progress, items_per_task : keyword-only
         As :func:`fit_batch`.
 
     Returns
@@ -353,5 +396,5 @@ def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str 
     items = prefilter_items(maps, format=format, frame=frame, order=order)
     return _run(items, Path(outdir), prefilter_item, kind="prefilter", resume=resume,
                 progress=progress, client=client, scheduler=scheduler, workers=workers,
-                connect_timeout=connect_timeout, standard_errors=False)
+                connect_timeout=connect_timeout, standard_errors=False, group_size=items_per_task)
 
