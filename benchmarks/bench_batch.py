@@ -13,8 +13,12 @@ operations (its intra-op pool). The workers are pinned to one core each (``dask_
 default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
 on both cores oversubscribe them.
 
-Run: ``python benchmarks/bench_batch.py [ITEMS] [--quick] [--unpinned]`` (from the repository;
-default 200 items; ``--quick``: 20, a check that it runs end to end in about a minute).
+Items are grouped per Dask task (:func:`invlight.batch.items_per_task`: 8 for 200 items on 2
+workers); ``--items-per-task 1`` gives every item its own task, for comparison.
+
+Run: ``python benchmarks/bench_batch.py [ITEMS] [--quick] [--unpinned] [--items-per-task N]``
+(from the repository; default 200 items; ``--quick``: 20, a check that it runs end to end in
+about a minute).
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ def make_dataset(folder: Path, count: int) -> list[dict]:
     return manifest
 
 
-def main(count: int = 200, *, pin_cores: bool = True) -> None:
+def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None) -> None:
     from invlight import batch
 
     folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
@@ -82,7 +86,7 @@ def main(count: int = 200, *, pin_cores: bool = True) -> None:
             cold = time.perf_counter() - start
             cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
             timed = time.perf_counter()
-            result = batch.fit_batch(items, folder / "batch", client=client)
+            result = batch.fit_batch(items, folder / "batch", client=client, items_per_task=items_per_task)
             parallel = time.perf_counter() - timed
             worker_cpu = sum(client.run(time.process_time).values()) - sum(cpu.values())
             affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
@@ -93,7 +97,9 @@ def main(count: int = 200, *, pin_cores: bool = True) -> None:
             per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1
         print(f"{count} per-image fits of {SIZE}x{SIZE} from EXR files, {time.strftime('%H:%M UTC', time.gmtime())}")
         print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
-        print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}):")
+        group = items_per_task or batch.items_per_task(count, 2)
+        print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}, "
+              f"{group} item{'s' if group > 1 else ''} per task):")
         print(f"                                   {parallel:7.2f} s  {count / parallel:6.1f} items/s  "
               f"= {loop / parallel:.2f}x the loop (target >= 1.7x)")
         # On a machine shared with other jobs the wall-time ratio says more about the load than
@@ -114,5 +120,8 @@ if __name__ == "__main__":
     parser.add_argument("items", nargs="?", type=int, default=200)
     parser.add_argument("--quick", action="store_true", help="20 items: check that it runs end to end")
     parser.add_argument("--unpinned", action="store_true", help="workers not pinned to one core each")
+    parser.add_argument("--items-per-task", type=int, default=None,
+                        help="items per Dask task (default: invlight.batch.items_per_task, 8 for 200 items)")
     arguments = parser.parse_args()
-    main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned)
+    main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned,
+         items_per_task=arguments.items_per_task)

@@ -48,6 +48,11 @@ WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
                       "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
 
 
+#: Dask settings of the local cluster's scheduler (in the calling process): its event-loop tick
+#: and system monitor at a slower pace (they only feed the dashboard and loop-latency warnings).
+SCHEDULER_CONFIG = {"distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "5s"}
+
+
 def pin_workers_to_cores(client) -> None:
     """Pin every worker of ``client``'s local cluster, now and restarted, to one core of this
     process's CPU set (worker ``i`` to core ``i mod cores``), on Linux; elsewhere, nothing.
@@ -164,8 +169,13 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
     # Dask sets MALLOC_TRIM_THRESHOLD_=65536 in its workers (to hand memory back sooner); setting
     # it at all turns off glibc's dynamic mmap threshold, so every image-sized array is a fresh
     # mmap and its pages are faulted in again: a fit then costs ~1.6x the CPU it costs in a
-    # plain process. None unsets it (Dask's own rule for pre-spawn-environ).
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+    # plain process. None unsets it (Dask's own rule for pre-spawn-environ). The scheduler, in
+    # this process, runs its event loop's latency tick (20 ms) and its system monitor (0.5 s, for
+    # the dashboard this cluster does not have) at a slower pace: at Dask's defaults an idle
+    # cluster cost this process 60-80 ms of CPU per second, 15 ms so (measured on 2 loaded
+    # cores), CPU the workers' fits need.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                          **SCHEDULER_CONFIG}):
         cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
                                processes=True, dashboard_address=None, silence_logs=logging.ERROR,
                                env=_worker_environment())
