@@ -350,6 +350,9 @@ def warm_finish(dtype, channels: int, ridge: float) -> threading.Thread:
                     mean_value=np.ones(channels))
 
     x64 = bool(jax.config.jax_enable_x64)  # the caller's (thread-local) setting, as its own call will have
+    # float64 data without x64 becomes float32 in the real call (with JAX's warning there): the
+    # stand-ins are cast here, so the warm-up compiles the same programs and warns of nothing.
+    dtype = jax.dtypes.canonicalize_dtype(dtype)
 
     def run():
         try:
