@@ -13,6 +13,11 @@ operations (its intra-op pool). The workers are pinned to one core each (``dask_
 default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
 on both cores oversubscribe them.
 
+Last figures: idle 2 cores, one item per task: 0.97× (CPU per item 89 ms in the workers, 72 ms
+in the loop). Grouped (8 per task), load average 22 on 2 cores: 4.9 against 6.0 items/s, 0.83×,
+CPU per item 80 ms against 67 ms (pinned workers share their one core with the other jobs while
+the loop's process may run on either: a loaded machine says little about this ratio).
+
 Items are grouped per Dask task (:func:`invlight.batch.items_per_task`: 8 for 200 items on 2
 workers); ``--items-per-task 1`` gives every item its own task, for comparison.
 

@@ -13,6 +13,12 @@ Measured in the same run, on the same files:
   normals), timed inside a subprocess (imports excluded: in the floor's favour).
 
 Targets (issue 14): peak memory ≤ 1 GB for both sizes, wall time ≤ 2 × the read floor.
+
+Last figures: idle 2 cores, before the read-ahead thread: 48 views 8.7 s = 2.05× the 4.2 s read
+(cold 2.44×), 0.39 GB; 200 views 34.4 s = 1.63× the 21.1 s read, 0.40 GB. With the read-ahead
+(``ImageStream(prefetch=)``) and the result's programs compiled during the reading, the same 48
+files side by side with the code before at load average 17-19 (CPU-bound, no core free for the
+overlap): read 13.9-15.6 s, before 45.3 / 47.9 s, after 44.0 / 44.4 s; not yet measured idle.
 ``--in-memory`` also runs the in-memory fit on the same files (the memory it needs).
 
 The views: a unit sphere filling the frame, seen from Fibonacci directions, lit by a random
