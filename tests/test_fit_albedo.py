@@ -11,6 +11,8 @@ directional model's light step is the tested ``model="directional"`` fit.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -115,22 +117,52 @@ def test_regions_lie_within_one_paint(scene, estimate):
         assert len(paints) == 1, (label, paints)
 
 
-def test_cli_writes_one_file_per_image_and_the_albedo_map(scene, estimate, tmp_path):
+@pytest.mark.parametrize("suffix", [".exr", ".npy"])
+def test_cli_writes_one_file_per_image_and_the_albedo_map_that_albedo_reads(scene, estimate, tmp_path, suffix):
+    # Round trip: every format --albedo-out writes is read back by --albedo FILE: the CLI's fit
+    # of photo 0 with that map known is the library's fit with the map in memory.
     images, normals, _, _ = scene
     (tmp_path / "images").mkdir()
     for index, image in enumerate(images):
         write_exr(tmp_path / "images" / f"photo_{index}.exr", image)
     np.save(tmp_path / "normals.npy", normals)
+    albedo_file = tmp_path / f"albedo{suffix}"
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "--albedo",
-                                 "estimate", "--albedo-out", str(tmp_path / "albedo.exr"), "-o",
-                                 str(tmp_path / "c.json")])
+                                 "estimate", "--albedo-out", str(albedo_file), "-o", str(tmp_path / "c.json")])
     assert result.exit_code == 0, result.output
-    written = np.asarray(read_image(tmp_path / "albedo.exr"), np.float64)
+    written = np.load(albedo_file) if suffix == ".npy" else np.asarray(read_image(albedo_file), np.float64)
     np.testing.assert_allclose(written, estimate.albedo, rtol=1e-5, atol=1e-6)
     for index in range(6):
         coeffs, document = il.read_coefficients(tmp_path / f"c_{index:03d}.json", with_document=True)
         np.testing.assert_allclose(coeffs, np.asarray(estimate.coeffs[index]), rtol=1e-4, atol=1e-5)
         assert document["source"]["albedo"].startswith("estimate")
+    result = runner.invoke(app, ["fit", str(tmp_path / "images" / "photo_0.exr"), str(tmp_path / "normals.npy"),
+                                 "--albedo", str(albedo_file), "-o", str(tmp_path / "known.json")])
+    assert result.exit_code == 0, result.output
+    known = il.read_coefficients(tmp_path / "known.json")
+    library = np.asarray(fit_lighting(images[0], normals, albedo=estimate.albedo.astype(np.float32)).coeffs)
+    np.testing.assert_allclose(known, library, rtol=1e-4, atol=1e-5)
+    # Close to the estimate's own light (fitted with the region-constant albedo, not this map).
+    assert np.max(np.abs(known - np.asarray(estimate.coeffs[0]))) < 0.01 * np.max(np.abs(known))
+
+
+@pytest.mark.parametrize("array, message", [
+    (np.ones((SIZE, SIZE, 2), np.float32), "must be .H, W. or .H, W, 3. numbers"),
+    (np.full((SIZE, SIZE, 3), -1.0), "are negative, NaN or Inf"),
+    (np.ones((SIZE + 1, SIZE, 3)), "map is 40.41 pixels"),
+])
+def test_bad_albedo_npy_is_one_line_naming_the_file(scene, tmp_path, array, message):
+    images, normals, _, _ = scene
+    write_exr(tmp_path / "one.exr", images[0])
+    np.save(tmp_path / "normals.npy", normals)
+    np.save(tmp_path / "albedo.npy", array)
+    result = runner.invoke(app, ["fit", str(tmp_path / "one.exr"), str(tmp_path / "normals.npy"), "--albedo",
+                                 str(tmp_path / "albedo.npy"), "-o", str(tmp_path / "c.json")])
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "albedo" in lines[0], result.stderr
+    assert re.search(message, lines[0]), lines[0]
+    assert not (tmp_path / "c.json").exists()
 
 
 @pytest.mark.parametrize("arguments, message", [

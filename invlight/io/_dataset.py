@@ -122,11 +122,13 @@ def read_mask(path) -> np.ndarray:
 
 
 def parse_albedo(text: Optional[str]):
-    """The CLI's --albedo: "unknown", a number, "r,g,b", or an image file (a linear map).
+    """The CLI's --albedo: "unknown", a number, "r,g,b", or a map file: an image (EXR, PFM, ...;
+    8/16-bit codes decoded as any image) or a ``.npy`` of linear values (what ``--albedo-out``
+    writes, either format).
 
     Returns
     -------
-    albedo : float, (3,) float32 or (H, W, 3) float32
+    albedo : float, (3,) float32, or (H, W[, C]) float32
     known : bool
     """
     if text is None:
@@ -148,9 +150,34 @@ def parse_albedo(text: Optional[str]):
     path = Path(stripped)
     if not path.exists():
         raise InvlightError(f"--albedo {text!r}: not a number, r,g,b, unknown, or an existing map file")
+    if path.suffix.lower() == ".npy":
+        # The .npy that `invlight fit --albedo-out albedo.npy` writes (float64 (H, W, C)): linear
+        # reflectances as stored, 0 on the pixels it did not estimate.
+        return read_albedo_npy(path), True
     # An albedo map holds reflectances: read its codes as sRGB when it is an 8/16-bit image, as
     # for any other image (colorspace auto).
     return read_image(path), True
+
+
+def read_albedo_npy(path) -> np.ndarray:
+    """An albedo map stored as ``.npy``: (H, W) or (H, W, C) finite non-negative numbers.
+
+    Returns
+    -------
+    (H, W) or (H, W, C) float32
+    """
+    path = check_readable(path, "an albedo map (.npy)")
+    array = load_npy(path)
+    if not np.issubdtype(array.dtype, np.number) or array.ndim not in (2, 3) or (
+            array.ndim == 3 and array.shape[-1] not in (1, 3)):
+        raise InvlightError(f"{path}: an albedo map must be (H, W) or (H, W, 3) numbers; got "
+                            f"{describe_shape(array.shape)} {array.dtype}")
+    bad = ~np.isfinite(array) | (array < 0)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InvlightError(f"{path}: an albedo map must hold finite numbers >= 0; {int(bad.sum())} are "
+                            f"negative, NaN or Inf (first at index {first})")
+    return np.asarray(array, np.float32)
 
 
 def read_fit_inputs(
@@ -260,7 +287,7 @@ def read_fit_inputs(
     if opaque_masks is not None:
         mask_array = opaque_masks if mask_array is None else (mask_array & opaque_masks)
     albedo_value, known = parse_albedo(albedo)
-    if isinstance(albedo_value, np.ndarray) and albedo_value.ndim == 3:
+    if isinstance(albedo_value, np.ndarray) and albedo_value.ndim >= 2:
         if albedo_value.shape[:2] != (height, width):
             raise InvlightError(
                 f"--albedo {albedo}: map is {albedo_value.shape[1]}×{albedo_value.shape[0]} pixels "
