@@ -70,6 +70,12 @@ def estimate(scene):
     return fit_lighting(images, normals, albedo="estimate")
 
 
+@pytest.fixture(scope="module")
+def per_pixel_estimate(scene):
+    images, normals, _, _ = scene
+    return fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0})
+
+
 def relative_albedo_error(estimated, truth, used):
     """max |â/a − 1| over the used pixels after the best per-channel scale (the unobservable one)."""
     ratio = estimated[used] / truth[used]
@@ -92,12 +98,12 @@ def test_piecewise_constant_albedo_is_recovered_to_one_percent(scene, estimate):
     assert np.max(np.abs(coeffs - truth)) < 0.02 * np.max(np.abs(truth))
 
 
-def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, estimate):
+def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, per_pixel_estimate):
     # regions=0: a free albedo per pixel in the light steps. With the smooth factor g(n) fixed
     # by sparse gradients it is recovered to 1% (measured 0.2%); the naive estimate
     # (gauge_order 0) drifts along the near-degenerate direction albedo × g(n) (measured 5.6%).
     images, normals, albedo, _ = scene
-    gauged = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0})
+    gauged = per_pixel_estimate
     naive = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0, "gauge_order": 0,
                                                                             "iterations": 6})
     assert gauged.regions is None
@@ -118,17 +124,22 @@ def test_regions_lie_within_one_paint(scene, estimate):
 
 
 @pytest.mark.parametrize("suffix", [".exr", ".npy"])
-def test_cli_writes_one_file_per_image_and_the_albedo_map_that_albedo_reads(scene, estimate, tmp_path, suffix):
+def test_cli_writes_one_file_per_image_and_the_albedo_map_that_albedo_reads(scene, estimate, per_pixel_estimate,
+                                                                            tmp_path, suffix):
     # Round trip: every format --albedo-out writes is read back by --albedo FILE: the CLI's fit
-    # of photo 0 with that map known is the library's fit with the map in memory.
+    # of photo 0 with that map known is the library's fit with the map in memory. The .npy case
+    # also passes --albedo-regions 0: the library's regions=0 estimate.
     images, normals, _, _ = scene
     (tmp_path / "images").mkdir()
     for index, image in enumerate(images):
         write_exr(tmp_path / "images" / f"photo_{index}.exr", image)
     np.save(tmp_path / "normals.npy", normals)
     albedo_file = tmp_path / f"albedo{suffix}"
+    regions = ["--albedo-regions", "0"] if suffix == ".npy" else []
+    estimate = per_pixel_estimate if suffix == ".npy" else estimate
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "--albedo",
-                                 "estimate", "--albedo-out", str(albedo_file), "-o", str(tmp_path / "c.json")])
+                                 "estimate", *regions, "--albedo-out", str(albedo_file), "-o",
+                                 str(tmp_path / "c.json")])
     assert result.exit_code == 0, result.output
     written = np.load(albedo_file) if suffix == ".npy" else np.asarray(read_image(albedo_file), np.float64)
     np.testing.assert_allclose(written, estimate.albedo, rtol=1e-5, atol=1e-6)
@@ -169,6 +180,8 @@ def test_bad_albedo_npy_is_one_line_naming_the_file(scene, tmp_path, array, mess
     (["--albedo-out", "{root}/a.exr"], "--albedo-out needs --albedo estimate"),
     (["--albedo", "estimate", "--albedo-out", "{root}/a.png"], "must end in .exr or .npy"),
     (["--albedo", "estimate"], "needs N >= 2 images"),
+    (["--albedo-regions", "3"], "--albedo-regions needs --albedo estimate"),
+    (["--albedo", "estimate", "--albedo-regions", "-1"], "--albedo-regions must be an integer >= 0"),
 ])
 def test_bad_cli_options_give_one_line_and_no_output(scene, tmp_path, arguments, message):
     images, normals, _, _ = scene

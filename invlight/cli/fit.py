@@ -225,7 +225,7 @@ def _report_alpha(alpha_masked) -> None:
 
 def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip, robust, robust_scale, ridge,
                    nonnegative, per_image, transfer, model, lights, ambient, light_order=2, exposure="shared",
-                   estimate=False):
+                   estimate=False, albedo_options=None):
     """Every image read into memory (:func:`invlight.io.read_fit_inputs`), then one fit."""
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
@@ -260,6 +260,7 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
             ridge=ridge,
             nonnegative=nonnegative,
             per_image=per_image,
+            **({"albedo_options": albedo_options} if albedo_options is not None else {}),
             transfer=transfer,
             **({} if light_order == 2 else {"light_order": light_order}),
             **({} if exposure == "shared" else {"exposure": exposure}),
@@ -343,6 +344,10 @@ def fit(
     albedo_out: Optional[Path] = typer.Option(
         None, "--albedo-out", help="With --albedo estimate: write the estimated albedo map (.exr or .npy; "
         "(H, W, 3), mean 1 over the used pixels per channel, 0 elsewhere)."),
+    albedo_regions: Optional[int] = typer.Option(
+        None, "--albedo-regions", help="With --albedo estimate: the number of albedo regions (paints) the "
+        "light fits use, k-means of the first round's albedo (default 8); 0: a free albedo per pixel, for "
+        "a texture with no few distinct paints. The map written is per pixel either way."),
     colorspace: str = typer.Option(
         "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
@@ -443,6 +448,10 @@ def fit(
     estimate = albedo is not None and albedo.strip().lower() == "estimate"
     if albedo_out is not None and not estimate:
         raise InvlightError("--albedo-out needs --albedo estimate (it writes the estimated albedo map)")
+    if albedo_regions is not None and not estimate:
+        raise InvlightError("--albedo-regions needs --albedo estimate")
+    if albedo_regions is not None and albedo_regions < 0:
+        raise InvlightError(f"--albedo-regions must be an integer >= 0 (0: a per-pixel albedo); got {albedo_regions}")
     _check_output("--albedo-out", albedo_out, (".exr", ".npy"))
     if estimate:
         if shadows:
@@ -481,7 +490,8 @@ def fit(
                                         colorspace=colorspace, clip=clip, robust=robust, robust_scale=robust_scale,
                                         ridge=ridge, nonnegative=nonnegative, per_image=per_image, transfer=transfer,
                                         model=model, lights=lights, ambient=ambient, light_order=light_order,
-                                        exposure=exposure, estimate=estimate)
+                                        exposure=exposure, estimate=estimate,
+                                        albedo_options=None if albedo_regions is None else {"regions": albedo_regions})
         count = inputs.images.shape[0]
     success = np.atleast_1d(np.asarray(result.success))
     estimated = None

@@ -121,10 +121,12 @@ def fit_lighting(
         Known albedo: a constant, per channel, or a map. Default 1. ``"estimate"``: N ≥ 2
         images of one view (one (H, W, 3) normal map) under different lighting share one
         unknown per-pixel albedo, estimated with each image's own lighting
-        (:mod:`invlight.fit._albedo`: alternation, the albedo's smooth factor of the normal
-        fixed by sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult`.
-        ``albedo_options`` passes its settings (``gauge_order``, ``iterations``, ``tolerance``,
-        ``sample_pixels``).
+        (:mod:`invlight.fit._albedo`: alternation of per-image light fits and a closed-form
+        albedo, the light fits using an albedo constant over ``regions`` k-means regions of the
+        first round's albedo (8; 0: per pixel), the albedo's smooth factor of the normal fixed by
+        sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult` (with
+        ``rounds``, ``change``, ``converged``). ``albedo_options`` passes its settings
+        (``regions``, ``gauge_order``, ``iterations``, ``tolerance``, ``sample_pixels``).
     albedo_known : bool, keyword-only
         False when the albedo is known only up to a scale (per channel): the result is then
         lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.
