@@ -24,9 +24,21 @@ Regions (``regions=K``). Per-pixel freedom still lets the albedo absorb what the
 does not explain (highlights, interreflections), and that leaks into the lights. A painted object
 has a few paints: after the first round the per-pixel albedo is clustered into K regions (k-means
 of its logarithm, SciPy) and the light steps then use an albedo constant over each region, K × C
-unknowns that a smooth g(n) cannot hide in (each region spans many normals). Measured on
-DiLiGenT's cat (every 8th photo, least squares): 5.5° mean light direction error per-pixel,
-4.3° with K = 8 (uniform albedo: 11°).
+unknowns that a smooth g(n) cannot hide in (each region spans many normals).
+
+What limits it (DiLiGenT's cat, least squares, ``model="directional"``; measured 2026-12-16).
+This function, K = 8: every 8th photo 5.20° mean light direction error (max 7.95°), every 4th
+5.98° (median 5.85°, max 9.95°, intensity error 0.071; 4 rounds, converged: more rounds change
+nothing). A numpy re-implementation of the same alternation, every 4th photo: 5.99° (K = 8),
+6.16° (K = 16), 6.60° (per pixel), 5.42° (gauge order 3), 5.78° (no pixels within 20° of the
+mirror direction), 6.69° (Cauchy weights in both steps); uniform albedo 12.2°. The lights
+found are shifted together (every 8th photo: all by 5–7° towards +x), the albedo × g(n)
+direction. The region labels are the limit: with the labels of a k-means of DiLiGenT's
+albedo.pfm (derived from the calibrated lights, a diagnosis only) the same alternation gives
+2.24° (K = 8); with albedo.pfm itself held fixed 2.57° least squares, 1.40° Cauchy. Labels
+from the converged map (re-clustering after convergence, or in every round), from the
+images' chromaticity (the cat's paints are grey) or from a Retinex-thresholded map were
+tried and are no better (5.9–12°).
 
 Method: alternation (block coordinate descent), each block exact:
 1. lights given the albedo: every image's fit with that albedo known, by the existing solvers
