@@ -11,6 +11,8 @@ directional model's light step is the tested ``model="directional"`` fit.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -68,6 +70,12 @@ def estimate(scene):
     return fit_lighting(images, normals, albedo="estimate")
 
 
+@pytest.fixture(scope="module")
+def per_pixel_estimate(scene):
+    images, normals, _, _ = scene
+    return fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0})
+
+
 def relative_albedo_error(estimated, truth, used):
     """max |â/a − 1| over the used pixels after the best per-channel scale (the unobservable one)."""
     ratio = estimated[used] / truth[used]
@@ -90,12 +98,12 @@ def test_piecewise_constant_albedo_is_recovered_to_one_percent(scene, estimate):
     assert np.max(np.abs(coeffs - truth)) < 0.02 * np.max(np.abs(truth))
 
 
-def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, estimate):
+def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, per_pixel_estimate):
     # regions=0: a free albedo per pixel in the light steps. With the smooth factor g(n) fixed
     # by sparse gradients it is recovered to 1% (measured 0.2%); the naive estimate
     # (gauge_order 0) drifts along the near-degenerate direction albedo × g(n) (measured 5.6%).
     images, normals, albedo, _ = scene
-    gauged = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0})
+    gauged = per_pixel_estimate
     naive = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0, "gauge_order": 0,
                                                                             "iterations": 6})
     assert gauged.regions is None
@@ -115,28 +123,65 @@ def test_regions_lie_within_one_paint(scene, estimate):
         assert len(paints) == 1, (label, paints)
 
 
-def test_cli_writes_one_file_per_image_and_the_albedo_map(scene, estimate, tmp_path):
+@pytest.mark.parametrize("suffix", [".exr", ".npy"])
+def test_cli_writes_one_file_per_image_and_the_albedo_map_that_albedo_reads(scene, estimate, per_pixel_estimate,
+                                                                            tmp_path, suffix):
+    # Round trip: every format --albedo-out writes is read back by --albedo FILE: the CLI's fit
+    # of photo 0 with that map known is the library's fit with the map in memory. The .npy case
+    # also passes --albedo-regions 0: the library's regions=0 estimate.
     images, normals, _, _ = scene
     (tmp_path / "images").mkdir()
     for index, image in enumerate(images):
         write_exr(tmp_path / "images" / f"photo_{index}.exr", image)
     np.save(tmp_path / "normals.npy", normals)
+    albedo_file = tmp_path / f"albedo{suffix}"
+    regions = ["--albedo-regions", "0"] if suffix == ".npy" else []
+    estimate = per_pixel_estimate if suffix == ".npy" else estimate
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "--albedo",
-                                 "estimate", "--albedo-out", str(tmp_path / "albedo.exr"), "-o",
+                                 "estimate", *regions, "--albedo-out", str(albedo_file), "-o",
                                  str(tmp_path / "c.json")])
     assert result.exit_code == 0, result.output
-    written = np.asarray(read_image(tmp_path / "albedo.exr"), np.float64)
+    written = np.load(albedo_file) if suffix == ".npy" else np.asarray(read_image(albedo_file), np.float64)
     np.testing.assert_allclose(written, estimate.albedo, rtol=1e-5, atol=1e-6)
     for index in range(6):
         coeffs, document = il.read_coefficients(tmp_path / f"c_{index:03d}.json", with_document=True)
         np.testing.assert_allclose(coeffs, np.asarray(estimate.coeffs[index]), rtol=1e-4, atol=1e-5)
         assert document["source"]["albedo"].startswith("estimate")
+    result = runner.invoke(app, ["fit", str(tmp_path / "images" / "photo_0.exr"), str(tmp_path / "normals.npy"),
+                                 "--albedo", str(albedo_file), "-o", str(tmp_path / "known.json")])
+    assert result.exit_code == 0, result.output
+    known = il.read_coefficients(tmp_path / "known.json")
+    library = np.asarray(fit_lighting(images[0], normals, albedo=estimate.albedo.astype(np.float32)).coeffs)
+    np.testing.assert_allclose(known, library, rtol=1e-4, atol=1e-5)
+    # Close to the estimate's own light (fitted with the region-constant albedo, not this map).
+    assert np.max(np.abs(known - np.asarray(estimate.coeffs[0]))) < 0.01 * np.max(np.abs(known))
+
+
+@pytest.mark.parametrize("array, message", [
+    (np.ones((SIZE, SIZE, 2), np.float32), "must be .H, W. or .H, W, 3. numbers"),
+    (np.full((SIZE, SIZE, 3), -1.0), "are negative, NaN or Inf"),
+    (np.ones((SIZE + 1, SIZE, 3)), "map is 40.41 pixels"),
+])
+def test_bad_albedo_npy_is_one_line_naming_the_file(scene, tmp_path, array, message):
+    images, normals, _, _ = scene
+    write_exr(tmp_path / "one.exr", images[0])
+    np.save(tmp_path / "normals.npy", normals)
+    np.save(tmp_path / "albedo.npy", array)
+    result = runner.invoke(app, ["fit", str(tmp_path / "one.exr"), str(tmp_path / "normals.npy"), "--albedo",
+                                 str(tmp_path / "albedo.npy"), "-o", str(tmp_path / "c.json")])
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "albedo" in lines[0], result.stderr
+    assert re.search(message, lines[0]), lines[0]
+    assert not (tmp_path / "c.json").exists()
 
 
 @pytest.mark.parametrize("arguments, message", [
     (["--albedo-out", "{root}/a.exr"], "--albedo-out needs --albedo estimate"),
     (["--albedo", "estimate", "--albedo-out", "{root}/a.png"], "must end in .exr or .npy"),
     (["--albedo", "estimate"], "needs N >= 2 images"),
+    (["--albedo-regions", "3"], "--albedo-regions needs --albedo estimate"),
+    (["--albedo", "estimate", "--albedo-regions", "-1"], "--albedo-regions must be an integer >= 0"),
 ])
 def test_bad_cli_options_give_one_line_and_no_output(scene, tmp_path, arguments, message):
     images, normals, _, _ = scene
