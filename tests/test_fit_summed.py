@@ -20,7 +20,7 @@ import pytest
 
 from invlight.fit import SUM_CHUNK, SUMMED_PIXELS, FitThresholds, fit_lighting
 
-from helpers import design_numpy, directional_derivatives, random_lighting, render, sphere_view
+from helpers import A_HAT, design_numpy, directional_derivatives, eq3_exact, random_lighting, render, sphere_view
 
 #: 2 views of 300 × 300: 180 000 pixels, 3 chunks of SUM_CHUNK, the last one overlapping.
 LARGE = 300
@@ -64,7 +64,7 @@ def test_large_problem_takes_the_loop():
         looped = fit_lighting(images, normals, albedo=albedo, thresholds=looped_thresholds)
         one_pass = fit_lighting(images, normals, albedo=albedo, thresholds=one_pass_thresholds)
         assert int(looped.pixels_used) == int(one_pass.pixels_used) == int(np.sum(np.any(normals != 0, -1)))
-        assert int(looped.iterations) == int(one_pass.iterations) == 2  # the summed solver's count
+        assert int(looped.iterations) == int(one_pass.iterations) == 1  # float64 sums: no refinement
         for name in STATISTICS:
             np.testing.assert_allclose(
                 np.asarray(getattr(looped, name)), np.asarray(getattr(one_pass, name)), rtol=1e-10, atol=1e-14,
@@ -87,9 +87,9 @@ def test_summed_solver_equals_the_design_matrix_solver(size):
         designed = fit_lighting(images, normals, albedo=as_map, mask=mask, thresholds=thresholds)
         assert bool(summed.success) and bool(designed.success)
         assert int(summed.pixels_used) == int(designed.pixels_used) == int(np.sum(mask & np.any(normals != 0, -1)))
-        # Two views cover most of the sphere: one refinement step (the summed solver), against
-        # the design-matrix solver's fixed two.
-        assert int(summed.iterations) == 2 and int(designed.iterations) == 3
+        # One float64 solve (the summed solver), against the design-matrix solver's two
+        # refinement steps.
+        assert int(summed.iterations) == 1 and int(designed.iterations) == 3
         for name in STATISTICS:
             np.testing.assert_allclose(
                 np.asarray(getattr(summed, name)), np.asarray(getattr(designed, name)), rtol=1e-9, atol=1e-13,
@@ -106,27 +106,28 @@ def test_summed_solver_equals_the_design_matrix_solver(size):
 
 @pytest.mark.slow
 def test_large_float32_single_view_recovers_to_solver_precision():
-    # 640 × 640: 322 000 used pixels in float32 sums over 5 chunks; one view is ill-conditioned
-    # (so the second refinement step runs).
+    # 640 × 640: 322 000 used pixels of float32 data, summed in float64 over 5 chunks; one view
+    # is ill-conditioned (the float32 sums needed two refinement passes there). Noiseless, so
+    # the residuals are summed again directly (their from-sums difference would cancel).
     truth = random_lighting(32)
     normals = sphere_view(640, (0.3, -0.2, 1.0))
     result = fit_lighting(render(truth, normals), normals)
     assert bool(result.success), result.message
-    assert int(result.iterations) == 3
+    assert int(result.iterations) == 1
     np.testing.assert_allclose(np.asarray(result.coeffs), truth, rtol=0, atol=2e-5)
     assert float(np.max(np.asarray(result.rms))) < 2e-6
 
 
 @pytest.mark.slow
 def test_large_per_image_fits_equal_separate_fits():
-    # vmap over images of the looped sums and of the conditional refinement.
+    # vmap over images of the looped sums and of the conditional second pass of the residuals.
     truth, normals, albedo, images = _two_views(LARGE, np.float32, seed=33)
     batched = fit_lighting(images, normals, albedo=albedo, per_image=True)
     for i in range(2):
         single = fit_lighting(images[i], normals[i], albedo=albedo)
         np.testing.assert_allclose(np.asarray(batched.coeffs[i]), np.asarray(single.coeffs), rtol=0, atol=2e-5)
         np.testing.assert_allclose(np.asarray(batched[i].rms), np.asarray(single.rms), rtol=1e-4)
-        assert int(batched.iterations[i]) == int(single.iterations) == 3  # one view each
+        assert int(batched.iterations[i]) == int(single.iterations) == 1
 
 
 @pytest.mark.slow
@@ -221,3 +222,32 @@ def test_half_precision_data_are_fitted_in_float32():
     assert int(half.pixels_used) == int(np.sum(np.any(normals != 0, -1)))
     # The data's own rounding (float16: 3 decimal digits) is what is left.
     np.testing.assert_allclose(np.asarray(half.coeffs), truth, rtol=0, atol=5e-3)
+
+
+@pytest.mark.parametrize("brightness, noise", [(1e4, 0.01), (1e4, 0.0), (1e-12, 0.01), (1e-12, 0.0)],
+                         ids=["bright-noisy", "bright-noiseless", "dim-noisy", "dim-noiseless"])
+def test_residuals_from_the_sums_equal_the_direct_ones(brightness, noise):
+    # float32 data, the summed solver on two small views (summed_pixels=0: one compiled shape for
+    # all four cases). With 1% noise the residual sum of squares comes from the float64 sums,
+    # Σ v² − 2 L·b + Lᵀ G L; noiseless, the residuals are the data's float32 rounding, ~1e-8 of
+    # the values, whose square (1e-16 Σ v²) that difference cannot hold, and the residuals are
+    # summed again directly. Either way the RMS must be numpy's at its float64 least-squares
+    # solution (the design from the closed-form constants of eq 3, independent of invlight),
+    # at 10⁴ and at 10⁻¹² times the brightness (the data scale).
+    rng = np.random.default_rng(40)
+    truth = random_lighting(40)
+    normals = np.stack([sphere_view(48, (0.4, 0.1, 1.0)), sphere_view(48, (-0.5, 0.3, -1.0))])
+    clean = np.asarray(render(truth, normals), np.float64)
+    images = (brightness * (clean + noise * rng.normal(size=clean.shape))).astype(np.float32)
+    result = fit_lighting(images, normals, thresholds=FitThresholds(summed_pixels=0))
+    assert bool(result.success), result.message
+    assert int(result.iterations) == 1 and result.rms.dtype == np.float32
+    used = np.any(normals != 0, axis=-1).reshape(-1)
+    unit = normals.reshape(-1, 3)[used].astype(np.float64)
+    design = eq3_exact(unit / np.linalg.norm(unit, axis=-1, keepdims=True)) * A_HAT / np.pi
+    values = images.reshape(-1, 3)[used].astype(np.float64)
+    solution, *_ = np.linalg.lstsq(design, values, rcond=None)
+    reference = np.sqrt(np.mean((values - design @ solution) ** 2, axis=0))
+    assert np.all(reference > 0)
+    np.testing.assert_allclose(np.asarray(result.rms), reference, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(result.coeffs), solution, rtol=0, atol=1e-6 * brightness)

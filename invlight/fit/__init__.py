@@ -17,8 +17,9 @@ pixels (corrected semi-normal equations): forming AᵀA squares the condition nu
 design matrix, and a single view is ill-conditioned (PAPER.md), so without it float32 would lose
 digits. With a constant (or per-channel) albedo the normal equations come from sums over the
 pixels, never forming the (M, 9) design: the Gram matrix from 25 moments of the normals, every
-sum accumulated chunk by chunk in one loop over the pixels (``_summed``); one
-refinement step, a second where the system is ill-conditioned. An albedo map builds the design
+sum accumulated in float64 chunk by chunk in one loop over the pixels (``_summed``), then one
+float64 solve (no refinement needed) and the residual sum of squares from the same sums. An
+albedo map builds the design
 (``_linear``), with two refinement steps; tests check the two give the same numbers. A robust
 loss (Huber, Cauchy) makes the problem nonlinear; it is solved by
 iteratively reweighted least squares written as an ``optimistix.fixed_point`` (see

@@ -13,7 +13,7 @@ import numpy as np
 
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.irradiance import check_normal_encoding
-from invlight.fit._config import FitConfig
+from invlight.fit._config import COMPILER_OPTIONS, FitConfig
 from invlight.fit._vocabulary import EXPOSURES, METHODS, MODELS, ROBUST_LOSSES, FitThresholds
 from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._directional import fit_directional
@@ -324,7 +324,7 @@ def fit_lighting(
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
-    solve = fit_jit
+    solve = fit_jit_fast if concrete else fit_jit
     axis = sharded_batch_axis(images) if config.summed and not config.per_image else None
     if axis is not None:  # a joint fit of images sharded over devices: per-device sums, psum
         solve = partial(fit_sharded, axis=axis)
@@ -418,8 +418,7 @@ def floating(array):
     return array if jnp.issubdtype(array.dtype, jnp.floating) else array.astype(jnp.result_type(float))
 
 
-@partial(jax.jit, static_argnames=("config",))
-def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfer=None) -> FitResult:
+def fit_body(images, normals, mask, saturated, albedo, config: FitConfig, transfer=None) -> FitResult:
     if images.ndim == 3:
         images = images[None]
     count, height, width, channels = images.shape
@@ -476,3 +475,11 @@ def fit_jit(images, normals, mask, saturated, albedo, config: FitConfig, transfe
         if config.albedo_layout[1] > 1 or config.albedo_layout[0] > 1:
             albedo = jnp.broadcast_to(albedo, (count, pixels, albedo.shape[-1])).reshape(1, count * pixels, -1)
     return solve_censored(values, weights, basis, albedo, config)
+
+
+#: The fitted program. ``fit_lighting`` calls :data:`fit_jit_fast` (the same program compiled
+#: with :data:`~invlight.fit._config.COMPILER_OPTIONS`) on concrete inputs; under a caller's
+#: ``jax.jit``, ``grad`` or ``vmap`` JAX takes compiler options from the outermost program only,
+#: so there it is this one.
+fit_jit = jax.jit(fit_body, static_argnames=("config",))
+fit_jit_fast = jax.jit(fit_body, static_argnames=("config",), compiler_options=COMPILER_OPTIONS)

@@ -6,6 +6,21 @@ import equinox as eqx
 
 from invlight.fit._vocabulary import FitThresholds
 
+#: XLA options of the compiled fits (``jax.jit(..., compiler_options=...)``): on the CPU, LLVM
+#: may reassociate floating-point arithmetic (XLA's fast math with NaN, Inf, division and
+#: functions honoured: reassociation, contraction into FMAs and no signed zeros, nothing else),
+#: so that the summed solver's variadic pixel sums vectorise; XLA emits them as a scalar loop
+#: otherwise, 2–3× slower on 10⁶ pixels (benchmarks/bench_fit_floor.py). Sums then differ from
+#: a sequential order in their last bits; NaN and Inf still propagate (tests/test_fit.py). Other
+#: backends ignore these CPU options.
+COMPILER_OPTIONS = {
+    "xla_cpu_enable_fast_math": True,
+    "xla_cpu_fast_math_honor_nans": True,
+    "xla_cpu_fast_math_honor_infs": True,
+    "xla_cpu_fast_math_honor_division": True,
+    "xla_cpu_fast_math_honor_functions": True,
+}
+
 
 class FitConfig(eqx.Module):
     """Static configuration of a fit (hashable: it is a jit static argument)."""

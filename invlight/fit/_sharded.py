@@ -2,9 +2,10 @@
 equations and ``lax.psum`` adds them up (``jax.shard_map``); the 9 × 9 solves, replicated, are
 the unsharded ones.
 
-The summed solver (:func:`invlight.fit._summed.solve_summed`) is written as passes of sums over
-the pixels (the Gram matrix's moments and right-hand sides, then the refinement's residual
-sums); here each pass is a ``shard_map`` of the solver's own loop (:func:`looped_sums`) over
+The summed solver (:func:`invlight.fit._summed.solve_summed`) is written as passes of float64
+sums over the pixels (the Gram matrix's moments, the right-hand sides and the squares of the
+values; the residuals again only for nearly noiseless data); here each pass is a
+``shard_map`` of the solver's own loop (:func:`looped_sums`) over
 the device's share of the pixels followed by a ``psum``, so the numbers are the unsharded ones
 up to the order of the additions. The rest (the used-pixel rule, the sandwich's small subsample,
 the clip rule) is elementwise or small and left to ``jax.jit``'s partitioner. The images'

@@ -15,19 +15,28 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 
-from invlight.fit._vocabulary import REFINE_CONDITION
+from invlight.fit._vocabulary import FROM_SUMS_FRACTION
 from invlight.fit._design import monomial_scales, moment_map, moment_terms, monomials, unit_components
 from invlight.fit._inputs import below_clip
-from invlight.fit._linalg import normal_equations
+from invlight.fit._linalg import jacobi_scaled
 from invlight.fit._result import FitResult, FitStatus
 from invlight.fit._statistics import assemble_result, sandwich_scores_subsampled
 from invlight.irradiance import valid_normals
 
 
+def is_wide(arrays) -> bool:
+    """Whether any of ``arrays`` is 64-bit (the float64 sums of a float32 program)."""
+    return any(jnp.dtype(array.dtype).itemsize == 8 for array in arrays)
+
+
 def variadic_sum(arrays, axis: int):
-    zeros = tuple(jnp.zeros((), array.dtype) for array in arrays)
-    return list(jax.lax.reduce(tuple(arrays), zeros, lambda a, b: tuple(x + y for x, y in zip(a, b)), (axis,)))
+    # float64 operands keep float64 zeros even where JAX's x64 mode is off (a custom_jvp rule
+    # runs outside the solver's enable_x64 block).
+    with jax.enable_x64(is_wide(arrays)):
+        zeros = tuple(jnp.zeros((), array.dtype) for array in arrays)
+        return list(jax.lax.reduce(tuple(arrays), zeros, lambda a, b: tuple(x + y for x, y in zip(a, b)), (axis,)))
 
 
 def block_size(size: int, target: int) -> int:
@@ -76,7 +85,8 @@ def _variadic_pixel_sums_jvp(block_target, primals, tangents):
     # Sums are linear: the tangents' sums, as plain sums (JAX cannot transpose a variadic
     # reduce whose operands have symbolic-zero tangents, e.g. the selection's, under a loop).
     (arrays,), (dots,) = primals, tangents
-    return variadic_pixel_sums(block_target, arrays), tuple(jnp.sum(d) for d in dots)
+    with jax.enable_x64(is_wide(arrays)):
+        return variadic_pixel_sums(block_target, arrays), tuple(jnp.sum(d) for d in dots)
 
 
 def looped_sums(operands_of, inputs, thresholds):
@@ -126,17 +136,36 @@ def summed_censored(values, selected, normals, albedo, config, sum_pixels=looped
     return solve_summed(values, selected & keep, normals, albedo, config, sum_pixels)
 
 
+def wide_cholesky_solve(matrices, vectors):
+    """Solve M x = b per channel, float64 (C, K, K), (C, K) → (C, K), Jacobi-scaled Cholesky.
+
+    JAX's own Cholesky and triangular solves rather than lineax's (:func:`normal_equations`):
+    lineax's ``custom_jvp`` rules are traced when the fit is differentiated, outside the
+    solver's float64 block, and then fail on float64 operands. A singular system gives
+    non-finite coefficients, which :func:`assemble_result` reports.
+    """
+    jacobi, system = jacobi_scaled(matrices)
+    factor = jnp.linalg.cholesky(system)
+    scaled = (jacobi * vectors)[..., None]
+    half = jax.scipy.linalg.solve_triangular(factor, scaled, lower=True)
+    return jacobi * jax.scipy.linalg.solve_triangular(factor, half, lower=True, trans="T")[..., 0]
+
+
 def solve_summed(values, selected, normals, albedo, config, sum_pixels=looped_sums) -> FitResult:
-    """The linear fit with a constant albedo, from sums over the pixels (:func:`pixel_sums`).
+    """The linear fit with a constant albedo, from float64 sums over the pixels (:func:`pixel_sums`).
 
     values (N, M, C) (unselected pixels may hold anything, NaN included), selected (N, M)
     bool (valid normals only), normals (M, 3) or (N, M, 3), albedo (C,). The same solution and
-    statistics as :func:`invlight.fit._linear.solve` (tests compare them), in two or three
-    passes over the pixels (:func:`looped_sums`): one for the Gram matrix (from 25 moments of
-    the normals, see :func:`invlight.fit._design.moment_map`) and the right-hand sides, and one
-    per refinement step, which also gives the residual sum of squares. The sums are over the
-    design's columns up to constant factors (:func:`invlight.fit._design.monomials`), rescaled
-    afterwards.
+    statistics as :func:`invlight.fit._linear.solve` (tests compare them), in one pass over the
+    pixels (:func:`looped_sums`) that accumulates, in float64 whatever the data's dtype, the
+    count, 25 moments of the normals (the Gram matrix, :func:`invlight.fit._design.moment_map`),
+    the right-hand sides Σ q_k v_c and the squares Σ v_c². The 9 × 9 solves are float64 too, so
+    no refinement pass is needed, and the residual sum of squares comes from the same sums,
+    Σ r² = Σ v² − 2 L·b + Lᵀ G L (exact to ~1e-16 Σ v² × the summation's growth); only when the
+    residuals are below 10⁻³ of the values' RMS (``FROM_SUMS_FRACTION``: noiseless or badly
+    offset data, where that cancellation would cost digits) is Σ r² summed again directly, in a
+    second pass (``lax.cond``; under ``vmap`` both run). The sums are over the design's columns
+    up to constant factors (:func:`invlight.fit._design.monomials`), rescaled afterwards.
 
     ``sum_pixels`` takes the passes' sums (:func:`looped_sums` by default; for pixels sharded
     over devices, per-device sums added by ``psum``: :mod:`invlight.fit._sharded`).
@@ -144,111 +173,107 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=looped_su
     dtype = values.dtype
     channels = values.shape[-1]
     eps = jnp.finfo(dtype).eps
+    tiny = jnp.finfo(dtype).tiny
     thresholds = config.thresholds
-    factors = jnp.asarray(monomial_scales(), dtype)  # design column k = factors[k] q_k
-    outer = factors[:, None] * factors[None, :]
     # Flat per-pixel inputs (P = N·M pixels), the normals repeated per image when shared.
     flat_normals = jnp.broadcast_to(normals, selected.shape + (3,)).reshape(-1, 3)
     flat_values = values.reshape(-1, channels)
     flat_selected = jnp.ravel(selected)
     inputs = (flat_normals, flat_values, flat_selected)
+    # float64 inside a float32 program (jax.enable_x64 inside the trace: the data stay float32,
+    # only what is computed here is wide). float32 sums over 10⁶ pixels keep ~6 digits, which
+    # needed a refinement pass over the pixels and a second pass for the residuals.
+    with jax.enable_x64(True):
+        wide = jnp.float64
+        factors = jnp.asarray(monomial_scales(), wide)  # design column k = factors[k] q_k
+        outer = factors[:, None] * factors[None, :]
+        wide_albedo = albedo.astype(wide)
 
-    def rows_of(rows_normals, rows_values, rows_selected):
-        """The unit normals' components (x, y, z, 1), the monomials q (9 arrays) and the channel
-        values (C arrays) of some pixels, all 0 outside the selection."""
-        components = unit_components(rows_normals, rows_selected)
-        # The double where keeps cotangents of unused pixels zero (and NaN out of the sums).
-        values_of = [jnp.where(rows_selected, rows_values[:, c], 0.0) for c in range(channels)]
-        return components, monomials(*components), values_of
+        def rows_of(rows_normals, rows_values, rows_selected):
+            """The unit normals' components (x, y, z, 1), the monomials q (9 arrays) and the
+            channel values (C arrays) of some pixels, float64, all 0 outside the selection."""
+            components = unit_components(rows_normals.astype(wide), rows_selected)
+            # The double where keeps cotangents of unused pixels zero (and NaN out of the sums).
+            values_of = [jnp.where(rows_selected, rows_values[:, c].astype(wide), 0.0) for c in range(channels)]
+            return components, monomials(*components), values_of
 
-    _, moment_table = moment_map()
-
-    def first_operands(*rows):
-        (x, y, z, one), q, v = rows_of(*rows)
-        return {
-            "count": one,  # exact in float32 up to 2²⁴ pixels; counted again above that
-            "moments": moment_terms(x, y, z),  # the Gram matrix (see moment_map)
-            "rhs": [[m * value for m in q] for value in v],  # Σ q_k v_c: [channel][k]
-            "absolute": [jnp.abs(value) for value in v],  # Σ |v_c|: the data scale
-        }
-
-    sums = sum_pixels(first_operands, inputs, thresholds)
-    used = sums["count"]
-    if flat_selected.shape[0] > thresholds.float_count_pixels:
-        used = jnp.sum(flat_selected, dtype=jnp.int32).astype(dtype)
-    n = jnp.maximum(used, 1.0)
-    shared = jnp.asarray(moment_table, dtype) @ jnp.stack(sums["moments"]) * outer
-    rhs_q = jnp.stack([jnp.stack(row) for row in sums["rhs"]])  # (C, 9)
-    rhs_raw = rhs_q * factors
-    absolute = jnp.stack(sums["absolute"])
-    mean_value = rhs_q[:, 0] / n  # q_0 = 1 on the selection
-    # Work in units of the data scale s (as the design-matrix solver): coefficients O(1),
-    # ridge scale-free.
-    scale = jnp.sum(absolute) / (n * channels)
-    scale = jnp.where(scale > jnp.finfo(dtype).tiny / eps, scale, 1.0)
-    gram = shared[None] * (albedo**2)[:, None, None]
-    ridge = config.ridge * n
-    linear_solve, system = normal_equations(gram, ridge)
-    inverse_scale = 1.0 / scale
-
-    def residuals_of(rows, rows_values, coeffs_t):
-        """r_c = v_c/s − a_c d·L_c (0 outside the selection) from monomial rows."""
-        weights = coeffs_t * factors  # (C, 9): the coefficients of the monomials
-        return [
-            v * inverse_scale - albedo[c] * sum(m * weights[c, k] for k, m in enumerate(rows))
-            for c, v in enumerate(rows_values)
-        ]
-
-    def residual_sums(coeffs_t):
-        """a_c Σ d r_c (C, 9) and Σ r_c² (C,) for the residuals r = v/s − a d·L."""
+        _, moment_table = moment_map()
 
         def operands(*rows):
-            _, q, v = rows_of(*rows)
-            residuals = residuals_of(q, v, coeffs_t)
+            (x, y, z, one), q, v = rows_of(*rows)
             return {
-                "gradient": [[m * r for m in q] for r in residuals],  # Σ q_k r_c: [channel][k]
-                "squares": [r * r for r in residuals],
+                "count": one,
+                "moments": moment_terms(x, y, z),  # the Gram matrix (see moment_map)
+                "rhs": [[m * value for m in q] for value in v],  # Σ q_k v_c: [channel][k]
+                "squares": [value * value for value in v],  # Σ v_c²: the residuals from the sums
             }
 
-        parts = sum_pixels(operands, inputs, thresholds)
-        gradient = jnp.stack([jnp.stack(row) for row in parts["gradient"]]) * factors * albedo[:, None]
-        return gradient, jnp.stack(parts["squares"])
+        sums = sum_pixels(operands, inputs, thresholds)
+        used = sums["count"]
+        if flat_selected.shape[0] > thresholds.float_count_pixels:  # an integer count as well
+            used = jnp.sum(flat_selected, dtype=jnp.int32).astype(wide)
+        n = jnp.maximum(used, 1.0)
+        shared = jnp.asarray(moment_table, wide) @ jnp.stack(sums["moments"]) * outer
+        rhs_q = jnp.stack([jnp.stack(row) for row in sums["rhs"]])  # (C, 9)
+        squares = jnp.stack(sums["squares"])  # (C,)
+        mean_value = rhs_q[:, 0] / n  # q_0 = 1 on the selection
+        gram = shared[None] * (wide_albedo**2)[:, None, None]
+        rhs = wide_albedo[:, None] * rhs_q * factors  # (C, 9): Σ a d v
+        ridge = config.ridge * n
+        coeffs_t = wide_cholesky_solve(gram + ridge * jnp.eye(9, dtype=wide), rhs)  # (C, 9), data units
+        # Σ (v − a d·L)² = Σ v² − 2 L·(Σ a d v) + Lᵀ G L, G without the ridge.
+        from_sums = (squares - 2.0 * jnp.sum(coeffs_t * rhs, axis=-1)
+                     + jnp.einsum("ck,ckj,cj->c", coeffs_t, gram, coeffs_t))
 
-    def refine(coeffs_t):
-        gradient, squares = residual_sums(coeffs_t)
-        correction = linear_solve(gradient - ridge * coeffs_t)
-        return coeffs_t + correction, gradient, squares, correction
+        def residuals_of(q, v):
+            """r_c = v_c − a_c d·L_c (0 outside the selection) from monomial rows."""
+            weights = coeffs_t * factors  # (C, 9): the coefficients of the monomials
+            return [value - wide_albedo[c] * sum(m * weights[c, k] for k, m in enumerate(q))
+                    for c, value in enumerate(v)]
 
-    coeffs_t, gradient, squares, correction = refine(linear_solve(albedo[:, None] * rhs_raw * inverse_scale))
-    # The second refinement step only where the first cannot be enough: an ill-conditioned
-    # system (one view), where the rounding of the float32 sums is amplified.
-    eigenvalues = jnp.linalg.eigvalsh(jax.lax.stop_gradient(system))  # (C, 9); a decision only
-    needed = ~jnp.all(eigenvalues[:, -1] / eigenvalues[:, 0] <= REFINE_CONDITION)  # NaN refines too
-    coeffs_t, gradient, squares, correction = jax.lax.cond(
-        needed, lambda: refine(coeffs_t), lambda: (coeffs_t, gradient, squares, correction)
-    )
-    # The residual sum of squares at the refined L without another pass over the pixels:
-    # Σ (r − a d·δ)² = Σ r² − 2 δ·(a Aᵀ r) + δᵀ G δ.
-    squares = (
-        squares
-        - 2.0 * jnp.sum(correction * gradient, axis=-1)
-        + jnp.einsum("ck,ckj,cj->c", correction, gram, correction)
-    )
-    rms = jnp.sqrt(jnp.maximum(squares, 0.0) / n) * scale
+        def direct_squares():
+            def residual_operands(*rows):
+                _, q, v = rows_of(*rows)
+                return {"squares": [r * r for r in residuals_of(q, v)]}
+
+            return jnp.stack(sum_pixels(residual_operands, inputs, thresholds)["squares"])
+
+        exact_enough = jnp.all(from_sums > FROM_SUMS_FRACTION**2 * squares)  # NaN: summed again
+        squares = jax.lax.cond(exact_enough, lambda: from_sums, direct_squares)
+        rms = jnp.sqrt(jnp.maximum(squares, 0.0) / n)
+
+        # The result in the data's dtype, its coefficients in units of the data scale s (the
+        # values' RMS) as assemble_result takes them: O(1), so float32 neither under- nor overflows.
+        scale = jnp.sqrt(jnp.stack(sums["squares"]).sum() / (n * channels))
+        scale = jnp.where(scale > tiny / eps, scale, 1.0)
+        coeffs_t = (coeffs_t / scale).astype(dtype)
+        gram, shared = gram.astype(dtype), shared.astype(dtype)
+        hessian = gram + (ridge * jnp.eye(9, dtype=wide)).astype(dtype)
+        used, scale, rms, mean_value = (a.astype(dtype) for a in (used, scale, rms, mean_value))
 
     # The sandwich's scores, over a subsample of large problems, recomputed there from the
-    # inputs (had the subsample come from the monomials, XLA would write those out in full).
+    # inputs (had the subsample come from the monomials, XLA would write those out in full), in
+    # the data's dtype: the scores need a few digits (their sampling error is 1/√sandwich_pixels),
+    # and float64 products there cost as much as the float64 pass over all the pixels.
+    narrow_factors = jnp.asarray(monomial_scales(), dtype)
+
     def subsample_scores(pick):
-        _, rows, picked_values = rows_of(*(pick(a) for a in inputs))
-        residuals = residuals_of(rows, picked_values, coeffs_t)
-        design = jnp.stack(rows, axis=-1) * factors  # (S, 9)
-        return jnp.stack([design.T @ (design * ((albedo[c] * r) ** 2)[:, None]) for c, r in enumerate(residuals)])
+        rows_normals, rows_values, rows_selected = (pick(a) for a in inputs)
+        q = monomials(*unit_components(rows_normals, rows_selected))
+        weights = coeffs_t * narrow_factors  # (C, 9): the coefficients of the monomials
+        design = jnp.stack(q, axis=-1) * narrow_factors  # (S, 9)
+        scores = []
+        for c in range(channels):
+            value = jnp.where(rows_selected, rows_values[:, c], 0.0) / scale
+            residual = value - albedo[c] * sum(m * weights[c, k] for k, m in enumerate(q))
+            scores.append(design.T @ (design * ((albedo[c] * residual) ** 2)[:, None]))
+        return jnp.stack(scores)
 
     scores = sandwich_scores_subsampled(subsample_scores, flat_selected, used, thresholds)
     return assemble_result(
         coeffs_t.T,
         gram=gram,
-        hessian=gram + ridge * jnp.eye(9, dtype=dtype),
+        hessian=hessian,
         scores=scores,
         shared=shared,
         used=used,
@@ -258,7 +283,7 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=looped_su
         robust_scale=jnp.full((channels,), jnp.nan, dtype),
         outlier_fraction=jnp.full((channels,), jnp.nan, dtype),
         status=FitStatus.successful,
-        iterations=jnp.where(needed, 3, 2),
+        iterations=1,
         robust=config.robust,
         ridge=config.ridge,
     )

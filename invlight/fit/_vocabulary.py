@@ -41,11 +41,18 @@ AMBIENT_MODELS = ("constant", "linear", "none")
 #: (its standard error is > √10 ≈ 3.2× larger). A hemisphere seen head-on gives about 130 for L00
 #: and the coefficient along the view axis, 20 for L22; several views around an object give ≈ 1.
 WEAK_VARIANCE_INFLATION = 10.0
-#: Iterative-refinement steps after the normal-equation solve (see the package docstring). The
-#: summed solver (constant albedo) takes the second only when the Jacobi-scaled normal
-#: equations' condition number exceeds REFINE_CONDITION (one view: about 10³; a sphere: 4).
+#: Iterative-refinement steps after the normal-equation solve of the design-matrix solver (see
+#: the package docstring). The summed solver (constant albedo) needs none: its sums and solves
+#: are float64.
 REFINEMENT_STEPS = 2
+#: Kept for compatibility (a public name): the condition number above which the float32 summed
+#: solver took a second refinement step; the float64 summed solver refines nothing.
 REFINE_CONDITION = 100.0
+#: The summed solver takes the residual sum of squares from its sums (Σ v² − 2 L·b + Lᵀ G L,
+#: float64) when the RMS residual is above this fraction of the values' RMS in every channel;
+#: below it (noiseless or badly offset data) that difference would cancel too many of float64's
+#: digits, and the residuals are summed again in a second pass over the pixels.
+FROM_SUMS_FRACTION = 1e-3
 
 # The defaults of FitThresholds (module constants, as before the package split).
 #: Pixels per fit above which the constant-albedo linear fit is summed (the summed solver);
