@@ -7,10 +7,21 @@
    and normals), against the same kind of floor for those arrays. Reported.
 
 Each is split into where the time goes: the whole ``fit_lighting`` call, its compiled program
-alone (``fit_jit`` on device arrays already converted: the XLA-CPU part), and so the Python side
+alone (``fit_jit_fast`` on device arrays already converted: the XLA-CPU part), and so the Python side
 (option and input checks, conversions). Best of ``--repeat`` runs, and the median.
 
-Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine).
+Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine). The CPU time
+of the process is printed too: on a machine loaded by other work it is the steadier figure.
+
+Last run (2 cores at load 10–18, so wall times are inflated; CPU times best of 5): joint fit
+117 ms CPU = 22× the 5.3 ms floor, its compiled program 108 ms = 20× (wall 237 ms = 26× the
+9.2 ms floor); the code before (two float32 passes, no reassociation), timed beside it,
+167–218 ms CPU = 41–50×. The summed solver now makes one float64 pass over the pixels (the
+residuals from the same sums), compiled with reassociation so that its sums vectorise. 100
+per-image fits: 680–870 ms CPU (before: 874 ms) = 120–156× the 5.6 ms floor. Target ≤ 5× not
+reached: XLA:CPU still splits the loop body into several fusions per chunk (the unit normals
+and the selection are written out), and the sandwich subsample and used-pixel mask are passes
+of their own.
 """
 
 from __future__ import annotations
@@ -22,13 +33,17 @@ import numpy as np
 
 
 def timed(function, repeat):
-    times = []
+    """(best, median) wall time, and the best CPU time of the process (all its threads: on a
+    machine loaded by other work, wall time measures the scheduler as much as the fit)."""
+    times, processor = [], []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         out = function()
         if hasattr(out, "coeffs"):
             out.coeffs.block_until_ready()
         times.append(time.perf_counter() - start)
+        processor.append(time.process_time() - start_cpu)
+    timed.cpu = min(processor)
     return min(times), float(np.median(times))
 
 
@@ -49,14 +64,16 @@ def measure(title, images, normals, repeat, **options):
     import jax.numpy as jnp
 
     from invlight.fit import fit_lighting
-    from invlight.fit._api import fit_jit
+    from invlight.fit._api import fit_jit_fast
 
     floor, floor_median = timed(lambda: (images.sum(), normals.sum()), repeat)
+    floor_cpu = timed.cpu
     fit_lighting(images, normals, **options)  # compile
     whole, whole_median = timed(lambda: fit_lighting(images, normals, **options), repeat)
+    whole_cpu = timed.cpu
     # The compiled program alone, as fit_lighting calls it (same static configuration).
     captured = {}
-    original = fit_jit
+    original = fit_jit_fast
 
     def spy(*arguments, **keywords):
         captured["call"] = (arguments, keywords)
@@ -64,19 +81,22 @@ def measure(title, images, normals, repeat, **options):
 
     import invlight.fit._api as api
 
-    api.fit_jit = spy
+    api.fit_jit_fast = spy
     try:
         fit_lighting(images, normals, **options)
     finally:
-        api.fit_jit = original
+        api.fit_jit_fast = original
     arguments, keywords = captured["call"]
     arguments = tuple(jax.device_put(a) if isinstance(a, (np.ndarray, jax.Array)) else a for a in arguments)
     program, program_median = timed(lambda: jax.block_until_ready(original(*arguments, **keywords)), repeat)
+    program_cpu = timed.cpu
     print(f"{title}")
     print(f"  read floor (numpy sum of images and normals, once): {floor * 1e3:.2f} ms (median {floor_median * 1e3:.2f})")
     print(f"  fit_lighting: {whole * 1e3:.2f} ms (median {whole_median * 1e3:.2f}) = {whole / floor:.1f} × the floor")
     print(f"    of which the compiled program: {program * 1e3:.2f} ms = {program / floor:.1f} × the floor; "
           f"Python side (checks, conversions, dispatch): {(whole - program) * 1e3:.2f} ms")
+    print(f"  CPU time (process, best): floor {floor_cpu * 1e3:.2f} ms, fit_lighting {whole_cpu * 1e3:.2f} ms = "
+          f"{whole_cpu / floor_cpu:.1f} ×, compiled program {program_cpu * 1e3:.2f} ms = {program_cpu / floor_cpu:.1f} ×")
     del jnp
     return {"floor": floor, "fit": whole, "program": program, "ratio": whole / floor}
 
