@@ -1,8 +1,8 @@
 """Robust fits that do not converge fall back instead of failing (issue 11).
 
-The iteratively reweighted least squares of a robust SH fit converges linearly, slowly when many
-pixels sit where the loss bends (DiLiGenT's reading figure, image 052: its Cauchy fit needs about
-400 steps, more than the default 256). Such a fit now falls back: Cauchy to Huber (from the
+The iteratively reweighted least squares of a robust SH fit converges linearly; a fit that runs
+out of steps (DiLiGenT's reading figure, image 052, did, under the float32 stopping test that
+rounding could not meet: it now converges) falls back: Cauchy to Huber (from the
 least-squares start), then to the least-squares fit, succeeds, and says so in ``fallback``, the
 verdict and the statistics.
 """
@@ -62,6 +62,10 @@ def test_the_reading_figure_cauchy_fit_no_longer_fails():
     result = fit_lighting(image, normals, saturated=np.any(image >= 1.0, axis=-1), robust="cauchy",
                           albedo_known=False)
     assert bool(result.success), result.message
-    # Without the fallback this fit ended with "The maximum number of steps was reached".
-    assert FALLBACKS[int(result.fallback)] in ("huber", "least-squares"), FALLBACKS[int(result.fallback)]
+    # Before the fallback this fit ended with "The maximum number of steps was reached"; then it
+    # fell back to least squares. Both were the float32 stopping test (per-coefficient atol 1e-7,
+    # below the rounding jitter of the IRLS step): with the test in units of each channel's
+    # largest coefficient the Cauchy fit itself converges, in a few dozen steps.
+    assert FALLBACKS[int(result.fallback)] == "none", FALLBACKS[int(result.fallback)]
+    assert int(result.iterations) < 100, int(result.iterations)
     print("reading 052 cauchy:", FALLBACKS[int(result.fallback)], int(result.iterations))

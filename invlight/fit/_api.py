@@ -160,7 +160,10 @@ def fit_lighting(
         Levenberg–Marquardt step limit.
     rtol, atol : float, keyword-only, optional
         Levenberg–Marquardt tolerances on the coefficients normalised by the data scale
-        (default 1e-5 and 1e-7 in float32, 1e-10 and 1e-12 in float64).
+        (default 1e-5 and 1e-7 in float32, 1e-10 and 1e-12 in float64). A robust fit's
+        iteratively reweighted least squares stops when no coefficient moves by more than
+        max(atol, rtol) + rtol |L| in units of its channel's largest coefficient (float32
+        rounding of sums over many pixels cannot resolve the per-coefficient 1e-7).
     throw : bool, keyword-only
         Raise when the solver fails instead of returning a result with ``success`` False.
     thresholds : FitThresholds, keyword-only, optional

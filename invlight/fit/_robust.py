@@ -38,9 +38,9 @@ def weighted_median_abs(residuals, weights, used):
     return 0.5 * (ordered[middle] + ordered[upper])
 
 
-def fixed_point_solver(config):
-    """optimistix's FixedPointIteration at the fit's tolerances, its error norm in JAX's default
-    float type.
+def fixed_point_solver(config, *, atol=None):
+    """optimistix's FixedPointIteration at the fit's tolerances (``atol`` replaces the
+    configuration's), its error norm in JAX's default float type.
 
     The solver starts its state's relative error as ``jnp.array(inf)``: float64 when
     ``jax_enable_x64`` is on, while the max norm of a float32 iterate is float32, so a float32
@@ -52,7 +52,7 @@ def fixed_point_solver(config):
     def norm(tree):
         return optx.max_norm(tree).astype(jnp.result_type(float))
 
-    return optx.FixedPointIteration(rtol=config.rtol, atol=config.atol, norm=norm)
+    return optx.FixedPointIteration(rtol=config.rtol, atol=config.atol if atol is None else atol, norm=norm)
 
 
 def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, grid_design, mean_albedo, n, config):
@@ -66,12 +66,24 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
     residuals sign(r)√(2ρ(r)) reaches the same point in float64, but in float32 it did not meet
     its termination test for the Huber loss within 256 steps, and each step costs a Jacobian
     and a QR factorisation over all pixels, against one 9 × 9 solve per channel here.)
+
+    Stopping: the iterate is z = L / s_c, s_c the start's largest |coefficient| of channel c, and
+    the fixed point stops when every |Δz| ≤ max(atol, rtol) + rtol |z|, i.e. no coefficient moves
+    by more than about rtol × the channel's largest one. Why not atol + rtol |L| on L itself: a
+    float32 step is a sum over all pixels, and on a real photo (DiLiGenT's cat, 45 000 pixels,
+    one view) it jitters by ~1e-5 of the data scale from rounding alone, so coefficients near 0
+    could never meet the float32 atol = 1e-7 and every such fit ran out of steps and fell back
+    to least squares (768 steps, about a minute); it now stops in about 20 steps at the float64
+    fit's answer.
     """
     dtype = values.dtype
     ridge = config.ridge * n
     eye = jnp.eye(design.shape[-1], dtype=dtype)
+    size = jnp.max(jnp.abs(coeffs), axis=0)  # (C,): the unit of the iterate z
+    size = jnp.where(size > jnp.finfo(dtype).tiny, size, 1.0)
 
-    def step(y, args):
+    def step(z, args):
+        y = z * size
         channel_sigma = sigma  # closed over: see the note at the solve
         residuals = values - albedo * (design @ y)[None]
         omega = weights[..., None] * robust_weights(residuals, channel_sigma[None, None, :], config.robust)
@@ -85,12 +97,12 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
             matrix = matrix + penalty
             gradient = gradient - jnp.einsum("ckj,jc->ck", penalty, y)
         jacobi, system = jacobi_scaled(matrix)
-        return y + (jacobi * cholesky_solve(system, jacobi * gradient)).T
+        return (y + (jacobi * cholesky_solve(system, jacobi * gradient)).T) / size
 
     import optimistix as optx
 
-    solver = fixed_point_solver(config)
+    solver = fixed_point_solver(config, atol=max(config.atol, config.rtol))
     solution = optx.fixed_point(
-        step, solver, coeffs, args=None, max_steps=config.max_steps, throw=config.throw
+        step, solver, coeffs / size, args=None, max_steps=config.max_steps, throw=config.throw
     )
-    return solution.value, from_optimistix(solution.result), solution.stats["num_steps"]
+    return solution.value * size, from_optimistix(solution.result), solution.stats["num_steps"]

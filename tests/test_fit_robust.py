@@ -1,0 +1,81 @@
+"""The robust SH fit (iteratively reweighted least squares) against a slow numpy oracle (issue 11).
+
+The oracle is written from the documented behaviour of ``fit_lighting(robust=...)``, not from the
+code: start from least squares, σ = 1.4826 × median |r| per channel (at least 1e-4 of the mean
+|value|), iterate the IRLS weights of the loss to convergence in float64, re-estimate σ from the
+robust residuals once, iterate again.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from helpers import A_HAT, eq3_exact, render, sphere_view
+from invlight.fit import fit_lighting
+
+MAD_TO_SIGMA = 1.482602218505602  # 1/Φ⁻¹(3/4)
+TUNING = {"huber": 1.345, "cauchy": 2.3849}
+
+
+def irls_oracle(values, normals, robust):
+    """(9, C) float64: the robust fit of ``values`` (P, C) on unit ``normals`` (P, 3), in numpy."""
+    design = eq3_exact(normals) * A_HAT / math.pi
+    values = np.asarray(values, np.float64)
+    floor = 1e-4 * np.mean(np.abs(values))
+    coeffs = np.linalg.lstsq(design, values, rcond=None)[0]
+    for _ in range(2):
+        sigma = np.maximum(MAD_TO_SIGMA * np.median(np.abs(values - design @ coeffs), axis=0), floor)
+        for _ in range(2000):
+            u = np.abs(values - design @ coeffs) / sigma
+            if robust == "cauchy":
+                weights = 1.0 / (1.0 + (u / TUNING["cauchy"]) ** 2)
+            else:
+                weights = np.minimum(1.0, TUNING["huber"] / np.maximum(u, 1e-30))
+            new = np.stack([np.linalg.solve(design.T @ (weights[:, c, None] * design),
+                                            design.T @ (weights[:, c] * values[:, c])) for c in range(values.shape[1])], 1)
+            done = np.max(np.abs(new - coeffs)) < 1e-12 * np.max(np.abs(new))
+            coeffs = new
+            if done:
+                break
+    return coeffs
+
+
+def painted_sphere_with_highlights(seed, size=64):
+    """One float32 view of a sphere, albedo 0.6–1.4 per pixel and 10% highlights (+1), both
+    mirror-symmetric in x, under a light symmetric in x: L11, L2-2 and L21 are 0, their fits
+    float32 rounding only (the case where a per-coefficient absolute tolerance cannot be met)."""
+    rng = np.random.default_rng(seed)
+    normals = sphere_view(size, (0.0, 0.0, 1.0))
+    truth = np.zeros((9, 3), np.float32)
+    truth[0], truth[1], truth[2], truth[6] = [3.0, 2.5, 2.0], [0.6, 0.5, 0.4], [1.0, 0.8, 0.6], [-0.3, -0.2, -0.1]
+    used = np.any(normals != 0, axis=-1)
+    left = np.arange(size)[None, :] < size // 2
+    albedo = rng.uniform(0.6, 1.4, size=(size, size)).astype(np.float32)
+    albedo = np.where(left, albedo, albedo[:, ::-1])
+    highlight = used & (rng.random((size, size)) < 0.1)
+    highlight = np.where(left, highlight, highlight[:, ::-1])
+    image = render(truth, normals) * albedo[..., None]
+    image[highlight] += 1.0
+    return image, normals, used
+
+
+@pytest.mark.slow  # one float32 Cauchy program (with its Huber fallback): ~10 s to compile on 2 cores
+def test_float32_robust_fit_stops_at_the_oracle_in_few_steps():
+    """Five float32 Cauchy fits of 3228 pixels each (one compiled program) meet the oracle to
+    1e-5 of the largest coefficient in ≤ 20 IRLS steps (two rounds). With the stopping test
+    atol + rtol |L| per coefficient (float32: 1e-7 + 1e-5 |L|), measured before the change,
+    these took 17–58 steps (43, 24, 17, 21, 58): the zero coefficients jitter at float32
+    rounding, above 1e-7; on DiLiGenT's cat (45 000 pixels) every such fit ran out of steps."""
+    steps = []
+    for seed in range(1, 6):
+        image, normals, used = painted_sphere_with_highlights(seed)
+        result = fit_lighting(image, normals, robust="cauchy")
+        assert bool(result.success) and int(result.fallback) == 0, (seed, result.message, int(result.fallback))
+        reference = irls_oracle(image[used], normals[used].astype(np.float64), "cauchy")
+        error = np.max(np.abs(np.asarray(result.coeffs, np.float64) - reference)) / np.max(np.abs(reference))
+        assert error < 1e-5, (seed, error)
+        steps.append(int(result.iterations))
+    assert max(steps) <= 20, steps
