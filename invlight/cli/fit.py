@@ -225,7 +225,7 @@ def _report_alpha(alpha_masked) -> None:
 
 def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip, robust, robust_scale, ridge,
                    nonnegative, per_image, transfer, model, lights, ambient, light_order=2, exposure="shared",
-                   estimate=False):
+                   estimate=False, erode=0):
     """Every image read into memory (:func:`invlight.io.read_fit_inputs`), then one fit."""
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
@@ -246,6 +246,8 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
         from invlight.fit import fit_lighting
 
         directional = {} if model == "sh" else {"model": model, "lights": lights, "ambient": ambient}
+        if erode:
+            directional["erode"] = erode
         result = fit_lighting(
             inputs.images,
             inputs.normals,
@@ -394,6 +396,10 @@ def fit(
     ambient: str = typer.Option(
         "constant", "--ambient", help=f"With --model directional: the ambient, {listing(AMBIENT_MODELS)}."
     ),
+    erode: int = typer.Option(
+        0, "--erode", help="With --model directional: leave out the pixels within this many pixels of the "
+        "silhouette (where a normal map registered to a photo is least accurate); 0: none."
+    ),
     stream: bool = typer.Option(
         False, "--stream", help="Read the images one at a time (and an (N, H, W, 3) .npy map by map), "
         "accumulating the fit's normal equations: memory does not grow with the number of images. The plain "
@@ -428,8 +434,10 @@ def fit(
                               ("--nonnegative", nonnegative or None), ("--residuals", residuals)):
             if value is not None:
                 raise InvlightError(f"{option} is an option of --model sh; it does not apply to --model directional")
-    elif lights != 1 or ambient != "constant":
-        raise InvlightError("--lights and --ambient need --model directional")
+    elif lights != 1 or ambient != "constant" or erode:
+        raise InvlightError("--lights, --ambient and --erode need --model directional")
+    if erode < 0:
+        raise InvlightError(f"--erode must be a non-negative number of pixels; got {erode}")
     check_choice("--colorspace", colorspace, COLORSPACES)
     frame_given = frame is not None
     frame = check_frame("--frame", frame) if frame_given else "world"
@@ -481,7 +489,7 @@ def fit(
                                         colorspace=colorspace, clip=clip, robust=robust, robust_scale=robust_scale,
                                         ridge=ridge, nonnegative=nonnegative, per_image=per_image, transfer=transfer,
                                         model=model, lights=lights, ambient=ambient, light_order=light_order,
-                                        exposure=exposure, estimate=estimate)
+                                        exposure=exposure, estimate=estimate, erode=erode)
         count = inputs.images.shape[0]
     success = np.atleast_1d(np.asarray(result.success))
     estimated = None
@@ -510,6 +518,8 @@ def fit(
             ["--light-order", str(light_order)] if light_order != 2 else [])
         if model != "sh":
             capture += ["--model", model, "--lights", str(lights), "--ambient", ambient]
+            if erode:
+                capture += ["--erode", str(erode)]
         if exposure != "shared":
             capture += ["--exposure", exposure]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])

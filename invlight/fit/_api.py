@@ -57,6 +57,7 @@ def fit_lighting(
     starts: int = 5,
     exposure: str = "shared",
     albedo_options: dict | None = None,
+    erode: int = 0,
 ):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
@@ -182,6 +183,14 @@ def fit_lighting(
         (A_00 … A_11), or none.
     starts : int, keyword-only
         Starts of the directional model's solve (the best is kept): a guard against local minima.
+    erode : int, keyword-only
+        ``model="directional"``: leave out the pixels within ``erode`` pixels of the silhouette
+        (the border of the valid normals within ``mask``; a binary erosion by a disk,
+        scikit-image), where a normal map registered to a photo is least accurate and the
+        normals graze the view. 0 (default): every pixel. Needs concrete (not traced) normals
+        and mask. On DiLiGenT's bear with the calibrated directions, 3 pixels take the
+        per-photo intensity error from 0.016 to 0.015 (docs/conventions.md); the ball, whose
+        normals are a fitted sphere, gains nothing.
     exposure : {"shared", "per-image"}, keyword-only
         "shared": one exposure for all images (its scale is the lighting's). "per-image": each
         image i of the joint fit has its own unknown gain g_i (auto-exposure, shutter, ISO),
@@ -208,6 +217,9 @@ def fit_lighting(
         Shapes that do not fit together, unknown option values, and (for concrete inputs, see
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
+    if erode and (model != "directional" or isinstance(albedo, str) or is_chunk_source(images)):
+        raise InvlightError(f"erode={erode!r} applies to model='directional' fitted in memory with a given or "
+                            "unknown albedo; erode the mask yourself (invlight.fit.eroded_mask) for other fits")
     if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
         if exposure != "shared" or light_order != 2 or isinstance(albedo, str):
             raise InvlightError(
@@ -261,7 +273,7 @@ def fit_lighting(
         return fit_directional(
             images, normals, mask=mask, albedo=albedo, albedo_known=albedo_known, saturated=saturated,
             robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights, ambient=ambient,
-            starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw,
+            starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw, erode=erode,
         )
     if thresholds is None:
         thresholds = FitThresholds()

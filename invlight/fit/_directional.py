@@ -23,6 +23,10 @@ least-squares fit; ``LightsResult.fallback`` says which, and the result is still
 The ambient's A00 (its mean radiance) is bounded below by 0 per channel
 (:func:`nonnegative_ambient`), after the least-squares fit and, for a robust loss, after the
 robust fit (which starts with every channel's ambient free again).
+
+``erode`` K > 0 leaves out the pixels within K pixels of the silhouette (:func:`eroded_mask`,
+before the fit): there the normal map's registration to the photo is worst and the normals
+graze the view, so a pixel's value and its normal disagree most.
 """
 
 from __future__ import annotations
@@ -427,13 +431,47 @@ def fit_directional_jit(images, normals, mask, saturated, albedo, config: Direct
     return solve_directional(values.reshape(count * pixels, channels), weights.reshape(-1), normals, albedo, config)
 
 
+def eroded_mask(normals, mask=None, *, erode: int):
+    """The used region (a valid normal, inside ``mask``) less the pixels within ``erode`` pixels of
+    its border: a binary erosion by a disk of radius ``erode`` (scikit-image).
+
+    Parameters
+    ----------
+    normals : (H, W, 3) or (N, H, W, 3) float
+        Normal maps; zero or non-finite normals are background.
+    mask : (H, W) or (N, H, W) bool, optional
+    erode : int
+        Radius in pixels (≥ 0; 0 returns the region itself).
+
+    Returns
+    -------
+    (H, W) or (N, H, W) bool
+        The eroded region, one per normal map or mask (the larger batch). Pixels beyond the
+        image's edge count as inside the region (an object cut by the crop keeps its cut edge).
+    """
+    from skimage.morphology import disk, erosion  # the morphology of masks: scikit-image's
+
+    normals = np.asarray(normals)
+    region = np.all(np.isfinite(normals), axis=-1) & np.any(np.where(np.isfinite(normals), normals, 0) != 0, axis=-1)
+    if mask is not None:
+        region = region & np.asarray(mask).astype(bool)
+    if erode == 0:
+        return region
+    footprint = disk(int(erode))
+    flat = region.reshape((-1,) + region.shape[-2:])
+    eroded = np.stack([erosion(item, footprint) for item in flat])
+    return eroded.reshape(region.shape)
+
+
 def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
                     robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
-                    rtol=None, atol=None, throw=False) -> LightsResult:
+                    rtol=None, atol=None, throw=False, erode=0) -> LightsResult:
     """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
 
     The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
     """
+    if isinstance(erode, bool) or not isinstance(erode, (int, np.integer)) or int(erode) < 0:
+        raise InvlightError(f"erode must be a non-negative integer (pixels taken off the silhouette); got {erode!r}")
     if isinstance(lights, bool) or not isinstance(lights, (int, np.integer)) or int(lights) < 1:
         raise InvlightError(f"lights must be a positive integer (the number of distant lights); got {lights!r}")
     if ambient not in AMBIENT_MODELS:
@@ -445,6 +483,14 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
         images, normals, mask, saturated, albedo
     )
+    if erode:
+        if is_traced(normals, mask):
+            raise InvlightError("erode needs concrete normals and mask (the erosion runs before the fit, with "
+                                "scikit-image); erode the mask outside jit and pass it as mask=")
+        mask = eroded_mask(normals, mask, erode=int(erode))
+        if not np.any(mask):
+            raise InvlightError(f"erode={int(erode)}: no pixel of the normal map (in the mask) is more than "
+                                f"{int(erode)} pixels from the silhouette; use a smaller erode")
     inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
     concrete = not is_traced(*inputs.values())
     if concrete and throw:
@@ -489,4 +535,6 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
         jax.block_until_ready(result)
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
+    if erode:
+        result = dataclasses.replace(result, erode=int(erode))
     return result

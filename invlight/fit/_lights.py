@@ -60,6 +60,9 @@ class LightsResult(eqx.Module):
     scale_ambiguous : bool (static)
         The albedo was known only up to a per-channel scale: intensities and ambient are times it
         (directions are not affected).
+    erode : int (static)
+        Pixels within this distance of the silhouette were left out (``erode`` of the fit; 0:
+        none).
     """
 
     directions: jax.Array
@@ -80,6 +83,7 @@ class LightsResult(eqx.Module):
     robust: str = eqx.field(static=True, default="none")
     ambient_model: str = eqx.field(static=True, default="constant")
     scale_ambiguous: bool = eqx.field(static=True, default=False)
+    erode: int = eqx.field(static=True, default=0)
 
     @property
     def message(self) -> str:
@@ -165,6 +169,7 @@ def lights_statistics(result: LightsResult) -> dict:
         "robust_scale": [None if not np.isfinite(v) else float(v) for v in single.robust_scale],
         "fallback": FALLBACKS[int(single.fallback)],
         "scale_ambiguous": result.scale_ambiguous,
+        "erode": result.erode,
         "verdict": lights_verdict(result),
     }
 
