@@ -188,9 +188,9 @@ def fit_lighting(
         (the border of the valid normals within ``mask``; a binary erosion by a disk,
         scikit-image), where a normal map registered to a photo is least accurate and the
         normals graze the view. 0 (default): every pixel. Needs concrete (not traced) normals
-        and mask. On DiLiGenT's bear with the calibrated directions, 3 pixels take the
-        per-photo intensity error from 0.016 to 0.015 (docs/conventions.md); the ball, whose
-        normals are a fitted sphere, gains nothing.
+        and mask. On DiLiGenT's bear (76 photos, calibrated directions, least squares, no
+        ambient) 3 pixels take the per-photo intensity error from 0.0170 to 0.0160; the ball,
+        whose normals are a fitted sphere, from 0.0123 to 0.0122.
     exposure : {"shared", "per-image"}, keyword-only
         "shared": one exposure for all images (its scale is the lighting's). "per-image": each
         image i of the joint fit has its own unknown gain g_i (auto-exposure, shutter, ISO),
