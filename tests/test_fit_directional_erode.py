@@ -81,6 +81,8 @@ def test_erode_removes_the_bias_of_wrong_rim_normals():
     assert np.degrees(np.arccos(min(cosine, 1.0))) < 0.05
     assert eroded.erode == 2 and plain.erode == 0
     assert eroded.statistics()["erode"] == 2
+    assert "within 2 px of the silhouette left out" in eroded.summary()
+    assert "silhouette" not in plain.summary()
     assert int(eroded.pixels_used) == int(np.sum(eroded_mask(normals, erode=2)))
 
 

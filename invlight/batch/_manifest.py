@@ -171,6 +171,7 @@ NOT_PER_ROW = {
     "model": "not in batches yet: the summary table has columns for the SH fit only (--model sh)",
     "lights": "not in batches yet (it goes with --model directional)",
     "ambient": "not in batches yet (it goes with --model directional)",
+    "erode": "not in batches yet (it goes with --model directional)",
     "albedo-out": "a batch item writes its coefficient file only (and --albedo estimate is not a batch option)",
     "stream": "a batch item is one fit in memory: split a fit too large for memory with invlight fit --stream",
     "light-order": "not in batches yet: the summary table has columns for 9 coefficients (order-2 light) only",

@@ -209,7 +209,9 @@ def format_lights(result: LightsResult, *, title: str | None = None) -> str:
     for row, name in zip(single.ambient, ("A00", "A1-1", "A10", "A11")):
         lines.append(f"ambient {name}: " + ", ".join(f"{v:+.5g}" for v in row))
     lines.append(
-        f"pixels used {int(single.pixels_used)}, iterations {int(single.iterations)}, RMS residual "
+        f"pixels used {int(single.pixels_used)}"
+        + (f" (those within {result.erode} px of the silhouette left out)" if result.erode else "")
+        + f", iterations {int(single.iterations)}, RMS residual "
         + ", ".join(f"{v:.4g}" for v in single.rms)
     )
     lines.append(lights_verdict(result))
