@@ -4,24 +4,22 @@ data out and hands them to the summed or the design-matrix solver."""
 from __future__ import annotations
 
 import dataclasses
-import math
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from invlight.errors import InvlightError, check_clip_level, check_ridge
+from invlight.errors import InvlightError
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import COMPILER_OPTIONS, FitConfig
-from invlight.fit._vocabulary import EXPOSURES, METHODS, MODELS, ROBUST_LOSSES, FitThresholds
+from invlight.fit._vocabulary import EXPOSURES, FitThresholds
 from invlight.fit._albedo import fit_shared_albedo
-from invlight.fit._directional import fit_directional
-from invlight.fit._visibility import fit_shadowed_directional
+from invlight.fit._visibility import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms, sphere_grid_design
 from invlight.fit._inputs import (
-    check_fit_inputs, check_image_values, check_light_order, input_layout, is_traced, to_jax, used_pixels, valid_transfer,
+    check_fit_inputs, check_image_values, check_options, check_light_order, input_layout, is_traced, to_jax, used_pixels, valid_transfer,
 )
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
@@ -59,6 +57,7 @@ def fit_lighting(
     exposure: str = "shared",
     albedo_options: dict | None = None,
     visibility=None,
+    erode: int = 0,
 ):
     """L̂ = argmin_L Σ_p ρ(v_p − a_p E_L(n_p)/π) (+ priors): SH lighting from Lambertian images.
 
@@ -200,6 +199,14 @@ def fit_lighting(
         (A_00 … A_11), or none.
     starts : int, keyword-only
         Starts of the directional model's solve (the best is kept): a guard against local minima.
+    erode : int, keyword-only
+        ``model="directional"``: leave out the pixels within ``erode`` pixels of the silhouette
+        (the border of the valid normals within ``mask``; a binary erosion by a disk,
+        scikit-image), where a normal map registered to a photo is least accurate and the
+        normals graze the view. 0 (default): every pixel. Needs concrete (not traced) normals
+        and mask. On DiLiGenT's bear (76 photos, calibrated directions, least squares, no
+        ambient) 3 pixels take the per-photo intensity error from 0.0170 to 0.0160; the ball,
+        whose normals are a fitted sphere, from 0.0123 to 0.0122.
     exposure : {"shared", "per-image"}, keyword-only
         "shared": one exposure for all images (its scale is the lighting's). "per-image": each
         image i of the joint fit has its own unknown gain g_i (auto-exposure, shutter, ISO),
@@ -226,6 +233,9 @@ def fit_lighting(
         Shapes that do not fit together, unknown option values, and (for concrete inputs, see
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
+    if erode and (model != "directional" or isinstance(albedo, str) or is_chunk_source(images) or visibility is not None):
+        raise InvlightError(f"erode={erode!r} applies to model='directional' fitted in memory with a given or "
+                            "unknown albedo and no visibility; erode the mask yourself (invlight.fit.eroded_mask) for other fits")
     if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
         if exposure != "shared" or light_order != 2 or isinstance(albedo, str) or visibility is not None:
             raise InvlightError(
@@ -235,23 +245,8 @@ def fit_lighting(
             images, normals, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
             throw=throw, thresholds=thresholds, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
             robust_scale=robust_scale, nonnegative=nonnegative, per_image=per_image, method=method, model=model)
-    if robust not in ROBUST_LOSSES:
-        raise InvlightError(f"robust must be one of {', '.join(ROBUST_LOSSES)}; got {robust!r}")
-    if method not in METHODS:
-        raise InvlightError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
-    if method == "normal-equations" and (robust != "none" or nonnegative):
-        raise InvlightError(
-            "method='normal-equations' solves the linear problem only; robust losses and "
-            "nonnegative=True need method='auto' or 'levenberg-marquardt'"
-        )
-    ridge = check_ridge(ridge)
-    if robust_scale is not None:
-        robust_scale = float(robust_scale)
-        if not (math.isfinite(robust_scale) and robust_scale > 0):
-            raise InvlightError(f"robust_scale must be a positive number; got {robust_scale}")
-    clip_level = check_clip_level(clip_level)
-    if model not in MODELS:
-        raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    robust_scale, ridge, clip_level = check_options(robust=robust, method=method, nonnegative=nonnegative, ridge=ridge,
+                                                    robust_scale=robust_scale, clip_level=clip_level, model=model)
     light_order = check_light_order(light_order)
     if visibility is not None and (model != "directional" or isinstance(albedo, str)):
         raise InvlightError("visibility (cast shadows of distant lights) is an option of model='directional' with a "
@@ -271,24 +266,12 @@ def fit_lighting(
     if albedo_options is not None:
         raise InvlightError("albedo_options applies to albedo='estimate' only")
     if model == "directional":
-        if (transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto"
-                or light_order != 2):
-            raise InvlightError(
-                "model='directional' does not take transfer, ridge, nonnegative, clip_level, method or "
-                "light_order (options of the SH model; its cast shadows come through visibility=)"
-            )
-        if int(max_steps) < 1:
-            raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
-        if visibility is not None:
-            return fit_shadowed_directional(
-                images, normals, visibility, mask=mask, albedo=albedo, albedo_known=albedo_known,
-                saturated=saturated, robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights,
-                ambient=ambient, starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw)
-        return fit_directional(
-            images, normals, mask=mask, albedo=albedo, albedo_known=albedo_known, saturated=saturated,
-            robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights, ambient=ambient,
-            starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw,
-        )
+        return fit_directional_model(
+            images, normals, visibility=visibility, erode=erode, mask=mask, albedo=albedo, albedo_known=albedo_known,
+            saturated=saturated, robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights,
+            ambient=ambient, starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw,
+            sh_options=(transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto"
+                        or light_order != 2))
     if thresholds is None:
         thresholds = FitThresholds()
     elif not isinstance(thresholds, FitThresholds):

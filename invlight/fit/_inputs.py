@@ -17,8 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from invlight.errors import InvlightError, describe_shape
+from invlight.errors import InvlightError, check_clip_level, check_ridge, describe_shape
 from invlight.irradiance import valid_normals
+from invlight.fit._vocabulary import METHODS, MODELS, ROBUST_LOSSES
 
 
 def to_jax(array):
@@ -317,3 +318,24 @@ def below_clip(prediction, rms, config):
     """1 where every channel's fitted value (N, M, C) is more than 3 RMS residuals below the clip."""
     threshold = config.clip_level - 3.0 * rms  # (C,)
     return jnp.all(prediction < threshold, axis=-1).astype(prediction.dtype)
+
+
+def check_options(*, robust, method, nonnegative, ridge, robust_scale, clip_level, model):
+    """The scalar options of ``fit_lighting``, checked: (robust_scale as float or None, ridge,
+    clip_level), or an :class:`InvlightError` naming the option, what it takes and what came."""
+    if robust not in ROBUST_LOSSES:
+        raise InvlightError(f"robust must be one of {', '.join(ROBUST_LOSSES)}; got {robust!r}")
+    if method not in METHODS:
+        raise InvlightError(f"method must be one of {', '.join(METHODS)}; got {method!r}")
+    if method == "normal-equations" and (robust != "none" or nonnegative):
+        raise InvlightError(
+            "method='normal-equations' solves the linear problem only; robust losses and "
+            "nonnegative=True need method='auto' or 'levenberg-marquardt'"
+        )
+    if robust_scale is not None:
+        robust_scale = float(robust_scale)
+        if not (math.isfinite(robust_scale) and robust_scale > 0):
+            raise InvlightError(f"robust_scale must be a positive number; got {robust_scale}")
+    if model not in MODELS:
+        raise InvlightError(f"model must be one of {', '.join(MODELS)}; got {model!r}")
+    return robust_scale, check_ridge(ridge), check_clip_level(clip_level)

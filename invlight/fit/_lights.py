@@ -67,6 +67,9 @@ class LightsResult(eqx.Module):
         Used pixels × lights whose visibility at the returned directions differs from the
         visibility the returned solve held fixed: 0 when the loop converged (the lights are the
         fit under their own shadows).
+    erode : int (static)
+        Pixels within this distance of the silhouette were left out (``erode`` of the fit; 0:
+        none).
     """
 
     directions: jax.Array
@@ -89,6 +92,7 @@ class LightsResult(eqx.Module):
     scale_ambiguous: bool = eqx.field(static=True, default=False)
     shadow_iterations: jax.Array | None = None
     shadow_changes: jax.Array | None = None
+    erode: int = eqx.field(static=True, default=0)
 
     @property
     def message(self):
@@ -178,6 +182,7 @@ def lights_statistics(result: LightsResult) -> dict:
         **({} if single.shadow_iterations is None else {"cast_shadows": {
             "iterations": int(single.shadow_iterations), "converged": int(single.shadow_changes) == 0,
             "changed_pixels": int(single.shadow_changes)}}),
+        "erode": result.erode,
         "verdict": lights_verdict(result),
     }
 
@@ -220,7 +225,9 @@ def format_lights(result: LightsResult, *, title: str | None = None) -> str:
     for row, name in zip(single.ambient, ("A00", "A1-1", "A10", "A11")):
         lines.append(f"ambient {name}: " + ", ".join(f"{v:+.5g}" for v in row))
     lines.append(
-        f"pixels used {int(single.pixels_used)}, iterations {int(single.iterations)}, RMS residual "
+        f"pixels used {int(single.pixels_used)}"
+        + (f" (those within {result.erode} px of the silhouette left out)" if result.erode else "")
+        + f", iterations {int(single.iterations)}, RMS residual "
         + ", ".join(f"{v:.4g}" for v in single.rms)
     )
     if single.shadow_iterations is not None:
