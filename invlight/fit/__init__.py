@@ -72,7 +72,7 @@ copies), ``_inputs`` (layouts, the used-pixel rule :func:`used_pixels`, :func:`c
 ``_result`` (:class:`FitStatus`, :class:`FitResult`), ``_linalg`` (Gram, Jacobi, Cholesky),
 ``_prior`` (non-negativity, Levenberg–Marquardt), ``_robust`` (losses, IRLS), ``_statistics``
 (sandwich covariance, the result's statistics), ``_summed`` and ``_linear`` (the two solvers),
-``_exposure`` (a gain per image), ``_visibility`` (cast shadows of the directional model), ``_chunk_sums`` (one chunk's sums), ``_stream`` (:func:`fit_stream`: the joint fit over a stream of chunks, float64 normal
+``_exposure`` (a gain per image), ``_visibility`` (cast shadows of the directional model), ``_parametric`` (the directional model's entry and ``erode``), ``_chunk_sums`` (one chunk's sums), ``_stream`` (:func:`fit_stream`: the joint fit over a stream of chunks, float64 normal
 equations accumulated chunk by chunk), ``_api`` (:func:`fit_lighting`). ``tests/test_fit_package.py`` keeps the graph free of circles.
 """
 
@@ -110,7 +110,7 @@ _LAZY = {
     "sphere_grid": "_design",
     "check_fit_inputs": "_inputs",
     "used_pixels": "_inputs",
-    "eroded_mask": "_directional",
+    "eroded_mask": "_parametric",
     "NONNEGATIVE_WEIGHT": "_prior",
     "format_report": "_report",
     "FitResult": "_result",

@@ -15,7 +15,7 @@ from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import COMPILER_OPTIONS, FitConfig
 from invlight.fit._vocabulary import EXPOSURES, FitThresholds
 from invlight.fit._albedo import fit_shared_albedo
-from invlight.fit._visibility import fit_directional_model
+from invlight.fit._parametric import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms, sphere_grid_design
 from invlight.fit._inputs import (

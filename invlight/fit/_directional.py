@@ -31,19 +31,15 @@ graze the view, so a pixel's value and its normal disagree most.
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from invlight.errors import InvlightError
-from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._inputs import used_pixels
 from invlight.fit._lights import AMBIENT_TERMS, LightsResult
-from invlight.fit._vocabulary import AMBIENT_MODELS
 from invlight.fit._result import FitStatus, from_optimistix
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
 from invlight.sh import basis_order2
@@ -436,112 +432,3 @@ def fit_directional_jit(images, normals, mask, saturated, albedo, config: Direct
     normals = jnp.broadcast_to(normals, (count, pixels, 3)).reshape(count * pixels, 3)
     albedo = jnp.broadcast_to(albedo, (count, pixels, channels)).reshape(count * pixels, channels)
     return solve_directional(values.reshape(count * pixels, channels), weights.reshape(-1), normals, albedo, config)
-
-
-def eroded_mask(normals, mask=None, *, erode: int):
-    """The used region (a valid normal, inside ``mask``) less the pixels within ``erode`` pixels of
-    its border: a binary erosion by a disk of radius ``erode`` (scikit-image).
-
-    Parameters
-    ----------
-    normals : (H, W, 3) or (N, H, W, 3) float
-        Normal maps; zero or non-finite normals are background.
-    mask : (H, W) or (N, H, W) bool, optional
-    erode : int
-        Radius in pixels (≥ 0; 0 returns the region itself).
-
-    Returns
-    -------
-    (H, W) or (N, H, W) bool
-        The eroded region, one per normal map or mask (the larger batch). Pixels beyond the
-        image's edge count as inside the region (an object cut by the crop keeps its cut edge).
-    """
-    from skimage.morphology import disk, erosion  # the morphology of masks: scikit-image's
-
-    normals = np.asarray(normals)
-    region = np.all(np.isfinite(normals), axis=-1) & np.any(np.where(np.isfinite(normals), normals, 0) != 0, axis=-1)
-    if mask is not None:
-        region = region & np.asarray(mask).astype(bool)
-    if erode == 0:
-        return region
-    footprint = disk(int(erode))
-    flat = region.reshape((-1,) + region.shape[-2:])
-    eroded = np.stack([erosion(item, footprint) for item in flat])
-    return eroded.reshape(region.shape)
-
-
-def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
-                    robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
-                    rtol=None, atol=None, throw=False, erode=0) -> LightsResult:
-    """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
-
-    The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
-    """
-    if isinstance(erode, bool) or not isinstance(erode, (int, np.integer)) or int(erode) < 0:
-        raise InvlightError(f"erode must be a non-negative integer (pixels taken off the silhouette); got {erode!r}")
-    if isinstance(lights, bool) or not isinstance(lights, (int, np.integer)) or int(lights) < 1:
-        raise InvlightError(f"lights must be a positive integer (the number of distant lights); got {lights!r}")
-    if ambient not in AMBIENT_MODELS:
-        raise InvlightError(f"ambient must be one of {', '.join(AMBIENT_MODELS)}; got {ambient!r}")
-    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or int(starts) < 1:
-        raise InvlightError(f"starts must be a positive integer; got {starts!r}")
-    if normals is None:
-        raise InvlightError("model='directional' needs normals (its cast shadows come through visibility=; transfer= is the SH model's)")
-    count, height, width, channels, per_image_normals, albedo_layout = input_layout(
-        images, normals, mask, saturated, albedo
-    )
-    if erode:
-        if is_traced(normals, mask):
-            raise InvlightError("erode needs concrete normals and mask (the erosion runs before the fit, with "
-                                "scikit-image); erode the mask outside jit and pass it as mask=")
-        mask = eroded_mask(normals, mask, erode=int(erode))
-        if not np.any(mask):
-            raise InvlightError(f"erode={int(erode)}: no pixel of the normal map (in the mask) is more than "
-                                f"{int(erode)} pixels from the silhouette; use a smaller erode")
-    inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
-    concrete = not is_traced(*inputs.values())
-    if concrete and throw:
-        check_fit_inputs(**inputs, per_image=per_image)
-    images = to_jax(images)
-    if not jnp.issubdtype(images.dtype, jnp.floating):
-        images = images.astype(jnp.result_type(float))
-    normals = to_jax(normals)
-    if not jnp.issubdtype(normals.dtype, jnp.floating):
-        normals = normals.astype(jnp.result_type(float))
-    if not isinstance(albedo, (int, float)):
-        albedo = jnp.asarray(albedo)
-    dtype = jnp.result_type(images, normals, albedo)
-    if jnp.finfo(dtype).bits < 32:
-        dtype = jnp.float32
-    single_precision = jnp.finfo(dtype).bits <= 32
-    config = DirectionalConfig(
-        lights=int(lights),
-        ambient=ambient,
-        robust=robust,
-        robust_scale=robust_scale,
-        per_image=bool(per_image),
-        per_image_normals=bool(per_image_normals),
-        albedo_layout=albedo_layout,
-        max_steps=int(max_steps),
-        # Looser than the SH fit's defaults in float32: Levenberg–Marquardt's steps on the
-        # direction angles jitter at ~1e-7 from rounding, and with 1e-5 / 1e-7 a fit already exact
-        # to 0.01° ran out of steps (1e-6 rad is 6e-5°).
-        rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
-        atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
-        starts=int(starts),
-    )
-    mask = None if mask is None else to_jax(mask).astype(bool)
-    saturated = None if saturated is None else to_jax(saturated).astype(bool)
-    result = fit_directional_jit(images.astype(dtype), normals.astype(dtype), mask, saturated,
-                                 jnp.asarray(albedo, dtype), config)
-    if concrete and not np.all(np.asarray(result.success)):
-        check_fit_inputs(**inputs, per_image=per_image)
-        if throw:
-            raise InvlightError(f"directional fit failed: {result.message if not per_image else 'see result.message'}")
-    if concrete:
-        jax.block_until_ready(result)
-    if not albedo_known:
-        result = dataclasses.replace(result, scale_ambiguous=True)
-    if erode:
-        result = dataclasses.replace(result, erode=int(erode))
-    return result

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
-from invlight.fit._directional import DirectionalConfig, fit_directional, solve_directional, start_directions
+from invlight.fit._directional import DirectionalConfig, solve_directional, start_directions
 from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._lights import LightsResult
 from invlight.fit._vocabulary import AMBIENT_MODELS
@@ -277,20 +277,3 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
     return result
-
-
-def fit_directional_model(images, normals, *, visibility, erode, sh_options: bool, max_steps, **options):
-    """``fit_lighting(model="directional")`` after its shared checks: the SH model's options
-    refused (``sh_options``: any of them given), then the fit with cast shadows
-    (:func:`fit_shadowed_directional`, ``visibility`` given) or without
-    (:func:`invlight.fit._directional.fit_directional`, ``erode`` applies)."""
-    if sh_options:
-        raise InvlightError(
-            "model='directional' does not take transfer, ridge, nonnegative, clip_level, method or "
-            "light_order (options of the SH model; its cast shadows come through visibility=)"
-        )
-    if int(max_steps) < 1:
-        raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
-    if visibility is not None:
-        return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **options)
-    return fit_directional(images, normals, max_steps=max_steps, erode=erode, **options)
