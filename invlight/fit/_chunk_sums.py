@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.irradiance import valid_normals
+from invlight.fit._config import COMPILER_OPTIONS
 from invlight.fit._design import moment_terms, monomial_scales, monomials, unit_components
 from invlight.fit._inputs import valid_normals_numpy
 from invlight.fit._summed import looped_sums
@@ -24,7 +25,10 @@ def padded_size(pixels: int, step: int) -> int:
     return -(-pixels // step) * step
 
 
-@partial(jax.jit, static_argnames=("per_pixel_albedo", "clipped", "thresholds"))
+# Compiled with the fit's reassociation options (:data:`invlight.fit._config.COMPILER_OPTIONS`),
+# as the in-memory summed fit is, so that the looped pixel sums vectorise; only ever called on
+# concrete chunks (a streamed fit is not traced), where JAX accepts compiler options.
+@partial(jax.jit, static_argnames=("per_pixel_albedo", "clipped", "thresholds"), compiler_options=COMPILER_OPTIONS)
 def chunk_sums_jit(normals, values, albedo, selected, coeffs, threshold, *, per_pixel_albedo, clipped, thresholds):
     """One chunk's sums in float64 (see :func:`chunk_sums`), one fused loop over its pixels
     (:func:`invlight.fit._summed.looped_sums`, the summed solver's reduction)."""
