@@ -333,7 +333,9 @@ def fit_lighting(
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
-    solve = fit_jit_fast if concrete else fit_jit
+    # Reassociation only where it pays, the summed solver's pixel sums: every other solver keeps
+    # the traced program's exact arithmetic (fast math moved exposure's linked-images histogram).
+    solve = fit_jit_fast if concrete and config.summed else fit_jit
     axis = sharded_batch_axis(images) if config.summed and not config.per_image else None
     if axis is not None:  # a joint fit of images sharded over devices: per-device sums, psum
         solve = partial(fit_sharded, axis=axis)
@@ -487,7 +489,7 @@ def fit_body(images, normals, mask, saturated, albedo, config: FitConfig, transf
 
 
 #: The fitted program. ``fit_lighting`` calls :data:`fit_jit_fast` (the same program compiled
-#: with :data:`~invlight.fit._config.COMPILER_OPTIONS`) on concrete inputs; under a caller's
+#: with :data:`~invlight.fit._config.COMPILER_OPTIONS`) for the summed solver on concrete inputs; under a caller's
 #: ``jax.jit``, ``grad`` or ``vmap`` JAX takes compiler options from the outermost program only,
 #: so there it is this one.
 fit_jit = jax.jit(fit_body, static_argnames=("config",))
