@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from invlight.fit._inputs import used_pixels
+from invlight.fit._inputs import to_jax, used_pixels
 from invlight.fit._lights import AMBIENT_TERMS, LightsResult
 from invlight.fit._result import FitStatus, from_optimistix
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
@@ -404,6 +404,33 @@ def sh_projection(directions, intensities, ambient):
     y_lm = jnp.stack(basis_order2(directions[:, 0], directions[:, 1], directions[:, 2]), axis=-1)  # (K, 9)
     coeffs = y_lm.T @ intensities
     return coeffs.at[: ambient.shape[0]].add(ambient)
+
+
+def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, robust, robust_scale, per_image,
+                       per_image_normals, albedo_layout, max_steps, starts):
+    """The images, normals and albedo as JAX arrays of the fit's float type (at least float32),
+    and the :class:`DirectionalConfig` with its default tolerances: the preparation the plain
+    and the shadowed directional fits share."""
+    images, normals = (to_jax(a) for a in (images, normals))
+    images, normals = (a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.result_type(float))
+                       for a in (images, normals))
+    if not isinstance(albedo, (int, float)):
+        albedo = jnp.asarray(albedo)
+    dtype = jnp.result_type(images, normals, albedo)
+    if jnp.finfo(dtype).bits < 32:
+        dtype = jnp.float32
+    single_precision = jnp.finfo(dtype).bits <= 32
+    config = DirectionalConfig(
+        lights=int(lights), ambient=ambient, robust=robust, robust_scale=robust_scale, per_image=bool(per_image),
+        per_image_normals=bool(per_image_normals), albedo_layout=albedo_layout, max_steps=int(max_steps),
+        # Looser than the SH fit's defaults in float32: Levenberg–Marquardt's steps on the
+        # direction angles jitter at ~1e-7 from rounding, and with 1e-5 / 1e-7 a fit already exact
+        # to 0.01° ran out of steps (1e-6 rad is 6e-5°).
+        rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
+        atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
+        starts=int(starts),
+    )
+    return images.astype(dtype), normals.astype(dtype), jnp.asarray(albedo, dtype), config
 
 
 @partial(jax.jit, static_argnames=("config",))

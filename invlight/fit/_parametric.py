@@ -8,11 +8,10 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._directional import DirectionalConfig, fit_directional_jit
+from invlight.fit._directional import directional_inputs, fit_directional_jit
 from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax
 from invlight.fit._lights import LightsResult
 from invlight.fit._visibility import fit_shadowed_directional
@@ -83,38 +82,13 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     concrete = not is_traced(*inputs.values())
     if concrete and throw:
         check_fit_inputs(**inputs, per_image=per_image)
-    images = to_jax(images)
-    if not jnp.issubdtype(images.dtype, jnp.floating):
-        images = images.astype(jnp.result_type(float))
-    normals = to_jax(normals)
-    if not jnp.issubdtype(normals.dtype, jnp.floating):
-        normals = normals.astype(jnp.result_type(float))
-    if not isinstance(albedo, (int, float)):
-        albedo = jnp.asarray(albedo)
-    dtype = jnp.result_type(images, normals, albedo)
-    if jnp.finfo(dtype).bits < 32:
-        dtype = jnp.float32
-    single_precision = jnp.finfo(dtype).bits <= 32
-    config = DirectionalConfig(
-        lights=int(lights),
-        ambient=ambient,
-        robust=robust,
-        robust_scale=robust_scale,
-        per_image=bool(per_image),
-        per_image_normals=bool(per_image_normals),
-        albedo_layout=albedo_layout,
-        max_steps=int(max_steps),
-        # Looser than the SH fit's defaults in float32: Levenberg–Marquardt's steps on the
-        # direction angles jitter at ~1e-7 from rounding, and with 1e-5 / 1e-7 a fit already exact
-        # to 0.01° ran out of steps (1e-6 rad is 6e-5°).
-        rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
-        atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
-        starts=int(starts),
-    )
+    images, normals, albedo, config = directional_inputs(
+        images, normals, albedo, rtol=rtol, atol=atol, lights=lights, ambient=ambient, robust=robust,
+        robust_scale=robust_scale, per_image=per_image, per_image_normals=per_image_normals,
+        albedo_layout=albedo_layout, max_steps=max_steps, starts=starts)
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
-    result = fit_directional_jit(images.astype(dtype), normals.astype(dtype), mask, saturated,
-                                 jnp.asarray(albedo, dtype), config)
+    result = fit_directional_jit(images, normals, mask, saturated, albedo, config)
     if concrete and not np.all(np.asarray(result.success)):
         check_fit_inputs(**inputs, per_image=per_image)
         if throw:

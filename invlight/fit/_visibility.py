@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
-from invlight.fit._directional import DirectionalConfig, solve_directional, start_directions
+from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional, start_directions
 from invlight.fit._inputs import check_fit_inputs, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._lights import LightsResult
 from invlight.fit._vocabulary import AMBIENT_MODELS
@@ -184,32 +184,16 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     count, height, width, channels, _, albedo_layout = input_layout(images, normals, mask, saturated, albedo)
     inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
     check_fit_inputs(**inputs, per_image=per_image)
-    images = to_jax(images)
-    if not jnp.issubdtype(images.dtype, jnp.floating):
-        images = images.astype(jnp.result_type(float))
+    images, normals, albedo, config = directional_inputs(
+        images, normals, albedo, rtol=rtol, atol=atol, lights=lights, ambient=ambient, robust=robust,
+        robust_scale=robust_scale, per_image=per_image, per_image_normals=np.ndim(normals) == 4,
+        albedo_layout=albedo_layout, max_steps=max_steps, starts=starts)
     if images.ndim == 3:
         images = images[None]
-    normals = to_jax(normals)
-    if not jnp.issubdtype(normals.dtype, jnp.floating):
-        normals = normals.astype(jnp.result_type(float))
-    if not isinstance(albedo, (int, float)):
-        albedo = jnp.asarray(albedo)
-    dtype = jnp.result_type(images, normals, albedo)
-    if jnp.finfo(dtype).bits < 32:
-        dtype = jnp.float32
-    single_precision = jnp.finfo(dtype).bits <= 32
-    config = DirectionalConfig(
-        lights=int(lights), ambient=ambient, robust=robust, robust_scale=robust_scale, per_image=bool(per_image),
-        per_image_normals=np.ndim(normals) == 4, albedo_layout=albedo_layout, max_steps=int(max_steps),
-        # fit_directional's tolerances (float32: LM's angle steps jitter at ~1e-7).
-        rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
-        atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
-        starts=int(starts),
-    )
+    dtype = images.dtype
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
-    arrays = (images.astype(dtype), normals.astype(dtype))
-    albedo = jnp.asarray(albedo, dtype)
+    arrays = (images, normals)
     shape = (count, height, width, int(lights))
     used = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count))[..., None]
     # A callable that does not fit the images fails here, before anything is compiled.
