@@ -190,6 +190,23 @@ def test_a_negative_ambient_is_held_at_zero_in_its_channel_only():
     np.testing.assert_allclose(ambient[1:], with_ambient[1], rtol=2e-2)
 
 
+@pytest.mark.slow
+def test_float32_inputs_with_x64_enabled_are_solved_in_float64():
+    # With jax_enable_x64 on, optimistix's Levenberg–Marquardt keeps its step size in float64;
+    # float32 parameters then made lineax refuse the damped system ("vector and operator
+    # structures do not match"). The fit now runs in float64 and recovers the light exactly.
+    normals = sphere_normals(16)
+    light = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
+    image = point_lights_render(normals, [light], [np.array([1.0, 0.8, 0.6])], np.zeros(3))
+    assert image.dtype == np.float32
+    with jax.enable_x64(True):
+        result = fit_lighting(image, normals, model="directional", ambient="none", starts=1)
+    assert bool(result.success), result.message
+    assert result.directions.dtype == np.float64
+    assert angle_degrees(result.directions[0], light) < 1e-3
+    np.testing.assert_allclose(result.intensities[0], [1.0, 0.8, 0.6], rtol=1e-4)
+
+
 def test_bad_options_are_clear_errors():
     normals = sphere_normals(8)
     image = np.zeros((8, 8, 3), np.float32)

@@ -165,6 +165,11 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
 
 @partial(jax.jit, static_argnames=("config",))
 def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> LightsResult:
+    if jax.config.jax_enable_x64 and images.dtype != jnp.float64:
+        # With x64 on, optimistix's Levenberg–Marquardt keeps its step size in float64 and so
+        # promotes the damping rows of float32 parameters, which lineax then refuses ("vector and
+        # operator structures do not match"): the model is solved in float64 (as numpy would).
+        images, normals, albedo = (leaf.astype(jnp.float64) for leaf in (images, normals, albedo))
     if images.ndim == 3:
         images = images[None]
     count, height, width, channels = images.shape
