@@ -90,6 +90,23 @@ def test_large_problem_is_one_pass_over_the_pixels():
             )
 
 
+@pytest.mark.slow  # compiles one summed fit (its HLO is inspected)
+def test_sandwich_over_all_pixels_writes_nothing_per_pixel():
+    # At most sandwich_pixels pixels (stride 1): the sandwich's scores are summed over all of
+    # them in a second pass, which computes the same unit normals and moments from the same
+    # inputs as the first. XLA's CSE merged the two, and shared by two reductions those values
+    # were written out per pixel (some 40 arrays: a 256² fit took 5-10x as long as with the
+    # subsample). The per-image subsample's fallback to all pixels (a lax.cond, a select under
+    # vmap) is the same pass. Its agreement with the design-matrix solver is checked below
+    # (test_summed_solver_equals_the_design_matrix_solver, all pixels in the sandwich).
+    _, normals, albedo, images = _two_views(64, np.float32, seed=32)
+    thresholds = FitThresholds(summed_pixels=0)
+    assert 2 * 64 * 64 <= thresholds.sandwich_pixels
+    hlo = jax.jit(lambda v, n: fit_lighting(v, n, albedo=albedo, thresholds=thresholds).covariance).lower(
+        images, normals).compile().as_text()
+    assert _per_pixel_outputs(hlo, 2 * 64 * 64) == []
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("size", [40, LARGE], ids=["small", "large"])
 def test_summed_solver_equals_the_design_matrix_solver(size):
