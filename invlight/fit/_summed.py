@@ -258,14 +258,16 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=blocked_s
             return {"count": one, "scores": [[m * r2 for m in moments] for r2 in squared]}
 
         def subsample_scores(pick):
-            # The barrier makes this pass read its own copy of the inputs. Without it, over all
-            # the pixels (stride 1, or the fallback when the subsample holds too few used
-            # pixels), the unit normals, their monomials and moments here are the same
-            # expressions of the same arrays as in the first pass: XLA's CSE merged them, and
-            # shared by two reductions they were written out per pixel (some 40 (P,) float64
-            # arrays, 40 ms for a 256² fit against 8 ms with the subsample of 260²).
-            picked = blocked_sums(score_operands, list(jax.lax.optimization_barrier(tuple(pick(a) for a in inputs))),
-                                  thresholds)
+            picked = [pick(a) for a in inputs]
+            if any(p is a for p, a in zip(picked, inputs)):
+                # All the pixels (stride 1, or the fallback when the subsample holds too few
+                # used ones): the barrier makes this pass read its own copy of the inputs.
+                # Without it the unit normals, monomials and moments here are the same
+                # expressions of the same arrays as in the first pass: XLA's CSE merged them,
+                # and shared by two reductions they were written out per pixel (some 40 (P,)
+                # float64 arrays: 40 ms for a 256² fit against 4.4 ms with the barrier).
+                picked = list(jax.lax.optimization_barrier(tuple(picked)))
+            picked = blocked_sums(score_operands, picked, thresholds)
             table = jnp.asarray(moment_table, wide)  # (9, 9, 25)
             scores = jnp.stack([table @ jnp.stack(row) for row in picked["scores"]])  # (C, 9, 9)
             return scores * outer * (wide_albedo**2 / scale**2)[:, None, None], picked["count"]  # r in units of s
