@@ -13,7 +13,18 @@ operations (its intra-op pool). The workers are pinned to one core each (``dask_
 default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
 on both cores oversubscribe them.
 
-Last figures (2026-12-17, idle 2 cores, 8 items per task): 29.3 against 25.6 items/s = 1.14×,
+Last figures (2026-12-17, 64 items, 4 per task, 2 cores at load 5–6 from other work: the wall
+ratio means little there), after the summed solver took over 256² fits (SUMMED_PIXELS 4096, its
+sandwich over all pixels fixed): 35.0 / 24.3 items/s in the loop, 17.0 / 18.7 on the workers
+(0.49× / 0.77×, two runs); CPU per item loop 28–29 ms, workers 40–41 ms. The same loop run
+inside a worker process (``client.run``, no Dask tasks) cost 31.6 ms CPU per item against
+25.8 ms in the calling process: about 6 ms per item is the worker process (its threads,
+one pinned core), the rest of the gap Dask's tasks. Where the loop's time goes (cProfile,
+per item): reading the inputs 21 ms (the EXR decode 10 ms, the shared normal map read and
+checked again per item 4 ms), ``fit_lighting`` 17 ms (of which device_put 4 ms), writing
+the coefficient file 6 ms (json 4 ms), the statistics 2.5 ms: the fit is no longer most of
+it, and all of it is serial Python and numpy, so the loop no longer gets the second core.
+Before (idle 2 cores, 8 items per task): 29.3 against 25.6 items/s = 1.14×,
 CPU per item 62 ms in the workers, 56 ms in the loop; the code before that day's merges, same
 hour: 26.8 against 19.7 items/s = 1.36× (both sides faster, the loop more: its serial input
 checks got cheaper). Earlier: idle 2 cores, 8 per task, 1.40×; one item per task: 0.97×

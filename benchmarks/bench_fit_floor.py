@@ -15,7 +15,16 @@ copied on the way in, 12 MB per input here). Best of ``--repeat`` runs, and the 
 Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine). The CPU time
 of the process is printed too: on a machine loaded by other work it is the steadier figure.
 
-Last run, 2026-12-17, idle 2 cores, best of 7 (wall): joint fit 15.1–15.4 ms = 4.6–4.7× the
+Last run, 2026-12-17, 2 cores at load ~5 from other work, best of 3, after SUMMED_PIXELS
+became 4096 (the 100 per-image fits are now summed): joint fit 39.5 ms wall = 7.9× the 5.0 ms
+floor (CPU 26.8 ms = 5.4×; unchanged code, the load); 100 per-image fits 294 ms wall = 56×
+(CPU 219 ms = 51×, compiled program 197 ms CPU), against 364 ms = 107× idle and 596–721 ms
+CPU loaded before. Their compiled program makes two fused passes over the 10⁶ pixels and
+writes nothing per pixel; the second is the sandwich's scores over all pixels of each image
+(10⁴ pixels, below SANDWICH_PIXELS: no subsample), with the direct residual pass of
+``lax.cond`` fused into it under vmap. Why a pass costs several times the joint one was
+not found.
+Before, idle 2 cores, best of 7 (wall): joint fit 15.1–15.4 ms = 4.6–4.7× the
 3.3 ms floor, its compiled program 8.2–9.3 ms = 2.5–2.8×, on aligned arrays 3.0–3.5×; 100
 per-image fits 364 ms = 107×. Earlier runs (2 cores at load 10–12 from other work, so wall times are inflated 2–3×; CPU times,
 best of 5, two runs each, side by side with the code before, this branch's base ca27e74):
