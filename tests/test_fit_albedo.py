@@ -86,7 +86,11 @@ def test_piecewise_constant_albedo_is_recovered_to_one_percent(scene, estimate):
     images, normals, albedo, lightings = scene
     assert isinstance(estimate, AlbedoResult)
     used = estimate.used
-    assert used.sum() == np.sum(np.any(normals != 0, axis=-1))
+    # The map's pixels: every valid normal has an estimate except a rim lit in fewer than 3
+    # images at ≥ 0.3 × the peak shading (invlight.fit._albedo_map), 0 in the map and counted.
+    valid = np.any(normals != 0, axis=-1)
+    assert not np.any(used & ~valid) and 0 < estimate.unestimated == np.sum(valid & ~used) < 0.1 * valid.sum()
+    assert np.all(estimate.albedo[~used] == 0)
     assert relative_albedo_error(estimate.albedo, albedo, used) < 0.01
     # The scale is fixed as said: mean 1 per channel over the used pixels.
     np.testing.assert_allclose(estimate.albedo[used].mean(axis=0), 1.0, rtol=1e-9)
@@ -115,8 +119,8 @@ def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, per_pixe
 def test_regions_lie_within_one_paint(scene, estimate):
     # The default light steps use 8 k-means regions of the albedo: with three paints each region
     # must lie within one (then the region-constant albedo is exact, hence the 1% above).
-    _, _, albedo, _ = scene
-    used, labels = estimate.used, estimate.regions
+    _, normals, albedo, _ = scene
+    used, labels = np.any(normals != 0, axis=-1), estimate.regions  # regions: every pixel the fit used
     assert labels.shape == used.shape and np.all(labels[~used] == -1) and np.all(labels[used] >= 0)
     for label in np.unique(labels[used]):
         paints = np.unique(albedo[labels == label].round(6), axis=0)

@@ -68,6 +68,8 @@ import numpy as np
 from invlight.errors import InvlightError
 from invlight.irradiance import shade
 from invlight.sh import sh_basis
+from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
+                                      light_directions, robust_albedo_map)
 from invlight.fit._directional import ambient_basis
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
@@ -104,11 +106,16 @@ class AlbedoResult:
         Its statistics (``pixels_used``, standard errors) are those of the light step's
         subsample of at most ``sample_pixels`` pixels.
     albedo : (H, W, C) float64 numpy array
-        The shared albedo, mean 1 over the used pixels in each channel (the unobservable
-        per-channel scale fixed so); 0 outside the used pixels.
+        The shared albedo: per pixel the median over the usable images of value / shading given
+        the final lights (:mod:`invlight.fit._albedo_map`), mean 1 over the estimated pixels in
+        each channel (the unobservable per-channel scale fixed so); 0 at every pixel without an
+        estimate (outside the used pixels, or fewer than ``min_observations`` usable images).
     used : (H, W) bool
-        The pixels the albedo was estimated on (a valid normal, in the mask, not saturated in
-        at least one image).
+        The pixels that have an estimate (nonzero in ``albedo``).
+    unestimated : int
+        Pixels the fit used (a valid normal, in the mask, unsaturated in at least one image)
+        that have no estimate: lit well enough, unsaturated and away from the highlight in
+        fewer than ``min_observations`` images; 0 in ``albedo``.
     rounds : int
         Alternation rounds run.
     change : float
@@ -119,7 +126,8 @@ class AlbedoResult:
         Order of the smooth factor g(n) taken out of the albedo (0: none, the naive estimate).
     regions : (H, W) int or None
         With ``regions=K``: the region (a k-means cluster of the first round's log albedo, or of
-        its segments' means with ``segmentation="segments"``) of each used pixel, −1 elsewhere;
+        its segments' means with ``segmentation="segments"``) of each pixel the fit used
+        (estimated or not), −1 elsewhere;
         the lights were fitted with an albedo constant over each.
     """
 
@@ -131,6 +139,7 @@ class AlbedoResult:
     converged: bool
     gauge_order: int
     regions: np.ndarray | None = None
+    unestimated: int = 0
     scale: str = "mean albedo over the used pixels = 1 per channel"
 
     @property
@@ -148,8 +157,9 @@ class AlbedoResult:
 def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
                       robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int = REGIONS,
                       segmentation: str = SEGMENTATION, iterations: int = 8,
-                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, fit=None,
-                      **options) -> AlbedoResult:
+                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, view=None,
+                      min_shading: float = MIN_SHADING, mirror_degrees: float = MIRROR_DEGREES,
+                      min_observations: int = MIN_OBSERVATIONS, fit=None, **options) -> AlbedoResult:
     """``fit_lighting(..., albedo="estimate")``: see the module docstring.
 
     Parameters
@@ -185,6 +195,16 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         0.02° on every 4th photo (``ALBEDO.md``).
     sample_pixels : int
         At most this many used pixels (a regular subsample) in each image's light step.
+    view : (3,) float, optional
+        Unit direction from the surface to the (orthographic) camera in the normals' frame,
+        e.g. (0, 0, 1) for camera-frame normals with +z towards the camera: then the returned
+        map leaves out each image's pixels whose mirror direction is within ``mirror_degrees``
+        of its lights (highlights). None: no such exclusion (invlight never guesses a frame).
+    min_shading, mirror_degrees, min_observations : float, float, int
+        The returned map's usable observations: shading ≥ ``min_shading`` × the image's peak
+        shading (0.3), mirror direction more than ``mirror_degrees`` (20) from the lights, at
+        least ``min_observations`` (3, or N if fewer) usable images per pixel, else no estimate
+        (:mod:`invlight.fit._albedo_map`).
     fit : callable
         The light-step solver, :func:`invlight.fit.fit_lighting` (passed by it: no import cycle).
 
@@ -209,6 +229,8 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         raise InvlightError(f"segmentation must be one of {', '.join(SEGMENTATIONS)}; got {segmentation!r}")
     if int(iterations) < 1 or int(sample_pixels) < 16:
         raise InvlightError(f"iterations must be >= 1 and sample_pixels >= 16; got {iterations}, {sample_pixels}")
+    min_shading, mirror_degrees, min_observations, view = check_map_options(min_shading, mirror_degrees,
+                                                                            min_observations, view)
     count, height, width, channels = images.shape
     weights = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count)).reshape(count, -1)
     used = weights.any(axis=0)
@@ -278,22 +300,27 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         if not np.all(np.asarray(lighting.success)):
             lighting, albedo = good
             converged = False
-    if regions:
-        # The lights are those of the region-constant albedo; the map returned is the per-pixel
-        # estimate given those lights (painted detail within a region kept).
-        shading = unit_shading(lighting, n, model)
-        omega = weights[..., None] * irls_weights(values - albedo * shading, weights, lighting, robust)
-        albedo = albedo_step(values, shading, omega, edges, n, gauge_order)
+    # The map returned is the robust per-pixel estimate given the final lights (median of the
+    # usable images' ratios, invlight.fit._albedo_map), not the alternation's own albedo: that
+    # one is a least-squares ratio that grazing, highlight and interreflection pixels make wild.
+    shading = unit_shading(lighting, n, model)
+    albedo, _ = robust_albedo_map(values, shading, weights, n, directions=light_directions(lighting, model),
+                                  view=view, min_shading=min_shading, mirror_degrees=mirror_degrees,
+                                  min_observations=min_observations)
+    known = np.all(np.isfinite(albedo), axis=-1)
+    albedo = np.where(known[:, None], normalised(albedo, np.broadcast_to(known[:, None], albedo.shape)), 0.0)
     lighting = dataclasses.replace(lighting, scale_ambiguous=True)
     full = np.zeros((height * width, channels))
     full[index] = albedo
+    estimated = np.zeros(height * width, bool)
+    estimated[index] = known
     label_map = None
     if labels is not None:
         label_map = np.full(height * width, -1)
         label_map[index] = labels
         label_map = label_map.reshape(height, width)
     return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
-                        used=used.reshape(height, width), rounds=rounds, change=change, converged=converged,
+                        used=estimated.reshape(height, width), unestimated=int(np.sum(~known)), rounds=rounds, change=change, converged=converged,
                         gauge_order=int(gauge_order), regions=label_map)
 
 

@@ -19,7 +19,7 @@ from invlight.fit._parametric import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms, sphere_grid_design
 from invlight.fit._inputs import (
-    check_exposure, check_exposure_inputs, check_fit_inputs, check_image_values, check_options, check_light_order, input_layout, is_traced, selectable_pixels,
+    albedo_mask, check_exposure, check_exposure_inputs, check_fit_inputs, check_image_values, check_options, check_light_order, input_layout, is_traced, selectable_pixels,
     to_jax, used_pixels, valid_transfer)
 from invlight.fit._linear import solve_censored
 from invlight.fit._result import FitResult
@@ -120,7 +120,9 @@ def fit_lighting(
     mask : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True); background normals are excluded regardless.
     albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, or "estimate", keyword-only
-        Known albedo: a constant, per channel, or a map. Default 1. ``"estimate"``: N ≥ 2
+        Known albedo: a constant, per channel, or a map. Default 1. A map's pixels that are 0
+        in every channel are left out (pixel = 0 · E says nothing about the light; the
+        estimate's map holds 0 where it has no estimate), so ``pixels_used`` does not count them. ``"estimate"``: N ≥ 2
         images of one view (one (H, W, 3) normal map) under different lighting share one
         unknown per-pixel albedo, estimated with each image's own lighting
         (:mod:`invlight.fit._albedo`: alternation of per-image light fits and a closed-form
@@ -278,6 +280,8 @@ def fit_lighting(
                                clip_level=clip_level, albedo_options=albedo_options)
     if albedo_options is not None:
         raise InvlightError("albedo_options applies to albedo='estimate' only")
+    # A known map's pixels of albedo 0 (no estimate) carry no information: left out of the mask.
+    mask = albedo_mask(images, normals, mask, saturated, albedo, transfer, light_order)
     if model == "directional":
         return fit_directional_model(
             images, normals, visibility=visibility, erode=erode, shadow_ratio=shadow_ratio, mask=mask, albedo=albedo, albedo_known=albedo_known,
@@ -374,11 +378,11 @@ def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, mo
     if transfer is not None or clip_level is not None:
         raise InvlightError("albedo='estimate' does not take transfer or clip_level")
     options = dict(albedo_options or {})
-    unknown = sorted(set(options) - {"gauge_order", "regions", "segmentation", "iterations", "tolerance",
-                                     "sample_pixels"})
+    known = ("gauge_order", "regions", "segmentation", "iterations", "tolerance", "sample_pixels", "view",
+             "min_shading", "mirror_degrees", "min_observations")
+    unknown = sorted(set(options) - set(known))
     if unknown:
-        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: gauge_order, regions, "
-                            "segmentation, iterations, tolerance, sample_pixels)")
+        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: {', '.join(known)})")
     if model == "directional":
         if ridge or nonnegative or method != "auto":
             raise InvlightError("model='directional' does not take ridge, nonnegative or method (options of the SH model)")

@@ -408,3 +408,24 @@ def check_light_options(lights, ambient, starts) -> None:
         raise InvlightError(f"ambient must be one of {', '.join(AMBIENT_MODELS)}; got {ambient!r}")
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or int(starts) < 1:
         raise InvlightError(f"starts must be a positive integer; got {starts!r}")
+
+
+def albedo_mask(images, normals, mask, saturated, albedo, transfer=None, light_order: int = 2):
+    """``mask`` with the pixels whose known albedo map is 0 in every channel left out: pixel =
+    0 · E says nothing about the lighting, and ``albedo="estimate"`` writes 0 where it has no
+    estimate (docs/conventions.md). Unchanged (the same object) for a scalar or per-channel
+    albedo, a traced one, or a map without such a pixel.
+
+    Returns
+    -------
+    (H, W) or (N, H, W) bool, or ``mask`` itself
+    """
+    if isinstance(albedo, (int, float, str)) or is_traced(albedo, mask) or np.ndim(albedo) < 2:
+        return mask
+    array = np.asarray(albedo)
+    if not np.any(array == 0):
+        return mask
+    count, height, width, _, _, layout = input_layout(images, normals, mask, saturated, albedo, transfer, light_order)
+    known = np.any(array.reshape(layout) != 0, axis=-1).reshape(layout[0], height, width)
+    known = known[0] if layout[0] == 1 else known
+    return known if mask is None else np.logical_and(np.asarray(mask) != 0, known)

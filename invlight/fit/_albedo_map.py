@@ -1,0 +1,131 @@
+"""The albedo map that ``albedo="estimate"`` returns and ``--albedo-out`` writes: a robust
+per-pixel estimate given the final lights, meant to be passed back as a KNOWN albedo.
+
+Why not the alternation's own closed form. The albedo step of :mod:`invlight.fit._albedo` is
+the least-squares ratio â = Σ_i v_i m_i / Σ_i m_i² over every image that lights a pixel at
+all. Where every image lights a pixel only at grazing angles (m small: near the silhouette,
+in attached shadow with only the ambient left), or where one image holds a highlight or an
+interreflection the Lambertian model does not explain, that ratio is wild: on DiLiGenT's ball,
+whose lights the alternation finds to 0.8°, 0.9% of its pixels came out above 1.2× the mean
+albedo (up to 67×), and a least-squares fit that takes such a map as known follows them (the
+weighted sums of bench_real.py were 7.8–15.8× the 9-term floor).
+
+What is computed instead, per pixel p and channel c, given each image's fitted lighting: the
+MEDIAN over the usable images i of v_ipc / m_ipc (m the model's pixel value per unit albedo),
+the estimator DiLiGenT's albedo.pfm uses with the calibrated lights. Image i is usable at p
+when the pixel is used in it (valid normal, in the mask, unsaturated), its shading is at least
+``min_shading`` × the largest shading of that image and channel over the used pixels (for one
+distant light that peak is I/π, so 0.3 is albedo.pfm's n·ω > 0.3), and, when the ``view``
+direction is given, the mirror direction r = 2(n·v)n − v of the pixel is more than
+``mirror_degrees`` from every light of that image (the directional model's directions; for the
+SH model the normal of the image's most brightly shaded used pixel). A pixel with fewer than
+``min_observations`` usable images (``min(min_observations, N)``) has no estimate: 0 in the
+map, False in ``AlbedoResult.used``, counted in ``AlbedoResult.unestimated``; a known-albedo fit
+leaves pixels of albedo 0 out (docs/conventions.md). The median is hand-written with numpy's
+``nanmedian`` over a masked stack because no maintained library offers a masked per-pixel
+median of image ratios beyond that.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from invlight.errors import InvlightError
+
+#: A usable observation's shading is at least this fraction of its image's peak shading.
+MIN_SHADING = 0.3
+#: A usable observation's mirror direction is more than this many degrees from the image's lights.
+MIRROR_DEGREES = 20.0
+#: Fewer usable images than this (or than N) at a pixel: no estimate there.
+MIN_OBSERVATIONS = 3
+
+
+def check_map_options(min_shading, mirror_degrees, min_observations, view):
+    """The map's settings, checked: (min_shading, mirror_degrees, min_observations, view or None)."""
+    try:
+        min_shading, mirror_degrees = float(min_shading), float(mirror_degrees)
+    except (TypeError, ValueError):
+        raise InvlightError(f"albedo_options: min_shading and mirror_degrees must be numbers; got "
+                            f"{min_shading!r}, {mirror_degrees!r}") from None
+    if not 0.0 <= min_shading < 1.0 or not 0.0 <= mirror_degrees < 90.0:
+        raise InvlightError(f"albedo_options: min_shading must be in [0, 1) and mirror_degrees in [0, 90); got "
+                            f"{min_shading}, {mirror_degrees}")
+    if isinstance(min_observations, bool) or not isinstance(min_observations, (int, np.integer)) or min_observations < 1:
+        raise InvlightError(f"albedo_options: min_observations must be an integer >= 1; got {min_observations!r}")
+    if view is not None:
+        vector = np.asarray(view, np.float64)
+        if vector.shape != (3,) or not np.all(np.isfinite(vector)) or np.linalg.norm(vector) == 0:
+            raise InvlightError(f"albedo_options: view must be a non-zero direction (x, y, z) in the normals' frame, "
+                                f"from the surface towards the camera; got {view!r}")
+        view = vector / np.linalg.norm(vector)
+    return min_shading, mirror_degrees, int(min_observations), view
+
+
+def light_directions(lighting, model):
+    """(N, K, 3) the lights whose mirror direction is avoided: the directional model's
+    directions (lights of zero intensity as NaN rows, ignored), or None for the SH model
+    (:func:`robust_albedo_map` then takes the normal of each image's most brightly shaded pixel)."""
+    if model == "sh":
+        return None
+    directions = np.asarray(lighting.directions, np.float64)
+    dark = np.all(np.asarray(lighting.intensities, np.float64) <= 0, axis=-1)
+    return np.where(dark[..., None], np.nan, directions)
+
+
+def robust_albedo_map(values, shading, weights, normals, *, directions=None, view=None,
+                      min_shading=MIN_SHADING, mirror_degrees=MIRROR_DEGREES, min_observations=MIN_OBSERVATIONS):
+    """The robust per-pixel albedo given the lights (module docstring).
+
+    Parameters
+    ----------
+    values : (N, M, C) float
+        The used pixels' values in each image.
+    shading : (N, M, C) float
+        The model's value per unit albedo of each image at those pixels.
+    weights : (N, M) bool
+        Pixel used in that image (in the mask, unsaturated).
+    normals : (M, 3) float
+        Unit normals of the pixels.
+    directions : (N, K, 3) float, optional
+        Each image's light directions (NaN rows ignored); None: the normal of each image's most
+        brightly shaded used pixel.
+    view : (3,) float, optional
+        Unit direction from the surface to the camera (orthographic) in the normals' frame;
+        None: no observation is left out for a highlight.
+    min_shading, mirror_degrees, min_observations
+        See the module docstring.
+
+    Returns
+    -------
+    albedo : (M, C) float64
+        The median ratio, NaN where fewer than ``min(min_observations, N)`` images are usable.
+    observations : (M, C) int
+        The number of usable images of each pixel and channel.
+    """
+    values = np.asarray(values, np.float64)
+    shading = np.asarray(shading, np.float64)
+    count = values.shape[0]
+    lit = np.where(weights[..., None], shading, -np.inf)
+    peak = np.max(lit, axis=1, keepdims=True)  # (N, 1, C)
+    usable = weights[..., None] & (shading > 0) & (shading >= min_shading * np.maximum(peak, 0.0))
+    if view is not None and mirror_degrees > 0:
+        if directions is None:
+            brightest = np.argmax(np.where(weights, shading.sum(axis=-1), -np.inf), axis=1)  # (N,)
+            directions = normals[brightest][:, None, :]
+        cosine = normals @ view  # (M,)
+        mirror = 2.0 * cosine[:, None] * normals - view  # (M, 3): r = 2(n·v)n − v
+        angles = np.einsum("mj,nkj->nmk", mirror, np.nan_to_num(np.asarray(directions, np.float64), nan=0.0))
+        active = np.all(np.isfinite(directions), axis=-1)[:, None, :]  # (N, 1, K)
+        near = np.any(active & (angles > np.cos(np.radians(mirror_degrees))), axis=-1)  # (N, M)
+        usable &= ~near[..., None]
+    observations = usable.sum(axis=0)
+    ratio = np.where(usable, values / np.where(usable, shading, 1.0), np.nan)
+    enough = observations >= min(int(min_observations), count)
+    with warnings.catch_warnings():
+        # nanmedian warns on an all-NaN slice (a pixel with no usable image): NaN there is meant.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        albedo = np.nanmedian(np.where(enough[None], ratio, np.nan), axis=0)
+    albedo = np.where(enough & np.isfinite(albedo) & (albedo > 0), albedo, np.nan)
+    return albedo, observations
