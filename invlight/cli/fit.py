@@ -349,11 +349,15 @@ def fit(
     ),
     albedo_out: Optional[Path] = typer.Option(
         None, "--albedo-out", help="With --albedo estimate: write the estimated albedo map (.exr or .npy; "
-        "(H, W, 3), mean 1 over the used pixels per channel, 0 elsewhere)."),
+        "(H, W, 3), mean 1 over the estimated pixels per channel, 0 where there is no estimate)."),
     albedo_regions: Optional[int] = typer.Option(
         None, "--albedo-regions", help="With --albedo estimate: the number of albedo regions (paints) the "
         "light fits use, k-means of the first round's albedo (default 8); 0: a free albedo per pixel, for "
         "a texture with no few distinct paints. The map written is per pixel either way."),
+    albedo_view: Optional[str] = typer.Option(
+        None, "--albedo-view", help="With --albedo estimate: the direction x,y,z from the surface to the "
+        "(orthographic) camera in the normals' frame (0,0,1 for camera-frame normals, +z to the camera): the "
+        "map then leaves out each image's highlight pixels (mirror direction within 20 degrees of its light)."),
     colorspace: str = typer.Option(
         "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
@@ -466,6 +470,17 @@ def fit(
         raise InvlightError("--albedo-out needs --albedo estimate (it writes the estimated albedo map)")
     if albedo_regions is not None and not estimate:
         raise InvlightError("--albedo-regions needs --albedo estimate")
+    if albedo_view is not None and not estimate:
+        raise InvlightError("--albedo-view needs --albedo estimate")
+    albedo_options = {}
+    if albedo_regions is not None:
+        albedo_options["regions"] = albedo_regions
+    if albedo_view is not None:
+        from invlight.cli.render import parse_vector
+
+        albedo_options["view"] = parse_vector("--albedo-view", albedo_view)
+        if not any(albedo_options["view"]):
+            raise InvlightError(f"--albedo-view must be a non-zero direction x,y,z; got {albedo_view!r}")
     if albedo_regions is not None and albedo_regions < 0:
         raise InvlightError(f"--albedo-regions must be an integer >= 0 (0: a per-pixel albedo); got {albedo_regions}")
     _check_output("--albedo-out", albedo_out, (".exr", ".npy"))
@@ -509,7 +524,7 @@ def fit(
                                         ridge=ridge, nonnegative=nonnegative, per_image=per_image, transfer=transfer,
                                         model=model, lights=lights, ambient=ambient, light_order=light_order,
                                         exposure=exposure, estimate=estimate, visibility=visibility,
-                                        albedo_options=None if albedo_regions is None else {"regions": albedo_regions},
+                                        albedo_options=albedo_options or None,
                                         erode=erode, shadow_ratio=shadow_ratio)
         count = inputs.images.shape[0]
     success = np.atleast_1d(np.asarray(result.success))
@@ -553,6 +568,7 @@ def fit(
         **normals_source,
         "mask": None if mask is None else str(mask),
         "albedo": ("estimate: one map shared by the images, " + estimated.scale
+                   + f", {estimated.unestimated} used pixels without an estimate (0 in the map)"
                    + (f", written to {albedo_out}" if albedo_out is not None else "")) if estimated is not None
         else "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
