@@ -210,8 +210,11 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
     from invlight.fit import fit_lighting
 
     normals, images, saturated, directions, intensities = load_object(name, every)
-    options = {"segmentation": segmentation} if sample_pixels is None else {"sample_pixels": sample_pixels,
-                                                                            "segmentation": segmentation}
+    # DiLiGenT's normals are in the camera frame, +z towards the (orthographic) camera: the view
+    # direction the map's highlight rule needs (invlight.fit._albedo_map).
+    options = {"segmentation": segmentation, "view": (0.0, 0.0, 1.0)}
+    if sample_pixels is not None:
+        options["sample_pixels"] = sample_pixels
     start = time.perf_counter()
     estimate = fit_lighting(images, normals, saturated=saturated, model="directional", albedo="estimate",
                             robust=robust, albedo_options=options)
@@ -223,8 +226,26 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
         "object": name, "robust": robust, "photos": len(errors), "mean": float(errors.mean()),
         "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
         "intensity": intensity, "rounds": estimate.rounds, "converged": estimate.converged, "seconds": seconds,
+        **map_against_reference(name, estimate.albedo), "unestimated": estimate.unestimated,
     }
     return row, estimate
+
+
+def map_against_reference(name: str, albedo):
+    """The albedo map against DiLiGenT's albedo.pfm (derived from the calibrated lights: a
+    diagnosis), per channel scale-free (least-squares scale), over the pixels both estimate:
+    relative RMS, median and 99th percentile of |s â / a − 1| (the RMS is dominated by the darkest
+    paint: the cat's eyes are 2% of its median albedo), and the share above 1.2× the map's mean."""
+    from invlight.io import read_image
+
+    reference = np.asarray(read_image(DATA / name / "albedo.pfm"), np.float64)
+    both = np.all(albedo > 0, axis=-1) & np.all(reference > 0, axis=-1)
+    estimate, truth = np.asarray(albedo, np.float64)[both], reference[both]
+    scale = np.sum(estimate * truth, axis=0) / np.sum(estimate * estimate, axis=0)
+    relative = np.abs(scale * estimate - truth) / truth
+    return {"map_rms": float(np.sqrt(np.mean(relative ** 2))), "map_median": float(np.median(relative)),
+            "map_p99": float(np.percentile(relative, 99)),
+            "map_wild": float(np.mean(np.any(estimate > 1.2 * estimate.mean(axis=0), axis=-1)))}
 
 
 def known_albedo_sums(name: str, count: int, albedo_file: Path, seed: int = 12, losses=("none", "huber", "cauchy")):
@@ -274,7 +295,9 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
     print(f"{name:8s} shared albedo, {robust}, regions {segmentation}, {row['photos']} photos (every {every}th of images_all/): direction "
           f"error mean {row['mean']:.2f}° (median {row['median']:.2f}°, max {row['max']:.2f}°, {row['above_10']} above "
           f"10°; best published {TARGETS[name]}°), intensity error {row['intensity']:.4f}, {row['rounds']} rounds"
-          f"{'' if row['converged'] else ' (not converged)'}, {row['seconds']:.0f} s", flush=True)
+          f"{'' if row['converged'] else ' (not converged)'}, {row['seconds']:.0f} s; map against albedo.pfm: "
+          f"relative RMS {row['map_rms']:.4f}, median {row['map_median']:.4f}, 99th percentile {row['map_p99']:.4f}, "
+          f"{100 * row['map_wild']:.2f}% above 1.2x its mean, {row['unestimated']} pixels without an estimate", flush=True)
     if not sums:
         return
     with tempfile.TemporaryDirectory() as folder:

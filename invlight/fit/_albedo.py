@@ -53,6 +53,11 @@ the mean albedo over the used pixels = 1 in every channel, so the lights are tho
 albedo (``scale_ambiguous`` is set on the result). Started from albedo 1; stops when the RMS
 change of the albedo is below ``tolerance`` or after ``iterations`` rounds.
 
+The map returned (``AlbedoResult.albedo``) is not the alternation's last albedo: it is the
+robust per-pixel median of :mod:`invlight.fit._albedo_map` given the final lights (well-lit,
+unsaturated observations away from the highlight; 0 where fewer than 3 images tell), so that
+it can be passed back as a known albedo.
+
 No gradients: the estimate is an alternation with an L1 regression in numpy, not traced by JAX.
 Once the albedo is known, ``fit_lighting(images, normals, albedo=estimate.albedo)`` is an
 ordinary differentiable fit with it held fixed.
