@@ -233,7 +233,7 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
 
 def map_against_reference(name: str, albedo):
     """The albedo map against DiLiGenT's albedo.pfm (derived from the calibrated lights: a
-    diagnosis), per channel scale-free (least-squares scale), over the pixels both estimate:
+    diagnosis), per channel scale-free (the median ratio as the scale), over the pixels both estimate:
     relative RMS, median and 99th percentile of |s â / a − 1| (the RMS is dominated by the darkest
     paint: the cat's eyes are 2% of its median albedo), and the share above 1.2× the map's mean."""
     from invlight.io import read_image
@@ -241,7 +241,7 @@ def map_against_reference(name: str, albedo):
     reference = np.asarray(read_image(DATA / name / "albedo.pfm"), np.float64)
     both = np.all(albedo > 0, axis=-1) & np.all(reference > 0, axis=-1)
     estimate, truth = np.asarray(albedo, np.float64)[both], reference[both]
-    scale = np.sum(estimate * truth, axis=0) / np.sum(estimate * estimate, axis=0)
+    scale = np.median(truth / estimate, axis=0)  # robust: a few wild pixels must not set it
     relative = np.abs(scale * estimate - truth) / truth
     return {"map_rms": float(np.sqrt(np.mean(relative ** 2))), "map_median": float(np.median(relative)),
             "map_p99": float(np.percentile(relative, 99)),

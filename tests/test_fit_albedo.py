@@ -179,6 +179,7 @@ def test_cli_writes_one_file_per_image_and_the_albedo_map_that_albedo_reads(scen
         coeffs, document = il.read_coefficients(tmp_path / f"c_{index:03d}.json", with_document=True)
         np.testing.assert_allclose(coeffs, np.asarray(estimate.coeffs[index]), rtol=1e-4, atol=1e-5)
         assert document["source"]["albedo"].startswith("estimate")
+        assert f"{estimate.unestimated} used pixels without an estimate (0 in the map)" in document["source"]["albedo"]
     result = runner.invoke(app, ["fit", str(tmp_path / "images" / "photo_0.exr"), str(tmp_path / "normals.npy"),
                                  "--albedo", str(albedo_file), "-o", str(tmp_path / "known.json")])
     assert result.exit_code == 0, result.output
