@@ -256,23 +256,3 @@ def test_bad_library_options_are_invlight_errors(scene):
     bad[0, SIZE // 2, SIZE // 2, 0] = np.nan
     with pytest.raises(InvlightError, match="NaN or Inf"):
         fit_lighting(bad, normals, albedo="estimate")
-
-
-def test_kmeans_clusters_of_one_paint_are_merged_and_distinct_paints_kept():
-    # k-means cuts one paint's spread into K clusters too; those whose union does not dip between
-    # them are merged (one paint: one region), separated paints stay apart. Log albedos, numpy.
-    from scipy.cluster.vq import kmeans2
-
-    from invlight.fit._regions import merged_paints
-
-    generator = np.random.default_rng(0)
-    one = generator.normal(0.0, 0.1, (6000, 3))
-    three = np.concatenate([generator.normal(mean, 0.05, (2000, 3)) for mean in (0.0, -0.7, -1.5)])
-    for logs, paints in ((one, 1), (three, 3)):
-        _, labels = kmeans2(logs, 8, seed=0, minit="++")
-        assert len(np.unique(labels)) == 8
-        merged = merged_paints(logs, labels)
-        assert sorted(np.unique(merged)) == list(range(paints))
-        if paints == 3:  # each merged region is one paint
-            truth = np.repeat(np.arange(3), 2000)
-            assert all(len(np.unique(truth[merged == k])) == 1 for k in range(3))

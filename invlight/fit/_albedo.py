@@ -24,11 +24,7 @@ Regions (``regions=K``). Per-pixel freedom still lets the albedo absorb what the
 does not explain (highlights, interreflections), and that leaks into the lights. A painted object
 has a few paints: after the first round the per-pixel albedo is clustered into K regions (k-means
 of its logarithm, SciPy) and the light steps then use an albedo constant over each region, K × C
-unknowns that a smooth g(n) cannot hide in (each region spans many normals). k-means cuts any
-distribution into K clusters, one paint's spread too, and a boundary drawn through one paint
-correlates with the normal and moves the lights: clusters whose union shows no density dip
-between them are merged (:func:`invlight.fit._regions.merged_paints`; DiLiGenT's bear, nearly one
-paint, every 4th photo: 4.78° with 8 regions, 1.36° with 1).
+unknowns that a smooth g(n) cannot hide in (each region spans many normals).
 
 What limits it, and what was measured (DiLiGenT; the design notes in ``ALBEDO.md`` beside this
 module): the region labels, through a smooth function g(n) of the normal in the first round's

@@ -32,9 +32,6 @@ SEGMENTATIONS = ("kmeans", "segments")
 SEGMENT_SCALE = 30.0
 SEGMENT_SIGMA = 0.8
 SEGMENT_MIN_SIZE = 20
-#: Two k-means clusters of the log albedo are one paint when the density between them is at least
-#: this fraction of the density at the emptier one's mean (:func:`merged_paints`).
-DIP = 0.5
 
 
 def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
@@ -62,7 +59,7 @@ def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
     logs = np.log(np.clip(albedo, 1e-3, None))
     if segmentation == "kmeans":
         _, labels = kmeans2(logs, count, seed=0, minit="++")
-        return merged_paints(logs, labels)
+        return labels
     from skimage.segmentation import felzenszwalb  # graph segmentation: scikit-image's
 
     height, width = used.shape
@@ -79,51 +76,6 @@ def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
         return segments
     _, labels = kmeans2(means[segments], count, seed=0, minit="++")
     return labels
-
-
-def merged_paints(logs, labels, dip: float = DIP):
-    """k-means ``labels`` (M,) of the log albedo ``logs`` (M, C) with the clusters that are not
-    distinct paints merged: k-means cuts any distribution into K clusters, also a single paint's
-    spread (shading the model misses, cast shadows, noise), and a region boundary drawn through one
-    paint correlates with the normal, which moves the lights (DiLiGenT's bear, nearly one paint,
-    every 4th photo: 4.78° with 8 regions, 1.36° with 1, against 1.34° per photo). Two clusters are
-    one paint when the union's density along the line joining their means does not dip between
-    them: the pixels within a quarter of the distance of the midpoint are at least ``dip`` × those
-    within it of the emptier mean. The pair with the least dip is merged first, until none is left.
-    Relabelled 0..K'−1."""
-    labels = np.asarray(labels).copy()
-    while True:
-        names = np.unique(labels)
-        best, pair = dip, None
-        for i, a in enumerate(names):
-            for b in names[i + 1:]:
-                ratio = density_ratio(logs[labels == a], logs[labels == b])
-                if ratio >= best:
-                    best, pair = ratio, (a, b)
-        if pair is None:
-            break
-        labels[labels == pair[1]] = pair[0]
-    return np.unique(labels, return_inverse=True)[1]
-
-
-def density_ratio(first, second):
-    """Pixels of ``first`` ∪ ``second`` (log albedos, (M, C)) near the midpoint of their means
-    over those near the emptier mean, along the line joining the means (window: a quarter of the
-    distance each side): ≥ 1 inside one unimodal spread, near 0 across a gap between two paints."""
-    if len(first) == 0 or len(second) == 0:
-        return np.inf
-    centre_a, centre_b = first.mean(axis=0), second.mean(axis=0)
-    distance = float(np.linalg.norm(centre_b - centre_a))
-    if distance == 0:
-        return np.inf
-    along = np.concatenate([first, second]) @ ((centre_b - centre_a) / distance)
-    start = float(centre_a @ ((centre_b - centre_a) / distance))
-    window = distance / 4
-
-    def near(t):
-        return int(np.sum(np.abs(along - t) <= window))
-
-    return near(start + distance / 2) / max(min(near(start), near(start + distance)), 1)
 
 
 def region_albedo(values, shading, omega, labels, fallback):
