@@ -96,6 +96,7 @@ def test_bad_map_options_are_invlight_errors():
             check_map_options(*arguments)
 
 
+@pytest.mark.slow  # one SH fit program compiled (30 s on the loaded 2-core machine, 2 workers)
 def test_known_albedo_fit_leaves_the_pixels_of_albedo_zero_out():
     size = 24
     c = (np.arange(size) + 0.5) / size * 2 - 1
