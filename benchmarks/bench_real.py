@@ -40,7 +40,25 @@
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
    the ball, ≤ 5× for the others. ``--albedo-maps DIR`` keeps the maps (``albedo_<object>.exr``)
-   and, when an object's map is there, runs only its sums. Last run (2026-12-17, main at
+   and, when an object's map is there, runs only its sums. The estimate passes DiLiGenT's view
+   (0, 0, 1) (highlights out of the map) and its map is reported against albedo.pfm (median
+   ratio as the scale; median, 99th percentile, share above 1.2× its mean, pixels without an
+   estimate). Last run (2026-12-17, branch alb, the robust median map of
+   invlight.fit._albedo_map; maps from every 8th photo, least squares; seed 12, 5 sums), × the
+   floor with the map known, least squares / Huber / Cauchy (albedo unknown, least squares):
+   ball 1.94–2.77 / 1.68–2.58 / 1.67–2.57 (2.05–3.68; lights 0.50°, map 1.1% median and 7.6%
+   99th percentile off albedo.pfm, none above 1.2× its mean, 1396 rim pixels without an
+   estimate), cat 2.82–6.03 / 3.02–6.20 / 3.03–6.21 (9.3–18.3; lights 5.20°), reading
+   8.5–17.6 / 9.1–18.4 / 9.2–18.6 (17.0–27.4; lights 9.97°, not converged): ✗ for the ball in
+   4 of 5 sums (2.0–2.8), the cat in 3 of 5 and the reading figure in all 5. Bear (every 4th
+   photo; lights 4.78°, converged; map 4.5% median off albedo.pfm): 2.07–5.66 / 1.80–5.42 /
+   1.79–5.42 (2.62–6.23), ✗ in 1 of 5; with ``albedo_options={"regions": 1}`` (lights 1.36°, a
+   one-paint object: invlight/fit/ALBEDO.md) 2.31–4.95 / 1.83–4.39 / 1.82–4.39, all ≤ 5.
+   Diagnosis (DiLiGenT's calibrated lights, not a result): the ball's map from the calibrated
+   lights on the same 12 photos gives 2.04–2.76 / 1.81–2.52 / 1.80–2.49, as the estimate's; on
+   all 96 photos (this median then reproduces albedo.pfm: 0.004% median, 1.7% 99th percentile
+   off) 1.36–2.30 / 1.15–1.77 / 1.14–1.74: the number of photos is the ball's limit.
+   The run before (2026-12-17, main at
    ca27e74, maps from every 8th photo, least squares; seed 12, 5 sums), × the floor with the
    map known, least squares / Huber / Cauchy: ball 7.8–15.8 / 3.0–5.9 / 3.0–5.9 (✗; the albedo
    unknown: 2.1–3.7), cat 3.7–6.8 / 4.1–7.8 / 4.6–8.8 (✗ in 4 of 5), reading 8.5–18.4 /
