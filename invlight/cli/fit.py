@@ -20,6 +20,7 @@ from invlight.capture import capture_source, image_normals
 from invlight.cli._capture import ray_casting_progress, stage_progress
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
+from invlight.cli.render import parse_vector
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, EXPOSURES, MODELS, ROBUST_LOSSES
 from invlight.frames import frame_matrix
@@ -476,8 +477,6 @@ def fit(
     if albedo_regions is not None:
         albedo_options["regions"] = albedo_regions
     if albedo_view is not None:
-        from invlight.cli.render import parse_vector
-
         albedo_options["view"] = parse_vector("--albedo-view", albedo_view)
         if not any(albedo_options["view"]):
             raise InvlightError(f"--albedo-view must be a non-zero direction x,y,z; got {albedo_view!r}")
