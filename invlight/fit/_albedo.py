@@ -313,6 +313,11 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
                                   view=view, min_shading=min_shading, mirror_degrees=mirror_degrees,
                                   min_observations=min_observations)
     known = np.all(np.isfinite(albedo), axis=-1)
+    if not np.any(known):
+        raise InvlightError(
+            f"albedo='estimate': no pixel has an albedo estimate: none is unsaturated with shading >= {min_shading} x its "
+            f"image's peak{' and away from the highlight' if view is not None else ''} in at least "
+            f"{min(min_observations, count)} of the {count} images (albedo_options min_shading, min_observations)")
     albedo = np.where(known[:, None], normalised(albedo, np.broadcast_to(known[:, None], albedo.shape)), 0.0)
     lighting = dataclasses.replace(lighting, scale_ambiguous=True)
     full = np.zeros((height * width, channels))
