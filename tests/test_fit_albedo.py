@@ -256,3 +256,11 @@ def test_bad_library_options_are_invlight_errors(scene):
     bad[0, SIZE // 2, SIZE // 2, 0] = np.nan
     with pytest.raises(InvlightError, match="NaN or Inf"):
         fit_lighting(bad, normals, albedo="estimate")
+
+
+def test_no_pixel_with_an_estimate_is_an_error_not_an_empty_map(scene):
+    # Shading within 0.1% of its image's peak in all 6 images (lights 15-40 deg apart): no pixel.
+    images, normals, _, _ = scene
+    with pytest.raises(InvlightError, match="no pixel has an albedo estimate"):
+        fit_lighting(images, normals, albedo="estimate",
+                     albedo_options={"min_shading": 0.999, "min_observations": 6, "iterations": 1})
