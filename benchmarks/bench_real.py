@@ -57,7 +57,10 @@
    Diagnosis (DiLiGenT's calibrated lights, not a result): the ball's map from the calibrated
    lights on the same 12 photos gives 2.04–2.76 / 1.81–2.52 / 1.80–2.49, as the estimate's; on
    all 96 photos (this median then reproduces albedo.pfm: 0.004% median, 1.7% 99th percentile
-   off) 1.36–2.30 / 1.15–1.77 / 1.14–1.74: the number of photos is the ball's limit.
+   off) 1.36–2.30 / 1.15–1.77 / 1.14–1.74: the number of photos is the ball's limit. And the
+   estimate from every 2nd photo (48; lights 0.75°, intensity 0.0124, 3 rounds, 464 s; map 0.66%
+   median, 4.2% 99th percentile off albedo.pfm, 0 pixels without an estimate): 1.40–2.16 /
+   1.23–1.68 / 1.22–1.67, robust ≤ 2× in all 5 sums, least squares in 3 of 5.
    The run before (2026-12-17, main at
    ca27e74, maps from every 8th photo, least squares; seed 12, 5 sums), × the floor with the
    map known, least squares / Huber / Cauchy: ball 7.8–15.8 / 3.0–5.9 / 3.0–5.9 (✗; the albedo
