@@ -40,7 +40,28 @@
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
    the ball, ≤ 5× for the others. ``--albedo-maps DIR`` keeps the maps (``albedo_<object>.exr``)
-   and, when an object's map is there, runs only its sums. Last run (2026-12-17, main at
+   and, when an object's map is there, runs only its sums. The estimate passes DiLiGenT's view
+   (0, 0, 1) (highlights out of the map) and its map is reported against albedo.pfm (median
+   ratio as the scale; median, 99th percentile, share above 1.2× its mean, pixels without an
+   estimate). Last run (2026-12-17, branch alb, the robust median map of
+   invlight.fit._albedo_map; maps from every 8th photo, least squares; seed 12, 5 sums), × the
+   floor with the map known, least squares / Huber / Cauchy (albedo unknown, least squares):
+   ball 1.94–2.77 / 1.68–2.58 / 1.67–2.57 (2.05–3.68; lights 0.50°, map 1.1% median and 7.6%
+   99th percentile off albedo.pfm, none above 1.2× its mean, 1396 rim pixels without an
+   estimate), cat 2.82–6.03 / 3.02–6.20 / 3.03–6.21 (9.3–18.3; lights 5.20°), reading
+   8.5–17.6 / 9.1–18.4 / 9.2–18.6 (17.0–27.4; lights 9.97°, not converged): ✗ for the ball in
+   4 of 5 sums (2.0–2.8), the cat in 3 of 5 and the reading figure in all 5. Bear (every 4th
+   photo; lights 4.78°, converged; map 4.5% median off albedo.pfm): 2.07–5.66 / 1.80–5.42 /
+   1.79–5.42 (2.62–6.23), ✗ in 1 of 5; with ``albedo_options={"regions": 1}`` (lights 1.36°, a
+   one-paint object: invlight/fit/ALBEDO.md) 2.31–4.95 / 1.83–4.39 / 1.82–4.39, all ≤ 5.
+   Diagnosis (DiLiGenT's calibrated lights, not a result): the ball's map from the calibrated
+   lights on the same 12 photos gives 2.04–2.76 / 1.81–2.52 / 1.80–2.49, as the estimate's; on
+   all 96 photos (this median then reproduces albedo.pfm: 0.004% median, 1.7% 99th percentile
+   off) 1.36–2.30 / 1.15–1.77 / 1.14–1.74: the number of photos is the ball's limit. And the
+   estimate from every 2nd photo (48; lights 0.75°, intensity 0.0124, 3 rounds, 464 s; map 0.66%
+   median, 4.2% 99th percentile off albedo.pfm, 0 pixels without an estimate): 1.40–2.16 /
+   1.23–1.68 / 1.22–1.67, robust ≤ 2× in all 5 sums, least squares in 3 of 5.
+   The run before (2026-12-17, main at
    ca27e74, maps from every 8th photo, least squares; seed 12, 5 sums), × the floor with the
    map known, least squares / Huber / Cauchy: ball 7.8–15.8 / 3.0–5.9 / 3.0–5.9 (✗; the albedo
    unknown: 2.1–3.7), cat 3.7–6.8 / 4.1–7.8 / 4.6–8.8 (✗ in 4 of 5), reading 8.5–18.4 /
@@ -210,8 +231,11 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
     from invlight.fit import fit_lighting
 
     normals, images, saturated, directions, intensities = load_object(name, every)
-    options = {"segmentation": segmentation} if sample_pixels is None else {"sample_pixels": sample_pixels,
-                                                                            "segmentation": segmentation}
+    # DiLiGenT's normals are in the camera frame, +z towards the (orthographic) camera: the view
+    # direction the map's highlight rule needs (invlight.fit._albedo_map).
+    options = {"segmentation": segmentation, "view": (0.0, 0.0, 1.0)}
+    if sample_pixels is not None:
+        options["sample_pixels"] = sample_pixels
     start = time.perf_counter()
     estimate = fit_lighting(images, normals, saturated=saturated, model="directional", albedo="estimate",
                             robust=robust, albedo_options=options)
@@ -223,8 +247,26 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
         "object": name, "robust": robust, "photos": len(errors), "mean": float(errors.mean()),
         "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
         "intensity": intensity, "rounds": estimate.rounds, "converged": estimate.converged, "seconds": seconds,
+        **map_against_reference(name, estimate.albedo), "unestimated": estimate.unestimated,
     }
     return row, estimate
+
+
+def map_against_reference(name: str, albedo):
+    """The albedo map against DiLiGenT's albedo.pfm (derived from the calibrated lights: a
+    diagnosis), per channel scale-free (the median ratio as the scale), over the pixels both estimate:
+    relative RMS, median and 99th percentile of |s â / a − 1| (the RMS is dominated by the darkest
+    paint: the cat's eyes are 2% of its median albedo), and the share above 1.2× the map's mean."""
+    from invlight.io import read_image
+
+    reference = np.asarray(read_image(DATA / name / "albedo.pfm"), np.float64)
+    both = np.all(albedo > 0, axis=-1) & np.all(reference > 0, axis=-1)
+    estimate, truth = np.asarray(albedo, np.float64)[both], reference[both]
+    scale = np.median(truth / estimate, axis=0)  # robust: a few wild pixels must not set it
+    relative = np.abs(scale * estimate - truth) / truth
+    return {"map_rms": float(np.sqrt(np.mean(relative ** 2))), "map_median": float(np.median(relative)),
+            "map_p99": float(np.percentile(relative, 99)),
+            "map_wild": float(np.mean(np.any(estimate > 1.2 * estimate.mean(axis=0), axis=-1)))}
 
 
 def known_albedo_sums(name: str, count: int, albedo_file: Path, seed: int = 12, losses=("none", "huber", "cauchy")):
@@ -274,7 +316,9 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
     print(f"{name:8s} shared albedo, {robust}, regions {segmentation}, {row['photos']} photos (every {every}th of images_all/): direction "
           f"error mean {row['mean']:.2f}° (median {row['median']:.2f}°, max {row['max']:.2f}°, {row['above_10']} above "
           f"10°; best published {TARGETS[name]}°), intensity error {row['intensity']:.4f}, {row['rounds']} rounds"
-          f"{'' if row['converged'] else ' (not converged)'}, {row['seconds']:.0f} s", flush=True)
+          f"{'' if row['converged'] else ' (not converged)'}, {row['seconds']:.0f} s; map against albedo.pfm: "
+          f"relative RMS {row['map_rms']:.4f}, median {row['map_median']:.4f}, 99th percentile {row['map_p99']:.4f}, "
+          f"{100 * row['map_wild']:.2f}% above 1.2x its mean, {row['unestimated']} pixels without an estimate", flush=True)
     if not sums:
         return
     with tempfile.TemporaryDirectory() as folder:

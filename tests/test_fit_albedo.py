@@ -86,7 +86,11 @@ def test_piecewise_constant_albedo_is_recovered_to_one_percent(scene, estimate):
     images, normals, albedo, lightings = scene
     assert isinstance(estimate, AlbedoResult)
     used = estimate.used
-    assert used.sum() == np.sum(np.any(normals != 0, axis=-1))
+    # The map's pixels: every valid normal has an estimate except a rim lit in fewer than 3
+    # images at ≥ 0.3 × the peak shading (invlight.fit._albedo_map), 0 in the map and counted.
+    valid = np.any(normals != 0, axis=-1)
+    assert not np.any(used & ~valid) and 0 < estimate.unestimated == np.sum(valid & ~used) < 0.1 * valid.sum()
+    assert np.all(estimate.albedo[~used] == 0)
     assert relative_albedo_error(estimate.albedo, albedo, used) < 0.01
     # The scale is fixed as said: mean 1 per channel over the used pixels.
     np.testing.assert_allclose(estimate.albedo[used].mean(axis=0), 1.0, rtol=1e-9)
@@ -115,8 +119,8 @@ def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, per_pixe
 def test_regions_lie_within_one_paint(scene, estimate):
     # The default light steps use 8 k-means regions of the albedo: with three paints each region
     # must lie within one (then the region-constant albedo is exact, hence the 1% above).
-    _, _, albedo, _ = scene
-    used, labels = estimate.used, estimate.regions
+    _, normals, albedo, _ = scene
+    used, labels = np.any(normals != 0, axis=-1), estimate.regions  # regions: every pixel the fit used
     assert labels.shape == used.shape and np.all(labels[~used] == -1) and np.all(labels[used] >= 0)
     for label in np.unique(labels[used]):
         paints = np.unique(albedo[labels == label].round(6), axis=0)
@@ -175,6 +179,7 @@ def test_cli_writes_one_file_per_image_and_the_albedo_map_that_albedo_reads(scen
         coeffs, document = il.read_coefficients(tmp_path / f"c_{index:03d}.json", with_document=True)
         np.testing.assert_allclose(coeffs, np.asarray(estimate.coeffs[index]), rtol=1e-4, atol=1e-5)
         assert document["source"]["albedo"].startswith("estimate")
+        assert f"{estimate.unestimated} used pixels without an estimate (0 in the map)" in document["source"]["albedo"]
     result = runner.invoke(app, ["fit", str(tmp_path / "images" / "photo_0.exr"), str(tmp_path / "normals.npy"),
                                  "--albedo", str(albedo_file), "-o", str(tmp_path / "known.json")])
     assert result.exit_code == 0, result.output
@@ -210,6 +215,9 @@ def test_bad_albedo_npy_is_one_line_naming_the_file(scene, tmp_path, array, mess
     (["--albedo", "estimate"], "needs N >= 2 images"),
     (["--albedo-regions", "3"], "--albedo-regions needs --albedo estimate"),
     (["--albedo", "estimate", "--albedo-regions", "-1"], "--albedo-regions must be an integer >= 0"),
+    (["--albedo-view", "0,0,1"], "--albedo-view needs --albedo estimate"),
+    (["--albedo", "estimate", "--albedo-view", "0,1"], "--albedo-view must be three numbers x,y,z"),
+    (["--albedo", "estimate", "--albedo-view", "0,0,0"], "--albedo-view must be a non-zero direction"),
 ])
 def test_bad_cli_options_give_one_line_and_no_output(scene, tmp_path, arguments, message):
     images, normals, _, _ = scene
@@ -248,3 +256,11 @@ def test_bad_library_options_are_invlight_errors(scene):
     bad[0, SIZE // 2, SIZE // 2, 0] = np.nan
     with pytest.raises(InvlightError, match="NaN or Inf"):
         fit_lighting(bad, normals, albedo="estimate")
+
+
+def test_no_pixel_with_an_estimate_is_an_error_not_an_empty_map(scene):
+    # Shading within 0.1% of its image's peak in all 6 images (lights 15-40 deg apart): no pixel.
+    images, normals, _, _ = scene
+    with pytest.raises(InvlightError, match="no pixel has an albedo estimate"):
+        fit_lighting(images, normals, albedo="estimate",
+                     albedo_options={"min_shading": 0.999, "min_observations": 6, "iterations": 1})
