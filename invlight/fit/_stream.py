@@ -314,7 +314,6 @@ class Sums:
 
     def result(self, coeffs, rms, ridge: float) -> FitResult:
         """The :class:`FitResult` of ``coeffs`` (9, C): the sandwich from the kept subsample."""
-        dtype = self.dtype
         scores = np.zeros((self.channels, 9, 9))
         if self.kept_count:
             rows = np.concatenate([part[1] for part in self.kept])
