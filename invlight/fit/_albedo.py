@@ -69,6 +69,7 @@ from invlight.errors import InvlightError
 from invlight.irradiance import shade
 from invlight.sh import sh_basis
 from invlight.fit._directional import ambient_basis
+from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
@@ -121,6 +122,10 @@ class AlbedoResult:
         With ``regions=K``: the region (a k-means cluster of the first round's log albedo, or of
         its segments' means with ``segmentation="segments"``) of each used pixel, −1 elsewhere;
         the lights were fitted with an albedo constant over each.
+    highlights : Highlights or None
+        ``model="directional"`` with one light and ``highlights="auto"``: the specular-highlight
+        cue (:mod:`invlight.fit._highlights`): whether the lights were corrected by it, which
+        photos showed a highlight, the common map; None when not tried.
     """
 
     lighting: object
@@ -131,6 +136,7 @@ class AlbedoResult:
     converged: bool
     gauge_order: int
     regions: np.ndarray | None = None
+    highlights: Highlights | None = None
     scale: str = "mean albedo over the used pixels = 1 per channel"
 
     @property
@@ -148,8 +154,8 @@ class AlbedoResult:
 def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
                       robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int = REGIONS,
                       segmentation: str = SEGMENTATION, iterations: int = 8,
-                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, fit=None,
-                      **options) -> AlbedoResult:
+                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, highlights: str = "auto",
+                      fit=None, **options) -> AlbedoResult:
     """``fit_lighting(..., albedo="estimate")``: see the module docstring.
 
     Parameters
@@ -185,6 +191,11 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         0.02° on every 4th photo (``ALBEDO.md``).
     sample_pixels : int
         At most this many used pixels (a regular subsample) in each image's light step.
+    highlights : {"auto", "off"}
+        ``"auto"`` (default): with ``model="directional"`` and one light, the lights found are
+        corrected by a common linear map fitted to the photos' specular highlights when at
+        least 8 photos show one (:mod:`invlight.fit._highlights`; assumes dielectric surfaces
+        and an orthographic view along +z); ``"off"``: the Lambertian estimate alone.
     fit : callable
         The light-step solver, :func:`invlight.fit.fit_lighting` (passed by it: no import cycle).
 
@@ -207,6 +218,8 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         raise InvlightError(f"regions must be an integer >= 0 (0: a per-pixel albedo); got {regions!r}")
     if segmentation not in SEGMENTATIONS:
         raise InvlightError(f"segmentation must be one of {', '.join(SEGMENTATIONS)}; got {segmentation!r}")
+    if highlights not in HIGHLIGHTS:
+        raise InvlightError(f"albedo_options highlights must be one of {', '.join(HIGHLIGHTS)}; got {highlights!r}")
     if int(iterations) < 1 or int(sample_pixels) < 16:
         raise InvlightError(f"iterations must be >= 1 and sample_pixels >= 16; got {iterations}, {sample_pixels}")
     count, height, width, channels = images.shape
@@ -284,6 +297,15 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         shading = unit_shading(lighting, n, model)
         omega = weights[..., None] * irls_weights(values - albedo * shading, weights, lighting, robust)
         albedo = albedo_step(values, shading, omega, edges, n, gauge_order)
+    cue = None
+    if model == "directional" and highlights == "auto" and np.asarray(lighting.directions).shape[1] == 1:
+        lit = weights[..., None] * np.ones((1, 1, channels))
+        clipped = np.zeros((count, height, width), bool) if saturated is None else np.broadcast_to(
+            np.asarray(saturated, bool), (count, height, width))
+        lighting, corrected, cue = corrected_fit(
+            lighting, values, weights, clipped.reshape(count, -1)[:, index], n, (used.reshape(height, width), index),
+            lambda shading: albedo_step(values, shading, lit, edges, n, 0))
+        albedo = albedo if corrected is None else corrected
     lighting = dataclasses.replace(lighting, scale_ambiguous=True)
     full = np.zeros((height * width, channels))
     full[index] = albedo
@@ -294,7 +316,7 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         label_map = label_map.reshape(height, width)
     return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
                         used=used.reshape(height, width), rounds=rounds, change=change, converged=converged,
-                        gauge_order=int(gauge_order), regions=label_map)
+                        gauge_order=int(gauge_order), regions=label_map, highlights=cue)
 
 
 def replaced(whole, rows, part):

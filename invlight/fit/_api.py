@@ -129,7 +129,10 @@ def fit_lighting(
         sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult` (with
         ``rounds``, ``change``, ``converged``). ``albedo_options`` passes its settings
         (``regions``, ``segmentation`` ("kmeans" or "segments"), ``gauge_order``, ``iterations``,
-        ``tolerance``, ``sample_pixels``).
+        ``tolerance``, ``sample_pixels``, ``highlights`` ("auto" or "off": with
+        ``model="directional"`` and one light, the lights corrected by the photos' specular
+        highlights, :mod:`invlight.fit._highlights`; ``result.highlights`` says whether and
+        from how many photos)).
     albedo_known : bool, keyword-only
         False when the albedo is known only up to a scale (per channel): the result is then
         lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.
@@ -375,10 +378,10 @@ def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, mo
         raise InvlightError("albedo='estimate' does not take transfer or clip_level")
     options = dict(albedo_options or {})
     unknown = sorted(set(options) - {"gauge_order", "regions", "segmentation", "iterations", "tolerance",
-                                     "sample_pixels"})
+                                     "sample_pixels", "highlights"})
     if unknown:
         raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: gauge_order, regions, "
-                            "segmentation, iterations, tolerance, sample_pixels)")
+                            "segmentation, iterations, tolerance, sample_pixels, highlights)")
     if model == "directional":
         if ridge or nonnegative or method != "auto":
             raise InvlightError("model='directional' does not take ridge, nonnegative or method (options of the SH model)")

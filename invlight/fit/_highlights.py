@@ -1,0 +1,357 @@
+"""Specular highlights as a second, albedo-free cue to the light directions of
+``albedo="estimate"`` with ``model="directional"`` (one light per image).
+
+Why. The Lambertian data of several photos of one view leave a near-degenerate family: the
+albedo times a smooth function g(n) of the normal, with every image's light moved to make up
+for it, fits almost as well (``ALBEDO.md``). Measured on DiLiGenT (every 2nd photo, the numpy
+re-implementation of the alternation), the lights the alternation finds are off by a *common
+linear map* of the light vectors: the best single 3 × 3 map A taking every found ω_i to its
+calibrated direction leaves cat 0.84°, reading 1.49°, bear 0.57° (against 6.45°, 9.99°, 5.14°
+before; a common rotation alone leaves 3.85° and 9.84°). So the Lambertian estimate is right up
+to 8 numbers, and a cue that does not depend on the paint can fix those 8 from many photos.
+
+The cue. A dielectric's highlight is the colour of the light, whatever the paint, and it peaks
+where the normal is the half-vector of the light and the view: with the orthographic view
+v = (0, 0, 1) (the normals' frame, +z towards the camera) the light is the mirror direction
+r(p) = 2 (n·v) n − v of the peak pixel's normal. Per photo (:func:`highlight_directions`):
+
+1. the specular part: the residual of the Lambertian estimate, min over channels of
+   (v − â m) / I_c (a white highlight adds the same amount per unit intensity to every channel;
+   a paint the model mis-fits rarely does), minus its median over a
+   :data:`FILTER_SIZE`-pixel window: highlights are small and sharp, while interreflections
+   and the shading the model misses are broad (the plain residual put the cat's highlight
+   directions 12.7° off, mostly at its feet's interreflection; a window of 7–11 pixels 3.9°
+   median, of 15–21 pixels 4.9–6.0°);
+2. only pixels at least 3 pixels inside the used region (registration errors at the
+   silhouette), whose mirror direction is in front (r_z > 0) and within :data:`GATE`° of the
+   Lambertian light (the Lambertian estimate is off by less than 12° on DiLiGenT); saturated
+   pixels there are highlight pixels (their value is unknown, their position is not);
+3. the photo is rejected (no highlight) unless its peak exceeds :data:`DETECTION` × the robust
+   noise of the filtered residual (1.4826 × its median absolute value) and
+   :data:`RELATIVE` × the mean diffuse shading per unit intensity;
+4. the peak: pixels above half the peak, their largest 8-connected component (by summed
+   score), then a weighted mean of the mirror directions of all candidates within
+   :data:`RADIUS`° of it, iterated (a mode in mirror-direction space, not the mean of
+   everything bright: the reading figure's interreflections are a second bright area).
+
+The combination (:func:`common_map`). A = argmin Σ_i ρ(|Â ω_i / |A ω_i| − h_i| in degrees) over
+the photos with a highlight, ρ Cauchy with scale :data:`CAUCHY_DEGREES`° (scipy's
+``least_squares``: a few photos whose highlight is an interreflection are its outliers), and
+needs at least :data:`MIN_PHOTOS` such photos (A has 8 free numbers, each photo gives 2). Then
+once more (:data:`REFINEMENTS`): the albedo re-estimated with the corrected lights, the
+highlights found again within :data:`REFINE_GATE`° of the corrected lights, A refitted. The
+corrected light i is A ω_i / |A ω_i|, its intensity I_i |A ω_i| (A acts on the light vectors),
+then intensities and ambient are re-solved given the directions (linear least squares) and the
+albedo given the final lights.
+
+Measured (DiLiGenT, every 2nd photo, numpy re-implementation of the alternation; mean / median
+/ max direction error against the calibrated lights): per-photo highlight directions cat 5.81°
+/ 3.86° / 32.6° (3.66° / 3.17° / 10.1° in the refinement pass), ball 0.71° / 0.73° / 1.38°;
+with the common map cat 6.45° → 3.06° (max 8.8°), reading 9.99° → 2.0° (max 5.6°), bear
+5.14° → 2.2° (max 4.6°), ball 0.80° → 0.65° (max 1.14°). The library figures are in
+``ALBEDO.md`` and ``benchmarks/bench_real.py`` (section 3).
+
+Assumes: dielectric surfaces (a white highlight), the light's colour the same in the highlight
+as in the diffuse part, an orthographic view along +z of the normals' frame, one light per
+image. Pure numpy and SciPy (``ndimage`` for the window median and the components,
+``optimize.least_squares`` for the robust map): no gradients, as the alternation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+from scipy import ndimage
+from scipy.optimize import least_squares
+
+from invlight.fit._directional import ambient_basis, sh_projection
+
+#: Values of ``albedo_options["highlights"]``.
+HIGHLIGHTS = ("auto", "off")
+#: Side in pixels of the window whose median is taken off the residual (module docstring, 1).
+FILTER_SIZE = 11
+#: Largest angle (degrees) between a highlight's mirror direction and the Lambertian light.
+GATE = 25.0
+#: The same within the refinement pass, around the corrected light.
+REFINE_GATE = 12.0
+#: A highlight's peak must exceed this many times the filtered residual's robust noise.
+DETECTION = 8.0
+#: ... and this fraction of the photo's mean diffuse shading per unit intensity.
+RELATIVE = 0.1
+#: Radius (degrees) of the mode's window in mirror-direction space.
+RADIUS = 5.0
+#: Scale (degrees) of the Cauchy loss of the common map.
+CAUCHY_DEGREES = 2.0
+#: Photos whose highlight is more than INLIER × the common rotation's median misfit away ...
+INLIER = 3.0
+#: ... and more than this many degrees do not enter the linear map.
+INLIER_FLOOR = 3.0
+#: Fewest photos with a highlight for the common map to be fitted.
+MIN_PHOTOS = 8
+#: Passes of re-detection around the corrected lights.
+REFINEMENTS = 1
+#: Pixels this close to the used region's border are not highlight candidates.
+BORDER = 3
+
+VIEW = np.array([0.0, 0.0, 1.0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Highlights:
+    """The highlight cue of ``albedo="estimate"`` (``AlbedoResult.highlights``).
+
+    Attributes
+    ----------
+    used : bool
+        The lights were corrected by the common map (enough photos had a highlight).
+    found : (N,) bool
+        Photos with a highlight (the others were rejected and did not enter the map).
+    directions : (N, 3) float
+        Each photo's highlight direction (the mirror direction of its peak), NaN where none.
+    transform : (3, 3) float
+        The common map A of the light vectors (the identity when not used).
+    spread : float
+        Median angle (degrees) between the found highlights and the corrected lights.
+    message : str
+        Why the cue was not used ("" when it was).
+    """
+
+    used: bool
+    found: np.ndarray
+    directions: np.ndarray
+    transform: np.ndarray
+    spread: float
+    message: str = ""
+
+    @property
+    def count(self) -> int:
+        return int(np.sum(self.found))
+
+
+def mirror_directions(normals):
+    """(M, 3) r = 2 (n·v) n − v, v = (0, 0, 1): where a light must be for normal n to be the
+    half-vector of it and the view (the highlight's peak)."""
+    return 2.0 * normals[:, 2:3] * normals - VIEW
+
+
+def highlight_directions(values, weights, saturated, shading, albedo, intensities, directions, normals, grid,
+                         gate=GATE):
+    """Each photo's highlight direction (module docstring, 1–4).
+
+    Parameters
+    ----------
+    values : (N, M, C) float
+        The used pixels' values (anything where ``weights`` is False).
+    weights : (N, M) bool
+        Pixel used in that image.
+    saturated : (N, M) bool
+        Saturated in that image (highlight pixels of unknown value).
+    shading : (N, M, C) float
+        The Lambertian model per unit albedo.
+    albedo : (M, C) float
+    intensities : (N, C) float
+        Each photo's light intensity (the unit of the specular part).
+    directions : (N, 3) float
+        Each photo's current light direction (the gate's centre).
+    normals : (M, 3) float
+        Unit normals of the used pixels.
+    grid : ((H, W) bool, (M,) int)
+        The used region and the used pixels' flat indices in it (row-major).
+
+    Returns
+    -------
+    found : (N,) bool
+    highlights : (N, 3) float, NaN where not found
+    """
+    used, index = grid
+    interior = ndimage.binary_erosion(used, iterations=BORDER).ravel()[index]
+    mirror = mirror_directions(normals)
+    count = values.shape[0]
+    found = np.zeros(count, bool)
+    highlights = np.full((count, 3), np.nan)
+    scale = np.maximum(np.abs(intensities), 1e-30)[:, None, :]
+    model = albedo * shading
+    # The albedo's scale is a convention (mean 1) and the lights' is the map's: the model's
+    # per-image, per-channel scale is fitted to the values (least squares) before the residual.
+    used_weights = weights[..., None]
+    model = model * (np.sum(used_weights * values * model, axis=1, keepdims=True)
+                     / np.maximum(np.sum(used_weights * model * model, axis=1, keepdims=True), 1e-300))
+    residuals = np.min((values - model) / scale, axis=-1)  # (N, M)
+    diffuse = np.mean(model / scale, axis=-1)
+    for i in range(count):
+        image = np.zeros(used.shape)
+        image.ravel()[index] = np.where(weights[i], residuals[i], 0.0)
+        # Hand-written: a window median and components are SciPy's; the rest is this cue's logic.
+        score = residuals[i] - ndimage.median_filter(image, size=FILTER_SIZE).ravel()[index]
+        seen = interior & weights[i]
+        if not np.any(seen):
+            continue
+        noise = 1.4826 * float(np.median(np.abs(score[seen])))
+        eligible = interior & (mirror @ directions[i] > np.cos(np.radians(gate))) & (mirror[:, 2] > 0)
+        score = np.where(eligible & weights[i], score, -np.inf)
+        if not np.any(np.isfinite(score)):
+            continue
+        peak = float(np.max(score))
+        if peak <= max(DETECTION * noise, RELATIVE * float(np.mean(diffuse[i][seen]))):
+            continue  # no clear highlight: rejected
+        score = np.where(eligible & saturated[i], peak, score)
+        candidates = score > 0.5 * peak
+        labels = np.zeros(used.shape, int)
+        labels.ravel()[index] = np.where(candidates, 1, 0)
+        labels, components = ndimage.label(labels, structure=np.ones((3, 3)))
+        labels = labels.ravel()[index]
+        strength = np.where(candidates, score, 0.0)
+        totals = ndimage.sum_labels(strength, labels, index=np.arange(1, components + 1))
+        chosen = labels == 1 + int(np.argmax(totals))
+        direction = unit(strength[chosen] @ mirror[chosen])
+        for _ in range(3):
+            near = candidates & (mirror @ direction > np.cos(np.radians(RADIUS)))
+            if np.sum(strength[near]) <= 0:
+                break  # a curved component whose mean direction no candidate is near: kept
+            direction = unit(strength[near] @ mirror[near])
+        if np.all(np.isfinite(direction)):
+            found[i] = True
+            highlights[i] = direction
+    return found, highlights
+
+
+def unit(vector):
+    return vector / np.linalg.norm(vector, axis=-1, keepdims=True)
+
+
+def angles(a, b):
+    """Angles in degrees between rows of unit vectors."""
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def common_map(directions, highlights, found):
+    """(3, 3) A minimising Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over the found photos, ρ
+    Cauchy (scale :data:`CAUCHY_DEGREES`), in two stages (module docstring): a common rotation
+    first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the photos
+    more than :data:`INLIER` × the rotation's median misfit (at least :data:`INLIER_FLOOR`°)
+    away left out, then the linear map started from that rotation."""
+    chosen, target = directions[found], highlights[found]
+
+    def misfit(matrix):
+        return unit(chosen @ matrix.T) - target
+
+    def rotation(p):
+        angle = np.linalg.norm(p)
+        if angle < 1e-12:
+            return np.eye(3)
+        k = p / angle
+        cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        return np.eye(3) + np.sin(angle) * cross + (1 - np.cos(angle)) * cross @ cross  # Rodrigues
+
+    scale = 180.0 / np.pi
+    turn = rotation(least_squares(lambda p: misfit(rotation(p)).ravel() * scale, np.zeros(3), loss="cauchy",
+                                  f_scale=CAUCHY_DEGREES).x)
+    errors = np.linalg.norm(misfit(turn), axis=-1) * scale
+    inliers = errors <= max(INLIER * float(np.median(errors)), INLIER_FLOOR)
+    if inliers.sum() < MIN_PHOTOS:
+        return turn
+    chosen, target = chosen[inliers], target[inliers]
+    solution = least_squares(lambda p: misfit(turn + p.reshape(3, 3)).ravel() * scale, np.zeros(9), loss="cauchy",
+                             f_scale=CAUCHY_DEGREES).x
+    return turn + solution.reshape(3, 3)
+
+
+def corrected_lights(transform, directions, intensities):
+    """The light vectors through A: unit directions (N, 3) and intensities (N, C) × |A ω_i| (over
+    its mean: the map's overall scale is free)."""
+    vectors = directions @ transform.T
+    length = np.linalg.norm(vectors, axis=-1)
+    # A's overall scale is not fixed by the directions: the mean length is kept at 1.
+    return vectors / length[:, None], intensities * (length / np.mean(length))[:, None]
+
+
+def lambert_shading(directions, intensities, ambient, normals, ambient_model, basis=None):
+    """(N, M, C) (I_i max(0, n·ω_i) + ambient) / π of one light per image (``basis``: the
+    ambient's (M, A) columns if already computed)."""
+    cosines = np.maximum(normals @ directions.T, 0.0).T  # (N, M)
+    shading = cosines[..., None] * intensities[:, None, :]
+    if ambient.shape[1]:
+        if basis is None:
+            basis = np.asarray(ambient_basis(normals, ambient_model), np.float64)
+        shading = shading + np.einsum("pa,nac->npc", basis, ambient)
+    return shading / np.pi
+
+
+def resolve_intensities(values, weights, albedo, directions, normals, ambient, ambient_model):
+    """Per image and channel, the intensity and ambient given the direction and the albedo:
+    linear least squares over the used pixels. Returns intensities (N, C), ambient (N, A, C)."""
+    count, channels = values.shape[0], values.shape[2]
+    terms = ambient.shape[1]
+    basis = np.asarray(ambient_basis(normals, ambient_model), np.float64)[:, :terms]
+    intensities = np.zeros((count, channels))
+    ambient = np.zeros((count, terms, channels))
+    for i in range(count):
+        cosines = np.maximum(normals @ directions[i], 0.0)
+        rows = weights[i]
+        for c in range(channels):
+            design = np.column_stack([cosines, basis])[rows] * albedo[rows, c:c + 1] / np.pi
+            solution = np.linalg.lstsq(design, values[i, rows, c], rcond=None)[0]
+            intensities[i, c], ambient[i, :, c] = solution[0], solution[1:]
+    return intensities, ambient
+
+
+def apply_highlights(values, weights, saturated, normals, grid, directions, intensities, ambient, ambient_model,
+                     estimate_albedo):
+    """The whole cue (module docstring): find the highlights, fit the common map, refine, and
+    return (Highlights, directions (N, 3), intensities (N, C), ambient (N, A, C), albedo (M, C)).
+
+    ``estimate_albedo(shading)`` is the albedo given the lights' (N, M, C) shading (the
+    alternation's closed form, without the smooth-factor gauge: the map now fixes the lights).
+    When fewer than :data:`MIN_PHOTOS` photos have a highlight the inputs are returned and
+    ``Highlights.used`` is False, with the reason.
+    """
+    count = directions.shape[0]
+    identity = np.eye(3)
+    basis = np.asarray(ambient_basis(normals, ambient_model), np.float64)
+    shading = lambert_shading(directions, intensities, ambient, normals, ambient_model, basis)
+    albedo = estimate_albedo(shading)
+    found, highlights = highlight_directions(values, weights, saturated, shading, albedo, intensities, directions,
+                                             normals, grid)
+    if found.sum() < MIN_PHOTOS:
+        return (Highlights(False, found, highlights, identity, float("nan"),
+                           f"{int(found.sum())} of {count} photos show a clear highlight; {MIN_PHOTOS} are needed"),
+                directions, intensities, ambient, albedo)
+    transform = common_map(directions, highlights, found)
+    for _ in range(REFINEMENTS):
+        moved, scaled = corrected_lights(transform, directions, intensities)
+        shading = lambert_shading(moved, scaled, ambient, normals, ambient_model, basis)
+        albedo_moved = estimate_albedo(shading)
+        again, refined = highlight_directions(values, weights, saturated, shading, albedo_moved, scaled, moved,
+                                              normals, grid, gate=REFINE_GATE)
+        if again.sum() < MIN_PHOTOS:
+            break
+        found, highlights = again, refined
+        transform = common_map(directions, highlights, found)
+    moved, scaled = corrected_lights(transform, directions, intensities)
+    albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
+    scaled, ambient = resolve_intensities(values, weights, albedo, moved, normals, ambient, ambient_model)
+    albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
+    spread = float(np.median(angles(highlights[found], moved[found])))
+    return Highlights(True, found, highlights, transform, spread), moved, scaled, ambient, albedo
+
+
+def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_albedo):
+    """:func:`apply_highlights` on a per-image one-light :class:`LightsResult`: (the result with
+    the corrected directions, intensities, ambient and SH projection, or unchanged; the albedo
+    (M, C) given its lights, or None when unchanged; :class:`Highlights`). The standard errors
+    stay those of the Lambertian light step (module docstring)."""
+    dtype = np.asarray(lighting.directions).dtype
+    cue, directions, intensities, ambient, albedo = apply_highlights(
+        values, weights, saturated, normals, grid, np.asarray(lighting.directions, np.float64)[:, 0],
+        np.asarray(lighting.intensities, np.float64)[:, 0], np.asarray(lighting.ambient, np.float64),
+        lighting.ambient_model, estimate_albedo)
+    if not cue.used:
+        return lighting, None, cue
+    directions, intensities = directions[:, None].astype(dtype), intensities[:, None].astype(dtype)
+    ambient = ambient.astype(dtype)
+    coeffs = jax.vmap(sh_projection)(directions, intensities, ambient)
+    lighting = dataclasses.replace(lighting, directions=directions, intensities=intensities, ambient=ambient,
+                                   coeffs=np.asarray(coeffs, dtype))
+    return lighting, albedo, cue

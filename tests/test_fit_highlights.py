@@ -1,0 +1,141 @@
+"""The specular-highlight cue of albedo="estimate" (invlight.fit._highlights).
+
+Checks, on a sphere with a painted albedo, Lambertian shading plus a white Blinn–Phong lobe
+(exponent 150) and a little noise, 12 lights 10°–35° from the view: given lights that are off
+by a common linear map of the light vectors (the near-degenerate family the Lambertian data
+leave, ALBEDO.md) and the albedo that fits them, the cue finds each photo's highlight within a
+degree of its light and the common map puts the lights back within half a degree; a photo
+without a highlight is rejected, not used; with fewer than MIN_PHOTOS highlights the lights are
+returned unchanged, saying why; saturated pixels count as highlight pixels; a bad option value
+is one clear error. Numpy only (no compiled fit: the whole ``fit_lighting(model="directional",
+albedo="estimate")`` on a 40-pixel sphere took 75 s here, over this file's CI budget; the real
+photos are measured in benchmarks/bench_real.py, section 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from invlight.errors import InvlightError
+from invlight.fit import fit_lighting
+from invlight.fit._highlights import MIN_PHOTOS, angles, apply_highlights, highlight_directions, lambert_shading
+
+SIZE = 64
+LIGHTS = 12
+
+
+def sphere(size=SIZE):
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    x, y = np.meshgrid(c, -c)
+    r2 = x * x + y * y
+    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
+    normals[r2 >= 0.95] = 0
+    return normals
+
+
+def scene(no_highlight=(), size=SIZE, count=LIGHTS, seed=0):
+    """(values (N, M, C), used (H, W), index (M,), normals (M, 3), directions (N, 3), intensities (N, C))."""
+    normals = sphere(size)
+    used = np.any(normals != 0, -1)
+    index = np.flatnonzero(used)
+    n = normals.reshape(-1, 3)[index]
+    rows, columns = np.divmod(index, size)
+    albedo = np.where(((rows // 12 + columns // 12) % 2 == 1)[:, None], [0.4, 0.5, 0.6], [0.8, 0.6, 0.5])
+    polar = np.radians(np.linspace(10, 35, count))
+    azimuth = 2 * np.pi * np.arange(count) * 0.38
+    directions = np.stack([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), np.cos(polar)], -1)
+    intensities = np.array([3.0, 2.6, 2.2]) * (1 + 0.1 * np.arange(count))[:, None]
+    ambient = np.full((count, 1, 3), 0.3)
+    diffuse = albedo * lambert_shading(directions, intensities, ambient, n, "constant")
+    halves = directions + [0.0, 0.0, 1.0]
+    halves /= np.linalg.norm(halves, axis=-1, keepdims=True)
+    lobe = 0.4 * np.maximum(n @ halves.T, 0).T ** 150  # (N, M), white: the same per unit intensity
+    lobe[list(no_highlight)] = 0
+    values = diffuse + lobe[..., None] * intensities[:, None, :] / np.pi
+    values += np.random.default_rng(seed).normal(0, 0.002, values.shape)
+    return values, used, index, n, directions, intensities
+
+
+def biased(directions):
+    """The true light vectors through a common map: a shear towards +x and +y, 5–6° here."""
+    vectors = directions @ np.array([[1.0, 0.0, 0.10], [0.0, 1.0, -0.04], [0.0, 0.0, 1.0]]).T
+    return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
+
+
+def closed_form_albedo(values):
+    """The alternation's albedo given the lights (least squares per pixel and channel, mean 1)."""
+    def estimate(shading):
+        albedo = np.sum(values * shading, axis=0) / np.sum(shading * shading, axis=0)
+        return albedo / albedo.mean(axis=0)
+    return estimate
+
+
+def run_cue(values, used, index, n, directions, intensities):
+    count = values.shape[0]
+    weights = np.ones(values.shape[:2], bool)
+    saturated = np.zeros_like(weights)
+    return apply_highlights(values, weights, saturated, n, (used, index), directions, intensities,
+                            np.full((count, 1, 3), 0.3), "constant", closed_form_albedo(values))
+
+
+def test_common_map_puts_shifted_lights_back_from_the_highlights():
+    values, used, index, n, truth, intensities = scene()
+    start = biased(truth)
+    before = angles(start, truth)
+    assert before.min() > 4.0  # the Lambertian-like estimate is off by 4–7°
+    cue, directions, fitted, _, albedo = run_cue(values, used, index, n, start, intensities)
+    assert cue.used and cue.count == LIGHTS and cue.message == ""
+    # Each highlight: the mirror direction of its peak, to a fraction of the 3.6° mirror-direction step
+    # between neighbouring pixels of this 64-pixel sphere.
+    assert np.max(angles(cue.directions, truth)) < 1.5
+    after = angles(directions, truth)
+    assert np.mean(after) < 0.5 and np.max(after) < 1.0
+    # Intensities re-solved with the corrected directions: the true ones up to one scale per channel.
+    ratio = fitted / intensities
+    assert np.max(np.abs(ratio / ratio.mean(axis=0) - 1)) < 0.02
+
+
+def test_a_photo_without_highlight_is_rejected_not_used():
+    values, used, index, n, truth, intensities = scene(no_highlight=(3, 7))
+    cue, directions, _, _, _ = run_cue(values, used, index, n, biased(truth), intensities)
+    assert cue.found.tolist() == [i not in (3, 7) for i in range(LIGHTS)]
+    assert np.all(np.isnan(cue.directions[[3, 7]]))
+    # Photos 3 and 7 are still corrected: by the map fitted to the others.
+    assert cue.used and np.max(angles(directions, truth)) < 1.0
+
+
+def test_too_few_highlights_leave_the_lights_unchanged_and_say_why():
+    hidden = tuple(range(LIGHTS - MIN_PHOTOS + 1))
+    values, used, index, n, truth, intensities = scene(no_highlight=hidden)
+    start = biased(truth)
+    cue, directions, fitted, _, _ = run_cue(values, used, index, n, start, intensities)
+    assert not cue.used and cue.count == MIN_PHOTOS - 1
+    assert f"{MIN_PHOTOS - 1} of {LIGHTS} photos" in cue.message
+    np.testing.assert_array_equal(directions, start)
+    np.testing.assert_array_equal(fitted, intensities)
+
+
+def test_saturated_pixels_count_as_highlight_pixels():
+    values, used, index, n, truth, intensities = scene()
+    weights = np.ones(values.shape[:2], bool)
+    # Clip photo 0 at 90% of its highlight's peak: those pixels' values are unknown, their positions not.
+    peak = np.argmax(values[0, :, 0])
+    saturated = np.zeros_like(weights)
+    saturated[0] = values[0, :, 0] > values[0, peak, 0] - 0.1 * (values[0, peak, 0] - np.median(values[0, :, 0]))
+    assert saturated[0].sum() >= 3
+    weights[0] = ~saturated[0]
+    values = np.where(weights[..., None], values, 0.0)
+    shading = lambert_shading(truth, intensities, np.full((LIGHTS, 1, 3), 0.3), n, "constant")
+    found, highlights = highlight_directions(values, weights, saturated, shading, closed_form_albedo(values)(shading),
+                                             intensities, truth, n, (used, index))
+    assert found[0] and angles(highlights[0], truth[0]) < 1.5
+
+
+def test_bad_highlights_option_is_an_invlight_error_naming_it():
+    values, used, index, n, _, _ = scene(size=16, count=2)
+    images = np.zeros((2, 16 * 16, 3))
+    images[:, index] = values
+    with pytest.raises(InvlightError, match="highlights must be one of auto, off; got 'on'"):
+        fit_lighting(images.reshape(2, 16, 16, 3), sphere(16), model="directional", albedo="estimate",
+                     albedo_options={"highlights": "on"})
