@@ -319,6 +319,9 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
                            f"{int(found.sum())} of {count} photos show a clear highlight; {MIN_PHOTOS} are needed"),
                 directions, intensities, ambient, albedo)
     transform = common_map(directions, highlights, found)
+    if not np.all(np.isfinite(transform)):
+        return (Highlights(False, found, highlights, identity, float("nan"), "the common map is not finite"),
+                directions, intensities, ambient, albedo)
     for _ in range(REFINEMENTS):
         moved, scaled = corrected_lights(transform, directions, intensities)
         shading = lambert_shading(moved, scaled, ambient, normals, ambient_model, basis)
@@ -327,8 +330,10 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
                                               normals, grid, gate=REFINE_GATE)
         if again.sum() < MIN_PHOTOS:
             break
-        found, highlights = again, refined
-        transform = common_map(directions, highlights, found)
+        refitted = common_map(directions, refined, again)
+        if not np.all(np.isfinite(refitted)):
+            break
+        found, highlights, transform = again, refined, refitted
     moved, scaled = corrected_lights(transform, directions, intensities)
     albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
     scaled, ambient = resolve_intensities(values, weights, albedo, moved, normals, ambient, ambient_model)
