@@ -223,6 +223,9 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
         "object": name, "robust": robust, "photos": len(errors), "mean": float(errors.mean()),
         "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
         "intensity": intensity, "rounds": estimate.rounds, "converged": estimate.converged, "seconds": seconds,
+        "highlights": ("not tried" if estimate.highlights is None else
+                       f"{estimate.highlights.count} photos" if estimate.highlights.used else
+                       f"not used: {estimate.highlights.message}"),
     }
     return row, estimate
 
@@ -274,7 +277,8 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
     print(f"{name:8s} shared albedo, {robust}, regions {segmentation}, {row['photos']} photos (every {every}th of images_all/): direction "
           f"error mean {row['mean']:.2f}° (median {row['median']:.2f}°, max {row['max']:.2f}°, {row['above_10']} above "
           f"10°; best published {TARGETS[name]}°), intensity error {row['intensity']:.4f}, {row['rounds']} rounds"
-          f"{'' if row['converged'] else ' (not converged)'}, {row['seconds']:.0f} s", flush=True)
+          f"{'' if row['converged'] else ' (not converged)'}, highlights {row['highlights']}, {row['seconds']:.0f} s",
+          flush=True)
     if not sums:
         return
     with tempfile.TemporaryDirectory() as folder:

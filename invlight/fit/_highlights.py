@@ -34,22 +34,28 @@ r(p) = 2 (n·v) n − v of the peak pixel's normal. Per photo (:func:`highlight_
    :data:`RADIUS`° of it, iterated (a mode in mirror-direction space, not the mean of
    everything bright: the reading figure's interreflections are a second bright area).
 
-The combination (:func:`common_map`). A = argmin Σ_i ρ(|Â ω_i / |A ω_i| − h_i| in degrees) over
+The combination (:func:`common_map`). A = argmin Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over
 the photos with a highlight, ρ Cauchy with scale :data:`CAUCHY_DEGREES`° (scipy's
-``least_squares``: a few photos whose highlight is an interreflection are its outliers), and
-needs at least :data:`MIN_PHOTOS` such photos (A has 8 free numbers, each photo gives 2). Then
-once more (:data:`REFINEMENTS`): the albedo re-estimated with the corrected lights, the
-highlights found again within :data:`REFINE_GATE`° of the corrected lights, A refitted. The
-corrected light i is A ω_i / |A ω_i|, its intensity I_i |A ω_i| (A acts on the light vectors),
-then intensities and ambient are re-solved given the directions (linear least squares) and the
-albedo given the final lights.
+``least_squares``), in two stages: a common rotation first (3 numbers), the photos whose
+highlight is more than :data:`INLIER` × its median misfit away (an interreflection, a bright
+paint edge) left out, then the 3 × 3 map from that rotation (a direct 9-number fit broke on the
+cat's every 4th photo, 24 photos: 5.90° → 10.8°). It needs at least :data:`MIN_PHOTOS` photos
+with a highlight (A has 8 free numbers, each photo gives 2). Then once more
+(:data:`REFINEMENTS`): the albedo re-estimated with the corrected lights, the highlights found
+again within :data:`REFINE_GATE`° of the corrected lights, A refitted. The corrected light i is
+A ω_i / |A ω_i|; intensities and ambient are then re-solved given the directions (linear least
+squares) and the albedo given the final lights. The lights are not put through the library's
+light step again: with the albedo of the corrected lights it drifts part of the way back (cat:
+3.21° → 3.68°); their standard errors stay those of the Lambertian light step.
 
-Measured (DiLiGenT, every 2nd photo, numpy re-implementation of the alternation; mean / median
-/ max direction error against the calibrated lights): per-photo highlight directions cat 5.81°
-/ 3.86° / 32.6° (3.66° / 3.17° / 10.1° in the refinement pass), ball 0.71° / 0.73° / 1.38°;
-with the common map cat 6.45° → 3.06° (max 8.8°), reading 9.99° → 2.0° (max 5.6°), bear
-5.14° → 2.2° (max 4.6°), ball 0.80° → 0.65° (max 1.14°). The library figures are in
-``ALBEDO.md`` and ``benchmarks/bench_real.py`` (section 3).
+Measured (DiLiGenT, every 2nd photo, the cue on the lights and albedo of the numpy
+re-implementation of the alternation; mean / median / max direction error against the
+calibrated lights): per-photo highlight directions cat 3.74° / 3.68° / 8.6°, reading 2.53° /
+2.42° / 7.0°, bear 4.27° / 4.01° / 14.4°, ball 0.62° / 0.57° / 1.32° (every photo showed one);
+with the common map cat 6.45° → 2.86° / 2.71° / 6.81°, reading 9.99° → 1.73° / 1.20° / 5.68°,
+bear 5.14° → 2.09° / 1.98° / 4.20°, ball 0.80° → 0.61° / 0.59° / 1.11°; cat every 4th photo
+5.90° → 3.71° (max 6.87°). The library's own figures are in ``ALBEDO.md`` and
+``benchmarks/bench_real.py`` (section 3).
 
 Assumes: dielectric surfaces (a white highlight), the light's colour the same in the highlight
 as in the diffuse part, an orthographic view along +z of the normals' frame, one light per
