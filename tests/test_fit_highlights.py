@@ -139,3 +139,17 @@ def test_bad_highlights_option_is_an_invlight_error_naming_it():
     with pytest.raises(InvlightError, match="highlights must be one of auto, off; got 'on'"):
         fit_lighting(images.reshape(2, 16, 16, 3), sphere(16), model="directional", albedo="estimate",
                      albedo_options={"highlights": "on"})
+
+
+def test_the_coefficient_files_source_says_whether_the_highlights_were_used():
+    from invlight.cli.fit import highlights_note
+
+    values, used, index, n, truth, intensities = scene()
+    cue = run_cue(values, used, index, n, biased(truth), intensities)[0]
+    assert highlights_note(cue, LIGHTS) == (f"; lights corrected by a common map fitted to the specular highlights of "
+                                            f"12 of 12 photos (median misfit {cue.spread:.2f} degrees)")
+    hidden = scene(no_highlight=range(LIGHTS))
+    unused = run_cue(*hidden[:4], biased(hidden[4]), hidden[5])[0]
+    assert highlights_note(unused, LIGHTS) == ("; specular highlights not used: 0 of 12 photos show a clear highlight; "
+                                               "8 are needed")
+    assert highlights_note(None, LIGHTS) == ""

@@ -553,7 +553,8 @@ def fit(
         **normals_source,
         "mask": None if mask is None else str(mask),
         "albedo": ("estimate: one map shared by the images, " + estimated.scale
-                   + (f", written to {albedo_out}" if albedo_out is not None else "")) if estimated is not None
+                   + (f", written to {albedo_out}" if albedo_out is not None else "")
+                   + highlights_note(estimated.highlights, len(inputs.paths))) if estimated is not None
         else "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
@@ -622,3 +623,13 @@ def fit(
         raise
     for path in written:
         stderr.print(f"wrote {path}")
+
+
+def highlights_note(highlights, count: int) -> str:
+    """What the coefficient file's ``source.albedo`` says of the highlight cue ("" when not tried)."""
+    if highlights is None:
+        return ""
+    if highlights.used:
+        return (f"; lights corrected by a common map fitted to the specular highlights of {highlights.count} of "
+                f"{count} photos (median misfit {highlights.spread:.2f} degrees)")
+    return f"; specular highlights not used: {highlights.message}"
