@@ -36,6 +36,14 @@
    ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional
    --albedo estimate``): direction and intensity errors as in 1. Targets (issue 11): cat < 4.08°,
    reading < 4.50°, none above 10°; ball and bear within 0.5° of their per-photo figures.
+   With the specular-highlight cue (``albedo_options={"highlights": "auto"}``, the default;
+   invlight.fit._highlights), last run 2026-12-17 (branch hl, least squares, every 4th photo,
+   loaded machine), mean / median / max, intensity error: cat 3.31° / 3.35° / 6.34°, 0.069
+   (5.98° without the cue; target < 4.08° ✓, none above 10° ✓), reading 1.98° / 2.14° / 3.43°,
+   0.099 (round 4's light fit failed, round 3's lights returned; target < 4.50° ✓), ball 0.49° /
+   0.51° / 0.84°, 0.0275 (0.79° / 0.0173 without; ✓), bear 2.57° / 2.78° / 3.66°, 0.053
+   (3.83–4.78° without; ✗: its per-photo 1.51° + 0.5°); every photo showed a highlight (24, 24,
+   24, 19); 251 / 366 / 218 / 262 s. All photos not run.
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for

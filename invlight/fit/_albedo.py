@@ -31,7 +31,11 @@ module): the region labels, through a smooth function g(n) of the normal in the 
 albedo that no data-only criterion finds (the sparse-gradient prior is wrong for the cat's
 albedo, and a segmentation, ``segmentation="segments"``, changes the labels' pixel structure but
 not g). Cat every 4th photo 5.98°, all photos 6.49° (re-implementation); the issue's cat,
-reading and bear targets do not hold.
+reading and bear targets do not hold with the Lambertian data alone. With ``model="directional"``
+the lights found are then corrected by the specular highlights (:mod:`invlight.fit._highlights`,
+``highlights="auto"``): the found lights are off by a common linear map of the light vectors,
+which the photos' highlights fix (every 4th photo: cat 5.98° → 3.31°, reading 1.98°, ball
+0.79° → 0.49°, bear 3.83° → 2.57°).
 
 Cost. A vmapped Levenberg–Marquardt loop runs all its images until the slowest stops, and one
 program over all N images is compiled for each N: the light steps run in chunks of
