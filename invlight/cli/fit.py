@@ -358,7 +358,8 @@ def fit(
     albedo_view: Optional[str] = typer.Option(
         None, "--albedo-view", help="With --albedo estimate: the direction x,y,z from the surface to the "
         "(orthographic) camera in the normals' frame (0,0,1 for camera-frame normals, +z to the camera): the "
-        "map then leaves out each image's highlight pixels (mirror direction within 20 degrees of its light)."),
+        "map then leaves out each image's highlight pixels (mirror direction within 20 degrees of its light), "
+        "and with --model directional the lights are corrected by the photos' specular highlights."),
     colorspace: str = typer.Option(
         "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
@@ -568,7 +569,8 @@ def fit(
         "mask": None if mask is None else str(mask),
         "albedo": ("estimate: one map shared by the images, " + estimated.scale
                    + f", {estimated.unestimated} used pixels without an estimate (0 in the map)"
-                   + (f", written to {albedo_out}" if albedo_out is not None else "")) if estimated is not None
+                   + (f", written to {albedo_out}" if albedo_out is not None else "")
+                   + highlights_note(estimated.highlights, len(inputs.paths))) if estimated is not None
         else "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
@@ -637,3 +639,13 @@ def fit(
         raise
     for path in written:
         stderr.print(f"wrote {path}")
+
+
+def highlights_note(highlights, count: int) -> str:
+    """What the coefficient file's ``source.albedo`` says of the highlight cue ("" when not tried)."""
+    if highlights is None:
+        return ""
+    if highlights.used:
+        return (f"; lights corrected by a common map fitted to the specular highlights of {highlights.count} of "
+                f"{count} photos (median misfit {highlights.spread:.2f} degrees)")
+    return f"; specular highlights not used: {highlights.message}"

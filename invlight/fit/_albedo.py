@@ -31,7 +31,11 @@ module): the region labels, through a smooth function g(n) of the normal in the 
 albedo that no data-only criterion finds (the sparse-gradient prior is wrong for the cat's
 albedo, and a segmentation, ``segmentation="segments"``, changes the labels' pixel structure but
 not g). Cat every 4th photo 5.98°, all photos 6.49° (re-implementation); the issue's cat,
-reading and bear targets do not hold.
+reading and bear targets do not hold with the Lambertian data alone. With ``model="directional"``
+the lights found are then corrected by the specular highlights (:mod:`invlight.fit._highlights`,
+``highlights="auto"``): the found lights are off by a common linear map of the light vectors,
+which the photos' highlights fix (every 4th photo: cat 5.98° → 3.31°, reading 1.98°, ball
+0.79° → 0.49°, bear 3.83° → 2.57°).
 
 Cost. A vmapped Levenberg–Marquardt loop runs all its images until the slowest stops, and one
 program over all N images is compiled for each N: the light steps run in chunks of
@@ -76,6 +80,7 @@ from invlight.sh import sh_basis
 from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
                                       light_directions, robust_albedo_map)
 from invlight.fit._directional import ambient_basis
+from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
@@ -134,6 +139,10 @@ class AlbedoResult:
         its segments' means with ``segmentation="segments"``) of each pixel the fit used
         (estimated or not), −1 elsewhere;
         the lights were fitted with an albedo constant over each.
+    highlights : Highlights or None
+        ``model="directional"`` with one light and ``highlights="auto"``: the specular-highlight
+        cue (:mod:`invlight.fit._highlights`): whether the lights were corrected by it, which
+        photos showed a highlight, the common map; None when not tried.
     """
 
     lighting: object
@@ -145,6 +154,7 @@ class AlbedoResult:
     gauge_order: int
     regions: np.ndarray | None = None
     unestimated: int = 0
+    highlights: Highlights | None = None
     scale: str = "mean albedo over the used pixels = 1 per channel"
 
     @property
@@ -162,8 +172,8 @@ class AlbedoResult:
 def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
                       robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int = REGIONS,
                       segmentation: str = SEGMENTATION, iterations: int = 8,
-                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, view=None,
-                      min_shading: float = MIN_SHADING, mirror_degrees: float = MIRROR_DEGREES,
+                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, highlights: str = "auto",
+                      view=None, min_shading: float = MIN_SHADING, mirror_degrees: float = MIRROR_DEGREES,
                       min_observations: int = MIN_OBSERVATIONS, fit=None, **options) -> AlbedoResult:
     """``fit_lighting(..., albedo="estimate")``: see the module docstring.
 
@@ -200,11 +210,18 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         0.02° on every 4th photo (``ALBEDO.md``).
     sample_pixels : int
         At most this many used pixels (a regular subsample) in each image's light step.
+    highlights : {"auto", "off"}
+        ``"auto"`` (default): with ``model="directional"``, one light and ``view`` given, the
+        lights found are corrected by a common linear map fitted to the photos' specular
+        highlights when at least 8 photos show one (:mod:`invlight.fit._highlights`; assumes
+        dielectric surfaces and an orthographic view along ``view``); ``"off"``: the Lambertian
+        estimate alone.
     view : (3,) float, optional
         Unit direction from the surface to the (orthographic) camera in the normals' frame,
         e.g. (0, 0, 1) for camera-frame normals with +z towards the camera: then the returned
         map leaves out each image's pixels whose mirror direction is within ``mirror_degrees``
-        of its lights (highlights). None: no such exclusion (invlight never guesses a frame).
+        of its lights (highlights), and the highlight cue (``highlights``) can run. None: no
+        such exclusion and no cue (invlight never guesses a frame).
     min_shading, mirror_degrees, min_observations : float, float, int
         The returned map's usable observations: shading ≥ ``min_shading`` × the image's peak
         shading (0.3), mirror direction more than ``mirror_degrees`` (20) from the lights, at
@@ -232,6 +249,8 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         raise InvlightError(f"regions must be an integer >= 0 (0: a per-pixel albedo); got {regions!r}")
     if segmentation not in SEGMENTATIONS:
         raise InvlightError(f"segmentation must be one of {', '.join(SEGMENTATIONS)}; got {segmentation!r}")
+    if highlights not in HIGHLIGHTS:
+        raise InvlightError(f"albedo_options highlights must be one of {', '.join(HIGHLIGHTS)}; got {highlights!r}")
     if int(iterations) < 1 or int(sample_pixels) < 16:
         raise InvlightError(f"iterations must be >= 1 and sample_pixels >= 16; got {iterations}, {sample_pixels}")
     min_shading, mirror_degrees, min_observations, view = check_map_options(min_shading, mirror_degrees,
@@ -305,6 +324,21 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         if not np.all(np.asarray(lighting.success)):
             lighting, albedo = good
             converged = False
+    cue = None
+    one_light = model == "directional" and np.asarray(lighting.directions).shape[1] == 1
+    if one_light and highlights == "auto" and view is None:
+        # The cue needs the view (invlight never guesses a frame): said in the result.
+        cue = Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), float("nan"),
+                         "no view direction given (albedo_options view, --albedo-view x,y,z)")
+    elif one_light and highlights == "auto":
+        lit = weights[..., None] * np.ones((1, 1, channels))
+        clipped = np.zeros((count, height, width), bool) if saturated is None else np.broadcast_to(
+            np.asarray(saturated, bool), (count, height, width))
+        # The corrected lights; the map below is computed from them (the cue's own albedo, a
+        # least-squares ratio, only serves its refinement pass).
+        lighting, _, cue = corrected_fit(
+            lighting, values, weights, clipped.reshape(count, -1)[:, index], n, (used.reshape(height, width), index),
+            lambda shading: albedo_step(values, shading, lit, edges, n, 0), view=view)
     # The map returned is the robust per-pixel estimate given the final lights (median of the
     # usable images' ratios, invlight.fit._albedo_map), not the alternation's own albedo: that
     # one is a least-squares ratio that grazing, highlight and interreflection pixels make wild.
@@ -331,7 +365,7 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         label_map = label_map.reshape(height, width)
     return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
                         used=estimated.reshape(height, width), unestimated=int(np.sum(~known)), rounds=rounds, change=change, converged=converged,
-                        gauge_order=int(gauge_order), regions=label_map)
+                        gauge_order=int(gauge_order), regions=label_map, highlights=cue)
 
 
 def replaced(whole, rows, part):
