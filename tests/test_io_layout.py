@@ -102,3 +102,11 @@ def test_importing_io_loads_no_codec():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "[]"
+
+
+def test_importing_the_fit_loads_no_scipy():
+    # SciPy costs about a second of start-up (ndimage, optimize, cluster): only the options that
+    # use it (albedo="estimate" and its highlight cue) load it, not every `invlight fit`.
+    code = "import sys, invlight.fit, invlight.fit._api, invlight.cli.fit; print('scipy' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "False"

@@ -71,8 +71,6 @@ import dataclasses
 
 import jax
 import numpy as np
-from scipy import ndimage
-from scipy.optimize import least_squares
 
 from invlight.fit._directional import ambient_basis, sh_projection
 
@@ -178,6 +176,7 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
     found : (N,) bool
     highlights : (N, 3) float, NaN where not found
     """
+    from scipy import ndimage  # SciPy loads in ~1 s: only when the cue runs
     used, index = grid
     interior = ndimage.binary_erosion(used, iterations=BORDER).ravel()[index]
     mirror = mirror_directions(normals, view)
@@ -245,6 +244,7 @@ def common_map(directions, highlights, found):
     first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the photos
     more than :data:`INLIER` × the rotation's median misfit (at least :data:`INLIER_FLOOR`°)
     away left out, then the linear map started from that rotation."""
+    from scipy.optimize import least_squares  # SciPy loads in ~1 s: only when the cue runs
     chosen, target = directions[found], highlights[found]
 
     def misfit(matrix):
