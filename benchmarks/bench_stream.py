@@ -134,6 +134,10 @@ def measure(count: int, size: int, distinct: int, in_memory: bool, keep: Path | 
     # The command line keeps its compiled programs (INVLIGHT_COMPILATION_CACHE): a fresh cache
     # here, so the first fit compiles (cold) and the second finds it (warm, a user's next run).
     environment = dict(os.environ, PYTHONPATH=str(REPOSITORY), INVLIGHT_COMPILATION_CACHE=str(folder / "cache"))
+    # A user's Python keeps the modules' bytecode (.pyc); with PYTHONDONTWRITEBYTECODE set (as in
+    # some sandboxes and containers) and a venv installed without it (uv's default), every run
+    # compiled JAX's, SciPy's and invlight's sources again: about 0.8 s of a 10 s fit.
+    environment.pop("PYTHONDONTWRITEBYTECODE", None)
     try:
         start = time.perf_counter()
         images, normals = write_views(folder, count, size, min(distinct, count), truth)
