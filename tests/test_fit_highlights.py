@@ -153,3 +153,62 @@ def test_the_coefficient_files_source_says_whether_the_highlights_were_used():
     assert highlights_note(unused, LIGHTS) == ("; specular highlights not used: 0 of 12 photos show a clear highlight; "
                                                "8 are needed")
     assert highlights_note(None, LIGHTS) == ""
+
+
+def noisy_highlights(directions, degrees, seed):
+    """Unit vectors each ``degrees`` (RMS per axis of the tangent plane) off ``directions``."""
+    noise = np.random.default_rng(seed).normal(0, np.radians(degrees), directions.shape)
+    noise -= np.sum(noise * directions, axis=-1, keepdims=True) * directions  # tangent to each direction
+    moved = directions + noise
+    return moved / np.linalg.norm(moved, axis=-1, keepdims=True)
+
+
+def test_the_map_is_significant_only_when_it_moves_the_lights_beyond_the_highlights_scatter():
+    # 20 photos whose highlights scatter 3° (DiLiGenT's bear: 4° median) around the true lights.
+    from invlight.fit._highlights import SIGNIFICANCE, common_map, map_uncertainty
+
+    truth = scene(count=20)[4]
+    found = np.ones(20, bool)
+    for seed in range(3):
+        highlights = noisy_highlights(truth, 3.0, seed)
+        # Lights already right: the map fitted to the highlights only follows their scatter.
+        shift, uncertainty = map_uncertainty(truth, highlights, found, common_map(truth, highlights, found))
+        assert 0 < shift <= SIGNIFICANCE * uncertainty
+        # Lights off by a common map (5–6°): the map's shift is far beyond its uncertainty.
+        start = biased(truth)
+        shift, uncertainty = map_uncertainty(start, highlights, found, common_map(start, highlights, found))
+        assert shift > 4.0 and shift > 2 * SIGNIFICANCE * uncertainty
+
+
+def test_lights_already_right_are_kept_not_moved_by_the_highlights_noise():
+    values, used, index, n, truth, intensities = scene()
+    cue, directions, fitted, _, _ = run_cue(values, used, index, n, truth, intensities)
+    assert not cue.used and cue.count == LIGHTS
+    assert "the Lambertian lights are kept" in cue.message and np.isfinite(cue.uncertainty)
+    np.testing.assert_array_equal(directions, truth)
+    np.testing.assert_array_equal(fitted, intensities)
+
+
+def test_the_highlight_misfit_prefers_the_lights_the_highlights_agree_with():
+    # The choice of the number of regions (ALBEDO.md): of two candidate lightings, the one whose
+    # uncorrected lights are nearer the photos' highlights.
+    from types import SimpleNamespace
+
+    from invlight.fit._highlights import highlight_misfit, lights_misfit
+
+    values, used, index, n, truth, intensities = scene()
+    weights = np.ones(values.shape[:2], bool)
+
+    def candidate(directions):
+        return SimpleNamespace(directions=directions[:, None], intensities=intensities[:, None],
+                               ambient=np.full((LIGHTS, 1, 3), 0.3), ambient_model="constant")
+
+    right = lights_misfit(candidate(truth), values, weights, ~weights, n, (used, index), closed_form_albedo(values))[2]
+    wrong = lights_misfit(candidate(biased(truth)), values, weights, ~weights, n, (used, index),
+                          closed_form_albedo(values))[2]
+    assert right < 1.5 and wrong > 4.0  # the biased lights are 4–7° off
+    # The median over the photos with a highlight; NaN with fewer than MIN_PHOTOS.
+    highlights = noisy_highlights(truth, 2.0, 0)
+    expected = np.median(angles(highlights, truth))
+    assert highlight_misfit(truth, highlights, np.ones(LIGHTS, bool)) == pytest.approx(expected)
+    assert np.isnan(highlight_misfit(truth, highlights, np.arange(LIGHTS) < MIN_PHOTOS - 1))

@@ -80,14 +80,15 @@ from invlight.sh import sh_basis
 from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
                                       light_directions, robust_albedo_map)
 from invlight.fit._directional import ambient_basis
-from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit
+from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, lights_misfit
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
 
 #: Default order of the smooth factor g(n) removed from the albedo (SH orders 1..GAUGE_ORDER).
 GAUGE_ORDER = 2
-#: Default number of albedo regions of the light steps (0: a per-pixel albedo); see the module docstring.
+#: Number of albedo regions of the light steps when ``regions`` is not given (then one region is
+#: also judged by the highlight cue); see the module docstring, "Choosing the regions".
 REGIONS = 8
 #: Default labelling of the regions (:mod:`invlight.fit._regions`); see the module docstring.
 SEGMENTATION = "kmeans"
@@ -142,7 +143,14 @@ class AlbedoResult:
     highlights : Highlights or None
         ``model="directional"`` with one light and ``highlights="auto"``: the specular-highlight
         cue (:mod:`invlight.fit._highlights`): whether the lights were corrected by it, which
-        photos showed a highlight, the common map; None when not tried.
+        photos showed a highlight, the common map, its shift and uncertainty; None when not tried.
+    region_count : int
+        The number of albedo regions whose lights were kept (0: per pixel): ``regions`` when
+        given; otherwise :data:`REGIONS`, or 1 when the highlight cue chose one region.
+    region_misfits : tuple of (int, float)
+        With ``regions`` not given and the highlight cue run: (number of regions, median angle in
+        degrees between the photos' highlights and those regions' uncorrected lights) of each
+        candidate, the smaller kept (NaN: too few highlights, :data:`REGIONS` kept); () otherwise.
     """
 
     lighting: object
@@ -155,6 +163,8 @@ class AlbedoResult:
     regions: np.ndarray | None = None
     unestimated: int = 0
     highlights: Highlights | None = None
+    region_count: int = REGIONS
+    region_misfits: tuple = ()
     scale: str = "mean albedo over the used pixels = 1 per channel"
 
     @property
@@ -170,7 +180,7 @@ class AlbedoResult:
 
 
 def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
-                      robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int = REGIONS,
+                      robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int | None = None,
                       segmentation: str = SEGMENTATION, iterations: int = 8,
                       tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, highlights: str = "auto",
                       view=None, min_shading: float = MIN_SHADING, mirror_degrees: float = MIRROR_DEGREES,
@@ -196,11 +206,14 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         At most this many alternation rounds.
     tolerance : float
         Stop when the RMS relative change of the albedo falls below it.
-    regions : int
+    regions : int, optional
         0: a per-pixel albedo in the light steps. K > 0: after the first round the albedo is
         clustered into K regions (k-means of its logarithm) and the light steps use an albedo
         constant over each region (its closed form given the lights); the returned map is the
-        per-pixel estimate given the final lights. See the module docstring.
+        per-pixel estimate given the final lights. Not given (default): :data:`REGIONS`, and
+        when the highlight cue runs the lights of one region (the first round's, a uniform
+        albedo) are kept instead if the highlights agree with them better (module docstring,
+        "Choosing the regions"; ``AlbedoResult.region_count`` says which).
     segmentation : {"kmeans", "segments"}
         How the K regions are found (:mod:`invlight.fit._regions`): ``"kmeans"`` (default) of
         the per-pixel log albedo, or ``"segments"``: Felzenszwalb segments of the log-albedo
@@ -245,6 +258,9 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
             f"{images.shape[1:3]}; got normals of shape {normals.shape}")
     if isinstance(gauge_order, bool) or not isinstance(gauge_order, (int, np.integer)) or not 0 <= gauge_order <= 4:
         raise InvlightError(f"albedo_gauge_order must be an integer from 0 to 4; got {gauge_order!r}")
+    choose = regions is None
+    if choose:
+        regions = REGIONS
     if isinstance(regions, bool) or not isinstance(regions, (int, np.integer)) or regions < 0:
         raise InvlightError(f"regions must be an integer >= 0 (0: a per-pixel albedo); got {regions!r}")
     if segmentation not in SEGMENTATIONS:
@@ -292,6 +308,7 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
     albedo = np.ones((pixels, channels))
     labels = None
     change, converged, rounds = np.inf, False, 0
+    first = None  # round 1's lighting (albedo 1)
     good = None  # the last round whose light fits all succeeded: (lighting, albedo it was fitted with)
     for rounds in range(1, int(iterations) + 1):
         lighting = light_step(albedo, rounds == 1)
@@ -306,6 +323,8 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
             raise InvlightError(f"albedo='estimate': the light fit of image(s) {failed.tolist()} failed in round "
                                 f"{rounds}: {lighting[int(failed[0])].message}")
         good = (lighting, albedo)
+        if rounds == 1:
+            first = lighting  # the lights of a uniform albedo: one region's (module docstring)
         shading = unit_shading(lighting, n, model)  # (N, M, C)
         robust_weights = irls_weights(values - albedo * shading, weights, lighting, robust)
         omega = weights[..., None] * robust_weights
@@ -324,7 +343,7 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         if not np.all(np.asarray(lighting.success)):
             lighting, albedo = good
             converged = False
-    cue = None
+    cue, region_count, misfits = None, int(regions), ()
     one_light = model == "directional" and np.asarray(lighting.directions).shape[1] == 1
     if one_light and highlights == "auto" and view is None:
         # The cue needs the view (invlight never guesses a frame): said in the result.
@@ -334,11 +353,33 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         lit = weights[..., None] * np.ones((1, 1, channels))
         clipped = np.zeros((count, height, width), bool) if saturated is None else np.broadcast_to(
             np.asarray(saturated, bool), (count, height, width))
-        # The corrected lights; the map below is computed from them (the cue's own albedo, a
-        # least-squares ratio, only serves its refinement pass).
-        lighting, _, cue = corrected_fit(
-            lighting, values, weights, clipped.reshape(count, -1)[:, index], n, (used.reshape(height, width), index),
-            lambda shading: albedo_step(values, shading, lit, edges, n, 0), view=view)
+        clipped = clipped.reshape(count, -1)[:, index]
+        grid = (used.reshape(height, width), index)
+
+        def cue_albedo(shading):
+            return albedo_step(values, shading, lit, edges, n, 0)
+
+        one = None
+        if choose and regions > 1:
+            # One region or REGIONS: the lights the albedo-free highlights agree with better
+            # (module docstring, "Choosing the regions").
+            one = lights_misfit(first, values, weights, clipped, n, grid, cue_albedo, view=view)
+            several = lights_misfit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view)
+            misfits = ((1, one[2]), (int(regions), several[2]))
+        if one is not None and one[2] < several[2]:
+            # One paint: a uniform albedo has no smooth factor g(n) for the common map to undo,
+            # so its lights are kept as they are; the map would fit only the cue's own bias
+            # (DiLiGenT's bear: 1.37° -> 2.36°, ALBEDO.md).
+            lighting, region_count = first, 1
+            labels = np.zeros(pixels, int)
+            cue = Highlights(False, one[0], one[1], np.eye(3), one[2],
+                             "one region chosen (the highlights agree better with the lights of a uniform albedo, "
+                             f"median {one[2]:.2f} against {several[2]:.2f} degrees with {int(regions)} regions): "
+                             "its lights are kept, not mapped")
+        else:
+            # The corrected lights; the map below is computed from them (the cue's own albedo, a
+            # least-squares ratio, only serves its refinement pass).
+            lighting, _, cue = corrected_fit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view)
     # The map returned is the robust per-pixel estimate given the final lights (median of the
     # usable images' ratios, invlight.fit._albedo_map), not the alternation's own albedo: that
     # one is a least-squares ratio that grazing, highlight and interreflection pixels make wild.
@@ -365,7 +406,8 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         label_map = label_map.reshape(height, width)
     return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
                         used=estimated.reshape(height, width), unestimated=int(np.sum(~known)), rounds=rounds, change=change, converged=converged,
-                        gauge_order=int(gauge_order), regions=label_map, highlights=cue)
+                        gauge_order=int(gauge_order), regions=label_map, highlights=cue,
+                        region_count=region_count, region_misfits=misfits)
 
 
 def replaced(whole, rows, part):

@@ -102,6 +102,9 @@ MIN_PHOTOS = 8
 REFINEMENTS = 1
 #: Pixels this close to the used region's border are not highlight candidates.
 BORDER = 3
+#: The common map is applied only when it moves the lights by more than this many times its
+#: own uncertainty (module docstring, "Significance").
+SIGNIFICANCE = 2.0
 
 VIEW = np.array([0.0, 0.0, 1.0])
 
@@ -124,6 +127,11 @@ class Highlights:
         Median angle (degrees) between the found highlights and the corrected lights.
     message : str
         Why the cue was not used ("" when it was).
+    shift : float
+        Mean angle (degrees) by which the fitted map moves the lights (NaN when none was fitted).
+    uncertainty : float
+        Its bootstrap uncertainty (degrees, :func:`map_uncertainty`); the map is applied only when
+        ``shift`` exceeds :data:`SIGNIFICANCE` × ``uncertainty``.
     """
 
     used: bool
@@ -132,6 +140,8 @@ class Highlights:
     transform: np.ndarray
     spread: float
     message: str = ""
+    shift: float = float("nan")
+    uncertainty: float = float("nan")
 
     @property
     def count(self) -> int:
@@ -271,6 +281,63 @@ def common_map(directions, highlights, found):
     return turn + solution.reshape(3, 3)
 
 
+def highlight_misfit(directions, highlights, found):
+    """Median angle (degrees) between the photos' highlight directions and their lights (N, 3),
+    over the ``found`` photos; NaN when fewer than :data:`MIN_PHOTOS` have a highlight. The
+    highlights do not depend on the albedo, so this judges lights the Lambertian data cannot."""
+    if int(np.sum(found)) < MIN_PHOTOS:
+        return float("nan")
+    return float(np.median(angles(highlights[found], directions[found])))
+
+
+def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW):
+    """:func:`highlight_misfit` of a per-image one-light :class:`LightsResult`: the highlights
+    found around its lights (:func:`highlight_directions`, the albedo ``estimate_albedo`` gives
+    them) against those lights, uncorrected. Arguments as :func:`corrected_fit`. Returns
+    (found (N,) bool, highlights (N, 3), misfit in degrees)."""
+    directions = np.asarray(lighting.directions, np.float64)[:, 0]
+    intensities = np.asarray(lighting.intensities, np.float64)[:, 0]
+    shading = lambert_shading(directions, intensities, np.asarray(lighting.ambient, np.float64), normals,
+                              lighting.ambient_model)
+    found, highlights = highlight_directions(values, weights, saturated, shading, estimate_albedo(shading),
+                                             intensities, directions, normals, grid, view=view)
+    return found, highlights, highlight_misfit(directions, highlights, found)
+
+
+def map_uncertainty(directions, highlights, found, transform):
+    """(shift, uncertainty) in degrees: the mean over the photos of the angle by which
+    ``transform`` moves each light (N, 3), and the mean over the photos of the standard error of
+    the moved light from the highlights' scatter (module docstring, "Significance").
+
+    The standard error is the linearised least-squares one of the map's 9 numbers: photo i's
+    moved light u_i = A ω_i / |A ω_i| has the Jacobian J_i = (I − u_i u_iᵀ) / |A ω_i| ⊗ ω_iᵀ
+    (3 × 9) in A, the covariance of A is σ² (Σ_j J_jᵀ J_j)⁺ over the inlier photos j (the
+    pseudo-inverse: A's overall scale moves no direction), and photo i's standard error is
+    σ (trace J_i (Σ J_jᵀ J_j)⁺ J_iᵀ)^½; σ, the highlights' scatter per axis, is robust: the median
+    misfit of the found photos over 1.1774 (the median of a 2-D Gaussian's radius, in σ). The
+    inliers are those of :func:`common_map` (within :data:`INLIER` × the median misfit, at least
+    :data:`INLIER_FLOOR`°). A bootstrap over the photos was tried first and rejected: with 10
+    photos its resamples hold 6–7 distinct ones, too few for 8 numbers (6.3° uncertainty for
+    highlights 1° off)."""
+    vectors = directions @ transform.T
+    length = np.linalg.norm(vectors, axis=-1)
+    moved = vectors / length[:, None]
+    shift = float(np.mean(angles(moved, directions)))
+    errors = angles(moved[found], highlights[found])
+    if errors.size == 0:
+        return shift, float("inf")
+    median = float(np.median(errors))
+    sigma = median / 1.1774
+    projector = (np.eye(3)[None] - moved[:, :, None] * moved[:, None, :]) / length[:, None, None]  # (N, 3, 3)
+    jacobian = np.einsum("nab,nc->nabc", projector, directions).reshape(-1, 3, 9) * (180.0 / np.pi)
+    inliers = errors <= max(INLIER * median, INLIER_FLOOR)
+    chosen = jacobian[found][inliers]
+    information = np.einsum("nai,naj->ij", chosen, chosen)
+    covariance = np.linalg.pinv(information, rcond=1e-10, hermitian=True)
+    variance = np.einsum("nai,ij,naj->n", jacobian, covariance, jacobian)
+    return shift, float(sigma * np.mean(np.sqrt(np.maximum(variance, 0.0))))
+
+
 def corrected_lights(transform, directions, intensities):
     """The light vectors through A: unit directions (N, 3) and intensities (N, C) × |A ω_i| (over
     its mean: the map's overall scale is free)."""
@@ -347,12 +414,21 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
         if not np.all(np.isfinite(refitted)):
             break
         found, highlights, transform = again, refined, refitted
+    shift, uncertainty = map_uncertainty(directions, highlights, found, transform)
+    if not shift > SIGNIFICANCE * uncertainty:
+        # The Lambertian lights already agree with the highlights within the map's own noise
+        # (DiLiGenT's bear with one region): kept, not moved by that noise.
+        return (Highlights(False, found, highlights, transform, highlight_misfit(directions, highlights, found),
+                           f"the common map moves the lights by {shift:.2f} degrees, not more than {SIGNIFICANCE:g} x "
+                           f"its uncertainty {uncertainty:.2f} degrees: the Lambertian lights are kept",
+                           shift, uncertainty),
+                directions, intensities, ambient, albedo)
     moved, scaled = corrected_lights(transform, directions, intensities)
     albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
     scaled, ambient = resolve_intensities(values, weights, albedo, moved, normals, ambient, ambient_model)
     albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
     spread = float(np.median(angles(highlights[found], moved[found])))
-    return Highlights(True, found, highlights, transform, spread), moved, scaled, ambient, albedo
+    return Highlights(True, found, highlights, transform, spread, "", shift, uncertainty), moved, scaled, ambient, albedo
 
 
 def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW):
