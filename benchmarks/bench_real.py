@@ -256,6 +256,7 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
         "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
         "intensity": intensity, "rounds": estimate.rounds, "converged": estimate.converged, "seconds": seconds,
         **map_against_reference(name, estimate.albedo), "unestimated": estimate.unestimated,
+        "regions": estimate.region_count,
         "highlights": ("not tried" if estimate.highlights is None else
                        f"{estimate.highlights.count} photos" if estimate.highlights.used else
                        f"not used: {estimate.highlights.message}"),
@@ -327,7 +328,8 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
     print(f"{name:8s} shared albedo, {robust}, regions {segmentation}, {row['photos']} photos (every {every}th of images_all/): direction "
           f"error mean {row['mean']:.2f}° (median {row['median']:.2f}°, max {row['max']:.2f}°, {row['above_10']} above "
           f"10°; best published {TARGETS[name]}°), intensity error {row['intensity']:.4f}, {row['rounds']} rounds"
-          f"{'' if row['converged'] else ' (not converged)'}, highlights {row['highlights']}, {row['seconds']:.0f} s; map against albedo.pfm: "
+          f"{'' if row['converged'] else ' (not converged)'}, {row['regions']} regions' lights, highlights {row['highlights']}, "
+          f"{row['seconds']:.0f} s; map against albedo.pfm: "
           f"relative RMS {row['map_rms']:.4f}, median {row['map_median']:.4f}, 99th percentile {row['map_p99']:.4f}, "
           f"{100 * row['map_wild']:.2f}% above 1.2x its mean, {row['unestimated']} pixels without an estimate", flush=True)
     if not sums:

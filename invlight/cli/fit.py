@@ -353,7 +353,8 @@ def fit(
         "(H, W, 3), mean 1 over the estimated pixels per channel, 0 where there is no estimate)."),
     albedo_regions: Optional[int] = typer.Option(
         None, "--albedo-regions", help="With --albedo estimate: the number of albedo regions (paints) the "
-        "light fits use, k-means of the first round's albedo (default 8); 0: a free albedo per pixel, for "
+        "light fits use, k-means of the first round's albedo (default 8, or 1 when --model directional "
+        "with --albedo-view finds the photos' highlights nearer the lights of one paint); 0: a free albedo per pixel, for "
         "a texture with no few distinct paints. The map written is per pixel either way."),
     albedo_view: Optional[str] = typer.Option(
         None, "--albedo-view", help="With --albedo estimate: the direction x,y,z from the surface to the "

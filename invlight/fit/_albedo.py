@@ -35,7 +35,24 @@ reading and bear targets do not hold with the Lambertian data alone. With ``mode
 the lights found are then corrected by the specular highlights (:mod:`invlight.fit._highlights`,
 ``highlights="auto"``): the found lights are off by a common linear map of the light vectors,
 which the photos' highlights fix (every 4th photo: cat 5.98° → 3.31°, reading 1.98°, ball
-0.79° → 0.49°, bear 3.83° → 2.57°).
+0.79° → 0.49°, bear 3.83° → 2.57°), and they also choose the number of regions ("Choosing the
+regions" below).
+
+Choosing the regions (``regions`` not given, the default). Measured on DiLiGenT, a one-paint
+object (the bear) is best fitted with one region (a uniform albedo: 1.37° against 4.66° with 8,
+the numpy re-implementation, every 4th photo) and a painted one (the cat) needs 8 (12.05°
+against 5.90°), and nothing in the Lambertian data tells the two apart (``ALBEDO.md``). The
+specular highlights do, being albedo-free: when the highlight cue runs (``model="directional"``,
+one light, ``view`` given, ``highlights="auto"``), the lights of one region (round 1's, fitted
+with albedo 1, at no extra cost) and those of :data:`REGIONS` regions are each compared with
+the photos' highlight directions found around them (median angle over the photos with a
+highlight, uncorrected lights), and the smaller misfit wins. Every 4th photo: bear 4.31° (one)
+against 5.04° (eight), cat 13.83° against 8.96°, reading 11.20° against 7.97°, ball 0.97°
+against 0.76°. When one region wins its lights are returned as they are, not through the
+common map: a uniform albedo leaves no smooth factor g(n) for the map to undo, and the map
+then fits only the highlights' own bias (the bear's broad highlights are 2.5° median off the
+calibrated lights: 1.37° → 2.36° with the map). ``AlbedoResult.region_count`` and
+``region_misfits`` say which and why; with ``regions`` given there is no choice.
 
 Cost. A vmapped Levenberg–Marquardt loop runs all its images until the slowest stops, and one
 program over all N images is compiled for each N: the light steps run in chunks of

@@ -127,14 +127,15 @@ def fit_lighting(
         unknown per-pixel albedo, estimated with each image's own lighting
         (:mod:`invlight.fit._albedo`: alternation of per-image light fits and a closed-form
         albedo, the light fits using an albedo constant over ``regions`` k-means regions of the
-        first round's albedo (8; 0: per pixel), the albedo's smooth factor of the normal fixed by
+        first round's albedo (8, or 1 when the highlight cue judges one paint better; 0: per
+        pixel), the albedo's smooth factor of the normal fixed by
         sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult` (with
         ``rounds``, ``change``, ``converged``). ``albedo_options`` passes its settings
         (``regions``, ``segmentation`` ("kmeans" or "segments"), ``gauge_order``, ``iterations``,
         ``tolerance``, ``sample_pixels``, ``highlights`` ("auto" or "off": with
         ``model="directional"`` and one light, the lights corrected by the photos' specular
         highlights, :mod:`invlight.fit._highlights`; ``result.highlights`` says whether and
-        from how many photos)).
+        from how many photos; ``result.region_count`` how many regions' lights were kept)).
     albedo_known : bool, keyword-only
         False when the albedo is known only up to a scale (per channel): the result is then
         lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.

@@ -49,6 +49,20 @@ squares) and the albedo given the final lights. The lights are not put through t
 light step again: with the albedo of the corrected lights it drifts part of the way back (cat:
 3.21° → 3.68°); their standard errors stay those of the Lambertian light step.
 
+Significance (:func:`map_uncertainty`). The map is applied only when it moves the lights by more
+than :data:`SIGNIFICANCE` × its own uncertainty from the highlights' scatter (the linearised
+least-squares standard error of the moved lights, σ from the median misfit); otherwise the
+Lambertian lights are kept (``Highlights.used`` False, the reason in ``message``;
+``Highlights.shift`` and ``uncertainty`` either way). On synthetic highlights scattered 3–4°
+around right lights (20 photos) the ratio is 1.3–1.4 on average (at most 2.0 in 10 draws);
+lights 5–6° off by a common map give 2.8–3.6 at least. On DiLiGenT (every 4th photo, the numpy
+re-implementation) every map was significant: bear 2.9–3.0, cat 5.5 (8 regions), reading 5.2,
+ball 7.8–9.0. So the rule keeps noise out but does not catch a biased cue: the bear's broad
+highlights are 2.5° median off its calibrated lights, and the map fitted to them moves its
+one-region lights from 1.37° to 2.36°; that case is handled by the choice of the number of
+regions (:mod:`invlight.fit._albedo`, "Choosing the regions"). A bootstrap over the photos was
+tried first and rejected (:func:`map_uncertainty`).
+
 Measured (DiLiGenT, every 2nd photo, the cue on the lights and albedo of the numpy
 re-implementation of the alternation; mean / median / max direction error against the
 calibrated lights): per-photo highlight directions cat 3.74° / 3.68° / 8.6°, reading 2.53° /
@@ -122,9 +136,11 @@ class Highlights:
     directions : (N, 3) float
         Each photo's highlight direction (the mirror direction of its peak), NaN where none.
     transform : (3, 3) float
-        The common map A of the light vectors (the identity when not used).
+        The common map A of the light vectors as fitted (also when not applied for lack of
+        significance); the identity when none was fitted.
     spread : float
-        Median angle (degrees) between the found highlights and the corrected lights.
+        Median angle (degrees) between the found highlights and the lights returned (corrected or
+        kept).
     message : str
         Why the cue was not used ("" when it was).
     shift : float
