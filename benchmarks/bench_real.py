@@ -43,7 +43,10 @@
    0.099 (round 4's light fit failed, round 3's lights returned; target < 4.50° ✓), ball 0.49° /
    0.51° / 0.84°, 0.0275 (0.79° / 0.0173 without; ✓), bear 2.57° / 2.78° / 3.66°, 0.053
    (3.83–4.78° without; ✗: its per-photo 1.51° + 0.5°); every photo showed a highlight (24, 24,
-   24, 19); 251 / 366 / 218 / 262 s. All photos not run.
+   24, 19); 251 / 366 / 218 / 262 s. All photos not run. Since then (branch k, 2026-12-17) the
+   number of regions is chosen by the highlights (invlight.fit._albedo, "Choosing the regions"):
+   bear 1.36° / 1.24° / 2.33°, 0.0249 (one region's lights, not mapped; ✓), cat unchanged 3.31°
+   (eight regions).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for

@@ -156,7 +156,8 @@ class AlbedoResult:
         With ``regions=K``: the region (a k-means cluster of the first round's log albedo, or of
         its segments' means with ``segmentation="segments"``) of each pixel the fit used
         (estimated or not), −1 elsewhere;
-        the lights were fitted with an albedo constant over each.
+        the lights were fitted with an albedo constant over each (all 0 when one region's
+        lights were chosen, ``region_count`` 1).
     highlights : Highlights or None
         ``model="directional"`` with one light and ``highlights="auto"``: the specular-highlight
         cue (:mod:`invlight.fit._highlights`): whether the lights were corrected by it, which
