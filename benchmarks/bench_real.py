@@ -43,7 +43,10 @@
    0.099 (round 4's light fit failed, round 3's lights returned; target < 4.50° ✓), ball 0.49° /
    0.51° / 0.84°, 0.0275 (0.79° / 0.0173 without; ✓), bear 2.57° / 2.78° / 3.66°, 0.053
    (3.83–4.78° without; ✗: its per-photo 1.51° + 0.5°); every photo showed a highlight (24, 24,
-   24, 19); 251 / 366 / 218 / 262 s. All photos not run.
+   24, 19); 251 / 366 / 218 / 262 s. All photos not run. Since then (branch k, 2026-12-17) the
+   number of regions is chosen by the highlights (invlight.fit._albedo, "Choosing the regions"):
+   bear 1.36° / 1.24° / 2.33°, 0.0249 (one region's lights, not mapped; ✓), cat unchanged 3.31°
+   (eight regions).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
@@ -256,6 +259,7 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
         "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
         "intensity": intensity, "rounds": estimate.rounds, "converged": estimate.converged, "seconds": seconds,
         **map_against_reference(name, estimate.albedo), "unestimated": estimate.unestimated,
+        "regions": estimate.region_count,
         "highlights": ("not tried" if estimate.highlights is None else
                        f"{estimate.highlights.count} photos" if estimate.highlights.used else
                        f"not used: {estimate.highlights.message}"),
@@ -327,7 +331,8 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
     print(f"{name:8s} shared albedo, {robust}, regions {segmentation}, {row['photos']} photos (every {every}th of images_all/): direction "
           f"error mean {row['mean']:.2f}° (median {row['median']:.2f}°, max {row['max']:.2f}°, {row['above_10']} above "
           f"10°; best published {TARGETS[name]}°), intensity error {row['intensity']:.4f}, {row['rounds']} rounds"
-          f"{'' if row['converged'] else ' (not converged)'}, highlights {row['highlights']}, {row['seconds']:.0f} s; map against albedo.pfm: "
+          f"{'' if row['converged'] else ' (not converged)'}, {row['regions']} regions' lights, highlights {row['highlights']}, "
+          f"{row['seconds']:.0f} s; map against albedo.pfm: "
           f"relative RMS {row['map_rms']:.4f}, median {row['map_median']:.4f}, 99th percentile {row['map_p99']:.4f}, "
           f"{100 * row['map_wild']:.2f}% above 1.2x its mean, {row['unestimated']} pixels without an estimate", flush=True)
     if not sums:
