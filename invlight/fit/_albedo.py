@@ -92,15 +92,12 @@ import jax
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.irradiance import shade
-from invlight.sh import sh_basis
+from invlight.fit._albedo_steps import albedo_step, grid_edges, irls_weights, unit_shading
 from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
                                       light_directions, robust_albedo_map)
-from invlight.fit._directional import ambient_basis
 from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, lights_misfit
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
-from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
 
 #: Default order of the smooth factor g(n) removed from the albedo (SH orders 1..GAUGE_ORDER).
 GAUGE_ORDER = 2
@@ -111,8 +108,6 @@ REGIONS = 8
 SEGMENTATION = "kmeans"
 #: Default cap on the pixels each image's light step uses (a regular subsample of the used pixels).
 SAMPLE_PIXELS = 8192
-#: IRLS rounds of the L1 regression that finds the smooth factor.
-IRLS_ROUNDS = 30
 #: Images per light-step program (the last chunk padded): one compiled shape for any N, and a
 #: vmapped Levenberg–Marquardt loop runs every lane until the slowest stops, so smaller batches
 #: waste fewer steps (module docstring, "Cost").
@@ -448,83 +443,3 @@ def chunked_fits(fit, values, normals, saturated, albedo, **options):
         keep = min(CHUNK, count - start)
         parts.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:keep], result))
     return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *parts)
-
-
-def grid_edges(used, index):
-    """(E, 2) pairs of positions in ``index`` (the used pixels, row-major) that are 4-neighbours."""
-    height, width = used.shape
-    position = np.full(height * width, -1)
-    position[index] = np.arange(index.size)
-    position = position.reshape(height, width)
-    pairs = []
-    for a, b in ((position[:, :-1], position[:, 1:]), (position[:-1, :], position[1:, :])):
-        keep = (a >= 0) & (b >= 0)
-        pairs.append(np.stack([a[keep], b[keep]], axis=-1))
-    return np.concatenate(pairs)
-
-
-def unit_shading(lighting, normals, model):
-    """(N, M, C) each image's modelled pixel value per unit albedo on ``normals`` (M, 3)."""
-    if model == "sh":
-        coeffs = np.asarray(lighting.coeffs, np.float64)
-        return np.stack([np.asarray(shade(c, normals)) for c in coeffs]).astype(np.float64)
-    directions = np.asarray(lighting.directions, np.float64)  # (N, K, 3)
-    intensities = np.asarray(lighting.intensities, np.float64)  # (N, K, C)
-    ambient = np.asarray(lighting.ambient, np.float64)  # (N, A, C)
-    cosines = np.maximum(np.einsum("pj,nkj->npk", normals, directions), 0.0)
-    irradiance = np.einsum("npk,nkc->npc", cosines, intensities)
-    if ambient.shape[1]:
-        irradiance += np.einsum("pa,nac->npc", np.asarray(ambient_basis(normals, lighting.ambient_model)), ambient)
-    return irradiance / np.pi
-
-
-def irls_weights(residuals, weights, lighting, robust):
-    """(N, M, C) IRLS weights ψ(r)/r of the robust loss at the current residuals (1 for least squares)."""
-    if robust == "none":
-        return np.ones_like(residuals)
-    sigma = np.asarray(lighting.robust_scale, np.float64)[:, None, :]  # (N, 1, C), the light step's σ
-    u = np.abs(residuals) / np.maximum(sigma, 1e-30)
-    if robust == "huber":
-        return np.minimum(1.0, HUBER_TUNING / np.maximum(u, 1e-30))
-    return 1.0 / (1.0 + (u / CAUCHY_TUNING) ** 2)
-
-
-def albedo_step(values, shading, omega, edges, normals, gauge_order):
-    """The albedo given the lights: the closed-form per-pixel estimate divided by the smooth
-    factor g(n) = exp(Σ_j c_j f_j(n)) of the normal (f_j the real SH of orders 1..``gauge_order``)
-    that makes its image-grid gradient sparsest (least absolute edge differences of log albedo),
-    normalised to mean 1 per channel. values, shading, omega (N, M, C); normals (M, 3)."""
-    data = np.sum(omega * shading * shading, axis=0)  # A (M, C)
-    rhs = np.sum(omega * values * shading, axis=0)  # A â
-    seen = data > 0
-    estimate = np.where(seen, rhs / np.where(seen, data, 1.0), np.nan)
-    if gauge_order > 0 and edges.size:
-        estimate = estimate / smooth_factor(estimate, edges, normals, gauge_order)
-    # A pixel lit in no used image has no albedo estimate: it takes the mean (it enters no fit).
-    return normalised(np.where(np.isfinite(estimate), estimate, np.nan), seen)
-
-
-def smooth_factor(estimate, edges, normals, order):
-    """(M, C) g(n) = exp(F(n) c) with c = argmin Σ_e |Δ log â_e − ΔF_e c| per channel (an L1
-    regression of the edge differences by IRLS): the part of the albedo that is a smooth
-    function of the normal, which the data hardly tell from the lighting (module docstring)."""
-    basis = np.asarray(sh_basis(normals, order=order), np.float64)[:, 1:]  # (M, J): no constant
-    difference = basis[edges[:, 0]] - basis[edges[:, 1]]  # (E, J)
-    factor = np.ones_like(estimate)
-    for c in range(estimate.shape[1]):
-        positive = estimate[:, c] > 0
-        keep = positive[edges[:, 0]] & positive[edges[:, 1]]
-        if np.sum(keep) <= 2 * difference.shape[1]:
-            continue
-        logs = np.log(np.where(positive, estimate[:, c], 1.0))
-        target = logs[edges[keep, 0]] - logs[edges[keep, 1]]
-        design = difference[keep]
-        floor = 1e-3 * max(float(np.median(np.abs(target))), 1e-12)
-        weights = np.ones(target.size)
-        coefficients = np.zeros(design.shape[1])
-        for _ in range(IRLS_ROUNDS):
-            weighted = design * weights[:, None]
-            coefficients = np.linalg.lstsq(weighted.T @ design, weighted.T @ target, rcond=None)[0]
-            weights = 1.0 / np.maximum(np.abs(target - design @ coefficients), floor)
-        factor[:, c] = np.exp(basis @ coefficients)
-    return factor
