@@ -274,23 +274,31 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             run = uuid.uuid4().hex[:8]
             size = group_size or items_per_task(len(todo), sum(session.nthreads().values()))
 
-            def submit(group):  # the key names the group's first item (the killed-worker test reads it)
+            def submit(group, again=False):  # the key names the group's first item (the killed-worker test reads it)
+                # A lone item run again gets its own key (Dask would return the lost future).
                 return session.submit(run_items, function, group, str(outdir), pure=False,
-                                      key=f"invlight-{kind}-{group[0].id}-{len(group)}-{run}")
+                                      key=f"invlight-{kind}-{group[0].id}-{len(group)}-{run}{'r' if again else ''}")
 
             futures = {submit(todo[i : i + size]): todo[i : i + size] for i in range(0, len(todo), size)}
             running = as_completed(futures, loop=session.loop)
+            retried = set()  # ids of the items already run again alone after a worker loss
             for future in running:
                 group = futures.pop(future)
                 try:
                     done = future.result()
                 except Exception as error:  # KilledWorker, a lost scheduler
-                    if len(group) > 1:
-                        # One item of the group may be what kills workers: each item again on
-                        # its own, so that only that one fails (items already written are
-                        # found and reported, not fitted again).
-                        for item in group:
-                            single = submit([item])
+                    # One item may be what kills workers, and Dask also counts a death against
+                    # the tasks queued on that worker (a task waiting behind the bad one was
+                    # given up with it in CI). So each item of a lost group, and once more a
+                    # lone item lost for the first time, runs again on its own: only an item
+                    # that kills workers every time fails (items already written are found and
+                    # reported, not fitted again).
+                    again = [item for item in group if len(group) > 1 or item.id not in retried]
+                    if again:
+                        for item in again:
+                            single = submit([item], again=len(group) == 1)
+                            if len(group) == 1:
+                                retried.add(item.id)
                             futures[single] = [item]
                             running.add(single)
                         future.release()
