@@ -13,7 +13,23 @@ operations (its intra-op pool). The workers are pinned to one core each (``dask_
 default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
 on both cores oversubscribe them.
 
-Last figures (2026-12-17, 64 items, 4 per task, 2 cores at load 5–6 from other work: the wall
+Both sides run ``--repeats`` times (3), the loop before the cluster starts, each into a fresh
+folder; their medians are compared (single runs on the same idle machine ranged 1.52–1.77×:
+the loop's own time varies by ±6% from run to run).
+
+Last figures (2026-12-17, 08:09–08:25, idle 2 cores, 200 items): before the workers' profiler
+was really off (its environment variable had no effect: the nannies hand this process's Dask
+configuration to the workers) 1.52×, loop 28 ms and workers 32 ms CPU per item, items per
+worker 88 / 112; with it off, memory checks at 0.5 s and smaller tasks at the end
+(:func:`invlight.batch.task_sizes`): medians of 3, 36.9 against 58.1 items/s = **1.57×**
+(loop 5.16–5.59 s, batch 3.37–3.58 s), CPU per item loop 28 ms, workers 31 ms, items per
+worker 98 / 102; single runs 1.77× and 1.55× the same quarter hour. An idle worker now costs
+12 ms of CPU per second, 52 before. Where the rest goes: the calling process (scheduler,
+nannies, client) 2.3 ms of CPU per item, the workers ~2 ms per item more than the same loop
+run inside a worker process; at 28 ms of serial work per item the 2 cores then give at most
+about 1.75×.
+
+Earlier (2026-12-17, 64 items, 4 per task, 2 cores at load 5–6 from other work: the wall
 ratio means little there), after the summed solver took over 256² fits (SUMMED_PIXELS 4096, its
 sandwich over all pixels fixed): 35.0 / 24.3 items/s in the loop, 17.0 / 18.7 on the workers
 (0.49× / 0.77×, two runs); CPU per item loop 28–29 ms, workers 40–41 ms. The same loop run
@@ -81,7 +97,7 @@ def make_dataset(folder: Path, count: int) -> list[dict]:
     return manifest
 
 
-def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None) -> None:
+def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repeats: int = 3) -> None:
     from invlight import batch
 
     folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
@@ -89,13 +105,15 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None) -> No
         rows = make_dataset(folder, count)
         items = batch.manifest_items(rows)
 
-        loop_dir = folder / "loop"
-        loop_dir.mkdir()
-        batch.fit_item(batch.manifest_items([dict(rows[0], id="warm")])[0], str(loop_dir))  # compile
-        start, cpu = time.perf_counter(), time.process_time()
-        records = [batch.fit_item(item, str(loop_dir)) for item in items]
-        loop, loop_cpu = time.perf_counter() - start, time.process_time() - cpu
-        assert all(r["status"] == "ok" for r in records), [r["error"] for r in records if r["error"]]
+        batch.fit_item(batch.manifest_items([dict(rows[0], id="warm")])[0], str(folder))  # compile
+        loops = []  # (wall, CPU) of each repeat, each into a fresh folder (a rerun would skip)
+        for repeat in range(repeats):
+            loop_dir = folder / f"loop{repeat}"
+            loop_dir.mkdir()
+            start, cpu = time.perf_counter(), time.process_time()
+            records = [batch.fit_item(item, str(loop_dir)) for item in items]
+            loops.append((time.perf_counter() - start, time.process_time() - cpu))
+            assert all(r["status"] == "ok" for r in records), [r["error"] for r in records if r["error"]]
 
         start = time.perf_counter()
         with batch.dask_client(workers=2, pin_cores=pin_cores) as client:
@@ -103,18 +121,26 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None) -> No
             warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
             batch.fit_batch(warm, folder / "warm", client=client)  # one item per worker: compile
             cold = time.perf_counter() - start
-            cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
-            timed = time.perf_counter()
-            result = batch.fit_batch(items, folder / "batch", client=client, items_per_task=items_per_task)
-            parallel = time.perf_counter() - timed
-            worker_cpu = sum(client.run(time.process_time).values()) - sum(cpu.values())
+            batches = []
+            for repeat in range(repeats):
+                cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
+                timed = time.perf_counter()
+                result = batch.fit_batch(items, folder / f"batch{repeat}", client=client,
+                                         items_per_task=items_per_task)
+                parallel = time.perf_counter() - timed
+                batches.append((parallel, sum(client.run(time.process_time).values()) - sum(cpu.values())))
+                assert result.count("ok") == count, result.failed[:3]
             affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
                 if hasattr(os, "sched_getaffinity") else "n/a"
+        loop, loop_cpu = sorted(loops)[len(loops) // 2]
+        parallel, worker_cpu = sorted(batches)[len(batches) // 2]
         assert result.count("ok") == count, result.failed[:3]
         per_worker = {}
         for record in result.records:
             per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1
         print(f"{count} per-image fits of {SIZE}x{SIZE} from EXR files, {time.strftime('%H:%M UTC', time.gmtime())}")
+        print(f"  {repeats} runs of each side, medians (all: loop {', '.join(f'{w:.2f}' for w, _ in loops)} s; "
+              f"batch {', '.join(f'{w:.2f}' for w, _ in batches)} s)")
         print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
         group = items_per_task or batch.items_per_task(count, 2)
         print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}, "
@@ -141,6 +167,7 @@ if __name__ == "__main__":
     parser.add_argument("--unpinned", action="store_true", help="workers not pinned to one core each")
     parser.add_argument("--items-per-task", type=int, default=None,
                         help="items per Dask task (default: invlight.batch.items_per_task, 8 for 200 items)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each side (their medians are compared)")
     arguments = parser.parse_args()
     main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned,
-         items_per_task=arguments.items_per_task)
+         items_per_task=arguments.items_per_task, repeats=1 if arguments.quick else arguments.repeats)

@@ -301,6 +301,18 @@ def test_items_per_task_groups_large_batches_only():
     assert batch.items_per_task(200, 0) == 8 and batch.items_per_task(200, 32) == 1
 
 
+def test_task_sizes_shrink_at_the_end_only():
+    """Full tasks first, then smaller ones (never larger than the one before) for the last
+    2 × size × workers items; every item in exactly one task."""
+    for items, size, workers in ((200, 8, 2), (1000, 8, 4), (40, 2, 2), (7, 1, 2), (1, 1, 1), (33, 8, 2)):
+        sizes = batch.task_sizes(items, size, workers)
+        assert sum(sizes) == items and all(1 <= n <= size for n in sizes)
+        assert all(a >= b for a, b in zip(sizes, sizes[1:]))
+        full = [n for n in sizes if n == size]
+        assert items - size * len(full) <= 2 * size * workers + size
+    assert batch.task_sizes(200, 8, 2) == [8] * 21 + [8, 6, 5, 4, 3, 2, 1, 1, 1, 1]
+
+
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
     """Groups of 3 items per task: every item its own record (a bad one failed, the others
     ok), its own file, in manifest order; the items of a group ran on one worker, in order."""
@@ -407,6 +419,23 @@ def test_local_workers_are_pinned_to_one_core_each(client):
     assert all(len(cores) == 1 for cores in affinities), affinities
     if len(os.sched_getaffinity(0)) >= len(affinities):
         assert len({cores[0] for cores in affinities}) == len(affinities), affinities
+
+
+def test_local_cluster_workers_get_its_settings():
+    """dask_client's own cluster: its workers see the settings it gives them (through the
+    nannies' copy of this process's Dask configuration, not the environment, which the copy
+    overrides), run no statistical profiler, and keep glibc's dynamic mmap threshold."""
+    import dask
+
+    def settings():
+        return (dask.config.get("distributed.worker.profile.enabled"),
+                dask.config.get("distributed.worker.memory.monitor-interval"),
+                os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("XLA_FLAGS", ""))
+
+    with batch.dask_client(workers=1, pin_cores=False) as session:
+        (profile, interval, trim, flags), = session.run(settings).values()
+    assert profile is False and interval == "500ms" and trim is None, (profile, interval, trim)
+    assert "--xla_cpu_multi_thread_eigen=false" in flags
 
 
 def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):

@@ -40,6 +40,7 @@ from invlight.batch._run import (
     fit_batch,
     items_per_task,
     pin_workers_to_cores,
+    task_sizes,
     prefilter_batch,
     prefilter_items,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "default_workers",
     "pin_workers_to_cores",
     "items_per_task",
+    "task_sizes",
     "summary_table",
     "write_summary",
     "coefficient_columns",

@@ -9,6 +9,7 @@ records.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import logging
 import os
 import uuid
@@ -32,25 +33,30 @@ from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
 
 __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
-           "default_workers", "pin_workers_to_cores", "items_per_task", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT",
+           "default_workers", "pin_workers_to_cores", "items_per_task", "task_sizes", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT",
            "MAX_ITEMS_PER_TASK"]
 
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
 
 #: Environment of the local cluster's workers: no multi-threaded Eigen in XLA's kernels (Dask
-#: already sets OMP/MKL/OpenBLAS to one thread in the processes it starts), and no statistical
-#: profiler (a thread sampling every worker's stack every 10 ms, for the dashboard this cluster
-#: does not have). No XLA flag bounds the CPU client's intra-op pool (measured with jaxlib 0.10:
-#: with this flag two ``tf_XLAEigen`` threads still ran 55% of a 256 × 256 fit's CPU time), so
-#: the workers are also pinned to one core each (:func:`pin_workers_to_cores`).
-WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
-                      "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False"}
+#: already sets OMP/MKL/OpenBLAS to one thread in the processes it starts). No XLA flag bounds
+#: the CPU client's intra-op pool (measured with jaxlib 0.10: with this flag two
+#: ``tf_XLAEigen`` threads still ran 55% of a 256 × 256 fit's CPU time), so the workers are
+#: also pinned to one core each (:func:`pin_workers_to_cores`).
+WORKER_ENVIRONMENT = {"XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false"}
 
 
-#: Dask settings of the local cluster's scheduler (in the calling process): its event-loop tick
-#: and system monitor at a slower pace (they only feed the dashboard and loop-latency warnings).
-SCHEDULER_CONFIG = {"distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "5s"}
+#: Dask settings of the local cluster, set in this process while it starts: its nannies hand
+#: this process's Dask configuration to the workers (it overrides their environment: a
+#: ``DASK_DISTRIBUTED__…`` variable there has no effect). The scheduler, in this process, runs
+#: its event-loop tick and system monitor at a slower pace (they only feed the dashboard and
+#: loop-latency warnings). The workers run no statistical profiler (Dask's default samples
+#: every busy worker's stacks every 10 ms, for the dashboard this cluster does not have: an
+#: idle worker cost 52 ms of CPU per second with it, 12 without) and check their memory every
+#: 0.5 s instead of 0.1 s (6 ms per second), still well inside a fit's lifetime.
+SCHEDULER_CONFIG = {"distributed.admin.tick.interval": "500ms", "distributed.admin.system-monitor.interval": "5s",
+                    "distributed.worker.profile.enabled": False, "distributed.worker.memory.monitor-interval": "500ms"}
 
 
 def pin_workers_to_cores(client) -> None:
@@ -174,6 +180,15 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
     # the dashboard this cluster does not have) at a slower pace: at Dask's defaults an idle
     # cluster cost this process 60-80 ms of CPU per second, 15 ms so (measured on 2 loaded
     # cores), CPU the workers' fits need.
+    # Dask's nannies also write their pre-spawn variables into this process's environment as
+    # they start workers (distributed 2026.11, Nanny.start), where any later worker inherits
+    # them: after a Dask cluster of another library (or a test) the variable would be back, and
+    # in a worker restarted after a crash. So Dask's own value is taken out of the environment
+    # (those clusters' nannies set it again when they start workers); a value of the user's own
+    # is kept.
+    if os.environ.get("MALLOC_TRIM_THRESHOLD_") == str(
+            dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_", None)):
+        del os.environ["MALLOC_TRIM_THRESHOLD_"]
     with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                           **SCHEDULER_CONFIG}):
         cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
@@ -205,6 +220,23 @@ def items_per_task(items: int, workers: int) -> int:
     group of at most 8 keeps the progress bar moving; small batches run one item per task.
     """
     return max(1, min(MAX_ITEMS_PER_TASK, items // (8 * max(1, workers))))
+
+
+def task_sizes(items: int, size: int, workers: int) -> list:
+    """The items of each Dask task, in submission order: ``size`` each, then smaller at the end.
+
+    A task is not split, so the workers finish up to one task apart: with 8-item tasks of a
+    256 × 256 fit (~0.2 s) one core idles for ~0.1 s on average at the end of a 3 s batch.
+    The last ``2 × size × workers`` items therefore go in tasks of half of what is left per
+    worker, down to 1 (guided self-scheduling), which bounds that idle time by one short
+    task at a few more tasks' cost.
+    """
+    sizes, left, tail = [], items, 2 * size * max(1, workers)
+    while left:
+        take = size if left > tail else max(1, min(size, -(-left // (2 * max(1, workers)))))
+        sizes.append(take)
+        left -= take
+    return sizes
 
 
 def _worker_environment() -> dict:
@@ -272,14 +304,19 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
                 if path.exists() or path.is_symlink():
                     path.unlink()  # stale: another row's output, a broken file, or resume=False
             run = uuid.uuid4().hex[:8]
-            size = group_size or items_per_task(len(todo), sum(session.nthreads().values()))
+            threads = sum(session.nthreads().values())
+            if group_size:
+                sizes = [group_size] * (-(-len(todo) // group_size))
+            else:
+                sizes = task_sizes(len(todo), items_per_task(len(todo), threads), threads)
 
             def submit(group, again=False):  # the key names the group's first item (the killed-worker test reads it)
                 # A lone item run again gets its own key (Dask would return the lost future).
                 return session.submit(run_items, function, group, str(outdir), pure=False,
                                       key=f"invlight-{kind}-{group[0].id}-{len(group)}-{run}{'r' if again else ''}")
 
-            futures = {submit(todo[i : i + size]): todo[i : i + size] for i in range(0, len(todo), size)}
+            starts = itertools.accumulate([0] + sizes[:-1])
+            futures = {submit(todo[i : i + n]): todo[i : i + n] for i, n in zip(starts, sizes)}
             running = as_completed(futures, loop=session.loop)
             retried = set()  # ids of the items already run again alone after a worker loss
             for future in running:
