@@ -310,41 +310,51 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             else:
                 sizes = task_sizes(len(todo), items_per_task(len(todo), threads), threads)
 
-            def submit(group, again=False):  # the key names the group's first item (the killed-worker test reads it)
+            def key(group, again=False):  # names the group's first item (the killed-worker test reads it)
                 # A lone item run again gets its own key (Dask would return the lost future).
-                return session.submit(run_items, function, group, str(outdir), pure=False,
-                                      key=f"invlight-{kind}-{group[0].id}-{len(group)}-{run}{'r' if again else ''}")
+                return f"invlight-{kind}-{group[0].id}-{len(group)}-{run}{'r' if again else ''}"
 
-            starts = itertools.accumulate([0] + sizes[:-1])
-            futures = {submit(todo[i : i + n]): todo[i : i + n] for i, n in zip(starts, sizes)}
+            def submit(group, again=False):
+                return session.submit(run_items, function, group, str(outdir), pure=False, key=key(group, again))
+
+            # One graph for all groups, and the finished ones' records gathered together: Dask
+            # costs the calling process (client and scheduler) ~7 ms of CPU per task submitted
+            # and fetched one by one, ~3 ms so (measured on 2 cores), CPU the workers need.
+            groups = [todo[i : i + n] for i, n in zip(itertools.accumulate([0] + sizes[:-1]), sizes)]
+            submitted = session.map(run_items, [function] * len(groups), groups, [str(outdir)] * len(groups),
+                                    pure=False, key=[key(group) for group in groups])
+            futures = dict(zip(submitted, groups))
             running = as_completed(futures, loop=session.loop)
             retried = set()  # ids of the items already run again alone after a worker loss
-            for future in running:
-                group = futures.pop(future)
-                try:
-                    done = future.result()
-                except Exception as error:  # KilledWorker, a lost scheduler
-                    # One item may be what kills workers, and Dask also counts a death against
-                    # the tasks queued on that worker (a task waiting behind the bad one was
-                    # given up with it in CI). So each item of a lost group, and once more a
-                    # lone item lost for the first time, runs again on its own: only an item
-                    # that kills workers every time fails (items already written are found and
-                    # reported, not fitted again).
-                    again = [item for item in group if len(group) > 1 or item.id not in retried]
-                    if again:
-                        for item in again:
-                            single = submit([item], again=len(group) == 1)
-                            if len(group) == 1:
-                                retried.add(item.id)
-                            futures[single] = [item]
-                            running.add(single)
-                        future.release()
-                        continue
-                    done = [failed_record(group[0].id, one_line(error))]
-                for record in done:
-                    records[record["id"]] = record
-                    report(record)
-                future.release()
+            for completed in running.batches():
+                ready = [future for future in completed if future.status == "finished"]
+                gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
+                for future in completed:
+                    group = futures.pop(future)
+                    try:
+                        done = gathered[future] if future in gathered else future.result()
+                    except Exception as error:  # KilledWorker, a lost scheduler
+                        # One item may be what kills workers, and Dask also counts a death
+                        # against the tasks queued on that worker (a task waiting behind the bad
+                        # one was given up with it in CI). So each item of a lost group, and once
+                        # more a lone item lost for the first time, runs again on its own: only
+                        # an item that kills workers every time fails (items already written
+                        # are found and reported, not fitted again).
+                        again = [item for item in group if len(group) > 1 or item.id not in retried]
+                        if again:
+                            for item in again:
+                                single = submit([item], again=len(group) == 1)
+                                if len(group) == 1:
+                                    retried.add(item.id)
+                                futures[single] = [item]
+                                running.add(single)
+                            future.release()
+                            continue
+                        done = [failed_record(group[0].id, one_line(error))]
+                    for record in done:
+                        records[record["id"]] = record
+                        report(record)
+                    future.release()
     outdir.mkdir(exist_ok=True)
     _remove_leftovers(outdir, ids)
     ordered = [records[item_id] for item_id in ids]
