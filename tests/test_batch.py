@@ -518,10 +518,12 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
     item ends ok with one file, no file written before the kill is written again, and the
     temporary file a killed write leaves (planted here) is gone. With 5 items per task the
     killed group's items run again one by one (the group-rerun path): each still ends ok once.
-    The ids hold '-', as the task keys do."""
+    The ids hold '-', as the task keys do. The kill comes with the first record, so a worker
+    must still be busy then: 4 tasks or more on the 2 workers (10 items of 5 were 2 tasks that
+    could end together, and then no worker was left to kill)."""
     folder, _ = data
-    ids = [f"k-{i}" for i in range(10)]
-    items = rows(folder, list(enumerate(ids)))
+    ids = [f"k-{i}" for i in range(max(10, 4 * group))]
+    items = rows(folder, [(i % 10, name) for i, name in enumerate(ids)])  # the fixture has 10 views
     outdir = tmp_path / "out"
     outdir.mkdir()
     leftover = outdir / ".k-3.json.x1y2z3.tmp"

@@ -326,31 +326,40 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             futures = dict(zip(submitted, groups))
             running = as_completed(futures, loop=session.loop)
             retried = set()  # ids of the items already run again alone after a worker loss
+            suspects: list = []  # (item, again) waiting to run alone, one at a time
+            alone: set = set()  # the suspect run in flight (at most one)
             for completed in running.batches():
                 ready = [future for future in completed if future.status == "finished"]
                 gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
                 for future in completed:
                     group = futures.pop(future)
+                    alone.discard(future)
                     try:
                         done = gathered[future] if future in gathered else future.result()
                     except Exception as error:  # KilledWorker, a lost scheduler
                         # One item may be what kills workers, and Dask also counts a death
                         # against the tasks queued on that worker (a task waiting behind the bad
-                        # one was given up with it in CI). So each item of a lost group, and once
-                        # more a lone item lost for the first time, runs again on its own: only
-                        # an item that kills workers every time fails (items already written
-                        # are found and reported, not fitted again).
+                        # one is given up with it). So each item of a lost group, and once more a
+                        # lone item lost for the first time, runs again on its own, and these
+                        # suspects run one at a time (two of them queued on one worker had an
+                        # innocent one given up with a bad one in CI): only an item that kills
+                        # workers every time fails (items already written are found and
+                        # reported, not fitted again).
                         again = [item for item in group if len(group) > 1 or item.id not in retried]
                         if again:
                             for item in again:
-                                single = submit([item], again=len(group) == 1)
                                 if len(group) == 1:
                                     retried.add(item.id)
-                                futures[single] = [item]
-                                running.add(single)
-                            future.release()
-                            continue
-                        done = [failed_record(group[0].id, one_line(error))]
+                                suspects.append((item, len(group) == 1))
+                            done = []
+                        else:
+                            done = [failed_record(group[0].id, one_line(error))]
+                    if suspects and not alone:
+                        item, again_ = suspects.pop(0)
+                        single = submit([item], again=again_)
+                        futures[single] = [item]
+                        alone.add(single)
+                        running.add(single)
                     for record in done:
                         records[record["id"]] = record
                         report(record)
