@@ -19,7 +19,8 @@ import pytest
 
 from invlight.errors import InvlightError
 from invlight.fit import fit_lighting
-from invlight.fit._highlights import MIN_PHOTOS, angles, apply_highlights, highlight_directions, lambert_shading
+from invlight.fit._highlights import (MIN_PHOTOS, NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
+                                      lambert_shading)
 
 SIZE = 64
 LIGHTS = 12
@@ -153,6 +154,24 @@ def test_the_coefficient_files_source_says_whether_the_highlights_were_used():
     assert highlights_note(unused, LIGHTS) == ("; specular highlights not used: 0 of 12 photos show a clear highlight; "
                                                "8 are needed")
     assert highlights_note(None, LIGHTS) == ""
+
+
+def test_without_a_view_the_cue_does_not_run_and_the_result_says_why():
+    # fit_shared_albedo asks cue_status whether to run the cue (the whole estimate is too dear here:
+    # module docstring). One directional light, highlights "auto", no view: not run, and said so.
+    from invlight.cli.fit import highlights_note
+
+    run, cue = cue_status("directional", 1, "auto", None, 5)
+    assert not run and not cue.used and cue.count == 0
+    assert cue.message == NO_VIEW and "no view direction given" in NO_VIEW and "--albedo-view x,y,z" in NO_VIEW
+    assert cue.directions.shape == (5, 3) and np.all(np.isnan(cue.directions))
+    assert highlights_note(cue, 5) == ("; specular highlights not used: no view direction given (albedo_options view, "
+                                       "--albedo-view x,y,z)")
+    # With the view it runs; where it does not apply (SH model, two lights, "off") nothing is reported.
+    assert cue_status("directional", 1, "auto", np.array([0.0, 0.0, 1.0]), 5) == (True, None)
+    for model, lights, highlights in (("sh", 0, "auto"), ("directional", 2, "auto"), ("directional", 1, "off")):
+        assert cue_status(model, lights, highlights, None, 5) == (False, None)
+        assert cue_status(model, lights, highlights, np.array([0.0, 0.0, 1.0]), 5) == (False, None)
 
 
 def noisy_highlights(directions, degrees, seed):

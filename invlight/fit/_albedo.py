@@ -95,7 +95,7 @@ from invlight.errors import InvlightError
 from invlight.fit._albedo_steps import albedo_step, grid_edges, irls_weights, unit_shading
 from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
                                       light_directions, robust_albedo_map)
-from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, lights_misfit
+from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, cue_status, lights_misfit
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
 
@@ -356,13 +356,11 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         if not np.all(np.asarray(lighting.success)):
             lighting, albedo = good
             converged = False
-    cue, region_count, misfits = None, int(regions), ()
-    one_light = model == "directional" and np.asarray(lighting.directions).shape[1] == 1
-    if one_light and highlights == "auto" and view is None:
-        # The cue needs the view (invlight never guesses a frame): said in the result.
-        cue = Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), float("nan"),
-                         "no view direction given (albedo_options view, --albedo-view x,y,z)")
-    elif one_light and highlights == "auto":
+    region_count, misfits = int(regions), ()
+    # Without a view the cue does not run and the result says so (cue_status).
+    run_cue, cue = cue_status(model, np.asarray(lighting.directions).shape[1] if model == "directional" else 0,
+                              highlights, view, count)
+    if run_cue:
         lit = weights[..., None] * np.ones((1, 1, channels))
         clipped = np.zeros((count, height, width), bool) if saturated is None else np.broadcast_to(
             np.asarray(saturated, bool), (count, height, width))

@@ -162,6 +162,39 @@ class Highlights:
         return int(np.sum(self.found))
 
 
+#: ``Highlights.message`` when the cue would apply but no view direction was given.
+NO_VIEW = "no view direction given (albedo_options view, --albedo-view x,y,z)"
+
+
+def cue_status(model: str, light_count: int, highlights: str, view, count: int):
+    """Whether ``albedo="estimate"`` runs the highlight cue: (run, skipped).
+
+    The cue applies to ``model="directional"`` with one light and ``highlights="auto"``; it
+    needs the view direction (the mirror direction of a normal depends on it, and invlight never
+    guesses a frame). Returns (True, None) when it runs; (False, None) when it does not apply
+    (``AlbedoResult.highlights`` None: not tried); (False, a :class:`Highlights` with ``used``
+    False and :data:`NO_VIEW` as its message) when it applies but ``view`` is None, so that the
+    result says why the lights were not corrected.
+
+    Parameters
+    ----------
+    model : str
+        The light model, ``"sh"`` or ``"directional"``.
+    light_count : int
+        Distant lights per image (``lights``; anything for ``"sh"``).
+    highlights : {"auto", "off"}
+    view : (3,) float or None
+    count : int
+        Number of images N (the shapes of the skipped result's ``found`` (N,) and ``directions`` (N, 3)).
+    """
+    if model != "directional" or int(light_count) != 1 or highlights != "auto":
+        return False, None
+    if view is None:
+        return False, Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), float("nan"),
+                                 NO_VIEW)
+    return True, None
+
+
 def mirror_directions(normals, view=VIEW):
     """(M, 3) r = 2 (n·v) n − v for the unit view direction v (default (0, 0, 1)): where a light
     must be for normal n to be the half-vector of it and the view (the highlight's peak)."""
