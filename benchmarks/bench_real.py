@@ -344,6 +344,32 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
         report_known_albedo_sums(name, sums, path, seeds)
 
 
+def written_lights(name: str, folder: Path):
+    """Section 3 through the CLI: the direction and intensity errors of the ``"lights"`` entries of
+    the coefficient files ``invlight fit ... --per-image -o FOLDER/NAME.json`` wrote (each matched
+    to its photo of ``lights_all.json`` by the file's ``source.images``)."""
+    records = {Path(record["file"]).name: record for record in
+               json.loads((DATA / name / "lights_all.json").read_text())["images"]}
+    fitted, true_directions, true_intensities = [], [], []
+    for path in sorted(Path(folder).glob("*.json")):
+        content = json.loads(path.read_text())
+        record = records[Path(content["source"]["images"][0]).name]
+        light = next(entry for entry in content["lights"] if entry["type"] == "directional")
+        fitted.append((light["direction"], light["intensity"]))
+        true_directions.append(record["direction"])
+        true_intensities.append(record["intensity_rgb"])
+    if not fitted:
+        raise SystemExit(f"--lights-files {folder}: no .json coefficient file there")
+    directions = np.array(true_directions, np.float64)
+    directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+    errors = angles_degrees(np.array([d for d, _ in fitted], np.float64), directions)
+    intensity = scale_invariant_intensity_error(np.array([i for _, i in fitted], np.float64),
+                                                np.array(true_intensities, np.float64))
+    print(f"{name:8s} coefficient files in {folder}, {len(errors)} photos: direction error mean {errors.mean():.2f}° "
+          f"(median {np.median(errors):.2f}°, max {errors.max():.2f}°, {int(np.sum(errors > 10))} above 10°; best "
+          f"published {TARGETS[name]}°), intensity error {intensity:.4f}", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", default=",".join(OBJECTS))
@@ -366,6 +392,9 @@ def main(argv=None) -> int:
     parser.add_argument("--albedo-maps", default=None,
                         help="section 3: a folder of albedo_<object>.exr; an object whose map is there gets only the "
                              "known-albedo sums (no estimate); --albedo-estimate writes its maps there")
+    parser.add_argument("--lights-files", default=None,
+                        help="section 3 through the CLI: only the errors of the coefficient files in this folder "
+                             "(one object: --objects), as invlight fit --per-image wrote them")
     args = parser.parse_args(argv)
     seeds = [int(seed) for seed in args.seeds.split(",")]
     if args.quick:
@@ -374,6 +403,9 @@ def main(argv=None) -> int:
         print(f"skipped: the DiLiGenT data are not at {DATA} (see issue 11)")
         return 0
     sys.path.insert(0, str(REPOSITORY))
+    if args.lights_files is not None:
+        written_lights(args.objects.split(",")[0], Path(args.lights_files))
+        return 0
     for name in args.objects.split(","):
         if args.albedo_maps and (Path(args.albedo_maps) / f"albedo_{name}.exr").is_file():
             report_known_albedo_sums(name, args.sums, Path(args.albedo_maps) / f"albedo_{name}.exr", seeds)
