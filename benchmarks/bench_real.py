@@ -47,6 +47,14 @@
    number of regions is chosen by the highlights (invlight.fit._albedo, "Choosing the regions"):
    bear 1.36° / 1.24° / 2.33°, 0.0249 (one region's lights, not mapped; ✓), cat unchanged 3.31°
    (eight regions).
+   **Every photo** (the issue's measure), through the CLI (``invlight fit images_all/ normals.npy
+   --colorspace linear --model directional --albedo estimate --albedo-view 0,0,1 --per-image -o
+   DIR/light.json --albedo-out DIR/albedo.exr``, then ``--lights-files DIR``), least squares,
+   2026-12-17 (branch r11, loaded machine): cat 2.66° / 2.17° / 6.37°, 0 above 10°, 0.0568
+   (✓ < 4.08°; 96 of 96 photos with a highlight; 540 s), reading 1.86° / 1.56° / 6.62°, 0 above
+   10°, 0.0867 (✓ < 4.50°; 96 of 96; 889 s). Their maps' sums (seed 12, 5 sums), × the floor,
+   least squares / Huber / Cauchy: cat 1.86–4.37 / 1.79–4.18 / 1.79–4.16, reading 2.16–4.44 /
+   1.81–3.86 / 1.79–3.86: all ≤ 5× ✓ (invlight/fit/ALBEDO.md, last section).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
