@@ -53,9 +53,11 @@
    2026-12-17 (branch r11, loaded machine): cat 2.66° / 2.17° / 6.37°, 0 above 10°, 0.0568
    (✓ < 4.08°; 96 of 96 photos with a highlight; 540 s), reading 1.86° / 1.56° / 6.62°, 0 above
    10°, 0.0867 (✓ < 4.50°; 96 of 96; 889 s), bear (76) 1.77° / 1.62° / 3.76°, 0.0228 (one region
-   chosen, not mapped; ✓ ≤ 1.51° + 0.5°; 173 s). Their maps' sums (seed 12, 5 sums), × the floor,
+   chosen, not mapped; ✓ ≤ 1.51° + 0.5°; 173 s), ball 0.63° / 0.62° / 1.18°, 0.0195 (✓ ≤ 0.75° +
+   0.5°; 150 s). Their maps' sums (seed 12, 5 sums), × the floor,
    least squares / Huber / Cauchy: cat 1.86–4.37 / 1.79–4.18 / 1.79–4.16, reading 2.16–4.44 /
-   1.81–3.86 / 1.79–3.86, bear 2.36–4.61 / 1.91–4.09 / 1.90–4.08: all ≤ 5× ✓
+   1.81–3.86 / 1.79–3.86, bear 2.36–4.61 / 1.91–4.09 / 1.90–4.08: all ≤ 5× ✓; ball 1.35–2.35 /
+   1.15–1.83 / 1.14–1.80: ≤ 2× ✓ robust in all 5, least squares in 4 of 5
    (invlight/fit/ALBEDO.md, last section).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
