@@ -57,8 +57,9 @@
    0.5°; 150 s). Their maps' sums (seed 12, 5 sums), × the floor,
    least squares / Huber / Cauchy: cat 1.86–4.37 / 1.79–4.18 / 1.79–4.16, reading 2.16–4.44 /
    1.81–3.86 / 1.79–3.86, bear 2.36–4.61 / 1.91–4.09 / 1.90–4.08: all ≤ 5× ✓; ball 1.35–2.35 /
-   1.15–1.83 / 1.14–1.80: ≤ 2× ✓ robust in all 5, least squares in 4 of 5
-   (invlight/fit/ALBEDO.md, last section).
+   1.15–1.83 / 1.14–1.80: ≤ 2× ✓ robust in all 5, least squares in 4 of 5; seed 13: ball 1.58–2.02
+   / 1.27–1.46 / 1.25–1.41, bear 2.65–4.83 / 2.38–4.51 / 2.38–4.51, cat 2.19–4.55 / 2.29–4.39 /
+   2.33–4.38, reading 2.94–4.88 / 2.54–4.34 / 2.58–4.31 (invlight/fit/ALBEDO.md, last section).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
@@ -103,7 +104,8 @@
    the floor; ball +0.0 to +0.15×).
 
 Run: ``python benchmarks/bench_real.py [--objects ball,bear] [--every K] [--sums 5]
-[--seeds 11,12] [--sums-only] [--albedo-estimate [--segmentation segments]] [--quick]`` (from the repository); ``--quick`` is every 8th photo and 2 sums
+[--seeds 11,12] [--sums-only] [--albedo-estimate [--segmentation segments]] [--albedo-maps DIR]
+[--lights-files DIR] [--quick]`` (from the repository); ``--quick`` is every 8th photo and 2 sums
 (say which subset a figure used). Skips with a message when ``../shared/data/diligent`` is absent.
 """
 

@@ -35,8 +35,9 @@ reading and bear targets do not hold with the Lambertian data alone. With ``mode
 the lights found are then corrected by the specular highlights (:mod:`invlight.fit._highlights`,
 ``highlights="auto"``): the found lights are off by a common linear map of the light vectors,
 which the photos' highlights fix (every 4th photo: cat 5.98° → 3.31°, reading 1.98°, ball
-0.79° → 0.49°, bear 3.83° → 2.57°), and they also choose the number of regions ("Choosing the
-regions" below).
+0.79° → 0.49°, bear 3.83° → 2.57°; every photo, through the CLI: cat 2.66°, reading 1.86°,
+ball 0.63°, bear 1.77°), and they also choose the number of regions ("Choosing the regions"
+below).
 
 Choosing the regions (``regions`` not given, the default). Measured on DiLiGenT, a one-paint
 object (the bear) is best fitted with one region (a uniform albedo: 1.37° against 4.66° with 8,

@@ -70,8 +70,9 @@ calibrated lights): per-photo highlight directions cat 3.74° / 3.68° / 8.6°, 
 with the common map cat 6.45° → 2.86° / 2.71° / 6.81°, reading 9.99° → 1.73° / 1.20° / 5.68°,
 bear 5.14° → 2.09° / 1.98° / 4.20°, ball 0.80° → 0.61° / 0.59° / 1.11°; cat every 4th photo
 5.90° → 3.71° (max 6.87°). The library (``fit_lighting``, every 4th photo): cat 3.31° (max
-6.34°), reading 1.98° (max 3.43°), ball 0.49°, bear 2.57° (``ALBEDO.md``,
-``benchmarks/bench_real.py`` section 3).
+6.34°), reading 1.98° (max 3.43°), ball 0.49°, bear 2.57°; every photo (the CLI, regions
+chosen): cat 2.66° (max 6.37°), reading 1.86° (max 6.62°), ball 0.63°, bear 1.77° (one region,
+not mapped) (``ALBEDO.md``, ``benchmarks/bench_real.py`` section 3).
 
 Assumes: dielectric surfaces (a white highlight), the light's colour the same in the highlight
 as in the diffuse part, an orthographic view along the given v, one light per
