@@ -47,6 +47,19 @@
    number of regions is chosen by the highlights (invlight.fit._albedo, "Choosing the regions"):
    bear 1.36° / 1.24° / 2.33°, 0.0249 (one region's lights, not mapped; ✓), cat unchanged 3.31°
    (eight regions).
+   **Every photo** (the issue's measure), through the CLI (``invlight fit images_all/ normals.npy
+   --colorspace linear --model directional --albedo estimate --albedo-view 0,0,1 --per-image -o
+   DIR/light.json --albedo-out DIR/albedo.exr``, then ``--lights-files DIR``), least squares,
+   2026-12-17 (branch r11, loaded machine): cat 2.66° / 2.17° / 6.37°, 0 above 10°, 0.0568
+   (✓ < 4.08°; 96 of 96 photos with a highlight; 540 s), reading 1.86° / 1.56° / 6.62°, 0 above
+   10°, 0.0867 (✓ < 4.50°; 96 of 96; 889 s), bear (76) 1.77° / 1.62° / 3.76°, 0.0228 (one region
+   chosen, not mapped; ✓ ≤ 1.51° + 0.5°; 173 s), ball 0.63° / 0.62° / 1.18°, 0.0195 (✓ ≤ 0.75° +
+   0.5°; 150 s). Their maps' sums (seed 12, 5 sums), × the floor,
+   least squares / Huber / Cauchy: cat 1.86–4.37 / 1.79–4.18 / 1.79–4.16, reading 2.16–4.44 /
+   1.81–3.86 / 1.79–3.86, bear 2.36–4.61 / 1.91–4.09 / 1.90–4.08: all ≤ 5× ✓; ball 1.35–2.35 /
+   1.15–1.83 / 1.14–1.80: ≤ 2× ✓ robust in all 5, least squares in 4 of 5; seed 13: ball 1.58–2.02
+   / 1.27–1.46 / 1.25–1.41, bear 2.65–4.83 / 2.38–4.51 / 2.38–4.51, cat 2.19–4.55 / 2.29–4.39 /
+   2.33–4.38, reading 2.94–4.88 / 2.54–4.34 / 2.58–4.31 (invlight/fit/ALBEDO.md, last section).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
@@ -91,7 +104,8 @@
    the floor; ball +0.0 to +0.15×).
 
 Run: ``python benchmarks/bench_real.py [--objects ball,bear] [--every K] [--sums 5]
-[--seeds 11,12] [--sums-only] [--albedo-estimate [--segmentation segments]] [--quick]`` (from the repository); ``--quick`` is every 8th photo and 2 sums
+[--seeds 11,12] [--sums-only] [--albedo-estimate [--segmentation segments]] [--albedo-maps DIR]
+[--lights-files DIR] [--quick]`` (from the repository); ``--quick`` is every 8th photo and 2 sums
 (say which subset a figure used). Skips with a message when ``../shared/data/diligent`` is absent.
 """
 
@@ -344,6 +358,32 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
         report_known_albedo_sums(name, sums, path, seeds)
 
 
+def written_lights(name: str, folder: Path):
+    """Section 3 through the CLI: the direction and intensity errors of the ``"lights"`` entries of
+    the coefficient files ``invlight fit ... --per-image -o FOLDER/NAME.json`` wrote (each matched
+    to its photo of ``lights_all.json`` by the file's ``source.images``)."""
+    records = {Path(record["file"]).name: record for record in
+               json.loads((DATA / name / "lights_all.json").read_text())["images"]}
+    fitted, true_directions, true_intensities = [], [], []
+    for path in sorted(Path(folder).glob("*.json")):
+        content = json.loads(path.read_text())
+        record = records[Path(content["source"]["images"][0]).name]
+        light = next(entry for entry in content["lights"] if entry["type"] == "directional")
+        fitted.append((light["direction"], light["intensity"]))
+        true_directions.append(record["direction"])
+        true_intensities.append(record["intensity_rgb"])
+    if not fitted:
+        raise SystemExit(f"--lights-files {folder}: no .json coefficient file there")
+    directions = np.array(true_directions, np.float64)
+    directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+    errors = angles_degrees(np.array([d for d, _ in fitted], np.float64), directions)
+    intensity = scale_invariant_intensity_error(np.array([i for _, i in fitted], np.float64),
+                                                np.array(true_intensities, np.float64))
+    print(f"{name:8s} coefficient files in {folder}, {len(errors)} photos: direction error mean {errors.mean():.2f}° "
+          f"(median {np.median(errors):.2f}°, max {errors.max():.2f}°, {int(np.sum(errors > 10))} above 10°; best "
+          f"published {TARGETS[name]}°), intensity error {intensity:.4f}", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", default=",".join(OBJECTS))
@@ -366,6 +406,9 @@ def main(argv=None) -> int:
     parser.add_argument("--albedo-maps", default=None,
                         help="section 3: a folder of albedo_<object>.exr; an object whose map is there gets only the "
                              "known-albedo sums (no estimate); --albedo-estimate writes its maps there")
+    parser.add_argument("--lights-files", default=None,
+                        help="section 3 through the CLI: only the errors of the coefficient files in this folder "
+                             "(one object: --objects), as invlight fit --per-image wrote them")
     args = parser.parse_args(argv)
     seeds = [int(seed) for seed in args.seeds.split(",")]
     if args.quick:
@@ -374,6 +417,9 @@ def main(argv=None) -> int:
         print(f"skipped: the DiLiGenT data are not at {DATA} (see issue 11)")
         return 0
     sys.path.insert(0, str(REPOSITORY))
+    if args.lights_files is not None:
+        written_lights(args.objects.split(",")[0], Path(args.lights_files))
+        return 0
     for name in args.objects.split(","):
         if args.albedo_maps and (Path(args.albedo_maps) / f"albedo_{name}.exr").is_file():
             report_known_albedo_sums(name, args.sums, Path(args.albedo_maps) / f"albedo_{name}.exr", seeds)

@@ -35,8 +35,9 @@ reading and bear targets do not hold with the Lambertian data alone. With ``mode
 the lights found are then corrected by the specular highlights (:mod:`invlight.fit._highlights`,
 ``highlights="auto"``): the found lights are off by a common linear map of the light vectors,
 which the photos' highlights fix (every 4th photo: cat 5.98° → 3.31°, reading 1.98°, ball
-0.79° → 0.49°, bear 3.83° → 2.57°), and they also choose the number of regions ("Choosing the
-regions" below).
+0.79° → 0.49°, bear 3.83° → 2.57°; every photo, through the CLI: cat 2.66°, reading 1.86°,
+ball 0.63°, bear 1.77°), and they also choose the number of regions ("Choosing the regions"
+below).
 
 Choosing the regions (``regions`` not given, the default). Measured on DiLiGenT, a one-paint
 object (the bear) is best fitted with one region (a uniform albedo: 1.37° against 4.66° with 8,
@@ -95,7 +96,7 @@ from invlight.errors import InvlightError
 from invlight.fit._albedo_steps import albedo_step, grid_edges, irls_weights, unit_shading
 from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
                                       light_directions, robust_albedo_map)
-from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, lights_misfit
+from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, cue_status, lights_misfit
 from invlight.fit._inputs import used_pixels
 from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
 
@@ -356,13 +357,11 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         if not np.all(np.asarray(lighting.success)):
             lighting, albedo = good
             converged = False
-    cue, region_count, misfits = None, int(regions), ()
-    one_light = model == "directional" and np.asarray(lighting.directions).shape[1] == 1
-    if one_light and highlights == "auto" and view is None:
-        # The cue needs the view (invlight never guesses a frame): said in the result.
-        cue = Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), float("nan"),
-                         "no view direction given (albedo_options view, --albedo-view x,y,z)")
-    elif one_light and highlights == "auto":
+    region_count, misfits = int(regions), ()
+    # Without a view the cue does not run and the result says so (cue_status).
+    run_cue, cue = cue_status(model, np.asarray(lighting.directions).shape[1] if model == "directional" else 0,
+                              highlights, view, count)
+    if run_cue:
         lit = weights[..., None] * np.ones((1, 1, channels))
         clipped = np.zeros((count, height, width), bool) if saturated is None else np.broadcast_to(
             np.asarray(saturated, bool), (count, height, width))

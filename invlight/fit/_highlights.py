@@ -70,8 +70,9 @@ calibrated lights): per-photo highlight directions cat 3.74° / 3.68° / 8.6°, 
 with the common map cat 6.45° → 2.86° / 2.71° / 6.81°, reading 9.99° → 1.73° / 1.20° / 5.68°,
 bear 5.14° → 2.09° / 1.98° / 4.20°, ball 0.80° → 0.61° / 0.59° / 1.11°; cat every 4th photo
 5.90° → 3.71° (max 6.87°). The library (``fit_lighting``, every 4th photo): cat 3.31° (max
-6.34°), reading 1.98° (max 3.43°), ball 0.49°, bear 2.57° (``ALBEDO.md``,
-``benchmarks/bench_real.py`` section 3).
+6.34°), reading 1.98° (max 3.43°), ball 0.49°, bear 2.57°; every photo (the CLI, regions
+chosen): cat 2.66° (max 6.37°), reading 1.86° (max 6.62°), ball 0.63°, bear 1.77° (one region,
+not mapped) (``ALBEDO.md``, ``benchmarks/bench_real.py`` section 3).
 
 Assumes: dielectric surfaces (a white highlight), the light's colour the same in the highlight
 as in the diffuse part, an orthographic view along the given v, one light per
@@ -160,6 +161,39 @@ class Highlights:
     @property
     def count(self) -> int:
         return int(np.sum(self.found))
+
+
+#: ``Highlights.message`` when the cue would apply but no view direction was given.
+NO_VIEW = "no view direction given (albedo_options view, --albedo-view x,y,z)"
+
+
+def cue_status(model: str, light_count: int, highlights: str, view, count: int):
+    """Whether ``albedo="estimate"`` runs the highlight cue: (run, skipped).
+
+    The cue applies to ``model="directional"`` with one light and ``highlights="auto"``; it
+    needs the view direction (the mirror direction of a normal depends on it, and invlight never
+    guesses a frame). Returns (True, None) when it runs; (False, None) when it does not apply
+    (``AlbedoResult.highlights`` None: not tried); (False, a :class:`Highlights` with ``used``
+    False and :data:`NO_VIEW` as its message) when it applies but ``view`` is None, so that the
+    result says why the lights were not corrected.
+
+    Parameters
+    ----------
+    model : str
+        The light model, ``"sh"`` or ``"directional"``.
+    light_count : int
+        Distant lights per image (``lights``; anything for ``"sh"``).
+    highlights : {"auto", "off"}
+    view : (3,) float or None
+    count : int
+        Number of images N (the shapes of the skipped result's ``found`` (N,) and ``directions`` (N, 3)).
+    """
+    if model != "directional" or int(light_count) != 1 or highlights != "auto":
+        return False, None
+    if view is None:
+        return False, Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), float("nan"),
+                                 NO_VIEW)
+    return True, None
 
 
 def mirror_directions(normals, view=VIEW):
