@@ -5,10 +5,7 @@ code: start from least squares, σ = 1.4826 × median |r| per channel (at least 
 |value|), iterate the IRLS weights of the loss to convergence in float64, re-estimate σ from the
 robust residuals once, iterate again; then the adaptive stage: Gervini & Yohai's tail excess d
 and cutoff t of the residuals (a direct loop over the sorted |r|/σ), the tuning constant raised
-to max(c, t) (Huber) or max(c, 2t) (Cauchy), iterate again with σ kept. The residuals are judged
-against every polynomial of the normal up to degree 4 (the 9 terms and the SH bands 3 and 4): all
-of the above runs on that wider model, and the 9 coefficients are the weighted least-squares fit
-under its final weights.
+to max(c, t) (Huber) or max(c, 2t) (Cauchy), iterate again with σ kept.
 """
 
 from __future__ import annotations
@@ -25,39 +22,23 @@ MAD_TO_SIGMA = 1.482602218505602  # 1/Φ⁻¹(3/4)
 TUNING = {"huber": 1.345, "cauchy": 2.3849}
 
 
-def quartic_monomials(normals):
-    """(P, 35) float64: x^a y^b z^c, a + b + c ≤ 4; on unit vectors they span the SH of l ≤ 4
-    (rank 25), written independently of invlight.sh."""
-    x, y, z = np.asarray(normals, np.float64).T
-    return np.stack([x**a * y**b * z**c for a in range(5) for b in range(5) for c in range(5) if a + b + c <= 4], 1)
-
-
-def weighted_lstsq(design, values, weights):
-    """Per channel argmin Σ w (v − D L)², lstsq (minimum norm where D is rank-deficient)."""
-    root = np.sqrt(weights)
-    return np.stack([np.linalg.lstsq(design * root[:, c, None], values[:, c] * root[:, c], rcond=None)[0]
-                     for c in range(values.shape[1])], 1)
-
-
 def irls_oracle(values, normals, robust):
     """(9, C) float64: the robust fit of ``values`` (P, C) on unit ``normals`` (P, 3), in numpy."""
-    nine = eq3_exact(normals) * A_HAT / math.pi
-    design = quartic_monomials(normals)
+    design = eq3_exact(normals) * A_HAT / math.pi
     values = np.asarray(values, np.float64)
     floor = 1e-4 * np.mean(np.abs(values))
     coeffs = np.linalg.lstsq(design, values, rcond=None)[0]
 
-    def loss_weights(coeffs, sigma, tuning):
-        u = np.abs(values - design @ coeffs) / sigma
-        if robust == "cauchy":
-            return 1.0 / (1.0 + (u / tuning) ** 2)
-        return np.minimum(1.0, tuning / np.maximum(u, 1e-30))
-
     def iterate(coeffs, sigma, tuning):
         for _ in range(2000):
-            new = weighted_lstsq(design, values, loss_weights(coeffs, sigma, tuning))
-            fitted, before = design @ new, design @ coeffs  # (rank-deficient: compare fitted values)
-            done = np.max(np.abs(fitted - before)) < 1e-12 * np.max(np.abs(fitted))
+            u = np.abs(values - design @ coeffs) / sigma
+            if robust == "cauchy":
+                weights = 1.0 / (1.0 + (u / tuning) ** 2)
+            else:
+                weights = np.minimum(1.0, tuning / np.maximum(u, 1e-30))
+            new = np.stack([np.linalg.solve(design.T @ (weights[:, c, None] * design),
+                                            design.T @ (weights[:, c] * values[:, c])) for c in range(values.shape[1])], 1)
+            done = np.max(np.abs(new - coeffs)) < 1e-12 * np.max(np.abs(new))
             coeffs = new
             if done:
                 return coeffs
@@ -68,8 +49,7 @@ def irls_oracle(values, normals, robust):
         coeffs = iterate(coeffs, sigma, TUNING[robust])
     cutoff = np.array([tail_cutoff(u) for u in (np.abs(values - design @ coeffs) / sigma).T])
     tuning = np.maximum(TUNING[robust], cutoff if robust == "huber" else 2 * cutoff)
-    coeffs = iterate(coeffs, sigma, tuning)
-    return weighted_lstsq(nine, values, loss_weights(coeffs, sigma, tuning))
+    return iterate(coeffs, sigma, tuning)
 
 
 def tail_cutoff(u, start=2.5):
@@ -166,34 +146,3 @@ def test_misfit_spread_over_the_object_keeps_the_least_squares_projection(robust
             # 0.075–0.08 without them): 0.12 (Huber), 0.13 (Cauchy).
             fraction = np.asarray(result.tail_excess)
             assert np.all((fraction > 0.09) & (fraction < 0.2)), fraction
-
-
-def test_outlier_design_holds_the_nine_term_misfit():
-    """The rule's premise, numpy-level (no robust program compiled): the 9-term fit's residuals of
-    a lamp + ambient irradiance (3 max(0, n·ω) + 0.5 on a 32² sphere view, floor 3.6%) are a
-    smooth function of the normal that the outlier design (the 9 terms and the SH of l = 3, 4)
-    holds to within 45% of their norm (measured 37%: 86% of their energy; the rest is the
-    clamped cosine's l ≥ 6), where against the 9 terms themselves it is 100% by construction;
-    and the design spans exactly the polynomials of degree ≤ 4 (the independent monomials of
-    :func:`quartic_monomials`), evaluated in float64."""
-    import jax
-
-    from invlight.fit._design import design_terms, outlier_design
-
-    image, normals, used, exact = lamp_and_ambient(False)
-    unit = normals[used].astype(np.float64)
-    unit /= np.linalg.norm(unit, axis=-1, keepdims=True)  # float32 normals, renormalised in float64
-    with jax.enable_x64(True):
-        wide = np.asarray(outlier_design(unit), np.float64)
-        terms = np.stack([np.asarray(term) for term in design_terms(unit)[0]], -1)
-    assert wide.shape == (len(unit), 25)
-    np.testing.assert_allclose(wide[:, :9], terms, atol=1e-12)
-    nine = eq3_exact(unit) * A_HAT
-    misfit = exact - nine @ np.linalg.lstsq(nine, exact, rcond=None)[0]
-    assert np.linalg.norm(misfit) > 0.03 * np.linalg.norm(exact)  # the 9-term floor: 3.6%
-    left = misfit - wide @ np.linalg.lstsq(wide, misfit, rcond=None)[0]
-    assert np.linalg.norm(left) < 0.45 * np.linalg.norm(misfit), np.linalg.norm(left) / np.linalg.norm(misfit)
-    monomials = quartic_monomials(unit)
-    spanned = monomials - wide @ np.linalg.lstsq(wide, monomials, rcond=None)[0]
-    assert np.max(np.abs(spanned)) < 1e-8
-    assert np.linalg.matrix_rank(wide, tol=1e-8 * np.linalg.norm(wide, 2)) == 25

@@ -17,7 +17,7 @@ from invlight.fit._vocabulary import FitThresholds
 from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._parametric import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
-from invlight.fit._design import design_terms, outlier_design, sphere_grid_design
+from invlight.fit._design import design_terms, sphere_grid_design
 from invlight.fit._inputs import (
     albedo_mask, check_exposure, check_exposure_inputs, check_fit_inputs, check_image_values, check_options, check_light_order, input_layout, is_traced, selectable_pixels,
     to_jax, used_pixels, valid_transfer)
@@ -445,12 +445,9 @@ def fit_body(images, normals, mask, saturated, albedo, config: FitConfig, transf
 
     # Unused pixels may hold anything (NaN background in an EXR): they must not reach the sums.
     # The double where keeps their cotangents zero too.
-    judge = None  # the robust losses' outlier design (invlight.fit._robust, "Outliers against which model")
     if transfer is None:
         terms, _ = design_terms(normals)
         basis = jnp.stack(terms, axis=-1)  # (M, 9) or (N, M, 9)
-        if config.robust != "none" and not config.nonnegative:
-            judge = outlier_design(normals)  # (M, 25) or (N, M, 25)
     else:
         # Column k: pixel value per unit L_k, white albedo, T_k / π; the first (L + 1)² entries only.
         size = (config.light_order + 1) ** 2
@@ -465,21 +462,19 @@ def fit_body(images, normals, mask, saturated, albedo, config: FitConfig, transf
         albedo_axis = 0 if config.albedo_layout[0] > 1 else None
         basis_axis = 0 if config.per_image_normals else None
         solve = jax.vmap(
-            lambda v, w, b, a, j: solve_censored(v[None], w[None], b, a[None], config, j),
-            in_axes=(0, 0, basis_axis, albedo_axis, None if judge is None else basis_axis),
+            lambda v, w, b, a: solve_censored(v[None], w[None], b, a[None], config),
+            in_axes=(0, 0, basis_axis, albedo_axis),
         )
         albedo_one = albedo if albedo_axis is not None else albedo[0]
-        return solve(values, weights, basis, albedo_one, judge)
+        return solve(values, weights, basis, albedo_one)
     if config.per_image_normals:
         # One joint problem over all pixels of all images: stack them as one image.
         values = values.reshape(1, count * pixels, channels)
         weights = weights.reshape(1, count * pixels)
         basis = basis.reshape(count * pixels, basis.shape[-1])
-        if judge is not None:
-            judge = judge.reshape(count * pixels, judge.shape[-1])
         if config.albedo_layout[1] > 1 or config.albedo_layout[0] > 1:
             albedo = jnp.broadcast_to(albedo, (count, pixels, albedo.shape[-1])).reshape(1, count * pixels, -1)
-    return solve_censored(values, weights, basis, albedo, config, judge)
+    return solve_censored(values, weights, basis, albedo, config)
 
 
 #: The fitted program. ``fit_lighting`` calls :data:`fit_jit_fast` (the same program compiled

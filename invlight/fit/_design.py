@@ -85,27 +85,6 @@ def design_terms(normals):
     return [float(k) * term for k, term in zip(kernel, terms)], valid
 
 
-#: The SH order of :func:`outlier_design`: the next band of an irradiance after the 9 terms
-#: (Â_3 = 0; Â_4 = −π/24 holds most of what the 9 terms leave out of any lighting's irradiance).
-OUTLIER_ORDER = 4
-
-
-def outlier_design(normals):
-    """The columns the robust losses judge residuals against: (..., 25) for normals (..., 3).
-
-    The 9 columns of :func:`design_terms` and the real SH Y_lm(n) of l = 3 and 4: every
-    polynomial of the unit normal up to degree 4 (the products of pairs of the 9 columns). A
-    9-term fit leaves the l ≥ 4 part of the true irradiance in its residuals, a smooth misfit of
-    the normal that is largest at grazing normals (the rim); judged against the 9 columns
-    alone, those residuals look like outliers and the robust losses trim them, biasing the
-    9-term projection (invlight.fit._robust, "Outliers against which model"). Background pixels
-    get the basis of +z, as in :func:`design_terms`.
-    """
-    unit, _ = safe_unit_normals(normals)
-    terms, _ = design_terms(normals)
-    higher = sh.sh_basis(unit, order=OUTLIER_ORDER)[..., 9:]
-    return jnp.concatenate([jnp.stack(terms, axis=-1), higher.astype(terms[0].dtype)], axis=-1)
-
 @lru_cache(maxsize=None)
 def monomial_scales() -> tuple:
     """c_k with column k of the design = c_k q_k for the q_k of :func:`monomials`."""

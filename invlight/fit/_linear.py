@@ -31,23 +31,19 @@ from invlight.fit._robust import (
 from invlight.fit._statistics import assemble_result, sandwich_scores
 
 
-def solve_censored(values, weights, basis, albedo, config, outlier_design=None) -> FitResult:
+def solve_censored(values, weights, basis, albedo, config) -> FitResult:
     """:func:`solve`, and with a clip level a second solve without the pixels near it."""
-    first = solve(values, weights, basis, albedo, config, outlier_design)
+    first = solve(values, weights, basis, albedo, config)
     if config.clip_level is None:
         return first
     prediction = jnp.broadcast_to(albedo, albedo.shape[:2] + (values.shape[-1],)) * (basis @ first.coeffs)[None]
-    return solve(values, weights * below_clip(prediction, first.rms, config), basis, albedo, config, outlier_design)
+    return solve(values, weights * below_clip(prediction, first.rms, config), basis, albedo, config)
 
 
-def solve(values, weights, design, albedo, config, outlier_design=None) -> FitResult:
+def solve(values, weights, design, albedo, config) -> FitResult:
     """One problem: values (N, M, C), weights (N, M), design (M, K), albedo (Na, Ma, C or 1).
 
-    K = 9 columns for order-2 light, (L + 1)² for a shadow-aware fit of order-L light. With a
-    robust loss, ``outlier_design`` (M, K') (K' > K, its first K columns ``design``'s) is the
-    model the residuals are judged against (invlight.fit._robust, "Outliers against which
-    model"): the robust fit runs on it and the K coefficients are the least-squares fit under
-    its final weights; None judges them against ``design`` itself."""
+    K = 9 columns for order-2 light, (L + 1)² for a shadow-aware fit of order-L light."""
     dtype = values.dtype
     size = design.shape[-1]
     channels = values.shape[-1]
@@ -94,25 +90,6 @@ def solve(values, weights, design, albedo, config, outlier_design=None) -> FitRe
 
     sigma = jnp.full((channels,), jnp.nan, dtype)
     if config.robust != "none":
-        fitted_design = design
-        judged = outlier_design is not None and not config.nonnegative
-        if judged:
-            # The robust fit runs on the outlier design (its least-squares start first); the
-            # K coefficients come from its weights at the end. rhs and predict read ``design``
-            # when called, so they use the outlier design until it is restored below.
-            # Whitened over the used pixels (orthonormal columns: D V S⁻¹ from the SVD of √w D):
-            # on a hemisphere of normals the SH of l ≤ 4 are nearly collinear, and in float32 the
-            # IRLS steps on the raw columns jittered above the stopping test until they ran out
-            # of steps (every real fit fell back to least squares). Directions below √ε of the
-            # largest singular value keep that floor (unidentifiable; the Jacobi scaling copes).
-            _, singular, right = jnp.linalg.svd(
-                jnp.sqrt(jnp.sum(weights, axis=0))[:, None] * outlier_design, full_matrices=False)
-            design = outlier_design @ (right.T / jnp.maximum(singular, singular[0] * jnp.sqrt(eps)))
-            wide_solve, _ = normal_equations(gram_matrix(design, omega_of(albedo**2)), ridge)
-            coeffs_t = wide_solve(rhs(values))
-            for _ in range(REFINEMENT_STEPS):
-                coeffs_t = coeffs_t + wide_solve(rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
-            coeffs = coeffs_t.T
         if config.robust_scale is not None:
             sigma = jnp.full((channels,), config.robust_scale, dtype) / scale
             rounds = 1
@@ -173,26 +150,6 @@ def solve(values, weights, design, albedo, config, outlier_design=None) -> FitRe
             fallback = jnp.where(use_huber, 1, fallback)
         coeffs = jnp.where(fallback == 2, least_squares_coeffs, coeffs)
         iterations = total_steps
-        # The weights of the loss whose fit is returned (a fallback's, ones for least squares).
-        judged_residuals = values - predict(coeffs)
-        loss_weights = robust_weights(judged_residuals, (sigma * tuning / nominal)[None, None, :], config.robust)
-        if config.robust == "cauchy":
-            huber_weights = robust_weights(
-                judged_residuals, (sigma * huber_tuning / HUBER_TUNING)[None, None, :], "huber")
-            loss_weights = jnp.where(fallback == 1, huber_weights, loss_weights)
-        loss_weights = jnp.where(fallback == 2, 1.0, loss_weights)
-        tuning = jnp.where(fallback == 1, huber_tuning, tuning)
-        design = fitted_design
-        if judged:
-            # The K coefficients: least squares under the judged fit's final weights (fixed).
-            def weighted_rhs(residual_values):
-                return (design.T @ omega_of(albedo * loss_weights * residual_values)).T
-
-            weighted_solve, _ = normal_equations(gram_matrix(design, omega_of(albedo**2 * loss_weights)), ridge)
-            coeffs_t = weighted_solve(weighted_rhs(values))
-            for _ in range(REFINEMENT_STEPS):
-                coeffs_t = coeffs_t + weighted_solve(weighted_rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
-            coeffs = coeffs_t.T
     elif config.nonnegative or config.method == "levenberg-marquardt":
         coeffs, lm_status, steps = levenberg_marquardt(
             coeffs, values, weights, design, albedo, grid_design, mean_albedo, n, config
@@ -205,7 +162,14 @@ def solve(values, weights, design, albedo, config, outlier_design=None) -> FitRe
     rms = jnp.sqrt(jnp.sum(weights[..., None] * residuals**2, axis=(0, 1)) / n) * scale
     mean_value = jnp.sum(weights[..., None] * values, axis=(0, 1)) / n * scale
     if config.robust != "none":
-        outliers = jnp.abs(judged_residuals) > tuning * sigma
+        # The weights of the loss whose fit is returned (a fallback's, ones for least squares).
+        loss_weights = robust_weights(residuals, (sigma * tuning / nominal)[None, None, :], config.robust)
+        if config.robust == "cauchy":
+            huber_weights = robust_weights(residuals, (sigma * huber_tuning / HUBER_TUNING)[None, None, :], "huber")
+            loss_weights = jnp.where(fallback == 1, huber_weights, loss_weights)
+        loss_weights = jnp.where(fallback == 2, 1.0, loss_weights)
+        tuning = jnp.where(fallback == 1, huber_tuning, tuning)
+        outliers = jnp.abs(residuals) > tuning * sigma
         outlier_fraction = jnp.sum(weights[..., None] * outliers, axis=(0, 1)) / n
         robust_scale = sigma * scale
         robust_tuning = tuning

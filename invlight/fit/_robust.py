@@ -1,21 +1,5 @@
 """Robust losses (Huber, Cauchy): their IRLS weights, the residual scale, and the robust fit by
-iteratively reweighted least squares as an optimistix fixed point.
-
-Outliers against which model. A 9-term fit leaves in its residuals the part of the true
-irradiance above l = 2 (Â_3 = 0, Â_4 = −π/24: for one lamp 1–4% of E, largest at grazing
-normals, i.e. on the silhouette), a smooth function of the normal that no data can tell from
-the light, only from the truncation. Judged against the 9 terms, those residuals sit in the
-tail (Gervini & Yohai's excess counts them) and the loss trims them, which biases the 9-term
-projection: on DiLiGenT's bear (seed 12, the third sum) the trimmed pixels were two thirds dark
-(cast shadows, 0.67–0.71 of those below the fit) and the rim (0.27–0.41 of them within 3 px of
-the silhouette); the robust irradiance was 1.058 × least squares' error. So when the design is
-the 9 SH terms of the normals (no transfer, no non-negativity prior), the residuals are judged
-against the next irradiance band: the whole robust fit (scale, both rounds, the adaptive stage,
-the fallbacks) runs on :func:`invlight.fit._design.outlier_design` (the polynomials of the
-normal up to degree 4, whitened over the used pixels for float32), and the 9 coefficients are
-then the weighted least-squares fit under its final weights. A pixel is downweighted only when
-no smooth irradiance of order 4 explains it.
-"""
+iteratively reweighted least squares as an optimistix fixed point."""
 
 from __future__ import annotations
 
