@@ -30,7 +30,19 @@
    1.058 / 1.060), one at 1.047 / 1.048. Seed 11 (chosen on): ball 0.885–0.904 / 0.879–0.896,
    reading 0.830–0.867 / 0.831–0.882, cat 1.013–1.017 / 1.026–1.030, bear 0.931–1.035 /
    0.933–1.033 (at the 95%-efficiency constants alone: bear up to 1.078 / 1.095, cat 1.083 /
-   1.086).
+   1.086). Fresh seeds 14 and 15 (2026-12-17, branch rb, the same code, 40 sums, no failure;
+   least squares × floor: ball 2.38–4.10, bear 3.35–6.19, cat 11.6–22.1, reading 18.8–29.4):
+   ball 0.877–0.909 / 0.869–0.904, reading 0.816–0.903 / 0.819–0.919, cat 1.013–1.018 /
+   1.026–1.033, bear 0.963–1.051 / 0.967–1.050 (✗: seed 14's fifth sum, 1.051 / 1.050; seed 15
+   up to 1.039 / 1.036). Diagnosis of the bear (invlight.fit._robust,
+   "Known limit"): the pixels trimmed below the fit are mostly cast shadows and the rim, and least
+   squares without the true cast shadows (from the calibrated lamps) is 1.10× worse: their
+   darkening offsets the interreflections around them, so least squares wins by a cancellation
+   no residual rule can see. Tried and reverted (commit a2e6da4): residuals judged against the
+   SH of the normal up to l = 4, the 9 terms by least squares under those weights; seeds 11–15,
+   robust ÷ least squares, Huber / Cauchy: ball 0.851–0.907 / 0.846–0.905, reading
+   0.798–0.893 / 0.818–0.918, cat 1.019–1.027 / 1.029–1.040, bear 0.961–1.053 / 0.968–1.059 (bear
+   seed 12's third 1.036 / 1.042, seed 14's fifth 1.053 / 1.059 ✗).
 
 3. Shared albedo (``--albedo-estimate``): each object's photos together,
    ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional

@@ -1,5 +1,28 @@
 """Robust losses (Huber, Cauchy): their IRLS weights, the residual scale, and the robust fit by
-iteratively reweighted least squares as an optimistix fixed point."""
+iteratively reweighted least squares as an optimistix fixed point.
+
+Known limit (issue 11, measured 2026-12-17 on DiLiGenT's bear, weighted sums with the albedo
+unknown; float64 numpy re-runs of this module's stages, which reproduce the library's ratios to
+0.001). The adaptive fit stays up to 1.058 × (Huber) / 1.060 × (Cauchy) least squares' error of
+the irradiance (seed 12's third sum; seed 14's fifth 1.051 / 1.050). What it downweights there
+(green, 6.8% of 41 512 pixels beyond c σ = 2.67 σ, tail excess 7.1%; red and blue 4.0%, 4.3–4.4%):
+the pixels below the fit are two thirds cast shadows (a lamp facing the normal, n·ω > 0.2, whose
+own photo is below 0.3 × its Lambertian value) and 27–41% within 3 px of the silhouette; those
+above it are neither (≤ 7%). Weighting only the pixels below the fit gives 1.049 × least squares,
+only those above 1.009 ×. The cast shadows are rightly outliers of albedo × E(n), yet least
+squares *without* them (found from the calibrated lamps, 4.9% of the pixels) is 1.098 × worse
+(seed 14's fifth: 1.107 ×), and worse on the lit normals too (0.0579 → 0.0629): least squares
+is good there because the shadows' darkening (−13% of the mean) offsets the brightening of the
+lit pixels around them (+3.3% within 5 px: interreflections in the concavities), a bias this
+model does not describe. No rule on the residuals' distribution can tell that cancellation
+from an outlier. Tried and reverted: judging the residuals against the SH of the normal up to
+l = 4 (the next irradiance band, so that the 9-term truncation misfit on the rim is not
+trimmed) and fitting the 9 terms by least squares under those weights: bear seed 12 0.970–1.036
+/ 0.981–1.042, ball better by ≈ 0.015, but bear seed 14's fifth sum 1.053 / 1.059, the cat
+1.013–1.018 → 1.019–1.027 (Huber), and the synthetic lamp + ambient misfit (tests/
+test_fit_robust.py) 1.076 × least squares for Cauchy: the order-4 fit shrinks σ, and the
+clamped cosine's l ≥ 6 misfit then sits in the tail.
+"""
 
 from __future__ import annotations
 
