@@ -42,7 +42,10 @@
    SH of the normal up to l = 4, the 9 terms by least squares under those weights; seeds 11–15,
    robust ÷ least squares, Huber / Cauchy: ball 0.851–0.907 / 0.846–0.905, reading
    0.798–0.893 / 0.818–0.918, cat 1.019–1.027 / 1.029–1.040, bear 0.961–1.053 / 0.968–1.059 (bear
-   seed 12's third 1.036 / 1.042, seed 14's fifth 1.053 / 1.059 ✗).
+   seed 12's third 1.036 / 1.042, seed 14's fifth 1.053 / 1.059 ✗). Not implemented, measured
+   in numpy only (invlight.fit._robust, "Not implemented"): the same σ and c, residuals judged
+   against l ≤ 4 at c σ: every sum of seeds 11–17 under 1.05 (bear up to 1.023 / 1.037, ball
+   0.857–0.920 / 0.848–0.914, cat up to 1.019 / 1.036, reading 0.809–0.906 / 0.834–0.930).
 
 3. Shared albedo (``--albedo-estimate``): each object's photos together,
    ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional
