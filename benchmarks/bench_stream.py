@@ -14,7 +14,9 @@ Measured in the same run, on the same files:
 
 Targets (issue 14): peak memory ≤ 1 GB for both sizes, wall time ≤ 2 × the read floor.
 
-Last figures: idle 2 cores, before the read-ahead thread: 48 views 8.7 s = 2.05× the 4.2 s read
+Last figures (2026-12-17 10:00, idle 2 cores, ``--distinct 48``): 48 views warm 8.73 s = 1.68× the
+5.21–5.53 s read (cold 10.63 s = 2.04×), peak RSS 0.41 GB (cold 0.53); 200 views warm 28.57 s =
+1.39× the 20.6–22.7 s read (cold 1.45×), 0.44 GB (cold 0.55). Before, idle 2 cores, before the read-ahead thread: 48 views 8.7 s = 2.05× the 4.2 s read
 (cold 2.44×), 0.39 GB; 200 views 34.4 s = 1.63× the 21.1 s read, 0.40 GB. With the read-ahead
 (``ImageStream(prefetch=)``) and the result's programs compiled during the reading, the same 48
 files side by side with the code before at load average 17-19 (CPU-bound, no core free for the
