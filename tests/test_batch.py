@@ -438,6 +438,30 @@ def test_local_cluster_workers_get_its_settings():
     assert "--xla_cpu_multi_thread_eigen=false" in flags
 
 
+def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_path, monkeypatch):
+    """A cluster of this process that has no worker (here none ever started; in a batch, every
+    nanny closed) fails the remaining items with one line after NO_WORKER_SECONDS, instead of
+    Dask's wait for a worker that cannot come; no item file is left."""
+    from dask.distributed import Client, LocalCluster
+
+    import invlight.batch._run as run
+
+    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 1.5)
+    folder, _ = data
+    cluster = LocalCluster(n_workers=0, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
+    try:
+        with Client(cluster, set_as_default=False) as session:
+            start = time.perf_counter()
+            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
+            waited = time.perf_counter() - start
+    finally:
+        cluster.close()
+    assert [r["status"] for r in result.records] == ["failed", "failed"]
+    assert all(r["error"] == "no Dask worker for 1.5 s: the cluster lost its workers" for r in result.records)
+    assert 1.5 <= waited < 10, waited
+    assert_clean(tmp_path / "out", [])
+
+
 def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):
     from invlight.cli import app
 

@@ -12,6 +12,7 @@ import contextlib
 import itertools
 import logging
 import os
+import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +39,14 @@ __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "da
 
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
+
+#: Seconds a batch on a cluster of this process (``dask_client``'s own, or a client of a
+#: ``LocalCluster`` passed in) waits with no worker at all before its remaining items fail. A
+#: Dask nanny that closes itself (its worker failed to start) stays closed (``LocalCluster.scale``
+#: does not revive it), so such a cluster may never get a worker again, and Dask would wait for
+#: one forever. A batch on an existing scheduler (``scheduler=``, or a client of a remote
+#: cluster) waits as Dask does: its workers may still be coming (an adaptive cluster, a job queue).
+NO_WORKER_SECONDS = 60.0
 
 #: Environment of the local cluster's workers: no multi-threaded Eigen in XLA's kernels (Dask
 #: already sets OMP/MKL/OpenBLAS to one thread in the processes it starts). No XLA flag bounds
@@ -328,47 +337,89 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             retried = set()  # ids of the items already run again alone after a worker loss
             suspects: list = []  # (item, again) waiting to run alone, one at a time
             alone: set = set()  # the suspect run in flight (at most one)
-            for completed in running.batches():
-                ready = [future for future in completed if future.status == "finished"]
-                gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
-                for future in completed:
-                    group = futures.pop(future)
-                    alone.discard(future)
-                    try:
-                        done = gathered[future] if future in gathered else future.result()
-                    except Exception as error:  # KilledWorker, a lost scheduler
-                        # One item may be what kills workers, and Dask also counts a death
-                        # against the tasks queued on that worker (a task waiting behind the bad
-                        # one is given up with it). So each item of a lost group, and once more a
-                        # lone item lost for the first time, runs again on its own, and these
-                        # suspects run one at a time (two of them queued on one worker had an
-                        # innocent one given up with a bad one in CI): only an item that kills
-                        # workers every time fails (items already written are found and
-                        # reported, not fitted again).
-                        again = [item for item in group if len(group) > 1 or item.id not in retried]
-                        if again:
-                            for item in again:
-                                if len(group) == 1:
-                                    retried.add(item.id)
-                                suspects.append((item, len(group) == 1))
-                            done = []
-                        else:
-                            done = [failed_record(group[0].id, one_line(error))]
-                    if suspects and not alone:
-                        item, again_ = suspects.pop(0)
-                        single = submit([item], again=again_)
-                        futures[single] = [item]
-                        alone.add(single)
-                        running.add(single)
-                    for record in done:
-                        records[record["id"]] = record
-                        report(record)
-                    future.release()
+            try:
+                for completed in _completed(running, session):
+                    ready = [future for future in completed if future.status == "finished"]
+                    gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
+                    for future in completed:
+                        group = futures.pop(future)
+                        alone.discard(future)
+                        try:
+                            done = gathered[future] if future in gathered else future.result()
+                        except Exception as error:  # KilledWorker, a lost scheduler
+                            # One item may be what kills workers, and Dask also counts a death
+                            # against the tasks queued on that worker (a task waiting behind the bad
+                            # one is given up with it). So each item of a lost group, and once more a
+                            # lone item lost for the first time, runs again on its own, and these
+                            # suspects run one at a time (two of them queued on one worker had an
+                            # innocent one given up with a bad one in CI): only an item that kills
+                            # workers every time fails (items already written are found and
+                            # reported, not fitted again).
+                            again = [item for item in group if len(group) > 1 or item.id not in retried]
+                            if again:
+                                for item in again:
+                                    if len(group) == 1:
+                                        retried.add(item.id)
+                                    suspects.append((item, len(group) == 1))
+                                done = []
+                            else:
+                                done = [failed_record(group[0].id, one_line(error))]
+                        if suspects and not alone:
+                            item, again_ = suspects.pop(0)
+                            single = submit([item], again=again_)
+                            futures[single] = [item]
+                            alone.add(single)
+                            running.add(single)
+                        for record in done:
+                            records[record["id"]] = record
+                            report(record)
+                        future.release()
+            except _NoWorker as error:  # every item not yet recorded fails, with the reason
+                lost = [item for group in futures.values() for item in group] + [item for item, _ in suspects]
+                session.cancel(list(futures))
+                for item in lost:
+                    if item.id not in records:
+                        records[item.id] = failed_record(item.id, str(error))
+                        report(records[item.id])
     outdir.mkdir(exist_ok=True)
     _remove_leftovers(outdir, ids)
     ordered = [records[item_id] for item_id in ids]
     summary = write_summary(outdir, ordered, standard_errors=standard_errors)
     return BatchResult(records=ordered, outdir=outdir, summary=summary)
+
+
+def _completed(running, session):
+    """The batches of finished futures of ``running`` (an ``as_completed``), as its
+    ``batches()`` yields them; raises :class:`_NoWorker` when a cluster of this process has had
+    no worker for :data:`NO_WORKER_SECONDS` while futures are pending.
+
+    Polls every 50 ms (``as_completed`` has no wait with a timeout); the workers are counted
+    once a second.
+    """
+    local = getattr(session, "cluster", None) is not None
+    since, counted = None, 0.0
+    while True:
+        batch = running.next_batch(block=False)
+        if batch:
+            since = None
+            yield batch
+            continue
+        if running.is_empty():
+            return
+        now = time.monotonic()
+        if local and now - counted >= 1.0:
+            counted = now
+            if session.nthreads():
+                since = None
+            elif since is None:
+                since = now
+            elif now - since >= NO_WORKER_SECONDS:
+                raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
+        time.sleep(0.05)
+
+
+class _NoWorker(Exception):
+    """The cluster of this process has had no worker for :data:`NO_WORKER_SECONDS`."""
 
 
 def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
