@@ -186,13 +186,12 @@ def cue_status(model: str, light_count: int, highlights: str, view, count: int):
     highlights : {"auto", "off"}
     view : (3,) float or None
     count : int
-        Number of images N (the shapes of the skipped result's ``found`` (N,) and ``directions`` (N, 3)).
+        Images N: the skipped result's ``found`` is (N,), its ``directions`` (N, 3).
     """
     if model != "directional" or int(light_count) != 1 or highlights != "auto":
         return False, None
     if view is None:
-        return False, Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), float("nan"),
-                                 NO_VIEW)
+        return False, Highlights(False, np.zeros(count, bool), np.full((count, 3), np.nan), np.eye(3), np.nan, NO_VIEW)
     return True, None
 
 
