@@ -335,15 +335,16 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             futures = dict(zip(submitted, groups))
             running = as_completed(futures, loop=session.loop)
             retried = set()  # ids of the items already run again alone after a worker loss
-            suspects: list = []  # (item, again) waiting to run alone, one at a time
-            alone: set = set()  # the suspect run in flight (at most one)
+            suspects: list = []  # items waiting to run alone, one at a time
+            alone = None  # the suspect run in flight
             try:
                 for completed in _completed(running, session):
                     ready = [future for future in completed if future.status == "finished"]
                     gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
                     for future in completed:
                         group = futures.pop(future)
-                        alone.discard(future)
+                        if future is alone:
+                            alone = None
                         try:
                             done = gathered[future] if future in gathered else future.result()
                         except Exception as error:  # KilledWorker, a lost scheduler
@@ -360,22 +361,21 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
                                 for item in again:
                                     if len(group) == 1:
                                         retried.add(item.id)
-                                    suspects.append((item, len(group) == 1))
+                                    suspects.append(item)
                                 done = []
                             else:
                                 done = [failed_record(group[0].id, one_line(error))]
-                        if suspects and not alone:
-                            item, again_ = suspects.pop(0)
-                            single = submit([item], again=again_)
-                            futures[single] = [item]
-                            alone.add(single)
-                            running.add(single)
+                        if suspects and alone is None:
+                            item = suspects.pop(0)
+                            alone = submit([item], again=item.id in retried)  # its second run alone
+                            futures[alone] = [item]
+                            running.add(alone)
                         for record in done:
                             records[record["id"]] = record
                             report(record)
                         future.release()
             except _NoWorker as error:  # every item not yet recorded fails, with the reason
-                lost = [item for group in futures.values() for item in group] + [item for item, _ in suspects]
+                lost = [item for group in futures.values() for item in group] + suspects
                 session.cancel(list(futures))
                 for item in lost:
                     if item.id not in records:
