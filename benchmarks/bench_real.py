@@ -22,30 +22,17 @@
    the seen normals, and each robust fit against least squares, with its adaptive tuning
    constant and tail excess (``result.robust_tuning``, ``result.tail_excess``). Target (issue
    11): robust never more than 5% worse than least squares, never a failure. ``--sums-only``
-   runs this section alone, ``--seeds 12,13`` picks the sums. Last run (2026-12-17, the
-   adaptive stage of invlight.fit._robust chosen on seed 11, then seeds 12 and 13 without
-   re-tuning, 5 sums each, 40 sums, no failure), robust ÷ least squares, Huber / Cauchy:
-   ball 0.870–0.923 / 0.862–0.921, reading 0.815–0.893 / 0.829–0.911, cat 1.013–1.018 /
-   1.026–1.031, bear 0.968–1.058 / 0.970–1.060: one bear sum over 5% (seed 12's third,
-   1.058 / 1.060), one at 1.047 / 1.048. Seed 11 (chosen on): ball 0.885–0.904 / 0.879–0.896,
-   reading 0.830–0.867 / 0.831–0.882, cat 1.013–1.017 / 1.026–1.030, bear 0.931–1.035 /
-   0.933–1.033 (at the 95%-efficiency constants alone: bear up to 1.078 / 1.095, cat 1.083 /
-   1.086). Fresh seeds 14 and 15 (2026-12-17, branch rb, the same code, 40 sums, no failure;
-   least squares × floor: ball 2.38–4.10, bear 3.35–6.19, cat 11.6–22.1, reading 18.8–29.4):
-   ball 0.877–0.909 / 0.869–0.904, reading 0.816–0.903 / 0.819–0.919, cat 1.013–1.018 /
-   1.026–1.033, bear 0.963–1.051 / 0.967–1.050 (✗: seed 14's fifth sum, 1.051 / 1.050; seed 15
-   up to 1.039 / 1.036). Diagnosis of the bear (invlight.fit._robust,
-   "Known limit"): the pixels trimmed below the fit are mostly cast shadows and the rim, and least
-   squares without the true cast shadows (from the calibrated lamps) is 1.10× worse: their
-   darkening offsets the interreflections around them, so least squares wins by a cancellation
-   no residual rule can see. Tried and reverted (commit a2e6da4): residuals judged against the
-   SH of the normal up to l = 4, the 9 terms by least squares under those weights; seeds 11–15,
-   robust ÷ least squares, Huber / Cauchy: ball 0.851–0.907 / 0.846–0.905, reading
-   0.798–0.893 / 0.818–0.918, cat 1.019–1.027 / 1.029–1.040, bear 0.961–1.053 / 0.968–1.059 (bear
-   seed 12's third 1.036 / 1.042, seed 14's fifth 1.053 / 1.059 ✗). Not implemented, measured
-   in numpy only (invlight.fit._robust, "Not implemented"): the same σ and c, residuals judged
-   against l ≤ 4 at c σ: every sum of seeds 11–17 under 1.05 (bear up to 1.023 / 1.037, ball
-   0.857–0.920 / 0.848–0.914, cat up to 1.019 / 1.036, reading 0.809–0.906 / 0.834–0.930).
+   runs this section alone, ``--seeds 12,13`` picks the sums. Last run (2026-12-17, 11:45–12:10,
+   with the judged stage of invlight.fit._robust: weights judged against an order-4 fit; seeds
+   11–17, 5 sums each, 35 per object, no failure; seeds 16 and 17 not looked at before the rule
+   was chosen), robust ÷ least squares, Huber / Cauchy: ball 0.857–0.920 / 0.848–0.914, bear
+   0.967–1.023 / 0.973–1.037, cat 1.012–1.019 / 1.025–1.036, reading 0.809–0.906 / 0.834–0.930:
+   every sum within 5% ✓ (least squares × floor: ball 2.05–4.21, bear 2.62–6.75, cat 9.3–22.1,
+   reading 15.4–34.1). These are the float64 numpy re-run's figures to the third digit. Before
+   the judged stage (the adaptive stage alone, seeds 11–15): bear up to 1.058 / 1.060 (seed 12's
+   third sum) and 1.051 / 1.050 (seed 14's fifth) ✗; at the 95%-efficiency constants alone bear
+   up to 1.078 / 1.095, cat 1.083 / 1.086. Why the rule (the cast shadows and interreflections
+   of the bear, the 9-term truncation on the rim): invlight.fit._robust's docstring.
 
 3. Shared albedo (``--albedo-estimate``): each object's photos together,
    ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional

@@ -5,7 +5,10 @@ code: start from least squares, σ = 1.4826 × median |r| per channel (at least 
 |value|), iterate the IRLS weights of the loss to convergence in float64, re-estimate σ from the
 robust residuals once, iterate again; then the adaptive stage: Gervini & Yohai's tail excess d
 and cutoff t of the residuals (a direct loop over the sorted |r|/σ), the tuning constant raised
-to max(c, t) (Huber) or max(c, 2t) (Cauchy), iterate again with σ kept.
+to max(c, t) (Huber) or max(c, 2t) (Cauchy), iterate again with σ kept; then the judged stage:
+the same IRLS at that c σ over all polynomials of the normal of degree ≤ 4 (on the sphere the
+span of the SH up to l = 4), from their least-squares fit, and the 9 terms fitted by weighted
+least squares under the loss's weights of its residuals.
 """
 
 from __future__ import annotations
@@ -27,29 +30,37 @@ def irls_oracle(values, normals, robust):
     design = eq3_exact(normals) * A_HAT / math.pi
     values = np.asarray(values, np.float64)
     floor = 1e-4 * np.mean(np.abs(values))
-    coeffs = np.linalg.lstsq(design, values, rcond=None)[0]
 
-    def iterate(coeffs, sigma, tuning):
+    def loss_weights(basis, coeffs, sigma, tuning):
+        u = np.abs(values - basis @ coeffs) / sigma
+        if robust == "cauchy":
+            return 1.0 / (1.0 + (u / tuning) ** 2)
+        return np.minimum(1.0, tuning / np.maximum(u, 1e-30))
+
+    def weighted(basis, weights):  # per channel, least squares of √w rows (any rank)
+        return np.stack([np.linalg.lstsq(np.sqrt(weights[:, c, None]) * basis,
+                                         np.sqrt(weights[:, c]) * values[:, c], rcond=1e-10)[0]
+                         for c in range(values.shape[1])], 1)
+
+    def iterate(basis, coeffs, sigma, tuning):
         for _ in range(2000):
-            u = np.abs(values - design @ coeffs) / sigma
-            if robust == "cauchy":
-                weights = 1.0 / (1.0 + (u / tuning) ** 2)
-            else:
-                weights = np.minimum(1.0, tuning / np.maximum(u, 1e-30))
-            new = np.stack([np.linalg.solve(design.T @ (weights[:, c, None] * design),
-                                            design.T @ (weights[:, c] * values[:, c])) for c in range(values.shape[1])], 1)
-            done = np.max(np.abs(new - coeffs)) < 1e-12 * np.max(np.abs(new))
+            new = weighted(basis, loss_weights(basis, coeffs, sigma, tuning))
+            done = np.max(np.abs(basis @ (new - coeffs))) < 1e-12 * np.max(np.abs(basis @ new))
             coeffs = new
             if done:
                 return coeffs
         return coeffs
 
+    coeffs = np.linalg.lstsq(design, values, rcond=None)[0]
     for _ in range(2):
         sigma = np.maximum(MAD_TO_SIGMA * np.median(np.abs(values - design @ coeffs), axis=0), floor)
-        coeffs = iterate(coeffs, sigma, TUNING[robust])
+        coeffs = iterate(design, coeffs, sigma, TUNING[robust])
     cutoff = np.array([tail_cutoff(u) for u in (np.abs(values - design @ coeffs) / sigma).T])
     tuning = np.maximum(TUNING[robust], cutoff if robust == "huber" else 2 * cutoff)
-    return iterate(coeffs, sigma, tuning)
+    x, y, z = (normals / np.linalg.norm(normals, axis=-1, keepdims=True)).T  # the span needs |n| = 1
+    polynomials = np.stack([x**a * y**b * z**c for a in range(5) for b in range(5 - a) for c in range(5 - a - b)], 1)
+    smooth = iterate(polynomials, np.linalg.lstsq(polynomials, values, rcond=1e-10)[0], sigma, tuning)
+    return weighted(design, loss_weights(polynomials, smooth, sigma, tuning))
 
 
 def tail_cutoff(u, start=2.5):
@@ -83,7 +94,8 @@ def painted_sphere_with_highlights(seed, size=64):
 @pytest.mark.slow  # one float32 Cauchy program (with its Huber fallback): ~10 s to compile on 2 cores
 def test_float32_robust_fit_stops_at_the_oracle_in_few_steps():
     """Five float32 Cauchy fits of 3228 pixels each (one compiled program) meet the oracle to
-    1e-5 of the largest coefficient in ≤ 20 IRLS steps (two rounds). With the stopping test
+    1e-5 of the largest coefficient in ≤ 30 IRLS steps (two rounds, the adaptive stage and the
+    judged stage's order-4 fit: measured 20–23 in all; 9–20 before the judged stage). With the stopping test
     atol + rtol |L| per coefficient (float32: 1e-7 + 1e-5 |L|), measured before the change,
     these took 17–58 steps (43, 24, 17, 21, 58): the zero coefficients jitter at float32
     rounding, above 1e-7; on DiLiGenT's cat (45 000 pixels) every such fit ran out of steps."""
@@ -96,7 +108,7 @@ def test_float32_robust_fit_stops_at_the_oracle_in_few_steps():
         error = np.max(np.abs(np.asarray(result.coeffs, np.float64) - reference)) / np.max(np.abs(reference))
         assert error < 1e-5, (seed, error)
         steps.append(int(result.iterations))
-    assert max(steps) <= 20, steps
+    assert max(steps) <= 30, steps
 
 
 def lamp_and_ambient(outliers: bool):

@@ -35,7 +35,10 @@ def noisy_multiview(size=12, seed=0):
 ], ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "plain")
 def test_unshadowed_transfer_equals_the_normals_fit(options):
     """T = Â_l Y_lm(n) (of order 3: the 7 extra entries must not enter) gives the normals fit
-    to 1e-9 relative in float64: coefficients, standard errors, RMS, conditioning, coverage."""
+    to 1e-9 relative in float64: coefficients, standard errors, RMS, conditioning, coverage.
+    A robust fit's judged stage needs the normals' SH of degrees 3 and 4: given the transfer
+    alone, the adaptive stage's fit is returned, which differs from the normals fit (by 3.9e-5 of
+    the largest coefficient here, measured); given both, it is the normals fit."""
     with jax.enable_x64(True):
         images, normals = noisy_multiview()
         transfer = np.asarray(unshadowed_transfer(normals, order=3))
@@ -43,7 +46,9 @@ def test_unshadowed_transfer_equals_the_normals_fit(options):
         shadowed = fit_lighting(images, None, transfer=transfer, **options)
         both = fit_lighting(images, normals, transfer=transfer, **options)
         assert np.all(np.asarray(shadowed.success))
-        for result in (shadowed, both):
+        if options.get("robust"):
+            assert 1e-9 < relative(shadowed.coeffs, plain.coeffs) < 1e-3
+        for result in (both,) if options.get("robust") else (shadowed, both):
             for field in ("coeffs", "standard_errors", "rms", "condition_number", "variance_inflation"):
                 assert relative(getattr(result, field), getattr(plain, field)) < 1e-9, field
             assert np.array_equal(np.asarray(result.pixels_used), np.asarray(plain.pixels_used))

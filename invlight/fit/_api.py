@@ -17,7 +17,7 @@ from invlight.fit._vocabulary import FitThresholds
 from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._parametric import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
-from invlight.fit._design import design_terms, sphere_grid_design
+from invlight.fit._design import design_terms, judge_design, sphere_grid_design
 from invlight.fit._inputs import (
     albedo_mask, check_exposure, check_exposure_inputs, check_fit_inputs, check_image_values, check_options, check_light_order, input_layout, is_traced, selectable_pixels,
     to_jax, used_pixels, valid_transfer)
@@ -458,23 +458,28 @@ def fit_body(images, normals, mask, saturated, albedo, config: FitConfig, transf
     weights = weights.astype(images.dtype)
     if config.exposure == "per-image":
         return solve_exposure_censored(values, weights, basis, albedo, config)
+    # A robust fit's weights are judged against the SH up to l = 4 (_robust.judged_least_squares);
+    # with a transfer, its 9 columns and the normals' degrees 3 and 4, when the normals are given.
+    judged = config.robust != "none" and normals is not None and basis.shape[-1] == 9
+    judge = judge_design(basis, normals) if judged and normals.shape[:-1] == basis.shape[:-1] else None
     if config.per_image:
         albedo_axis = 0 if config.albedo_layout[0] > 1 else None
         basis_axis = 0 if config.per_image_normals else None
         solve = jax.vmap(
-            lambda v, w, b, a: solve_censored(v[None], w[None], b, a[None], config),
-            in_axes=(0, 0, basis_axis, albedo_axis),
+            lambda v, w, b, a, j: solve_censored(v[None], w[None], b, a[None], config, j),
+            in_axes=(0, 0, basis_axis, albedo_axis, None if judge is None else basis_axis),
         )
         albedo_one = albedo if albedo_axis is not None else albedo[0]
-        return solve(values, weights, basis, albedo_one)
+        return solve(values, weights, basis, albedo_one, judge)
     if config.per_image_normals:
         # One joint problem over all pixels of all images: stack them as one image.
         values = values.reshape(1, count * pixels, channels)
         weights = weights.reshape(1, count * pixels)
         basis = basis.reshape(count * pixels, basis.shape[-1])
+        judge = None if judge is None else judge.reshape(count * pixels, judge.shape[-1])
         if config.albedo_layout[1] > 1 or config.albedo_layout[0] > 1:
             albedo = jnp.broadcast_to(albedo, (count, pixels, albedo.shape[-1])).reshape(1, count * pixels, -1)
-    return solve_censored(values, weights, basis, albedo, config)
+    return solve_censored(values, weights, basis, albedo, config, judge)
 
 
 #: The fitted program. ``fit_lighting`` calls :data:`fit_jit_fast` (the same program compiled

@@ -85,6 +85,14 @@ def design_terms(normals):
     return [float(k) * term for k, term in zip(kernel, terms)], valid
 
 
+def judge_design(design, normals, order: int = 4):
+    """The judged stage's basis (:func:`invlight.fit._robust.judged_least_squares`): the
+    (..., 9) ``design`` of ``normals`` (..., 3) followed by the SH of degrees 3 … ``order`` of
+    the unit normals (+z on background, as :func:`design_terms`): (..., (order + 1)²)."""
+    unit, _ = safe_unit_normals(normals)
+    return jnp.concatenate([design, sh.sh_basis(unit, order=order)[..., design.shape[-1]:]], axis=-1)
+
+
 @lru_cache(maxsize=None)
 def monomial_scales() -> tuple:
     """c_k with column k of the design = c_k q_k for the q_k of :func:`monomials`."""

@@ -24,6 +24,7 @@ from invlight.fit._robust import (
     MAD_TO_SIGMA,
     adaptive_tuning,
     gaussian_tail_excess,
+    judged_least_squares,
     reweighted_least_squares,
     robust_weights,
     weighted_median_abs,
@@ -31,19 +32,21 @@ from invlight.fit._robust import (
 from invlight.fit._statistics import assemble_result, sandwich_scores
 
 
-def solve_censored(values, weights, basis, albedo, config) -> FitResult:
+def solve_censored(values, weights, basis, albedo, config, judge=None) -> FitResult:
     """:func:`solve`, and with a clip level a second solve without the pixels near it."""
-    first = solve(values, weights, basis, albedo, config)
+    first = solve(values, weights, basis, albedo, config, judge)
     if config.clip_level is None:
         return first
     prediction = jnp.broadcast_to(albedo, albedo.shape[:2] + (values.shape[-1],)) * (basis @ first.coeffs)[None]
-    return solve(values, weights * below_clip(prediction, first.rms, config), basis, albedo, config)
+    return solve(values, weights * below_clip(prediction, first.rms, config), basis, albedo, config, judge)
 
 
-def solve(values, weights, design, albedo, config) -> FitResult:
+def solve(values, weights, design, albedo, config, judge=None) -> FitResult:
     """One problem: values (N, M, C), weights (N, M), design (M, K), albedo (Na, Ma, C or 1).
 
-    K = 9 columns for order-2 light, (L + 1)² for a shadow-aware fit of order-L light."""
+    K = 9 columns for order-2 light, (L + 1)² for a shadow-aware fit of order-L light. ``judge``
+    (M, 25), the SH of the normal up to l = 4 (the 9 design columns first), or None: a robust
+    fit without the non-negativity prior ends with :func:`invlight.fit._robust.judged_least_squares`."""
     dtype = values.dtype
     size = design.shape[-1]
     channels = values.shape[-1]
@@ -149,6 +152,14 @@ def solve(values, weights, design, albedo, config) -> FitResult:
             total_steps = total_steps + jnp.where(converged, 0, huber_steps)
             fallback = jnp.where(use_huber, 1, fallback)
         coeffs = jnp.where(fallback == 2, least_squares_coeffs, coeffs)
+        judged = None
+        if judge is not None and not config.nonnegative:
+            judged_coeffs, judged_weights, judged_status, steps = judged_least_squares(
+                values, weights, design, judge, albedo, sigma * tuning / nominal, n, config)
+            # Only after the loss's own adaptive fit converged; otherwise its fallback stands.
+            judged = (fallback == 0) & (judged_status == FitStatus.successful)
+            coeffs = jnp.where(judged, judged_coeffs, coeffs)
+            total_steps = total_steps + steps
         iterations = total_steps
     elif config.nonnegative or config.method == "levenberg-marquardt":
         coeffs, lm_status, steps = levenberg_marquardt(
@@ -168,6 +179,8 @@ def solve(values, weights, design, albedo, config) -> FitResult:
             huber_weights = robust_weights(residuals, (sigma * huber_tuning / HUBER_TUNING)[None, None, :], "huber")
             loss_weights = jnp.where(fallback == 1, huber_weights, loss_weights)
         loss_weights = jnp.where(fallback == 2, 1.0, loss_weights)
+        if judged is not None:
+            loss_weights = jnp.where(judged, judged_weights, loss_weights)
         tuning = jnp.where(fallback == 1, huber_tuning, tuning)
         outliers = jnp.abs(residuals) > tuning * sigma
         outlier_fraction = jnp.sum(weights[..., None] * outliers, axis=(0, 1)) / n

@@ -1,43 +1,39 @@
 """Robust losses (Huber, Cauchy): their IRLS weights, the residual scale, and the robust fit by
 iteratively reweighted least squares as an optimistix fixed point.
 
-Known limit (issue 11, measured 2026-12-17 on DiLiGenT's bear, weighted sums with the albedo
-unknown; float64 numpy re-runs of this module's stages, which reproduce the library's ratios to
-0.001). The adaptive fit stays up to 1.058 × (Huber) / 1.060 × (Cauchy) least squares' error of
-the irradiance (seed 12's third sum; seed 14's fifth 1.051 / 1.050). What it downweights there
-(green, 6.8% of 41 512 pixels beyond c σ = 2.67 σ, tail excess 7.1%; red and blue 4.0%, 4.3–4.4%):
-the pixels below the fit are two thirds cast shadows (a lamp facing the normal, n·ω > 0.2, whose
-own photo is below 0.3 × its Lambertian value) and 27–41% within 3 px of the silhouette; those
-above it are neither (≤ 7%). Weighting only the pixels below the fit gives 1.049 × least squares,
-only those above 1.009 ×. The cast shadows are rightly outliers of albedo × E(n), yet least
-squares *without* them (found from the calibrated lamps, 4.9% of the pixels) is 1.098 × worse
-(seed 14's fifth: 1.107 ×), and worse on the lit normals too (0.0579 → 0.0629): least squares
-is good there because the shadows' darkening (−13% of the mean) offsets the brightening of the
-lit pixels around them (+3.3% within 5 px: interreflections in the concavities), a bias this
-model does not describe. No rule on the residuals' distribution can tell that cancellation
-from an outlier. Tried and reverted: judging the residuals against the SH of the normal up to
-l = 4 (the next irradiance band, so that the 9-term truncation misfit on the rim is not
-trimmed) and fitting the 9 terms by least squares under those weights: bear seed 12 0.970–1.036
-/ 0.981–1.042, ball better by ≈ 0.015, but bear seed 14's fifth sum 1.053 / 1.059, the cat
-1.013–1.018 → 1.019–1.027 (Huber), and the synthetic lamp + ambient misfit (tests/
-test_fit_robust.py) 1.076 × least squares for Cauchy: the order-4 fit shrinks σ, and the
-clamped cosine's l ≥ 6 misfit then sits in the tail.
-Not implemented, the next step (measured only by a float64 numpy re-run of these stages, not in
-the repository): keep this module's stages and their σ and c as they are, then judge each
-pixel's residual against an IRLS fit of the SH up to l = 4 at that same c σ, and fit the 9 terms
-by least squares under those weights (σ is not re-estimated from the smaller order-4 residuals,
-which is what broke the reverted try). Robust ÷ least squares, seeds 11–17 (5 sums each; seeds
-16 and 17 not looked at before), Huber / Cauchy, the current stages in brackets: bear
-0.967–1.023 / 0.973–1.037 (0.931–1.058 / 0.933–1.060), ball 0.857–0.920 / 0.848–0.914
-(0.856–0.923 / 0.847–0.921), cat 1.012–1.019 / 1.025–1.036 (1.013–1.018 / 1.026–1.036),
-reading 0.809–0.906 / 0.834–0.930 (0.786–0.903 / 0.796–0.919): every sum
-under 1.05, the reading figure's advantage a little smaller. On the synthetic lamp + ambient
-of tests/test_fit_robust.py it gives least squares' 3.58% (the current stages 3.68% / 3.70%)
-and keeps 3.78% / 3.63% with the highlights (least squares 9.6%).
+Why the last, judged stage (:func:`judged_least_squares`; issue 11, measured 2026-12-17 on
+DiLiGenT's bear, weighted sums with the albedo unknown). Without it the adaptive fit was up to
+1.058 × (Huber) / 1.060 × (Cauchy) least squares' error of the irradiance (seed 12's third sum;
+seed 14's fifth 1.051 / 1.050). What it downweighted there (green, 6.8% of 41 512 pixels beyond
+c σ = 2.67 σ, tail excess 7.1%): below the fit two thirds cast shadows (a lamp facing the normal,
+n·ω > 0.2, whose own photo is below 0.3 × its Lambertian value) and 27–41% within 3 px of the
+silhouette; above it neither (≤ 7%). The cast shadows are rightly outliers of albedo × E(n), yet
+least squares *without* them (found from the calibrated lamps, 4.9% of the pixels) is 1.098 ×
+worse, and worse on the lit normals too (0.0579 → 0.0629): the shadows' darkening (−13% of the
+mean) offsets the brightening of the lit pixels around them (+3.3% within 5 px:
+interreflections in the concavities), a bias this model does not describe, and no rule on the
+residuals' distribution alone can tell that cancellation from an outlier. What changes the
+verdict is what the residuals are judged against: the 9-term residuals hold the clamped
+cosine's l = 4 part (largest on the rim, where the silhouette pixels were), which is signal the
+9 terms cannot fit, not an outlier. Judged against an order-4 fit at the same c σ, and the 9
+terms then fitted by least squares under those weights, seeds 11–17 (35 sums per object; 16
+and 17 not looked at before the rule was chosen), robust ÷ least squares, Huber / Cauchy, the
+stages before in brackets: bear 0.967–1.023 / 0.973–1.037 (0.931–1.058 / 0.933–1.060), ball
+0.857–0.920 / 0.848–0.914 (0.856–0.923 / 0.847–0.921), cat 1.012–1.019 / 1.025–1.036,
+reading 0.809–0.906 / 0.834–0.930 (0.786–0.903 / 0.796–0.919): every sum within 5%, the
+library's figures (bench_real.py --sums-only) equal to a float64 numpy re-run's to 0.001. Tried and reverted before: fitting the 9 terms' weights with σ
+re-estimated from the order-4 residuals (bear seed 14's fifth 1.053 / 1.059, and the synthetic
+lamp + ambient misfit of tests/test_fit_robust.py 1.076 × least squares for Cauchy: the
+smaller σ put the clamped cosine's l ≥ 6 misfit in the tail). Not with the non-negativity
+prior, nor with a transfer given without the normals (the adaptive fit stands); with a transfer
+and the normals, the judge is the transfer's 9 columns and the normals' degrees 3 and 4.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 import jax.scipy.special as special
 
@@ -211,3 +207,56 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
         step, solver, coeffs / size, args=None, max_steps=config.max_steps, throw=config.throw
     )
     return solution.value * size, from_optimistix(solution.result), solution.stats["num_steps"]
+
+
+#: The highest SH degree of the judged stage's smooth fit (:func:`judged_least_squares`).
+JUDGE_ORDER = 4
+
+
+def judged_least_squares(values, weights, design, judge, albedo, sigma, n, config):
+    """The judged stage: the 9 terms by least squares under weights judged against order 4.
+
+    With c σ the adaptive stage's (``sigma``, (C,), already stretched by c / c₀), the pixels'
+    weights are the loss's IRLS weights of the residuals from an IRLS fit of the SH of the normal
+    up to l = 4 (``judge`` (M, 25): the next irradiance band, the 9-term design's columns
+    first), started from its least-squares fit, at that same c σ; the 9 terms (``design``
+    (M, 9)) are then fitted by weighted least squares under those weights, fixed. So the
+    truncation misfit of the clamped cosine (its l = 4 part, largest on the rim) is not judged
+    an outlier, and the weights are not re-fitted against the 9-term residuals that they bias.
+    σ is not re-estimated from the smaller order-4 residuals (that shrinks c σ and put the
+    misfit of l ≥ 6 in the tail: see the module's "Known limit"). values (N, M, C), weights
+    (N, M), albedo broadcastable to values. Returns the (9, C) coefficients, the loss weights
+    (N, M, C) in (0, 1], the order-4 IRLS status and its steps. Without the non-negativity
+    prior (the caller keeps the adaptive fit then).
+    """
+    dtype = values.dtype
+    ridge = config.ridge * n
+    full_albedo = jnp.broadcast_to(albedo, values.shape)
+
+    def weighted_fit(basis, omega, start=None):
+        """argmin Σ ω r² (+ ridge) over (M, K) ``basis``, omega (N, M, C): (K, C), refined
+        twice in residual form (float32 keeps its digits as in the IRLS steps)."""
+        matrix = gram_matrix(basis, jnp.sum(omega * full_albedo**2, axis=0))
+        jacobi, system = jacobi_scaled(matrix + ridge * jnp.eye(basis.shape[-1], dtype=dtype))
+        coeffs = jnp.zeros((basis.shape[-1], values.shape[-1]), dtype) if start is None else start
+        for _ in range(3 if start is None else 2):
+            residuals = values - full_albedo * (basis @ coeffs)[None]
+            gradient = (basis.T @ jnp.sum(omega * full_albedo * residuals, axis=0)).T - ridge * coeffs.T
+            coeffs = coeffs + (jacobi * cholesky_solve(system, jacobi * gradient)).T
+        return coeffs
+
+    # Whitened: on the half of the sphere one view sees, the SH up to l = 4 are nearly dependent
+    # (condition ~1e3 on DiLiGenT's bear, 1e6 for their Gram matrix), and float32 IRLS steps
+    # jittered by 1e-3 of the largest coefficient, never converging. B V S⁻¹ (from the SVD of
+    # the used rows) spans the same functions with orthonormal columns; its fits are the same
+    # (it converges in ~6 steps), so the basis change carries no gradient.
+    rows = jnp.sqrt(jnp.sum(weights, axis=0))[:, None] * judge
+    _, singular, right = jnp.linalg.svd(rows, full_matrices=False)
+    whitening = jax.lax.stop_gradient(right.T / jnp.maximum(singular, 1e-6 * singular[0]))
+    judge = judge @ whitening
+    plain = jnp.broadcast_to(weights[..., None], values.shape).astype(dtype)
+    start = weighted_fit(judge, plain)
+    smooth, status, steps = reweighted_least_squares(
+        start, values, weights, judge, albedo, sigma, None, None, n, dataclasses.replace(config, nonnegative=False))
+    loss_weights = robust_weights(values - full_albedo * (judge @ smooth)[None], sigma[None, None, :], config.robust)
+    return weighted_fit(design, weights[..., None] * loss_weights), loss_weights, status, steps
