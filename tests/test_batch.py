@@ -313,6 +313,44 @@ def test_task_sizes_shrink_at_the_end_only():
     assert batch.task_sizes(200, 8, 2) == [8] * 21 + [8, 6, 5, 4, 3, 2, 1, 1, 1, 1]
 
 
+def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeypatch):
+    """While more tasks are pending than the cluster has threads, the batch polls for finished
+    ones every GATHER_SECONDS (those of one poll share one gather, a round trip through the
+    scheduler to the workers); with no more queued, within 50 ms of each finishing."""
+    import invlight.batch._run as run
+
+    monkeypatch.setattr(run, "GATHER_SECONDS", 0.15)
+
+    class Running:  # as_completed's calls in _completed: a task finishes at every third poll
+        def __init__(self, tasks):
+            self.pending, self.polls = tasks, []
+
+        def next_batch(self, block):
+            self.polls.append((time.monotonic(), self.pending))
+            if len(self.polls) % 3 or not self.pending:
+                return []
+            self.pending -= 1
+            return ["a finished future"]
+
+        def is_empty(self):
+            return self.pending == 0
+
+        def count(self):
+            return self.pending
+
+    running = Running(4)
+    batches = list(run._completed(running, session=object(), threads=2))  # no .cluster: not local
+    assert len(batches) == 4
+    # the gaps after an empty poll, by the tasks pending then (each poll that found one is
+    # followed at once by another)
+    gaps = [(later - earlier, pending) for (earlier, pending), (later, _) in zip(running.polls, running.polls[1:])
+            if later - earlier > 0.01]
+    busy = [gap for gap, pending in gaps if pending > 2]
+    last = [gap for gap, pending in gaps if pending <= 2]
+    assert busy and all(gap >= 0.15 for gap in busy), gaps
+    assert last and all(gap < 0.12 for gap in last), gaps
+
+
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
     """Groups of 3 items per task: every item its own record (a bad one failed, the others
     ok), its own file, in manifest order; the items of a group ran on one worker, in order."""

@@ -215,6 +215,15 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
         cluster.close()
 
 
+#: Seconds between two gathers of finished tasks' records while more tasks are pending than the
+#: cluster has threads (then the last ones are fetched within 50 ms of finishing). Each gather is
+#: a round trip from the client through the scheduler to every worker holding a result, and the
+#: finished tasks of one poll share it: gathered at once every 50 ms (each task alone), a task
+#: cost the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every
+#: 0.2 s ~5 and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this
+#: pace.
+GATHER_SECONDS = 0.25
+
 #: The most items one Dask task runs (:func:`items_per_task`).
 MAX_ITEMS_PER_TASK = 8
 
@@ -338,7 +347,7 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             suspects: list = []  # items waiting to run alone, one at a time
             alone = None  # the suspect run in flight
             try:
-                for completed in _completed(running, session):
+                for completed in _completed(running, session, threads=threads):
                     ready = [future for future in completed if future.status == "finished"]
                     gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
                     for future in completed:
@@ -388,13 +397,14 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     return BatchResult(records=ordered, outdir=outdir, summary=summary)
 
 
-def _completed(running, session):
+def _completed(running, session, *, threads: int = 1):
     """The batches of finished futures of ``running`` (an ``as_completed``), as its
     ``batches()`` yields them; raises :class:`_NoWorker` when a cluster of this process has had
     no worker for :data:`NO_WORKER_SECONDS` while futures are pending.
 
-    Polls every 50 ms (``as_completed`` has no wait with a timeout); the workers are counted
-    once a second.
+    Polls every :data:`GATHER_SECONDS` while more futures are pending than the cluster's
+    ``threads`` (every worker busy, more queued), every 50 ms after (``as_completed`` has no
+    wait with a timeout); the workers are counted once a second.
     """
     local = getattr(session, "cluster", None) is not None
     since, counted = None, 0.0
@@ -415,7 +425,7 @@ def _completed(running, session):
                 since = now
             elif now - since >= NO_WORKER_SECONDS:
                 raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
-        time.sleep(0.05)
+        time.sleep(GATHER_SECONDS if running.count() > threads else 0.05)
 
 
 class _NoWorker(Exception):
