@@ -225,17 +225,19 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
 GATHER_SECONDS = 0.25
 
 #: The most items one Dask task runs (:func:`items_per_task`).
-MAX_ITEMS_PER_TASK = 8
+MAX_ITEMS_PER_TASK = 16
 
 
 def items_per_task(items: int, workers: int) -> int:
     """How many items each Dask task of a batch runs: ``items / (8 × workers)``, between 1 and
     :data:`MAX_ITEMS_PER_TASK`.
 
-    A task costs the worker's event loop, the scheduler and the client about 10 ms of CPU
-    (measured on 2 cores), a fifth of a 256 × 256 fit: grouped, that cost is shared. At least 8
-    tasks per worker keep the workers evenly busy to the end (a task is not split), and a
-    group of at most 8 keeps the progress bar moving; small batches run one item per task.
+    A task costs the event loops of the calling process (scheduler, nannies, client) and of its
+    worker ~15–20 ms of CPU together (measured on 2 cores, 256 × 256 fits: 3.2–4.7 ms per item
+    in 8-item tasks, 2.7–3.3 in 16-item ones), more than half a 256 × 256 fit (~28 ms):
+    grouped, that cost is shared. At least 8 tasks per worker keep the workers evenly busy to
+    the end (a task is not split, and the last ones are smaller, :func:`task_sizes`); a group
+    of at most 16 keeps the progress bar moving; small batches run one item per task.
     """
     return max(1, min(MAX_ITEMS_PER_TASK, items // (8 * max(1, workers))))
 
