@@ -29,6 +29,25 @@ nannies, client) 2.3 ms of CPU per item, the workers ~2 ms per item more than th
 run inside a worker process; at 28 ms of serial work per item the 2 cores then give at most
 about 1.75×.
 
+Where the CPU goes, per process and per thread (2026-12-17, 11:20–11:56, psutil; 2 cores
+loaded by other jobs, load 4–7, so wall times and single runs mean little): a worker's task
+thread does a loop's work at the loop's cost (the same loop run as one task in each worker:
+its task thread and XLA's execution thread, ~3–4 ms per item, cost what a batch's do, within
+the load's noise). Beyond that are the event loops, the calling process's (scheduler,
+nannies, client) and the workers' main threads: ~15–20 ms of CPU per Dask task together, and
+~13 ms per second (calling process) and ~6 (each worker) when idle. 50-ms tasks that do
+nothing (60, medians of 3): 9.8 ms (calling) + 7.2 ms (worker) per task with each gathered
+alone, 5.5 + 5.2 gathered every 0.2 s; Dask's work stealing off, or the client fetching from
+the workers directly (``direct_to_workers``): no measurable change, so both stay at Dask's
+defaults. Changed: the records of finished tasks are gathered every 0.25 s while tasks are
+queued (``invlight.batch._run.GATHER_SECONDS``), and tasks run up to 16 items (12 for 200
+items: 24 tasks instead of 31). 200 items, the schedule before and after alternated on one
+cluster, medians of 4: event loops 4.05 → 3.10 ms of CPU per item (calling process 2.20 →
+1.65), all processes 30.0 → 28.8 ms per item (the task threads' own cost moved by 20–24 ms
+with the load in the same runs). Not explained: the loop run inside a pinned worker cost 0–5
+ms per item more than in this process (whose XLA runs ~1–2 ms of Eigen work per item on the
+second core) in runs at load 6–7; an idle machine should say whether that gap is real.
+
 Earlier (2026-12-17, 64 items, 4 per task, 2 cores at load 5–6 from other work: the wall
 ratio means little there), after the summed solver took over 256² fits (SUMMED_PIXELS 4096, its
 sandwich over all pixels fixed): 35.0 / 24.3 items/s in the loop, 17.0 / 18.7 on the workers
@@ -48,8 +67,9 @@ checks got cheaper). Earlier: idle 2 cores, 8 per task, 1.40×; one item per tas
 CPU per item 80 ms against 67 ms (pinned workers share their one core with the other jobs while
 the loop's process may run on either: a loaded machine says little about this ratio).
 
-Items are grouped per Dask task (:func:`invlight.batch.items_per_task`: 8 for 200 items on 2
-workers); ``--items-per-task 1`` gives every item its own task, for comparison.
+Items are grouped per Dask task (:func:`invlight.batch.items_per_task`: 12 for 200 items on 2
+workers, 8 before 2026-12-17 11:50); ``--items-per-task 1`` gives every item its own task, for
+comparison.
 
 Run: ``python benchmarks/bench_batch.py [ITEMS] [--quick] [--unpinned] [--items-per-task N]``
 (from the repository; default 200 items; ``--quick``: 20, a check that it runs end to end in
@@ -124,23 +144,25 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
             batches = []
             for repeat in range(repeats):
                 cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
+                own = time.process_time()  # this process: the scheduler, the nannies, the client
                 timed = time.perf_counter()
                 result = batch.fit_batch(items, folder / f"batch{repeat}", client=client,
                                          items_per_task=items_per_task)
                 parallel = time.perf_counter() - timed
-                batches.append((parallel, sum(client.run(time.process_time).values()) - sum(cpu.values())))
+                batches.append((parallel, sum(client.run(time.process_time).values()) - sum(cpu.values()),
+                                time.process_time() - own))
                 assert result.count("ok") == count, result.failed[:3]
             affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
                 if hasattr(os, "sched_getaffinity") else "n/a"
         loop, loop_cpu = sorted(loops)[len(loops) // 2]
-        parallel, worker_cpu = sorted(batches)[len(batches) // 2]
+        parallel, worker_cpu, calling_cpu = sorted(batches)[len(batches) // 2]
         assert result.count("ok") == count, result.failed[:3]
         per_worker = {}
         for record in result.records:
             per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1
         print(f"{count} per-image fits of {SIZE}x{SIZE} from EXR files, {time.strftime('%H:%M UTC', time.gmtime())}")
         print(f"  {repeats} runs of each side, medians (all: loop {', '.join(f'{w:.2f}' for w, _ in loops)} s; "
-              f"batch {', '.join(f'{w:.2f}' for w, _ in batches)} s)")
+              f"batch {', '.join(f'{w:.2f}' for w, *_ in batches)} s)")
         print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
         group = items_per_task or batch.items_per_task(count, 2)
         print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}, "
@@ -150,7 +172,8 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
         # On a machine shared with other jobs the wall-time ratio says more about the load than
         # about the batch; CPU seconds per item say whether a worker does the loop's work at the
         # loop's cost (then, on 2 free cores, 2 workers give ~2x).
-        print(f"  CPU per item: loop {1000 * loop_cpu / count:.0f} ms, workers {1000 * worker_cpu / count:.0f} ms "
+        print(f"  CPU per item: loop {1000 * loop_cpu / count:.1f} ms, workers {1000 * worker_cpu / count:.1f} ms "
+              f"+ calling process {1000 * calling_cpu / count:.1f} ms "
               f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
         print(f"  cluster start {started:.1f} s, + first item per worker (imports, compile) {cold - started:.1f} s; "
               f"items per worker {sorted(per_worker.values())}")
@@ -166,7 +189,7 @@ if __name__ == "__main__":
     parser.add_argument("--quick", action="store_true", help="20 items: check that it runs end to end")
     parser.add_argument("--unpinned", action="store_true", help="workers not pinned to one core each")
     parser.add_argument("--items-per-task", type=int, default=None,
-                        help="items per Dask task (default: invlight.batch.items_per_task, 8 for 200 items)")
+                        help="items per Dask task (default: invlight.batch.items_per_task, 12 for 200 items)")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each side (their medians are compared)")
     arguments = parser.parse_args()
     main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned,
