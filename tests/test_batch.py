@@ -314,41 +314,37 @@ def test_task_sizes_shrink_at_the_end_only():
 
 
 def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeypatch):
-    """While more tasks are pending than the cluster has threads, the batch polls for finished
-    ones every GATHER_SECONDS (those of one poll share one gather, a round trip through the
-    scheduler to the workers); with no more queued, within 50 ms of each finishing."""
+    """The first finished task is yielded at once; then, while more tasks are pending than the
+    cluster has threads, those finished are yielded together GATHER_SECONDS after the last batch
+    (one gather, a round trip through the scheduler to the workers, for all of them); with no
+    more queued, at once. Every future is yielded once."""
     import invlight.batch._run as run
 
-    monkeypatch.setattr(run, "GATHER_SECONDS", 0.15)
+    monkeypatch.setattr(run, "GATHER_SECONDS", 0.2)
 
-    class Running:  # as_completed's calls in _completed: a task finishes at every third poll
+    class Running:  # as_completed's calls in _completed: a task finishes before every poll
         def __init__(self, tasks):
-            self.pending, self.polls = tasks, []
+            self.pending, self.polls = list(range(tasks)), 0
 
         def next_batch(self, block):
-            self.polls.append((time.monotonic(), self.pending))
-            if len(self.polls) % 3 or not self.pending:
-                return []
-            self.pending -= 1
-            return ["a finished future"]
+            self.polls += 1
+            return [self.pending.pop(0)] if self.pending else []
 
         def is_empty(self):
-            return self.pending == 0
+            return not self.pending
 
         def count(self):
-            return self.pending
+            return len(self.pending)
 
-    running = Running(4)
-    batches = list(run._completed(running, session=object(), threads=2))  # no .cluster: not local
-    assert len(batches) == 4
-    # the gaps after an empty poll, by the tasks pending then (each poll that found one is
-    # followed at once by another)
-    gaps = [(later - earlier, pending) for (earlier, pending), (later, _) in zip(running.polls, running.polls[1:])
-            if later - earlier > 0.01]
-    busy = [gap for gap, pending in gaps if pending > 2]
-    last = [gap for gap, pending in gaps if pending <= 2]
-    assert busy and all(gap >= 0.15 for gap in busy), gaps
-    assert last and all(gap < 0.12 for gap in last), gaps
+    running = Running(10)
+    batches = []
+    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
+        batches.append((time.monotonic(), running.count(), batch_))
+    assert sorted(f for _, _, b in batches for f in b) == list(range(10))
+    assert batches[0][2] == [0] and running.polls >= 10
+    queued = [when for when, pending, _ in batches if pending > 2]
+    assert len(queued) >= 2 and all(b - a >= 0.2 for a, b in zip(queued, queued[1:])), batches
+    assert all(len(b) == 1 for _, pending, b in batches[-2:]), batches  # the last ones, one by one
 
 
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):

@@ -216,12 +216,11 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
 
 
 #: Seconds between two gathers of finished tasks' records while more tasks are pending than the
-#: cluster has threads (then the last ones are fetched within 50 ms of finishing). Each gather is
-#: a round trip from the client through the scheduler to every worker holding a result, and the
-#: finished tasks of one poll share it: gathered at once every 50 ms (each task alone), a task
-#: cost the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every
-#: 0.2 s ~5 and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this
-#: pace.
+#: cluster has threads (the first records, and the last ones, are fetched within 50 ms of
+#: finishing). Each gather is a round trip from the client through the scheduler to every worker
+#: holding a result, and the tasks held since the last one share it: gathered alone, a task cost
+#: the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every 0.2 s ~5
+#: and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this pace.
 GATHER_SECONDS = 0.25
 
 #: The most items one Dask task runs (:func:`items_per_task`).
@@ -404,21 +403,27 @@ def _completed(running, session, *, threads: int = 1):
     ``batches()`` yields them; raises :class:`_NoWorker` when a cluster of this process has had
     no worker for :data:`NO_WORKER_SECONDS` while futures are pending.
 
-    Polls every :data:`GATHER_SECONDS` while more futures are pending than the cluster's
-    ``threads`` (every worker busy, more queued), every 50 ms after (``as_completed`` has no
-    wait with a timeout); the workers are counted once a second.
+    Polls every 50 ms (``as_completed`` has no wait with a timeout). The first finished futures
+    are yielded at once; after that, while more futures are pending than the cluster's
+    ``threads`` (every worker busy, more queued), those finished are held and yielded together
+    :data:`GATHER_SECONDS` after the last batch; with no more queued, at once. The workers are
+    counted once a second.
     """
     local = getattr(session, "cluster", None) is not None
-    since, counted = None, 0.0
+    since, counted, last, ready = None, 0.0, None, []
     while True:
-        batch = running.next_batch(block=False)
-        if batch:
+        finished = running.next_batch(block=False)
+        if finished:
             since = None
+            ready += finished
+        now = time.monotonic()
+        if ready and (last is None or now - last >= GATHER_SECONDS or running.count() <= threads):
+            last = now
+            batch, ready = ready, []
             yield batch
             continue
-        if running.is_empty():
+        if not ready and running.is_empty():
             return
-        now = time.monotonic()
         if local and now - counted >= 1.0:
             counted = now
             if session.nthreads():
@@ -427,7 +432,7 @@ def _completed(running, session, *, threads: int = 1):
                 since = now
             elif now - since >= NO_WORKER_SECONDS:
                 raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
-        time.sleep(GATHER_SECONDS if running.count() > threads else 0.05)
+        time.sleep(0.05)
 
 
 class _NoWorker(Exception):
