@@ -288,14 +288,18 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     ids = [item.id for item in items]
     if outdir.is_dir():
         _remove_leftovers(outdir, ids)
+    # The folder's names, listed once: an item's file is looked at only if it is there (three
+    # stats and two Paths per item before: the calling thread's CPU per item of a fresh 200-item
+    # batch went from 0.33 to 0.30 ms, of a rerun that skips all from 1.6 to 0.9).
+    present = set(os.listdir(outdir)) if outdir.is_dir() else set()
     records: dict[str, dict] = {}
     todo = []
     for item in items:
-        path = output_path(outdir, item.id)
         if item.error is not None:
             records[item.id] = failed_record(item.id, item.error)
             continue
-        done = finished_record(path, item.fingerprint()) if resume else None
+        there = f"{item.id}.json" in present
+        done = finished_record(output_path(outdir, item.id), item.fingerprint()) if resume and there else None
         if done is not None:
             records[item.id] = done
             continue
@@ -319,9 +323,9 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
                          connect_timeout=connect_timeout) as session:
             outdir.mkdir(exist_ok=True)
             for item in todo:
-                path = output_path(outdir, item.id)
-                if path.exists() or path.is_symlink():
-                    path.unlink()  # stale: another row's output, a broken file, or resume=False
+                if f"{item.id}.json" in present:  # stale: another row's output, a broken file, or resume=False
+                    with contextlib.suppress(FileNotFoundError):
+                        output_path(outdir, item.id).unlink()
             run = uuid.uuid4().hex[:8]
             threads = sum(session.nthreads().values())
             if group_size:
