@@ -39,14 +39,20 @@ nannies, client) and the workers' main threads: ~15–20 ms of CPU per Dask task
 nothing (60, medians of 3): 9.8 ms (calling) + 7.2 ms (worker) per task with each gathered
 alone, 5.5 + 5.2 gathered every 0.2 s; Dask's work stealing off, or the client fetching from
 the workers directly (``direct_to_workers``): no measurable change, so both stay at Dask's
-defaults. Changed: the records of finished tasks are gathered every 0.25 s while tasks are
-queued (``invlight.batch._run.GATHER_SECONDS``), and tasks run up to 16 items (12 for 200
-items: 24 tasks instead of 31). 200 items, the schedule before and after alternated on one
-cluster, medians of 4: event loops 4.05 → 3.10 ms of CPU per item (calling process 2.20 →
-1.65), all processes 30.0 → 28.8 ms per item (the task threads' own cost moved by 20–24 ms
-with the load in the same runs). Not explained: the loop run inside a pinned worker cost 0–5
-ms per item more than in this process (whose XLA runs ~1–2 ms of Eigen work per item on the
-second core) in runs at load 6–7; an idle machine should say whether that gap is real.
+defaults. Changed: the records of finished tasks are gathered together, 0.25 s after the last
+gather, while tasks are queued (``invlight.batch._run.GATHER_SECONDS``; the first and the last
+at once), and tasks run up to 16 items (12 for 200 items: 24 tasks instead of 31). 200 items,
+the schedule before and after alternated on one cluster, medians of 4, CPU per item:
+at load 7 (11:55) event loops 4.05 → 3.10 ms (calling process 2.20 → 1.65), all processes
+30.0 → 28.8 ms; at load 6.5 (12:07, with the first records at once) event loops 5.55 →
+4.20 ms, calling process 3.10 → 2.30, workers 32.8 → 31.1, all processes 35.9 → 33.2 ms
+(the task threads' own cost moves by 20–27 ms per item with the load, so compare within a
+run). The loop run inside a pinned worker costs what it costs in this process (120 items,
+load 5, 3 runs each: task thread and XLA's thread 28.8–29.9 ms against 29.8–30.3 here, whose
+XLA also runs ~1.5–2 ms per item of Eigen work on the second core); in unpinned workers
+~2–5 ms more (their XLA Eigen threads). An estimate, not a measurement: this morning's idle
+28 ms (loop), 31–32 (workers) and 2.3 (calling process) less the savings above would be
+about 30–31 + 1.7, at or just under the 33 ms budget; the idle run is still to do.
 
 Earlier (2026-12-17, 64 items, 4 per task, 2 cores at load 5–6 from other work: the wall
 ratio means little there), after the summed solver took over 256² fits (SUMMED_PIXELS 4096, its
