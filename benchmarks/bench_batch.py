@@ -39,7 +39,11 @@ nannies, client) and the workers' main threads: ~15–20 ms of CPU per Dask task
 nothing (60, medians of 3): 9.8 ms (calling) + 7.2 ms (worker) per task with each gathered
 alone, 5.5 + 5.2 gathered every 0.2 s; Dask's work stealing off, or the client fetching from
 the workers directly (``direct_to_workers``): no measurable change, so both stay at Dask's
-defaults. Changed: the records of finished tasks are gathered together, 0.25 s after the last
+defaults. In the workers, JAX's CPU async dispatch off (``jax_cpu_enable_async_dispatch``,
+set in each worker before its first computation; its environment variable was not read):
+XLA's work moves from its thread into the task thread, the sum unchanged (120 items, 3 runs
+against 1, load 5); ``intra_op_parallelism_threads`` is no XLA flag (with ``--`` XLA stops
+on it as unknown, without, it is ignored). Changed: the records of finished tasks are gathered together, 0.25 s after the last
 gather, while tasks are queued (``invlight.batch._run.GATHER_SECONDS``; the first and the last
 at once), and tasks run up to 16 items (12 for 200 items: 24 tasks instead of 31). 200 items,
 the schedule before and after alternated on one cluster, medians of 4, CPU per item:
