@@ -56,7 +56,11 @@ load 5, 3 runs each: task thread and XLA's thread 28.8–29.9 ms against 29.8–
 XLA also runs ~1.5–2 ms per item of Eigen work on the second core); in unpinned workers
 ~2–5 ms more (their XLA Eigen threads). An estimate, not a measurement: this morning's idle
 28 ms (loop), 31–32 (workers) and 2.3 (calling process) less the savings above would be
-about 30–31 + 1.7, at or just under the 33 ms budget; the idle run is still to do.
+about 30–31 + 1.7, at or just under the 33 ms budget; the idle run is still to do. This
+benchmark at 12:29 (load 4.4, 200 items, medians of 3): CPU per item loop 27.4 ms, workers
+25.4 + calling process 1.5 ms (26.9 in all, under the loop's: its XLA's second thread costs
+more than it saves at that load); 46.1 against 36.9 items/s, 1.25× (a wall ratio at load 4
+says little); 12 items per task, 98 / 102 items per worker.
 
 Earlier (2026-12-17, 64 items, 4 per task, 2 cores at load 5–6 from other work: the wall
 ratio means little there), after the summed solver took over 256² fits (SUMMED_PIXELS 4096, its
