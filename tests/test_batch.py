@@ -296,9 +296,9 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
 
 
 def test_items_per_task_groups_large_batches_only():
-    """Small batches run one item per task; large ones share a task's cost among up to 8."""
-    assert [batch.items_per_task(n, 2) for n in (1, 10, 15, 16, 40, 200, 10**6)] == [1, 1, 1, 1, 2, 8, 8]
-    assert batch.items_per_task(200, 0) == 8 and batch.items_per_task(200, 32) == 1
+    """Small batches run one item per task; large ones share a task's cost among up to 16."""
+    assert [batch.items_per_task(n, 2) for n in (1, 10, 15, 16, 40, 200, 256, 10**6)] == [1, 1, 1, 1, 2, 12, 16, 16]
+    assert batch.items_per_task(200, 0) == 16 and batch.items_per_task(200, 32) == 1
 
 
 def test_task_sizes_shrink_at_the_end_only():
@@ -311,6 +311,40 @@ def test_task_sizes_shrink_at_the_end_only():
         full = [n for n in sizes if n == size]
         assert items - size * len(full) <= 2 * size * workers + size
     assert batch.task_sizes(200, 8, 2) == [8] * 21 + [8, 6, 5, 4, 3, 2, 1, 1, 1, 1]
+
+
+def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeypatch):
+    """The first finished task is yielded at once; then, while more tasks are pending than the
+    cluster has threads, those finished are yielded together GATHER_SECONDS after the last batch
+    (one gather, a round trip through the scheduler to the workers, for all of them); with no
+    more queued, at once. Every future is yielded once."""
+    import invlight.batch._run as run
+
+    monkeypatch.setattr(run, "GATHER_SECONDS", 0.2)
+
+    class Running:  # as_completed's calls in _completed: a task finishes before every poll
+        def __init__(self, tasks):
+            self.pending, self.polls = list(range(tasks)), 0
+
+        def next_batch(self, block):
+            self.polls += 1
+            return [self.pending.pop(0)] if self.pending else []
+
+        def is_empty(self):
+            return not self.pending
+
+        def count(self):
+            return len(self.pending)
+
+    running = Running(10)
+    batches = []
+    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
+        batches.append((time.monotonic(), running.count(), batch_))
+    assert sorted(f for _, _, b in batches for f in b) == list(range(10))
+    assert batches[0][2] == [0] and running.polls >= 10
+    queued = [when for when, pending, _ in batches if pending > 2]
+    assert len(queued) >= 2 and all(b - a >= 0.2 for a, b in zip(queued, queued[1:])), batches
+    assert all(len(b) == 1 for _, pending, b in batches[-2:]), batches  # the last ones, one by one
 
 
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):

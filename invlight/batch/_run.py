@@ -215,18 +215,28 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
         cluster.close()
 
 
+#: Seconds between two gathers of finished tasks' records while more tasks are pending than the
+#: cluster has threads (the first records, and the last ones, are fetched within 50 ms of
+#: finishing). Each gather is a round trip from the client through the scheduler to every worker
+#: holding a result, and the tasks held since the last one share it: gathered alone, a task cost
+#: the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every 0.2 s ~5
+#: and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this pace.
+GATHER_SECONDS = 0.25
+
 #: The most items one Dask task runs (:func:`items_per_task`).
-MAX_ITEMS_PER_TASK = 8
+MAX_ITEMS_PER_TASK = 16
 
 
 def items_per_task(items: int, workers: int) -> int:
     """How many items each Dask task of a batch runs: ``items / (8 × workers)``, between 1 and
     :data:`MAX_ITEMS_PER_TASK`.
 
-    A task costs the worker's event loop, the scheduler and the client about 10 ms of CPU
-    (measured on 2 cores), a fifth of a 256 × 256 fit: grouped, that cost is shared. At least 8
-    tasks per worker keep the workers evenly busy to the end (a task is not split), and a
-    group of at most 8 keeps the progress bar moving; small batches run one item per task.
+    A task costs the event loops of the calling process (scheduler, nannies, client) and of its
+    worker ~15–20 ms of CPU together (measured on 2 cores, 256 × 256 fits: 3.2–4.7 ms per item
+    in 8-item tasks, 2.7–3.3 in 16-item ones), more than half a 256 × 256 fit (~28 ms):
+    grouped, that cost is shared. At least 8 tasks per worker keep the workers evenly busy to
+    the end (a task is not split, and the last ones are smaller, :func:`task_sizes`); a group
+    of at most 16 keeps the progress bar moving; small batches run one item per task.
     """
     return max(1, min(MAX_ITEMS_PER_TASK, items // (8 * max(1, workers))))
 
@@ -278,14 +288,18 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     ids = [item.id for item in items]
     if outdir.is_dir():
         _remove_leftovers(outdir, ids)
+    # The folder's names, listed once: an item's file is looked at only if it is there (three
+    # stats and two Paths per item before: the calling thread's CPU per item of a fresh 200-item
+    # batch went from 0.33 to 0.30 ms, of a rerun that skips all from 1.6 to 0.9).
+    present = set(os.listdir(outdir)) if outdir.is_dir() else set()
     records: dict[str, dict] = {}
     todo = []
     for item in items:
-        path = output_path(outdir, item.id)
         if item.error is not None:
             records[item.id] = failed_record(item.id, item.error)
             continue
-        done = finished_record(path, item.fingerprint()) if resume else None
+        there = f"{item.id}.json" in present
+        done = finished_record(output_path(outdir, item.id), item.fingerprint()) if resume and there else None
         if done is not None:
             records[item.id] = done
             continue
@@ -309,9 +323,9 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
                          connect_timeout=connect_timeout) as session:
             outdir.mkdir(exist_ok=True)
             for item in todo:
-                path = output_path(outdir, item.id)
-                if path.exists() or path.is_symlink():
-                    path.unlink()  # stale: another row's output, a broken file, or resume=False
+                if f"{item.id}.json" in present:  # stale: another row's output, a broken file, or resume=False
+                    with contextlib.suppress(FileNotFoundError):
+                        output_path(outdir, item.id).unlink()
             run = uuid.uuid4().hex[:8]
             threads = sum(session.nthreads().values())
             if group_size:
@@ -338,7 +352,7 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             suspects: list = []  # items waiting to run alone, one at a time
             alone = None  # the suspect run in flight
             try:
-                for completed in _completed(running, session):
+                for completed in _completed(running, session, threads=threads):
                     ready = [future for future in completed if future.status == "finished"]
                     gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
                     for future in completed:
@@ -388,25 +402,32 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     return BatchResult(records=ordered, outdir=outdir, summary=summary)
 
 
-def _completed(running, session):
+def _completed(running, session, *, threads: int = 1):
     """The batches of finished futures of ``running`` (an ``as_completed``), as its
     ``batches()`` yields them; raises :class:`_NoWorker` when a cluster of this process has had
     no worker for :data:`NO_WORKER_SECONDS` while futures are pending.
 
-    Polls every 50 ms (``as_completed`` has no wait with a timeout); the workers are counted
-    once a second.
+    Polls every 50 ms (``as_completed`` has no wait with a timeout). The first finished futures
+    are yielded at once; after that, while more futures are pending than the cluster's
+    ``threads`` (every worker busy, more queued), those finished are held and yielded together
+    :data:`GATHER_SECONDS` after the last batch; with no more queued, at once. The workers are
+    counted once a second.
     """
     local = getattr(session, "cluster", None) is not None
-    since, counted = None, 0.0
+    since, counted, last, ready = None, 0.0, None, []
     while True:
-        batch = running.next_batch(block=False)
-        if batch:
+        finished = running.next_batch(block=False)
+        if finished:
             since = None
+            ready += finished
+        now = time.monotonic()
+        if ready and (last is None or now - last >= GATHER_SECONDS or running.count() <= threads):
+            last = now
+            batch, ready = ready, []
             yield batch
             continue
-        if running.is_empty():
+        if not ready and running.is_empty():
             return
-        now = time.monotonic()
         if local and now - counted >= 1.0:
             counted = now
             if session.nthreads():
