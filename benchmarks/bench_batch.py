@@ -17,7 +17,14 @@ Both sides run ``--repeats`` times (3), the loop before the cluster starts, each
 folder; their medians are compared (single runs on the same idle machine ranged 1.52–1.77×:
 the loop's own time varies by ±6% from run to run).
 
-Last figures (2026-12-17, 08:09–08:25, idle 2 cores, 200 items): before the workers' profiler
+Last figures (2026-12-17, 12:33–12:37, idle 2 cores (load average 1.6–1.8 from the benchmark
+itself), 200 items, 12 items per task, records gathered together while the workers are busy):
+three runs of the benchmark, each the medians of 3 of each side: **1.73×, 1.77×, 1.88×**
+(61.9 / 35.8, 57.9 / 32.8, 62.1 / 33.1 items/s; the loop 4.99–6.34 s, the batch 3.03–4.53 s),
+CPU per item loop 29.3–29.8 ms, workers 28.5–29.5 ms + calling process 1.6–1.7 ms, items per
+worker 94 / 106, 87 / 113, 98 / 102. Target ≥ 1.7× ✓.
+
+Before (2026-12-17, 08:09–08:25, idle 2 cores, 200 items): before the workers' profiler
 was really off (its environment variable had no effect: the nannies hand this process's Dask
 configuration to the workers) 1.52×, loop 28 ms and workers 32 ms CPU per item, items per
 worker 88 / 112; with it off, memory checks at 0.5 s and smaller tasks at the end
