@@ -14,7 +14,12 @@ Measured in the same run, on the same files:
 
 Targets (issue 14): peak memory ≤ 1 GB for both sizes, wall time ≤ 2 × the read floor.
 
-Last figures (2026-12-17 10:00, idle 2 cores, ``--distinct 48``): 48 views warm 8.73 s = 1.68× the
+Last figures (2026-12-17 12:37–12:50, idle 2 cores, every view distinct): 48 views, three runs,
+warm 13.65 / 8.17 / 10.03 s = 2.55× / 1.76× / 1.82× the read floor (5.05–5.80 s), cold 2.72× /
+2.14× / 2.23×, peak RSS 0.44–0.50 GB; the first run, started right after bench_batch's three
+runs, also wrote its files slower (64 s against 45 s) and is the one above 2×. 200 views: warm
+30.9 s = 1.40× the 22.1–24.0 s read (cold 1.63×), peak 0.43 / 0.53 GB. Targets ≤ 2×, ≤ 1 GB.
+Before (2026-12-17 10:00, idle 2 cores, ``--distinct 48``): 48 views warm 8.73 s = 1.68× the
 5.21–5.53 s read (cold 10.63 s = 2.04×), peak RSS 0.41 GB (cold 0.53); 200 views warm 28.57 s =
 1.39× the 20.6–22.7 s read (cold 1.45×), 0.44 GB (cold 0.55). Before, idle 2 cores, before the read-ahead thread: 48 views 8.7 s = 2.05× the 4.2 s read
 (cold 2.44×), 0.39 GB; 200 views 34.4 s = 1.63× the 21.1 s read, 0.40 GB. With the read-ahead
