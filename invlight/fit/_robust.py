@@ -37,9 +37,10 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.special as special
 
-from invlight.fit._linalg import cholesky_solve, gram_matrix, jacobi_scaled
+from invlight.fit._linalg import cholesky_solve, gram_matrix, jacobi_scaled, normal_equations
 from invlight.fit._prior import penalty_matrix
 from invlight.fit._result import from_optimistix
+from invlight.fit._vocabulary import REFINEMENT_STEPS
 
 #: Tuning constants (in units of the residuals' robust standard deviation) giving 95% efficiency
 #: under Gaussian noise: the usual choices (Huber 1964; Holland & Welsch 1977).
@@ -233,16 +234,15 @@ def judged_least_squares(values, weights, design, judge, albedo, sigma, n, confi
     ridge = config.ridge * n
     full_albedo = jnp.broadcast_to(albedo, values.shape)
 
-    def weighted_fit(basis, omega, start=None):
-        """argmin Σ ω r² (+ ridge) over (M, K) ``basis``, omega (N, M, C): (K, C), refined
-        twice in residual form (float32 keeps its digits as in the IRLS steps)."""
-        matrix = gram_matrix(basis, jnp.sum(omega * full_albedo**2, axis=0))
-        jacobi, system = jacobi_scaled(matrix + ridge * jnp.eye(basis.shape[-1], dtype=dtype))
-        coeffs = jnp.zeros((basis.shape[-1], values.shape[-1]), dtype) if start is None else start
-        for _ in range(3 if start is None else 2):
+    def weighted_fit(basis, omega, refinements):
+        """argmin Σ ω r² (+ ridge) over (M, K) ``basis``, omega (N, M, C): (K, C), with
+        ``refinements`` steps in residual form on one Cholesky factorisation (as the plain fit)."""
+        linear_solve, _ = normal_equations(gram_matrix(basis, jnp.sum(omega * full_albedo**2, axis=0)), ridge)
+        coeffs = linear_solve((basis.T @ jnp.sum(omega * full_albedo * values, axis=0)).T).T
+        for _ in range(refinements):
             residuals = values - full_albedo * (basis @ coeffs)[None]
             gradient = (basis.T @ jnp.sum(omega * full_albedo * residuals, axis=0)).T - ridge * coeffs.T
-            coeffs = coeffs + (jacobi * cholesky_solve(system, jacobi * gradient)).T
+            coeffs = coeffs + linear_solve(gradient).T
         return coeffs
 
     # Whitened: on the half of the sphere one view sees, the SH up to l = 4 are nearly dependent
@@ -255,8 +255,8 @@ def judged_least_squares(values, weights, design, judge, albedo, sigma, n, confi
     whitening = jax.lax.stop_gradient(right.T / jnp.maximum(singular, 1e-6 * singular[0]))
     judge = judge @ whitening
     plain = jnp.broadcast_to(weights[..., None], values.shape).astype(dtype)
-    start = weighted_fit(judge, plain)
+    start = weighted_fit(judge, plain, 1)  # orthonormal columns: one refinement is plenty
     smooth, status, steps = reweighted_least_squares(
         start, values, weights, judge, albedo, sigma, None, None, n, dataclasses.replace(config, nonnegative=False))
     loss_weights = robust_weights(values - full_albedo * (judge @ smooth)[None], sigma[None, None, :], config.robust)
-    return weighted_fit(design, weights[..., None] * loss_weights), loss_weights, status, steps
+    return weighted_fit(design, weights[..., None] * loss_weights, REFINEMENT_STEPS), loss_weights, status, steps
