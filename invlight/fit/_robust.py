@@ -210,10 +210,6 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
     return solution.value * size, from_optimistix(solution.result), solution.stats["num_steps"]
 
 
-#: The highest SH degree of the judged stage's smooth fit (:func:`judged_least_squares`).
-JUDGE_ORDER = 4
-
-
 def judged_least_squares(values, weights, design, judge, albedo, sigma, n, config):
     """The judged stage: the 9 terms by least squares under weights judged against order 4.
 
@@ -225,7 +221,7 @@ def judged_least_squares(values, weights, design, judge, albedo, sigma, n, confi
     truncation misfit of the clamped cosine (its l = 4 part, largest on the rim) is not judged
     an outlier, and the weights are not re-fitted against the 9-term residuals that they bias.
     σ is not re-estimated from the smaller order-4 residuals (that shrinks c σ and put the
-    misfit of l ≥ 6 in the tail: see the module's "Known limit"). values (N, M, C), weights
+    misfit of l ≥ 6 in the tail: the module's docstring says why the stage). values (N, M, C), weights
     (N, M), albedo broadcastable to values. Returns the (9, C) coefficients, the loss weights
     (N, M, C) in (0, 1], the order-4 IRLS status and its steps. Without the non-negativity
     prior (the caller keeps the adaptive fit then).
