@@ -496,6 +496,44 @@ def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_
     assert_clean(tmp_path / "out", [])
 
 
+def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path, monkeypatch):
+    """A local cluster closes a worker's nanny when the worker it lost has not come back within
+    Dask's lost-worker-timeout (what an item that kills workers again and again did to every
+    nanny in CI), and a closed nanny stays closed: the cluster has no worker, for good. Here the
+    timeout is 0 s and the only worker is killed, so its nanny is closed at once; then a batch
+    starts the worker again from the cluster's spec and both items end ok, well before the
+    no-worker timeout (which would fail them)."""
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    import invlight.batch._run as run
+
+    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 30.0)
+    folder, _ = data
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.CRITICAL)
+    try:
+        with Client(cluster, set_as_default=False) as session:
+            (name,), (pid,) = list(cluster.workers), session.run(os.getpid).values()
+            with dask.config.set({"distributed.deploy.lost-worker-timeout": "0s"}):
+                os.kill(pid, signal.SIGKILL)
+                deadline = time.monotonic() + 20
+                while (cluster.workers or session.nthreads()) and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                assert not cluster.workers and not session.nthreads(), "the cluster kept its nanny"
+                time.sleep(1.0)
+                assert not cluster.workers and not session.nthreads(), "the nanny came back by itself"
+            start = time.perf_counter()
+            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
+            waited = time.perf_counter() - start
+            assert list(cluster.workers) == [name] and len(session.nthreads()) == 1
+    finally:
+        cluster.close()
+    assert [r["status"] for r in result.records] == ["ok", "ok"], result.failed
+    assert waited < 30, waited
+    assert_clean(tmp_path / "out", ["a", "b"])
+
+
 def test_cli_batch_fit_exit_code_and_summary(client, data, tmp_path):
     from invlight.cli import app
 
@@ -578,7 +616,12 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
     killed group's items run again one by one (the group-rerun path): each still ends ok once.
     The ids hold '-', as the task keys do. The kill comes with the first record, so a worker
     must still be busy then: 4 tasks or more on the 2 workers (10 items of 5 were 2 tasks that
-    could end together, and then no worker was left to kill)."""
+    could end together, and then no worker was left to kill). Each item also sleeps 0.2 s
+    before its fit: warm 64 × 64 fits are so quick that a 10-task batch could end before its
+    first record was reported, and then no worker was busy to be killed (seen when the test
+    file runs alone)."""
+    from invlight.batch._run import _run
+
     folder, _ = data
     ids = [f"k-{i}" for i in range(max(10, 4 * group))]
     items = rows(folder, [(i % 10, name) for i, name in enumerate(ids)])  # the fixture has 10 views
@@ -600,7 +643,13 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
                       files={p.name: p.stat().st_ino for p in outdir.glob("*.json")})
         os.kill(pid, signal.SIGKILL)
 
-    result = batch.fit_batch(items, outdir, client=client, progress=progress, items_per_task=group)
+    def slow_fit(item, outdir):  # a closure: cloudpickle sends it to the workers by value
+        time.sleep(0.2)
+        return batch.fit_item(item, outdir)
+
+    result = _run(batch.manifest_items(items), outdir, slow_fit, kind="fit", resume=True, progress=progress,
+                  client=client, scheduler=None, workers=None, connect_timeout=30.0, standard_errors=True,
+                  group_size=group)
     assert killed, "no worker was busy to be killed"
     assert [r["status"] for r in result.records] == ["ok"] * len(ids), result.failed
     assert_clean(outdir, ids)

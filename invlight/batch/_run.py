@@ -41,11 +41,16 @@ __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "da
 CONNECT_TIMEOUT = 10.0
 
 #: Seconds a batch on a cluster of this process (``dask_client``'s own, or a client of a
-#: ``LocalCluster`` passed in) waits with no worker at all before its remaining items fail. A
-#: Dask nanny that closes itself (its worker failed to start) stays closed (``LocalCluster.scale``
-#: does not revive it), so such a cluster may never get a worker again, and Dask would wait for
-#: one forever. A batch on an existing scheduler (``scheduler=``, or a client of a remote
-#: cluster) waits as Dask does: its workers may still be coming (an adaptive cluster, a job queue).
+#: ``LocalCluster`` passed in) waits with no worker at all before its remaining items fail. Such a
+#: cluster closes a worker's nanny when the worker it lost has not come back within Dask's
+#: ``distributed.deploy.lost-worker-timeout`` (an item that kills workers again and again can do
+#: this to every nanny: seen in CI), and a closed nanny stays closed. So while a batch runs, a
+#: cluster whose spec names workers it no longer has is asked to start them again once a second
+#: (``SpecCluster.scale`` to its own size, :func:`_start_missing`); only when they do not come
+#: (a nanny that fails to start is kept, closed, and not tried again) does this timeout end the
+#: batch, where Dask would wait for a worker forever. A batch on an existing scheduler
+#: (``scheduler=``, or a client of a remote cluster) waits as Dask does: its workers may still
+#: be coming (an adaptive cluster, a job queue).
 NO_WORKER_SECONDS = 60.0
 
 #: Environment of the local cluster's workers: no multi-threaded Eigen in XLA's kernels (Dask
@@ -410,10 +415,12 @@ def _completed(running, session, *, threads: int = 1):
     Polls every 50 ms (``as_completed`` has no wait with a timeout). The first finished futures
     are yielded at once; after that, while more futures are pending than the cluster's
     ``threads`` (every worker busy, more queued), those finished are held and yielded together
-    :data:`GATHER_SECONDS` after the last batch; with no more queued, at once. The workers are
-    counted once a second.
+    :data:`GATHER_SECONDS` after the last batch; with no more queued, at once. On a cluster of
+    this process the workers are counted, and those it has closed started again
+    (:func:`_start_missing`), once a second.
     """
-    local = getattr(session, "cluster", None) is not None
+    cluster = getattr(session, "cluster", None)
+    local = cluster is not None
     since, counted, last, ready = None, 0.0, None, []
     while True:
         finished = running.next_batch(block=False)
@@ -430,6 +437,8 @@ def _completed(running, session, *, threads: int = 1):
             return
         if local and now - counted >= 1.0:
             counted = now
+            with contextlib.suppress(RuntimeError):  # the cluster's loop is closed: the timeout decides
+                cluster.loop.add_callback(_start_missing, cluster)
             if session.nthreads():
                 since = None
             elif since is None:
@@ -437,6 +446,19 @@ def _completed(running, session, *, threads: int = 1):
             elif now - since >= NO_WORKER_SECONDS:
                 raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
         time.sleep(0.05)
+
+
+def _start_missing(cluster) -> None:
+    """Asks a ``SpecCluster`` (a ``LocalCluster``) to start again the workers its spec names and
+    it does not have (their nannies closed, see :data:`NO_WORKER_SECONDS`); runs on the
+    cluster's event loop, where ``workers`` and ``worker_spec`` change. ``scale`` to the spec's
+    own size changes no spec: it runs the cluster's ``_correct_state``, which starts the missing
+    ones (one at a time: it holds a lock). A cluster of another kind is left alone."""
+    spec, workers = getattr(cluster, "worker_spec", None), getattr(cluster, "workers", None)
+    if not (isinstance(spec, dict) and isinstance(workers, dict)) or getattr(cluster, "status", None) is None:
+        return
+    if cluster.status.name == "running" and set(spec) - set(workers):
+        cluster.scale(len(spec))
 
 
 class _NoWorker(Exception):
