@@ -50,7 +50,9 @@ CONNECT_TIMEOUT = 10.0
 #: (a nanny that fails to start is kept, closed, and not tried again) does this timeout end the
 #: batch, where Dask would wait for a worker forever. A batch on an existing scheduler
 #: (``scheduler=``, or a client of a remote cluster) waits as Dask does: its workers may still
-#: be coming (an adaptive cluster, a job queue).
+#: be coming (an adaptive cluster, a job queue). Not counted: the fetch of a finished task's
+#: records that were on a worker lost since, which waits (as Dask's gather does) until the task
+#: has run again; the restarted workers run it.
 NO_WORKER_SECONDS = 60.0
 
 #: Environment of the local cluster's workers: no multi-threaded Eigen in XLA's kernels (Dask
@@ -325,7 +327,7 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
 
         # The cluster first: a batch that cannot run (no scheduler) leaves no folder or file.
         with dask_client(client=client, scheduler=scheduler, workers=workers,
-                         connect_timeout=connect_timeout) as session:
+                         connect_timeout=connect_timeout) as session, _keeping_workers(session):
             outdir.mkdir(exist_ok=True)
             for item in todo:
                 if f"{item.id}.json" in present:  # stale: another row's output, a broken file, or resume=False
@@ -416,11 +418,9 @@ def _completed(running, session, *, threads: int = 1):
     are yielded at once; after that, while more futures are pending than the cluster's
     ``threads`` (every worker busy, more queued), those finished are held and yielded together
     :data:`GATHER_SECONDS` after the last batch; with no more queued, at once. On a cluster of
-    this process the workers are counted, and those it has closed started again
-    (:func:`_start_missing`), once a second.
+    this process the workers are counted once a second.
     """
-    cluster = getattr(session, "cluster", None)
-    local = cluster is not None
+    local = getattr(session, "cluster", None) is not None
     since, counted, last, ready = None, 0.0, None, []
     while True:
         finished = running.next_batch(block=False)
@@ -437,8 +437,6 @@ def _completed(running, session, *, threads: int = 1):
             return
         if local and now - counted >= 1.0:
             counted = now
-            with contextlib.suppress(RuntimeError):  # the cluster's loop is closed: the timeout decides
-                cluster.loop.add_callback(_start_missing, cluster)
             if session.nthreads():
                 since = None
             elif since is None:
@@ -446,6 +444,28 @@ def _completed(running, session, *, threads: int = 1):
             elif now - since >= NO_WORKER_SECONDS:
                 raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
         time.sleep(0.05)
+
+
+@contextlib.contextmanager
+def _keeping_workers(session):
+    """While the block runs, a ``SpecCluster`` of this process (``session.cluster``: a
+    ``LocalCluster``) is checked once a second, on its own event loop, for workers its spec names
+    and it has closed, and asked to start them (:func:`_start_missing`). On the loop, not in the
+    batch's loop over finished tasks: a gather of a result that was on a lost worker waits in the
+    calling thread until the task has run again, which needs a worker (a CI run hung so)."""
+    cluster = getattr(session, "cluster", None)
+    if cluster is None or not isinstance(getattr(cluster, "worker_spec", None), dict):
+        yield
+        return
+    from tornado.ioloop import PeriodicCallback
+
+    check = PeriodicCallback(lambda: _start_missing(cluster), 1000.0)
+    cluster.loop.add_callback(check.start)  # start and stop on the loop's own thread
+    try:
+        yield
+    finally:
+        with contextlib.suppress(RuntimeError):  # the loop is already closed
+            cluster.loop.add_callback(check.stop)
 
 
 def _start_missing(cluster) -> None:
