@@ -270,7 +270,9 @@ def test_a_robust_nonnegative_fit_that_falls_back_keeps_the_prior():
     normals = sphere_view(48, (0, 0, 1))
     image = render(coeffs, normals) + rng.normal(scale=0.02, size=(48, 48, 3)).astype(np.float32)
     image[:8] *= 1.3
-    result = fit_lighting(image, normals, nonnegative=True, robust="cauchy", max_steps=12)
+    # 8 steps: the Huber fit took 12 on one machine and 13 or more on another (where 12 was used
+    # here and failed on the first); with 8 the start's minimum is -0.6% of the mean.
+    result = fit_lighting(image, normals, nonnegative=True, robust="cauchy", max_steps=8)
     assert int(result.fallback) == 2
     minimum = np.min(np.asarray(il.irradiance(result.coeffs, il.fit.sphere_grid())), axis=0)
     assert np.all(minimum > -0.01 * np.asarray(result.mean_irradiance)), minimum
