@@ -452,7 +452,8 @@ def _keeping_workers(session):
     ``LocalCluster``) is checked once a second, on its own event loop, for workers its spec names
     and it has closed, and asked to start them (:func:`_start_missing`). On the loop, not in the
     batch's loop over finished tasks: a gather of a result that was on a lost worker waits in the
-    calling thread until the task has run again, which needs a worker (a CI run hung so)."""
+    calling thread until the task has run again, which needs a worker (with a lost-worker-timeout
+    of 0.2 s, an item killing workers hung the batch so in 1 of 3 runs)."""
     cluster = getattr(session, "cluster", None)
     if cluster is None or not isinstance(getattr(cluster, "worker_spec", None), dict):
         yield
