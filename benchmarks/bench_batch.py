@@ -17,7 +17,19 @@ Both sides run ``--repeats`` times (3), the loop before the cluster starts, each
 folder; their medians are compared (single runs on the same idle machine ranged 1.52–1.77×:
 the loop's own time varies by ±6% from run to run).
 
-Last figures (2026-12-17, 12:33–12:37, idle 2 cores (load average 1.6–1.8 from the benchmark
+On this session's machine (2026-12-24, 15:15–15:16, an AMD EPYC, AVX2 without AVX-512, idle
+2 cores; the same code with the lost-worker restarts): three runs, each the medians of 3 of
+each side: **1.42×, 1.48×, 1.42×** (67.3–78.0 against 95.2–110.4 items/s), CPU per item loop
+15.9–18.5 ms, workers 16.9–19.7 + calling process 0.6–0.7 ms. Target ≥ 1.7× ✗ here. Why, per
+thread (/proc, 200 items, 2 runs): the loop's main thread 10.8–11.9 ms per item and XLA's
+Eigen threads 3.3–3.6 ms beside it, so the plain loop already runs on 1.24 cores (its 256 × 256
+fit alone: 6.0–6.5 ms wall, 8.4–9.6 ms CPU; 8.6–8.9 ms on one core without Eigen threads).
+Two pinned workers then give at most 2 / 1.24 × (loop CPU / worker CPU) ≈ 1.5–1.6×: the
+target needs a worker's item to cost less CPU than the loop's, by a cheaper compiled fit (its
+XLA part, 6.4 ms on one core, is the part the loop runs on two) and less Dask overhead per
+item (~1.5 ms). On the Xeon of 2026-12-17 (below) the loop ran on ~1.0 core.
+
+Last figures on the Xeon (2026-12-17, 12:33–12:37, idle 2 cores (load average 1.6–1.8 from the benchmark
 itself), 200 items, 12 items per task, records gathered together while the workers are busy):
 three runs of the benchmark, each the medians of 3 of each side: **1.73×, 1.77×, 1.88×**
 (61.9 / 35.8, 57.9 / 32.8, 62.1 / 33.1 items/s; the loop 4.99–6.34 s, the batch 3.03–4.53 s),

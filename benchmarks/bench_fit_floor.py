@@ -15,7 +15,14 @@ copied on the way in, 12 MB per input here). Best of ``--repeat`` runs, and the 
 Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine). The CPU time
 of the process is printed too: on a machine loaded by other work it is the steadier figure.
 
-Last run, 2026-12-17, 2 cores at load ~5 from other work, best of 3, after SUMMED_PIXELS
+On this session's machine (2026-12-24, 15:18, an AMD EPYC with AVX2 but no AVX-512, idle 2
+cores, best of 3, two runs): joint fit 24.4–28.2 ms wall = **12.2–18.1×** the 1.6–2.0 ms floor
+(its compiled program 19.2–20.6 ms, 37–39 ms CPU on both cores; Python side 5.2–7.6 ms); 100
+per-image fits 113 ms = 81× (reported). Target ≤ 5× ✗ here: this machine reads memory 2–3×
+faster than the Xeon below (the floor) and runs the summed pass ~2.5× slower (its 56 float64
+sums per pixel in 256-bit vectors, not 512). Not changed this session.
+
+Last run on the Xeon, 2026-12-17, 2 cores at load ~5 from other work, best of 3, after SUMMED_PIXELS
 became 4096 (the 100 per-image fits are now summed): joint fit 39.5 ms wall = 7.9× the 5.0 ms
 floor (CPU 26.8 ms = 5.4×; unchanged code, the load); 100 per-image fits 294 ms wall = 56×
 (CPU 219 ms = 51×, compiled program 197 ms CPU), against 364 ms = 107× idle and 596–721 ms
