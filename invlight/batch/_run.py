@@ -474,7 +474,8 @@ def _start_missing(cluster) -> None:
     it does not have (their nannies closed, see :data:`NO_WORKER_SECONDS`); runs on the
     cluster's event loop, where ``workers`` and ``worker_spec`` change. ``scale`` to the spec's
     own size changes no spec: it runs the cluster's ``_correct_state``, which starts the missing
-    ones (one at a time: it holds a lock). A cluster of another kind is left alone."""
+    ones under a lock (a call made while workers are starting waits for it, then finds none
+    missing). A cluster of another kind is left alone."""
     spec, workers = getattr(cluster, "worker_spec", None), getattr(cluster, "workers", None)
     if not (isinstance(spec, dict) and isinstance(workers, dict)) or getattr(cluster, "status", None) is None:
         return
