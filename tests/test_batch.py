@@ -617,7 +617,7 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
     The ids hold '-', as the task keys do. The kill comes with the first record, so a worker
     must still be busy then: 4 tasks or more on the 2 workers (10 items of 5 were 2 tasks that
     could end together, and then no worker was left to kill). Each item also sleeps 0.2 s
-    before its fit: warm 64 × 64 fits are so quick that a 10-task batch could end before its
+    before its fit: warm 16 × 16 fits are so quick that a 10-task batch could end before its
     first record was reported, and then no worker was busy to be killed (seen when the test
     file runs alone)."""
     from invlight.batch._run import _run
