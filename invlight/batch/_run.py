@@ -475,12 +475,9 @@ def _start_missing(cluster) -> None:
     cluster's event loop, where ``workers`` and ``worker_spec`` change. ``scale`` to the spec's
     own size changes no spec: it runs the cluster's ``_correct_state``, which starts the missing
     ones under a lock (a call made while workers are starting waits for it, then finds none
-    missing). A cluster of another kind is left alone."""
-    spec, workers = getattr(cluster, "worker_spec", None), getattr(cluster, "workers", None)
-    if not (isinstance(spec, dict) and isinstance(workers, dict)) or getattr(cluster, "status", None) is None:
-        return
-    if cluster.status.name == "running" and set(spec) - set(workers):
-        cluster.scale(len(spec))
+    missing). Only :func:`_keeping_workers` calls it, for a ``SpecCluster``."""
+    if cluster.status.name == "running" and set(cluster.worker_spec) - set(cluster.workers):
+        cluster.scale(len(cluster.worker_spec))
 
 
 class _NoWorker(Exception):
