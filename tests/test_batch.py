@@ -369,6 +369,53 @@ def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
         batch.fit_batch(items, tmp_path / "out", client=client, items_per_task=0)
 
 
+def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypatch):
+    """In one task (run_items, here in this process) items naming one normal map read it once
+    and get what they get alone; a map rewritten between two items is read again; outside a
+    task every item reads it; the shared copy is read-only."""
+    from invlight.batch import _items
+
+    folder, truths = data
+    shared = tmp_path / "normals.npy"
+    shared.write_bytes((folder / f"normals{SIZE}.npy").read_bytes())
+    reads = []
+    real = _items.read_normal_map
+    monkeypatch.setattr(_items, "read_normal_map", lambda path: reads.append(Path(path).name) or real(path))
+    items = batch.manifest_items([dict(row, normals=str(shared)) for row in rows(folder, [(i, f"s{i}") for i in range(4)])])
+    for name in ("task", "alone", "rewritten"):
+        (tmp_path / name).mkdir()
+
+    records = _items.run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
+    assert [r["status"] for r in records] == ["ok"] * 3 and reads == ["normals.npy"]
+    alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items[:3]]
+    assert reads == ["normals.npy"] * 4  # outside a task: each item reads it
+    for one, other in zip(records, alone):
+        assert one["coefficients"] == other["coefficients"]
+        assert one["standard_errors"] == other["standard_errors"]
+
+    def rewrite_then_fit(item, outdir):
+        record = batch.fit_item(item, outdir)
+        if item.id == "s0":  # the map changes under the task: half of it background
+            normals = np.load(shared)
+            normals[: SIZE // 2] = 0
+            np.save(shared, normals)
+        return record
+
+    reads.clear()
+    records = _items.run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
+    assert reads == ["normals.npy"] * 2
+    assert [r["status"] for r in records] == ["ok", "ok"]
+    assert records[0]["coefficients"] != records[1]["coefficients"]
+    np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)  # the top half alone
+    reads.clear()
+    maps = _items._task_normal_maps.set({})
+    try:
+        first, second = _items.task_normal_map(shared), _items.task_normal_map(shared)
+    finally:
+        _items._task_normal_maps.reset(maps)
+    assert first is second and not first.flags.writeable and reads == ["normals.npy"]
+
+
 def test_workers_compile_once_per_input_shape(client, data, tmp_path):
     """Counted with JAX's compilation monitoring event, per item on its worker: of the items of
     one shape, only each worker's first compiles anything; a new shape compiles again."""

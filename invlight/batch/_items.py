@@ -14,6 +14,7 @@ monitoring event), and every record says how many happened during its item.
 
 from __future__ import annotations
 
+import contextvars
 import os
 import socket
 import time
@@ -28,7 +29,7 @@ from invlight import envmap as envmaps
 from invlight.capture import capture_source, image_normals
 from invlight.errors import InvlightError, check_choice
 from invlight.frames import FRAMES
-from invlight.io import read_coefficients, read_envmap, read_fit_inputs, write_coefficients
+from invlight.io import read_coefficients, read_envmap, read_fit_inputs, read_normal_map, write_coefficients
 from invlight.prefiltering import prefilter
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "fit_item",
     "prefilter_item",
     "run_items",
+    "task_normal_map",
     "finished_record",
     "failed_record",
     "output_path",
@@ -249,7 +251,8 @@ def fit_item(item, outdir: str) -> dict:
         inputs = read_fit_inputs(images, normals, mask=options.pop("mask", None),
                                  albedo=options.pop("albedo", None),
                                  colorspace=options.pop("colorspace", "auto"),
-                                 clip_level=options.pop("clip_level", None), normals_label=label)
+                                 clip_level=options.pop("clip_level", None), normals_label=label,
+                                 read_normals=task_normal_map)
         result = fit_package.fit_lighting(
             inputs.images, inputs.normals, mask=inputs.mask, albedo=inputs.albedo,
             albedo_known=inputs.albedo_known, saturated=inputs.saturated,
@@ -303,14 +306,50 @@ def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
     return _run_item(item, outdir, work)
 
 
+#: The normal maps read so far by the task running in this thread (:func:`run_items`), by file
+#: identity; None outside a task.
+_task_normal_maps: contextvars.ContextVar = contextvars.ContextVar("invlight_task_normal_maps", default=None)
+
+
+def task_normal_map(path: Path) -> np.ndarray:
+    """:func:`invlight.io.read_normal_map` of ``path``, read once per Dask task of a batch.
+
+    Inside :func:`run_items` a map that several items of the task name (one normal map for
+    every frame of a video) is read and checked once, then handed to the others read-only;
+    outside a task, read every time. A file is the same file while its device, inode, size and
+    modification time (ns) are: one rewritten between two items is read again (unless rewritten
+    in place to the same size within the file system's timestamp granularity).
+    """
+    maps = _task_normal_maps.get()
+    if maps is None:
+        return read_normal_map(path)
+    try:
+        status = os.stat(path)
+    except OSError:
+        return read_normal_map(path)  # its own error, naming the file
+    key = (os.path.abspath(path), status.st_dev, status.st_ino, status.st_size, status.st_mtime_ns)
+    if key not in maps:
+        array = read_normal_map(path)
+        array.flags.writeable = False
+        maps.clear()  # a task's items share one map or none: keep the last only
+        maps[key] = array
+    return maps[key]
+
+
 def run_items(function, items, outdir: str) -> list:
     """``function(item, outdir)`` for each item of a group run as one Dask task: their records.
 
     Grouping spares each item the scheduling of a task of its own (measured on 2 cores: about
     10 ms of CPU per task in the worker's event loop, the scheduler and the client, against
-    about 50 ms for a 256 × 256 fit). Each item still publishes its own file and record.
+    about 50 ms for a 256 × 256 fit). Each item still publishes its own file and record. A
+    normal map shared by the group's fits is read once (:func:`task_normal_map`: on 256 × 256
+    fits, ~1 ms of a ~10 ms item).
     """
-    return [function(item, outdir) for item in items]
+    token = _task_normal_maps.set({})
+    try:
+        return [function(item, outdir) for item in items]
+    finally:
+        _task_normal_maps.reset(token)
 
 
 def check_prefilter_options(format: str, frame: str, order: int) -> None:

@@ -190,6 +190,7 @@ def read_fit_inputs(
     clip_level: Optional[float] = None,
     progress: Optional[Callable[[int, int, Path], None]] = None,
     normals_label: str = "the normal map",
+    read_normals: Optional[Callable[[Path], np.ndarray]] = None,
 ) -> FitInputs:
     """Read and check everything a fit needs.
 
@@ -214,6 +215,10 @@ def read_fit_inputs(
         Called as ``progress(done, total, path)`` after each image.
     normals_label : str, keyword-only
         How messages name ``normals`` when it is an array (a file is named by its path).
+    read_normals : callable, keyword-only, optional
+        Reads the normal map file, as :func:`read_normal_map` (the default) does; a batch task
+        passes one that reads a map shared by its items once (:func:`invlight.batch.run_items`).
+        What it returns is not written to.
 
     Notes
     -----
@@ -233,7 +238,7 @@ def read_fit_inputs(
     else:
         normals_path = check_readable(normals, "a normal map (.npy or .exr)")
         normals_named = f"the normal map {normals_path}"
-        normal_map = read_normal_map(normals_path)
+        normal_map = (read_normals or read_normal_map)(normals_path)
     if normal_map.ndim not in (3, 4) or normal_map.shape[-1] != 3:
         raise InvlightError(
             f"{normals_path}: a normal map must be (H, W, 3) or (N, H, W, 3); got "
