@@ -150,7 +150,7 @@ def make_dataset(folder: Path, count: int) -> list[dict]:
     return manifest
 
 
-def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repeats: int = 3) -> None:
+def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repeats: int = 5) -> None:
     from invlight import batch
 
     folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
@@ -159,57 +159,62 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
         items = batch.manifest_items(rows)
 
         batch.fit_item(batch.manifest_items([dict(rows[0], id="warm")])[0], str(folder))  # compile
-        loops = []  # (wall, CPU) of each repeat, each into a fresh folder (a rerun would skip)
+        # Each repeat is a pair, the loop then the batch, back to back: on a machine whose speed
+        # drifts (this one's loop ranged 1.9-2.8 s within a few minutes), sides timed minutes
+        # apart compare the drift as much as the batch. Each batch has a cluster of its own,
+        # started after the loop and closed before the next one, so no idle cluster shares the
+        # loop's cores.
+        pairs = []  # (loop wall, loop CPU, batch wall, workers' CPU, calling process's CPU)
         for repeat in range(repeats):
             loop_dir = folder / f"loop{repeat}"
             loop_dir.mkdir()
             start, cpu = time.perf_counter(), time.process_time()
             records = [batch.fit_item(item, str(loop_dir)) for item in items]
-            loops.append((time.perf_counter() - start, time.process_time() - cpu))
+            loop = (time.perf_counter() - start, time.process_time() - cpu)
             assert all(r["status"] == "ok" for r in records), [r["error"] for r in records if r["error"]]
 
-        start = time.perf_counter()
-        with batch.dask_client(workers=2, pin_cores=pin_cores) as client:
-            started = time.perf_counter() - start
-            warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
-            batch.fit_batch(warm, folder / "warm", client=client)  # one item per worker: compile
-            cold = time.perf_counter() - start
-            batches = []
-            for repeat in range(repeats):
+            start = time.perf_counter()
+            with batch.dask_client(workers=2, pin_cores=pin_cores) as client:
+                started = time.perf_counter() - start
+                warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
+                batch.fit_batch(warm, folder / f"warm{repeat}", client=client)  # one item per worker: compile
+                cold = time.perf_counter() - start
                 cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
                 own = time.process_time()  # this process: the scheduler, the nannies, the client
                 timed = time.perf_counter()
                 result = batch.fit_batch(items, folder / f"batch{repeat}", client=client,
                                          items_per_task=items_per_task)
                 parallel = time.perf_counter() - timed
-                batches.append((parallel, sum(client.run(time.process_time).values()) - sum(cpu.values()),
-                                time.process_time() - own))
+                pairs.append(loop + (parallel, sum(client.run(time.process_time).values()) - sum(cpu.values()),
+                                     time.process_time() - own))
                 assert result.count("ok") == count, result.failed[:3]
-            affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
-                if hasattr(os, "sched_getaffinity") else "n/a"
-        loop, loop_cpu = sorted(loops)[len(loops) // 2]
-        parallel, worker_cpu, calling_cpu = sorted(batches)[len(batches) // 2]
-        assert result.count("ok") == count, result.failed[:3]
+                affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
+                    if hasattr(os, "sched_getaffinity") else "n/a"
+            if repeat == 0:
+                first_start, first_cold = started, cold
+        ratios = sorted(loop / parallel for loop, _, parallel, *_ in pairs)
+        ratio = ratios[len(ratios) // 2]
+        loop, loop_cpu, parallel, worker_cpu, calling_cpu = next(p for p in pairs if p[0] / p[2] == ratio)
         per_worker = {}
         for record in result.records:
             per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1
         print(f"{count} per-image fits of {SIZE}x{SIZE} from EXR files, {time.strftime('%H:%M UTC', time.gmtime())}")
-        print(f"  {repeats} runs of each side, medians (all: loop {', '.join(f'{w:.2f}' for w, _ in loops)} s; "
-              f"batch {', '.join(f'{w:.2f}' for w, *_ in batches)} s)")
+        print(f"  {repeats} pairs (a loop, then a batch on a fresh cluster), the median pair's figures; all pairs: "
+              + ", ".join(f"{lw:.2f} / {bw:.2f} s = {lw / bw:.2f}x" for lw, _, bw, *_ in pairs))
         print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
         group = items_per_task or batch.items_per_task(count, 2)
         print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}, "
               f"{group} item{'s' if group > 1 else ''} per task):")
         print(f"                                   {parallel:7.2f} s  {count / parallel:6.1f} items/s  "
-              f"= {loop / parallel:.2f}x the loop (target >= 1.7x)")
+              f"= {ratio:.2f}x the loop (median of the pairs' ratios; target >= 1.7x)")
         # On a machine shared with other jobs the wall-time ratio says more about the load than
         # about the batch; CPU seconds per item say whether a worker does the loop's work at the
         # loop's cost (then, on 2 free cores, 2 workers give ~2x).
         print(f"  CPU per item: loop {1000 * loop_cpu / count:.1f} ms, workers {1000 * worker_cpu / count:.1f} ms "
               f"+ calling process {1000 * calling_cpu / count:.1f} ms "
               f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
-        print(f"  cluster start {started:.1f} s, + first item per worker (imports, compile) {cold - started:.1f} s; "
-              f"items per worker {sorted(per_worker.values())}")
+        print(f"  cluster start {first_start:.1f} s, + first item per worker (imports, compile) {first_cold - first_start:.1f} s; "
+              f"items per worker (last batch) {sorted(per_worker.values())}")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
@@ -223,7 +228,7 @@ if __name__ == "__main__":
     parser.add_argument("--unpinned", action="store_true", help="workers not pinned to one core each")
     parser.add_argument("--items-per-task", type=int, default=None,
                         help="items per Dask task (default: invlight.batch.items_per_task, 12 for 200 items)")
-    parser.add_argument("--repeats", type=int, default=3, help="runs of each side (their medians are compared)")
+    parser.add_argument("--repeats", type=int, default=5, help="pairs of runs, a loop then a batch (the median ratio is reported)")
     arguments = parser.parse_args()
     main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned,
          items_per_task=arguments.items_per_task, repeats=1 if arguments.quick else arguments.repeats)
