@@ -1,33 +1,48 @@
 """Speed of ``invlight.batch.fit_batch`` on 2 workers against a plain loop in one process.
 
 200 per-image fits of 256 × 256 EXR views of a sphere (normals shared, one ``.npy``), from files:
-each item reads its image and the normal map, fits, and writes its coefficient file. Both sides
-do exactly the same work per item (:func:`invlight.batch.fit_item`) and are timed warm (the
-loop after one item has compiled the fit; the cluster after each worker has fitted one item),
-so the ratio is the parallel speed-up of the batch, not start-up or compilation; the cold batch
-(cluster start, imports and compilation in the workers included) is reported beside it.
-Target: ≥ 1.7× the loop on 2 cores.
+each item reads its image and the normal map, fits, and writes its coefficient file
+(:func:`invlight.batch.fit_item` on both sides). The one difference is the batch's own: the
+items of one Dask task read the normal map they share once (:func:`invlight.batch._items.
+task_normal_map`, ~1 ms of a ~10 ms item here), where the loop, like a user's loop of
+``fit_item``, reads it per item. Both sides are timed warm (the loop after one item has
+compiled the fit; the cluster after each worker has fitted one item), so the ratio is the
+batch's speed-up, not start-up or compilation; the cold batch (cluster start, imports and
+compilation in the workers included) is reported beside it. Target: ≥ 1.7× the loop on 2 cores.
 
 The loop is what a user's own loop gets: one process whose XLA may use every core for a fit's
 operations (its intra-op pool). The workers are pinned to one core each (``dask_client``'s
 default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
 on both cores oversubscribe them.
 
-Both sides run ``--repeats`` times (3), the loop before the cluster starts, each into a fresh
-folder; their medians are compared (single runs on the same idle machine ranged 1.52–1.77×:
-the loop's own time varies by ±6% from run to run).
+Each of ``--repeats`` (5) pairs runs the loop, then the batch on a cluster of its own (started
+after the loop, closed before the next pair: no idle cluster shares the loop's cores), each
+into a fresh folder, with the page cache's dirty pages written back before each side
+(``os.sync``); the median of the pairs' ratios is reported, with every pair's. Before
+2026-12-24 22:30 all the loops ran first, then all the batches on one cluster, and their
+medians were compared: on a machine whose speed drifts that compared minutes apart.
 
-On this session's machine (2026-12-24, 15:15–15:16, an AMD EPYC, AVX2 without AVX-512, idle
-2 cores; the same code with the lost-worker restarts): three runs, each the medians of 3 of
-each side: **1.42×, 1.48×, 1.42×** (67.3–78.0 against 95.2–110.4 items/s), CPU per item loop
-15.9–18.5 ms, workers 16.9–19.7 + calling process 0.6–0.7 ms. Target ≥ 1.7× ✗ here. Why, per
+On this session's machine (2026-12-24, 22:35–22:45, an AMD EPYC with AVX-512, idle 2 cores;
+its speed varies: the same loop took 1.8–2.6 s, single batches 0.97–2.24 s), with the shared
+normal map read once per task, medians of 5 pairs: **1.76×, 1.83×, 1.69×, 1.74×** (pairs
+1.37–2.16×; CPU per item loop 9.9–11.7 ms, workers 8.8–11.8 + calling process 0.4–1.1 ms);
+before that change, the same hour: 1.58× (medians of 3 pairs), and with the older method
+(above) 1.43× and 1.90×. At or just over the target here, not by a margin: with the
+loop on ~1.1 cores (XLA's Eigen threads) and a worker's item costing what the loop's does,
+2 cores give at most ~1.8×. Seen in one instrumented run: a batch started right after the
+dataset was written took 2.1 s, its items 1.8 s of wall time each worker for 1.0 s of CPU
+(writeback), hence the ``os.sync``.
+
+Earlier on an AMD EPYC with AVX2 and no AVX-512 (2026-12-24, 15:15–15:16, idle 2 cores; the
+same code with the lost-worker restarts): three runs, each the medians of 3 of each side:
+**1.42×, 1.48×, 1.42×** (67.3–78.0 against 95.2–110.4 items/s), CPU per item loop
+15.9–18.5 ms, workers 16.9–19.7 + calling process 0.6–0.7 ms. Target ≥ 1.7× ✗ there. Why, per
 thread (/proc, 200 items, 2 runs): the loop's main thread 10.8–11.9 ms per item and XLA's
-Eigen threads 3.3–3.6 ms beside it, so the plain loop already runs on 1.24 cores (its 256 × 256
+Eigen threads 3.3–3.6 ms beside it, so the plain loop already ran on 1.24 cores (its 256 × 256
 fit alone: 6.0–6.5 ms wall, 8.4–9.6 ms CPU; 8.6–8.9 ms on one core without Eigen threads).
 Two pinned workers then give at most 2 / 1.24 × (loop CPU / worker CPU) ≈ 1.5–1.6×: the
-target needs a worker's item to cost less CPU than the loop's, by a cheaper compiled fit (its
-XLA part, 6.4 ms on one core, is the part the loop runs on two) and less Dask overhead per
-item (~1.5 ms). On the Xeon of 2026-12-17 (below) the loop ran on ~1.0 core.
+target needs a worker's item to cost less CPU than the loop's. On the Xeon of 2026-12-17
+(below) the loop ran on ~1.0 core.
 
 Last figures on the Xeon (2026-12-17, 12:33–12:37, idle 2 cores (load average 1.6–1.8 from the benchmark
 itself), 200 items, 12 items per task, records gathered together while the workers are busy):
@@ -164,10 +179,14 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
         # apart compare the drift as much as the batch. Each batch has a cluster of its own,
         # started after the loop and closed before the next one, so no idle cluster shares the
         # loop's cores.
+        # The dataset's ~100 MB of dirty pages are written back first, and each side's output
+        # before the other side starts: writeback running under a timed side stalled its items
+        # (a first batch of 2.1 s whose items spent 1.8 s each worker for 1.0 s of CPU).
         pairs = []  # (loop wall, loop CPU, batch wall, workers' CPU, calling process's CPU)
         for repeat in range(repeats):
             loop_dir = folder / f"loop{repeat}"
             loop_dir.mkdir()
+            os.sync()
             start, cpu = time.perf_counter(), time.process_time()
             records = [batch.fit_item(item, str(loop_dir)) for item in items]
             loop = (time.perf_counter() - start, time.process_time() - cpu)
@@ -179,6 +198,7 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
                 warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
                 batch.fit_batch(warm, folder / f"warm{repeat}", client=client)  # one item per worker: compile
                 cold = time.perf_counter() - start
+                os.sync()
                 cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
                 own = time.process_time()  # this process: the scheduler, the nannies, the client
                 timed = time.perf_counter()
