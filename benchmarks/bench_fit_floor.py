@@ -15,12 +15,22 @@ copied on the way in, 12 MB per input here). Best of ``--repeat`` runs, and the 
 Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine). The CPU time
 of the process is printed too: on a machine loaded by other work it is the steadier figure.
 
-On this session's machine (2026-12-24, 15:18, an AMD EPYC with AVX2 but no AVX-512, idle 2
+On an AMD EPYC with AVX-512 (2026-12-24, 22:20–22:58, idle 2 cores, best of 20, nine runs):
+joint fit 3.7–7.7 ms = **3.6–6.1×** the 1.0–1.5 ms floor (median ratio 5.0×, six runs ≤ 5×:
+at the target, without margin); its compiled program 3.1–4.8 ms = 2.6–4.2×, and on 64-byte
+aligned copies of the inputs 2.5–5.2×: the rest is mostly ``device_put``'s copy of numpy's
+unaligned arrays. 100 per-image fits 42.7–53.8 ms = 32–44× (reported). Tried, not kept: numpy
+copying unaligned inputs into aligned buffers that ``device_put`` then aliases (0.4 ms against
+0.7–1.5 ms for ``device_put``'s own copy of 12 MB alone, but inside the fit, alternated in
+one process, median 8.7 against 7.3 ms); ``sum_block`` 256–16384 and ``sandwich_pixels``
+4096–65536 moved the fit by less than the run-to-run noise.
+
+Earlier on an AMD EPYC with AVX2 but no AVX-512 (2026-12-24, 15:18, idle 2
 cores, best of 3, two runs): joint fit 24.4–28.2 ms wall = **12.2–18.1×** the 1.6–2.0 ms floor
 (its compiled program 19.2–20.6 ms, 37–39 ms CPU on both cores; Python side 5.2–7.6 ms); 100
-per-image fits 113 ms = 81× (reported). Target ≤ 5× ✗ here: this machine reads memory 2–3×
+per-image fits 113 ms = 81× (reported). Target ≤ 5× ✗ there: that machine reads memory 2–3×
 faster than the Xeon below (the floor) and runs the summed pass ~2.5× slower (its 56 float64
-sums per pixel in 256-bit vectors, not 512). Not changed this session.
+sums per pixel in 256-bit vectors, not 512).
 
 Last run on the Xeon, 2026-12-17, 2 cores at load ~5 from other work, best of 3, after SUMMED_PIXELS
 became 4096 (the 100 per-image fits are now summed): joint fit 39.5 ms wall = 7.9× the 5.0 ms
