@@ -258,7 +258,8 @@ def check_normal_encoding(normals, *, name: str = "normals") -> None:
         return
     flat = array.reshape(-1, 3)
     sample = flat[:: max(1, len(flat) // ENCODING_SAMPLES)].astype(np.float64)
-    sample = sample[np.all(np.isfinite(sample), axis=1) & np.any(sample != 0, axis=1)]
+    x, y, z = sample.T  # per component: numpy's reductions over a last axis of 3 cost ~10x as much
+    sample = sample[np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ((x != 0) | (y != 0) | (z != 0))]
     if len(sample) < 2 or np.any(sample < 0):
         return
     lengths = np.sqrt(np.sum(sample * sample, axis=1))

@@ -353,14 +353,14 @@ def fit_lighting(
     sphere_grid_design(light_order)  # a numpy constant of the program, computed outside the trace
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
-    normals, transfer = (None if a is None else a.astype(dtype) for a in (normals, transfer))
+    normals, transfer = (None if a is None else as_dtype(a, dtype) for a in (normals, transfer))
     # Reassociation only where it pays, the summed solver's pixel sums: every other solver keeps
     # the traced program's exact arithmetic (fast math moved exposure's linked-images histogram).
     solve = fit_jit_fast if concrete and config.summed else fit_jit
     axis = sharded_batch_axis(images) if config.summed and not config.per_image else None
     if axis is not None:  # a joint fit of images sharded over devices: per-device sums, psum
         solve = partial(fit_sharded, axis=axis)
-    result = solve(images.astype(dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
+    result = solve(as_dtype(images, dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
@@ -374,6 +374,12 @@ def fit_lighting(
     if not albedo_known:
         result = dataclasses.replace(result, scale_ambiguous=True)
     return result
+
+
+def as_dtype(array, dtype):
+    """``array.astype(dtype)``, or ``array`` itself when it already has that dtype (JAX's astype
+    dispatches a conversion even then: ~0.06 ms a call outside a trace)."""
+    return array if array.dtype == dtype else array.astype(dtype)
 
 
 def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, model, lights, ambient, starts,
