@@ -6,24 +6,33 @@
 2. 100 per-image fits of 100 × 100 in one call (``per_image=True``, (100, 100, 100, 3) images
    and normals), against the same kind of floor for those arrays. Reported.
 
-Each is split into where the time goes: the whole ``fit_lighting`` call, its compiled program
-alone (``fit_jit_fast``, or ``fit_jit`` for the design-matrix solver, on device arrays already
+The floor, the fit and the parts below are timed in rounds, one of each per round in turn
+(``--repeat`` rounds, 20), so that they are measured side by side; the ratio is best against
+best, and the median of the rounds' own ratios is printed beside it (before 2026-12-24 23:20
+each was timed in a block of its own, one after the other). Each is split into where the time
+goes: the whole ``fit_lighting`` call, its compiled program alone (``fit_jit_fast``, or ``fit_jit`` for the design-matrix solver, on device arrays already
 converted: the XLA-CPU part), and ``fit_lighting`` on 64-byte aligned copies of the same arrays
 (``jax.device_put`` aliases those; numpy's own large arrays start 16 bytes into a page and are
-copied on the way in, 12 MB per input here). Best of ``--repeat`` runs, and the median.
+copied on the way in, 12 MB per input here). Best of the rounds, and the median.
 
 Run: ``python benchmarks/bench_fit_floor.py`` (``--repeat 5`` on a busy machine). The CPU time
 of the process is printed too: on a machine loaded by other work it is the steadier figure.
 
-On an AMD EPYC with AVX-512 (2026-12-24, 22:20–22:58, idle 2 cores, best of 20, nine runs):
-joint fit 3.7–7.7 ms = **3.6–6.1×** the 1.0–1.5 ms floor (median ratio 5.0×, six runs ≤ 5×:
-at the target, without margin); its compiled program 3.1–4.8 ms = 2.6–4.2×, and on 64-byte
-aligned copies of the inputs 2.5–5.2×: the rest is mostly ``device_put``'s copy of numpy's
-unaligned arrays. 100 per-image fits 42.7–53.8 ms = 32–44× (reported). Tried, not kept: numpy
-copying unaligned inputs into aligned buffers that ``device_put`` then aliases (0.4 ms against
-0.7–1.5 ms for ``device_put``'s own copy of 12 MB alone, but inside the fit, alternated in
-one process, median 8.7 against 7.3 ms); ``sum_block`` 256–16384 and ``sandwich_pixels``
-4096–65536 moved the fit by less than the run-to-run noise.
+On an AMD EPYC with AVX-512 (2026-12-24, 23:15–23:20, idle 2 cores, 20 interleaved rounds,
+four runs): joint fit 4.6–6.4 ms = **3.1–4.4×** the 1.45–1.53 ms floor (the median of the
+rounds' ratios 4.2–4.5×; target ≤ 5× ✓), its compiled program 3.1–4.0 ms = 2.1–2.7×, on
+64-byte aligned copies 2.7–3.8×: the rest is mostly ``device_put``'s copy of numpy's unaligned
+arrays. 100 per-image fits 43.6–56.4 ms = 30–39× (reported). Timed in blocks instead (the
+method before, 22:20–22:58, nine runs): 3.6–6.1× (median 5.0×, six runs ≤ 5×), because the
+floor then read 1.0–1.5 ms: its 24 MB, read 20 times in a row, partly stay in this CPU's
+32 MB L3 cache, while interleaved with the fit (and its aligned copies) they come from memory,
+as a read "once" does. Tried, not kept: numpy copying unaligned inputs into aligned buffers
+that ``device_put`` then aliases (0.4 ms against 0.7–1.5 ms for ``device_put``'s own copy of
+12 MB alone, but inside the fit, alternated in one process, median 8.7 against 7.3 ms); a
+jitted concatenation of the unaligned first pixels and the aligned rest, which ``device_put``
+aliases (identical results, but 4.7 against 4.2 ms: XLA copies the concatenation);
+``sum_block`` 256–16384 and ``sandwich_pixels`` 4096–65536 moved the fit by less than the
+run-to-run noise.
 
 Earlier on an AMD EPYC with AVX2 but no AVX-512 (2026-12-24, 15:18, idle 2
 cores, best of 3, two runs): joint fit 24.4–28.2 ms wall = **12.2–18.1×** the 1.6–2.0 ms floor
@@ -65,19 +74,22 @@ import time
 import numpy as np
 
 
-def timed(function, repeat):
-    """(best, median) wall time, and the best CPU time of the process (all its threads: on a
-    machine loaded by other work, wall time measures the scheduler as much as the fit)."""
-    times, processor = [], []
+def timed_rounds(functions, repeat):
+    """Each of ``functions`` (name → callable) run once per round, in turn, for ``repeat`` rounds:
+    name → (wall times, CPU times of the process) over the rounds. Interleaved, so that the
+    floor and the fit are timed side by side (on a machine whose speed drifts, a block of
+    floor runs and then a block of fit runs compare the drift as much as the fit). CPU time is
+    all the process's threads: on a machine loaded by other work it is the steadier figure."""
+    times = {name: ([], []) for name in functions}
     for _ in range(repeat):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        out = function()
-        if hasattr(out, "coeffs"):
-            out.coeffs.block_until_ready()
-        times.append(time.perf_counter() - start)
-        processor.append(time.process_time() - start_cpu)
-    timed.cpu = min(processor)
-    return min(times), float(np.median(times))
+        for name, function in functions.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            out = function()
+            if hasattr(out, "coeffs"):
+                out.coeffs.block_until_ready()
+            times[name][0].append(time.perf_counter() - start)
+            times[name][1].append(time.process_time() - start_cpu)
+    return {name: (np.array(wall), np.array(cpu)) for name, (wall, cpu) in times.items()}
 
 
 def problem(count, height, width, seed=0):
@@ -104,15 +116,10 @@ def aligned_copy(array, alignment=64):
 
 def measure(title, images, normals, repeat, **options):
     import jax
-    import jax.numpy as jnp
 
     from invlight.fit import fit_lighting
 
-    floor, floor_median = timed(lambda: (images.sum(), normals.sum()), repeat)
-    floor_cpu = timed.cpu
     fit_lighting(images, normals, **options)  # compile
-    whole, whole_median = timed(lambda: fit_lighting(images, normals, **options), repeat)
-    whole_cpu = timed.cpu
     # The compiled program alone, as fit_lighting calls it (same static configuration): the
     # summed solver's fit_jit_fast, or fit_jit for the design-matrix solver (small per-image fits).
     import invlight.fit._api as api
@@ -136,25 +143,35 @@ def measure(title, images, normals, repeat, **options):
             setattr(api, name, function)
     original, arguments, keywords = captured["call"]
     arguments = tuple(jax.device_put(a) if isinstance(a, (np.ndarray, jax.Array)) else a for a in arguments)
-    program, program_median = timed(lambda: jax.block_until_ready(original(*arguments, **keywords)), repeat)
-    program_cpu = timed.cpu
     # The same call on 64-byte aligned copies of the arrays: no copy on the way in.
     aligned_images, aligned_normals = aligned_copy(images), aligned_copy(normals)
-    fit_lighting(aligned_images, aligned_normals, **options)
-    aligned, _ = timed(lambda: fit_lighting(aligned_images, aligned_normals, **options), repeat)
-    aligned_cpu = timed.cpu
+    functions = {
+        "floor": lambda: (images.sum(), normals.sum()),
+        "fit": lambda: fit_lighting(images, normals, **options),
+        "program": lambda: jax.block_until_ready(original(*arguments, **keywords)),
+        "aligned": lambda: fit_lighting(aligned_images, aligned_normals, **options),
+    }
+    for function in functions.values():
+        function()
+    rounds = timed_rounds(functions, repeat)
+    best = {name: wall.min() for name, (wall, _) in rounds.items()}
+    median = {name: float(np.median(wall)) for name, (wall, _) in rounds.items()}
+    cpu = {name: processor.min() for name, (_, processor) in rounds.items()}
+    floor, whole, program, aligned = (best[name] for name in ("floor", "fit", "program", "aligned"))
+    per_round = rounds["fit"][0] / rounds["floor"][0]
     print(f"{title}")
-    print(f"  read floor (numpy sum of images and normals, once): {floor * 1e3:.2f} ms (median {floor_median * 1e3:.2f})")
-    print(f"  fit_lighting: {whole * 1e3:.2f} ms (median {whole_median * 1e3:.2f}) = {whole / floor:.1f} × the floor")
+    print(f"  read floor (numpy sum of images and normals, once): {floor * 1e3:.2f} ms (median {median['floor'] * 1e3:.2f})")
+    print(f"  fit_lighting: {whole * 1e3:.2f} ms (median {median['fit'] * 1e3:.2f}) = {whole / floor:.1f} × the floor "
+          f"(best against best; the median of the {repeat} rounds' ratios {np.median(per_round):.1f} ×)")
     print(f"    of which the compiled program: {program * 1e3:.2f} ms = {program / floor:.1f} × the floor; "
           f"Python side (checks, conversions, dispatch): {(whole - program) * 1e3:.2f} ms")
     print(f"  fit_lighting on 64-byte aligned arrays (device_put aliases them, no input copy): {aligned * 1e3:.2f} ms = "
           f"{aligned / floor:.1f} × the floor")
-    print(f"  CPU time (process, best): floor {floor_cpu * 1e3:.2f} ms, fit_lighting {whole_cpu * 1e3:.2f} ms = "
-          f"{whole_cpu / floor_cpu:.1f} ×, compiled program {program_cpu * 1e3:.2f} ms = {program_cpu / floor_cpu:.1f} ×, "
-          f"aligned {aligned_cpu * 1e3:.2f} ms = {aligned_cpu / floor_cpu:.1f} ×")
-    del jnp
-    return {"floor": floor, "fit": whole, "program": program, "ratio": whole / floor}
+    print(f"  CPU time (process, best): floor {cpu['floor'] * 1e3:.2f} ms, fit_lighting {cpu['fit'] * 1e3:.2f} ms = "
+          f"{cpu['fit'] / cpu['floor']:.1f} ×, compiled program {cpu['program'] * 1e3:.2f} ms = "
+          f"{cpu['program'] / cpu['floor']:.1f} ×, aligned {cpu['aligned'] * 1e3:.2f} ms = {cpu['aligned'] / cpu['floor']:.1f} ×")
+    return {"floor": floor, "fit": whole, "program": program, "ratio": whole / floor,
+            "median_ratio": float(np.median(per_round))}
 
 
 def main():
