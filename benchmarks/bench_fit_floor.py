@@ -23,10 +23,12 @@ four runs): joint fit 4.6–6.4 ms = **3.1–4.4×** the 1.45–1.53 ms floor (t
 rounds' ratios 4.2–4.5×; target ≤ 5× ✓), its compiled program 3.1–4.0 ms = 2.1–2.7×, on
 64-byte aligned copies 2.7–3.8×: the rest is mostly ``device_put``'s copy of numpy's unaligned
 arrays. 100 per-image fits 43.6–56.4 ms = 30–39× (reported). Timed in blocks instead (the
-method before, 22:20–22:58, nine runs): 3.6–6.1× (median 5.0×, six runs ≤ 5×), because the
-floor then read 1.0–1.5 ms: its 24 MB, read 20 times in a row, partly stay in this CPU's
-32 MB L3 cache, while interleaved with the fit (and its aligned copies) they come from memory,
-as a read "once" does. Tried, not kept: numpy copying unaligned inputs into aligned buffers
+method before, 22:20–22:58, nine runs): 3.6–6.1× (median 5.0×, six runs ≤ 5×). The fit took
+about what it takes interleaved (3.7–7.7 ms); the difference is mostly the floor, which then
+read 1.0–1.5 ms: 20 reads in a row can find part of its 24 MB still in this CPU's 32 MB L3
+cache (a separate check: best 1.31–1.40 ms in a row, 1.45 ms each after reading 64 MB
+elsewhere), while interleaved with the fit and its aligned copies they come from memory, as
+a read "once" does. Tried, not kept: numpy copying unaligned inputs into aligned buffers
 that ``device_put`` then aliases (0.4 ms against 0.7–1.5 ms for ``device_put``'s own copy of
 12 MB alone, but inside the fit, alternated in one process, median 8.7 against 7.3 ms); a
 jitted concatenation of the unaligned first pixels and the aligned rest, which ``device_put``
