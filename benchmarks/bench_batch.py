@@ -25,9 +25,13 @@ medians were compared: on a machine whose speed drifts that compared minutes apa
 On this session's machine (2026-12-24, 22:35–22:45, an AMD EPYC with AVX-512, idle 2 cores;
 its speed varies: the same loop took 1.8–2.6 s, single batches 0.97–2.24 s), with the shared
 normal map read once per task, medians of 5 pairs: **1.76×, 1.83×, 1.69×, 1.74×** (pairs
-1.37–2.16×; CPU per item loop 9.9–11.7 ms, workers 8.8–11.8 + calling process 0.4–1.1 ms);
+1.37–2.16×; CPU per item loop 9.9–11.7 ms, workers 8.8–11.8 + calling process 0.4–1.1 ms),
+and at 23:35–23:38, the machine noisier (pairs 1.12–2.05×), **1.67×, 1.60×**; with every task
+exactly 12 or 25 items (``--items-per-task``, no smaller tasks at the end), alternated,
+23:26–23:34: 1.65×, 1.65×, 1.56× (12) and 1.56×, 1.62×, 1.58× (25): no gain from larger tasks;
 before that change, the same hour: 1.58× (medians of 3 pairs), and with the older method
-(above) 1.43× and 1.90×. At or just over the target here, not by a margin: with the
+(above) 1.43× and 1.90×. Around the target here (3 of 6 runs at or above it), not over it by
+a margin: with the
 loop on ~1.1 cores (XLA's Eigen threads) and a worker's item costing what the loop's does,
 2 cores give at most ~1.8×. Seen in one instrumented run: a batch started right after the
 dataset was written took 2.1 s, its items 1.8 s of wall time each worker for 1.0 s of CPU
