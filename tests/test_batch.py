@@ -395,18 +395,23 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
 
     def rewrite_then_fit(item, outdir):
         record = batch.fit_item(item, outdir)
-        if item.id == "s0":  # the map changes under the task: half of it background
+        if item.id == "s0":  # the map is replaced under the task (as tools save): half background
             normals = np.load(shared)
             normals[: SIZE // 2] = 0
-            np.save(shared, normals)
+            np.save(tmp_path / "new.npy", normals)
+            os.replace(tmp_path / "new.npy", shared)
         return record
+
+    def used(outdir, item_id):
+        return read_coefficients(outdir / f"{item_id}.json", with_document=True)[1]["fit"]["pixels_used"]
 
     reads.clear()
     records = _items.run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
     assert reads == ["normals.npy"] * 2
     assert [r["status"] for r in records] == ["ok", "ok"]
-    assert records[0]["coefficients"] != records[1]["coefficients"]
-    np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)  # the top half alone
+    assert used(tmp_path / "rewritten", "s0") == used(tmp_path / "alone", "s0")  # the whole disc
+    assert used(tmp_path / "rewritten", "s1") < 0.6 * used(tmp_path / "alone", "s1")  # its lower half only
+    np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)
     reads.clear()
     maps = _items._task_normal_maps.set({})
     try:
