@@ -31,9 +31,8 @@ exactly 12 or 25 items (``--items-per-task``, no smaller tasks at the end), alte
 23:26–23:34: 1.65×, 1.65×, 1.56× (12) and 1.56×, 1.62×, 1.58× (25): no gain from larger tasks;
 before that change, the same hour: 1.58× (medians of 3 pairs), and with the older method
 (above) 1.43× and 1.90×. Around the target here (3 of 6 runs at or above it), not over it by
-a margin: with the
-loop on ~1.1 cores (XLA's Eigen threads) and a worker's item costing what the loop's does,
-2 cores give at most ~1.8×. Seen in one instrumented run: a batch started right after the
+a margin: with the loop on ~1.1 cores (XLA's Eigen threads) and a worker's item costing what
+the loop's does, 2 cores give at most ~1.8×. Seen in one instrumented run: a batch started right after the
 dataset was written took 2.1 s, its items 1.8 s of wall time each worker for 1.0 s of CPU
 (writeback), hence the ``os.sync``.
 
@@ -179,7 +178,7 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
 
         batch.fit_item(batch.manifest_items([dict(rows[0], id="warm")])[0], str(folder))  # compile
         # Each repeat is a pair, the loop then the batch, back to back: on a machine whose speed
-        # drifts (this one's loop ranged 1.9-2.8 s within a few minutes), sides timed minutes
+        # drifts (this one's loop ranged 1.4-2.8 s within minutes), sides timed minutes
         # apart compare the drift as much as the batch. Each batch has a cluster of its own,
         # started after the loop and closed before the next one, so no idle cluster shares the
         # loop's cores.
@@ -216,9 +215,8 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
                     if hasattr(os, "sched_getaffinity") else "n/a"
             if repeat == 0:
                 first_start, first_cold = started, cold
-        ratios = sorted(loop / parallel for loop, _, parallel, *_ in pairs)
-        ratio = ratios[len(ratios) // 2]
-        loop, loop_cpu, parallel, worker_cpu, calling_cpu = next(p for p in pairs if p[0] / p[2] == ratio)
+        loop, loop_cpu, parallel, worker_cpu, calling_cpu = sorted(pairs, key=lambda p: p[0] / p[2])[len(pairs) // 2]
+        ratio = loop / parallel
         per_worker = {}
         for record in result.records:
             per_worker[record["worker"]] = per_worker.get(record["worker"], 0) + 1

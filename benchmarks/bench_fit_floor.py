@@ -10,7 +10,8 @@ The floor, the fit and the parts below are timed in rounds, one of each per roun
 (``--repeat`` rounds, 20), so that they are measured side by side; the ratio is best against
 best, and the median of the rounds' own ratios is printed beside it (before 2026-12-24 23:20
 each was timed in a block of its own, one after the other). Each is split into where the time
-goes: the whole ``fit_lighting`` call, its compiled program alone (``fit_jit_fast``, or ``fit_jit`` for the design-matrix solver, on device arrays already
+goes: the whole ``fit_lighting`` call, its compiled program alone (``fit_jit_fast``, or
+``fit_jit`` for the design-matrix solver, on device arrays already
 converted: the XLA-CPU part), and ``fit_lighting`` on 64-byte aligned copies of the same arrays
 (``jax.device_put`` aliases those; numpy's own large arrays start 16 bytes into a page and are
 copied on the way in, 12 MB per input here). Best of the rounds, and the median.
@@ -160,11 +161,11 @@ def measure(title, images, normals, repeat, **options):
     median = {name: float(np.median(wall)) for name, (wall, _) in rounds.items()}
     cpu = {name: processor.min() for name, (_, processor) in rounds.items()}
     floor, whole, program, aligned = (best[name] for name in ("floor", "fit", "program", "aligned"))
-    per_round = rounds["fit"][0] / rounds["floor"][0]
+    median_ratio = float(np.median(rounds["fit"][0] / rounds["floor"][0]))
     print(f"{title}")
     print(f"  read floor (numpy sum of images and normals, once): {floor * 1e3:.2f} ms (median {median['floor'] * 1e3:.2f})")
     print(f"  fit_lighting: {whole * 1e3:.2f} ms (median {median['fit'] * 1e3:.2f}) = {whole / floor:.1f} × the floor "
-          f"(best against best; the median of the {repeat} rounds' ratios {np.median(per_round):.1f} ×)")
+          f"(best against best; the median of the {repeat} rounds' ratios {median_ratio:.1f} ×)")
     print(f"    of which the compiled program: {program * 1e3:.2f} ms = {program / floor:.1f} × the floor; "
           f"Python side (checks, conversions, dispatch): {(whole - program) * 1e3:.2f} ms")
     print(f"  fit_lighting on 64-byte aligned arrays (device_put aliases them, no input copy): {aligned * 1e3:.2f} ms = "
@@ -173,7 +174,7 @@ def measure(title, images, normals, repeat, **options):
           f"{cpu['fit'] / cpu['floor']:.1f} ×, compiled program {cpu['program'] * 1e3:.2f} ms = "
           f"{cpu['program'] / cpu['floor']:.1f} ×, aligned {cpu['aligned'] * 1e3:.2f} ms = {cpu['aligned'] / cpu['floor']:.1f} ×")
     return {"floor": floor, "fit": whole, "program": program, "ratio": whole / floor,
-            "median_ratio": float(np.median(per_round))}
+            "median_ratio": median_ratio}
 
 
 def main():

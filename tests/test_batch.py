@@ -413,11 +413,7 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     assert used(tmp_path / "rewritten", "s1") < 0.6 * used(tmp_path / "alone", "s1")  # its lower half only
     np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)
     reads.clear()
-    maps = _items._task_normal_maps.set({})
-    try:
-        first, second = _items.task_normal_map(shared), _items.task_normal_map(shared)
-    finally:
-        _items._task_normal_maps.reset(maps)
+    first, second = _items.run_items(lambda item, outdir: _items.task_normal_map(shared), [0, 1], str(tmp_path))
     assert first is second and not first.flags.writeable and reads == ["normals.npy"]
 
 
