@@ -347,6 +347,24 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
     assert all(len(b) == 1 for _, pending, b in batches[-2:]), batches  # the last ones, one by one
 
 
+def test_a_finished_task_wakes_the_batch_at_once(client, monkeypatch):
+    """Between batches, _completed sleeps until one of distributed's own as_completed futures
+    finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, a task
+    finishing 0.3 s in is yielded within a second of the call, and so is the next one."""
+    import invlight.batch._run as run
+    from dask.distributed import as_completed
+
+    monkeypatch.setattr(run, "POLL_SECONDS", 20.0)
+    futures = [client.submit(time.sleep, delay, pure=False) for delay in (0.3, 0.6)]
+    running = as_completed(futures, loop=client.loop)
+    start = time.monotonic()
+    seen = []
+    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
+        seen.append((time.monotonic() - start, len(batch_)))
+    assert sum(n for _, n in seen) == 2 and seen[-1][0] < 1.5, seen
+    assert seen[0][0] >= 0.25, seen  # it did wait for the task
+
+
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
     """Groups of 3 items per task: every item its own record (a bad one failed, the others
     ok), its own file, in manifest order; the items of a group ran on one worker, in order."""

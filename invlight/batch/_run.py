@@ -223,8 +223,8 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
 
 
 #: Seconds between two gathers of finished tasks' records while more tasks are pending than the
-#: cluster has threads (the first records, and the last ones, are fetched within 50 ms of
-#: finishing). Each gather is a round trip from the client through the scheduler to every worker
+#: cluster has threads (the first records, and the last ones, are fetched as they finish:
+#: :func:`_completed` wakes when a task does). Each gather is a round trip from the client through the scheduler to every worker
 #: holding a result, and the tasks held since the last one share it: gathered alone, a task cost
 #: the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every 0.2 s ~5
 #: and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this pace.
@@ -414,11 +414,11 @@ def _completed(running, session, *, threads: int = 1):
     ``batches()`` yields them; raises :class:`_NoWorker` when a cluster of this process has had
     no worker for :data:`NO_WORKER_SECONDS` while futures are pending.
 
-    Polls every 50 ms (``as_completed`` has no wait with a timeout). The first finished futures
-    are yielded at once; after that, while more futures are pending than the cluster's
-    ``threads`` (every worker busy, more queued), those finished are held and yielded together
-    :data:`GATHER_SECONDS` after the last batch; with no more queued, at once. On a cluster of
-    this process the workers are counted once a second.
+    The first finished futures are yielded at once; after that, while more futures are pending
+    than the cluster's ``threads`` (every worker busy, more queued), those finished are held and
+    yielded together :data:`GATHER_SECONDS` after the last batch; with no more queued, at once.
+    Between batches it sleeps until a future finishes (:func:`_wait_for_finished`), a held
+    batch is due, or, on a cluster of this process, the once-a-second count of its workers.
     """
     local = getattr(session, "cluster", None) is not None
     since, counted, last, ready = None, 0.0, None, []
@@ -443,7 +443,34 @@ def _completed(running, session, *, threads: int = 1):
                 since = now
             elif now - since >= NO_WORKER_SECONDS:
                 raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
-        time.sleep(0.05)
+        due = [counted + 1.0 - now] if local else []
+        if ready:
+            due.append(last + GATHER_SECONDS - now)
+        _wait_for_finished(running, min(due + [POLL_SECONDS]))
+
+
+#: The longest :func:`_completed` sleeps between two looks at its futures (it is woken sooner
+#: when one finishes, :func:`_wait_for_finished`).
+POLL_SECONDS = 0.05
+
+
+def _wait_for_finished(running, timeout: float) -> None:
+    """Sleep until a future of ``running`` (an ``as_completed``) finishes, or ``timeout`` s.
+
+    ``as_completed`` has no wait with a timeout (``next_batch(block=True)`` waits for ever), but
+    it notifies its ``thread_condition`` after queueing each finished future: waiting on it,
+    after looking at the queue under its lock, misses none. A fixed 50 ms poll before
+    (2026-12-25) returned a batch a mean 25 ms after its last item, on a 1 s batch of 2
+    workers. Without that attribute (another ``distributed``), a poll of :data:`POLL_SECONDS`.
+    """
+    timeout = max(0.0, timeout)
+    condition = getattr(running, "thread_condition", None)
+    if condition is None:
+        time.sleep(min(timeout, POLL_SECONDS))
+        return
+    with condition:
+        if not running.has_ready():
+            condition.wait(timeout)
 
 
 @contextlib.contextmanager
