@@ -302,12 +302,14 @@ def read_fit_inputs(
     # not saturated); background NaN (as EXR renderers write) is fine.
     # Whole-array finiteness first (one contiguous pass); numpy's reductions over a last axis of
     # 3 cost ten times as much, and were most of this function's time per image.
-    valid = (normal_map[..., 0] != 0) | (normal_map[..., 1] != 0) | (normal_map[..., 2] != 0)
-    if not np.isfinite(normal_map).all():
-        valid &= np.all(np.isfinite(normal_map), axis=-1)
+    valid = None  # the normals' part of the used-pixel rule, computed for the first such image
     for index, path in enumerate(paths):
         if np.isfinite(stack[index]).all():
             continue
+        if valid is None:
+            valid = (normal_map[..., 0] != 0) | (normal_map[..., 1] != 0) | (normal_map[..., 2] != 0)
+            if not np.isfinite(normal_map).all():
+                valid &= np.all(np.isfinite(normal_map), axis=-1)
         used = valid if valid.ndim == 2 else valid[index]
         if mask_array is not None:
             used = used & (mask_array if mask_array.ndim == 2 else mask_array[index])
