@@ -168,8 +168,9 @@ def make_dataset(folder: Path, count: int) -> list[dict]:
     return manifest
 
 
-def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repeats: int = 5) -> None:
+def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repeats: int = 9) -> None:
     from invlight import batch
+    from invlight.batch._tasks import STACK_SIZE
 
     folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
     try:
@@ -186,6 +187,7 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
         # before the other side starts: writeback running under a timed side stalled its items
         # (a first batch of 2.1 s whose items spent 1.8 s each worker for 1.0 s of CPU).
         pairs = []  # (loop wall, loop CPU, batch wall, workers' CPU, calling process's CPU)
+        compilations = 0
         for repeat in range(repeats):
             loop_dir = folder / f"loop{repeat}"
             loop_dir.mkdir()
@@ -199,7 +201,7 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
             with batch.dask_client(workers=2, pin_cores=pin_cores) as client:
                 started = time.perf_counter() - start
                 warm = [dict(rows[i], id=f"warm{i}") for i in range(2)]
-                batch.fit_batch(warm, folder / f"warm{repeat}", client=client)  # one item per worker: compile
+                batch.fit_batch(warm, folder / f"warm{repeat}", client=client, items_per_task=1)  # one per worker: compile
                 cold = time.perf_counter() - start
                 os.sync()
                 cpu = client.run(time.process_time)  # each worker process's CPU seconds, all threads
@@ -211,6 +213,7 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
                 pairs.append(loop + (parallel, sum(client.run(time.process_time).values()) - sum(cpu.values()),
                                      time.process_time() - own))
                 assert result.count("ok") == count, result.failed[:3]
+                compilations += sum(record["compilations"] or 0 for record in result.records)
                 affinity = sorted(map(tuple, client.run(lambda: sorted(os.sched_getaffinity(0))).values())) \
                     if hasattr(os, "sched_getaffinity") else "n/a"
             if repeat == 0:
@@ -224,7 +227,7 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
         print(f"  {repeats} pairs (a loop, then a batch on a fresh cluster), the median pair's figures; all pairs: "
               + ", ".join(f"{lw:.2f} / {bw:.2f} s = {lw / bw:.2f}x" for lw, _, bw, *_ in pairs))
         print(f"  plain loop, one process (warm):  {loop:7.2f} s  {count / loop:6.1f} items/s")
-        group = items_per_task or batch.items_per_task(count, 2)
+        group = items_per_task or batch.items_per_task(count, 2, STACK_SIZE)
         print(f"  fit_batch, 2 workers (warm, {'pinned to cores ' + str(affinity) if pin_cores else 'unpinned'}, "
               f"{group} item{'s' if group > 1 else ''} per task):")
         print(f"                                   {parallel:7.2f} s  {count / parallel:6.1f} items/s  "
@@ -236,7 +239,8 @@ def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repea
               f"+ calling process {1000 * calling_cpu / count:.1f} ms "
               f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
         print(f"  cluster start {first_start:.1f} s, + first item per worker (imports, compile) {first_cold - first_start:.1f} s; "
-              f"items per worker (last batch) {sorted(per_worker.values())}")
+              f"items per worker (last batch) {sorted(per_worker.values())}; compilations in the timed batches "
+              f"{compilations} (0: warm)")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
@@ -250,7 +254,7 @@ if __name__ == "__main__":
     parser.add_argument("--unpinned", action="store_true", help="workers not pinned to one core each")
     parser.add_argument("--items-per-task", type=int, default=None,
                         help="items per Dask task (default: invlight.batch.items_per_task, 12 for 200 items)")
-    parser.add_argument("--repeats", type=int, default=5, help="pairs of runs, a loop then a batch (the median ratio is reported)")
+    parser.add_argument("--repeats", type=int, default=9, help="pairs of runs, a loop then a batch (the median ratio is reported)")
     arguments = parser.parse_args()
     main(20 if arguments.quick else arguments.items, pin_cores=not arguments.unpinned,
          items_per_task=arguments.items_per_task, repeats=1 if arguments.quick else arguments.repeats)

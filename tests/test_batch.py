@@ -299,6 +299,8 @@ def test_items_per_task_groups_large_batches_only():
     """Small batches run one item per task; large ones share a task's cost among up to 16."""
     assert [batch.items_per_task(n, 2) for n in (1, 10, 15, 16, 40, 200, 256, 10**6)] == [1, 1, 1, 1, 2, 12, 16, 16]
     assert batch.items_per_task(200, 0) == 16 and batch.items_per_task(200, 32) == 1
+    # Fit batches (granule STACK_SIZE = 8): a multiple of the stack, small batches included.
+    assert [batch.items_per_task(n, 2, 8) for n in (1, 40, 200, 256, 10**6)] == [8, 8, 8, 16, 16]
 
 
 def test_task_sizes_shrink_at_the_end_only():
@@ -311,6 +313,11 @@ def test_task_sizes_shrink_at_the_end_only():
         full = [n for n in sizes if n == size]
         assert items - size * len(full) <= 2 * size * workers + size
     assert batch.task_sizes(200, 8, 2) == [8] * 21 + [8, 6, 5, 4, 3, 2, 1, 1, 1, 1]
+    # With a granule, every task but the last holds a multiple of it.
+    for items, size, workers in ((200, 8, 2), (1000, 16, 2), (30, 8, 2), (5, 8, 2), (203, 16, 4)):
+        sizes = batch.task_sizes(items, size, workers, 8)
+        assert sum(sizes) == items and all(n % 8 == 0 for n in sizes[:-1]) and all(n <= size for n in sizes), sizes
+    assert batch.task_sizes(1000, 16, 2, 8) == [16] * 61 + [8] * 3
 
 
 def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeypatch):
@@ -391,7 +398,7 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     """In one task (run_items, here in this process) items naming one normal map read it once
     and get what they get alone; a map rewritten between two items is read again; outside a
     task every item reads it; the shared copy is read-only."""
-    from invlight.batch import _items
+    from invlight.batch import _items, _tasks
 
     folder, truths = data
     shared = tmp_path / "normals.npy"
@@ -403,13 +410,12 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     for name in ("task", "alone", "rewritten"):
         (tmp_path / name).mkdir()
 
-    records = _items.run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
+    records = _tasks.run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
     assert [r["status"] for r in records] == ["ok"] * 3 and reads == ["normals.npy"]
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items[:3]]
     assert reads == ["normals.npy"] * 4  # outside a task: each item reads it
-    for one, other in zip(records, alone):
-        assert one["coefficients"] == other["coefficients"]
-        assert one["standard_errors"] == other["standard_errors"]
+    for one, other in zip(records, alone):  # stacked in the task (float32 rounding apart)
+        np.testing.assert_allclose(one["coefficients"], other["coefficients"], rtol=1e-6, atol=1e-6)
 
     def rewrite_then_fit(item, outdir):
         record = batch.fit_item(item, outdir)
@@ -424,15 +430,83 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
         return read_coefficients(outdir / f"{item_id}.json", with_document=True)[1]["fit"]["pixels_used"]
 
     reads.clear()
-    records = _items.run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
+    records = _tasks.run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
     assert reads == ["normals.npy"] * 2
     assert [r["status"] for r in records] == ["ok", "ok"]
     assert used(tmp_path / "rewritten", "s0") == used(tmp_path / "alone", "s0")  # the whole disc
     assert used(tmp_path / "rewritten", "s1") < 0.6 * used(tmp_path / "alone", "s1")  # its lower half only
     np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)
     reads.clear()
-    first, second = _items.run_items(lambda item, outdir: _items.task_normal_map(shared), [0, 1], str(tmp_path))
+    first, second = _tasks.run_items(lambda item, outdir: _items.task_normal_map(shared), [0, 1], str(tmp_path))
     assert first is second and not first.flags.writeable and reads == ["normals.npy"]
+
+
+def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(tmp_path, monkeypatch):
+    """In one task (run_items, here in this process), the fits that share a normal map, an image
+    size and options go through fit_lighting(per_image=True) STACK_SIZE at a time, a short stack
+    padded to that size: each item's record, file and error are what it gets fitted alone (its
+    coefficients and standard errors to float32 rounding, its verdict and pixel count exactly).
+    Rows with another map, a mask or a robust loss are fitted alone; an all-black image and a
+    missing file fail on their own; an item an earlier run wrote is reported, not fitted."""
+    from invlight.batch import _tasks
+    from invlight.irradiance import quadratic_form_entries as entries
+
+    size, count = 72, 11  # 5184 pixels: the summed solver's size
+    normals = sphere_normals(size)
+    np.save(tmp_path / "normals.npy", normals)
+    np.save(tmp_path / "other.npy", normals[::-1].copy())
+    rng = np.random.default_rng(5)
+    homogeneous = np.concatenate([normals, np.ones((size, size, 1), np.float32)], axis=-1)
+    disc = np.any(normals != 0, axis=-1, keepdims=True)
+    for i in range(count):
+        coeffs = np.zeros((9, 3))
+        coeffs[0], coeffs[1:] = 2 + rng.random(3), 0.3 * rng.normal(size=(8, 3))
+        image = np.einsum("...i,cij,...j->...c", homogeneous, stack_matrix(np, entries(coeffs)), homogeneous) / np.pi
+        image = image + rng.normal(scale=0.02, size=image.shape)  # noise: standard errors to compare
+        write_image(tmp_path / f"v{i}.exr", np.where(disc, image, 0).astype(np.float32))
+    write_image(tmp_path / "black.exr", np.zeros((size, size, 3), np.float32))
+    mask = tmp_path / "mask.npy"
+    np.save(mask, np.ones((size, size), bool))
+    manifest = [{"id": f"v{i}", "images": str(tmp_path / f"v{i}.exr"), "normals": str(tmp_path / "normals.npy")}
+                for i in range(count)]
+    manifest[2] = dict(manifest[2], normals=str(tmp_path / "other.npy"))  # another map: alone
+    manifest[3] = dict(manifest[3], mask=str(mask))  # a mask: alone
+    manifest[4] = dict(manifest[4], robust="huber")  # a robust loss: alone
+    manifest[5] = dict(manifest[5], images=str(tmp_path / "black.exr"))  # stacked, fails alone
+    manifest[6] = dict(manifest[6], images=str(tmp_path / "missing.exr"))  # fails at its read
+    manifest[7] = dict(manifest[7], ridge=0.01)  # stacked with its own options
+    items = batch.manifest_items(manifest)
+    for name in ("task", "alone"):
+        (tmp_path / name).mkdir()
+    earlier = batch.fit_item(items[8], str(tmp_path / "task"))  # written by an earlier run of the task
+    stacks = []
+    real = _tasks.fit_package.fit_lighting
+    monkeypatch.setattr(_tasks.fit_package, "fit_lighting",
+                        lambda images, *a, **k: (k.get("per_image") and stacks.append((images.shape, k.get("ridge", 0.0))))
+                        or real(images, *a, **k))
+
+    records = _tasks.run_items(batch.fit_item, items, str(tmp_path / "task"))
+    alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items]
+    stack = _tasks.STACK_SIZE
+    # Stacks (each padded to STACK_SIZE): v0 v1; v2 (its own map); v5 v9 v10 (after v3 read the
+    # first map again: the task keeps one map, so a new array); v7 (its ridge). v8 was written.
+    assert stacks == [((stack, size, size, 3), 0.0)] * 3 + [((stack, size, size, 3), 0.01)], stacks
+    assert [r["id"] for r in records] == [item.id for item in items]
+    assert [r["status"] for r in records] == [r["status"] for r in alone] == ["ok"] * 5 + ["failed"] * 2 + ["ok"] * 4
+    assert records[5]["error"] == alone[5]["error"] and "black.exr" in records[5]["error"]
+    assert records[6]["error"] == alone[6]["error"] and "missing.exr" in records[6]["error"]
+    assert records[8]["compilations"] == 0 and records[8]["seconds"] == earlier["seconds"]  # reported, not fitted
+    for index in (0, 1, 2, 3, 4, 7, 8, 9, 10):
+        one, other = records[index], alone[index]
+        np.testing.assert_allclose(one["coefficients"], other["coefficients"], rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(one["standard_errors"], other["standard_errors"], rtol=1e-3)
+        assert one["verdict"] == other["verdict"] and one["seconds"] > 0
+        stored = read_coefficients(tmp_path / "task" / f"{items[index].id}.json", with_document=True)[1]["fit"]
+        assert stored["pixels_used"] == read_coefficients(
+            tmp_path / "alone" / f"{items[index].id}.json", with_document=True)[1]["fit"]["pixels_used"]
+    assert np.min(np.abs(records[0]["standard_errors"])) > 1e-5  # a noise that the errors measure
+    assert sorted(p.name for p in (tmp_path / "task").iterdir()) == sorted(
+        f"{item.id}.json" for i, item in enumerate(items) if i not in (5, 6))
 
 
 def test_workers_compile_once_per_input_shape(client, data, tmp_path):

@@ -14,6 +14,7 @@ monitoring event), and every record says how many happened during its item.
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import os
 import socket
@@ -39,7 +40,14 @@ __all__ = [
     "compilation_count",
     "fit_item",
     "prefilter_item",
-    "run_items",
+    "run_item",
+    "task_scope",
+    "worker_name",
+    "early_record",
+    "read_fit_item",
+    "fit_prepared",
+    "fit_outcome",
+    "PreparedFit",
     "task_normal_map",
     "finished_record",
     "failed_record",
@@ -136,7 +144,7 @@ def output_path(outdir, item_id: str) -> Path:
     return Path(outdir) / f"{item_id}.json"
 
 
-def _worker() -> str:
+def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
@@ -191,36 +199,117 @@ def _publish(path: Path, coeffs, frame: str, metadata: dict, fingerprint: dict) 
     return None
 
 
-def _run_item(item, outdir: str, work) -> dict:
+def run_item(item, outdir: str, work, *, start: Optional[float] = None, compiled: Optional[int] = None,
+              checked: bool = False) -> dict:
     """What every item does around its own ``work``: resume, time, count compilations, publish
     ``OUTDIR/<id>.json`` exclusively and turn any error into the item's record (never raises).
 
     ``work()`` returns ``(coeffs, frame, metadata, fields)``: the (9, C) float64 coefficients,
     their frame, the file's metadata (its ``"batch"`` entry started with the item's id), and the
-    record's own fields; the seconds, fingerprint and worker are added here.
+    record's own fields; the seconds, fingerprint and worker are added here. ``start`` (a
+    ``time.perf_counter()``) and ``compiled`` (a :func:`compilation_count`) date the item's
+    seconds and compilations from earlier than this call; ``checked``: :func:`early_record` of
+    the item was already None.
     """
-    start = time.perf_counter()
-    compiled = compilation_count()
+    start = time.perf_counter() if start is None else start
+    compiled = compilation_count() if compiled is None else compiled
     path = output_path(outdir, item.id)
     try:
-        if item.error is not None:
-            raise InvlightError(item.error)
-        done = finished_record(path, item.fingerprint(), status="ok")
-        if done is not None:  # an earlier run of this item wrote it, then its worker died
-            return done | {"compilations": compilation_count() - compiled}
+        done = None if checked else early_record(item, outdir, compiled)
+        if done is not None:
+            return done
         coeffs, frame, metadata, fields = work()
         seconds = time.perf_counter() - start
-        metadata["batch"].update(fingerprint=item.fingerprint(), seconds=seconds, worker=_worker())
+        metadata["batch"].update(fingerprint=item.fingerprint(), seconds=seconds, worker=worker_name())
         existing = _publish(path, coeffs, frame, metadata, item.fingerprint())
         if existing is not None:
             return existing | {"compilations": compilation_count() - compiled}
         return dict.fromkeys(RECORD_FIELDS) | {
             "id": item.id, "status": "ok", "seconds": seconds, "coefficients": coeffs.tolist(), **fields,
-            "compilations": compilation_count() - compiled, "worker": _worker(), "output": str(path),
+            "compilations": compilation_count() - compiled, "worker": worker_name(), "output": str(path),
         }
     except Exception as error:  # a bad item never stops the batch: its error is its record
         return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
-                             compilations=compilation_count() - compiled) | {"worker": _worker()}
+                             compilations=compilation_count() - compiled) | {"worker": worker_name()}
+
+
+def early_record(item, outdir: str, compiled: int) -> Optional[dict]:
+    """The record of an item that needs no work: the file an earlier run of it wrote (then its
+    worker died) as an ``ok`` record; None otherwise. Raises the row's own error (``item.error``).
+    ``compiled``: :func:`compilation_count` when the item started."""
+    if item.error is not None:
+        raise InvlightError(item.error)
+    done = finished_record(output_path(outdir, item.id), item.fingerprint(), status="ok")
+    return None if done is None else done | {"compilations": compilation_count() - compiled}
+
+
+@dataclass(frozen=True)
+class PreparedFit:
+    """A fit item read and checked (:func:`read_fit_item`), not yet fitted.
+
+    Attributes
+    ----------
+    inputs : invlight.io.FitInputs
+    options : dict
+        The :func:`invlight.fit.fit_lighting` options left (robust, ridge, ...).
+    frame : str
+        The output's frame.
+    transfer : array or None
+        The rows' transfer vectors (a mesh with cast shadows), else None.
+    source : dict
+        The coefficient file's ``"source"`` entry, without the images and encodings.
+    """
+
+    inputs: object
+    options: dict
+    frame: str
+    transfer: object
+    source: dict
+
+
+def read_fit_item(item) -> PreparedFit:
+    """Read and check one manifest row's inputs, as ``invlight fit`` does (raises on bad input)."""
+    options = item.fit_arguments()
+    frame = options.pop("frame", "world")
+    images, normals, transfer, label = list(item.images), item.normals, None, "the normal map"
+    source = {"normals": item.normals}
+    if item.mesh is not None:  # as `invlight fit IMAGES --mesh MESH --cameras FILE`
+        capture = item.capture_arguments()
+        images, normals, transfer, *_ = image_normals(images, item.mesh, item.cameras, **capture)
+        label, source = f"the normals of {item.mesh}", capture_source(item.mesh, item.cameras, **capture)
+    inputs = read_fit_inputs(images, normals, mask=options.pop("mask", None), albedo=options.pop("albedo", None),
+                             colorspace=options.pop("colorspace", "auto"), clip_level=options.pop("clip_level", None),
+                             normals_label=label, read_normals=task_normal_map)
+    return PreparedFit(inputs, options, frame, transfer, source)
+
+
+def fit_prepared(prepared: PreparedFit):
+    """:func:`invlight.fit.fit_lighting` of one prepared item: its FitResult."""
+    inputs = prepared.inputs
+    return fit_package.fit_lighting(
+        inputs.images, inputs.normals, mask=inputs.mask, albedo=inputs.albedo, albedo_known=inputs.albedo_known,
+        saturated=inputs.saturated, clip_level=inputs.clip_level if inputs.saturated is not None else None,
+        transfer=prepared.transfer, **prepared.options)
+
+
+def fit_outcome(item, prepared: PreparedFit, result) -> tuple:
+    """``(coeffs, frame, metadata, fields)`` of a fitted item (``work()`` of :func:`run_item`);
+    raises for a failed fit or images with no signal, as ``invlight fit`` does."""
+    if not bool(np.asarray(result.success)):
+        raise InvlightError(f"fit failed: {result.message}")
+    statistics = result.statistics()
+    if not result.has_signal:  # as `invlight fit`: all-black images are an error, not a lighting
+        raise InvlightError(f"{item.images[0]}{' ...' if len(item.images) > 1 else ''}: {statistics['verdict']}")
+    inputs = prepared.inputs
+    metadata = {
+        "fit": statistics,
+        "source": {"images": [str(p) for p in inputs.paths], **prepared.source,
+                   "encodings": sorted(set(inputs.encodings))},
+        "command": item.command(),
+        "batch": {"id": item.id, "row": item.row},
+    }
+    fields = {"standard_errors": statistics["standard_errors"], "verdict": statistics["verdict"]}
+    return np.asarray(result.coeffs, np.float64), prepared.frame, metadata, fields
 
 
 def fit_item(item, outdir: str) -> dict:
@@ -240,40 +329,10 @@ def fit_item(item, outdir: str) -> dict:
     """
 
     def work():
-        options = item.fit_arguments()
-        frame = options.pop("frame", "world")
-        images, normals, transfer, label = list(item.images), item.normals, None, "the normal map"
-        source = {"normals": item.normals}
-        if item.mesh is not None:  # as `invlight fit IMAGES --mesh MESH --cameras FILE`
-            capture = item.capture_arguments()
-            images, normals, transfer, *_ = image_normals(images, item.mesh, item.cameras, **capture)
-            label, source = f"the normals of {item.mesh}", capture_source(item.mesh, item.cameras, **capture)
-        inputs = read_fit_inputs(images, normals, mask=options.pop("mask", None),
-                                 albedo=options.pop("albedo", None),
-                                 colorspace=options.pop("colorspace", "auto"),
-                                 clip_level=options.pop("clip_level", None), normals_label=label,
-                                 read_normals=task_normal_map)
-        result = fit_package.fit_lighting(
-            inputs.images, inputs.normals, mask=inputs.mask, albedo=inputs.albedo,
-            albedo_known=inputs.albedo_known, saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None else None, transfer=transfer,
-            **options)
-        if not bool(np.asarray(result.success)):
-            raise InvlightError(f"fit failed: {result.message}")
-        statistics = result.statistics()
-        if not result.has_signal:  # as `invlight fit`: all-black images are an error, not a lighting
-            raise InvlightError(f"{item.images[0]}{' ...' if len(item.images) > 1 else ''}: {statistics['verdict']}")
-        metadata = {
-            "fit": statistics,
-            "source": {"images": [str(p) for p in inputs.paths], **source,
-                       "encodings": sorted(set(inputs.encodings))},
-            "command": item.command(),
-            "batch": {"id": item.id, "row": item.row},
-        }
-        fields = {"standard_errors": statistics["standard_errors"], "verdict": statistics["verdict"]}
-        return np.asarray(result.coeffs, np.float64), frame, metadata, fields
+        prepared = read_fit_item(item)
+        return fit_outcome(item, prepared, fit_prepared(prepared))
 
-    return _run_item(item, outdir, work)
+    return run_item(item, outdir, work)
 
 
 def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
@@ -303,10 +362,10 @@ def prefilter_item(item: PrefilterItem, outdir: str) -> dict:
         }
         return coeffs, item.frame, metadata, {}
 
-    return _run_item(item, outdir, work)
+    return run_item(item, outdir, work)
 
 
-#: The normal maps read so far by the task running in this thread (:func:`run_items`), by file
+#: The normal maps read so far by the task running in this thread (:func:`task_scope`), by file
 #: identity; None outside a task.
 _task_normal_maps: contextvars.ContextVar = contextvars.ContextVar("invlight_task_normal_maps", default=None)
 
@@ -314,7 +373,7 @@ _task_normal_maps: contextvars.ContextVar = contextvars.ContextVar("invlight_tas
 def task_normal_map(path: Path) -> np.ndarray:
     """:func:`invlight.io.read_normal_map` of ``path``, read once per Dask task of a batch.
 
-    Inside :func:`run_items` a map that several items of the task name (one normal map for
+    Inside :func:`task_scope` a map that several items of the task name (one normal map for
     every frame of a video) is read and checked once, then handed to the others read-only;
     outside a task, read every time. A file is the same file while its device, inode, size and
     modification time (ns) are: one rewritten between two items is read again (unless rewritten
@@ -336,18 +395,13 @@ def task_normal_map(path: Path) -> np.ndarray:
     return maps[key]
 
 
-def run_items(function, items, outdir: str) -> list:
-    """``function(item, outdir)`` for each item of a group run as one Dask task: their records.
-
-    Grouping spares each item the scheduling of a task of its own (measured on 2 cores: about
-    10 ms of CPU per task in the worker's event loop, the scheduler and the client, against
-    about 50 ms for a 256 × 256 fit). Each item still publishes its own file and record. A
-    normal map shared by the group's fits is read once (:func:`task_normal_map`: on 256 × 256
-    fits, ~1 ms of a ~10 ms item).
-    """
+@contextlib.contextmanager
+def task_scope():
+    """While the block runs, :func:`task_normal_map` reads a map the items share once (one
+    Dask task: :func:`invlight.batch._tasks.run_items`)."""
     token = _task_normal_maps.set({})
     try:
-        return [function(item, outdir) for item in items]
+        yield
     finally:
         _task_normal_maps.reset(token)
 

@@ -27,9 +27,9 @@ from invlight.batch._items import (
     one_line,
     output_path,
     prefilter_item,
-    run_items,
 )
 from invlight.batch._manifest import FitItem, ID_PATTERN, manifest_items, read_manifest
+from invlight.batch._tasks import STACK_SIZE, run_items
 from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
 
@@ -234,32 +234,39 @@ GATHER_SECONDS = 0.25
 MAX_ITEMS_PER_TASK = 16
 
 
-def items_per_task(items: int, workers: int) -> int:
+def items_per_task(items: int, workers: int, granule: int = 1) -> int:
     """How many items each Dask task of a batch runs: ``items / (8 × workers)``, between 1 and
-    :data:`MAX_ITEMS_PER_TASK`.
+    :data:`MAX_ITEMS_PER_TASK`, rounded to a multiple of ``granule`` (at least ``granule``).
 
     A task costs the event loops of the calling process (scheduler, nannies, client) and of its
     worker ~15–20 ms of CPU together (measured on 2 cores, 256 × 256 fits: 3.2–4.7 ms per item
     in 8-item tasks, 2.7–3.3 in 16-item ones), more than half a 256 × 256 fit (~28 ms):
     grouped, that cost is shared. At least 8 tasks per worker keep the workers evenly busy to
     the end (a task is not split, and the last ones are smaller, :func:`task_sizes`); a group
-    of at most 16 keeps the progress bar moving; small batches run one item per task.
+    of at most 16 keeps the progress bar moving; small batches run one item per task. Fit
+    batches pass ``granule`` :data:`~invlight.batch._tasks.STACK_SIZE`: a task's fits are
+    stacked that many at a time (a task of 12 would fit 8, then 4 padded to 8; one of 1, 7
+    padded), so their tasks hold a multiple of it, small batches included (on one core, 256 ×
+    256: 7.9 ms per item in a task of 8, 23.4 ms for a task of 1).
     """
-    return max(1, min(MAX_ITEMS_PER_TASK, items // (8 * max(1, workers))))
+    size = max(1, min(MAX_ITEMS_PER_TASK, items // (8 * max(1, workers))))
+    return max(granule, size // granule * granule)
 
 
-def task_sizes(items: int, size: int, workers: int) -> list:
+def task_sizes(items: int, size: int, workers: int, granule: int = 1) -> list:
     """The items of each Dask task, in submission order: ``size`` each, then smaller at the end.
 
     A task is not split, so the workers finish up to one task apart: with 8-item tasks of a
     256 × 256 fit (~0.2 s) one core idles for ~0.1 s on average at the end of a 3 s batch.
     The last ``2 × size × workers`` items therefore go in tasks of half of what is left per
     worker, down to 1 (guided self-scheduling), which bounds that idle time by one short
-    task at a few more tasks' cost.
+    task at a few more tasks' cost. With ``granule`` > 1 (stacked fits) those tasks are
+    rounded up to a multiple of it, down to the batch's last items.
     """
     sizes, left, tail = [], items, 2 * size * max(1, workers)
     while left:
         take = size if left > tail else max(1, min(size, -(-left // (2 * max(1, workers)))))
+        take = min(left, -(-take // granule) * granule)
         sizes.append(take)
         left -= take
     return sizes
@@ -338,7 +345,8 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             if group_size:
                 sizes = [group_size] * (-(-len(todo) // group_size))
             else:
-                sizes = task_sizes(len(todo), items_per_task(len(todo), threads), threads)
+                granule = STACK_SIZE if function is fit_item else 1  # fits stacked per task
+                sizes = task_sizes(len(todo), items_per_task(len(todo), threads, granule), threads, granule)
 
             def key(group, again=False):  # names the group's first item (the killed-worker test reads it)
                 # A lone item run again gets its own key (Dask would return the lost future).
