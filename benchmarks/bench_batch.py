@@ -2,12 +2,15 @@
 
 200 per-image fits of 256 × 256 EXR views of a sphere (normals shared, one ``.npy``), from files:
 each item reads its image and the normal map, fits, and writes its coefficient file
-(:func:`invlight.batch.fit_item` on both sides). The one difference is the batch's own: the
-items of one Dask task read the normal map they share once (:func:`invlight.batch._items.
-task_normal_map`, ~1 ms of a ~10 ms item here), where the loop, like a user's loop of
-``fit_item``, reads it per item. Both sides are timed warm (the loop after one item has
-compiled the fit; the cluster after each worker has fitted one item), so the ratio is the
-batch's speed-up, not start-up or compilation; the cold batch (cluster start, imports and
+(the loop: :func:`invlight.batch.fit_item`, item by item, as a user's own loop would). What
+differs is the batch's own: the items of one Dask task read the normal map they share once
+(:func:`invlight.batch._items.task_normal_map`, ~1 ms of a ~10 ms item here), and its fits
+that share the map, the image size and options go through one ``fit_lighting(...,
+per_image=True)`` call 8 at a time (:mod:`invlight.batch._tasks`; the loop fits one image a
+call). Both sides are timed warm (the loop after one item has compiled the fit; the cluster
+after each worker has run a one-item task, which compiles the stacked program), so the ratio
+is the batch's speed-up, not start-up or compilation: the compilations during the timed
+batches are counted and printed (0 when warm); the cold batch (cluster start, imports and
 compilation in the workers included) is reported beside it. Target: ≥ 1.7× the loop on 2 cores.
 
 The loop is what a user's own loop gets: one process whose XLA may use every core for a fit's
@@ -15,14 +18,27 @@ operations (its intra-op pool). The workers are pinned to one core each (``dask_
 default; ``--unpinned`` leaves them free, for comparison): two workers each running XLA's pool
 on both cores oversubscribe them.
 
-Each of ``--repeats`` (5) pairs runs the loop, then the batch on a cluster of its own (started
+Each of ``--repeats`` (9; 5 before 2026-12-25, too few for pairs that range 1.4–2.8×) pairs
+runs the loop, then the batch on a cluster of its own (started
 after the loop, closed before the next pair: no idle cluster shares the loop's cores), each
 into a fresh folder, with the page cache's dirty pages written back before each side
 (``os.sync``); the median of the pairs' ratios is reported, with every pair's. Before
 2026-12-24 22:30 all the loops ran first, then all the batches on one cluster, and their
 medians were compared: on a machine whose speed drifts that compared minutes apart.
 
-On this session's machine (2026-12-24, 22:35–22:45, an AMD EPYC with AVX-512, idle 2 cores;
+On this session's machine (2026-12-25, 00:45–00:57, an AMD EPYC with AVX-512, idle 2 cores;
+the loop 1.24–2.50 s for the same items), with the stacked fits: four runs, medians of 9 pairs,
+**2.24×, 2.09×, 2.04×, 2.05×** ✓ (pairs 1.40–2.82×; CPU per item loop 10.5–12.6 ms, workers
+8.5–9.9 + calling process 0.5–0.7 ms; 8 items per task, 96–104 items per worker but once
+80 / 120); the cold start per worker 4.2–4.5 s (3.2–3.6 before: the stacked program compiles
+longer). The same morning without them (medians of 5 pairs, then 9): 1.65× before the batch
+slept until a task finished (a fixed 50 ms poll before: a 200-item batch returned 18–167 ms
+after its last item, now 12–33, mostly the summary's write), then 1.87×, 1.82×, 1.64×, 1.81×,
+1.82× (5 pairs) and 1.73× (9). A prototype with 20-item tasks, both sides warmed the same way,
+medians of 5 pairs: 1.62× unstacked against 2.35× stacked (workers 11.6 against 6.8 ms CPU
+per item).
+
+The session before (2026-12-24, 22:35–22:45, the same kind of machine, idle 2 cores;
 its speed varies: the same loop took 1.8–2.6 s, single batches 0.97–2.24 s), with the shared
 normal map read once per task, medians of 5 pairs: **1.76×, 1.83×, 1.69×, 1.74×** (pairs
 1.37–2.16×; CPU per item loop 9.9–11.7 ms, workers 8.8–11.8 + calling process 0.4–1.1 ms),

@@ -67,9 +67,12 @@ STACK_SIZE = 8
 #: stack of :data:`STACK_SIZE` would hold that many images at once.
 STACK_PIXELS = 512 * 512
 
-#: The fit_lighting options a stacked row may set (the reading's and the output's are left
-#: out by :func:`invlight.batch._items.read_fit_item`).
+#: The fit_lighting options a stacked row may set.
 STACK_OPTIONS = frozenset({"ridge"})
+
+#: A row's options that :func:`invlight.batch._items.read_fit_item` takes for the reading and
+#: the output (what is left goes to fit_lighting).
+READ_OPTIONS = frozenset({"mask", "albedo", "colorspace", "clip_level", "frame"})
 
 
 def run_items(function, items, outdir: str) -> list:
@@ -110,7 +113,7 @@ def stack_key(item, prepared: PreparedFit) -> Optional[tuple]:
     inputs = prepared.inputs
     images = inputs.images
     if (item.mesh is not None or prepared.transfer is not None or images.shape[0] != 1
-            or images.shape[1] * images.shape[2] > STACK_PIXELS or inputs.mask is not None
+            or inputs.normals.ndim != 3 or images.shape[1] * images.shape[2] > STACK_PIXELS or inputs.mask is not None
             or inputs.saturated is not None or np.ndim(inputs.albedo) != 0
             or not set(prepared.options) <= STACK_OPTIONS):
         return None
@@ -129,8 +132,9 @@ def fit_items(items, outdir: str) -> list:
     records: list = [None] * len(items)
     stacks: dict = {}  # key -> the items read for it, in task order
     for index, item in enumerate(items):
-        if item.mesh is not None or len(item.images) != 1 or not set(item.fit_arguments()) - {
-                "frame", "colorspace", "clip_level", "albedo"} <= STACK_OPTIONS:
+        options = set(item.fit_arguments())
+        if (item.mesh is not None or len(item.images) != 1 or "mask" in options
+                or not options - READ_OPTIONS <= STACK_OPTIONS):
             records[index] = fit_item(item, outdir)
             continue
         start, compiled = time.perf_counter(), compilation_count()
