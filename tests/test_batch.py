@@ -296,7 +296,8 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
 
 
 def test_items_per_task_groups_large_batches_only():
-    """Small batches run one item per task; large ones share a task's cost among up to 16."""
+    """Small batches run one item per task (fit batches: one stack of 8); large ones share a
+    task's cost among up to 16."""
     assert [batch.items_per_task(n, 2) for n in (1, 10, 15, 16, 40, 200, 256, 10**6)] == [1, 1, 1, 1, 2, 12, 16, 16]
     assert batch.items_per_task(200, 0) == 16 and batch.items_per_task(200, 32) == 1
     # Fit batches (granule STACK_SIZE = 8): a multiple of the stack, small batches included.

@@ -11,7 +11,8 @@ and ``summary.csv`` have one row per item: ``id``, ``status`` (ok / failed / ski
 rerun skips the items whose file is already there for the same row.
 
 Modules: ``_manifest`` (rows → :class:`FitItem`), ``_items`` (what a worker runs for one item),
-``_summary`` (the table), ``_run`` (the cluster, resuming, collecting the records).
+``_tasks`` (for one Dask task: its items, their fits stacked), ``_summary`` (the table), ``_run``
+(the cluster, resuming, collecting the records).
 """
 
 from __future__ import annotations

@@ -145,6 +145,7 @@ def output_path(outdir, item_id: str) -> Path:
 
 
 def worker_name() -> str:
+    """This process as a record's ``worker``: ``host:pid``."""
     return f"{socket.gethostname()}:{os.getpid()}"
 
 

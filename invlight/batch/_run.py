@@ -224,8 +224,8 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
 
 #: Seconds between two gathers of finished tasks' records while more tasks are pending than the
 #: cluster has threads (the first records, and the last ones, are fetched as they finish:
-#: :func:`_completed` wakes when a task does). Each gather is a round trip from the client through the scheduler to every worker
-#: holding a result, and the tasks held since the last one share it: gathered alone, a task cost
+#: :func:`_completed` wakes when a task does). Each gather is a round trip from the client
+#: through the scheduler to every worker holding a result, and the tasks held since the last one share it: gathered alone, a task cost
 #: the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every 0.2 s ~5
 #: and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this pace.
 GATHER_SECONDS = 0.25
@@ -260,8 +260,8 @@ def task_sizes(items: int, size: int, workers: int, granule: int = 1) -> list:
     256 × 256 fit (~0.2 s) one core idles for ~0.1 s on average at the end of a 3 s batch.
     The last ``2 × size × workers`` items therefore go in tasks of half of what is left per
     worker, down to 1 (guided self-scheduling), which bounds that idle time by one short
-    task at a few more tasks' cost. With ``granule`` > 1 (stacked fits) those tasks are
-    rounded up to a multiple of it, down to the batch's last items.
+    task at a few more tasks' cost. With ``granule`` > 1 (stacked fits) every task is rounded
+    up to a multiple of it, but the last, which holds what is left.
     """
     sizes, left, tail = [], items, 2 * size * max(1, workers)
     while left:
@@ -467,9 +467,10 @@ def _wait_for_finished(running, timeout: float) -> None:
 
     ``as_completed`` has no wait with a timeout (``next_batch(block=True)`` waits for ever), but
     it notifies its ``thread_condition`` after queueing each finished future: waiting on it,
-    after looking at the queue under its lock, misses none. A fixed 50 ms poll before
-    (2026-12-25) returned a batch a mean 25 ms after its last item, on a 1 s batch of 2
-    workers. Without that attribute (another ``distributed``), a poll of :data:`POLL_SECONDS`.
+    after looking at the queue under its lock, misses none. With a fixed 50 ms poll before
+    (2026-12-25, 200 items of 256 × 256 on 2 workers, ~1 s) a batch returned 18–167 ms after
+    its last item's file was written, now 12–33 ms (the summary's write ~10 of them). Without
+    that attribute (another ``distributed``), a poll of :data:`POLL_SECONDS`.
     """
     timeout = max(0.0, timeout)
     condition = getattr(running, "thread_condition", None)
