@@ -64,8 +64,9 @@ __all__ = ["STACK_SIZE", "STACK_PIXELS", "run_items", "fit_items", "stack_key"]
 #: 6.3 ms per item alone, 5.3 in stacks of 4, 4.4 in stacks of 8, no less in 12 or 16).
 STACK_SIZE = 8
 
-#: The largest image (H × W) stacked: beyond it a fit's fixed cost is a small part of it, and a
-#: stack of :data:`STACK_SIZE` would hold that many images at once.
+#: The largest image (H × W) stacked. What stacking saves is a cost per call (measured at
+#: 256 × 256), which a larger image's own fit outweighs, while a stack holds :data:`STACK_SIZE`
+#: images at once (25 MB of float32 pixels at 512 × 512). Not measured beyond 256 × 256.
 STACK_PIXELS = 512 * 512
 
 #: The fit_lighting options a stacked row may set.
