@@ -26,11 +26,11 @@ into a fresh folder, with the page cache's dirty pages written back before each 
 2026-12-24 22:30 all the loops ran first, then all the batches on one cluster, and their
 medians were compared: on a machine whose speed drifts that compared minutes apart.
 
-On this session's machine (2026-12-25, 00:45–00:57, an AMD EPYC with AVX-512, idle 2 cores;
-the loop 1.24–2.50 s for the same items), with the stacked fits: four runs, medians of 9 pairs,
-**2.24×, 2.09×, 2.04×, 2.05×** ✓ (pairs 1.40–2.82×; CPU per item loop 10.5–12.6 ms, workers
+On this session's machine (2026-12-25, 00:45–01:35, an AMD EPYC with AVX-512, idle 2 cores;
+the loop 1.24–2.50 s for the same items), with the stacked fits: five runs, medians of 9 pairs,
+**2.24×, 2.09×, 2.04×, 2.05×, 2.14×** ✓ (pairs 1.40–2.82×; CPU per item loop 10.5–12.6 ms, workers
 8.5–9.9 + calling process 0.5–0.7 ms; 8 items per task, 96–104 items per worker but once
-80 / 120); the cold start per worker 4.2–4.5 s (3.2–3.6 before: the stacked program compiles
+80 / 120); the cold start per worker 4.2–5.0 s (3.2–3.6 before: the stacked program compiles
 longer). The same morning without them (medians of 5 pairs, then 9): 1.65× before the batch
 slept until a task finished (a fixed 50 ms poll before: a 200-item batch returned 18–167 ms
 after its last item, now 12–33, mostly the summary's write), then 1.87×, 1.82×, 1.64×, 1.81×,

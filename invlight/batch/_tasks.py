@@ -11,7 +11,7 @@ call, paid once per stack) rather than compute. Measured (2026-12-25, AMD EPYC, 
 process, 48 items read from EXR files, each written): a whole item 10.2 ms with
 :func:`~invlight.batch.fit_item` one by one, 7.9 ms in tasks of 8, 7.7 in tasks of 16; a task
 of 1, padded to 8, 23.4 ms. In ``benchmarks/bench_batch.py`` (200 items on 2 pinned workers,
-medians of 9 pairs, four runs) the workers' CPU per item is 8.5–9.9 ms against the loop's
+medians of 9 pairs, five runs) the workers' CPU per item is 8.5–9.9 ms against the loop's
 10.5–12.6 (11.3 against 11.5 without stacking), and the batch 2.04–2.24 × the plain loop
 (1.64–1.87 × without stacking, the same morning).
 
