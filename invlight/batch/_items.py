@@ -44,6 +44,7 @@ __all__ = [
     "task_scope",
     "worker_name",
     "early_record",
+    "error_record",
     "read_fit_item",
     "fit_prepared",
     "fit_outcome",
@@ -230,8 +231,14 @@ def run_item(item, outdir: str, work, *, start: Optional[float] = None, compiled
             "compilations": compilation_count() - compiled, "worker": worker_name(), "output": str(path),
         }
     except Exception as error:  # a bad item never stops the batch: its error is its record
-        return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
-                             compilations=compilation_count() - compiled) | {"worker": worker_name()}
+        return error_record(item, error, start, compiled)
+
+
+def error_record(item, error: BaseException, start: float, compiled: int) -> dict:
+    """The failed record of an item that raised ``error``: its one line, the seconds since
+    ``start`` (a ``time.perf_counter()``), the compilations since ``compiled``, this worker."""
+    return failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
+                         compilations=compilation_count() - compiled) | {"worker": worker_name()}
 
 
 def early_record(item, outdir: str, compiled: int) -> Optional[dict]:

@@ -225,9 +225,10 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
 #: Seconds between two gathers of finished tasks' records while more tasks are pending than the
 #: cluster has threads (the first records, and the last ones, are fetched as they finish:
 #: :func:`_completed` wakes when a task does). Each gather is a round trip from the client
-#: through the scheduler to every worker holding a result, and the tasks held since the last one share it: gathered alone, a task cost
-#: the calling process ~10 ms and its worker's event loop ~7 ms of CPU, gathered every 0.2 s ~5
-#: and ~5 (measured on 2 loaded cores, tasks of 50 ms). The progress bar moves at this pace.
+#: through the scheduler to every worker holding a result, and the tasks held since the last
+#: one share it: gathered alone, a task cost the calling process ~10 ms and its worker's event
+#: loop ~7 ms of CPU, gathered every 0.2 s ~5 and ~5 (measured on 2 loaded cores, tasks of
+#: 50 ms). The progress bar moves at this pace.
 GATHER_SECONDS = 0.25
 
 #: The most items one Dask task runs (:func:`items_per_task`).

@@ -47,15 +47,13 @@ from invlight.batch._items import (
     PreparedFit,
     compilation_count,
     early_record,
-    failed_record,
+    error_record,
     fit_item,
     fit_outcome,
     fit_prepared,
-    one_line,
     read_fit_item,
     run_item,
     task_scope,
-    worker_name,
 )
 
 __all__ = ["STACK_SIZE", "STACK_PIXELS", "run_items", "fit_items", "stack_key"]
@@ -69,12 +67,9 @@ STACK_SIZE = 8
 #: images at once (25 MB of float32 pixels at 512 × 512). Not measured beyond 256 × 256.
 STACK_PIXELS = 512 * 512
 
-#: The fit_lighting options a stacked row may set.
+#: The fit_lighting options a stacked row may set (those of the reading and the output are
+#: taken by :func:`invlight.batch._items.read_fit_item`, not left in ``PreparedFit.options``).
 STACK_OPTIONS = frozenset({"ridge"})
-
-#: A row's options that :func:`invlight.batch._items.read_fit_item` takes for the reading and
-#: the output (what is left goes to fit_lighting).
-READ_OPTIONS = frozenset({"mask", "albedo", "colorspace", "clip_level", "frame"})
 
 
 def run_items(function, items, outdir: str) -> list:
@@ -124,8 +119,9 @@ def stack_key(item, prepared: PreparedFit) -> Optional[tuple]:
 
 
 def fit_items(items, outdir: str) -> list:
-    """The records of one task's fit items, in order: the stackable ones fitted in stacks of
-    :data:`STACK_SIZE` (module docstring), the others one by one (:func:`fit_item`).
+    """The records of one task's fit items, in order: each read first, then those with a
+    :func:`stack_key` fitted in stacks of :data:`STACK_SIZE` (module docstring), the others one
+    by one, as :func:`fit_item` fits them.
 
     Never raises; each item publishes its own ``OUTDIR/<id>.json`` and record, its ``seconds``
     its own reading and finishing plus its share of its stack's fit, its ``compilations`` those
@@ -134,11 +130,6 @@ def fit_items(items, outdir: str) -> list:
     records: list = [None] * len(items)
     stacks: dict = {}  # key -> the items read for it, in task order
     for index, item in enumerate(items):
-        options = set(item.fit_arguments())
-        if (item.mesh is not None or len(item.images) != 1 or "mask" in options
-                or not options - READ_OPTIONS <= STACK_OPTIONS):
-            records[index] = fit_item(item, outdir)
-            continue
         start, compiled = time.perf_counter(), compilation_count()
         try:
             done = early_record(item, outdir, compiled)
@@ -147,8 +138,7 @@ def fit_items(items, outdir: str) -> list:
                 continue
             prepared = read_fit_item(item)
         except Exception as error:  # as run_item: the item's error is its record
-            records[index] = failed_record(item.id, one_line(error), seconds=time.perf_counter() - start,
-                                           compilations=compilation_count() - compiled) | {"worker": worker_name()}
+            records[index] = error_record(item, error, start, compiled)
             continue
         key = stack_key(item, prepared)
         if key is None:

@@ -217,8 +217,8 @@ def read_fit_inputs(
         How messages name ``normals`` when it is an array (a file is named by its path).
     read_normals : callable, keyword-only, optional
         Reads the normal map file, as :func:`read_normal_map` (the default) does; a batch task
-        passes one that reads a map shared by its items once (:func:`invlight.batch._tasks.run_items`).
-        What it returns is not written to.
+        passes one that reads a map shared by its items once
+        (:func:`invlight.batch._tasks.run_items`). What it returns is not written to.
 
     Notes
     -----
