@@ -8,13 +8,14 @@ alternation is not traced by JAX.
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from invlight.irradiance import shade
-from invlight.sh import sh_basis
-from invlight.fit._directional import ambient_basis
+from invlight.lights import SH, Directional
+from invlight.sh import order_from_num_coefficients, sh_basis
 from invlight.fit._regions import normalised
-from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
+from invlight.fit._robust import robust_weights
 
 #: IRLS rounds of the L1 regression that finds the smooth factor.
 IRLS_ROUNDS = 30
@@ -34,29 +35,25 @@ def grid_edges(used, index):
 
 
 def unit_shading(lighting, normals, model):
-    """(N, M, C) each image's modelled pixel value per unit albedo on ``normals`` (M, 3)."""
+    """(N, M, C) each image's modelled pixel value per unit albedo on ``normals`` (M, 3): the light
+    model's own shading (:meth:`invlight.lights.LightModel.shade_numpy`, float64)."""
     if model == "sh":
         coeffs = np.asarray(lighting.coeffs, np.float64)
-        return np.stack([np.asarray(shade(c, normals)) for c in coeffs]).astype(np.float64)
+        return SH(order_from_num_coefficients(coeffs.shape[1])).shade_numpy({"coeffs": coeffs}, normals)
     directions = np.asarray(lighting.directions, np.float64)  # (N, K, 3)
-    intensities = np.asarray(lighting.intensities, np.float64)  # (N, K, C)
-    ambient = np.asarray(lighting.ambient, np.float64)  # (N, A, C)
-    cosines = np.maximum(np.einsum("pj,nkj->npk", normals, directions), 0.0)
-    irradiance = np.einsum("npk,nkc->npc", cosines, intensities)
-    if ambient.shape[1]:
-        irradiance += np.einsum("pa,nac->npc", np.asarray(ambient_basis(normals, lighting.ambient_model)), ambient)
-    return irradiance / np.pi
+    params = {"directions": directions, "intensities": np.asarray(lighting.intensities, np.float64),
+              "ambient": np.asarray(lighting.ambient, np.float64)}
+    return Directional(directions.shape[1], lighting.ambient_model).shade_numpy(params, normals)
 
 
 def irls_weights(residuals, weights, lighting, robust):
-    """(N, M, C) IRLS weights ψ(r)/r of the robust loss at the current residuals (1 for least squares)."""
+    """(N, M, C) IRLS weights ψ(r)/r of the robust loss at the current residuals (1 for least
+    squares): :func:`invlight.fit._robust.robust_weights` in float64, at the light step's σ."""
     if robust == "none":
         return np.ones_like(residuals)
     sigma = np.asarray(lighting.robust_scale, np.float64)[:, None, :]  # (N, 1, C), the light step's σ
-    u = np.abs(residuals) / np.maximum(sigma, 1e-30)
-    if robust == "huber":
-        return np.minimum(1.0, HUBER_TUNING / np.maximum(u, 1e-30))
-    return 1.0 / (1.0 + (u / CAUCHY_TUNING) ** 2)
+    with jax.enable_x64(True):
+        return np.asarray(robust_weights(jnp.asarray(residuals, jnp.float64), jnp.asarray(np.maximum(sigma, 1e-30)), robust))
 
 
 def albedo_step(values, shading, omega, edges, normals, gauge_order):

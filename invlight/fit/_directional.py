@@ -43,17 +43,13 @@ from jax.flatten_util import ravel_pytree
 
 from invlight.fit._inputs import to_jax
 from invlight.fit._linalg import stationary
-from invlight.fit._lights import AMBIENT_TERMS, LightsResult
+from invlight.fit._lights import LightsResult
 from invlight.fit._result import FitStatus, from_optimistix
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
-from invlight.sh import basis_order2
+from invlight.lights import LUMINANCE, Directional, ambient_columns, attached_cosines, first_order_fit
 
 #: Pixels of the subsample on which every start is refined before the best one sees all pixels.
 START_PIXELS = 4096
-#: Rec. 709 luminance weights: the colour-free start direction of an RGB fit.
-LUMINANCE = (0.2126, 0.7152, 0.0722)
-#: Â_0, Â_1 (RH01 eq 8): the ambient's irradiance is Σ Â_l A_lm Y_lm(n).
-A0, A1 = jnp.pi, 2.0 * jnp.pi / 3.0
 
 
 class DirectionalConfig(eqx.Module):
@@ -97,21 +93,15 @@ def directions_of(angles, origins):
 
 
 def ambient_basis(normals, ambient: str):
-    """(P, A) columns Â_l Y_lm(n) of the ambient irradiance."""
-    terms = AMBIENT_TERMS[ambient]
-    if terms == 0:
-        return jnp.zeros(normals.shape[:-1] + (0,), normals.dtype)
-    x, y, z = normals[..., 0], normals[..., 1], normals[..., 2]
-    y_lm = basis_order2(x, y, z)
-    columns = [A0 * y_lm[0]] + [A1 * y_lm[k] for k in (1, 2, 3)]
-    return jnp.stack(columns[:terms], axis=-1)
+    """(P, A) columns Â_l Y_lm(n) of the ambient irradiance (:func:`invlight.lights.ambient_columns`)."""
+    return ambient_columns(normals[..., :3], ambient)
 
 
 def shading(directions, normals):
     """(P, K) attached-shadow cosines max(0, n·ω_k). Rows (P, 3 + K) carry each light's cast-shadow
-    visibility V_k after the normal (:mod:`invlight.fit._visibility`): then V_k max(0, n·ω_k)."""
-    cosines = jnp.maximum(normals[..., :3] @ directions.T, 0.0)
-    return cosines if normals.shape[-1] == 3 else cosines * normals[..., 3:]
+    visibility V_k after the normal (:mod:`invlight.fit._visibility`): then V_k max(0, n·ω_k)
+    (:func:`invlight.lights.attached_cosines`)."""
+    return attached_cosines(directions, normals[..., :3], None if normals.shape[-1] == 3 else normals[..., 3:])
 
 
 def linear_part(directions, values, weights, normals, albedo, ambient: str, robust_weights=None):
@@ -130,12 +120,15 @@ def linear_part(directions, values, weights, normals, albedo, ambient: str, robu
 
 
 def predict(params, origins, normals, albedo, ambient: str, active=None):
-    """(P, C) model values a/π (Σ I max(0, n·ω) + ambient); ``active`` (C,) 0/1 zeroes the ambient
-    of the channels held at the bound A00 = 0 (:func:`nonnegative_ambient`)."""
+    """(P, C) model values a/π (Σ I max(0, n·ω) + ambient) (:meth:`invlight.lights.Directional.shade`);
+    ``active`` (C,) 0/1 zeroes the ambient of the channels held at the bound A00 = 0
+    (:func:`nonnegative_ambient`)."""
     directions = directions_of(params["angles"], origins)
     coefficients = params["ambient"] if active is None else params["ambient"] * active
-    irradiance = shading(directions, normals) @ params["intensities"] + ambient_basis(normals, ambient) @ coefficients
-    return albedo * irradiance / jnp.pi
+    model = Directional(directions.shape[0], ambient)
+    visibility = None if normals.shape[-1] == 3 else normals[..., 3:]
+    return model.shade({"directions": directions, "intensities": params["intensities"], "ambient": coefficients},
+                       normals[..., :3], albedo=albedo, visibility=visibility)
 
 
 def transformed(residuals, sigma, robust: str):
@@ -247,12 +240,7 @@ def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambien
 
 def start_directions(values, weights, normals, albedo, config):
     """(S, K, 3) start directions: the l ≤ 1 fit's dominant direction and its rotations."""
-    basis = ambient_basis(normals, "linear") / jnp.pi  # (P, 4): Â_l Y_lm / π
-    design = albedo[:, :, None] * basis[:, None, :]
-    omega = weights[:, None]
-    gram = jnp.einsum("pc,pci,pcj->cij", omega, design, design)
-    rhs = jnp.einsum("pc,pci,pc->ci", omega, design, values)
-    coefficients = jnp.linalg.solve(gram + 1e-9 * jnp.eye(4, dtype=gram.dtype) * jnp.trace(gram, axis1=1, axis2=2)[:, None, None], rhs[..., None])[..., 0]
+    coefficients = first_order_fit(values, weights, normals[:, :3], albedo).T  # (C, 4)
     channels = values.shape[-1]
     luminance = jnp.asarray(LUMINANCE, values.dtype) if channels == 3 else jnp.full((channels,), 1.0 / channels, values.dtype)
     band1 = luminance @ coefficients[:, 1:]  # (L1-1, L10, L11) → (y, z, x)
@@ -321,7 +309,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     params, status, steps, _ = least_squares(
         initial(origins), origins, values, weights, normals, albedo, no_sigma, "none", config, config.max_steps)
     active = None
-    if AMBIENT_TERMS[config.ambient]:
+    if Directional(config.lights, config.ambient).ambient_terms:
         params, status, steps, active = nonnegative_ambient(
             params, status, steps, jnp.ones((channels,), dtype),
             lambda start, mask: least_squares(start, origins, values, weights, normals, albedo, no_sigma, "none",
@@ -453,10 +441,10 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
 
 def sh_projection(directions, intensities, ambient):
     """The 9 × C radiance SH coefficients of the model: Σ_k I_k Y_lm(ω_k) (a delta's projection)
-    plus the ambient's A_lm. directions (K, 3), intensities (K, C), ambient (A, C) → (9, C)."""
-    y_lm = jnp.stack(basis_order2(directions[:, 0], directions[:, 1], directions[:, 2]), axis=-1)  # (K, 9)
-    coeffs = y_lm.T @ intensities
-    return coeffs.at[: ambient.shape[0]].add(ambient)
+    plus the ambient's A_lm (:meth:`invlight.lights.Directional.sh_coefficients`). directions
+    (K, 3), intensities (K, C), ambient (A, C) → (9, C)."""
+    model = Directional(directions.shape[0], {0: "none", 1: "constant", 4: "linear"}[ambient.shape[0]])
+    return model.sh_coefficients({"directions": directions, "intensities": intensities, "ambient": ambient})
 
 
 def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, robust, robust_scale, per_image,

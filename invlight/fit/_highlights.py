@@ -87,7 +87,8 @@ import dataclasses
 import jax
 import numpy as np
 
-from invlight.fit._directional import ambient_basis, sh_projection
+from invlight.fit._directional import sh_projection
+from invlight.lights import Directional, ambient_columns, attached_cosines, numpy64
 
 #: Values of ``albedo_options["highlights"]``.
 HIGHLIGHTS = ("auto", "off")
@@ -396,16 +397,11 @@ def corrected_lights(transform, directions, intensities):
     return vectors / length[:, None], intensities * (length / np.mean(length))[:, None]
 
 
-def lambert_shading(directions, intensities, ambient, normals, ambient_model, basis=None):
-    """(N, M, C) (I_i max(0, n·ω_i) + ambient) / π of one light per image (``basis``: the
-    ambient's (M, A) columns if already computed)."""
-    cosines = np.maximum(normals @ directions.T, 0.0).T  # (N, M)
-    shading = cosines[..., None] * intensities[:, None, :]
-    if ambient.shape[1]:
-        if basis is None:
-            basis = np.asarray(ambient_basis(normals, ambient_model), np.float64)
-        shading = shading + np.einsum("pa,nac->npc", basis, ambient)
-    return shading / np.pi
+def lambert_shading(directions, intensities, ambient, normals, ambient_model):
+    """(N, M, C) (I_i max(0, n·ω_i) + ambient) / π of one light per image: the directional model's
+    own shading (:meth:`invlight.lights.Directional.shade_numpy`)."""
+    params = {"directions": directions[:, None], "intensities": intensities[:, None], "ambient": ambient}
+    return Directional(1, ambient_model).shade_numpy(params, normals)
 
 
 def resolve_intensities(values, weights, albedo, directions, normals, ambient, ambient_model):
@@ -413,11 +409,11 @@ def resolve_intensities(values, weights, albedo, directions, normals, ambient, a
     linear least squares over the used pixels. Returns intensities (N, C), ambient (N, A, C)."""
     count, channels = values.shape[0], values.shape[2]
     terms = ambient.shape[1]
-    basis = np.asarray(ambient_basis(normals, ambient_model), np.float64)[:, :terms]
+    basis = numpy64(ambient_columns, normals, ambient=ambient_model)[:, :terms]
     intensities = np.zeros((count, channels))
     ambient = np.zeros((count, terms, channels))
     for i in range(count):
-        cosines = np.maximum(normals @ directions[i], 0.0)
+        cosines = numpy64(attached_cosines, directions[i][None], normals)[:, 0]
         rows = weights[i]
         for c in range(channels):
             design = np.column_stack([cosines, basis])[rows] * albedo[rows, c:c + 1] / np.pi
@@ -438,8 +434,7 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
     """
     count = directions.shape[0]
     identity = np.eye(3)
-    basis = np.asarray(ambient_basis(normals, ambient_model), np.float64)
-    shading = lambert_shading(directions, intensities, ambient, normals, ambient_model, basis)
+    shading = lambert_shading(directions, intensities, ambient, normals, ambient_model)
     albedo = estimate_albedo(shading)
     found, highlights = highlight_directions(values, weights, saturated, shading, albedo, intensities, directions,
                                              normals, grid, view=view)
@@ -453,7 +448,7 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
                 directions, intensities, ambient, albedo)
     for _ in range(REFINEMENTS):
         moved, scaled = corrected_lights(transform, directions, intensities)
-        shading = lambert_shading(moved, scaled, ambient, normals, ambient_model, basis)
+        shading = lambert_shading(moved, scaled, ambient, normals, ambient_model)
         albedo_moved = estimate_albedo(shading)
         again, refined = highlight_directions(values, weights, saturated, shading, albedo_moved, scaled, moved,
                                               normals, grid, gate=REFINE_GATE, view=view)
@@ -473,9 +468,9 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
                            shift, uncertainty),
                 directions, intensities, ambient, albedo)
     moved, scaled = corrected_lights(transform, directions, intensities)
-    albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
+    albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model))
     scaled, ambient = resolve_intensities(values, weights, albedo, moved, normals, ambient, ambient_model)
-    albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model, basis))
+    albedo = estimate_albedo(lambert_shading(moved, scaled, ambient, normals, ambient_model))
     spread = float(np.median(angles(highlights[found], moved[found])))
     return Highlights(True, found, highlights, transform, spread, "", shift, uncertainty), moved, scaled, ambient, albedo
 
