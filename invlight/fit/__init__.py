@@ -80,80 +80,61 @@ from __future__ import annotations
 
 import lazy_loader
 
-from invlight.fit._vocabulary import (
-    COEFFICIENT_NAMES,
-    FLOAT_COUNT_PIXELS,
-    AMBIENT_MODELS,
-    EXPOSURES,
-    FALLBACKS,
-    METHODS,
-    MODELS,
-    REFINE_CONDITION,
-    REFINEMENT_STEPS,
-    ROBUST_LOSSES,
-    SANDWICH_PIXELS,
-    SANDWICH_RUN,
-    SUM_BLOCK,
-    SUM_CHUNK,
-    SUMMED_PIXELS,
-    WEAK_VARIANCE_INFLATION,
-    FitThresholds,
-)
-
-# The solvers load on first use (PEP 562), as the top-level package's heavy parts do: the
-# command line reads the vocabulary above at start-up, and equinox, lineax and the solver
-# modules cost half a second that `invlight prefilter` should not pay.
-_LAZY = {
+#: The public surface, one name per line with the module that defines it: ``__all__``, ``dir()``
+#: and the lazy attributes all come from this one table. Nothing loads until a name is asked for
+#: (PEP 562, lazy_loader): the command line reads the vocabulary and the option groups (plain
+#: Python) at start-up, and equinox, lineax and the solvers cost half a second that
+#: ``invlight prefilter`` should not pay.
+EXPORTS = {
+    # the fit
     "fit_lighting": "_api",
     "fit_stream": "_stream",
-    "GRID_SIZE": "_design",
-    "sphere_grid": "_design",
     "check_fit_inputs": "_inputs",
     "used_pixels": "_inputs",
     "eroded_mask": "_parametric",
-    "NONNEGATIVE_WEIGHT": "_prior",
-    "format_report": "_report",
+    # option groups (plain Python)
+    "LeastSquares": "_options",
+    "Huber": "_options",
+    "Cauchy": "_options",
+    "RobustLoss": "_options",
+    "loss_named": "_options",
+    "Ridge": "_options",
+    "NonNegative": "_options",
+    "Albedo": "_options",
+    "Selection": "_options",
+    "Solver": "_options",
+    "FitThresholds": "_vocabulary",
+    # results and reports
     "FitResult": "_result",
+    "FitStatus": "_result",
     "LightsResult": "_lights",
     "AlbedoResult": "_albedo",
+    "format_report": "_report",
     "format_lights": "_lights",
-    "FitStatus": "_result",
+    # vocabulary and constants
+    "COEFFICIENT_NAMES": "_vocabulary",
+    "FLOAT_COUNT_PIXELS": "_vocabulary",
+    "AMBIENT_MODELS": "_vocabulary",
+    "EXPOSURES": "_vocabulary",
+    "FALLBACKS": "_vocabulary",
+    "METHODS": "_vocabulary",
+    "MODELS": "_vocabulary",
+    "REFINE_CONDITION": "_vocabulary",
+    "REFINEMENT_STEPS": "_vocabulary",
+    "ROBUST_LOSSES": "_vocabulary",
+    "SANDWICH_PIXELS": "_vocabulary",
+    "SANDWICH_RUN": "_vocabulary",
+    "SUM_BLOCK": "_vocabulary",
+    "SUM_CHUNK": "_vocabulary",
+    "SUMMED_PIXELS": "_vocabulary",
+    "WEAK_VARIANCE_INFLATION": "_vocabulary",
+    "GRID_SIZE": "_design",
+    "sphere_grid": "_design",
+    "NONNEGATIVE_WEIGHT": "_prior",
     "CAUCHY_TUNING": "_robust",
     "HUBER_TUNING": "_robust",
     "MAD_TO_SIGMA": "_robust",
 }
 
-
-# The same mechanism as invlight's own lazy attributes (lazy_loader, scikit-image's).
-__getattr__ = lazy_loader.attach(
-    __name__, submod_attrs={module: [n for n, m in _LAZY.items() if m == module] for module in set(_LAZY.values())})[0]
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
-
-
-__all__ = [
-    "fit_lighting",
-    "fit_stream",
-    "check_fit_inputs",
-    "used_pixels",
-    "eroded_mask",
-    "FitResult",
-    "FitStatus",
-    "LightsResult",
-    "AlbedoResult",
-    "FALLBACKS",
-    "format_lights",
-    "MODELS",
-    "AMBIENT_MODELS",
-    "EXPOSURES",
-    "FitThresholds",
-    "format_report",
-    "COEFFICIENT_NAMES",
-    "ROBUST_LOSSES",
-    "METHODS",
-    "WEAK_VARIANCE_INFLATION",
-    "NONNEGATIVE_WEIGHT",
-    "sphere_grid",
-]
+__getattr__, __dir__, __all__ = lazy_loader.attach(
+    __name__, submod_attrs={module: [n for n, m in EXPORTS.items() if m == module] for module in set(EXPORTS.values())})
