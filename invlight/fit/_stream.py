@@ -46,6 +46,7 @@ import numpy as np
 from invlight.errors import InvlightError, check_clip_level, check_ridge, describe_shape
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._vocabulary import FitThresholds
+from invlight.fit._options import Albedo, NonNegative, Ridge, Selection, Solver, check_group, priors_tuple
 from invlight.fit._design import moment_map, monomial_scales, monomials
 from invlight.fit._inputs import check_image_values, valid_normals_numpy
 from invlight.fit._result import FitResult, FitStatus
@@ -64,8 +65,8 @@ def is_chunk_source(images) -> bool:
     return isinstance(images, collections.abc.Iterable)
 
 
-def fit_stream(chunks, *, albedo=1.0, albedo_known: bool = True, clip_level: float | None = None,
-               ridge: float = 0.0, throw: bool = False, thresholds: FitThresholds | None = None) -> FitResult:
+def fit_stream(chunks, *, albedo=1.0, priors=(), select: Selection = Selection(),
+               solver: Solver = Solver()) -> FitResult:
     """L̂ = argmin_L Σ_p (v_p − a_p E_L(n_p)/π)² (+ n λ ‖L‖²) over a stream of image chunks.
 
     The joint fit of :func:`invlight.fit.fit_lighting` (same model, same answer to float
@@ -85,20 +86,19 @@ def fit_stream(chunks, *, albedo=1.0, albedo_known: bool = True, clip_level: flo
         is iterated twice (a list, or a reader such as :class:`invlight.io.ImageStream`). A
         reader with a method ``chunk_name(index)`` has its chunks named so in errors (a file),
         others as "chunk <index>".
-    albedo : float or (C,) float, keyword-only
-        The albedo of chunks that do not give their own. Default 1.
-    albedo_known : bool, keyword-only
-        As in :func:`~invlight.fit.fit_lighting` (False: lighting × the albedo scale).
-    clip_level : float, keyword-only, optional
-        As in :func:`~invlight.fit.fit_lighting`: a second pass drops the pixels whose fitted
-        value is within 3 RMS residuals of the clip.
-    ridge : float, keyword-only
-        λ as in :func:`~invlight.fit.fit_lighting`.
-    throw : bool, keyword-only
-        Raise when the fit fails (degenerate normals, too few pixels) instead of returning a
-        result with ``success`` False.
-    thresholds : FitThresholds, keyword-only, optional
-        ``sandwich_pixels`` bounds the subsample kept for the sandwich covariance.
+    albedo : float, (C,) float or Albedo, keyword-only
+        The albedo of chunks that do not give their own. Default 1. ``Albedo(value,
+        known=False)`` as in :func:`~invlight.fit.fit_lighting` (lighting × the albedo scale).
+    priors : Ridge, keyword-only, optional
+        ``Ridge(λ)`` as in :func:`~invlight.fit.fit_lighting` (the non-negativity prior would
+        need a pass over the data per iteration).
+    select : Selection, keyword-only
+        ``clip_level`` as in :func:`~invlight.fit.fit_lighting`: a second pass drops the pixels
+        whose fitted value is within 3 RMS residuals of the clip.
+    solver : Solver, keyword-only
+        ``throw``: raise when the fit fails (degenerate normals, too few pixels) instead of
+        returning a result with ``success`` False; ``thresholds.sandwich_pixels`` bounds the
+        subsample kept for the sandwich covariance.
 
     Returns
     -------
@@ -114,12 +114,23 @@ def fit_stream(chunks, *, albedo=1.0, albedo_known: bool = True, clip_level: flo
         albedo where the fit would use it, a one-shot iterator with ``clip_level``, no usable
         pixel.
     """
+    known = albedo if isinstance(albedo, Albedo) else Albedo(albedo)
+    priors = priors_tuple(priors)
+    if any(isinstance(p, NonNegative) for p in priors):
+        raise InvlightError("a streamed fit does not take NonNegative(): the prior would need a pass over the data "
+                            "per iteration (fit in memory)")
+    select = check_group("select", select, (Selection,), "Selection(clip_level=1.0)")
+    solver = check_group("solver", solver, (Solver,), "Solver(throw=True)")
+    return streamed_fit(chunks, albedo=known.value, albedo_known=known.known, clip_level=select.clip_level,
+                        ridge=next((p.weight for p in priors if isinstance(p, Ridge)), 0.0), throw=solver.throw,
+                        thresholds=solver.thresholds)
+
+
+def streamed_fit(chunks, *, albedo, albedo_known: bool, clip_level, ridge: float, throw: bool,
+                 thresholds: FitThresholds) -> FitResult:
+    """:func:`fit_stream` with its options as the solver takes them (one keyword each)."""
     ridge = check_ridge(ridge)
     clip_level = check_clip_level(clip_level)
-    if thresholds is None:
-        thresholds = FitThresholds()
-    elif not isinstance(thresholds, FitThresholds):
-        raise InvlightError(f"thresholds must be a FitThresholds; got {type(thresholds).__name__}")
     if clip_level is not None and iter(chunks) is chunks:
         raise InvlightError(
             "clip_level needs a second pass over the chunks, but they come from a one-shot iterator "
@@ -441,5 +452,5 @@ def streamed_fit_lighting(chunks, normals, *, albedo, albedo_known, clip_level, 
             "equations of the plain least-squares SH fit (robust losses and the prior would need a pass over "
             "the data per iteration, per-image fits are independent fits: invlight batch); give mask and "
             "saturation per chunk as (images, normals, mask)")
-    return fit_stream(chunks, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
-                      throw=throw, thresholds=thresholds)
+    return streamed_fit(chunks, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
+                        throw=throw, thresholds=FitThresholds() if thresholds is None else thresholds)
