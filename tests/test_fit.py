@@ -17,7 +17,8 @@ import pytest
 
 import invlight as il
 from invlight.errors import InvlightError
-from invlight.fit import COEFFICIENT_NAMES, FitResult, FitStatus, check_fit_inputs, fit_lighting
+from invlight.fit import (COEFFICIENT_NAMES, Albedo, Cauchy, FitResult, FitStatus, Huber, NonNegative, Ridge, Solver,
+                          check_fit_inputs, fit_lighting)
 
 from helpers import (
     A_HAT,
@@ -90,8 +91,8 @@ def test_levenberg_marquardt_gives_the_normal_equation_solution():
         truth = random_lighting(4, np.float64)
         normals = multiview(24, np.float64)
         images = render(truth, normals) + rng.normal(scale=0.01, size=normals.shape)
-        normal = fit_lighting(images, normals, method="normal-equations")
-        lm = fit_lighting(images, normals, method="levenberg-marquardt")
+        normal = fit_lighting(images, normals, solver=Solver(method="normal-equations"))
+        lm = fit_lighting(images, normals, solver=Solver(method="levenberg-marquardt"))
         assert bool(lm.success) and bool(normal.success), lm.message
         assert int(lm.iterations) >= 1
         np.testing.assert_allclose(np.asarray(lm.coeffs), np.asarray(normal.coeffs), rtol=0, atol=1e-9)
@@ -197,7 +198,7 @@ def test_unknown_albedo_gives_albedo_times_lighting_and_says_so():
     normals = multiview(24)
     albedo = np.array([0.7, 0.4, 0.2], np.float32)
     images = render(truth, normals, albedo=albedo)
-    result = fit_lighting(images, normals, albedo_known=False)
+    result = fit_lighting(images, normals, albedo=Albedo(known=False))
     assert result.scale_ambiguous
     np.testing.assert_allclose(np.asarray(result.coeffs), truth * albedo, atol=2e-6)
     assert "albedo × lighting" in result.verdict()
@@ -219,7 +220,7 @@ def test_ridge_is_the_documented_tikhonov_solution():
     normals = sphere_view(40, (0, 0, 1))
     image = render(truth, normals) + rng.normal(scale=0.01, size=(40, 40, 3)).astype(np.float32)
     ridge = 0.01
-    result = fit_lighting(image, normals, ridge=ridge)
+    result = fit_lighting(image, normals, priors=Ridge(ridge))
     used = np.any(normals != 0, axis=-1)
     design = design_numpy(normals[used])
     values = image[used].astype(np.float64)
@@ -230,7 +231,7 @@ def test_ridge_is_the_documented_tikhonov_solution():
     plain = fit_lighting(image, normals)
     assert np.linalg.norm(np.asarray(result.coeffs)) < np.linalg.norm(np.asarray(plain.coeffs))
     # Scale-free: the same ridge on brighter images gives proportionally the same answer.
-    brighter = fit_lighting(3.0 * image, normals, ridge=ridge)
+    brighter = fit_lighting(3.0 * image, normals, priors=Ridge(ridge))
     np.testing.assert_allclose(np.asarray(brighter.coeffs), 3 * np.asarray(result.coeffs), rtol=1e-4, atol=1e-5)
 
 
@@ -247,7 +248,7 @@ def test_nonnegative_prior_removes_negative_irradiance_on_the_unseen_side():
     image = render(coeffs, normals) + rng.normal(scale=0.02, size=(48, 48, 3)).astype(np.float32)
     image[:8] *= 1.3
     plain = fit_lighting(image, normals)
-    prior = fit_lighting(image, normals, nonnegative=True)
+    prior = fit_lighting(image, normals, priors=NonNegative())
     assert bool(prior.success), prior.message
     grid = il.fit.sphere_grid()
     mean = np.asarray(prior.mean_irradiance)
@@ -272,14 +273,14 @@ def test_a_robust_nonnegative_fit_that_falls_back_keeps_the_prior():
     image[:8] *= 1.3
     # 8 steps: the Huber fit took 12 on one machine and 13 or more on another (where 12 was used
     # here and failed on the first); with 8 the start's minimum is -0.6% of the mean.
-    result = fit_lighting(image, normals, nonnegative=True, robust="cauchy", max_steps=8)
+    result = fit_lighting(image, normals, priors=NonNegative(), loss=Cauchy(), solver=Solver(max_steps=8))
     assert int(result.fallback) == 2
     minimum = np.min(np.asarray(il.irradiance(result.coeffs, il.fit.sphere_grid())), axis=0)
     assert np.all(minimum > -0.01 * np.asarray(result.mean_irradiance)), minimum
 
 
-@pytest.mark.parametrize("robust", ["huber", "cauchy"])
-def test_robust_fit_resists_outliers_where_least_squares_does_not(robust):
+@pytest.mark.parametrize("loss", [Huber(), Cauchy()], ids=["huber", "cauchy"])
+def test_robust_fit_resists_outliers_where_least_squares_does_not(loss):
     # 15% of the pixels are outliers the Lambertian model cannot explain: half specular
     # highlights (+0.5 .. +2 above the value), half cast shadows (value × 0 .. 0.3).
     rng = np.random.default_rng(15)
@@ -294,7 +295,7 @@ def test_robust_fit_resists_outliers_where_least_squares_does_not(robust):
     images[highlight] += rng.uniform(0.5, 2.0, size=(int(highlight.sum()), 1)).astype(np.float32)
     images[shadow] *= rng.uniform(0.0, 0.3, size=(int(shadow.sum()), 1)).astype(np.float32)
     plain = fit_lighting(images, normals)
-    robust_fit = fit_lighting(images, normals, robust=robust)
+    robust_fit = fit_lighting(images, normals, loss=loss)
     assert bool(robust_fit.success), robust_fit.message
     plain_error = np.max(np.abs(np.asarray(plain.coeffs) - truth))
     robust_error = np.max(np.abs(np.asarray(robust_fit.coeffs) - truth))
@@ -303,7 +304,7 @@ def test_robust_fit_resists_outliers_where_least_squares_does_not(robust):
     # weighs more than at the 95%-efficiency constant: measured Huber 0.0088 (0.0034 before it),
     # Cauchy 0.0031 (0.0029).
     assert plain_error > 0.05, plain_error
-    assert robust_error < (0.004 if robust == "cauchy" else 0.01), robust_error
+    assert robust_error < (0.004 if isinstance(loss, Cauchy) else 0.01), robust_error
     # The outlier fraction is seen (Huber also down-weights some noise beyond 1.345 σ).
     fraction = np.asarray(robust_fit.outlier_fraction)
     assert np.all(fraction > 0.12) and np.all(fraction < 0.35), fraction
@@ -316,8 +317,8 @@ def test_robust_fit_on_clean_data_is_least_squares():
     truth = random_lighting(16)
     normals = multiview(24)
     images = render(truth, normals)
-    for robust in ("huber", "cauchy"):
-        result = fit_lighting(images, normals, robust=robust)
+    for loss in (Huber(), Cauchy()):
+        result = fit_lighting(images, normals, loss=loss)
         assert bool(result.success)
         np.testing.assert_allclose(np.asarray(result.coeffs), truth, atol=1e-5)
 
@@ -326,7 +327,7 @@ def test_given_robust_scale_is_used():
     truth = random_lighting(17)
     normals = multiview(16)
     images = render(truth, normals)
-    result = fit_lighting(images, normals, robust="huber", robust_scale=0.05)
+    result = fit_lighting(images, normals, loss=Huber(0.05))
     np.testing.assert_allclose(np.asarray(result.robust_scale), 0.05, rtol=1e-6)
 
 
@@ -375,7 +376,7 @@ def test_degenerate_normals_fail_with_a_reason():
     assert not bool(result.success)
     assert "do not determine all 9 coefficients" in result.message
     assert result.verdict().startswith("fit failed:")
-    with_ridge = fit_lighting(image, normals, ridge=1e-3)
+    with_ridge = fit_lighting(image, normals, priors=Ridge(1e-3))
     assert bool(with_ridge.success)
 
 
@@ -410,7 +411,7 @@ def test_statistics_are_json_ready():
     import json
 
     normals = sphere_view(16, (0, 0, 1))
-    result = fit_lighting(render(random_lighting(22), normals), normals, robust="huber")
+    result = fit_lighting(render(random_lighting(22), normals), normals, loss=Huber())
     stats = result.statistics()
     text = json.dumps(stats, allow_nan=False)
     assert '"robust": "huber"' in text
@@ -450,11 +451,10 @@ BAD_INPUTS = [
     ("NaN pixel", dict(images=_nan_image()), r"1 used pixels are NaN or Inf \(first: image 0, row 8, column 8\)"),
     ("NaN albedo", dict(albedo=np.full((16, 16), np.nan)), r"albedo: \d+ used pixels have a NaN"),
     ("too few pixels", dict(mask=np.pad(np.ones((2, 2), bool), ((7, 7), (7, 7)))), r"only 4 usable pixels"),
-    ("unknown robust", dict(robust="tukey"), r"robust must be one of none, huber, cauchy; got 'tukey'"),
-    ("unknown method", dict(method="adam"), r"method must be one of"),
-    ("negative ridge", dict(ridge=-1.0), r"ridge must be a finite number >= 0"),
-    ("bad robust scale", dict(robust_scale=0.0), r"robust_scale must be a positive number"),
-    ("normal equations + robust", dict(method="normal-equations", robust="huber"), r"linear problem only"),
+    # A bad value inside an option group (Solver(method="adam"), Ridge(-1.0), Huber(0.0)) raises
+    # when the group is built: tests/test_fit_options.py.
+    ("unknown loss", dict(loss="tukey"), r"fit_lighting\(loss=\.\.\.\) takes LeastSquares or Huber or Cauchy .*got 'tukey'"),
+    ("normal equations + robust", dict(solver=Solver(method="normal-equations"), loss=Huber()), r"linear problem only"),
 ]
 
 
@@ -484,8 +484,7 @@ def test_per_image_needs_enough_pixels_in_every_image():
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "options",
-    [{}, {"robust": "cauchy", "robust_scale": 0.02}, {"robust": "huber", "robust_scale": 0.02},
-     {"nonnegative": True}, {"ridge": 0.01}],
+    [{}, {"loss": Cauchy(0.02)}, {"loss": Huber(0.02)}, {"priors": NonNegative()}, {"priors": Ridge(0.01)}],
     ids=["least-squares", "cauchy", "huber", "nonnegative", "ridge"],
 )
 def test_gradients_match_central_finite_differences(options):
@@ -498,10 +497,10 @@ def test_gradients_match_central_finite_differences(options):
         normals = sphere_view(20, (0.3, 0.2, 1.0), np.float64)
         albedo = rng.uniform(0.5, 1.0, size=(20, 20, 3))
         images = render(truth, normals, albedo) + rng.normal(scale=0.02, size=(20, 20, 3))
-        if "nonnegative" in options:  # make the prior active on the unseen side
+        if options.get("priors") == NonNegative():  # make the prior active on the unseen side
             images[:4] *= 1.5
         weights = jnp.asarray(rng.normal(size=(9, 3)))
-        options = dict(options, rtol=1e-12, atol=1e-14)
+        options = dict(options, solver=Solver(rtol=1e-12, atol=1e-14))
 
         def loss(images_, normals_, albedo_):
             return jnp.sum(weights * fit_lighting(images_, normals_, albedo=albedo_, **options).coeffs)
@@ -529,9 +528,9 @@ def test_float32_robust_fit_under_x64():
     truth = random_lighting(3)
     images = np.asarray(render(truth, normals), np.float32)
     images[0, 3, 3] += 2.0  # an outlier for the loss to act on
-    plain = fit_lighting(images, normals, robust="huber")
+    plain = fit_lighting(images, normals, loss=Huber())
     with jax.enable_x64(True):
-        under_x64 = fit_lighting(images, normals, robust="huber")
+        under_x64 = fit_lighting(images, normals, loss=Huber())
     assert bool(under_x64.success) and under_x64.coeffs.dtype == np.float32
     np.testing.assert_allclose(np.asarray(under_x64.coeffs), np.asarray(plain.coeffs), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(np.asarray(under_x64.coeffs), truth, atol=1e-3)
