@@ -82,6 +82,7 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
     from invlight.cli import app
     from invlight.fit import fit_lighting
     from invlight.io import read_coefficients, read_image
+    from invlight.lights import Directional
     from invlight.sh import sh_basis
 
     root, mesh, shadowed = capture
@@ -94,8 +95,8 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
     visible = captured.visibility(SUN[None])[..., 0]
     assert np.array_equal(visible[facing] == 0, shadowed[facing]) and 50 < shadowed.sum() < 0.2 * seen.sum()
 
-    result = fit_lighting(images, normals, model="directional", visibility=captured.visibility)
-    plain = fit_lighting(images, normals, model="directional", visibility=lambda d: np.ones(normals.shape[:3] + (1,)))
+    result = fit_lighting(images, normals, model=Directional(), visibility=captured.visibility)
+    plain = fit_lighting(images, normals, model=Directional(), visibility=lambda d: np.ones(normals.shape[:3] + (1,)))
     errors = {name: (angle_degrees(r.directions[0], SUN), np.max(np.abs(np.asarray(r.intensities[0]) / INTENSITY - 1)))
               for name, r in (("shadow-aware", result), ("plain", plain))}
     print("sun: (direction error in degrees, largest relative intensity error)", errors,
@@ -114,7 +115,7 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
         calls.append(None)
         return np.where(shadowed[..., None] & (len(calls) % 2 == 0), 0.0, 1.0)
 
-    restless = fit_lighting(images, normals, model="directional", visibility=flipping)
+    restless = fit_lighting(images, normals, model=Directional(), visibility=flipping)
     assert int(restless.shadow_iterations) == SHADOW_ITERATIONS and int(restless.shadow_changes) > 0
     assert "not converged" in restless.verdict() and restless.statistics()["cast_shadows"]["converged"] is False
 
@@ -141,18 +142,19 @@ def test_bad_visibility_and_options(capture, tmp_path):
     --shadows with --albedo estimate: one clear error, no output file (nothing compiled)."""
     from invlight.cli import app
     from invlight.fit import fit_lighting
+    from invlight.lights import Directional
 
     images = np.ones((2, SIZE, SIZE, 3))
     normals = np.zeros((2, SIZE, SIZE, 3))
     normals[:, 8:24, 8:24, 2] = 1.0
     with pytest.raises(InvlightError, match=r"visibility\(directions\) must return \(N, H, W, K\) = \(2, 32, 32, 1\)"):
-        fit_lighting(images, normals, model="directional", visibility=lambda d: np.ones((SIZE, SIZE)))
+        fit_lighting(images, normals, model=Directional(), visibility=lambda d: np.ones((SIZE, SIZE)))
     with pytest.raises(InvlightError, match=r"values in \[0, 1\]"):
-        fit_lighting(images, normals, model="directional", visibility=lambda d: np.full((2, SIZE, SIZE, 1), np.nan))
-    with pytest.raises(InvlightError, match=r"visibility .* is an option of model='directional'"):
+        fit_lighting(images, normals, model=Directional(), visibility=lambda d: np.full((2, SIZE, SIZE, 1), np.nan))
+    with pytest.raises(InvlightError, match=r"a callable light visibility is for model=Directional\(\.\.\.\)"):
         fit_lighting(images, normals, visibility=lambda d: np.ones((2, SIZE, SIZE, 1)))
-    with pytest.raises(InvlightError, match=r"visibility must be a callable"):
-        fit_lighting(images, normals, model="directional", visibility=np.ones((2, SIZE, SIZE, 1)))
+    with pytest.raises(InvlightError, match=r"model=Directional\(\.\.\.\) takes a callable visibility\(directions\)"):
+        fit_lighting(images, normals, model=Directional(), visibility=np.ones((2, SIZE, SIZE, 1)))
     root, _, _ = capture
     output = tmp_path / "x.json"
     run = CliRunner().invoke(app, ["fit", str(root / "images"), "--mesh", str(root / "scene.ply"), "--cameras",

@@ -20,8 +20,9 @@ import pytest
 
 from invlight.envmap import pixel_directions, solid_angles
 from invlight.errors import InvlightError
-from invlight.fit import FALLBACKS, LightsResult, fit_lighting
+from invlight.fit import FALLBACKS, Albedo, Cauchy, LightsResult, Ridge, Solver, fit_lighting
 from invlight.io import read_coefficients, write_coefficients
+from invlight.lights import Directional
 from invlight.render import render_image
 from invlight.sh import sh_basis
 from invlight.synth import add_sun
@@ -67,7 +68,7 @@ def test_sun_and_sky_brute_force_gives_the_sun_within_one_degree():
     true_sun = np.nansum(weights[..., 1:2] * np.nan_to_num(directions), axis=(0, 1))
     normals = sphere_normals(40)
     image = np.asarray(render_image(envmap, normals, format="latlong"), np.float32)  # eq 1, brute force
-    result = fit_lighting(image, normals, model="directional", ambient="linear")
+    result = fit_lighting(image, normals, model=Directional(ambient="linear"))
     assert isinstance(result, LightsResult)
     assert bool(result.success), result.message
     error = angle_degrees(result.directions[0], true_sun)
@@ -86,7 +87,7 @@ def two_lights():
     image = point_lights_render(normals, directions, intensities, ambient)
     noise = np.random.default_rng(0).normal(0, 1e-3, image.shape).astype(np.float32)
     image = np.where(image > 0, image + noise, 0).astype(np.float32)  # 0.3-1% of the pixel values
-    result = fit_lighting(image, normals, model="directional", lights=2)
+    result = fit_lighting(image, normals, model=Directional(2))
     return normals, directions, intensities, ambient, image, result
 
 
@@ -142,8 +143,9 @@ def test_per_image_unknown_albedo_robust_and_gradient():
     # Noise (1% of the mean value) gives the robust loss a scale.
     noise = np.random.default_rng(1).normal(0, 2e-3, images.shape).astype(np.float32)
     images = np.where(valid[..., None], images + noise, 0).astype(np.float32)
-    plain = fit_lighting(images, normals, model="directional", per_image=True, albedo_known=False)
-    robust = fit_lighting(images, normals, model="directional", per_image=True, albedo_known=False, robust="cauchy")
+    plain = fit_lighting(images, normals, model=Directional(), per_image=True, albedo=Albedo(known=False))
+    robust = fit_lighting(images, normals, model=Directional(), per_image=True, albedo=Albedo(known=False),
+                          loss=Cauchy())
     assert robust.scale_ambiguous and "albedo unknown" in robust[0].verdict()
     for i, light in enumerate(lights):
         assert bool(robust.success[i]), robust[i].message
@@ -155,10 +157,10 @@ def test_per_image_unknown_albedo_robust_and_gradient():
     # Gradients: the intensities scale with the images, the directions do not, so at t = 1
     # d/dt Σ I(t v) = Σ I and d/dt ω(t v) = 0 (exact; implicit differentiation through LM).
     def intensities_of(t):
-        return jnp.sum(fit_lighting(t * jnp.asarray(images[0]), normals, model="directional").intensities)
+        return jnp.sum(fit_lighting(t * jnp.asarray(images[0]), normals, model=Directional()).intensities)
 
     def direction_of(t):
-        return fit_lighting(t * jnp.asarray(images[0]), normals, model="directional").directions[0, 0]
+        return fit_lighting(t * jnp.asarray(images[0]), normals, model=Directional()).directions[0, 0]
 
     value, slope = jax.value_and_grad(intensities_of)(1.0)
     np.testing.assert_allclose(slope, value, rtol=1e-3)
@@ -173,7 +175,7 @@ def test_a_negative_ambient_is_held_at_zero_in_its_channel_only():
     valid = np.any(normals != 0, axis=-1)
     light = np.array([0.3, 0.2, 0.9]) / np.linalg.norm([0.3, 0.2, 0.9])
     image = point_lights_render(normals, [light], [np.array([1.0, 0.9, 0.8])], np.array([-0.05, 0.1, 0.15]))
-    result = fit_lighting(image, normals, model="directional")
+    result = fit_lighting(image, normals, model=Directional())
     assert bool(result.success), result.message
     ambient, errors = np.asarray(result.ambient[0]), np.asarray(result.ambient_errors[0])
     assert ambient[0] == 0.0 and errors[0] == 0.0
@@ -200,7 +202,7 @@ def test_float32_inputs_with_x64_enabled_are_solved_in_float64():
     image = point_lights_render(normals, [light], [np.array([1.0, 0.8, 0.6])], np.zeros(3))
     assert image.dtype == np.float32
     with jax.enable_x64(True):
-        result = fit_lighting(image, normals, model="directional", ambient="none", starts=1)
+        result = fit_lighting(image, normals, model=Directional(ambient="none"), solver=Solver(starts=1))
     assert bool(result.success), result.message
     assert result.directions.dtype == np.float64
     assert angle_degrees(result.directions[0], light) < 1e-3
@@ -210,14 +212,14 @@ def test_float32_inputs_with_x64_enabled_are_solved_in_float64():
 def test_bad_options_are_clear_errors():
     normals = sphere_normals(8)
     image = np.zeros((8, 8, 3), np.float32)
-    with pytest.raises(InvlightError, match="lights must be a positive integer"):
-        fit_lighting(image, normals, model="directional", lights=0)
-    with pytest.raises(InvlightError, match="ambient must be one of"):
-        fit_lighting(image, normals, model="directional", ambient="sky")
-    with pytest.raises(InvlightError, match="model must be one of"):
+    with pytest.raises(InvlightError, match=r"Directional\(count\) takes an integer count >= 1 of lights; got 0"):
+        fit_lighting(image, normals, model=Directional(0))
+    with pytest.raises(InvlightError, match=r"Directional\(ambient\) must be one of constant, linear, none; got 'sky'"):
+        fit_lighting(image, normals, model=Directional(ambient="sky"))
+    with pytest.raises(InvlightError, match=r"fit_lighting\(model=\.\.\.\) takes LightModel .*got 'spot'"):
         fit_lighting(image, normals, model="spot")
-    with pytest.raises(InvlightError, match="does not take"):
-        fit_lighting(image, normals, model="directional", ridge=0.1)
+    with pytest.raises(InvlightError, match=r"model=Directional\(\.\.\.\) does not take priors"):
+        fit_lighting(image, normals, model=Directional(), priors=Ridge(0.1))
 
 
 @pytest.mark.slow

@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 
 from invlight.cli import app
 from invlight.errors import InvlightError
-from invlight.fit import eroded_mask, fit_lighting
+from invlight.fit import Selection, Solver, eroded_mask, fit_lighting
+from invlight.lights import Directional
 
 
 def sphere(size):
@@ -67,10 +68,10 @@ def test_erode_removes_the_bias_of_wrong_rim_normals():
     normals = true.copy()
     bent = true[rim] + np.array([0.0, 0.0, 1.0])
     normals[rim] = bent / np.linalg.norm(bent, axis=-1, keepdims=True)
-    options = dict(model="directional", ambient="none", starts=1)
+    options = dict(model=Directional(ambient="none"), solver=Solver(starts=1))
     # Both fits pass a mask of the same shape: one compiled program.
     plain = fit_lighting(photo, normals, mask=valid, **options)
-    eroded = fit_lighting(photo, normals, mask=valid, erode=2, **options)
+    eroded = fit_lighting(photo, normals, mask=valid, select=Selection(erode=2), **options)
     assert plain.success and eroded.success
     plain_error = np.abs(np.asarray(plain.intensities[0]) / intensity - 1)
     eroded_error = np.abs(np.asarray(eroded.intensities[0]) / intensity - 1)
@@ -89,14 +90,14 @@ def test_erode_removes_the_bias_of_wrong_rim_normals():
 def test_bad_erode_values_are_clear_errors():
     normals = sphere(8)
     image = np.zeros((8, 8, 3))
-    with pytest.raises(InvlightError, match="erode must be a non-negative integer"):
-        fit_lighting(image, normals, model="directional", erode=-1)
-    with pytest.raises(InvlightError, match="erode must be a non-negative integer"):
-        fit_lighting(image, normals, model="directional", erode=1.5)
-    with pytest.raises(InvlightError, match="applies to model='directional'"):
-        fit_lighting(image, normals, erode=2)
+    with pytest.raises(InvlightError, match=r"Selection\(erode=\.\.\.\) is an integer number of pixels >= 0; got -1"):
+        fit_lighting(image, normals, model=Directional(), select=Selection(erode=-1))
+    with pytest.raises(InvlightError, match=r"Selection\(erode=\.\.\.\) is an integer number of pixels >= 0; got 1.5"):
+        fit_lighting(image, normals, model=Directional(), select=Selection(erode=1.5))
+    with pytest.raises(InvlightError, match=r"apply to model=Directional\(\.\.\.\)"):
+        fit_lighting(image, normals, select=Selection(erode=2))
     with pytest.raises(InvlightError, match="no pixel of the normal map"):
-        fit_lighting(image, normals, model="directional", erode=5)
+        fit_lighting(image, normals, model=Directional(), select=Selection(erode=5))
 
 
 def test_cli_erode_needs_the_directional_model(tmp_path):

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from invlight.errors import InvlightError
-from invlight.fit import fit_lighting
+from invlight.fit import Selection, fit_lighting
+from invlight.lights import Directional
 
 
 def shadowed_sphere(size=32):
@@ -40,7 +41,7 @@ def test_cast_shadow_pixels_are_left_out_and_the_light_is_exact():
     cosine = np.maximum(normals[valid] @ light, 0)
     plain = cosine @ image[valid][:, 1] / (cosine @ cosine) * np.pi
     assert abs(plain / intensity[1] - 1) > 0.05
-    result = fit_lighting(image, normals, model="directional", ambient="none", shadow_ratio=0.5)
+    result = fit_lighting(image, normals, model=Directional(ambient="none"), select=Selection(shadow_ratio=0.5))
     assert bool(result.success), result.message
     assert int(result.pixels_used) == int(valid.sum() - patch.sum())
     error = np.degrees(np.arccos(np.clip(np.asarray(result.directions[0], np.float64) @ light, -1, 1)))
@@ -52,9 +53,9 @@ def test_bad_shadow_ratio_is_a_clear_error():
     image, normals, *_ = shadowed_sphere(8)
     for bad in (0.0, 1.0, 1.5, True, "half"):
         with pytest.raises(InvlightError, match="shadow_ratio"):
-            fit_lighting(image, normals, model="directional", shadow_ratio=bad)
+            fit_lighting(image, normals, model=Directional(), select=Selection(shadow_ratio=bad))
     with pytest.raises(InvlightError, match="shadow_ratio"):
-        fit_lighting(image, normals, shadow_ratio=0.5)
+        fit_lighting(image, normals, select=Selection(shadow_ratio=0.5))
 
 
 @pytest.mark.slow

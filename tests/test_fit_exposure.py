@@ -20,8 +20,9 @@ from typer.testing import CliRunner
 import invlight as il
 from invlight.cli import app
 from invlight.errors import InvlightError
-from invlight.fit import fit_lighting
+from invlight.fit import NonNegative, Solver, fit_lighting
 from invlight.io import read_coefficients, read_exposure, write_image
+from invlight.lights import Directional
 
 from helpers import design_numpy, directional_derivatives, multiview, random_lighting, render
 
@@ -176,9 +177,9 @@ def test_options_the_exposure_does_not_combine_with_are_refused():
     cases = [
         (dict(exposure="per-frame"), "exposure must be one of shared, per-image"),
         (dict(exposure="per-image", per_image=True), "use one or the other"),
-        (dict(exposure="per-image", model="directional"), "not supported with model='directional'"),
-        (dict(exposure="per-image", nonnegative=True), "not supported with nonnegative=True"),
-        (dict(exposure="per-image", method="levenberg-marquardt"), "not supported with method="),
+        (dict(exposure="per-image", model=Directional()), r"model=Directional\(\.\.\.\) does not take exposure"),
+        (dict(exposure="per-image", priors=NonNegative()), "not supported with nonnegative=True"),
+        (dict(exposure="per-image", solver=Solver(method="levenberg-marquardt")), "not supported with method="),
     ]
     for options, message in cases:
         with pytest.raises(InvlightError, match=message):

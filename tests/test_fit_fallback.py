@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from invlight.fit import FALLBACKS, fit_lighting
+from invlight.fit import FALLBACKS, Albedo, Cauchy, Solver, fit_lighting
 from invlight.irradiance import shade
 
 READING = Path(__file__).resolve().parents[2] / "shared" / "data" / "diligent" / "reading"
@@ -39,15 +39,15 @@ def outlier_image(size=24, seed=3):
 
 def test_a_robust_fit_out_of_steps_falls_back_to_least_squares():
     image, normals = outlier_image()
-    plain = fit_lighting(image, normals, method="levenberg-marquardt")
-    robust = fit_lighting(image, normals, robust="cauchy", max_steps=1)  # cannot converge in 1 step
+    plain = fit_lighting(image, normals, solver=Solver(method="levenberg-marquardt"))
+    robust = fit_lighting(image, normals, loss=Cauchy(), solver=Solver(max_steps=1))  # cannot converge in 1 step
     assert bool(robust.success), robust.message
     assert FALLBACKS[int(robust.fallback)] == "least-squares"
     np.testing.assert_allclose(robust.coeffs, fit_lighting(image, normals).coeffs, rtol=1e-5, atol=1e-6)
     del plain
     assert "the cauchy fit did not converge within max_steps: the least-squares fit is returned" in robust.verdict()
     assert robust.statistics()["fallback"] == "least-squares"
-    converged = fit_lighting(image, normals, robust="cauchy")
+    converged = fit_lighting(image, normals, loss=Cauchy())
     assert int(converged.fallback) == 0 and bool(converged.success)
     assert converged.statistics()["fallback"] == "none"
 
@@ -59,8 +59,8 @@ def test_the_reading_figure_cauchy_fit_no_longer_fails():
 
     normals = np.load(READING / "normals.npy")
     image = read_image(READING / "images" / "052.png", colorspace="linear")
-    result = fit_lighting(image, normals, saturated=np.any(image >= 1.0, axis=-1), robust="cauchy",
-                          albedo_known=False)
+    result = fit_lighting(image, normals, saturated=np.any(image >= 1.0, axis=-1), loss=Cauchy(),
+                          albedo=Albedo(known=False))
     assert bool(result.success), result.message
     # Before the fallback this fit ended with "The maximum number of steps was reached"; then it
     # fell back to least squares. Both were the float32 stopping test (per-coefficient atol 1e-7,
