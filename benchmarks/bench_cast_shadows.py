@@ -1,4 +1,4 @@
-"""Cast shadows in ``model="directional"`` (``visibility=``): what the loop costs.
+"""Cast shadows in ``model=Directional()`` (``visibility=``): what the loop costs.
 
 A ball on a ground plane under a sun and a sky ambient (as ``tests/test_fit_cast_shadows.py``,
 rendered by ``invlight.render.blocked_irradiance``), four views of SIZE × SIZE. Timed warm, in
@@ -67,6 +67,7 @@ def main(size: int = 128) -> None:
     from invlight.fit import fit_lighting
     from invlight.fit._visibility import BAND_MIN_DEGREES, cone_directions, visibility_and_band
     from invlight.geometry import ray_intersector
+    from invlight.lights import Directional
     from invlight.transfer import LightVisibility
 
     mesh, gbuffers, images, normals = scene(size)
@@ -75,8 +76,8 @@ def main(size: int = 128) -> None:
     print(f"{len(EYES)} views of {size} x {size}, {seen} seen pixels, {len(mesh.faces)} faces")
 
     start = time.perf_counter()
-    plain = fit_lighting(images, normals, model="directional")
-    shadowed = fit_lighting(images, normals, model="directional", visibility=visibility)
+    plain = fit_lighting(images, normals, model=Directional())
+    shadowed = fit_lighting(images, normals, model=Directional(), visibility=visibility)
     print(f"first calls (compilation included): {time.perf_counter() - start:.1f} s")
     for name, result in (("plain", plain), ("shadow-aware", shadowed)):
         print(f"  {name}: direction {angle_degrees(np.asarray(result.directions[0]), SUN):.3f} deg off, intensity "
@@ -84,9 +85,9 @@ def main(size: int = 128) -> None:
     print(f"  shadow-aware: {int(shadowed.shadow_iterations)} re-solves, "
           f"{'converged' if int(shadowed.shadow_changes) == 0 else 'not converged'}")
 
-    plain_time = best_time(lambda: fit_lighting(images, normals, model="directional").directions, repeat=3,
+    plain_time = best_time(lambda: fit_lighting(images, normals, model=Directional()).directions, repeat=3,
                            warmup=0)
-    shadow_time = best_time(lambda: fit_lighting(images, normals, model="directional",
+    shadow_time = best_time(lambda: fit_lighting(images, normals, model=Directional(),
                                                  visibility=visibility).directions, repeat=3, warmup=0)
     print(f"shadow-aware fit {1e3 * shadow_time:.0f} ms vs plain directional fit {1e3 * plain_time:.0f} ms: "
           f"{shadow_time / plain_time:.1f}x")

@@ -1,7 +1,7 @@
 """Accuracy on real photographs: DiLiGenT's ball, bear, cat and reading figure (issue 11).
 
-1. Light calibration, each photo alone: ``fit_lighting(model="directional", per_image=True,
-   albedo_known=False)`` (the CLI's ``--model directional --per-image --albedo unknown``) on
+1. Light calibration, each photo alone: ``fit_lighting(model=Directional(), per_image=True,
+   albedo=Albedo(known=False))`` (the CLI's ``--model directional --per-image --albedo unknown``) on
    every photo of an object (``images_all/``, ``lights_all.json``), normals given, saturated
    pixels (code 65535 in any channel) out; least squares and Cauchy. Reported: mean / median /
    max direction error (degrees) against the calibrated directions, and the scale-invariant
@@ -157,12 +157,14 @@ def scale_invariant_intensity_error(fitted, true):
 
 def calibration(name: str, every: int, robust: str, ambient: str = "constant", erode: int = 0,
                 shadow_ratio: float | None = None):
-    from invlight.fit import fit_lighting
+    from invlight.fit import Albedo, Selection, fit_lighting, loss_named
+    from invlight.lights import Directional
 
     normals, images, saturated, directions, intensities = load_object(name, every)
     start = time.perf_counter()
-    result = fit_lighting(images, normals, saturated=saturated, model="directional", per_image=True,
-                          albedo_known=False, robust=robust, ambient=ambient, erode=erode, shadow_ratio=shadow_ratio)
+    result = fit_lighting(images, normals, saturated=saturated, model=Directional(ambient=ambient), per_image=True,
+                          albedo=Albedo(known=False), loss=loss_named(robust),
+                          select=Selection(erode=erode, shadow_ratio=shadow_ratio))
     seconds = time.perf_counter() - start
     errors = angles_degrees(np.asarray(result.directions[:, 0], np.float64), directions)
     intensity = scale_invariant_intensity_error(np.asarray(result.intensities[:, 0], np.float64), intensities)
@@ -208,7 +210,7 @@ def weighted_sums(name: str, count: int, seed: int = 11, losses=("none", "huber"
     """Section 2: ``count`` sums (``seed``), the 9-term fit with the albedo unknown for each loss;
     a row per sum: the floor, each loss's scale-free error (or "failed: ..."), and for the robust
     losses the fit's ``robust_tuning`` and ``tail_excess`` (largest over the channels)."""
-    from invlight.fit import fit_lighting
+    from invlight.fit import Albedo, fit_lighting, loss_named
     from invlight.irradiance import irradiance
 
     normals, images, saturated, directions, intensities = load_object(name)
@@ -221,7 +223,7 @@ def weighted_sums(name: str, count: int, seed: int = 11, losses=("none", "huber"
         floor = scale_free_error(nine_term_floor(n, exact), exact)
         row = {"images": len(chosen), "floor": floor}
         for robust in losses:
-            result = fit_lighting(photo, normals, saturated=out, albedo_known=False, robust=robust)
+            result = fit_lighting(photo, normals, saturated=out, albedo=Albedo(known=False), loss=loss_named(robust))
             if not bool(result.success):
                 row[robust] = f"failed: {result.message}"
                 continue
@@ -304,7 +306,7 @@ def known_albedo_sums(name: str, count: int, albedo_file: Path, seed: int = 12, 
     """Section 3's sums: 6–8 photos (seeded), the 9-term fit with the albedo map of ``albedo_file``
     known (read as ``--albedo FILE`` reads it), for each loss, and plain least squares with the
     albedo unknown."""
-    from invlight.fit import fit_lighting
+    from invlight.fit import Albedo, fit_lighting, loss_named
     from invlight.io import read_image
     from invlight.irradiance import irradiance
 
@@ -316,8 +318,8 @@ def known_albedo_sums(name: str, count: int, albedo_file: Path, seed: int = 12, 
         n = normals[valid & ~out].astype(np.float64)
         exact = sum(w * intensities[k] * np.maximum(n @ directions[k], 0.0)[:, None] for w, k in zip(weights, chosen))
         row = {"images": len(chosen), "floor": scale_free_error(nine_term_floor(n, exact), exact)}
-        cases = [("least squares, albedo unknown", {"albedo_known": False})]
-        cases += [(f"albedo map known, {robust}", {"albedo": albedo, "robust": robust}) for robust in losses]
+        cases = [("least squares, albedo unknown", {"albedo": Albedo(known=False)})]
+        cases += [(f"albedo map known, {robust}", {"albedo": albedo, "loss": loss_named(robust)}) for robust in losses]
         for label, options in cases:
             result = fit_lighting(photo, normals, saturated=out, **options)
             if not bool(result.success):
