@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import invlight as il
-from invlight.fit import fit_lighting, sphere_grid
+from invlight.fit import Selection, fit_lighting, sphere_grid
 from invlight.images import srgb_to_linear
 from invlight.sensor import quantize_codes
 
@@ -106,7 +106,7 @@ def _one_view_experiment(clip_level):
     codes = np.stack([quantize_codes(image) for image in noisy])  # 8-bit sRGB, as a camera writes
     saturated = np.any(codes == 255, axis=-1)
     images = np.asarray(srgb_to_linear(codes.astype(np.float32) / 255), np.float32)
-    result = fit_lighting(images, normals, saturated=saturated, per_image=True, clip_level=clip_level)
+    result = fit_lighting(images, normals, saturated=saturated, per_image=True, select=Selection(clip_level=clip_level))
     assert np.all(np.asarray(result.success))
     visible = np.any(normals != 0, axis=-1)
     return truth, normals, visible, saturated, result

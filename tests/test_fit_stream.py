@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 import invlight as il
 from invlight.cli import app
 from invlight.errors import InvlightError
-from invlight.fit import FitThresholds, fit_lighting, fit_stream
+from invlight.fit import FitThresholds, Huber, Ridge, Selection, Solver, fit_lighting, fit_stream
 from invlight.io import ImageStream, NpyMaps, write_exr
 
 from helpers import design_numpy, multiview, random_lighting, render
@@ -62,7 +62,8 @@ def references(data):
     images, normals = data
     clip = float(np.quantile(images[np.any(normals != 0, axis=-1)], 0.8))
     with jax.enable_x64(True):
-        return {"plain": fit_lighting(images, normals), "clip": (clip, fit_lighting(images, normals, clip_level=clip))}
+        return {"plain": fit_lighting(images, normals),
+                "clip": (clip, fit_lighting(images, normals, select=Selection(clip_level=clip)))}
 
 
 def least_squares(images, normals, albedo=1.0, ridge=0.0, mask=True):
@@ -95,7 +96,7 @@ def test_stream_ridge_and_per_channel_albedo_equal_least_squares(data):
     images, normals = data
     colour = np.array([0.5, 0.7, 0.9])
     with jax.enable_x64(True):
-        streamed = fit_stream(chunks_of(2, images * colour, normals), albedo=colour, ridge=1e-3)
+        streamed = fit_stream(chunks_of(2, images * colour, normals), albedo=colour, priors=Ridge(1e-3))
         # One (H, W, 3) normal map shared by the images of a chunk.
         shared = fit_stream([(images[:1], normals[0]), (images[1:2], normals[1])])
     # The oracle's basis has the paper's 6-digit constants: agreement to ~1e-6.
@@ -121,11 +122,11 @@ def test_stream_clip_level_second_pass_equals_the_in_memory_fit(data, references
     images, normals = data
     clip, reference = references["clip"]
     with jax.enable_x64(True):
-        streamed = fit_lighting(chunks_of(1, images, normals), None, clip_level=clip)
+        streamed = fit_lighting(chunks_of(1, images, normals), None, select=Selection(clip_level=clip))
     assert int(streamed.pixels_used) < int(references["plain"].pixels_used)  # the second pass dropped pixels
     assert_same(streamed, reference)
     with pytest.raises(InvlightError, match="second pass.*one-shot iterator"):
-        fit_lighting(iter(chunks_of(1, images, normals)), None, clip_level=clip)
+        fit_lighting(iter(chunks_of(1, images, normals)), None, select=Selection(clip_level=clip))
 
 
 @pytest.mark.slow  # two compilations of the float64 loop
@@ -141,9 +142,10 @@ def test_compiled_chunk_sums_equal_the_numpy_ones(data):
     with jax.enable_x64(True):
         # (a constant albedo with a clip level: the compiled chunks' clip rule must include it)
         for chunks, options in [([(images, normals)], {}),
-                                ([(images * albedo, normals, mask, albedo)], {"clip_level": clip}),
-                                ([(images * 0.5, normals)], {"clip_level": 0.5 * clip, "albedo": 0.5})]:
-            assert_same(fit_stream(chunks, thresholds=compiled, **options), fit_stream(chunks, **options), rtol=1e-12)
+                                ([(images * albedo, normals, mask, albedo)], {"select": Selection(clip_level=clip)}),
+                                ([(images * 0.5, normals)], {"select": Selection(clip_level=0.5 * clip), "albedo": 0.5})]:
+            assert_same(fit_stream(chunks, solver=Solver(thresholds=compiled), **options), fit_stream(chunks, **options),
+                        rtol=1e-12)
 
 
 def test_bounded_sandwich_subsample(data):
@@ -152,7 +154,8 @@ def test_bounded_sandwich_subsample(data):
     images, normals = data
     with jax.enable_x64(True):
         reference = fit_lighting(chunks_of(1, images, normals), None)
-        small = fit_lighting(chunks_of(1, images, normals), None, thresholds=FitThresholds(sandwich_pixels=200))
+        small = fit_lighting(chunks_of(1, images, normals), None,
+                             solver=Solver(thresholds=FitThresholds(sandwich_pixels=200)))
     np.testing.assert_allclose(np.asarray(small.coeffs), np.asarray(reference.coeffs), rtol=1e-12)
     # ~400 of 1200 pixels: a relative sampling error of the variances near 1/√400 per entry.
     ratio = np.asarray(small.standard_errors) / np.asarray(reference.standard_errors)
@@ -179,7 +182,7 @@ def test_bad_chunks_are_named(data):
             fit_stream(chunks)
     # Options of other fits are refused by name; so are normals outside the chunks.
     with pytest.raises(InvlightError, match="does not take robust, per_image"):
-        fit_lighting([good], None, robust="huber", per_image=True)
+        fit_lighting([good], None, loss=Huber(), per_image=True)
     with pytest.raises(InvlightError, match="normals come in the chunks"):
         fit_lighting([good], normals)
 

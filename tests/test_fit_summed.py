@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from invlight.errors import InvlightError
-from invlight.fit import SUM_BLOCK, SUMMED_PIXELS, FitThresholds, fit_lighting
+from invlight.fit import SUM_BLOCK, SUMMED_PIXELS, FitThresholds, Selection, Solver, fit_lighting
 from invlight.fit._summed import block_size
 
 from helpers import A_HAT, design_numpy, directional_derivatives, eq3_exact, random_lighting, render, sphere_view
@@ -42,7 +42,8 @@ def _two_views(size, dtype, seed):
 
 def _loop_lengths(images, normals, thresholds, **options):
     """The trip counts of the loops in the traced fit."""
-    jaxpr = str(jax.make_jaxpr(lambda v: fit_lighting(v, normals, thresholds=thresholds, **options).coeffs)(images))
+    solver = Solver(thresholds=thresholds)
+    jaxpr = str(jax.make_jaxpr(lambda v: fit_lighting(v, normals, solver=solver, **options).coeffs)(images))
     return [int(n) for n in re.findall(r"\b(?:scan|while)\[.*?length=(\d+)", jaxpr, flags=re.S)]
 
 
@@ -79,8 +80,9 @@ def test_large_problem_is_one_pass_over_the_pixels():
     with jax.enable_x64(True):
         _, normals, albedo, images = _two_views(41, np.float64, seed=30)
         assert block_size(2 * 41 * 41, 400) == 400 and block_size(2 * 41 * 41, SUM_BLOCK) == 1681
-        uneven = fit_lighting(images, normals, albedo=albedo, thresholds=FitThresholds(summed_pixels=0, sum_block=400))
-        even = fit_lighting(images, normals, albedo=albedo, thresholds=FitThresholds(summed_pixels=0))
+        uneven = fit_lighting(images, normals, albedo=albedo,
+                              solver=Solver(thresholds=FitThresholds(summed_pixels=0, sum_block=400)))
+        even = fit_lighting(images, normals, albedo=albedo, solver=Solver(thresholds=FitThresholds(summed_pixels=0)))
         assert int(uneven.pixels_used) == int(even.pixels_used) == int(np.sum(np.any(normals != 0, -1)))
         assert int(uneven.iterations) == int(even.iterations) == 1  # float64 sums: no refinement
         for name in STATISTICS:
@@ -102,7 +104,8 @@ def test_sandwich_over_all_pixels_writes_nothing_per_pixel():
     _, normals, albedo, images = _two_views(64, np.float32, seed=32)
     thresholds = FitThresholds(summed_pixels=0)
     assert 2 * 64 * 64 <= thresholds.sandwich_pixels
-    hlo = jax.jit(lambda v, n: fit_lighting(v, n, albedo=albedo, thresholds=thresholds).covariance).lower(
+    solver = Solver(thresholds=thresholds)
+    hlo = jax.jit(lambda v, n: fit_lighting(v, n, albedo=albedo, solver=solver).covariance).lower(
         images, normals).compile().as_text()
     assert _per_pixel_outputs(hlo, 2 * 64 * 64) == []
 
@@ -117,9 +120,9 @@ def test_summed_solver_equals_the_design_matrix_solver(size):
         truth, normals, albedo, images = _two_views(size, np.float64, seed=31)
         mask = np.ones(images.shape[:3], bool)
         mask[0, : size // 5] = False
-        summed = fit_lighting(images, normals, albedo=albedo, mask=mask, thresholds=thresholds)
+        summed = fit_lighting(images, normals, albedo=albedo, mask=mask, solver=Solver(thresholds=thresholds))
         as_map = np.broadcast_to(albedo, images.shape).copy()
-        designed = fit_lighting(images, normals, albedo=as_map, mask=mask, thresholds=thresholds)
+        designed = fit_lighting(images, normals, albedo=as_map, mask=mask, solver=Solver(thresholds=thresholds))
         assert bool(summed.success) and bool(designed.success)
         assert int(summed.pixels_used) == int(designed.pixels_used) == int(np.sum(mask & np.any(normals != 0, -1)))
         # One float64 solve (the summed solver), against the design-matrix solver's two
@@ -171,9 +174,9 @@ def test_large_clip_level_drops_the_pixels_predicted_near_the_clip():
     clip = float(np.quantile(images[np.any(normals != 0, -1)], 0.9))
     clipped = np.minimum(images, clip)
     saturated = np.any(clipped >= clip, axis=-1)
-    result = fit_lighting(clipped, normals, albedo=albedo, saturated=saturated, clip_level=clip)
+    result = fit_lighting(clipped, normals, albedo=albedo, saturated=saturated, select=Selection(clip_level=clip))
     as_map = np.broadcast_to(albedo, images.shape).copy()
-    reference = fit_lighting(clipped, normals, albedo=as_map, saturated=saturated, clip_level=clip)
+    reference = fit_lighting(clipped, normals, albedo=as_map, saturated=saturated, select=Selection(clip_level=clip))
     assert int(result.pixels_used) == int(reference.pixels_used)
     assert int(result.pixels_used) < int(np.sum(np.any(normals != 0, -1) & ~saturated))
     np.testing.assert_allclose(np.asarray(result.coeffs), np.asarray(reference.coeffs), rtol=0, atol=2e-5)
@@ -238,10 +241,11 @@ def test_integer_count_above_float32_exactness():
     expected = int(np.sum(mask & np.any(normals != 0, -1)))
     counted = fit_lighting(images, normals, albedo=albedo, mask=mask)
     recount = FitThresholds(float_count_pixels=0)
-    recounted = fit_lighting(images, normals, albedo=albedo, mask=mask, thresholds=recount)
+    recounted = fit_lighting(images, normals, albedo=albedo, mask=mask, solver=Solver(thresholds=recount))
     # The threshold reaches the traced program (an integer count of the selection).
     def program(thresholds):
-        return str(jax.make_jaxpr(lambda v: fit_lighting(v, normals, albedo=albedo, mask=mask, thresholds=thresholds).coeffs)(images))
+        solver = Solver(thresholds=thresholds)
+        return str(jax.make_jaxpr(lambda v: fit_lighting(v, normals, albedo=albedo, mask=mask, solver=solver).coeffs)(images))
 
     assert program(recount) != program(FitThresholds())
     assert int(counted.pixels_used) == int(recounted.pixels_used) == expected
@@ -274,7 +278,7 @@ def test_residuals_from_the_sums_equal_the_direct_ones(brightness, noise):
     normals = np.stack([sphere_view(48, (0.4, 0.1, 1.0)), sphere_view(48, (-0.5, 0.3, -1.0))])
     clean = np.asarray(render(truth, normals), np.float64)
     images = (brightness * (clean + noise * rng.normal(size=clean.shape))).astype(np.float32)
-    result = fit_lighting(images, normals, thresholds=FitThresholds(summed_pixels=0))
+    result = fit_lighting(images, normals, solver=Solver(thresholds=FitThresholds(summed_pixels=0)))
     assert bool(result.success), result.message
     assert int(result.iterations) == 1 and result.rms.dtype == np.float32
     used = np.any(normals != 0, axis=-1).reshape(-1)
@@ -296,7 +300,7 @@ def test_non_finite_normals_are_background_inside_the_pass():
     # an error that names it (never a silent number).
     with jax.enable_x64(True):
         _, normals, albedo, images = _two_views(16, np.float64, seed=41)
-        thresholds = FitThresholds(summed_pixels=0)
+        solver = Solver(thresholds=FitThresholds(summed_pixels=0))
         background = ~np.any(normals != 0, axis=-1)
         spoilt, zeroed = normals.copy(), normals.copy()
         for index, bad in zip(np.argwhere(background)[:3], ([np.nan, 0, 1], [np.inf, 0, 0], [0, -np.inf, np.nan])):
@@ -306,15 +310,15 @@ def test_non_finite_normals_are_background_inside_the_pass():
         garbage = images.copy()
         garbage[background] = np.nan
         garbage[used] = np.inf
-        got = fit_lighting(garbage, spoilt, albedo=albedo, thresholds=thresholds)
-        expected = fit_lighting(images, zeroed, albedo=albedo, thresholds=thresholds)
+        got = fit_lighting(garbage, spoilt, albedo=albedo, solver=solver)
+        expected = fit_lighting(images, zeroed, albedo=albedo, solver=solver)
         assert bool(got.success) and int(got.pixels_used) == int(np.sum(~background)) - 1
         for name in STATISTICS + ("pixels_used", "standard_errors"):
             np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(expected, name)), name)
         weights = jnp.asarray(np.random.default_rng(41).normal(size=(9, 3)))
 
         def loss(normals_):
-            return jnp.sum(weights * fit_lighting(images, normals_, albedo=albedo, thresholds=thresholds).coeffs)
+            return jnp.sum(weights * fit_lighting(images, normals_, albedo=albedo, solver=solver).coeffs)
 
         gradient = np.asarray(jax.grad(loss)(jnp.asarray(spoilt)))
         assert np.all(np.isfinite(gradient))
@@ -323,4 +327,4 @@ def test_non_finite_normals_are_background_inside_the_pass():
         nan_value = images.copy()
         nan_value[used] = np.nan
         with pytest.raises(InvlightError, match=r"1 used pixels are NaN or Inf"):
-            fit_lighting(nan_value, normals, albedo=albedo, thresholds=thresholds)
+            fit_lighting(nan_value, normals, albedo=albedo, solver=solver)

@@ -68,11 +68,11 @@ SCRIPT = textwrap.dedent(
         np.testing.assert_allclose(np.asarray(batch), single, rtol=1e-5, atol=1e-6)
     # A joint fit of images sharded over devices: per-device sums of the normal equations added
     # by psum (shard_map); the summed solver forced on these small images.
-    from invlight.fit import FitThresholds
-    summed = FitThresholds(summed_pixels=0)
+    from invlight.fit import FitThresholds, Selection, Solver
+    summed = Solver(thresholds=FitThresholds(summed_pixels=0))
     joint_images = images + rng.normal(scale=0.01, size=images.shape).astype(np.float32)
-    joint = fit_lighting(jax.device_put(joint_images, sharded), jax.device_put(normals, sharded), thresholds=summed)
-    reference = fit_lighting(joint_images, normals, thresholds=summed)
+    joint = fit_lighting(jax.device_put(joint_images, sharded), jax.device_put(normals, sharded), solver=summed)
+    reference = fit_lighting(joint_images, normals, solver=summed)
     assert joint.coeffs.sharding.is_fully_replicated and len(joint.coeffs.sharding.device_set) == 4
     for name in ("coeffs", "standard_errors", "rms", "pixels_used", "condition_number"):
         np.testing.assert_allclose(np.asarray(getattr(joint, name)), np.asarray(getattr(reference, name)),
@@ -81,8 +81,8 @@ SCRIPT = textwrap.dedent(
     one_view = np.asarray(il.shade(coeffs[0], normals[0])) + rng.normal(scale=0.01, size=(8,) + normals.shape[1:])
     one_view = one_view.astype(np.float32)
     clip = float(np.quantile(one_view, 0.9))
-    joint = fit_lighting(jax.device_put(one_view, sharded), normals[0], thresholds=summed, clip_level=clip)
-    reference = fit_lighting(one_view, normals[0], thresholds=summed, clip_level=clip)
+    joint = fit_lighting(jax.device_put(one_view, sharded), normals[0], solver=summed, select=Selection(clip_level=clip))
+    reference = fit_lighting(one_view, normals[0], solver=summed, select=Selection(clip_level=clip))
     assert int(joint.pixels_used) == int(reference.pixels_used) < 8 * 144
     np.testing.assert_allclose(np.asarray(joint.coeffs), np.asarray(reference.coeffs), rtol=2e-5, atol=1e-5)
     print("sharded ok")
