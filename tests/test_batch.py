@@ -24,6 +24,7 @@ from typer.testing import CliRunner
 
 from invlight import batch, geometry
 from invlight.errors import InvlightError
+from invlight.fit import Ridge
 from invlight.io import read_coefficients, write_coefficients, write_image
 from invlight.irradiance import quadratic_form_entries, stack_matrix
 
@@ -482,9 +483,13 @@ def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(
     earlier = batch.fit_item(items[8], str(tmp_path / "task"))  # written by an earlier run of the task
     stacks = []
     real = _tasks.fit_package.fit_lighting
+
+    def ridge_of(priors):  # fit_lighting's priors: one prior or a tuple of them
+        return next((p.weight for p in (priors if isinstance(priors, tuple) else (priors,)) if isinstance(p, Ridge)), 0.0)
+
     monkeypatch.setattr(_tasks.fit_package, "fit_lighting",
-                        lambda images, *a, **k: (k.get("per_image") and stacks.append((images.shape, k.get("ridge", 0.0))))
-                        or real(images, *a, **k))
+                        lambda images, *a, **k: (k.get("per_image") and stacks.append(
+                            (images.shape, ridge_of(k.get("priors", ()))))) or real(images, *a, **k))
 
     records = _tasks.run_items(batch.fit_item, items, str(tmp_path / "task"))
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items]
