@@ -16,8 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from invlight.fit import FitStatus, fit_lighting
+from invlight.fit import FitStatus, Solver, fit_lighting
 from invlight.fit._linalg import stationary
+from invlight.lights import Directional
 
 
 def test_stationary_accepts_the_optimum_and_refuses_a_tenth_of_a_standard_error():
@@ -60,8 +61,11 @@ def noisy_sphere(size=24, seed=5):
 def test_a_fit_out_of_steps_says_success_only_at_its_optimum(max_steps):
     image, normals, light = noisy_sphere()
     # rtol = atol = 0: Levenberg–Marquardt's own test can never pass, every solve runs out of steps.
-    result = fit_lighting(image, normals, model="directional", ambient="none", starts=1, rtol=0.0, atol=0.0,
-                          max_steps=max_steps)
+    # Solver takes tolerances > 0: the smallest positive double, which this float32 fit rounds to 0.
+    zero = 5e-324
+    assert np.float32(zero) == 0
+    result = fit_lighting(image, normals, model=Directional(ambient="none"),
+                          solver=Solver(starts=1, rtol=zero, atol=zero, max_steps=max_steps))
     error = np.degrees(np.arccos(np.clip(np.asarray(result.directions[0], np.float64) @ light, -1, 1)))
     if max_steps == 1:
         # One step from the l ≤ 1 start: not at the optimum, and the result says why.
