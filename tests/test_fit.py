@@ -262,7 +262,7 @@ def test_nonnegative_prior_removes_negative_irradiance_on_the_unseen_side():
 
 @pytest.mark.slow
 def test_a_robust_nonnegative_fit_that_falls_back_keeps_the_prior():
-    # The scene above, Cauchy with nonnegative=True, steps too few for the robust rounds: the fit
+    # The scene above, Cauchy with NonNegative(), steps too few for the robust rounds: the fit
     # falls back to its least-squares start, which must be the penalised fit (irradiance ≥ 0 on
     # the unseen side, to within the few steps' 1% of the mean), not the plain one (< −5%).
     rng = np.random.default_rng(14)

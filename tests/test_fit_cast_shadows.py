@@ -1,4 +1,4 @@
-"""Cast shadows in ``model="directional"``: ``fit_lighting(..., visibility=V)`` and
+"""Cast shadows in ``model=Directional()``: ``fit_lighting(..., visibility=V)`` and
 ``invlight fit --mesh M --cameras C --model directional --shadows``.
 
 A ball on a ground plane under a sun plus a constant sky ambient, rendered by brute force: the
@@ -74,7 +74,7 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
     """Measured (2 views of 32 × 32, 1362 seen pixels, 100 of them in the ball's shadow, noise
     σ = 0.002): shadow-aware 0.007° and intensities within 0.02% (4 re-solves, converged, RMS
     residual at the noise); the plain directional fit (V ≡ 1, the same solves as
-    ``model="directional"`` without ``visibility``: step 0 of the loop) 6.2° and −3.4%.
+    ``model=Directional()`` without ``visibility``: step 0 of the loop) 6.2° and −3.4%.
     Asserted: shadow-aware ≤ 0.5° and ≤ 1% with the loop converged; plain ≥ 2° and ≥ 2% off;
     the visibility is 0 exactly at the pixels the brute-force render darkened; the command line
     writes the same light and, as its coefficients, the unshadowed light's SH projection."""

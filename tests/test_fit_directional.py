@@ -1,4 +1,4 @@
-"""model="directional": distant lights + ambient (invlight.fit._directional).
+"""model=Directional(count, ambient): distant lights + ambient (invlight.fit._directional).
 
 Checks: a brute-force sun + sky render gives the sun's direction within 1°; exact renders of two
 lights are recovered; the SH projection is Σ I Y(ω) + A (an independent sh_basis evaluation);

@@ -1,9 +1,9 @@
-"""``erode`` of model="directional": the pixels near the silhouette left out (scikit-image erosion).
+"""``Selection(erode=...)`` of model=Directional(): the pixels near the silhouette left out (scikit-image erosion).
 
 Checks: the eroded region is the pixels whose whole disk of radius K lies in the region (an
 independent numpy loop); on a sphere whose normal map is wrong in its outer two pixels (rim
 normals bent towards the view, as a smoothed or mis-registered scan's are) the plain fit's
-intensity is several per cent off and the fit with ``erode=2`` recovers it; bad values are
+intensity is several per cent off and the fit with ``Selection(erode=2)`` recovers it; bad values are
 InvlightErrors (library and command line). One small float64 problem, one compiled program.
 """
 

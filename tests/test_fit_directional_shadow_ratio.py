@@ -1,7 +1,7 @@
 """shadow_ratio: lit pixels far darker than the least-squares model are cast shadows, left out.
 
 Checks: on an exact render of a sphere with a cast-shadow patch (lit pixels at 10% of their
-value), the fit with shadow_ratio=0.5 leaves out exactly the patch's pixels (pixels_used) and
+value), the fit with Selection(shadow_ratio=0.5) leaves out exactly the patch's pixels (pixels_used) and
 recovers the light exactly, where the same pixels bias a least-squares intensity by over 5%
 (numpy, calibrated direction); bad values and other models are clear errors.
 """

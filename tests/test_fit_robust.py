@@ -1,6 +1,6 @@
 """The robust SH fit (iteratively reweighted least squares) against a slow numpy oracle (issue 11).
 
-The oracle is written from the documented behaviour of ``fit_lighting(robust=...)``, not from the
+The oracle is written from the documented behaviour of ``fit_lighting(loss=...)``, not from the
 code: start from least squares, σ = 1.4826 × median |r| per channel (at least 1e-4 of the mean
 |value|), iterate the IRLS weights of the loss to convergence in float64, re-estimate σ from the
 robust residuals once, iterate again; then the adaptive stage: Gervini & Yohai's tail excess d
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from helpers import A_HAT, eq3_exact, render, sphere_view
-from invlight.fit import fit_lighting
+from invlight.fit import Cauchy, Huber, fit_lighting
 
 MAD_TO_SIGMA = 1.482602218505602  # 1/Φ⁻¹(3/4)
 TUNING = {"huber": 1.345, "cauchy": 2.3849}
@@ -102,7 +102,7 @@ def test_float32_robust_fit_stops_at_the_oracle_in_few_steps():
     steps = []
     for seed in range(1, 6):
         image, normals, used = painted_sphere_with_highlights(seed)
-        result = fit_lighting(image, normals, robust="cauchy")
+        result = fit_lighting(image, normals, loss=Cauchy())
         assert bool(result.success) and int(result.fallback) == 0, (seed, result.message, int(result.fallback))
         reference = irls_oracle(image[used], normals[used].astype(np.float64), "cauchy")
         error = np.max(np.abs(np.asarray(result.coeffs, np.float64) - reference)) / np.max(np.abs(reference))
@@ -129,8 +129,8 @@ def lamp_and_ambient(outliers: bool):
 
 
 @pytest.mark.slow  # one robust program of 32² pixels per loss: ~20 s each on a loaded 2-core machine
-@pytest.mark.parametrize("robust", ["huber", "cauchy"])
-def test_misfit_spread_over_the_object_keeps_the_least_squares_projection(robust):
+@pytest.mark.parametrize("loss", [Huber(), Cauchy()], ids=["huber", "cauchy"])
+def test_misfit_spread_over_the_object_keeps_the_least_squares_projection(loss):
     """Misfit spread over the object: the robust fit within 5% of least squares' irradiance error
     (at the 95%-efficiency constants alone, a float64 numpy re-run of the former stages on the
     same set-up was about 16% (Huber) and 84% (Cauchy) worse: trimming the misfit's larger half
@@ -145,12 +145,12 @@ def test_misfit_spread_over_the_object_keeps_the_least_squares_projection(robust
         image, normals, used, exact = lamp_and_ambient(outliers)
         least_squares = np.linalg.lstsq(design / math.pi, image[used][:, 1].astype(np.float64), rcond=None)[0]
         plain = np.linalg.norm(design @ least_squares - exact) / np.linalg.norm(exact)
-        result = fit_lighting(image, normals, robust=robust)
+        result = fit_lighting(image, normals, loss=loss)
         assert bool(result.success) and int(result.fallback) == 0, result.message
         if not outliers:
             assert error(result.coeffs) < 1.05 * plain, (error(result.coeffs), plain)
             # Measured: Huber 1.029 × least squares at c = 2.7–2.8 σ, the constant well above 1.345.
-            assert np.all(np.asarray(result.robust_tuning) > 1.5 * TUNING[robust]), result.robust_tuning
+            assert np.all(np.asarray(result.robust_tuning) > 1.5 * TUNING[loss.name]), result.robust_tuning
         else:
             # Measured: least squares 9.6%, Huber 3.8%, Cauchy 3.6% (the 3.6% floor).
             assert error(result.coeffs) < 0.5 * plain, (error(result.coeffs), plain)

@@ -1,4 +1,4 @@
-"""The shadow-aware fit: ``fit_lighting(images, None, transfer=T)``, pixel = albedo · T·L / π.
+"""The shadow-aware fit: ``fit_lighting(images, None, visibility=T)``, pixel = albedo · T·L / π.
 
 Equality with the normals fit when T is unshadowed, its gradients, and a shadowed scene (a torus
 and a ball on a ground plane under the bundled map, rendered by brute force with visibility)
@@ -14,7 +14,8 @@ import pytest
 
 from helpers import directional_derivatives, multiview, random_lighting, render, sphere_view
 from invlight.errors import InvlightError
-from invlight.fit import check_fit_inputs, fit_lighting, used_pixels
+from invlight.fit import Huber, NonNegative, Ridge, Selection, Solver, check_fit_inputs, fit_lighting, used_pixels
+from invlight.lights import SH, Directional
 from invlight.transfer import unshadowed_transfer
 
 
@@ -31,8 +32,8 @@ def noisy_multiview(size=12, seed=0):
 
 @pytest.mark.slow  # each option compiles three float64 fits (about 20 s on 2 cores)
 @pytest.mark.parametrize("options", [
-    {}, {"per_image": True}, {"robust": "huber"}, {"nonnegative": True, "clip_level": 2.5},
-], ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "plain")
+    {}, {"per_image": True}, {"loss": Huber()}, {"priors": NonNegative(), "select": Selection(clip_level=2.5)},
+], ids=["plain", "per_image=True", "robust=huber", "nonnegative=True,clip_level=2.5"])
 def test_unshadowed_transfer_equals_the_normals_fit(options):
     """T = Â_l Y_lm(n) (of order 3: the 7 extra entries must not enter) gives the normals fit
     to 1e-9 relative in float64: coefficients, standard errors, RMS, conditioning, coverage.
@@ -43,12 +44,13 @@ def test_unshadowed_transfer_equals_the_normals_fit(options):
         images, normals = noisy_multiview()
         transfer = np.asarray(unshadowed_transfer(normals, order=3))
         plain = fit_lighting(images, normals, **options)
-        shadowed = fit_lighting(images, None, transfer=transfer, **options)
-        both = fit_lighting(images, normals, transfer=transfer, **options)
+        shadowed = fit_lighting(images, None, visibility=transfer, **options)
+        both = fit_lighting(images, normals, visibility=transfer, **options)
         assert np.all(np.asarray(shadowed.success))
-        if options.get("robust"):
+        robust = "loss" in options
+        if robust:
             assert 1e-9 < relative(shadowed.coeffs, plain.coeffs) < 1e-3
-        for result in (both,) if options.get("robust") else (shadowed, both):
+        for result in (both,) if robust else (shadowed, both):
             for field in ("coeffs", "standard_errors", "rms", "condition_number", "variance_inflation"):
                 assert relative(getattr(result, field), getattr(plain, field)) < 1e-9, field
             assert np.array_equal(np.asarray(result.pixels_used), np.asarray(plain.pixels_used))
@@ -66,11 +68,11 @@ def test_transfer_layouts_and_used_pixels():
         used = used_pixels(None, transfer=transfer, mask=mask)
         assert np.array_equal(used, np.any(normals != 0, axis=-1) & mask)
         a = fit_lighting(images, normals, mask=mask)
-        b = fit_lighting(images, None, transfer=transfer, mask=mask)
+        b = fit_lighting(images, None, visibility=transfer, mask=mask)
         assert relative(b.coeffs, a.coeffs) < 1e-9
         one = sphere_view(16, dtype=np.float64)
         image = render(random_lighting(3, np.float64), one)
-        shared = fit_lighting(np.stack([image, image]), None, transfer=np.asarray(unshadowed_transfer(one)),
+        shared = fit_lighting(np.stack([image, image]), None, visibility=np.asarray(unshadowed_transfer(one)),
                               albedo=np.array([1.0, 1.0, 1.0]))
         assert relative(shared.coeffs, fit_lighting(np.stack([image, image]), one).coeffs) < 1e-9
 
@@ -78,13 +80,13 @@ def test_transfer_layouts_and_used_pixels():
 def test_bad_transfer_inputs():
     images, normals = noisy_multiview(size=8)
     with pytest.raises(InvlightError, match=r"K >= 9"):
-        fit_lighting(images, None, transfer=np.ones(images.shape[:3] + (4,)))
+        fit_lighting(images, None, visibility=np.ones(images.shape[:3] + (4,)))
     with pytest.raises(InvlightError, match=r"normals are needed"):
         fit_lighting(images, None)
     with pytest.raises(InvlightError, match=r"do not match the images' size"):
-        fit_lighting(images, None, transfer=np.ones((6, 7, 8, 9)))
+        fit_lighting(images, None, visibility=np.ones((6, 7, 8, 9)))
     with pytest.raises(InvlightError, match=r"no pixel has a usable transfer vector"):
-        fit_lighting(images, None, transfer=np.zeros(images.shape[:3] + (9,)), throw=True)
+        fit_lighting(images, None, visibility=np.zeros(images.shape[:3] + (9,)), solver=Solver(throw=True))
     with pytest.raises(InvlightError, match=r"usable transfer vector, in the mask"):
         check_fit_inputs(images, None, transfer=np.asarray(unshadowed_transfer(normals)),
                          mask=np.zeros(images.shape[:3], bool) | (np.arange(8) == 0)[:, None], per_image=True)
@@ -105,7 +107,7 @@ def check_against_differences(loss, arguments, gradients, normals, rng):
 
 
 @pytest.mark.slow  # compiles the fit and its gradient in float64 (about 20 s on 2 cores)
-@pytest.mark.parametrize("options", [{}, {"robust": "huber"}, {"per_image": True}], ids=["plain", "huber", "per_image"])
+@pytest.mark.parametrize("options", [{}, {"loss": Huber()}, {"per_image": True}], ids=["plain", "huber", "per_image"])
 def test_gradients_wrt_transfer_images_and_albedo(options):
     """Central differences (float64) of a scalar of the fitted coefficients."""
     with jax.enable_x64(True):
@@ -117,7 +119,7 @@ def test_gradients_wrt_transfer_images_and_albedo(options):
         weights = jnp.asarray(rng.normal(size=(9, 3)))
 
         def loss(images, transfer, albedo):
-            coeffs = fit_lighting(images, None, transfer=transfer, albedo=albedo, **options).coeffs
+            coeffs = fit_lighting(images, None, visibility=transfer, albedo=albedo, **options).coeffs
             return jnp.sum(jnp.mean(jnp.reshape(coeffs, (-1, 9, 3)), axis=0) * weights)
 
         arguments = (jnp.asarray(images), jnp.asarray(transfer), jnp.asarray(albedo))
@@ -220,7 +222,7 @@ def test_shadowed_scene_order2_lighting_is_recovered(scene):
     ]).astype(np.float64)
     normals, seen = scene["normals"], scene["seen"]
     with jax.enable_x64(True):
-        shadowed = fit_lighting(images, None, transfer=scene["transfer"](256))
+        shadowed = fit_lighting(images, None, visibility=scene["transfer"](256))
         plain = fit_lighting(images, normals)
         sphere, _, _ = sphere_fit(scene)
     assert bool(shadowed.success) and bool(plain.success)
@@ -248,7 +250,7 @@ def test_shadowed_scene_full_map(scene):
     0.32% RMS, more than the effect measured here; 128 rows give the same images as 64).
 
     Measured (4 views of 32 × 32, 3288 seen pixels, T of order 10 at 1024 samples): the
-    shadow-aware fit of order-10 light (``light_order=10``, 121 coefficients) 0.46%; order 8
+    shadow-aware fit of order-10 light (``model=SH(10)``, 121 coefficients) 0.46%; order 8
     0.52%, order 12 0.41%; of order-2 light 2.09%; plain fit 15.2%; unshadowed order-2 sphere fit
     1.23% (the order-2 truncation of this map's irradiance; a sphere cannot see light above
     order 2). Against the former 32-row images the light orders 2 / 4 / 6 / 8 gave
@@ -261,7 +263,7 @@ def test_shadowed_scene_full_map(scene):
     0.76% at L = 8, 0.70% at L = 12). The unshadowed irradiance E_L̂(n) of the full map over
     the seen normals is not a meaningful figure here (the ground hides the lower hemisphere
     from every point: 11.1% at L = 2, 3.4% at L = 8 against the brute-force E(n), plain fit
-    8.4%; with ridge=1e-6 at L = 8, 0.78%: the ridge pulls the light no seen point receives
+    8.4%; with Ridge(1e-6) at L = 8, 0.78%: the ridge pulls the light no seen point receives
     to 0).
     Asserted: order 10 ≤ 0.5% (the issue's target), < order 2 / 3, < the sphere fit / 2;
     order 2 < plain / 4 and < 3 × sphere.
@@ -277,8 +279,8 @@ def test_shadowed_scene_full_map(scene):
     normals, seen = scene["normals"], scene["seen"]
     transfer = scene["transfer"](1024, 10)  # its first 9 entries: T of order 2 (float32 rounding)
     with jax.enable_x64(True):
-        shadowed = fit_lighting(images, None, transfer=transfer)
-        higher = fit_lighting(images, None, transfer=transfer, light_order=10)
+        shadowed = fit_lighting(images, None, visibility=transfer)
+        higher = fit_lighting(images, None, visibility=transfer, model=SH(10))
         plain = fit_lighting(images, normals)
         sphere, sphere_normals, sphere_images = sphere_fit(scene)
     assert bool(higher.success) and higher.coeffs.shape == (121, 3)
@@ -336,11 +338,11 @@ def test_light_order_recovers_the_light_and_its_statistics():
         light[0] += 6.0
         exact = transfer[..., :16] @ light / np.pi
         noisy = exact + rng.normal(scale=0.01, size=exact.shape)
-        result = fit_lighting(noisy, None, transfer=transfer, light_order=3)
-        clean = fit_lighting(exact, None, transfer=transfer, light_order=3)
+        result = fit_lighting(noisy, None, visibility=transfer, model=SH(3))
+        clean = fit_lighting(exact, None, visibility=transfer, model=SH(3))
         # Under the caller's jit, at an order no other test fits (so its statistics' grid, a
         # constant, is first made inside that trace): order-3 light is order-4 light with l = 4 zero.
-        jitted = jax.jit(lambda v, t: fit_lighting(v, None, transfer=t, light_order=4).coeffs)
+        jitted = jax.jit(lambda v, t: fit_lighting(v, None, visibility=t, model=SH(4)).coeffs)
         padded = np.concatenate([light, np.zeros((9, 3))])
         assert np.max(np.abs(np.asarray(jitted(exact, transfer)) - padded)) < 1e-11
     assert bool(result.success) and result.light_order == 3 and result.coeffs.shape == (16, 3)
@@ -367,8 +369,8 @@ def test_light_order_recovers_the_light_and_its_statistics():
 
 @pytest.mark.slow  # two float64 fits of order 3, each its own program
 @pytest.mark.parametrize("options", [
-    {"robust": "huber", "per_image": True},
-    {"nonnegative": True, "clip_level": 1e6, "ridge": 1e-9, "albedo": "map", "mask": True},
+    {"loss": Huber(), "per_image": True},
+    {"priors": (NonNegative(), Ridge(1e-9)), "select": Selection(clip_level=1e6), "albedo": "map", "mask": True},
 ], ids=["huber,per_image", "nonnegative,clip,ridge,albedo-map,mask"])
 def test_light_order_options(options):
     """Noiseless order-3 light: every option of the shadow-aware fit recovers it at order 3
@@ -383,7 +385,7 @@ def test_light_order_options(options):
         albedo = rng.uniform(0.5, 1.0, normals.shape[:3] + (1,)) if options.pop("albedo", None) else 1.0
         mask = rng.uniform(size=normals.shape[:3]) > 0.2 if options.pop("mask", None) else None
         images = albedo * (transfer @ light) / np.pi
-        result = fit_lighting(images, None, transfer=transfer, light_order=3, albedo=albedo, mask=mask, **options)
+        result = fit_lighting(images, None, visibility=transfer, model=SH(3), albedo=albedo, mask=mask, **options)
     assert np.all(np.asarray(result.success))
     coeffs = np.asarray(result.coeffs).reshape(-1, 16, 3)
     assert np.max(np.abs(coeffs - light)) < 1e-6
@@ -402,7 +404,7 @@ def test_gradients_at_light_order_3():
         weights = jnp.asarray(rng.normal(size=(16, 3)))
 
         def loss(images, transfer):
-            return jnp.sum(fit_lighting(images, None, transfer=transfer, light_order=3).coeffs * weights)
+            return jnp.sum(fit_lighting(images, None, visibility=transfer, model=SH(3)).coeffs * weights)
 
         arguments = (jnp.asarray(images), jnp.asarray(transfer))
         gradients = jax.grad(loss, argnums=(0, 1))(*arguments)
@@ -416,14 +418,19 @@ def test_light_order_errors():
     images, normals = noisy_multiview(size=8)
     transfer = np.asarray(unshadowed_transfer(normals, order=3))
     with pytest.raises(InvlightError, match=r"transfer \(6, 8, 8, 16\) is of order 3 .* light_order=4 needs transfer of order >= 4"):
-        fit_lighting(images, None, transfer=transfer, light_order=4)
+        fit_lighting(images, None, visibility=transfer, model=SH(4))
     with pytest.raises(InvlightError, match=r"light_order=3 needs transfer vectors"):
-        fit_lighting(images, normals, light_order=3)
-    for bad in (1, 2.5, True, "3"):
-        with pytest.raises(InvlightError, match=r"light_order must be an integer >= 2"):
-            fit_lighting(images, None, transfer=transfer, light_order=bad)
-    with pytest.raises(InvlightError, match=r"light_order"):
-        fit_lighting(images, normals, model="directional", light_order=3)
+        fit_lighting(images, normals, model=SH(3))
+    # SH(order) refuses what is not an integer >= 0 when built (tests/test_fit_options.py); an order
+    # below 2 is refused by the fit, which always fits the 9 order-2 coefficients.
+    with pytest.raises(InvlightError, match=r"light_order must be an integer >= 2"):
+        fit_lighting(images, None, visibility=transfer, model=SH(1))
+    for bad in (2.5, True, "3"):
+        with pytest.raises(InvlightError, match=r"SH\(order\) takes an integer order >= 0"):
+            fit_lighting(images, None, visibility=transfer, model=SH(bad))
+    # The directional model has no light order: transfer vectors (an SH visibility) are refused.
+    with pytest.raises(InvlightError, match=r"model=Directional\(\.\.\.\) takes a callable visibility"):
+        fit_lighting(images, normals, model=Directional(), visibility=transfer)
     with pytest.raises(InvlightError, match=r"fitting 16 coefficients per channel needs at least 16"):
         check_fit_inputs(images, None, transfer=transfer, light_order=3,
                          mask=np.zeros(images.shape[:3], bool) | (np.arange(8) == 0)[:, None], per_image=True)
@@ -438,8 +445,8 @@ def test_unobservable_higher_order_light_fails_clearly():
     with jax.enable_x64(True):
         images, normals = noisy_multiview(size=8)
         transfer = np.asarray(unshadowed_transfer(normals, order=3))
-        failed = fit_lighting(images, None, transfer=transfer, light_order=3)
-        ridged = fit_lighting(images, None, transfer=transfer, light_order=3, ridge=1e-12)
+        failed = fit_lighting(images, None, visibility=transfer, model=SH(3))
+        ridged = fit_lighting(images, None, visibility=transfer, model=SH(3), priors=Ridge(1e-12))
     assert not bool(failed.success) and "singular design matrix" in failed.message
     assert "fit failed" in failed.verdict()
     assert bool(ridged.success) and np.all(np.isfinite(np.asarray(ridged.coeffs)))
@@ -459,7 +466,7 @@ def test_an_unobservable_band_leaves_the_others_variance_inflation_alone():
         transfer = np.asarray(unshadowed_transfer(normals, order=4))
         light = np.zeros((25, 3))
         light[:9] = random_lighting(0, np.float64)
-        result = fit_lighting(transfer @ light / np.pi, None, transfer=transfer, light_order=4, ridge=1e-12)
+        result = fit_lighting(transfer @ light / np.pi, None, visibility=transfer, model=SH(4), priors=Ridge(1e-12))
     inflation = np.asarray(result.variance_inflation)
     assert np.all(inflation[:9] < 1.2), inflation[:9]
     assert np.all(np.isinf(inflation[9:16]))
@@ -479,7 +486,7 @@ def test_verdict_groups_many_weak_coefficients_by_band():
         transfer = transfer + seen * rng.normal(scale=0.02, size=transfer.shape) * (np.arange(25) >= 9)
         light = rng.normal(size=(25, 3))
         light[0] += 6.0
-        result = fit_lighting(transfer @ light / np.pi, None, transfer=transfer, light_order=4)
+        result = fit_lighting(transfer @ light / np.pi, None, visibility=transfer, model=SH(4))
     weak = [name for name, _ in result.weak_coefficients()]
     assert len(weak) == 16 and weak[0] == "L3-3" and weak[-1] == "L44"
     assert "16 of 25 coefficients per channel are weakly determined (bands 3–4: all 16)" in result.verdict()
