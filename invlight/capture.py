@@ -81,7 +81,7 @@ class ImageNormals(NamedTuple):
         For image i, the index of its camera in the camera file.
     visibility : LightVisibility or None
         The visibility of distant lights from every pixel's point
-        (:class:`invlight.transfer.LightVisibility`: the cast shadows of ``model="directional"``),
+        (:class:`invlight.transfer.LightVisibility`: the cast shadows of ``model=Directional()``),
         or None without ``visibility=True``.
     """
 
@@ -266,7 +266,7 @@ def image_normals(images: Sequence, mesh, cameras, *, smooth: bool = True,
     visibility : bool, keyword-only
         Also return the visibility of distant lights from each pixel's point
         (:class:`invlight.transfer.LightVisibility`), what ``fit_lighting(...,
-        model="directional", visibility=...)`` re-casts at its light directions
+        model=Directional(), visibility=...)`` re-casts at its light directions
         (``invlight fit --model directional --shadows``).
     progress : callable(stage, done, total), optional, keyword-only
         Called after each camera; ``stage`` is ``"normals"``, then ``"shadows"``.

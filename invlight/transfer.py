@@ -18,7 +18,7 @@ light, and then more than without shadows: unshadowed, Â_l falls off fast (Â_3
 Â_4 = −π/24), but visibility is sharp, so T_lm for l > 2 is not small, and lighting above
 order 2 reaches a shadowed point. A 9-coefficient fit of shadowed pixels therefore sees that
 light as model error; fitting order L_L light needs T to order L_L
-(``fit_lighting(images, None, transfer=T, light_order=L_L)``, ``invlight fit --shadows
+(``fit_lighting(images, None, model=SH(L_L), visibility=T)``, ``invlight fit --shadows
 --light-order L_L``).
 
 **Estimator.** Per point, ``samples`` directions ω_i cosine-weighted over the hemisphere of n
@@ -480,7 +480,7 @@ def light_visibility(mesh, points, directions, *, face_index=None, normals=None,
     """V(x_p, ω_k): whether a ray from each point towards each distant light escapes the mesh.
 
     The visibility of a point light at infinity (a sun, a lamp far away), by one ray per point
-    and direction: the sharp cast shadow of ``model="directional"``
+    and direction: the sharp cast shadow of ``model=Directional()``
     (:func:`invlight.fit.fit_lighting` with ``visibility=``). A transfer vector cannot stand
     in for it: Σ_lm T_lm(x) Y_lm(ω) is a band-limited, smoothed visibility (7–16% off the
     ray-cast one at orders 8 to 2, and it would lose the exact attached shadow max(0, n·ω)).
@@ -570,7 +570,7 @@ def light_visibility(mesh, points, directions, *, face_index=None, normals=None,
 class LightVisibility:
     """The visibility of distant lights from every pixel of a capture: ``V(directions)``.
 
-    What ``fit_lighting(..., model="directional", visibility=V)`` calls to re-cast the shadow
+    What ``fit_lighting(..., model=Directional(), visibility=V)`` calls to re-cast the shadow
     rays at its current light directions (:func:`light_visibility` on each image's surface
     points). Made by :func:`invlight.capture.image_normals` (``visibility=True``) from a mesh
     and cameras, or from GBuffers directly.

@@ -1,4 +1,4 @@
-"""albedo="estimate" (invlight.fit._albedo): one albedo map shared by several lightings of a view.
+"""invlight.photos.estimate_albedo: one albedo map shared by several lightings of a view.
 
 Checks: a piecewise-constant albedo (patches of three colours on a sphere) is recovered to 1%
 (up to its per-channel scale) from 6 exact renders under different SH lightings, and each
@@ -20,7 +20,8 @@ from typer.testing import CliRunner
 import invlight as il
 from invlight.cli import app
 from invlight.errors import InvlightError
-from invlight.fit import AlbedoResult, fit_lighting
+from invlight.fit import fit_lighting
+from invlight.photos import AlbedoResult, AlbedoSettings, estimate_albedo
 from invlight.io import read_image, write_exr
 from invlight.sh import sh_basis
 
@@ -67,13 +68,13 @@ def scene():
 @pytest.fixture(scope="module")
 def estimate(scene):
     images, normals, _, _ = scene
-    return fit_lighting(images, normals, albedo="estimate")
+    return estimate_albedo(images, normals)
 
 
 @pytest.fixture(scope="module")
 def per_pixel_estimate(scene):
     images, normals, _, _ = scene
-    return fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0})
+    return estimate_albedo(images, normals, settings=AlbedoSettings(regions=0))
 
 
 def relative_albedo_error(estimated, truth, used):
@@ -108,8 +109,7 @@ def test_per_pixel_estimate_needs_the_gauge_of_the_smooth_factor(scene, per_pixe
     # (gauge_order 0) drifts along the near-degenerate direction albedo × g(n) (measured 5.6%).
     images, normals, albedo, _ = scene
     gauged = per_pixel_estimate
-    naive = fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": 0, "gauge_order": 0,
-                                                                            "iterations": 6})
+    naive = estimate_albedo(images, normals, settings=AlbedoSettings(regions=0, gauge_order=0, iterations=6))
     assert gauged.regions is None
     gauged_error = relative_albedo_error(gauged.albedo, albedo, gauged.used)
     assert gauged_error < 0.01
@@ -134,7 +134,7 @@ def test_segments_keep_a_paints_outlier_pixels_in_its_region():
     # single pixels puts it there (measured 96.1% of pixels in their paint's region); a
     # Felzenszwalb segment is a connected patch, so the outliers take their patch's label
     # (measured 99.6%).
-    from invlight.fit._regions import albedo_regions
+    from invlight.photos._regions import albedo_regions
 
     c = (np.arange(SIZE) + 0.5) / SIZE * 2 - 1
     x, y = np.meshgrid(c, -c)
@@ -238,29 +238,32 @@ def test_bad_cli_options_give_one_line_and_no_output(scene, tmp_path, arguments,
 
 def test_bad_library_options_are_invlight_errors(scene):
     images, normals, _, _ = scene
-    with pytest.raises(InvlightError, match="albedo must be a number, an array or 'estimate'"):
+    with pytest.raises(InvlightError, match=r"fit_lighting\(albedo=...\) takes a number, an array or Albedo"):
         fit_lighting(images, normals, albedo="guess")
-    with pytest.raises(InvlightError, match="unknown setting"):
-        fit_lighting(images, normals, albedo="estimate", albedo_options={"smooth": 1})
+    with pytest.raises(InvlightError, match="invlight.photos.estimate_albedo"):
+        fit_lighting(images, normals, albedo="estimate")
+    with pytest.raises(TypeError, match="smooth"):
+        AlbedoSettings(smooth=1)
     with pytest.raises(InvlightError, match="one .H, W, 3. normal map"):
-        fit_lighting(images, np.broadcast_to(normals, images.shape), albedo="estimate")
-    with pytest.raises(InvlightError, match="gauge_order"):
-        fit_lighting(images, normals, albedo="estimate", albedo_options={"gauge_order": 9})
-    with pytest.raises(InvlightError, match="regions must be an integer"):
-        fit_lighting(images, normals, albedo="estimate", albedo_options={"regions": -1})
-    with pytest.raises(InvlightError, match="segmentation must be one of kmeans, segments; got 'slic'"):
-        fit_lighting(images, normals, albedo="estimate", albedo_options={"segmentation": "slic"})
-    with pytest.raises(InvlightError, match="albedo_options applies"):
-        fit_lighting(images, normals, albedo_options={"gauge_order": 1})
+        estimate_albedo(images, np.broadcast_to(normals, images.shape))
+    with pytest.raises(InvlightError, match=r"AlbedoSettings\(gauge_order=...\) must be an integer from 0 to 4; got 9"):
+        AlbedoSettings(gauge_order=9)
+    with pytest.raises(InvlightError, match=r"AlbedoSettings\(regions=...\) must be an integer >= 0; got -1"):
+        AlbedoSettings(regions=-1)
+    with pytest.raises(InvlightError, match="segmentation=.... must be one of kmeans, segments; got 'slic'"):
+        AlbedoSettings(segmentation="slic")
+    with pytest.raises(InvlightError, match=r"settings=...\) takes AlbedoSettings"):
+        estimate_albedo(images, normals, settings={"regions": 1})
+    with pytest.raises(InvlightError, match=r"fit_lighting\(model=...\) takes SH or Directional"):
+        estimate_albedo(images, normals, model="directional")
     bad = images.copy()
     bad[0, SIZE // 2, SIZE // 2, 0] = np.nan
     with pytest.raises(InvlightError, match="NaN or Inf"):
-        fit_lighting(bad, normals, albedo="estimate")
+        estimate_albedo(bad, normals)
 
 
 def test_no_pixel_with_an_estimate_is_an_error_not_an_empty_map(scene):
     # Shading within 0.1% of its image's peak in all 6 images (lights 15-40 deg apart): no pixel.
     images, normals, _, _ = scene
     with pytest.raises(InvlightError, match="no pixel has an albedo estimate"):
-        fit_lighting(images, normals, albedo="estimate",
-                     albedo_options={"min_shading": 0.999, "min_observations": 6, "iterations": 1})
+        estimate_albedo(images, normals, settings=AlbedoSettings(min_shading=0.999, min_observations=6, iterations=1))

@@ -17,7 +17,8 @@ import pytest
 
 from invlight.errors import InvlightError
 from invlight.fit import fit_lighting
-from invlight.fit._albedo_map import check_map_options, robust_albedo_map
+from invlight.photos import AlbedoSettings
+from invlight.photos._map import robust_albedo_map
 from invlight.sh import sh_basis
 
 SIZE = 48
@@ -92,8 +93,10 @@ def test_bad_map_options_are_invlight_errors():
     for arguments, message in (((1.0, 20, 3, None), "min_shading"), ((0.3, 95, 3, None), "mirror_degrees"),
                                ((0.3, 20, 0, None), "min_observations"), ((0.3, 20, 3, (0, 0, 0)), "view"),
                                ((0.3, 20, 3, (0, 1)), "view")):
-        with pytest.raises(InvlightError, match=message):
-            check_map_options(*arguments)
+        min_shading, mirror_degrees, min_observations, view = arguments
+        with pytest.raises(InvlightError, match=f"AlbedoSettings\\({message}=...\\)"):
+            AlbedoSettings(min_shading=min_shading, mirror_degrees=mirror_degrees, min_observations=min_observations,
+                           view=view)
 
 
 @pytest.mark.slow  # one SH fit program compiled (30 s on the loaded 2-core machine, 2 workers)

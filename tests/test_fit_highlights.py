@@ -1,4 +1,4 @@
-"""The specular-highlight cue of albedo="estimate" (invlight.fit._highlights).
+"""The specular-highlight cue of invlight.photos.estimate_albedo (invlight.photos._highlights).
 
 Checks, on a sphere with a painted albedo, Lambertian shading plus a white Blinn–Phong lobe
 (exponent 150) and a little noise, 12 lights 10°–35° from the view: given lights that are off
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from invlight.errors import InvlightError
-from invlight.fit import fit_lighting
-from invlight.fit._highlights import (MIN_PHOTOS, NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
+from invlight.photos import AlbedoSettings
+from invlight.photos._highlights import (MIN_PHOTOS, NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
                                       lambert_shading)
 
 SIZE = 64
@@ -134,12 +134,8 @@ def test_saturated_pixels_count_as_highlight_pixels():
 
 
 def test_bad_highlights_option_is_an_invlight_error_naming_it():
-    values, used, index, n, _, _ = scene(size=16, count=2)
-    images = np.zeros((2, 16 * 16, 3))
-    images[:, index] = values
-    with pytest.raises(InvlightError, match="highlights must be one of auto, off; got 'on'"):
-        fit_lighting(images.reshape(2, 16, 16, 3), sphere(16), model="directional", albedo="estimate",
-                     albedo_options={"highlights": "on"})
+    with pytest.raises(InvlightError, match="highlights=.... must be one of auto, off; got 'on'"):
+        AlbedoSettings(highlights="on")
 
 
 def test_the_coefficient_files_source_says_whether_the_highlights_were_used():
@@ -165,7 +161,7 @@ def test_without_a_view_the_cue_does_not_run_and_the_result_says_why():
     assert not run and not cue.used and cue.count == 0
     assert cue.message == NO_VIEW and "no view direction given" in NO_VIEW and "--albedo-view x,y,z" in NO_VIEW
     assert cue.directions.shape == (5, 3) and np.all(np.isnan(cue.directions))
-    assert highlights_note(cue, 5) == ("; specular highlights not used: no view direction given (albedo_options view, "
+    assert highlights_note(cue, 5) == ("; specular highlights not used: no view direction given (AlbedoSettings view, "
                                        "--albedo-view x,y,z)")
     # With the view it runs; where it does not apply (SH model, two lights, "off") nothing is reported.
     assert cue_status("directional", 1, "auto", np.array([0.0, 0.0, 1.0]), 5) == (True, None)
@@ -184,7 +180,7 @@ def noisy_highlights(directions, degrees, seed):
 
 def test_the_map_is_significant_only_when_it_moves_the_lights_beyond_the_highlights_scatter():
     # 20 photos whose highlights scatter 3° (DiLiGenT's bear: 4° median) around the true lights.
-    from invlight.fit._highlights import SIGNIFICANCE, common_map, map_uncertainty
+    from invlight.photos._highlights import SIGNIFICANCE, common_map, map_uncertainty
 
     truth = scene(count=20)[4]
     found = np.ones(20, bool)
@@ -213,7 +209,7 @@ def test_the_highlight_misfit_prefers_the_lights_the_highlights_agree_with():
     # uncorrected lights are nearer the photos' highlights.
     from types import SimpleNamespace
 
-    from invlight.fit._highlights import highlight_misfit, lights_misfit
+    from invlight.photos._highlights import highlight_misfit, lights_misfit
 
     values, used, index, n, truth, intensities = scene()
     weights = np.ones(values.shape[:2], bool)

@@ -291,13 +291,23 @@ def read_fit_item(item) -> PreparedFit:
     return PreparedFit(inputs, options, frame, transfer, source)
 
 
+def fit_groups(options: dict) -> dict:
+    """A row's fit options (``robust``, ``robust_scale``, ``ridge``, ``nonnegative``, as the
+    manifest names them) as :func:`invlight.fit.fit_lighting`'s ``loss`` and ``priors``."""
+    loss = fit_package.loss_named(options.get("robust", "none"), options.get("robust_scale"))
+    priors = (((fit_package.Ridge(options["ridge"]),) if options.get("ridge") else ())
+              + ((fit_package.NonNegative(),) if options.get("nonnegative") else ()))
+    return {"loss": loss, "priors": priors}
+
+
 def fit_prepared(prepared: PreparedFit):
     """:func:`invlight.fit.fit_lighting` of one prepared item: its FitResult."""
     inputs = prepared.inputs
     return fit_package.fit_lighting(
-        inputs.images, inputs.normals, mask=inputs.mask, albedo=inputs.albedo, albedo_known=inputs.albedo_known,
-        saturated=inputs.saturated, clip_level=inputs.clip_level if inputs.saturated is not None else None,
-        transfer=prepared.transfer, **prepared.options)
+        inputs.images, inputs.normals, mask=inputs.mask,
+        albedo=fit_package.Albedo(inputs.albedo, known=inputs.albedo_known), saturated=inputs.saturated,
+        select=fit_package.Selection(clip_level=inputs.clip_level if inputs.saturated is not None else None),
+        visibility=prepared.transfer, **fit_groups(prepared.options))
 
 
 def fit_outcome(item, prepared: PreparedFit, result) -> tuple:

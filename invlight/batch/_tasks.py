@@ -49,6 +49,7 @@ from invlight.batch._items import (
     early_record,
     error_record,
     fit_item,
+    fit_groups,
     fit_outcome,
     fit_prepared,
     read_fit_item,
@@ -162,9 +163,9 @@ def _fit_stack(waiting: list, records: list, outdir: str) -> None:
     images = [entry.prepared.inputs.images for entry in waiting]
     images += images[-1:] * (STACK_SIZE - len(images))  # one compiled shape; results dropped
     try:
-        result = fit_package.fit_lighting(np.concatenate(images), first.normals, albedo=first.albedo,
-                                          albedo_known=first.albedo_known, per_image=True,
-                                          **waiting[0].prepared.options)
+        result = fit_package.fit_lighting(np.concatenate(images), first.normals,
+                                          albedo=fit_package.Albedo(first.albedo, known=first.albedo_known),
+                                          per_image=True, **fit_groups(waiting[0].prepared.options))
     except Exception:  # one image refused: each item alone, with its own error
         result = None
     share = (time.perf_counter() - start) / len(waiting)

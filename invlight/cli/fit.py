@@ -244,33 +244,34 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
     _report_alpha(inputs.alpha_masked)
 
     with stderr.status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
-        from invlight.fit import fit_lighting
+        from invlight.fit import Albedo, NonNegative, Ridge, Selection, fit_lighting, loss_named
+        from invlight.lights import SH, Directional
 
-        directional = {} if model == "sh" else {"model": model, "lights": lights, "ambient": ambient}
-        if erode:
-            directional["erode"] = erode
-        if shadow_ratio is not None:
-            directional["shadow_ratio"] = shadow_ratio
-        result = fit_lighting(
-            inputs.images,
-            inputs.normals,
-            **directional,
-            mask=inputs.mask,
-            albedo="estimate" if estimate else inputs.albedo,
-            albedo_known=inputs.albedo_known,
-            saturated=inputs.saturated,
-            clip_level=inputs.clip_level if inputs.saturated is not None and model == "sh" and not estimate else None,
-            robust=robust,
-            robust_scale=robust_scale,
-            ridge=ridge,
-            nonnegative=nonnegative,
-            per_image=per_image,
-            **({"albedo_options": albedo_options} if albedo_options is not None else {}),
-            transfer=transfer,
-            **({} if light_order == 2 else {"light_order": light_order}),
-            **({} if exposure == "shared" else {"exposure": exposure}),
-            **({} if visibility is None else {"visibility": visibility}),
-        )
+        light_model = SH(light_order) if model == "sh" else Directional(lights, ambient)
+        loss = loss_named(robust, robust_scale)
+        priors = ((Ridge(ridge),) if ridge else ()) + ((NonNegative(),) if nonnegative else ())
+        if estimate:
+            from invlight.photos import AlbedoSettings, estimate_albedo
+
+            result = estimate_albedo(inputs.images, inputs.normals, model=light_model, loss=loss, priors=priors,
+                                     mask=inputs.mask, saturated=inputs.saturated,
+                                     settings=AlbedoSettings(**(albedo_options or {})))
+        else:
+            clip_level = inputs.clip_level if inputs.saturated is not None and model == "sh" else None
+            result = fit_lighting(
+                inputs.images,
+                inputs.normals,
+                model=light_model,
+                mask=inputs.mask,
+                albedo=Albedo(inputs.albedo, known=inputs.albedo_known),
+                saturated=inputs.saturated,
+                loss=loss,
+                priors=priors,
+                per_image=per_image,
+                exposure=exposure,
+                visibility=transfer if model == "sh" else visibility,
+                select=Selection(erode=erode, shadow_ratio=shadow_ratio, clip_level=clip_level),
+            )
     return inputs, result
 
 
@@ -294,18 +295,19 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
     As in memory, the clip level's second solve runs when some pixel was saturated: known after
     a first pass, so then the fit makes two more passes (the clipped fit's own two).
     """
-    from invlight.fit import fit_lighting
+    from invlight.fit import Albedo, Ridge, Selection, fit_lighting
 
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
         stream = ImageStream(
             image_paths, normals_path, mask=mask, albedo=albedo, colorspace=colorspace, clip_level=clip,
             progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name))
-        result = fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge)
+        albedo = Albedo(1.0, known=stream.albedo_known)
+        result = fit_lighting(stream, None, albedo=albedo, priors=Ridge(ridge))
         if stream.saturated_seen and stream.clip_level is not None:
             progress.reset(task)
-            result = fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge,
-                                  clip_level=stream.clip_level)
+            result = fit_lighting(stream, None, albedo=albedo, priors=Ridge(ridge),
+                                  select=Selection(clip_level=stream.clip_level))
     _report_alpha(stream.alpha_masked)
     return stream, result
 

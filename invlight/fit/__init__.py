@@ -33,7 +33,7 @@ Gradients flow through all of them: lineax differentiates its linear solves, and
 ``ImplicitAdjoint`` differentiates the nonlinear solutions implicitly.
 
 Cast shadows. With transfer vectors T (:mod:`invlight.transfer`) instead of normals,
-``fit_lighting(images, None, transfer=T)``, E_L(n_p) above becomes Σ_{k<9} T_k(x_p) L_k: still
+``fit_lighting(images, None, visibility=T)``, E_L(n_p) above becomes Σ_{k<9} T_k(x_p) L_k: still
 linear in L, solved on the (M, 9) design T/π (the summed solver's 25 moments are moments of
 normals and have no counterpart for T); robust losses, priors, per-image fits, the clip level,
 statistics and gradients are those of the design-matrix path.
@@ -49,7 +49,7 @@ to raise an error that names the input. Under ``jax.jit``/``vmap``/``grad`` trac
 a non-finite input then shows up as a failed :attr:`FitResult.result`, never as a silent number
 (call :func:`check_fit_inputs` first).
 
-Scale ambiguities. Only albedo × lighting is observable: with ``albedo_known=False`` the result
+Scale ambiguities. Only albedo × lighting is observable: with ``albedo=Albedo(a, known=False)`` the result
 is the lighting times the (unknown, per channel) albedo scale relative to ``albedo`` and says so
 (:attr:`FitResult.scale_ambiguous`). An unknown camera exposure is the same global scale: pixel
 values scaled by k give coefficients scaled by k. Exposures that differ between the images of a
@@ -97,6 +97,8 @@ EXPORTS = {
     "Huber": "_options",
     "Cauchy": "_options",
     "RobustLoss": "_options",
+    "LOSS_TYPES": "_options",
+    "check_group": "_options",
     "loss_named": "_options",
     "Ridge": "_options",
     "NonNegative": "_options",
@@ -108,7 +110,6 @@ EXPORTS = {
     "FitResult": "_result",
     "FitStatus": "_result",
     "LightsResult": "_lights",
-    "AlbedoResult": "_albedo",
     "format_report": "_report",
     "format_lights": "_lights",
     # vocabulary and constants
@@ -134,6 +135,7 @@ EXPORTS = {
     "CAUCHY_TUNING": "_robust",
     "HUBER_TUNING": "_robust",
     "MAD_TO_SIGMA": "_robust",
+    "robust_weights": "_robust",
 }
 
 __getattr__, __dir__, __all__ = lazy_loader.attach(

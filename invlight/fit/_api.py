@@ -18,7 +18,6 @@ from invlight.fit._options import (LOSS_TYPES, Albedo, LeastSquares, NonNegative
                                    priors_tuple)
 from invlight.lights import SH, Directional, LightModel
 from invlight.fit._vocabulary import FitThresholds
-from invlight.fit._albedo import fit_shared_albedo
 from invlight.fit._parametric import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
 from invlight.fit._design import design_terms, judge_design, sphere_grid_design
@@ -199,7 +198,6 @@ def fit_with_options(
     ambient: str = "constant",
     starts: int = 5,
     exposure: str = "shared",
-    albedo_options: dict | None = None,
     visibility=None,
     erode: int = 0,
     shadow_ratio: float | None = None,
@@ -266,23 +264,10 @@ def fit_with_options(
         order-2 part, and every statistic describes the whole vector.
     mask : (H, W) or (N, H, W) bool, keyword-only, optional
         Pixels to use (True); background normals are excluded regardless.
-    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, or "estimate", keyword-only
+    albedo : float, (C,), (H, W[, C]) or (N, H, W[, C]) float, keyword-only
         Known albedo: a constant, per channel, or a map. Default 1. A map's pixels that are 0
-        in every channel are left out (pixel = 0 · E says nothing about the light; the
-        estimate's map holds 0 where it has no estimate), so ``pixels_used`` does not count them. ``"estimate"``: N ≥ 2
-        images of one view (one (H, W, 3) normal map) under different lighting share one
-        unknown per-pixel albedo, estimated with each image's own lighting
-        (:mod:`invlight.fit._albedo`: alternation of per-image light fits and a closed-form
-        albedo, the light fits using an albedo constant over ``regions`` k-means regions of the
-        first round's albedo (8, or 1 when the highlight cue judges one paint better; 0: per
-        pixel), the albedo's smooth factor of the normal fixed by
-        sparse gradients, mean albedo 1 per channel); returns an :class:`AlbedoResult` (with
-        ``rounds``, ``change``, ``converged``). ``albedo_options`` passes its settings
-        (``regions``, ``segmentation`` ("kmeans" or "segments"), ``gauge_order``, ``iterations``,
-        ``tolerance``, ``sample_pixels``, ``highlights`` ("auto" or "off": with
-        ``model="directional"`` and one light, the lights corrected by the photos' specular
-        highlights, :mod:`invlight.fit._highlights`; ``result.highlights`` says whether and
-        from how many photos; ``result.region_count`` how many regions' lights were kept)).
+        in every channel are left out (pixel = 0 · E says nothing about the light; an
+        estimated map holds 0 where it has no estimate), so ``pixels_used`` does not count them.
     albedo_known : bool, keyword-only
         False when the albedo is known only up to a scale (per channel): the result is then
         lighting × that scale and says so (``scale_ambiguous``). The arithmetic is the same.
@@ -382,13 +367,12 @@ def fit_with_options(
 
     Returns
     -------
-    FitResult, LightsResult or AlbedoResult
+    FitResult or LightsResult
         ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``; (L + 1)² rows with ``light_order``
         L), ``success``, ``message``,
         ``standard_errors``, conditioning and residual statistics; for ``model="directional"``
         a :class:`LightsResult` (directions, intensities, ambient, their standard errors, and
-        ``coeffs``: the SH projection of the whole model); for ``albedo="estimate"`` an
-        :class:`AlbedoResult` (``albedo`` (H, W, C), ``lighting``: the per-image results).
+        ``coeffs``: the SH projection of the whole model).
 
     Raises
     ------
@@ -397,13 +381,13 @@ def fit_with_options(
         :func:`check_fit_inputs`) no usable pixel or non-finite used values.
     """
     if erode and (model != "directional" or isinstance(albedo, str) or is_chunk_source(images) or visibility is not None):
-        raise InvlightError(f"erode={erode!r} applies to model='directional' fitted in memory with a given or "
+        raise InvlightError(f"Selection(erode={erode!r}) applies to model=Directional(...) fitted in memory with a given or "
                             "unknown albedo and no visibility; erode the mask yourself (invlight.fit.eroded_mask) for other fits")
     if is_chunk_source(images):  # a stream of (images, normals[, mask[, albedo]]) chunks
         if exposure != "shared" or light_order != 2 or isinstance(albedo, str) or visibility is not None:
             raise InvlightError(
                 "a streamed fit (images given as chunks) fits order-2 light at one shared exposure; "
-                f"it does not take exposure={exposure!r}, light_order={light_order!r}, albedo={albedo!r} or visibility")
+                f"it does not take exposure={exposure!r}, model=SH({light_order!r}), albedo={albedo!r} or visibility")
         return streamed_fit_lighting(
             images, normals, albedo=albedo, albedo_known=albedo_known, clip_level=clip_level, ridge=ridge,
             throw=throw, thresholds=thresholds, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
@@ -412,25 +396,16 @@ def fit_with_options(
                                                     robust_scale=robust_scale, clip_level=clip_level, model=model)
     light_order = check_light_order(light_order)
     if shadow_ratio is not None and (model != "directional" or isinstance(albedo, str) or is_chunk_source(images)):
-        raise InvlightError(f"shadow_ratio={shadow_ratio!r} applies to model='directional' fitted in memory with a "
+        raise InvlightError(f"Selection(shadow_ratio={shadow_ratio!r}) applies to model=Directional(...) fitted in memory with a "
                             "given or unknown albedo")
     if visibility is not None and (model != "directional" or isinstance(albedo, str)):
-        raise InvlightError("visibility (cast shadows of distant lights) is an option of model='directional' with a "
-                            "known albedo; the SH model takes cast shadows as transfer=")
+        raise InvlightError("a callable visibility (cast shadows of distant lights) is for model=Directional(...) with a "
+                            "known albedo; the SH model takes cast shadows as transfer vectors")
     check_exposure(exposure, model=model, per_image=per_image, nonnegative=nonnegative, method=method,
                    light_order=light_order)
     if isinstance(albedo, str):
-        if albedo != "estimate":
-            raise InvlightError(f"albedo must be a number, an array or 'estimate'; got {albedo!r}")
-        if exposure != "shared" or light_order != 2:
-            raise InvlightError("albedo='estimate' fits order-2 light per image (each image its own lighting, "
-                                f"so its own scale); it does not take exposure={exposure!r} or light_order={light_order}")
-        return estimate_albedo(images, normals, transfer=transfer, mask=mask, saturated=saturated, robust=robust,
-                               robust_scale=robust_scale, ridge=ridge, nonnegative=nonnegative, method=method,
-                               max_steps=max_steps, model=model, lights=lights, ambient=ambient, starts=starts,
-                               clip_level=clip_level, albedo_options=albedo_options)
-    if albedo_options is not None:
-        raise InvlightError("albedo_options applies to albedo='estimate' only")
+        raise InvlightError(f"albedo must be a number or an array; got {albedo!r} (an unknown albedo shared by "
+                            "several photos: invlight.photos.estimate_albedo)")
     # A known map's pixels of albedo 0 (no estimate) carry no information: left out of the mask.
     mask = albedo_mask(images, normals, mask, saturated, albedo, transfer, light_order)
     if model == "directional":
@@ -445,7 +420,7 @@ def fit_with_options(
     elif not isinstance(thresholds, FitThresholds):
         raise InvlightError(f"thresholds must be a FitThresholds; got {type(thresholds).__name__}")
     if int(max_steps) < 1:
-        raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
+        raise InvlightError(f"Solver(max_steps=...) must be >= 1; got {max_steps}")
     images = check_image_values(images)
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
         images, normals, mask, saturated, albedo, transfer, light_order
@@ -527,26 +502,6 @@ def as_dtype(array, dtype):
     """``array.astype(dtype)``, or ``array`` itself when it already has that dtype (JAX's astype
     dispatches a conversion even then: ~0.06 ms a call outside a trace)."""
     return array if array.dtype == dtype else array.astype(dtype)
-
-
-def estimate_albedo(images, normals, *, transfer, clip_level, albedo_options, model, lights, ambient, starts,
-                    ridge, nonnegative, method, max_steps, **common):
-    """``albedo="estimate"``: the shared albedo and each image's lighting (:mod:`invlight.fit._albedo`)."""
-    if transfer is not None or clip_level is not None:
-        raise InvlightError("albedo='estimate' does not take transfer or clip_level")
-    options = dict(albedo_options or {})
-    known = ("gauge_order", "regions", "segmentation", "iterations", "tolerance", "sample_pixels", "highlights", "view",
-             "min_shading", "mirror_degrees", "min_observations")
-    unknown = sorted(set(options) - set(known))
-    if unknown:
-        raise InvlightError(f"albedo_options: unknown setting(s) {', '.join(unknown)} (known: {', '.join(known)})")
-    if model == "directional":
-        if ridge or nonnegative or method != "auto":
-            raise InvlightError("model='directional' does not take ridge, nonnegative or method (options of the SH model)")
-        per_model = dict(lights=lights, ambient=ambient, starts=starts, max_steps=max_steps)
-    else:
-        per_model = dict(ridge=ridge, nonnegative=nonnegative, method=method, max_steps=max_steps)
-    return fit_shared_albedo(images, normals, model=model, fit=fit_with_options, **common, **per_model, **options)
 
 
 def summable(robust: str, nonnegative: bool, method: str, albedo_layout: tuple, pixels: int, thresholds) -> bool:

@@ -69,7 +69,7 @@ def input_layout(images, normals, mask, saturated, albedo, transfer=None, light_
     light_order = check_light_order(light_order)
     if light_order > 2 and transfer is None:
         raise InvlightError(
-            f"light_order={light_order} needs transfer vectors (transfer=, of order >= {light_order}): "
+            f"model=SH({light_order}) needs transfer vectors (visibility=..., of order >= {light_order}): "
             "without cast shadows the irradiance of light above order 2 is Â_l L_lm Y_lm(n) with "
             "Â_l = 0 for odd l and tiny for even l, so normals alone cannot determine it"
         )
@@ -101,7 +101,7 @@ def input_layout(images, normals, mask, saturated, albedo, transfer=None, light_
         if name == "transfer" and shape[-1] < needed:
             raise InvlightError(
                 f"transfer {describe_shape(shape)} is of order {math.isqrt(shape[-1]) - 1} "
-                f"({shape[-1]} entries), but light_order={light_order} needs transfer of order >= "
+                f"({shape[-1]} entries), but model=SH({light_order}) needs transfer of order >= "
                 f"{light_order} ((L + 1)^2 = {needed} entries): compute it with "
                 f"invlight.transfer.pixel_transfer(..., order={light_order})"
             )
@@ -371,19 +371,19 @@ def check_exposure(exposure, *, model: str, per_image: bool, nonnegative: bool, 
     if exposure == "shared":
         return
     if model != "sh":
-        raise InvlightError(f"exposure='per-image' is not supported with model={model!r} (SH model only)")
+        raise InvlightError(f"exposure='per-image' is not supported with model=Directional(...) (SH model only)")
     if per_image:
         raise InvlightError(
             "exposure='per-image' fits one gain per image of a joint fit; with per_image=True each "
             "image is fitted alone and its gain is the lighting's scale: use one or the other"
         )
     if nonnegative:
-        raise InvlightError("exposure='per-image' is not supported with nonnegative=True")
+        raise InvlightError("exposure='per-image' is not supported with priors=NonNegative()")
     if method != "auto":
-        raise InvlightError(f"exposure='per-image' has its own solver; it is not supported with method={method!r}")
+        raise InvlightError(f"exposure='per-image' has its own solver; it is not supported with Solver(method={method!r})")
     if light_order != 2:
         raise InvlightError(f"exposure='per-image' fits order-2 light (9 coefficients); it is not supported with "
-                            f"light_order={light_order}")
+                            f"model=SH({light_order})")
 
 
 def check_exposure_inputs(images, normals, mask, saturated, albedo, transfer) -> None:
@@ -412,7 +412,7 @@ def check_light_options(lights, ambient, starts) -> None:
 
 def albedo_mask(images, normals, mask, saturated, albedo, transfer=None, light_order: int = 2):
     """``mask`` with the pixels whose known albedo map is 0 in every channel left out: pixel =
-    0 · E says nothing about the lighting, and ``albedo="estimate"`` writes 0 where it has no
+    0 · E says nothing about the lighting, and ``invlight.photos.estimate_albedo`` writes 0 where it has no
     estimate (docs/conventions.md). Unchanged (the same object) for a scalar or per-channel
     albedo, a traced one, or a map without such a pixel.
 

@@ -17,7 +17,7 @@ AMBIENT_TERMS = {"none": 0, "constant": 1, "linear": 4}
 
 
 class LightsResult(eqx.Module):
-    """The outcome of ``fit_lighting(..., model="directional")``: K distant lights and an ambient.
+    """The outcome of ``fit_lighting(..., model=Directional(K, ambient))``: K distant lights and an ambient.
 
     Model (radiance): L(ω') = Σ_k I_k δ(ω' − ω_k) + Σ_{lm} A_lm Y_lm(ω'), so a point of albedo a
     and normal n has value a/π (Σ_k I_k max(0, n·ω_k) + Σ_{lm} Â_l A_lm Y_lm(n)): attached

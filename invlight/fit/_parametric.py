@@ -66,17 +66,17 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
                             f"the model are cast shadows), or None; got {shadow_ratio!r}")
     check_light_options(lights, ambient, starts)
     if normals is None:
-        raise InvlightError("model='directional' needs normals (its cast shadows come through visibility=; transfer= is the SH model's)")
+        raise InvlightError("model=Directional(...) needs normals (its cast shadows come through a callable visibility=; transfer vectors are the SH model's)")
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
         images, normals, mask, saturated, albedo
     )
     if erode:
         if is_traced(normals, mask):
-            raise InvlightError("erode needs concrete normals and mask (the erosion runs before the fit, with "
+            raise InvlightError("Selection(erode=...) needs concrete normals and mask (the erosion runs before the fit, with "
                                 "scikit-image); erode the mask outside jit and pass it as mask=")
         mask = eroded_mask(normals, mask, erode=int(erode))
         if not np.any(mask):
-            raise InvlightError(f"erode={int(erode)}: no pixel of the normal map (in the mask) is more than "
+            raise InvlightError(f"Selection(erode={int(erode)}): no pixel of the normal map (in the mask) is more than "
                                 f"{int(erode)} pixels from the silhouette; use a smaller erode")
     inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
     concrete = not is_traced(*inputs.values())
@@ -117,7 +117,7 @@ def fit_directional_model(images, normals, *, visibility, erode, sh_options: boo
         raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
     if visibility is not None:
         if shadow_ratio is not None:
-            raise InvlightError("shadow_ratio (cast shadows guessed from dark pixels) and visibility (cast shadows "
+            raise InvlightError("Selection(shadow_ratio=...) (cast shadows guessed from dark pixels) and visibility (cast shadows "
                                 "ray cast) are two ways to the same pixels: give one")
         return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **options)
     return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio, **options)

@@ -31,7 +31,7 @@ def _host(array, dtype=np.float64) -> np.ndarray:
 
 
 def names_of(result) -> tuple[str, ...]:
-    """The names of a result's coefficients: 9 (order-2 light) or (L + 1)² (``light_order=L``)."""
+    """The names of a result's coefficients: 9 (order-2 light) or (L + 1)² (``model=SH(L)``)."""
     return coefficient_names(math.isqrt(np.shape(result.coeffs)[-2]) - 1)
 
 

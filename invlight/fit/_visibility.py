@@ -171,7 +171,7 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
                             f"invlight.transfer.LightVisibility(mesh, gbuffers); got {type(visibility).__name__}")
     check_light_options(lights, ambient, starts)
     if normals is None:
-        raise InvlightError("model='directional' with visibility needs normals (the shading of each light)")
+        raise InvlightError("model=Directional(...) with visibility needs normals (the shading of each light)")
     if is_traced(images, normals, mask, saturated, albedo):
         raise InvlightError("visibility= ray casts between solves: the fit cannot run under jax.jit or jax.grad "
                             "(call it with concrete arrays)")

@@ -98,7 +98,7 @@ def coefficients_document(
     metadata : mapping, keyword-only
         Extra JSON-serialisable entries (source file, command, fit statistics).
     higher_order : ((L+1)², C) float, L ≥ 3, keyword-only, optional
-        The whole light of a fit of order L > 2 (``fit_lighting(..., light_order=L)``), stored
+        The whole light of a fit of order L > 2 (``fit_lighting(..., model=SH(L))``), stored
         as ``"higher_order_coefficients"``; ``coeffs`` must be its first 9 rows (order-2
         readers read those).
     """

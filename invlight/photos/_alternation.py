@@ -93,30 +93,14 @@ import jax
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._albedo_steps import albedo_step, grid_edges, irls_weights, unit_shading
-from invlight.fit._albedo_map import (MIN_OBSERVATIONS, MIN_SHADING, MIRROR_DEGREES, check_map_options,
-                                      light_directions, robust_albedo_map)
-from invlight.fit._highlights import HIGHLIGHTS, Highlights, corrected_fit, cue_status, lights_misfit
-from invlight.fit._inputs import used_pixels
-from invlight.fit._regions import SEGMENTATIONS, albedo_regions, normalised, region_albedo
-
-#: Default order of the smooth factor g(n) removed from the albedo (SH orders 1..GAUGE_ORDER).
-GAUGE_ORDER = 2
-#: Number of albedo regions of the light steps when ``regions`` is not given (then one region is
-#: also judged by the highlight cue); see the module docstring, "Choosing the regions".
-REGIONS = 8
-#: Default labelling of the regions (:mod:`invlight.fit._regions`); see the module docstring.
-SEGMENTATION = "kmeans"
-#: Default cap on the pixels each image's light step uses (a regular subsample of the used pixels).
-SAMPLE_PIXELS = 8192
-#: Images per light-step program (the last chunk padded): one compiled shape for any N, and a
-#: vmapped Levenberg–Marquardt loop runs every lane until the slowest stops, so smaller batches
-#: waste fewer steps (module docstring, "Cost").
-CHUNK = 4
-#: Starts of the directional light steps after the first round (the first uses the fit's own
-#: ``starts``); see the module docstring, "Cost".
-LATER_STARTS = 1
-
+from invlight.photos._steps import albedo_step, grid_edges, irls_weights, unit_shading
+from invlight.photos._map import light_directions, robust_albedo_map
+from invlight.photos._highlights import Highlights, corrected_fit, cue_status, lights_misfit
+from invlight.fit import LeastSquares, Solver, fit_lighting, used_pixels
+from invlight.fit import LOSS_TYPES, check_group
+from invlight.lights import SH, Directional, LightModel
+from invlight.photos._settings import AlbedoSettings
+from invlight.photos._regions import albedo_regions, normalised, region_albedo
 
 @dataclasses.dataclass(frozen=True)
 class AlbedoResult:
@@ -177,7 +161,7 @@ class AlbedoResult:
     regions: np.ndarray | None = None
     unestimated: int = 0
     highlights: Highlights | None = None
-    region_count: int = REGIONS
+    region_count: int = 8
     region_misfits: tuple = ()
     scale: str = "mean albedo over the used pixels = 1 per channel"
 
@@ -193,13 +177,12 @@ class AlbedoResult:
         return self.lighting[index]
 
 
-def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh", robust="none",
-                      robust_scale=None, gauge_order: int = GAUGE_ORDER, regions: int | None = None,
-                      segmentation: str = SEGMENTATION, iterations: int = 8,
-                      tolerance: float = 1e-3, sample_pixels: int = SAMPLE_PIXELS, highlights: str = "auto",
-                      view=None, min_shading: float = MIN_SHADING, mirror_degrees: float = MIRROR_DEGREES,
-                      min_observations: int = MIN_OBSERVATIONS, fit=None, **options) -> AlbedoResult:
-    """``fit_lighting(..., albedo="estimate")``: see the module docstring.
+def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=LeastSquares(), priors=(), mask=None,
+                    saturated=None, solver: Solver = Solver(), settings: AlbedoSettings = AlbedoSettings()) -> AlbedoResult:
+    """One albedo map shared by N ≥ 2 photos of one view, and each photo's own lighting.
+
+    The alternation of the module docstring: per-photo light fits (:func:`invlight.fit.fit_lighting`
+    with ``per_image=True``) given the albedo, and the albedo in closed form given the lights.
 
     Parameters
     ----------
@@ -207,96 +190,64 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
         N ≥ 2 linear images of one view under different lighting.
     normals : (H, W, 3) float
         The view's normal map (one for all images: the albedo is a map of its pixels).
+    model : SH(2) or Directional(count, ambient)
+        The light model of each photo.
+    loss, priors, solver
+        As :func:`invlight.fit.fit_lighting`: the light steps' loss (also the albedo step's
+        IRLS weights), priors (SH model) and solver (after the first round the directional fits
+        use ``settings.later_starts`` starts).
     mask : (H, W) or (N, H, W) bool, optional
     saturated : (H, W) or (N, H, W) bool, optional
         Saturated pixels, left out of both steps for that image.
-    model, robust, robust_scale, **options
-        As :func:`invlight.fit.fit_lighting` (``lights``, ``ambient``, ``starts``, ...): the light
-        step's fit.
-    gauge_order : int
-        SH orders 1..``gauge_order`` of the smooth factor g(n) of the normal taken out of the
-        albedo (0 to 4; 0: the naive per-pixel estimate).
-    iterations : int
-        At most this many alternation rounds.
-    tolerance : float
-        Stop when the RMS relative change of the albedo falls below it.
-    regions : int, optional
-        0: a per-pixel albedo in the light steps. K > 0: after the first round the albedo is
-        clustered into K regions (k-means of its logarithm) and the light steps use an albedo
-        constant over each region (its closed form given the lights); the returned map is the
-        per-pixel estimate given the final lights. Not given (default): :data:`REGIONS`, and
-        when the highlight cue runs the lights of one region (the first round's, a uniform
-        albedo) are kept instead if the highlights agree with them better (module docstring,
-        "Choosing the regions"; ``AlbedoResult.region_count`` says which).
-    segmentation : {"kmeans", "segments"}
-        How the K regions are found (:mod:`invlight.fit._regions`): ``"kmeans"`` (default) of
-        the per-pixel log albedo, or ``"segments"``: Felzenszwalb segments of the log-albedo
-        image (connected patches, smooth shading kept within one) merged by k-means of their
-        means. Use ``"segments"`` when the first round's per-pixel albedo is speckled (isolated
-        highlight residue, noise) within painted areas; on DiLiGenT's cat the two are within
-        0.02° on every 4th photo (``ALBEDO.md``).
-    sample_pixels : int
-        At most this many used pixels (a regular subsample) in each image's light step.
-    highlights : {"auto", "off"}
-        ``"auto"`` (default): with ``model="directional"``, one light and ``view`` given, the
-        lights found are corrected by a common linear map fitted to the photos' specular
-        highlights when at least 8 photos show one (:mod:`invlight.fit._highlights`; assumes
-        dielectric surfaces and an orthographic view along ``view``); ``"off"``: the Lambertian
-        estimate alone.
-    view : (3,) float, optional
-        Unit direction from the surface to the (orthographic) camera in the normals' frame,
-        e.g. (0, 0, 1) for camera-frame normals with +z towards the camera: then the returned
-        map leaves out each image's pixels whose mirror direction is within ``mirror_degrees``
-        of its lights (highlights), and the highlight cue (``highlights``) can run. None: no
-        such exclusion and no cue (invlight never guesses a frame).
-    min_shading, mirror_degrees, min_observations : float, float, int
-        The returned map's usable observations: shading ≥ ``min_shading`` × the image's peak
-        shading (0.3), mirror direction more than ``mirror_degrees`` (20) from the lights, at
-        least ``min_observations`` (3, or N if fewer) usable images per pixel, else no estimate
-        (:mod:`invlight.fit._albedo_map`).
-    fit : callable
-        The light-step solver, :func:`invlight.fit.fit_lighting` (passed by it: no import cycle).
+    settings : AlbedoSettings
+        Every tunable of the estimate, documented there with its default.
 
     Returns
     -------
     AlbedoResult
     """
+    check_group("model", model, (SH, Directional), "SH(2) or Directional(1)")
+    if isinstance(model, SH) and model.order != 2:
+        raise InvlightError(f"estimate_albedo fits order-2 light per image; got model=SH({model.order})")
+    loss = check_group("loss", loss, LOSS_TYPES, "Huber()")
+    solver = check_group("solver", solver, (Solver,), "Solver(max_steps=64)")
+    settings = check_group("settings", settings, (AlbedoSettings,), "AlbedoSettings(regions=1)")
+    return fit_shared_albedo(images, normals, mask=mask, saturated=saturated, model=model, loss=loss, priors=priors,
+                             solver=solver, settings=settings)
+
+
+def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, solver, settings) -> AlbedoResult:
+    """:func:`estimate_albedo` after its arguments' types are checked."""
+    light_model, model = model, model.name
+    robust = loss.name
+    gauge_order, regions, segmentation = settings.gauge_order, settings.regions, settings.segmentation
+    iterations, tolerance, sample_pixels = settings.iterations, settings.tolerance, settings.sample_pixels
+    highlights, view = settings.highlights, settings.view_vector
+    min_shading, mirror_degrees, min_observations = settings.min_shading, settings.mirror_degrees, settings.min_observations
     images = np.asarray(images)
     if images.ndim != 4 or images.shape[0] < 2:
         raise InvlightError(
-            f"albedo='estimate' needs N >= 2 images of one view as an (N, H, W, C) array; got shape {images.shape}")
+            f"estimate_albedo needs N >= 2 images of one view as an (N, H, W, C) array; got shape {images.shape}")
     normals = np.asarray(normals)
     if normals.ndim != 3 or normals.shape != images.shape[1:3] + (3,):
         raise InvlightError(
-            f"albedo='estimate' needs one (H, W, 3) normal map for all images (one view), H, W = "
+            f"estimate_albedo needs one (H, W, 3) normal map for all images (one view), H, W = "
             f"{images.shape[1:3]}; got normals of shape {normals.shape}")
-    if isinstance(gauge_order, bool) or not isinstance(gauge_order, (int, np.integer)) or not 0 <= gauge_order <= 4:
-        raise InvlightError(f"albedo_gauge_order must be an integer from 0 to 4; got {gauge_order!r}")
     choose = regions is None
     if choose:
-        regions = REGIONS
-    if isinstance(regions, bool) or not isinstance(regions, (int, np.integer)) or regions < 0:
-        raise InvlightError(f"regions must be an integer >= 0 (0: a per-pixel albedo); got {regions!r}")
-    if segmentation not in SEGMENTATIONS:
-        raise InvlightError(f"segmentation must be one of {', '.join(SEGMENTATIONS)}; got {segmentation!r}")
-    if highlights not in HIGHLIGHTS:
-        raise InvlightError(f"albedo_options highlights must be one of {', '.join(HIGHLIGHTS)}; got {highlights!r}")
-    if int(iterations) < 1 or int(sample_pixels) < 16:
-        raise InvlightError(f"iterations must be >= 1 and sample_pixels >= 16; got {iterations}, {sample_pixels}")
-    min_shading, mirror_degrees, min_observations, view = check_map_options(min_shading, mirror_degrees,
-                                                                            min_observations, view)
+        regions = settings.candidate_regions
     count, height, width, channels = images.shape
     weights = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count)).reshape(count, -1)
     used = weights.any(axis=0)
     if not np.any(used):
-        raise InvlightError("albedo='estimate': no usable pixel (every normal is background, masked out or saturated)")
+        raise InvlightError("estimate_albedo: no usable pixel (every normal is background, masked out or saturated)")
     index = np.flatnonzero(used)
     values = images.reshape(count, -1, channels)[:, index].astype(np.float64)
     weights = weights[:, index]
     values = np.where(weights[..., None], values, 0.0)
     if not np.all(np.isfinite(values)):
         bad = int(np.sum(~np.isfinite(values)))
-        raise InvlightError(f"albedo='estimate': {bad} used pixel values are NaN or Inf")
+        raise InvlightError(f"estimate_albedo: {bad} used pixel values are NaN or Inf")
     n = normals.reshape(-1, 3)[index].astype(np.float64)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     pixels = index.size
@@ -305,16 +256,16 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
     dtype = images.dtype if np.issubdtype(images.dtype, np.floating) and images.dtype.itemsize >= 4 else np.float32
 
     def light_step(albedo, first, chosen=slice(None), reduced=True):
-        settings = dict(options)
-        if reduced and not first and "starts" in settings:
-            settings["starts"] = min(int(settings["starts"]), LATER_STARTS)
-        result = chunked_fits(fit, values[chosen][:, sample].astype(dtype), n[sample].astype(dtype),
-                              ~weights[chosen][:, sample], albedo[sample].astype(dtype), model=model, robust=robust,
-                              robust_scale=robust_scale, **settings)
+        step_solver = solver
+        if reduced and not first and isinstance(light_model, Directional):
+            step_solver = dataclasses.replace(solver, starts=min(solver.starts, settings.later_starts))
+        result = chunked_fits(values[chosen][:, sample].astype(dtype), n[sample].astype(dtype),
+                              ~weights[chosen][:, sample], albedo[sample].astype(dtype), settings.chunk,
+                              model=light_model, loss=loss, priors=priors, solver=step_solver)
         failed = np.flatnonzero(~np.asarray(result.success))
-        if failed.size and settings != options:
-            # One start failed where the full search may not (DiLiGenT's bear, every 4th photo,
-            # round 3): those images again with the fit's own starts.
+        if failed.size and step_solver != solver:
+            # One start failed where the full search may not: those images again with the
+            # solver's own starts.
             again = light_step(albedo, first, np.arange(values.shape[0])[chosen][failed], reduced=False)
             result = jax.tree_util.tree_map(lambda whole, part: replaced(whole, failed, part), result, again)
         return result
@@ -334,7 +285,7 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
                 lighting, albedo = good
                 rounds -= 1
                 break
-            raise InvlightError(f"albedo='estimate': the light fit of image(s) {failed.tolist()} failed in round "
+            raise InvlightError(f"estimate_albedo: the light fit of image(s) {failed.tolist()} failed in round "
                                 f"{rounds}: {lighting[int(failed[0])].message}")
         good = (lighting, albedo)
         if rounds == 1:
@@ -402,9 +353,9 @@ def fit_shared_albedo(images, normals, *, mask=None, saturated=None, model="sh",
     known = np.all(np.isfinite(albedo), axis=-1)
     if not np.any(known):
         raise InvlightError(
-            f"albedo='estimate': no pixel has an albedo estimate: none is unsaturated with shading >= {min_shading} x its "
+            f"estimate_albedo: no pixel has an albedo estimate: none is unsaturated with shading >= {min_shading} x its "
             f"image's peak{' and away from the highlight' if view is not None else ''} in at least "
-            f"{min(min_observations, count)} of the {count} images (albedo_options min_shading, min_observations)")
+            f"{min(min_observations, count)} of the {count} images (AlbedoSettings min_shading, min_observations)")
     albedo = np.where(known[:, None], normalised(albedo, np.broadcast_to(known[:, None], albedo.shape)), 0.0)
     lighting = dataclasses.replace(lighting, scale_ambiguous=True)
     full = np.zeros((height * width, channels))
@@ -429,16 +380,16 @@ def replaced(whole, rows, part):
     return whole
 
 
-def chunked_fits(fit, values, normals, saturated, albedo, **options):
-    """Each image's light fit (``fit(..., per_image=True)``) in chunks of :data:`CHUNK` images,
-    the last padded with copies of its last image (dropped): values (N, M, C), normals (M, 3),
-    saturated (N, M), albedo (M, C) → one result with a leading N axis."""
+def chunked_fits(values, normals, saturated, albedo, chunk, **options):
+    """Each image's light fit (``fit_lighting(..., per_image=True)``) in chunks of ``chunk``
+    images, the last padded with copies of its last image (dropped): values (N, M, C), normals
+    (M, 3), saturated (N, M), albedo (M, C) → one result with a leading N axis."""
     count = values.shape[0]
     parts = []
-    for start in range(0, count, CHUNK):
-        chosen = np.minimum(np.arange(start, start + CHUNK), count - 1)
-        result = fit(values[chosen, None], normals[None], saturated=saturated[chosen, None], albedo=albedo[None],
-                     per_image=True, **options)
-        keep = min(CHUNK, count - start)
+    for start in range(0, count, chunk):
+        chosen = np.minimum(np.arange(start, start + chunk), count - 1)
+        result = fit_lighting(values[chosen, None], normals[None], saturated=saturated[chosen, None],
+                              albedo=albedo[None], per_image=True, **options)
+        keep = min(chunk, count - start)
         parts.append(jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[:keep], result))
     return jax.tree_util.tree_map(lambda *leaves: np.concatenate(leaves), *parts)

@@ -14,8 +14,8 @@ import numpy as np
 
 from invlight.lights import SH, Directional
 from invlight.sh import order_from_num_coefficients, sh_basis
-from invlight.fit._regions import normalised
-from invlight.fit._robust import robust_weights
+from invlight.photos._regions import normalised
+from invlight.fit import robust_weights
 
 #: IRLS rounds of the L1 regression that finds the smooth factor.
 IRLS_ROUNDS = 30

@@ -24,9 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 from invlight.errors import InvlightError
+from invlight.photos._settings import SEGMENTATIONS
 
-#: The labellings of :func:`albedo_regions`.
-SEGMENTATIONS = ("kmeans", "segments")
 #: Felzenszwalb's scale (log-albedo units × pixels: larger, larger segments), Gaussian pre-smoothing
 #: σ (pixels) and smallest segment (pixels) of ``"segments"``.
 SEGMENT_SCALE = 30.0

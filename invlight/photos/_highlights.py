@@ -12,7 +12,7 @@ to 8 numbers, and a cue that does not depend on the paint can fix those 8 from m
 
 The cue. A dielectric's highlight is the colour of the light, whatever the paint, and it peaks
 where the normal is the half-vector of the light and the view: with the orthographic view v
-(``albedo_options["view"]``, e.g. (0, 0, 1) for camera-frame normals with +z towards the camera;
+(``AlbedoSettings.view``, e.g. (0, 0, 1) for camera-frame normals with +z towards the camera;
 without it the cue is not run) the light is the mirror direction
 r(p) = 2 (n·v) n − v of the peak pixel's normal. Per photo (:func:`highlight_directions`):
 
@@ -87,11 +87,8 @@ import dataclasses
 import jax
 import numpy as np
 
-from invlight.fit._directional import sh_projection
 from invlight.lights import Directional, ambient_columns, attached_cosines, numpy64
 
-#: Values of ``albedo_options["highlights"]``.
-HIGHLIGHTS = ("auto", "off")
 #: Side in pixels of the window whose median is taken off the residual (module docstring, 1).
 FILTER_SIZE = 11
 #: Largest angle (degrees) between a highlight's mirror direction and the Lambertian light.
@@ -165,7 +162,7 @@ class Highlights:
 
 
 #: ``Highlights.message`` when the cue would apply but no view direction was given.
-NO_VIEW = "no view direction given (albedo_options view, --albedo-view x,y,z)"
+NO_VIEW = "no view direction given (AlbedoSettings view, --albedo-view x,y,z)"
 
 
 def cue_status(model: str, light_count: int, highlights: str, view, count: int):
@@ -489,7 +486,9 @@ def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_
         return lighting, None, cue
     directions, intensities = directions[:, None].astype(dtype), intensities[:, None].astype(dtype)
     ambient = ambient.astype(dtype)
-    coeffs = jax.vmap(sh_projection)(directions, intensities, ambient)
+    model = Directional(1, lighting.ambient_model)
+    coeffs = jax.vmap(lambda d, i, a: model.sh_coefficients({"directions": d, "intensities": i, "ambient": a}))(
+        directions, intensities, ambient)
     lighting = dataclasses.replace(lighting, directions=directions, intensities=intensities, ambient=ambient,
                                    coeffs=np.asarray(coeffs, dtype))
     return lighting, albedo, cue

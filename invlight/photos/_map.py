@@ -32,36 +32,6 @@ import warnings
 
 import numpy as np
 
-from invlight.errors import InvlightError
-
-#: A usable observation's shading is at least this fraction of its image's peak shading.
-MIN_SHADING = 0.3
-#: A usable observation's mirror direction is more than this many degrees from the image's lights.
-MIRROR_DEGREES = 20.0
-#: Fewer usable images than this (or than N) at a pixel: no estimate there.
-MIN_OBSERVATIONS = 3
-
-
-def check_map_options(min_shading, mirror_degrees, min_observations, view):
-    """The map's settings, checked: (min_shading, mirror_degrees, min_observations, view or None)."""
-    try:
-        min_shading, mirror_degrees = float(min_shading), float(mirror_degrees)
-    except (TypeError, ValueError):
-        raise InvlightError(f"albedo_options: min_shading and mirror_degrees must be numbers; got "
-                            f"{min_shading!r}, {mirror_degrees!r}") from None
-    if not 0.0 <= min_shading < 1.0 or not 0.0 <= mirror_degrees < 90.0:
-        raise InvlightError(f"albedo_options: min_shading must be in [0, 1) and mirror_degrees in [0, 90); got "
-                            f"{min_shading}, {mirror_degrees}")
-    if isinstance(min_observations, bool) or not isinstance(min_observations, (int, np.integer)) or min_observations < 1:
-        raise InvlightError(f"albedo_options: min_observations must be an integer >= 1; got {min_observations!r}")
-    if view is not None:
-        vector = np.asarray(view, np.float64)
-        if vector.shape != (3,) or not np.all(np.isfinite(vector)) or np.linalg.norm(vector) == 0:
-            raise InvlightError(f"albedo_options: view must be a non-zero direction (x, y, z) in the normals' frame, "
-                                f"from the surface towards the camera; got {view!r}")
-        view = vector / np.linalg.norm(vector)
-    return min_shading, mirror_degrees, int(min_observations), view
-
 
 def light_directions(lighting, model):
     """(N, K, 3) the lights whose mirror direction is avoided: the directional model's
@@ -75,7 +45,7 @@ def light_directions(lighting, model):
 
 
 def robust_albedo_map(values, shading, weights, normals, *, directions=None, view=None,
-                      min_shading=MIN_SHADING, mirror_degrees=MIRROR_DEGREES, min_observations=MIN_OBSERVATIONS):
+                      min_shading=0.3, mirror_degrees=20.0, min_observations=3):
     """The robust per-pixel albedo given the lights (module docstring).
 
     Parameters

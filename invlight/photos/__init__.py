@@ -1,0 +1,20 @@
+"""Real photographs: what the known-albedo fit of :mod:`invlight.fit` needs estimated first.
+
+- :func:`estimate_albedo`: N ≥ 2 photos of one view under different lights share one unknown
+  albedo map; each photo gets its own lighting (an alternation of :func:`invlight.fit.fit_lighting`
+  per photo and a closed-form albedo, with regions, a smooth-factor gauge and, for one
+  directional light per photo, the specular highlights' correction);
+- :class:`AlbedoSettings`: every tunable of it, documented with its default;
+- :class:`AlbedoResult`: the albedo map and the per-photo lighting.
+
+Above :mod:`invlight.fit` in the layers (docs/architecture.md): it calls the fit's public API and
+nothing calls back into it. The design notes and the measurements behind the defaults:
+docs/design/photos.md.
+"""
+
+from __future__ import annotations
+
+from invlight.photos._alternation import AlbedoResult, estimate_albedo
+from invlight.photos._settings import HIGHLIGHTS, SEGMENTATIONS, AlbedoSettings
+
+__all__ = ["estimate_albedo", "AlbedoSettings", "AlbedoResult", "HIGHLIGHTS", "SEGMENTATIONS"]
