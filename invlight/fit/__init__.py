@@ -109,9 +109,8 @@ EXPORTS = {
     # results and reports
     "FitResult": "_result",
     "FitStatus": "_result",
-    "LightsResult": "_lights",
     "format_report": "_report",
-    "format_lights": "_lights",
+    "format_lights": "_report",
     # vocabulary and constants
     "COEFFICIENT_NAMES": "_vocabulary",
     "FLOAT_COUNT_PIXELS": "_vocabulary",

@@ -107,10 +107,12 @@ def fit_lighting(
 
     Returns
     -------
-    FitResult (SH) or LightsResult (Directional)
-        ``coeffs`` (the 9 × C order-2 radiance SH projection; (L + 1)² rows for ``SH(L)``),
-        ``success``, ``message``, standard errors, conditioning and residual statistics; a
-        :class:`LightsResult` adds directions, intensities, ambient and their standard errors.
+    FitResult
+        The same fields for every model: ``coeffs`` (the radiance SH projection of the lighting,
+        9 × C; (L + 1)² rows for ``SH(L)``) and ``standard_errors``, ``params`` and
+        ``param_errors`` (the model's parameters: for ``Directional`` directions, intensities
+        and ambient), ``success``, ``message``, residual statistics, and for the SH model its
+        conditioning statistics.
 
     Raises
     ------
@@ -318,7 +320,7 @@ def fit_with_options(
         "sh": the 9 coefficients per channel above. "directional": ``lights`` distant lights
         (direction, intensity per channel; attached shadows max(0, n·ω) exact) plus an
         ``ambient`` term, fitted by Levenberg–Marquardt from several starts
-        (:mod:`invlight.fit._directional`); returns a :class:`LightsResult`. With it ``mask``,
+        (:mod:`invlight.fit._directional`); returns a :class:`FitResult` whose ``params`` hold the lights. With it ``mask``,
         ``albedo``, ``albedo_known``, ``saturated``, ``robust``, ``robust_scale``,
         ``per_image``, ``max_steps``, ``rtol``, ``atol``, ``throw`` and ``visibility`` (cast
         shadows) apply; ``transfer``,
@@ -367,11 +369,11 @@ def fit_with_options(
 
     Returns
     -------
-    FitResult or LightsResult
+    FitResult
         ``coeffs`` (9, C) (or (N, 9, C) with ``per_image``; (L + 1)² rows with ``light_order``
         L), ``success``, ``message``,
         ``standard_errors``, conditioning and residual statistics; for ``model="directional"``
-        a :class:`LightsResult` (directions, intensities, ambient, their standard errors, and
+        ``params`` (directions, intensities, ambient), ``param_errors``, and
         ``coeffs``: the SH projection of the whole model).
 
     Raises

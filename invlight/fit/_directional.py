@@ -18,7 +18,7 @@ its directions fixed; all starts are refined on a regular subsample of at most
 Robust losses: Levenberg–Marquardt on the residuals sign(r)·√(2ρ(r)) (whose sum of squares is the
 robust objective), σ from the least-squares fit's residuals (1.4826 × median |r|), started from
 the least-squares fit. A Cauchy fit that does not converge falls back to Huber, and Huber to the
-least-squares fit; ``LightsResult.fallback`` says which, and the result is still a success.
+least-squares fit; ``FitResult.fallback`` says which, and the result is still a success.
 
 A solve that runs out of steps at a point where the Gauss–Newton step left is below 1% of a
 standard error is converged (:func:`stationary`: float32 rounding can reject every trial step at
@@ -43,8 +43,7 @@ from jax.flatten_util import ravel_pytree
 
 from invlight.fit._inputs import to_jax
 from invlight.fit._linalg import stationary
-from invlight.fit._lights import LightsResult
-from invlight.fit._result import FitStatus, from_optimistix
+from invlight.fit._result import FitResult, FitStatus, from_optimistix
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
 from invlight.lights import LUMINANCE, Directional, ambient_columns, attached_cosines, first_order_fit
 
@@ -266,7 +265,7 @@ def start_directions(values, weights, normals, albedo, config):
 
 
 def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None):
-    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → LightsResult.
+    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → FitResult.
 
     ``origins`` (K, 3): one start there instead of the start search (the cast-shadow loop's
     re-solves, :mod:`invlight.fit._visibility`)."""
@@ -412,20 +411,29 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     intensities = params["intensities"] * scale
     ambient = (params["ambient"] if active is None else params["ambient"] * active) * scale
     coeffs = sh_projection(directions, intensities, ambient)
+
+    # The SH projection's standard errors by the delta method: J Σ Jᵀ with J the Jacobian of the
+    # projection with respect to the same (angle, intensity, ambient) coordinates.
+    def projection(f):
+        y = unflatten(f)
+        shown = y["ambient"] if active is None else y["ambient"] * active
+        return sh_projection(directions_of(y["angles"], directions), y["intensities"], shown).reshape(-1)
+
+    projection_jacobian = jax.jacfwd(projection)(flat)
+    coeff_variances = jnp.einsum("ip,pq,iq->i", projection_jacobian, covariance, projection_jacobian)
+    coeff_errors = jnp.sqrt(jnp.maximum(coeff_variances, 0.0)).reshape(coeffs.shape) * scale
     plain = values - predict(params, origins, normals, albedo, config.ambient, active)
     rms = jnp.sqrt(jnp.sum(weights[:, None] * plain**2, axis=0) / n) * scale
     mean_value = jnp.sum(weights[:, None] * values, axis=0) / n * scale
     enough = used > size / channels
     status = FitStatus.where(enough, status, FitStatus.too_few_pixels)
     success = status == FitStatus.successful
-    return LightsResult(
-        directions=directions,
-        intensities=intensities,
-        ambient=ambient,
+    return FitResult(
         coeffs=coeffs,
-        direction_errors=direction_errors,
-        intensity_errors=intensity_errors,
-        ambient_errors=ambient_errors,
+        standard_errors=coeff_errors,
+        model_parameters={"directions": directions, "intensities": intensities, "ambient": ambient},
+        model_errors={"directions": direction_errors, "intensities": intensity_errors, "ambient": ambient_errors},
+        model=Directional(config.lights, config.ambient),
         success=success,
         result=status,
         iterations=steps,
@@ -435,7 +443,6 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         robust_scale=sigma * scale,
         fallback=fallback,
         robust=config.robust,
-        ambient_model=config.ambient,
     )
 
 

@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError
+from invlight.fit._result import FitResult
 from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
-from invlight.fit._lights import LightsResult
 from invlight.fit._visibility import fit_shadowed_directional
 
 
@@ -53,7 +53,7 @@ def eroded_mask(normals, mask=None, *, erode: int):
 
 def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
                     robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
-                    rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None) -> LightsResult:
+                    rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None) -> FitResult:
     """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
 
     The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
@@ -123,11 +123,11 @@ def fit_directional_model(images, normals, *, visibility, erode, sh_options: boo
     return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio, **options)
 
 
-def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> LightsResult:
+def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> FitResult:
     """One :func:`solve_directional` per image, ``config.batch`` images vectorised at a time.
 
     values (N, P, C), weights (N, P), normals (N, P, 3) or (P, 3), albedo (N, P, C) or (1, P, C)
-    → a LightsResult with a leading axis N. The images are independent problems: ``jax.lax.map``
+    → a FitResult with a leading axis N. The images are independent problems: ``jax.lax.map``
     loops over groups of ``batch`` (one compiled body, vmapped over the group's images). A
     single vmap over all N held every image's Levenberg–Marquardt state at once (96 DiLiGenT
     photos: 2.7 GB), and a vmapped ``while_loop`` steps every image until the slowest one stops
@@ -164,7 +164,7 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
 
 
 @partial(jax.jit, static_argnames=("config",))
-def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> LightsResult:
+def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> FitResult:
     if jax.config.jax_enable_x64 and images.dtype != jnp.float64:
         # With x64 on, optimistix's Levenberg–Marquardt keeps its step size in float64 and so
         # promotes the damping rows of float32 parameters, which lineax then refuses ("vector and

@@ -109,6 +109,11 @@ def has_signal(result) -> np.ndarray:
     return np.any(_host(result.mean_value) > 0, axis=-1)
 
 
+def has_lights(result) -> bool:
+    """Whether the result is of a model with lights (directions, intensities, an ambient)."""
+    return getattr(result.model, "name", "sh") == "directional"
+
+
 def verdict(result) -> str:
     """One sentence: whether the fit succeeded, how well it explains the data, what is weak.
 
@@ -117,6 +122,8 @@ def verdict(result) -> str:
     per channel are weakly determined (...)"), so that a small residual on a single view never
     reads as a verdict on the whole lighting.
     """
+    if has_lights(result):
+        return lights_verdict(result)
     single = one_fit(result)
     if not bool(np.asarray(single.success)):
         return f"fit failed: {single.message}"
@@ -224,6 +231,8 @@ def exposure_entry(result, names=None) -> dict:
 
 def statistics(result) -> dict:
     """The fit statistics as plain JSON-ready Python values (for coefficient files)."""
+    if has_lights(result):
+        return lights_statistics(result)
 
     def plain(array):
         return _host(array).tolist()
@@ -308,6 +317,8 @@ def format_report(result, *, title: str | None = None, image_names=None) -> str:
         iterations, RMS residual and condition number, with ``exposure="per-image"`` the gains
         ± standard errors, then the verdict (:func:`verdict`).
     """
+    if has_lights(result) and not result.batch_shape:
+        return format_lights(result, title=title)
     if result.batch_shape:
         count = int(np.prod(result.batch_shape))
         reports = (format_report(result[np.unravel_index(i, result.batch_shape)]) for i in range(count))
@@ -327,4 +338,97 @@ def format_report(result, *, title: str | None = None, image_names=None) -> str:
             f"{names[i]} {gains[i]:.5g} ± {errors[i]:.2g}" for i in range(1, len(gains))]
         lines.append("exposure gains: " + ", ".join(cells))
     lines.append(verdict(result))
+    return "\n".join(lines)
+
+
+# --- models with lights (Directional): the lights' table, statistics and verdict ----------
+
+def _single(result):
+    if result.batch_shape:
+        raise InvlightError("a report describes one fit: index a batched result first (result[i])")
+    return result
+
+
+def lights_entry(result) -> list[dict]:
+    """``[{"type": "directional", "direction", "intensity", "direction_error_degrees",
+    "intensity_error"}, ..., {"type": "ambient", "model", "coefficients", "coefficient_errors"}]``:
+    JSON-ready, in the frame of the normals (the model's own file entry); [] for the SH model."""
+    if not has_lights(result):
+        return []
+    single = _single(result)
+    to_host = lambda tree: {key: _host(value) for key, value in tree.items()}  # noqa: E731
+    return result.model.entry(to_host(single.params), to_host(single.param_errors))["lights"]
+
+
+def lights_statistics(result) -> dict:
+    single = _single(result)
+    return {
+        "model": result.model.name,
+        "success": bool(single.success),
+        "message": single.message if bool(single.success) is False else "",
+        "iterations": int(single.iterations),
+        "pixels_used": int(single.pixels_used),
+        "rms_residual": single.rms.tolist(),
+        "mean_value": single.mean_value.tolist(),
+        "robust": result.robust,
+        "robust_scale": [None if not np.isfinite(v) else float(v) for v in single.robust_scale],
+        "fallback": FALLBACKS[int(single.fallback)],
+        "scale_ambiguous": result.scale_ambiguous,
+        **({} if single.shadow_iterations is None else {"cast_shadows": {
+            "iterations": int(single.shadow_iterations), "converged": int(single.shadow_changes) == 0,
+            "changed_pixels": int(single.shadow_changes)}}),
+        "erode": result.erode,
+        "verdict": lights_verdict(result),
+    }
+
+
+def lights_verdict(result) -> str:
+    single = _single(result)
+    if not bool(single.success):
+        return f"failed: {single.message}"
+    if not bool(has_signal(single)):
+        return (f"no signal: the {int(single.pixels_used)} used pixels average 0 or less in every channel "
+                "(all-black images? check the exposure and the files); the lights say nothing")
+    relative = float(np.mean(single.rms) / max(float(np.mean(np.abs(single.mean_value))), 1e-30))
+    parts = [f"{'good' if relative < 0.1 else 'poor'} fit: RMS residual {100 * relative:.2g}% of mean"]
+    fallback = FALLBACKS[int(single.fallback)]
+    if fallback != "none":
+        parts.append(f"the {result.robust} fit did not converge: the {fallback} fit is returned")
+    if result.scale_ambiguous:
+        parts.append("albedo unknown: intensities and ambient are albedo × lighting (directions are not)")
+    if single.shadow_changes is not None and int(single.shadow_changes):
+        parts.append(f"cast shadows not converged: {int(single.shadow_changes)} pixel visibilities still changed "
+                     f"after {int(single.shadow_iterations)} re-solves")
+    return "; ".join(parts)
+
+
+def format_lights(result, *, title: str | None = None) -> str:
+    """A table of the lights (direction, angles, intensity ± standard errors) and the verdict."""
+    single = _single(result)
+    params, errors = ({key: _host(value) for key, value in tree.items()} for tree in (single.params, single.param_errors))
+    lines = [title or f"directional lights (frame of the normals), {int(single.pixels_used)} pixels"]
+    for k in range(params["directions"].shape[0]):
+        x, y, z = params["directions"][k]
+        polar = np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
+        azimuth = np.degrees(np.arctan2(y, x))
+        intensity = ", ".join(
+            f"{i:.5g} ± {e:.2g}" for i, e in zip(params["intensities"][k], errors["intensities"][k])
+        )
+        lines.append(
+            f"light {k}: direction ({x:+.4f}, {y:+.4f}, {z:+.4f}) ± {errors['directions'][k]:.2g}°"
+            f" (polar {polar:.2f}°, azimuth {azimuth:.2f}°), intensity {intensity}"
+        )
+    for row, name in zip(params["ambient"], ("A00", "A1-1", "A10", "A11")):
+        lines.append(f"ambient {name}: " + ", ".join(f"{v:+.5g}" for v in row))
+    lines.append(
+        f"pixels used {int(single.pixels_used)}"
+        + (f" (those within {result.erode} px of the silhouette left out)" if result.erode else "")
+        + f", iterations {int(single.iterations)}, RMS residual "
+        + ", ".join(f"{v:.4g}" for v in single.rms)
+    )
+    if single.shadow_iterations is not None:
+        lines.append(f"cast shadows: {int(single.shadow_iterations)} re-solves with the visibility re-cast, "
+                     + ("converged (the shadowed pixels no longer change)" if int(single.shadow_changes) == 0
+                        else f"not converged ({int(single.shadow_changes)} pixel visibilities still changed)"))
+    lines.append(lights_verdict(result))
     return "\n".join(lines)

@@ -13,7 +13,9 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._vocabulary import WEAK_VARIANCE_INFLATION
-from invlight.fit._report import exposure_entry, format_report, has_signal, one_fit, statistics, verdict, weak_coefficients
+from invlight.fit._report import (exposure_entry, format_report, has_signal, lights_entry, one_fit, statistics, verdict,
+                                  weak_coefficients)
+from invlight.lights import SH, LightModel
 
 
 class FitStatus(lx.RESULTS):  # pyright: ignore
@@ -59,7 +61,17 @@ def status_message(status: FitStatus, batch_shape: tuple[int, ...]):
 
 
 class FitResult(eqx.Module):
-    """The outcome of :func:`fit_lighting`: coefficients, how the solver stopped, and statistics.
+    """The outcome of :func:`fit_lighting`, for every light model: the lighting's SH coefficients
+    and their standard errors, the model's own parameters and theirs, how the solver stopped, and
+    statistics.
+
+    The same fields for every model (:mod:`invlight.lights`): ``coeffs`` is always the radiance
+    SH projection of the fitted lighting (what every SH reader of a coefficient file uses),
+    ``params`` / ``param_errors`` the model's parameter pytree and its standard errors (for
+    ``SH`` the coefficients themselves; for ``Directional`` ``{"directions" (K, 3), "intensities"
+    (K, C), "ambient" (A, C)}`` with the directions' errors in degrees, √(var α + var β) of two
+    tangent-plane angles). Statistics that a model's solver does not compute (the SH
+    conditioning, the sphere-grid irradiance, the exposure gains) are None.
 
     Plain data: a pytree (equinox Module) that passes through ``jax.jit`` and ``jax.vmap``; a
     batched fit (``per_image=True``) has one leading axis on every array. Its reports
@@ -68,6 +80,10 @@ class FitResult(eqx.Module):
 
     Attributes
     ----------
+    model : LightModel
+        The fitted model (static): ``SH(order)`` or ``Directional(count, ambient)``.
+    params, param_errors : dict of arrays (properties)
+        The model's parameters and their standard errors (see above).
     coeffs : (..., K, C) float
         Radiance coefficients L_lm in the frame of the normals (with ``scale_ambiguous``: times
         the unknown albedo scale). K = 9 (order-2 light, the default) or (L + 1)² for a
@@ -142,10 +158,18 @@ class FitResult(eqx.Module):
         2.5 σ exceeds a Gaussian's (Gervini & Yohai's d, the estimated outlier fraction;
         :func:`invlight.fit._robust.gaussian_tail_excess`); near 0 for Gaussian residuals.
         None without a robust loss.
+    model_parameters, model_errors : dict or None
+        The stored parameters of a model other than SH (read them as ``params`` and
+        ``param_errors``); None for SH, whose parameters are ``coeffs``.
+    shadow_iterations, shadow_changes : (...) int or None
+        Directional model with a visibility: the re-solves with the visibility re-cast, and the
+        pixel visibilities that still changed in the last one (0: converged). None otherwise.
     robust : str
         The loss used (static).
     scale_ambiguous : bool
         True when the albedo was not known: ``coeffs`` is albedo × lighting (static).
+    erode : int
+        Pixels taken off the silhouette before the fit (static; ``Selection(erode=...)``).
     """
 
     coeffs: jax.Array
@@ -156,23 +180,49 @@ class FitResult(eqx.Module):
     rms: jax.Array
     mean_value: jax.Array
     robust_scale: jax.Array
-    outlier_fraction: jax.Array
-    covariance: jax.Array
     standard_errors: jax.Array
-    condition_number: jax.Array
-    variance_inflation: jax.Array
-    coverage_eigenvalues: jax.Array
-    coverage_eigenvectors: jax.Array
-    min_irradiance: jax.Array
-    mean_irradiance: jax.Array
     fallback: jax.Array
+    outlier_fraction: jax.Array | None = None
+    covariance: jax.Array | None = None
+    condition_number: jax.Array | None = None
+    variance_inflation: jax.Array | None = None
+    coverage_eigenvalues: jax.Array | None = None
+    coverage_eigenvectors: jax.Array | None = None
+    min_irradiance: jax.Array | None = None
+    mean_irradiance: jax.Array | None = None
     exposure: jax.Array | None = None
     exposure_errors: jax.Array | None = None
     exposure_linked: jax.Array | None = None
     robust_tuning: jax.Array | None = None
     tail_excess: jax.Array | None = None
+    model_parameters: dict | None = None
+    model_errors: dict | None = None
+    shadow_iterations: jax.Array | None = None
+    shadow_changes: jax.Array | None = None
+    model: LightModel | None = eqx.field(static=True, default=None)
     robust: str = eqx.field(static=True, default="none")
     scale_ambiguous: bool = eqx.field(static=True, default=False)
+    erode: int = eqx.field(static=True, default=0)
+
+    @property
+    def light_model(self) -> LightModel:
+        """The fitted model: ``model``, or ``SH(order)`` of the coefficients when not recorded."""
+        return self.model if self.model is not None else SH(self.light_order)
+
+    @property
+    def params(self) -> dict:
+        """The model's parameters (a dict of arrays; for SH ``{"coeffs": coeffs}``)."""
+        return self.model_parameters if self.model_parameters is not None else {"coeffs": self.coeffs}
+
+    @property
+    def param_errors(self) -> dict:
+        """The standard errors of :attr:`params`, the same keys (directions in degrees)."""
+        return self.model_errors if self.model_errors is not None else {"coeffs": self.standard_errors}
+
+    def lights(self) -> list[dict]:
+        """The coefficient file's ``"lights"`` entry of a single fit of a model with lights
+        (:meth:`invlight.lights.LightModel.entry`); [] for the SH model."""
+        return lights_entry(self)
 
     # --- derived values and reports (invlight.fit._report) ------------------------------------
     @property
@@ -189,7 +239,10 @@ class FitResult(eqx.Module):
 
     @property
     def weakly_determined(self):
-        """(..., K) bool: coefficients whose variance inflation exceeds the threshold."""
+        """(..., K) bool: coefficients whose variance inflation exceeds the threshold (all False
+        for a model whose solver does not compute it)."""
+        if self.variance_inflation is None:
+            return np.zeros(self.coeffs.shape[:-1], bool)
         return self.variance_inflation > WEAK_VARIANCE_INFLATION
 
     @property

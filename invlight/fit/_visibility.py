@@ -47,9 +47,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
+from invlight.fit._result import FitResult
 from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional, start_directions
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
-from invlight.fit._lights import LightsResult
 
 #: The most re-solves with re-cast visibility before the loop stops unconverged.
 SHADOW_ITERATIONS = 12
@@ -92,7 +92,7 @@ def joint(values, weights, surface, albedo):
 @partial(jax.jit, static_argnames=("config",))
 def shadowed_jit(images, normals, visibility, mask, saturated, albedo, origins, config: DirectionalConfig):
     """One solve with the visibility fixed, from one start: images (N, H, W, C), visibility
-    (N, H, W, K), origins (K, 3) ((N, K, 3) per image) → LightsResult."""
+    (N, H, W, K), origins (K, 3) ((N, K, 3) per image) → FitResult."""
     values, weights, surface, albedo = layout(images, normals, visibility, mask, saturated, albedo, config)
     if config.per_image:
         albedo_axis = 0 if albedo.shape[0] > 1 else None
@@ -163,7 +163,7 @@ def checked_visibility(visibility, directions, shape) -> np.ndarray:
 def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1.0, albedo_known=True,
                              saturated=None, robust="none", robust_scale=None, per_image=False, lights=1,
                              ambient="constant", starts=5, max_steps=256, rtol=None, atol=None,
-                             throw=False) -> LightsResult:
+                             throw=False) -> FitResult:
     """``fit_lighting(..., model="directional", visibility=V)``: the outer loop of the module
     docstring. ``visibility(directions)``: directions (N, K, 3) → (N, H, W, K) in [0, 1]."""
     if not callable(visibility):
@@ -194,7 +194,7 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     checked_visibility(visibility, np.broadcast_to([0.0, 0.0, 1.0], (count, int(lights), 3)), shape)
 
     def per_image_directions(result):
-        directions = np.asarray(result.directions, np.float64)
+        directions = np.asarray(result.params["directions"], np.float64)
         return directions if per_image else np.broadcast_to(directions, (count,) + directions.shape)
 
     current = np.ones(shape, np.float32)
@@ -237,7 +237,7 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
             break
         iterations += changed > 0
         current, current_band = cast, band
-        result = solve(current, current_band, jnp.asarray(result.directions, dtype))
+        result = solve(current, current_band, jnp.asarray(result.params["directions"], dtype))
         moved = np.max(angles_degrees(per_image_directions(result), directions), axis=-1)  # (N,)
         if not per_image:
             moved = np.full(count, np.max(moved))

@@ -310,7 +310,7 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
             converged = False
     region_count, misfits = int(regions), ()
     # Without a view the cue does not run and the result says so (cue_status).
-    run_cue, cue = cue_status(model, np.asarray(lighting.directions).shape[1] if model == "directional" else 0,
+    run_cue, cue = cue_status(model, np.asarray(lighting.params["directions"]).shape[1] if model == "directional" else 0,
                               highlights, view, count)
     if run_cue:
         lit = weights[..., None] * np.ones((1, 1, channels))

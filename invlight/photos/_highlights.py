@@ -342,10 +342,10 @@ def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_
     found around its lights (:func:`highlight_directions`, the albedo ``estimate_albedo`` gives
     them) against those lights, uncorrected. Arguments as :func:`corrected_fit`. Returns
     (found (N,) bool, highlights (N, 3), misfit in degrees)."""
-    directions = np.asarray(lighting.directions, np.float64)[:, 0]
-    intensities = np.asarray(lighting.intensities, np.float64)[:, 0]
-    shading = lambert_shading(directions, intensities, np.asarray(lighting.ambient, np.float64), normals,
-                              lighting.ambient_model)
+    directions = np.asarray(lighting.params["directions"], np.float64)[:, 0]
+    intensities = np.asarray(lighting.params["intensities"], np.float64)[:, 0]
+    shading = lambert_shading(directions, intensities, np.asarray(lighting.params["ambient"], np.float64), normals,
+                              lighting.model.ambient)
     found, highlights = highlight_directions(values, weights, saturated, shading, estimate_albedo(shading),
                                              intensities, directions, normals, grid, view=view)
     return found, highlights, highlight_misfit(directions, highlights, found)
@@ -477,18 +477,18 @@ def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_
     the corrected directions, intensities, ambient and SH projection, or unchanged; the albedo
     (M, C) given its lights, or None when unchanged; :class:`Highlights`). The standard errors
     stay those of the Lambertian light step (module docstring)."""
-    dtype = np.asarray(lighting.directions).dtype
+    dtype = np.asarray(lighting.params["directions"]).dtype
     cue, directions, intensities, ambient, albedo = apply_highlights(
-        values, weights, saturated, normals, grid, np.asarray(lighting.directions, np.float64)[:, 0],
-        np.asarray(lighting.intensities, np.float64)[:, 0], np.asarray(lighting.ambient, np.float64),
-        lighting.ambient_model, estimate_albedo, view)
+        values, weights, saturated, normals, grid, np.asarray(lighting.params["directions"], np.float64)[:, 0],
+        np.asarray(lighting.params["intensities"], np.float64)[:, 0], np.asarray(lighting.params["ambient"], np.float64),
+        lighting.model.ambient, estimate_albedo, view)
     if not cue.used:
         return lighting, None, cue
     directions, intensities = directions[:, None].astype(dtype), intensities[:, None].astype(dtype)
     ambient = ambient.astype(dtype)
-    model = Directional(1, lighting.ambient_model)
+    model = Directional(1, lighting.model.ambient)
     coeffs = jax.vmap(lambda d, i, a: model.sh_coefficients({"directions": d, "intensities": i, "ambient": a}))(
         directions, intensities, ambient)
-    lighting = dataclasses.replace(lighting, directions=directions, intensities=intensities, ambient=ambient,
-                                   coeffs=np.asarray(coeffs, dtype))
+    parameters = {"directions": directions, "intensities": intensities, "ambient": ambient}
+    lighting = dataclasses.replace(lighting, model_parameters=parameters, coeffs=np.asarray(coeffs, dtype))
     return lighting, albedo, cue

@@ -39,8 +39,8 @@ def light_directions(lighting, model):
     (:func:`robust_albedo_map` then takes the normal of each image's most brightly shaded pixel)."""
     if model == "sh":
         return None
-    directions = np.asarray(lighting.directions, np.float64)
-    dark = np.all(np.asarray(lighting.intensities, np.float64) <= 0, axis=-1)
+    directions = np.asarray(lighting.params["directions"], np.float64)
+    dark = np.all(np.asarray(lighting.params["intensities"], np.float64) <= 0, axis=-1)
     return np.where(dark[..., None], np.nan, directions)
 
 

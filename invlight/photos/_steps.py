@@ -12,8 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from invlight.lights import SH, Directional
-from invlight.sh import order_from_num_coefficients, sh_basis
+from invlight.sh import sh_basis
 from invlight.photos._regions import normalised
 from invlight.fit import robust_weights
 
@@ -34,16 +33,10 @@ def grid_edges(used, index):
     return np.concatenate(pairs)
 
 
-def unit_shading(lighting, normals, model):
-    """(N, M, C) each image's modelled pixel value per unit albedo on ``normals`` (M, 3): the light
-    model's own shading (:meth:`invlight.lights.LightModel.shade_numpy`, float64)."""
-    if model == "sh":
-        coeffs = np.asarray(lighting.coeffs, np.float64)
-        return SH(order_from_num_coefficients(coeffs.shape[1])).shade_numpy({"coeffs": coeffs}, normals)
-    directions = np.asarray(lighting.directions, np.float64)  # (N, K, 3)
-    params = {"directions": directions, "intensities": np.asarray(lighting.intensities, np.float64),
-              "ambient": np.asarray(lighting.ambient, np.float64)}
-    return Directional(directions.shape[1], lighting.ambient_model).shade_numpy(params, normals)
+def unit_shading(lighting, normals, model=None):
+    """(N, M, C) each image's modelled pixel value per unit albedo on ``normals`` (M, 3): the fitted
+    model's own shading of its parameters (:meth:`invlight.lights.LightModel.shade_numpy`, float64)."""
+    return lighting.light_model.shade_numpy(lighting.params, normals)
 
 
 def irls_weights(residuals, weights, lighting, robust):
