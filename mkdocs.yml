@@ -101,3 +101,6 @@ nav:
   - Synthetic datasets: data_synth/README.md
   - Benchmarks: benchmarks/README.md
   - Architecture: architecture.md
+  - Design notes:
+      - The fit: design/fit.md
+      - Real-photo estimation: design/photos.md
