@@ -1,88 +1,19 @@
-"""``albedo="estimate"``: one per-pixel albedo map shared by N images of one view, each image
-with its own lighting (photometric-stereo, light-stage, OLAT captures, a time-lapse).
+"""``estimate_albedo``: one albedo map shared by N photos of one view, each photo with its own
+lighting (photometric-stereo, light-stage and OLAT captures, a time-lapse).
 
     min_{a, L_1..L_N}  Σ_i Σ_p Σ_c ρ(v_ipc − a_pc m_c(n_p; L_i))
 
-m(n; L_i) is image i's pixel value per unit albedo (E/π of the SH model, or the directional
-model's (Σ_k I_k max(0, n·ω_k) + ambient)/π).
+m(n; L_i) is photo i's pixel value per unit albedo under the light model. An alternation (block
+coordinate descent, each block exact): the lights given the albedo by
+:func:`invlight.fit.fit_lighting` per photo, the albedo given the lights in closed form
+(:mod:`invlight.photos._steps`). Why more than that: albedo × a smooth function g(n) of the normal,
+with every light moved to make up for it, fits almost as well, so g is fixed by a sparse-gradient
+prior, the light steps use an albedo constant over a few regions (:mod:`invlight.photos._regions`),
+and with one directional light per photo the specular highlights correct the lights and choose
+between one region and several (:mod:`invlight.photos._highlights`). The map returned is the robust
+per-pixel median of :mod:`invlight.photos._map`. No gradients: numpy, not traced by JAX.
 
-Why more than this. The problem is nearly degenerate: albedo × a smooth function g(n) of the
-normal, with each image's lights moved to make up for g, fits almost as well when all lights are
-within ~45° of the view (DiLiGenT: a naive joint estimate puts the ball's lights 3° off, against
-1° for a uniform albedo). Data alone hardly fix g; a reflectance prior must. The prior here is
-the intrinsic-image one, sparse albedo gradients, applied only where the data are silent: the
-albedo is the per-pixel estimate divided by the factor g(n) = exp(Σ_j c_j f_j(n)) (f_j the real
-SH of orders 1..``gauge_order`` of the normal, 8 functions for order 2) whose removal makes the
-albedo's image-grid gradient sparsest, c = argmin Σ_(p,q) |Δ log a_pq − Δ f_pq · c| over the
-4-neighbour pairs (an L1 regression, by iteratively reweighted least squares; edges across a
-painted boundary are its outliers). A total-variation penalty on every pixel was tried first
-and rejected: it shrinks the contrast of every painted region by about λ·perimeter/area (19%
-mean albedo error on 10-pixel patches), while this choice of a few global coefficients leaves
-the per-pixel estimate unbiased (0.2% on the same test).
-
-Regions (``regions=K``). Per-pixel freedom still lets the albedo absorb what the Lambertian model
-does not explain (highlights, interreflections), and that leaks into the lights. A painted object
-has a few paints: after the first round the per-pixel albedo is clustered into K regions (k-means
-of its logarithm, SciPy) and the light steps then use an albedo constant over each region, K × C
-unknowns that a smooth g(n) cannot hide in (each region spans many normals).
-
-What limits it, and what was measured (DiLiGenT; the design notes in ``ALBEDO.md`` beside this
-module): the region labels, through a smooth function g(n) of the normal in the first round's
-albedo that no data-only criterion finds (the sparse-gradient prior is wrong for the cat's
-albedo, and a segmentation, ``segmentation="segments"``, changes the labels' pixel structure but
-not g). Cat every 4th photo 5.98°, all photos 6.49° (re-implementation); the issue's cat,
-reading and bear targets do not hold with the Lambertian data alone. With ``model="directional"``
-the lights found are then corrected by the specular highlights (:mod:`invlight.fit._highlights`,
-``highlights="auto"``): the found lights are off by a common linear map of the light vectors,
-which the photos' highlights fix (every 4th photo: cat 5.98° → 3.31°, reading 1.98°, ball
-0.79° → 0.49°, bear 3.83° → 2.57°; every photo, through the CLI: cat 2.66°, reading 1.86°,
-ball 0.63°, bear 1.77°), and they also choose the number of regions ("Choosing the regions"
-below).
-
-Choosing the regions (``regions`` not given, the default). Measured on DiLiGenT, a one-paint
-object (the bear) is best fitted with one region (a uniform albedo: 1.37° against 4.66° with 8,
-the numpy re-implementation, every 4th photo) and a painted one (the cat) needs 8 (12.05°
-against 5.90°), and nothing in the Lambertian data tells the two apart (``ALBEDO.md``). The
-specular highlights do, being albedo-free: when the highlight cue runs (``model="directional"``,
-one light, ``view`` given, ``highlights="auto"``), the lights of one region (round 1's, fitted
-with albedo 1, at no extra cost) and those of :data:`REGIONS` regions are each compared with
-the photos' highlight directions found around them (median angle over the photos with a
-highlight, uncorrected lights), and the smaller misfit wins. Every 4th photo: bear 4.31° (one)
-against 5.04° (eight), cat 13.83° against 8.96°, reading 11.20° against 7.97°, ball 0.97°
-against 0.76°. When one region wins its lights are returned as they are, not through the
-common map: a uniform albedo leaves no smooth factor g(n) for the map to undo, and the map
-then fits only the highlights' own bias (the bear's broad highlights are 2.5° median off the
-calibrated lights: 1.37° → 2.36° with the map). ``AlbedoResult.region_count`` and
-``region_misfits`` say which and why; with ``regions`` given there is no choice.
-
-Cost. A vmapped Levenberg–Marquardt loop runs all its images until the slowest stops, and one
-program over all N images is compiled for each N: the light steps run in chunks of
-:data:`CHUNK` images (one compiled shape; the last chunk padded), and after the first round the
-directional fits use :data:`LATER_STARTS` start (the l ≤ 1 fit with the current albedo, already
-next to the previous round's lights; the first round, from albedo 1, keeps the fit's own
-``starts``).
-
-Method: alternation (block coordinate descent), each block exact:
-1. lights given the albedo: every image's fit with that albedo known, by the existing solvers
-   (:func:`invlight.fit.fit_lighting`, ``per_image=True``, any model and robust loss), on a
-   regular subsample of at most ``sample_pixels`` used pixels (the lights have ≤ 9 × 3 unknowns
-   per image; the albedo step uses every pixel);
-2. albedo given the lights: per pixel and channel the closed form â = Σ_i ω_i v_i m_i /
-   Σ_i ω_i m_i² (ω the robust loss's IRLS weights at the current residuals, 1 for least
-   squares; saturated pixels have ω = 0 in that image), then divided by g(n) above.
-The albedo's per-channel scale is unobservable (a × s and L / s fit the same): it is fixed by
-the mean albedo over the used pixels = 1 in every channel, so the lights are those of that
-albedo (``scale_ambiguous`` is set on the result). Started from albedo 1; stops when the RMS
-change of the albedo is below ``tolerance`` or after ``iterations`` rounds.
-
-The map returned (``AlbedoResult.albedo``) is not the alternation's last albedo: it is the
-robust per-pixel median of :mod:`invlight.fit._albedo_map` given the final lights (well-lit,
-unsaturated observations away from the highlight; 0 where fewer than 3 images tell), so that
-it can be passed back as a known albedo.
-
-No gradients: the estimate is an alternation with an L1 regression in numpy, not traced by JAX.
-Once the albedo is known, ``fit_lighting(images, normals, albedo=estimate.albedo)`` is an
-ordinary differentiable fit with it held fixed.
+The method, the reason for each part and the measurements: docs/design/photos.md.
 """
 
 from __future__ import annotations
@@ -115,7 +46,7 @@ class AlbedoResult:
         subsample of at most ``sample_pixels`` pixels.
     albedo : (H, W, C) float64 numpy array
         The shared albedo: per pixel the median over the usable images of value / shading given
-        the final lights (:mod:`invlight.fit._albedo_map`), mean 1 over the estimated pixels in
+        the final lights (:mod:`invlight.photos._map`), mean 1 over the estimated pixels in
         each channel (the unobservable per-channel scale fixed so); 0 at every pixel without an
         estimate (outside the used pixels, or fewer than ``min_observations`` usable images).
     used : (H, W) bool
@@ -139,16 +70,16 @@ class AlbedoResult:
         the lights were fitted with an albedo constant over each (all 0 when one region's
         lights were chosen, ``region_count`` 1).
     highlights : Highlights or None
-        ``model="directional"`` with one light and ``highlights="auto"``: the specular-highlight
-        cue (:mod:`invlight.fit._highlights`): whether the lights were corrected by it, which
+        ``model=Directional(1)`` and ``highlights="auto"``: the specular-highlight
+        cue (:mod:`invlight.photos._highlights`): whether the lights were corrected by it, which
         photos showed a highlight, the common map, its shift and uncertainty; None when not tried.
     region_count : int
         The number of albedo regions whose lights were kept (0: per pixel): ``regions`` when
-        given; otherwise :data:`REGIONS`, or 1 when the highlight cue chose one region.
+        given; otherwise ``candidate_regions``, or 1 when the highlight cue chose one region.
     region_misfits : tuple of (int, float)
         With ``regions`` not given and the highlight cue run: (number of regions, median angle in
         degrees between the photos' highlights and those regions' uncorrected lights) of each
-        candidate, the smaller kept (NaN: too few highlights, :data:`REGIONS` kept); () otherwise.
+        candidate, the smaller kept (NaN: too few highlights, ``candidate_regions`` kept); () otherwise.
     """
 
     lighting: object
@@ -182,7 +113,8 @@ def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=LeastSqua
     """One albedo map shared by N ≥ 2 photos of one view, and each photo's own lighting.
 
     The alternation of the module docstring: per-photo light fits (:func:`invlight.fit.fit_lighting`
-    with ``per_image=True``) given the albedo, and the albedo in closed form given the lights.
+    with ``per_image=True``) given the albedo, and the albedo in closed form given the lights
+    (the method and its measurements: docs/design/photos.md).
 
     Parameters
     ----------
@@ -280,8 +212,8 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
         if not np.all(np.asarray(lighting.success)):
             failed = np.flatnonzero(~np.asarray(lighting.success))
             if good is not None:
-                # A later round's light fit failed (DiLiGenT's reading figure, round 4): the last
-                # round whose fits all succeeded is returned, not converged, rather than an error.
+                # A later round's light fit failed (seen on real photos, docs/design/photos.md): the
+                # last round whose fits all succeeded is returned, not converged, rather than an error.
                 lighting, albedo = good
                 rounds -= 1
                 break
@@ -289,7 +221,7 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
                                 f"{rounds}: {lighting[int(failed[0])].message}")
         good = (lighting, albedo)
         if rounds == 1:
-            first = lighting  # the lights of a uniform albedo: one region's (module docstring)
+            first = lighting  # the lights of a uniform albedo: one region's (docs/design/photos.md)
         shading = unit_shading(lighting, n, model)  # (N, M, C)
         robust_weights = irls_weights(values - albedo * shading, weights, lighting, robust)
         omega = weights[..., None] * robust_weights
@@ -324,15 +256,15 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
 
         one = None
         if choose and regions > 1:
-            # One region or REGIONS: the lights the albedo-free highlights agree with better
-            # (module docstring, "Choosing the regions").
+            # One region or candidate_regions: the lights the albedo-free highlights agree with
+            # better (docs/design/photos.md, "Choosing the number of regions").
             one = lights_misfit(first, values, weights, clipped, n, grid, cue_albedo, view=view)
             several = lights_misfit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view)
             misfits = ((1, one[2]), (int(regions), several[2]))
         if one is not None and one[2] < several[2]:
             # One paint: a uniform albedo has no smooth factor g(n) for the common map to undo,
             # so its lights are kept as they are; the map would fit only the cue's own bias
-            # (DiLiGenT's bear: 1.37° -> 2.36°, ALBEDO.md).
+            # (measured: docs/design/photos.md, "Choosing the number of regions").
             lighting, region_count = first, 1
             labels = np.zeros(pixels, int)
             cue = Highlights(False, one[0], one[1], np.eye(3), one[2],
@@ -344,7 +276,7 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
             # least-squares ratio, only serves its refinement pass).
             lighting, _, cue = corrected_fit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view)
     # The map returned is the robust per-pixel estimate given the final lights (median of the
-    # usable images' ratios, invlight.fit._albedo_map), not the alternation's own albedo: that
+    # usable images' ratios, invlight.photos._map), not the alternation's own albedo: that
     # one is a least-squares ratio that grazing, highlight and interreflection pixels make wild.
     shading = unit_shading(lighting, n, model)
     albedo, _ = robust_albedo_map(values, shading, weights, n, directions=light_directions(lighting, model),

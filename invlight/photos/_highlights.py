@@ -1,83 +1,20 @@
-"""Specular highlights as a second, albedo-free cue to the light directions of
-``albedo="estimate"`` with ``model="directional"`` (one light per image).
+"""The specular-highlight cue of :func:`invlight.photos.estimate_albedo` (one directional light
+per photo, a known view): an albedo-free correction of the Lambertian light directions.
 
-Why. The Lambertian data of several photos of one view leave a near-degenerate family: the
-albedo times a smooth function g(n) of the normal, with every image's light moved to make up
-for it, fits almost as well (``ALBEDO.md``). Measured on DiLiGenT (every 2nd photo, the numpy
-re-implementation of the alternation), the lights the alternation finds are off by a *common
-linear map* of the light vectors: the best single 3 × 3 map A taking every found ω_i to its
-calibrated direction leaves cat 0.84°, reading 1.49°, bear 0.57° (against 6.45°, 9.99°, 5.14°
-before; a common rotation alone leaves 3.85° and 9.84°). So the Lambertian estimate is right up
-to 8 numbers, and a cue that does not depend on the paint can fix those 8 from many photos.
+Why: the Lambertian lights of several photos of one view are off by a common linear map of the
+light vectors (the albedo's smooth factor g(n) moves every light alike), and a dielectric's
+highlight is the light's colour and peaks where the normal is the half-vector, whatever the
+paint. :func:`highlight_directions` finds each photo's highlight direction (a filtered residual, a
+gate around the Lambertian light, a mode in mirror-direction space), :func:`common_map` fits one
+3 × 3 map of the light vectors to them (a rotation first, then the linear map, Cauchy loss),
+:func:`map_uncertainty` says whether the map moves the lights by more than its own noise, and
+:func:`lights_misfit` judges candidate lights by the highlights (the choice of the number of
+regions).
 
-The cue. A dielectric's highlight is the colour of the light, whatever the paint, and it peaks
-where the normal is the half-vector of the light and the view: with the orthographic view v
-(``AlbedoSettings.view``, e.g. (0, 0, 1) for camera-frame normals with +z towards the camera;
-without it the cue is not run) the light is the mirror direction
-r(p) = 2 (n·v) n − v of the peak pixel's normal. Per photo (:func:`highlight_directions`):
-
-1. the specular part: the residual of the Lambertian estimate, min over channels of
-   (v − â m) / I_c (a white highlight adds the same amount per unit intensity to every channel;
-   a paint the model mis-fits rarely does), minus its median over a
-   :data:`FILTER_SIZE`-pixel window: highlights are small and sharp, while interreflections
-   and the shading the model misses are broad (the plain residual put the cat's highlight
-   directions 12.7° off, mostly at its feet's interreflection; a window of 7–11 pixels 3.9°
-   median, of 15–21 pixels 4.9–6.0°);
-2. only pixels at least 3 pixels inside the used region (registration errors at the
-   silhouette), whose mirror direction is in front (r_z > 0) and within :data:`GATE`° of the
-   Lambertian light (the Lambertian estimate is off by less than 12° on DiLiGenT); saturated
-   pixels there are highlight pixels (their value is unknown, their position is not);
-3. the photo is rejected (no highlight) unless its peak exceeds :data:`DETECTION` × the robust
-   noise of the filtered residual (1.4826 × its median absolute value) and
-   :data:`RELATIVE` × the mean diffuse shading per unit intensity;
-4. the peak: pixels above half the peak, their largest 8-connected component (by summed
-   score), then a weighted mean of the mirror directions of all candidates within
-   :data:`RADIUS`° of it, iterated (a mode in mirror-direction space, not the mean of
-   everything bright: the reading figure's interreflections are a second bright area).
-
-The combination (:func:`common_map`). A = argmin Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over
-the photos with a highlight, ρ Cauchy with scale :data:`CAUCHY_DEGREES`° (scipy's
-``least_squares``), in two stages: a common rotation first (3 numbers), the photos whose
-highlight is more than :data:`INLIER` × its median misfit away (an interreflection, a bright
-paint edge) left out, then the 3 × 3 map from that rotation (a direct 9-number fit broke on the
-cat's every 4th photo, 24 photos: 5.90° → 10.8°). It needs at least :data:`MIN_PHOTOS` photos
-with a highlight (A has 8 free numbers, each photo gives 2). Then once more
-(:data:`REFINEMENTS`): the albedo re-estimated with the corrected lights, the highlights found
-again within :data:`REFINE_GATE`° of the corrected lights, A refitted. The corrected light i is
-A ω_i / |A ω_i|; intensities and ambient are then re-solved given the directions (linear least
-squares) and the albedo given the final lights. The lights are not put through the library's
-light step again: with the albedo of the corrected lights it drifts part of the way back (cat:
-3.21° → 3.68°); their standard errors stay those of the Lambertian light step.
-
-Significance (:func:`map_uncertainty`). The map is applied only when it moves the lights by more
-than :data:`SIGNIFICANCE` × its own uncertainty from the highlights' scatter (the linearised
-least-squares standard error of the moved lights, σ from the median misfit); otherwise the
-Lambertian lights are kept (``Highlights.used`` False, the reason in ``message``;
-``Highlights.shift`` and ``uncertainty`` either way). On synthetic highlights scattered 3–4°
-around right lights (20 photos) the ratio is 1.3–1.4 on average (at most 2.0 in 10 draws);
-lights 5–6° off by a common map give 2.8–3.6 at least. On DiLiGenT (every 4th photo, the numpy
-re-implementation) every map was significant: bear 2.9–3.0, cat 5.5 (8 regions), reading 5.2,
-ball 7.8–9.0. So the rule keeps noise out but does not catch a biased cue: the bear's broad
-highlights are 2.5° median off its calibrated lights, and the map fitted to them moves its
-one-region lights from 1.37° to 2.36°; that case is handled by the choice of the number of
-regions (:mod:`invlight.fit._albedo`, "Choosing the regions"). A bootstrap over the photos was
-tried first and rejected (:func:`map_uncertainty`).
-
-Measured (DiLiGenT, every 2nd photo, the cue on the lights and albedo of the numpy
-re-implementation of the alternation; mean / median / max direction error against the
-calibrated lights): per-photo highlight directions cat 3.74° / 3.68° / 8.6°, reading 2.53° /
-2.42° / 7.0°, bear 4.27° / 4.01° / 14.4°, ball 0.62° / 0.57° / 1.32° (every photo showed one);
-with the common map cat 6.45° → 2.86° / 2.71° / 6.81°, reading 9.99° → 1.73° / 1.20° / 5.68°,
-bear 5.14° → 2.09° / 1.98° / 4.20°, ball 0.80° → 0.61° / 0.59° / 1.11°; cat every 4th photo
-5.90° → 3.71° (max 6.87°). The library (``fit_lighting``, every 4th photo): cat 3.31° (max
-6.34°), reading 1.98° (max 3.43°), ball 0.49°, bear 2.57°; every photo (the CLI, regions
-chosen): cat 2.66° (max 6.37°), reading 1.86° (max 6.62°), ball 0.63°, bear 1.77° (one region,
-not mapped) (``ALBEDO.md``, ``benchmarks/bench_real.py`` section 3).
-
-Assumes: dielectric surfaces (a white highlight), the light's colour the same in the highlight
-as in the diffuse part, an orthographic view along the given v, one light per
-image. Pure numpy and SciPy (``ndimage`` for the window median and the components,
-``optimize.least_squares`` for the robust map): no gradients, as the alternation.
+Assumes dielectric surfaces (a white highlight), the light's colour the same in the highlight as
+in the diffuse part, an orthographic view along the given v, one light per image. Pure numpy and
+SciPy (``ndimage``, ``optimize.least_squares``): no gradients, as the alternation. The steps, the
+reason for each and the measurements: docs/design/photos.md ("The specular-highlight cue").
 """
 
 from __future__ import annotations
@@ -89,7 +26,7 @@ import numpy as np
 
 from invlight.lights import Directional, ambient_columns, attached_cosines, numpy64
 
-#: Side in pixels of the window whose median is taken off the residual (module docstring, 1).
+#: Side in pixels of the window whose median is taken off the residual (docs/design/photos.md, step 1).
 FILTER_SIZE = 11
 #: Largest angle (degrees) between a highlight's mirror direction and the Lambertian light.
 GATE = 25.0
@@ -114,7 +51,7 @@ REFINEMENTS = 1
 #: Pixels this close to the used region's border are not highlight candidates.
 BORDER = 3
 #: The common map is applied only when it moves the lights by more than this many times its
-#: own uncertainty (module docstring, "Significance").
+#: own uncertainty (docs/design/photos.md, "Significance").
 SIGNIFICANCE = 2.0
 
 VIEW = np.array([0.0, 0.0, 1.0])
@@ -143,7 +80,8 @@ class Highlights:
     shift : float
         Mean angle (degrees) by which the fitted map moves the lights (NaN when none was fitted).
     uncertainty : float
-        Its bootstrap uncertainty (degrees, :func:`map_uncertainty`); the map is applied only when
+        Its uncertainty (degrees, the linearised standard error of :func:`map_uncertainty`); the map
+        is applied only when
         ``shift`` exceeds :data:`SIGNIFICANCE` × ``uncertainty``.
     """
 
@@ -202,7 +140,7 @@ def mirror_directions(normals, view=VIEW):
 
 def highlight_directions(values, weights, saturated, shading, albedo, intensities, directions, normals, grid,
                          gate=GATE, view=VIEW):
-    """Each photo's highlight direction (module docstring, 1–4).
+    """Each photo's highlight direction (docs/design/photos.md, steps 1–4).
 
     Parameters
     ----------
@@ -297,7 +235,7 @@ def angles(a, b):
 
 def common_map(directions, highlights, found):
     """(3, 3) A minimising Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over the found photos, ρ
-    Cauchy (scale :data:`CAUCHY_DEGREES`), in two stages (module docstring): a common rotation
+    Cauchy (scale :data:`CAUCHY_DEGREES`), in two stages (docs/design/photos.md): a common rotation
     first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the photos
     more than :data:`INLIER` × the rotation's median misfit (at least :data:`INLIER_FLOOR`°)
     away left out, then the linear map started from that rotation."""
@@ -354,7 +292,7 @@ def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_
 def map_uncertainty(directions, highlights, found, transform):
     """(shift, uncertainty) in degrees: the mean over the photos of the angle by which
     ``transform`` moves each light (N, 3), and the mean over the photos of the standard error of
-    the moved light from the highlights' scatter (module docstring, "Significance").
+    the moved light from the highlights' scatter (docs/design/photos.md, "Significance").
 
     The standard error is the linearised least-squares one of the map's 9 numbers: photo i's
     moved light u_i = A ω_i / |A ω_i| has the Jacobian J_i = (I − u_i u_iᵀ) / |A ω_i| ⊗ ω_iᵀ
@@ -363,9 +301,8 @@ def map_uncertainty(directions, highlights, found, transform):
     σ (trace J_i (Σ J_jᵀ J_j)⁺ J_iᵀ)^½; σ, the highlights' scatter per axis, is robust: the median
     misfit of the found photos over 1.1774 (the median of a 2-D Gaussian's radius, in σ). The
     inliers are those of :func:`common_map` (within :data:`INLIER` × the median misfit, at least
-    :data:`INLIER_FLOOR`°). A bootstrap over the photos was tried first and rejected: with 10
-    photos its resamples hold 6–7 distinct ones, too few for 8 numbers (6.3° uncertainty for
-    highlights 1° off)."""
+    :data:`INLIER_FLOOR`°). Not a bootstrap over the photos: with few photos its resamples hold
+    too few distinct ones for the map's 8 numbers (measured: docs/design/photos.md)."""
     vectors = directions @ transform.T
     length = np.linalg.norm(vectors, axis=-1)
     moved = vectors / length[:, None]
@@ -421,7 +358,7 @@ def resolve_intensities(values, weights, albedo, directions, normals, ambient, a
 
 def apply_highlights(values, weights, saturated, normals, grid, directions, intensities, ambient, ambient_model,
                      estimate_albedo, view=VIEW):
-    """The whole cue (module docstring): find the highlights, fit the common map, refine, and
+    """The whole cue (docs/design/photos.md): find the highlights, fit the common map, refine, and
     return (Highlights, directions (N, 3), intensities (N, C), ambient (N, A, C), albedo (M, C)).
 
     ``estimate_albedo(shading)`` is the albedo given the lights' (N, M, C) shading (the
@@ -458,7 +395,7 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
     shift, uncertainty = map_uncertainty(directions, highlights, found, transform)
     if not shift > SIGNIFICANCE * uncertainty:
         # The Lambertian lights already agree with the highlights within the map's own noise
-        # (DiLiGenT's bear with one region): kept, not moved by that noise.
+        # (as on a one-paint object fitted with one region): kept, not moved by that noise.
         return (Highlights(False, found, highlights, transform, highlight_misfit(directions, highlights, found),
                            f"the common map moves the lights by {shift:.2f} degrees, not more than {SIGNIFICANCE:g} x "
                            f"its uncertainty {uncertainty:.2f} degrees: the Lambertian lights are kept",
@@ -476,7 +413,7 @@ def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_
     """:func:`apply_highlights` on a per-image one-light :class:`LightsResult`: (the result with
     the corrected directions, intensities, ambient and SH projection, or unchanged; the albedo
     (M, C) given its lights, or None when unchanged; :class:`Highlights`). The standard errors
-    stay those of the Lambertian light step (module docstring)."""
+    stay those of the Lambertian light step (docs/design/photos.md, "The common map")."""
     dtype = np.asarray(lighting.directions).dtype
     cue, directions, intensities, ambient, albedo = apply_highlights(
         values, weights, saturated, normals, grid, np.asarray(lighting.directions, np.float64)[:, 0],

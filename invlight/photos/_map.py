@@ -1,29 +1,18 @@
-"""The albedo map that ``albedo="estimate"`` returns and ``--albedo-out`` writes: a robust
-per-pixel estimate given the final lights, meant to be passed back as a KNOWN albedo.
+"""The albedo map that :func:`invlight.photos.estimate_albedo` returns and ``--albedo-out``
+writes: per pixel and channel the median over the usable images of value / shading given the
+final lights, meant to be passed back as a KNOWN albedo.
 
-Why not the alternation's own closed form. The albedo step of :mod:`invlight.fit._albedo` is
-the least-squares ratio â = Σ_i v_i m_i / Σ_i m_i² over every image that lights a pixel at
-all. Where every image lights a pixel only at grazing angles (m small: near the silhouette,
-in attached shadow with only the ambient left), or where one image holds a highlight or an
-interreflection the Lambertian model does not explain, that ratio is wild: on DiLiGenT's ball,
-whose lights the alternation finds to 0.8°, 0.9% of its pixels came out above 1.2× the mean
-albedo (up to 67×), and a least-squares fit that takes such a map as known follows them (the
-weighted sums of bench_real.py were 7.8–15.8× the 9-term floor).
-
-What is computed instead, per pixel p and channel c, given each image's fitted lighting: the
-MEDIAN over the usable images i of v_ipc / m_ipc (m the model's pixel value per unit albedo),
-the estimator DiLiGenT's albedo.pfm uses with the calibrated lights. Image i is usable at p
-when the pixel is used in it (valid normal, in the mask, unsaturated), its shading is at least
-``min_shading`` × the largest shading of that image and channel over the used pixels (for one
-distant light that peak is I/π, so 0.3 is albedo.pfm's n·ω > 0.3), and, when the ``view``
+Why not the alternation's own least-squares ratio Σ_i v_i m_i / Σ_i m_i²: grazing pixels,
+highlights and interreflections make that one wild, and a fit that takes such a map as known
+follows them. Image i is usable at a pixel when the pixel is used in it (valid normal, in the
+mask, unsaturated), its shading is at least ``min_shading`` × the largest shading of that image
+and channel over the used pixels (for one distant light that peak is I/π), and, when the ``view``
 direction is given, the mirror direction r = 2(n·v)n − v of the pixel is more than
-``mirror_degrees`` from every light of that image (the directional model's directions; for the
-SH model the normal of the image's most brightly shaded used pixel). A pixel with fewer than
-``min_observations`` usable images (``min(min_observations, N)``) has no estimate: 0 in the
-map, False in ``AlbedoResult.used``, counted in ``AlbedoResult.unestimated``; a known-albedo fit
-leaves pixels of albedo 0 out (docs/conventions.md). The median is hand-written with numpy's
-``nanmedian`` over a masked stack because no maintained library offers a masked per-pixel
-median of image ratios beyond that.
+``mirror_degrees`` from every light of that image. A pixel with fewer than ``min_observations``
+usable images (``min(min_observations, N)``) has no estimate: NaN here, 0 in the returned map.
+The median is hand-written with numpy's ``nanmedian`` over a masked stack because no maintained
+library offers a masked per-pixel median of image ratios beyond that. Measured against a
+reference albedo: docs/design/photos.md ("The map returned").
 """
 
 from __future__ import annotations

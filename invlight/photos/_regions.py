@@ -1,22 +1,19 @@
-"""The albedo regions of ``albedo="estimate"``'s light steps (:mod:`invlight.fit._albedo`): which
-pixels share one paint, and the region-constant albedo given the lights.
+"""The albedo regions of :func:`invlight.photos.estimate_albedo`'s light steps: which pixels share
+one paint, and the region-constant albedo given the lights.
 
 Two labellings of the first round's per-pixel albedo â (each a K-region partition of the used
 pixels):
 
 - ``"kmeans"``: k-means of log â per pixel (SciPy, seeded).
 - ``"segments"``: a graph segmentation of the image of log â first (Felzenszwalb & Huttenlocher
-  2004, scikit-image's ``felzenszwalb``: it merges neighbouring pixels whose difference is small
-  next to the variation already inside their segments, so a smooth ramp stays one segment while a
-  painted edge cuts it), then k-means of the segments' mean log â, each pixel taking its segment's
-  cluster. A segment is a connected patch of one paint: its mean averages out the per-pixel noise
-  of â (highlight residue, the silhouette's registration) that scatters single pixels of one paint
-  into several k-means clusters. Measured on DiLiGenT (``ALBEDO.md`` beside this module).
+  2004, scikit-image's ``felzenszwalb``: a smooth ramp stays one segment while a painted edge cuts
+  it), then k-means of the segments' mean log â, each pixel taking its segment's cluster: a
+  segment's mean averages out the per-pixel noise of â that scatters one paint's pixels into
+  several clusters.
 
-Why not the segments themselves as the regions: a segment spans a small range of normals, so an
-albedo constant over each hides a smooth factor g(n) almost as well as a per-pixel one; and a few
-large segments (a coarser segmentation, or merging by the boundaries' contrast) make one region
-of a body whose true albedo varies (cat: 15° light errors against 5°).
+The segments themselves are not the regions: a segment spans a small range of normals, so an
+albedo constant over each hides the smooth factor g(n) almost as well as a per-pixel one.
+Reasons and measurements: docs/design/photos.md ("Regions").
 """
 
 from __future__ import annotations

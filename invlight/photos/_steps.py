@@ -1,9 +1,9 @@
-"""The two blocks of ``albedo="estimate"``'s alternation (:mod:`invlight.fit._albedo`) given the
-other: the model's shading per unit albedo given the lights (:func:`unit_shading`), the robust
-loss's IRLS weights (:func:`irls_weights`), and the closed-form albedo given the lights with its
-smooth factor g(n) fixed by sparse image-grid gradients (:func:`albedo_step`,
-:func:`smooth_factor`, over the 4-neighbour pairs of :func:`grid_edges`). Pure numpy: the
-alternation is not traced by JAX.
+"""The two blocks of :func:`invlight.photos.estimate_albedo`'s alternation, each given the other:
+the model's shading per unit albedo given the lights (:func:`unit_shading`), the robust loss's
+IRLS weights (:func:`irls_weights`), and the closed-form albedo given the lights with its smooth
+factor g(n) fixed by sparse image-grid gradients (:func:`albedo_step`, :func:`smooth_factor`,
+over the 4-neighbour pairs of :func:`grid_edges`). Pure numpy: the alternation is not traced by
+JAX. Why the smooth factor: docs/design/photos.md.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def unit_shading(lighting, normals, model):
 
 def irls_weights(residuals, weights, lighting, robust):
     """(N, M, C) IRLS weights ψ(r)/r of the robust loss at the current residuals (1 for least
-    squares): :func:`invlight.fit._robust.robust_weights` in float64, at the light step's σ."""
+    squares): :func:`invlight.fit.robust_weights` in float64, at the light step's σ."""
     if robust == "none":
         return np.ones_like(residuals)
     sigma = np.asarray(lighting.robust_scale, np.float64)[:, None, :]  # (N, 1, C), the light step's σ
@@ -74,7 +74,7 @@ def albedo_step(values, shading, omega, edges, normals, gauge_order):
 def smooth_factor(estimate, edges, normals, order):
     """(M, C) g(n) = exp(F(n) c) with c = argmin Σ_e |Δ log â_e − ΔF_e c| per channel (an L1
     regression of the edge differences by IRLS): the part of the albedo that is a smooth
-    function of the normal, which the data hardly tell from the lighting (module docstring)."""
+    function of the normal, which the data hardly tell from the lighting (docs/design/photos.md)."""
     basis = np.asarray(sh_basis(normals, order=order), np.float64)[:, 1:]  # (M, J): no constant
     difference = basis[edges[:, 0]] - basis[edges[:, 1]]  # (E, J)
     factor = np.ones_like(estimate)
