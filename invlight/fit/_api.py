@@ -345,16 +345,13 @@ def fit_with_options(
         (the border of the valid normals within ``mask``; a binary erosion by a disk,
         scikit-image), where a normal map registered to a photo is least accurate and the
         normals graze the view. 0 (default): every pixel. Needs concrete (not traced) normals
-        and mask. On DiLiGenT's bear (76 photos, calibrated directions, least squares, no
-        ambient) 3 pixels take the per-photo intensity error from 0.0170 to 0.0160; the ball,
-        whose normals are a fitted sphere, from 0.0123 to 0.0122.
+        and mask. Measured on real photos: docs/design/fit.md ("Selection").
     shadow_ratio : float, keyword-only
         ``model="directional"`` without ``visibility``: after the least-squares fit, the pixels a
         fitted light reaches at n·ω ≥ 0.3 whose value is below ``shadow_ratio`` times the model's
         in every channel are taken as cast shadows, left out, and the fit repeated once
         (before a robust loss). None (default): none. 0.5 for real photos of objects with
-        concavities and no shadow geometry (DiLiGenT's bear: 1.1% of the pixels, 30% of the
-        squared residual).
+        concavities and no shadow geometry (docs/design/fit.md, "Selection").
     exposure : {"shared", "per-image"}, keyword-only
         "shared": one exposure for all images (its scale is the lighting's). "per-image": each
         image i of the joint fit has its own unknown gain g_i (auto-exposure, shutter, ISO),

@@ -1,37 +1,15 @@
-"""``model="directional"``: K distant lights plus an ambient, fitted by Levenberg–Marquardt.
+"""``Directional(K, ambient)``: K distant lights plus an ambient, fitted by Levenberg–Marquardt.
 
     min_{ω, I, A}  Σ_p Σ_c ρ(v_pc − a_pc/π (Σ_k I_kc max(0, n_p·ω_k) + Σ_lm Â_l A_lm,c Y_lm(n_p)))
 
-The model is linear in the intensities I and the ambient A and nonlinear in the directions ω.
-Each direction is parametrised by two tangent-plane coordinates around its start,
-ω = normalize(ω₀ + α t₁ + β t₂) (t₁, t₂ ⟂ ω₀): no pole, no singularity within 90° of the start,
-and at α = β = 0 the coordinates are angles in radians, which gives the standard errors in
-degrees directly (the covariance is re-evaluated in coordinates around the solution).
-
-Starts (guard against local minima): the luminance-weighted l = 1 vector of an l ≤ 1 linear fit
-(the SH fit's dominant direction; an order-2 fit's l = 1 band is biased on one view, see the
-DiLiGenT README), and that start rotated by 20° in four azimuths; for K > 1 the other lights start
-40° away at spread azimuths. Each start's I and A come from the linear least-squares solve with
-its directions fixed; all starts are refined on a regular subsample of at most
-:data:`START_PIXELS` pixels, and the best (lowest loss) is refined on every pixel.
-
-Robust losses: Levenberg–Marquardt on the residuals sign(r)·√(2ρ(r)) (whose sum of squares is the
-robust objective), σ from the least-squares fit's residuals (1.4826 × median |r|), started from
-the least-squares fit. A Cauchy fit that does not converge falls back to Huber, and Huber to the
-least-squares fit; ``LightsResult.fallback`` says which, and the result is still a success.
-
-A solve that runs out of steps at a point where the Gauss–Newton step left is below 1% of a
-standard error is converged (:func:`stationary`: float32 rounding can reject every trial step at
-the optimum). ``per_image`` fits run in groups of ``DirectionalConfig.batch`` images
-(:func:`invlight.fit._parametric.per_image_fits`).
-
-The ambient's A00 (its mean radiance) is bounded below by 0 per channel
-(:func:`nonnegative_ambient`), after the least-squares fit and, for a robust loss, after the
-robust fit (which starts with every channel's ambient free again).
-
-``erode`` K > 0 leaves out the pixels within K pixels of the silhouette (:func:`eroded_mask`,
-before the fit): there the normal map's registration to the photo is worst and the normals
-graze the view, so a pixel's value and its normal disagree most.
+Linear in the intensities I and the ambient A, nonlinear in the directions ω, each parametrised
+by two tangent-plane angles around its start (no pole; standard errors in degrees). Starts: the
+dominant direction of an l ≤ 1 fit and four rotations of it, each refined on a subsample of
+:data:`START_PIXELS` pixels, the best on all pixels (a guard against local minima). A robust loss
+runs Levenberg–Marquardt on sign(r)·√(2ρ(r)) from the least-squares fit, falling back Cauchy →
+Huber → least squares (``LightsResult.fallback``). The ambient's mean radiance A00 is bounded
+below by 0 (:func:`nonnegative_ambient`); a solve out of steps at a :func:`stationary` point is
+converged. Why each part and the measurements: docs/design/fit.md ("The directional model").
 """
 
 from __future__ import annotations
@@ -191,12 +169,12 @@ def nonnegative_ambient(params, status, steps, active, solve):
     On a single view with every light near the viewing direction the ambient's columns (Y00, and
     for ``"linear"`` the Y1m) are nearly the light's cosine: only the thin attached-shadow crescent
     tells them apart, and there (grazing light, silhouette) the Lambertian model is worst, so an
-    unconstrained fit trades a negative ambient against a larger intensity (DiLiGenT's ball: A00
-    ≈ −3.6% of the light in every channel and photo, the intensities 0.019 off against 0.012 with
-    no ambient). A channel whose A00 comes out negative has its whole ambient fixed at 0 (an l ≤ 1
-    radiance with zero mean and non-negative everywhere is zero) and the fit is repeated from
-    there with that channel's ambient masked (an active-set step for a bound, one pass). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the mask
-    applied. Returns (params, status, steps, active (C,) 0/1).
+    unconstrained fit trades a negative ambient against a larger intensity (measured on real
+    photos: docs/design/fit.md, "Non-negative ambient"). A channel whose A00 comes out negative
+    has its whole ambient fixed at 0 (an l ≤ 1 radiance with zero mean and non-negative everywhere
+    is zero) and the fit is repeated from there with that channel's ambient masked (an active-set
+    step for a bound, one pass). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the
+    mask applied. Returns (params, status, steps, active (C,) 0/1).
     """
     dtype = params["ambient"].dtype
     held = active * (params["ambient"][0] >= 0).astype(dtype)
@@ -225,11 +203,9 @@ def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambien
 
     A cast shadow (an arm or an ear between the lamp and the body) is what makes a pixel facing a
     light far darker than the model of that light: attached shadows are in the model, and neither
-    the albedo nor a non-Lambertian fall-off halves a lit pixel's value in every channel. On
-    DiLiGenT's bear (76 photos, calibrated directions, least squares) such pixels at ratio 0.5 are
-    1.1% of the used pixels but 30% of the squared residual, and leaving them out takes the
-    per-photo intensity error from 0.0170 to 0.0136 (that measurement: numpy, the luminance below
-    half the model's).
+    the albedo nor a non-Lambertian fall-off halves a lit pixel's value in every channel. On real
+    photos of an object with concavities, few such pixels at ratio 0.5 hold much of the squared
+    residual (measured: docs/design/fit.md, "Selection").
     """
     directions = directions_of(params["angles"], origins)
     lit = jnp.max(normals[..., :3] @ directions.T, axis=-1) >= SHADOW_LIT_COSINE
@@ -465,8 +441,7 @@ def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, 
         lights=int(lights), ambient=ambient, robust=robust, robust_scale=robust_scale, per_image=bool(per_image),
         per_image_normals=bool(per_image_normals), albedo_layout=albedo_layout, max_steps=int(max_steps),
         # Looser than the SH fit's defaults in float32: Levenberg–Marquardt's steps on the
-        # direction angles jitter at ~1e-7 from rounding, and with 1e-5 / 1e-7 a fit already exact
-        # to 0.01° ran out of steps (1e-6 rad is 6e-5°).
+        # direction angles jitter at ~1e-7 from rounding (docs/design/fit.md, "Float32 tolerances").
         rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
         atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
         starts=int(starts),

@@ -4,41 +4,14 @@
 
 for pixel values v (N images, M pixels, C channels), albedo a, design rows d_p (Â_k Y_k(n_p)/π,
 or T_k(x_p)/π with transfer vectors) and the 9 × C coefficients L. Only the products g_i L are
-observable: the first image's gain is fixed to 1, so L is the lighting at the first image's
-exposure (the scale ambiguity, stated in the result).
+observable, so L is the lighting at the first image's exposure (stated in the result).
 
-Method. The model is bilinear. It is solved in two stages:
-
-1. A linear start that is exact on noiseless data: with h_i = 1/g_i the model reads
-   h_i v_ipc − a_pc d_p·L_c = 0, linear in (L, h); its least-squares solution with h_0 = 1 is
-   one (9C + N − 1)-square Cholesky solve (lineax). It is not the maximum-likelihood estimate
-   (image i's noise is weighted by h_i², and v enters as a regressor, which shrinks h by
-   about σ²/v² at low signal), so it is only the start.
-2. Gauss–Newton on the joint parameters (L, log g_1 … log g_{N−1}) with the IRLS weights of the
-   robust loss recomputed at every step, written as an ``optimistix.fixed_point`` as the rest
-   of the fit's robust solver is (:mod:`invlight.fit._robust`). Its fixed points satisfy the
-   joint M-estimator equations Jᵀ Ω r = 0 exactly; optimistix's implicit adjoint
-   differentiates through them (gradients with respect to the images, normals and albedo);
-   and its matrix JᵀΩJ at the solution is the joint Gauss–Newton matrix the standard errors
-   of gains and lighting come from (a sandwich estimate, as
-   :mod:`invlight.fit._statistics` does for the lighting alone).
-
-Why not the others: variable projection (eliminating L, iterating on g alone) is the classic
-remedy for a bilinear problem started far from its solution; from the linear start, which is a
-consistent estimate of both factors, Gauss–Newton on the joint parameters converges in a few
-steps and needs no derivative of the projection, and the joint matrix is what the covariance
-needs anyway. Alternation (L given g, then g given L) converges linearly, slowly when the gains
-and the light's brightness are correlated, which they always are here (g_i and L00 trade
-scale). Levenberg–Marquardt through ``optimistix.least_squares`` forms the (N M C) × P Jacobian
-and a QR factorisation of it at every step; here the P × P matrix (P = 9C + N − 1, 32 for six RGB
-photos) is accumulated blockwise from pixel sums, and the log parametrisation keeps every gain
-positive without damping. Log gains also make the Gauss–Newton steps scale-free.
-
-Identifiability. The gains are observable only through normals seen in more than one image: a
-gain of an image whose normals share no direction with any other image's rests on the 9-term
-model's extrapolation from one part of the sphere to another (formally determined, weakly;
-meaningless on real data). :func:`linked_images` tests which images are connected to the first
-through shared normal directions; the verdict names the others.
+The bilinear model is solved from a linear start, exact on noiseless data (h_i = 1/g_i makes it
+linear in (L, h): one Cholesky solve), by Gauss–Newton on (L, log g) with the robust loss's IRLS
+weights, written as an ``optimistix.fixed_point`` (implicit gradients; its matrix gives the
+standard errors). The gains are observable only through normals seen in more than one image:
+:func:`linked_images` says which are. Why this method and not variable projection, alternation
+or Levenberg–Marquardt: docs/design/fit.md ("Exposure per image").
 """
 
 from __future__ import annotations

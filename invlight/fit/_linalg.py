@@ -82,8 +82,8 @@ def stationary(residual_fn, value, *, fraction: float = STATIONARY_FRACTION):
     ``fraction`` of its standard error. Levenberg–Marquardt stops on small changes of y and of every
     residual between accepted steps; at the optimum of a float32 problem every trial step can be
     rejected, because the loss's rounding noise is larger than the decrease it predicts, and the
-    solve then runs out of steps at a point that is already the answer (DiLiGenT's ball: photos
-    42 and 92 of 96, 256 steps, Gauss–Newton steps left of 2e-6°). This certifies such a point;
+    solve then runs out of steps at a point that is already the answer (seen on real photos:
+    docs/design/fit.md, "Converged at a stationary point"). This certifies such a point;
     a solve stopped away from the optimum keeps its max-steps status.
 
     ``residual_fn(y)`` returns a pytree of residuals; y a pytree of parameters. Returns a bool.

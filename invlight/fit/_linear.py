@@ -131,9 +131,9 @@ def solve(values, weights, design, albedo, config, judge=None) -> FitResult:
         converged = converged & (robust_status == FitStatus.successful)
         total_steps = total_steps + steps
         huber_tuning = adaptive_tuning("huber", cutoff)
-        # IRLS converges linearly, and slowly when many pixels sit where the loss bends (the
-        # DiLiGenT reading figure: 14% highlights and interreflections, one ill-conditioned view:
-        # its Cauchy fit needs ~400 steps). A fit that does not converge falls back rather than
+        # IRLS converges linearly, and slowly when many pixels sit where the loss bends (a
+        # specular object with interreflections, one ill-conditioned view: ~400 Cauchy steps,
+        # docs/design/fit.md, "Fallback"). A fit that does not converge falls back rather than
         # fail on valid data: Cauchy to Huber (convex: one minimum) from the least-squares start,
         # then to the least-squares fit itself, and the result says which (``fallback``).
         fallback = jnp.where(converged, 0, 2)

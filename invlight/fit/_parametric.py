@@ -129,12 +129,12 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
     values (N, P, C), weights (N, P), normals (N, P, 3) or (P, 3), albedo (N, P, C) or (1, P, C)
     → a LightsResult with a leading axis N. The images are independent problems: ``jax.lax.map``
     loops over groups of ``batch`` (one compiled body, vmapped over the group's images). A
-    single vmap over all N held every image's Levenberg–Marquardt state at once (96 DiLiGenT
-    photos: 2.7 GB), and a vmapped ``while_loop`` steps every image until the slowest one stops
-    (and a vmapped ``cond`` runs both branches), so one hard photo made all of them pay its
-    steps; a group bounds both. N is padded to a multiple of the group with copies of the last
-    image (their fits are dropped), so there is one compiled shape, not a second one for the
-    remainder.
+    single vmap over all N held every image's Levenberg–Marquardt state at once (2.7 GB for 96
+    real photos: docs/design/fit.md), and a vmapped ``while_loop`` steps every image until the
+    slowest one stops (and a vmapped ``cond`` runs both branches), so one hard photo made all of
+    them pay its steps; a group bounds both. N is padded to a multiple of the group with copies of
+    the last image (their fits are dropped), so there is one compiled shape, not a second one for
+    the remainder.
     """
     count = values.shape[0]
     batch = max(1, min(config.batch, count))

@@ -1,32 +1,13 @@
 """Robust losses (Huber, Cauchy): their IRLS weights, the residual scale, and the robust fit by
 iteratively reweighted least squares as an optimistix fixed point.
 
-Why the last, judged stage (:func:`judged_least_squares`; issue 11, measured 2026-12-17 on
-DiLiGenT's bear, weighted sums with the albedo unknown). Without it the adaptive fit was up to
-1.058 × (Huber) / 1.060 × (Cauchy) least squares' error of the irradiance (seed 12's third sum;
-seed 14's fifth 1.051 / 1.050). What it downweighted there (green, 6.8% of 41 512 pixels beyond
-c σ = 2.67 σ, tail excess 7.1%): below the fit two thirds cast shadows (a lamp facing the normal,
-n·ω > 0.2, whose own photo is below 0.3 × its Lambertian value) and 27–41% within 3 px of the
-silhouette; above it neither (≤ 7%). The cast shadows are rightly outliers of albedo × E(n), yet
-least squares *without* them (found from the calibrated lamps, 4.9% of the pixels) is 1.098 ×
-worse, and worse on the lit normals too (0.0579 → 0.0629): the shadows' darkening (−13% of the
-mean) offsets the brightening of the lit pixels around them (+3.3% within 5 px:
-interreflections in the concavities), a bias this model does not describe, and no rule on the
-residuals' distribution alone can tell that cancellation from an outlier. What changes the
-verdict is what the residuals are judged against: the 9-term residuals hold the clamped
-cosine's l = 4 part (largest on the rim, where the silhouette pixels were), which is signal the
-9 terms cannot fit, not an outlier. Judged against an order-4 fit at the same c σ, and the 9
-terms then fitted by least squares under those weights, seeds 11–17 (35 sums per object; 16
-and 17 not looked at before the rule was chosen), robust ÷ least squares, Huber / Cauchy, the
-stages before in brackets: bear 0.967–1.023 / 0.973–1.037 (0.931–1.058 / 0.933–1.060), ball
-0.857–0.920 / 0.848–0.914 (0.856–0.923 / 0.847–0.921), cat 1.012–1.019 / 1.025–1.036,
-reading 0.809–0.906 / 0.834–0.930 (0.786–0.903 / 0.796–0.919): every sum within 5%, the
-library's figures (bench_real.py --sums-only) equal to a float64 numpy re-run's to 0.001. Tried and reverted before: fitting the 9 terms' weights with σ
-re-estimated from the order-4 residuals (bear seed 14's fifth 1.053 / 1.059, and the synthetic
-lamp + ambient misfit of tests/test_fit_robust.py 1.076 × least squares for Cauchy: the
-smaller σ put the clamped cosine's l ≥ 6 misfit in the tail). Not with the non-negativity
-prior, nor with a transfer given without the normals (the adaptive fit stands); with a transfer
-and the normals, the judge is the transfer's 9 columns and the normals' degrees 3 and 4.
+A robust SH fit runs in three stages: IRLS at the loss's 95%-efficiency tuning constant, an
+adaptive stage whose constant is raised to the residuals' Gaussian-tail cutoff
+(:func:`adaptive_tuning`), and a last, judged stage (:func:`judged_least_squares`, not with the
+non-negativity prior): the 9 terms by least squares under the loss's weights judged against an
+order-4 fit, so that the clamped cosine's l = 4 part, signal the 9 terms cannot fit, is not taken
+for outliers. Why each stage and what was measured on real photos: docs/design/fit.md
+("Robust losses").
 """
 
 from __future__ import annotations
@@ -172,11 +153,9 @@ def reweighted_least_squares(coeffs, values, weights, design, albedo, sigma, gri
     Stopping: the iterate is z = L / s_c, s_c the start's largest |coefficient| of channel c, and
     the fixed point stops when every |Δz| ≤ max(atol, rtol) + rtol |z|, i.e. no coefficient moves
     by more than about rtol × the channel's largest one. Why not atol + rtol |L| on L itself: a
-    float32 step is a sum over all pixels, and on a real photo (DiLiGenT's cat, 45 000 pixels,
-    one view) it jitters by ~1e-5 of the data scale from rounding alone, so coefficients near 0
-    could never meet the float32 atol = 1e-7 and every such fit ran out of steps and fell back
-    to least squares (768 steps, about a minute); it now stops in about 20 steps at the float64
-    fit's answer.
+    float32 step is a sum over all pixels, and on a real photo it jitters by ~1e-5 of the data
+    scale from rounding alone, so coefficients near 0 could never meet the float32 atol = 1e-7
+    and such fits ran out of steps (measured: docs/design/fit.md, "Robust losses").
     """
     dtype = values.dtype
     ridge = config.ridge * n
@@ -221,7 +200,7 @@ def judged_least_squares(values, weights, design, judge, albedo, sigma, n, confi
     truncation misfit of the clamped cosine (its l = 4 part, largest on the rim) is not judged
     an outlier, and the weights are not re-fitted against the 9-term residuals that they bias.
     σ is not re-estimated from the smaller order-4 residuals (that shrinks c σ and put the
-    misfit of l ≥ 6 in the tail: the module's docstring says why the stage). values (N, M, C), weights
+    misfit of l ≥ 6 in the tail: docs/design/fit.md says why the stage). values (N, M, C), weights
     (N, M), albedo broadcastable to values. Returns the (9, C) coefficients, the loss weights
     (N, M, C) in (0, 1], the order-4 IRLS status and its steps. Without the non-negativity
     prior (the caller keeps the adaptive fit then).
@@ -242,8 +221,8 @@ def judged_least_squares(values, weights, design, judge, albedo, sigma, n, confi
         return coeffs
 
     # Whitened: on the half of the sphere one view sees, the SH up to l = 4 are nearly dependent
-    # (condition ~1e3 on DiLiGenT's bear, 1e6 for their Gram matrix), and float32 IRLS steps
-    # jittered by 1e-3 of the largest coefficient, never converging. B V S⁻¹ (from the SVD of
+    # (condition ~1e3 on a real photo, 1e6 for their Gram matrix: docs/design/fit.md), and float32
+    # IRLS steps jittered by 1e-3 of the largest coefficient, never converging. B V S⁻¹ (from the SVD of
     # the used rows) spans the same functions with orthonormal columns; its fits are the same
     # (it converges in ~6 steps), so the basis change carries no gradient.
     rows = jnp.sqrt(jnp.sum(weights, axis=0))[:, None] * judge

@@ -1,35 +1,14 @@
 """The streamed joint fit: the plain linear fit from chunks of images, its normal equations
 accumulated chunk by chunk in float64, so that memory does not grow with the number of images.
 
-The in-memory solvers (``_summed``, ``_linear``) see every pixel at once. Here each chunk
-(some images and their normals) contributes its sums to AᵀA and Aᵀv and is dropped:
-
-- pass 1 (every fit): per channel the Gram matrix Σ a² d dᵀ (C, 9, 9), the right-hand side
-  Σ a d v (C, 9), Σ v², Σ v, Σ |v|, the used-pixel count and the weights-only Gram Σ d dᵀ
-  (coverage), all float64, where d is the design row Â_k Y_k(n)/π of the unit normal. The
-  solution is one 9 × 9 solve per channel; the residual sum of squares comes from the same sums,
-  Σ r² = Σ v² − 2 L·b + Lᵀ G L (float64: its cancellation costs ~1e-16 Σ v², far below any
-  residual of real data), so the RMS residual needs no second pass.
-- the sandwich covariance's middle Σ (a r)² d dᵀ needs the residuals at the solution: the rows
-  (d, v, a) of a bounded, regular subsample of the used pixels are kept while streaming (the
-  used ones among every s-th pixel; s doubles, and every other kept row is dropped, whenever
-  the pixels seen would outgrow 2 × ``thresholds.sandwich_pixels`` rows), and the scores are
-  summed over it at the end and rescaled, as the in-memory solver subsamples large problems.
-  Up to 2 × ``sandwich_pixels`` pixels in all every used pixel is kept: then the standard
-  errors are exactly the in-memory ones.
-- with a ``clip_level``, a second pass over the chunks drops the pixels the first solution
-  predicts within 3 RMS residuals of the clip (the in-memory rule, :func:`below_clip`) and
-  accumulates the sums again. It needs a source that can be iterated twice (a list, or a
-  reader such as :class:`invlight.io.ImageStream`); a one-shot iterator is refused up front.
-
-Robust losses, the non-negativity prior, per-image fits, transfer vectors and the directional
-model are refused: IRLS would need a pass over the files per iteration and per-image fits are
-independent problems (``invlight batch``); their error says so.
-
-Hand-written rather than delegated: the sums are a few BLAS products per chunk (numpy), and no
-maintained library accumulates normal equations over a stream of arrays with bounded memory
-(Dask's ``da.linalg.lstsq`` builds a tall-skinny QR of the whole design, which is the memory
-this avoids, and would not keep the fit's statistics).
+Each chunk (some images and their normals) adds its sums to AᵀA and Aᵀv and is dropped; the
+residual sum of squares comes from the same sums, the sandwich covariance from a bounded, regular
+subsample of rows kept while streaming (every used pixel up to 2 × ``sandwich_pixels``: then the
+standard errors are exactly the in-memory ones), and a clip level takes a second pass over a
+source that can be iterated twice. Robust losses, the non-negativity prior, per-image fits,
+transfer vectors and the directional model are refused. Hand-written: no maintained library
+accumulates normal equations over a stream with bounded memory. The passes in detail and why:
+docs/design/fit.md ("The streamed fit").
 """
 
 from __future__ import annotations

@@ -1,40 +1,16 @@
 """Cast shadows in ``model="directional"``: pixel = a/π (Σ_k V(x_p, ω_k) I_k max(0, n_p·ω_k) + ambient).
 
 V(x, ω) is 1 where a ray from the surface point x towards the light ω escapes the mesh and 0
-where the mesh blocks it, ray cast along ω itself (:func:`invlight.transfer.light_visibility`
-through a ``visibility`` callable such as :class:`invlight.transfer.LightVisibility`). A
-transfer vector's Σ_lm T_lm(x) Y_lm(ω) is no substitute: it is a band-limited visibility, 7–16%
-off the ray-cast one at transfer orders 8 to 2, and it would smear the exact attached shadow.
-
-**Why an outer loop.** V is piecewise constant in ω: its derivative is zero except on shadow
-edges, where it does not exist, so no gradient solver can move a light by its cast shadow, and
-a loss with V inside is a staircase in ω. The solve therefore alternates (a fixed point on the
-set of shadowed pixels):
-
-0. the unshadowed fit (V ≡ 1: attached shadows only) from each of the directional model's
-   starts (the l ≤ 1 fit's dominant direction and four rotations, the guard against local
-   minima; each refined on all pixels), the lowest RMS residual kept → ω⁰;
-1. i = 1, 2, …: V_i = V(x_p, ω^(i−1)) ray cast at the current directions; Levenberg–Marquardt
-   on (ω, I, A) with V_i fixed, one start at ω^(i−1) → ω^i. Pixels whose visibility of a light
-   changes within r_i of its direction (cast on a cone of :data:`BAND_DIRECTIONS` directions)
-   are left out of that solve: a shadow edge passes them within the directions' current
-   uncertainty, r_i = twice the last step (5° at first, at least 0.05°). Without that band a
-   few edge pixels of the wrong visibility pull the lights just short of moving the edge past
-   them: a spurious fixed point (measured on the test scene: 0.65° and 1.5% off, RMS residual
-   15× the noise; with the band 0.007° and 0.02%, at the noise);
-2. stop when V(x_p, ω^i) = V_i and the band is unchanged on every used pixel (the returned
-   lights are the least-squares fit under their own shadows: self-consistent), or after
-   :data:`SHADOW_ITERATIONS` re-solves (reported as not converged, with the number of pixels
-   whose visibility still changed).
-
-With V_i fixed the model is the plain directional one with each light's column multiplied by
-V_i, so the re-solves keep everything of :func:`invlight.fit._directional.solve_directional`
-(robust losses and their fallback, the non-negative ambient, standard errors). The standard
-errors hold the shadowed set fixed: they describe the information in the lit pixels' shading,
-not the position of the shadow edges (which, being a staircase, gives no derivative). The
-ambient is not shadowed (no ambient occlusion), and the coefficient file's SH projection is the
-unshadowed light's (the light, not its shadows). The ray casts run in numpy between the
-compiled solves, so this fit is not traceable (no ``jax.jit`` or ``jax.grad`` through it).
+where the mesh blocks it, ray cast along ω itself (a ``visibility`` callable such as
+:class:`invlight.transfer.LightVisibility`). V is piecewise constant in ω, so no gradient solver
+moves a light by its cast shadow: the solve alternates between ray casting V at the current
+directions and a Levenberg–Marquardt re-solve with V fixed (pixels near a shadow edge left out,
+within :data:`BAND_DIRECTIONS` directions of twice the last step), until the shadowed set no
+longer changes or after :data:`SHADOW_ITERATIONS` re-solves. The standard errors hold the
+shadowed set fixed; the ambient is not shadowed; the coefficient file's SH projection is the
+unshadowed light's. The ray casts run in numpy, so this fit is not traceable. Why the outer loop
+and the band, and what they were measured to do: docs/design/fit.md ("Cast shadows of the
+directional model").
 """
 
 from __future__ import annotations

@@ -58,11 +58,8 @@ FROM_SUMS_FRACTION = 1e-3
 #: Pixels per fit (per image with ``per_image=True``) above which the constant-albedo linear
 #: fit is summed (the summed solver); smaller fits build the design matrix, whose program
 #: compiles in about 1 s of CPU less (a command-line fit of a few small images is mostly
-#: compilation) and runs as fast at that size. Measured crossover (2026-12-17, warm
-#: ``fit_lighting``, float32 RGB sphere, 2 cores under load): one image of 64² design 6.4 ms,
-#: summed 5.5 ms; 100² 18.9 / 7.6 ms; 128² 32 / 6.8 ms; 256² 72 / 8.2 ms; per image (one
-#: call) 8 × 64² 36 / 19 ms, 100 × 32² 105 / 33 ms, 100 × 100² 1086 / 104 ms. Was 65 536 while
-#: the summed solver's sandwich over all pixels (at most SANDWICH_PIXELS) was slow.
+#: compilation) and runs as fast at that size (the measured crossover: docs/design/fit.md,
+#: "Thresholds").
 #: Also where the streamed fit's chunk sums go from numpy to a compiled program (``_chunk_sums``).
 SUMMED_PIXELS = 4096
 #: The score outer products of the sandwich covariance are summed over a subsample when a

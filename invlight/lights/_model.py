@@ -36,7 +36,7 @@ def first_order_fit(values, weights, normals, albedo=1.0):
 
     The start of every model's initial guess (:meth:`LightModel.initial`): on one view the
     l = 1 band of an order-2 fit is biased by the unseen hemisphere, an l ≤ 1 fit much less so
-    (the DiLiGenT README of ../shared). A tiny Tikhonov term relative to the Gram matrix's trace
+    (docs/design/fit.md, "Starts"). A tiny Tikhonov term relative to the Gram matrix's trace
     keeps a constant image (no l = 1 signal) solvable.
     """
     values = jnp.asarray(values)
