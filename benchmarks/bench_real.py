@@ -32,21 +32,21 @@
    the judged stage (the adaptive stage alone, seeds 11–15): bear up to 1.058 / 1.060 (seed 12's
    third sum) and 1.051 / 1.050 (seed 14's fifth) ✗; at the 95%-efficiency constants alone bear
    up to 1.078 / 1.095, cat 1.083 / 1.086. Why the rule (the cast shadows and interreflections
-   of the bear, the 9-term truncation on the rim): invlight.fit._robust's docstring.
+   of the bear, the 9-term truncation on the rim): docs/design/fit.md, "Why the last, judged stage".
 
 3. Shared albedo (``--albedo-estimate``): each object's photos together,
    ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional
    --albedo estimate``): direction and intensity errors as in 1. Targets (issue 11): cat < 4.08°,
    reading < 4.50°, none above 10°; ball and bear within 0.5° of their per-photo figures.
    With the specular-highlight cue (``albedo_options={"highlights": "auto"}``, the default;
-   invlight.fit._highlights), last run 2026-12-17 (branch hl, least squares, every 4th photo,
+   invlight.photos._highlights), last run 2026-12-17 (branch hl, least squares, every 4th photo,
    loaded machine), mean / median / max, intensity error: cat 3.31° / 3.35° / 6.34°, 0.069
    (5.98° without the cue; target < 4.08° ✓, none above 10° ✓), reading 1.98° / 2.14° / 3.43°,
    0.099 (round 4's light fit failed, round 3's lights returned; target < 4.50° ✓), ball 0.49° /
    0.51° / 0.84°, 0.0275 (0.79° / 0.0173 without; ✓), bear 2.57° / 2.78° / 3.66°, 0.053
    (3.83–4.78° without; ✗: its per-photo 1.51° + 0.5°); every photo showed a highlight (24, 24,
    24, 19); 251 / 366 / 218 / 262 s. All photos not run. Since then (branch k, 2026-12-17) the
-   number of regions is chosen by the highlights (invlight.fit._albedo, "Choosing the regions"):
+   number of regions is chosen by the highlights (docs/design/photos.md, "Choosing the number of regions"):
    bear 1.36° / 1.24° / 2.33°, 0.0249 (one region's lights, not mapped; ✓), cat unchanged 3.31°
    (eight regions).
    **Every photo** (the issue's measure), through the CLI (``invlight fit images_all/ normals.npy
@@ -61,7 +61,7 @@
    1.81–3.86 / 1.79–3.86, bear 2.36–4.61 / 1.91–4.09 / 1.90–4.08: all ≤ 5× ✓; ball 1.35–2.35 /
    1.15–1.83 / 1.14–1.80: ≤ 2× ✓ robust in all 5, least squares in 4 of 5; seed 13: ball 1.58–2.02
    / 1.27–1.46 / 1.25–1.41, bear 2.65–4.83 / 2.38–4.51 / 2.38–4.51, cat 2.19–4.55 / 2.29–4.39 /
-   2.33–4.38, reading 2.94–4.88 / 2.54–4.34 / 2.58–4.31 (invlight/fit/ALBEDO.md, last section).
+   2.33–4.38, reading 2.94–4.88 / 2.54–4.34 / 2.58–4.31 (docs/design/photos.md, last section).
    Then weighted sums as in 2 fitted with that albedo map known (written to an EXR file and read
    back, as ``--albedo albedo.exr``), against the 9-term floor and against plain least squares
    with the albedo unknown, for least squares, Huber and Cauchy. Targets: ≤ 2× the floor for
@@ -70,7 +70,7 @@
    (0, 0, 1) (highlights out of the map) and its map is reported against albedo.pfm (median
    ratio as the scale; median, 99th percentile, share above 1.2× its mean, pixels without an
    estimate). Last run (2026-12-17, branch alb, the robust median map of
-   invlight.fit._albedo_map; maps from every 8th photo, least squares; seed 12, 5 sums), × the
+   invlight.photos._map; maps from every 8th photo, least squares; seed 12, 5 sums), × the
    floor with the map known, least squares / Huber / Cauchy (albedo unknown, least squares):
    ball 1.94–2.77 / 1.68–2.58 / 1.67–2.57 (2.05–3.68; lights 0.50°, map 1.1% median and 7.6%
    99th percentile off albedo.pfm, none above 1.2× its mean, 1396 rim pixels without an
@@ -79,7 +79,7 @@
    4 of 5 sums (2.0–2.8), the cat in 3 of 5 and the reading figure in all 5. Bear (every 4th
    photo; lights 4.78°, converged; map 4.5% median off albedo.pfm): 2.07–5.66 / 1.80–5.42 /
    1.79–5.42 (2.62–6.23), ✗ in 1 of 5; with ``albedo_options={"regions": 1}`` (lights 1.36°, a
-   one-paint object: invlight/fit/ALBEDO.md) 2.31–4.95 / 1.83–4.39 / 1.82–4.39, all ≤ 5.
+   one-paint object: docs/design/photos.md) 2.31–4.95 / 1.83–4.39 / 1.82–4.39, all ≤ 5.
    Diagnosis (DiLiGenT's calibrated lights, not a result): the ball's map from the calibrated
    lights on the same 12 photos gives 2.04–2.76 / 1.81–2.52 / 1.80–2.49, as the estimate's; on
    all 96 photos (this median then reproduces albedo.pfm: 0.004% median, 1.7% 99th percentile
@@ -98,7 +98,7 @@
    1.8–4.4 / 1.8–4.3 / 1.8–4.2, reading 2.3–5.1 / 1.8–4.0 / 1.8–3.9: the estimate, not the
    fit. The ball's estimate holds wild pixels (0.9% above 1.2× its mean, up to 67×, against
    albedo.pfm's 99th percentile 1.06×) that least squares follows and the robust losses
-   discount; the cat's is off by region (its labels: see invlight.fit._albedo), a misfit spread
+   discount; the cat's is off by region (its labels: see docs/design/photos.md), a misfit spread
    over the object, where the robust losses lose. The photo's departure from albedo × E (RMS,
    relative to the mean) is twice as large on concave parts (divergence of the normals < 0;
    cat 0.19–0.25) and the silhouette (≤ 3 px; 0.18–0.31) as on convex ones (0.12–0.14), yet
@@ -259,7 +259,7 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
 
     normals, images, saturated, directions, intensities = load_object(name, every)
     # DiLiGenT's normals are in the camera frame, +z towards the (orthographic) camera: the view
-    # direction the map's highlight rule needs (invlight.fit._albedo_map).
+    # direction the map's highlight rule needs (invlight.photos._map).
     options = {"segmentation": segmentation, "view": (0.0, 0.0, 1.0)}
     if sample_pixels is not None:
         options["sample_pixels"] = sample_pixels

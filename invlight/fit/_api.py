@@ -56,8 +56,8 @@ def fit_lighting(
     K distant lights and an ambient) and the loss ρ. The model decides how it is solved: the SH
     model is linear (normal equations, or iteratively reweighted least squares for a robust
     loss, Levenberg–Marquardt with the non-negativity prior), the directional model nonlinear
-    in its directions (Levenberg–Marquardt from several starts). The package docstring of
-    :mod:`invlight.fit` says why each solver; the guide (docs/guide/fit.md) shows each option.
+    in its directions (Levenberg–Marquardt from several starts). docs/design/fit.md says why
+    each solver; the guide (docs/guide/fit.md) shows each option.
 
     Parameters
     ----------

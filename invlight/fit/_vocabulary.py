@@ -42,7 +42,7 @@ AMBIENT_MODELS = ("constant", "linear", "none")
 #: and the coefficient along the view axis, 20 for L22; several views around an object give ≈ 1.
 WEAK_VARIANCE_INFLATION = 10.0
 #: Iterative-refinement steps after the normal-equation solve of the design-matrix solver (see
-#: the package docstring). The summed solver (constant albedo) needs none: its sums and solves
+#: docs/design/fit.md). The summed solver (constant albedo) needs none: its sums and solves
 #: are float64.
 REFINEMENT_STEPS = 2
 #: Kept for compatibility (a public name): the condition number above which the float32 summed
