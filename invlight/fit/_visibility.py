@@ -4,13 +4,13 @@ V(x, ω) is 1 where a ray from the surface point x towards the light ω escapes 
 where the mesh blocks it, ray cast along ω itself (a ``visibility`` callable such as
 :class:`invlight.transfer.LightVisibility`). V is piecewise constant in ω, so no gradient solver
 moves a light by its cast shadow: the solve alternates between ray casting V at the current
-directions and a Levenberg–Marquardt re-solve with V fixed (pixels near a shadow edge left out,
-within :data:`BAND_DIRECTIONS` directions of twice the last step), until the shadowed set no
-longer changes or after :data:`SHADOW_ITERATIONS` re-solves. The standard errors hold the
-shadowed set fixed; the ambient is not shadowed; the coefficient file's SH projection is the
-unshadowed light's. The ray casts run in numpy, so this fit is not traceable. Why the outer loop
-and the band, and what they were measured to do: docs/design/fit.md ("Cast shadows of the
-directional model").
+directions and a Levenberg–Marquardt re-solve with V fixed (left out: the pixels whose visibility
+of a light changes within twice the last step of its direction, cast on a cone of
+:data:`BAND_DIRECTIONS` directions), until the shadowed set no longer changes or after
+:data:`SHADOW_ITERATIONS` re-solves. The standard errors hold the shadowed set fixed; the
+ambient is not shadowed; the coefficient file's SH projection is the unshadowed light's. The ray
+casts run in numpy, so this fit is not traceable. Why the outer loop and the band, and what they
+were measured to do: docs/design/fit.md ("Cast shadows of the directional model").
 """
 
 from __future__ import annotations
