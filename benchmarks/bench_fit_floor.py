@@ -125,7 +125,7 @@ def measure(title, images, normals, repeat, **options):
     fit_lighting(images, normals, **options)  # compile
     # The compiled program alone, as fit_lighting calls it (same static configuration): the
     # summed solver's fit_jit_fast, or fit_jit for the design-matrix solver (small per-image fits).
-    import invlight.fit._api as api
+    import invlight.fit._solve as api
 
     captured = {}
     originals = {name: getattr(api, name) for name in ("fit_jit", "fit_jit_fast")}

@@ -10,7 +10,7 @@ the solver: the linear SH fit by normal equations (from float64 sums over the pi
 constant albedo), a robust loss by iteratively reweighted least squares, the non-negativity prior
 and the directional model by Levenberg–Marquardt; gradients flow through all of them (lineax,
 optimistix's implicit adjoint). :func:`fit_stream` fits a stream of chunks with bounded memory.
-Results are plain data (:class:`FitResult`, :class:`LightsResult`: coefficients, sandwich
+Results are plain data (:class:`FitResult`, one type for every model: coefficients, sandwich
 standard errors, conditioning, a status); :func:`format_report` writes them out.
 
 Only albedo × lighting is observable: an albedo known up to scale, or an unknown exposure, scales

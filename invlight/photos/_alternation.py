@@ -39,7 +39,7 @@ class AlbedoResult:
 
     Attributes
     ----------
-    lighting : FitResult or LightsResult
+    lighting : FitResult
         Each image's lighting (a leading N axis, as ``per_image=True`` returns it), fitted with
         the estimated albedo; ``scale_ambiguous`` is True (lights × the albedo's unknown scale).
         Its statistics (``pixels_used``, standard errors) are those of the light step's
