@@ -11,9 +11,23 @@ tests (docs/architecture.md).
 
 from __future__ import annotations
 
-from invlight.lights._directional import AMBIENT_MODELS, AMBIENT_TERMS, LUMINANCE, Directional, ambient_columns, attached_cosines
-from invlight.lights._model import LightModel, first_order_columns, first_order_fit, numpy64
-from invlight.lights._sh import SH
+import lazy_loader
 
-__all__ = ["LightModel", "SH", "Directional", "AMBIENT_MODELS", "AMBIENT_TERMS", "LUMINANCE", "attached_cosines",
-           "ambient_columns", "first_order_columns", "first_order_fit", "numpy64"]
+#: The public surface, one name per line with the module that defines it: ``__all__``, ``dir()``
+#: and the (lazy, PEP 562) attributes all come from this one table.
+EXPORTS = {
+    "LightModel": "_model",
+    "first_order_columns": "_model",
+    "first_order_fit": "_model",
+    "numpy64": "_model",
+    "SH": "_sh",
+    "Directional": "_directional",
+    "AMBIENT_MODELS": "_directional",
+    "AMBIENT_TERMS": "_directional",
+    "LUMINANCE": "_directional",
+    "attached_cosines": "_directional",
+    "ambient_columns": "_directional",
+}
+
+__getattr__, __dir__, __all__ = lazy_loader.attach(
+    __name__, submod_attrs={module: [n for n, m in EXPORTS.items() if m == module] for module in set(EXPORTS.values())})

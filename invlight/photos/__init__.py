@@ -14,7 +14,17 @@ docs/design/photos.md.
 
 from __future__ import annotations
 
-from invlight.photos._alternation import AlbedoResult, estimate_albedo
-from invlight.photos._settings import HIGHLIGHTS, SEGMENTATIONS, AlbedoSettings
+import lazy_loader
 
-__all__ = ["estimate_albedo", "AlbedoSettings", "AlbedoResult", "HIGHLIGHTS", "SEGMENTATIONS"]
+#: The public surface, one name per line with the module that defines it: ``__all__``, ``dir()``
+#: and the (lazy, PEP 562) attributes all come from this one table.
+EXPORTS = {
+    "estimate_albedo": "_alternation",
+    "AlbedoResult": "_alternation",
+    "AlbedoSettings": "_settings",
+    "HIGHLIGHTS": "_settings",
+    "SEGMENTATIONS": "_settings",
+}
+
+__getattr__, __dir__, __all__ = lazy_loader.attach(
+    __name__, submod_attrs={module: [n for n, m in EXPORTS.items() if m == module] for module in set(EXPORTS.values())})
