@@ -101,3 +101,4 @@ nav:
   - Synthetic datasets: data_synth/README.md
   - Benchmarks: benchmarks/README.md
   - Architecture: architecture.md
+  - Migration: migration.md

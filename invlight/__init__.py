@@ -8,8 +8,7 @@ Modules by concept, their public functions re-exported here:
   ``prefiltering`` (``prefilter``, irradiance maps, the brute-force reference, error analysis);
 - colour maths: ``color`` (the sRGB transfer function, tone mapping);
 - files: ``io`` (images EXR/HDR/PFM/PNG/JPEG/TIFF, normal maps, coefficient files, environment
-  maps, meshes, camera files, depth maps, fit datasets); ``images``, ``coeffio`` and ``fitio``
-  are deprecated aliases of it;
+  maps, meshes, camera files, depth maps, fit datasets);
 - cameras: ``cameras`` (``PinholeCamera``: intrinsics, OpenCV extrinsics and distortion);
 - objects: ``geometry`` (look-at cameras, normals by ray casting), ``capture`` (normals of a real
   capture: mesh and cameras, depth maps, a ball), ``transfer`` (cast-shadow transfer vectors),

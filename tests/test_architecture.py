@@ -23,7 +23,7 @@ LAYERS = {
     "errors": 0,
     "sh": 1, "irradiance": 1, "frames": 1, "convert": 1, "color": 1, "envmap": 1,
     "prefiltering": 1, "cameras": 1,
-    "io": 2, "images": 2, "coeffio": 2, "fitio": 2, "interop": 2,
+    "io": 2, "interop": 2,
     "geometry": 3, "render": 3, "sensor": 3, "synth": 3, "fit": 3, "capture": 3, "transfer": 3,
     "viewer": 3,
     "batch": 3,

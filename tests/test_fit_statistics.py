@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import invlight as il
+from invlight.color import srgb_to_linear
 from invlight.fit import fit_lighting, sphere_grid
-from invlight.images import srgb_to_linear
 from invlight.sensor import quantize_codes
 
 from helpers import multiview, render, sphere_view

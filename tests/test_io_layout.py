@@ -1,14 +1,14 @@
-"""The file-I/O package: its aliases, its public names, and its place in the layering.
+"""The file-I/O package: its public names, the names that moved into it, and its layering.
 
-``invlight.images``, ``invlight.coeffio`` and ``invlight.fitio`` are deprecated aliases of
-:mod:`invlight.io` (and :mod:`invlight.color`): every name they offer must be the very object of
-its new home, so that old code gets the same functions, not copies that could drift.
+The alias modules ``invlight.images``, ``invlight.coeffio`` and ``invlight.fitio`` are removed;
+docs/migration.md must give every name they offered a row whose new name is that very object.
 """
 
 from __future__ import annotations
 
 import importlib
 import inspect
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,40 +20,52 @@ import invlight.color
 import invlight.io
 
 PACKAGE = Path(invlight.__file__).parent
+MIGRATION = PACKAGE.parent / "docs" / "migration.md"
 
-ALIASES = {
-    "invlight.images": [
-        "ImageInfo", "IMAGE_SUFFIXES", "read_image", "read_image_with_info", "read_normal_map",
-        "write_image", "write_exr", "write_hdr", "write_pfm", "write_png", "write_preview",
-        "tonemap", "srgb_to_linear", "linear_to_srgb", "TONEMAP_METHODS",
-    ],
-    "invlight.coeffio": [
-        "read_coefficients", "write_coefficients", "coefficients_document", "atomic_write",
-        "load_npy",
-    ],
-    "invlight.fitio": ["FitInputs", "collect_image_paths", "read_fit_inputs", "read_mask", "parse_albedo"],
+#: What the removed alias modules offered (their ``__all__`` and the other names they imported),
+#: each with its new name.
+_IMAGES = ["ImageInfo", "IMAGE_SUFFIXES", "read_image", "read_image_with_info", "read_normal_map", "write_image",
+           "write_exr", "write_hdr", "write_pfm", "write_png", "write_preview"]
+_COLOR = ["tonemap", "srgb_to_linear", "linear_to_srgb", "TONEMAP_METHODS"]
+_COEFFICIENTS = ["read_coefficients", "write_coefficients", "coefficients_document", "atomic_write", "load_npy",
+                 "COEFFICIENT_FORMAT", "COEFFICIENT_FORMAT_VERSION"]
+_FIT_INPUTS = ["FitInputs", "collect_image_paths", "read_fit_inputs", "read_mask", "parse_albedo"]
+REMOVED = {
+    "invlight.images": {**{n: f"invlight.io.{n}" for n in _IMAGES}, **{n: f"invlight.color.{n}" for n in _COLOR}},
+    "invlight.coeffio": {
+        **{n: f"invlight.io.{n}" for n in _COEFFICIENTS},
+        "FORMAT_NAME": "invlight.io.COEFFICIENT_FORMAT",
+        "FORMAT_VERSION": "invlight.io.COEFFICIENT_FORMAT_VERSION",
+    },
+    "invlight.fitio": {n: f"invlight.io.{n}" for n in _FIT_INPUTS},
 }
 
-COLOR_NAMES = {"tonemap", "srgb_to_linear", "linear_to_srgb", "TONEMAP_METHODS"}
+
+def _migration_rows() -> dict[str, tuple[str, str]]:
+    """The ``| `old` | `new` | note |`` rows of docs/migration.md: old name → (new name, note)."""
+    text = MIGRATION.read_text(encoding="utf-8")
+    return {old: (new, note.strip()) for old, new, note in
+            re.findall(r"^\| `([^`]+)` \| `([^`]+)` \|(.*)\|$", text, flags=re.M)}
 
 
-@pytest.mark.parametrize("alias", sorted(ALIASES))
-def test_alias_modules_expose_the_objects_of_the_new_homes(alias):
-    module = importlib.import_module(alias)
-    names = ALIASES[alias]
-    # Everything the alias lists is offered, and nothing the old module listed is lost.
-    assert set(module.__all__) <= set(names)
-    for name in names:
-        home = invlight.color if name in COLOR_NAMES else invlight.io
-        assert getattr(module, name) is getattr(home, name), f"{alias}.{name}"
-    assert "deprecated alias" in module.__doc__.lower()
+def _resolve(dotted: str):
+    module, _, name = dotted.rpartition(".")
+    return getattr(importlib.import_module(module), name)
 
 
-def test_coeffio_alias_keeps_the_format_constants():
-    import invlight.coeffio as coeffio
-
-    assert coeffio.FORMAT_NAME == invlight.io.COEFFICIENT_FORMAT == "invlight-sh"
-    assert coeffio.FORMAT_VERSION == invlight.io.COEFFICIENT_FORMAT_VERSION == 1
+@pytest.mark.parametrize("alias", sorted(REMOVED))
+def test_removed_alias_modules_are_gone_and_each_name_has_a_migration_row(alias):
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(alias)
+    rows = _migration_rows()
+    for name, new in REMOVED[alias].items():
+        old = f"{alias}.{name}"
+        assert rows.get(old, ("",))[0] == new, f"docs/migration.md: no row `{old}` → `{new}`"
+        value, note = _resolve(new), rows[old][1]
+        # The note offers the top-level name exactly when invlight has that very object.
+        short = new.rpartition(".")[2]
+        top = getattr(invlight, short, None) is value
+        assert (f"also `invlight.{short}`" in note) == top, f"docs/migration.md, row `{old}`: note {note!r}"
 
 
 def test_readers_moved_out_of_math_modules_stay_importable_there():
@@ -97,7 +109,7 @@ def test_io_names_exist_and_take_options_keyword_only():
 
 def test_importing_io_loads_no_codec():
     code = (
-        "import sys, invlight.io, invlight.geometry, invlight.images, invlight.coeffio, invlight.fitio; "
+        "import sys, invlight.io, invlight.geometry; "
         "print(sorted(m for m in ('cv2', 'OpenEXR', 'trimesh', 'PIL') if m in sys.modules))"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
