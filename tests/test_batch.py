@@ -330,6 +330,22 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
 
     monkeypatch.setattr(run, "GATHER_SECONDS", 0.2)
 
+    class Clock:  # _completed's time.monotonic and time.sleep: time passes only when it sleeps
+        now = 0.0
+
+        @classmethod
+        def monotonic(cls):
+            return cls.now
+
+        @classmethod
+        def sleep(cls, seconds):
+            cls.now += seconds
+
+    # A clock of the test's own, so that the batches' times are those _completed decided on: on
+    # the wall clock, a pause of this thread between a yield and its reading of the clock could
+    # shorten an interval by a hair, and a loaded machine would fail the test.
+    monkeypatch.setattr(run, "time", Clock)
+
     class Running:  # as_completed's calls in _completed: a task finishes before every poll
         def __init__(self, tasks):
             self.pending, self.polls = list(range(tasks)), 0
@@ -347,7 +363,7 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
     running = Running(10)
     batches = []
     for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
-        batches.append((time.monotonic(), running.count(), batch_))
+        batches.append((Clock.now, running.count(), batch_))
     assert sorted(f for _, _, b in batches for f in b) == list(range(10))
     assert batches[0][2] == [0] and running.polls >= 10
     queued = [when for when, pending, _ in batches if pending > 2]
@@ -357,20 +373,29 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
 
 def test_a_finished_task_wakes_the_batch_at_once(client, monkeypatch):
     """Between batches, _completed sleeps until one of distributed's own as_completed futures
-    finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, a task
-    finishing 0.3 s in is yielded within a second of the call, and so is the next one."""
+    finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, the tasks
+    finishing 0.3 s and 0.6 s in are each yielded after they finished (their futures done) and
+    well before the poll would have ended (a poll yields the first 19.7 s after it finished)."""
     import invlight.batch._run as run
     from dask.distributed import as_completed
 
+    def finish_after(delay):  # the time the task ended, on the machine-wide monotonic clock
+        time.sleep(delay)
+        return time.monotonic()
+
     monkeypatch.setattr(run, "POLL_SECONDS", 20.0)
-    futures = [client.submit(time.sleep, delay, pure=False) for delay in (0.3, 0.6)]
+    futures = [client.submit(finish_after, delay, pure=False) for delay in (0.3, 0.6)]
     running = as_completed(futures, loop=client.loop)
-    start = time.monotonic()
     seen = []
     for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
-        seen.append((time.monotonic() - start, len(batch_)))
-    assert sum(n for _, n in seen) == 2 and seen[-1][0] < 1.5, seen
-    assert seen[0][0] >= 0.25, seen  # it did wait for the task
+        seen.append((time.monotonic(), [future.done() for future in batch_], batch_))
+    assert sorted(future.key for _, _, b in seen for future in b) == sorted(f.key for f in futures), seen
+    for yielded, done, batch_ in seen:
+        assert all(done), seen  # it did wait for the tasks
+        # Half the poll: a bound no load on the machine reaches (the tasks take 0.6 s), which a
+        # batch woken by the poll instead of the task exceeds.
+        late = yielded - max(future.result() for future in batch_)
+        assert 0 <= late < 10, f"a batch of {len(batch_)} yielded {late:.2f} s after its last task ended"
 
 
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
@@ -633,7 +658,9 @@ def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_
         cluster.close()
     assert [r["status"] for r in result.records] == ["failed", "failed"]
     assert all(r["error"] == "no Dask worker for 1.5 s: the cluster lost its workers" for r in result.records)
-    assert 1.5 <= waited < 10, waited
+    # Not before the timeout; after it, within a bound no load reaches (the batch has nothing else
+    # to do) and that a batch waiting its default 60 s instead, or as Dask does for ever, exceeds.
+    assert 1.5 <= waited < 30, waited
     assert_clean(tmp_path / "out", [])
 
 
@@ -642,14 +669,14 @@ def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path
     Dask's lost-worker-timeout (what an item that kills workers again and again did to every
     nanny in CI), and a closed nanny stays closed: the cluster has no worker, for good. Here the
     timeout is 0 s and the only worker is killed, so its nanny is closed at once; then a batch
-    starts the worker again from the cluster's spec and both items end ok, well before the
-    no-worker timeout (which would fail them)."""
+    starts the worker again from the cluster's spec and both items end ok, before the no-worker
+    timeout (which would fail them; 60 s, as by default, a bound far above a worker's start)."""
     import dask
     from dask.distributed import Client, LocalCluster
 
     import invlight.batch._run as run
 
-    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 30.0)
+    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 60.0)
     folder, _ = data
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.CRITICAL)
@@ -658,20 +685,18 @@ def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path
             (name,), (pid,) = list(cluster.workers), session.run(os.getpid).values()
             with dask.config.set({"distributed.deploy.lost-worker-timeout": "0s"}):
                 os.kill(pid, signal.SIGKILL)
-                deadline = time.monotonic() + 20
+                deadline = time.monotonic() + 60  # a bound for a loaded machine: the loop ends when they close
                 while (cluster.workers or session.nthreads()) and time.monotonic() < deadline:
                     time.sleep(0.1)
                 assert not cluster.workers and not session.nthreads(), "the cluster kept its nanny"
                 time.sleep(1.0)
                 assert not cluster.workers and not session.nthreads(), "the nanny came back by itself"
-            start = time.perf_counter()
             result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
-            waited = time.perf_counter() - start
             assert list(cluster.workers) == [name] and len(session.nthreads()) == 1
     finally:
         cluster.close()
+    # ok, not "no Dask worker for 60 s": the worker came back before the timeout.
     assert [r["status"] for r in result.records] == ["ok", "ok"], result.failed
-    assert waited < 30, waited
     assert_clean(tmp_path / "out", ["a", "b"])
 
 
@@ -726,6 +751,8 @@ def test_batch_prefilter_equals_prefilter(client, tmp_path):
 
 def test_unreachable_scheduler_is_one_line_and_exit_1_within_the_timeout(data, tmp_path):
     """Nothing listens on the port: the connection is refused until --connect-timeout (2 s)."""
+    import dask.distributed  # noqa: F401  (imported before the clock starts: 3-4 s cold on 2 loaded cores)
+
     folder, _ = data
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -735,6 +762,8 @@ def test_unreachable_scheduler_is_one_line_and_exit_1_within_the_timeout(data, t
     started = time.perf_counter()
     with pytest.raises(InvlightError, match=rf"scheduler tcp://127.0.0.1:{port}: no Dask scheduler reachable within 2 s"):
         batch.fit_batch(manifest, tmp_path / "out", scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=2)
+    # The call takes 2.0 s once distributed is imported (measured on 2 loaded cores): a bound with
+    # 5 s to spare, which a batch waiting invlight's default 10 s (or Dask's 30 s) instead exceeds.
     assert time.perf_counter() - started < 2 + 5
     assert not (tmp_path / "out").exists()
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
