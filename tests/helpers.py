@@ -7,14 +7,17 @@ normals from their closed form, central differences.
 
 from __future__ import annotations
 
+import ast
 import math
+import re
 
 import numpy as np
 
 import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors"]
+           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras",
+           "render_capture", "unit_vectors", "shared_data_references"]
 
 
 def eq3_basis(d):
@@ -165,3 +168,37 @@ def render_capture(folder, mesh, views, truth, *, shadow_samples=None):
             transfer = pixel_transfer(mesh, render_normals(mesh, camera), samples=shadow_samples)
         image = np.einsum("...k,kc->...c", transfer, np.asarray(truth, np.float64)) / math.pi
         write_image(folder / name, np.where(valid[..., None], image, 0.0).astype(np.float32))
+
+
+#: A path literal into the shared data: ``../shared``, ``…/shared/data…`` (no spaces: not a message).
+_SHARED_LITERAL = re.compile(r"\S*(\.\./shared|/shared/data)\S*")
+#: What tests/conftest.py calls the shared data; only it and its fixtures may name these.
+_SHARED_NAMES = {"shared_data_path", "SHARED_DATA", "INVLIGHT_SHARED_DATA"}
+
+
+def shared_data_references(source: str) -> list[tuple[int, str]]:
+    """(line, what) of each place where Python ``source`` reaches ../shared/data by itself
+    rather than through the ``shared_data`` fixtures: ``… / "shared"``, ``"shared"`` given to
+    ``Path``/``os.path.join``/``joinpath``, a path literal into it, conftest's names for it, or
+    ``request.getfixturevalue("shared_data…")`` (a dependency the marker check cannot see)."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div):
+            if any(isinstance(side, ast.Constant) and side.value == "shared" for side in (node.left, node.right)):
+                found.append((node.lineno, '/ "shared"'))
+        elif isinstance(node, ast.Call):
+            function = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+            constants = [a.value for a in node.args if isinstance(a, ast.Constant) and isinstance(a.value, str)]
+            if function in {"Path", "PurePath", "join", "joinpath"} and "shared" in constants:
+                found.append((node.lineno, f'{function}(…, "shared", …)'))
+            if function == "getfixturevalue" and any(c.startswith("shared_data") for c in constants):
+                found.append((node.lineno, f"getfixturevalue({constants[0]!r})"))
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            if _SHARED_LITERAL.fullmatch(node.value) or node.value in _SHARED_NAMES:
+                found.append((node.lineno, repr(node.value)))
+        elif isinstance(node, (ast.Name, ast.Attribute, ast.alias)):
+            name = {ast.Name: "id", ast.Attribute: "attr", ast.alias: "name"}[type(node)]
+            name = getattr(node, name)
+            if name in _SHARED_NAMES:
+                found.append((node.lineno, name))
+    return sorted(set(found))

@@ -432,6 +432,7 @@ def test_supersampled_resampling_averages_a_checkerboard():
 # --- reading ------------------------------------------------------------------------------------
 
 
+@pytest.mark.shared_data
 def test_read_envmap_detects_real_formats(shared_data):
     envmaps = shared_data / "envmaps"
     image, format = em.read_envmap(envmaps / "StageEnvLatLong.exr")

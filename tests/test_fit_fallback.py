@@ -10,7 +10,6 @@ verdict and the statistics.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +17,6 @@ import pytest
 from invlight.fit import FALLBACKS, fit_lighting
 from invlight.irradiance import shade
 
-READING = Path(__file__).resolve().parents[2] / "shared" / "data" / "diligent" / "reading"
 
 
 def outlier_image(size=24, seed=3):
@@ -53,12 +51,15 @@ def test_a_robust_fit_out_of_steps_falls_back_to_least_squares():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not READING.is_dir(), reason=f"the DiLiGenT reading figure is not at {READING}")
-def test_the_reading_figure_cauchy_fit_no_longer_fails():
+@pytest.mark.shared_data
+def test_the_reading_figure_cauchy_fit_no_longer_fails(shared_data):
     from invlight.io import read_image
 
-    normals = np.load(READING / "normals.npy")
-    image = read_image(READING / "images" / "052.png", colorspace="linear")
+    reading = shared_data / "diligent" / "reading"
+    if not reading.is_dir():
+        pytest.skip(f"the DiLiGenT reading figure is not at {reading}")
+    normals = np.load(reading / "normals.npy")
+    image = read_image(reading / "images" / "052.png", colorspace="linear")
     result = fit_lighting(image, normals, saturated=np.any(image >= 1.0, axis=-1), robust="cauchy",
                           albedo_known=False)
     assert bool(result.success), result.message

@@ -64,6 +64,7 @@ def test_bundled_map_rendered_by_brute_force_is_recovered():
     assert errors["prefiltered_vs_exact"] < 0.03, errors
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["grace_latlong.exr", "StageEnvLatLong.exr"])
 def test_shared_maps_rendered_by_brute_force_are_recovered(shared_data, name):

@@ -282,15 +282,14 @@ def _run_worker(cases: list[dict], folder: Path, *, timeout: float = CASE_TIMEOU
 
 
 @pytest.fixture(scope="module")
-def fuzz_results(tmp_path_factory, request):
+def fuzz_results(tmp_path_factory, shared_data_if_present):
     folder = tmp_path_factory.mktemp("fuzz")
     seeds = _seeds(folder / "seeds")
     (folder / "cases").mkdir()
     cases = _make_cases(folder / "cases", seeds, CASES, SEED)
-    try:  # OpenEXR's damaged corpus runs in the same worker (one start, one JAX import)
-        damaged = sorted((request.getfixturevalue("shared_data") / "damaged").iterdir())
-    except pytest.skip.Exception:
-        damaged = []
+    # OpenEXR's damaged corpus runs in the same worker (one start, one JAX import), when present:
+    # so every test of these results reads ../shared/data, and carries its marker.
+    damaged = sorted((shared_data_if_present / "damaged").iterdir()) if shared_data_if_present else []
     cases += [{"case": len(cases) + index, "format": "exr", "path": str(path),
                "mutation": "damaged corpus"} for index, path in enumerate(damaged)]
     start = time.perf_counter()
@@ -316,6 +315,7 @@ FORMATS = ["exr", "hdr", "pfm", "png", "jpeg", "tiff", "normals-npy", "normals-e
            "opencv-json", "opencv-npz"]
 
 
+@pytest.mark.shared_data  # fuzz_results adds the damaged corpus when it is there
 @pytest.mark.parametrize("format_name", FORMATS)
 def test_fuzzed_files_read_or_raise_invlight_error(fuzz_results, format_name):
     cases, results, summary = fuzz_results

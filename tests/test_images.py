@@ -434,6 +434,7 @@ def test_hdr_known_pixels_both_conventions(tmp_path, rle):
     assert np.all(radiance[0, 2] == 0)  # e = 0 is black in both
 
 
+@pytest.mark.shared_data
 def test_hdr_real_file_against_slow_decoder(shared_data):
     path = shared_data / "envmaps" / "grace.hdr"  # 256×128, stb_image_write RLE
     rgbe = rgbe_parse(path.read_bytes())
@@ -553,6 +554,7 @@ def test_pfm_broken_files(tmp_path):
 # Real maps in ../shared/data
 
 
+@pytest.mark.shared_data
 def test_real_exr_maps(shared_data):
     envmaps = shared_data / "envmaps"
     image, info = read_image_with_info(envmaps / "StageEnvLatLong.exr")
@@ -572,6 +574,7 @@ def test_real_exr_maps(shared_data):
     assert image.shape == (512, 1024, 3) and 0 < image.min() and image.max() < 100
 
 
+@pytest.mark.shared_data
 def test_real_hdr_maps(shared_data):
     expected = {
         "probes/grace_probe.hdr": (1000, 1000),
@@ -628,6 +631,7 @@ def test_truncated_files(tmp_path, fraction):
             read_image(cut)
 
 
+@pytest.mark.shared_data
 def test_truncated_real_files(tmp_path, shared_data):
     source = (shared_data / "envmaps" / "grace_cross.exr").read_bytes()
     (tmp_path / "cross.exr").write_bytes(source[: len(source) // 2])
@@ -682,6 +686,7 @@ def test_tonemap_known_values():
         tonemap(x, method="drago")
 
 
+@pytest.mark.shared_data
 def test_write_preview(tmp_path, shared_data):
     image = read_image(shared_data / "envmaps" / "grace.hdr")
     write_preview(tmp_path / "p.png", image, exposure=-2.0)

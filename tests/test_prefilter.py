@@ -335,6 +335,7 @@ def grace(shared_data):
     return image
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 def test_grace_cathedral_reproduces_the_papers_coefficients(grace):
     coeffs = np.asarray(pf.prefilter(grace / 32, format="angular", frame="rh01"), np.float64)
@@ -343,6 +344,7 @@ def test_grace_cathedral_reproduces_the_papers_coefficients(grace):
     assert np.max(np.abs(relative)) < 0.01
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 def test_grace_probe_and_vertical_cross_agree_up_to_exposure(grace, shared_data):
     cross, format = em.read_envmap(shared_data / "envmaps" / "grace_cross.exr")
@@ -355,6 +357,7 @@ def test_grace_probe_and_vertical_cross_agree_up_to_exposure(grace, shared_data)
     assert np.max(np.abs(scale * crossed - probe) / probe[0]) < 0.005
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 def test_grace_probe_and_pbrt_latlong_agree_after_the_mirror(grace, shared_data):
     image, format = em.read_envmap(shared_data / "envmaps" / "grace_latlong.exr")
@@ -369,6 +372,7 @@ def test_grace_probe_and_pbrt_latlong_agree_after_the_mirror(grace, shared_data)
     assert np.max(np.abs(scale * unmirrored - probe) / probe[0]) > 0.1
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 def test_stage_latlong_and_cube_give_the_same_coefficients(shared_data):
     envmaps = shared_data / "envmaps"
@@ -383,6 +387,7 @@ def test_stage_latlong_and_cube_give_the_same_coefficients(shared_data):
     assert np.max(np.abs(b[0] / a[0] - 1)) < 1e-3  # SOURCES.md: L00 agree to 0.1 %
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "name,format,average",
