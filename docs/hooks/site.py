@@ -33,7 +33,9 @@ REPOSITORY_PAGES = {
     "index.md": "README.md",
     "data_synth/README.md": "data_synth/README.md",
     "benchmarks/README.md": "benchmarks/README.md",
-    **{f"notebooks/{path.name}": f"notebooks/{path.name}" for path in sorted((ROOT / "notebooks").glob("*.ipynb"))},
+    # not what `jupyter nbconvert` writes beside a notebook (x.nbconvert.ipynb, git-ignored)
+    **{f"notebooks/{path.name}": f"notebooks/{path.name}" for path in sorted((ROOT / "notebooks").glob("*.ipynb"))
+       if not path.name.endswith(".nbconvert.ipynb")},
 }
 
 # A Markdown link or image target: ](target) or ](target "title").
