@@ -5,12 +5,14 @@ outputs, both in the committed notebook (so that it reads on a code-hosting site
 documentation site) and when it is run again (nbclient, the inline backend). Re-executing the
 notebooks after an edit, outputs kept:
 ``jupyter nbconvert --to notebook --execute --inplace --ExecutePreprocessor.record_timing=False
-notebooks/*.ipynb``.
+notebooks/*.ipynb``. The notebooks tested are those git tracks, not what ``jupyter nbconvert``
+writes beside them without --inplace (git-ignored).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -176,8 +178,8 @@ def test_real_photos_notebook_without_diligent_says_so_and_fits_a_stand_in(tmp_p
     assert "all converged: True" in text and "cauchy : success True" in text
 
 
-#: The PNG of a 1 × 1 white pixel: a figure output, so that nbconvert's markdown writes x_files/.
-PIXEL = ("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAAAAAA6fptVAAAACklEQVR4nGP4DwABAQEAWk1v8QAAAABJRU5ErkJggg==")
+#: A 1 × 1 PNG: a figure output, so that nbconvert's markdown export writes x_files/.
+PIXEL = "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAAAAAA6fptVAAAACklEQVR4nGP4DwABAQEAWk1v8QAAAABJRU5ErkJggg=="
 
 
 @pytest.mark.slow
@@ -200,8 +202,10 @@ def test_what_nbconvert_writes_beside_a_notebook_is_git_ignored_and_not_tested(t
                       nbformat.v4.new_code_cell("print(1 + 1)", execution_count=1, outputs=[figure])]
     nbformat.write(notebook, notebooks / "tiny.ipynb")
 
-    def git(*arguments):
-        return subprocess.run(["git", *arguments], cwd=repository, capture_output=True, text=True, check=True).stdout
+    def git(*arguments):  # this .gitignore alone: no user's or system's ignore rules
+        return subprocess.run(["git", "-c", "core.excludesFile=", *arguments], cwd=repository, capture_output=True,
+                              text=True, check=True, env=dict(os.environ, GIT_CONFIG_NOSYSTEM="1",
+                                                              GIT_CONFIG_GLOBAL=os.devnull)).stdout
 
     git("init", "-q")
     git("add", ".gitignore", "notebooks/tiny.ipynb")

@@ -34,6 +34,8 @@ def _scanner_lines() -> set[int]:
 def test_no_test_reaches_the_shared_data_by_itself():
     found = {}
     for path in sorted(TESTS.rglob("*.py")):
+        if "node_modules" in path.parts:  # tests/node's npm packages (node-gyp has Python files)
+            continue
         # conftest.py is the one place that says where the shared data is; this file plants the
         # patterns and points planted runs at a folder of its own.
         if path.name == "conftest.py" or path == Path(__file__).resolve():
