@@ -118,7 +118,8 @@ def test_an_unmarked_test_of_the_shared_data_fails(pytester, monkeypatch, tmp_pa
     result = _run_planted(pytester, monkeypatch, tmp_path)  # the data is "present": an empty folder
     result.assert_outcomes(passed=3, errors=3)
     for name in ("test_unmarked", "test_unmarked_through_a_fixture", "test_unmarked_if_present"):
-        result.stdout.fnmatch_lines([f"test_planted.py::{name} reads ../shared/data *has no @pytest.mark.shared_data marker"])
+        result.stdout.fnmatch_lines([f"test_planted.py::{name} reads ../shared/data *"
+                                     "has no @pytest.mark.shared_data marker"])
 
 
 def test_an_unmarked_test_fails_also_where_the_shared_data_is_absent(pytester, monkeypatch, tmp_path):
