@@ -101,6 +101,7 @@ nav:
   - Synthetic datasets: data_synth/README.md
   - Benchmarks: benchmarks/README.md
   - Architecture: architecture.md
+  - Migration: migration.md
   - Design notes:
       - The fit: design/fit.md
       - Real-photo estimation: design/photos.md

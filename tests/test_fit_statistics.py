@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import invlight as il
+from invlight.color import srgb_to_linear
 from invlight.fit import fit_lighting, sphere_grid
-from invlight.images import srgb_to_linear
 from invlight.sensor import quantize_codes
 
 from helpers import multiview, render, sphere_view
@@ -64,6 +64,7 @@ def test_bundled_map_rendered_by_brute_force_is_recovered():
     assert errors["prefiltered_vs_exact"] < 0.03, errors
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["grace_latlong.exr", "StageEnvLatLong.exr"])
 def test_shared_maps_rendered_by_brute_force_are_recovered(shared_data, name):
