@@ -440,8 +440,9 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     assert [r["status"] for r in records] == ["ok"] * 3 and reads == ["normals.npy"]
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items[:3]]
     assert reads == ["normals.npy"] * 4  # outside a task: each item reads it
-    for one, other in zip(records, alone):  # stacked in the task (float32 rounding apart)
-        np.testing.assert_allclose(one["coefficients"], other["coefficients"], rtol=1e-6, atol=1e-6)
+    for one, other in zip(records, alone):  # stacked in the task: float32 rounding apart (1.05e-6 seen), as
+        # the stacking test's rtol 1e-5; another map would differ by orders of magnitude more
+        np.testing.assert_allclose(one["coefficients"], other["coefficients"], rtol=1e-5, atol=1e-5)
 
     def rewrite_then_fit(item, outdir):
         record = batch.fit_item(item, outdir)
