@@ -4,9 +4,9 @@
 each item reads its image and the normal map, fits, and writes its coefficient file
 (the loop: :func:`invlight.batch.fit_item`, item by item, as a user's own loop would). What
 differs is the batch's own: the items of one Dask task read the normal map they share once
-(:func:`invlight.batch._items.task_normal_map`, ~1 ms of a ~10 ms item here), and its fits
+(:func:`invlight.batch.task_normal_map`, ~1 ms of a ~10 ms item here), and its fits
 that share the map, the image size and options go through one ``fit_lighting(...,
-per_image=True)`` call 8 at a time (:mod:`invlight.batch._tasks`; the loop fits one image a
+per_image=True)`` call 8 at a time (:func:`invlight.batch.run_items`; the loop fits one image a
 call). Both sides are timed warm (the loop after one item has compiled the fit; the cluster
 after each worker has run a one-item task, which compiles the stacked program), so the ratio
 is the batch's speed-up, not start-up or compilation: the compilations during the timed
@@ -97,8 +97,8 @@ set in each worker before its first computation; its environment variable was no
 XLA's work moves from its thread into the task thread, the sum unchanged (120 items, 3 runs
 against 1, load 5); ``intra_op_parallelism_threads`` is no XLA flag (with ``--`` XLA stops
 on it as unknown, without, it is ignored). Changed: the records of finished tasks are gathered together, 0.25 s after the last
-gather, while tasks are queued (``invlight.batch._run.GATHER_SECONDS``; the first and the last
-at once), and tasks run up to 16 items (12 for 200 items: 24 tasks instead of 31). 200 items,
+gather, while tasks are queued (``invlight.batch.BatchTimings.gather_seconds``; the first and the
+last at once), and tasks run up to 16 items (12 for 200 items: 24 tasks instead of 31). 200 items,
 the schedule before and after alternated on one cluster, medians of 4, CPU per item:
 at load 7 (11:55) event loops 4.05 → 3.10 ms (calling process 2.20 → 1.65), all processes
 30.0 → 28.8 ms; at load 6.5 (12:07, with the first records at once) event loops 5.55 →
@@ -186,7 +186,7 @@ def make_dataset(folder: Path, count: int) -> list[dict]:
 
 def main(count: int = 200, *, pin_cores: bool = True, items_per_task=None, repeats: int = 9) -> None:
     from invlight import batch
-    from invlight.batch._tasks import STACK_SIZE
+    from invlight.batch import STACK_SIZE
 
     folder = Path(tempfile.mkdtemp(prefix="bench_batch_"))
     try:

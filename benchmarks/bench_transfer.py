@@ -54,15 +54,15 @@ def _floor(intersector, origins, normals, samples: int, chunk_rays: int, seed: i
 
 def _floor_same_rays(intersector, origins, normals, samples: int, chunk_rays: int, seed: int = 0) -> float:
     """Seconds in intersects_any alone on exactly the rays transfer_vectors casts."""
-    from invlight.transfer import _block_rays, _tangent_frames
+    from invlight.transfer import block_rays, tangent_frames
 
     shifts = np.random.default_rng(seed).random((len(origins), 2))
-    tangents, bitangents = _tangent_frames(normals)
+    tangents, bitangents = tangent_frames(normals)
     per_block = max(1, chunk_rays // samples)
     total = 0.0
     for start in range(0, len(origins), per_block):
         part = slice(start, start + per_block)
-        ray_origins, directions = _block_rays(origins[part], normals[part], tangents[part], bitangents[part],
+        ray_origins, directions = block_rays(origins[part], normals[part], tangents[part], bitangents[part],
                                               shifts[part], 0, samples, samples)
         ray_origins, directions = ray_origins.reshape(-1, 3), directions.reshape(-1, 3)
         begin = time.perf_counter()

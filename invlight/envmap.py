@@ -86,7 +86,6 @@ __all__ = [
     "direction_to_pixel",
     "detect_format",
     "resample",
-    "read_envmap",
 ]
 
 #: Format name → one-line description (the values accepted by every ``format=`` argument).
@@ -835,13 +834,3 @@ class EnvironmentMap(NamedTuple):
 
     image: np.ndarray
     format: str
-
-
-def __getattr__(name: str):
-    # Compatibility alias (PEP 562): reading a map is file I/O and lives in invlight.io, a layer
-    # above this module; ``invlight.envmap.read_envmap`` still works, imported on first use.
-    if name == "read_envmap":
-        from invlight.io import read_envmap
-
-        return read_envmap
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

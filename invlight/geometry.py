@@ -38,6 +38,9 @@ __all__ = [
     "camera_from_dict",
     "sphere_normals",
     "render_normals",
+    "ray_intersector",
+    "ChunkedIntersector",
+    "ENGINES",
     "primitive",
     "PRIMITIVES",
     "load_mesh",
@@ -308,8 +311,9 @@ def sphere_normals(camera: Camera, *, center=(0.0, 0.0, 0.0), radius: float = 1.
 ENGINES = ("auto", "embree", "triangle")
 
 
-class _ChunkedIntersector:
-    """trimesh's pure-numpy intersector, fed a bounded number of rays per call.
+class ChunkedIntersector:
+    """trimesh's pure-numpy intersector, fed at most :attr:`RAYS_PER_CALL` rays per call (what
+    :func:`ray_intersector` returns for ``engine="triangle"``).
 
     ``ray_triangle`` builds arrays of (ray, candidate triangle) pairs for all rays at once: a
     few hundred thousand rays against a mesh of thousands of faces take gigabytes (a 24 GB
@@ -368,7 +372,7 @@ def ray_intersector(mesh, engine: str):
         return own if isinstance(own, RayMeshIntersector) else RayMeshIntersector(mesh)
     from trimesh.ray.ray_triangle import RayMeshIntersector
 
-    return _ChunkedIntersector(RayMeshIntersector(mesh))
+    return ChunkedIntersector(RayMeshIntersector(mesh))
 
 
 def check_mesh(mesh, name: str = "mesh"):

@@ -80,6 +80,8 @@ __all__ = [
     "light_visibility",
     "LightVisibility",
     "DEFAULT_CHUNK_RAYS",
+    "tangent_frames",
+    "block_rays",
 ]
 
 #: Rays handed to the ray engine per call (and held in memory at once).
@@ -127,10 +129,21 @@ def _points_and_normals(points, normals):
     return points, normals / length[:, None]
 
 
-def _tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit tangents t, b with (t, b, n) right-handed orthonormal; no branch on n's direction.
 
-    Duff et al., "Building an orthonormal basis, revisited" (JCGT 2017).
+    Duff et al., "Building an orthonormal basis, revisited" (JCGT 2017). The frames the
+    transfer vectors' hemisphere samples are drawn in (public for benchmarks/bench_transfer.py,
+    which times the ray engine on exactly these rays).
+
+    Parameters
+    ----------
+    normals : (P, 3) float
+        Unit normals.
+
+    Returns
+    -------
+    tangent, bitangent : (P, 3) float
     """
     x, y, z = normals[:, 0], normals[:, 1], normals[:, 2]
     sign = np.where(z >= 0, 1.0, -1.0)
@@ -204,12 +217,25 @@ def _blocked_basis(directions: np.ndarray, order: int) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros((0, num_coefficients(order)))
 
 
-def _block_rays(origins, normals, tangents, bitangents, shifts, first, count, samples):
+def block_rays(origins, normals, tangents, bitangents, shifts, first, count, samples):
     """Origins and directions, (P', count, 3) float32, of samples first … first + count − 1.
 
     Sample i of a point with shifts (s, t): u = (i + s)/N, azimuth 2π (i g + t). The azimuth
     is split into the per-sample 2π i g (a table) and the per-point 2π t (a rotation of the
-    point's tangent frame), so no trigonometry runs per ray.
+    point's tangent frame), so no trigonometry runs per ray. The rays :func:`transfer_vectors`
+    casts for a block of points.
+
+    Parameters
+    ----------
+    origins, normals, tangents, bitangents : (P', 3) float
+        The points (already offset along their normals), their normals and
+        :func:`tangent_frames`.
+    shifts : (P', 2) float
+        Each point's lattice shifts (s, t) in [0, 1).
+    first, count : int
+        The samples taken: first … first + count − 1.
+    samples : int
+        N, the number of samples per point.
     """
     index = np.arange(first, first + count, dtype=np.float64)
     angle = (2.0 * math.pi) * np.mod(index * _GOLDEN, 1.0)
@@ -310,7 +336,7 @@ def transfer_vectors(mesh, points, normals, *, order: int = 2, samples: int = 25
     shifts = np.random.default_rng(seed).random((count, 2))
     epsilon = float(offset) * float(mesh.scale)
     origins = points + epsilon * (normals if face_normals is None else face_normals)
-    tangents, bitangents = _tangent_frames(normals)
+    tangents, bitangents = tangent_frames(normals)
     # Â_l Y_lm(n) through the batched jitted basis (a fixed shape: no compilation per P).
     base = _blocked_basis(normals.astype(np.float32), order) * clamped_cosine_coefficients(
         order, per_coefficient=True) if count else np.zeros((0, num_coefficients(order)))
@@ -327,7 +353,7 @@ def transfer_vectors(mesh, points, normals, *, order: int = 2, samples: int = 25
         part = slice(start, stop)
         for first in range(0, samples, sample_block):
             number = min(sample_block, samples - first)
-            ray_origins, directions = _block_rays(origins[part], normals[part], tangents[part],
+            ray_origins, directions = block_rays(origins[part], normals[part], tangents[part],
                                                   bitangents[part], shifts[part], first, number, samples)
             cast = None
             if face_normals is not None:
@@ -661,7 +687,7 @@ class LightVisibility:
         cos_theta = 1.0 - (1.0 - math.cos(math.radians(self.penumbra_degrees))) * index / rays
         sin_theta = np.sqrt(np.maximum(1.0 - cos_theta**2, 0.0))
         azimuth = (2.0 * math.pi * _GOLDEN) * np.arange(rays)
-        tangent, bitangent = _tangent_frames(directions)
+        tangent, bitangent = tangent_frames(directions)
         cone = (cos_theta[None, :, None] * directions[:, None, :]
                 + (sin_theta * np.cos(azimuth))[None, :, None] * tangent[:, None, :]
                 + (sin_theta * np.sin(azimuth))[None, :, None] * bitangent[:, None, :])

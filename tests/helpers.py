@@ -7,14 +7,18 @@ normals from their closed form, central differences.
 
 from __future__ import annotations
 
+import ast
+import importlib
 import math
+from pathlib import Path
 
 import numpy as np
 
 import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors"]
+           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors",
+           "stub_exports"]
 
 
 def eq3_basis(d):
@@ -165,3 +169,18 @@ def render_capture(folder, mesh, views, truth, *, shadow_samples=None):
             transfer = pixel_transfer(mesh, render_normals(mesh, camera), samples=shadow_samples)
         image = np.einsum("...k,kc->...c", transfer, np.asarray(truth, np.float64)) / math.pi
         write_image(folder / name, np.where(valid[..., None], image, 0.0).astype(np.float32))
+
+
+def stub_exports(package: str) -> dict:
+    """Name → submodule of every ``from .submodule import name`` in ``package``'s
+    ``__init__.pyi``, read with ``ast`` as ``lazy_loader.attach_stub`` reads it: the package's
+    export list."""
+    stub = Path(importlib.import_module(package).__file__).with_suffix(".pyi")
+    names = {}
+    for node in ast.parse(stub.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.ImportFrom):
+            assert node.level == 1, f"{stub}:{node.lineno}: a stub imports from its own package only"
+            # lazy_loader loads `name` and ignores an alias; type checkers export the alias
+            assert all(alias.asname in (None, alias.name) for alias in node.names), f"{stub}:{node.lineno}: X as Y"
+            names.update({alias.name: node.module for alias in node.names})
+    return names

@@ -321,16 +321,14 @@ def test_task_sizes_shrink_at_the_end_only():
     assert batch.task_sizes(1000, 16, 2, 8) == [16] * 61 + [8] * 3
 
 
-def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeypatch):
+def test_finished_tasks_are_gathered_together_while_the_workers_are_busy():
     """The first finished task is yielded at once; then, while more tasks are pending than the
-    cluster has threads, those finished are yielded together GATHER_SECONDS after the last batch
+    cluster has threads, those finished are yielded together gather_seconds after the last batch
     (one gather, a round trip through the scheduler to the workers, for all of them); with no
     more queued, at once. Every future is yielded once."""
-    import invlight.batch._run as run
+    timings = batch.BatchTimings(gather_seconds=0.2)
 
-    monkeypatch.setattr(run, "GATHER_SECONDS", 0.2)
-
-    class Running:  # as_completed's calls in _completed: a task finishes before every poll
+    class Running:  # as_completed's calls in completed_batches: a task finishes before every poll
         def __init__(self, tasks):
             self.pending, self.polls = list(range(tasks)), 0
 
@@ -346,7 +344,7 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
 
     running = Running(10)
     batches = []
-    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
+    for batch_ in batch.completed_batches(running, session=object(), threads=2, timings=timings):  # not local
         batches.append((time.monotonic(), running.count(), batch_))
     assert sorted(f for _, _, b in batches for f in b) == list(range(10))
     assert batches[0][2] == [0] and running.polls >= 10
@@ -355,19 +353,18 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
     assert all(len(b) == 1 for _, pending, b in batches[-2:]), batches  # the last ones, one by one
 
 
-def test_a_finished_task_wakes_the_batch_at_once(client, monkeypatch):
-    """Between batches, _completed sleeps until one of distributed's own as_completed futures
-    finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, a task
-    finishing 0.3 s in is yielded within a second of the call, and so is the next one."""
-    import invlight.batch._run as run
+def test_a_finished_task_wakes_the_batch_at_once(client):
+    """Between batches, completed_batches sleeps until one of distributed's own as_completed
+    futures finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, a
+    task finishing 0.3 s in is yielded within a second of the call, and so is the next one."""
     from dask.distributed import as_completed
 
-    monkeypatch.setattr(run, "POLL_SECONDS", 20.0)
+    timings = batch.BatchTimings(poll_seconds=20.0)
     futures = [client.submit(time.sleep, delay, pure=False) for delay in (0.3, 0.6)]
     running = as_completed(futures, loop=client.loop)
     start = time.monotonic()
     seen = []
-    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
+    for batch_ in batch.completed_batches(running, session=object(), threads=2, timings=timings):  # not local
         seen.append((time.monotonic() - start, len(batch_)))
     assert sum(n for _, n in seen) == 2 and seen[-1][0] < 1.5, seen
     assert seen[0][0] >= 0.25, seen  # it did wait for the task
@@ -399,19 +396,19 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     """In one task (run_items, here in this process) items naming one normal map read it once
     and get what they get alone; a map rewritten between two items is read again; outside a
     task every item reads it; the shared copy is read-only."""
-    from invlight.batch import _items, _tasks
+    from invlight.batch import run_items, task_normal_map
 
     folder, truths = data
     shared = tmp_path / "normals.npy"
     shared.write_bytes((folder / f"normals{SIZE}.npy").read_bytes())
-    reads = []
-    real = _items.read_normal_map
-    monkeypatch.setattr(_items, "read_normal_map", lambda path: reads.append(Path(path).name) or real(path))
+    reads = []  # the file reads of the map: invlight.io reads a .npy with np.load
+    real = np.load
+    monkeypatch.setattr(np, "load", lambda path, *a, **k: reads.append(Path(path).name) or real(path, *a, **k))
     items = batch.manifest_items([dict(row, normals=str(shared)) for row in rows(folder, [(i, f"s{i}") for i in range(4)])])
     for name in ("task", "alone", "rewritten"):
         (tmp_path / name).mkdir()
 
-    records = _tasks.run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
+    records = run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
     assert [r["status"] for r in records] == ["ok"] * 3 and reads == ["normals.npy"]
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items[:3]]
     assert reads == ["normals.npy"] * 4  # outside a task: each item reads it
@@ -421,7 +418,7 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     def rewrite_then_fit(item, outdir):
         record = batch.fit_item(item, outdir)
         if item.id == "s0":  # the map is replaced under the task (as tools save): half background
-            normals = np.load(shared)
+            normals = real(shared)
             normals[: SIZE // 2] = 0
             np.save(tmp_path / "new.npy", normals)
             os.replace(tmp_path / "new.npy", shared)
@@ -431,14 +428,14 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
         return read_coefficients(outdir / f"{item_id}.json", with_document=True)[1]["fit"]["pixels_used"]
 
     reads.clear()
-    records = _tasks.run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
+    records = run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
     assert reads == ["normals.npy"] * 2
     assert [r["status"] for r in records] == ["ok", "ok"]
     assert used(tmp_path / "rewritten", "s0") == used(tmp_path / "alone", "s0")  # the whole disc
     assert used(tmp_path / "rewritten", "s1") < 0.6 * used(tmp_path / "alone", "s1")  # its lower half only
     np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)
     reads.clear()
-    first, second = _tasks.run_items(lambda item, outdir: _items.task_normal_map(shared), [0, 1], str(tmp_path))
+    first, second = run_items(lambda item, outdir: task_normal_map(shared), [0, 1], str(tmp_path))
     assert first is second and not first.flags.writeable and reads == ["normals.npy"]
 
 
@@ -449,7 +446,8 @@ def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(
     coefficients and standard errors to float32 rounding, its verdict and pixel count exactly).
     Rows with another map, a mask or a robust loss are fitted alone; an all-black image and a
     missing file fail on their own; an item an earlier run wrote is reported, not fitted."""
-    from invlight.batch import _tasks
+    import invlight.fit
+    from invlight.batch import STACK_SIZE, run_items
     from invlight.irradiance import quadratic_form_entries as entries
 
     size, count = 72, 11  # 5184 pixels: the summed solver's size
@@ -481,14 +479,14 @@ def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(
         (tmp_path / name).mkdir()
     earlier = batch.fit_item(items[8], str(tmp_path / "task"))  # written by an earlier run of the task
     stacks = []
-    real = _tasks.fit_package.fit_lighting
-    monkeypatch.setattr(_tasks.fit_package, "fit_lighting",
+    real = invlight.fit.fit_lighting  # the batch calls the solvers through invlight.fit's attribute
+    monkeypatch.setattr(invlight.fit, "fit_lighting",
                         lambda images, *a, **k: (k.get("per_image") and stacks.append((images.shape, k.get("ridge", 0.0))))
                         or real(images, *a, **k))
 
-    records = _tasks.run_items(batch.fit_item, items, str(tmp_path / "task"))
+    records = run_items(batch.fit_item, items, str(tmp_path / "task"))
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items]
-    stack = _tasks.STACK_SIZE
+    stack = STACK_SIZE
     # Stacks (each padded to STACK_SIZE): v0 v1; v2 (its own map); v5 v9 v10 (after v3 read the
     # first map again: the task keeps one map, so a new array); v7 (its ridge). v8 was written.
     assert stacks == [((stack, size, size, 3), 0.0)] * 3 + [((stack, size, size, 3), 0.01)], stacks
@@ -613,21 +611,19 @@ def test_local_cluster_workers_get_its_settings():
     assert "--xla_cpu_multi_thread_eigen=false" in flags
 
 
-def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_path, monkeypatch):
+def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_path):
     """A cluster of this process that has no worker (here none ever started; in a batch, every
-    nanny closed) fails the remaining items with one line after NO_WORKER_SECONDS, instead of
+    nanny closed) fails the remaining items with one line after no_worker_seconds, instead of
     Dask's wait for a worker that cannot come; no item file is left."""
     from dask.distributed import Client, LocalCluster
 
-    import invlight.batch._run as run
-
-    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 1.5)
     folder, _ = data
     cluster = LocalCluster(n_workers=0, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
     try:
         with Client(cluster, set_as_default=False) as session:
             start = time.perf_counter()
-            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
+            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session,
+                                     timings=batch.BatchTimings(no_worker_seconds=1.5))
             waited = time.perf_counter() - start
     finally:
         cluster.close()
@@ -637,7 +633,7 @@ def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_
     assert_clean(tmp_path / "out", [])
 
 
-def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path, monkeypatch):
+def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path):
     """A local cluster closes a worker's nanny when the worker it lost has not come back within
     Dask's lost-worker-timeout (what an item that kills workers again and again did to every
     nanny in CI), and a closed nanny stays closed: the cluster has no worker, for good. Here the
@@ -647,9 +643,6 @@ def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path
     import dask
     from dask.distributed import Client, LocalCluster
 
-    import invlight.batch._run as run
-
-    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 30.0)
     folder, _ = data
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.CRITICAL)
@@ -665,7 +658,8 @@ def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path
                 time.sleep(1.0)
                 assert not cluster.workers and not session.nthreads(), "the nanny came back by itself"
             start = time.perf_counter()
-            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
+            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session,
+                                     timings=batch.BatchTimings(no_worker_seconds=30.0))
             waited = time.perf_counter() - start
             assert list(cluster.workers) == [name] and len(session.nthreads()) == 1
     finally:
@@ -761,7 +755,7 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
     before its fit: warm 16 × 16 fits are so quick that a 10-task batch could end before its
     first record was reported, and then no worker was busy to be killed (seen when the test
     file runs alone)."""
-    from invlight.batch._run import _run
+    from invlight.batch import run_batch
 
     folder, _ = data
     ids = [f"k-{i}" for i in range(max(10, 4 * group))]
@@ -788,7 +782,7 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
         time.sleep(0.2)
         return batch.fit_item(item, outdir)
 
-    result = _run(batch.manifest_items(items), outdir, slow_fit, kind="fit", resume=True, progress=progress,
+    result = run_batch(batch.manifest_items(items), outdir, slow_fit, kind="fit", resume=True, progress=progress,
                   client=client, scheduler=None, workers=None, connect_timeout=30.0, standard_errors=True,
                   group_size=group)
     assert killed, "no worker was busy to be killed"
@@ -810,7 +804,7 @@ def test_an_item_that_kills_every_worker_fails_alone(client, data, tmp_path):
     up (KilledWorker, after the scheduler's allowed failures, 1 here), the batch runs its items
     again one task each, and only that item fails; the rest of the batch, its group's other
     two items included, ends ok with one file each."""
-    from invlight.batch._run import _run
+    from invlight.batch import run_batch
 
     folder, _ = data
     ids = [f"p-{i}" for i in range(6)]
@@ -830,7 +824,7 @@ def test_an_item_that_kills_every_worker_fails_alone(client, data, tmp_path):
 
     previous = set_allowed_failures(1)
     try:
-        result = _run(items, tmp_path / "out", fit_or_die, kind="fit", resume=True, progress=None, client=client,
+        result = run_batch(items, tmp_path / "out", fit_or_die, kind="fit", resume=True, progress=None, client=client,
                       scheduler=None, workers=None, connect_timeout=30.0, standard_errors=True, group_size=3)
     finally:
         set_allowed_failures(previous)

@@ -12,7 +12,7 @@ import pytest
 
 import invlight
 from invlight.cli import app
-from invlight.cli._common import run_command
+from invlight.cli import run_command
 
 runner = CliRunner()
 

@@ -49,7 +49,7 @@ def _brute_force_fit(envmap, format):
 
 
 def test_bundled_map_rendered_by_brute_force_is_recovered():
-    from invlight.envmap import read_envmap
+    from invlight.io import read_envmap
     from invlight.synth import bundled_envmap_path
 
     envmap, format = read_envmap(bundled_envmap_path())  # Venice sunset, 128 × 64 (CC0), a sun and a sky
@@ -67,7 +67,7 @@ def test_bundled_map_rendered_by_brute_force_is_recovered():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["grace_latlong.exr", "StageEnvLatLong.exr"])
 def test_shared_maps_rendered_by_brute_force_are_recovered(shared_data, name):
-    from invlight.envmap import read_envmap
+    from invlight.io import read_envmap
     from invlight.synth import downsample_latlong
 
     path = shared_data / "envmaps" / name

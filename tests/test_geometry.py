@@ -134,7 +134,7 @@ def test_flat_torus_normals_are_the_hit_faces_normals():
 def test_embree_and_triangle_engines_agree(monkeypatch):
     pytest.importorskip("embreex")
     # Several calls of the chunked pure-numpy engine, with a chunk that does not divide the rays.
-    monkeypatch.setattr(geometry._ChunkedIntersector, "RAYS_PER_CALL", 157)
+    monkeypatch.setattr(geometry.ChunkedIntersector, "RAYS_PER_CALL", 157)
     mesh = geometry.primitive("blob", subdivisions=3)
     camera = geometry.perspective_camera((2.0, 2.5, -1.0), width=40, fov=50.0)
     fast = geometry.render_normals(mesh, camera, engine="embree")

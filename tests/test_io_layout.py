@@ -19,6 +19,8 @@ import invlight
 import invlight.color
 import invlight.io
 
+from helpers import stub_exports
+
 PACKAGE = Path(invlight.__file__).parent
 
 ALIASES = {
@@ -56,25 +58,25 @@ def test_coeffio_alias_keeps_the_format_constants():
     assert coeffio.FORMAT_VERSION == invlight.io.COEFFICIENT_FORMAT_VERSION == 1
 
 
-def test_readers_moved_out_of_math_modules_stay_importable_there():
-    from invlight.envmap import read_envmap
+def test_readers_live_in_io_and_not_in_the_forward_model():
+    """Reading a map is file I/O (invlight.io, above the forward model): envmap offers no reader
+    (its alias, an upward import, is gone); geometry, above io, re-exports load_mesh."""
+    import invlight.envmap
     from invlight.geometry import load_mesh
 
-    assert read_envmap is invlight.io.read_envmap
-    assert invlight.envmap.read_envmap is invlight.io.read_envmap
+    assert not hasattr(invlight.envmap, "read_envmap")
     assert load_mesh is invlight.io.load_mesh
-    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
-        invlight.envmap.nothing  # noqa: B018
 
 
 def test_top_level_names_are_the_objects_of_their_homes():
-    for name, module_name in invlight._LAZY.items():
+    exports = stub_exports("invlight")
+    for name, module_name in exports.items():
         module = importlib.import_module(f"invlight.{module_name}")
         assert getattr(invlight, name) is getattr(module, name), name
     for name in ("read_image", "write_image", "read_envmap", "load_mesh", "ImageInfo"):
-        assert invlight._LAZY[name] == "io"
+        assert exports[name] == "io"
     for name in ("srgb_to_linear", "linear_to_srgb", "tonemap"):
-        assert invlight._LAZY[name] == "color"
+        assert exports[name] == "color"
     assert invlight.read_coefficients is invlight.io.read_coefficients
 
 
@@ -107,6 +109,6 @@ def test_importing_io_loads_no_codec():
 def test_importing_the_fit_loads_no_scipy():
     # SciPy costs about a second of start-up (ndimage, optimize, cluster): only the options that
     # use it (albedo="estimate" and its highlight cue) load it, not every `invlight fit`.
-    code = "import sys, invlight.fit, invlight.fit._api, invlight.cli.fit; print('scipy' in sys.modules)"
+    code = "import sys, invlight.fit, invlight.cli.fit; invlight.fit.fit_lighting; print('scipy' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "False"

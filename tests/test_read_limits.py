@@ -17,10 +17,9 @@ from typer.testing import CliRunner
 
 from invlight.cli import app
 from invlight.errors import InvlightError
-from invlight.io import (check_image_size, image_size, read_cameras, read_coefficients,
-                         read_depth_map, read_image, read_mask, read_normal_map, size_limits,
+from invlight.io import (MAX_ARRAY_BYTES, MAX_IMAGE_PIXELS, check_image_size, image_size, read_cameras,
+                         read_coefficients, read_depth_map, read_image, read_mask, read_normal_map, size_limits,
                          write_exr, write_npy, write_png)
-from invlight.io._limits import MAX_ARRAY_BYTES, MAX_IMAGE_PIXELS
 
 runner = CliRunner()
 HUGE = 300000

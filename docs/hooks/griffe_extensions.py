@@ -1,10 +1,11 @@
 """Griffe extensions of the API reference (mkdocs.yml, mkdocstrings ``extensions``).
 
-- :class:`LazyExports`: ``invlight`` and ``invlight.fit`` load their heavier members on first
-  use (PEP 562): a module dict ``_LAZY = {"name": "submodule", ...}`` and a ``__getattr__`` that
-  imports them. Static analysis sees no such member, so the reference would leave out
-  ``fit_lighting``; this adds each one as an alias of the object it is loaded from, as an import
-  would have.
+- :class:`LazyExports`: the packages load their members on first use (PEP 562). Most list them
+  in an ``__init__.pyi`` stub that ``lazy_loader.attach_stub`` reads at run time; griffe merges
+  the stub's imports as aliases, but ``__all__`` is computed at run time, so it would count none
+  of them public: this makes the stub's names the module's exports. ``invlight.fit`` still has
+  a module dict ``_LAZY = {"name": "submodule", ...}``; this adds each of its names as an alias
+  of the object it is loaded from, as an import would have.
 - :class:`SphinxRoles`: the docstrings name other objects with Sphinx roles
   (``:func:`write_exr```), which Markdown would show as the literal ``:func:``; this keeps the
   name as inline code.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import ast
 import re
+from pathlib import Path
 
 import griffe
 
@@ -26,8 +28,27 @@ def _name(match: re.Match) -> str:
     return f"`{target.rsplit('.', 1)[-1] if tilde else target}`"
 
 
+def stub_exports(stub: Path) -> dict:
+    """Name → submodule of every ``from .submodule import name`` of a package's stub (what
+    ``lazy_loader.attach_stub`` reads)."""
+    names = {}
+    for node in ast.parse(stub.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.ImportFrom) and node.level == 1:
+            names.update({alias.name: node.module for alias in node.names})
+    return names
+
+
 class LazyExports(griffe.Extension):
     def on_module_members(self, *, mod: griffe.Module, **kwargs) -> None:
+        path = mod.filepath if isinstance(mod.filepath, Path) else None
+        stub = path.with_suffix(".pyi") if path is not None and path.name == "__init__.py" else None
+        if stub is not None and stub.exists():
+            exports = stub_exports(stub)
+            for name, submodule in exports.items():
+                if name not in mod.members:
+                    mod.set_member(name, griffe.Alias(name, f"{mod.path}.{submodule}.{name}", parent=mod))
+            mod.exports = list(exports)
+            return
         lazy = mod.members.get("_LAZY")
         if lazy is None or not isinstance(lazy, griffe.Attribute) or lazy.value is None:
             return

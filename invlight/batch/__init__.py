@@ -12,66 +12,11 @@ rerun skips the items whose file is already there for the same row.
 
 Modules: ``_manifest`` (rows → :class:`FitItem`), ``_items`` (what a worker runs for one item),
 ``_tasks`` (for one Dask task: its items, their fits stacked), ``_summary`` (the table), ``_run``
-(the cluster, resuming, collecting the records).
+(the cluster, resuming, collecting the records). The public names are listed once, in
+``__init__.pyi``, and load on first use (the command line imports this package at start-up:
+it loads neither Dask nor the fit).
 """
 
-from __future__ import annotations
+import lazy_loader as _lazy
 
-from invlight.batch._items import (
-    RECORD_FIELDS,
-    STATUSES,
-    PrefilterItem,
-    compilation_count,
-    fit_item,
-    prefilter_item,
-)
-from invlight.batch._manifest import (
-    CAPTURE_OPTIONS,
-    FIT_OPTIONS,
-    NOT_PER_ROW,
-    FitItem,
-    manifest_items,
-    read_manifest,
-)
-from invlight.batch._run import (
-    CONNECT_TIMEOUT,
-    BatchResult,
-    dask_client,
-    default_workers,
-    fit_batch,
-    items_per_task,
-    pin_workers_to_cores,
-    task_sizes,
-    prefilter_batch,
-    prefilter_items,
-)
-from invlight.batch._summary import SUMMARY_FILES, coefficient_columns, summary_table, write_summary
-
-__all__ = [
-    "fit_batch",
-    "prefilter_batch",
-    "read_manifest",
-    "manifest_items",
-    "prefilter_items",
-    "fit_item",
-    "prefilter_item",
-    "compilation_count",
-    "dask_client",
-    "default_workers",
-    "pin_workers_to_cores",
-    "items_per_task",
-    "task_sizes",
-    "summary_table",
-    "write_summary",
-    "coefficient_columns",
-    "BatchResult",
-    "FitItem",
-    "PrefilterItem",
-    "FIT_OPTIONS",
-    "CAPTURE_OPTIONS",
-    "NOT_PER_ROW",
-    "RECORD_FIELDS",
-    "STATUSES",
-    "SUMMARY_FILES",
-    "CONNECT_TIMEOUT",
-]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

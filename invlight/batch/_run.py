@@ -33,27 +33,58 @@ from invlight.batch._tasks import STACK_SIZE, run_items
 from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
 
-__all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
-           "default_workers", "pin_workers_to_cores", "items_per_task", "task_sizes", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT",
-           "MAX_ITEMS_PER_TASK"]
+__all__ = ["BatchResult", "BatchTimings", "fit_batch", "prefilter_batch", "prefilter_items", "run_batch",
+           "completed_batches", "dask_client", "default_workers", "pin_workers_to_cores", "items_per_task",
+           "task_sizes", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT", "MAX_ITEMS_PER_TASK"]
 
 #: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
 CONNECT_TIMEOUT = 10.0
 
-#: Seconds a batch on a cluster of this process (``dask_client``'s own, or a client of a
-#: ``LocalCluster`` passed in) waits with no worker at all before its remaining items fail. Such a
-#: cluster closes a worker's nanny when the worker it lost has not come back within Dask's
-#: ``distributed.deploy.lost-worker-timeout`` (an item that kills workers again and again can do
-#: this to every nanny: seen in CI), and a closed nanny stays closed. So while a batch runs, a
-#: cluster whose spec names workers it no longer has is asked to start them again once a second
-#: (``SpecCluster.scale`` to its own size, :func:`_start_missing`); only when they do not come
-#: (a nanny that fails to start is kept, closed, and not tried again) does this timeout end the
-#: batch, where Dask would wait for a worker forever. A batch on an existing scheduler
-#: (``scheduler=``, or a client of a remote cluster) waits as Dask does: its workers may still
-#: be coming (an adaptive cluster, a job queue). Not counted: the fetch of a finished task's
-#: records that were on a worker lost since, which waits (as Dask's gather does) until the task
-#: has run again; the restarted workers run it.
-NO_WORKER_SECONDS = 60.0
+
+
+@dataclass(frozen=True)
+class BatchTimings:
+    """How long a batch waits for its cluster, in seconds (the defaults suit every batch; tests
+    shorten them).
+
+    Attributes
+    ----------
+    gather_seconds : float
+        Between two gathers of finished tasks' records while more tasks are pending than the
+        cluster has threads (the first records, and the last ones, are fetched as they finish:
+        :func:`completed_batches` wakes when a task does). Each gather is a round trip from the
+        client through the scheduler to every worker holding a result, and the tasks held since
+        the last one share it: gathered alone, a task cost the calling process ~10 ms and its
+        worker's event loop ~7 ms of CPU, gathered every 0.2 s ~5 and ~5 (measured on 2 loaded
+        cores, tasks of 50 ms). The progress bar moves at this pace.
+    poll_seconds : float
+        The longest :func:`completed_batches` sleeps between two looks at its futures (it is
+        woken sooner when one finishes, :func:`_wait_for_finished`).
+    no_worker_seconds : float
+        How long a batch on a cluster of this process (``dask_client``'s own, or a client of a
+        ``LocalCluster`` passed in) waits with no worker at all before its remaining items fail.
+        Such a cluster closes a worker's nanny when the worker it lost has not come back within
+        Dask's ``distributed.deploy.lost-worker-timeout`` (an item that kills workers again and
+        again can do this to every nanny: seen in CI), and a closed nanny stays closed. So while
+        a batch runs, a cluster whose spec names workers it no longer has is asked to start them
+        again once a second (``SpecCluster.scale`` to its own size, :func:`_start_missing`); only
+        when they do not come (a nanny that fails to start is kept, closed, and not tried again)
+        does this timeout end the batch, where Dask would wait for a worker forever. A batch on
+        an existing scheduler (``scheduler=``, or a client of a remote cluster) waits as Dask
+        does: its workers may still be coming (an adaptive cluster, a job queue). Not counted:
+        the fetch of a finished task's records that were on a worker lost since, which waits (as
+        Dask's gather does) until the task has run again; the restarted workers run it.
+    """
+
+    gather_seconds: float = 0.25
+    poll_seconds: float = 0.05
+    no_worker_seconds: float = 60.0
+
+    def __post_init__(self):
+        for name in ("gather_seconds", "poll_seconds", "no_worker_seconds"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
+                raise InvlightError(f"BatchTimings.{name} must be a finite number of seconds > 0; got {value!r}")
 
 #: Environment of the local cluster's workers: no multi-threaded Eigen in XLA's kernels (Dask
 #: already sets OMP/MKL/OpenBLAS to one thread in the processes it starts). No XLA flag bounds
@@ -222,15 +253,6 @@ def dask_client(*, client=None, scheduler: Optional[str] = None, workers: Option
         cluster.close()
 
 
-#: Seconds between two gathers of finished tasks' records while more tasks are pending than the
-#: cluster has threads (the first records, and the last ones, are fetched as they finish:
-#: :func:`_completed` wakes when a task does). Each gather is a round trip from the client
-#: through the scheduler to every worker holding a result, and the tasks held since the last
-#: one share it: gathered alone, a task cost the calling process ~10 ms and its worker's event
-#: loop ~7 ms of CPU, gathered every 0.2 s ~5 and ~5 (measured on 2 loaded cores, tasks of
-#: 50 ms). The progress bar moves at this pace.
-GATHER_SECONDS = 0.25
-
 #: The most items one Dask task runs (:func:`items_per_task`).
 MAX_ITEMS_PER_TASK = 16
 
@@ -289,9 +311,39 @@ def _remove_leftovers(outdir: Path, ids) -> None:
                 path.unlink()
 
 
-def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume: bool,
-         progress: Optional[Callable], client, scheduler, workers, connect_timeout,
-         standard_errors: bool, group_size: Optional[int] = None) -> BatchResult:
+def run_batch(items: Sequence, outdir, function: Callable, *, kind: str, resume: bool = True,
+              progress: Optional[Callable] = None, client=None, scheduler: Optional[str] = None,
+              workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
+              standard_errors: bool = True, group_size: Optional[int] = None,
+              timings: BatchTimings = BatchTimings()) -> BatchResult:
+    """Run ``function(item, outdir)`` for every item on a Dask cluster: what :func:`fit_batch`
+    (``function`` :func:`fit_item`) and :func:`prefilter_batch` (:func:`prefilter_item`) do.
+
+    Parameters
+    ----------
+    items : sequence of FitItem or PrefilterItem
+        The items (:func:`manifest_items`, :func:`prefilter_items`); one with an ``error`` is a
+        failed record at once.
+    outdir : str or Path
+        Output folder (created); ``function`` writes ``OUTDIR/<id>.json``.
+    function : callable
+        ``function(item, outdir) -> record`` (a dict of :data:`RECORD_FIELDS`), run by
+        :func:`run_items` on a worker, a group of items per task; sent by value (cloudpickle).
+    kind : str, keyword-only
+        Names the Dask tasks: ``invlight-<kind>-<first id>-<items>-<run>``.
+    resume, progress, client, scheduler, workers, connect_timeout : keyword-only
+        As :func:`fit_batch`.
+    standard_errors : bool, keyword-only
+        The summary has standard-error columns.
+    group_size : int, keyword-only, optional
+        Items per task (``items_per_task`` of :func:`fit_batch`).
+    timings : BatchTimings, keyword-only
+        How long to wait for the cluster.
+
+    Returns
+    -------
+    BatchResult
+    """
     if group_size is not None and (isinstance(group_size, bool) or not isinstance(group_size, int)
                                    or group_size < 1):
         raise InvlightError(f"items_per_task must be a positive integer; got {group_size!r}")
@@ -368,7 +420,7 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
             suspects: list = []  # items waiting to run alone, one at a time
             alone = None  # the suspect run in flight
             try:
-                for completed in _completed(running, session, threads=threads):
+                for completed in completed_batches(running, session, threads=threads, timings=timings):
                     ready = [future for future in completed if future.status == "finished"]
                     gathered = dict(zip(ready, session.gather(ready, errors="skip") if ready else []))
                     for future in completed:
@@ -418,16 +470,27 @@ def _run(items: Sequence, outdir: Path, function: Callable, *, kind: str, resume
     return BatchResult(records=ordered, outdir=outdir, summary=summary)
 
 
-def _completed(running, session, *, threads: int = 1):
+def completed_batches(running, session, *, threads: int = 1, timings: BatchTimings = BatchTimings()):
     """The batches of finished futures of ``running`` (an ``as_completed``), as its
     ``batches()`` yields them; raises :class:`_NoWorker` when a cluster of this process has had
-    no worker for :data:`NO_WORKER_SECONDS` while futures are pending.
+    no worker for ``timings.no_worker_seconds`` while futures are pending.
 
     The first finished futures are yielded at once; after that, while more futures are pending
     than the cluster's ``threads`` (every worker busy, more queued), those finished are held and
-    yielded together :data:`GATHER_SECONDS` after the last batch; with no more queued, at once.
-    Between batches it sleeps until a future finishes (:func:`_wait_for_finished`), a held
-    batch is due, or, on a cluster of this process, the once-a-second count of its workers.
+    yielded together ``timings.gather_seconds`` after the last batch; with no more queued, at
+    once. Between batches it sleeps until a future finishes (:func:`_wait_for_finished`), a held
+    batch is due, or, on a cluster of this process (``session.cluster``), the once-a-second
+    count of its workers.
+
+    Parameters
+    ----------
+    running : distributed.as_completed
+        Or any object with its ``next_batch(block=False)``, ``is_empty()`` and ``count()``.
+    session : distributed.Client
+        Its ``cluster`` (if any) and ``nthreads()``.
+    threads : int, keyword-only
+        The cluster's worker threads.
+    timings : BatchTimings, keyword-only
     """
     local = getattr(session, "cluster", None) is not None
     since, counted, last, ready = None, 0.0, None, []
@@ -437,7 +500,7 @@ def _completed(running, session, *, threads: int = 1):
             since = None
             ready += finished
         now = time.monotonic()
-        if ready and (last is None or now - last >= GATHER_SECONDS or running.count() <= threads):
+        if ready and (last is None or now - last >= timings.gather_seconds or running.count() <= threads):
             last = now
             batch, ready = ready, []
             yield batch
@@ -450,20 +513,15 @@ def _completed(running, session, *, threads: int = 1):
                 since = None
             elif since is None:
                 since = now
-            elif now - since >= NO_WORKER_SECONDS:
-                raise _NoWorker(f"no Dask worker for {NO_WORKER_SECONDS:g} s: the cluster lost its workers")
+            elif now - since >= timings.no_worker_seconds:
+                raise _NoWorker(f"no Dask worker for {timings.no_worker_seconds:g} s: the cluster lost its workers")
         due = [counted + 1.0 - now] if local else []
         if ready:
-            due.append(last + GATHER_SECONDS - now)
-        _wait_for_finished(running, min(due + [POLL_SECONDS]))
+            due.append(last + timings.gather_seconds - now)
+        _wait_for_finished(running, min(due + [timings.poll_seconds]), timings.poll_seconds)
 
 
-#: The longest :func:`_completed` sleeps between two looks at its futures (it is woken sooner
-#: when one finishes, :func:`_wait_for_finished`).
-POLL_SECONDS = 0.05
-
-
-def _wait_for_finished(running, timeout: float) -> None:
+def _wait_for_finished(running, timeout: float, poll: float) -> None:
     """Sleep until a future of ``running`` (an ``as_completed``) finishes, or ``timeout`` s.
 
     ``as_completed`` has no wait with a timeout (``next_batch(block=True)`` waits for ever), but
@@ -471,12 +529,12 @@ def _wait_for_finished(running, timeout: float) -> None:
     after looking at the queue under its lock, misses none. With a fixed 50 ms poll before
     (2026-12-25, 200 items of 256 × 256 on 2 workers, ~1 s) a batch returned 18–167 ms after
     its last item's file was written, now 12–33 ms (the summary's write ~10 of them). Without
-    that attribute (another ``distributed``), a poll of :data:`POLL_SECONDS`.
+    that attribute (another ``distributed``), a poll of ``poll`` s.
     """
     timeout = max(0.0, timeout)
     condition = getattr(running, "thread_condition", None)
     if condition is None:
-        time.sleep(min(timeout, POLL_SECONDS))
+        time.sleep(min(timeout, poll))
         return
     with condition:
         if not running.has_ready():
@@ -508,7 +566,7 @@ def _keeping_workers(session):
 
 def _start_missing(cluster) -> None:
     """Asks a ``SpecCluster`` (a ``LocalCluster``) to start again the workers its spec names and
-    it does not have (their nannies closed, see :data:`NO_WORKER_SECONDS`); runs on the
+    it does not have (their nannies closed, see :attr:`BatchTimings.no_worker_seconds`); runs on the
     cluster's event loop, where ``workers`` and ``worker_spec`` change. ``scale`` to the spec's
     own size changes no spec: it runs the cluster's ``_correct_state``, which starts the missing
     ones under a lock (a call made while workers are starting waits for it, then finds none
@@ -518,13 +576,13 @@ def _start_missing(cluster) -> None:
 
 
 class _NoWorker(Exception):
-    """The cluster of this process has had no worker for :data:`NO_WORKER_SECONDS`."""
+    """The cluster of this process has had no worker for ``BatchTimings.no_worker_seconds``."""
 
 
 def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
               workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
               resume: bool = True, progress: Optional[Callable] = None,
-              items_per_task: Optional[int] = None) -> BatchResult:
+              items_per_task: Optional[int] = None, timings: BatchTimings = BatchTimings()) -> BatchResult:
     """Fit every row of ``manifest`` on a Dask cluster: ``OUTDIR/<id>.json`` and the summary.
 
     Parameters
@@ -545,6 +603,8 @@ def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
     items_per_task : int, keyword-only, optional
         Items run by one Dask task; default :func:`items_per_task` of the batch's size and the
         cluster's worker threads. A group whose worker dies is run again item by item.
+    timings : BatchTimings, keyword-only
+        How long to wait for the cluster (gathers, polls, a cluster without workers).
 
     Returns
     -------
@@ -562,9 +622,9 @@ def fit_batch(manifest, outdir, *, client=None, scheduler: Optional[str] = None,
     else:
         rows = list(manifest)
         items = rows if rows and all(isinstance(r, FitItem) for r in rows) else manifest_items(rows)
-    return _run(items, Path(outdir), fit_item, kind="fit", resume=resume, progress=progress,
-                client=client, scheduler=scheduler, workers=workers,
-                connect_timeout=connect_timeout, standard_errors=True, group_size=items_per_task)
+    return run_batch(items, Path(outdir), fit_item, kind="fit", resume=resume, progress=progress,
+                     client=client, scheduler=scheduler, workers=workers, connect_timeout=connect_timeout,
+                     standard_errors=True, group_size=items_per_task, timings=timings)
 
 
 def prefilter_items(maps: Sequence, *, format: str = "auto", frame: str = "world", order: int = 2) -> list:
@@ -597,7 +657,7 @@ def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str 
                     order: int = 2, client=None, scheduler: Optional[str] = None,
                     workers: Optional[int] = None, connect_timeout: float = CONNECT_TIMEOUT,
                     resume: bool = True, progress: Optional[Callable] = None,
-                    items_per_task: Optional[int] = None) -> BatchResult:
+                    items_per_task: Optional[int] = None, timings: BatchTimings = BatchTimings()) -> BatchResult:
     """Prefilter every map (RH01 eq 10) on a Dask cluster: ``OUTDIR/<name>.json`` and the summary.
 
     Parameters
@@ -610,7 +670,7 @@ def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str 
         As ``invlight prefilter --format/--frame``.
     order : int, keyword-only
         Highest SH degree L.
-    client, scheduler, workers, connect_timeout, resume, progress, items_per_task : keyword-only
+    client, scheduler, workers, connect_timeout, resume, progress, items_per_task, timings : keyword-only
         As :func:`fit_batch`.
 
     Returns
@@ -618,7 +678,8 @@ def prefilter_batch(maps: Sequence, outdir, *, format: str = "auto", frame: str 
     BatchResult
     """
     items = prefilter_items(maps, format=format, frame=frame, order=order)
-    return _run(items, Path(outdir), prefilter_item, kind="prefilter", resume=resume,
-                progress=progress, client=client, scheduler=scheduler, workers=workers,
-                connect_timeout=connect_timeout, standard_errors=False, group_size=items_per_task)
+    return run_batch(items, Path(outdir), prefilter_item, kind="prefilter", resume=resume,
+                     progress=progress, client=client, scheduler=scheduler, workers=workers,
+                     connect_timeout=connect_timeout, standard_errors=False, group_size=items_per_task,
+                     timings=timings)
 

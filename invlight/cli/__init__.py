@@ -2,17 +2,16 @@
 
 Each command lives in its own module of this package and registers itself on :data:`app`.
 Results go to files or stdout, progress to stderr; every :class:`~invlight.errors.InvlightError`
-becomes one line on stderr and exit code 1 (see :func:`invlight.cli._common.run_command`).
+becomes one line on stderr and exit code 1 (see :func:`run_command`). The public names are
+listed once, in ``__init__.pyi``.
 """
 
-from __future__ import annotations
+import importlib as _importlib
 
-import importlib
+import lazy_loader as _lazy
 
-from invlight.cli._common import app, main
-
-__all__ = ["app", "main"]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)
 
 # Each module adds its command to `app` when imported.
 for _name in ("info", "prefilter", "render", "synth", "fit", "normals", "interop", "view", "batch"):
-    importlib.import_module(f"invlight.cli.{_name}")
+    _importlib.import_module(f"invlight.cli.{_name}")

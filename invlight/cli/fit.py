@@ -35,6 +35,7 @@ from invlight.io import (
     write_npy,
     write_signed_panels,
 )
+from invlight.irradiance import shade
 from invlight.prefiltering import irradiance_map as make_irradiance_map
 from invlight.transfer import shade_transfer
 from invlight.viewer import photo_comparisons, write_viewer
@@ -112,13 +113,11 @@ def _sphere_preview(coeffs, frame: str):
     """The :data:`PREVIEW_VIEWS` (H, W, 3) of a white unit sphere lit by ``coeffs``."""
     import numpy as np
 
-    import invlight as il
-
     views = []
     for _, camera in PREVIEW_VIEWS:
         world = sphere_normals(camera).normals  # world frame; (0, 0, 0) off the sphere
         normals = world @ frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
-        views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
+        views.append(np.asarray(shade(coeffs, normals.astype(np.float32))))
     return views
 
 
@@ -126,8 +125,6 @@ def _residual_image(inputs, result, per_image: bool, transfer=None, light_order:
     """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere):
     a list of N (H, W, 3) arrays."""
     import numpy as np
-
-    import invlight as il
 
     from invlight.fit import used_pixels
 
@@ -141,7 +138,7 @@ def _residual_image(inputs, result, per_image: bool, transfer=None, light_order:
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
         if transfer is None:
-            model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
+            model = np.asarray(shade(coeffs, normals[i], albedo=albedo))
         else:
             model = np.asarray(shade_transfer(coeffs, transfer[i], albedo=albedo))
         if getattr(result, "exposure", None) is not None:  # exposure per image: g_i a E/π

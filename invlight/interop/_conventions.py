@@ -34,6 +34,7 @@ from invlight.sh import Y00, Y1, Y2_XY, Y20, Y22
 __all__ = [
     "TARGETS",
     "SHADER_TARGETS",
+    "IMPORT_SOURCES",
     "Target",
     "check_target",
     "tool_values",
@@ -150,6 +151,9 @@ TARGETS: dict[str, Target] = {
 }
 
 SHADER_TARGETS = ("glsl", "hlsl", "wgsl")
+
+#: The tools whose files can be read back (every target but the shader languages).
+IMPORT_SOURCES = tuple(name for name, spec in TARGETS.items() if spec.importable)
 
 
 def check_target(name: str, *, option: str = "target", importing: bool = False) -> Target:

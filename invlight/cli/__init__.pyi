@@ -1,0 +1,14 @@
+"""The public names of ``invlight.cli``: the package's one export list.
+
+At run time ``lazy_loader.attach_stub`` (``__init__.py``) reads the imports below and makes each
+name an attribute loaded from its module on first use; ``__all__`` and ``dir()`` are these names.
+Type checkers and the API reference read the file as the package's stub (``X as X``: a
+re-export). A new public name is one line here.
+"""
+
+# the typer app, its entry point, and the decorator that turns bad input into one line and exit code 1
+from ._common import (
+    app as app,
+    main as main,
+    run_command as run_command,
+)
