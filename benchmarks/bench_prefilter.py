@@ -46,7 +46,7 @@ def main(height: int = 1024, width: int = 2048, brute_repeat: int = 1) -> dict:
 
     # the dense (H·W, 9) float32 table path, as for angular / cube / cross maps
     weights = jax.device_put(pf.prefilter_weights(shape, format="latlong").astype(np.float32))
-    t_dense = best_time(lambda: pf._apply_dense(image, weights), repeat=10)
+    t_dense = best_time(lambda: pf.apply_prefilter_weights(image, weights), repeat=10)
 
     # brute force: eq 1 for each of the 64×32 output directions over all 2 097 152 pixels
     pf.brute_force_irradiance_map(image[:64, :128], format="latlong", shape=(32, 64))  # compile

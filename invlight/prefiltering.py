@@ -57,6 +57,8 @@ __all__ = [
     "IrradianceError",
     "window_coefficients",
     "window_factors",
+    "widest_non_negative_width",
+    "apply_prefilter_weights",
 ]
 
 _SEPARABLE = ("latlong", "exr-latlong")
@@ -193,6 +195,29 @@ def _device_tables(shape, format, order, frame, channels, dtype_name):
 def _apply_dense(image, weights):
     flat = image.reshape(-1, image.shape[-1])
     return jnp.einsum("pk,pc->kc", weights, flat)
+
+
+def apply_prefilter_weights(image, weights):
+    """Σ_p W_pk L_p: the coefficients of a map from a dense table of :func:`prefilter_weights`,
+    what :func:`prefilter` computes for the formats that are not separable (angular, mirror
+    ball, cube, crosses; the lat-long formats go through two smaller tables instead).
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+        Radiance of the map.
+    weights : (H·W, K) float
+        ``prefilter_weights(image.shape[:2], format=...)``, K = (order + 1)².
+
+    Returns
+    -------
+    (K, C) jax array, of ``weights``' and ``image``'s result dtype.
+    """
+    image, weights = jnp.asarray(image), jnp.asarray(weights)
+    if image.ndim != 3 or weights.ndim != 2 or weights.shape[0] != image.shape[0] * image.shape[1]:
+        raise InvlightError(f"weights must be (H·W, K) for an (H, W, C) image; got image "
+                            f"{describe_shape(image.shape)} and weights {describe_shape(weights.shape)}")
+    return _apply_dense(image, weights)
 
 
 @jax.jit
@@ -614,6 +639,27 @@ def _widest_non_negative(window: str, order: int) -> float:
         else:
             high = middle
     return low
+
+
+def widest_non_negative_width(order: int, *, window: str = "hanning") -> float:
+    """The width :func:`window_factors` uses by default: the largest (to 1e-6) whose windowed
+    delta-light irradiance Σ_l w_l Â_l (2l+1)/(4π) P_l(cos γ) is ≥ 0 for every γ.
+
+    Parameters
+    ----------
+    order : int
+        Highest degree L.
+    window : {"hanning", "lanczos"}, keyword-only
+
+    Returns
+    -------
+    float
+        ``inf`` when the unwindowed series is already non-negative (no windowing needed).
+    """
+    order = _check_order(order)
+    if window not in _WINDOWS:
+        raise InvlightError(f"window must be one of {', '.join(_WINDOWS)}; got {window!r}")
+    return _widest_non_negative(window, order)
 
 
 def window_factors(order: int, *, window: str = "hanning", width: Optional[float] = None):

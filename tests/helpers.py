@@ -18,7 +18,7 @@ import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
            "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors",
-           "stub_exports"]
+           "stub_exports", "a_hat", "delta_response_minimum"]
 
 
 def eq3_basis(d):
@@ -184,3 +184,24 @@ def stub_exports(package: str) -> dict:
             assert all(alias.asname in (None, alias.name) for alias in node.names), f"{stub}:{node.lineno}: X as Y"
             names.update({alias.name: node.module for alias in node.names})
     return names
+
+
+def a_hat(l: int) -> float:
+    """Â_l of RH01 eq 8 in closed form: π, 2π/3, 0 for odd l > 1, and for even l
+    2π (−1)^(l/2 − 1) / ((l + 2)(l − 1)) · l! / (2^l ((l/2)!)²)."""
+    if l == 0:
+        return math.pi
+    if l == 1:
+        return 2 * math.pi / 3
+    if l % 2:
+        return 0.0
+    return (2 * math.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1))
+            * math.factorial(l) / (2**l * math.factorial(l // 2) ** 2))
+
+
+def delta_response_minimum(factors) -> float:
+    """min over γ of Σ_l w_l Â_l (2l+1)/(4π) P_l(cos γ): the irradiance of a unit delta light
+    under per-band window factors w_l (on 4097 angles γ in [0, π])."""
+    factors = np.asarray(factors, np.float64)
+    series = [w * a_hat(l) * (2 * l + 1) / (4 * math.pi) for l, w in enumerate(factors)]
+    return float(np.min(np.polynomial.legendre.legval(np.cos(np.linspace(0.0, math.pi, 4097)), series)))

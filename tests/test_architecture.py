@@ -176,6 +176,17 @@ def read_imports(root: Path, source: str, path: Path, modules, package: str = "i
             rest = tuple(n for n in names if n not in submodules)
             if rest:
                 found.append(Import(source, target, rest, level, node.lineno, stub))
+    # `pf = importlib.import_module("invlight.prefiltering")` imports (and binds) a module too
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name)
+                and isinstance(node.value, ast.Call) and node.value.args
+                and isinstance(node.value.args[0], ast.Constant) and isinstance(node.value.args[0].value, str)
+                and ast.unparse(node.value.func) in ("importlib.import_module", "import_module")):
+            name = node.value.args[0].value
+            if name == package or name.startswith(package + "."):
+                level = id(node) in top_level and not stub
+                found.append(Import(source, name, (), level, node.lineno, stub))
+                bound[node.targets[0].id] = (name, level, node.lineno)
     # Names reached through an imported module count as imported from it: a submodule
     # (`invlight.fit.fit_lighting` after `import invlight`), any name of the facade (`il.shade`),
     # a private name (`run._completed`).
@@ -435,7 +446,8 @@ PLANTED = {
     "tests/helpers.py": "from invlight.io import read_image\n",
     "tests/test_a.py": "from invlight.io._files import reader\nfrom invlight.io import _limits, read_image\n"
                        "import test_b\nfrom invlight.fit._inputs import used_pixels\n",
-    "tests/test_b.py": "from invlight.io import read_image\n",
+    "tests/test_b.py": "import importlib\nfrom invlight.io import read_image\n"
+                       "io = importlib.import_module('invlight.io')\nio._hidden(1)\n",
     "benchmarks/bench_a.py": "import invlight.fit._api as api\nfrom invlight.fit import _private_name\n",
 }
 
@@ -496,6 +508,7 @@ def test_planted_private_imports_in_tests_and_benchmarks(planted):
         "benchmarks/bench_a.py:1 imports the private module invlight.fit._api",
         "benchmarks/bench_a.py:2 imports the private name invlight.fit._private_name",
         "PENDING_FIT_SPLIT tests/test_b.py → invlight.fit._summed: no longer imported (delete the entry)",
+        "tests/test_b.py:4 imports the private name invlight.io._hidden",
     }
     assert "tests/test_a.py:4 imports the private module invlight.fit._inputs" in client_private_imports(planted, set())
 

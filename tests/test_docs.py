@@ -82,3 +82,8 @@ def test_api_reference_documents_the_public_functions(site):
     assert "fit_lighting" in page and "FitResult" in page
     page = text_of(site / "api" / "irradiance" / "index.html")
     assert "irradiance_matrix" in page and "(..., 3)" in page
+    # invlight.io lists its names in __init__.pyi (lazy_loader.attach_stub): the stub's names are
+    # the page's members (docs/hooks/griffe_extensions.py), loaded from their modules
+    html = (site / "api" / "io" / "index.html").read_text(encoding="utf-8")
+    for name in ("read_image", "write_coefficients", "ImageStream", "MAX_IMAGE_PIXELS"):
+        assert f'id="invlight.io.{name}"' in html, f"invlight.io.{name} has no entry in the API reference"

@@ -11,6 +11,7 @@ import pytest
 
 from invlight import envmap as em
 from invlight.errors import InvlightError
+from invlight.io import read_envmap
 from invlight.frames import frame_matrix
 
 from helpers import unit_vectors
@@ -434,15 +435,15 @@ def test_supersampled_resampling_averages_a_checkerboard():
 
 def test_read_envmap_detects_real_formats(shared_data):
     envmaps = shared_data / "envmaps"
-    image, format = em.read_envmap(envmaps / "StageEnvLatLong.exr")
+    image, format = read_envmap(envmaps / "StageEnvLatLong.exr")
     assert (format, image.shape, image.dtype) == ("exr-latlong", (500, 1000, 3), np.float32)
-    assert em.read_envmap(envmaps / "StageEnvCube.exr").format == "cube"
-    assert em.read_envmap(envmaps / "grace_cross.exr").format == "vcross"
+    assert read_envmap(envmaps / "StageEnvCube.exr").format == "cube"
+    assert read_envmap(envmaps / "grace_cross.exr").format == "vcross"
     with pytest.raises(InvlightError, match="grace_probe.hdr.*--format"):
-        em.read_envmap(shared_data / "probes" / "grace_probe.hdr")
-    assert em.read_envmap(shared_data / "probes" / "grace_probe.hdr", format="angular").format == "angular"
+        read_envmap(shared_data / "probes" / "grace_probe.hdr")
+    assert read_envmap(shared_data / "probes" / "grace_probe.hdr", format="angular").format == "angular"
     with pytest.raises(InvlightError, match="grace_cross.exr.*square"):
-        em.read_envmap(envmaps / "grace_cross.exr", format="angular")
+        read_envmap(envmaps / "grace_cross.exr", format="angular")
 
 
 def test_read_envmap_rejects_non_finite_pixels(tmp_path):
@@ -454,4 +455,4 @@ def test_read_envmap_rejects_non_finite_pixels(tmp_path):
     with OpenEXR.File({"type": OpenEXR.scanlineimage}, {"RGB": image}) as exr:
         exr.write(str(tmp_path / "nan.exr"))
     with pytest.raises(InvlightError, match="nan.exr"):
-        em.read_envmap(tmp_path / "nan.exr")
+        read_envmap(tmp_path / "nan.exr")

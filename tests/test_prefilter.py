@@ -13,6 +13,9 @@ import pytest
 import invlight as il
 from invlight import envmap as em
 from invlight.errors import InvlightError
+from invlight.io import read_envmap
+
+from helpers import delta_response_minimum
 
 # The module itself: ``invlight.prefiltering`` may also be re-exported as the function.
 pf = importlib.import_module("invlight.prefiltering")
@@ -331,7 +334,7 @@ def test_prefiltered_irradiance_matches_brute_force_on_a_smooth_map():
 
 @pytest.fixture(scope="module")
 def grace(shared_data):
-    image, _ = em.read_envmap(shared_data / "probes" / "grace_probe.hdr", format="angular")
+    image, _ = read_envmap(shared_data / "probes" / "grace_probe.hdr", format="angular")
     return image
 
 
@@ -345,7 +348,7 @@ def test_grace_cathedral_reproduces_the_papers_coefficients(grace):
 
 @pytest.mark.slow
 def test_grace_probe_and_vertical_cross_agree_up_to_exposure(grace, shared_data):
-    cross, format = em.read_envmap(shared_data / "envmaps" / "grace_cross.exr")
+    cross, format = read_envmap(shared_data / "envmaps" / "grace_cross.exr")
     assert format == "vcross"
     probe = np.asarray(pf.prefilter(grace, format="angular"), np.float64)
     crossed = np.asarray(pf.prefilter(cross, format=format), np.float64)
@@ -357,7 +360,7 @@ def test_grace_probe_and_vertical_cross_agree_up_to_exposure(grace, shared_data)
 
 @pytest.mark.slow
 def test_grace_probe_and_pbrt_latlong_agree_after_the_mirror(grace, shared_data):
-    image, format = em.read_envmap(shared_data / "envmaps" / "grace_latlong.exr")
+    image, format = read_envmap(shared_data / "envmaps" / "grace_latlong.exr")
     assert format == "latlong"
     probe = np.asarray(pf.prefilter(grace, format="angular"), np.float64)
     # pbrt's map is a mirror image of ours: upside down (θ → π − θ, a reflection z → −z)
@@ -372,8 +375,8 @@ def test_grace_probe_and_pbrt_latlong_agree_after_the_mirror(grace, shared_data)
 @pytest.mark.slow
 def test_stage_latlong_and_cube_give_the_same_coefficients(shared_data):
     envmaps = shared_data / "envmaps"
-    latlong, latlong_format = em.read_envmap(envmaps / "StageEnvLatLong.exr")
-    cube, cube_format = em.read_envmap(envmaps / "StageEnvCube.exr")
+    latlong, latlong_format = read_envmap(envmaps / "StageEnvLatLong.exr")
+    cube, cube_format = read_envmap(envmaps / "StageEnvCube.exr")
     assert (latlong_format, cube_format) == ("exr-latlong", "cube")
     a = np.asarray(pf.prefilter(latlong, format=latlong_format), np.float64)
     b = np.asarray(pf.prefilter(cube, format=cube_format), np.float64)
@@ -397,7 +400,7 @@ def test_stage_latlong_and_cube_give_the_same_coefficients(shared_data):
     ],
 )
 def test_nine_term_irradiance_of_real_maps_is_within_about_one_percent(shared_data, name, format, average):
-    image, format = em.read_envmap(shared_data / name, format=format)
+    image, format = read_envmap(shared_data / name, format=format)
     result = pf.irradiance_error(image, format=format, orders=(0, 1, 2, 4))
     figures = {order: {k: round(100 * v, 3) for k, v in values.items()} for order, values in result.as_dict().items()}
     print(f"{name}: errors in % by order: {figures}")
@@ -442,7 +445,9 @@ def test_default_width_is_the_widest_non_negative_window():
     # the delta response Σ w_l Â_l (2l+1)/4π P_l(cos γ) is ≥ 0 at the chosen width and
     # negative somewhere just beyond it
     for order in (2, 4):
-        width = pf._widest_non_negative("lanczos", order)
-        at = pf._delta_response_minimum(pf.window_factors(order, window="lanczos", width=width))
-        beyond = pf._delta_response_minimum(pf.window_factors(order, window="lanczos", width=width * 1.01))
+        width = pf.widest_non_negative_width(order, window="lanczos")
+        at = delta_response_minimum(pf.window_factors(order, window="lanczos", width=width))
+        beyond = delta_response_minimum(pf.window_factors(order, window="lanczos", width=width * 1.01))
         assert at >= -1e-12 and beyond < 0
+        np.testing.assert_array_equal(pf.window_factors(order, window="lanczos"),
+                                      pf.window_factors(order, window="lanczos", width=width))

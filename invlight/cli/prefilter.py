@@ -13,7 +13,7 @@ from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import check_frame, check_map_format, FRAME_HELP, listing, MAP_FORMATS
 from invlight.errors import InvlightError
 from invlight.frames import change_frame
-from invlight.io import write_coefficients, write_image, write_labelled_panels
+from invlight.io import read_envmap, write_coefficients, write_image, write_labelled_panels
 from invlight.irradiance import irradiance_matrix
 from invlight.prefiltering import (
     brute_force_irradiance,
@@ -92,7 +92,7 @@ def prefilter(
         if path is not None and not path.parent.is_dir():
             raise InvlightError(f"{path}: folder {path.parent} does not exist")
 
-    image, map_format = envmaps.read_envmap(envmap, format=format)
+    image, map_format = read_envmap(envmap, format=format)
     coeffs = np.asarray(
         prefilter_map(image, format=map_format, frame=frame, order=order), np.float64
     )
