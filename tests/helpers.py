@@ -17,8 +17,8 @@ import numpy as np
 import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors",
-           "stub_exports", "a_hat", "delta_response_minimum"]
+           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras",
+           "render_capture", "unit_vectors", "stub_exports", "a_hat", "delta_response_minimum"]
 
 
 def eq3_basis(d):

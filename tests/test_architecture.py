@@ -488,7 +488,8 @@ def test_planted_sideways_table_problems(planted):
 
 
 def test_planted_facade_import(planted):
-    assert facade_imports(planted) == ["invlight.render:2 takes shade from the facade invlight (import it from its module)"]
+    assert facade_imports(planted) == [
+        "invlight.render:2 takes shade from the facade invlight (import it from its module)"]
 
 
 def test_planted_private_imports(planted):

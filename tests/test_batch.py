@@ -832,3 +832,12 @@ def test_an_item_that_kills_every_worker_fails_alone(client, data, tmp_path):
     assert statuses == {i: ("failed" if i == poison else "ok") for i in ids}, result.failed
     assert "KilledWorker" in result.records[1]["error"] or "worker" in result.records[1]["error"].lower()
     assert_clean(tmp_path / "out", [i for i in ids if i != poison])
+
+
+def test_batch_timings_are_checked():
+    """Each of BatchTimings' waits is a finite number of seconds > 0, or an error naming it."""
+    assert batch.BatchTimings() == batch.BatchTimings(gather_seconds=0.25, poll_seconds=0.05, no_worker_seconds=60.0)
+    for field, value in (("gather_seconds", 0), ("poll_seconds", -1.0), ("no_worker_seconds", float("nan")),
+                         ("gather_seconds", float("inf")), ("poll_seconds", True), ("no_worker_seconds", "60")):
+        with pytest.raises(InvlightError, match=f"BatchTimings.{field} must be a finite number of seconds > 0; got"):
+            batch.BatchTimings(**{field: value})
