@@ -288,7 +288,7 @@ def private_imports(tree: Tree) -> list:
     wrong = []
     for found in tree.imports:
         where = f"{found.source}:{found.line}"
-        private_module = any(part.startswith("_") for part in found.target.split(".")[1:])
+        private_module = any(_private(part) for part in found.target.split(".")[1:])
         if private_module and (top(found.source) != top(found.target) or not top(found.source)):
             wrong.append(f"{where} imports the private module {found.target} of another package")
         wrong += [f"{where} imports the private name {found.target}.{name}"
@@ -298,11 +298,14 @@ def private_imports(tree: Tree) -> list:
 
 def client_private_imports(tree: Tree, pending=PENDING_FIT_SPLIT) -> list:
     """Private modules or names of invlight imported by tests and benchmarks, beyond ``pending``;
-    and ``pending`` entries no longer imported."""
-    wrong, seen = [], set()
+    ``pending`` entries no longer imported, and any that is not a private module of invlight.fit."""
+    wrong = [f"PENDING_FIT_SPLIT {file} → {module}: only private modules of invlight.fit may wait here"
+             for file, module in sorted(pending) if not module.startswith("invlight.fit._")]
+    pending = {(file, module) for file, module in pending if module.startswith("invlight.fit._")}
+    seen = set()
     for found in tree.clients:
         where = f"{found.source}:{found.line}"
-        if any(part.startswith("_") for part in found.target.split(".")[1:]):
+        if any(_private(part) for part in found.target.split(".")[1:]):
             if (found.source, found.target) in pending:
                 seen.add((found.source, found.target))
             else:
@@ -310,7 +313,7 @@ def client_private_imports(tree: Tree, pending=PENDING_FIT_SPLIT) -> list:
         wrong += [f"{where} imports the private name {found.target}.{name}"
                   for name in found.names if _private(name)]
     wrong += [f"PENDING_FIT_SPLIT {file} → {module}: no longer imported (delete the entry)"
-              for file, module in sorted(set(pending) - seen) if (tree.root / file).exists()]
+              for file, module in sorted(pending - seen)]
     return wrong
 
 
@@ -502,13 +505,15 @@ def test_planted_private_imports(planted):
 
 def test_planted_private_imports_in_tests_and_benchmarks(planted):
     pending = {("tests/test_a.py", "invlight.fit._inputs"), ("tests/test_gone.py", "invlight.fit._x"),
-               ("tests/test_b.py", "invlight.fit._summed")}
+               ("tests/test_b.py", "invlight.fit._summed"), ("tests/test_a.py", "invlight.io._files")}
     assert set(client_private_imports(planted, pending)) == {
         "tests/test_a.py:1 imports the private module invlight.io._files",
         "tests/test_a.py:2 imports the private module invlight.io._limits",
         "benchmarks/bench_a.py:1 imports the private module invlight.fit._api",
         "benchmarks/bench_a.py:2 imports the private name invlight.fit._private_name",
         "PENDING_FIT_SPLIT tests/test_b.py → invlight.fit._summed: no longer imported (delete the entry)",
+        "PENDING_FIT_SPLIT tests/test_gone.py → invlight.fit._x: no longer imported (delete the entry)",
+        "PENDING_FIT_SPLIT tests/test_a.py → invlight.io._files: only private modules of invlight.fit may wait here",
         "tests/test_b.py:4 imports the private name invlight.io._hidden",
     }
     assert "tests/test_a.py:4 imports the private module invlight.fit._inputs" in client_private_imports(planted, set())
