@@ -8,8 +8,10 @@ normals from their closed form, central differences.
 from __future__ import annotations
 
 import ast
+import importlib
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 
@@ -17,7 +19,8 @@ import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
            "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras",
-           "render_capture", "unit_vectors", "shared_data_references"]
+           "render_capture", "unit_vectors", "shared_data_references", "stub_exports", "a_hat",
+           "delta_response_minimum"]
 
 
 def eq3_basis(d):
@@ -202,3 +205,39 @@ def shared_data_references(source: str) -> list[tuple[int, str]]:
             if name in _SHARED_NAMES:
                 found.append((node.lineno, name))
     return sorted(set(found))
+
+
+def stub_exports(package: str) -> dict:
+    """Name → submodule of every ``from .submodule import name`` in ``package``'s
+    ``__init__.pyi``, read with ``ast`` as ``lazy_loader.attach_stub`` reads it: the package's
+    export list."""
+    stub = Path(importlib.import_module(package).__file__).with_suffix(".pyi")
+    names = {}
+    for node in ast.parse(stub.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.ImportFrom):
+            assert node.level == 1, f"{stub}:{node.lineno}: a stub imports from its own package only"
+            # lazy_loader loads `name` and ignores an alias; type checkers export the alias
+            assert all(alias.asname in (None, alias.name) for alias in node.names), f"{stub}:{node.lineno}: X as Y"
+            names.update({alias.name: node.module for alias in node.names})
+    return names
+
+
+def a_hat(l: int) -> float:
+    """Â_l of RH01 eq 8 in closed form: π, 2π/3, 0 for odd l > 1, and for even l
+    2π (−1)^(l/2 − 1) / ((l + 2)(l − 1)) · l! / (2^l ((l/2)!)²)."""
+    if l == 0:
+        return math.pi
+    if l == 1:
+        return 2 * math.pi / 3
+    if l % 2:
+        return 0.0
+    return (2 * math.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1))
+            * math.factorial(l) / (2**l * math.factorial(l // 2) ** 2))
+
+
+def delta_response_minimum(factors) -> float:
+    """min over γ of Σ_l w_l Â_l (2l+1)/(4π) P_l(cos γ): the irradiance of a unit delta light
+    under per-band window factors w_l (on 4097 angles γ in [0, π])."""
+    factors = np.asarray(factors, np.float64)
+    series = [w * a_hat(l) * (2 * l + 1) / (4 * math.pi) for l, w in enumerate(factors)]
+    return float(np.min(np.polynomial.legendre.legval(np.cos(np.linspace(0.0, math.pi, 4097)), series)))
