@@ -12,19 +12,6 @@ nothing calls back into it. The design notes and the measurements behind the def
 docs/design/photos.md.
 """
 
-from __future__ import annotations
+import lazy_loader as _lazy
 
-import lazy_loader
-
-#: The public surface, one name per line with the module that defines it: ``__all__``, ``dir()``
-#: and the (lazy, PEP 562) attributes all come from this one table.
-EXPORTS = {
-    "estimate_albedo": "_alternation",
-    "AlbedoResult": "_alternation",
-    "AlbedoSettings": "_settings",
-    "HIGHLIGHTS": "_settings",
-    "SEGMENTATIONS": "_settings",
-}
-
-__getattr__, __dir__, __all__ = lazy_loader.attach(
-    __name__, submod_attrs={module: [n for n, m in EXPORTS.items() if m == module] for module in set(EXPORTS.values())})
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

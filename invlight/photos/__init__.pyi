@@ -1,0 +1,16 @@
+"""The public names of ``invlight.photos``: the package's one export list.
+
+At run time ``lazy_loader.attach_stub`` (``__init__.py``) reads the imports below and makes each
+name an attribute loaded from its module on first use; ``__all__`` and ``dir()`` are these names.
+A new public name is one line here.
+"""
+
+from ._alternation import (
+    estimate_albedo as estimate_albedo,
+    AlbedoResult as AlbedoResult,
+)
+from ._settings import (
+    AlbedoSettings as AlbedoSettings,
+    HIGHLIGHTS as HIGHLIGHTS,
+    SEGMENTATIONS as SEGMENTATIONS,
+)
