@@ -11,7 +11,7 @@ The floor, the fit and the parts below are timed in rounds, one of each per roun
 best, and the median of the rounds' own ratios is printed beside it (before 2026-12-24 23:20
 each was timed in a block of its own, one after the other). Each is split into where the time
 goes: the whole ``fit_lighting`` call, its compiled program alone (``fit_jit_fast``, or
-``fit_jit`` for the design-matrix solver, on device arrays already
+``fit_jit`` for the design-matrix solver (:func:`invlight.fit.fit_program`), on device arrays already
 converted: the XLA-CPU part), and ``fit_lighting`` on 64-byte aligned copies of the same arrays
 (``jax.device_put`` aliases those; numpy's own large arrays start 16 bytes into a page and are
 copied on the way in, 12 MB per input here). Best of the rounds, and the median.
@@ -120,31 +120,13 @@ def aligned_copy(array, alignment=64):
 def measure(title, images, normals, repeat, **options):
     import jax
 
-    from invlight.fit import fit_lighting
+    from invlight.fit import fit_lighting, fit_program
 
     fit_lighting(images, normals, **options)  # compile
-    # The compiled program alone, as fit_lighting calls it (same static configuration): the
-    # summed solver's fit_jit_fast, or fit_jit for the design-matrix solver (small per-image fits).
-    import invlight.fit._solve as api
-
-    captured = {}
-    originals = {name: getattr(api, name) for name in ("fit_jit", "fit_jit_fast")}
-
-    def spy(name):
-        def call(*arguments, **keywords):
-            captured["call"] = (originals[name], arguments, keywords)
-            return originals[name](*arguments, **keywords)
-
-        return call
-
-    for name in originals:
-        setattr(api, name, spy(name))
-    try:
-        fit_lighting(images, normals, **options)
-    finally:
-        for name, function in originals.items():
-            setattr(api, name, function)
-    original, arguments, keywords = captured["call"]
+    # The compiled program alone, as fit_lighting calls it (same static configuration):
+    # invlight.fit.fit_program gives it and its prepared arguments.
+    original, arguments = fit_program(images, normals, **options)
+    keywords = {}
     arguments = tuple(jax.device_put(a) if isinstance(a, (np.ndarray, jax.Array)) else a for a in arguments)
     # The same call on 64-byte aligned copies of the arrays: no copy on the way in.
     aligned_images, aligned_normals = aligned_copy(images), aligned_copy(normals)

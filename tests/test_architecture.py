@@ -88,7 +88,6 @@ PENDING_FIT_SPLIT = {
     ("tests/test_fit_highlights.py", "invlight.fit._highlights"),
     ("tests/test_fit_albedo.py", "invlight.fit._regions"),
     ("tests/test_fit_cast_shadows.py", "invlight.fit._visibility"),
-    ("benchmarks/bench_fit_floor.py", "invlight.fit._api"),
     ("benchmarks/bench_cast_shadows.py", "invlight.fit._visibility"),
 }
 

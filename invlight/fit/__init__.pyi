@@ -7,6 +7,7 @@ A new public name is one line here.
 
 from ._api import (
     fit_lighting as fit_lighting,
+    fit_program as fit_program,
 )
 from ._stream import (
     fit_stream as fit_stream,

@@ -5,11 +5,13 @@ the solvers' keyword form (:func:`invlight.fit._solve.fit_with_options`)."""
 from __future__ import annotations
 
 import functools
+import inspect
 
 from invlight.errors import InvlightError
 from invlight.fit._options import (LOSS_TYPES, Albedo, LeastSquares, NonNegative, Ridge, Selection, Solver, check_group,
                                    priors_tuple)
 from invlight.fit._solve import fit_with_options
+from invlight.fit._stream import is_chunk_source
 from invlight.lights import SH, Directional, LightModel
 
 
@@ -103,6 +105,15 @@ def fit_lighting(
         it), and (for concrete inputs, see :func:`check_fit_inputs`) no usable pixel or
         non-finite used values.
     """
+    return run_model(images, normals, model=model, albedo=albedo, loss=loss, priors=priors, exposure=exposure,
+                     per_image=per_image, mask=mask, saturated=saturated, visibility=visibility, select=select,
+                     solver=solver)
+
+
+def run_model(images, normals, *, model, albedo, loss, priors, exposure, per_image, mask, saturated, visibility,
+              select, solver, program_only=False):
+    """:func:`fit_lighting`'s body: the option groups checked and translated, the model's solver
+    called (``program_only``: its compiled program and arguments, :func:`fit_program`)."""
     check_group("model", model, (LightModel,), "SH(2) or Directional(1)")
     loss = check_group("loss", loss, LOSS_TYPES, "Huber()")
     priors = priors_tuple(priors)
@@ -113,10 +124,34 @@ def fit_lighting(
                             "An unknown albedo shared by several photos: invlight.photos.estimate_albedo(images, normals)")
     known = albedo if isinstance(albedo, Albedo) else Albedo(albedo)
     common = dict(mask=mask, albedo=known.value, albedo_known=known.known, saturated=saturated,
+                  **({"program_only": True} if program_only else {}),
                   robust=loss.name, robust_scale=loss.scale, per_image=per_image, max_steps=solver.max_steps,
                   rtol=solver.rtol, atol=solver.atol, throw=solver.throw)
     return solve_model(model, images, normals, common, priors=priors, exposure=exposure, visibility=visibility,
                        select=select, solver=solver)
+
+
+def fit_program(images, normals, **options):
+    """The compiled program :func:`fit_lighting` runs for these inputs and options, and its
+    prepared arguments: ``program(*arguments)`` is the fit without its Python side (option
+    checks, layout, dtype casts, the input checks after a failure). For ahead-of-time
+    compilation, profiling and benchmarks (``benchmarks/bench_fit_floor.py``); the SH model's
+    in-memory fits only.
+
+    Returns
+    -------
+    (callable, tuple)
+        ``program(*arguments)`` returns the same :class:`FitResult` as ``fit_lighting(images,
+        normals, **options)`` (before ``scale_ambiguous`` is set for an albedo known up to scale).
+    """
+    bound = inspect.signature(fit_lighting).bind(images, normals, **options)
+    bound.apply_defaults()
+    arguments = dict(bound.arguments)
+    model = arguments["model"]
+    if not isinstance(model, SH) or is_chunk_source(images):
+        raise InvlightError("fit_program returns the compiled program of the SH model's in-memory fits; "
+                            f"got model={model!r}{' and a stream of chunks' if is_chunk_source(images) else ''}")
+    return run_model(arguments.pop("images"), arguments.pop("normals"), **arguments, program_only=True)
 
 
 @functools.singledispatch

@@ -59,6 +59,7 @@ def fit_with_options(
     visibility=None,
     erode: int = 0,
     shadow_ratio: float | None = None,
+    program_only: bool = False,
 ):
     """:func:`fit_lighting` with its options as the solvers take them (one keyword each).
 
@@ -74,6 +75,8 @@ def fit_with_options(
     ``shadow_ratio``, ``clip_level``; ``solver`` → ``method``, ``max_steps``, ``rtol``,
     ``atol``, ``throw``, ``starts``, ``thresholds``; ``visibility`` → ``transfer`` or
     ``visibility``; the model → ``model``, ``light_order``, ``lights``, ``ambient``).
+    ``program_only``: return ``(program, arguments)``, the compiled program and its prepared
+    arguments, instead of running it (:func:`invlight.fit.fit_program`).
     """
     if erode and (model != "directional" or isinstance(albedo, str) or is_chunk_source(images) or visibility is not None):
         raise InvlightError(f"Selection(erode={erode!r}) applies to model=Directional(...) fitted in memory with a given or "
@@ -177,7 +180,10 @@ def fit_with_options(
     axis = sharded_batch_axis(images) if config.summed and not config.per_image else None
     if axis is not None:  # a joint fit of images sharded over devices: per-device sums, psum
         solve = partial(fit_sharded, axis=axis)
-    result = solve(as_dtype(images, dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
+    arguments = (as_dtype(images, dtype), normals, mask, saturated, jnp.asarray(albedo, dtype), config, transfer)
+    if program_only:
+        return solve, arguments
+    result = solve(*arguments)
     # Every used value, albedo and normal enters the fit's sums, so bad data (no usable pixel,
     # NaN or Inf) always make it fail: only then are the inputs checked, to raise an error that
     # names the culprit (on 10⁶ pixels the numpy checks cost a third of the fit).
