@@ -54,3 +54,18 @@ def test_every_model_returns_a_fit_result_with_the_same_fields_and_calibrated_er
                                          {k: np.asarray(v) for k, v in single.param_errors.items()})["lights"]
     assert single.statistics()["model"] == "directional" and sh.lights() == []
     assert "condition number" in str(sh) and sh.statistics()["verdict"] == sh.verdict()
+
+
+def test_fit_program_is_the_program_fit_lighting_runs():
+    from invlight.errors import InvlightError
+    from invlight.fit import Huber, fit_program
+
+    images, normals = scene(2)
+    program, arguments = fit_program(images, normals, loss=Huber())
+    ran, direct = program(*arguments), fit_lighting(images, normals, loss=Huber())
+    np.testing.assert_array_equal(np.asarray(ran.coeffs), np.asarray(direct.coeffs))
+    np.testing.assert_array_equal(np.asarray(ran.standard_errors), np.asarray(direct.standard_errors))
+    with pytest.raises(InvlightError, match="SH model's in-memory fits"):
+        fit_program(images, normals, model=Directional(1))
+    with pytest.raises(TypeError, match="robust"):
+        fit_program(images, normals, robust="huber")
