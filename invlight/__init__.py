@@ -28,36 +28,39 @@ __version__ = "0.1.0"
 import lazy_loader
 
 from invlight.errors import InvlightError
-from invlight.sh import (
-    clamped_cosine_coefficient,
-    clamped_cosine_coefficients,
-    num_coefficients,
-    sh_basis,
-    sh_degree_order,
-    sh_index,
-)
-from invlight.irradiance import (
-    irradiance,
-    irradiance_coefficients,
-    irradiance_from_matrix,
-    irradiance_matrix,
-    irradiance_polynomial,
-    shade,
-    valid_normals,
-)
-from invlight.frames import (
-    FRAMES,
-    change_frame,
-    frame_matrix,
-    rotate_coefficients,
-    rotation_matrix,
-    sh_rotation_matrix,
-)
-from invlight.convert import from_convention, to_convention
-# The heavier parts (image codecs, trimesh, optimistix) load on first use (PEP 562), so that
-# `import invlight` and the command line start fast. (invlight.io also keeps OpenCV, OpenEXR and
-# trimesh inside the functions that need them.)
+
+# Every public name loads on first use (PEP 562, lazy_loader), so that `import invlight` imports
+# neither JAX nor the image codecs: the command line starts (`invlight --help`) without them.
+# (invlight.io also keeps OpenCV, OpenEXR and trimesh inside the functions that need them.)
+#: The subpackages and modules reachable as attributes before they are imported
+#: (``invlight.io.read_fit_inputs`` after a bare ``import invlight``).
+#: (Not ``irradiance``: ``invlight.irradiance`` is the function; lazy_loader keeps it so when the
+#: module of the same name is imported.)
+_SUBMODULES = ("sh", "frames", "convert", "color", "envmap", "prefiltering", "cameras", "io", "interop",
+               "geometry", "render", "sensor", "synth", "fit", "capture", "transfer", "viewer", "batch",
+               "vocabulary", "errors")
 _LAZY = {
+    "clamped_cosine_coefficient": "sh",
+    "clamped_cosine_coefficients": "sh",
+    "num_coefficients": "sh",
+    "sh_basis": "sh",
+    "sh_degree_order": "sh",
+    "sh_index": "sh",
+    "irradiance": "irradiance",
+    "irradiance_coefficients": "irradiance",
+    "irradiance_from_matrix": "irradiance",
+    "irradiance_matrix": "irradiance",
+    "irradiance_polynomial": "irradiance",
+    "shade": "irradiance",
+    "valid_normals": "irradiance",
+    "FRAMES": "frames",
+    "change_frame": "frames",
+    "frame_matrix": "frames",
+    "rotate_coefficients": "frames",
+    "rotation_matrix": "frames",
+    "sh_rotation_matrix": "frames",
+    "from_convention": "convert",
+    "to_convention": "convert",
     "read_coefficients": "io",
     "write_coefficients": "io",
     "ImageInfo": "io",
@@ -202,7 +205,8 @@ __all__ = [
 
 # lazy_loader (scikit-image's): the one lazy-attribute mechanism of invlight and invlight.fit.
 __getattr__ = lazy_loader.attach(
-    __name__, submod_attrs={module: [n for n, m in _LAZY.items() if m == module] for module in set(_LAZY.values())})[0]
+    __name__, submodules=set(_SUBMODULES),
+    submod_attrs={module: [n for n, m in _LAZY.items() if m == module] for module in set(_LAZY.values())})[0]
 
 
 def __dir__():

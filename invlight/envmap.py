@@ -74,6 +74,7 @@ import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
 from invlight.frames import frame_matrix
+from invlight.vocabulary import ENVMAP_FORMATS
 
 __all__ = [
     "FORMATS",
@@ -89,16 +90,9 @@ __all__ = [
     "read_envmap",
 ]
 
-#: Format name → one-line description (the values accepted by every ``format=`` argument).
-FORMATS: dict[str, str] = {
-    "latlong": "equirectangular, 2:1, row 0 the zenith, centre column +x",
-    "exr-latlong": "OpenEXR's lat-long (envmap=latlong): rows and columns on pole/seam grid",
-    "angular": "Debevec's angular light probe, square, centre +x",
-    "mirrorball": "orthographic photo of a mirrored sphere, square, camera along +x",
-    "cube": "OpenEXR's cube map (envmap=cube): faces +X −X +Y −Y +Z −Z stacked, 1:6",
-    "vcross": "vertical cross (HDR Shop), 3:4",
-    "hcross": "horizontal cross, 4:3",
-}
+#: Format name → one-line description (the values accepted by every ``format=`` argument):
+#: :data:`invlight.vocabulary.ENVMAP_FORMATS`, plain Python that the command line reads at start-up.
+FORMATS: dict[str, str] = ENVMAP_FORMATS
 
 
 def check_format(format: str, *, name: str = "format") -> str:

@@ -36,6 +36,7 @@ import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
 from invlight.sh import check_coefficients, sh_basis
+from invlight.vocabulary import FRAME_NAMES
 
 __all__ = [
     "FRAMES",
@@ -46,14 +47,17 @@ __all__ = [
     "rotation_matrix",
 ]
 
-#: For each named frame, the 3 × 3 matrix F with d_world = F d_frame.
-FRAMES: dict[str, np.ndarray] = {
+_MATRICES = {
     "world": np.eye(3),
     "rh01": np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
     "openexr": np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
     "gltf": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
     "unity": np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
 }
+#: For each named frame, the 3 × 3 matrix F with d_world = F d_frame; the names are
+#: :data:`invlight.vocabulary.FRAME_NAMES` (plain Python, read by the command line at start-up),
+#: in that order.
+FRAMES: dict[str, np.ndarray] = {name: _MATRICES[name] for name in FRAME_NAMES}
 
 
 def frame_matrix(frame: str) -> np.ndarray:

@@ -28,6 +28,8 @@ from invlight.color import linear_to_srgb, srgb_to_linear
 from invlight.errors import InvlightError, describe_shape, plain_numbers
 from invlight.io import check_mesh_output, load_mesh, write_mesh
 from invlight.irradiance import irradiance, shade
+# PRIMITIVES: the names primitive() accepts; PROJECTIONS: Camera's (plain Python, read by the CLI at start-up).
+from invlight.vocabulary import PRIMITIVES, PROJECTIONS
 
 __all__ = [
     "Camera",
@@ -48,7 +50,6 @@ __all__ = [
     "export_shaded_mesh",
 ]
 
-PROJECTIONS = ("orthographic", "perspective")
 
 
 def _vector(name: str, value) -> np.ndarray:
@@ -477,9 +478,6 @@ def _primitive_builders():
         "blob": _blob,
     }
 
-
-#: Names accepted by :func:`primitive`.
-PRIMITIVES = ("icosphere", "uv_sphere", "box", "capsule", "cylinder", "cone", "torus", "blob")
 
 
 def primitive(name: str, **parameters):

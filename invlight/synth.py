@@ -56,6 +56,7 @@ from invlight.envmap import pixel_directions, solid_angles
 from invlight.io import read_envmap, write_coefficients, write_exr, write_npy, write_png
 from invlight.prefiltering import prefilter
 from invlight.render import render_image
+from invlight.vocabulary import RECIPES, RENDERERS
 
 __all__ = [
     "RECIPES",
@@ -72,14 +73,9 @@ __all__ = [
     "fibonacci_directions",
 ]
 
-# Append new recipes at the end: a recipe's index seeds its random stream.
-RECIPES = ("sphere", "multiview", "hard", "sample", "noisy")
+# RECIPES (invlight.vocabulary): append new recipes at the end, a recipe's index seeds its random stream.
 DEFAULT_SIZES = {"sphere": 128, "multiview": 96, "hard": 128, "sample": 96, "noisy": 128}
 IMAGE_FORMATS = ("exr", "exr-half", "png8", "png16")
-RENDERERS = {
-    "brute-force": "irradiance by the integral of eq 1 over the full map; pixel = albedo E / pi",
-    "nine-term": "irradiance of the truth coefficients by the 9-term model (eq 7); pixel = albedo E / pi",
-}
 TETRAHEDRON = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float64) / math.sqrt(3)
 
 

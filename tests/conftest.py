@@ -1,4 +1,5 @@
-"""Shared fixtures: the location of ../shared/data, skipping cleanly when it is absent."""
+"""Shared fixtures: the location of ../shared/data, skipping cleanly when it is absent; the
+command line's compilation cache off unless the run names a folder."""
 
 from __future__ import annotations
 
@@ -9,6 +10,12 @@ import pytest
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPOSITORY.parent / "shared" / "data"
+
+# The command line keeps JAX's compiled programs in the user's cache folder
+# (~/.cache/invlight/jax) unless told otherwise; the suite's commands, in this process and in the
+# subprocesses that inherit its environment, keep none there. A suite run with
+# INVLIGHT_COMPILATION_CACHE set (a folder, e.g. CI's cache) uses that folder.
+os.environ.setdefault("INVLIGHT_COMPILATION_CACHE", "0")
 
 
 def shared_data_path() -> Path | None:

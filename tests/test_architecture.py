@@ -20,7 +20,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "invlight"
 
 #: Layer of each top-level module or package of invlight (higher may import lower).
 LAYERS = {
-    "errors": 0,
+    "errors": 0, "vocabulary": 0,
     "sh": 1, "irradiance": 1, "frames": 1, "convert": 1, "color": 1, "envmap": 1,
     "prefiltering": 1, "cameras": 1,
     "io": 2, "images": 2, "coeffio": 2, "fitio": 2, "interop": 2,
@@ -36,10 +36,9 @@ ALIASES = {
 }
 
 #: Function-local imports of invlight modules that are allowed, with the reason.
+#: (The command line imports none inside functions: it reaches the library through invlight's
+#: lazy attributes, ``il.io.read_fit_inputs``, so that its start-up imports no JAX.)
 LOCAL_IMPORTS_ALLOWED = {
-    # The CLI registers every command at start-up; `invlight prefilter` should not pay for
-    # importing equinox and lineax (0.5 s), which only the fit needs.
-    ("cli", "fit"): "the fit's solvers import equinox and lineax",
     ("envmap", "io"): ALIASES[("envmap", "io")],
 }
 

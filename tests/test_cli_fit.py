@@ -299,12 +299,12 @@ def test_preview_views_are_not_mirrored():
     docs/conventions.md's world frame, z up): from +x the image's right edge is the +y side of
     the sphere and its top +z; from −x the right edge is −y. A hand-made view that put −y on
     the right from +x (as the preview once did) fails here."""
-    from invlight.cli.fit import PREVIEW_VIEWS
+    from invlight.cli.fit import preview_views
     from invlight.geometry import sphere_normals
 
     expected = {"+x": ((1, 0, 0), (0, 1, 0)), "−x": ((-1, 0, 0), (0, -1, 0))}
-    assert [title.split()[2] for title, _ in PREVIEW_VIEWS] == list(expected)
-    for (title, camera), (centre, right) in zip(PREVIEW_VIEWS, expected.values()):
+    assert [title.split()[2] for title, _ in preview_views()] == list(expected)
+    for (title, camera), (centre, right) in zip(preview_views(), expected.values()):
         normals = sphere_normals(camera).normals
         size = normals.shape[0]
         middle = normals[size // 2]

@@ -132,7 +132,8 @@ def _resolve(text: str, base: Path) -> Path:
 #: The options of ``invlight fit`` a manifest row may set: column name (the option's name without
 #: the dashes) → ``(parse(column, value, base) -> value, fit argument)``. Values are checked with
 #: the library's own vocabularies and checks; ``tests/test_batch.py`` keeps the column names
-#: equal to the command's options, less :data:`NOT_PER_ROW`.
+#: equal to the command's options, less :data:`NOT_PER_ROW`, and to
+#: :data:`invlight.vocabulary.BATCH_FIT_COLUMNS` (what ``invlight batch fit --help`` lists).
 FIT_OPTIONS: dict[str, tuple[Callable[[str, Any, Path], Any], str]] = {
     "mask": (lambda name, value, base: str(_resolve(_text(name, value), base)), "mask"),
     "albedo": (_albedo, "albedo"),
@@ -148,7 +149,8 @@ FIT_OPTIONS: dict[str, tuple[Callable[[str, Any, Path], Any], str]] = {
 #: The options of ``invlight fit --mesh MESH --cameras FILE`` a row with ``mesh`` and ``cameras``
 #: columns may set: column → ``(parse(column, value, base) -> value, argument of
 #: :func:`invlight.capture.image_normals`)``; ``mesh`` and ``cameras`` are paths relative to the
-#: manifest (``mesh`` may also name a primitive, as ``--mesh`` does).
+#: manifest (``mesh`` may also name a primitive, as ``--mesh`` does); the keys are
+#: :data:`invlight.vocabulary.BATCH_CAPTURE_COLUMNS`.
 CAPTURE_OPTIONS: dict[str, tuple[Callable[[str, Any, Path], Any], str]] = {
     "mesh": (_mesh, "mesh"),
     "cameras": (lambda name, value, base: str(_resolve(_text(name, value), base)), "cameras"),

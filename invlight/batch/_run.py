@@ -32,13 +32,13 @@ from invlight.batch._manifest import FitItem, ID_PATTERN, manifest_items, read_m
 from invlight.batch._tasks import STACK_SIZE, run_items
 from invlight.batch._summary import write_summary
 from invlight.errors import InvlightError
+# CONNECT_TIMEOUT: seconds to wait for an existing scheduler (scheduler=) before giving up.
+from invlight.vocabulary import CONNECT_TIMEOUT
 
 __all__ = ["BatchResult", "fit_batch", "prefilter_batch", "prefilter_items", "dask_client",
            "default_workers", "pin_workers_to_cores", "items_per_task", "task_sizes", "CONNECT_TIMEOUT", "WORKER_ENVIRONMENT",
            "MAX_ITEMS_PER_TASK"]
 
-#: Seconds to wait for an existing scheduler (``scheduler=``) before giving up.
-CONNECT_TIMEOUT = 10.0
 
 #: Seconds a batch on a cluster of this process (``dask_client``'s own, or a client of a
 #: ``LocalCluster`` passed in) waits with no worker at all before its remaining items fail. Such a

@@ -16,8 +16,8 @@ def ray_casting_progress():
 
     return Progress(TextColumn("ray casting"), BarColumn(),
                     TextColumn("{task.completed}/{task.total} {task.description}"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=stderr, transient=True,
-                    disable=not stderr.is_terminal)
+                    TimeRemainingColumn(), console=stderr(), transient=True,
+                    disable=not stderr().is_terminal)
 
 
 def stage_progress(bar):

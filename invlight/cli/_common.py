@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
+from pathlib import Path
 from typing import Callable, Optional
 
 import typer
 import typer.core
-from rich.console import Console
 
 from invlight import __version__
 from invlight.errors import InvlightError
@@ -74,7 +75,18 @@ class Group(typer.core.TyperGroup):
     typer prints a parse error (``--clip abc``, a missing argument, an unknown option) as a
     usage block and a boxed panel; here it is one line on stderr, as for every other error,
     with a pointer to the command's ``--help``. ``invlight`` alone still prints the help.
+    (Also the class of ``invlight batch``, whose :meth:`main` is never called: a subgroup runs
+    inside the root's.)
     """
+
+    def get_help_option(self, ctx):
+        # The group's --help is a flag whose value is None when it is not given; typer checks any
+        # value but a bool through a pydantic model, and importing pydantic would cost every
+        # `invlight COMMAND --help` 0.2-0.5 s. False is what an absent flag means.
+        option = super().get_help_option(ctx)
+        if option is not None and option.default is None:
+            option.default = False
+        return option
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         try:
@@ -119,9 +131,22 @@ app = Typer(
     rich_markup_mode=None,
 )
 
-#: Progress bars and messages go to stderr, results to stdout or files.
-stderr = Console(stderr=True)
-stdout = Console()
+# Progress bars and messages go to stderr, results to stdout or files: rich Consoles, made on
+# first use (importing rich costs `invlight COMMAND --help` a third of its time).
+@functools.cache
+def stderr():
+    """The rich ``Console`` of stderr: progress bars and messages."""
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+@functools.cache
+def stdout():
+    """The rich ``Console`` of stdout: results printed rather than written to a file."""
+    from rich.console import Console
+
+    return Console()
 
 
 def _version_callback(value: bool) -> None:
@@ -132,8 +157,10 @@ def _version_callback(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: Optional[bool] = typer.Option(
-        None,
+    # A plain bool flag (not Optional[bool] = None): typer checks any other value through a
+    # pydantic model, and importing pydantic would cost every `invlight COMMAND --help` 0.2-0.5 s.
+    version: bool = typer.Option(
+        False,
         "--version",
         callback=_version_callback,
         is_eager=True,
@@ -155,8 +182,58 @@ OUT_OF_MEMORY = ("out of memory: the inputs do not fit in this machine's memory 
                  "one image at a time; invlight batch fit splits the work into items)")
 
 
+#: The environment variable that moves the command line's JAX compilation cache (a folder) or,
+#: as ``0`` (or empty), turns it off.
+COMPILATION_CACHE_VARIABLE = "INVLIGHT_COMPILATION_CACHE"
+
+
+def compilation_cache_folder(environ=os.environ) -> Optional[Path]:
+    """Where the command line keeps JAX's compiled programs, or None when the cache is off.
+
+    ``$INVLIGHT_COMPILATION_CACHE`` when it names a folder; off when it is ``0`` or empty;
+    otherwise the user's cache folder, ``$XDG_CACHE_HOME/invlight/jax`` (``~/.cache/invlight/jax``
+    when XDG_CACHE_HOME is unset or empty, as the XDG base-directory specification says).
+    """
+    location = environ.get(COMPILATION_CACHE_VARIABLE)
+    if location is not None:
+        return None if location.strip() in ("", "0") else Path(location).expanduser()
+    base = environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "invlight" / "jax"
+
+
+def enable_compilation_cache() -> Optional[Path]:
+    """Turn on JAX's persistent compilation cache in :func:`compilation_cache_folder`; that folder.
+
+    Compiling is most of a cold command (a directional fit compiles for seconds); with the cache
+    a second run of the same command loads the programs instead. Every program is kept
+    (``jax_persistent_cache_min_compile_time_secs`` 0, ``jax_persistent_cache_min_entry_size_bytes``
+    -1: no size threshold): the command line's programs are few and small. A cache JAX was
+    already given (``JAX_COMPILATION_CACHE_DIR``, ``jax.config``) is left alone and returned, and a
+    folder that cannot be created means no cache, not an error. The folder is made readable by
+    its owner only: JAX runs what it finds there (its documentation: the cache is trusted).
+    """
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:
+        return Path(jax.config.jax_compilation_cache_dir)
+    folder = compilation_cache_folder()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return folder
+
+
 def run_command(function: Callable) -> Callable:
     """Decorate a command so that bad input ends in one line and a non-zero exit.
+
+    The command runs with JAX's persistent compilation cache on (:func:`enable_compilation_cache`);
+    ``--help`` and usage errors end before it, so they import no JAX.
 
     :class:`InvlightError` (bad input, failed fit) and the OS errors of reading/writing files
     are turned into one line on stderr, exit code 1, never a traceback; so is running out of
@@ -167,6 +244,7 @@ def run_command(function: Callable) -> Callable:
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
         try:
+            enable_compilation_cache()
             return function(*args, **kwargs)
         except InvlightError as error:
             fail(str(error))

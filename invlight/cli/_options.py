@@ -2,16 +2,17 @@
 
 The commands take their choices and help texts from here, and validate through the library's
 own checks, so that a new map format, frame or colour space reaches every command at once and
-the help cannot drift from what the library accepts.
+the help cannot drift from what the library accepts. The constants come from
+:mod:`invlight.vocabulary` (and the fit's from :mod:`invlight.fit`), plain Python: building the
+commands' help imports neither numpy nor JAX. The checks load their library module when called.
 """
 
 from __future__ import annotations
 
-from invlight.envmap import check_format, FORMATS
+import invlight as il
 from invlight.errors import InvlightError, check_choice  # check_choice: re-exported for the commands
-from invlight.frames import frame_matrix, FRAMES
-from invlight.geometry import PRIMITIVES, PROJECTIONS
-from invlight.io import COLORSPACES, IMAGE_WRITE_SUFFIXES, MESH_OUTPUT_SUFFIXES
+from invlight.vocabulary import (COLORSPACES, ENVMAP_FORMATS, FRAME_NAMES, IMAGE_WRITE_SUFFIXES,
+                                 MESH_OUTPUT_SUFFIXES, PRIMITIVES, PROJECTIONS)
 
 __all__ = [
     "MAP_FORMATS",
@@ -29,9 +30,8 @@ __all__ = [
 ]
 
 #: --format of an environment map: "auto" or one of :data:`invlight.envmap.FORMATS`.
-MAP_FORMATS = ("auto", *FORMATS)
-#: --frame: the named frames of :data:`invlight.frames.FRAMES`, world first.
-FRAME_NAMES = tuple(FRAMES)
+MAP_FORMATS = ("auto", *ENVMAP_FORMATS)
+# --frame: FRAME_NAMES, the named frames of invlight.frames.FRAMES, world first.
 
 
 def listing(choices) -> str:
@@ -47,13 +47,13 @@ FRAME_HELP = (f"{listing(FRAME_NAMES)}; world is right-handed with z up, rh01 th
 
 def check_map_format(option: str, value: str) -> str:
     """An environment map's --format: ``auto`` or a format the library knows (its own check)."""
-    return value if value == "auto" else check_format(value, name=option)
+    return value if value == "auto" else il.envmap.check_format(value, name=option)
 
 
 def check_frame(option: str, value: str) -> str:
     """A --frame value, checked by :func:`invlight.frames.frame_matrix`."""
     try:
-        frame_matrix(value)
+        il.frame_matrix(value)
     except InvlightError:
         raise InvlightError(f"{option} must be one of {', '.join(FRAME_NAMES)}; got {value!r}") from None
     return value

@@ -9,16 +9,18 @@ from typing import List, Optional
 
 import typer
 
-from invlight import batch as batches
-from invlight.cli._common import app, fail, run_command, stderr
+import invlight as il
+from invlight.cli._common import Group, app, fail, run_command, stderr
 from invlight.errors import InvlightError
 from invlight.cli._options import FRAME_NAMES, MAP_FORMATS, check_frame, check_map_format, listing
+from invlight.vocabulary import BATCH_CAPTURE_COLUMNS, BATCH_FIT_COLUMNS, CONNECT_TIMEOUT
 
 batch_app = typer.Typer(
     name="batch",
     help="Many fits or maps at once on a Dask cluster (local worker processes by default): one "
     "coefficient file per item, summary.parquet and summary.csv.",
     no_args_is_help=True,
+    cls=Group,
 )
 app.add_typer(batch_app, name="batch")
 
@@ -35,7 +37,7 @@ def _progress():
 
     return Progress(TextColumn("items"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.description}"), TimeElapsedColumn(), TimeRemainingColumn(),
-                    console=stderr, transient=True)
+                    console=stderr(), transient=True)
 
 
 def _run(run) -> None:
@@ -51,8 +53,8 @@ def _run(run) -> None:
 
         result = run(progress)
     ok, skipped, failed = (result.count(status) for status in ("ok", "skipped", "failed"))
-    stderr.print(f"{ok} ok, {skipped} skipped, {failed} failed; wrote {result.summary[0]} and "
-                 f"{result.summary[1].name}", markup=False, highlight=False)
+    stderr().print(f"{ok} ok, {skipped} skipped, {failed} failed; wrote {result.summary[0]} and "
+                   f"{result.summary[1].name}", markup=False, highlight=False)
     if failed:
         first = result.failed[0]
         fail(f"{failed} of {len(result.records)} items failed (first: {first['id']}: {first['error']}); "
@@ -66,19 +68,19 @@ def fit(
                                     "fit with id, images (a folder or files, ';'-separated in CSV), "
                                     "normals (or mesh and cameras, as fit --mesh --cameras) and any "
                                     "`invlight fit` option by name "
-                                    f"({', '.join([*batches.FIT_OPTIONS, *batches.CAPTURE_OPTIONS])})."),
+                                    f"({', '.join([*BATCH_FIT_COLUMNS, *BATCH_CAPTURE_COLUMNS])})."),
     output: Path = typer.Option(..., "--output", "-o", help="Output folder: <id>.json per item, "
                                 "summary.parquet, summary.csv."),
     workers: Optional[int] = typer.Option(None, "--workers", help=_WORKERS_HELP),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help=_SCHEDULER_HELP),
-    connect_timeout: float = typer.Option(batches.CONNECT_TIMEOUT, "--connect-timeout", help=_TIMEOUT_HELP),
+    connect_timeout: float = typer.Option(CONNECT_TIMEOUT, "--connect-timeout", help=_TIMEOUT_HELP),
     resume: bool = typer.Option(True, "--resume/--no-resume", help=_RESUME_HELP),
 ) -> None:
     """Fit the lighting of every manifest row; exit 1 when an item failed (its error is in the summary)."""
-    items = batches.read_manifest(manifest)  # a bad manifest fails before a cluster starts
-    _run(lambda progress: batches.fit_batch(items, output, workers=workers, scheduler=scheduler,
-                                            connect_timeout=connect_timeout, resume=resume,
-                                            progress=progress))
+    items = il.batch.read_manifest(manifest)  # a bad manifest fails before a cluster starts
+    _run(lambda progress: il.batch.fit_batch(items, output, workers=workers, scheduler=scheduler,
+                                             connect_timeout=connect_timeout, resume=resume,
+                                             progress=progress))
 
 
 @batch_app.command("prefilter")
@@ -92,7 +94,7 @@ def prefilter(
     order: int = typer.Option(2, "--order", help="Highest SH degree L ((L+1)² coefficients)."),
     workers: Optional[int] = typer.Option(None, "--workers", help=_WORKERS_HELP),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help=_SCHEDULER_HELP),
-    connect_timeout: float = typer.Option(batches.CONNECT_TIMEOUT, "--connect-timeout", help=_TIMEOUT_HELP),
+    connect_timeout: float = typer.Option(CONNECT_TIMEOUT, "--connect-timeout", help=_TIMEOUT_HELP),
     resume: bool = typer.Option(True, "--resume/--no-resume", help=_RESUME_HELP),
 ) -> None:
     """Prefilter every map into SH coefficients (RH01 eq 10); exit 1 when a map failed."""
@@ -100,8 +102,8 @@ def prefilter(
     check_frame("--frame", frame)
     if order < 0:
         raise InvlightError(f"--order must be a non-negative integer; got {order}")
-    items = batches.prefilter_items(maps, format=format, frame=frame, order=order)
-    _run(lambda progress: batches.prefilter_batch([item.path for item in items], output, format=format,
-                                                  frame=frame, order=order, workers=workers,
-                                                  scheduler=scheduler, connect_timeout=connect_timeout,
-                                                  resume=resume, progress=progress))
+    items = il.batch.prefilter_items(maps, format=format, frame=frame, order=order)
+    _run(lambda progress: il.batch.prefilter_batch([item.path for item in items], output, format=format,
+                                                   frame=frame, order=order, workers=workers,
+                                                   scheduler=scheduler, connect_timeout=connect_timeout,
+                                                   resume=resume, progress=progress))

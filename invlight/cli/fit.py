@@ -8,6 +8,7 @@ as ``invlight normals`` would write them).
 
 from __future__ import annotations
 
+import functools
 import os
 import shlex
 import sys
@@ -16,54 +17,15 @@ from typing import List, Optional
 
 import typer
 
-from invlight.capture import capture_source, image_normals
+import invlight as il
 from invlight.cli._capture import ray_casting_progress, stage_progress
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.cli.render import parse_vector
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, EXPOSURES, MODELS, ROBUST_LOSSES
-from invlight.frames import frame_matrix
-from invlight.geometry import load_mesh_or_primitive, orthographic_camera, sphere_normals
-from invlight.io import (
-    ImageStream,
-    collect_image_paths,
-    read_fit_inputs,
-    write_coefficients,
-    write_image,
-    write_labelled_panels,
-    write_npy,
-    write_signed_panels,
-)
-from invlight.prefiltering import irradiance_map as make_irradiance_map
-from invlight.transfer import shade_transfer
-from invlight.viewer import photo_comparisons, write_viewer
 
 _PREVIEW_SIZE = 128
-
-
-def _enable_compilation_cache() -> None:
-    """Keep JAX's compiled programs between runs: compiling the fit is most of a cold run.
-
-    The folder is $INVLIGHT_COMPILATION_CACHE, or $XDG_CACHE_HOME/invlight/jax (default
-    ~/.cache/invlight/jax); INVLIGHT_COMPILATION_CACHE="" turns it off. An existing JAX cache
-    setting is left alone, and a folder that cannot be created just means no cache.
-    """
-    import jax
-
-    location = os.environ.get("INVLIGHT_COMPILATION_CACHE")
-    if location == "" or jax.config.jax_compilation_cache_dir:
-        return
-    if location is None:
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        location = str(base / "invlight" / "jax")
-    try:
-        Path(location).mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return
-    jax.config.update("jax_compilation_cache_dir", location)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 def _check_output(option: str, path: Optional[Path], suffixes) -> None:
@@ -100,24 +62,30 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
     return list(paths), None
 
 
-#: The two views of ``--preview``: (panel title, orthographic camera of the unit sphere), the
-#: cameras of :class:`invlight.geometry.Camera` (right = forward × up: seen from +x, +y is on
-#: the right), so the preview is not mirrored against the renders and normal maps.
-PREVIEW_VIEWS = tuple(
-    (title, orthographic_camera(eye, width=_PREVIEW_SIZE, view_height=2.0))
-    for title, eye in (("seen from +x (world)", (3.0, 0.0, 0.0)), ("seen from −x (world), z up", (-3.0, 0.0, 0.0))))
+#: The two views of ``--preview``: (panel title, eye of an orthographic camera looking at the
+#: unit sphere's centre); :func:`preview_views` makes the cameras.
+PREVIEW_EYES = (("seen from +x (world)", (3.0, 0.0, 0.0)), ("seen from −x (world), z up", (-3.0, 0.0, 0.0)))
+
+
+@functools.cache
+def preview_views():
+    """The views of ``--preview``: (panel title, orthographic camera of the unit sphere) for each
+    of :data:`PREVIEW_EYES`, the cameras of :class:`invlight.geometry.Camera` (right = forward ×
+    up: seen from +x, +y is on the right), so the preview is not mirrored against the renders
+    and normal maps. (A function: building them loads invlight.geometry, which `invlight fit
+    --help` does not need.)"""
+    return tuple((title, il.geometry.orthographic_camera(eye, width=_PREVIEW_SIZE, view_height=2.0))
+                 for title, eye in PREVIEW_EYES)
 
 
 def _sphere_preview(coeffs, frame: str):
-    """The :data:`PREVIEW_VIEWS` (H, W, 3) of a white unit sphere lit by ``coeffs``."""
+    """The :func:`preview_views` (H, W, 3) of a white unit sphere lit by ``coeffs``."""
     import numpy as np
 
-    import invlight as il
-
     views = []
-    for _, camera in PREVIEW_VIEWS:
-        world = sphere_normals(camera).normals  # world frame; (0, 0, 0) off the sphere
-        normals = world @ frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
+    for _, camera in preview_views():
+        world = il.geometry.sphere_normals(camera).normals  # world frame; (0, 0, 0) off the sphere
+        normals = world @ il.frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
         views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
     return views
 
@@ -127,23 +95,19 @@ def _residual_image(inputs, result, per_image: bool, transfer=None, light_order:
     a list of N (H, W, 3) arrays."""
     import numpy as np
 
-    import invlight as il
-
-    from invlight.fit import used_pixels
-
     count = inputs.images.shape[0]
     normals = inputs.normals if inputs.normals.ndim == 4 else np.broadcast_to(inputs.normals, inputs.images.shape)
     albedo = inputs.albedo
     # The fit's own rule: a valid normal, inside the mask, not saturated.
-    used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
-                       transfer=transfer, light_order=light_order)
+    used = il.fit.used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
+                              transfer=transfer, light_order=light_order)
     tiles = []
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
         if transfer is None:
             model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
         else:
-            model = np.asarray(shade_transfer(coeffs, transfer[i], albedo=albedo))
+            model = np.asarray(il.transfer.shade_transfer(coeffs, transfer[i], albedo=albedo))
         if getattr(result, "exposure", None) is not None:  # exposure per image: g_i a E/π
             model = model * float(np.asarray(result.exposure)[i])
         residual = np.where(used[i][..., None], np.nan_to_num(inputs.images[i] - model), 0.0)
@@ -157,23 +121,21 @@ def _write_residuals(path: Path, tiles, rms, names) -> None:
     if path.suffix.lower() == ".png":
         # A picture: per image and channel, blue below the model and red above, ±4 RMS.
         spread = 4.0 * max(float(np.max(rms)), 1e-12)
-        write_signed_panels(path, tiles, titles=names, spread=spread,
-                            title="residuals v − a E/π over the used pixels (0 elsewhere)",
-                            value_label=f"pixel value − model (linear; ends at ±4 RMS = ±{spread:.3g})")
+        il.io.write_signed_panels(path, tiles, titles=names, spread=spread,
+                                  title="residuals v − a E/π over the used pixels (0 elsewhere)",
+                                  value_label=f"pixel value − model (linear; ends at ±4 RMS = ±{spread:.3g})")
     else:  # the numbers: the images side by side, (H, N·W, 3)
-        write_image(path, np.concatenate(tiles, axis=1))
+        il.io.write_image(path, np.concatenate(tiles, axis=1))
 
 
 def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transfer, index, mesh):
     """The viewer page of one fit: its images (all, or image ``index`` of a per-image fit)."""
     import numpy as np
 
-    from invlight.fit import used_pixels
-
     chosen = slice(None) if index is None else slice(index, index + 1)
     count = inputs.images.shape[0]
-    used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
-                       transfer=transfer)[chosen]
+    used = il.fit.used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated, count=count,
+                              transfer=transfer)[chosen]
     normals = inputs.normals if inputs.normals.ndim == 3 else inputs.normals[chosen]
     photos, names = inputs.images[chosen], [p.name for p in inputs.paths[chosen]]
     if "per_image_exposure" in metadata:
@@ -182,13 +144,13 @@ def _write_report(path: Path, coeffs, frame: str, metadata: dict, inputs, transf
         gains = np.asarray(metadata["per_image_exposure"]["gains"], np.float32)[chosen]
         photos = photos / gains[:, None, None, None]
         names = [name if i == 0 else f"{name} ÷ gain {gain:.4g}" for i, (name, gain) in enumerate(zip(names, gains))]
-    comparisons = photo_comparisons(coeffs, photos, None if transfer is not None else normals,
-                                    albedo=inputs.albedo, used=used,
-                                    transfer=None if transfer is None else transfer[chosen],
-                                    names=names)
-    return write_viewer(path, coeffs, frame=frame, fit=metadata["fit"], comparisons=comparisons,
-                        mesh=None if mesh is None else load_mesh_or_primitive(mesh),
-                        title=f"invlight fit: {path.stem}", source=metadata["command"])
+    comparisons = il.viewer.photo_comparisons(coeffs, photos, None if transfer is not None else normals,
+                                              albedo=inputs.albedo, used=used,
+                                              transfer=None if transfer is None else transfer[chosen],
+                                              names=names)
+    return il.viewer.write_viewer(path, coeffs, frame=frame, fit=metadata["fit"], comparisons=comparisons,
+                                  mesh=None if mesh is None else il.geometry.load_mesh_or_primitive(mesh),
+                                  title=f"invlight fit: {path.stem}", source=metadata["command"])
 
 
 def _check_light_order(light_order: int, *, shadows: bool, model: str, output: Path, report_page) -> None:
@@ -215,13 +177,13 @@ def _reading_progress():
     from rich.progress import BarColumn, Progress, TextColumn
 
     return Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
-                    console=stderr, transient=True)
+                    console=stderr(), transient=True)
 
 
 def _report_alpha(alpha_masked) -> None:
     for path, transparent in alpha_masked:
-        stderr.print(f"{path.name}: alpha used as a mask ({transparent} pixels not opaque, left out)",
-                     markup=False, highlight=False, soft_wrap=True)
+        stderr().print(f"{path.name}: alpha used as a mask ({transparent} pixels not opaque, left out)",
+                       markup=False, highlight=False, soft_wrap=True)
 
 
 def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip, robust, robust_scale, ridge,
@@ -230,7 +192,7 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
     """Every image read into memory (:func:`invlight.io.read_fit_inputs`), then one fit."""
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
-        inputs = read_fit_inputs(
+        inputs = il.io.read_fit_inputs(
             image_paths,
             normals,
             mask=mask,
@@ -243,15 +205,13 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
     count = inputs.images.shape[0]
     _report_alpha(inputs.alpha_masked)
 
-    with stderr.status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
-        from invlight.fit import fit_lighting
-
+    with stderr().status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
         directional = {} if model == "sh" else {"model": model, "lights": lights, "ambient": ambient}
         if erode:
             directional["erode"] = erode
         if shadow_ratio is not None:
             directional["shadow_ratio"] = shadow_ratio
-        result = fit_lighting(
+        result = il.fit.fit_lighting(
             inputs.images,
             inputs.normals,
             **directional,
@@ -294,18 +254,16 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
     As in memory, the clip level's second solve runs when some pixel was saturated: known after
     a first pass, so then the fit makes two more passes (the clipped fit's own two).
     """
-    from invlight.fit import fit_lighting
-
     with _reading_progress() as progress:
         task = progress.add_task("", total=None)
-        stream = ImageStream(
+        stream = il.io.ImageStream(
             image_paths, normals_path, mask=mask, albedo=albedo, colorspace=colorspace, clip_level=clip,
             progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name))
-        result = fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge)
+        result = il.fit.fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge)
         if stream.saturated_seen and stream.clip_level is not None:
             progress.reset(task)
-            result = fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge,
-                                  clip_level=stream.clip_level)
+            result = il.fit.fit_lighting(stream, None, albedo_known=stream.albedo_known, ridge=ridge,
+                                         clip_level=stream.clip_level)
     _report_alpha(stream.alpha_masked)
     return stream, result
 
@@ -502,17 +460,16 @@ def fit(
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer, visibility = normals_path, None, None
     if mesh is None:
-        image_paths = collect_image_paths(image_sources)
+        image_paths = il.io.collect_image_paths(image_sources)
     else:
         with ray_casting_progress() as bar:
             # --model directional --shadows: each light's visibility, re-cast at the fit's directions.
-            image_paths, normals, transfer, _, visibility = image_normals(
+            image_paths, normals, transfer, _, visibility = il.capture.image_normals(
                 image_sources, mesh, cameras, smooth=not flat,
                 shadow_samples=samples if shadows and model == "sh" else None,
                 order=light_order, visibility=shadows and model == "directional",
                 progress=stage_progress(bar))
 
-    _enable_compilation_cache()
     import numpy as np
 
     if stream:
@@ -561,9 +518,9 @@ def fit(
             capture += ["--exposure", exposure]
         command = shlex.join(["invlight", "fit", *map(str, paths), *capture, "-o", str(output)])
     normals_source = ({"normals": str(normals_path)} if mesh is None else
-                      capture_source(mesh, cameras, smooth=not flat,
-                                     shadow_samples=samples if shadows and model == "sh" else None,
-                                     visibility=shadows and model == "directional"))
+                      il.capture.capture_source(mesh, cameras, smooth=not flat,
+                                                shadow_samples=samples if shadows and model == "sh" else None,
+                                                visibility=shadows and model == "directional"))
     source = {
         "images": [str(p) for p in inputs.paths],
         **normals_source,
@@ -584,17 +541,15 @@ def fit(
         frame_title = f"the frame of {normals_path.name}, taken as world; --frame names another"
     written: list[Path] = []
     try:
-        from invlight.fit import format_lights, format_report
-
         for i, single in enumerate(fits):
             title = f"{inputs.paths[i].name}" if per_image else f"{count} image{'s' if count > 1 else ''}, {int(single.pixels_used)} pixels"
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
             if model == "sh":
-                report = format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}",
-                                       image_names=[p.name for p in inputs.paths])
+                report = il.fit.format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}",
+                                              image_names=[p.name for p in inputs.paths])
             else:
-                report = format_lights(single, title=f"directional lights ({frame_title}), {title}")
-            stdout.print(report, markup=False, highlight=False, soft_wrap=True)
+                report = il.fit.format_lights(single, title=f"directional lights ({frame_title}), {title}")
+            stdout().print(report, markup=False, highlight=False, soft_wrap=True)
             # Light of order > 2 (--light-order): the file's "coefficients" are its order-2 part,
             # what every reader of 9 × 3 files takes; the whole light is an entry of its own.
             light = np.asarray(single.coeffs, np.float64)
@@ -603,15 +558,15 @@ def fit(
             if irradiance_map is not None:
 
                 target = _indexed(irradiance_map, i, len(fits))
-                values = make_irradiance_map(light, format="latlong", shape=(32, 64), frame=frame)
-                written.append(write_image(target, np.asarray(values, np.float32)))
+                values = il.prefiltering.irradiance_map(light, format="latlong", shape=(32, 64), frame=frame)
+                written.append(il.io.write_image(target, np.asarray(values, np.float32)))
             if preview is not None:
 
                 # A labelled figure, not io.write_preview's tone-mapped PNG: its colour bar
                 # reads the linear values, which a tone curve would not keep.
-                written.append(write_labelled_panels(
+                written.append(il.io.write_labelled_panels(
                     _indexed(preview, i, len(fits)), _sphere_preview(light, frame),
-                    titles=[title for title, _ in PREVIEW_VIEWS],
+                    titles=[title for title, _ in preview_views()],
                     title=f"a white sphere under the recovered lighting ({title})",
                     value_label="radiance a E/π of albedo 1 (linear, per channel)"))
             metadata = {
@@ -621,14 +576,14 @@ def fit(
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,
             }
-            written.append(write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame, metadata=metadata,
-                                              higher_order=higher_order))
+            written.append(il.io.write_coefficients(_indexed(output, i, len(fits)), coeffs, frame=frame,
+                                                    metadata=metadata, higher_order=higher_order))
             if report_page is not None:
                 written.append(_write_report(_indexed(report_page, i, len(fits)), coeffs, frame, metadata, inputs,
                                              transfer, i if per_image else None, mesh))
         if albedo_out is not None:
-            written.append(write_image(albedo_out, estimated.albedo.astype(np.float32))
-                           if albedo_out.suffix.lower() == ".exr" else write_npy(albedo_out, estimated.albedo))
+            written.append(il.io.write_image(albedo_out, estimated.albedo.astype(np.float32))
+                           if albedo_out.suffix.lower() == ".exr" else il.io.write_npy(albedo_out, estimated.albedo))
         if residuals is not None:
             tiles = _residual_image(inputs, result, per_image, transfer, light_order)
             _write_residuals(residuals, tiles, np.asarray(result.rms), [p.name for p in inputs.paths])
@@ -639,7 +594,7 @@ def fit(
                 os.unlink(path)
         raise
     for path in written:
-        stderr.print(f"wrote {path}")
+        stderr().print(f"wrote {path}")
 
 
 def highlights_note(highlights, count: int) -> str:

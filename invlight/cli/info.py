@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from invlight import sh
+import invlight as il
 from invlight.cli._common import app, run_command, stdout
 
 
@@ -13,10 +13,9 @@ def info() -> None:
     import jax
     from rich.table import Table
 
-    import invlight
-
-    stdout.print(f"invlight {invlight.__version__}, jax {jax.__version__} on {jax.default_backend()}"
-                 f" (float64: {jax.config.jax_enable_x64})")
+    sh = il.sh
+    stdout().print(f"invlight {il.__version__}, jax {jax.__version__} on {jax.default_backend()}"
+                   f" (float64: {jax.config.jax_enable_x64})")
     table = Table(title="RH01 constants (closed forms)")
     table.add_column("name")
     table.add_column("value", justify="right")
@@ -24,4 +23,4 @@ def info() -> None:
         table.add_row(f"Â_{l}", f"{sh.clamped_cosine_coefficient(l):.6f}")
     for name in ("Y00", "Y1", "Y2_XY", "Y20", "Y22", "C1", "C2", "C3", "C4", "C5"):
         table.add_row(name, f"{getattr(sh, name):.6f}")
-    stdout.print(table)
+    stdout().print(table)

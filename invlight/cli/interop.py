@@ -7,20 +7,11 @@ from typing import Optional
 
 import typer
 
+import invlight as il
 from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import check_frame, FRAME_NAMES, listing
 from invlight.errors import InvlightError
-from invlight.interop import (
-    check_target,
-    export_lighting,
-    IMPORT_SOURCES,
-    import_lighting,
-    MAIN_LIGHT_KEYS,
-    strongest_light,
-    TARGETS,
-    world_lighting,
-)
-from invlight.io import write_coefficients
+from invlight.vocabulary import IMPORT_SOURCES, TARGETS
 
 _TARGET_HELP = "; ".join(f"{name}: {spec.description} ({'/'.join(spec.suffixes)})"
                          for name, spec in TARGETS.items())
@@ -37,16 +28,16 @@ def export_command(
     ),
 ) -> None:
     """Write COEFFS as a file of another tool (three.js, Babylon.js, glTF, Filament, Unity, AR, shaders)."""
-    spec = check_target(to, option="--to")
+    spec = il.interop.check_target(to, option="--to")
     if frame is not None:
         check_frame("--frame", frame)
     if output.suffix.lower() not in spec.suffixes:
         raise InvlightError(f"-o {output}: a {to} file ends in {' or '.join(spec.suffixes)}")
-    world, lights = world_lighting(coeffs)
-    light = strongest_light(lights) if to in MAIN_LIGHT_KEYS else None
-    export_lighting(output, world, target=to, frame=frame, light=light)
+    world, lights = il.interop.world_lighting(coeffs)
+    light = il.interop.strongest_light(lights) if to in il.interop.MAIN_LIGHT_KEYS else None
+    il.interop.export_lighting(output, world, target=to, frame=frame, light=light)
     carried = f", main light of {len(lights)}" if light is not None else ""
-    stderr.print(f"wrote {output} ({spec.description}, frame {frame or spec.frame}{carried})")
+    stderr().print(f"wrote {output} ({spec.description}, frame {frame or spec.frame}{carried})")
 
 
 @app.command("import")
@@ -57,14 +48,14 @@ def import_command(
     output: Path = typer.Option(..., "--output", "-o", help="Coefficient file to write (.json or .npy), world frame."),
 ) -> None:
     """Read another tool's lighting FILE back into an invlight coefficient file (world frame)."""
-    check_target(source, option="--from", importing=True)
-    coeffs, light = import_lighting(file, source=source, with_light=True)
+    il.interop.check_target(source, option="--from", importing=True)
+    coeffs, light = il.interop.import_lighting(file, source=source, with_light=True)
     metadata = None
     if output.suffix.lower() == ".json":
         metadata = {"source": str(file), "command": f"invlight import {file} --from {source} -o {output}"}
         if light is not None:  # docs/conventions.md "Coefficient files": the lights entry, world frame
             metadata["lights"] = [{"type": "directional", "direction": light["direction"].tolist(),
                                    "intensity": light["intensity"].tolist()}]
-    write_coefficients(output, coeffs, frame="world", metadata=metadata)
-    stderr.print(f"wrote {output}")
+    il.io.write_coefficients(output, coeffs, frame="world", metadata=metadata)
+    stderr().print(f"wrote {output}")
 

@@ -18,21 +18,10 @@ from typing import Optional
 
 import typer
 
-from invlight.capture import check_image_sizes, depth_normals, mesh_normals, sphere_normals_from_photo
+import invlight as il
 from invlight.cli._capture import ray_casting_progress
 from invlight.cli._common import app, run_command, stderr
 from invlight.errors import InvlightError
-from invlight.geometry import load_mesh_or_primitive
-from invlight.io import (
-    atomic_write,
-    check_camera_images,
-    detect_camera_format,
-    image_root_of,
-    npy_bytes,
-    read_cameras,
-    read_depth_map,
-    resolve_image_path,
-)
 
 _ORDERS = ("name", "file")
 
@@ -61,7 +50,7 @@ def _size(text: str) -> tuple[int, int]:
 def _check_images(camera_file: Path, cameras, images: Optional[Path]) -> None:
     """Check the images the cameras name: they exist (under --images, or beside the camera
     file when any of them is there) and each has its camera's size."""
-    kind = detect_camera_format(camera_file)
+    kind = il.io.detect_camera_format(camera_file)
     if kind == "opencv":
         if images is not None:
             raise InvlightError(f"{camera_file}: an OpenCV calibration names no images, so "
@@ -72,11 +61,11 @@ def _check_images(camera_file: Path, cameras, images: Optional[Path]) -> None:
             raise InvlightError(f"{images}: --images folder does not exist")
         root = images
     else:
-        root = image_root_of(camera_file, kind)
-        if not any(resolve_image_path(root, name) is not None for name, _ in cameras):
+        root = il.io.image_root_of(camera_file, kind)
+        if not any(il.io.resolve_image_path(root, name) is not None for name, _ in cameras):
             return  # no images beside the cameras: nothing to check against
-    paths = check_camera_images(camera_file, cameras, image_root=root)
-    check_image_sizes(paths, range(len(cameras)), cameras, camera_file)
+    paths = il.io.check_camera_images(camera_file, cameras, image_root=root)
+    il.capture.check_image_sizes(paths, range(len(cameras)), cameras, camera_file)
 
 
 def _write_all(outputs: list[tuple[Path, object]]) -> None:
@@ -84,7 +73,7 @@ def _write_all(outputs: list[tuple[Path, object]]) -> None:
     written = []
     try:
         for path, array in outputs:
-            atomic_write(path, npy_bytes(array))
+            il.io.atomic_write(path, il.io.npy_bytes(array))
             written.append(path)
     except BaseException:
         for path in written:
@@ -176,22 +165,22 @@ def normals(
             if value is not None:
                 raise InvlightError(f"{option} does not apply to MESH (the cameras file gives them)")
         _check_outputs({"--output": output, "--mask": mask, "--depth": depth}, [cameras])
-        surface = load_mesh_or_primitive(mesh)
-        views = read_cameras(cameras)
+        surface = il.geometry.load_mesh_or_primitive(mesh)
+        views = il.io.read_cameras(cameras)
         _check_images(cameras, views, images)
         if order == "name" and all(name is not None for name, _ in views):
             views = sorted(views, key=lambda entry: entry[0])
         with ray_casting_progress() as bar:
             task = bar.add_task("cameras", total=len(views))
-            result = mesh_normals(surface, views, smooth=not flat,
-                                  progress=lambda done, total: bar.update(task, completed=done))
+            result = il.capture.mesh_normals(surface, views, smooth=not flat,
+                                             progress=lambda done, total: bar.update(task, completed=done))
         outputs = [(output, result.normals)]
         outputs += [(mask, result.mask)] if mask is not None else []
         outputs += [(depth, result.depth)] if depth is not None else []
         _write_all(outputs)
         count, height, width = result.mask.shape
-        stderr.print(f"wrote {output} ({count} normal maps, {width}x{height}, "
-                     f"{'image-name' if order == 'name' else 'camera-file'} order)")
+        stderr().print(f"wrote {output} ({count} normal maps, {width}x{height}, "
+                       f"{'image-name' if order == 'name' else 'camera-file'} order)")
         return
 
     for option, value in (("--flat", flat or None), ("--images", images)):
@@ -203,10 +192,10 @@ def normals(
             raise InvlightError("--size does not apply to --depth (the depth map has one)")
         _check_outputs({"--output": output, "--mask": mask},
                        [depth] + ([cameras] if cameras is not None else []))
-        depth_map = read_depth_map(depth)
+        depth_map = il.io.read_depth_map(depth)
         if cameras is not None:
     
-            views = read_cameras(cameras)
+            views = il.io.read_cameras(cameras)
             if depth_map.ndim == 3:
                 if len(views) != depth_map.shape[0]:
                     raise InvlightError(f"{depth}: holds {depth_map.shape[0]} depth maps but "
@@ -227,7 +216,7 @@ def normals(
         results = []
         for number, (plane, camera) in enumerate(zip(maps, chosen)):
             try:
-                results.append(depth_normals(plane, camera, max_relative_jump=max_jump))
+                results.append(il.capture.depth_normals(plane, camera, max_relative_jump=max_jump))
             except InvlightError as error:
                 where = f" (map {number})" if depth_map.ndim == 3 else ""
                 raise InvlightError(f"{depth}{where}: {error}") from None
@@ -236,8 +225,8 @@ def normals(
         if depth_map.ndim == 2:
             normal_maps, masks = normal_maps[0], masks[0]
         _write_all([(output, normal_maps)] + ([(mask, masks)] if mask is not None else []))
-        stderr.print(f"wrote {output} (normals of {int(masks.sum())} pixels"
-                     f"{' in the world frame' if cameras is not None else ', camera frame'})")
+        stderr().print(f"wrote {output} (normals of {int(masks.sum())} pixels"
+                       f"{' in the world frame' if cameras is not None else ', camera frame'})")
         return
 
 
@@ -248,17 +237,17 @@ def normals(
     camera = None
     if cameras is not None:
 
-        camera = _pick_camera(read_cameras(cameras), index, cameras, "the photo was taken with")
+        camera = _pick_camera(il.io.read_cameras(cameras), index, cameras, "the photo was taken with")
     elif intrinsics is not None:
         camera = _numbers("--intrinsics", intrinsics, 4, "four numbers fx,fy,cx,cy")
     if camera is None or not hasattr(camera, "rays"):
         if size is None:
             raise InvlightError("--sphere needs --size W,H (or --cameras, which gives it)")
-    result = sphere_normals_from_photo(circle[:2], circle[2],
-                                       size=_size(size) if size is not None else None,
-                                       intrinsics=camera)
+    result = il.capture.sphere_normals_from_photo(circle[:2], circle[2],
+                                                  size=_size(size) if size is not None else None,
+                                                  intrinsics=camera)
     _write_all([(output, result.normals)] + ([(mask, result.mask)] if mask is not None else []))
     frame = ("world frame" if cameras is not None else
              "viewer frame: x right, y up, z towards the camera")
     kind = "perspective" if camera is not None else "orthographic"
-    stderr.print(f"wrote {output} ({kind} ball of {int(result.mask.sum())} pixels, {frame})")
+    stderr().print(f"wrote {output} ({kind} ball of {int(result.mask.sum())} pixels, {frame})")

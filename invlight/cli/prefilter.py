@@ -8,19 +8,10 @@ from typing import Optional
 
 import typer
 
-from invlight import envmap as envmaps
+import invlight as il
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import check_frame, check_map_format, FRAME_HELP, listing, MAP_FORMATS
 from invlight.errors import InvlightError
-from invlight.frames import change_frame
-from invlight.io import write_coefficients, write_image, write_labelled_panels
-from invlight.irradiance import irradiance_matrix
-from invlight.prefiltering import (
-    brute_force_irradiance,
-    irradiance_map,
-    prefilter as prefilter_map,
-)
-from invlight.sh import sh_degree_order
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -86,35 +77,35 @@ def prefilter(
         raise InvlightError(f"--order must be a non-negative integer; got {order}")
     if matrices and order != 2:
         raise InvlightError(f"--matrices needs --order 2 (the quadratic form of eq 12); got {order}")
-    envmaps.check_format(irradiance_format, name="--irradiance-format")
+    il.envmap.check_format(irradiance_format, name="--irradiance-format")
     size = _parse_size(irradiance_size)
     for path in (output, irradiance_map_path, reference, preview):
         if path is not None and not path.parent.is_dir():
             raise InvlightError(f"{path}: folder {path.parent} does not exist")
 
-    image, map_format = envmaps.read_envmap(envmap, format=format)
+    image, map_format = il.envmap.read_envmap(envmap, format=format)
     coeffs = np.asarray(
-        prefilter_map(image, format=map_format, frame=frame, order=order), np.float64
+        il.prefiltering.prefilter(image, format=map_format, frame=frame, order=order), np.float64
     )
 
     table = Table(title=escape(f"{envmap.name}: {map_format}, frame {frame}, radiance L_lm"))
     for column in ("l", "m", "R", "G", "B"):
         table.add_column(column, justify="right")
     for k, row in enumerate(coeffs):
-        l, m = sh_degree_order(k)
+        l, m = il.sh_degree_order(k)
         table.add_row(str(l), str(m), *(f"{value:.6f}" for value in row))
-    stdout.print(table)
+    stdout().print(table)
     if matrices:
-        for name, matrix in zip("RGB", np.asarray(irradiance_matrix(coeffs))):
+        for name, matrix in zip("RGB", np.asarray(il.irradiance_matrix(coeffs))):
             block = Table(title=escape(f"M ({name}): E = [n, 1]ᵀ M [n, 1]"), show_header=False)
             for _ in range(4):
                 block.add_column(justify="right")
             for row in matrix:
                 block.add_row(*(f"{value:.6f}" for value in row))
-            stdout.print(block)
+            stdout().print(block)
 
     if output is not None:
-        write_coefficients(
+        il.io.write_coefficients(
             output,
             coeffs,
             frame=frame,
@@ -126,7 +117,7 @@ def prefilter(
                 "sh_order": order,
             },
         )
-        stderr.print(f"wrote {output}")
+        stderr().print(f"wrote {output}")
 
     world = coeffs if frame == "world" else np.asarray(
         _to_world(coeffs, frame), np.float64
@@ -134,45 +125,45 @@ def prefilter(
     irradiance_values = None
     if irradiance_map_path is not None or preview is not None:
         irradiance_values = np.asarray(
-            irradiance_map(world, format=irradiance_format, shape=size), np.float32
+            il.prefiltering.irradiance_map(world, format=irradiance_format, shape=size), np.float32
         )
     if irradiance_map_path is not None:
-        write_image(irradiance_map_path, irradiance_values)
-        stderr.print(f"wrote {irradiance_map_path}")
+        il.io.write_image(irradiance_map_path, irradiance_values)
+        stderr().print(f"wrote {irradiance_map_path}")
     if reference is not None:
-        normals = envmaps.pixel_directions(size, irradiance_format)
+        normals = il.envmap.pixel_directions(size, irradiance_format)
         with Progress(
             TextColumn("brute-force irradiance"),
             BarColumn(),
             TextColumn("{task.completed}/{task.total} normals"),
             TimeElapsedColumn(),
             TimeRemainingColumn(),
-            console=stderr,
+            console=stderr(),
             transient=False,
         ) as bar:
             task = bar.add_task("reference", total=int(np.prod(size)))
-            values = brute_force_irradiance(
+            values = il.prefiltering.brute_force_irradiance(
                 image,
                 normals,
                 format=map_format,
                 progress=lambda done, total: bar.update(task, completed=done),
             )
-        write_image(reference, np.asarray(values, np.float32))
-        stderr.print(f"wrote {reference}")
+        il.io.write_image(reference, np.asarray(values, np.float32))
+        stderr().print(f"wrote {reference}")
     if preview is not None:
         latlong = (size[0], 2 * size[0])
-        shown_map = envmaps.resample(
+        shown_map = il.envmap.resample(
             image, source_format=map_format, target_format="latlong", shape=latlong,
             samples=max(1, min(4, image.shape[0] // latlong[0])),
         )
-        shown_irradiance = irradiance_map(world, format="latlong", shape=latlong)
+        shown_irradiance = il.prefiltering.irradiance_map(world, format="latlong", shape=latlong)
         # One colour bar for both: a Lambertian surface under the map has the values E/π.
-        write_labelled_panels(
+        il.io.write_labelled_panels(
             preview, [np.asarray(shown_map), np.asarray(shown_irradiance) / np.pi],
             titles=[f"the map ({map_format}, shown lat-long)", f"E/π from the {len(coeffs)} coefficients"],
             title=f"{envmap.name}: radiance and the irradiance it gives (frame world, z up)",
             value_label="linear value (white: the 99.5th percentile)")
-        stderr.print(f"wrote {preview}")
+        stderr().print(f"wrote {preview}")
 
 
 def _command_line(envmap, format, frame, order, output) -> str:
@@ -184,4 +175,4 @@ def _command_line(envmap, format, frame, order, output) -> str:
 
 def _to_world(coeffs, frame: str):
 
-    return change_frame(coeffs, source=frame, target="world")
+    return il.change_frame(coeffs, source=frame, target="world")

@@ -13,15 +13,11 @@ from typing import Optional
 
 import typer
 
-from invlight import geometry
+import invlight as il
 from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import (FRAME_HELP, IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
                                    PROJECTIONS, check_choice, check_map_format, listing)
 from invlight.errors import InvlightError
-from invlight.frames import change_frame
-from invlight.geometry import Camera
-from invlight.io import read_coefficients, read_envmap, read_image, read_normal_map, write_image
-from invlight.render import render_image
 
 
 def parse_vector(option: str, text: str) -> tuple[float, float, float]:
@@ -60,7 +56,7 @@ def _albedo(text: str, pixel_shape):
             raise InvlightError(f"--albedo must be a number, r,g,b, or an image file; got {text!r}")
         return values[0] if len(values) == 1 else np.asarray(values, np.float32)
 
-    texture = read_image(Path(text))
+    texture = il.io.read_image(Path(text))
     if texture.shape[:2] != tuple(pixel_shape):
         raise InvlightError(
             f"{text}: albedo image is {texture.shape[1]}x{texture.shape[0]} but the rendering is "
@@ -74,14 +70,14 @@ def _read_lighting(path: Path, format: str):
     if path.suffix.lower() in (".json", ".npy"):
         if format != "auto":
             raise InvlightError(f"--format applies to environment maps; {path} is a coefficient file")
-        coeffs, document = read_coefficients(path, with_document=True)
+        coeffs, document = il.io.read_coefficients(path, with_document=True)
         frame = document.get("frame", "world")
         if frame != "world":
             import numpy as np
 
-            coeffs = np.asarray(change_frame(coeffs, source=frame, target="world"), np.float64)
+            coeffs = np.asarray(il.change_frame(coeffs, source=frame, target="world"), np.float64)
         return coeffs, None
-    image, map_format = read_envmap(path, format=format)
+    image, map_format = il.io.read_envmap(path, format=format)
     return image, map_format
 
 
@@ -102,9 +98,9 @@ def _camera(mesh, projection, eye, target, up, size, fov, view_height):
     if fov is None:
         distance = float(np.linalg.norm(eye - centre))
         fov = 2.1 * math.degrees(math.asin(min(radius / distance, 0.99))) if distance > radius else 90.0
-    return Camera(eye=tuple(eye), target=tuple(target), up=parse_vector("--up", up), width=width,
-                  height=height, projection=projection,
-                  view_height=2.1 * radius if view_height is None else view_height, fov=min(fov, 170.0))
+    return il.geometry.Camera(eye=tuple(eye), target=tuple(target), up=parse_vector("--up", up), width=width,
+                              height=height, projection=projection,
+                              view_height=2.1 * radius if view_height is None else view_height, fov=min(fov, 170.0))
 
 
 def _progress_bar():
@@ -112,7 +108,7 @@ def _progress_bar():
 
     return Progress(TextColumn("brute-force irradiance"), BarColumn(),
                     TextColumn("{task.completed}/{task.total} normals"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=stderr, transient=True, disable=not stderr.is_terminal)
+                    TimeRemainingColumn(), console=stderr(), transient=True, disable=not stderr().is_terminal)
 
 
 class _NoProgress:
@@ -184,9 +180,9 @@ def render(
     surface = None
     if mesh is not None:
         if Path(mesh).exists() or mesh not in PRIMITIVES:
-            surface = geometry.load_mesh(Path(mesh))
+            surface = il.geometry.load_mesh(Path(mesh))
         else:
-            surface = geometry.primitive(mesh)
+            surface = il.geometry.primitive(mesh)
     if mesh_output:
         if shadows:
             raise InvlightError("--shadows applies to images, not to vertex colours")
@@ -196,21 +192,21 @@ def render(
         albedo_value = _albedo(albedo, (len(vertex_normals),))
         with _progress_bar() as bar:
             task = bar.add_task("irradiance", total=len(vertex_normals))
-            colors = render_image(light, vertex_normals, albedo=albedo_value, format=map_format,
-                                  progress=lambda done, total: bar.update(task, completed=done))
-        geometry.export_shaded_mesh(output, surface, colors, exposure=exposure)
-        stderr.print(f"wrote {output} ({len(vertex_normals)} vertex colours)")
+            colors = il.render.render_image(light, vertex_normals, albedo=albedo_value, format=map_format,
+                                            progress=lambda done, total: bar.update(task, completed=done))
+        il.geometry.export_shaded_mesh(output, surface, colors, exposure=exposure)
+        stderr().print(f"wrote {output} ({len(vertex_normals)} vertex colours)")
         return
 
     if surface is not None:
         check_choice("--camera", camera, PROJECTIONS)
         view = _camera(surface, camera, eye, target, up, size, fov, view_height)
-        gbuffer = geometry.render_normals(surface, view, smooth=not flat)
+        gbuffer = il.geometry.render_normals(surface, view, smooth=not flat)
         normal_map = gbuffer.normals
     else:
         if shadows:
             raise InvlightError("--shadows needs --mesh (the geometry that casts them)")
-        normal_map = read_normal_map(normals)
+        normal_map = il.io.read_normal_map(normals)
         if normal_map.ndim == 4:
             if index is None:
                 # Every map, one image each: OUTPUT_000.png, OUTPUT_001.png, ...
@@ -225,7 +221,7 @@ def render(
     if albedo == "mesh":
         if surface is None:
             raise InvlightError("--albedo mesh needs --mesh (a mesh with vertex colours or a texture)")
-        albedo_value = geometry.surface_albedo(surface, gbuffer)
+        albedo_value = il.geometry.surface_albedo(surface, gbuffer)
     else:
         albedo_value = _albedo(albedo, normal_map.shape[-3:-1])
     maps = [gbuffer if gbuffer is not None else normal_map] if normal_map.ndim == 3 else list(normal_map)
@@ -238,14 +234,14 @@ def render(
             # Only the brute-force integral over a map is slow enough for a progress bar.
             with _progress_bar() if map_format is not None else _NoProgress() as bar:
                 task = bar.add_task("irradiance", total=int(np.prod(normal_map.shape[-3:-1])))
-                image = render_image(light, source, albedo=albedo_value, format=map_format, shadows=shadows,
-                                     mesh=surface,
-                                     progress=lambda done, total: bar.update(task, completed=done, total=total))
+                image = il.render.render_image(
+                    light, source, albedo=albedo_value, format=map_format, shadows=shadows, mesh=surface,
+                    progress=lambda done, total: bar.update(task, completed=done, total=total))
             image = image * np.float32(2.0 ** exposure)
-            written.append(write_image(target, image, **options))
+            written.append(il.io.write_image(target, image, **options))
     except BaseException:
         for path in written:  # all the maps or none
             Path(path).unlink(missing_ok=True)
         raise
     for path in written:
-        stderr.print(f"wrote {path} ({image.shape[1]}x{image.shape[0]})")
+        stderr().print(f"wrote {path} ({image.shape[1]}x{image.shape[0]})")

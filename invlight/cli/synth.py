@@ -7,12 +7,11 @@ from typing import Optional
 
 import typer
 
+import invlight as il
 from invlight.cli._common import app, run_command, stderr, stdout
 from invlight.cli._options import check_choice, check_map_format, listing, MAP_FORMATS
 from invlight.errors import InvlightError
-from invlight.io import read_coefficients
-from invlight import synth as synthesis
-from invlight.synth import RECIPES, RENDERERS
+from invlight.vocabulary import RECIPES, RENDERERS
 
 
 @app.command()
@@ -39,15 +38,15 @@ def synth(
         raise InvlightError(f"--seed must be >= 0; got {seed}")
     with Progress(TextColumn(f"{recipe}: brute-force irradiance"), BarColumn(),
                   TextColumn("{task.completed}/{task.total} normals"), TimeElapsedColumn(),
-                  console=stderr, transient=True, disable=not stderr.is_terminal) as bar:
+                  console=stderr(), transient=True, disable=not stderr().is_terminal) as bar:
         task = bar.add_task("render", total=None)
-        directory = synthesis.generate(
+        directory = il.synth.generate(
             recipe, output, seed=seed, size=size, envmap=envmap, envmap_format=format, renderer=renderer, overwrite=force,
             progress=lambda done, total: bar.update(task, completed=done, total=total))
-    coeffs, document = read_coefficients(directory / "truth.json", with_document=True)
+    coeffs, document = il.io.read_coefficients(directory / "truth.json", with_document=True)
     files = document["files"]
-    stdout.print(f"wrote {directory}: {len(files['images'])} image(s) ({document['image_format']}), "
-                 f"normals {tuple(document['normals_shape'])}" + (", mask.png" if "mask" in files else ""),
-                 soft_wrap=True)
-    stdout.print(f"truth L00 (RGB) = {np.array2string(coeffs[0], precision=4)}; "
-                 f"envmap {document['envmap']['name']} ({document['envmap']['format']})", soft_wrap=True)
+    stdout().print(f"wrote {directory}: {len(files['images'])} image(s) ({document['image_format']}), "
+                   f"normals {tuple(document['normals_shape'])}" + (", mask.png" if "mask" in files else ""),
+                   soft_wrap=True)
+    stdout().print(f"truth L00 (RGB) = {np.array2string(coeffs[0], precision=4)}; "
+                   f"envmap {document['envmap']['name']} ({document['envmap']['format']})", soft_wrap=True)

@@ -13,13 +13,10 @@ from typing import List, Optional
 
 import typer
 
+import invlight as il
 from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import COLORSPACES, check_choice, listing
 from invlight.errors import InvlightError
-from invlight.fit import used_pixels
-from invlight.geometry import load_mesh_or_primitive
-from invlight.io import read_coefficients, read_fit_inputs
-from invlight.viewer import photo_comparisons, write_viewer
 
 
 def check_page_output(option: str, path: Path) -> None:
@@ -55,7 +52,7 @@ def view(
         raise InvlightError("--normals and --images go together (the photos and the normals of the fit)")
     if images is None and (mask is not None or albedo is not None):
         raise InvlightError("--mask and --albedo apply to --images")
-    values, document = read_coefficients(coeffs, with_document=True)
+    values, document = il.io.read_coefficients(coeffs, with_document=True)
     if values.shape[0] != 9:
         raise InvlightError(f"{coeffs}: the viewer shows order-2 lighting (9 coefficients, eq 12); "
                             f"this file has {values.shape[0]}")
@@ -66,12 +63,12 @@ def view(
         if albedo is None:
             recorded = (document.get("source") or {}).get("albedo") if isinstance(document.get("source"), dict) else None
             albedo = recorded if isinstance(recorded, str) else None
-        inputs = read_fit_inputs(images, normals, mask=mask, albedo=albedo, colorspace=colorspace)
-        used = used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated,
-                           count=inputs.images.shape[0])
-        comparisons = photo_comparisons(values, inputs.images, inputs.normals, albedo=inputs.albedo,
-                                        used=used, names=[p.name for p in inputs.paths])
-    surface = load_mesh_or_primitive(mesh) if mesh is not None else None
-    write_viewer(output, values, frame=frame, fit=fit, mesh=surface, comparisons=comparisons,
-                 title=f"invlight: {coeffs.name}", source=str(document.get("command") or coeffs))
-    stderr.print(f"wrote {output}")
+        inputs = il.io.read_fit_inputs(images, normals, mask=mask, albedo=albedo, colorspace=colorspace)
+        used = il.fit.used_pixels(inputs.normals, mask=inputs.mask, saturated=inputs.saturated,
+                                  count=inputs.images.shape[0])
+        comparisons = il.viewer.photo_comparisons(values, inputs.images, inputs.normals, albedo=inputs.albedo,
+                                                  used=used, names=[p.name for p in inputs.paths])
+    surface = il.geometry.load_mesh_or_primitive(mesh) if mesh is not None else None
+    il.viewer.write_viewer(output, values, frame=frame, fit=fit, mesh=surface, comparisons=comparisons,
+                           title=f"invlight: {coeffs.name}", source=str(document.get("command") or coeffs))
+    stderr().print(f"wrote {output}")

@@ -62,6 +62,8 @@ from invlight.interop._formats import (
 )
 from invlight.frames import frame_matrix
 from invlight.io import atomic_write, check_readable, read_coefficients, read_lights
+# IMPORT_SOURCES: the tools whose files can be read back (every target but the shader languages).
+from invlight.vocabulary import IMPORT_SOURCES
 
 __all__ = [
     "TARGETS",
@@ -93,8 +95,6 @@ __all__ = [
     "from_main_light_values",
 ]
 
-#: The tools whose files can be read back (every target but the shader languages).
-IMPORT_SOURCES = tuple(name for name, spec in TARGETS.items() if spec.importable)
 
 
 def world_coefficients(path) -> np.ndarray:

@@ -15,13 +15,11 @@ and s_k a per-coefficient factor built from the scalings of :mod:`invlight.conve
   c_0 + c_1 y + c_2 z + c_3 x + c_4 xy + c_5 yz + c_6 (3z² − 1) + c_7 xz + c_8 (x² − y²),
   which Filament's, Unity's and ARCore's shaders evaluate directly.
 
-The sources (file and line) of each tool's choice are in the comments of :data:`TARGETS` and in
-docs/conventions.md, "Export conventions".
+The sources (file and line) of each tool's choice are in the comments of :data:`TARGETS`
+(:mod:`invlight.vocabulary`) and in docs/conventions.md, "Export conventions".
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import jax
 import numpy as np
@@ -30,6 +28,8 @@ from invlight.convert import to_convention
 from invlight.errors import InvlightError, describe_shape
 from invlight.frames import change_frame, frame_matrix
 from invlight.sh import Y00, Y1, Y2_XY, Y20, Y22
+# Target, TARGETS: each tool's convention, plain Python (the command line reads it at start-up).
+from invlight.vocabulary import TARGETS, Target
 
 __all__ = [
     "TARGETS",
@@ -59,95 +59,6 @@ CONDON_SHORTLEY = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
 
 SCALINGS = ("radiance", "radiance_cs", "irradiance_cs", "diffuse_cs", "polynomial")
 
-
-@dataclass(frozen=True)
-class Target:
-    """One tool's convention.
-
-    Attributes
-    ----------
-    name : str
-    frame : str
-        A named frame of :data:`invlight.frames.FRAMES`.
-    scaling : str
-        One of ``radiance``, ``radiance_cs``, ``irradiance_cs``, ``polynomial`` (module doc).
-    layout : str
-        How 27 floats are laid out: ``interleaved`` (r, g, b of coefficient 0, then of 1, ...),
-        ``planar`` (9 red, 9 green, 9 blue) or ``rows`` (9 rows of [r, g, b]).
-    suffixes : tuple of str
-        File suffixes ``export`` writes (the first is the default).
-    importable : bool
-    description : str
-    """
-
-    name: str
-    frame: str
-    scaling: str
-    layout: str
-    suffixes: tuple
-    importable: bool
-    description: str
-
-
-TARGETS: dict[str, Target] = {
-    # three.js: SphericalHarmonics3 holds radiance in the basis 0.282095, 0.488603 y, z, x, ...
-    # (src/math/SphericalHarmonics3.js:84-109 getAt) and getIrradianceAt applies Â_l itself
-    # (:119-144); toArray/fromArray are coefficient-major, RGB interleaved (:274-300); three's
-    # world is right-handed y-up; the shader returns that irradiance and multiplies it by
-    # BRDF_Lambert = diffuseColor/π (ShaderChunk/lights_pars_begin.glsl.js getLightProbeIrradiance,
-    # bsdfs.glsl.js BRDF_Lambert).
-    "threejs": Target("threejs", "gltf", "radiance", "interleaved", (".json", ".js"), True,
-                      "three.js LightProbe (toJSON object) or a JS module"),
-    # Babylon.js: SphericalHarmonics l00 … l22 in the Condon–Shortley basis
-    # (Maths/sphericalPolynomial.ts SH3ylmBasisConstants, lines 40-50 of the built .pure.js),
-    # holding "Lambertian radiance" E/π: its cube-map tool applies convertIncidentRadianceTo-
-    # Irradiance and convertIrradianceToLambertianRadiance before FromHarmonics
-    # (Misc/HighDynamicRange/cubemapToSphericalPolynomial.js lines 263-266), and PBR's default
-    # shader branch (SPHERICAL_HARMONICS, pbrBRDFConfiguration DEFAULT_USE_SPHERICAL_HARMONICS)
-    # evaluates Σ h_k Y_k(n) of those harmonics (harmonicsFunctions.fx); left-handed y-up.
-    "babylon": Target("babylon", "unity", "diffuse_cs", "rows", (".json",), True,
-                      "Babylon.js SphericalHarmonics and SphericalPolynomial (JSON)"),
-    # glTF EXT_lights_image_based: "spherical harmonic coefficients for irradiance up to l=2",
-    # 9 × 3 (extensions/2.0/Vendor/EXT_lights_image_based/README.md, Irradiance Coefficients);
-    # read by Babylon's loader into its Condon–Shortley SphericalHarmonics
-    # (loaders glTF/2.0/Extensions/EXT_lights_image_based.ts, lines 99-102 of the .pure.js).
-    "gltf": Target("gltf", "gltf", "irradiance_cs", "rows", (".gltf", ".glb"), True,
-                   "glTF 2.0 with EXT_lights_image_based irradianceCoefficients"),
-    # Filament cmgen --sh-shader: "pre-scaled base" values for the shader polynomial of
-    # shaders/src/light_indirect.fs Irradiance_SphericalHarmonics (E/π; the 1/π of Lambert is
-    # folded in, libs/ibl/src/CubemapSH.cpp preprocessSHForShader); one line per coefficient
-    # "(r, g, b); // Llm, irradiance, pre-scaled base" (tools/cmgen/src/cmgen.cpp outputSh).
-    # Filament's world is right-handed y-up.
-    "filament": Target("filament", "gltf", "polynomial", "rows", (".txt",), True,
-                       "Filament cmgen sh.txt (--sh-shader, pre-scaled for the shader)"),
-    # Unity: SphericalHarmonicsL2 sh[rgb, k] are the coefficients of ShadeSH9's polynomial
-    # (UnityCG.cginc SHEvalLinearL0L1 / SHEvalLinearL2 on unity_SHA*/SHB*/SHC), i.e. the raw
-    # coefficients × N_k / π (the "Unity convention" of pema99's SHTools, SHTools.cs
-    # RawCoefficientsToUnityConvention); ShadeSH9 is multiplied by the albedo: E/π.
-    "unity": Target("unity", "unity", "polynomial", "planar", (".json",), True,
-                    "Unity SphericalHarmonicsL2 and the unity_SHA*/SHB*/SHC constants (JSON)"),
-    # ARCore: 27 floats, coefficient-major RGB interleaved, in the Condon–Shortley basis: the
-    # hello_ar sample multiplies coefficient i by sphericalHarmonicFactors[i / 3] =
-    # (0.282095, −0.325735, 0.325735, −0.325735, 0.273137, −0.273137, 0.078848, −0.273137,
-    # 0.136569) = (−1)^m Â_l N_k / π (HelloArActivity.java updateSphericalHarmonicsCoefficients),
-    # in ARCore's OpenGL world (right-handed, y up). With a main light (MAIN_LIGHT_KEYS,
-    # main_light_values) the harmonics exclude it, as hello_ar's environmental_hdr.frag adds them.
-    "arcore": Target("arcore", "gltf", "radiance_cs", "interleaved", (".json",), True,
-                     "ARCore getEnvironmentalHdrAmbientSphericalHarmonics (27 floats)"),
-    # ARKit: "3 sets of 9 coefficients", "separate red, green, and blue data planes"
-    # (ARDirectionalLightEstimate.sphericalHarmonicsCoefficients); Apple documents neither the
-    # basis nor the scaling: invlight writes radiance in RH01's basis, ARKit's world is
-    # right-handed y-up (gravity). primaryLightDirection/Intensity are extra (main_light_values).
-    "arkit": Target("arkit", "gltf", "radiance", "planar", (".json",), True,
-                    "ARKit sphericalHarmonicsCoefficients (27 floats, planar)"),
-    # Shaders: the eq-12 matrices of E(n) = [n, 1]ᵀ M [n, 1] in the engine's frame.
-    "glsl": Target("glsl", "gltf", "radiance", "rows", (".glsl", ".frag"), False,
-                   "GLSL function (OpenGL/WebGL, right-handed y-up)"),
-    "hlsl": Target("hlsl", "unity", "radiance", "rows", (".hlsl",), False,
-                   "HLSL function (Direct3D/Unity, left-handed y-up)"),
-    "wgsl": Target("wgsl", "gltf", "radiance", "rows", (".wgsl",), False,
-                   "WGSL function (WebGPU, right-handed y-up)"),
-}
 
 SHADER_TARGETS = ("glsl", "hlsl", "wgsl")
 

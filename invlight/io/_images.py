@@ -42,6 +42,8 @@ from invlight.io._files import atomic_write, check_readable, load_npy
 from invlight.io._hdr import RGBE_DECODES, read_hdr, rgbe_header, write_hdr
 from invlight.io._pfm import read_pfm, write_pfm
 from invlight.io._raster import png_bytes, raster_header, read_raster, write_png
+# COLORSPACES: how the readers decode 8/16-bit codes (colorspace=); IMAGE_WRITE_SUFFIXES: what write_image writes.
+from invlight.vocabulary import COLORSPACES, IMAGE_WRITE_SUFFIXES
 
 __all__ = [
     "image_size",
@@ -74,8 +76,6 @@ IMAGE_SUFFIXES = {
 }
 """File suffix (lower case) → image kind."""
 
-COLORSPACES = ("auto", "srgb", "linear")
-"""How the readers decode 8/16-bit codes (``colorspace=``)."""
 
 _KIND_NAMES = {
     "exr": "an OpenEXR",
@@ -467,9 +467,9 @@ def write_image(path, image, **options) -> Path:
     return writer(path, image, **options)
 
 
-_WRITERS = {".exr": write_exr, ".pfm": write_pfm, ".hdr": write_hdr, ".png": write_png}
-IMAGE_WRITE_SUFFIXES = tuple(_WRITERS)
-"""The suffixes :func:`write_image` writes: ``(".exr", ".pfm", ".hdr", ".png")``."""
+# The writer of each of IMAGE_WRITE_SUFFIXES (invlight.vocabulary: the suffixes :func:`write_image`
+# writes, ``(".exr", ".pfm", ".hdr", ".png")``), in that order.
+_WRITERS = dict(zip(IMAGE_WRITE_SUFFIXES, (write_exr, write_pfm, write_hdr, write_png), strict=True))
 
 
 def image_size(path, *, kind: str | None = None) -> tuple[int, int]:

@@ -12,11 +12,10 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.io._files import atomic_write, check_readable
+from invlight.vocabulary import MESH_OUTPUT_SUFFIXES  # the suffixes write_mesh writes
 
 __all__ = ["MESH_OUTPUT_SUFFIXES", "load_mesh", "check_mesh_output", "write_mesh"]
 
-MESH_OUTPUT_SUFFIXES = (".ply", ".glb")
-"""The suffixes :func:`write_mesh` writes (meshes with 8-bit RGBA vertex colours)."""
 
 
 def load_mesh(path):
