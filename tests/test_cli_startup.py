@@ -140,6 +140,28 @@ def test_the_cache_folder_follows_the_environment(tmp_path):
         assert compilation_cache_folder({"INVLIGHT_COMPILATION_CACHE": off}) is None
 
 
+def test_with_jax_imported_the_options_go_to_jax_config(tmp_path, monkeypatch):
+    """In a process that has imported JAX (a notebook, these tests) the cache is JAX's config, and
+    the environment is left alone; without JAX the subprocess tests below see the other path."""
+    import jax
+
+    from invlight.cli._common import CACHE_OPTIONS, enable_compilation_cache
+
+    saved = {name: getattr(jax.config, name) for name in CACHE_OPTIONS}
+    if saved["jax_compilation_cache_dir"]:
+        pytest.skip("this test process already has a JAX compilation cache")
+    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", str(tmp_path / "cache"))
+    try:
+        assert enable_compilation_cache() == tmp_path / "cache"
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "cache")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0
+        assert jax.config.jax_persistent_cache_min_entry_size_bytes == -1
+        assert not [name for name in os.environ if name.startswith("JAX_PERSISTENT_CACHE")]
+    finally:
+        for name, value in saved.items():
+            jax.config.update(name, value)
+
+
 def _prefilter(tmp_path: Path, **variables) -> subprocess.CompletedProcess:
     """``invlight prefilter`` of the bundled map in a fresh process, JAX logging its compiles and
     persistent-cache hits; ``variables`` set (or, None, unset) environment variables."""
@@ -182,3 +204,17 @@ def test_zero_turns_the_cache_off(tmp_path):
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["c.json"]
     assert HIT not in done.stderr
     assert json.loads((tmp_path / "c.json").read_text())["coefficients"]
+
+
+def test_a_command_that_fails_on_its_arguments_imports_no_jax(tmp_path):
+    """The cache is switched on through JAX's environment variables until JAX is imported: an
+    error in the arguments is reported without paying for JAX."""
+    code = ("import sys\nfrom invlight.cli import app\n"
+            f"try:\n    app(['fit', 'a.png', 'n.npy', '-o', {str(tmp_path / 'c.json')!r}, '--robust', 'l1'],"
+            " prog_name='invlight')\n"
+            "except SystemExit as exit_:\n    print(exit_.code, 'jax' in sys.modules)")
+    env = dict(os.environ, INVLIGHT_COMPILATION_CACHE=str(tmp_path / "cache"))
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    done = _python(code, env=env)
+    assert done.stdout.split()[-2:] == ["1", "False"], done.stdout + done.stderr
+    assert "invlight: error: --robust must be one of" in done.stderr

@@ -201,21 +201,29 @@ def compilation_cache_folder(environ=os.environ) -> Optional[Path]:
     return Path(base) / "invlight" / "jax"
 
 
+#: JAX's options that :func:`enable_compilation_cache` sets: the folder (filled in), and every
+#: program kept (compile time 0 s, no size threshold): the command line's programs are few and small.
+CACHE_OPTIONS = {"jax_compilation_cache_dir": None, "jax_persistent_cache_min_compile_time_secs": 0.0,
+                 "jax_persistent_cache_min_entry_size_bytes": -1}
+
+
 def enable_compilation_cache() -> Optional[Path]:
     """Turn on JAX's persistent compilation cache in :func:`compilation_cache_folder`; that folder.
 
     Compiling is most of a cold command (a directional fit compiles for seconds); with the cache
-    a second run of the same command loads the programs instead. Every program is kept
-    (``jax_persistent_cache_min_compile_time_secs`` 0, ``jax_persistent_cache_min_entry_size_bytes``
-    -1: no size threshold): the command line's programs are few and small. A cache JAX was
-    already given (``JAX_COMPILATION_CACHE_DIR``, ``jax.config``) is left alone and returned, and a
-    folder that cannot be created means no cache, not an error. The folder is made readable by
-    its owner only: JAX runs what it finds there (its documentation: the cache is trusted).
+    a second run of the same command loads the programs instead. Once JAX is imported the
+    options are set with ``jax.config.update``; before, as the environment variables JAX reads
+    them from when it is imported (``JAX_COMPILATION_CACHE_DIR``, ...), so that a command that
+    fails on its arguments does not import JAX first, and the worker processes of ``invlight
+    batch`` inherit the cache. A cache JAX was already given (``JAX_COMPILATION_CACHE_DIR``,
+    ``jax.config``) is left alone and returned, and a folder that cannot be created means no
+    cache, not an error. The folder is made accessible to its owner only: JAX runs what it
+    finds there (its documentation: the cache is trusted).
     """
-    import jax
-
-    if jax.config.jax_compilation_cache_dir:
-        return Path(jax.config.jax_compilation_cache_dir)
+    jax = sys.modules.get("jax")
+    given = jax.config.jax_compilation_cache_dir if jax is not None else os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if given:
+        return Path(given)
     folder = compilation_cache_folder()
     if folder is None:
         return None
@@ -223,9 +231,12 @@ def enable_compilation_cache() -> Optional[Path]:
         folder.mkdir(mode=0o700, parents=True, exist_ok=True)
     except OSError:
         return None
-    jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    options = dict(CACHE_OPTIONS, jax_compilation_cache_dir=str(folder))
+    for name, value in options.items():
+        if jax is not None:
+            jax.config.update(name, value)
+        else:
+            os.environ[name.upper()] = str(value)
     return folder
 
 
