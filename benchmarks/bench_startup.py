@@ -112,8 +112,8 @@ def cold_and_warm(label: str, arguments: list[str], warm_runs: int) -> dict:
         split = compile_seconds(result["stderr"])
         compiled = split["trace"] + split["lower"] + split["xla"]
         print(f"  {name:7s} {result['wall']:6.2f} s wall ({result['cpu']:6.2f} s CPU): compilation "
-              f"{compiled:6.2f} s (trace {split['trace']:.2f}, lower {split['lower']:.2f}, XLA "
-              f"{'load ' if split['hits'] else ''}{split['xla']:.2f}; {split['hits']} cache hits), "
+              f"{compiled:6.2f} s (trace {split['trace']:.2f}, lower {split['lower']:.2f}, XLA compile or "
+              f"cache load {split['xla']:.2f}; {split['hits']} cache hits), "
               f"rest {result['wall'] - compiled:5.2f} s")
         figures[name] = dict(split, wall=result["wall"], cpu=result["cpu"])
     return figures
