@@ -6,6 +6,33 @@ Type checkers and the API reference read the file as the package's stub (``X as 
 re-export). A new public name is one line here.
 """
 
+# the subpackages and modules, reachable as attributes before they are imported
+# (``invlight.fit.fit_lighting`` after a bare ``import invlight``); not ``irradiance``, which is the
+# function of that name (the module is ``import invlight.irradiance``)
+from . import (
+    batch as batch,
+    cameras as cameras,
+    capture as capture,
+    color as color,
+    convert as convert,
+    envmap as envmap,
+    errors as errors,
+    fit as fit,
+    frames as frames,
+    geometry as geometry,
+    interop as interop,
+    io as io,
+    lights as lights,
+    photos as photos,
+    prefiltering as prefiltering,
+    render as render,
+    sensor as sensor,
+    sh as sh,
+    synth as synth,
+    transfer as transfer,
+    viewer as viewer,
+    vocabulary as vocabulary,
+)
 # errors
 from .errors import (
     InvlightError as InvlightError,
@@ -125,6 +152,13 @@ from .fit import (
     FitStatus as FitStatus,
     check_fit_inputs as check_fit_inputs,
     fit_lighting as fit_lighting,
+)
+from .lights import (
+    SH as SH,
+    Directional as Directional,
+)
+from .photos import (
+    estimate_albedo as estimate_albedo,
 )
 # the viewer page
 from .viewer import (

@@ -1,5 +1,6 @@
-"""Shared fixtures: the location of ../shared/data, skipping cleanly when it is absent, and the
-rule that every test reading it carries the ``shared_data`` marker."""
+"""Shared fixtures: the location of ../shared/data, skipping cleanly when it is absent; the
+rule that every test reading it carries the ``shared_data`` marker; the command line's
+compilation cache off unless the run names a folder."""
 
 from __future__ import annotations
 
@@ -13,6 +14,12 @@ pytest_plugins = ["pytester"]
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPOSITORY.parent / "shared" / "data"
+
+# The command line keeps JAX's compiled programs in the user's cache folder
+# (~/.cache/invlight/jax) unless told otherwise; the suite's commands, in this process and in the
+# subprocesses that inherit its environment, keep none there. A suite run with
+# INVLIGHT_COMPILATION_CACHE set (a folder, e.g. CI's cache) uses that folder.
+os.environ.setdefault("INVLIGHT_COMPILATION_CACHE", "0")
 
 
 def shared_data_path() -> Path | None:

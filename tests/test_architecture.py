@@ -34,7 +34,7 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 #: ``photos`` are issue 27's new packages; ``images``, ``coeffio`` and ``fitio`` are deprecated
 #: aliases of ``io``, listed until they are removed). A name here need not exist yet.
 LAYERS = {
-    "errors": ("errors",),
+    "errors": ("errors", "vocabulary"),
     "forward": ("sh", "irradiance", "frames", "convert", "color", "envmap", "prefiltering", "cameras", "lights"),
     "io": ("io",),
     "scene": ("geometry", "render", "sensor", "synth", "capture", "transfer"),
@@ -69,10 +69,9 @@ SIDEWAYS = {
 }
 
 #: Function-local imports of invlight modules that are allowed, with the reason.
+#: (The command line imports none inside functions: it reaches the library through invlight's
+#: lazy attributes, ``il.io.read_fit_inputs``, so that its start-up imports no JAX.)
 LOCAL_IMPORTS_ALLOWED = {
-    # The CLI registers every command at start-up; `invlight prefilter` should not pay for
-    # importing equinox and lineax (0.5 s), which only the fit needs.
-    ("cli", "fit"): "the fit's solvers import equinox and lineax",
 }
 
 #: Private imports into ``invlight.fit`` by tests and benchmarks, (file, module) pairs: issue 27
