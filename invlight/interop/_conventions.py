@@ -29,7 +29,8 @@ from invlight.errors import InvlightError, describe_shape
 from invlight.frames import change_frame, frame_matrix
 from invlight.sh import Y00, Y1, Y2_XY, Y20, Y22
 # Target, TARGETS: each tool's convention, plain Python (the command line reads it at start-up).
-from invlight.vocabulary import TARGETS, Target
+# IMPORT_SOURCES: the tools whose files can be read back (every target but the shader languages).
+from invlight.vocabulary import IMPORT_SOURCES, TARGETS, Target
 
 __all__ = [
     "TARGETS",
@@ -63,8 +64,6 @@ SCALINGS = ("radiance", "radiance_cs", "irradiance_cs", "diffuse_cs", "polynomia
 
 SHADER_TARGETS = ("glsl", "hlsl", "wgsl")
 
-#: The tools whose files can be read back (every target but the shader languages).
-from invlight.vocabulary import IMPORT_SOURCES  # noqa: E402 (the tools whose files can be read back)
 
 
 def check_target(name: str, *, option: str = "target", importing: bool = False) -> Target:
