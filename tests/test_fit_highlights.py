@@ -18,9 +18,11 @@ import numpy as np
 import pytest
 
 from invlight.errors import InvlightError
-from invlight.photos import AlbedoSettings
-from invlight.photos._highlights import (MIN_PHOTOS, NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
+from invlight.photos import AlbedoSettings, HighlightSettings
+from invlight.photos._highlights import (NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
                                       lambert_shading)
+
+MIN_PHOTOS = HighlightSettings().min_photos  # the cue's default
 
 SIZE = 64
 LIGHTS = 12
@@ -180,7 +182,9 @@ def noisy_highlights(directions, degrees, seed):
 
 def test_the_map_is_significant_only_when_it_moves_the_lights_beyond_the_highlights_scatter():
     # 20 photos whose highlights scatter 3° (DiLiGenT's bear: 4° median) around the true lights.
-    from invlight.photos._highlights import SIGNIFICANCE, common_map, map_uncertainty
+    from invlight.photos._highlights import common_map, map_uncertainty
+
+    SIGNIFICANCE = HighlightSettings().significance  # the cue's default
 
     truth = scene(count=20)[4]
     found = np.ones(20, bool)

@@ -4,7 +4,8 @@
   albedo map; each photo gets its own lighting (an alternation of :func:`invlight.fit.fit_lighting`
   per photo and a closed-form albedo, with regions, a smooth-factor gauge and, for one
   directional light per photo, the specular highlights' correction);
-- :class:`AlbedoSettings`: every tunable of it, documented with its default;
+- :class:`AlbedoSettings`: every tunable of it, documented with its default (the highlight cue's
+  in the nested :class:`HighlightSettings`);
 - :class:`AlbedoResult`: the albedo map and the per-photo lighting.
 
 Above :mod:`invlight.fit` in the layers (docs/architecture.md): it calls the fit's public API and

@@ -11,6 +11,7 @@ from ._alternation import (
 )
 from ._settings import (
     AlbedoSettings as AlbedoSettings,
+    HighlightSettings as HighlightSettings,
     HIGHLIGHTS as HIGHLIGHTS,
     SEGMENTATIONS as SEGMENTATIONS,
 )

@@ -225,10 +225,10 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
         shading = unit_shading(lighting, n, model)  # (N, M, C)
         robust_weights = irls_weights(values - albedo * shading, weights, lighting, robust)
         omega = weights[..., None] * robust_weights
-        new = albedo_step(values, shading, omega, edges, n, gauge_order)
+        new = albedo_step(values, shading, omega, edges, n, gauge_order, settings)
         if regions:
             if labels is None:
-                labels = albedo_regions(new, int(regions), segmentation, used.reshape(height, width), index)
+                labels = albedo_regions(new, int(regions), segmentation, used.reshape(height, width), index, settings)
             new = region_albedo(values, shading, omega, labels, new)
         change = float(np.sqrt(np.mean((new - albedo) ** 2)))
         albedo = new
@@ -252,14 +252,16 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
         grid = (used.reshape(height, width), index)
 
         def cue_albedo(shading):
-            return albedo_step(values, shading, lit, edges, n, 0)
+            return albedo_step(values, shading, lit, edges, n, 0, settings)
 
         one = None
         if choose and regions > 1:
             # One region or candidate_regions: the lights the albedo-free highlights agree with
             # better (docs/design/photos.md, "Choosing the number of regions").
-            one = lights_misfit(first, values, weights, clipped, n, grid, cue_albedo, view=view)
-            several = lights_misfit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view)
+            one = lights_misfit(first, values, weights, clipped, n, grid, cue_albedo, view=view,
+                                settings=settings.highlight)
+            several = lights_misfit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view,
+                                    settings=settings.highlight)
             misfits = ((1, one[2]), (int(regions), several[2]))
         if one is not None and one[2] < several[2]:
             # One paint: a uniform albedo has no smooth factor g(n) for the common map to undo,
@@ -274,7 +276,8 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
         else:
             # The corrected lights; the map below is computed from them (the cue's own albedo, a
             # least-squares ratio, only serves its refinement pass).
-            lighting, _, cue = corrected_fit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view)
+            lighting, _, cue = corrected_fit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view,
+                                             settings=settings.highlight)
     # The map returned is the robust per-pixel estimate given the final lights (median of the
     # usable images' ratios, invlight.photos._map), not the alternation's own albedo: that
     # one is a least-squares ratio that grazing, highlight and interreflection pixels make wild.

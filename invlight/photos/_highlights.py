@@ -25,34 +25,11 @@ import jax
 import numpy as np
 
 from invlight.lights import Directional, ambient_columns, attached_cosines, numpy64
+from invlight.photos._settings import HighlightSettings
 
-#: Side in pixels of the window whose median is taken off the residual (docs/design/photos.md, step 1).
-FILTER_SIZE = 11
-#: Largest angle (degrees) between a highlight's mirror direction and the Lambertian light.
-GATE = 25.0
-#: The same within the refinement pass, around the corrected light.
-REFINE_GATE = 12.0
-#: A highlight's peak must exceed this many times the filtered residual's robust noise.
-DETECTION = 8.0
-#: ... and this fraction of the photo's mean diffuse shading per unit intensity.
-RELATIVE = 0.1
-#: Radius (degrees) of the mode's window in mirror-direction space.
-RADIUS = 5.0
-#: Scale (degrees) of the Cauchy loss of the common map.
-CAUCHY_DEGREES = 2.0
-#: Photos whose highlight is more than INLIER × the common rotation's median misfit away ...
-INLIER = 3.0
-#: ... and more than this many degrees do not enter the linear map.
-INLIER_FLOOR = 3.0
-#: Fewest photos with a highlight for the common map to be fitted.
-MIN_PHOTOS = 8
-#: Passes of re-detection around the corrected lights.
-REFINEMENTS = 1
-#: Pixels this close to the used region's border are not highlight candidates.
-BORDER = 3
-#: The common map is applied only when it moves the lights by more than this many times its
-#: own uncertainty (docs/design/photos.md, "Significance").
-SIGNIFICANCE = 2.0
+# Every tunable of the cue is a field of HighlightSettings (invlight.photos._settings), passed
+# down from AlbedoSettings.highlight; the default of each function's ``settings`` is its defaults.
+DEFAULTS = HighlightSettings()
 
 VIEW = np.array([0.0, 0.0, 1.0])
 
@@ -82,7 +59,7 @@ class Highlights:
     uncertainty : float
         Its uncertainty (degrees, the linearised standard error of :func:`map_uncertainty`); the map
         is applied only when
-        ``shift`` exceeds :data:`SIGNIFICANCE` × ``uncertainty``.
+        ``shift`` exceeds :attr:`HighlightSettings.significance` × ``uncertainty``.
     """
 
     used: bool
@@ -139,7 +116,7 @@ def mirror_directions(normals, view=VIEW):
 
 
 def highlight_directions(values, weights, saturated, shading, albedo, intensities, directions, normals, grid,
-                         gate=GATE, view=VIEW):
+                         gate=None, view=VIEW, settings: HighlightSettings = DEFAULTS):
     """Each photo's highlight direction (docs/design/photos.md, steps 1–4).
 
     Parameters
@@ -161,10 +138,13 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         Unit normals of the used pixels.
     grid : ((H, W) bool, (M,) int)
         The used region and the used pixels' flat indices in it (row-major).
-    gate : float
-        Largest angle (degrees) between a candidate's mirror direction and ``directions[i]``.
+    gate : float, optional
+        Largest angle (degrees) between a candidate's mirror direction and ``directions[i]``;
+        None: ``settings.gate``.
     view : (3,) float
         Unit direction from the surface to the orthographic camera, in the normals' frame.
+    settings : HighlightSettings
+        The cue's tunables (filter size, border, detection thresholds, mode window).
 
     Returns
     -------
@@ -173,7 +153,10 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
     """
     from scipy import ndimage  # SciPy loads in ~1 s: only when the cue runs
     used, index = grid
-    interior = ndimage.binary_erosion(used, iterations=BORDER).ravel()[index]
+    gate = settings.gate if gate is None else gate
+    # binary_erosion repeats until nothing changes for iterations < 1: border 0 is no erosion.
+    eroded = ndimage.binary_erosion(used, iterations=settings.border) if settings.border > 0 else used
+    interior = eroded.ravel()[index]
     mirror = mirror_directions(normals, view)
     count = values.shape[0]
     found = np.zeros(count, bool)
@@ -191,7 +174,7 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         image = np.zeros(used.shape)
         image.ravel()[index] = np.where(weights[i], residuals[i], 0.0)
         # Hand-written: a window median and components are SciPy's; the rest is this cue's logic.
-        score = residuals[i] - ndimage.median_filter(image, size=FILTER_SIZE).ravel()[index]
+        score = residuals[i] - ndimage.median_filter(image, size=settings.filter_size).ravel()[index]
         seen = interior & weights[i]
         if not np.any(seen):
             continue
@@ -201,10 +184,10 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         if not np.any(np.isfinite(score)):
             continue
         peak = float(np.max(score))
-        if peak <= max(DETECTION * noise, RELATIVE * float(np.mean(diffuse[i][seen]))):
+        if peak <= max(settings.detection * noise, settings.relative * float(np.mean(diffuse[i][seen]))):
             continue  # no clear highlight: rejected
         score = np.where(eligible & saturated[i], peak, score)
-        candidates = score > 0.5 * peak
+        candidates = score > settings.candidate_fraction * peak
         labels = np.zeros(used.shape, int)
         labels.ravel()[index] = np.where(candidates, 1, 0)
         labels, components = ndimage.label(labels, structure=np.ones((3, 3)))
@@ -213,8 +196,8 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         totals = ndimage.sum_labels(strength, labels, index=np.arange(1, components + 1))
         chosen = labels == 1 + int(np.argmax(totals))
         direction = unit(strength[chosen] @ mirror[chosen])
-        for _ in range(3):
-            near = candidates & (mirror @ direction > np.cos(np.radians(RADIUS)))
+        for _ in range(settings.mode_iterations):
+            near = candidates & (mirror @ direction > np.cos(np.radians(settings.radius)))
             if np.sum(strength[near]) <= 0:
                 break  # a curved component whose mean direction no candidate is near: kept
             direction = unit(strength[near] @ mirror[near])
@@ -233,12 +216,13 @@ def angles(a, b):
     return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
 
 
-def common_map(directions, highlights, found):
+def common_map(directions, highlights, found, settings: HighlightSettings = DEFAULTS):
     """(3, 3) A minimising Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over the found photos, ρ
-    Cauchy (scale :data:`CAUCHY_DEGREES`), in two stages (docs/design/photos.md): a common rotation
-    first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the photos
-    more than :data:`INLIER` × the rotation's median misfit (at least :data:`INLIER_FLOOR`°)
-    away left out, then the linear map started from that rotation."""
+    Cauchy (scale ``settings.cauchy_degrees``), in two stages (docs/design/photos.md): a common
+    rotation first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the
+    photos more than ``settings.inlier`` × the rotation's median misfit (at least
+    ``settings.inlier_floor``°) away left out, then the linear map started from that rotation
+    (only with at least ``settings.min_photos`` inliers: the rotation otherwise)."""
     from scipy.optimize import least_squares  # SciPy loads in ~1 s: only when the cue runs
     chosen, target = directions[found], highlights[found]
 
@@ -255,27 +239,28 @@ def common_map(directions, highlights, found):
 
     scale = 180.0 / np.pi
     turn = rotation(least_squares(lambda p: misfit(rotation(p)).ravel() * scale, np.zeros(3), loss="cauchy",
-                                  f_scale=CAUCHY_DEGREES).x)
+                                  f_scale=settings.cauchy_degrees).x)
     errors = np.linalg.norm(misfit(turn), axis=-1) * scale
-    inliers = errors <= max(INLIER * float(np.median(errors)), INLIER_FLOOR)
-    if inliers.sum() < MIN_PHOTOS:
+    inliers = errors <= max(settings.inlier * float(np.median(errors)), settings.inlier_floor)
+    if inliers.sum() < settings.min_photos:
         return turn
     chosen, target = chosen[inliers], target[inliers]
     solution = least_squares(lambda p: misfit(turn + p.reshape(3, 3)).ravel() * scale, np.zeros(9), loss="cauchy",
-                             f_scale=CAUCHY_DEGREES).x
+                             f_scale=settings.cauchy_degrees).x
     return turn + solution.reshape(3, 3)
 
 
-def highlight_misfit(directions, highlights, found):
+def highlight_misfit(directions, highlights, found, settings: HighlightSettings = DEFAULTS):
     """Median angle (degrees) between the photos' highlight directions and their lights (N, 3),
-    over the ``found`` photos; NaN when fewer than :data:`MIN_PHOTOS` have a highlight. The
+    over the ``found`` photos; NaN when fewer than ``settings.min_photos`` have a highlight. The
     highlights do not depend on the albedo, so this judges lights the Lambertian data cannot."""
-    if int(np.sum(found)) < MIN_PHOTOS:
+    if int(np.sum(found)) < settings.min_photos:
         return float("nan")
     return float(np.median(angles(highlights[found], directions[found])))
 
 
-def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW):
+def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW,
+                  settings: HighlightSettings = DEFAULTS):
     """:func:`highlight_misfit` of a per-image one-light :class:`~invlight.fit.FitResult` of the directional model: the highlights
     found around its lights (:func:`highlight_directions`, the albedo ``estimate_albedo`` gives
     them) against those lights, uncorrected. Arguments as :func:`corrected_fit`. Returns
@@ -285,11 +270,11 @@ def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_
     shading = lambert_shading(directions, intensities, np.asarray(lighting.params["ambient"], np.float64), normals,
                               lighting.model.ambient)
     found, highlights = highlight_directions(values, weights, saturated, shading, estimate_albedo(shading),
-                                             intensities, directions, normals, grid, view=view)
-    return found, highlights, highlight_misfit(directions, highlights, found)
+                                             intensities, directions, normals, grid, view=view, settings=settings)
+    return found, highlights, highlight_misfit(directions, highlights, found, settings)
 
 
-def map_uncertainty(directions, highlights, found, transform):
+def map_uncertainty(directions, highlights, found, transform, settings: HighlightSettings = DEFAULTS):
     """(shift, uncertainty) in degrees: the mean over the photos of the angle by which
     ``transform`` moves each light (N, 3), and the mean over the photos of the standard error of
     the moved light from the highlights' scatter (docs/design/photos.md, "Significance").
@@ -300,8 +285,8 @@ def map_uncertainty(directions, highlights, found, transform):
     pseudo-inverse: A's overall scale moves no direction), and photo i's standard error is
     σ (trace J_i (Σ J_jᵀ J_j)⁺ J_iᵀ)^½; σ, the highlights' scatter per axis, is robust: the median
     misfit of the found photos over 1.1774 (the median of a 2-D Gaussian's radius, in σ). The
-    inliers are those of :func:`common_map` (within :data:`INLIER` × the median misfit, at least
-    :data:`INLIER_FLOOR`°). Not a bootstrap over the photos: with few photos its resamples hold
+    inliers are those of :func:`common_map` (within ``settings.inlier`` × the median misfit, at
+    least ``settings.inlier_floor``°). Not a bootstrap over the photos: with few photos its resamples hold
     too few distinct ones for the map's 8 numbers (measured: docs/design/photos.md)."""
     vectors = directions @ transform.T
     length = np.linalg.norm(vectors, axis=-1)
@@ -314,7 +299,7 @@ def map_uncertainty(directions, highlights, found, transform):
     sigma = median / 1.1774
     projector = (np.eye(3)[None] - moved[:, :, None] * moved[:, None, :]) / length[:, None, None]  # (N, 3, 3)
     jacobian = np.einsum("nab,nc->nabc", projector, directions).reshape(-1, 3, 9) * (180.0 / np.pi)
-    inliers = errors <= max(INLIER * median, INLIER_FLOOR)
+    inliers = errors <= max(settings.inlier * median, settings.inlier_floor)
     chosen = jacobian[found][inliers]
     information = np.einsum("nai,naj->ij", chosen, chosen)
     covariance = np.linalg.pinv(information, rcond=1e-10, hermitian=True)
@@ -357,47 +342,49 @@ def resolve_intensities(values, weights, albedo, directions, normals, ambient, a
 
 
 def apply_highlights(values, weights, saturated, normals, grid, directions, intensities, ambient, ambient_model,
-                     estimate_albedo, view=VIEW):
+                     estimate_albedo, view=VIEW, settings: HighlightSettings = DEFAULTS):
     """The whole cue (docs/design/photos.md): find the highlights, fit the common map, refine, and
     return (Highlights, directions (N, 3), intensities (N, C), ambient (N, A, C), albedo (M, C)).
 
     ``estimate_albedo(shading)`` is the albedo given the lights' (N, M, C) shading (the
     alternation's closed form, without the smooth-factor gauge: the map now fixes the lights).
-    When fewer than :data:`MIN_PHOTOS` photos have a highlight the inputs are returned and
-    ``Highlights.used`` is False, with the reason.
+    When fewer than ``settings.min_photos`` photos have a highlight the inputs are returned and
+    ``Highlights.used`` is False, with the reason. ``settings``: the cue's tunables
+    (:class:`~invlight.photos.HighlightSettings`).
     """
+    min_photos, significance = settings.min_photos, settings.significance
     count = directions.shape[0]
     identity = np.eye(3)
     shading = lambert_shading(directions, intensities, ambient, normals, ambient_model)
     albedo = estimate_albedo(shading)
     found, highlights = highlight_directions(values, weights, saturated, shading, albedo, intensities, directions,
-                                             normals, grid, view=view)
-    if found.sum() < MIN_PHOTOS:
+                                             normals, grid, view=view, settings=settings)
+    if found.sum() < min_photos:
         return (Highlights(False, found, highlights, identity, float("nan"),
-                           f"{int(found.sum())} of {count} photos show a clear highlight; {MIN_PHOTOS} are needed"),
+                           f"{int(found.sum())} of {count} photos show a clear highlight; {min_photos} are needed"),
                 directions, intensities, ambient, albedo)
-    transform = common_map(directions, highlights, found)
+    transform = common_map(directions, highlights, found, settings)
     if not np.all(np.isfinite(transform)):
         return (Highlights(False, found, highlights, identity, float("nan"), "the common map is not finite"),
                 directions, intensities, ambient, albedo)
-    for _ in range(REFINEMENTS):
+    for _ in range(settings.refinements):
         moved, scaled = corrected_lights(transform, directions, intensities)
         shading = lambert_shading(moved, scaled, ambient, normals, ambient_model)
         albedo_moved = estimate_albedo(shading)
         again, refined = highlight_directions(values, weights, saturated, shading, albedo_moved, scaled, moved,
-                                              normals, grid, gate=REFINE_GATE, view=view)
-        if again.sum() < MIN_PHOTOS:
+                                              normals, grid, gate=settings.refine_gate, view=view, settings=settings)
+        if again.sum() < min_photos:
             break
-        refitted = common_map(directions, refined, again)
+        refitted = common_map(directions, refined, again, settings)
         if not np.all(np.isfinite(refitted)):
             break
         found, highlights, transform = again, refined, refitted
-    shift, uncertainty = map_uncertainty(directions, highlights, found, transform)
-    if not shift > SIGNIFICANCE * uncertainty:
+    shift, uncertainty = map_uncertainty(directions, highlights, found, transform, settings)
+    if not shift > significance * uncertainty:
         # The Lambertian lights already agree with the highlights within the map's own noise
         # (as on a one-paint object fitted with one region): kept, not moved by that noise.
-        return (Highlights(False, found, highlights, transform, highlight_misfit(directions, highlights, found),
-                           f"the common map moves the lights by {shift:.2f} degrees, not more than {SIGNIFICANCE:g} x "
+        return (Highlights(False, found, highlights, transform, highlight_misfit(directions, highlights, found, settings),
+                           f"the common map moves the lights by {shift:.2f} degrees, not more than {significance:g} x "
                            f"its uncertainty {uncertainty:.2f} degrees: the Lambertian lights are kept",
                            shift, uncertainty),
                 directions, intensities, ambient, albedo)
@@ -409,7 +396,8 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
     return Highlights(True, found, highlights, transform, spread, "", shift, uncertainty), moved, scaled, ambient, albedo
 
 
-def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW):
+def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW,
+                  settings: HighlightSettings = DEFAULTS):
     """:func:`apply_highlights` on a per-image one-light :class:`~invlight.fit.FitResult` of the directional model: (the result with
     the corrected directions, intensities, ambient and SH projection, or unchanged; the albedo
     (M, C) given its lights, or None when unchanged; :class:`Highlights`). The standard errors
@@ -418,7 +406,7 @@ def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_
     cue, directions, intensities, ambient, albedo = apply_highlights(
         values, weights, saturated, normals, grid, np.asarray(lighting.params["directions"], np.float64)[:, 0],
         np.asarray(lighting.params["intensities"], np.float64)[:, 0], np.asarray(lighting.params["ambient"], np.float64),
-        lighting.model.ambient, estimate_albedo, view)
+        lighting.model.ambient, estimate_albedo, view, settings)
     if not cue.used:
         return lighting, None, cue
     directions, intensities = directions[:, None].astype(dtype), intensities[:, None].astype(dtype)

@@ -21,6 +21,11 @@ import warnings
 
 import numpy as np
 
+from invlight.photos._settings import AlbedoSettings
+
+#: The map's tunables are AlbedoSettings' ``min_shading``, ``mirror_degrees``, ``min_observations``:
+#: :func:`robust_albedo_map`'s defaults are theirs.
+DEFAULTS = AlbedoSettings()
 
 def light_directions(lighting, model):
     """(N, K, 3) the lights whose mirror direction is avoided: the directional model's
@@ -34,7 +39,8 @@ def light_directions(lighting, model):
 
 
 def robust_albedo_map(values, shading, weights, normals, *, directions=None, view=None,
-                      min_shading=0.3, mirror_degrees=20.0, min_observations=3):
+                      min_shading=DEFAULTS.min_shading, mirror_degrees=DEFAULTS.mirror_degrees,
+                      min_observations=DEFAULTS.min_observations):
     """The robust per-pixel albedo given the lights (module docstring).
 
     Parameters
@@ -54,7 +60,7 @@ def robust_albedo_map(values, shading, weights, normals, *, directions=None, vie
         Unit direction from the surface to the camera (orthographic) in the normals' frame;
         None: no observation is left out for a highlight.
     min_shading, mirror_degrees, min_observations
-        See the module docstring.
+        See the module docstring (defaults: :class:`~invlight.photos.AlbedoSettings`'s, 0.3, 20 and 3).
 
     Returns
     -------

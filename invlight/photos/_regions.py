@@ -21,28 +21,29 @@ from __future__ import annotations
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.photos._settings import SEGMENTATIONS
+from invlight.photos._settings import SEGMENTATIONS, AlbedoSettings
 
-#: Felzenszwalb's scale (log-albedo units × pixels: larger, larger segments), Gaussian pre-smoothing
-#: σ (pixels) and smallest segment (pixels) of ``"segments"``.
-SEGMENT_SCALE = 30.0
-SEGMENT_SIGMA = 0.8
-SEGMENT_MIN_SIZE = 20
+#: The tunables (``region_floor``, ``kmeans_seed``, ``segment_*``) are fields of AlbedoSettings.
+DEFAULTS = AlbedoSettings()
 
 
-def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
+def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None, settings: AlbedoSettings = DEFAULTS):
     """(M,) region labels 0..count−1 of the used pixels.
 
     Parameters
     ----------
     albedo : (M, C) float
-        The per-pixel albedo of the used pixels (positive; clipped at 1e-3 before the logarithm).
+        The per-pixel albedo of the used pixels (positive; clipped at ``settings.region_floor``
+        before the logarithm).
     count : int
         K, the number of regions.
     segmentation : {"kmeans", "segments"}
         See the module docstring.
     used : (H, W) bool, index : (M,) int
         The used pixels' mask and their row-major positions (``"segments"`` only: the image grid).
+    settings : AlbedoSettings
+        Its ``region_floor``, ``kmeans_seed`` and (``"segments"``) ``segment_scale``,
+        ``segment_sigma``, ``segment_min_size``.
 
     Returns
     -------
@@ -52,9 +53,9 @@ def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
 
     if segmentation not in SEGMENTATIONS:
         raise InvlightError(f"segmentation must be one of {', '.join(SEGMENTATIONS)}; got {segmentation!r}")
-    logs = np.log(np.clip(albedo, 1e-3, None))
+    logs = np.log(np.clip(albedo, settings.region_floor, None))
     if segmentation == "kmeans":
-        _, labels = kmeans2(logs, count, seed=0, minit="++")
+        _, labels = kmeans2(logs, count, seed=settings.kmeans_seed, minit="++")
         return labels
     from skimage.segmentation import felzenszwalb  # graph segmentation: scikit-image's
 
@@ -63,14 +64,15 @@ def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
     image[index] = logs
     # The background is log 1 = 0, the mean: one flat segment with no internal variation, which
     # the criterion keeps apart from the object (its threshold scale/size is tiny).
-    segments = felzenszwalb(image.reshape(height, width, -1), scale=SEGMENT_SCALE, sigma=SEGMENT_SIGMA,
-                            min_size=SEGMENT_MIN_SIZE, channel_axis=-1).reshape(-1)[index]
+    segments = felzenszwalb(image.reshape(height, width, -1), scale=settings.segment_scale,
+                            sigma=settings.segment_sigma, min_size=settings.segment_min_size,
+                            channel_axis=-1).reshape(-1)[index]
     _, segments = np.unique(segments, return_inverse=True)
     sizes = np.bincount(segments)
     means = np.stack([np.bincount(segments, weights=logs[:, c]) / sizes for c in range(logs.shape[1])], -1)
     if len(means) <= count:
         return segments
-    _, labels = kmeans2(means[segments], count, seed=0, minit="++")
+    _, labels = kmeans2(means[segments], count, seed=settings.kmeans_seed, minit="++")
     return labels
 
 

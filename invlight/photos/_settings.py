@@ -18,20 +18,99 @@ SEGMENTATIONS = ("kmeans", "segments")
 HIGHLIGHTS = ("auto", "off")
 
 
-def _integer(name, value, low, high=None):
+def _integer(name, value, low, high=None, owner="AlbedoSettings"):
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low \
             or (high is not None and value > high):
         bound = f"from {low} to {high}" if high is not None else f">= {low}"
-        raise InvlightError(f"AlbedoSettings({name}=...) must be an integer {bound}; got {value!r}")
+        raise InvlightError(f"{owner}({name}=...) must be an integer {bound}; got {value!r}")
     return int(value)
 
 
-def _number(name, value, low, high, *, high_open=True):
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < low \
-            or (value >= high if high_open else value > high):
-        raise InvlightError(f"AlbedoSettings({name}=...) must be a number in [{low}, {high}{')' if high_open else ']'}; "
-                            f"got {value!r}")
+def _number(name, value, low, high, *, high_open=True, low_open=False, owner="AlbedoSettings"):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) \
+            or (value <= low if low_open else value < low) or (value >= high if high_open else value > high):
+        raise InvlightError(f"{owner}({name}=...) must be a number in {'(' if low_open else '['}{low}, {high}"
+                            f"{')' if high_open else ']'}; got {value!r}")
     return float(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class HighlightSettings:
+    """The tunables of the specular-highlight cue (:mod:`invlight.photos._highlights`), the field
+    ``highlight`` of :class:`AlbedoSettings`; each step and why its default:
+    docs/design/photos.md ("The specular-highlight cue").
+
+    Attributes
+    ----------
+    filter_size : int
+        Side in pixels of the window whose median is taken off the residual (step 1). 11.
+    gate : float
+        Largest angle in degrees between a highlight's mirror direction and the Lambertian light. 25.
+    refine_gate : float
+        The same in the refinement passes, around the corrected light (degrees). 12.
+    detection : float
+        A highlight's peak must exceed this many times the filtered residual's robust noise. 8.
+    relative : float
+        ... and this fraction of the photo's mean diffuse shading per unit intensity. 0.1.
+    candidate_fraction : float
+        Pixels whose filtered residual exceeds this fraction of the peak are highlight candidates. 0.5.
+    radius : float
+        Radius in degrees of the mode's window in mirror-direction space. 5.
+    mode_iterations : int
+        Mean-shift steps of the mode within that window. 3.
+    cauchy_degrees : float
+        Scale in degrees of the Cauchy loss of the common map. 2.
+    inlier : float
+        Photos whose highlight is more than ``inlier`` × the common rotation's median misfit ...
+        3.
+    inlier_floor : float
+        ... and more than this many degrees away do not enter the linear map (nor its
+        uncertainty). 3.
+    min_photos : int
+        Fewest photos with a highlight for the common map to be fitted (and for the highlight
+        misfit that chooses the number of regions); at least 4, the map's 8 direction-moving
+        numbers against 2 angles per photo. 8.
+    refinements : int
+        Passes of re-detection around the corrected lights (0: none). 1.
+    border : int
+        Pixels within this many pixels of the used region's border are not highlight candidates
+        (0: all are). 3.
+    significance : float
+        The common map is applied only when it moves the lights by more than this many times its
+        own uncertainty (docs/design/photos.md, "Significance"). 2.
+    """
+
+    filter_size: int = 11
+    gate: float = 25.0
+    refine_gate: float = 12.0
+    detection: float = 8.0
+    relative: float = 0.1
+    candidate_fraction: float = 0.5
+    radius: float = 5.0
+    mode_iterations: int = 3
+    cauchy_degrees: float = 2.0
+    inlier: float = 3.0
+    inlier_floor: float = 3.0
+    min_photos: int = 8
+    refinements: int = 1
+    border: int = 3
+    significance: float = 2.0
+
+    def __post_init__(self):
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        owner = "HighlightSettings"
+        put("filter_size", _integer("filter_size", self.filter_size, 1, owner=owner))
+        for name in ("gate", "refine_gate", "radius"):
+            put(name, _number(name, getattr(self, name), 0.0, 180.0, high_open=False, low_open=True, owner=owner))
+        for name in ("detection", "cauchy_degrees", "inlier"):
+            put(name, _number(name, getattr(self, name), 0.0, np.inf, low_open=True, owner=owner))
+        for name in ("relative", "inlier_floor", "significance"):
+            put(name, _number(name, getattr(self, name), 0.0, np.inf, owner=owner))
+        put("candidate_fraction", _number("candidate_fraction", self.candidate_fraction, 0.0, 1.0, owner=owner))
+        put("mode_iterations", _integer("mode_iterations", self.mode_iterations, 0, owner=owner))
+        put("min_photos", _integer("min_photos", self.min_photos, 4, owner=owner))
+        put("refinements", _integer("refinements", self.refinements, 0, owner=owner))
+        put("border", _integer("border", self.border, 0, owner=owner))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +159,26 @@ class AlbedoSettings:
     later_starts : int
         Starts of the directional light steps after the first round (the first uses the
         solver's own ``starts``; later rounds start next to the previous round's lights). 1.
+    highlight : HighlightSettings
+        The tunables of the specular-highlight cue (run or not by ``highlights``).
+        ``HighlightSettings()``.
+    region_floor : float
+        The per-pixel albedo is clipped below at this (a fraction of its mean 1) before the
+        logarithm that the regions cluster. 1e-3.
+    kmeans_seed : int
+        Seed of the k-means (SciPy's ``kmeans2``, "++" initialisation) that finds the regions. 0.
+    segment_scale : float
+        ``segmentation="segments"``: Felzenszwalb's scale (log-albedo units × pixels; larger,
+        larger segments). 30.
+    segment_sigma : float
+        ... its Gaussian pre-smoothing σ in pixels. 0.8.
+    segment_min_size : int
+        ... its smallest segment in pixels. 20.
+    gauge_rounds : int
+        IRLS rounds of the L1 regression that finds the smooth factor g(n). 30.
+    gauge_floor : float
+        The IRLS weights 1/|residual| of that regression are capped by taking the residuals at
+        least this fraction of the median absolute edge difference of log albedo. 1e-3.
     """
 
     gauge_order: int = 2
@@ -96,6 +195,14 @@ class AlbedoSettings:
     min_observations: int = 3
     chunk: int = 4
     later_starts: int = 1
+    highlight: HighlightSettings = HighlightSettings()
+    region_floor: float = 1e-3
+    kmeans_seed: int = 0
+    segment_scale: float = 30.0
+    segment_sigma: float = 0.8
+    segment_min_size: int = 20
+    gauge_rounds: int = 30
+    gauge_floor: float = 1e-3
 
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
@@ -117,6 +224,16 @@ class AlbedoSettings:
         put("min_observations", _integer("min_observations", self.min_observations, 1))
         put("chunk", _integer("chunk", self.chunk, 1))
         put("later_starts", _integer("later_starts", self.later_starts, 1))
+        if not isinstance(self.highlight, HighlightSettings):
+            raise InvlightError("AlbedoSettings(highlight=...) must be a HighlightSettings (e.g. "
+                                f"HighlightSettings(min_photos=6)); got {self.highlight!r}")
+        put("region_floor", _number("region_floor", self.region_floor, 0.0, 1.0, low_open=True))
+        put("kmeans_seed", _integer("kmeans_seed", self.kmeans_seed, 0, 2**32 - 1))
+        put("segment_scale", _number("segment_scale", self.segment_scale, 0.0, np.inf, low_open=True))
+        put("segment_sigma", _number("segment_sigma", self.segment_sigma, 0.0, np.inf))
+        put("segment_min_size", _integer("segment_min_size", self.segment_min_size, 1))
+        put("gauge_rounds", _integer("gauge_rounds", self.gauge_rounds, 1))
+        put("gauge_floor", _number("gauge_floor", self.gauge_floor, 0.0, 1.0, low_open=True))
         if self.view is not None:
             try:
                 vector = np.asarray(self.view, np.float64)

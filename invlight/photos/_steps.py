@@ -15,9 +15,10 @@ import numpy as np
 from invlight.sh import sh_basis
 from invlight.photos._regions import normalised
 from invlight.fit import robust_weights
+from invlight.photos._settings import AlbedoSettings
 
-#: IRLS rounds of the L1 regression that finds the smooth factor.
-IRLS_ROUNDS = 30
+#: The smooth factor's tunables (``gauge_rounds``, ``gauge_floor``) are fields of AlbedoSettings.
+DEFAULTS = AlbedoSettings()
 
 
 def grid_edges(used, index):
@@ -49,24 +50,26 @@ def irls_weights(residuals, weights, lighting, robust):
         return np.asarray(robust_weights(jnp.asarray(residuals, jnp.float64), jnp.asarray(np.maximum(sigma, 1e-30)), robust))
 
 
-def albedo_step(values, shading, omega, edges, normals, gauge_order):
+def albedo_step(values, shading, omega, edges, normals, gauge_order, settings: AlbedoSettings = DEFAULTS):
     """The albedo given the lights: the closed-form per-pixel estimate divided by the smooth
     factor g(n) = exp(Σ_j c_j f_j(n)) of the normal (f_j the real SH of orders 1..``gauge_order``)
     that makes its image-grid gradient sparsest (least absolute edge differences of log albedo),
-    normalised to mean 1 per channel. values, shading, omega (N, M, C); normals (M, 3)."""
+    normalised to mean 1 per channel. values, shading, omega (N, M, C); normals (M, 3); ``settings``
+    gives :func:`smooth_factor` its ``gauge_rounds`` and ``gauge_floor``."""
     data = np.sum(omega * shading * shading, axis=0)  # A (M, C)
     rhs = np.sum(omega * values * shading, axis=0)  # A â
     seen = data > 0
     estimate = np.where(seen, rhs / np.where(seen, data, 1.0), np.nan)
     if gauge_order > 0 and edges.size:
-        estimate = estimate / smooth_factor(estimate, edges, normals, gauge_order)
+        estimate = estimate / smooth_factor(estimate, edges, normals, gauge_order, settings)
     # A pixel lit in no used image has no albedo estimate: it takes the mean (it enters no fit).
     return normalised(np.where(np.isfinite(estimate), estimate, np.nan), seen)
 
 
-def smooth_factor(estimate, edges, normals, order):
+def smooth_factor(estimate, edges, normals, order, settings: AlbedoSettings = DEFAULTS):
     """(M, C) g(n) = exp(F(n) c) with c = argmin Σ_e |Δ log â_e − ΔF_e c| per channel (an L1
-    regression of the edge differences by IRLS): the part of the albedo that is a smooth
+    regression of the edge differences by ``settings.gauge_rounds`` IRLS rounds, the residuals
+    floored at ``settings.gauge_floor`` × their median): the part of the albedo that is a smooth
     function of the normal, which the data hardly tell from the lighting (docs/design/photos.md)."""
     basis = np.asarray(sh_basis(normals, order=order), np.float64)[:, 1:]  # (M, J): no constant
     difference = basis[edges[:, 0]] - basis[edges[:, 1]]  # (E, J)
@@ -79,10 +82,10 @@ def smooth_factor(estimate, edges, normals, order):
         logs = np.log(np.where(positive, estimate[:, c], 1.0))
         target = logs[edges[keep, 0]] - logs[edges[keep, 1]]
         design = difference[keep]
-        floor = 1e-3 * max(float(np.median(np.abs(target))), 1e-12)
+        floor = settings.gauge_floor * max(float(np.median(np.abs(target))), 1e-12)
         weights = np.ones(target.size)
         coefficients = np.zeros(design.shape[1])
-        for _ in range(IRLS_ROUNDS):
+        for _ in range(settings.gauge_rounds):
             weighted = design * weights[:, None]
             coefficients = np.linalg.lstsq(weighted.T @ design, weighted.T @ target, rcond=None)[0]
             weights = 1.0 / np.maximum(np.abs(target - design @ coefficients), floor)
