@@ -64,8 +64,8 @@ def angle_degrees(a, b):
 
 
 def main(size: int = 128) -> None:
-    from invlight.fit import fit_lighting
-    from invlight.fit._visibility import BAND_MIN_DEGREES, cone_directions, visibility_and_band
+    from invlight.fit import Solver, fit_lighting
+    from invlight.fit._visibility import cone_directions, visibility_and_band
     from invlight.geometry import ray_intersector
     from invlight.transfer import LightVisibility
 
@@ -92,7 +92,7 @@ def main(size: int = 128) -> None:
           f"{shadow_time / plain_time:.1f}x")
 
     directions = np.broadcast_to(np.asarray(shadowed.directions, np.float64), (len(EYES), 1, 3))
-    radius = np.full(len(EYES), BAND_MIN_DEGREES)
+    radius = np.full(len(EYES), Solver().shadow_band[0])  # the band's smallest radius
     shape = images.shape[:3] + (1,)
     cast_time = best_time(lambda: visibility_and_band(visibility, directions, radius, shape), repeat=3, warmup=1)
     # The floor: the same rays (the pixels' points lifted along their faces, towards the 7

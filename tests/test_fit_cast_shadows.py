@@ -105,8 +105,10 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
     assert errors["plain"][0] >= 2.0 and errors["plain"][1] >= 0.02
     assert "cast shadows:" in str(result) and "converged" in str(result)
     # A visibility that never settles (it flips the shadow at every call): the loop stops after
-    # SHADOW_ITERATIONS re-solves and says it did not converge (the same compiled solve).
-    from invlight.fit._visibility import SHADOW_ITERATIONS
+    # Solver().shadow_iterations re-solves and says it did not converge (the same compiled solve).
+    from invlight.fit import Solver
+
+    SHADOW_ITERATIONS = Solver().shadow_iterations
 
     calls = []
 

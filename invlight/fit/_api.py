@@ -152,4 +152,7 @@ def _(model: Directional, images, normals, common, *, priors, exposure, visibili
                             "LightVisibility); transfer vectors are the visibility of model=SH(...)")
     return fit_with_options(images, normals, model="directional", lights=model.count, ambient=model.ambient,
                             starts=solver.starts, visibility=visibility, erode=select.erode,
-                            shadow_ratio=select.shadow_ratio, **common)
+                            shadow_ratio=select.shadow_ratio, shadow_lit_cosine=select.shadow_lit_cosine,
+                            thresholds=solver.thresholds, shadow_iterations=solver.shadow_iterations,
+                            shadow_band=solver.shadow_band, shadow_band_directions=solver.shadow_band_directions,
+                            **common)

@@ -5,7 +5,7 @@
 Linear in the intensities I and the ambient A, nonlinear in the directions ω, each parametrised
 by two tangent-plane angles around its start (no pole; standard errors in degrees). Starts: the
 dominant direction of an l ≤ 1 fit and four rotations of it, each refined on a subsample of
-:data:`START_PIXELS` pixels, the best on all pixels (a guard against local minima). A robust loss
+``FitThresholds.start_pixels`` pixels, the best on all pixels (a guard against local minima). A robust loss
 runs Levenberg–Marquardt on sign(r)·√(2ρ(r)) from the least-squares fit, falling back Cauchy →
 Huber → least squares (``FitResult.fallback``). The ambient's mean radiance A00 is bounded
 below by 0 (:func:`nonnegative_ambient`); a solve out of steps at a :func:`stationary` point is
@@ -20,13 +20,12 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from invlight.fit._inputs import to_jax
+from invlight.fit._options import Selection
 from invlight.fit._linalg import stationary
 from invlight.fit._result import FitResult, FitStatus, from_optimistix
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
+from invlight.fit._vocabulary import START_PIXELS
 from invlight.lights import LUMINANCE, Directional, ambient_columns, attached_cosines, first_order_fit
-
-#: Pixels of the subsample on which every start is refined before the best one sees all pixels.
-START_PIXELS = 4096
 
 
 class DirectionalConfig(eqx.Module):
@@ -45,9 +44,13 @@ class DirectionalConfig(eqx.Module):
     starts: int = eqx.field(static=True, default=5)
     #: ``per_image``: images fitted vectorised together (``_parametric.per_image_fits``).
     batch: int = eqx.field(static=True, default=8)
-    #: Cast-shadow pixels left out: lit at n·ω ≥ :data:`SHADOW_LIT_COSINE` and below this fraction
+    #: Cast-shadow pixels left out: lit at n·ω ≥ ``shadow_lit_cosine`` and below this fraction
     #: of the least-squares model in every channel (:func:`cast_shadow_pixels`); None: none.
     shadow_ratio: float | None = eqx.field(static=True, default=None)
+    #: ``Selection.shadow_lit_cosine``.
+    shadow_lit_cosine: float = eqx.field(static=True, default=Selection().shadow_lit_cosine)
+    #: ``FitThresholds.start_pixels``: the start search's subsample.
+    start_pixels: int = eqx.field(static=True, default=START_PIXELS)
 
 
 def tangent_basis(direction):
@@ -191,14 +194,12 @@ def nonnegative_ambient(params, status, steps, active, solve):
     return value, status, steps, held
 
 
-#: The cosine n·ω above which a pixel counts as lit for :func:`cast_shadow_pixels` (72.5° from the
-#: light): below it the model's value is small and a dark pixel is as likely a grazing fall-off.
-SHADOW_LIT_COSINE = 0.3
-
-
-def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambient: str, active, ratio: float):
-    """(P,) bool: used pixels that a fitted light reaches at n·ω ≥ :data:`SHADOW_LIT_COSINE` and whose
-    value is below ``ratio`` times the model's in every channel.
+def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambient: str, active, ratio: float,
+                       lit_cosine: float = Selection().shadow_lit_cosine):
+    """(P,) bool: used pixels that a fitted light reaches at n·ω ≥ ``lit_cosine``
+    (``Selection.shadow_lit_cosine``, 72.5° from the light by default: below it the model's value
+    is small and a dark pixel is as likely a grazing fall-off) and whose value is below ``ratio``
+    times the model's in every channel.
 
     A cast shadow (an arm or an ear between the lamp and the body) is what makes a pixel facing a
     light far darker than the model of that light: attached shadows are in the model, and neither
@@ -207,7 +208,7 @@ def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambien
     residual (measured: docs/design/fit.md, "Selection").
     """
     directions = directions_of(params["angles"], origins)
-    lit = jnp.max(normals[..., :3] @ directions.T, axis=-1) >= SHADOW_LIT_COSINE
+    lit = jnp.max(normals[..., :3] @ directions.T, axis=-1) >= lit_cosine
     model = predict(params, origins, normals, albedo, ambient, active)
     dark = jnp.all(values < ratio * model, axis=-1)
     return lit & dark & (weights > 0)
@@ -264,7 +265,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         origins_all = start_directions(values, weights, normals, albedo, config)  # (S, K, 3)
 
     # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
-    stride = max(1, values.shape[0] // START_PIXELS)
+    stride = max(1, values.shape[0] // config.start_pixels)
     sub = slice(None, None, stride)
 
     def refine_start(origins):
@@ -292,7 +293,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     if config.shadow_ratio is not None:
         # Cast-shadow pixels of the least-squares fit out, and that fit repeated once from there.
         shadowed = cast_shadow_pixels(params, origins, values, weights, normals, albedo, config.ambient, active,
-                                      config.shadow_ratio)
+                                      config.shadow_ratio, config.shadow_lit_cosine)
         weights = jnp.where(shadowed, 0.0, weights).astype(dtype)
         used = jnp.sum(weights)
         n = jnp.maximum(used, 1.0)
@@ -431,7 +432,8 @@ def sh_projection(directions, intensities, ambient):
 
 
 def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, robust, robust_scale, per_image,
-                       per_image_normals, albedo_layout, max_steps, starts, shadow_ratio=None):
+                       per_image_normals, albedo_layout, max_steps, starts, shadow_ratio=None,
+                       shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS):
     """The images, normals and albedo as JAX arrays of the fit's float type (at least float32),
     and the :class:`DirectionalConfig` with its default tolerances: the preparation the plain
     and the shadowed directional fits share."""
@@ -453,5 +455,7 @@ def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, 
         atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
         starts=int(starts),
         shadow_ratio=None if shadow_ratio is None else float(shadow_ratio),
+        shadow_lit_cosine=float(shadow_lit_cosine),
+        start_pixels=int(start_pixels),
     )
     return images.astype(dtype), normals.astype(dtype), jnp.asarray(albedo, dtype), config

@@ -145,9 +145,13 @@ class Selection:
         none. Needs concrete (not traced) normals; in-memory fits.
     shadow_ratio : float, optional
         Directional model without a visibility: after the least-squares fit, the pixels a fitted
-        light reaches at n·ω ≥ 0.3 whose value is below ``shadow_ratio`` times the model's in
-        every channel are taken as cast shadows, left out, and the fit repeated once (before a
-        robust loss). None (default): none.
+        light reaches at n·ω ≥ ``shadow_lit_cosine`` whose value is below ``shadow_ratio`` times
+        the model's in every channel are taken as cast shadows, left out, and the fit repeated
+        once (before a robust loss). None (default): none.
+    shadow_lit_cosine : float
+        The cosine n·ω from which a pixel counts as lit for ``shadow_ratio`` (0.3, 72.5° from the
+        light: below it the model's value is small and a dark pixel is as likely a grazing
+        fall-off; docs/design/fit.md, "Selection"). In (0, 1].
     clip_level : float, optional
         SH model: the linear value at which the camera saturates (1.0 for an integer image's
         top code). A second solve also drops every pixel whose fitted value in any channel is
@@ -158,6 +162,7 @@ class Selection:
     erode: int = 0
     shadow_ratio: float | None = None
     clip_level: float | None = None
+    shadow_lit_cosine: float = 0.3
 
     def __post_init__(self):
         if isinstance(self.erode, bool) or not isinstance(self.erode, numbers.Integral) or self.erode < 0:
@@ -165,6 +170,10 @@ class Selection:
         object.__setattr__(self, "erode", int(self.erode))
         object.__setattr__(self, "shadow_ratio", _positive_or_none("Selection", "shadow_ratio", self.shadow_ratio))
         object.__setattr__(self, "clip_level", _positive_or_none("Selection", "clip_level", self.clip_level))
+        cosine = self.shadow_lit_cosine
+        if isinstance(cosine, bool) or not isinstance(cosine, numbers.Real) or not 0.0 < cosine <= 1.0:
+            raise InvlightError(f"Selection(shadow_lit_cosine=...) must be a cosine in (0, 1]; got {cosine!r}")
+        object.__setattr__(self, "shadow_lit_cosine", float(cosine))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +195,17 @@ class Solver:
         Starts of a nonlinear model's solve (the best is kept): a guard against local minima (5).
     throw : bool
         Raise when the solver fails instead of returning a result with ``success`` False.
+    shadow_iterations : int
+        Directional model with a callable ``visibility``: at most this many re-solves with the
+        visibility re-cast at the fitted directions; then the loop stops, reported as not
+        converged (``FitResult.shadow_changes`` > 0). 12.
+    shadow_band : (float, float)
+        ... the band of pixels left out of each re-solve: those whose visibility of a light
+        changes within twice the last step of its direction, that radius clipped to these
+        (smallest, largest) degrees (the largest is the first re-solve's). (0.05, 5.0).
+    shadow_band_directions : int
+        ... directions on the cone of that radius around each light where the visibility is
+        cast to find the band. 6.
     thresholds : FitThresholds
         The sizes at which the fit changes how it computes (summed solver, sandwich subsample,
         loop chunks): the same answer to rounding, another program.
@@ -198,15 +218,28 @@ class Solver:
     starts: int = 5
     throw: bool = False
     thresholds: FitThresholds = dataclasses.field(default_factory=FitThresholds)
+    shadow_iterations: int = 12
+    shadow_band: tuple = (0.05, 5.0)
+    shadow_band_directions: int = 6
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise InvlightError(f"Solver(method=...) must be one of {', '.join(METHODS)}; got {self.method!r}")
-        for name in ("max_steps", "starts"):
+        for name, low in (("max_steps", 1), ("starts", 1), ("shadow_iterations", 0), ("shadow_band_directions", 1)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-                raise InvlightError(f"Solver({name}=...) must be an integer >= 1; got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+                raise InvlightError(f"Solver({name}=...) must be an integer >= {low}; got {value!r}")
             object.__setattr__(self, name, int(value))
+        band = self.shadow_band
+        try:
+            smallest, largest = (float(v) for v in band)
+            valid = not any(isinstance(v, (bool, str)) for v in band) and 0.0 < smallest <= largest < 90.0
+        except (TypeError, ValueError):
+            valid = False
+        if not valid:
+            raise InvlightError("Solver(shadow_band=...) must be (smallest, largest) angles in degrees with "
+                                f"0 < smallest <= largest < 90; got {band!r}")
+        object.__setattr__(self, "shadow_band", (smallest, largest))
         for name in ("rtol", "atol"):
             object.__setattr__(self, name, _positive_or_none("Solver", name, getattr(self, name)))
         if not isinstance(self.throw, bool):

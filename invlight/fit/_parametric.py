@@ -16,7 +16,9 @@ from invlight.errors import InvlightError
 from invlight.fit._result import FitResult
 from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._options import Selection
 from invlight.fit._visibility import fit_shadowed_directional
+from invlight.fit._vocabulary import START_PIXELS
 
 
 def eroded_mask(normals, mask=None, *, erode: int):
@@ -53,10 +55,13 @@ def eroded_mask(normals, mask=None, *, erode: int):
 
 def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
                     robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
-                    rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None) -> FitResult:
+                    rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None,
+                    shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS) -> FitResult:
     """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
 
     The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
+    ``shadow_lit_cosine`` is ``Selection.shadow_lit_cosine``, ``start_pixels``
+    ``FitThresholds.start_pixels``.
     """
     if isinstance(erode, bool) or not isinstance(erode, (int, np.integer)) or int(erode) < 0:
         raise InvlightError(f"erode must be a non-negative integer (pixels taken off the silhouette); got {erode!r}")
@@ -85,7 +90,8 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     images, normals, albedo, config = directional_inputs(
         images, normals, albedo, rtol=rtol, atol=atol, lights=lights, ambient=ambient, robust=robust,
         robust_scale=robust_scale, per_image=per_image, per_image_normals=per_image_normals,
-        albedo_layout=albedo_layout, max_steps=max_steps, starts=starts, shadow_ratio=shadow_ratio)
+        albedo_layout=albedo_layout, max_steps=max_steps, starts=starts, shadow_ratio=shadow_ratio,
+        shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels)
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     result = fit_directional_jit(images, normals, mask, saturated, albedo, config)
@@ -103,11 +109,14 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
 
 
 def fit_directional_model(images, normals, *, visibility, erode, sh_options: bool, max_steps, shadow_ratio=None,
-                          **options):
+                          shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS,
+                          shadow_loop=None, **options):
     """``fit_lighting(model="directional")`` after its shared checks: the SH model's options
     refused (``sh_options``: any of them given), then the fit with cast shadows
-    (:func:`fit_shadowed_directional`, ``visibility`` given) or without
-    (:func:`fit_directional`, ``erode`` applies)."""
+    (:func:`fit_shadowed_directional`, ``visibility`` given; ``shadow_loop``, a dict of its
+    ``shadow_iterations``, ``shadow_band``, ``shadow_band_directions`` or None for their
+    defaults) or without (:func:`fit_directional`, ``erode``, ``shadow_ratio``,
+    ``shadow_lit_cosine`` and ``start_pixels`` apply)."""
     if sh_options:
         raise InvlightError(
             "model='directional' does not take transfer, ridge, nonnegative, clip_level, method or "
@@ -119,8 +128,10 @@ def fit_directional_model(images, normals, *, visibility, erode, sh_options: boo
         if shadow_ratio is not None:
             raise InvlightError("Selection(shadow_ratio=...) (cast shadows guessed from dark pixels) and visibility (cast shadows "
                                 "ray cast) are two ways to the same pixels: give one")
-        return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **options)
-    return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio, **options)
+        return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **(shadow_loop or {}),
+                                        **options)
+    return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio,
+                           shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, **options)
 
 
 def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> FitResult:

@@ -15,6 +15,7 @@ import numpy as np
 from invlight.errors import InvlightError
 from invlight.irradiance import check_normal_encoding
 from invlight.fit._config import COMPILER_OPTIONS, FitConfig
+from invlight.fit._options import Selection, Solver
 from invlight.fit._vocabulary import FitThresholds
 from invlight.fit._parametric import fit_directional_model
 from invlight.fit._exposure import solve_exposure_censored
@@ -59,6 +60,10 @@ def fit_with_options(
     visibility=None,
     erode: int = 0,
     shadow_ratio: float | None = None,
+    shadow_lit_cosine: float = Selection().shadow_lit_cosine,
+    shadow_iterations: int = Solver().shadow_iterations,
+    shadow_band: tuple = Solver().shadow_band,
+    shadow_band_directions: int = Solver().shadow_band_directions,
 ):
     """:func:`fit_lighting` with its options as the solvers take them (one keyword each).
 
@@ -71,8 +76,9 @@ def fit_with_options(
     The options are documented one by one in docs/design/fit.md ("The solver keywords");
     :func:`fit_lighting`'s option groups map onto them (``loss`` → ``robust``,
     ``robust_scale``; ``priors`` → ``ridge``, ``nonnegative``; ``select`` → ``erode``,
-    ``shadow_ratio``, ``clip_level``; ``solver`` → ``method``, ``max_steps``, ``rtol``,
-    ``atol``, ``throw``, ``starts``, ``thresholds``; ``visibility`` → ``transfer`` or
+    ``shadow_ratio``, ``clip_level``, ``shadow_lit_cosine``; ``solver`` → ``method``, ``max_steps``,
+    ``rtol``, ``atol``, ``throw``, ``starts``, ``thresholds``, ``shadow_iterations``, ``shadow_band``,
+    ``shadow_band_directions``; ``visibility`` → ``transfer`` or
     ``visibility``; the model → ``model``, ``light_order``, ``lights``, ``ambient``).
     """
     if erode and (model != "directional" or isinstance(albedo, str) or is_chunk_source(images) or visibility is not None):
@@ -105,7 +111,12 @@ def fit_with_options(
     mask = albedo_mask(images, normals, mask, saturated, albedo, transfer, light_order)
     if model == "directional":
         return fit_directional_model(
-            images, normals, visibility=visibility, erode=erode, shadow_ratio=shadow_ratio, mask=mask, albedo=albedo, albedo_known=albedo_known,
+            images, normals, visibility=visibility, erode=erode, shadow_ratio=shadow_ratio,
+            shadow_lit_cosine=shadow_lit_cosine,
+            start_pixels=(FitThresholds() if thresholds is None else thresholds).start_pixels,
+            shadow_loop=dict(shadow_iterations=shadow_iterations, shadow_band=shadow_band,
+                             shadow_band_directions=shadow_band_directions),
+            mask=mask, albedo=albedo, albedo_known=albedo_known,
             saturated=saturated, robust=robust, robust_scale=robust_scale, per_image=per_image, lights=lights,
             ambient=ambient, starts=starts, max_steps=max_steps, rtol=rtol, atol=atol, throw=throw,
             sh_options=(transfer is not None or ridge or nonnegative or clip_level is not None or method != "auto"

@@ -6,8 +6,8 @@ where the mesh blocks it, ray cast along ω itself (a ``visibility`` callable su
 moves a light by its cast shadow: the solve alternates between ray casting V at the current
 directions and a Levenberg–Marquardt re-solve with V fixed (left out: the pixels whose visibility
 of a light changes within twice the last step of its direction, cast on a cone of
-:data:`BAND_DIRECTIONS` directions), until the shadowed set no longer changes or after
-:data:`SHADOW_ITERATIONS` re-solves. The standard errors hold the shadowed set fixed; the
+``Solver.shadow_band_directions`` directions), until the shadowed set no longer changes or after
+``Solver.shadow_iterations`` re-solves. The standard errors hold the shadowed set fixed; the
 ambient is not shadowed; the coefficient file's SH projection is the unshadowed light's. The ray
 casts run in numpy, so this fit is not traceable. Why the outer loop and the band, and what they
 were measured to do: docs/design/fit.md ("Cast shadows of the directional model").
@@ -26,15 +26,15 @@ from invlight.errors import InvlightError, describe_shape
 from invlight.fit._result import FitResult
 from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional, start_directions
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
+from invlight.fit._options import Solver
 
-#: The most re-solves with re-cast visibility before the loop stops unconverged.
-SHADOW_ITERATIONS = 12
-#: The band of pixels left out of a re-solve: those whose visibility of a light changes within this
-#: angle of its current direction (the shadow edge is not decided there at the directions'
-#: current precision). Twice the last step's change of direction, within these bounds (degrees).
-BAND_MIN_DEGREES, BAND_MAX_DEGREES = 0.05, 5.0
-#: Directions on the band's cone where the visibility is cast.
-BAND_DIRECTIONS = 6
+# The loop's tunables are fields of Solver (documented there): shadow_iterations, the most
+# re-solves with re-cast visibility before the loop stops unconverged; shadow_band, the bounds
+# (degrees) of the band of pixels left out of a re-solve, those whose visibility of a light
+# changes within twice the last step's change of its direction (the shadow edge is not decided
+# there at the directions' current precision); shadow_band_directions, the directions on the
+# band's cone where the visibility is cast.
+DEFAULTS = Solver()
 
 
 def layout(images, normals, visibility, mask, saturated, albedo, config: DirectionalConfig):
@@ -95,7 +95,7 @@ def angles_degrees(a, b):
     return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
 
 
-def cone_directions(directions, radius_degrees, count: int = BAND_DIRECTIONS):
+def cone_directions(directions, radius_degrees, count: int = DEFAULTS.shadow_band_directions):
     """``count`` directions at ``radius_degrees`` (N,) around each of directions (N, K, 3):
     (count, N, K, 3), evenly spread in azimuth."""
     directions = np.asarray(directions, np.float64)
@@ -112,12 +112,13 @@ def cone_directions(directions, radius_degrees, count: int = BAND_DIRECTIONS):
     return np.stack(result)
 
 
-def visibility_and_band(visibility, directions, radius_degrees, shape):
+def visibility_and_band(visibility, directions, radius_degrees, shape, count: int = DEFAULTS.shadow_band_directions):
     """V at ``directions`` (N, K, 3), and the band (N, H, W) of pixels whose visibility of some
-    light changes within ``radius_degrees`` (N,) of its direction (a shadow edge passes them)."""
+    light changes within ``radius_degrees`` (N,) of its direction (a shadow edge passes them), cast
+    on ``count`` directions of that cone (:func:`cone_directions`)."""
     cast = checked_visibility(visibility, directions, shape)
     band = np.zeros(shape[:3], bool)
-    for around in cone_directions(directions, radius_degrees):
+    for around in cone_directions(directions, radius_degrees, count):
         band |= np.any(checked_visibility(visibility, around, shape) != cast, axis=-1)
     return cast, band
 
@@ -139,9 +140,13 @@ def checked_visibility(visibility, directions, shape) -> np.ndarray:
 def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1.0, albedo_known=True,
                              saturated=None, robust="none", robust_scale=None, per_image=False, lights=1,
                              ambient="constant", starts=5, max_steps=256, rtol=None, atol=None,
-                             throw=False) -> FitResult:
+                             throw=False, shadow_iterations=DEFAULTS.shadow_iterations,
+                             shadow_band=DEFAULTS.shadow_band,
+                             shadow_band_directions=DEFAULTS.shadow_band_directions) -> FitResult:
     """``fit_lighting(..., model="directional", visibility=V)``: the outer loop of the module
-    docstring. ``visibility(directions)``: directions (N, K, 3) → (N, H, W, K) in [0, 1]."""
+    docstring. ``visibility(directions)``: directions (N, K, 3) → (N, H, W, K) in [0, 1];
+    ``shadow_iterations``, ``shadow_band`` (smallest, largest degrees), ``shadow_band_directions``:
+    :class:`~invlight.fit.Solver`'s fields of those names."""
     if not callable(visibility):
         raise InvlightError("visibility must be a callable V(directions) → (N, H, W, K), e.g. "
                             f"invlight.transfer.LightVisibility(mesh, gbuffers); got {type(visibility).__name__}")
@@ -201,15 +206,16 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     groups = count if per_image else 1
     iterations = np.zeros(groups, np.int32)
     changed = np.zeros(groups, np.int64)
-    radius = np.full(count, BAND_MAX_DEGREES)
-    for step in range(SHADOW_ITERATIONS + 1):
+    band_min, band_max = shadow_band
+    radius = np.full(count, band_max)
+    for step in range(shadow_iterations + 1):
         if not np.all(np.asarray(result.success)):
             break  # a failed solve: its directions say nothing about the shadows
         directions = per_image_directions(result)
-        cast, band = visibility_and_band(visibility, directions, radius, shape)
+        cast, band = visibility_and_band(visibility, directions, radius, shape, shadow_band_directions)
         differ = used & ((cast != current) | (band != current_band)[..., None])
         changed = differ.reshape(count, -1).sum(axis=1) if per_image else np.array([differ.sum()])
-        if not np.any(changed) or step == SHADOW_ITERATIONS:
+        if not np.any(changed) or step == shadow_iterations:
             break
         iterations += changed > 0
         current, current_band = cast, band
@@ -218,7 +224,7 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
         if not per_image:
             moved = np.full(count, np.max(moved))
         # The band is the directions' uncertainty: twice the last step, within its bounds.
-        radius = np.clip(2.0 * moved, BAND_MIN_DEGREES, BAND_MAX_DEGREES)
+        radius = np.clip(2.0 * moved, band_min, band_max)
     jax.block_until_ready(result)
     scalar = not per_image
     result = dataclasses.replace(

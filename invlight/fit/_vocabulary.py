@@ -78,6 +78,9 @@ SUM_BLOCK = 1024
 #: Above this many pixels the summed solver counts the used pixels again as an integer, besides
 #: its float64 count (exact to 2⁵³; the integer count dates from float32 sums, exact to 2²⁴).
 FLOAT_COUNT_PIXELS = 2**24
+#: Pixels of the regular subsample on which each start of the directional model is refined
+#: before the best start sees all pixels (docs/design/fit.md, "The directional model").
+START_PIXELS = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +111,10 @@ class FitThresholds:
     float_count_pixels : int
         Pixels above which the used-pixel count is taken again as an integer (besides the
         float64 count, exact to 2⁵³; a float32 sum counted exactly only up to 2²⁴).
+    start_pixels : int
+        Directional model: pixels of the regular subsample (every ⌊P / start_pixels⌋-th used
+        row, all of them below it) on which each start is refined before the best start is
+        refined on all pixels. 4096.
     """
 
     summed_pixels: int = SUMMED_PIXELS
@@ -116,12 +123,13 @@ class FitThresholds:
     sum_chunk: int = SUM_CHUNK
     sum_block: int = SUM_BLOCK
     float_count_pixels: int = FLOAT_COUNT_PIXELS
+    start_pixels: int = START_PIXELS
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InvlightError(f"FitThresholds.{field.name} must be an integer >= 0; got {value!r}")
-        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block"):
+        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block", "start_pixels"):
             if getattr(self, name) < 1:
                 raise InvlightError(f"FitThresholds.{name} must be >= 1; got {getattr(self, name)}")
