@@ -8,8 +8,9 @@ as literals, so that a changed default fails), that each field refuses a bad val
 InvlightError naming it, and that a changed field reaches its use: the highlight cue's
 ``min_photos`` and ``refinements``, the smooth factor's IRLS rounds (one round is the ordinary
 least-squares regression, computed here independently), the segments' smallest size, and the fit
-options handed to the directional solvers (captured before any program is compiled). Numpy
-only but for the last test (one small compiled cast-shadow loop, marked slow).
+options handed to the directional solvers (captured before any program is compiled), the
+design-matrix solver's refinement steps. Numpy only but for the last two tests (two small
+compiled SH fits; one small compiled cast-shadow loop, marked slow).
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ def test_defaults_are_the_former_constants():
     # BAND_MIN_DEGREES, BAND_MAX_DEGREES and BAND_DIRECTIONS.
     assert Selection().shadow_lit_cosine == 0.3
     assert FitThresholds().start_pixels == 4096
+    # _vocabulary.REFINEMENT_STEPS and FROM_SUMS_FRACTION (still the public defaults' names).
+    assert (FitThresholds().refinement_steps, FitThresholds().from_sums_fraction) == (2, 1e-3)
     solver = Solver()
     assert (solver.shadow_iterations, solver.shadow_band, solver.shadow_band_directions) == (12, (0.05, 5.0), 6)
 
@@ -80,6 +83,9 @@ def test_a_bad_albedo_setting_is_an_error_naming_it(name, value):
     (lambda: Solver(shadow_band=(0.0, 1.0)), r"Solver\(shadow_band=\.\.\.\) must be \(smallest, largest\)"),
     (lambda: Solver(shadow_band=3.0), r"Solver\(shadow_band=\.\.\.\) must be \(smallest, largest\)"),
     (lambda: FitThresholds(start_pixels=0), r"FitThresholds\.start_pixels must be >= 1"),
+    (lambda: FitThresholds(refinement_steps=-1), r"FitThresholds\.refinement_steps must be an integer >= 0"),
+    (lambda: FitThresholds(from_sums_fraction=1.5), r"FitThresholds\.from_sums_fraction must be a number in \[0, 1\]"),
+    (lambda: FitThresholds(from_sums_fraction="0"), r"FitThresholds\.from_sums_fraction must be a number in \[0, 1\]"),
 ])
 def test_a_bad_fit_setting_is_an_error_naming_it(make, text):
     with pytest.raises(InvlightError, match=text):
@@ -254,6 +260,14 @@ def test_the_cast_shadow_pixels_use_the_lit_cosine():
     wider = cast_shadow_pixels(params, origins, values, weights, normals, albedo, "constant", None, 0.5, 0.2)
     assert np.asarray(default).tolist() == [True, True, False, False]  # lit from 0.3
     assert np.asarray(wider).tolist() == [True, True, True, False]
+
+
+def test_refinement_steps_reach_the_design_matrix_solver():
+    # The design-matrix solver's iterations are its solve and its refinement steps.
+    image, normals = sphere_image()
+    assert int(fit_lighting(image, normals).iterations) == 3
+    fewer = fit_lighting(image, normals, solver=Solver(thresholds=FitThresholds(refinement_steps=0)))
+    assert int(fewer.iterations) == 1
 
 
 @pytest.mark.slow  # one small compiled directional re-solve

@@ -12,7 +12,6 @@ import math
 import jax
 import jax.numpy as jnp
 
-from invlight.fit._vocabulary import REFINEMENT_STEPS
 from invlight.fit._design import sphere_grid_design
 from invlight.fit._inputs import below_clip
 from invlight.fit._linalg import gram_matrix, normal_equations
@@ -81,10 +80,10 @@ def solve(values, weights, design, albedo, config, judge=None) -> FitResult:
     linear_solve, _ = normal_equations(gram, ridge)
 
     coeffs_t = linear_solve(rhs(values))
-    for _ in range(REFINEMENT_STEPS):
+    for _ in range(config.thresholds.refinement_steps):
         coeffs_t = coeffs_t + linear_solve(rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
     coeffs = coeffs_t.T  # (K, C)
-    iterations = 1 + REFINEMENT_STEPS
+    iterations = 1 + config.thresholds.refinement_steps
     status = FitStatus.successful
     fallback = jnp.asarray(0)
 

@@ -21,13 +21,14 @@ import jax.scipy.special as special
 from invlight.fit._linalg import cholesky_solve, gram_matrix, jacobi_scaled, normal_equations
 from invlight.fit._prior import penalty_matrix
 from invlight.fit._result import from_optimistix
-from invlight.fit._vocabulary import REFINEMENT_STEPS
 
 #: Tuning constants (in units of the residuals' robust standard deviation) giving 95% efficiency
-#: under Gaussian noise: the usual choices (Huber 1964; Holland & Welsch 1977).
+#: under Gaussian noise: the usual choices (Huber 1964; Holland & Welsch 1977). These four stay
+#: module constants, not settings: each is a property of the Gaussian or the cited method's own
+#: choice (the adaptive stage moves the tuning constant from the data, _linear.py).
 HUBER_TUNING = 1.345
 CAUCHY_TUNING = 2.3849
-#: 1/Φ⁻¹(3/4): the median absolute deviation of Gaussian noise times this is its σ.
+#: 1/Φ⁻¹(3/4): the median absolute deviation of Gaussian noise times this is its σ (mathematical).
 MAD_TO_SIGMA = 1.482602218505602
 #: Where the comparison of the residuals' tail with the Gaussian one starts (|r|/σ ≥ η): Gervini
 #: & Yohai (2002)'s choice; below it a Gaussian's own tail mass is too large to tell outliers.
@@ -234,4 +235,5 @@ def judged_least_squares(values, weights, design, judge, albedo, sigma, n, confi
     smooth, status, steps = reweighted_least_squares(
         start, values, weights, judge, albedo, sigma, None, None, n, dataclasses.replace(config, nonnegative=False))
     loss_weights = robust_weights(values - full_albedo * (judge @ smooth)[None], sigma[None, None, :], config.robust)
-    return weighted_fit(design, weights[..., None] * loss_weights, REFINEMENT_STEPS), loss_weights, status, steps
+    refinements = config.thresholds.refinement_steps
+    return weighted_fit(design, weights[..., None] * loss_weights, refinements), loss_weights, status, steps

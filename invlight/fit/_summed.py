@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg
 
-from invlight.fit._vocabulary import FROM_SUMS_FRACTION
 from invlight.fit._design import monomial_scales, moment_map, moment_terms, monomials, valid_unit_components
 from invlight.fit._linalg import jacobi_scaled
 from invlight.fit._result import FitResult, FitStatus
@@ -136,7 +135,7 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=blocked_s
     right-hand sides Σ q_k v_c and the squares Σ v_c². The 9 × 9 solves are float64 too, so
     no refinement pass is needed, and the residual sum of squares comes from the same sums,
     Σ r² = Σ v² − 2 L·b + Lᵀ G L (exact to ~1e-16 Σ v² × the summation's growth); only when the
-    residuals are below 10⁻³ of the values' RMS (``FROM_SUMS_FRACTION``: noiseless or badly
+    residuals are below 10⁻³ of the values' RMS (``FitThresholds.from_sums_fraction``: noiseless or badly
     offset data, where that cancellation would cost digits) is Σ r² summed again directly, in a
     second pass (``lax.cond``; under ``vmap`` both run). The sums are over the design's columns
     up to constant factors (:func:`invlight.fit._design.monomials`), rescaled afterwards.
@@ -236,7 +235,7 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=blocked_s
 
             return jnp.stack(sum_pixels(residual_operands, inputs, thresholds)["squares"])
 
-        exact_enough = jnp.all(from_sums > FROM_SUMS_FRACTION**2 * squares)  # NaN: summed again
+        exact_enough = jnp.all(from_sums > thresholds.from_sums_fraction**2 * squares)  # NaN: summed again
         squares = jax.lax.cond(exact_enough, lambda: from_sums, direct_squares)
         rms = jnp.sqrt(jnp.maximum(squares, 0.0) / n)
 

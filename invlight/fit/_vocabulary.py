@@ -115,6 +115,13 @@ class FitThresholds:
         Directional model: pixels of the regular subsample (every ⌊P / start_pixels⌋-th used
         row, all of them below it) on which each start is refined before the best start is
         refined on all pixels. 4096.
+    refinement_steps : int
+        Iterative-refinement steps after the normal-equation solve of the design-matrix solver
+        (and of the robust fit's judged last stage). 2.
+    from_sums_fraction : float
+        The summed solver takes the residual sum of squares from its sums when the RMS residual
+        is above this fraction of the values' RMS in every channel, and sums the residuals again
+        otherwise (a number in [0, 1]; 0: always from the sums). 1e-3.
     """
 
     summed_pixels: int = SUMMED_PIXELS
@@ -124,9 +131,17 @@ class FitThresholds:
     sum_block: int = SUM_BLOCK
     float_count_pixels: int = FLOAT_COUNT_PIXELS
     start_pixels: int = START_PIXELS
+    refinement_steps: int = REFINEMENT_STEPS
+    from_sums_fraction: float = FROM_SUMS_FRACTION
 
     def __post_init__(self):
+        fraction = self.from_sums_fraction
+        if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0.0 <= fraction <= 1.0:
+            raise InvlightError(f"FitThresholds.from_sums_fraction must be a number in [0, 1]; got {fraction!r}")
+        object.__setattr__(self, "from_sums_fraction", float(fraction))
         for field in dataclasses.fields(self):
+            if field.name == "from_sums_fraction":
+                continue
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InvlightError(f"FitThresholds.{field.name} must be an integer >= 0; got {value!r}")
