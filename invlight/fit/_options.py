@@ -178,7 +178,8 @@ class Selection:
 
 @dataclasses.dataclass(frozen=True)
 class Solver:
-    """How a fit is solved: the same answer to its tolerances whatever is chosen here.
+    """How a fit is solved: the same answer to its tolerances whatever is chosen here (the step
+    and re-solve limits only bound how far a solve may go before it reports not converged).
 
     Attributes
     ----------
