@@ -20,10 +20,19 @@ import dataclasses
 import numpy as np
 import pytest
 
+import invlight.fit._parametric as parametric
 from invlight.errors import InvlightError
 from invlight.fit import FitThresholds, Selection, Solver, fit_lighting
+from invlight.fit._directional import cast_shadow_pixels
 from invlight.lights import Directional
 from invlight.photos import AlbedoSettings, HighlightSettings
+from invlight.photos._highlights import angles, apply_highlights, lambert_shading
+from invlight.photos._regions import albedo_regions
+from invlight.photos._steps import grid_edges, smooth_factor
+from invlight.sh import sh_basis
+
+# The private modules above hold what the settings reach (the cue's steps, the smooth factor, the
+# regions, the directional solvers' entry): the public estimate_albedo would compile light fits.
 
 #: The former module constants of invlight/photos/_highlights.py (and the cue's two unnamed
 #: literals, the candidate fraction 0.5 and the 3 mode steps).
@@ -105,8 +114,6 @@ def highlight_scene(count=12, size=64):
     """A painted sphere under ``count`` lights 10°–35° from the view, Lambertian plus a white
     Blinn–Phong lobe (the scene of tests/test_fit_highlights.py): (values (N, M, C), used (H, W),
     index (M,), normals (M, 3), directions (N, 3), intensities (N, C))."""
-    from invlight.photos._highlights import lambert_shading
-
     c = (np.arange(size) + 0.5) / size * 2 - 1
     x, y = np.meshgrid(c, -c)
     r2 = x * x + y * y
@@ -130,8 +137,6 @@ def highlight_scene(count=12, size=64):
 
 def run_cue(settings, start_shear=0.1):
     """The whole highlight cue (``apply_highlights``) from lights off by a common shear."""
-    from invlight.photos._highlights import apply_highlights
-
     values, used, index, n, truth, intensities = highlight_scene()
     count = values.shape[0]
     vectors = truth @ np.array([[1.0, 0.0, start_shear], [0.0, 1.0, -0.04], [0.0, 0.0, 1.0]]).T
@@ -158,8 +163,6 @@ def test_min_photos_above_the_photos_with_a_highlight_stops_the_cue():
 
 
 def test_refinements_reach_the_cue():
-    from invlight.photos._highlights import angles
-
     # With no refinement pass the map is the first detection's; the default pass re-detects
     # within refine_gate of the corrected lights and refits: two different maps.
     (plain, directions, _, _, _), truth, _ = run_cue(HighlightSettings(refinements=0))
@@ -171,9 +174,6 @@ def test_refinements_reach_the_cue():
 def test_one_gauge_round_is_the_least_squares_regression():
     # smooth_factor's first IRLS round has unit weights: with gauge_rounds=1 its coefficients are
     # the ordinary least-squares fit of the edge differences of log albedo by those of the SH.
-    from invlight.photos._steps import grid_edges, smooth_factor
-    from invlight.sh import sh_basis
-
     _, used, index, n, _, _ = highlight_scene(size=24)
     rng = np.random.default_rng(1)
     estimate = np.exp(0.3 * n[:, :1] - 0.2 * n[:, 1:2] ** 2 + rng.normal(0, 0.05, (n.shape[0], 1)))
@@ -189,8 +189,6 @@ def test_one_gauge_round_is_the_least_squares_regression():
 
 
 def test_segment_min_size_reaches_the_segmentation():
-    from invlight.photos._regions import albedo_regions
-
     _, used, index, n, _, _ = highlight_scene(size=32)
     rows, columns = np.divmod(index, 32)
     albedo = np.where((columns < 16)[:, None], [0.3, 0.3, 0.3], [0.9, 0.8, 0.7])
@@ -217,8 +215,6 @@ class Captured(Exception):
 
 
 def test_the_directional_options_reach_the_solvers(monkeypatch):
-    import invlight.fit._parametric as parametric
-
     image, normals = sphere_image()
 
     def capture_config(*arguments):
@@ -247,8 +243,6 @@ def test_the_directional_options_reach_the_solvers(monkeypatch):
 
 def test_the_cast_shadow_pixels_use_the_lit_cosine():
     import jax.numpy as jnp
-
-    from invlight.fit._directional import cast_shadow_pixels
 
     # Four pixels at n·ω = 1, 0.5, 0.25, 0.1, all far darker than the model of the light.
     angles = np.arccos([1.0, 0.5, 0.25, 0.1])
