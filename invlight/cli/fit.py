@@ -105,7 +105,7 @@ def _residual_image(inputs, result, per_image: bool, transfer=None, light_order:
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
         if transfer is None:
-            model = np.asarray(shade(coeffs, normals[i], albedo=albedo))
+            model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
         else:
             model = np.asarray(il.transfer.shade_transfer(coeffs, transfer[i], albedo=albedo))
         if getattr(result, "exposure", None) is not None:  # exposure per image: g_i a E/π

@@ -371,7 +371,7 @@ def check_exposure(exposure, *, model: str, per_image: bool, nonnegative: bool, 
     if exposure == "shared":
         return
     if model != "sh":
-        raise InvlightError(f"exposure='per-image' is not supported with model=Directional(...) (SH model only)")
+        raise InvlightError("exposure='per-image' is not supported with model=Directional(...) (SH model only)")
     if per_image:
         raise InvlightError(
             "exposure='per-image' fits one gain per image of a joint fit; with per_image=True each "
