@@ -102,3 +102,6 @@ nav:
   - Benchmarks: benchmarks/README.md
   - Architecture: architecture.md
   - Migration: migration.md
+  - Design notes:
+      - The fit: design/fit.md
+      - Real-photo estimation: design/photos.md

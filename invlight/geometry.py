@@ -28,6 +28,8 @@ from invlight.color import linear_to_srgb, srgb_to_linear
 from invlight.errors import InvlightError, describe_shape, plain_numbers
 from invlight.io import check_mesh_output, load_mesh, write_mesh
 from invlight.irradiance import irradiance, shade
+# PRIMITIVES: the names primitive() accepts; PROJECTIONS: Camera's (plain Python, read by the CLI at start-up).
+from invlight.vocabulary import PRIMITIVES, PROJECTIONS
 
 __all__ = [
     "Camera",
@@ -38,6 +40,9 @@ __all__ = [
     "camera_from_dict",
     "sphere_normals",
     "render_normals",
+    "ray_intersector",
+    "ChunkedIntersector",
+    "ENGINES",
     "primitive",
     "PRIMITIVES",
     "load_mesh",
@@ -48,7 +53,6 @@ __all__ = [
     "export_shaded_mesh",
 ]
 
-PROJECTIONS = ("orthographic", "perspective")
 
 
 def _vector(name: str, value) -> np.ndarray:
@@ -308,8 +312,9 @@ def sphere_normals(camera: Camera, *, center=(0.0, 0.0, 0.0), radius: float = 1.
 ENGINES = ("auto", "embree", "triangle")
 
 
-class _ChunkedIntersector:
-    """trimesh's pure-numpy intersector, fed a bounded number of rays per call.
+class ChunkedIntersector:
+    """trimesh's pure-numpy intersector, fed at most :attr:`RAYS_PER_CALL` rays per call (what
+    :func:`ray_intersector` returns for ``engine="triangle"``).
 
     ``ray_triangle`` builds arrays of (ray, candidate triangle) pairs for all rays at once: a
     few hundred thousand rays against a mesh of thousands of faces take gigabytes (a 24 GB
@@ -368,7 +373,7 @@ def ray_intersector(mesh, engine: str):
         return own if isinstance(own, RayMeshIntersector) else RayMeshIntersector(mesh)
     from trimesh.ray.ray_triangle import RayMeshIntersector
 
-    return _ChunkedIntersector(RayMeshIntersector(mesh))
+    return ChunkedIntersector(RayMeshIntersector(mesh))
 
 
 def check_mesh(mesh, name: str = "mesh"):
@@ -477,9 +482,6 @@ def _primitive_builders():
         "blob": _blob,
     }
 
-
-#: Names accepted by :func:`primitive`.
-PRIMITIVES = ("icosphere", "uv_sphere", "box", "capsule", "cylinder", "cone", "torus", "blob")
 
 
 def primitive(name: str, **parameters):

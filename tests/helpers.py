@@ -7,14 +7,20 @@ normals from their closed form, central differences.
 
 from __future__ import annotations
 
+import ast
+import importlib
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 
 import invlight as il
 
 __all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
-           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras", "render_capture", "unit_vectors"]
+           "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras",
+           "render_capture", "unit_vectors", "shared_data_references", "stub_exports", "a_hat",
+           "delta_response_minimum"]
 
 
 def eq3_basis(d):
@@ -165,3 +171,73 @@ def render_capture(folder, mesh, views, truth, *, shadow_samples=None):
             transfer = pixel_transfer(mesh, render_normals(mesh, camera), samples=shadow_samples)
         image = np.einsum("...k,kc->...c", transfer, np.asarray(truth, np.float64)) / math.pi
         write_image(folder / name, np.where(valid[..., None], image, 0.0).astype(np.float32))
+
+
+#: A path literal into the shared data: ``../shared``, ``…/shared/data…`` (no spaces: not a message).
+_SHARED_LITERAL = re.compile(r"\S*(\.\./shared|/shared/data)\S*")
+#: What tests/conftest.py calls the shared data; only it and its fixtures may name these.
+_SHARED_NAMES = {"shared_data_path", "SHARED_DATA", "INVLIGHT_SHARED_DATA"}
+
+
+def shared_data_references(source: str) -> list[tuple[int, str]]:
+    """(line, what) of each place where Python ``source`` reaches ../shared/data by itself
+    rather than through the ``shared_data`` fixtures: ``… / "shared"``, ``"shared"`` given to
+    ``Path``/``os.path.join``/``joinpath``, a path literal into it, conftest's names for it, or
+    ``request.getfixturevalue("shared_data…")`` (a dependency the marker check cannot see)."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div):
+            if any(isinstance(side, ast.Constant) and side.value == "shared" for side in (node.left, node.right)):
+                found.append((node.lineno, '/ "shared"'))
+        elif isinstance(node, ast.Call):
+            function = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", "")
+            constants = [a.value for a in node.args if isinstance(a, ast.Constant) and isinstance(a.value, str)]
+            if function in {"Path", "PurePath", "join", "joinpath"} and "shared" in constants:
+                found.append((node.lineno, f'{function}(…, "shared", …)'))
+            if function == "getfixturevalue" and any(c.startswith("shared_data") for c in constants):
+                found.append((node.lineno, f"getfixturevalue({constants[0]!r})"))
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            if _SHARED_LITERAL.fullmatch(node.value) or node.value in _SHARED_NAMES:
+                found.append((node.lineno, repr(node.value)))
+        elif isinstance(node, (ast.Name, ast.Attribute, ast.alias)):
+            name = {ast.Name: "id", ast.Attribute: "attr", ast.alias: "name"}[type(node)]
+            name = getattr(node, name)
+            if name in _SHARED_NAMES:
+                found.append((node.lineno, name))
+    return sorted(set(found))
+
+
+def stub_exports(package: str) -> dict:
+    """Name → submodule of every ``from .submodule import name`` in ``package``'s
+    ``__init__.pyi``, read with ``ast`` as ``lazy_loader.attach_stub`` reads it: the package's
+    export list."""
+    stub = Path(importlib.import_module(package).__file__).with_suffix(".pyi")
+    names = {}
+    for node in ast.parse(stub.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.ImportFrom):
+            assert node.level == 1, f"{stub}:{node.lineno}: a stub imports from its own package only"
+            # lazy_loader loads `name` and ignores an alias; type checkers export the alias
+            assert all(alias.asname in (None, alias.name) for alias in node.names), f"{stub}:{node.lineno}: X as Y"
+            names.update({alias.name: node.module for alias in node.names})
+    return names
+
+
+def a_hat(l: int) -> float:
+    """Â_l of RH01 eq 8 in closed form: π, 2π/3, 0 for odd l > 1, and for even l
+    2π (−1)^(l/2 − 1) / ((l + 2)(l − 1)) · l! / (2^l ((l/2)!)²)."""
+    if l == 0:
+        return math.pi
+    if l == 1:
+        return 2 * math.pi / 3
+    if l % 2:
+        return 0.0
+    return (2 * math.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1))
+            * math.factorial(l) / (2**l * math.factorial(l // 2) ** 2))
+
+
+def delta_response_minimum(factors) -> float:
+    """min over γ of Σ_l w_l Â_l (2l+1)/(4π) P_l(cos γ): the irradiance of a unit delta light
+    under per-band window factors w_l (on 4097 angles γ in [0, π])."""
+    factors = np.asarray(factors, np.float64)
+    series = [w * a_hat(l) * (2 * l + 1) / (4 * math.pi) for l, w in enumerate(factors)]
+    return float(np.min(np.polynomial.legendre.legval(np.cos(np.linspace(0.0, math.pi, 4097)), series)))

@@ -322,16 +322,14 @@ def test_task_sizes_shrink_at_the_end_only():
     assert batch.task_sizes(1000, 16, 2, 8) == [16] * 61 + [8] * 3
 
 
-def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeypatch):
+def test_finished_tasks_are_gathered_together_while_the_workers_are_busy():
     """The first finished task is yielded at once; then, while more tasks are pending than the
-    cluster has threads, those finished are yielded together GATHER_SECONDS after the last batch
+    cluster has threads, those finished are yielded together gather_seconds after the last batch
     (one gather, a round trip through the scheduler to the workers, for all of them); with no
     more queued, at once. Every future is yielded once."""
-    import invlight.batch._run as run
+    timings = batch.BatchTimings(gather_seconds=0.5)
 
-    monkeypatch.setattr(run, "GATHER_SECONDS", 0.2)
-
-    class Running:  # as_completed's calls in _completed: a task finishes before every poll
+    class Running:  # as_completed's calls in completed_batches: a task finishes before every poll
         def __init__(self, tasks):
             self.pending, self.polls = list(range(tasks)), 0
 
@@ -347,31 +345,41 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy(monkeyp
 
     running = Running(10)
     batches = []
-    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
+    for batch_ in batch.completed_batches(running, session=object(), threads=2, timings=timings):  # not local
         batches.append((time.monotonic(), running.count(), batch_))
     assert sorted(f for _, _, b in batches for f in b) == list(range(10))
     assert batches[0][2] == [0] and running.polls >= 10
     queued = [when for when, pending, _ in batches if pending > 2]
-    assert len(queued) >= 2 and all(b - a >= 0.2 for a, b in zip(queued, queued[1:])), batches
+    # The test reads the wall clock after each yield, so a pause of this thread can shorten an
+    # interval by its length: 0.1 s of the 0.5 s gather allowed for that, against 0 without gathering.
+    assert len(queued) >= 2 and all(b - a >= 0.4 for a, b in zip(queued, queued[1:])), batches
     assert all(len(b) == 1 for _, pending, b in batches[-2:]), batches  # the last ones, one by one
 
 
-def test_a_finished_task_wakes_the_batch_at_once(client, monkeypatch):
-    """Between batches, _completed sleeps until one of distributed's own as_completed futures
-    finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, a task
-    finishing 0.3 s in is yielded within a second of the call, and so is the next one."""
-    import invlight.batch._run as run
+def test_a_finished_task_wakes_the_batch_at_once(client):
+    """Between batches, completed_batches sleeps until one of distributed's own as_completed
+    futures finishes (its thread_condition), not a fixed poll: with the poll made 20 s long, the
+    tasks finishing 0.3 s and 0.6 s in are each yielded after they finished (their futures done)
+    and well before the poll would have ended (a poll yields the first 19.7 s after it finished)."""
     from dask.distributed import as_completed
 
-    monkeypatch.setattr(run, "POLL_SECONDS", 20.0)
-    futures = [client.submit(time.sleep, delay, pure=False) for delay in (0.3, 0.6)]
+    def finish_after(delay):  # the time the task ended, on the machine-wide monotonic clock
+        time.sleep(delay)
+        return time.monotonic()
+
+    timings = batch.BatchTimings(poll_seconds=20.0)
+    futures = [client.submit(finish_after, delay, pure=False) for delay in (0.3, 0.6)]
     running = as_completed(futures, loop=client.loop)
-    start = time.monotonic()
     seen = []
-    for batch_ in run._completed(running, session=object(), threads=2):  # no .cluster: not local
-        seen.append((time.monotonic() - start, len(batch_)))
-    assert sum(n for _, n in seen) == 2 and seen[-1][0] < 1.5, seen
-    assert seen[0][0] >= 0.25, seen  # it did wait for the task
+    for batch_ in batch.completed_batches(running, session=object(), threads=2, timings=timings):  # not local
+        seen.append((time.monotonic(), [future.done() for future in batch_], batch_))
+    assert sorted(future.key for _, _, b in seen for future in b) == sorted(f.key for f in futures), seen
+    for yielded, done, batch_ in seen:
+        assert all(done), seen  # it did wait for the tasks
+        # Half the poll: a bound no load on the machine reaches (the tasks take 0.6 s), which a
+        # batch woken by the poll instead of the task exceeds.
+        late = yielded - max(future.result() for future in batch_)
+        assert 0 <= late < 10, f"a batch of {len(batch_)} yielded {late:.2f} s after its last task ended"
 
 
 def test_grouped_items_each_get_their_record_and_file(client, data, tmp_path):
@@ -400,29 +408,30 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
     """In one task (run_items, here in this process) items naming one normal map read it once
     and get what they get alone; a map rewritten between two items is read again; outside a
     task every item reads it; the shared copy is read-only."""
-    from invlight.batch import _items, _tasks
+    from invlight.batch import run_items, task_normal_map
 
     folder, truths = data
     shared = tmp_path / "normals.npy"
     shared.write_bytes((folder / f"normals{SIZE}.npy").read_bytes())
-    reads = []
-    real = _items.read_normal_map
-    monkeypatch.setattr(_items, "read_normal_map", lambda path: reads.append(Path(path).name) or real(path))
+    reads = []  # the file reads of the map: invlight.io reads a .npy with np.load
+    real = np.load
+    monkeypatch.setattr(np, "load", lambda path, *a, **k: reads.append(Path(path).name) or real(path, *a, **k))
     items = batch.manifest_items([dict(row, normals=str(shared)) for row in rows(folder, [(i, f"s{i}") for i in range(4)])])
     for name in ("task", "alone", "rewritten"):
         (tmp_path / name).mkdir()
 
-    records = _tasks.run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
+    records = run_items(batch.fit_item, items[:3], str(tmp_path / "task"))
     assert [r["status"] for r in records] == ["ok"] * 3 and reads == ["normals.npy"]
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items[:3]]
     assert reads == ["normals.npy"] * 4  # outside a task: each item reads it
-    for one, other in zip(records, alone):  # stacked in the task (float32 rounding apart)
-        np.testing.assert_allclose(one["coefficients"], other["coefficients"], rtol=1e-6, atol=1e-6)
+    for one, other in zip(records, alone):  # stacked in the task: float32 rounding apart (1.05e-6 seen), as
+        # the stacking test's rtol 1e-5; another map would differ by orders of magnitude more
+        np.testing.assert_allclose(one["coefficients"], other["coefficients"], rtol=1e-5, atol=1e-5)
 
     def rewrite_then_fit(item, outdir):
         record = batch.fit_item(item, outdir)
         if item.id == "s0":  # the map is replaced under the task (as tools save): half background
-            normals = np.load(shared)
+            normals = real(shared)
             normals[: SIZE // 2] = 0
             np.save(tmp_path / "new.npy", normals)
             os.replace(tmp_path / "new.npy", shared)
@@ -432,14 +441,14 @@ def test_a_task_reads_a_normal_map_its_items_share_once(data, tmp_path, monkeypa
         return read_coefficients(outdir / f"{item_id}.json", with_document=True)[1]["fit"]["pixels_used"]
 
     reads.clear()
-    records = _tasks.run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
+    records = run_items(rewrite_then_fit, items[:2], str(tmp_path / "rewritten"))
     assert reads == ["normals.npy"] * 2
     assert [r["status"] for r in records] == ["ok", "ok"]
     assert used(tmp_path / "rewritten", "s0") == used(tmp_path / "alone", "s0")  # the whole disc
     assert used(tmp_path / "rewritten", "s1") < 0.6 * used(tmp_path / "alone", "s1")  # its lower half only
     np.testing.assert_allclose(records[1]["coefficients"], truths[1], atol=2e-3)
     reads.clear()
-    first, second = _tasks.run_items(lambda item, outdir: _items.task_normal_map(shared), [0, 1], str(tmp_path))
+    first, second = run_items(lambda item, outdir: task_normal_map(shared), [0, 1], str(tmp_path))
     assert first is second and not first.flags.writeable and reads == ["normals.npy"]
 
 
@@ -450,7 +459,8 @@ def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(
     coefficients and standard errors to float32 rounding, its verdict and pixel count exactly).
     Rows with another map, a mask or a robust loss are fitted alone; an all-black image and a
     missing file fail on their own; an item an earlier run wrote is reported, not fitted."""
-    from invlight.batch import _tasks
+    import invlight.fit
+    from invlight.batch import STACK_SIZE, run_items
     from invlight.irradiance import quadratic_form_entries as entries
 
     size, count = 72, 11  # 5184 pixels: the summed solver's size
@@ -482,18 +492,18 @@ def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(
         (tmp_path / name).mkdir()
     earlier = batch.fit_item(items[8], str(tmp_path / "task"))  # written by an earlier run of the task
     stacks = []
-    real = _tasks.fit_package.fit_lighting
+    real = invlight.fit.fit_lighting  # the batch calls the solvers through invlight.fit's attribute
 
     def ridge_of(priors):  # fit_lighting's priors: one prior or a tuple of them
         return next((p.weight for p in (priors if isinstance(priors, tuple) else (priors,)) if isinstance(p, Ridge)), 0.0)
 
-    monkeypatch.setattr(_tasks.fit_package, "fit_lighting",
+    monkeypatch.setattr(invlight.fit, "fit_lighting",
                         lambda images, *a, **k: (k.get("per_image") and stacks.append(
                             (images.shape, ridge_of(k.get("priors", ()))))) or real(images, *a, **k))
 
-    records = _tasks.run_items(batch.fit_item, items, str(tmp_path / "task"))
+    records = run_items(batch.fit_item, items, str(tmp_path / "task"))
     alone = [batch.fit_item(item, str(tmp_path / "alone")) for item in items]
-    stack = _tasks.STACK_SIZE
+    stack = STACK_SIZE
     # Stacks (each padded to STACK_SIZE): v0 v1; v2 (its own map); v5 v9 v10 (after v3 read the
     # first map again: the task keeps one map, so a new array); v7 (its ridge). v8 was written.
     assert stacks == [((stack, size, size, 3), 0.0)] * 3 + [((stack, size, size, 3), 0.01)], stacks
@@ -618,43 +628,40 @@ def test_local_cluster_workers_get_its_settings():
     assert "--xla_cpu_multi_thread_eigen=false" in flags
 
 
-def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_path, monkeypatch):
+def test_a_cluster_without_workers_fails_the_items_instead_of_waiting(data, tmp_path):
     """A cluster of this process that has no worker (here none ever started; in a batch, every
-    nanny closed) fails the remaining items with one line after NO_WORKER_SECONDS, instead of
+    nanny closed) fails the remaining items with one line after no_worker_seconds, instead of
     Dask's wait for a worker that cannot come; no item file is left."""
     from dask.distributed import Client, LocalCluster
 
-    import invlight.batch._run as run
-
-    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 1.5)
     folder, _ = data
     cluster = LocalCluster(n_workers=0, processes=True, dashboard_address=None, silence_logs=logging.CRITICAL)
     try:
         with Client(cluster, set_as_default=False) as session:
             start = time.perf_counter()
-            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
+            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session,
+                                     timings=batch.BatchTimings(no_worker_seconds=1.5))
             waited = time.perf_counter() - start
     finally:
         cluster.close()
     assert [r["status"] for r in result.records] == ["failed", "failed"]
     assert all(r["error"] == "no Dask worker for 1.5 s: the cluster lost its workers" for r in result.records)
-    assert 1.5 <= waited < 10, waited
+    # Not before the timeout; after it, within a bound no load reaches (the batch has nothing else
+    # to do) and that a batch waiting its default 60 s instead, or as Dask does for ever, exceeds.
+    assert 1.5 <= waited < 30, waited
     assert_clean(tmp_path / "out", [])
 
 
-def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path, monkeypatch):
+def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path):
     """A local cluster closes a worker's nanny when the worker it lost has not come back within
     Dask's lost-worker-timeout (what an item that kills workers again and again did to every
     nanny in CI), and a closed nanny stays closed: the cluster has no worker, for good. Here the
     timeout is 0 s and the only worker is killed, so its nanny is closed at once; then a batch
-    starts the worker again from the cluster's spec and both items end ok, well before the
-    no-worker timeout (which would fail them)."""
+    starts the worker again from the cluster's spec and both items end ok, before the no-worker
+    timeout (which would fail them; 60 s, as by default, a bound far above a worker's start)."""
     import dask
     from dask.distributed import Client, LocalCluster
 
-    import invlight.batch._run as run
-
-    monkeypatch.setattr(run, "NO_WORKER_SECONDS", 30.0)
     folder, _ = data
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
                            silence_logs=logging.CRITICAL)
@@ -663,20 +670,20 @@ def test_a_worker_whose_nanny_the_cluster_closed_is_started_again(data, tmp_path
             (name,), (pid,) = list(cluster.workers), session.run(os.getpid).values()
             with dask.config.set({"distributed.deploy.lost-worker-timeout": "0s"}):
                 os.kill(pid, signal.SIGKILL)
-                deadline = time.monotonic() + 20
+                deadline = time.monotonic() + 60  # a bound for a loaded machine: the loop ends when they close
                 while (cluster.workers or session.nthreads()) and time.monotonic() < deadline:
                     time.sleep(0.1)
                 assert not cluster.workers and not session.nthreads(), "the cluster kept its nanny"
                 time.sleep(1.0)
                 assert not cluster.workers and not session.nthreads(), "the nanny came back by itself"
-            start = time.perf_counter()
-            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session)
-            waited = time.perf_counter() - start
+            # 60 s, as by default: a bound far above a worker's start, which would fail the items
+            result = batch.fit_batch(rows(folder, [(0, "a"), (1, "b")]), tmp_path / "out", client=session,
+                                     timings=batch.BatchTimings(no_worker_seconds=60.0))
             assert list(cluster.workers) == [name] and len(session.nthreads()) == 1
     finally:
         cluster.close()
+    # ok, not "no Dask worker for 60 s": the worker came back before the timeout.
     assert [r["status"] for r in result.records] == ["ok", "ok"], result.failed
-    assert waited < 30, waited
     assert_clean(tmp_path / "out", ["a", "b"])
 
 
@@ -731,6 +738,8 @@ def test_batch_prefilter_equals_prefilter(client, tmp_path):
 
 def test_unreachable_scheduler_is_one_line_and_exit_1_within_the_timeout(data, tmp_path):
     """Nothing listens on the port: the connection is refused until --connect-timeout (2 s)."""
+    import dask.distributed  # noqa: F401  (imported before the clock starts: 3-4 s cold on 2 loaded cores)
+
     folder, _ = data
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -740,6 +749,8 @@ def test_unreachable_scheduler_is_one_line_and_exit_1_within_the_timeout(data, t
     started = time.perf_counter()
     with pytest.raises(InvlightError, match=rf"scheduler tcp://127.0.0.1:{port}: no Dask scheduler reachable within 2 s"):
         batch.fit_batch(manifest, tmp_path / "out", scheduler=f"tcp://127.0.0.1:{port}", connect_timeout=2)
+    # The call takes 2.0 s once distributed is imported (measured on 2 loaded cores): a bound with
+    # 5 s to spare, which a batch waiting invlight's default 10 s (or Dask's 30 s) instead exceeds.
     assert time.perf_counter() - started < 2 + 5
     assert not (tmp_path / "out").exists()
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
@@ -766,7 +777,7 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
     before its fit: warm 16 × 16 fits are so quick that a 10-task batch could end before its
     first record was reported, and then no worker was busy to be killed (seen when the test
     file runs alone)."""
-    from invlight.batch._run import _run
+    from invlight.batch import run_batch
 
     folder, _ = data
     ids = [f"k-{i}" for i in range(max(10, 4 * group))]
@@ -793,7 +804,7 @@ def test_a_worker_killed_mid_batch_loses_no_item(client, data, tmp_path, group):
         time.sleep(0.2)
         return batch.fit_item(item, outdir)
 
-    result = _run(batch.manifest_items(items), outdir, slow_fit, kind="fit", resume=True, progress=progress,
+    result = run_batch(batch.manifest_items(items), outdir, slow_fit, kind="fit", resume=True, progress=progress,
                   client=client, scheduler=None, workers=None, connect_timeout=30.0, standard_errors=True,
                   group_size=group)
     assert killed, "no worker was busy to be killed"
@@ -815,7 +826,7 @@ def test_an_item_that_kills_every_worker_fails_alone(client, data, tmp_path):
     up (KilledWorker, after the scheduler's allowed failures, 1 here), the batch runs its items
     again one task each, and only that item fails; the rest of the batch, its group's other
     two items included, ends ok with one file each."""
-    from invlight.batch._run import _run
+    from invlight.batch import run_batch
 
     folder, _ = data
     ids = [f"p-{i}" for i in range(6)]
@@ -835,7 +846,7 @@ def test_an_item_that_kills_every_worker_fails_alone(client, data, tmp_path):
 
     previous = set_allowed_failures(1)
     try:
-        result = _run(items, tmp_path / "out", fit_or_die, kind="fit", resume=True, progress=None, client=client,
+        result = run_batch(items, tmp_path / "out", fit_or_die, kind="fit", resume=True, progress=None, client=client,
                       scheduler=None, workers=None, connect_timeout=30.0, standard_errors=True, group_size=3)
     finally:
         set_allowed_failures(previous)
@@ -843,3 +854,12 @@ def test_an_item_that_kills_every_worker_fails_alone(client, data, tmp_path):
     assert statuses == {i: ("failed" if i == poison else "ok") for i in ids}, result.failed
     assert "KilledWorker" in result.records[1]["error"] or "worker" in result.records[1]["error"].lower()
     assert_clean(tmp_path / "out", [i for i in ids if i != poison])
+
+
+def test_batch_timings_are_checked():
+    """Each of BatchTimings' waits is a finite number of seconds > 0, or an error naming it."""
+    assert batch.BatchTimings() == batch.BatchTimings(gather_seconds=0.25, poll_seconds=0.05, no_worker_seconds=60.0)
+    for field, value in (("gather_seconds", 0), ("poll_seconds", -1.0), ("no_worker_seconds", float("nan")),
+                         ("gather_seconds", float("inf")), ("poll_seconds", True), ("no_worker_seconds", "60")):
+        with pytest.raises(InvlightError, match=f"BatchTimings.{field} must be a finite number of seconds > 0; got"):
+            batch.BatchTimings(**{field: value})

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import invlight as il
+from invlight.color import srgb_to_linear
 from invlight.fit import Selection, fit_lighting, sphere_grid
-from invlight.images import srgb_to_linear
 from invlight.sensor import quantize_codes
 
 from helpers import multiview, render, sphere_view
@@ -49,7 +49,7 @@ def _brute_force_fit(envmap, format):
 
 
 def test_bundled_map_rendered_by_brute_force_is_recovered():
-    from invlight.envmap import read_envmap
+    from invlight.io import read_envmap
     from invlight.synth import bundled_envmap_path
 
     envmap, format = read_envmap(bundled_envmap_path())  # Venice sunset, 128 × 64 (CC0), a sun and a sky
@@ -64,10 +64,11 @@ def test_bundled_map_rendered_by_brute_force_is_recovered():
     assert errors["prefiltered_vs_exact"] < 0.03, errors
 
 
+@pytest.mark.shared_data
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["grace_latlong.exr", "StageEnvLatLong.exr"])
 def test_shared_maps_rendered_by_brute_force_are_recovered(shared_data, name):
-    from invlight.envmap import read_envmap
+    from invlight.io import read_envmap
     from invlight.synth import downsample_latlong
 
     path = shared_data / "envmaps" / name

@@ -1,37 +1,15 @@
-"""``model="directional"``: K distant lights plus an ambient, fitted by Levenberg–Marquardt.
+"""``Directional(K, ambient)``: K distant lights plus an ambient, fitted by Levenberg–Marquardt.
 
     min_{ω, I, A}  Σ_p Σ_c ρ(v_pc − a_pc/π (Σ_k I_kc max(0, n_p·ω_k) + Σ_lm Â_l A_lm,c Y_lm(n_p)))
 
-The model is linear in the intensities I and the ambient A and nonlinear in the directions ω.
-Each direction is parametrised by two tangent-plane coordinates around its start,
-ω = normalize(ω₀ + α t₁ + β t₂) (t₁, t₂ ⟂ ω₀): no pole, no singularity within 90° of the start,
-and at α = β = 0 the coordinates are angles in radians, which gives the standard errors in
-degrees directly (the covariance is re-evaluated in coordinates around the solution).
-
-Starts (guard against local minima): the luminance-weighted l = 1 vector of an l ≤ 1 linear fit
-(the SH fit's dominant direction; an order-2 fit's l = 1 band is biased on one view, see the
-DiLiGenT README), and that start rotated by 20° in four azimuths; for K > 1 the other lights start
-40° away at spread azimuths. Each start's I and A come from the linear least-squares solve with
-its directions fixed; all starts are refined on a regular subsample of at most
-:data:`START_PIXELS` pixels, and the best (lowest loss) is refined on every pixel.
-
-Robust losses: Levenberg–Marquardt on the residuals sign(r)·√(2ρ(r)) (whose sum of squares is the
-robust objective), σ from the least-squares fit's residuals (1.4826 × median |r|), started from
-the least-squares fit. A Cauchy fit that does not converge falls back to Huber, and Huber to the
-least-squares fit; ``LightsResult.fallback`` says which, and the result is still a success.
-
-A solve that runs out of steps at a point where the Gauss–Newton step left is below 1% of a
-standard error is converged (:func:`stationary`: float32 rounding can reject every trial step at
-the optimum). ``per_image`` fits run in groups of ``DirectionalConfig.batch`` images
-(:func:`invlight.fit._parametric.per_image_fits`).
-
-The ambient's A00 (its mean radiance) is bounded below by 0 per channel
-(:func:`nonnegative_ambient`), after the least-squares fit and, for a robust loss, after the
-robust fit (which starts with every channel's ambient free again).
-
-``erode`` K > 0 leaves out the pixels within K pixels of the silhouette (:func:`eroded_mask`,
-before the fit): there the normal map's registration to the photo is worst and the normals
-graze the view, so a pixel's value and its normal disagree most.
+Linear in the intensities I and the ambient A, nonlinear in the directions ω, each parametrised
+by two tangent-plane angles around its start (no pole; standard errors in degrees). Starts: the
+dominant direction of an l ≤ 1 fit and four rotations of it, each refined on a subsample of
+``FitThresholds.start_pixels`` pixels, the best on all pixels (a guard against local minima). A robust loss
+runs Levenberg–Marquardt on sign(r)·√(2ρ(r)) from the least-squares fit, falling back Cauchy →
+Huber → least squares (``FitResult.fallback``). The ambient's mean radiance A00 is bounded
+below by 0 (:func:`nonnegative_ambient`); a solve out of steps at a :func:`stationary` point is
+converged. Why each part and the measurements: docs/design/fit.md ("The directional model").
 """
 
 from __future__ import annotations
@@ -42,14 +20,12 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from invlight.fit._inputs import to_jax
+from invlight.fit._options import Selection
 from invlight.fit._linalg import stationary
-from invlight.fit._lights import LightsResult
-from invlight.fit._result import FitStatus, from_optimistix
+from invlight.fit._result import FitResult, FitStatus, from_optimistix
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, weighted_median_abs
+from invlight.fit._vocabulary import START_PIXELS
 from invlight.lights import LUMINANCE, Directional, ambient_columns, attached_cosines, first_order_fit
-
-#: Pixels of the subsample on which every start is refined before the best one sees all pixels.
-START_PIXELS = 4096
 
 
 class DirectionalConfig(eqx.Module):
@@ -68,9 +44,13 @@ class DirectionalConfig(eqx.Module):
     starts: int = eqx.field(static=True, default=5)
     #: ``per_image``: images fitted vectorised together (``_parametric.per_image_fits``).
     batch: int = eqx.field(static=True, default=8)
-    #: Cast-shadow pixels left out: lit at n·ω ≥ :data:`SHADOW_LIT_COSINE` and below this fraction
+    #: Cast-shadow pixels left out: lit at n·ω ≥ ``shadow_lit_cosine`` and below this fraction
     #: of the least-squares model in every channel (:func:`cast_shadow_pixels`); None: none.
     shadow_ratio: float | None = eqx.field(static=True, default=None)
+    #: ``Selection.shadow_lit_cosine``.
+    shadow_lit_cosine: float = eqx.field(static=True, default=Selection().shadow_lit_cosine)
+    #: ``FitThresholds.start_pixels``: the start search's subsample.
+    start_pixels: int = eqx.field(static=True, default=START_PIXELS)
 
 
 def tangent_basis(direction):
@@ -191,12 +171,12 @@ def nonnegative_ambient(params, status, steps, active, solve):
     On a single view with every light near the viewing direction the ambient's columns (Y00, and
     for ``"linear"`` the Y1m) are nearly the light's cosine: only the thin attached-shadow crescent
     tells them apart, and there (grazing light, silhouette) the Lambertian model is worst, so an
-    unconstrained fit trades a negative ambient against a larger intensity (DiLiGenT's ball: A00
-    ≈ −3.6% of the light in every channel and photo, the intensities 0.019 off against 0.012 with
-    no ambient). A channel whose A00 comes out negative has its whole ambient fixed at 0 (an l ≤ 1
-    radiance with zero mean and non-negative everywhere is zero) and the fit is repeated from
-    there with that channel's ambient masked (an active-set step for a bound, one pass). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the mask
-    applied. Returns (params, status, steps, active (C,) 0/1).
+    unconstrained fit trades a negative ambient against a larger intensity (measured on real
+    photos: docs/design/fit.md, "Non-negative ambient"). A channel whose A00 comes out negative
+    has its whole ambient fixed at 0 (an l ≤ 1 radiance with zero mean and non-negative everywhere
+    is zero) and the fit is repeated from there with that channel's ambient masked (an active-set
+    step for a bound, one pass). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the
+    mask applied. Returns (params, status, steps, active (C,) 0/1).
     """
     dtype = params["ambient"].dtype
     held = active * (params["ambient"][0] >= 0).astype(dtype)
@@ -214,25 +194,21 @@ def nonnegative_ambient(params, status, steps, active, solve):
     return value, status, steps, held
 
 
-#: The cosine n·ω above which a pixel counts as lit for :func:`cast_shadow_pixels` (72.5° from the
-#: light): below it the model's value is small and a dark pixel is as likely a grazing fall-off.
-SHADOW_LIT_COSINE = 0.3
-
-
-def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambient: str, active, ratio: float):
-    """(P,) bool: used pixels that a fitted light reaches at n·ω ≥ :data:`SHADOW_LIT_COSINE` and whose
-    value is below ``ratio`` times the model's in every channel.
+def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambient: str, active, ratio: float,
+                       lit_cosine: float = Selection().shadow_lit_cosine):
+    """(P,) bool: used pixels that a fitted light reaches at n·ω ≥ ``lit_cosine``
+    (``Selection.shadow_lit_cosine``, 72.5° from the light by default: below it the model's value
+    is small and a dark pixel is as likely a grazing fall-off) and whose value is below ``ratio``
+    times the model's in every channel.
 
     A cast shadow (an arm or an ear between the lamp and the body) is what makes a pixel facing a
     light far darker than the model of that light: attached shadows are in the model, and neither
-    the albedo nor a non-Lambertian fall-off halves a lit pixel's value in every channel. On
-    DiLiGenT's bear (76 photos, calibrated directions, least squares) such pixels at ratio 0.5 are
-    1.1% of the used pixels but 30% of the squared residual, and leaving them out takes the
-    per-photo intensity error from 0.0170 to 0.0136 (that measurement: numpy, the luminance below
-    half the model's).
+    the albedo nor a non-Lambertian fall-off halves a lit pixel's value in every channel. On real
+    photos of an object with concavities, few such pixels at ratio 0.5 hold much of the squared
+    residual (measured: docs/design/fit.md, "Selection").
     """
     directions = directions_of(params["angles"], origins)
-    lit = jnp.max(normals[..., :3] @ directions.T, axis=-1) >= SHADOW_LIT_COSINE
+    lit = jnp.max(normals[..., :3] @ directions.T, axis=-1) >= lit_cosine
     model = predict(params, origins, normals, albedo, ambient, active)
     dark = jnp.all(values < ratio * model, axis=-1)
     return lit & dark & (weights > 0)
@@ -266,7 +242,7 @@ def start_directions(values, weights, normals, albedo, config):
 
 
 def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None):
-    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → LightsResult.
+    """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → FitResult.
 
     ``origins`` (K, 3): one start there instead of the start search (the cast-shadow loop's
     re-solves, :mod:`invlight.fit._visibility`)."""
@@ -289,7 +265,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         origins_all = start_directions(values, weights, normals, albedo, config)  # (S, K, 3)
 
     # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
-    stride = max(1, values.shape[0] // START_PIXELS)
+    stride = max(1, values.shape[0] // config.start_pixels)
     sub = slice(None, None, stride)
 
     def refine_start(origins):
@@ -317,7 +293,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     if config.shadow_ratio is not None:
         # Cast-shadow pixels of the least-squares fit out, and that fit repeated once from there.
         shadowed = cast_shadow_pixels(params, origins, values, weights, normals, albedo, config.ambient, active,
-                                      config.shadow_ratio)
+                                      config.shadow_ratio, config.shadow_lit_cosine)
         weights = jnp.where(shadowed, 0.0, weights).astype(dtype)
         used = jnp.sum(weights)
         n = jnp.maximum(used, 1.0)
@@ -412,20 +388,29 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     intensities = params["intensities"] * scale
     ambient = (params["ambient"] if active is None else params["ambient"] * active) * scale
     coeffs = sh_projection(directions, intensities, ambient)
+
+    # The SH projection's standard errors by the delta method: J Σ Jᵀ with J the Jacobian of the
+    # projection with respect to the same (angle, intensity, ambient) coordinates.
+    def projection(f):
+        y = unflatten(f)
+        shown = y["ambient"] if active is None else y["ambient"] * active
+        return sh_projection(directions_of(y["angles"], directions), y["intensities"], shown).reshape(-1)
+
+    projection_jacobian = jax.jacfwd(projection)(flat)
+    coeff_variances = jnp.einsum("ip,pq,iq->i", projection_jacobian, covariance, projection_jacobian)
+    coeff_errors = jnp.sqrt(jnp.maximum(coeff_variances, 0.0)).reshape(coeffs.shape) * scale
     plain = values - predict(params, origins, normals, albedo, config.ambient, active)
     rms = jnp.sqrt(jnp.sum(weights[:, None] * plain**2, axis=0) / n) * scale
     mean_value = jnp.sum(weights[:, None] * values, axis=0) / n * scale
     enough = used > size / channels
     status = FitStatus.where(enough, status, FitStatus.too_few_pixels)
     success = status == FitStatus.successful
-    return LightsResult(
-        directions=directions,
-        intensities=intensities,
-        ambient=ambient,
+    return FitResult(
         coeffs=coeffs,
-        direction_errors=direction_errors,
-        intensity_errors=intensity_errors,
-        ambient_errors=ambient_errors,
+        standard_errors=coeff_errors,
+        model_parameters={"directions": directions, "intensities": intensities, "ambient": ambient},
+        model_errors={"directions": direction_errors, "intensities": intensity_errors, "ambient": ambient_errors},
+        model=Directional(config.lights, config.ambient),
         success=success,
         result=status,
         iterations=steps,
@@ -435,7 +420,6 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
         robust_scale=sigma * scale,
         fallback=fallback,
         robust=config.robust,
-        ambient_model=config.ambient,
     )
 
 
@@ -448,7 +432,8 @@ def sh_projection(directions, intensities, ambient):
 
 
 def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, robust, robust_scale, per_image,
-                       per_image_normals, albedo_layout, max_steps, starts, shadow_ratio=None):
+                       per_image_normals, albedo_layout, max_steps, starts, shadow_ratio=None,
+                       shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS):
     """The images, normals and albedo as JAX arrays of the fit's float type (at least float32),
     and the :class:`DirectionalConfig` with its default tolerances: the preparation the plain
     and the shadowed directional fits share."""
@@ -465,11 +450,12 @@ def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, 
         lights=int(lights), ambient=ambient, robust=robust, robust_scale=robust_scale, per_image=bool(per_image),
         per_image_normals=bool(per_image_normals), albedo_layout=albedo_layout, max_steps=int(max_steps),
         # Looser than the SH fit's defaults in float32: Levenberg–Marquardt's steps on the
-        # direction angles jitter at ~1e-7 from rounding, and with 1e-5 / 1e-7 a fit already exact
-        # to 0.01° ran out of steps (1e-6 rad is 6e-5°).
+        # direction angles jitter at ~1e-7 from rounding (docs/design/fit.md, "Float32 tolerances").
         rtol=float(rtol if rtol is not None else (1e-4 if single_precision else 1e-10)),
         atol=float(atol if atol is not None else (1e-6 if single_precision else 1e-12)),
         starts=int(starts),
         shadow_ratio=None if shadow_ratio is None else float(shadow_ratio),
+        shadow_lit_cosine=float(shadow_lit_cosine),
+        start_pixels=int(start_pixels),
     )
     return images.astype(dtype), normals.astype(dtype), jnp.asarray(albedo, dtype), config

@@ -12,7 +12,6 @@ import math
 import jax
 import jax.numpy as jnp
 
-from invlight.fit._vocabulary import REFINEMENT_STEPS
 from invlight.fit._design import sphere_grid_design
 from invlight.fit._inputs import below_clip
 from invlight.fit._linalg import gram_matrix, normal_equations
@@ -81,10 +80,10 @@ def solve(values, weights, design, albedo, config, judge=None) -> FitResult:
     linear_solve, _ = normal_equations(gram, ridge)
 
     coeffs_t = linear_solve(rhs(values))
-    for _ in range(REFINEMENT_STEPS):
+    for _ in range(config.thresholds.refinement_steps):
         coeffs_t = coeffs_t + linear_solve(rhs(values - predict(coeffs_t.T)) - ridge * coeffs_t)
     coeffs = coeffs_t.T  # (K, C)
-    iterations = 1 + REFINEMENT_STEPS
+    iterations = 1 + config.thresholds.refinement_steps
     status = FitStatus.successful
     fallback = jnp.asarray(0)
 
@@ -131,9 +130,9 @@ def solve(values, weights, design, albedo, config, judge=None) -> FitResult:
         converged = converged & (robust_status == FitStatus.successful)
         total_steps = total_steps + steps
         huber_tuning = adaptive_tuning("huber", cutoff)
-        # IRLS converges linearly, and slowly when many pixels sit where the loss bends (the
-        # DiLiGenT reading figure: 14% highlights and interreflections, one ill-conditioned view:
-        # its Cauchy fit needs ~400 steps). A fit that does not converge falls back rather than
+        # IRLS converges linearly, and slowly when many pixels sit where the loss bends (a
+        # specular object with interreflections, one ill-conditioned view: ~400 Cauchy steps,
+        # docs/design/fit.md, "Fallback"). A fit that does not converge falls back rather than
         # fail on valid data: Cauchy to Huber (convex: one minimum) from the least-squares start,
         # then to the least-squares fit itself, and the result says which (``fallback``).
         fallback = jnp.where(converged, 0, 2)

@@ -13,10 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError
+from invlight.fit._result import FitResult
 from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
-from invlight.fit._lights import LightsResult
+from invlight.fit._options import Selection
 from invlight.fit._visibility import fit_shadowed_directional
+from invlight.fit._vocabulary import START_PIXELS
 
 
 def eroded_mask(normals, mask=None, *, erode: int):
@@ -53,10 +55,13 @@ def eroded_mask(normals, mask=None, *, erode: int):
 
 def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
                     robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
-                    rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None) -> LightsResult:
+                    rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None,
+                    shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS) -> FitResult:
     """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
 
     The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
+    ``shadow_lit_cosine`` is ``Selection.shadow_lit_cosine``, ``start_pixels``
+    ``FitThresholds.start_pixels``.
     """
     if isinstance(erode, bool) or not isinstance(erode, (int, np.integer)) or int(erode) < 0:
         raise InvlightError(f"erode must be a non-negative integer (pixels taken off the silhouette); got {erode!r}")
@@ -66,17 +71,17 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
                             f"the model are cast shadows), or None; got {shadow_ratio!r}")
     check_light_options(lights, ambient, starts)
     if normals is None:
-        raise InvlightError("model='directional' needs normals (its cast shadows come through visibility=; transfer= is the SH model's)")
+        raise InvlightError("model=Directional(...) needs normals (its cast shadows come through a callable visibility=; transfer vectors are the SH model's)")
     count, height, width, channels, per_image_normals, albedo_layout = input_layout(
         images, normals, mask, saturated, albedo
     )
     if erode:
         if is_traced(normals, mask):
-            raise InvlightError("erode needs concrete normals and mask (the erosion runs before the fit, with "
+            raise InvlightError("Selection(erode=...) needs concrete normals and mask (the erosion runs before the fit, with "
                                 "scikit-image); erode the mask outside jit and pass it as mask=")
         mask = eroded_mask(normals, mask, erode=int(erode))
         if not np.any(mask):
-            raise InvlightError(f"erode={int(erode)}: no pixel of the normal map (in the mask) is more than "
+            raise InvlightError(f"Selection(erode={int(erode)}): no pixel of the normal map (in the mask) is more than "
                                 f"{int(erode)} pixels from the silhouette; use a smaller erode")
     inputs = dict(images=images, normals=normals, mask=mask, saturated=saturated, albedo=albedo)
     concrete = not is_traced(*inputs.values())
@@ -85,7 +90,8 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     images, normals, albedo, config = directional_inputs(
         images, normals, albedo, rtol=rtol, atol=atol, lights=lights, ambient=ambient, robust=robust,
         robust_scale=robust_scale, per_image=per_image, per_image_normals=per_image_normals,
-        albedo_layout=albedo_layout, max_steps=max_steps, starts=starts, shadow_ratio=shadow_ratio)
+        albedo_layout=albedo_layout, max_steps=max_steps, starts=starts, shadow_ratio=shadow_ratio,
+        shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels)
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     result = fit_directional_jit(images, normals, mask, saturated, albedo, config)
@@ -103,11 +109,14 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
 
 
 def fit_directional_model(images, normals, *, visibility, erode, sh_options: bool, max_steps, shadow_ratio=None,
-                          **options):
+                          shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS,
+                          shadow_loop=None, **options):
     """``fit_lighting(model="directional")`` after its shared checks: the SH model's options
     refused (``sh_options``: any of them given), then the fit with cast shadows
-    (:func:`fit_shadowed_directional`, ``visibility`` given) or without
-    (:func:`fit_directional`, ``erode`` applies)."""
+    (:func:`fit_shadowed_directional`, ``visibility`` given; ``shadow_loop``, a dict of its
+    ``shadow_iterations``, ``shadow_band``, ``shadow_band_directions`` or None for their
+    defaults) or without (:func:`fit_directional`, ``erode``, ``shadow_ratio``,
+    ``shadow_lit_cosine`` and ``start_pixels`` apply)."""
     if sh_options:
         raise InvlightError(
             "model='directional' does not take transfer, ridge, nonnegative, clip_level, method or "
@@ -117,24 +126,26 @@ def fit_directional_model(images, normals, *, visibility, erode, sh_options: boo
         raise InvlightError(f"max_steps must be >= 1; got {max_steps}")
     if visibility is not None:
         if shadow_ratio is not None:
-            raise InvlightError("shadow_ratio (cast shadows guessed from dark pixels) and visibility (cast shadows "
+            raise InvlightError("Selection(shadow_ratio=...) (cast shadows guessed from dark pixels) and visibility (cast shadows "
                                 "ray cast) are two ways to the same pixels: give one")
-        return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **options)
-    return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio, **options)
+        return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **(shadow_loop or {}),
+                                        **options)
+    return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio,
+                           shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, **options)
 
 
-def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> LightsResult:
+def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> FitResult:
     """One :func:`solve_directional` per image, ``config.batch`` images vectorised at a time.
 
     values (N, P, C), weights (N, P), normals (N, P, 3) or (P, 3), albedo (N, P, C) or (1, P, C)
-    → a LightsResult with a leading axis N. The images are independent problems: ``jax.lax.map``
+    → a FitResult with a leading axis N. The images are independent problems: ``jax.lax.map``
     loops over groups of ``batch`` (one compiled body, vmapped over the group's images). A
-    single vmap over all N held every image's Levenberg–Marquardt state at once (96 DiLiGenT
-    photos: 2.7 GB), and a vmapped ``while_loop`` steps every image until the slowest one stops
-    (and a vmapped ``cond`` runs both branches), so one hard photo made all of them pay its
-    steps; a group bounds both. N is padded to a multiple of the group with copies of the last
-    image (their fits are dropped), so there is one compiled shape, not a second one for the
-    remainder.
+    single vmap over all N held every image's Levenberg–Marquardt state at once (2.7 GB for 96
+    real photos: docs/design/fit.md), and a vmapped ``while_loop`` steps every image until the
+    slowest one stops (and a vmapped ``cond`` runs both branches), so one hard photo made all of
+    them pay its steps; a group bounds both. N is padded to a multiple of the group with copies of
+    the last image (their fits are dropped), so there is one compiled shape, not a second one for
+    the remainder.
     """
     count = values.shape[0]
     batch = max(1, min(config.batch, count))
@@ -164,7 +175,7 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
 
 
 @partial(jax.jit, static_argnames=("config",))
-def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> LightsResult:
+def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> FitResult:
     if jax.config.jax_enable_x64 and images.dtype != jnp.float64:
         # With x64 on, optimistix's Levenberg–Marquardt keeps its step size in float64 and so
         # promotes the damping rows of float32 parameters, which lineax then refuses ("vector and

@@ -1,40 +1,16 @@
 """Cast shadows in ``model="directional"``: pixel = a/π (Σ_k V(x_p, ω_k) I_k max(0, n_p·ω_k) + ambient).
 
 V(x, ω) is 1 where a ray from the surface point x towards the light ω escapes the mesh and 0
-where the mesh blocks it, ray cast along ω itself (:func:`invlight.transfer.light_visibility`
-through a ``visibility`` callable such as :class:`invlight.transfer.LightVisibility`). A
-transfer vector's Σ_lm T_lm(x) Y_lm(ω) is no substitute: it is a band-limited visibility, 7–16%
-off the ray-cast one at transfer orders 8 to 2, and it would smear the exact attached shadow.
-
-**Why an outer loop.** V is piecewise constant in ω: its derivative is zero except on shadow
-edges, where it does not exist, so no gradient solver can move a light by its cast shadow, and
-a loss with V inside is a staircase in ω. The solve therefore alternates (a fixed point on the
-set of shadowed pixels):
-
-0. the unshadowed fit (V ≡ 1: attached shadows only) from each of the directional model's
-   starts (the l ≤ 1 fit's dominant direction and four rotations, the guard against local
-   minima; each refined on all pixels), the lowest RMS residual kept → ω⁰;
-1. i = 1, 2, …: V_i = V(x_p, ω^(i−1)) ray cast at the current directions; Levenberg–Marquardt
-   on (ω, I, A) with V_i fixed, one start at ω^(i−1) → ω^i. Pixels whose visibility of a light
-   changes within r_i of its direction (cast on a cone of :data:`BAND_DIRECTIONS` directions)
-   are left out of that solve: a shadow edge passes them within the directions' current
-   uncertainty, r_i = twice the last step (5° at first, at least 0.05°). Without that band a
-   few edge pixels of the wrong visibility pull the lights just short of moving the edge past
-   them: a spurious fixed point (measured on the test scene: 0.65° and 1.5% off, RMS residual
-   15× the noise; with the band 0.007° and 0.02%, at the noise);
-2. stop when V(x_p, ω^i) = V_i and the band is unchanged on every used pixel (the returned
-   lights are the least-squares fit under their own shadows: self-consistent), or after
-   :data:`SHADOW_ITERATIONS` re-solves (reported as not converged, with the number of pixels
-   whose visibility still changed).
-
-With V_i fixed the model is the plain directional one with each light's column multiplied by
-V_i, so the re-solves keep everything of :func:`invlight.fit._directional.solve_directional`
-(robust losses and their fallback, the non-negative ambient, standard errors). The standard
-errors hold the shadowed set fixed: they describe the information in the lit pixels' shading,
-not the position of the shadow edges (which, being a staircase, gives no derivative). The
-ambient is not shadowed (no ambient occlusion), and the coefficient file's SH projection is the
-unshadowed light's (the light, not its shadows). The ray casts run in numpy between the
-compiled solves, so this fit is not traceable (no ``jax.jit`` or ``jax.grad`` through it).
+where the mesh blocks it, ray cast along ω itself (a ``visibility`` callable such as
+:class:`invlight.transfer.LightVisibility`). V is piecewise constant in ω, so no gradient solver
+moves a light by its cast shadow: the solve alternates between ray casting V at the current
+directions and a Levenberg–Marquardt re-solve with V fixed (left out: the pixels whose visibility
+of a light changes within twice the last step of its direction, cast on a cone of
+``Solver.shadow_band_directions`` directions), until the shadowed set no longer changes or after
+``Solver.shadow_iterations`` re-solves. The standard errors hold the shadowed set fixed; the
+ambient is not shadowed; the coefficient file's SH projection is the unshadowed light's. The ray
+casts run in numpy, so this fit is not traceable. Why the outer loop and the band, and what they
+were measured to do: docs/design/fit.md ("Cast shadows of the directional model").
 """
 
 from __future__ import annotations
@@ -47,18 +23,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
+from invlight.fit._result import FitResult
 from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional, start_directions
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
-from invlight.fit._lights import LightsResult
+from invlight.fit._options import Solver
 
-#: The most re-solves with re-cast visibility before the loop stops unconverged.
-SHADOW_ITERATIONS = 12
-#: The band of pixels left out of a re-solve: those whose visibility of a light changes within this
-#: angle of its current direction (the shadow edge is not decided there at the directions'
-#: current precision). Twice the last step's change of direction, within these bounds (degrees).
-BAND_MIN_DEGREES, BAND_MAX_DEGREES = 0.05, 5.0
-#: Directions on the band's cone where the visibility is cast.
-BAND_DIRECTIONS = 6
+# The loop's tunables are fields of Solver (documented there): shadow_iterations, the most
+# re-solves with re-cast visibility before the loop stops unconverged; shadow_band, the bounds
+# (degrees) of the band of pixels left out of a re-solve, those whose visibility of a light
+# changes within twice the last step's change of its direction (the shadow edge is not decided
+# there at the directions' current precision); shadow_band_directions, the directions on the
+# band's cone where the visibility is cast.
+DEFAULTS = Solver()
 
 
 def layout(images, normals, visibility, mask, saturated, albedo, config: DirectionalConfig):
@@ -92,7 +68,7 @@ def joint(values, weights, surface, albedo):
 @partial(jax.jit, static_argnames=("config",))
 def shadowed_jit(images, normals, visibility, mask, saturated, albedo, origins, config: DirectionalConfig):
     """One solve with the visibility fixed, from one start: images (N, H, W, C), visibility
-    (N, H, W, K), origins (K, 3) ((N, K, 3) per image) → LightsResult."""
+    (N, H, W, K), origins (K, 3) ((N, K, 3) per image) → FitResult."""
     values, weights, surface, albedo = layout(images, normals, visibility, mask, saturated, albedo, config)
     if config.per_image:
         albedo_axis = 0 if albedo.shape[0] > 1 else None
@@ -119,7 +95,7 @@ def angles_degrees(a, b):
     return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
 
 
-def cone_directions(directions, radius_degrees, count: int = BAND_DIRECTIONS):
+def cone_directions(directions, radius_degrees, count: int = DEFAULTS.shadow_band_directions):
     """``count`` directions at ``radius_degrees`` (N,) around each of directions (N, K, 3):
     (count, N, K, 3), evenly spread in azimuth."""
     directions = np.asarray(directions, np.float64)
@@ -136,12 +112,13 @@ def cone_directions(directions, radius_degrees, count: int = BAND_DIRECTIONS):
     return np.stack(result)
 
 
-def visibility_and_band(visibility, directions, radius_degrees, shape):
+def visibility_and_band(visibility, directions, radius_degrees, shape, count: int = DEFAULTS.shadow_band_directions):
     """V at ``directions`` (N, K, 3), and the band (N, H, W) of pixels whose visibility of some
-    light changes within ``radius_degrees`` (N,) of its direction (a shadow edge passes them)."""
+    light changes within ``radius_degrees`` (N,) of its direction (a shadow edge passes them), cast
+    on ``count`` directions of that cone (:func:`cone_directions`)."""
     cast = checked_visibility(visibility, directions, shape)
     band = np.zeros(shape[:3], bool)
-    for around in cone_directions(directions, radius_degrees):
+    for around in cone_directions(directions, radius_degrees, count):
         band |= np.any(checked_visibility(visibility, around, shape) != cast, axis=-1)
     return cast, band
 
@@ -163,15 +140,19 @@ def checked_visibility(visibility, directions, shape) -> np.ndarray:
 def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1.0, albedo_known=True,
                              saturated=None, robust="none", robust_scale=None, per_image=False, lights=1,
                              ambient="constant", starts=5, max_steps=256, rtol=None, atol=None,
-                             throw=False) -> LightsResult:
+                             throw=False, shadow_iterations=DEFAULTS.shadow_iterations,
+                             shadow_band=DEFAULTS.shadow_band,
+                             shadow_band_directions=DEFAULTS.shadow_band_directions) -> FitResult:
     """``fit_lighting(..., model="directional", visibility=V)``: the outer loop of the module
-    docstring. ``visibility(directions)``: directions (N, K, 3) → (N, H, W, K) in [0, 1]."""
+    docstring. ``visibility(directions)``: directions (N, K, 3) → (N, H, W, K) in [0, 1];
+    ``shadow_iterations``, ``shadow_band`` (smallest, largest degrees), ``shadow_band_directions``:
+    :class:`~invlight.fit.Solver`'s fields of those names."""
     if not callable(visibility):
         raise InvlightError("visibility must be a callable V(directions) → (N, H, W, K), e.g. "
                             f"invlight.transfer.LightVisibility(mesh, gbuffers); got {type(visibility).__name__}")
     check_light_options(lights, ambient, starts)
     if normals is None:
-        raise InvlightError("model='directional' with visibility needs normals (the shading of each light)")
+        raise InvlightError("model=Directional(...) with visibility needs normals (the shading of each light)")
     if is_traced(images, normals, mask, saturated, albedo):
         raise InvlightError("visibility= ray casts between solves: the fit cannot run under jax.jit or jax.grad "
                             "(call it with concrete arrays)")
@@ -194,7 +175,7 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     checked_visibility(visibility, np.broadcast_to([0.0, 0.0, 1.0], (count, int(lights), 3)), shape)
 
     def per_image_directions(result):
-        directions = np.asarray(result.directions, np.float64)
+        directions = np.asarray(result.params["directions"], np.float64)
         return directions if per_image else np.broadcast_to(directions, (count,) + directions.shape)
 
     current = np.ones(shape, np.float32)
@@ -225,24 +206,25 @@ def fit_shadowed_directional(images, normals, visibility, *, mask=None, albedo=1
     groups = count if per_image else 1
     iterations = np.zeros(groups, np.int32)
     changed = np.zeros(groups, np.int64)
-    radius = np.full(count, BAND_MAX_DEGREES)
-    for step in range(SHADOW_ITERATIONS + 1):
+    band_min, band_max = shadow_band
+    radius = np.full(count, band_max)
+    for step in range(shadow_iterations + 1):
         if not np.all(np.asarray(result.success)):
             break  # a failed solve: its directions say nothing about the shadows
         directions = per_image_directions(result)
-        cast, band = visibility_and_band(visibility, directions, radius, shape)
+        cast, band = visibility_and_band(visibility, directions, radius, shape, shadow_band_directions)
         differ = used & ((cast != current) | (band != current_band)[..., None])
         changed = differ.reshape(count, -1).sum(axis=1) if per_image else np.array([differ.sum()])
-        if not np.any(changed) or step == SHADOW_ITERATIONS:
+        if not np.any(changed) or step == shadow_iterations:
             break
         iterations += changed > 0
         current, current_band = cast, band
-        result = solve(current, current_band, jnp.asarray(result.directions, dtype))
+        result = solve(current, current_band, jnp.asarray(result.params["directions"], dtype))
         moved = np.max(angles_degrees(per_image_directions(result), directions), axis=-1)  # (N,)
         if not per_image:
             moved = np.full(count, np.max(moved))
         # The band is the directions' uncertainty: twice the last step, within its bounds.
-        radius = np.clip(2.0 * moved, BAND_MIN_DEGREES, BAND_MAX_DEGREES)
+        radius = np.clip(2.0 * moved, band_min, band_max)
     jax.block_until_ready(result)
     scalar = not per_image
     result = dataclasses.replace(

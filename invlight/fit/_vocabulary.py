@@ -42,7 +42,7 @@ AMBIENT_MODELS = ("constant", "linear", "none")
 #: and the coefficient along the view axis, 20 for L22; several views around an object give ≈ 1.
 WEAK_VARIANCE_INFLATION = 10.0
 #: Iterative-refinement steps after the normal-equation solve of the design-matrix solver (see
-#: the package docstring). The summed solver (constant albedo) needs none: its sums and solves
+#: docs/design/fit.md). The summed solver (constant albedo) needs none: its sums and solves
 #: are float64.
 REFINEMENT_STEPS = 2
 #: Kept for compatibility (a public name): the condition number above which the float32 summed
@@ -58,11 +58,8 @@ FROM_SUMS_FRACTION = 1e-3
 #: Pixels per fit (per image with ``per_image=True``) above which the constant-albedo linear
 #: fit is summed (the summed solver); smaller fits build the design matrix, whose program
 #: compiles in about 1 s of CPU less (a command-line fit of a few small images is mostly
-#: compilation) and runs as fast at that size. Measured crossover (2026-12-17, warm
-#: ``fit_lighting``, float32 RGB sphere, 2 cores under load): one image of 64² design 6.4 ms,
-#: summed 5.5 ms; 100² 18.9 / 7.6 ms; 128² 32 / 6.8 ms; 256² 72 / 8.2 ms; per image (one
-#: call) 8 × 64² 36 / 19 ms, 100 × 32² 105 / 33 ms, 100 × 100² 1086 / 104 ms. Was 65 536 while
-#: the summed solver's sandwich over all pixels (at most SANDWICH_PIXELS) was slow.
+#: compilation) and runs as fast at that size (the measured crossover: docs/design/fit.md,
+#: "Thresholds").
 #: Also where the streamed fit's chunk sums go from numpy to a compiled program (``_chunk_sums``).
 SUMMED_PIXELS = 4096
 #: The score outer products of the sandwich covariance are summed over a subsample when a
@@ -81,6 +78,9 @@ SUM_BLOCK = 1024
 #: Above this many pixels the summed solver counts the used pixels again as an integer, besides
 #: its float64 count (exact to 2⁵³; the integer count dates from float32 sums, exact to 2²⁴).
 FLOAT_COUNT_PIXELS = 2**24
+#: Pixels of the regular subsample on which each start of the directional model is refined
+#: before the best start sees all pixels (docs/design/fit.md, "The directional model").
+START_PIXELS = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +111,17 @@ class FitThresholds:
     float_count_pixels : int
         Pixels above which the used-pixel count is taken again as an integer (besides the
         float64 count, exact to 2⁵³; a float32 sum counted exactly only up to 2²⁴).
+    start_pixels : int
+        Directional model: pixels of the regular subsample (every ⌊P / start_pixels⌋-th used
+        row, all of them below it) on which each start is refined before the best start is
+        refined on all pixels. 4096.
+    refinement_steps : int
+        Iterative-refinement steps after the normal-equation solve of the design-matrix solver
+        (and of the robust fit's judged last stage). 2.
+    from_sums_fraction : float
+        The summed solver takes the residual sum of squares from its sums when the RMS residual
+        is above this fraction of the values' RMS in every channel, and sums the residuals again
+        otherwise (a number in [0, 1]; 0: always from the sums). 1e-3.
     """
 
     summed_pixels: int = SUMMED_PIXELS
@@ -119,12 +130,21 @@ class FitThresholds:
     sum_chunk: int = SUM_CHUNK
     sum_block: int = SUM_BLOCK
     float_count_pixels: int = FLOAT_COUNT_PIXELS
+    start_pixels: int = START_PIXELS
+    refinement_steps: int = REFINEMENT_STEPS
+    from_sums_fraction: float = FROM_SUMS_FRACTION
 
     def __post_init__(self):
+        fraction = self.from_sums_fraction
+        if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0.0 <= fraction <= 1.0:
+            raise InvlightError(f"FitThresholds.from_sums_fraction must be a number in [0, 1]; got {fraction!r}")
+        object.__setattr__(self, "from_sums_fraction", float(fraction))
         for field in dataclasses.fields(self):
+            if field.name == "from_sums_fraction":
+                continue
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InvlightError(f"FitThresholds.{field.name} must be an integer >= 0; got {value!r}")
-        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block"):
+        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block", "start_pixels"):
             if getattr(self, name) < 1:
                 raise InvlightError(f"FitThresholds.{name} must be >= 1; got {getattr(self, name)}")

@@ -9,11 +9,6 @@ A model is a frozen description, validated when built; :mod:`invlight.fit` fits 
 tests (docs/architecture.md).
 """
 
-from __future__ import annotations
+import lazy_loader as _lazy
 
-from invlight.lights._directional import AMBIENT_MODELS, AMBIENT_TERMS, LUMINANCE, Directional, ambient_columns, attached_cosines
-from invlight.lights._model import LightModel, first_order_columns, first_order_fit, numpy64
-from invlight.lights._sh import SH
-
-__all__ = ["LightModel", "SH", "Directional", "AMBIENT_MODELS", "AMBIENT_TERMS", "LUMINANCE", "attached_cosines",
-           "ambient_columns", "first_order_columns", "first_order_fit", "numpy64"]
+__getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)

@@ -1,22 +1,19 @@
-"""The albedo regions of ``albedo="estimate"``'s light steps (:mod:`invlight.fit._albedo`): which
-pixels share one paint, and the region-constant albedo given the lights.
+"""The albedo regions of :func:`invlight.photos.estimate_albedo`'s light steps: which pixels share
+one paint, and the region-constant albedo given the lights.
 
 Two labellings of the first round's per-pixel albedo â (each a K-region partition of the used
 pixels):
 
 - ``"kmeans"``: k-means of log â per pixel (SciPy, seeded).
 - ``"segments"``: a graph segmentation of the image of log â first (Felzenszwalb & Huttenlocher
-  2004, scikit-image's ``felzenszwalb``: it merges neighbouring pixels whose difference is small
-  next to the variation already inside their segments, so a smooth ramp stays one segment while a
-  painted edge cuts it), then k-means of the segments' mean log â, each pixel taking its segment's
-  cluster. A segment is a connected patch of one paint: its mean averages out the per-pixel noise
-  of â (highlight residue, the silhouette's registration) that scatters single pixels of one paint
-  into several k-means clusters. Measured on DiLiGenT (``ALBEDO.md`` beside this module).
+  2004, scikit-image's ``felzenszwalb``: a smooth ramp stays one segment while a painted edge cuts
+  it), then k-means of the segments' mean log â, each pixel taking its segment's cluster: a
+  segment's mean averages out the per-pixel noise of â that scatters one paint's pixels into
+  several clusters.
 
-Why not the segments themselves as the regions: a segment spans a small range of normals, so an
-albedo constant over each hides a smooth factor g(n) almost as well as a per-pixel one; and a few
-large segments (a coarser segmentation, or merging by the boundaries' contrast) make one region
-of a body whose true albedo varies (cat: 15° light errors against 5°).
+The segments themselves are not the regions: a segment spans a small range of normals, so an
+albedo constant over each hides the smooth factor g(n) almost as well as a per-pixel one.
+Reasons and measurements: docs/design/photos.md ("Regions").
 """
 
 from __future__ import annotations
@@ -24,29 +21,29 @@ from __future__ import annotations
 import numpy as np
 
 from invlight.errors import InvlightError
+from invlight.photos._settings import SEGMENTATIONS, AlbedoSettings
 
-#: The labellings of :func:`albedo_regions`.
-SEGMENTATIONS = ("kmeans", "segments")
-#: Felzenszwalb's scale (log-albedo units × pixels: larger, larger segments), Gaussian pre-smoothing
-#: σ (pixels) and smallest segment (pixels) of ``"segments"``.
-SEGMENT_SCALE = 30.0
-SEGMENT_SIGMA = 0.8
-SEGMENT_MIN_SIZE = 20
+#: The tunables (``region_floor``, ``kmeans_seed``, ``segment_*``) are fields of AlbedoSettings.
+DEFAULTS = AlbedoSettings()
 
 
-def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
+def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None, settings: AlbedoSettings = DEFAULTS):
     """(M,) region labels 0..count−1 of the used pixels.
 
     Parameters
     ----------
     albedo : (M, C) float
-        The per-pixel albedo of the used pixels (positive; clipped at 1e-3 before the logarithm).
+        The per-pixel albedo of the used pixels (positive; clipped at ``settings.region_floor``
+        before the logarithm).
     count : int
         K, the number of regions.
     segmentation : {"kmeans", "segments"}
         See the module docstring.
     used : (H, W) bool, index : (M,) int
         The used pixels' mask and their row-major positions (``"segments"`` only: the image grid).
+    settings : AlbedoSettings
+        Its ``region_floor``, ``kmeans_seed`` and (``"segments"``) ``segment_scale``,
+        ``segment_sigma``, ``segment_min_size``.
 
     Returns
     -------
@@ -56,9 +53,9 @@ def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
 
     if segmentation not in SEGMENTATIONS:
         raise InvlightError(f"segmentation must be one of {', '.join(SEGMENTATIONS)}; got {segmentation!r}")
-    logs = np.log(np.clip(albedo, 1e-3, None))
+    logs = np.log(np.clip(albedo, settings.region_floor, None))
     if segmentation == "kmeans":
-        _, labels = kmeans2(logs, count, seed=0, minit="++")
+        _, labels = kmeans2(logs, count, seed=settings.kmeans_seed, minit="++")
         return labels
     from skimage.segmentation import felzenszwalb  # graph segmentation: scikit-image's
 
@@ -67,14 +64,15 @@ def albedo_regions(albedo, count, segmentation="kmeans", used=None, index=None):
     image[index] = logs
     # The background is log 1 = 0, the mean: one flat segment with no internal variation, which
     # the criterion keeps apart from the object (its threshold scale/size is tiny).
-    segments = felzenszwalb(image.reshape(height, width, -1), scale=SEGMENT_SCALE, sigma=SEGMENT_SIGMA,
-                            min_size=SEGMENT_MIN_SIZE, channel_axis=-1).reshape(-1)[index]
+    segments = felzenszwalb(image.reshape(height, width, -1), scale=settings.segment_scale,
+                            sigma=settings.segment_sigma, min_size=settings.segment_min_size,
+                            channel_axis=-1).reshape(-1)[index]
     _, segments = np.unique(segments, return_inverse=True)
     sizes = np.bincount(segments)
     means = np.stack([np.bincount(segments, weights=logs[:, c]) / sizes for c in range(logs.shape[1])], -1)
     if len(means) <= count:
         return segments
-    _, labels = kmeans2(means[segments], count, seed=0, minit="++")
+    _, labels = kmeans2(means[segments], count, seed=settings.kmeans_seed, minit="++")
     return labels
 
 

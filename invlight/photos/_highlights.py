@@ -1,83 +1,20 @@
-"""Specular highlights as a second, albedo-free cue to the light directions of
-``albedo="estimate"`` with ``model="directional"`` (one light per image).
+"""The specular-highlight cue of :func:`invlight.photos.estimate_albedo` (one directional light
+per photo, a known view): an albedo-free correction of the Lambertian light directions.
 
-Why. The Lambertian data of several photos of one view leave a near-degenerate family: the
-albedo times a smooth function g(n) of the normal, with every image's light moved to make up
-for it, fits almost as well (``ALBEDO.md``). Measured on DiLiGenT (every 2nd photo, the numpy
-re-implementation of the alternation), the lights the alternation finds are off by a *common
-linear map* of the light vectors: the best single 3 × 3 map A taking every found ω_i to its
-calibrated direction leaves cat 0.84°, reading 1.49°, bear 0.57° (against 6.45°, 9.99°, 5.14°
-before; a common rotation alone leaves 3.85° and 9.84°). So the Lambertian estimate is right up
-to 8 numbers, and a cue that does not depend on the paint can fix those 8 from many photos.
+Why: the Lambertian lights of several photos of one view are off by a common linear map of the
+light vectors (the albedo's smooth factor g(n) moves every light alike), and a dielectric's
+highlight is the light's colour and peaks where the normal is the half-vector, whatever the
+paint. :func:`highlight_directions` finds each photo's highlight direction (a filtered residual, a
+gate around the Lambertian light, a mode in mirror-direction space), :func:`common_map` fits one
+3 × 3 map of the light vectors to them (a rotation first, then the linear map, Cauchy loss),
+:func:`map_uncertainty` says whether the map moves the lights by more than its own noise, and
+:func:`lights_misfit` judges candidate lights by the highlights (the choice of the number of
+regions).
 
-The cue. A dielectric's highlight is the colour of the light, whatever the paint, and it peaks
-where the normal is the half-vector of the light and the view: with the orthographic view v
-(``albedo_options["view"]``, e.g. (0, 0, 1) for camera-frame normals with +z towards the camera;
-without it the cue is not run) the light is the mirror direction
-r(p) = 2 (n·v) n − v of the peak pixel's normal. Per photo (:func:`highlight_directions`):
-
-1. the specular part: the residual of the Lambertian estimate, min over channels of
-   (v − â m) / I_c (a white highlight adds the same amount per unit intensity to every channel;
-   a paint the model mis-fits rarely does), minus its median over a
-   :data:`FILTER_SIZE`-pixel window: highlights are small and sharp, while interreflections
-   and the shading the model misses are broad (the plain residual put the cat's highlight
-   directions 12.7° off, mostly at its feet's interreflection; a window of 7–11 pixels 3.9°
-   median, of 15–21 pixels 4.9–6.0°);
-2. only pixels at least 3 pixels inside the used region (registration errors at the
-   silhouette), whose mirror direction is in front (r_z > 0) and within :data:`GATE`° of the
-   Lambertian light (the Lambertian estimate is off by less than 12° on DiLiGenT); saturated
-   pixels there are highlight pixels (their value is unknown, their position is not);
-3. the photo is rejected (no highlight) unless its peak exceeds :data:`DETECTION` × the robust
-   noise of the filtered residual (1.4826 × its median absolute value) and
-   :data:`RELATIVE` × the mean diffuse shading per unit intensity;
-4. the peak: pixels above half the peak, their largest 8-connected component (by summed
-   score), then a weighted mean of the mirror directions of all candidates within
-   :data:`RADIUS`° of it, iterated (a mode in mirror-direction space, not the mean of
-   everything bright: the reading figure's interreflections are a second bright area).
-
-The combination (:func:`common_map`). A = argmin Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over
-the photos with a highlight, ρ Cauchy with scale :data:`CAUCHY_DEGREES`° (scipy's
-``least_squares``), in two stages: a common rotation first (3 numbers), the photos whose
-highlight is more than :data:`INLIER` × its median misfit away (an interreflection, a bright
-paint edge) left out, then the 3 × 3 map from that rotation (a direct 9-number fit broke on the
-cat's every 4th photo, 24 photos: 5.90° → 10.8°). It needs at least :data:`MIN_PHOTOS` photos
-with a highlight (A has 8 free numbers, each photo gives 2). Then once more
-(:data:`REFINEMENTS`): the albedo re-estimated with the corrected lights, the highlights found
-again within :data:`REFINE_GATE`° of the corrected lights, A refitted. The corrected light i is
-A ω_i / |A ω_i|; intensities and ambient are then re-solved given the directions (linear least
-squares) and the albedo given the final lights. The lights are not put through the library's
-light step again: with the albedo of the corrected lights it drifts part of the way back (cat:
-3.21° → 3.68°); their standard errors stay those of the Lambertian light step.
-
-Significance (:func:`map_uncertainty`). The map is applied only when it moves the lights by more
-than :data:`SIGNIFICANCE` × its own uncertainty from the highlights' scatter (the linearised
-least-squares standard error of the moved lights, σ from the median misfit); otherwise the
-Lambertian lights are kept (``Highlights.used`` False, the reason in ``message``;
-``Highlights.shift`` and ``uncertainty`` either way). On synthetic highlights scattered 3–4°
-around right lights (20 photos) the ratio is 1.3–1.4 on average (at most 2.0 in 10 draws);
-lights 5–6° off by a common map give 2.8–3.6 at least. On DiLiGenT (every 4th photo, the numpy
-re-implementation) every map was significant: bear 2.9–3.0, cat 5.5 (8 regions), reading 5.2,
-ball 7.8–9.0. So the rule keeps noise out but does not catch a biased cue: the bear's broad
-highlights are 2.5° median off its calibrated lights, and the map fitted to them moves its
-one-region lights from 1.37° to 2.36°; that case is handled by the choice of the number of
-regions (:mod:`invlight.fit._albedo`, "Choosing the regions"). A bootstrap over the photos was
-tried first and rejected (:func:`map_uncertainty`).
-
-Measured (DiLiGenT, every 2nd photo, the cue on the lights and albedo of the numpy
-re-implementation of the alternation; mean / median / max direction error against the
-calibrated lights): per-photo highlight directions cat 3.74° / 3.68° / 8.6°, reading 2.53° /
-2.42° / 7.0°, bear 4.27° / 4.01° / 14.4°, ball 0.62° / 0.57° / 1.32° (every photo showed one);
-with the common map cat 6.45° → 2.86° / 2.71° / 6.81°, reading 9.99° → 1.73° / 1.20° / 5.68°,
-bear 5.14° → 2.09° / 1.98° / 4.20°, ball 0.80° → 0.61° / 0.59° / 1.11°; cat every 4th photo
-5.90° → 3.71° (max 6.87°). The library (``fit_lighting``, every 4th photo): cat 3.31° (max
-6.34°), reading 1.98° (max 3.43°), ball 0.49°, bear 2.57°; every photo (the CLI, regions
-chosen): cat 2.66° (max 6.37°), reading 1.86° (max 6.62°), ball 0.63°, bear 1.77° (one region,
-not mapped) (``ALBEDO.md``, ``benchmarks/bench_real.py`` section 3).
-
-Assumes: dielectric surfaces (a white highlight), the light's colour the same in the highlight
-as in the diffuse part, an orthographic view along the given v, one light per
-image. Pure numpy and SciPy (``ndimage`` for the window median and the components,
-``optimize.least_squares`` for the robust map): no gradients, as the alternation.
+Assumes dielectric surfaces (a white highlight), the light's colour the same in the highlight as
+in the diffuse part, an orthographic view along the given v, one light per image. Pure numpy and
+SciPy (``ndimage``, ``optimize.least_squares``): no gradients, as the alternation. The steps, the
+reason for each and the measurements: docs/design/photos.md ("The specular-highlight cue").
 """
 
 from __future__ import annotations
@@ -87,38 +24,12 @@ import dataclasses
 import jax
 import numpy as np
 
-from invlight.fit._directional import sh_projection
 from invlight.lights import Directional, ambient_columns, attached_cosines, numpy64
+from invlight.photos._settings import HighlightSettings
 
-#: Values of ``albedo_options["highlights"]``.
-HIGHLIGHTS = ("auto", "off")
-#: Side in pixels of the window whose median is taken off the residual (module docstring, 1).
-FILTER_SIZE = 11
-#: Largest angle (degrees) between a highlight's mirror direction and the Lambertian light.
-GATE = 25.0
-#: The same within the refinement pass, around the corrected light.
-REFINE_GATE = 12.0
-#: A highlight's peak must exceed this many times the filtered residual's robust noise.
-DETECTION = 8.0
-#: ... and this fraction of the photo's mean diffuse shading per unit intensity.
-RELATIVE = 0.1
-#: Radius (degrees) of the mode's window in mirror-direction space.
-RADIUS = 5.0
-#: Scale (degrees) of the Cauchy loss of the common map.
-CAUCHY_DEGREES = 2.0
-#: Photos whose highlight is more than INLIER × the common rotation's median misfit away ...
-INLIER = 3.0
-#: ... and more than this many degrees do not enter the linear map.
-INLIER_FLOOR = 3.0
-#: Fewest photos with a highlight for the common map to be fitted.
-MIN_PHOTOS = 8
-#: Passes of re-detection around the corrected lights.
-REFINEMENTS = 1
-#: Pixels this close to the used region's border are not highlight candidates.
-BORDER = 3
-#: The common map is applied only when it moves the lights by more than this many times its
-#: own uncertainty (module docstring, "Significance").
-SIGNIFICANCE = 2.0
+# Every tunable of the cue is a field of HighlightSettings (invlight.photos._settings), passed
+# down from AlbedoSettings.highlight; the default of each function's ``settings`` is its defaults.
+DEFAULTS = HighlightSettings()
 
 VIEW = np.array([0.0, 0.0, 1.0])
 
@@ -146,8 +57,9 @@ class Highlights:
     shift : float
         Mean angle (degrees) by which the fitted map moves the lights (NaN when none was fitted).
     uncertainty : float
-        Its bootstrap uncertainty (degrees, :func:`map_uncertainty`); the map is applied only when
-        ``shift`` exceeds :data:`SIGNIFICANCE` × ``uncertainty``.
+        Its uncertainty (degrees, the linearised standard error of :func:`map_uncertainty`); the map
+        is applied only when
+        ``shift`` exceeds :attr:`HighlightSettings.significance` × ``uncertainty``.
     """
 
     used: bool
@@ -165,7 +77,7 @@ class Highlights:
 
 
 #: ``Highlights.message`` when the cue would apply but no view direction was given.
-NO_VIEW = "no view direction given (albedo_options view, --albedo-view x,y,z)"
+NO_VIEW = "no view direction given (AlbedoSettings view, --albedo-view x,y,z)"
 
 
 def cue_status(model: str, light_count: int, highlights: str, view, count: int):
@@ -204,8 +116,8 @@ def mirror_directions(normals, view=VIEW):
 
 
 def highlight_directions(values, weights, saturated, shading, albedo, intensities, directions, normals, grid,
-                         gate=GATE, view=VIEW):
-    """Each photo's highlight direction (module docstring, 1–4).
+                         gate=None, view=VIEW, settings: HighlightSettings = DEFAULTS):
+    """Each photo's highlight direction (docs/design/photos.md, steps 1–4).
 
     Parameters
     ----------
@@ -226,10 +138,13 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         Unit normals of the used pixels.
     grid : ((H, W) bool, (M,) int)
         The used region and the used pixels' flat indices in it (row-major).
-    gate : float
-        Largest angle (degrees) between a candidate's mirror direction and ``directions[i]``.
+    gate : float, optional
+        Largest angle (degrees) between a candidate's mirror direction and ``directions[i]``;
+        None: ``settings.gate``.
     view : (3,) float
         Unit direction from the surface to the orthographic camera, in the normals' frame.
+    settings : HighlightSettings
+        The cue's tunables (filter size, border, detection thresholds, mode window).
 
     Returns
     -------
@@ -238,7 +153,10 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
     """
     from scipy import ndimage  # SciPy loads in ~1 s: only when the cue runs
     used, index = grid
-    interior = ndimage.binary_erosion(used, iterations=BORDER).ravel()[index]
+    gate = settings.gate if gate is None else gate
+    # binary_erosion repeats until nothing changes for iterations < 1: border 0 is no erosion.
+    eroded = ndimage.binary_erosion(used, iterations=settings.border) if settings.border > 0 else used
+    interior = eroded.ravel()[index]
     mirror = mirror_directions(normals, view)
     count = values.shape[0]
     found = np.zeros(count, bool)
@@ -256,7 +174,7 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         image = np.zeros(used.shape)
         image.ravel()[index] = np.where(weights[i], residuals[i], 0.0)
         # Hand-written: a window median and components are SciPy's; the rest is this cue's logic.
-        score = residuals[i] - ndimage.median_filter(image, size=FILTER_SIZE).ravel()[index]
+        score = residuals[i] - ndimage.median_filter(image, size=settings.filter_size).ravel()[index]
         seen = interior & weights[i]
         if not np.any(seen):
             continue
@@ -266,10 +184,10 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         if not np.any(np.isfinite(score)):
             continue
         peak = float(np.max(score))
-        if peak <= max(DETECTION * noise, RELATIVE * float(np.mean(diffuse[i][seen]))):
+        if peak <= max(settings.detection * noise, settings.relative * float(np.mean(diffuse[i][seen]))):
             continue  # no clear highlight: rejected
         score = np.where(eligible & saturated[i], peak, score)
-        candidates = score > 0.5 * peak
+        candidates = score > settings.candidate_fraction * peak
         labels = np.zeros(used.shape, int)
         labels.ravel()[index] = np.where(candidates, 1, 0)
         labels, components = ndimage.label(labels, structure=np.ones((3, 3)))
@@ -278,8 +196,8 @@ def highlight_directions(values, weights, saturated, shading, albedo, intensitie
         totals = ndimage.sum_labels(strength, labels, index=np.arange(1, components + 1))
         chosen = labels == 1 + int(np.argmax(totals))
         direction = unit(strength[chosen] @ mirror[chosen])
-        for _ in range(3):
-            near = candidates & (mirror @ direction > np.cos(np.radians(RADIUS)))
+        for _ in range(settings.mode_iterations):
+            near = candidates & (mirror @ direction > np.cos(np.radians(settings.radius)))
             if np.sum(strength[near]) <= 0:
                 break  # a curved component whose mean direction no candidate is near: kept
             direction = unit(strength[near] @ mirror[near])
@@ -298,12 +216,13 @@ def angles(a, b):
     return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
 
 
-def common_map(directions, highlights, found):
+def common_map(directions, highlights, found, settings: HighlightSettings = DEFAULTS):
     """(3, 3) A minimising Σ_i ρ(|A ω_i / |A ω_i| − h_i| in degrees) over the found photos, ρ
-    Cauchy (scale :data:`CAUCHY_DEGREES`), in two stages (module docstring): a common rotation
-    first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the photos
-    more than :data:`INLIER` × the rotation's median misfit (at least :data:`INLIER_FLOOR`°)
-    away left out, then the linear map started from that rotation."""
+    Cauchy (scale ``settings.cauchy_degrees``), in two stages (docs/design/photos.md): a common
+    rotation first (3 numbers: robust to a few wrong highlights even with 20-odd photos), the
+    photos more than ``settings.inlier`` × the rotation's median misfit (at least
+    ``settings.inlier_floor``°) away left out, then the linear map started from that rotation
+    (only with at least ``settings.min_photos`` inliers: the rotation otherwise)."""
     from scipy.optimize import least_squares  # SciPy loads in ~1 s: only when the cue runs
     chosen, target = directions[found], highlights[found]
 
@@ -320,44 +239,45 @@ def common_map(directions, highlights, found):
 
     scale = 180.0 / np.pi
     turn = rotation(least_squares(lambda p: misfit(rotation(p)).ravel() * scale, np.zeros(3), loss="cauchy",
-                                  f_scale=CAUCHY_DEGREES).x)
+                                  f_scale=settings.cauchy_degrees).x)
     errors = np.linalg.norm(misfit(turn), axis=-1) * scale
-    inliers = errors <= max(INLIER * float(np.median(errors)), INLIER_FLOOR)
-    if inliers.sum() < MIN_PHOTOS:
+    inliers = errors <= max(settings.inlier * float(np.median(errors)), settings.inlier_floor)
+    if inliers.sum() < settings.min_photos:
         return turn
     chosen, target = chosen[inliers], target[inliers]
     solution = least_squares(lambda p: misfit(turn + p.reshape(3, 3)).ravel() * scale, np.zeros(9), loss="cauchy",
-                             f_scale=CAUCHY_DEGREES).x
+                             f_scale=settings.cauchy_degrees).x
     return turn + solution.reshape(3, 3)
 
 
-def highlight_misfit(directions, highlights, found):
+def highlight_misfit(directions, highlights, found, settings: HighlightSettings = DEFAULTS):
     """Median angle (degrees) between the photos' highlight directions and their lights (N, 3),
-    over the ``found`` photos; NaN when fewer than :data:`MIN_PHOTOS` have a highlight. The
+    over the ``found`` photos; NaN when fewer than ``settings.min_photos`` have a highlight. The
     highlights do not depend on the albedo, so this judges lights the Lambertian data cannot."""
-    if int(np.sum(found)) < MIN_PHOTOS:
+    if int(np.sum(found)) < settings.min_photos:
         return float("nan")
     return float(np.median(angles(highlights[found], directions[found])))
 
 
-def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW):
-    """:func:`highlight_misfit` of a per-image one-light :class:`LightsResult`: the highlights
+def lights_misfit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW,
+                  settings: HighlightSettings = DEFAULTS):
+    """:func:`highlight_misfit` of a per-image one-light :class:`~invlight.fit.FitResult` of the directional model: the highlights
     found around its lights (:func:`highlight_directions`, the albedo ``estimate_albedo`` gives
     them) against those lights, uncorrected. Arguments as :func:`corrected_fit`. Returns
     (found (N,) bool, highlights (N, 3), misfit in degrees)."""
-    directions = np.asarray(lighting.directions, np.float64)[:, 0]
-    intensities = np.asarray(lighting.intensities, np.float64)[:, 0]
-    shading = lambert_shading(directions, intensities, np.asarray(lighting.ambient, np.float64), normals,
-                              lighting.ambient_model)
+    directions = np.asarray(lighting.params["directions"], np.float64)[:, 0]
+    intensities = np.asarray(lighting.params["intensities"], np.float64)[:, 0]
+    shading = lambert_shading(directions, intensities, np.asarray(lighting.params["ambient"], np.float64), normals,
+                              lighting.model.ambient)
     found, highlights = highlight_directions(values, weights, saturated, shading, estimate_albedo(shading),
-                                             intensities, directions, normals, grid, view=view)
-    return found, highlights, highlight_misfit(directions, highlights, found)
+                                             intensities, directions, normals, grid, view=view, settings=settings)
+    return found, highlights, highlight_misfit(directions, highlights, found, settings)
 
 
-def map_uncertainty(directions, highlights, found, transform):
+def map_uncertainty(directions, highlights, found, transform, settings: HighlightSettings = DEFAULTS):
     """(shift, uncertainty) in degrees: the mean over the photos of the angle by which
     ``transform`` moves each light (N, 3), and the mean over the photos of the standard error of
-    the moved light from the highlights' scatter (module docstring, "Significance").
+    the moved light from the highlights' scatter (docs/design/photos.md, "Significance").
 
     The standard error is the linearised least-squares one of the map's 9 numbers: photo i's
     moved light u_i = A ω_i / |A ω_i| has the Jacobian J_i = (I − u_i u_iᵀ) / |A ω_i| ⊗ ω_iᵀ
@@ -365,10 +285,9 @@ def map_uncertainty(directions, highlights, found, transform):
     pseudo-inverse: A's overall scale moves no direction), and photo i's standard error is
     σ (trace J_i (Σ J_jᵀ J_j)⁺ J_iᵀ)^½; σ, the highlights' scatter per axis, is robust: the median
     misfit of the found photos over 1.1774 (the median of a 2-D Gaussian's radius, in σ). The
-    inliers are those of :func:`common_map` (within :data:`INLIER` × the median misfit, at least
-    :data:`INLIER_FLOOR`°). A bootstrap over the photos was tried first and rejected: with 10
-    photos its resamples hold 6–7 distinct ones, too few for 8 numbers (6.3° uncertainty for
-    highlights 1° off)."""
+    inliers are those of :func:`common_map` (within ``settings.inlier`` × the median misfit, at
+    least ``settings.inlier_floor``°). Not a bootstrap over the photos: with few photos its resamples hold
+    too few distinct ones for the map's 8 numbers (measured: docs/design/photos.md)."""
     vectors = directions @ transform.T
     length = np.linalg.norm(vectors, axis=-1)
     moved = vectors / length[:, None]
@@ -380,7 +299,7 @@ def map_uncertainty(directions, highlights, found, transform):
     sigma = median / 1.1774
     projector = (np.eye(3)[None] - moved[:, :, None] * moved[:, None, :]) / length[:, None, None]  # (N, 3, 3)
     jacobian = np.einsum("nab,nc->nabc", projector, directions).reshape(-1, 3, 9) * (180.0 / np.pi)
-    inliers = errors <= max(INLIER * median, INLIER_FLOOR)
+    inliers = errors <= max(settings.inlier * median, settings.inlier_floor)
     chosen = jacobian[found][inliers]
     information = np.einsum("nai,naj->ij", chosen, chosen)
     covariance = np.linalg.pinv(information, rcond=1e-10, hermitian=True)
@@ -423,47 +342,49 @@ def resolve_intensities(values, weights, albedo, directions, normals, ambient, a
 
 
 def apply_highlights(values, weights, saturated, normals, grid, directions, intensities, ambient, ambient_model,
-                     estimate_albedo, view=VIEW):
-    """The whole cue (module docstring): find the highlights, fit the common map, refine, and
+                     estimate_albedo, view=VIEW, settings: HighlightSettings = DEFAULTS):
+    """The whole cue (docs/design/photos.md): find the highlights, fit the common map, refine, and
     return (Highlights, directions (N, 3), intensities (N, C), ambient (N, A, C), albedo (M, C)).
 
     ``estimate_albedo(shading)`` is the albedo given the lights' (N, M, C) shading (the
     alternation's closed form, without the smooth-factor gauge: the map now fixes the lights).
-    When fewer than :data:`MIN_PHOTOS` photos have a highlight the inputs are returned and
-    ``Highlights.used`` is False, with the reason.
+    When fewer than ``settings.min_photos`` photos have a highlight the inputs are returned and
+    ``Highlights.used`` is False, with the reason. ``settings``: the cue's tunables
+    (:class:`~invlight.photos.HighlightSettings`).
     """
+    min_photos, significance = settings.min_photos, settings.significance
     count = directions.shape[0]
     identity = np.eye(3)
     shading = lambert_shading(directions, intensities, ambient, normals, ambient_model)
     albedo = estimate_albedo(shading)
     found, highlights = highlight_directions(values, weights, saturated, shading, albedo, intensities, directions,
-                                             normals, grid, view=view)
-    if found.sum() < MIN_PHOTOS:
+                                             normals, grid, view=view, settings=settings)
+    if found.sum() < min_photos:
         return (Highlights(False, found, highlights, identity, float("nan"),
-                           f"{int(found.sum())} of {count} photos show a clear highlight; {MIN_PHOTOS} are needed"),
+                           f"{int(found.sum())} of {count} photos show a clear highlight; {min_photos} are needed"),
                 directions, intensities, ambient, albedo)
-    transform = common_map(directions, highlights, found)
+    transform = common_map(directions, highlights, found, settings)
     if not np.all(np.isfinite(transform)):
         return (Highlights(False, found, highlights, identity, float("nan"), "the common map is not finite"),
                 directions, intensities, ambient, albedo)
-    for _ in range(REFINEMENTS):
+    for _ in range(settings.refinements):
         moved, scaled = corrected_lights(transform, directions, intensities)
         shading = lambert_shading(moved, scaled, ambient, normals, ambient_model)
         albedo_moved = estimate_albedo(shading)
         again, refined = highlight_directions(values, weights, saturated, shading, albedo_moved, scaled, moved,
-                                              normals, grid, gate=REFINE_GATE, view=view)
-        if again.sum() < MIN_PHOTOS:
+                                              normals, grid, gate=settings.refine_gate, view=view, settings=settings)
+        if again.sum() < min_photos:
             break
-        refitted = common_map(directions, refined, again)
+        refitted = common_map(directions, refined, again, settings)
         if not np.all(np.isfinite(refitted)):
             break
         found, highlights, transform = again, refined, refitted
-    shift, uncertainty = map_uncertainty(directions, highlights, found, transform)
-    if not shift > SIGNIFICANCE * uncertainty:
+    shift, uncertainty = map_uncertainty(directions, highlights, found, transform, settings)
+    if not shift > significance * uncertainty:
         # The Lambertian lights already agree with the highlights within the map's own noise
-        # (DiLiGenT's bear with one region): kept, not moved by that noise.
-        return (Highlights(False, found, highlights, transform, highlight_misfit(directions, highlights, found),
-                           f"the common map moves the lights by {shift:.2f} degrees, not more than {SIGNIFICANCE:g} x "
+        # (as on a one-paint object fitted with one region): kept, not moved by that noise.
+        return (Highlights(False, found, highlights, transform, highlight_misfit(directions, highlights, found, settings),
+                           f"the common map moves the lights by {shift:.2f} degrees, not more than {significance:g} x "
                            f"its uncertainty {uncertainty:.2f} degrees: the Lambertian lights are kept",
                            shift, uncertainty),
                 directions, intensities, ambient, albedo)
@@ -475,21 +396,24 @@ def apply_highlights(values, weights, saturated, normals, grid, directions, inte
     return Highlights(True, found, highlights, transform, spread, "", shift, uncertainty), moved, scaled, ambient, albedo
 
 
-def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW):
-    """:func:`apply_highlights` on a per-image one-light :class:`LightsResult`: (the result with
+def corrected_fit(lighting, values, weights, saturated, normals, grid, estimate_albedo, view=VIEW,
+                  settings: HighlightSettings = DEFAULTS):
+    """:func:`apply_highlights` on a per-image one-light :class:`~invlight.fit.FitResult` of the directional model: (the result with
     the corrected directions, intensities, ambient and SH projection, or unchanged; the albedo
     (M, C) given its lights, or None when unchanged; :class:`Highlights`). The standard errors
-    stay those of the Lambertian light step (module docstring)."""
-    dtype = np.asarray(lighting.directions).dtype
+    stay those of the Lambertian light step (docs/design/photos.md, "The common map")."""
+    dtype = np.asarray(lighting.params["directions"]).dtype
     cue, directions, intensities, ambient, albedo = apply_highlights(
-        values, weights, saturated, normals, grid, np.asarray(lighting.directions, np.float64)[:, 0],
-        np.asarray(lighting.intensities, np.float64)[:, 0], np.asarray(lighting.ambient, np.float64),
-        lighting.ambient_model, estimate_albedo, view)
+        values, weights, saturated, normals, grid, np.asarray(lighting.params["directions"], np.float64)[:, 0],
+        np.asarray(lighting.params["intensities"], np.float64)[:, 0], np.asarray(lighting.params["ambient"], np.float64),
+        lighting.model.ambient, estimate_albedo, view, settings)
     if not cue.used:
         return lighting, None, cue
     directions, intensities = directions[:, None].astype(dtype), intensities[:, None].astype(dtype)
     ambient = ambient.astype(dtype)
-    coeffs = jax.vmap(sh_projection)(directions, intensities, ambient)
-    lighting = dataclasses.replace(lighting, directions=directions, intensities=intensities, ambient=ambient,
-                                   coeffs=np.asarray(coeffs, dtype))
+    model = Directional(1, lighting.model.ambient)
+    coeffs = jax.vmap(lambda d, i, a: model.sh_coefficients({"directions": d, "intensities": i, "ambient": a}))(
+        directions, intensities, ambient)
+    parameters = {"directions": directions, "intensities": intensities, "ambient": ambient}
+    lighting = dataclasses.replace(lighting, model_parameters=parameters, coeffs=np.asarray(coeffs, dtype))
     return lighting, albedo, cue
