@@ -80,19 +80,19 @@ def main(size: int = 128) -> None:
     shadowed = fit_lighting(images, normals, model=Directional(), visibility=visibility)
     print(f"first calls (compilation included): {time.perf_counter() - start:.1f} s")
     for name, result in (("plain", plain), ("shadow-aware", shadowed)):
-        print(f"  {name}: direction {angle_degrees(np.asarray(result.directions[0]), SUN):.3f} deg off, intensity "
-              f"{100 * np.max(np.abs(np.asarray(result.intensities[0]) / INTENSITY - 1)):.2f}% off")
+        print(f"  {name}: direction {angle_degrees(np.asarray(result.params['directions'][0]), SUN):.3f} deg off, intensity "
+              f"{100 * np.max(np.abs(np.asarray(result.params['intensities'][0]) / INTENSITY - 1)):.2f}% off")
     print(f"  shadow-aware: {int(shadowed.shadow_iterations)} re-solves, "
           f"{'converged' if int(shadowed.shadow_changes) == 0 else 'not converged'}")
 
-    plain_time = best_time(lambda: fit_lighting(images, normals, model=Directional()).directions, repeat=3,
+    plain_time = best_time(lambda: fit_lighting(images, normals, model=Directional()).params["directions"], repeat=3,
                            warmup=0)
     shadow_time = best_time(lambda: fit_lighting(images, normals, model=Directional(),
-                                                 visibility=visibility).directions, repeat=3, warmup=0)
+                                                 visibility=visibility).params["directions"], repeat=3, warmup=0)
     print(f"shadow-aware fit {1e3 * shadow_time:.0f} ms vs plain directional fit {1e3 * plain_time:.0f} ms: "
           f"{shadow_time / plain_time:.1f}x")
 
-    directions = np.broadcast_to(np.asarray(shadowed.directions, np.float64), (len(EYES), 1, 3))
+    directions = np.broadcast_to(np.asarray(shadowed.params["directions"], np.float64), (len(EYES), 1, 3))
     radius = np.full(len(EYES), Solver().shadow_band[0])  # the band's smallest radius
     shape = images.shape[:3] + (1,)
     cast_time = best_time(lambda: visibility_and_band(visibility, directions, radius, shape), repeat=3, warmup=1)

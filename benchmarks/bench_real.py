@@ -166,8 +166,8 @@ def calibration(name: str, every: int, robust: str, ambient: str = "constant", e
                           albedo=Albedo(known=False), loss=loss_named(robust),
                           select=Selection(erode=erode, shadow_ratio=shadow_ratio))
     seconds = time.perf_counter() - start
-    errors = angles_degrees(np.asarray(result.directions[:, 0], np.float64), directions)
-    intensity = scale_invariant_intensity_error(np.asarray(result.intensities[:, 0], np.float64), intensities)
+    errors = angles_degrees(np.asarray(result.params["directions"][:, 0], np.float64), directions)
+    intensity = scale_invariant_intensity_error(np.asarray(result.params["intensities"][:, 0], np.float64), intensities)
     fallbacks = np.bincount(np.asarray(result.fallback), minlength=3)
     return {
         "object": name, "robust": robust, "ambient": ambient, "erode": erode, "shadow_ratio": shadow_ratio,

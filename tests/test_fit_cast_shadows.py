@@ -97,7 +97,7 @@ def test_the_sun_is_recovered_through_its_cast_shadow(capture, tmp_path):
 
     result = fit_lighting(images, normals, model=Directional(), visibility=captured.visibility)
     plain = fit_lighting(images, normals, model=Directional(), visibility=lambda d: np.ones(normals.shape[:3] + (1,)))
-    errors = {name: (angle_degrees(r.directions[0], SUN), np.max(np.abs(np.asarray(r.intensities[0]) / INTENSITY - 1)))
+    errors = {name: (angle_degrees(r.params["directions"][0], SUN), np.max(np.abs(np.asarray(r.params["intensities"][0]) / INTENSITY - 1)))
               for name, r in (("shadow-aware", result), ("plain", plain))}
     print("sun: (direction error in degrees, largest relative intensity error)", errors,
           "re-solves", int(result.shadow_iterations))

@@ -20,7 +20,7 @@ import pytest
 
 from invlight.envmap import pixel_directions, solid_angles
 from invlight.errors import InvlightError
-from invlight.fit import FALLBACKS, Albedo, Cauchy, LightsResult, Ridge, Solver, fit_lighting
+from invlight.fit import FALLBACKS, Albedo, Cauchy, FitResult, Ridge, Solver, fit_lighting
 from invlight.io import read_coefficients, write_coefficients
 from invlight.lights import Directional
 from invlight.render import render_image
@@ -69,12 +69,12 @@ def test_sun_and_sky_brute_force_gives_the_sun_within_one_degree():
     normals = sphere_normals(40)
     image = np.asarray(render_image(envmap, normals, format="latlong"), np.float32)  # eq 1, brute force
     result = fit_lighting(image, normals, model=Directional(ambient="linear"))
-    assert isinstance(result, LightsResult)
+    assert isinstance(result, FitResult)
     assert bool(result.success), result.message
-    error = angle_degrees(result.directions[0], true_sun)
+    error = angle_degrees(result.params["directions"][0], true_sun)
     assert error < 1.0, error
     # The sun's irradiance (3.0, 2.7, 2.2) within 3% (the sky's l >= 2 part again).
-    np.testing.assert_allclose(result.intensities[0], [3.0, 2.7, 2.2], rtol=0.03)
+    np.testing.assert_allclose(result.params["intensities"][0], [3.0, 2.7, 2.2], rtol=0.03)
 
 
 @pytest.fixture(scope="module")
@@ -95,27 +95,27 @@ def two_lights():
 def test_two_exact_lights_are_recovered(two_lights):
     normals, directions, intensities, ambient, image, result = two_lights
     assert bool(result.success), result.message
-    found = np.asarray(result.directions)
+    found = np.asarray(result.params["directions"])
     pairs = [(0, 0), (1, 1)] if angle_degrees(found[0], directions[0]) < 5 else [(0, 1), (1, 0)]
     for fitted, true in pairs:
         assert angle_degrees(found[fitted], directions[true]) < 0.05
         # Noise 1e-3: within 4 standard errors, and those are small (< 0.3% of the intensity).
-        error = np.abs(np.asarray(result.intensities[fitted]) - intensities[true])
-        standard_error = np.asarray(result.intensity_errors[fitted])
+        error = np.abs(np.asarray(result.params["intensities"][fitted]) - intensities[true])
+        standard_error = np.asarray(result.param_errors["intensities"][fitted])
         assert np.all(error < 4 * standard_error), (error, standard_error)
         assert np.all(standard_error < 3e-3 * intensities[true])
-    np.testing.assert_allclose(np.asarray(result.ambient[0]) * np.sqrt(np.pi) / 2, ambient, rtol=1e-2)
-    assert np.all(np.asarray(result.direction_errors) < 0.05)
+    np.testing.assert_allclose(np.asarray(result.params["ambient"][0]) * np.sqrt(np.pi) / 2, ambient, rtol=1e-2)
+    assert np.all(np.asarray(result.param_errors["directions"]) < 0.05)
     assert int(result.fallback) == 0 and FALLBACKS[0] == "none"
 
 
 @pytest.mark.slow
 def test_sh_projection_and_coefficient_file(two_lights, tmp_path):
     _, _, _, _, _, result = two_lights
-    directions = np.asarray(result.directions, np.float64)
+    directions = np.asarray(result.params["directions"], np.float64)
     # Independent evaluation: a delta light's radiance coefficients are I Y_lm(ω).
-    expected = np.asarray(sh_basis(jnp.asarray(directions), order=2), np.float64).T @ np.asarray(result.intensities)
-    expected[0] += np.asarray(result.ambient[0])
+    expected = np.asarray(sh_basis(jnp.asarray(directions), order=2), np.float64).T @ np.asarray(result.params["intensities"])
+    expected[0] += np.asarray(result.params["ambient"][0])
     np.testing.assert_allclose(result.coeffs, expected, rtol=1e-5, atol=1e-6)
     path = write_coefficients(tmp_path / "lights.json", np.asarray(result.coeffs),
                               metadata={"lights": result.lights(), "fit": result.statistics()})
@@ -149,18 +149,18 @@ def test_per_image_unknown_albedo_robust_and_gradient():
     assert robust.scale_ambiguous and "albedo unknown" in robust[0].verdict()
     for i, light in enumerate(lights):
         assert bool(robust.success[i]), robust[i].message
-        assert angle_degrees(robust.directions[i, 0], light) < 0.3, (robust.fallback, robust.robust_scale)
+        assert angle_degrees(robust.params["directions"][i, 0], light) < 0.3, (robust.fallback, robust.robust_scale)
         # The unknown albedo scale rides on the intensity: albedo × I = albedo here.
-        np.testing.assert_allclose(robust.intensities[i, 0], albedo, rtol=0.01)
-        assert angle_degrees(plain.directions[i, 0], light) > 2 * angle_degrees(robust.directions[i, 0], light)
+        np.testing.assert_allclose(robust.params["intensities"][i, 0], albedo, rtol=0.01)
+        assert angle_degrees(plain.params["directions"][i, 0], light) > 2 * angle_degrees(robust.params["directions"][i, 0], light)
 
     # Gradients: the intensities scale with the images, the directions do not, so at t = 1
     # d/dt Σ I(t v) = Σ I and d/dt ω(t v) = 0 (exact; implicit differentiation through LM).
     def intensities_of(t):
-        return jnp.sum(fit_lighting(t * jnp.asarray(images[0]), normals, model=Directional()).intensities)
+        return jnp.sum(fit_lighting(t * jnp.asarray(images[0]), normals, model=Directional()).params["intensities"])
 
     def direction_of(t):
-        return fit_lighting(t * jnp.asarray(images[0]), normals, model=Directional()).directions[0, 0]
+        return fit_lighting(t * jnp.asarray(images[0]), normals, model=Directional()).params["directions"][0, 0]
 
     value, slope = jax.value_and_grad(intensities_of)(1.0)
     np.testing.assert_allclose(slope, value, rtol=1e-3)
@@ -177,18 +177,18 @@ def test_a_negative_ambient_is_held_at_zero_in_its_channel_only():
     image = point_lights_render(normals, [light], [np.array([1.0, 0.9, 0.8])], np.array([-0.05, 0.1, 0.15]))
     result = fit_lighting(image, normals, model=Directional())
     assert bool(result.success), result.message
-    ambient, errors = np.asarray(result.ambient[0]), np.asarray(result.ambient_errors[0])
+    ambient, errors = np.asarray(result.params["ambient"][0]), np.asarray(result.param_errors["ambient"][0])
     assert ambient[0] == 0.0 and errors[0] == 0.0
     assert np.all(ambient[1:] > 0) and np.all(errors[1:] > 0)
     # At the returned direction the linear parameters are numpy's least squares: channel 0
     # without the ambient column, channels 1 and 2 with it (E = I max(0, n·ω) + √π/2 A00).
     n, v = normals[valid].astype(np.float64), image[valid].astype(np.float64)
-    cosine = np.maximum(n @ np.asarray(result.directions[0], np.float64), 0.0) / np.pi
+    cosine = np.maximum(n @ np.asarray(result.params["directions"][0], np.float64), 0.0) / np.pi
     alone, *_ = np.linalg.lstsq(cosine[:, None], v[:, 0], rcond=None)
-    np.testing.assert_allclose(result.intensities[0, 0], alone[0], rtol=2e-3)
+    np.testing.assert_allclose(result.params["intensities"][0, 0], alone[0], rtol=2e-3)
     with_ambient, *_ = np.linalg.lstsq(np.stack([cosine, np.full_like(cosine, 0.5 / np.sqrt(np.pi))], 1), v[:, 1:],
                                        rcond=None)
-    np.testing.assert_allclose(result.intensities[0, 1:], with_ambient[0], rtol=2e-3)
+    np.testing.assert_allclose(result.params["intensities"][0, 1:], with_ambient[0], rtol=2e-3)
     np.testing.assert_allclose(ambient[1:], with_ambient[1], rtol=2e-2)
 
 
@@ -204,9 +204,9 @@ def test_float32_inputs_with_x64_enabled_are_solved_in_float64():
     with jax.enable_x64(True):
         result = fit_lighting(image, normals, model=Directional(ambient="none"), solver=Solver(starts=1))
     assert bool(result.success), result.message
-    assert result.directions.dtype == np.float64
-    assert angle_degrees(result.directions[0], light) < 1e-3
-    np.testing.assert_allclose(result.intensities[0], [1.0, 0.8, 0.6], rtol=1e-4)
+    assert result.params["directions"].dtype == np.float64
+    assert angle_degrees(result.params["directions"][0], light) < 1e-3
+    np.testing.assert_allclose(result.params["intensities"][0], [1.0, 0.8, 0.6], rtol=1e-4)
 
 
 def test_bad_options_are_clear_errors():

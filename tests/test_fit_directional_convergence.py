@@ -66,7 +66,7 @@ def test_a_fit_out_of_steps_says_success_only_at_its_optimum(max_steps):
     assert np.float32(zero) == 0
     result = fit_lighting(image, normals, model=Directional(ambient="none"),
                           solver=Solver(starts=1, rtol=zero, atol=zero, max_steps=max_steps))
-    error = np.degrees(np.arccos(np.clip(np.asarray(result.directions[0], np.float64) @ light, -1, 1)))
+    error = np.degrees(np.arccos(np.clip(np.asarray(result.params["directions"][0], np.float64) @ light, -1, 1)))
     if max_steps == 1:
         # One step from the l ≤ 1 start: not at the optimum, and the result says why.
         assert not bool(result.success)
@@ -76,7 +76,7 @@ def test_a_fit_out_of_steps_says_success_only_at_its_optimum(max_steps):
         assert bool(result.success), result.message
         assert int(result.iterations) == max_steps  # it did run out of steps
         # The light within 3 standard errors of the truth (the noise's own scatter).
-        assert error < 3 * float(result.direction_errors[0]) + 1e-3, (error, result.direction_errors)
+        assert error < 3 * float(result.param_errors["directions"][0]) + 1e-3, (error, result.param_errors["directions"])
 
 
 @pytest.mark.slow
@@ -105,7 +105,7 @@ def test_per_image_groups_pad_to_one_shape_and_keep_each_photo_its_light():
     albedo = np.ones((1, valid.size, 3), np.float32)
     result = jax.jit(per_image_fits, static_argnames="config")(values, weights, normals.astype(np.float32), albedo,
                                                                config=config)
-    assert result.directions.shape == (3, 1, 3) and result.ambient.shape == (3, 0, 3)
+    assert result.params["directions"].shape == (3, 1, 3) and result.params["ambient"].shape == (3, 0, 3)
     assert np.all(np.asarray(result.success))
-    errors = np.degrees(np.arccos(np.clip(np.sum(np.asarray(result.directions[:, 0]) * lights, -1), -1, 1)))
+    errors = np.degrees(np.arccos(np.clip(np.sum(np.asarray(result.params["directions"][:, 0]) * lights, -1), -1, 1)))
     assert np.all(errors < 0.05), errors  # float32 at rtol 1e-4; the three lights are 25–40° apart

@@ -73,12 +73,12 @@ def test_erode_removes_the_bias_of_wrong_rim_normals():
     plain = fit_lighting(photo, normals, mask=valid, **options)
     eroded = fit_lighting(photo, normals, mask=valid, select=Selection(erode=2), **options)
     assert plain.success and eroded.success
-    plain_error = np.abs(np.asarray(plain.intensities[0]) / intensity - 1)
-    eroded_error = np.abs(np.asarray(eroded.intensities[0]) / intensity - 1)
+    plain_error = np.abs(np.asarray(plain.params["intensities"][0]) / intensity - 1)
+    eroded_error = np.abs(np.asarray(eroded.params["intensities"][0]) / intensity - 1)
     # The rim is 11% of the pixels and each is predicted too bright: the plain fit is ≥ 3% low.
     assert np.all(plain_error > 0.03), plain_error
     assert np.all(eroded_error < 1e-3), eroded_error
-    cosine = float(np.asarray(eroded.directions[0]) @ direction)
+    cosine = float(np.asarray(eroded.params["directions"][0]) @ direction)
     assert np.degrees(np.arccos(min(cosine, 1.0))) < 0.05
     assert eroded.erode == 2 and plain.erode == 0
     assert eroded.statistics()["erode"] == 2

@@ -44,9 +44,9 @@ def test_cast_shadow_pixels_are_left_out_and_the_light_is_exact():
     result = fit_lighting(image, normals, model=Directional(ambient="none"), select=Selection(shadow_ratio=0.5))
     assert bool(result.success), result.message
     assert int(result.pixels_used) == int(valid.sum() - patch.sum())
-    error = np.degrees(np.arccos(np.clip(np.asarray(result.directions[0], np.float64) @ light, -1, 1)))
+    error = np.degrees(np.arccos(np.clip(np.asarray(result.params["directions"][0], np.float64) @ light, -1, 1)))
     assert error < 0.05, error
-    np.testing.assert_allclose(result.intensities[0], intensity, rtol=1e-3)
+    np.testing.assert_allclose(result.params["intensities"][0], intensity, rtol=1e-3)
 
 
 def test_bad_shadow_ratio_is_a_clear_error():

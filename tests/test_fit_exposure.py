@@ -178,8 +178,9 @@ def test_options_the_exposure_does_not_combine_with_are_refused():
         (dict(exposure="per-frame"), "exposure must be one of shared, per-image"),
         (dict(exposure="per-image", per_image=True), "use one or the other"),
         (dict(exposure="per-image", model=Directional()), r"model=Directional\(\.\.\.\) does not take exposure"),
-        (dict(exposure="per-image", priors=NonNegative()), "not supported with nonnegative=True"),
-        (dict(exposure="per-image", solver=Solver(method="levenberg-marquardt")), "not supported with method="),
+        (dict(exposure="per-image", priors=NonNegative()), r"not supported with priors=NonNegative\(\)"),
+        (dict(exposure="per-image", solver=Solver(method="levenberg-marquardt")),
+         r"not supported with Solver\(method='levenberg-marquardt'\)"),
     ]
     for options, message in cases:
         with pytest.raises(InvlightError, match=message):

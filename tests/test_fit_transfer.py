@@ -417,9 +417,9 @@ def test_light_order_errors():
     directional model: one clear error naming the argument."""
     images, normals = noisy_multiview(size=8)
     transfer = np.asarray(unshadowed_transfer(normals, order=3))
-    with pytest.raises(InvlightError, match=r"transfer \(6, 8, 8, 16\) is of order 3 .* light_order=4 needs transfer of order >= 4"):
+    with pytest.raises(InvlightError, match=r"transfer \(6, 8, 8, 16\) is of order 3 .* model=SH\(4\) needs transfer of order >= 4"):
         fit_lighting(images, None, visibility=transfer, model=SH(4))
-    with pytest.raises(InvlightError, match=r"light_order=3 needs transfer vectors"):
+    with pytest.raises(InvlightError, match=r"model=SH\(3\) needs transfer vectors \(visibility=\.\.\."):
         fit_lighting(images, normals, model=SH(3))
     # SH(order) refuses what is not an integer >= 0 when built (tests/test_fit_options.py); an order
     # below 2 is refused by the fit, which always fits the 9 order-2 coefficients.
