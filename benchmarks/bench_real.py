@@ -39,7 +39,7 @@
    --albedo estimate``): direction and intensity errors as in 1. Targets (issue 11): cat < 4.08°,
    reading < 4.50°, none above 10°; ball and bear within 0.5° of their per-photo figures.
    With the specular-highlight cue (``albedo_options={"highlights": "auto"}``, the default;
-   invlight.photos._highlights), last run 2026-12-17 (branch hl, least squares, every 4th photo,
+   invlight.photos.highlights), last run 2026-12-17 (branch hl, least squares, every 4th photo,
    loaded machine), mean / median / max, intensity error: cat 3.31° / 3.35° / 6.34°, 0.069
    (5.98° without the cue; target < 4.08° ✓, none above 10° ✓), reading 1.98° / 2.14° / 3.43°,
    0.099 (round 4's light fit failed, round 3's lights returned; target < 4.50° ✓), ball 0.49° /
@@ -70,7 +70,7 @@
    (0, 0, 1) (highlights out of the map) and its map is reported against albedo.pfm (median
    ratio as the scale; median, 99th percentile, share above 1.2× its mean, pixels without an
    estimate). Last run (2026-12-17, branch alb, the robust median map of
-   invlight.photos._map; maps from every 8th photo, least squares; seed 12, 5 sums), × the
+   invlight.photos.albedo_map; maps from every 8th photo, least squares; seed 12, 5 sums), × the
    floor with the map known, least squares / Huber / Cauchy (albedo unknown, least squares):
    ball 1.94–2.77 / 1.68–2.58 / 1.67–2.57 (2.05–3.68; lights 0.50°, map 1.1% median and 7.6%
    99th percentile off albedo.pfm, none above 1.2× its mean, 1396 rim pixels without an
@@ -259,7 +259,7 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
 
     normals, images, saturated, directions, intensities = load_object(name, every)
     # DiLiGenT's normals are in the camera frame, +z towards the (orthographic) camera: the view
-    # direction the map's highlight rule needs (invlight.photos._map).
+    # direction the map's highlight rule needs (invlight.photos.albedo_map).
     options = {"segmentation": segmentation, "view": (0.0, 0.0, 1.0)}
     if sample_pixels is not None:
         options["sample_pixels"] = sample_pixels

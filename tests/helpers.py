@@ -210,7 +210,7 @@ def shared_data_references(source: str) -> list[tuple[int, str]]:
 def stub_exports(package: str) -> dict:
     """Name → submodule of every ``from .submodule import name`` in ``package``'s
     ``__init__.pyi``, read with ``ast`` as ``lazy_loader.attach_stub`` reads it: the package's
-    export list."""
+    export list. A submodule exported as itself (``from . import fit``) maps to None."""
     stub = Path(importlib.import_module(package).__file__).with_suffix(".pyi")
     names = {}
     for node in ast.parse(stub.read_text(encoding="utf-8")).body:

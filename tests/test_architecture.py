@@ -57,7 +57,6 @@ SIDEWAYS = {
     ("prefiltering", "envmap"): "eq 10 integrates over a map's pixels (directions, solid angles)",
     ("prefiltering", "frames"): "a map is prefiltered into a named frame",
     ("lights", "sh"): "a light model's SH projection uses the basis",
-    ("lights", "irradiance"): "the SH model shades with E(n)",
     ("render", "geometry"): "rendering ray casts the mesh's G-buffer",
     ("transfer", "geometry"): "transfer vectors ray cast the mesh",
     ("capture", "geometry"): "normals of a capture are the mesh ray cast from its cameras",
@@ -72,6 +71,10 @@ SIDEWAYS = {
 #: (The command line imports none inside functions: it reaches the library through invlight's
 #: lazy attributes, ``il.io.read_fit_inputs``, so that its start-up imports no JAX.)
 LOCAL_IMPORTS_ALLOWED = {
+    # The command line reaches the library through the facade's lazy attributes (il.fit, il.io,
+    # ...) so that `invlight --help` imports no JAX; the module invlight.irradiance is the one it
+    # cannot reach so, since the facade's `irradiance` is the function of that name.
+    ("cli", "irradiance"): "the facade's `irradiance` is the function; the module (JAX) loads when a command runs",
 }
 
 #: Private imports into ``invlight.fit`` by tests and benchmarks, (file, module) pairs: issue 27
@@ -82,11 +85,7 @@ PENDING_FIT_SPLIT = {
     ("tests/test_fit_directional_convergence.py", "invlight.fit._linalg"),
     ("tests/test_fit_directional_convergence.py", "invlight.fit._directional"),
     ("tests/test_fit_directional_convergence.py", "invlight.fit._parametric"),
-    ("tests/test_fit_albedo_map.py", "invlight.fit._albedo_map"),
     ("tests/test_fit_summed.py", "invlight.fit._summed"),
-    ("tests/test_fit_highlights.py", "invlight.fit._highlights"),
-    ("tests/test_fit_albedo.py", "invlight.fit._regions"),
-    ("tests/test_fit_cast_shadows.py", "invlight.fit._visibility"),
     ("benchmarks/bench_cast_shadows.py", "invlight.fit._visibility"),
 }
 

@@ -79,7 +79,7 @@ def test_help_lists_every_option(words):
     from typer.testing import CliRunner
 
     from invlight.cli import app
-    from invlight.cli._common import usage_name
+    from invlight.cli import usage_name
 
     command = next(c for w, c in _commands() if w == words)
     result = CliRunner().invoke(app, [*words, "--help"], prog_name="invlight")
@@ -107,7 +107,7 @@ def test_the_function_irradiance_is_not_shadowed_by_its_module():
 def test_the_vocabularies_are_the_library_ones():
     import invlight as il
     from invlight import vocabulary
-    from invlight.batch import _manifest
+    from invlight.batch import CAPTURE_OPTIONS, FIT_OPTIONS
 
     assert il.envmap.FORMATS is vocabulary.ENVMAP_FORMATS
     assert tuple(il.frames.FRAMES) == vocabulary.FRAME_NAMES
@@ -117,8 +117,8 @@ def test_the_vocabularies_are_the_library_ones():
     assert il.io.COLORSPACES is vocabulary.COLORSPACES
     assert il.synth.RECIPES is vocabulary.RECIPES
     # The manifest's parsers, by column, against the names `invlight batch fit --help` lists.
-    assert tuple(_manifest.FIT_OPTIONS) == vocabulary.BATCH_FIT_COLUMNS
-    assert tuple(_manifest.CAPTURE_OPTIONS) == vocabulary.BATCH_CAPTURE_COLUMNS
+    assert tuple(FIT_OPTIONS) == vocabulary.BATCH_FIT_COLUMNS
+    assert tuple(CAPTURE_OPTIONS) == vocabulary.BATCH_CAPTURE_COLUMNS
     # Every suffix write_image is said to write, it writes.
     for suffix in vocabulary.IMAGE_WRITE_SUFFIXES:
         assert il.io._images._WRITERS[suffix].__name__ == f"write_{suffix[1:]}"
@@ -128,7 +128,7 @@ def test_the_vocabularies_are_the_library_ones():
 
 
 def test_the_cache_folder_follows_the_environment(tmp_path):
-    from invlight.cli._common import compilation_cache_folder
+    from invlight.cli import compilation_cache_folder
 
     home = Path.home()
     assert compilation_cache_folder({}) == home / ".cache" / "invlight" / "jax"
@@ -145,7 +145,7 @@ def test_with_jax_imported_the_options_go_to_jax_config(tmp_path, monkeypatch):
     the environment is left alone; without JAX the subprocess tests below see the other path."""
     import jax
 
-    from invlight.cli._common import CACHE_OPTIONS, enable_compilation_cache
+    from invlight.cli import CACHE_OPTIONS, enable_compilation_cache
 
     saved = {name: getattr(jax.config, name) for name in CACHE_OPTIONS}
     if saved["jax_compilation_cache_dir"]:

@@ -48,6 +48,9 @@ def test_the_stub_is_all_and_dir(package):
 def test_every_name_is_the_object_of_its_module(package):
     module = importlib.import_module(package)
     for name, submodule in stub_exports(package).items():
+        if submodule is None:  # a submodule exported as itself
+            assert getattr(module, name) is importlib.import_module(f"{package}.{name}"), f"{package}.{name}"
+            continue
         home = importlib.import_module(f"{package}.{submodule}")
         assert getattr(module, name) is getattr(home, name), f"{package}.{name}"
     with pytest.raises(AttributeError):

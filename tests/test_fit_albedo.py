@@ -134,7 +134,7 @@ def test_segments_keep_a_paints_outlier_pixels_in_its_region():
     # single pixels puts it there (measured 96.1% of pixels in their paint's region); a
     # Felzenszwalb segment is a connected patch, so the outliers take their patch's label
     # (measured 99.6%).
-    from invlight.photos._regions import albedo_regions
+    from invlight.photos.regions import albedo_regions
 
     c = (np.arange(SIZE) + 0.5) / SIZE * 2 - 1
     x, y = np.meshgrid(c, -c)

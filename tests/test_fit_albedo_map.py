@@ -18,7 +18,7 @@ import pytest
 from invlight.errors import InvlightError
 from invlight.fit import fit_lighting
 from invlight.photos import AlbedoSettings
-from invlight.photos._map import robust_albedo_map
+from invlight.photos.albedo_map import robust_albedo_map
 from invlight.sh import sh_basis
 
 SIZE = 48

@@ -1,4 +1,4 @@
-"""The specular-highlight cue of invlight.photos.estimate_albedo (invlight.photos._highlights).
+"""The specular-highlight cue of invlight.photos.estimate_albedo (invlight.photos.highlights).
 
 Checks, on a sphere with a painted albedo, Lambertian shading plus a white Blinn–Phong lobe
 (exponent 150) and a little noise, 12 lights 10°–35° from the view: given lights that are off
@@ -19,7 +19,7 @@ import pytest
 
 from invlight.errors import InvlightError
 from invlight.photos import AlbedoSettings, HighlightSettings
-from invlight.photos._highlights import (NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
+from invlight.photos.highlights import (NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
                                       lambert_shading)
 
 MIN_PHOTOS = HighlightSettings().min_photos  # the cue's default
@@ -182,7 +182,7 @@ def noisy_highlights(directions, degrees, seed):
 
 def test_the_map_is_significant_only_when_it_moves_the_lights_beyond_the_highlights_scatter():
     # 20 photos whose highlights scatter 3° (DiLiGenT's bear: 4° median) around the true lights.
-    from invlight.photos._highlights import common_map, map_uncertainty
+    from invlight.photos.highlights import common_map, map_uncertainty
 
     SIGNIFICANCE = HighlightSettings().significance  # the cue's default
 
@@ -213,7 +213,7 @@ def test_the_highlight_misfit_prefers_the_lights_the_highlights_agree_with():
     # uncorrected lights are nearer the photos' highlights.
     from types import SimpleNamespace
 
-    from invlight.photos._highlights import highlight_misfit, lights_misfit
+    from invlight.photos.highlights import highlight_misfit, lights_misfit
 
     values, used, index, n, truth, intensities = scene()
     weights = np.ones(values.shape[:2], bool)

@@ -83,6 +83,9 @@ def test_readers_live_in_io_and_not_in_the_forward_model():
 def test_top_level_names_are_the_objects_of_their_homes():
     exports = stub_exports("invlight")
     for name, module_name in exports.items():
+        if module_name is None:  # a submodule, reachable as an attribute before it is imported
+            assert getattr(invlight, name) is importlib.import_module(f"invlight.{name}"), name
+            continue
         module = importlib.import_module(f"invlight.{module_name}")
         assert getattr(invlight, name) is getattr(module, name), name
     for name in ("read_image", "write_image", "read_envmap", "load_mesh", "ImageInfo"):

@@ -20,19 +20,17 @@ import dataclasses
 import numpy as np
 import pytest
 
-import invlight.fit._parametric as parametric
 from invlight.errors import InvlightError
 from invlight.fit import FitThresholds, Selection, Solver, fit_lighting
-from invlight.fit._directional import cast_shadow_pixels
 from invlight.lights import Directional
 from invlight.photos import AlbedoSettings, HighlightSettings
-from invlight.photos._highlights import angles, apply_highlights, lambert_shading
-from invlight.photos._regions import albedo_regions
-from invlight.photos._steps import grid_edges, smooth_factor
+from invlight.photos.highlights import angles, apply_highlights, lambert_shading
+from invlight.photos.regions import albedo_regions
+from invlight.photos.steps import grid_edges, smooth_factor
 from invlight.sh import sh_basis
 
-# The private modules above hold what the settings reach (the cue's steps, the smooth factor, the
-# regions, the directional solvers' entry): the public estimate_albedo would compile light fits.
+# The photos' public step modules above hold what the settings reach (the cue's steps, the smooth
+# factor, the regions): the whole estimate_albedo would compile light fits.
 
 #: The former module constants of invlight/photos/_highlights.py (and the cue's two unnamed
 #: literals, the candidate fraction 0.5 and the 3 mode steps).
@@ -210,50 +208,23 @@ def sphere_image(size=16):
     return image * np.any(normals != 0, -1)[..., None], normals
 
 
-class Captured(Exception):
-    pass
-
-
-def test_the_directional_options_reach_the_solvers(monkeypatch):
-    image, normals = sphere_image()
-
-    def capture_config(*arguments):
-        raise Captured(arguments[-1])  # the DirectionalConfig, before anything is compiled
-
-    monkeypatch.setattr(parametric, "fit_directional_jit", capture_config)
-    with pytest.raises(Captured) as caught:
-        fit_lighting(image, normals, model=Directional(1), select=Selection(shadow_ratio=0.5, shadow_lit_cosine=0.6),
-                     solver=Solver(thresholds=FitThresholds(start_pixels=100)))
-    config = caught.value.args[0]
-    assert (config.shadow_ratio, config.shadow_lit_cosine, config.start_pixels) == (0.5, 0.6, 100)
-    with pytest.raises(Captured) as caught:
-        fit_lighting(image, normals, model=Directional(1))
-    assert (caught.value.args[0].shadow_lit_cosine, caught.value.args[0].start_pixels) == (0.3, 4096)
-
-    def capture_loop(*arguments, **options):
-        raise Captured(options)
-
-    monkeypatch.setattr(parametric, "fit_shadowed_directional", capture_loop)
-    with pytest.raises(Captured) as caught:
-        fit_lighting(image, normals, model=Directional(1), visibility=lambda d: np.ones(image.shape[:2] + (1, 1)),
-                     solver=Solver(shadow_iterations=3, shadow_band=(0.1, 2.0), shadow_band_directions=4))
-    options = caught.value.args[0]
-    assert (options["shadow_iterations"], options["shadow_band"], options["shadow_band_directions"]) == (3, (0.1, 2.0), 4)
-
-
-def test_the_cast_shadow_pixels_use_the_lit_cosine():
-    import jax.numpy as jnp
-
-    # Four pixels at n·ω = 1, 0.5, 0.25, 0.1, all far darker than the model of the light.
-    angles = np.arccos([1.0, 0.5, 0.25, 0.1])
-    normals = jnp.asarray(np.stack([np.sin(angles), np.zeros(4), np.cos(angles)], -1))
-    params = {"angles": jnp.zeros((1, 2)), "intensities": jnp.ones((1, 1)), "ambient": jnp.zeros((1, 1))}
-    origins = jnp.asarray([[0.0, 0.0, 1.0]])
-    values, weights, albedo = jnp.full((4, 1), 1e-6), jnp.ones(4), jnp.ones((4, 1))
-    default = cast_shadow_pixels(params, origins, values, weights, normals, albedo, "constant", None, 0.5)
-    wider = cast_shadow_pixels(params, origins, values, weights, normals, albedo, "constant", None, 0.5, 0.2)
-    assert np.asarray(default).tolist() == [True, True, False, False]  # lit from 0.3
-    assert np.asarray(wider).tolist() == [True, True, True, False]
+@pytest.mark.slow  # two small compiled directional fits
+def test_the_lit_cosine_of_the_shadow_ratio_rule_reaches_the_fit():
+    # A band of pixels the light reaches at 0.35 < n·ω < 0.6, darkened to a tenth (a cast
+    # shadow): with the default lit cosine 0.3 they are taken as shadowed and left out; with 0.7
+    # they are not candidates, and every pixel is used.
+    image, normals = sphere_image(32)
+    light = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
+    cosine = normals @ light
+    valid = np.any(normals != 0, -1)
+    band = valid & (cosine > 0.35) & (cosine < 0.6)
+    image = np.where(band[..., None], 0.1 * image, image).astype(np.float32)
+    default = fit_lighting(image, normals.astype(np.float32), model=Directional(1), select=Selection(shadow_ratio=0.5))
+    narrow = fit_lighting(image, normals.astype(np.float32), model=Directional(1),
+                          select=Selection(shadow_ratio=0.5, shadow_lit_cosine=0.7))
+    assert band.sum() > 20
+    assert int(narrow.pixels_used) == int(valid.sum())
+    assert int(valid.sum()) - int(default.pixels_used) >= 0.9 * band.sum()
 
 
 def test_refinement_steps_reach_the_design_matrix_solver():

@@ -45,7 +45,7 @@ class LazyExports(griffe.Extension):
         if stub is not None and stub.exists():
             exports = stub_exports(stub)
             for name, submodule in exports.items():
-                if name not in mod.members:
+                if submodule is not None and name not in mod.members:  # None: a submodule itself
                     mod.set_member(name, griffe.Alias(name, f"{mod.path}.{submodule}.{name}", parent=mod))
             mod.exports = list(exports)
             return

@@ -11,4 +11,8 @@ from ._common import (
     app as app,
     main as main,
     run_command as run_command,
+    usage_name as usage_name,
+    CACHE_OPTIONS as CACHE_OPTIONS,
+    compilation_cache_folder as compilation_cache_folder,
+    enable_compilation_cache as enable_compilation_cache,
 )

@@ -53,7 +53,7 @@ def check_map_format(option: str, value: str) -> str:
 def check_frame(option: str, value: str) -> str:
     """A --frame value, checked by :func:`invlight.frames.frame_matrix`."""
     try:
-        il.frame_matrix(value)
+        il.frames.frame_matrix(value)
     except InvlightError:
         raise InvlightError(f"{option} must be one of {', '.join(FRAME_NAMES)}; got {value!r}") from None
     return value

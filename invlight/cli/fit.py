@@ -82,11 +82,13 @@ def _sphere_preview(coeffs, frame: str):
     """The :func:`preview_views` (H, W, 3) of a white unit sphere lit by ``coeffs``."""
     import numpy as np
 
+    from invlight.irradiance import shade  # the facade's `irradiance` is the function of that name
+
     views = []
     for _, camera in preview_views():
         world = il.geometry.sphere_normals(camera).normals  # world frame; (0, 0, 0) off the sphere
-        normals = world @ il.frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
-        views.append(np.asarray(il.shade(coeffs, normals.astype(np.float32))))
+        normals = world @ il.frames.frame_matrix(frame)  # into the frame of the coefficients (F orthogonal)
+        views.append(np.asarray(shade(coeffs, normals.astype(np.float32))))
     return views
 
 
@@ -94,6 +96,8 @@ def _residual_image(inputs, result, per_image: bool, transfer=None, light_order:
     """Per image v − a E/π (with ``transfer``: v − a T·L/π) over the used pixels (0 elsewhere):
     a list of N (H, W, 3) arrays."""
     import numpy as np
+
+    from invlight.irradiance import shade  # the facade's `irradiance` is the function of that name
 
     count = inputs.images.shape[0]
     normals = inputs.normals if inputs.normals.ndim == 4 else np.broadcast_to(inputs.normals, inputs.images.shape)
@@ -105,7 +109,7 @@ def _residual_image(inputs, result, per_image: bool, transfer=None, light_order:
     for i in range(count):
         coeffs = np.asarray(result.coeffs[i] if per_image else result.coeffs)
         if transfer is None:
-            model = np.asarray(il.shade(coeffs, normals[i], albedo=albedo))
+            model = np.asarray(shade(coeffs, normals[i], albedo=albedo))
         else:
             model = np.asarray(il.transfer.shade_transfer(coeffs, transfer[i], albedo=albedo))
         if getattr(result, "exposure", None) is not None:  # exposure per image: g_i a E/π

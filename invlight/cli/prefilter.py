@@ -92,11 +92,13 @@ def prefilter(
     for column in ("l", "m", "R", "G", "B"):
         table.add_column(column, justify="right")
     for k, row in enumerate(coeffs):
-        l, m = il.sh_degree_order(k)
+        l, m = il.sh.sh_degree_order(k)
         table.add_row(str(l), str(m), *(f"{value:.6f}" for value in row))
     stdout().print(table)
     if matrices:
-        for name, matrix in zip("RGB", np.asarray(il.irradiance_matrix(coeffs))):
+        from invlight.irradiance import irradiance_matrix  # the facade's `irradiance` is the function
+
+        for name, matrix in zip("RGB", np.asarray(irradiance_matrix(coeffs))):
             block = Table(title=escape(f"M ({name}): E = [n, 1]ᵀ M [n, 1]"), show_header=False)
             for _ in range(4):
                 block.add_column(justify="right")
@@ -175,4 +177,4 @@ def _command_line(envmap, format, frame, order, output) -> str:
 
 def _to_world(coeffs, frame: str):
 
-    return il.change_frame(coeffs, source=frame, target="world")
+    return il.frames.change_frame(coeffs, source=frame, target="world")

@@ -75,7 +75,7 @@ def _read_lighting(path: Path, format: str):
         if frame != "world":
             import numpy as np
 
-            coeffs = np.asarray(il.change_frame(coeffs, source=frame, target="world"), np.float64)
+            coeffs = np.asarray(il.frames.change_frame(coeffs, source=frame, target="world"), np.float64)
         return coeffs, None
     image, map_format = il.io.read_envmap(path, format=format)
     return image, map_format

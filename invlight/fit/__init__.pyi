@@ -73,3 +73,6 @@ from ._robust import (
     MAD_TO_SIGMA as MAD_TO_SIGMA,
     robust_weights as robust_weights,
 )
+from ._linalg import (
+    stationary as stationary,
+)

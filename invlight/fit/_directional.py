@@ -433,7 +433,7 @@ def sh_projection(directions, intensities, ambient):
 
 def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, robust, robust_scale, per_image,
                        per_image_normals, albedo_layout, max_steps, starts, shadow_ratio=None,
-                       shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS):
+                       shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS, batch=8):
     """The images, normals and albedo as JAX arrays of the fit's float type (at least float32),
     and the :class:`DirectionalConfig` with its default tolerances: the preparation the plain
     and the shadowed directional fits share."""
@@ -457,5 +457,6 @@ def directional_inputs(images, normals, albedo, *, rtol, atol, lights, ambient, 
         shadow_ratio=None if shadow_ratio is None else float(shadow_ratio),
         shadow_lit_cosine=float(shadow_lit_cosine),
         start_pixels=int(start_pixels),
+        batch=int(batch),
     )
     return images.astype(dtype), normals.astype(dtype), jnp.asarray(albedo, dtype), config

@@ -56,7 +56,8 @@ def eroded_mask(normals, mask=None, *, erode: int):
 def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True, saturated=None, robust="none",
                     robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
                     rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None,
-                    shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS) -> FitResult:
+                    shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS,
+                    image_group=8) -> FitResult:
     """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
 
     The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
@@ -91,7 +92,7 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
         images, normals, albedo, rtol=rtol, atol=atol, lights=lights, ambient=ambient, robust=robust,
         robust_scale=robust_scale, per_image=per_image, per_image_normals=per_image_normals,
         albedo_layout=albedo_layout, max_steps=max_steps, starts=starts, shadow_ratio=shadow_ratio,
-        shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels)
+        shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, batch=image_group)
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
     result = fit_directional_jit(images, normals, mask, saturated, albedo, config)
@@ -110,7 +111,7 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
 
 def fit_directional_model(images, normals, *, visibility, erode, sh_options: bool, max_steps, shadow_ratio=None,
                           shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS,
-                          shadow_loop=None, **options):
+                          image_group=8, shadow_loop=None, **options):
     """``fit_lighting(model="directional")`` after its shared checks: the SH model's options
     refused (``sh_options``: any of them given), then the fit with cast shadows
     (:func:`fit_shadowed_directional`, ``visibility`` given; ``shadow_loop``, a dict of its
@@ -131,7 +132,8 @@ def fit_directional_model(images, normals, *, visibility, erode, sh_options: boo
         return fit_shadowed_directional(images, normals, visibility, max_steps=max_steps, **(shadow_loop or {}),
                                         **options)
     return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio,
-                           shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, **options)
+                           shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, image_group=image_group,
+                           **options)
 
 
 def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> FitResult:

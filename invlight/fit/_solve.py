@@ -117,6 +117,7 @@ def fit_with_options(
             images, normals, visibility=visibility, erode=erode, shadow_ratio=shadow_ratio,
             shadow_lit_cosine=shadow_lit_cosine,
             start_pixels=(FitThresholds() if thresholds is None else thresholds).start_pixels,
+            image_group=(FitThresholds() if thresholds is None else thresholds).image_group,
             shadow_loop=dict(shadow_iterations=shadow_iterations, shadow_band=shadow_band,
                              shadow_band_directions=shadow_band_directions),
             mask=mask, albedo=albedo, albedo_known=albedo_known,

@@ -115,6 +115,10 @@ class FitThresholds:
         Directional model: pixels of the regular subsample (every ⌊P / start_pixels⌋-th used
         row, all of them below it) on which each start is refined before the best start is
         refined on all pixels. 4096.
+    image_group : int
+        Directional model, ``per_image``: images fitted vectorised together (a vmapped
+        Levenberg–Marquardt loop runs every lane until the slowest stops; the last group is padded
+        with copies of its last image, dropped). 8.
     refinement_steps : int
         Iterative-refinement steps after the normal-equation solve of the design-matrix solver
         (and of the robust fit's judged last stage). 2.
@@ -131,6 +135,7 @@ class FitThresholds:
     sum_block: int = SUM_BLOCK
     float_count_pixels: int = FLOAT_COUNT_PIXELS
     start_pixels: int = START_PIXELS
+    image_group: int = 8
     refinement_steps: int = REFINEMENT_STEPS
     from_sums_fraction: float = FROM_SUMS_FRACTION
 
@@ -145,6 +150,6 @@ class FitThresholds:
             value = getattr(self, field.name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise InvlightError(f"FitThresholds.{field.name} must be an integer >= 0; got {value!r}")
-        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block", "start_pixels"):
+        for name in ("sandwich_pixels", "sandwich_run", "sum_chunk", "sum_block", "start_pixels", "image_group"):
             if getattr(self, name) < 1:
                 raise InvlightError(f"FitThresholds.{name} must be >= 1; got {getattr(self, name)}")

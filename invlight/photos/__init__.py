@@ -8,6 +8,11 @@
   in the nested :class:`HighlightSettings`);
 - :class:`AlbedoResult`: the albedo map and the per-photo lighting.
 
+Its steps are public modules, usable on their own: :mod:`~invlight.photos.steps` (the
+alternation's two blocks), :mod:`~invlight.photos.regions` (albedo regions),
+:mod:`~invlight.photos.albedo_map` (the robust per-pixel map) and
+:mod:`~invlight.photos.highlights` (the specular-highlight cue).
+
 Above :mod:`invlight.fit` in the layers (docs/architecture.md): it calls the fit's public API and
 nothing calls back into it. The design notes and the measurements behind the defaults:
 docs/design/photos.md.

@@ -6,12 +6,12 @@ lighting (photometric-stereo, light-stage and OLAT captures, a time-lapse).
 m(n; L_i) is photo i's pixel value per unit albedo under the light model. An alternation (block
 coordinate descent, each block exact): the lights given the albedo by
 :func:`invlight.fit.fit_lighting` per photo, the albedo given the lights in closed form
-(:mod:`invlight.photos._steps`). Why more than that: albedo × a smooth function g(n) of the normal,
+(:mod:`invlight.photos.steps`). Why more than that: albedo × a smooth function g(n) of the normal,
 with every light moved to make up for it, fits almost as well, so g is fixed by a sparse-gradient
-prior, the light steps use an albedo constant over a few regions (:mod:`invlight.photos._regions`),
+prior, the light steps use an albedo constant over a few regions (:mod:`invlight.photos.regions`),
 and with one directional light per photo the specular highlights correct the lights and choose
-between one region and several (:mod:`invlight.photos._highlights`). The map returned is the robust
-per-pixel median of :mod:`invlight.photos._map`. No gradients: numpy, not traced by JAX.
+between one region and several (:mod:`invlight.photos.highlights`). The map returned is the robust
+per-pixel median of :mod:`invlight.photos.albedo_map`. No gradients: numpy, not traced by JAX.
 
 The method, the reason for each part and the measurements: docs/design/photos.md.
 """
@@ -24,14 +24,14 @@ import jax
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.photos._steps import albedo_step, grid_edges, irls_weights, unit_shading
-from invlight.photos._map import light_directions, robust_albedo_map
-from invlight.photos._highlights import Highlights, corrected_fit, cue_status, lights_misfit
+from invlight.photos.steps import albedo_step, grid_edges, irls_weights, unit_shading
+from invlight.photos.albedo_map import light_directions, robust_albedo_map
+from invlight.photos.highlights import Highlights, corrected_fit, cue_status, lights_misfit
 from invlight.fit import LeastSquares, Solver, fit_lighting, used_pixels
 from invlight.fit import LOSS_TYPES, check_group
 from invlight.lights import SH, Directional, LightModel
 from invlight.photos._settings import AlbedoSettings
-from invlight.photos._regions import albedo_regions, normalised, region_albedo
+from invlight.photos.regions import albedo_regions, normalised, region_albedo
 
 @dataclasses.dataclass(frozen=True)
 class AlbedoResult:
@@ -46,7 +46,7 @@ class AlbedoResult:
         subsample of at most ``sample_pixels`` pixels.
     albedo : (H, W, C) float64 numpy array
         The shared albedo: per pixel the median over the usable images of value / shading given
-        the final lights (:mod:`invlight.photos._map`), mean 1 over the estimated pixels in
+        the final lights (:mod:`invlight.photos.albedo_map`), mean 1 over the estimated pixels in
         each channel (the unobservable per-channel scale fixed so); 0 at every pixel without an
         estimate (outside the used pixels, or fewer than ``min_observations`` usable images).
     used : (H, W) bool
@@ -71,7 +71,7 @@ class AlbedoResult:
         lights were chosen, ``region_count`` 1).
     highlights : Highlights or None
         ``model=Directional(1)`` and ``highlights="auto"``: the specular-highlight
-        cue (:mod:`invlight.photos._highlights`): whether the lights were corrected by it, which
+        cue (:mod:`invlight.photos.highlights`): whether the lights were corrected by it, which
         photos showed a highlight, the common map, its shift and uncertainty; None when not tried.
     region_count : int
         The number of albedo regions whose lights were kept (0: per pixel): ``regions`` when
@@ -279,7 +279,7 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
             lighting, _, cue = corrected_fit(lighting, values, weights, clipped, n, grid, cue_albedo, view=view,
                                              settings=settings.highlight)
     # The map returned is the robust per-pixel estimate given the final lights (median of the
-    # usable images' ratios, invlight.photos._map), not the alternation's own albedo: that
+    # usable images' ratios, invlight.photos.albedo_map), not the alternation's own albedo: that
     # one is a least-squares ratio that grazing, highlight and interreflection pixels make wild.
     shading = unit_shading(lighting, n, model)
     albedo, _ = robust_albedo_map(values, shading, weights, n, directions=light_directions(lighting, model),

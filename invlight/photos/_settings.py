@@ -36,7 +36,7 @@ def _number(name, value, low, high, *, high_open=True, low_open=False, owner="Al
 
 @dataclasses.dataclass(frozen=True)
 class HighlightSettings:
-    """The tunables of the specular-highlight cue (:mod:`invlight.photos._highlights`), the field
+    """The tunables of the specular-highlight cue (:mod:`invlight.photos.highlights`), the field
     ``highlight`` of :class:`AlbedoSettings`; each step and why its default:
     docs/design/photos.md ("The specular-highlight cue").
 

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.sh import sh_basis
-from invlight.photos._regions import normalised
+from invlight.photos.regions import normalised
 from invlight.fit import robust_weights
 from invlight.photos._settings import AlbedoSettings
 
