@@ -326,7 +326,7 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy():
     cluster has threads, those finished are yielded together gather_seconds after the last batch
     (one gather, a round trip through the scheduler to the workers, for all of them); with no
     more queued, at once. Every future is yielded once."""
-    timings = batch.BatchTimings(gather_seconds=0.5)
+    timings = batch.BatchTimings(gather_seconds=0.2)
 
     class Running:  # as_completed's calls in completed_batches: a task finishes before every poll
         def __init__(self, tasks):
@@ -350,8 +350,8 @@ def test_finished_tasks_are_gathered_together_while_the_workers_are_busy():
     assert batches[0][2] == [0] and running.polls >= 10
     queued = [when for when, pending, _ in batches if pending > 2]
     # The test reads the wall clock after each yield, so a pause of this thread can shorten an
-    # interval by its length: 0.1 s of the 0.5 s gather allowed for that, against 0 without gathering.
-    assert len(queued) >= 2 and all(b - a >= 0.4 for a, b in zip(queued, queued[1:])), batches
+    # interval by its length: 0.05 s of the 0.2 s gather allowed for that, against 0 without gathering.
+    assert len(queued) >= 2 and all(b - a >= 0.15 for a, b in zip(queued, queued[1:])), batches
     assert all(len(b) == 1 for _, pending, b in batches[-2:]), batches  # the last ones, one by one
 
 
@@ -493,7 +493,8 @@ def test_a_task_stacks_the_fits_that_share_inputs_and_each_keeps_its_own_result(
     stacks = []
     real = invlight.fit.fit_lighting  # the batch calls the solvers through invlight.fit's attribute
     monkeypatch.setattr(invlight.fit, "fit_lighting",
-                        lambda images, *a, **k: (k.get("per_image") and stacks.append((images.shape, k.get("ridge", 0.0))))
+                        lambda images, *a, **k: (k.get("per_image") and stacks.append(
+                            (images.shape, sum(p.weight for p in k.get("priors", ()) if hasattr(p, "weight")))))
                         or real(images, *a, **k))
 
     records = run_items(batch.fit_item, items, str(tmp_path / "task"))

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from invlight.errors import InvlightError
+from invlight.lights import Directional
 from invlight.photos import AlbedoSettings, HighlightSettings
 from invlight.photos.highlights import (NO_VIEW, angles, apply_highlights, cue_status, highlight_directions,
                                       lambert_shading)
@@ -219,8 +220,9 @@ def test_the_highlight_misfit_prefers_the_lights_the_highlights_agree_with():
     weights = np.ones(values.shape[:2], bool)
 
     def candidate(directions):
-        return SimpleNamespace(directions=directions[:, None], intensities=intensities[:, None],
-                               ambient=np.full((LIGHTS, 1, 3), 0.3), ambient_model="constant")
+        params = {"directions": directions[:, None], "intensities": intensities[:, None],
+                  "ambient": np.full((LIGHTS, 1, 3), 0.3)}
+        return SimpleNamespace(params=params, model=Directional(1, "constant"))
 
     right = lights_misfit(candidate(truth), values, weights, ~weights, n, (used, index), closed_form_albedo(values))[2]
     wrong = lights_misfit(candidate(biased(truth)), values, weights, ~weights, n, (used, index),
