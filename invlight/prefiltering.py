@@ -15,8 +15,10 @@ Two equivalent paths evaluate the contraction:
 - every other format: one (H·W, C)ᵀ × (H·W, (L+1)²) matrix product with the dense weight table.
 
 The brute-force reference is the integral the paper replaces, eq 1 over the full map:
-E(n) = Σ_pixels L_p max(n · ω_p, 0) Ω_p, evaluated as float32 matrix products in chunks of normals
-so that the (normals × pixels) intermediate stays below a memory budget.
+E(n) = Σ_pixels L_p max(n · ω_p, 0) Ω_p, exact to float rounding. Normals and map pixels are cut
+into blocks of nearby directions; block pairs wholly above the horizon are the linear n · Σ ω L Ω,
+pairs wholly below it 0, and the rest are summed term by term as small float32 matrix products in
+one compiled loop (:class:`BruteForceSettings`).
 
 Non-finite pixels: prefiltering and the brute-force integral run unchecked inside JAX (a NaN
 or Inf pixel makes coefficients NaN/Inf: they never pass silently). Called on concrete arrays
@@ -53,6 +55,7 @@ __all__ = [
     "irradiance_map",
     "brute_force_irradiance",
     "brute_force_irradiance_map",
+    "BruteForceSettings",
     "irradiance_error",
     "IrradianceError",
     "window_coefficients",
@@ -319,29 +322,222 @@ def irradiance_map(coeffs, *, format: str, shape, frame: str = "world"):
     return jnp.where(jnp.asarray(valid_pixels(shape, format))[..., None], values, 0.0)
 
 
+@dataclass(frozen=True)
+class BruteForceSettings:
+    """How :func:`brute_force_irradiance` blocks its work (speed only: every setting gives the same
+    result to float rounding).
+
+    The integral E(n) = Σ_p max(n · ω_p, 0) Ω_p L_p is cut into blocks of normals × blocks of map
+    pixels, each block a patch of nearby directions (a leaf of a k-d tree on the unit vectors),
+    with a cone that holds them. For a pair of blocks whose cones lie wholly on
+    one side of the horizon the clamp does nothing: if every n · ω > 0 the pair's sum is the
+    linear n · Σ_p ω_p Ω_p L_p (a 3 × C matrix per pixel block, summed in float64), if every
+    n · ω < 0 it is 0. Only the pairs the horizon cuts through are summed term by term, as two
+    small float32 matrix products (normals × directions, clamp, × radiance · Ω) whose (normals ×
+    pixels) intermediate stays in the processor's cache, in one compiled loop per step: its
+    buffers are allocated once per step, never per block. Under ``jit`` or ``grad`` (no concrete
+    normals to sort) every pair is summed term by term, in the same blocks.
+
+    Attributes
+    ----------
+    normals_per_block : int
+        Normals in a block (fewer when a call has fewer normals, or a smaller ``chunk``).
+    pixels_per_block : int
+        Map pixels in a block; the last block is padded with zero-weight pixels.
+    entries_per_step : int
+        Normals × map pixels of one step (one ``progress`` call) when ``chunk`` is not given:
+        2³¹, well under a second of work on 2 cores.
+    entries_per_call : int
+        Normals × pixels of the block pairs summed term by term in one call of the compiled
+        program (2²⁶: 256 pairs of the default blocks); a step's last call has a power of two
+        of pairs, so that a few shapes, each compiled once, serve every call.
+
+    The default blocks (256 normals × 1024 pixels, 1 MB of float32 intermediate) were the
+    fastest of those tried on a 2-core AMD EPYC (``benchmarks/bench_render.py``, README).
+    """
+
+    normals_per_block: int = 256
+    pixels_per_block: int = 1024
+    entries_per_step: int = 2**31
+    entries_per_call: int = 2**26
+
+    def __post_init__(self):
+        for name in ("normals_per_block", "pixels_per_block", "entries_per_step", "entries_per_call"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise InvlightError(f"BruteForceSettings.{name} must be a positive integer; got {value!r}")
+
+
+def _spatial_order(directions: np.ndarray, leaf: int) -> np.ndarray:
+    """A permutation that cuts the directions into runs of ``leaf`` nearby ones.
+
+    A balanced k-d tree on the unit vectors: each node splits at a multiple of ``leaf`` along its
+    widest axis (``np.argpartition``), so every run of ``leaf`` in the result is one leaf of the
+    tree, a compact patch of the sphere; only the last leaf is short. Zero vectors go anywhere.
+    """
+    vectors = np.asarray(directions, np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vectors = np.nan_to_num(vectors / np.linalg.norm(vectors, axis=-1, keepdims=True))
+    runs, pending = [], [np.arange(len(vectors))]
+    while pending:
+        members = pending.pop()
+        if len(members) <= leaf:
+            runs.append(members)
+            continue
+        points = vectors[members]
+        axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
+        split = (-(-len(members) // leaf) // 2) * leaf  # whole leaves on the left
+        parts = np.argpartition(points[:, axis], split)
+        pending += [members[parts[split:]], members[parts[:split]]]  # the left half is taken next
+    return np.concatenate(runs) if runs else np.zeros(0, np.int64)
+
+
+def _cones(blocks: np.ndarray):
+    """(centres (G, 3), half-angles (G,)) of blocks (G, n, 3) of directions, zero vectors left out.
+
+    Every non-zero direction of block g is within half-angle[g] radians of centre[g]; a block
+    without one gets half-angle −inf (nothing to cover), one whose mean vanishes gets π.
+    """
+    vectors = np.asarray(blocks, np.float64)
+    length = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    present = length[..., 0] > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.where(present[..., None], vectors / length, 0.0)
+        mean = unit.sum(axis=1)
+        centres = mean / np.linalg.norm(mean, axis=-1, keepdims=True)
+        cosines = np.einsum("gnk,gk->gn", unit, centres)
+        spread = np.arccos(np.clip(np.where(present, cosines, 1.0), -1.0, 1.0)).max(axis=1)
+    spread = np.where(np.isfinite(spread), spread, np.pi)  # a vanishing mean or NaN: covers all
+    spread = np.where(present.any(axis=1), spread, -np.inf)
+    return np.nan_to_num(centres), spread
+
+
 @lru_cache(maxsize=4)
-def _brute_tables(shape, format, dtype_name):
+def _brute_tables(shape, format, dtype_name, pixels_per_block):
+    """The map's valid pixels in blocks of nearby directions.
+
+    Returns indices (P,) of the valid pixels in block order, directions (B + 1, 3, p) on the
+    device, Ω (B·p,) in float64, and the blocks' cones (centres (B, 3), half-angles (B,)). The
+    last real block is padded with zero directions and solid angles, and block B is all zeros
+    (the target of padded block pairs): both add exactly 0.
+    """
     valid = valid_pixels(shape, format).reshape(-1)
     indices = np.flatnonzero(valid)  # pixels outside the map carry no light
     directions = pixel_directions(shape, format).reshape(-1, 3)[indices]
+    order = _spatial_order(directions, pixels_per_block)
+    indices, directions = indices[order], directions[order]
     omega = solid_angles(shape, format).reshape(-1)[indices]
+    padding = -len(indices) % pixels_per_block
+    directions = np.pad(directions, ((0, padding), (0, 0)))
+    omega = np.pad(omega, (0, padding))
+    blocks = directions.reshape(-1, pixels_per_block, 3)
+    centres, spread = _cones(blocks)
+    padded = np.concatenate([blocks, np.zeros((1,) + blocks.shape[1:])]).transpose(0, 2, 1)
     dtype = jnp.dtype(dtype_name)
     with jax.ensure_compile_time_eval():  # concrete even when first built under jit
-        return (
-            jax.device_put(indices),
-            jax.device_put(np.ascontiguousarray(directions.T, dtype)),  # (3, P)
-            jax.device_put(omega.astype(dtype)),
-        )
+        device = jax.device_put(np.ascontiguousarray(padded, dtype))
+    for table in (indices, omega, centres, spread):
+        table.setflags(write=False)
+    return indices, device, omega, centres, spread
+
+
+def _block_sums(block, directions, weighted):
+    """max(block · directions, 0) @ weighted: (n, 3), (3, p), (p, C) → (n, C)."""
+    return jnp.maximum(block @ directions, 0.0) @ weighted
 
 
 @jax.jit
-def _brute_chunk(normals, directions, weighted):
-    cosines = jnp.maximum(normals @ directions, 0.0)  # (n, P)
-    return cosines @ weighted  # (n, C)
+def _brute_blocks(normals, directions, weighted):
+    """Every pair of blocks term by term: normals (G, n, 3), directions (B, 3, p), weighted
+    (B, p, C) → (G, n, C), summed over the B pixel blocks.
+
+    The loops are inside one program (``lax.map`` over normal blocks, ``lax.scan`` over pixel
+    blocks): XLA allocates the (n, p) intermediate once per call and reuses it for every block.
+    """
+
+    def per_block(block):
+        def add(total, tables):
+            return total + _block_sums(block, *tables), None
+
+        start = jnp.zeros((block.shape[0], weighted.shape[-1]), weighted.dtype)
+        # checkpointed: under grad the backward pass recomputes each (n, p) block instead of
+        # keeping all of them (the whole normals × pixels matrix)
+        total, _ = jax.lax.scan(jax.checkpoint(add), start, (directions, weighted))
+        return total
+
+    return jax.lax.map(per_block, normals)
 
 
-def _default_chunk(pixels: int, budget_bytes: int = 256 * 2**20) -> int:
-    return int(max(8, min(4096, budget_bytes // (4 * max(pixels, 1)))))
+@jax.jit
+def _brute_pairs(normals, normal_index, pixel_index, directions, weighted):
+    """The listed pairs of blocks term by term: normals (G, n, 3), indices (T,) into G and B
+    → (T, n, C), one pair's sums per row (one program, its intermediate allocated once)."""
+
+    def pair(indices):
+        i, j = indices
+        return _block_sums(normals[i], directions[j], weighted[j])
+
+    return jax.lax.map(pair, (normal_index, pixel_index))
+
+
+def _default_step(pixels: int, block: int, settings: BruteForceSettings) -> int:
+    """Normals per step: about ``entries_per_step`` normals × pixels, whole blocks."""
+    blocks = max(1, settings.entries_per_step // (max(pixels, 1) * block))
+    return int(blocks * block)
+
+
+def _padded_blocks(part, block: int, blocks: int):
+    count = part.shape[0]
+    return jnp.pad(part, ((0, blocks * block - count), (0, 0))).reshape(blocks, block, 3)
+
+
+# Angles within this margin (radians) of the horizon count as cut by it: the float32 rounding of
+# n · ω is ~1e-7, so a pair counted as wholly lit or unlit has the same clamp in float32.
+_HORIZON_MARGIN = 1e-5
+
+
+def _culled_step(part, block, blocks, tables, weighted, moments, batch):
+    """One step on concrete normals (count, 3) in k-d order: (count, C) float64."""
+    count = part.shape[0]
+    normal_blocks = np.zeros((blocks * block, 3), part.dtype)
+    normal_blocks[:count] = part
+    normal_blocks = normal_blocks.reshape(blocks, block, 3)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/Inf show in the result: checked there
+        return _culled_sums(normal_blocks, count, tables, weighted, moments, batch)
+
+
+def _culled_sums(normal_blocks, count, tables, weighted, moments, batch):
+    _, directions, _, centres, spread = tables
+    blocks = normal_blocks.shape[0]
+    normal_centres, normal_spread = _cones(normal_blocks)
+    # angle between the cones' centres, ± both half-angles: the range of every pair's angles
+    gap = np.arccos(np.clip(normal_centres @ centres.T, -1.0, 1.0))  # (G, B)
+    reach = normal_spread[:, None] + spread[None, :]
+    empty = np.isneginf(reach)
+    lit = (gap + reach < np.pi / 2 - _HORIZON_MARGIN) & ~empty
+    unlit = (gap - reach > np.pi / 2 + _HORIZON_MARGIN) | empty
+    cut = ~(lit | unlit)
+    # wholly lit pairs: Σ_p max(n · ω_p, 0) Ω_p L_p = n · Σ_p ω_p Ω_p L_p, in float64
+    linear = (lit.astype(np.float64) @ moments.reshape(len(moments), -1)).reshape(blocks, 3, -1)
+    result = np.einsum("gnk,gkc->gnc", normal_blocks.astype(np.float64), linear)
+    normal_index, pixel_index = np.nonzero(cut)  # sorted by normal block
+    device_blocks = jnp.asarray(normal_blocks)
+    zero_block = directions.shape[0] - 1
+    calls = []
+    for first in range(0, len(normal_index), batch):
+        rows, columns = normal_index[first : first + batch], pixel_index[first : first + batch]
+        pairs = len(rows)
+        # a full batch, or a power of two of pairs, so that the program's shapes recur; padding
+        # pairs point at the all-zero pixel block
+        size = min(batch, 1 << (pairs - 1).bit_length())
+        calls.append((rows, _brute_pairs(device_blocks, np.pad(rows, (0, size - pairs)),
+                                         np.pad(columns, (0, size - pairs), constant_values=zero_block),
+                                         directions, weighted)))
+    for rows, sums in calls:  # dispatched above, so that the device runs while this adds
+        sums = np.asarray(sums, np.float64)[: len(rows)]
+        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])  # rows are sorted
+        result[rows[starts]] += np.add.reduceat(sums, starts, axis=0)
+    return result.reshape(-1, result.shape[-1])[:count]
 
 
 def brute_force_irradiance(
@@ -351,62 +547,101 @@ def brute_force_irradiance(
     format: str,
     progress: Optional[Callable[[int, int], None]] = None,
     chunk: Optional[int] = None,
+    settings: Optional[BruteForceSettings] = None,
 ):
     """E(n) = Σ_pixels L_p max(n · ω_p, 0) Ω_p: eq 1 over the full map, no truncation.
 
-    The method the paper replaces, as the reference for accuracy and speed. Each chunk of
-    normals is two float32 matrix products (normals × directionsᵀ, clamp, × radiance·Ω).
+    The method the paper replaces, as the reference for accuracy and speed. Exact to float
+    rounding: block pairs wholly above or below the horizon are summed in closed form, the
+    others term by term as blocked float32 matrix products (:class:`BruteForceSettings`;
+    speed against numpy's einsum of the same integral: ``benchmarks/bench_render.py``).
 
     Parameters
     ----------
     image : (H, W, C) float
         The environment map.
     normals : (..., 3) float
-        Unit normals in the world frame (a zero normal gives 0).
+        Normals in the world frame, unit (a zero normal gives 0; E scales with the length).
     format : str, keyword-only
     progress : callable, keyword-only, optional
-        Called as ``progress(done, total)`` (numbers of normals) after each chunk.
+        Called as ``progress(done, total)`` (numbers of normals) after each step.
     chunk : int, keyword-only, optional
-        Normals per chunk; by default as many as keep the (chunk × pixels) float32
-        intermediate under 256 MB.
+        Normals per step (rounded up to whole blocks of ``settings.normals_per_block``, or a
+        single block of ``chunk`` normals when it is smaller); by default about
+        ``settings.entries_per_step`` normals × map pixels.
+    settings : BruteForceSettings, keyword-only, optional
+        Block sizes (speed only).
 
     Returns
     -------
     (..., C) float
-        Irradiance, dtype of ``image``. Differentiable in ``image`` and ``normals``.
+        Irradiance, dtype of ``image``. Differentiable in ``image`` and ``normals`` (under
+        ``grad`` or ``jit`` every block pair is summed term by term).
     """
+    settings = BruteForceSettings() if settings is None else settings
+    if not isinstance(settings, BruteForceSettings):
+        raise InvlightError(f"settings must be a BruteForceSettings; got {type(settings).__name__}")
     image = _check_image(image)
     shape = map_shape(image.shape, name="image")
     format = check_format(format)
     normals = jnp.asarray(normals)
     check_last_axis("normals", normals.shape, 3)
-    indices, directions, omega = _brute_tables(shape, format, image.dtype.name)
-    flat = image.reshape(-1, image.shape[-1])
-    weighted = flat[indices] * omega[:, None]  # (P, C)
+    if chunk is not None and (isinstance(chunk, bool) or int(chunk) != chunk or chunk < 1):
+        raise InvlightError(f"chunk must be a positive integer; got {chunk!r}")
+    pixels_per_block = settings.pixels_per_block
+    tables = _brute_tables(shape, format, image.dtype.name, pixels_per_block)
+    indices, directions, omega = tables[:3]
+    channels = image.shape[-1]
     batch_shape = normals.shape[:-1]
     normals = normals.reshape(-1, 3).astype(image.dtype)
     total = normals.shape[0]
-    size = _default_chunk(directions.shape[1]) if chunk is None else int(chunk)
-    if size < 1:
-        raise InvlightError(f"chunk must be a positive integer; got {chunk!r}")
-    size = min(size, max(total, 1))
+    block = min(settings.normals_per_block, max(total, 1))
+    if chunk is not None:
+        block = min(block, int(chunk))
+        step = -(-int(chunk) // block) * block
+    else:
+        step = _default_step(indices.shape[0], block, settings)
     concrete = _is_concrete(image) and _is_concrete(normals)
-    pieces = []
-    for start in range(0, total, size):
-        block = normals[start : start + size]
-        count = block.shape[0]
-        if count < size:  # pad so every chunk has one shape: one compilation
-            block = jnp.concatenate([block, jnp.zeros((size - count, 3), block.dtype)])
-        pieces.append(_brute_chunk(block, directions, weighted)[:count])
+    flat = image.reshape(-1, channels)
+    padding = ((0, omega.shape[0] - indices.shape[0]), (0, 0))
+    if concrete:
+        radiance = np.pad(np.asarray(flat)[indices], padding)  # (B·p, C) in block order
+        weighted = radiance * omega[:, None].astype(radiance.dtype)
+        # Σ_p ω_p Ω_p L_p per pixel block, for the wholly lit pairs: (B, 3, C) float64
+        unit = np.asarray(directions[:-1]).astype(np.float64)  # (B, 3, p)
+        moments = np.einsum("bkp,bpc->bkc", unit, (radiance.astype(np.float64) * omega[:, None]).reshape(
+            -1, pixels_per_block, channels))
+        weighted = jnp.asarray(np.concatenate([weighted, np.zeros((pixels_per_block, channels), weighted.dtype)])
+                               .reshape(-1, pixels_per_block, channels))
+        host = np.asarray(normals)
+        order = _spatial_order(host, block)
+        host = host[order]
+        result = np.zeros((total, channels), np.float64)
+    else:
+        weighted = jnp.pad(flat[indices], padding) * jnp.asarray(omega, image.dtype)[:, None]
+        weighted = weighted.reshape(-1, pixels_per_block, channels)  # (B, p, C)
+        pieces = []
+    for start in range(0, total, step):
+        count = min(step, total - start)
+        # whole blocks; a short last step is rounded up to a power of two of blocks, so that
+        # its shape (one compilation each) recurs across calls
+        blocks = min(1 << (-(-count // block) - 1).bit_length(), step // block)
+        if concrete:
+            result[order[start : start + count]] = _culled_step(
+                host[start : start + count], block, blocks, tables, weighted, moments,
+                max(1, settings.entries_per_call // (block * pixels_per_block)))
+        else:
+            part = _padded_blocks(normals[start : start + count], block, blocks)
+            pieces.append(_brute_blocks(part, directions[:-1], weighted).reshape(-1, channels)[:count])
         if progress is not None:
-            if concrete:
-                pieces[-1].block_until_ready()
-            progress(min(start + size, total), total)
-    if pieces:
+            progress(start + count, total)
+    if concrete:
+        result = jnp.asarray(result.astype(image.dtype))
+    elif pieces:
         result = jnp.concatenate(pieces, axis=0)
     else:
-        result = jnp.zeros((0, image.shape[-1]), image.dtype)
-    result = result.reshape(batch_shape + (image.shape[-1],))
+        result = jnp.zeros((0, channels), image.dtype)
+    result = result.reshape(batch_shape + (channels,))
     if concrete and not bool(jnp.all(jnp.isfinite(result))):
         _raise_non_finite(image, "image", "the brute-force irradiance")
         raise InvlightError("normals contain NaN or Inf values")
@@ -421,6 +656,7 @@ def brute_force_irradiance_map(
     out_format: Optional[str] = None,
     progress: Optional[Callable[[int, int], None]] = None,
     chunk: Optional[int] = None,
+    settings: Optional[BruteForceSettings] = None,
 ):
     """The brute-force irradiance (eq 1) at every pixel direction of an output map.
 
@@ -433,7 +669,7 @@ def brute_force_irradiance_map(
         Size of the output map.
     out_format : str, keyword-only, optional
         Format of the output map (default: ``format``).
-    progress, chunk : see :func:`brute_force_irradiance`.
+    progress, chunk, settings : see :func:`brute_force_irradiance`.
 
     Returns
     -------
@@ -444,7 +680,7 @@ def brute_force_irradiance_map(
     shape = map_shape(shape)
     normals = pixel_directions(shape, out_format)  # (0, 0, 0) outside the map: E = 0 there
     return brute_force_irradiance(
-        image, normals, format=format, progress=progress, chunk=chunk
+        image, normals, format=format, progress=progress, chunk=chunk, settings=settings
     )
 
 

@@ -2,7 +2,7 @@
 
 The lighting is either SH coefficients (the truncated model of eq 7 through
 :func:`invlight.shade`) or a full environment map, whose irradiance is the brute-force integral
-of eq 1 over every pixel of the map (:func:`invlight.envmap.brute_force_irradiance`): no
+of eq 1 over every pixel of the map (:func:`invlight.prefiltering.brute_force_irradiance`): no
 truncation, the ground truth the 9-term model approximates.
 
 Optionally cast shadows, the effect RH01 neglects: for each surface point of a mesh, the light
@@ -102,7 +102,7 @@ def render_image(lighting, normals, *, albedo=1.0, mask=None, format=None, shado
     engine : {"auto", "embree", "triangle"}, keyword-only
         Ray engine for the shadow rays (see :func:`invlight.geometry.render_normals`).
     progress : callable, optional, keyword-only
-        Passed to :func:`invlight.envmap.brute_force_irradiance` for a map.
+        Passed to :func:`invlight.prefiltering.brute_force_irradiance` for a map.
 
     Returns
     -------

@@ -112,3 +112,59 @@ def test_render_with_the_meshs_own_colours_as_albedo(tmp_path, coefficient_file)
     # albedo = srgb_to_linear(200/255, 50/255, 50/255) = (0.578, 0.0319, 0.0319), light R/G = 3/2.5 at most
     ratio = image[lit][:, 0] / image[lit][:, 1]
     assert np.all(ratio > 0.578 / 0.0319 * 0.9)
+
+
+def test_progress_report_waits_then_prints_a_plain_line_per_tenth():
+    # Not a terminal (a StringIO): plain lines. The clock advances 0.1 s per hundredth of the work,
+    # so the 2 s delay passes at 20 %: lines at 20 %, 30 %, ..., 100 % and none before.
+    import io
+    import re
+
+    from rich.console import Console
+
+    from invlight.cli._progress import ProgressReport, ProgressSettings
+
+    for settings, shown in ((ProgressSettings(), list(range(20, 101, 10))),
+                            (ProgressSettings(after=0.0), [1] + list(range(10, 101, 10))),
+                            (ProgressSettings(after=11.0), [])):
+        now = [0.0]
+        text = io.StringIO()
+        with ProgressReport("work", settings=settings, console=Console(file=text), clock=lambda: now[0]) as report:
+            for step in range(1, 101):
+                now[0] = step / 10
+                report.update(step / 100, detail=f"{step}/100 things")
+        lines = text.getvalue().splitlines()
+        assert [int(re.match(r"work: (\d+)% \(\d+/100 things\), ", line).group(1)) for line in lines] == shown
+        if shown:
+            assert lines[0].endswith("left") and lines[-1] == "work: 100% (100/100 things), 10.0 s elapsed"
+
+
+def test_render_map_prints_progress_lines_when_stderr_is_not_a_terminal(tmp_path, monkeypatch):
+    # INVLIGHT_PROGRESS_AFTER=0: progress from the start; CliRunner's stderr is not a terminal.
+    from invlight.io import write_image
+    from invlight.prefiltering import brute_force_irradiance
+
+    envmap = np.ones((16, 32, 3), np.float32)
+    envmap[:8] = [2.0, 1.0, 0.5]  # brighter above
+    write_image(tmp_path / "map.exr", envmap)
+    gbuffer = geometry.sphere_normals(geometry.orthographic_camera((3.0, 0.0, 1.0), width=8))
+    np.save(tmp_path / "normals.npy", np.stack([gbuffer.normals, gbuffer.normals[::-1]]))
+    count = int(gbuffer.mask.sum())
+    arguments = ["render", str(tmp_path / "map.exr"), "--format", "latlong", "--normals", str(tmp_path / "normals.npy"),
+                 "-o", str(tmp_path / "out.exr")]
+    monkeypatch.setenv("INVLIGHT_PROGRESS_AFTER", "0")
+    result = runner.invoke(app, arguments)
+    assert result.exit_code == 0, result.output
+    progress = [line for line in result.stderr.splitlines() if line.startswith("brute-force irradiance: ")]
+    assert [line.split(" elapsed")[0].rsplit(",", 1)[0] for line in progress] == [
+        f"brute-force irradiance: 50% (map 1 of 2, {count}/{count} normals)",
+        f"brute-force irradiance: 100% (map 2 of 2, {count}/{count} normals)"]
+    image = read_image(tmp_path / "out_000.exr")
+    expected = np.asarray(brute_force_irradiance(envmap, gbuffer.normals[gbuffer.mask], format="latlong")) / math.pi
+    np.testing.assert_allclose(image[gbuffer.mask], expected, rtol=1e-5)
+
+    monkeypatch.setenv("INVLIGHT_PROGRESS_AFTER", "soon")
+    result = runner.invoke(app, arguments[:-1] + [str(tmp_path / "other.exr")])
+    assert result.exit_code == 1
+    assert result.stderr.strip() == "invlight: error: INVLIGHT_PROGRESS_AFTER must be a number of seconds >= 0; got 'soon'"
+    assert not list(tmp_path.glob("other*"))

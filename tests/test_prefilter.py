@@ -287,6 +287,52 @@ def test_brute_force_matches_a_numpy_loop_and_chunking_does_not_matter():
     np.testing.assert_allclose(np.asarray(one)[:, 0], expected, rtol=1e-5)
 
 
+def test_brute_force_blocks_padding_and_steps_do_not_change_the_result():
+    # Blocks far smaller than the map and the normals: many pixel blocks, a padded last pixel
+    # block (288 valid pixels in blocks of 7), padded normal blocks and short last steps; each
+    # against the plain numpy loop of the definition (slow_pixels).
+    shape = (12, 24)
+    image = smooth_random_map(shape, "latlong")
+    normals = np.random.default_rng(5).normal(size=(23, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    normals[4] = 0.0  # a zero normal gives 0
+    expected = np.zeros((23, 3))
+    for i, j, d, omega in slow_pixels(shape, "latlong"):
+        expected += np.maximum(normals @ np.array(d), 0)[:, None] * image[i, j] * omega
+    assert np.all(expected[4] == 0)
+    for settings, chunk in ((pf.BruteForceSettings(normals_per_block=2, pixels_per_block=7), None),
+                            (pf.BruteForceSettings(normals_per_block=4, pixels_per_block=64, entries_per_step=9 * 288), None),
+                            (pf.BruteForceSettings(normals_per_block=3, pixels_per_block=288), 5),
+                            (pf.BruteForceSettings(pixels_per_block=1000), None)):
+        calls = []
+        got = pf.brute_force_irradiance(image, normals, format="latlong", chunk=chunk, settings=settings,
+                                        progress=lambda *a: calls.append(a))
+        np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-5, atol=1e-7)
+        assert calls[-1] == (23, 23) and [done for done, _ in calls] == sorted({done for done, _ in calls})
+    with pytest.raises(InvlightError, match="pixels_per_block must be a positive integer; got 0"):
+        pf.BruteForceSettings(pixels_per_block=0)
+    with pytest.raises(InvlightError, match="chunk must be a positive integer; got 0"):
+        pf.brute_force_irradiance(image, normals, format="latlong", chunk=0)
+
+
+def test_brute_force_is_differentiable_and_jit_able():
+    # d/dL_p Σ_n E(n) = Σ_n max(n · ω_p, 0) Ω_p per channel: the Lambert weights (slow_pixels)
+    shape = (8, 16)
+    image = smooth_random_map(shape, "latlong")
+    normals = np.random.default_rng(6).normal(size=(5, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    settings = pf.BruteForceSettings(normals_per_block=2, pixels_per_block=16)
+    gradient = jax.grad(lambda im: pf.brute_force_irradiance(im, normals, format="latlong", settings=settings).sum())(
+        jnp.asarray(image))
+    expected = np.zeros(shape)
+    for i, j, d, omega in slow_pixels(shape, "latlong"):
+        expected[i, j] = np.maximum(normals @ np.array(d), 0).sum() * omega
+    np.testing.assert_allclose(np.asarray(gradient), np.repeat(expected[..., None], 3, axis=-1), rtol=1e-5, atol=1e-9)
+    eager = pf.brute_force_irradiance(image, normals, format="latlong", settings=settings)
+    jitted = jax.jit(lambda im, n: pf.brute_force_irradiance(im, n, format="latlong", settings=settings))(image, normals)
+    np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), rtol=1e-6)
+
+
 def test_nine_term_irradiance_of_a_directional_source_misses_by_three_32nds():
     # A single bright pixel: the 9-term irradiance differs from the exact clamped cosine by at
     # most 3/32 of the peak, at the terminator (PAPER.md); and it goes negative behind.
@@ -408,6 +454,22 @@ def test_nine_term_irradiance_of_real_maps_is_within_about_one_percent(shared_da
     assert result.energy[nine] ** 2 < 0.0078  # residual energy below the 0.78 % worst case
     # more terms, less error (odd l > 1 add nothing: Â_3 = 0)
     assert result.average[3] < result.average[2] < result.average[1] < result.average[0]
+
+
+@pytest.mark.shared_data
+def test_brute_force_on_a_real_probe_matches_the_plain_float64_sum(shared_data):
+    # The culled blocks (k-d leaves of a 900 × 900 angular probe, pairs summed in closed form)
+    # against the plain Σ_p max(n · ω_p, 0) Ω_p L_p in float64 numpy over the same pixels.
+    image, format = em.read_envmap(shared_data / "probes" / "rnl_probe.hdr", format="angular")
+    normals = np.random.default_rng(7).normal(size=(300, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    inside = em.valid_pixels(image.shape[:2], format).reshape(-1)
+    directions = em.pixel_directions(image.shape[:2], format).reshape(-1, 3)[inside]
+    weighted = image.reshape(-1, 3)[inside].astype(np.float64) * em.solid_angles(image.shape[:2], format).reshape(-1)[
+        inside, None]
+    expected = np.concatenate([np.maximum(part @ directions.T, 0.0) @ weighted for part in np.split(normals, 10)])
+    got = np.asarray(pf.brute_force_irradiance(image, normals, format=format), np.float64)
+    np.testing.assert_allclose(got, expected, rtol=2e-5)
 
 
 # --- windowing ----------------------------------------------------------------------------------

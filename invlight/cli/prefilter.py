@@ -10,6 +10,7 @@ import typer
 
 from invlight import envmap as envmaps
 from invlight.cli._common import app, run_command, stderr, stdout
+from invlight.cli._progress import ProgressReport
 from invlight.cli._options import check_frame, check_map_format, FRAME_HELP, listing, MAP_FORMATS
 from invlight.errors import InvlightError
 from invlight.frames import change_frame
@@ -75,7 +76,6 @@ def prefilter(
 ) -> None:
     """Prefilter ENVMAP into SH lighting coefficients and print them (RH01 eq 10)."""
     import numpy as np
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
     from rich.markup import escape
     from rich.table import Table
 
@@ -141,22 +141,8 @@ def prefilter(
         stderr.print(f"wrote {irradiance_map_path}")
     if reference is not None:
         normals = envmaps.pixel_directions(size, irradiance_format)
-        with Progress(
-            TextColumn("brute-force irradiance"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total} normals"),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=stderr,
-            transient=False,
-        ) as bar:
-            task = bar.add_task("reference", total=int(np.prod(size)))
-            values = brute_force_irradiance(
-                image,
-                normals,
-                format=map_format,
-                progress=lambda done, total: bar.update(task, completed=done),
-            )
+        with ProgressReport("brute-force irradiance") as report:
+            values = brute_force_irradiance(image, normals, format=map_format, progress=report.callback())
         write_image(reference, np.asarray(values, np.float32))
         stderr.print(f"wrote {reference}")
     if preview is not None:

@@ -15,6 +15,7 @@ import typer
 
 from invlight import geometry
 from invlight.cli._common import app, run_command, stderr
+from invlight.cli._progress import ProgressReport
 from invlight.cli._options import (FRAME_HELP, IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
                                    PROJECTIONS, check_choice, check_map_format, listing)
 from invlight.errors import InvlightError
@@ -107,30 +108,6 @@ def _camera(mesh, projection, eye, target, up, size, fov, view_height):
                   view_height=2.1 * radius if view_height is None else view_height, fov=min(fov, 170.0))
 
 
-def _progress_bar():
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    return Progress(TextColumn("brute-force irradiance"), BarColumn(),
-                    TextColumn("{task.completed}/{task.total} normals"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=stderr, transient=True, disable=not stderr.is_terminal)
-
-
-class _NoProgress:
-    """Stands in for a rich Progress when nothing is slow (the 9-term model)."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def add_task(self, *args, **kwargs):
-        return 0
-
-    def update(self, *args, **kwargs):
-        pass
-
-
 @app.command()
 @run_command
 def render(
@@ -194,10 +171,9 @@ def render(
         if albedo == "mesh":
             raise InvlightError("--albedo mesh applies to images; a .ply/.glb output takes a number or r,g,b")
         albedo_value = _albedo(albedo, (len(vertex_normals),))
-        with _progress_bar() as bar:
-            task = bar.add_task("irradiance", total=len(vertex_normals))
+        with ProgressReport("brute-force irradiance") as report:
             colors = render_image(light, vertex_normals, albedo=albedo_value, format=map_format,
-                                  progress=lambda done, total: bar.update(task, completed=done))
+                                  progress=report.callback(unit="vertices"))
         geometry.export_shaded_mesh(output, surface, colors, exposure=exposure)
         stderr.print(f"wrote {output} ({len(vertex_normals)} vertex colours)")
         return
@@ -234,15 +210,13 @@ def render(
     options = {"bit_depth": bit_depth} if suffix == ".png" else {}
     written: list[Path] = []
     try:
-        for target, source in zip(targets, maps):
-            # Only the brute-force integral over a map is slow enough for a progress bar.
-            with _progress_bar() if map_format is not None else _NoProgress() as bar:
-                task = bar.add_task("irradiance", total=int(np.prod(normal_map.shape[-3:-1])))
+        # One report over all the maps; only the brute-force integral over an environment map calls it.
+        with ProgressReport("brute-force irradiance") as report:
+            for part, (target, source) in enumerate(zip(targets, maps)):
                 image = render_image(light, source, albedo=albedo_value, format=map_format, shadows=shadows,
-                                     mesh=surface,
-                                     progress=lambda done, total: bar.update(task, completed=done, total=total))
-            image = image * np.float32(2.0 ** exposure)
-            written.append(write_image(target, image, **options))
+                                     mesh=surface, progress=report.callback(part, len(maps)))
+                image = image * np.float32(2.0 ** exposure)
+                written.append(write_image(target, image, **options))
     except BaseException:
         for path in written:  # all the maps or none
             Path(path).unlink(missing_ok=True)
