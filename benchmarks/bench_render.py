@@ -7,8 +7,12 @@ installed; brute force only for ground truth). The third (issue 30): brute-force
 sphere view under a real light probe (``../shared/data/probes/rnl_probe.hdr``, 900 × 900 angular,
 637,900 pixels; the bundled map without it) against the same integral's arithmetic done by numpy:
 ``einsum("np,pc->nc")`` of the Lambert weights max(n · ω, 0) Ω, precomputed for as many normals as
-fit in 256 MB, with the map's radiance, timed in the same run and scaled to all the normals. It
-prints user and system CPU time and minor page faults of each (``resource.getrusage``). Run:
+fit in 256 MB, with the map's radiance, timed in the same run and scaled to all the normals (this
+floor reads the weights from memory); and the same einsum on one cache-sized 256 × 1024 block of
+weights, repeated, scaled to all the terms (the arithmetic alone; the weights' clamp and the
+first product are free in both floors). invlight beats both because it sums only the block pairs
+the horizon cuts term by term (``BruteForceSettings``). It prints user and system CPU time and
+minor page faults (``resource.getrusage``). Run:
 
     python benchmarks/bench_render.py                      # all three, a 160 x 120 view
     python benchmarks/bench_render.py --brute-only --size 640x480
@@ -112,6 +116,20 @@ def _einsum_floor(directions, omega, radiance, normals, budget_bytes: int = 256 
     return best * scale, usage, rows, scale / repeat
 
 
+def _einsum_block_floor(directions, omega, radiance, normals, terms: int, block=(256, 1024), repeat: int = 200):
+    """Seconds numpy's einsum takes for ``terms`` terms in cache-sized (n × p) blocks of Lambert
+    weights × radiance (p, C): one block's einsum, best of ``repeat``, scaled by terms / (n·p)."""
+    rows, columns = block
+    weights = np.maximum(normals[:rows] @ directions[:columns].T, 0.0) * omega[:columns]
+    part = np.ascontiguousarray(radiance[:columns])
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        np.einsum("np,pc->nc", weights, part, optimize=True)
+        best = min(best, time.perf_counter() - start)
+    return best * terms / weights.size
+
+
 def brute_force_against_floor(size=(160, 120), probe: Path = PROBE) -> dict:
     """Brute-force rendering of one sphere view vs the einsum floor of the same integral."""
     from invlight.io import read_envmap
@@ -139,6 +157,7 @@ def brute_force_against_floor(size=(160, 120), probe: Path = PROBE) -> dict:
     with Usage() as warm:
         values = np.asarray(brute_force_irradiance(envmap, normals, format=format))
     floor, floor_usage, rows, scale = _einsum_floor(directions, omega, radiance, normals)
+    block_floor = _einsum_block_floor(directions, omega, radiance, normals, terms)
     # the same integral in float64 numpy for a few normals: the brute force's accuracy
     check = normals[:: max(1, len(normals) // 64)][:64].astype(np.float64)
     exact = (np.maximum(check @ directions.T.astype(np.float64), 0.0) * omega) @ radiance.astype(np.float64)
@@ -151,9 +170,12 @@ def brute_force_against_floor(size=(160, 120), probe: Path = PROBE) -> dict:
     print(f"  numpy einsum floor                 {floor:8.2f} s   (np,pc->nc on ({rows}, {len(directions)}) x "
           f"({len(directions)}, {radiance.shape[1]}) float32, x {len(normals) / rows:.1f}; scaled: "
           f"user {floor_usage.user * scale:.2f} s, sys {floor_usage.system * scale:.2f} s)")
-    print(f"  invlight / floor                   {warm.wall / floor:8.2f}x    max error vs float64 numpy "
-          f"{error:.1e} of the largest value")
-    return {"brute_warm": warm.wall, "brute_cold": cold.wall, "floor": floor, "user": warm.user,
+    print(f"  numpy einsum, cache-sized blocks   {block_floor:8.2f} s   (np,pc->nc on (256, 1024) x (1024, "
+          f"{radiance.shape[1]}), best of 200, x {terms / (256 * 1024):,.0f})")
+    print(f"  invlight / floor                   {warm.wall / floor:8.2f}x    / cache-sized floor "
+          f"{warm.wall / block_floor:.2f}x    max error vs float64 numpy {error:.1e} of the largest value")
+    return {"brute_warm": warm.wall, "brute_cold": cold.wall, "floor": floor, "block_floor": block_floor,
+            "user": warm.user,
             "system": warm.system, "faults": warm.faults, "terms": terms, "error": error}
 
 

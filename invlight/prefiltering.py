@@ -334,9 +334,10 @@ class BruteForceSettings:
     linear n · Σ_p ω_p Ω_p L_p (a 3 × C matrix per pixel block, summed in float64), if every
     n · ω < 0 it is 0. Only the pairs the horizon cuts through are summed term by term, as two
     small float32 matrix products (normals × directions, clamp, × radiance · Ω) whose (normals ×
-    pixels) intermediate stays in the processor's cache, in one compiled loop per step: its
-    buffers are allocated once per step, never per block. Under ``jit`` or ``grad`` (no concrete
-    normals to sort) every pair is summed term by term, in the same blocks.
+    pixels) intermediate stays in the processor's cache, in one compiled loop over the pairs of
+    a call (``entries_per_call``): its buffers are allocated once per call, never per block.
+    Under ``jit`` or ``grad`` (no concrete normals to sort) every pair is summed term by term,
+    in the same blocks, one compiled loop per step.
 
     Attributes
     ----------
@@ -349,14 +350,16 @@ class BruteForceSettings:
         2³¹, well under a second of work on 2 cores.
     entries_per_call : int
         Normals × pixels of the block pairs summed term by term in one call of the compiled
-        program (2²⁶: 256 pairs of the default blocks); a step's last call has a power of two
+        program (2²⁶: 2048 pairs of the default blocks); a step's last call has a power of two
         of pairs, so that a few shapes, each compiled once, serve every call.
 
-    The default blocks (256 normals × 1024 pixels, 1 MB of float32 intermediate) were the
-    fastest of those tried on a 2-core AMD EPYC (``benchmarks/bench_render.py``, README).
+    The default blocks (32 normals × 1024 pixels, a 128 KB float32 intermediate) were the
+    fastest of those tried on a 2-core AMD EPYC: as fast as 256 × 1024 for 75,000 normals under
+    a 900 × 900 probe, 1.3× faster for 9,000 and 2.4× for 2,048 (the sparser the normals, the
+    wider a block's cone, the more pairs the horizon cuts).
     """
 
-    normals_per_block: int = 256
+    normals_per_block: int = 32
     pixels_per_block: int = 1024
     entries_per_step: int = 2**31
     entries_per_call: int = 2**26
@@ -487,6 +490,7 @@ def _default_step(pixels: int, block: int, settings: BruteForceSettings) -> int:
 
 
 def _padded_blocks(part, block: int, blocks: int):
+    """Normals (count, 3) padded with zero normals to (blocks, block, 3)."""
     count = part.shape[0]
     return jnp.pad(part, ((0, blocks * block - count), (0, 0))).reshape(blocks, block, 3)
 
@@ -507,6 +511,8 @@ def _culled_step(part, block, blocks, tables, weighted, moments, batch):
 
 
 def _culled_sums(normal_blocks, count, tables, weighted, moments, batch):
+    """Normal blocks (G, n, 3) against every pixel block: wholly lit pairs in closed form, wholly
+    unlit ones skipped, the cut ones by :func:`_brute_pairs` in calls of ``batch`` pairs."""
     _, directions, _, centres, spread = tables
     blocks = normal_blocks.shape[0]
     normal_centres, normal_spread = _cones(normal_blocks)

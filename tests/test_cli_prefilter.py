@@ -50,8 +50,9 @@ def test_prefilter_prints_the_table_and_writes_the_coefficient_file(latlong_map,
     assert np.asarray(document["irradiance_matrix"]).shape == (3, 4, 4)
 
 
-def test_prefilter_writes_irradiance_reference_and_preview(latlong_map, tmp_path):
+def test_prefilter_writes_irradiance_reference_and_preview(latlong_map, tmp_path, monkeypatch):
     path, image = latlong_map
+    monkeypatch.setenv("INVLIGHT_PROGRESS_AFTER", "0")  # progress from the start (default: after 2 s)
     irradiance, reference, preview = tmp_path / "E.exr", tmp_path / "ref.exr", tmp_path / "p.png"
     result = runner.invoke(
         app,
@@ -71,7 +72,9 @@ def test_prefilter_writes_irradiance_reference_and_preview(latlong_map, tmp_path
     assert relative.max() < 0.03 and relative.mean() < 0.01
     assert preview.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "E = [n, 1]ᵀ M [n, 1]" in result.stdout and "M (B)" in result.stdout
-    assert "brute-force irradiance" in result.stderr  # the progress bar goes to stderr
+    # stderr is not a terminal here: plain progress lines, the last at 100 % of the 16 × 32 normals
+    progress = [line for line in result.stderr.splitlines() if line.startswith("brute-force irradiance: ")]
+    assert progress and progress[-1].startswith("brute-force irradiance: 100% (512/512 normals), ")
 
 
 @pytest.mark.parametrize(
