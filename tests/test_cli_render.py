@@ -166,5 +166,6 @@ def test_render_map_prints_progress_lines_when_stderr_is_not_a_terminal(tmp_path
     monkeypatch.setenv("INVLIGHT_PROGRESS_AFTER", "soon")
     result = runner.invoke(app, arguments[:-1] + [str(tmp_path / "other.exr")])
     assert result.exit_code == 1
-    assert result.stderr.strip() == "invlight: error: INVLIGHT_PROGRESS_AFTER must be a number of seconds >= 0; got 'soon'"
+    assert result.stderr.strip() == ("invlight: error: INVLIGHT_PROGRESS_AFTER must be a number of seconds >= 0; "
+                                     "got 'soon'")
     assert not list(tmp_path.glob("other*"))

@@ -301,7 +301,8 @@ def test_brute_force_blocks_padding_and_steps_do_not_change_the_result():
         expected += np.maximum(normals @ np.array(d), 0)[:, None] * image[i, j] * omega
     assert np.all(expected[4] == 0)
     for settings, chunk in ((pf.BruteForceSettings(normals_per_block=2, pixels_per_block=7), None),
-                            (pf.BruteForceSettings(normals_per_block=4, pixels_per_block=64, entries_per_step=9 * 288), None),
+                            (pf.BruteForceSettings(normals_per_block=4, pixels_per_block=64,
+                                                   entries_per_step=9 * 288), None),
                             (pf.BruteForceSettings(normals_per_block=3, pixels_per_block=288), 5),
                             (pf.BruteForceSettings(pixels_per_block=1000), None)):
         calls = []
@@ -329,7 +330,8 @@ def test_brute_force_is_differentiable_and_jit_able():
         expected[i, j] = np.maximum(normals @ np.array(d), 0).sum() * omega
     np.testing.assert_allclose(np.asarray(gradient), np.repeat(expected[..., None], 3, axis=-1), rtol=1e-5, atol=1e-9)
     eager = pf.brute_force_irradiance(image, normals, format="latlong", settings=settings)
-    jitted = jax.jit(lambda im, n: pf.brute_force_irradiance(im, n, format="latlong", settings=settings))(image, normals)
+    jitted = jax.jit(lambda im, n: pf.brute_force_irradiance(im, n, format="latlong", settings=settings))(
+        image, normals)
     np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), rtol=1e-6)
 
 
