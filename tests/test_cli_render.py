@@ -122,7 +122,7 @@ def test_progress_report_waits_then_prints_a_plain_line_per_tenth():
 
     from rich.console import Console
 
-    from invlight.cli._progress import ProgressReport, ProgressSettings
+    from invlight.cli import ProgressReport, ProgressSettings
 
     for settings, shown in ((ProgressSettings(), list(range(20, 101, 10))),
                             (ProgressSettings(after=0.0), [1] + list(range(10, 101, 10))),

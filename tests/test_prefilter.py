@@ -470,7 +470,7 @@ def test_nine_term_irradiance_of_real_maps_is_within_about_one_percent(shared_da
 def test_brute_force_on_a_real_probe_matches_the_plain_float64_sum(shared_data):
     # The culled blocks (k-d leaves of a 900 × 900 angular probe, pairs summed in closed form)
     # against the plain Σ_p max(n · ω_p, 0) Ω_p L_p in float64 numpy over the same pixels.
-    image, format = em.read_envmap(shared_data / "probes" / "rnl_probe.hdr", format="angular")
+    image, format = read_envmap(shared_data / "probes" / "rnl_probe.hdr", format="angular")
     normals = np.random.default_rng(7).normal(size=(300, 3))
     normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
     inside = em.valid_pixels(image.shape[:2], format).reshape(-1)

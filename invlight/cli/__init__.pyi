@@ -16,3 +16,8 @@ from ._common import (
     compilation_cache_folder as compilation_cache_folder,
     enable_compilation_cache as enable_compilation_cache,
 )
+# the progress of a long computation on stderr, on a terminal or not
+from ._progress import (
+    ProgressReport as ProgressReport,
+    ProgressSettings as ProgressSettings,
+)

@@ -124,7 +124,7 @@ def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=LeastSqua
         The view's normal map (one for all images: the albedo is a map of its pixels).
     model : SH(2) or Directional(count, ambient)
         The light model of each photo.
-    loss, priors, solver
+    loss, priors, solver : LeastSquares/Huber/Cauchy, Ridge/NonNegative, Solver
         As :func:`invlight.fit.fit_lighting`: the light steps' loss (also the albedo step's
         IRLS weights), priors (SH model) and solver (after the first round the directional fits
         use ``settings.later_starts`` starts).
