@@ -90,6 +90,7 @@ from .envmap import (
 # prefiltering (eq 10), irradiance maps, the brute-force reference
 from .prefiltering import (
     IrradianceError as IrradianceError,
+    BruteForceSettings as BruteForceSettings,
     brute_force_irradiance as brute_force_irradiance,
     brute_force_irradiance_map as brute_force_irradiance_map,
     irradiance_error as irradiance_error,
