@@ -35,10 +35,10 @@
    of the bear, the 9-term truncation on the rim): docs/design/fit.md, "Why the last, judged stage".
 
 3. Shared albedo (``--albedo-estimate``): each object's photos together,
-   ``fit_lighting(model="directional", albedo="estimate")`` (the CLI's ``--model directional
+   ``invlight.photos.estimate_albedo(model=Directional(1))`` (the CLI's ``--model directional
    --albedo estimate``): direction and intensity errors as in 1. Targets (issue 11): cat < 4.08°,
    reading < 4.50°, none above 10°; ball and bear within 0.5° of their per-photo figures.
-   With the specular-highlight cue (``albedo_options={"highlights": "auto"}``, the default;
+   With the specular-highlight cue (``AlbedoSettings(highlights="auto")``, the default;
    invlight.photos.highlights), last run 2026-12-17 (branch hl, least squares, every 4th photo,
    loaded machine), mean / median / max, intensity error: cat 3.31° / 3.35° / 6.34°, 0.069
    (5.98° without the cue; target < 4.08° ✓, none above 10° ✓), reading 1.98° / 2.14° / 3.43°,
@@ -78,7 +78,7 @@
    8.5–17.6 / 9.1–18.4 / 9.2–18.6 (17.0–27.4; lights 9.97°, not converged): ✗ for the ball in
    4 of 5 sums (2.0–2.8), the cat in 3 of 5 and the reading figure in all 5. Bear (every 4th
    photo; lights 4.78°, converged; map 4.5% median off albedo.pfm): 2.07–5.66 / 1.80–5.42 /
-   1.79–5.42 (2.62–6.23), ✗ in 1 of 5; with ``albedo_options={"regions": 1}`` (lights 1.36°, a
+   1.79–5.42 (2.62–6.23), ✗ in 1 of 5; with ``AlbedoSettings(regions=1)`` (lights 1.36°, a
    one-paint object: docs/design/photos.md) 2.31–4.95 / 1.83–4.39 / 1.82–4.39, all ≤ 5.
    Diagnosis (DiLiGenT's calibrated lights, not a result): the ball's map from the calibrated
    lights on the same 12 photos gives 2.04–2.76 / 1.81–2.52 / 1.80–2.49, as the estimate's; on
@@ -257,7 +257,9 @@ def report_weighted_sums(name: str, count: int, seed: int, losses) -> None:
 def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None = None, segmentation: str = "kmeans"):
     """Section 3: the object's photos together, one shared albedo map (its regions labelled by
     ``segmentation``); (row, AlbedoResult)."""
-    from invlight.fit import fit_lighting
+    from invlight.fit import loss_named
+    from invlight.lights import Directional
+    from invlight.photos import AlbedoSettings, estimate_albedo
 
     normals, images, saturated, directions, intensities = load_object(name, every)
     # DiLiGenT's normals are in the camera frame, +z towards the (orthographic) camera: the view
@@ -266,12 +268,13 @@ def shared_albedo(name: str, every: int, robust: str, sample_pixels: int | None 
     if sample_pixels is not None:
         options["sample_pixels"] = sample_pixels
     start = time.perf_counter()
-    estimate = fit_lighting(images, normals, saturated=saturated, model="directional", albedo="estimate",
-                            robust=robust, albedo_options=options)
+    estimate = estimate_albedo(images, normals, saturated=saturated, model=Directional(1), loss=loss_named(robust),
+                               settings=AlbedoSettings(**options))
     seconds = time.perf_counter() - start
     lighting = estimate.lighting
-    errors = angles_degrees(np.asarray(lighting.directions[:, 0], np.float64), directions)
-    intensity = scale_invariant_intensity_error(np.asarray(lighting.intensities[:, 0], np.float64), intensities)
+    errors = angles_degrees(np.asarray(lighting.params["directions"][:, 0], np.float64), directions)
+    intensity = scale_invariant_intensity_error(np.asarray(lighting.params["intensities"][:, 0], np.float64),
+                                                intensities)
     row = {
         "object": name, "robust": robust, "photos": len(errors), "mean": float(errors.mean()),
         "median": float(np.median(errors)), "max": float(errors.max()), "above_10": int(np.sum(errors > 10)),
@@ -402,7 +405,7 @@ def main(argv=None) -> int:
     parser.add_argument("--albedo-estimate", action="store_true",
                         help="section 3 only: the shared albedo (its robust loss: the first of --robust)")
     parser.add_argument("--segmentation", default="kmeans", choices=("kmeans", "segments"),
-                        help="section 3: how the albedo regions are labelled (albedo_options' segmentation)")
+                        help="section 3: how the albedo regions are labelled (AlbedoSettings' segmentation)")
     parser.add_argument("--quick", action="store_true", help="every 8th photo and 2 sums per object")
     parser.add_argument("--sums-only", action="store_true",
                         help="section 2 only: the weighted sums with the albedo unknown (least squares, Huber, Cauchy)")

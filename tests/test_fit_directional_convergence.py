@@ -61,9 +61,7 @@ def noisy_sphere(size=24, seed=5):
 def test_a_fit_out_of_steps_says_success_only_at_its_optimum(max_steps):
     image, normals, light = noisy_sphere()
     # rtol = atol = 0: Levenberg–Marquardt's own test can never pass, every solve runs out of steps.
-    # Solver takes tolerances > 0: the smallest positive double, which this float32 fit rounds to 0.
-    zero = 5e-324
-    assert np.float32(zero) == 0
+    zero = 0.0
     result = fit_lighting(image, normals, model=Directional(ambient="none"),
                           solver=Solver(starts=1, rtol=zero, atol=zero, max_steps=max_steps))
     error = np.degrees(np.arccos(np.clip(np.asarray(result.params["directions"][0], np.float64) @ light, -1, 1)))

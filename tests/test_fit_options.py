@@ -113,7 +113,7 @@ def test_fit_stream_refuses_what_a_stream_cannot_do():
         fit_stream(chunks, priors=1e-3)
     with pytest.raises(InvlightError, match=r"\(solver=\.\.\.\) takes Solver"):
         fit_stream(chunks, solver={"throw": True})
-    with pytest.raises(InvlightError, match=r"\(select=\.\.\.\) takes Selection"):
+    with pytest.raises(InvlightError, match=r"fit_stream\(select=\.\.\.\) takes Selection"):
         fit_stream(chunks, select=1.0)
 
 

@@ -423,7 +423,7 @@ def test_light_order_errors():
         fit_lighting(images, normals, model=SH(3))
     # SH(order) refuses what is not an integer >= 0 when built (tests/test_fit_options.py); an order
     # below 2 is refused by the fit, which always fits the 9 order-2 coefficients.
-    with pytest.raises(InvlightError, match=r"light_order must be an integer >= 2"):
+    with pytest.raises(InvlightError, match=r"model=SH\(1\): the fit's light order must be an integer >= 2"):
         fit_lighting(images, None, visibility=transfer, model=SH(1))
     for bad in (2.5, True, "3"):
         with pytest.raises(InvlightError, match=r"SH\(order\) takes an integer order >= 0"):

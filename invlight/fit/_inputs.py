@@ -160,7 +160,8 @@ def valid_normals_numpy(normals) -> np.ndarray:
 def check_light_order(light_order) -> int:
     """``light_order`` as an int >= 2, or an error naming what arrived."""
     if isinstance(light_order, bool) or not isinstance(light_order, (int, np.integer)) or light_order < 2:
-        raise InvlightError(f"light_order must be an integer >= 2; got {light_order!r}")
+        raise InvlightError(f"model=SH({light_order!r}): the fit's light order must be an integer >= 2 (the 9 "
+                            f"order-2 coefficients at least); got {light_order!r}")
     return int(light_order)
 
 

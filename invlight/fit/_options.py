@@ -241,18 +241,19 @@ class Solver:
             raise InvlightError("Solver(shadow_band=...) must be (smallest, largest) angles in degrees with "
                                 f"0 < smallest <= largest < 90; got {band!r}")
         object.__setattr__(self, "shadow_band", (smallest, largest))
-        for name in ("rtol", "atol"):
-            object.__setattr__(self, name, _positive_or_none("Solver", name, getattr(self, name)))
+        for name in ("rtol", "atol"):  # 0 is allowed: a tolerance that is never met (every solve runs its steps)
+            object.__setattr__(self, name, _positive_or_none("Solver", name, getattr(self, name), strict=False))
         if not isinstance(self.throw, bool):
             raise InvlightError(f"Solver(throw=...) is True or False; got {self.throw!r}")
         if not isinstance(self.thresholds, FitThresholds):
             raise InvlightError(f"Solver(thresholds=...) must be a FitThresholds; got {type(self.thresholds).__name__}")
 
 
-def check_group(name: str, value, types: tuple, example: str):
-    """``value`` when it is an instance of one of ``types``, else an error naming the argument."""
+def check_group(name: str, value, types: tuple, example: str, function: str = "fit_lighting"):
+    """``value`` when it is an instance of one of ``types``, else an error naming the argument of
+    ``function``."""
     if not isinstance(value, types):
-        raise InvlightError(f"fit_lighting({name}=...) takes {' or '.join(t.__name__ for t in types)} "
+        raise InvlightError(f"{function}({name}=...) takes {' or '.join(t.__name__ for t in types)} "
                             f"(e.g. {name}={example}); got {value!r}")
     return value
 

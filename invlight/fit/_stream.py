@@ -98,8 +98,8 @@ def fit_stream(chunks, *, albedo=1.0, priors=(), select: Selection = Selection()
     if any(isinstance(p, NonNegative) for p in priors):
         raise InvlightError("a streamed fit does not take NonNegative(): the prior would need a pass over the data "
                             "per iteration (fit in memory)")
-    select = check_group("select", select, (Selection,), "Selection(clip_level=1.0)")
-    solver = check_group("solver", solver, (Solver,), "Solver(throw=True)")
+    select = check_group("select", select, (Selection,), "Selection(clip_level=1.0)", "fit_stream")
+    solver = check_group("solver", solver, (Solver,), "Solver(throw=True)", "fit_stream")
     return streamed_fit(chunks, albedo=known.value, albedo_known=known.known, clip_level=select.clip_level,
                         ridge=next((p.weight for p in priors if isinstance(p, Ridge)), 0.0), throw=solver.throw,
                         thresholds=solver.thresholds)
