@@ -8,7 +8,7 @@ the same run:
   stop changing) against the plain directional fit of the same pixels (the baseline: the ratio
   is what the shadows cost);
 - one re-cast of the visibility with its band (1 + 6 directions per light,
-  ``invlight.fit._visibility``'s ``visibility_and_band``) against Embree's ``intersects_any``
+  ``invlight.fit.visibility_and_band``) against Embree's ``intersects_any``
   alone on the same rays, pre-built (the ray-cast floor).
 
 Also printed: the direction and intensity errors of both fits. Run:
@@ -65,7 +65,7 @@ def angle_degrees(a, b):
 
 def main(size: int = 128) -> None:
     from invlight.fit import Solver, fit_lighting
-    from invlight.fit._visibility import cone_directions, visibility_and_band
+    from invlight.fit import cone_directions, visibility_and_band
     from invlight.geometry import ray_intersector
     from invlight.lights import Directional
     from invlight.transfer import LightVisibility

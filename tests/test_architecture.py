@@ -77,17 +77,9 @@ LOCAL_IMPORTS_ALLOWED = {
     ("cli", "irradiance"): "the facade's `irradiance` is the function; the module (JAX) loads when a command runs",
 }
 
-#: Private imports into ``invlight.fit`` by tests and benchmarks, (file, module) pairs: issue 27
-#: moves these modules (the light models to ``invlight.lights``, real-photo estimation to
-#: ``invlight.photos``) and must empty this list; delete an entry when its file imports public
-#: names only (an entry no longer imported fails the test). Nothing else may be listed here.
-PENDING_FIT_SPLIT = {
-    ("tests/test_fit_directional_convergence.py", "invlight.fit._linalg"),
-    ("tests/test_fit_directional_convergence.py", "invlight.fit._directional"),
-    ("tests/test_fit_directional_convergence.py", "invlight.fit._parametric"),
-    ("tests/test_fit_summed.py", "invlight.fit._summed"),
-    ("benchmarks/bench_cast_shadows.py", "invlight.fit._visibility"),
-}
+#: Private imports into ``invlight.fit`` by tests and benchmarks that may wait for a later change,
+#: (file, module) pairs; empty since issue 27 (an entry no longer imported fails the test).
+PENDING_FIT_SPLIT: set = set()
 
 
 # --- reading the imports --------------------------------------------------------------------

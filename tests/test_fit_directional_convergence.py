@@ -1,4 +1,4 @@
-"""When a directional fit has converged (invlight.fit._directional.stationary).
+"""When a directional fit has converged (invlight.fit.stationary).
 
 Levenberg–Marquardt stops on small changes between accepted steps; at the optimum of a float32
 problem every trial step can be rejected (the loss's rounding noise exceeds the decrease it
@@ -16,8 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from invlight.fit import FitStatus, Solver, fit_lighting
-from invlight.fit._linalg import stationary
+from invlight.fit import FitStatus, FitThresholds, Solver, fit_lighting, stationary
 from invlight.lights import Directional
 
 
@@ -81,28 +80,19 @@ def test_a_fit_out_of_steps_says_success_only_at_its_optimum(max_steps):
 def test_per_image_groups_pad_to_one_shape_and_keep_each_photo_its_light():
     """3 photos in groups of 2 (padded to 4 with a copy of the last), ambient "none" (whose
     zero-size ambient arrays once broke the groups' reshape): each photo gets its own light."""
-    import jax
-
-    from invlight.fit._directional import DirectionalConfig
-    from invlight.fit._parametric import per_image_fits
-
     size = 16
     c = (np.arange(size) + 0.5) / size * 2 - 1
     x, y = np.meshgrid(c, -c)
     r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1).reshape(-1, 3)
-    valid = (r2 < 1).reshape(-1)
-    normals[~valid] = 0
+    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
+    normals[r2 >= 1] = 0
     lights = np.array([[0.3, 0.2, 0.93], [-0.4, 0.1, 0.91], [0.1, -0.5, 0.86]])
     lights /= np.linalg.norm(lights, axis=-1, keepdims=True)
-    values = np.stack([np.maximum(normals @ d, 0)[:, None] * [1.0, 0.8, 0.6] / np.pi for d in lights]).astype(np.float32)
-    config = DirectionalConfig(lights=1, ambient="none", robust="none", robust_scale=None, per_image=True,
-                               per_image_normals=False, albedo_layout=(1, 1, 1), max_steps=64, rtol=1e-4, atol=1e-6,
-                               batch=2)
-    weights = np.broadcast_to(valid, (3, valid.size)).astype(np.float32)
-    albedo = np.ones((1, valid.size, 3), np.float32)
-    result = jax.jit(per_image_fits, static_argnames="config")(values, weights, normals.astype(np.float32), albedo,
-                                                               config=config)
+    images = np.stack([np.maximum(normals @ d, 0)[..., None] * [1.0, 0.8, 0.6] / np.pi for d in lights])
+    # Groups of 2 images (FitThresholds.image_group): 3 photos are 2 groups, the second padded.
+    result = fit_lighting(images.astype(np.float32), normals.astype(np.float32), model=Directional(1, "none"),
+                          per_image=True,
+                          solver=Solver(max_steps=64, rtol=1e-4, atol=1e-6, thresholds=FitThresholds(image_group=2)))
     assert result.params["directions"].shape == (3, 1, 3) and result.params["ambient"].shape == (3, 0, 3)
     assert np.all(np.asarray(result.success))
     errors = np.degrees(np.arccos(np.clip(np.sum(np.asarray(result.params["directions"][:, 0]) * lights, -1), -1, 1)))

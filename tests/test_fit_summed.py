@@ -20,7 +20,6 @@ import pytest
 
 from invlight.errors import InvlightError
 from invlight.fit import SUM_BLOCK, SUMMED_PIXELS, FitThresholds, Selection, Solver, fit_lighting
-from invlight.fit._summed import block_size
 
 from helpers import A_HAT, design_numpy, directional_derivatives, eq3_exact, random_lighting, render, sphere_view
 
@@ -79,7 +78,9 @@ def test_large_problem_is_one_pass_over_the_pixels():
     # blocks (2 of 1681); the same numbers.
     with jax.enable_x64(True):
         _, normals, albedo, images = _two_views(41, np.float64, seed=30)
-        assert block_size(2 * 41 * 41, 400) == 400 and block_size(2 * 41 * 41, SUM_BLOCK) == 1681
+        # 3362 = 2 · 41 · 41 has no divisor within 4× of 400 (so 8 blocks of 400 and one of 162), and
+        # 1681 = 41² divides it (the default target's blocks): the uneven case is really uneven.
+        assert not [d for d in range(100, 1601) if 3362 % d == 0] and 3362 % 1681 == 0 and SUM_BLOCK <= 1681 * 4
         uneven = fit_lighting(images, normals, albedo=albedo,
                               solver=Solver(thresholds=FitThresholds(summed_pixels=0, sum_block=400)))
         even = fit_lighting(images, normals, albedo=albedo, solver=Solver(thresholds=FitThresholds(summed_pixels=0)))

@@ -76,3 +76,8 @@ from ._robust import (
 from ._linalg import (
     stationary as stationary,
 )
+# the directional model's cast-shadow loop: one re-cast of each light's visibility and its band
+from ._visibility import (
+    cone_directions as cone_directions,
+    visibility_and_band as visibility_and_band,
+)
