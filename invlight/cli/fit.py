@@ -215,6 +215,8 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
         loss = fit.loss_named(robust, robust_scale)
         priors = ((fit.Ridge(ridge),) if ridge else ()) + ((fit.NonNegative(),) if nonnegative else ())
         if estimate:
+            # The joint estimator's own loss (Cauchy) unless one is asked for.
+            loss = None if robust == "none" and model == "directional" else loss
             result = il.photos.estimate_albedo(inputs.images, inputs.normals, model=light_model, loss=loss,
                                                priors=priors, mask=inputs.mask, saturated=inputs.saturated,
                                                settings=il.photos.AlbedoSettings(**(albedo_options or {})))
@@ -321,8 +323,8 @@ def fit(
     albedo_view: Optional[str] = typer.Option(
         None, "--albedo-view", help="With --albedo estimate: the direction x,y,z from the surface to the "
         "(orthographic) camera in the normals' frame (0,0,1 for camera-frame normals, +z to the camera): the "
-        "map then leaves out each image's highlight pixels (mirror direction within 20 degrees of its light), "
-        "and with --model directional the lights are corrected by the photos' specular highlights."),
+        "lights, albedo and a white specular (GGX) lobe are then fitted together (--model directional, one light), "
+        "the highlights pinning each light; without it the model is Lambertian. Must be unit length."),
     colorspace: str = typer.Option(
         "auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} (auto and srgb linearise). EXR/HDR/PFM are linear."
     ),
@@ -438,12 +440,15 @@ def fit(
     if albedo_view is not None and not estimate:
         raise InvlightError("--albedo-view needs --albedo estimate")
     albedo_options = {}
-    if albedo_regions is not None:
+    if albedo_regions is not None:  # regions belong to the Lambertian alternation
         albedo_options["regions"] = albedo_regions
+        albedo_options["method"] = "alternation"
     if albedo_view is not None:
         albedo_options["view"] = parse_vector("--albedo-view", albedo_view)
-        if not any(albedo_options["view"]):
-            raise InvlightError(f"--albedo-view must be a non-zero direction x,y,z; got {albedo_view!r}")
+        length = sum(v * v for v in albedo_options["view"]) ** 0.5
+        if abs(length - 1.0) > 1e-3:
+            raise InvlightError(f"--albedo-view must be a unit direction x,y,z (e.g. 0,0,1); got {albedo_view!r} "
+                                f"(length {length:.4g})")
     if albedo_regions is not None and albedo_regions < 0:
         raise InvlightError(f"--albedo-regions must be an integer >= 0 (0: a per-pixel albedo); got {albedo_regions}")
     _check_output("--albedo-out", albedo_out, (".exr", ".npy"))
@@ -532,7 +537,8 @@ def fit(
         "albedo": ("estimate: one map shared by the images, " + estimated.scale
                    + f", {estimated.unestimated} used pixels without an estimate (0 in the map)"
                    + (f", written to {albedo_out}" if albedo_out is not None else "")
-                   + highlights_note(estimated.highlights, len(inputs.paths))) if estimated is not None
+                   + highlights_note(estimated.highlights, len(inputs.paths))
+                   + reflectance_note(estimated.reflectance)) if estimated is not None
         else "unknown" if not inputs.albedo_known else (albedo or "1"),
         "encodings": sorted(set(inputs.encodings)),
     }
@@ -599,6 +605,15 @@ def fit(
         raise
     for path in written:
         stderr().print(f"wrote {path}")
+
+
+def reflectance_note(reflectance) -> str:
+    """What ``source.albedo`` says of the joint estimator ("" for the alternation)."""
+    if reflectance is None:
+        return ""
+    return (f"; lights, albedo and a white GGX lobe fitted jointly (specular albedo {reflectance.specular:.4g}, "
+            f"roughness {reflectance.roughness:.3g}; {reflectance.robust} loss, {reflectance.rounds} rounds on "
+            f"{reflectance.pixels} pixels: {reflectance.message})")
 
 
 def highlights_note(highlights, count: int) -> str:

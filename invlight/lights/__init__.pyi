@@ -22,3 +22,9 @@ from ._directional import (
     attached_cosines as attached_cosines,
     ambient_columns as ambient_columns,
 )
+from ._ggx import (
+    GGX as GGX,
+    ggx_distribution as ggx_distribution,
+    smith_masking as smith_masking,
+    specular_lobe as specular_lobe,
+)

@@ -9,9 +9,15 @@ from ._alternation import (
     estimate_albedo as estimate_albedo,
     AlbedoResult as AlbedoResult,
 )
+from ._joint import (
+    JointFit as JointFit,
+)
 from ._settings import (
     AlbedoSettings as AlbedoSettings,
     HighlightSettings as HighlightSettings,
+    SpecularSettings as SpecularSettings,
+    METHODS as METHODS,
+    LOBES as LOBES,
     HIGHLIGHTS as HIGHLIGHTS,
     SEGMENTATIONS as SEGMENTATIONS,
 )

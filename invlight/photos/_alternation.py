@@ -76,6 +76,10 @@ class AlbedoResult:
     region_count : int
         The number of albedo regions whose lights were kept (0: per pixel): ``regions`` when
         given; otherwise ``candidate_regions``, or 1 when the highlight cue chose one region.
+    reflectance : Reflectance or None
+        The joint estimator (``AlbedoSettings(method="joint")``, the default for
+        ``Directional(1)``): the fitted lobe, the objective per round and how the fit ended;
+        None for the alternation.
     region_misfits : tuple of (int, float)
         With ``regions`` not given and the highlight cue run: (number of regions, median angle in
         degrees between the photos' highlights and those regions' uncorrected lights) of each
@@ -95,6 +99,7 @@ class AlbedoResult:
     region_count: int = 8
     region_misfits: tuple = ()
     scale: str = "mean albedo over the used pixels = 1 per channel"
+    reflectance: object = None
 
     @property
     def success(self):
@@ -108,7 +113,7 @@ class AlbedoResult:
         return self.lighting[index]
 
 
-def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=LeastSquares(), priors=(), mask=None,
+def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=None, priors=(), mask=None,
                     saturated=None, solver: Solver = Solver(), settings: AlbedoSettings = AlbedoSettings()) -> AlbedoResult:
     """One albedo map shared by N ≥ 2 photos of one view, and each photo's own lighting.
 
@@ -139,11 +144,19 @@ def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=LeastSqua
     AlbedoResult
     """
     check_group("model", model, (SH, Directional), "SH(2) or Directional(1)")
+    settings = check_group("settings", settings, (AlbedoSettings,), "AlbedoSettings(regions=1)")
+    if settings.method == "joint" and isinstance(model, Directional) and model.count == 1:
+        from invlight.photos._joint import estimate_joint
+
+        if loss is not None:
+            loss = check_group("loss", loss, LOSS_TYPES, "Cauchy()")
+        check_images(images, normals)
+        return estimate_joint(images, normals, mask=mask, saturated=saturated, loss=loss, settings=settings)
+    loss = LeastSquares() if loss is None else loss
     if isinstance(model, SH) and model.order != 2:
         raise InvlightError(f"estimate_albedo fits order-2 light per image; got model=SH({model.order})")
     loss = check_group("loss", loss, LOSS_TYPES, "Huber()")
     solver = check_group("solver", solver, (Solver,), "Solver(max_steps=64)")
-    settings = check_group("settings", settings, (AlbedoSettings,), "AlbedoSettings(regions=1)")
     return fit_shared_albedo(images, normals, mask=mask, saturated=saturated, model=model, loss=loss, priors=priors,
                              solver=solver, settings=settings)
 
@@ -156,15 +169,7 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
     iterations, tolerance, sample_pixels = settings.iterations, settings.tolerance, settings.sample_pixels
     highlights, view = settings.highlights, settings.view_vector
     min_shading, mirror_degrees, min_observations = settings.min_shading, settings.mirror_degrees, settings.min_observations
-    images = np.asarray(images)
-    if images.ndim != 4 or images.shape[0] < 2:
-        raise InvlightError(
-            f"estimate_albedo needs N >= 2 images of one view as an (N, H, W, C) array; got shape {images.shape}")
-    normals = np.asarray(normals)
-    if normals.ndim != 3 or normals.shape != images.shape[1:3] + (3,):
-        raise InvlightError(
-            f"estimate_albedo needs one (H, W, 3) normal map for all images (one view), H, W = "
-            f"{images.shape[1:3]}; got normals of shape {normals.shape}")
+    images, normals = check_images(images, normals)
     choose = regions is None
     if choose:
         regions = settings.candidate_regions
@@ -306,6 +311,20 @@ def fit_shared_albedo(images, normals, *, mask, saturated, model, loss, priors, 
                         used=estimated.reshape(height, width), unestimated=int(np.sum(~known)), rounds=rounds, change=change, converged=converged,
                         gauge_order=int(gauge_order), regions=label_map, highlights=cue,
                         region_count=region_count, region_misfits=misfits)
+
+
+def check_images(images, normals):
+    """The images (N ≥ 2, H, W, C) and the one (H, W, 3) normal map as arrays, or a clear error."""
+    images = np.asarray(images)
+    if images.ndim != 4 or images.shape[0] < 2:
+        raise InvlightError(
+            f"estimate_albedo needs N >= 2 images of one view as an (N, H, W, C) array; got shape {images.shape}")
+    normals = np.asarray(normals)
+    if normals.ndim != 3 or normals.shape != images.shape[1:3] + (3,):
+        raise InvlightError(
+            f"estimate_albedo needs one (H, W, 3) normal map for all images (one view), H, W = "
+            f"{images.shape[1:3]}; got normals of shape {normals.shape}")
+    return images, normals
 
 
 def replaced(whole, rows, part):

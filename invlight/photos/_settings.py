@@ -16,6 +16,9 @@ from invlight.errors import InvlightError
 #: The choices of :attr:`AlbedoSettings.segmentation` and :attr:`AlbedoSettings.highlights`.
 SEGMENTATIONS = ("kmeans", "segments")
 HIGHLIGHTS = ("auto", "off")
+#: The choices of :attr:`AlbedoSettings.method` and :attr:`SpecularSettings.lobe`.
+METHODS = ("joint", "alternation")
+LOBES = ("ggx", "none")
 
 
 def _integer(name, value, low, high=None, owner="AlbedoSettings"):
@@ -114,11 +117,87 @@ class HighlightSettings:
 
 
 @dataclasses.dataclass(frozen=True)
+class SpecularSettings:
+    """The tunables of the joint estimator (:mod:`invlight.photos._joint`: the lights, the albedo
+    and a white GGX lobe fitted together), the field ``specular`` of :class:`AlbedoSettings`;
+    how the defaults were chosen: docs/design/photos.md ("The joint estimator").
+
+    Attributes
+    ----------
+    lobe : {"ggx", "none"}
+        "ggx": a white GGX specular lobe (:class:`invlight.lights.GGX`) with fitted k_s and α,
+        when a ``view`` is given; "none": Lambertian only. "ggx".
+    solve_pixels : int
+        The lights and lobe are solved on at most this many used pixels (a regular subsample of
+        the map); the albedo map is then computed on every pixel. 6000.
+    min_roughness, max_roughness : float
+        The roughness α is kept within these bounds. Above ~0.15 a GGX lobe is broad enough to
+        pass for diffuse shading with the light moved (the two are then nearly degenerate and
+        the lobe takes the lights with it), so the lobe is a *highlight* model. 0.01, 0.15.
+    initial_roughness : float
+        The roughness the start's grid is spread below (the grid runs from ``min_roughness``). 0.1.
+    first_steps : int
+        Gauss–Newton steps of the first, least-squares round. 20.
+    rounds : int
+        At most this many reweighted (robust) rounds after it. 30.
+    round_steps : int
+        Gauss–Newton steps per reweighted round (the weights are recomputed between rounds). 3.
+    scale_rounds : int
+        The robust loss's residual scale σ (1.4826 × median |r|) is re-estimated at the start of
+        the first this many rounds (from the least-squares residuals, then the first robust
+        round's), then held. 2.
+    tolerance : float
+        Converged when a round moves no light direction by more than this many of its own
+        standard errors. 0.1.
+    step_tolerance : float
+        A round's steps stop when one lowers the objective by less than this fraction. 1e-8.
+    """
+
+    lobe: str = "ggx"
+    solve_pixels: int = 6000
+    min_roughness: float = 0.01
+    max_roughness: float = 0.15
+    initial_roughness: float = 0.1
+    first_steps: int = 20
+    rounds: int = 30
+    round_steps: int = 3
+    scale_rounds: int = 2
+    tolerance: float = 0.1
+    step_tolerance: float = 1e-8
+
+    def __post_init__(self):
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        owner = "SpecularSettings"
+        if self.lobe not in LOBES:
+            raise InvlightError(f"SpecularSettings(lobe=...) must be one of {', '.join(LOBES)}; got {self.lobe!r}")
+        put("solve_pixels", _integer("solve_pixels", self.solve_pixels, 16, owner=owner))
+        for name in ("min_roughness", "max_roughness", "initial_roughness"):
+            put(name, _number(name, getattr(self, name), 0.0, 1.0, high_open=False, low_open=True, owner=owner))
+        if not self.min_roughness < self.max_roughness:
+            raise InvlightError(f"SpecularSettings needs min_roughness < max_roughness; got {self.min_roughness} and "
+                                f"{self.max_roughness}")
+        put("first_steps", _integer("first_steps", self.first_steps, 1, owner=owner))
+        put("rounds", _integer("rounds", self.rounds, 0, owner=owner))
+        put("round_steps", _integer("round_steps", self.round_steps, 1, owner=owner))
+        put("scale_rounds", _integer("scale_rounds", self.scale_rounds, 1, owner=owner))
+        put("tolerance", _number("tolerance", self.tolerance, 0.0, np.inf, owner=owner))
+        put("step_tolerance", _number("step_tolerance", self.step_tolerance, 0.0, 1.0, owner=owner))
+
+
+@dataclasses.dataclass(frozen=True)
 class AlbedoSettings:
     """How :func:`invlight.photos.estimate_albedo` estimates a shared albedo (every field has a default).
 
     Attributes
     ----------
+    method : {"joint", "alternation"}
+        "joint" (default, ``model=Directional(1)``): the lights, the albedo and a specular lobe
+        fitted together by one robust objective (``specular`` holds its settings); the fields
+        from ``gauge_order`` to ``gauge_floor`` below then do not apply, except ``view`` and
+        ``min_observations``. "alternation": the Lambertian alternation of
+        :mod:`invlight.photos._alternation` (always for ``model=SH()``).
+    specular : SpecularSettings
+        The joint estimator's tunables. ``SpecularSettings()``.
     gauge_order : int
         SH orders 1..``gauge_order`` of the smooth factor g(n) of the normal taken out of the
         albedo by the sparse-gradient prior (0 to 4; 0: the naive per-pixel estimate). 2.
@@ -181,6 +260,8 @@ class AlbedoSettings:
         least this fraction of the median absolute edge difference of log albedo. 1e-3.
     """
 
+    method: str = "joint"
+    specular: SpecularSettings = SpecularSettings()
     gauge_order: int = 2
     regions: int | None = None
     candidate_regions: int = 8
@@ -206,6 +287,11 @@ class AlbedoSettings:
 
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        if self.method not in METHODS:
+            raise InvlightError(f"AlbedoSettings(method=...) must be one of {', '.join(METHODS)}; got {self.method!r}")
+        if not isinstance(self.specular, SpecularSettings):
+            raise InvlightError("AlbedoSettings(specular=...) must be a SpecularSettings (e.g. "
+                                f"SpecularSettings(lobe='none')); got {self.specular!r}")
         put("gauge_order", _integer("gauge_order", self.gauge_order, 0, 4))
         if self.regions is not None:
             put("regions", _integer("regions", self.regions, 0))
@@ -239,9 +325,10 @@ class AlbedoSettings:
                 vector = np.asarray(self.view, np.float64)
             except (TypeError, ValueError):
                 vector = np.zeros(0)
-            if vector.shape != (3,) or not np.all(np.isfinite(vector)) or np.linalg.norm(vector) == 0:
-                raise InvlightError("AlbedoSettings(view=...) must be a non-zero direction (x, y, z) in the normals' "
-                                    f"frame, from the surface towards the camera; got {self.view!r}")
+            if vector.shape != (3,) or not np.all(np.isfinite(vector)) or abs(np.linalg.norm(vector) - 1.0) > 1e-3:
+                length = f" (length {np.linalg.norm(vector):.4g})" if vector.shape == (3,) else ""
+                raise InvlightError("AlbedoSettings(view=...) must be a unit direction (x, y, z) in the normals' "
+                                    f"frame, from the surface towards the camera; got {self.view!r}{length}")
             put("view", tuple(float(v) for v in vector / np.linalg.norm(vector)))
 
     @property

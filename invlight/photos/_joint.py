@@ -1,0 +1,628 @@
+"""The joint estimator of many photographs of one view: each photo's light (direction, RGB
+intensity), one albedo map shared by the photos and a white GGX specular lobe
+(:class:`invlight.lights.GGX`), all at once.
+
+    min  Σ_i Σ_p Σ_c  ρ( y_ipc − I_ic [ a_pc max(0, n_p·ω_i)/π + k_s f(n_p, ω_i, v; α) ] )
+
+over the lights (ω_i, I_i), the albedo a (one value per pixel and channel), the specular albedo
+k_s and the roughness α; ρ is a robust loss (Cauchy by default: cast shadows and interreflections
+are outliers of this model, not rules), solved by iteratively reweighted Gauss–Newton.
+
+Why hand-written and not ``optimistix.LevenbergMarquardt`` on the whole problem: the albedo is
+3P unknowns (P pixels) beside 5N + 2 others, and optimistix solves the normal equations through a
+lineax operator of the full Jacobian ((N·P·C) × (3P + 5N + 2): 1.7 M × 18 k for 96 photos of 6000
+pixels). Here the albedo enters linearly and each a_pc only its own pixel's residuals, so it is
+*projected out* (variable projection, Golub & Pereyra 1973): for given lights and lobe it has a
+closed form, and the Gauss–Newton system of the rest is the Schur complement of its diagonal block
+(as bundle adjustment eliminates the points), a dense (5N + 2)² matrix that lineax's Cholesky
+solves. A Levenberg–Marquardt damping and step acceptance on the projected objective make each
+reweighted round a descent; what every round did is kept (:class:`JointFit`), and a round that
+does not lower the objective is reported in the result's message, never replaced by another.
+
+Standard errors: σ̂² times the inverse of the Schur complement (the albedo marginalised out), with
+σ̂² the weighted residual variance over the degrees of freedom left (residuals − 3P − 5N − 2).
+The overall scale (albedo × s, intensities / s, k_s × s) is not observable: the pseudo-inverse
+takes the least-norm gauge, which leaves every scale-free quantity (directions, intensity ratios
+between photos, the lobe's roughness) exact.
+
+Float64 throughout (the Schur complement of a near-degenerate problem needs it); numpy in, numpy
+out. The method's measurements: docs/design/photos.md ("The joint estimator").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from invlight.fit import robust_weights
+from invlight.lights import first_order_fit
+from invlight.lights._ggx import specular_lobe
+
+#: A pixel and channel whose projected normal-equation entry Σ_i w (I_ic cos/π)² is below this
+#: (in units of the largest) has no albedo estimate: it is never lit where it is unsaturated.
+UNLIT = 1e-10
+
+
+@dataclasses.dataclass(frozen=True)
+class JointFit:
+    """What :func:`joint_fit` found (numpy, float64).
+
+    Attributes
+    ----------
+    directions : (N, 3)
+        Each photo's unit light direction, towards the light, in the frame of the normals.
+    intensities : (N, C)
+        Each photo's light intensity per channel (times the unobservable overall scale).
+    specular, roughness : float
+        The lobe's k_s (times the inverse of that scale) and α.
+    direction_errors : (N,) degrees
+        √(var u + var v) of the two tangent-plane angles of each direction.
+    intensity_errors : (N, C), specular_error, roughness_error : float
+        Standard errors in the least-norm gauge (module docstring).
+    covariance : (5N + 2, 5N + 2)
+        The parameters' covariance in the order (u_i, v_i, I_i0..I_iC-1 for each photo), k_s, log α.
+    objective : tuple of float
+        The robust objective after each round (round 0: least squares), each at its round's scale.
+    rounds : int
+        Reweighted rounds run after the least-squares one.
+    converged : bool
+        The last round moved no direction by more than the tolerance.
+    steps : int
+        Gauss–Newton steps accepted, in all.
+    sigma : (C,)
+        The robust loss's residual scale (pixel units) in the last round.
+    message : str
+        How the fit ended, and any round that did not lower its objective.
+    """
+
+    directions: np.ndarray
+    intensities: np.ndarray
+    specular: float
+    roughness: float
+    direction_errors: np.ndarray
+    intensity_errors: np.ndarray
+    specular_error: float
+    roughness_error: float
+    covariance: np.ndarray
+    objective: tuple
+    rounds: int
+    converged: bool
+    steps: int
+    sigma: np.ndarray
+    message: str
+
+
+def tangent_basis(direction):
+    """Two unit vectors (3,), (3,) orthogonal to the unit ``direction`` and to each other."""
+    helper = jnp.where(jnp.abs(direction[2]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
+    first = jnp.cross(direction, helper)
+    first = first / jnp.linalg.norm(first)
+    return first, jnp.cross(direction, first)
+
+
+def moved(direction, angles):
+    """The unit direction ``direction`` moved by the tangent-plane ``angles`` (2,)."""
+    first, second = tangent_basis(direction)
+    out = direction + angles[0] * first + angles[1] * second
+    return out / jnp.linalg.norm(out)
+
+
+def _photo_terms(normals, direction, log_roughness, view):
+    """The diffuse term cos⁺/π (P,) and the lobe f (P,) of one photo, and their derivatives
+    (2, P, 3) with respect to the two tangent angles and log α."""
+
+    def terms(x):
+        d = moved(direction, x[:2])
+        diffuse = jnp.maximum(normals @ d, 0.0) / jnp.pi
+        lobe = specular_lobe(normals, d[None], view, jnp.exp(log_roughness + x[2]))[:, 0]
+        return jnp.stack([diffuse, lobe])
+
+    zero = jnp.zeros(3, normals.dtype)
+    return terms(zero), jax.jacfwd(terms)(zero)
+
+
+def _project(values, weights, diffuse, lobe, intensities, specular):
+    """The albedo (P, C) that minimises the weighted squared residuals for given lights and lobe,
+    the residuals (N, P, C) and the diagonal normal-equation block A (P, C)."""
+    a = intensities[:, None, :] * diffuse[..., None]  # ∂ model / ∂ albedo
+    b = specular * intensities[:, None, :] * lobe[..., None]  # the lobe's part
+    block = jnp.sum(weights * a * a, axis=0)
+    lit = block > UNLIT * jnp.max(block)
+    albedo = jnp.where(lit, jnp.sum(weights * a * (values - b), axis=0) / jnp.where(lit, block, 1.0), 0.0)
+    return albedo, values - a * albedo - b, block, lit, a
+
+
+@jax.jit
+def objective_terms(values, weights, normals, directions, intensities, specular, log_roughness, view):
+    """½ Σ w r² at the projected albedo, and the residuals (N, P, C)."""
+    terms = jax.vmap(lambda d: _photo_terms(normals, d, log_roughness, view)[0])(directions)
+    _, residuals, _, _, _ = _project(values, weights, terms[:, 0], terms[:, 1], intensities, specular)
+    return 0.5 * jnp.sum(weights * residuals**2), residuals
+
+
+@jax.jit
+def normal_equations(values, weights, normals, directions, intensities, specular, log_roughness, view):
+    """The Gauss–Newton system of the projected problem: ½ Σ w r², the Schur complement S
+    (5N + 2)², the gradient side g (5N + 2) (S δ = g is the step), the albedo (P, C) and the
+    residuals (N, P, C). Parameter order: (u_i, v_i, I_i0..) per photo, k_s, log α."""
+    count, pixels, channels = values.shape
+    (terms, derivatives) = jax.vmap(lambda d: _photo_terms(normals, d, log_roughness, view))(directions)
+    diffuse, lobe = terms[:, 0], terms[:, 1]  # (N, P)
+    albedo, residuals, block, lit, a = _project(values, weights, diffuse, lobe, intensities, specular)
+    e = intensities[:, None, :]
+    # ∂ model / ∂ (u, v): I (a ∂diffuse + k_s ∂lobe); ∂ / ∂ I_c: a diffuse + k_s lobe (its channel only).
+    angle = e[..., None] * (albedo[None, :, :, None] * derivatives[:, 0, :, None, :2]
+                            + specular * derivatives[:, 1, :, None, :2])  # (N, P, C, 2)
+    shading = albedo[None] * diffuse[..., None] + specular * lobe[..., None]  # (N, P, C)
+    local = jnp.concatenate([angle, shading[..., None] * jnp.eye(channels, dtype=values.dtype)], axis=-1)
+    shared = jnp.stack([e * lobe[..., None], e * specular * derivatives[:, 1, :, None, 2]], axis=-1)  # (N, P, C, 2)
+    k = 2 + channels
+    # The full normal equations' θθ block D …
+    d_local = jnp.einsum("npc,npck,npcl->nkl", weights, local, local)
+    d_cross = jnp.einsum("npc,npck,npcl->nkl", weights, local, shared).reshape(count * k, 2)
+    d_shared = jnp.einsum("npc,npck,npcl->kl", weights, shared, shared)
+    size = count * k + 2
+    matrix = jnp.zeros((size, size), values.dtype)
+    index = (jnp.arange(count)[:, None] * k + jnp.arange(k)[None]).reshape(count, k)
+    matrix = matrix.at[index[:, :, None], index[:, None, :]].set(d_local)
+    matrix = matrix.at[: count * k, count * k:].set(d_cross)
+    matrix = matrix.at[count * k:, : count * k].set(d_cross.T)
+    matrix = matrix.at[count * k:, count * k:].set(d_shared)
+    # … minus the albedo's part (B A⁻¹ Bᵀ, A diagonal): S = D − Wᵀ W, W = B A^-1/2.
+    scale = jnp.where(lit, jax.lax.rsqrt(jnp.where(lit, block, 1.0)), 0.0)  # (P, C)
+    cross_local = (weights * a)[..., None] * local * scale[None, ..., None]  # (N, P, C, k)
+    cross_shared = jnp.sum((weights * a)[..., None] * shared, axis=0) * scale[..., None]  # (P, C, 2)
+    coupling = jnp.concatenate([cross_local.transpose(1, 2, 0, 3).reshape(pixels * channels, count * k),
+                                cross_shared.reshape(pixels * channels, 2)], axis=1)
+    schur = matrix - coupling.T @ coupling
+    gradient = jnp.concatenate([jnp.einsum("npc,npck,npc->nk", weights, local, residuals).reshape(-1),
+                                jnp.einsum("npc,npck,npc->k", weights, shared, residuals)])
+    return 0.5 * jnp.sum(weights * residuals**2), schur, gradient, albedo, residuals
+
+
+@jax.jit
+def damped_step(schur, gradient, hold, damping, directions, intensities, specular, log_roughness):
+    """One Levenberg–Marquardt trial: (S + λ diag S) δ = g with the ``hold`` (bool, 5N + 2)
+    parameters fixed, solved by lineax's Cholesky, and the parameters it leads to."""
+    import lineax as lx
+
+    matrix = jnp.where(hold[:, None] | hold[None, :], 0.0, schur)
+    diagonal = jnp.diag(matrix)
+    matrix = matrix + jnp.diag(damping * diagonal + 1e-12 * jnp.max(diagonal) + hold.astype(matrix.dtype))
+    operator = lx.MatrixLinearOperator(matrix, lx.positive_semidefinite_tag)
+    step = lx.linear_solve(operator, jnp.where(hold, 0.0, gradient), lx.Cholesky(), throw=False).value
+    count, channels = intensities.shape
+    k = 2 + channels
+    local = step[: count * k].reshape(count, k)
+    return (jax.vmap(moved)(directions, local[:, :2]), intensities + local[:, 2:], specular + step[count * k],
+            log_roughness + step[count * k + 1])
+
+
+def robust_scale(residuals, weights):
+    """1.4826 × the median |r| over the observed entries, per channel (C,)."""
+    channels = residuals.shape[-1]
+    flat = np.abs(residuals).reshape(-1, channels)
+    seen = weights.reshape(-1, channels) > 0
+    return np.array([1.4826 * np.median(flat[seen[:, c], c]) for c in range(channels)])
+
+
+@jax.jit
+def lambertian_start(values, weights, normals):
+    """Each photo's light from its own l ≤ 1 fit with a uniform albedo (:func:`first_order_fit`
+    over its observed pixels): the dominant direction, and the intensity of a unit albedo under
+    it; values, weights (N, P, C), normals (P, 3) → (N, 3), (N, C)."""
+    from invlight.lights import Directional
+
+    model = Directional(1, "none")
+    seen = jnp.all(weights > 0, axis=-1).astype(values.dtype)  # (N, P)
+
+    def one(photo, observed):
+        direction = model.initial(first_order_fit(photo, observed, normals))["directions"][0]
+        cosine = jnp.maximum(normals @ direction, 0.0) / jnp.pi * observed
+        return direction, (cosine @ photo) / jnp.maximum(cosine @ cosine, 1e-30)
+
+    return jax.vmap(one)(values, seen)
+
+
+def joint_fit(values, weights, normals, *, view, settings, loss_name: str = "cauchy", progress=None) -> JointFit:
+    """The joint estimate (module docstring) on ``values`` (N, P, C) with ``weights`` (N, P, C)
+    (0: not observed, e.g. saturated), unit ``normals`` (P, 3) and the unit ``view`` (3,) (None:
+    no lobe, k_s = 0). ``settings`` is a :class:`~invlight.photos.SpecularSettings`."""
+    with jax.enable_x64(True):
+        return _joint_fit(values, weights, normals, view, settings, loss_name, progress)
+
+
+def _joint_fit(values, weights, normals, view, settings, loss_name, progress):
+    count, _, channels = values.shape
+    lobe_on = view is not None and settings.lobe == "ggx"
+    view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
+    values, weights, normals = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
+    directions, intensities = lambertian_start(values, weights, normals)
+    low, high = math.log(settings.min_roughness), math.log(settings.max_roughness)
+    specular = jnp.zeros(())
+    log_roughness = jnp.asarray(min(max(math.log(settings.initial_roughness), low), high), jnp.float64)
+    size = count * (2 + channels) + 2
+    fixed = np.zeros(size, bool)
+    if not lobe_on:
+        fixed[-2:] = True
+
+    def step_round(weights_now, steps, state):
+        """Up to ``steps`` damped Gauss–Newton steps at fixed weights; the accepted count."""
+        nonlocal damping
+        directions, intensities, specular, log_roughness = state
+        accepted = 0
+        for _ in range(steps):
+            cost, schur, gradient, _, _ = normal_equations(values, weights_now, normals, directions, intensities,
+                                                           specular, log_roughness, view_array)
+            free = fixed.copy()
+            for _attempt in range(12):
+                new = damped_step(schur, gradient, jnp.asarray(free), jnp.asarray(damping, jnp.float64), directions, intensities,
+                                  specular, log_roughness)
+                # Bounds (k_s ≥ 0, α in [min, max]): a parameter that would leave them is held there.
+                leaving = np.zeros(size, bool)
+                if lobe_on:
+                    leaving[-2] = float(new[2]) < 0.0
+                    leaving[-1] = not low <= float(new[3]) <= high
+                if leaving.any() and not (free | ~leaving).all():
+                    free |= leaving
+                    if leaving[-2]:
+                        specular = jnp.zeros(())
+                    if leaving[-1]:
+                        log_roughness = jnp.asarray(np.clip(float(log_roughness), low, high), jnp.float64)
+                    continue
+                trial, _ = objective_terms(values, weights_now, normals, *new, view_array)
+                if float(trial) < float(cost):
+                    directions, intensities, specular, log_roughness = new
+                    damping = max(damping / 3.0, 1e-9)
+                    accepted += 1
+                    break
+                damping *= 4.0
+            else:
+                break
+            if float(cost - trial) <= settings.step_tolerance * float(cost):
+                break
+        return (directions, intensities, specular, log_roughness), accepted, schur
+
+    damping = 1e-3
+    state = (directions, intensities, specular, log_roughness)
+    if lobe_on:
+        # The lobe's start: k_s by linear least squares at the start's lights for each roughness of
+        # a coarse grid, the best kept (at k_s = 0 the roughness has no gradient).
+        best = None
+        for alpha in np.geomspace(settings.min_roughness, settings.max_roughness, 5)[1:]:
+            log_alpha = jnp.asarray(math.log(alpha), jnp.float64)
+            _, residuals = objective_terms(values, weights, normals, directions, intensities, jnp.zeros(()), log_alpha,
+                                           view_array)
+            # The residual is affine in k_s (the albedo projected out): r(k_s) = r(0) − k_s (r(0) − r(1)).
+            _, with_lobe = objective_terms(values, weights, normals, directions, intensities, jnp.ones(()), log_alpha,
+                                           view_array)
+            column = residuals - with_lobe  # the projected lobe column for k_s = 1
+            k_s = max(float(jnp.sum(weights * column * residuals) / jnp.maximum(jnp.sum(weights * column**2), 1e-30)),
+                      0.0)
+            cost, _ = objective_terms(values, weights, normals, directions, intensities, jnp.asarray(k_s, jnp.float64), log_alpha,
+                                      view_array)
+            if best is None or float(cost) < best[0]:
+                best = (float(cost), k_s, log_alpha)
+        state = (directions, intensities, jnp.asarray(best[1], jnp.float64), best[2])
+    state, steps, _ = step_round(weights, settings.first_steps, state)
+    cost, residuals = objective_terms(values, weights, normals, *state, view_array)
+    objective = [float(cost)]
+    messages = []
+    rounds, converged = 0, False
+    sigma = robust_scale(np.asarray(residuals), np.asarray(weights))
+    robust = loss_name if loss_name in ("huber", "cauchy") else "none"
+    for rounds in range(1, settings.rounds + 1 if robust != "none" else 1):
+        if rounds <= settings.scale_rounds:
+            # The residual scale from the least-squares residuals, re-estimated after the first
+            # robust round, then held (as invlight.fit's robust fits): a scale that kept shrinking
+            # with the fit would discount the highlights the lobe does not fit exactly.
+            sigma = robust_scale(np.asarray(residuals), np.asarray(weights))
+        weights_now = weights * robust_weights(residuals, jnp.asarray(sigma), robust)
+        before = robust_objective(residuals, weights, sigma, robust)
+        previous = state[0]
+        state, accepted, schur = step_round(weights_now, settings.round_steps, state)
+        steps += accepted
+        # The albedo projected at this round's weights: the reweighted objective majorises the
+        # robust one there, so a round's steps cannot raise it unless the steps failed.
+        _, residuals = objective_terms(values, weights_now, normals, *state, view_array)
+        after = robust_objective(residuals, weights, sigma, robust)
+        objective.append(after)
+        if after > before * (1.0 + 1e-9):
+            messages.append(f"round {rounds} raised the robust objective ({before:.6g} → {after:.6g})")
+        moves = angles_degrees(np.asarray(previous), np.asarray(state[0]))
+        errors = direction_errors(covariance_of(schur, weights_now, residuals, fixed, values.shape[1] * channels),
+                                  count, channels)
+        change = float(np.max(moves / np.maximum(errors, 1e-12)))
+        if progress is not None:
+            progress(rounds, settings.rounds, change)
+        if change < settings.tolerance:
+            converged = True
+            break
+    if robust == "none":
+        converged = True
+    directions, intensities, specular, log_roughness = state
+    weights_now = weights if robust == "none" else weights * robust_weights(residuals, jnp.asarray(sigma), robust)
+    if robust == "none":
+        _, schur, _, _, residuals = normal_equations(values, weights, normals, *state, view_array)
+        covariance = covariance_of(schur, weights, residuals, fixed, values.shape[1] * channels)
+    else:
+        # An M-estimator's covariance (Huber 1981, eq 7.6.4): σ² E[ψ²] / E[ψ']² (JᵀJ)⁻¹, the
+        # Gauss–Newton matrix of the plain residuals (the albedo projected out), ψ in units of σ.
+        _, schur, _, _, plain = normal_equations(values, weights, normals, *state, view_array)
+        covariance = covariance_of(schur, weights, plain, fixed, values.shape[1] * channels,
+                                   inflation=m_estimator_inflation(residuals, weights, sigma, robust))
+    variances = np.diag(covariance)
+    k = 2 + channels
+    local = variances[: count * k].reshape(count, k)
+    roughness = float(np.exp(log_roughness))
+    message = ("converged" if converged else f"stopped after {rounds} rounds (a direction still moved by "
+               f"{change:.3g} standard errors in the last)") + ("; " + "; ".join(messages) if messages else "")
+    return JointFit(
+        directions=np.asarray(directions), intensities=np.asarray(intensities), specular=float(specular),
+        roughness=roughness, direction_errors=direction_errors(covariance, count, channels),
+        intensity_errors=np.sqrt(local[:, 2:]), specular_error=float(np.sqrt(variances[-2])),
+        roughness_error=float(roughness * np.sqrt(variances[-1])), covariance=covariance, objective=tuple(objective),
+        rounds=int(rounds), converged=bool(converged), steps=int(steps), sigma=np.asarray(sigma), message=message)
+
+
+def covariance_of(schur, weights, residuals, fixed, albedo_unknowns, inflation=None):
+    """σ̂² S⁺ over the free parameters (zero rows and columns for the ``fixed`` ones): σ̂² the
+    weighted residual variance over the degrees of freedom left after the albedo's
+    ``albedo_unknowns`` and the free parameters, or ``inflation`` (an M-estimator's σ² E[ψ²]/E[ψ']²,
+    :func:`m_estimator_inflation`) times the same degrees-of-freedom correction."""
+    schur, weights, residuals = (np.asarray(a) for a in (schur, weights, residuals))
+    keep = ~fixed
+    observed = float(np.sum(weights > 0))
+    freedom = max(observed - albedo_unknowns - int(keep.sum()), 1.0)
+    if inflation is None:
+        variance = float(np.sum(weights * residuals**2)) / freedom
+    else:
+        variance = inflation * observed / freedom
+    covariance = np.zeros_like(schur)
+    covariance[np.ix_(keep, keep)] = np.linalg.pinv(schur[np.ix_(keep, keep)], hermitian=True) * variance
+    return covariance
+
+
+def m_estimator_inflation(residuals, weights, sigma, robust):
+    """σ² mean(ψ(u)²) / mean(ψ'(u))² over the observed entries, u = r/σ per channel: the variance
+    factor of an M-estimator (1 for least squares and Gaussian residuals)."""
+    from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
+
+    seen = np.asarray(weights) > 0
+    sigma = np.broadcast_to(np.asarray(sigma), np.shape(residuals))
+    u = (np.asarray(residuals) / sigma)[seen]
+    scale = sigma[seen]
+    if robust == "cauchy":
+        t = (u / CAUCHY_TUNING) ** 2
+        psi, slope = u / (1.0 + t), (1.0 - t) / (1.0 + t) ** 2
+    else:
+        psi, slope = np.clip(u, -HUBER_TUNING, HUBER_TUNING), (np.abs(u) <= HUBER_TUNING).astype(float)
+    return float(np.mean((scale * psi) ** 2) / max(np.mean(slope), 1e-12) ** 2)
+
+
+def direction_errors(covariance, count, channels):
+    """(N,) degrees: √(var u + var v) of each photo's two tangent angles."""
+    local = np.diag(covariance)[: count * (2 + channels)].reshape(count, 2 + channels)
+    return np.degrees(np.sqrt(np.maximum(local[:, 0] + local[:, 1], 0.0)))
+
+
+def angles_degrees(a, b):
+    """Degrees between the unit vectors of ``a`` and ``b`` (..., 3) (atan2: exact near 0)."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
+
+
+def robust_objective(residuals, weights, sigma, robust):
+    """Σ w ρ(r) of the loss at scale ``sigma`` (C,): r²/2, Huber's or Cauchy's (invlight.fit's constants)."""
+    from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
+
+    r = np.asarray(residuals) / np.asarray(sigma)
+    w = np.asarray(weights)
+    if robust == "cauchy":
+        c = CAUCHY_TUNING
+        rho = 0.5 * c * c * np.log1p((r / c) ** 2)
+    elif robust == "huber":
+        c = HUBER_TUNING
+        rho = np.where(np.abs(r) <= c, 0.5 * r * r, c * np.abs(r) - 0.5 * c * c)
+    else:
+        rho = 0.5 * r * r
+    return float(np.sum(w * rho * np.asarray(sigma) ** 2))
+
+
+@jax.jit
+def shading_terms(normals, directions, view, roughness):
+    """The diffuse term cos⁺/π and the lobe f, both (N, P), of unit ``normals`` (P, 3) under each
+    of the ``directions`` (N, 3)."""
+    diffuse = jnp.maximum(normals @ directions.T, 0.0).T / jnp.pi
+    return diffuse, specular_lobe(normals, directions, view, roughness).T
+
+
+@functools.partial(jax.jit, static_argnums=(7, 8))
+def _albedo_iterations(values, weights, diffuse, lobe, intensities, specular, sigma, iterations, robust):
+    weights_now = weights
+    for _ in range(iterations):
+        albedo, residuals, _, lit, _ = _project(values, weights_now, diffuse, lobe, intensities, specular)
+        if robust != "none":
+            weights_now = weights * robust_weights(residuals, sigma, robust)
+    return albedo, lit, jnp.sum((weights[..., 0] > 0) & (diffuse > 1e-3), axis=0)
+
+
+def albedo_map(values, weights, normals, fit: JointFit, *, view, robust: str, min_observations: int):
+    """The albedo (P, C) of every pixel given the fitted lights and lobe, by a few reweighted
+    closed-form steps (the fit's loss at its final scale), and which pixels have one (P,): at
+    least ``min_observations`` observed photos light them."""
+    with jax.enable_x64(True):
+        values, weights, normals = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
+        directions = jnp.asarray(fit.directions)
+        view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
+        diffuse, lobe = shading_terms(normals, directions, view_array, jnp.asarray(fit.roughness))
+        albedo, lit, observations = _albedo_iterations(values, weights, diffuse, lobe, jnp.asarray(fit.intensities),
+                                                       jnp.asarray(fit.specular), jnp.asarray(fit.sigma),
+                                                       3 if robust != "none" else 1, robust)
+        known = np.asarray(jnp.all(lit, axis=-1) & (observations >= min_observations))
+        return np.asarray(albedo), known
+
+
+@dataclasses.dataclass(frozen=True)
+class Reflectance:
+    """The surface part of a joint estimate (:attr:`AlbedoResult.reflectance`).
+
+    Attributes
+    ----------
+    model : GGX
+        The reflectance model (its ``view``); ``lobe="none"`` or no view: k_s = 0.
+    specular, roughness : float
+        The lobe's specular albedo k_s (relative to the albedo map's scale) and GGX roughness α.
+    specular_error, roughness_error : float
+        Their standard errors.
+    objective : tuple of float
+        The objective after each round (round 0: least squares; then the robust loss's).
+    rounds, steps : int
+        Reweighted rounds and Gauss–Newton steps run.
+    converged : bool
+    robust : str
+        The loss: "cauchy", "huber" or "none".
+    robust_scale : (C,) float
+        Its residual scale in the last round (pixel units).
+    pixels : int
+        Pixels the lights and lobe were solved on (``SpecularSettings.solve_pixels``).
+    message : str
+        How the fit ended (and any round that did not lower its objective).
+    """
+
+    model: object
+    specular: float
+    roughness: float
+    specular_error: float
+    roughness_error: float
+    objective: tuple
+    rounds: int
+    steps: int
+    converged: bool
+    robust: str
+    robust_scale: np.ndarray
+    pixels: int
+    message: str
+
+
+@jax.jit
+def _light_statistics(values, weights, normals, directions, intensities, specular, roughness, blocks, view):
+    """Each photo's SH projection (N, 9, C) and its standard errors by the delta method through
+    the photo's (u, v, I) covariance block, the residuals' RMS and mean value (N, C), pixels used (N,)."""
+    from invlight.lights import Directional
+
+    count, _, channels = values.shape
+    model = Directional(1, "none")
+
+    def coefficients(direction, local):
+        return model.sh_coefficients({"directions": moved(direction, local[:2])[None],
+                                      "intensities": local[None, 2:], "ambient": jnp.zeros((0, channels))})
+
+    local = jnp.concatenate([jnp.zeros((count, 2)), intensities], axis=1)
+    coeffs = jax.vmap(coefficients)(directions, local)  # (N, 9, C)
+    jacobian = jax.vmap(jax.jacfwd(lambda d, x: coefficients(d, x).reshape(-1), argnums=1))(directions, local)
+    coeff_errors = jnp.sqrt(jnp.maximum(jnp.einsum("nip,npq,niq->ni", jacobian, blocks, jacobian),
+                                        0.0)).reshape(coeffs.shape)
+    diffuse, lobe = shading_terms(normals, directions, view, roughness)
+    _, residuals, _, _, _ = _project(values, weights, diffuse, lobe, intensities, specular)
+    seen = weights > 0
+    used = jnp.maximum(jnp.sum(seen, axis=1), 1)
+    rms = jnp.sqrt(jnp.sum(jnp.where(seen, residuals**2, 0.0), axis=1) / used)
+    mean_value = jnp.sum(jnp.where(seen, values, 0.0), axis=1) / used
+    return coeffs, coeff_errors, rms, mean_value, jnp.sum(jnp.all(seen, axis=-1), axis=1)
+
+
+def lighting_result(fit: JointFit, values, weights, normals, *, robust: str, view):
+    """The lights of ``fit`` as one batched :class:`~invlight.fit.FitResult` (leading N) of
+    ``Directional(1, "none")``: what a per-photo fit returns, so that files and reports are the same."""
+    from invlight.fit import FitResult, FitStatus
+    from invlight.lights import Directional
+
+    count, _, channels = values.shape
+    k = 2 + channels
+    blocks = np.stack([fit.covariance[i * k:(i + 1) * k, i * k:(i + 1) * k] for i in range(count)])
+    with jax.enable_x64(True):
+        view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
+        coeffs, coeff_errors, rms, mean_value, used = _light_statistics(
+            *(jnp.asarray(a, jnp.float64) for a in (values, weights, normals, fit.directions, fit.intensities,
+                                                     fit.specular, fit.roughness, blocks)), view_array)
+        status = jax.vmap(lambda _: FitStatus.successful)(jnp.arange(count))
+        model = Directional(1, "none")
+        return FitResult(
+            coeffs=np.asarray(coeffs, np.float32), standard_errors=np.asarray(coeff_errors, np.float32),
+            model_parameters={"directions": fit.directions[:, None, :].astype(np.float32),
+                              "intensities": fit.intensities[:, None, :].astype(np.float32),
+                              "ambient": np.zeros((count, 0, channels), np.float32)},
+            model_errors={"directions": fit.direction_errors[:, None].astype(np.float32),
+                          "intensities": fit.intensity_errors[:, None, :].astype(np.float32),
+                          "ambient": np.zeros((count, 0, channels), np.float32)},
+            model=model, success=np.ones(count, bool), result=status, iterations=np.full(count, fit.steps, np.int32),
+            pixels_used=np.asarray(used, np.int32),
+            rms=np.asarray(rms, np.float32), mean_value=np.asarray(mean_value, np.float32),
+            robust_scale=np.tile(np.asarray(fit.sigma, np.float32), (count, 1)),
+            fallback=np.zeros(count, np.int32), robust=robust, scale_ambiguous=True)
+
+
+def estimate_joint(images, normals, *, mask, saturated, loss, settings):
+    """:func:`invlight.photos.estimate_albedo` by the joint estimator: an
+    :class:`~invlight.photos.AlbedoResult` whose ``reflectance`` is set."""
+    from invlight.errors import InvlightError
+    from invlight.fit import used_pixels
+    from invlight.lights import GGX
+    from invlight.photos._alternation import AlbedoResult
+
+    images = np.asarray(images)
+    count, height, width, channels = images.shape
+    weights = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count)).reshape(count, -1)
+    used = weights.any(axis=0)
+    index = np.flatnonzero(used)
+    values = images.reshape(count, -1, channels)[:, index].astype(np.float64)
+    weights = weights[:, index]
+    if not np.all(np.isfinite(values[weights])):
+        raise InvlightError(f"estimate_albedo: {int(np.sum(~np.isfinite(values[weights])))} used pixel values are "
+                            "NaN or Inf")
+    values = np.where(weights[..., None], values, 0.0)
+    n = np.asarray(normals).reshape(-1, 3)[index].astype(np.float64)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    observed = np.broadcast_to(weights[..., None], values.shape).astype(np.float64)
+    per_photo = weights.sum(axis=1)
+    if np.any(per_photo < 8):
+        bad = np.flatnonzero(per_photo < 8)
+        raise InvlightError(f"estimate_albedo: image(s) {bad.tolist()} have fewer than 8 usable pixels (every pixel "
+                            "saturated, masked out or without a normal): a light needs more")
+    specular = settings.specular
+    sample = np.unique(np.linspace(0, index.size - 1, min(index.size, specular.solve_pixels)).round().astype(int))
+    view = settings.view_vector
+    robust = "cauchy" if loss is None else loss.name
+    fit = joint_fit(values[:, sample], observed[:, sample], n[sample], view=view, settings=specular,
+                    loss_name=robust)
+    albedo, known = albedo_map(values, observed, n, fit, view=view, robust=robust,
+                               min_observations=min(settings.min_observations, count))
+    if not np.any(known):
+        raise InvlightError("estimate_albedo: no pixel has an albedo estimate (none is lit and unsaturated in "
+                            f"{min(settings.min_observations, count)} photos: AlbedoSettings min_observations)")
+    # The overall scale: mean albedo 1 over the estimated pixels and channels (intensities × t, k_s / t).
+    scale = float(np.mean(albedo[known]))
+    albedo = np.where(known[:, None], albedo / scale, 0.0)
+    fit = dataclasses.replace(fit, intensities=fit.intensities * scale, intensity_errors=fit.intensity_errors * scale,
+                              specular=fit.specular / scale, specular_error=fit.specular_error / scale)
+    lighting = lighting_result(fit, values[:, sample], observed[:, sample], n[sample], robust=robust, view=view)
+    full = np.zeros((height * width, channels))
+    full[index] = albedo
+    estimated = np.zeros(height * width, bool)
+    estimated[index] = known
+    model = GGX(1, tuple(view) if view is not None else (0.0, 0.0, 1.0))
+    reflectance = Reflectance(
+        model=model, specular=fit.specular, roughness=fit.roughness, specular_error=fit.specular_error,
+        roughness_error=fit.roughness_error, objective=fit.objective, rounds=fit.rounds, steps=fit.steps,
+        converged=fit.converged, robust=robust, robust_scale=fit.sigma, pixels=int(sample.size),
+        message=fit.message if view is not None else fit.message + "; no view direction given: no specular lobe")
+    return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
+                        used=estimated.reshape(height, width), unestimated=int(np.sum(~known)), rounds=fit.rounds,
+                        change=float("nan"), converged=fit.converged, gauge_order=0, regions=None, highlights=None,
+                        region_count=0, region_misfits=(), scale="mean albedo over the estimated pixels and channels = 1",
+                        reflectance=reflectance)

@@ -1,0 +1,116 @@
+"""The joint estimator (``estimate_albedo`` with ``Directional(1)`` and a view): lights, a shared
+albedo map and a white GGX lobe recovered from synthetic photos of a known object, its standard
+errors against the spread over noise draws, and its refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helpers import sphere_view, unit_vectors
+from invlight.errors import InvlightError
+from invlight.lights import GGX, Directional
+from invlight.photos import AlbedoSettings, SpecularSettings, estimate_albedo
+
+SIZE = 40
+VIEW = (0.0, 0.0, 1.0)
+TRUTH = {"specular": 0.4, "roughness": 0.08}
+
+
+def scene(count=10, seed=0):
+    """A sphere of two paints under ``count`` lights within 50° of the view, rendered by
+    :class:`GGX` (the model under test renders, an independent formula checks it in
+    tests/test_lights_ggx.py): normals, noiseless photos (N, H, W, 3), directions, intensities,
+    albedo."""
+    normals = sphere_view(SIZE, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    directions = unit_vectors(400, seed=seed)
+    directions = directions[directions[:, 2] > np.cos(np.radians(50))][:count]
+    assert len(directions) == count
+    intensities = rng.uniform(0.6, 1.4, (count, 3))
+    rows = np.arange(SIZE)[:, None] * np.ones((1, SIZE))
+    albedo = np.where((rows < SIZE / 2)[..., None], [0.8, 0.5, 0.3], [0.3, 0.6, 0.7])
+    model = GGX(1, VIEW)
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    photos = np.zeros((count, SIZE, SIZE, 3))
+    for i in range(count):
+        params = {"directions": directions[i:i + 1], "intensities": intensities[i:i + 1], **TRUTH}
+        photos[i][inside] = model.shade_numpy(params, normals[inside], albedo=albedo[inside])
+    return normals, photos, directions, intensities, albedo
+
+
+def angles(a, b):
+    """Degrees between unit vectors (atan2 of the cross and dot products: exact near 0)."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
+
+
+SETTINGS = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE))
+
+
+def test_the_joint_estimate_recovers_lights_albedo_and_lobe_from_noiseless_photos():
+    normals, photos, directions, intensities, albedo = scene()
+    result = estimate_albedo(photos, normals, model=Directional(1), settings=SETTINGS)
+    fitted = np.asarray(result.lighting.params["directions"][:, 0], np.float64)
+    assert angles(fitted, directions).max() < 0.01
+    # Intensities, albedo and k_s up to the one overall scale: ratios are exact.
+    found = np.asarray(result.lighting.params["intensities"][:, 0], np.float64)
+    ratio = found / intensities
+    assert np.allclose(ratio / ratio.mean(), 1.0, atol=1e-4)
+    reflectance = result.reflectance
+    assert reflectance.roughness == pytest.approx(TRUTH["roughness"], rel=1e-3)
+    assert reflectance.specular * ratio.mean() == pytest.approx(TRUTH["specular"], rel=1e-3)
+    inside = result.used
+    assert np.allclose(result.albedo[inside] * ratio.mean(), albedo[inside], rtol=1e-3)
+    assert reflectance.converged and reflectance.robust == "cauchy"
+    assert result.lighting.model == Directional(1, "none") and result.lighting.scale_ambiguous
+
+
+def test_without_the_lobe_the_same_photos_give_worse_lights():
+    """The lobe is what the estimate needs on a glossy object: the Lambertian joint fit of the
+    same photos (``lobe="none"``) is degrees off, the highlights biasing it."""
+    normals, photos, directions, _, _ = scene()
+    lambertian = AlbedoSettings(view=VIEW, specular=SpecularSettings(lobe="none", solve_pixels=SIZE * SIZE))
+    result = estimate_albedo(photos, normals, model=Directional(1), settings=lambertian)
+    fitted = np.asarray(result.lighting.params["directions"][:, 0], np.float64)
+    assert angles(fitted, directions).mean() > 0.5
+    assert result.reflectance.specular == 0.0
+
+
+@pytest.mark.slow
+def test_standard_errors_match_the_spread_over_noise_draws():
+    """20 draws of Gaussian noise (σ = 0.5% of the mean pixel): each light's direction error
+    components and the lobe's roughness spread as their standard errors say (ratio 0.7–1.3)."""
+    normals, photos, directions, _, _ = scene(count=8, seed=3)
+    noise = 0.005 * photos[photos > 0].mean()
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    rng = np.random.default_rng(7)
+    settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE))
+    errors, ses, roughness, roughness_se = [], [], [], []
+    for _ in range(20):
+        noisy = photos + rng.normal(0.0, noise, photos.shape) * inside[None, ..., None]
+        result = estimate_albedo(noisy, normals, model=Directional(1), loss=None, settings=settings)
+        fitted = np.asarray(result.lighting.params["directions"][:, 0], np.float64)
+        errors.append(angles(fitted, directions))
+        ses.append(np.asarray(result.lighting.param_errors["directions"][:, 0], np.float64))
+        roughness.append(result.reflectance.roughness)
+        roughness_se.append(result.reflectance.roughness_error)
+    errors, ses = np.array(errors), np.array(ses)
+    # The angle between fit and truth is the norm of two tangent components of equal variance:
+    # its root mean square over draws is √(var u + var v), what the standard error states.
+    ratio = np.sqrt(np.mean(errors**2, axis=0)) / ses.mean(axis=0)
+    assert np.all((ratio > 0.7) & (ratio < 1.3)), ratio
+    ratio = np.std(roughness) / np.mean(roughness_se)
+    assert 0.7 < ratio < 1.3, ratio
+
+
+def test_bad_inputs_are_refused_with_a_clear_error():
+    normals, photos, _, _, _ = scene(count=3)
+    with pytest.raises(InvlightError, match="N >= 2 images"):
+        estimate_albedo(photos[:1], normals, model=Directional(1), settings=SETTINGS)
+    with pytest.raises(InvlightError, match="unit direction"):
+        AlbedoSettings(view=(0, 0, 2))
+    saturated = np.ones(photos.shape[:3], bool)
+    with pytest.raises(InvlightError, match="fewer than 8 usable pixels"):
+        estimate_albedo(photos, normals, model=Directional(1), saturated=saturated, settings=SETTINGS)
+    with pytest.raises(InvlightError, match="SpecularSettings"):
+        SpecularSettings(min_roughness=0.2, max_roughness=0.1)
