@@ -105,6 +105,13 @@
    leaving the concave pixels out of the fit does not help (reading, albedo.pfm: −0.4 to +0.5×
    the floor; ball +0.0 to +0.15×).
 
+4. The one command (issue 28), ``--one-command``: ``invlight fit images_all/ normals.npy
+   --colorspace linear --model directional --albedo estimate --albedo-view 0,0,1 -o DIR/lights.json``
+   run as a user runs it (a fresh process, the compilation cache in a fresh folder: cold) on every
+   photo of each object, its wall time, and the files scored as in 3 (``written_lights``).
+   Targets (issue 28): mean direction error below the best published figure and ≤ 2° for each
+   object, max ≤ 6°, intensity error ≤ 0.03, ≤ 60 s per object. Figures: benchmarks/README.md.
+
 Run: ``python benchmarks/bench_real.py [--objects ball,bear] [--every K] [--sums 5]
 [--seeds 11,12] [--sums-only] [--albedo-estimate [--segmentation segments]] [--albedo-maps DIR]
 [--lights-files DIR] [--quick]`` (from the repository); ``--quick`` is every 8th photo and 2 sums
@@ -365,6 +372,30 @@ def report_shared_albedo(name: str, every: int, robust: str, sums: int, seeds=(1
         report_known_albedo_sums(name, sums, path, seeds)
 
 
+def one_command(name: str) -> None:
+    """Section 4: the recommended command on every photo of ``name``, timed, then scored."""
+    import os
+    import subprocess
+    import tempfile
+
+    folder = DATA / name
+    with tempfile.TemporaryDirectory() as scratch:
+        environment = dict(os.environ, INVLIGHT_COMPILATION_CACHE=str(Path(scratch) / "cache"))
+        command = ["invlight", "fit", str(folder / "images_all"), str(folder / "normals.npy"), "--colorspace", "linear",
+                   "--model", "directional", "--albedo", "estimate", "--albedo-view", "0,0,1", "-o",
+                   str(Path(scratch) / "out" / "lights.json")]
+        (Path(scratch) / "out").mkdir()
+        start = time.perf_counter()
+        done = subprocess.run(command, env=environment, capture_output=True, text=True)
+        seconds = time.perf_counter() - start
+        if done.returncode != 0:
+            print(f"{name:8s} the command failed: {done.stderr.strip().splitlines()[-1]}", flush=True)
+            return
+        note = json.loads(next((Path(scratch) / "out").glob("*.json")).read_text())["source"]["albedo"]
+        print(f"{name:8s} one command, {seconds:.1f} s wall (cold); {note.split('; ', 1)[-1]}", flush=True)
+        written_lights(name, Path(scratch) / "out")
+
+
 def written_lights(name: str, folder: Path):
     """Section 3 through the CLI: the direction and intensity errors of the ``"lights"`` entries of
     the coefficient files ``invlight fit ... --per-image -o FOLDER/NAME.json`` wrote (each matched
@@ -413,6 +444,8 @@ def main(argv=None) -> int:
     parser.add_argument("--albedo-maps", default=None,
                         help="section 3: a folder of albedo_<object>.exr; an object whose map is there gets only the "
                              "known-albedo sums (no estimate); --albedo-estimate writes its maps there")
+    parser.add_argument("--one-command", action="store_true",
+                        help="section 4 only: the recommended invlight fit command on every photo, timed and scored")
     parser.add_argument("--lights-files", default=None,
                         help="section 3 through the CLI: only the errors of the coefficient files in this folder "
                              "(one object: --objects), as invlight fit --per-image wrote them")
@@ -426,6 +459,10 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(REPOSITORY))
     if args.lights_files is not None:
         written_lights(args.objects.split(",")[0], Path(args.lights_files))
+        return 0
+    if args.one_command:
+        for name in args.objects.split(","):
+            one_command(name)
         return 0
     for name in args.objects.split(","):
         if args.albedo_maps and (Path(args.albedo_maps) / f"albedo_{name}.exr").is_file():

@@ -5,11 +5,12 @@
 
 A painted sphere (three paints) seen orthographically along +z under 12 distant lights, each
 photo Lambertian plus a dielectric Blinn–Phong highlight (white, exponent 60) at the light's
-mirror direction, so that the estimate's region choice (one region against several, judged by
-the highlights) and its highlight correction both run. Checked: every photo's light direction
-against the truth, the intensities in the estimate's gauge (relative to the first photo, as
-LCNet normalises them), the albedo map against the true paints up to its per-channel scale, the
-region choice and the highlight note in every file, and that the Python API gives the same lights.
+mirror direction and a weak ambient: the joint estimator's white GGX lobe is *not* the lobe
+that made the photos, nor is the ambient in its model (the robust loss takes what the model does
+not explain). Checked: every photo's light direction against the truth, the intensities in the
+estimate's gauge (relative to the first photo, as LCNet normalises them), the albedo map against
+the true paints up to its scale, the joint estimator's note in every file, and that the Python API
+gives the same lights.
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def angle(a, b):
     return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
 
 
-@pytest.mark.slow  # one compiled directional program and a 12-photo alternation (~1-2 min on 2 cores)
+@pytest.mark.slow  # the joint estimator's programs, twice (CLI and Python)
 def test_the_headline_command_recovers_known_lights_albedo_and_reports_its_choices(capture):
     folder, images, normals, albedo, valid = capture
     result = runner.invoke(app, ["fit", str(folder / "photos"), str(folder / "normals.npy"), "--colorspace", "linear",
@@ -104,22 +105,22 @@ def test_the_headline_command_recovers_known_lights_albedo_and_reports_its_choic
         found.append(light[0]["direction"])
         strengths.append(light[0]["intensity"])
         note = document["source"]["albedo"]
-        assert note.startswith("estimate") and "highlights" in note
+        assert note.startswith("estimate") and "white GGX lobe fitted jointly" in note
     errors = [angle(found[k], directions[k]) for k in range(PHOTOS)]
     assert np.mean(errors) < 1.5 and np.max(errors) < 3.0, errors
     # Intensities in the estimate's gauge: each channel relative to the first photo.
     relative_found = np.asarray(strengths) / np.asarray(strengths)[:1]
     relative_true = intensities / intensities[:1]
     assert np.max(np.abs(relative_found - relative_true)) < 0.05, relative_found
-    # The albedo map: the true paints up to one scale per channel (mean 1 over the estimated pixels).
+    # The albedo map: the true paints up to one scale per channel (the median ratio).
     estimated = np.load(folder / "albedo.npy")
     used = valid & np.all(estimated > 0, axis=-1)
     assert used.sum() > 0.8 * valid.sum()
-    scale = np.mean(albedo[used], axis=0)
-    assert np.median(np.abs(estimated[used] - albedo[used] / scale) / (albedo[used] / scale)) < 0.03
-    # The same estimate from Python: the region choice ran (one region against the default 8)
-    # and the highlights were looked for in every photo.
+    scale = np.median(albedo[used] / estimated[used], axis=0)
+    assert np.median(np.abs(estimated[used] * scale - albedo[used]) / albedo[used]) < 0.03
+    # The same estimate from Python: the joint estimator ran, its lobe found and its rounds reported.
     python = estimate_albedo(images, normals, model=Directional(1), settings=AlbedoSettings(view=(0, 0, 1)))
-    assert [count for count, _ in python.region_misfits] == [1, 8]
-    assert python.region_count in (1, 8) and python.highlights is not None and python.highlights.count >= 8
+    reflectance = python.reflectance
+    assert python.highlights is None and reflectance is not None and reflectance.specular > 0
+    assert reflectance.rounds >= 1 and len(reflectance.objective) == reflectance.rounds + 1
     np.testing.assert_allclose(np.asarray(python.lighting.params["directions"])[:, 0], np.asarray(found), atol=2e-3)

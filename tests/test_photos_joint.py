@@ -84,7 +84,7 @@ def test_standard_errors_match_the_spread_over_noise_draws():
     noise = 0.005 * photos[photos > 0].mean()
     inside = np.linalg.norm(normals, axis=-1) > 0
     rng = np.random.default_rng(7)
-    settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE))
+    settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE, tolerance_floor=0.0))
     errors, ses, roughness, roughness_se = [], [], [], []
     for _ in range(20):
         noisy = photos + rng.normal(0.0, noise, photos.shape) * inside[None, ..., None]

@@ -337,10 +337,10 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, progress):
         moves = angles_degrees(np.asarray(previous), np.asarray(state[0]))
         errors = direction_errors(covariance_of(schur, weights_now, residuals, fixed, values.shape[1] * channels),
                                   count, channels)
-        change = float(np.max(moves / np.maximum(errors, 1e-12)))
+        change = float(np.max(moves))
         if progress is not None:
             progress(rounds, settings.rounds, change)
-        if change < settings.tolerance:
+        if np.all(moves < np.maximum(settings.tolerance * errors, settings.tolerance_floor)):
             converged = True
             break
     if robust == "none":
@@ -361,7 +361,7 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, progress):
     local = variances[: count * k].reshape(count, k)
     roughness = float(np.exp(log_roughness))
     message = ("converged" if converged else f"stopped after {rounds} rounds (a direction still moved by "
-               f"{change:.3g} standard errors in the last)") + ("; " + "; ".join(messages) if messages else "")
+               f"{change:.3g} degrees in the last)") + ("; " + "; ".join(messages) if messages else "")
     return JointFit(
         directions=np.asarray(directions), intensities=np.asarray(intensities), specular=float(specular),
         roughness=roughness, direction_errors=direction_errors(covariance, count, channels),

@@ -148,7 +148,10 @@ class SpecularSettings:
         round's), then held. 2.
     tolerance : float
         Converged when a round moves no light direction by more than this many of its own
-        standard errors. 0.1.
+        standard errors ... 0.1.
+    tolerance_floor : float
+        ... or by more than this many degrees, whichever is larger (real photographs' standard
+        errors are far below their model errors). 0.002.
     step_tolerance : float
         A round's steps stop when one lowers the objective by less than this fraction. 1e-8.
     """
@@ -163,6 +166,7 @@ class SpecularSettings:
     round_steps: int = 3
     scale_rounds: int = 2
     tolerance: float = 0.1
+    tolerance_floor: float = 0.002
     step_tolerance: float = 1e-8
 
     def __post_init__(self):
@@ -181,6 +185,7 @@ class SpecularSettings:
         put("round_steps", _integer("round_steps", self.round_steps, 1, owner=owner))
         put("scale_rounds", _integer("scale_rounds", self.scale_rounds, 1, owner=owner))
         put("tolerance", _number("tolerance", self.tolerance, 0.0, np.inf, owner=owner))
+        put("tolerance_floor", _number("tolerance_floor", self.tolerance_floor, 0.0, 180.0, owner=owner))
         put("step_tolerance", _number("step_tolerance", self.step_tolerance, 0.0, 1.0, owner=owner))
 
 
