@@ -217,7 +217,8 @@ def test_bad_albedo_npy_is_one_line_naming_the_file(scene, tmp_path, array, mess
     (["--albedo", "estimate", "--albedo-regions", "-1"], "--albedo-regions must be an integer >= 0"),
     (["--albedo-view", "0,0,1"], "--albedo-view needs --albedo estimate"),
     (["--albedo", "estimate", "--albedo-view", "0,1"], "--albedo-view must be three numbers x,y,z"),
-    (["--albedo", "estimate", "--albedo-view", "0,0,0"], "--albedo-view must be a non-zero direction"),
+    (["--albedo", "estimate", "--albedo-view", "0,0,0"], "--albedo-view must be a unit direction"),
+    (["--albedo", "estimate", "--albedo-view", "0,0,2"], "--albedo-view must be a unit direction x,y,z (e.g. 0,0,1); got '0,0,2' (length 2)"),
 ])
 def test_bad_cli_options_give_one_line_and_no_output(scene, tmp_path, arguments, message):
     images, normals, _, _ = scene

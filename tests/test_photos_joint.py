@@ -114,3 +114,41 @@ def test_bad_inputs_are_refused_with_a_clear_error():
         estimate_albedo(photos, normals, model=Directional(1), saturated=saturated, settings=SETTINGS)
     with pytest.raises(InvlightError, match="SpecularSettings"):
         SpecularSettings(min_roughness=0.2, max_roughness=0.1)
+
+
+def one_command(folder, out):
+    from typer.testing import CliRunner
+
+    from invlight.cli import app
+
+    return CliRunner().invoke(app, ["fit", str(folder / "photos"), str(folder / "normals.npy"), "--colorspace",
+                                    "linear", "--model", "directional", "--albedo", "estimate", "--albedo-view",
+                                    "0,0,1", "-o", str(out / "lights.json")])
+
+
+@pytest.mark.parametrize("case, message", [
+    ("sizes", "image is 40×38 pixels but the normal map"),
+    ("saturated", "fewer than 8 usable pixels"),
+    ("one photo", "N >= 2 images"),
+])
+def test_the_one_command_refuses_bad_photos_in_one_line_and_writes_nothing(tmp_path, case, message, monkeypatch):
+    from invlight.io import write_exr, write_png
+
+    monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
+    normals, photos, _, _, _ = scene(count=3)
+    folder, out = tmp_path / "in", tmp_path / "out"
+    (folder / "photos").mkdir(parents=True)
+    out.mkdir()
+    np.save(folder / "normals.npy", normals.astype(np.float32))
+    for i, photo in enumerate(photos[:1] if case == "one photo" else photos):
+        if case == "sizes" and i == 1:
+            photo = photo[:-2]
+        if case == "saturated":
+            write_png(folder / "photos" / f"p{i}.png", np.ones_like(photo), bit_depth=16, encoding="linear")
+        else:
+            write_exr(folder / "photos" / f"p{i}.exr", photo.astype(np.float32))
+    result = one_command(folder, out)
+    assert result.exit_code == 1, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("invlight: error:") and message in lines[0], result.stderr
+    assert list(out.iterdir()) == []
