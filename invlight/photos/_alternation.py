@@ -58,7 +58,8 @@ class AlbedoResult:
     rounds : int
         Alternation rounds run.
     change : float
-        RMS relative change of the albedo in the last round.
+        RMS relative change of the albedo in the last round (NaN for the joint estimator, whose
+        convergence is in ``reflectance``).
     converged : bool
         ``change`` fell below the tolerance.
     gauge_order : int
@@ -117,9 +118,12 @@ def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=None, pri
                     saturated=None, solver: Solver = Solver(), settings: AlbedoSettings = AlbedoSettings()) -> AlbedoResult:
     """One albedo map shared by N ≥ 2 photos of one view, and each photo's own lighting.
 
-    The alternation of the module docstring: per-photo light fits (:func:`invlight.fit.fit_lighting`
-    with ``per_image=True``) given the albedo, and the albedo in closed form given the lights
-    (the method and its measurements: docs/design/photos.md).
+    With ``model=Directional(1)`` (and ``settings.method="joint"``, the default) the joint
+    estimator: the lights, the albedo and a white GGX specular lobe by one robust objective
+    (:mod:`invlight.photos._joint`; the lobe needs ``settings.view``). Otherwise the alternation of
+    the module docstring: per-photo light fits (:func:`invlight.fit.fit_lighting` with
+    ``per_image=True``) given the albedo, and the albedo in closed form given the lights (the
+    methods and their measurements: docs/design/photos.md).
 
     Parameters
     ----------
@@ -129,10 +133,13 @@ def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=None, pri
         The view's normal map (one for all images: the albedo is a map of its pixels).
     model : SH(2) or Directional(count, ambient)
         The light model of each photo.
-    loss, priors, solver : LeastSquares/Huber/Cauchy, Ridge/NonNegative, Solver
-        As :func:`invlight.fit.fit_lighting`: the light steps' loss (also the albedo step's
-        IRLS weights), priors (SH model) and solver (after the first round the directional fits
-        use ``settings.later_starts`` starts).
+    loss : LeastSquares, Huber or Cauchy, optional
+        None (default): the method's own, Cauchy for the joint estimator (``Directional(1)``,
+        ``settings.method="joint"``) and least squares for the alternation. The alternation's
+        light steps use it (and its albedo step the IRLS weights).
+    priors, solver : Ridge/NonNegative, Solver
+        The alternation's: as :func:`invlight.fit.fit_lighting` (priors for the SH model; after the
+        first round the directional fits use ``settings.later_starts`` starts).
     mask : (H, W) or (N, H, W) bool, optional
     saturated : (H, W) or (N, H, W) bool, optional
         Saturated pixels, left out of both steps for that image.

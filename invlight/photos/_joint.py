@@ -229,15 +229,17 @@ def lambertian_start(values, weights, normals):
     return jax.vmap(one)(values, seen)
 
 
-def joint_fit(values, weights, normals, *, view, settings, loss_name: str = "cauchy", progress=None) -> JointFit:
+def joint_fit(values, weights, normals, *, view, settings, loss_name: str = "cauchy", scale=None,
+              progress=None) -> JointFit:
     """The joint estimate (module docstring) on ``values`` (N, P, C) with ``weights`` (N, P, C)
     (0: not observed, e.g. saturated), unit ``normals`` (P, 3) and the unit ``view`` (3,) (None:
-    no lobe, k_s = 0). ``settings`` is a :class:`~invlight.photos.SpecularSettings`."""
+    no lobe, k_s = 0). ``settings`` is a :class:`~invlight.photos.SpecularSettings`; ``scale`` the
+    robust loss's σ in pixel units (None: estimated, ``SpecularSettings.scale_rounds``)."""
     with jax.enable_x64(True):
-        return _joint_fit(values, weights, normals, view, settings, loss_name, progress)
+        return _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress)
 
 
-def _joint_fit(values, weights, normals, view, settings, loss_name, progress):
+def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress):
     count, _, channels = values.shape
     lobe_on = view is not None and settings.lobe == "ggx"
     view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
@@ -317,7 +319,9 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, progress):
     sigma = robust_scale(np.asarray(residuals), np.asarray(weights))
     robust = loss_name if loss_name in ("huber", "cauchy") else "none"
     for rounds in range(1, settings.rounds + 1 if robust != "none" else 1):
-        if rounds <= settings.scale_rounds:
+        if scale is not None:
+            sigma = np.full(channels, float(scale))
+        elif rounds <= settings.scale_rounds:
             # The residual scale from the least-squares residuals, re-estimated after the first
             # robust round, then held (as invlight.fit's robust fits): a scale that kept shrinking
             # with the fit would discount the highlights the lobe does not fit exactly.
@@ -599,7 +603,7 @@ def estimate_joint(images, normals, *, mask, saturated, loss, settings):
     view = settings.view_vector
     robust = "cauchy" if loss is None else loss.name
     fit = joint_fit(values[:, sample], observed[:, sample], n[sample], view=view, settings=specular,
-                    loss_name=robust)
+                    loss_name=robust, scale=None if loss is None else loss.scale)
     albedo, known = albedo_map(values, observed, n, fit, view=view, robust=robust,
                                min_observations=min(settings.min_observations, count))
     if not np.any(known):
