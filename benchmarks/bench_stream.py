@@ -26,7 +26,10 @@ Before (2026-12-17 10:00, idle 2 cores, ``--distinct 48``): 48 views warm 8.73 s
 (``ImageStream(prefetch=)``) and the result's programs compiled during the reading, the same 48
 files side by side with the code before at load average 17-19 (CPU-bound, no core free for the
 overlap): read 13.9-15.6 s, before 45.3 / 47.9 s, after 44.0 / 44.4 s; not yet measured idle.
-``--in-memory`` also runs the in-memory fit on the same files (the memory it needs).
+``--in-memory`` also runs, on the same files, the plain command ``invlight fit IMAGES NORMALS`` (no
+``--stream``: it streams by itself when the in-memory fit would exceed the memory budget, 1 GB at
+most by default; issue 31's target: peak ≤ 1 GB for 48 views) and the in-memory fit forced with
+``--memory-budget 1TB`` (the memory it needs).
 
 The views: a unit sphere filling the frame, seen from Fibonacci directions, lit by a random
 9-term lighting, float32 EXR (ZIP), Gaussian noise σ = 0.01. Files are written into a temporary
@@ -185,7 +188,11 @@ def measure(count: int, size: int, distinct: int, in_memory: bool, keep: Path | 
                "error": error}
         if in_memory:
             seconds, peak, error = fit()
-            print(f"  invlight fit (in memory): {seconds:.2f} s wall, peak RSS {peak:.2f} GB, "
+            print(f"  invlight fit (plain, default memory budget): {seconds:.2f} s wall, peak RSS {peak:.2f} GB "
+                  f"(target ≤ 1), max |L − truth| {error:.1e}")
+            row.update(plain_seconds=seconds, plain_peak_gb=peak)
+            seconds, peak, error = fit("--memory-budget", "1TB")
+            print(f"  invlight fit --memory-budget 1TB (in memory): {seconds:.2f} s wall, peak RSS {peak:.2f} GB, "
                   f"max |L − truth| {error:.1e}")
             row.update(memory_seconds=seconds, memory_peak_gb=peak)
         return row
@@ -199,7 +206,8 @@ def main():
     parser.add_argument("--views", type=int, nargs="*", help="view counts (default 48 200)")
     parser.add_argument("--size", type=int, default=1024)
     parser.add_argument("--distinct", type=int, default=10**9, help="distinct views written (the rest linked)")
-    parser.add_argument("--in-memory", action="store_true", help="also the in-memory fit of the same files")
+    parser.add_argument("--in-memory", action="store_true",
+                        help="also the plain fit (default memory budget) and the in-memory fit of the same files")
     parser.add_argument("--tmp", type=Path, default=None, help="folder for the temporary files")
     parser.add_argument("--json", type=Path, default=None, help="write the figures here")
     arguments = parser.parse_args()

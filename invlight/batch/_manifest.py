@@ -179,6 +179,7 @@ NOT_PER_ROW = {
     "albedo-regions": "--albedo estimate is not a batch option (a batch item is one fit of one image set)",
     "albedo-view": "--albedo estimate is not a batch option (a batch item is one fit of one image set)",
     "stream": "a batch item is one fit in memory: split a fit too large for memory with invlight fit --stream",
+    "memory-budget": "a batch item is one fit in memory: split a fit too large for memory with invlight fit --stream",
     "light-order": "not in batches yet: the summary table has columns for 9 coefficients (order-2 light) only",
     "exposure": "not in batches yet: the summary table has no columns for the gains of --exposure per-image",
 }

@@ -19,7 +19,8 @@ import typer
 
 import invlight as il
 from invlight.cli._capture import ray_casting_progress, stage_progress
-from invlight.cli._common import app, run_command, stderr, stdout
+from invlight.cli._common import app, option_values, run_command, stderr, stdout
+from invlight.cli._memory import MemorySettings, format_bytes
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.cli.render import parse_vector
 from invlight.errors import InvlightError, check_clip_level, check_ridge
@@ -178,10 +179,24 @@ def _check_light_order(light_order: int, *, shadows: bool, model: str, output: P
 
 
 def _reading_progress():
+    """A bar over the files read, on a terminal only (elsewhere a transient bar leaves a blank
+    line); the caller's updates write "done/total name" as the description (never "0/None")."""
     from rich.progress import BarColumn, Progress, TextColumn
 
-    return Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
-                    console=stderr(), transient=True)
+    return Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.description}"),
+                    console=stderr(), transient=True, disable=not stderr().is_terminal)
+
+
+def _read_update(progress, task):
+    """The ``progress(done, total, path)`` callback of the readers, on ``task`` of ``progress``."""
+    return lambda done, total, path: progress.update(task, completed=done, total=total,
+                                                     description=f"{done}/{total} {path.name}")
+
+
+def _solving_label(count: int, robust: str) -> str:
+    """The status line of the solve: "solving (4 images, least squares)", "(…, huber loss)"."""
+    loss = "least squares" if robust == "none" else f"{robust} loss"
+    return f"solving ({count} image{'s' if count > 1 else ''}, {loss})"
 
 
 def _report_alpha(alpha_masked) -> None:
@@ -203,13 +218,13 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
             albedo=None if estimate else albedo,
             colorspace=colorspace,
             clip_level=clip,
-            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
+            progress=_read_update(progress, task),
             normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
         )
     count = inputs.images.shape[0]
     _report_alpha(inputs.alpha_masked)
 
-    with stderr().status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
+    with stderr().status(_solving_label(count, robust)):
         fit, models = il.fit, il.lights
         light_model = models.SH(light_order) if model == "sh" else models.Directional(lights, ambient)
         loss = fit.loss_named(robust, robust_scale)
@@ -261,7 +276,7 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
         task = progress.add_task("", total=None)
         stream = il.io.ImageStream(
             image_paths, normals_path, mask=mask, albedo=albedo, colorspace=colorspace, clip_level=clip,
-            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name))
+            progress=_read_update(progress, task))
         albedo = il.fit.Albedo(1.0, known=stream.albedo_known)
         result = il.fit.fit_lighting(stream, None, albedo=albedo, priors=il.fit.Ridge(ridge))
         if stream.saturated_seen and stream.clip_level is not None:
@@ -270,6 +285,19 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
                                          select=il.fit.Selection(clip_level=stream.clip_level))
     _report_alpha(stream.alpha_masked)
     return stream, result
+
+
+def _streams_by_itself(image_paths, memory: MemorySettings) -> bool:
+    """Whether a plain fit's images would exceed the memory budget (the first image's size
+    times their number: all must share it); if so, one line on stderr says it streams."""
+    width, height = il.io.image_size(image_paths[0])
+    needed, limit = memory.needed(len(image_paths), width, height), memory.limit()
+    if needed <= limit:
+        return False
+    stderr().print(f"{len(image_paths)} images of {width}×{height} need about {format_bytes(needed)} in memory, above "
+                   f"the memory budget of {format_bytes(limit)} (--memory-budget): reading them one at a time, as "
+                   "--stream", markup=False, highlight=False, soft_wrap=True)
+    return True
 
 
 @app.command()
@@ -385,7 +413,13 @@ def fit(
     stream: bool = typer.Option(
         False, "--stream", help="Read the images one at a time (and an (N, H, W, 3) .npy map by map), "
         "accumulating the fit's normal equations: memory does not grow with the number of images. The plain "
-        "least-squares SH fit only (no --robust, --nonnegative, --per-image, --residuals, --report, --mesh)."
+        "least-squares SH fit only (no --robust, --nonnegative, --per-image, --residuals, --report, --mesh). "
+        "Such a fit streams by itself when the images would not fit in --memory-budget."
+    ),
+    memory_budget: Optional[str] = typer.Option(
+        None, "--memory-budget", help="Memory a plain fit (one --stream takes) may use before it streams by itself: "
+        "a size such as 512M, 1.5GB or 2GiB. Default $INVLIGHT_MEMORY_BUDGET, else half of the available memory, "
+        "at most 1 GB (docs/conventions.md, memory)."
     ),
 ) -> None:
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
@@ -423,8 +457,10 @@ def fit(
     check_choice("--colorspace", colorspace, COLORSPACES)
     frame_given = frame is not None
     frame = check_frame("--frame", frame) if frame_given else "world"
-    check_clip_level(clip, "--clip")
-    check_ridge(ridge, "--ridge")
+    with option_values():
+        check_clip_level(clip, "--clip")
+        check_ridge(ridge, "--ridge")
+        memory = MemorySettings.from_option(memory_budget)
     _check_output("--output", output, (".json", ".npy"))
     _check_output("--irradiance-map", irradiance_map, (".exr", ".pfm", ".hdr"))
     _check_output("--preview", preview, (".png",))
@@ -455,16 +491,19 @@ def fit(
 
     _check_light_order(light_order, shadows=shadows, model=model, output=output, report_page=report_page)
 
+    unstreamable = dict(mesh=mesh, robust=robust if robust != "none" else None, robust_scale=robust_scale,
+                        nonnegative=nonnegative or None, per_image=per_image or None, residuals=residuals,
+                        report_page=report_page, model=model if model != "sh" else None,
+                        exposure=exposure if exposure != "shared" else None, estimate=estimate or None)
     if stream:
-        _check_streamable(mesh=mesh, robust=robust if robust != "none" else None, robust_scale=robust_scale,
-                          nonnegative=nonnegative or None, per_image=per_image or None, residuals=residuals,
-                          report_page=report_page, model=model if model != "sh" else None,
-                          exposure=exposure if exposure != "shared" else None, estimate=estimate or None)
+        _check_streamable(**unstreamable)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer, visibility = normals_path, None, None
     if mesh is None:
         image_paths = il.io.collect_image_paths(image_sources)
+        if not stream and all(value is None for value in unstreamable.values()):
+            stream = _streams_by_itself(image_paths, memory)
     else:
         with ray_casting_progress() as bar:
             # --model directional --shadows: each light's visibility, re-cast at the fit's directions.
