@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
@@ -16,7 +17,9 @@ from invlight.errors import InvlightError
 
 try:  # typer >= 0.22 carries its own copy of click
     from typer._click.exceptions import ClickException, NoArgsIsHelpError
+    from typer._click.globals import get_current_context
 except ImportError:  # pragma: no cover - older typer, on the click package
+    from click import get_current_context
     from click.exceptions import ClickException, NoArgsIsHelpError
 
 #: Exit codes of the command line (README "Exit codes").
@@ -170,6 +173,27 @@ def _root(
     """invlight command line."""
 
 
+class UsageError(InvlightError):
+    """A value the option does not take (``--robust hubber``, ``--frame up``, ``--clip -1``): like a
+    value that does not parse (``--clip abc``, typer's own check), exit code 2 (:data:`EXIT_USAGE`)."""
+
+
+@contextlib.contextmanager
+def option_values():
+    """Checks of option values inside this block fail as :class:`UsageError` (exit 2)."""
+    try:
+        yield
+    except UsageError:
+        raise
+    except InvlightError as error:
+        raise UsageError(str(error)) from None
+
+
+def _help_hint() -> str:
+    context = get_current_context(silent=True)
+    return f" (see '{context.command_path} --help')" if context is not None else ""
+
+
 def fail(message: str, code: int = 1) -> None:
     """Print one line ``invlight: error: <message>`` to stderr and exit with ``code``."""
     message = " ".join(str(message).split())  # one line, whatever the exception held
@@ -247,7 +271,8 @@ def run_command(function: Callable) -> Callable:
     ``--help`` and usage errors end before it, so they import no JAX.
 
     :class:`InvlightError` (bad input, failed fit) and the OS errors of reading/writing files
-    are turned into one line on stderr, exit code 1, never a traceback; so is running out of
+    are turned into one line on stderr, exit code 1, never a traceback (a :class:`UsageError`, a
+    value an option does not take: exit code 2, as typer's own parse errors); so is running out of
     memory (numpy's MemoryError, XLA's RESOURCE_EXHAUSTED). Other exceptions are bugs and keep
     their traceback.
     """
@@ -257,6 +282,8 @@ def run_command(function: Callable) -> Callable:
         try:
             enable_compilation_cache()
             return function(*args, **kwargs)
+        except UsageError as error:
+            fail(f"{error}{_help_hint()}", code=EXIT_USAGE)
         except InvlightError as error:
             fail(str(error))
         except FileNotFoundError as error:

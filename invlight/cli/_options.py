@@ -10,7 +10,9 @@ commands' help imports neither numpy nor JAX. The checks load their library modu
 from __future__ import annotations
 
 import invlight as il
-from invlight.errors import InvlightError, check_choice  # check_choice: re-exported for the commands
+from invlight.cli._common import UsageError, option_values
+from invlight.errors import InvlightError
+from invlight.errors import check_choice as _check_choice
 from invlight.vocabulary import (COLORSPACES, ENVMAP_FORMATS, FRAME_NAMES, IMAGE_WRITE_SUFFIXES,
                                  MESH_OUTPUT_SUFFIXES, PRIMITIVES, PROJECTIONS)
 
@@ -45,9 +47,17 @@ FRAME_HELP = (f"{listing(FRAME_NAMES)}; world is right-handed with z up, rh01 th
               "(docs/conventions.md, frames).")
 
 
+def check_choice(option: str, value, choices):
+    """:func:`invlight.errors.check_choice` for an option: a value not among ``choices`` is a
+    :class:`~invlight.cli._common.UsageError` (exit 2, as a value that does not parse)."""
+    with option_values():
+        return _check_choice(option, value, choices)
+
+
 def check_map_format(option: str, value: str) -> str:
     """An environment map's --format: ``auto`` or a format the library knows (its own check)."""
-    return value if value == "auto" else il.envmap.check_format(value, name=option)
+    with option_values():
+        return value if value == "auto" else il.envmap.check_format(value, name=option)
 
 
 def check_frame(option: str, value: str) -> str:
@@ -55,5 +65,5 @@ def check_frame(option: str, value: str) -> str:
     try:
         il.frames.frame_matrix(value)
     except InvlightError:
-        raise InvlightError(f"{option} must be one of {', '.join(FRAME_NAMES)}; got {value!r}") from None
+        raise UsageError(f"{option} must be one of {', '.join(FRAME_NAMES)}; got {value!r}") from None
     return value

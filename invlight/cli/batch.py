@@ -33,11 +33,12 @@ _RESUME_HELP = "Skip items whose OUTDIR/<id>.json was already written for the sa
 
 
 def _progress():
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    return Progress(TextColumn("items"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.description}"), TimeElapsedColumn(), TimeRemainingColumn(),
-                    console=stderr(), transient=True)
+    # The count is in the description, set with the first item (MofNCompleteColumn would show
+    # "0/None" before it); on a terminal only: elsewhere a transient bar leaves a blank line.
+    return Progress(TextColumn("items"), BarColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                    TimeRemainingColumn(), console=stderr(), transient=True, disable=not stderr().is_terminal)
 
 
 def _run(run) -> None:
@@ -49,7 +50,7 @@ def _run(run) -> None:
         task = bar.add_task("", total=None)
 
         def progress(done, total, record):
-            bar.update(task, completed=done, total=total, description=f"{record['id']}: {record['status']}")
+            bar.update(task, completed=done, total=total, description=f"{done}/{total} {record['id']}: {record['status']}")
 
         result = run(progress)
     ok, skipped, failed = (result.count(status) for status in ("ok", "skipped", "failed"))

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 import invlight as il
-from invlight.cli._common import app, run_command, stderr
+from invlight.cli._common import app, option_values, run_command, stderr
 from invlight.cli._options import check_frame, FRAME_NAMES, listing
 from invlight.errors import InvlightError
 from invlight.vocabulary import IMPORT_SOURCES, TARGETS
@@ -28,7 +28,8 @@ def export_command(
     ),
 ) -> None:
     """Write COEFFS as a file of another tool (three.js, Babylon.js, glTF, Filament, Unity, AR, shaders)."""
-    spec = il.interop.check_target(to, option="--to")
+    with option_values():
+        spec = il.interop.check_target(to, option="--to")
     if frame is not None:
         check_frame("--frame", frame)
     if output.suffix.lower() not in spec.suffixes:

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 import invlight as il
-from invlight.cli._common import app, run_command, stderr, stdout
+from invlight.cli._common import UsageError, app, option_values, run_command, stderr, stdout
 from invlight.cli._progress import ProgressReport
 from invlight.cli._options import check_frame, check_map_format, FRAME_HELP, listing, MAP_FORMATS
 from invlight.errors import InvlightError
@@ -20,11 +20,11 @@ def _parse_size(text: str) -> tuple[int, int]:
     try:
         width, height = (int(part) for part in text.lower().split("x"))
     except ValueError:
-        raise InvlightError(
+        raise UsageError(
             f"--irradiance-size must be WIDTHxHEIGHT, e.g. 64x32; got {text!r}"
         ) from None
     if width < 1 or height < 1:
-        raise InvlightError(f"--irradiance-size must be positive; got {text!r}")
+        raise UsageError(f"--irradiance-size must be positive; got {text!r}")
     return height, width
 
 
@@ -50,7 +50,7 @@ def prefilter(
         None, "--irradiance-map", help="Write the irradiance map from the coefficients (.exr, .pfm, .hdr)."
     ),
     irradiance_size: str = typer.Option(
-        "64x32", "--irradiance-size", help="Size WIDTHxHEIGHT of --irradiance-map, --reference and --preview."
+        "64x32", "--irradiance-size", help="Size WIDTHxHEIGHT of --irradiance-map and --reference."
     ),
     irradiance_format: str = typer.Option(
         "latlong", "--irradiance-format", help="Format of --irradiance-map and --reference."
@@ -59,7 +59,8 @@ def prefilter(
         None, "--reference", help="Write the brute-force irradiance map (eq 1 over the full map; slow)."
     ),
     preview: Optional[Path] = typer.Option(
-        None, "--preview", help="Write a PNG: the map and E/π side by side (lat-long), titled, with a colour bar."
+        None, "--preview", help="Write a PNG: the map and E/π side by side (lat-long, at the "
+        "map's own resolution between 256×128 and 1024×512), titled, with a colour bar."
     ),
     matrices: bool = typer.Option(
         False, "--matrices", help="Also print the three 4×4 matrices M of eq 12 (order 2 only)."
@@ -77,7 +78,8 @@ def prefilter(
         raise InvlightError(f"--order must be a non-negative integer; got {order}")
     if matrices and order != 2:
         raise InvlightError(f"--matrices needs --order 2 (the quadratic form of eq 12); got {order}")
-    il.envmap.check_format(irradiance_format, name="--irradiance-format")
+    with option_values():
+        il.envmap.check_format(irradiance_format, name="--irradiance-format")
     size = _parse_size(irradiance_size)
     for path in (output, irradiance_map_path, reference, preview):
         if path is not None and not path.parent.is_dir():
@@ -140,7 +142,7 @@ def prefilter(
         il.io.write_image(reference, np.asarray(values, np.float32))
         stderr().print(f"wrote {reference}")
     if preview is not None:
-        latlong = (size[0], 2 * size[0])
+        latlong = preview_shape(image)
         shown_map = il.envmap.resample(
             image, source_format=map_format, target_format="latlong", shape=latlong,
             samples=max(1, min(4, image.shape[0] // latlong[0])),
@@ -153,6 +155,14 @@ def prefilter(
             title=f"{envmap.name}: radiance and the irradiance it gives (frame world, z up)",
             value_label="linear value (white: the 99.5th percentile)")
         stderr().print(f"wrote {preview}")
+
+
+def preview_shape(image) -> tuple[int, int]:
+    """(H, W) of the lat-long panels of ``--preview``: the map's own rows (a lat-long map's
+    height, a cube cross's or angular map's side), kept between 128 and 512 rows so that a small
+    map is not shown as blocks and a large one not as a huge PNG; 2 H columns."""
+    rows = int(min(512, max(128, image.shape[0])))
+    return rows, 2 * rows
 
 
 def _command_line(envmap, format, frame, order, output) -> str:

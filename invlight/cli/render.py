@@ -14,7 +14,7 @@ from typing import Optional
 import typer
 
 import invlight as il
-from invlight.cli._common import app, run_command, stderr
+from invlight.cli._common import UsageError, app, run_command, stderr
 from invlight.cli._progress import ProgressReport
 from invlight.cli._options import (FRAME_HELP, IMAGE_WRITE_SUFFIXES, MAP_FORMATS, MESH_OUTPUT_SUFFIXES, PRIMITIVES,
                                    PROJECTIONS, check_choice, check_map_format, listing)
@@ -28,7 +28,7 @@ def parse_vector(option: str, text: str) -> tuple[float, float, float]:
     except ValueError:
         values = ()
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise InvlightError(f"{option} must be three numbers x,y,z; got {text!r}")
+        raise UsageError(f"{option} must be three numbers x,y,z; got {text!r}")
     return values
 
 
@@ -40,7 +40,7 @@ def parse_size(text: str) -> tuple[int, int]:
     except ValueError:
         numbers = []
     if len(numbers) not in (1, 2) or min(numbers, default=0) < 1:
-        raise InvlightError(f"--size must be N or WIDTHxHEIGHT (positive integers); got {text!r}")
+        raise UsageError(f"--size must be N or WIDTHxHEIGHT (positive integers); got {text!r}")
     return (numbers[0], numbers[-1])
 
 
@@ -102,6 +102,32 @@ def _camera(mesh, projection, eye, target, up, size, fov, view_height):
     return il.geometry.Camera(eye=tuple(eye), target=tuple(target), up=parse_vector("--up", up), width=width,
                               height=height, projection=projection,
                               view_height=2.1 * radius if view_height is None else view_height, fov=min(fov, 170.0))
+
+
+def clipped_pixels(image, normals) -> tuple[int, int, float]:
+    """(object pixels with a channel at or above 1, object pixels, their brightest value) of a
+    linear ``image`` (H, W, 3) about to be written as PNG codes, which clip at 1 (the top code);
+    object pixels are those with a normal (``normals`` (H, W, 3), (0, 0, 0) elsewhere)."""
+    import numpy as np
+
+    inside = np.any(np.asarray(normals) != 0, axis=-1)
+    values = np.asarray(image)[inside]
+    top = np.max(values, axis=-1) if values.size else np.zeros(0)
+    return int(np.count_nonzero(top >= 1.0)), int(inside.sum()), float(top.max(initial=0.0))
+
+
+def clipping_note(clipped, exposure: float, bit_depth: int) -> str:
+    """The line after writing PNGs whose object pixels clipped: how many, and the ``--exposure``
+    that brings the brightest to just below the top code; "" when none clipped."""
+    count, total = sum(c for c, _, _ in clipped), sum(t for _, t, _ in clipped)
+    if not count:
+        return ""
+    brightest = max(b for _, _, b in clipped)
+    # 2^(e' - e) · brightest = 0.99: the brightest pixel just below the top code, rounded down.
+    suggested = math.floor(100 * (exposure - math.log2(brightest / 0.99))) / 100
+    return (f"{count:,} of {total:,} object pixels ({100 * count / total:.2g}%) reached the top {bit_depth}-bit "
+            f"code and were clipped (brightest {brightest:.3g} × the top); --exposure {suggested:g} keeps them "
+            "all below it, or write .exr for the linear values")
 
 
 @app.command()
@@ -205,6 +231,7 @@ def render(
         targets = [output]
     options = {"bit_depth": bit_depth} if suffix == ".png" else {}
     written: list[Path] = []
+    clipped: list[tuple[int, int, float]] = []  # per .png: (clipped, object pixels, brightest value)
     try:
         # One report over all the maps; only the brute-force integral over an environment map calls it.
         with ProgressReport("brute-force irradiance") as report:
@@ -213,9 +240,15 @@ def render(
                                                shadows=shadows, mesh=surface, progress=report.callback(part, len(maps)))
                 image = image * np.float32(2.0 ** exposure)
                 written.append(il.io.write_image(target, image, **options))
+                if suffix == ".png":
+                    clipped.append(clipped_pixels(image, source.normals if gbuffer is not None else source))
     except BaseException:
         for path in written:  # all the maps or none
             Path(path).unlink(missing_ok=True)
         raise
     for path in written:
         stderr().print(f"wrote {path} ({image.shape[1]}x{image.shape[0]})")
+    if clipped:
+        note = clipping_note(clipped, exposure, bit_depth)
+        if note:
+            stderr().print(note, markup=False, highlight=False, soft_wrap=True)

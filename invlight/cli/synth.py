@@ -37,12 +37,13 @@ def synth(
     if seed < 0:
         raise InvlightError(f"--seed must be >= 0; got {seed}")
     with Progress(TextColumn(f"{recipe}: brute-force irradiance"), BarColumn(),
-                  TextColumn("{task.completed}/{task.total} normals"), TimeElapsedColumn(),
+                  TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=stderr(), transient=True, disable=not stderr().is_terminal) as bar:
-        task = bar.add_task("render", total=None)
+        task = bar.add_task("", total=None)
         directory = il.synth.generate(
             recipe, output, seed=seed, size=size, envmap=envmap, envmap_format=format, renderer=renderer, overwrite=force,
-            progress=lambda done, total: bar.update(task, completed=done, total=total))
+            progress=lambda done, total: bar.update(task, completed=done, total=total,
+                                                   description=f"{done:,}/{total:,} normals"))
     coeffs, document = il.io.read_coefficients(directory / "truth.json", with_document=True)
     files = document["files"]
     stdout().print(f"wrote {directory}: {len(files['images'])} image(s) ({document['image_format']}), "

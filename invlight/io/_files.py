@@ -60,7 +60,10 @@ def atomic_write(path, data: bytes | str, *, exclusive: bool = False) -> Path:
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
         raise InvlightError(f"{path}: folder {directory} does not exist")
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    except OSError as error:  # the folder cannot take a file: name the output, not the temporary
+        raise _not_writable(path, error) from None
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
@@ -72,11 +75,19 @@ def atomic_write(path, data: bytes | str, *, exclusive: bool = False) -> Path:
             _publish_exclusive(temporary, path)
         else:
             os.replace(temporary, path)
-    except BaseException:
+    except BaseException as error:
         if os.path.exists(temporary):
             os.unlink(temporary)
+        if isinstance(error, OSError) and not isinstance(error, FileExistsError):
+            raise _not_writable(path, error) from None
         raise
     return path
+
+
+def _not_writable(path: Path, error: OSError) -> InvlightError:
+    """``"<path>: cannot be written (<reason>)"``: the output's name, whatever file the OS named."""
+    reason = error.strerror or type(error).__name__
+    return InvlightError(f"{path}: cannot be written ({reason.lower()})")
 
 
 def _publish_exclusive(temporary: str, path: Path) -> None:
