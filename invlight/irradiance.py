@@ -271,7 +271,8 @@ def check_normal_encoding(normals, *, name: str = "normals") -> None:
         f"{low:.3g} to {high:.3g}, not 1: these look like normals stored as colours "
         "c = (n + 1)/2 (a normal-map image), or an image given as the normals; decode them with "
         "n = 2 c - 1 (8-bit codes: c = code / 255 first), set the background to (0, 0, 0) and "
-        "give unit vectors (docs/conventions.md, normal maps)"
+        "give unit vectors, saved as float32 .npy (numpy.save) or .exr (invlight.io.write_exr) "
+        "(docs/conventions.md, normal maps)"
     )
 
 

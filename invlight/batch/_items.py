@@ -310,12 +310,19 @@ def fit_prepared(prepared: PreparedFit):
         visibility=prepared.transfer, **fit_groups(prepared.options))
 
 
+def manifest_hints(item) -> "fit_package.Hints":
+    """The verdict's remedies in a manifest's vocabulary: its columns (``robust`` = huber, ...)."""
+    shadows = item.mesh is not None and item.capture_arguments()["shadow_samples"] is None
+    return fit_package.Hints(robust="the column robust = huber or cauchy", nonnegative="the column nonnegative = true",
+                             shadows="the column shadows = true" if shadows else None)
+
+
 def fit_outcome(item, prepared: PreparedFit, result) -> tuple:
     """``(coeffs, frame, metadata, fields)`` of a fitted item (``work()`` of :func:`run_item`);
     raises for a failed fit or images with no signal, as ``invlight fit`` does."""
     if not bool(np.asarray(result.success)):
         raise InvlightError(f"fit failed: {result.message}")
-    statistics = result.statistics()
+    statistics = result.statistics(manifest_hints(item))
     if not result.has_signal:  # as `invlight fit`: all-black images are an error, not a lighting
         raise InvlightError(f"{item.images[0]}{' ...' if len(item.images) > 1 else ''}: {statistics['verdict']}")
     inputs = prepared.inputs

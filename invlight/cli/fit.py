@@ -52,6 +52,7 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
             raise InvlightError("give IMAGES (a folder or image files) and then NORMALS, or "
                                 "IMAGES with --mesh MESH --cameras FILE")
         *image_sources, normals_path = paths
+        _check_order(image_sources, normals_path)
         return image_sources, normals_path
     # With --mesh every positional path is an image; a normal map among them is a mistake.
     for index, path in enumerate(paths):
@@ -61,6 +62,27 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
                                 f"--cameras FILE computes the normals, so give IMAGES only (a "
                                 f"folder or image files)")
     return list(paths), None
+
+
+def _check_order(image_sources: list[Path], normals_path: Path) -> None:
+    """IMAGES then NORMALS: a .npy among the images, or an image file (not .exr, which can be
+    either) as NORMALS, is the arguments in the wrong order (or a normal-map picture), said so."""
+    from invlight.io import IMAGE_SUFFIXES
+
+    maps = [path for path in image_sources if path.suffix.lower() == ".npy"]
+    image_last = normals_path.suffix.lower() in IMAGE_SUFFIXES and normals_path.suffix.lower() != ".exr"
+    if maps and (image_last or normals_path.suffix.lower() == ".exr"):
+        others = [str(path) for path in image_sources if path is not maps[0]] + [str(normals_path)]
+        raise InvlightError(
+            f"{maps[0]} is a normal map and {normals_path} an image: the arguments are in the wrong order; give "
+            f"IMAGES first and NORMALS last ({shlex.join(['invlight', 'fit', *others, str(maps[0])])} -o ...)")
+    if maps:
+        raise InvlightError(f"{maps[0]}: a .npy among IMAGES; NORMALS (the normal map) comes last, after the images")
+    if image_last:
+        raise InvlightError(
+            f"{normals_path}: NORMALS (the last path) must be a normal map (.npy or .exr of unit vectors); got a "
+            f"{normals_path.suffix.lower()[1:].upper()} image. If it is a normal-map picture (colours c = (n + 1)/2), "
+            f"{il.io.NORMAL_MAP_DECODING}")
 
 
 #: The two views of ``--preview``: (panel title, eye of an orthographic camera looking at the
@@ -582,6 +604,7 @@ def fit(
         frame_title = f"{frame} frame, as --frame says {normals_path.name} is"
     else:
         frame_title = f"the frame of {normals_path.name}, taken as world; --frame names another"
+    hints = command_hints(mesh=mesh, shadows=shadows)
     written: list[Path] = []
     try:
         for i, single in enumerate(fits):
@@ -589,9 +612,10 @@ def fit(
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
             if model == "sh":
                 report = il.fit.format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}",
-                                              image_names=[p.name for p in inputs.paths])
+                                              image_names=[p.name for p in inputs.paths], hints=hints)
             else:
-                report = il.fit.format_lights(single, title=f"directional lights ({frame_title}), {title}")
+                report = il.fit.format_lights(single, title=f"directional lights ({frame_title}), {title}",
+                                              hints=hints)
             stdout().print(report, markup=False, highlight=False, soft_wrap=True)
             # Light of order > 2 (--light-order): the file's "coefficients" are its order-2 part,
             # what every reader of 9 × 3 files takes; the whole light is an entry of its own.
@@ -615,7 +639,7 @@ def fit(
             metadata = {
                 **({} if model == "sh" else {"lights": single.lights()}),
                 **({} if exposure == "shared" else {"per_image_exposure": single.exposure_entry([p.name for p in inputs.paths])}),
-                "fit": single.statistics(),
+                "fit": single.statistics(hints),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,
             }
@@ -638,6 +662,14 @@ def fit(
         raise
     for path in written:
         stderr().print(f"wrote {path}")
+
+
+def command_hints(*, mesh, shadows: bool):
+    """The verdict's remedies as this command's options (:class:`invlight.fit.Hints`): a robust
+    loss, the prior, and ``--shadows`` when the images came with ``--mesh`` and ``--cameras``
+    (so cast shadows can be modelled) and were fitted without it."""
+    return il.fit.Hints(robust="--robust huber or --robust cauchy", nonnegative="--nonnegative",
+                        shadows="--shadows" if mesh is not None and not shadows else None)
 
 
 def highlights_note(highlights, count: int) -> str:

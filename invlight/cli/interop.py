@@ -45,18 +45,27 @@ def export_command(
 @run_command
 def import_command(
     file: Path = typer.Argument(..., help="A file of another tool."),
-    source: str = typer.Option(..., "--from", help=f"The tool that wrote FILE: {listing(IMPORT_SOURCES)}."),
+    source: Optional[str] = typer.Option(
+        None, "--from", help=f"The tool that wrote FILE: {listing(IMPORT_SOURCES)}. Default: the tool the file "
+        "names (its \"tool\", the glTF extension, Filament's sh.txt lines); needed for a bare list of numbers."),
     output: Path = typer.Option(..., "--output", "-o", help="Coefficient file to write (.json or .npy), world frame."),
 ) -> None:
     """Read another tool's lighting FILE back into an invlight coefficient file (world frame)."""
-    il.interop.check_target(source, option="--from", importing=True)
+    if source is not None:
+        with option_values():
+            il.interop.check_target(source, option="--from", importing=True)
+    else:
+        file = il.io.check_readable(file, "a lighting file of another tool")
+        source = il.interop.detect_source(file, file.read_bytes())
     coeffs, light = il.interop.import_lighting(file, source=source, with_light=True)
     metadata = None
     if output.suffix.lower() == ".json":
-        metadata = {"source": str(file), "command": f"invlight import {file} --from {source} -o {output}"}
+        metadata = {"source": str(file), "tool": source,
+                    "command": f"invlight import {file} --from {source} -o {output}"}
         if light is not None:  # docs/conventions.md "Coefficient files": the lights entry, world frame
             metadata["lights"] = [{"type": "directional", "direction": light["direction"].tolist(),
                                    "intensity": light["intensity"].tolist()}]
     il.io.write_coefficients(output, coeffs, frame="world", metadata=metadata)
-    stderr().print(f"wrote {output}")
+    stderr().print(f"wrote {output} (read as {source}: {TARGETS[source].description})", markup=False,
+                   highlight=False, soft_wrap=True)
 

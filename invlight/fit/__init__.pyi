@@ -57,6 +57,7 @@ from ._result import (
     FitStatus as FitStatus,
 )
 from ._report import (
+    Hints as Hints,
     format_report as format_report,
     format_lights as format_lights,
 )

@@ -8,12 +8,40 @@ result and do not import its class: :mod:`invlight.fit._result` delegates ``str(
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._vocabulary import FALLBACKS, WEAK_GAIN_ERROR, WEAK_VARIANCE_INFLATION, coefficient_names
+
+
+@dataclasses.dataclass(frozen=True)
+class Hints:
+    """How the verdict names the remedies it suggests: in the vocabulary of whoever fitted.
+
+    The default is Python's, the arguments of :func:`invlight.fit.fit_lighting`; the command
+    line passes its own options (``--robust huber``, ``--nonnegative``, ``--shadows``).
+
+    Attributes
+    ----------
+    robust : str
+        A robust loss, for a poor least-squares fit (outliers: highlights, shadows).
+    nonnegative : str
+        The prior keeping the irradiance >= 0, for a fit negative in some directions.
+    shadows : str or None
+        How to model the mesh's cast shadows, when the fit could (images of a mesh through
+        its cameras, fitted without them); None: not possible, not suggested.
+    """
+
+    robust: str = "loss=Huber() or loss=Cauchy()"
+    nonnegative: str = "priors=(NonNegative(),)"
+    shadows: str | None = None
+
+
+#: The verdict's remedies in Python (:func:`invlight.fit.fit_lighting`'s arguments).
+PYTHON_HINTS = Hints()
 
 
 def one_fit(result):
@@ -114,16 +142,22 @@ def has_lights(result) -> bool:
     return getattr(result.model, "name", "sh") == "directional"
 
 
-def verdict(result) -> str:
+def _shadows_note(hints: Hints) -> list[str]:
+    """The note of a poor fit that could model the mesh's cast shadows (none otherwise)."""
+    return [] if hints.shadows is None else [f"cast shadows of the mesh? {hints.shadows} models them"]
+
+
+def verdict(result, hints: Hints = PYTHON_HINTS) -> str:
     """One sentence: whether the fit succeeded, how well it explains the data, what is weak.
 
     The residual and the coverage are two halves of one sentence ("good fit: ..., and all 27
     coefficients determined" or "the model explains the pixels ..., but k of 9 coefficients
     per channel are weakly determined (...)"), so that a small residual on a single view never
-    reads as a verdict on the whole lighting.
+    reads as a verdict on the whole lighting. Remedies (a robust loss, the non-negative prior,
+    cast shadows) are named in the vocabulary of ``hints`` (:class:`Hints`; default Python's).
     """
     if has_lights(result):
-        return lights_verdict(result)
+        return lights_verdict(result, hints)
     single = one_fit(result)
     if not bool(np.asarray(single.success)):
         return f"fit failed: {single.message}"
@@ -150,7 +184,7 @@ def verdict(result) -> str:
         if fallback != "none":
             fallback_note = f"the {single.robust} fit did not converge within max_steps: the {fallback} fit is returned"
     elif not good:
-        residual += "; outliers or shadows? try robust='huber' or 'cauchy'"
+        residual += f"; outliers or shadows? try {hints.robust}"
     coverage = (f"{len(weak)} of {size} coefficients per channel are weakly determined ({weak_list(weak, names_of(single))}): "
                 "the normals cover only part of the sphere (e.g. one view sees a hemisphere), so "
                 "the lighting is known only where they point")
@@ -161,11 +195,13 @@ def verdict(result) -> str:
     else:
         sentence = f"poor fit ({residual}), and {coverage}"
     notes = [] if fallback_note is None else [fallback_note]
+    if not good:
+        notes.extend(_shadows_note(hints))
     low = float(np.min(np.asarray(single.min_irradiance) / np.maximum(np.asarray(single.mean_irradiance), 1e-30)))
     if low < -0.05:
         notes.append(
             f"recovered irradiance negative in some directions (min {100 * low:.2g}% of mean; "
-            "nonnegative=True adds a prior)"
+            f"{hints.nonnegative} adds a prior)"
         )
     if single.scale_ambiguous:
         notes.append("albedo unknown: coefficients are albedo × lighting")
@@ -229,10 +265,11 @@ def exposure_entry(result, names=None) -> dict:
     }
 
 
-def statistics(result) -> dict:
-    """The fit statistics as plain JSON-ready Python values (for coefficient files)."""
+def statistics(result, hints: Hints = PYTHON_HINTS) -> dict:
+    """The fit statistics as plain JSON-ready Python values (for coefficient files); the
+    verdict's remedies in the vocabulary of ``hints``."""
     if has_lights(result):
-        return lights_statistics(result)
+        return lights_statistics(result, hints)
 
     def plain(array):
         return _host(array).tolist()
@@ -274,7 +311,7 @@ def statistics(result) -> dict:
         out["exposure_standard_errors"] = plain(result.exposure_errors)
     if not result.batch_shape:
         out["weakly_determined"] = out["weakly_determined"][0]
-        out["verdict"] = verdict(result)
+        out["verdict"] = verdict(result, hints)
     return out
 
 
@@ -297,7 +334,7 @@ def coefficient_table(result) -> list[str]:
     return lines
 
 
-def format_report(result, *, title: str | None = None, image_names=None) -> str:
+def format_report(result, *, title: str | None = None, image_names=None, hints: Hints = PYTHON_HINTS) -> str:
     """A human-readable report of a fit: coefficients ± standard errors, statistics, verdict.
 
     Parameters
@@ -309,6 +346,8 @@ def format_report(result, *, title: str | None = None, image_names=None) -> str:
         Names of the images of an ``exposure="per-image"`` fit, for its line of gains.
     title : str, keyword-only, optional
         A first line (e.g. what was fitted, in which frame).
+    hints : Hints, keyword-only, optional
+        The vocabulary of the verdict's remedies (default Python's; the command line its options).
 
     Returns
     -------
@@ -318,10 +357,10 @@ def format_report(result, *, title: str | None = None, image_names=None) -> str:
         ± standard errors, then the verdict (:func:`verdict`).
     """
     if has_lights(result) and not result.batch_shape:
-        return format_lights(result, title=title)
+        return format_lights(result, title=title, hints=hints)
     if result.batch_shape:
         count = int(np.prod(result.batch_shape))
-        reports = (format_report(result[np.unravel_index(i, result.batch_shape)]) for i in range(count))
+        reports = (format_report(result[np.unravel_index(i, result.batch_shape)], hints=hints) for i in range(count))
         body = "\n\n".join(f"fit {i}:\n{report}" for i, report in enumerate(reports))
         return body if title is None else f"{title}\n{body}"
     lines = [] if title is None else [title]
@@ -337,7 +376,7 @@ def format_report(result, *, title: str | None = None, image_names=None) -> str:
         cells = [f"{names[0]} 1 (reference)"] + [
             f"{names[i]} {gains[i]:.5g} ± {errors[i]:.2g}" for i in range(1, len(gains))]
         lines.append("exposure gains: " + ", ".join(cells))
-    lines.append(verdict(result))
+    lines.append(verdict(result, hints))
     return "\n".join(lines)
 
 
@@ -360,7 +399,7 @@ def lights_entry(result) -> list[dict]:
     return result.model.entry(to_host(single.params), to_host(single.param_errors))["lights"]
 
 
-def lights_statistics(result) -> dict:
+def lights_statistics(result, hints: Hints = PYTHON_HINTS) -> dict:
     single = _single(result)
     return {
         "model": result.model.name,
@@ -378,11 +417,12 @@ def lights_statistics(result) -> dict:
             "iterations": int(single.shadow_iterations), "converged": int(single.shadow_changes) == 0,
             "changed_pixels": int(single.shadow_changes)}}),
         "erode": result.erode,
-        "verdict": lights_verdict(result),
+        "verdict": lights_verdict(result, hints),
     }
 
 
-def lights_verdict(result) -> str:
+def lights_verdict(result, hints: Hints = PYTHON_HINTS) -> str:
+    """The verdict of a model with lights; a poor fit names its remedies in ``hints``' vocabulary."""
     single = _single(result)
     if not bool(single.success):
         return f"failed: {single.message}"
@@ -390,7 +430,12 @@ def lights_verdict(result) -> str:
         return (f"no signal: the {int(single.pixels_used)} used pixels average 0 or less in every channel "
                 "(all-black images? check the exposure and the files); the lights say nothing")
     relative = float(np.mean(single.rms) / max(float(np.mean(np.abs(single.mean_value))), 1e-30))
-    parts = [f"{'good' if relative < 0.1 else 'poor'} fit: RMS residual {100 * relative:.2g}% of mean"]
+    good = relative < 0.1
+    parts = [f"{'good' if good else 'poor'} fit: RMS residual {100 * relative:.2g}% of mean"]
+    if not good and result.robust == "none":
+        parts.append(f"outliers or shadows? try {hints.robust}")
+    if not good and single.shadow_iterations is None:
+        parts.extend(_shadows_note(hints))
     fallback = FALLBACKS[int(single.fallback)]
     if fallback != "none":
         parts.append(f"the {result.robust} fit did not converge: the {fallback} fit is returned")
@@ -402,7 +447,7 @@ def lights_verdict(result) -> str:
     return "; ".join(parts)
 
 
-def format_lights(result, *, title: str | None = None) -> str:
+def format_lights(result, *, title: str | None = None, hints: Hints = PYTHON_HINTS) -> str:
     """A table of the lights (direction, angles, intensity ± standard errors) and the verdict."""
     single = _single(result)
     params, errors = ({key: _host(value) for key, value in tree.items()} for tree in (single.params, single.param_errors))
@@ -430,5 +475,5 @@ def format_lights(result, *, title: str | None = None) -> str:
         lines.append(f"cast shadows: {int(single.shadow_iterations)} re-solves with the visibility re-cast, "
                      + ("converged (the shadowed pixels no longer change)" if int(single.shadow_changes) == 0
                         else f"not converged ({int(single.shadow_changes)} pixel visibilities still changed)"))
-    lines.append(lights_verdict(result))
+    lines.append(lights_verdict(result, hints))
     return "\n".join(lines)

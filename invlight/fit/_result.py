@@ -13,8 +13,8 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._vocabulary import WEAK_VARIANCE_INFLATION
-from invlight.fit._report import (exposure_entry, format_report, has_signal, lights_entry, one_fit, statistics, verdict,
-                                  weak_coefficients)
+from invlight.fit._report import (PYTHON_HINTS, Hints, exposure_entry, format_report, has_signal, lights_entry, one_fit,
+                                  statistics, verdict, weak_coefficients)
 from invlight.lights import SH, LightModel
 
 
@@ -266,13 +266,15 @@ class FitResult(eqx.Module):
         """(name, explanation) for each weakly determined coefficient of a single fit."""
         return weak_coefficients(self)
 
-    def verdict(self) -> str:
-        """One line: whether the fit succeeded, how well it explains the data, what is weak."""
-        return verdict(one_fit(self))
+    def verdict(self, hints: Hints = PYTHON_HINTS) -> str:
+        """One line: whether the fit succeeded, how well it explains the data, what is weak;
+        remedies in the vocabulary of ``hints`` (:class:`~invlight.fit.Hints`, default Python's)."""
+        return verdict(one_fit(self), hints)
 
-    def statistics(self) -> dict:
-        """The fit statistics as plain JSON-ready Python values (for coefficient files)."""
-        return statistics(self)
+    def statistics(self, hints: Hints = PYTHON_HINTS) -> dict:
+        """The fit statistics as plain JSON-ready Python values (for coefficient files); the
+        verdict's remedies in the vocabulary of ``hints``."""
+        return statistics(self, hints)
 
     def exposure_entry(self, names=None) -> dict:
         """The coefficient file's ``"per_image_exposure"`` entry of a single ``exposure="per-image"`` fit:

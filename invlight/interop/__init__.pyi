@@ -41,4 +41,5 @@ from ._formats import (
     irradiance_matrices as irradiance_matrices,
     specular_faces as specular_faces,
     rgbd_encode as rgbd_encode,
+    detect_source as detect_source,
 )

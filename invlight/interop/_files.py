@@ -10,7 +10,7 @@ import numpy as np
 from invlight.errors import InvlightError
 from invlight.frames import change_frame, frame_matrix
 from invlight.interop._conventions import check_target
-from invlight.interop._formats import decode, encode
+from invlight.interop._formats import decode, detect_source, encode
 from invlight.io import atomic_write, check_readable, read_coefficients, read_lights
 
 __all__ = ["world_coefficients", "world_lighting", "export_text", "export_lighting", "import_lighting"]
@@ -107,14 +107,16 @@ def export_lighting(path, coeffs, *, target: str, frame: str | None = None, ligh
     return atomic_write(path, encode(coeffs, target=target, suffix=suffix, frame=frame, light=light))
 
 
-def import_lighting(path, *, source: str, with_light: bool = False):
+def import_lighting(path, *, source: str | None = None, with_light: bool = False):
     """Read a ``source`` tool's file back into world-frame radiance coefficients.
 
     Parameters
     ----------
     path : str or Path
-    source : str, keyword-only
-        One of :data:`IMPORT_SOURCES`.
+    source : str or None, keyword-only
+        One of :data:`IMPORT_SOURCES`; None (default): the tool the file names
+        (:func:`detect_source`: its ``"tool"``, the glTF extension, cmgen's layout), an error
+        listing the tools when it names none.
     with_light : bool, keyword-only
         Also return the file's main light (ARCore, ARKit), or None.
 
@@ -126,6 +128,10 @@ def import_lighting(path, *, source: str, with_light: bool = False):
     light : dict or None, only with ``with_light=True``
         ``{"direction": (3,) towards the light, "intensity": (3,)}``, world frame.
     """
-    check_target(source, option="source", importing=True)
-    path = check_readable(path, f"a {source} file")
-    return decode(path, path.read_bytes(), source=source, with_light=with_light)
+    if source is not None:
+        check_target(source, option="source", importing=True)
+    path = check_readable(path, f"a {source} file" if source is not None else "a lighting file of another tool")
+    data = path.read_bytes()
+    if source is None:
+        source = detect_source(path, data)
+    return decode(path, data, source=source, with_light=with_light)

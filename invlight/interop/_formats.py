@@ -32,7 +32,7 @@ from invlight.interop._conventions import (
 from invlight.irradiance import quadratic_form_entries, stack_matrix
 from invlight.sh import sh_basis
 
-__all__ = ["encode", "decode", "irradiance_matrices", "rgbd_encode", "specular_faces", "SPECULAR_SIZE", "BABYLON_HARMONICS", "BABYLON_POLYNOMIAL",
+__all__ = ["encode", "decode", "detect_source", "irradiance_matrices", "rgbd_encode", "specular_faces", "SPECULAR_SIZE", "BABYLON_HARMONICS", "BABYLON_POLYNOMIAL",
            "UNITY_CONSTANTS", "GLTF_EXTENSION"]
 
 GENERATOR = "invlight"
@@ -580,6 +580,69 @@ _DECODERS = {
     "arcore": _decode_ar("arcore", "ambientSphericalHarmonics"),
     "arkit": _decode_ar("arkit", "sphericalHarmonicsCoefficients"),
 }
+
+
+def detect_source(path, data: bytes) -> str:
+    """The tool that wrote a file, where the file says it; an error listing the tools otherwise.
+
+    A binary glTF (``glTF`` magic) or a JSON glTF (``"asset"``) with the
+    :data:`GLTF_EXTENSION` extension is ``gltf``; a JSON file naming its ``"tool"`` (as invlight's
+    exports do: Babylon.js, Unity, ARCore, ARKit) is that tool; a three.js ``Object3D.toJSON``
+    document (``"metadata"`` and ``"object"``) or a ``.js`` module with a ``coefficients`` array
+    is ``threejs``; nine cmgen lines ``(r, g, b); // Llm`` are ``filament``. A bare list of 27
+    numbers (ARCore or ARKit, the same layout of different conventions) says no tool.
+
+    Parameters
+    ----------
+    path : Path
+        The file's name, for messages.
+    data : bytes
+
+    Returns
+    -------
+    str
+        One of :data:`invlight.vocabulary.IMPORT_SOURCES`.
+
+    Raises
+    ------
+    InvlightError
+        The file does not say its tool (or names one that cannot be read): the message lists the
+        ``--from`` values.
+    """
+    from invlight.vocabulary import IMPORT_SOURCES
+
+    def unknown(what: str) -> InvlightError:
+        return InvlightError(f"{path}: {what}; give the tool that wrote it (invlight import --from, "
+                             f"source= in Python): "
+                             f"one of {', '.join(IMPORT_SOURCES)}")
+
+    if data[:4] == b"glTF":
+        return "gltf"
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise unknown("not a text, JSON or glTF file, so it does not say which tool wrote it") from None
+    stripped = text.strip()
+    if stripped.startswith("{"):
+        try:
+            document = json.loads(stripped)
+        except json.JSONDecodeError:
+            raise unknown("not valid JSON, so it does not say which tool wrote it") from None
+        tool = _tool_of(document)
+        if tool == "invlight":
+            raise InvlightError(f"{path}: already an invlight coefficient file (read it with invlight.read_coefficients, "
+                                "or use it as it is)")
+        if tool in IMPORT_SOURCES:
+            return tool
+        if tool is not None:
+            raise unknown(f"names the tool {tool!r}, which invlight does not import")
+        raise unknown("a JSON file that does not name its tool (no \"tool\" field, no glTF \"asset\")")
+    lines = [line.strip() for line in stripped.splitlines() if line.strip()]
+    if lines and all(_SH_LINE.match(line) for line in lines):
+        return "filament"
+    if re.search(r"coefficients\s*=\s*\[", text) or re.search(r"fromArray\(\s*\[", text):
+        return "threejs"
+    raise unknown("a file that does not say which tool wrote it (a bare list of numbers is ARCore's or ARKit's)")
 
 
 def decode(path, data: bytes, *, source: str, with_light: bool = False):

@@ -15,7 +15,7 @@ import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
 from invlight.io._files import check_readable, load_npy
-from invlight.io._images import IMAGE_SUFFIXES, read_image, read_image_with_info, read_normal_map
+from invlight.io._images import IMAGE_SUFFIXES, check_some_normal, read_image, read_image_with_info, read_normal_map
 
 __all__ = ["FitInputs", "collect_image_paths", "read_fit_inputs", "read_mask", "parse_albedo"]
 
@@ -239,6 +239,7 @@ def read_fit_inputs(
         normals_path = check_readable(normals, "a normal map (.npy or .exr)")
         normals_named = f"the normal map {normals_path}"
         normal_map = (read_normals or read_normal_map)(normals_path)
+        check_some_normal(normal_map, str(normals_path))
     if normal_map.ndim not in (3, 4) or normal_map.shape[-1] != 3:
         raise InvlightError(
             f"{normals_path}: a normal map must be (H, W, 3) or (N, H, W, 3); got "

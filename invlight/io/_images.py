@@ -58,6 +58,8 @@ __all__ = [
     "write_pfm",
     "write_png",
     "write_preview",
+    "check_some_normal",
+    "NORMAL_MAP_DECODING",
     "COLORSPACES",
     "IMAGE_WRITE_SUFFIXES",
 ]
@@ -399,11 +401,18 @@ def read_normal_map(path) -> np.ndarray:
     if suffix == ".npy":
         array = load_npy(path)
         if not np.issubdtype(array.dtype, np.floating):
-            raise InvlightError(f"{path}: normal map must hold floats; got dtype {array.dtype}")
+            raise InvlightError(f"{path}: normal map must hold floats; got dtype {array.dtype}"
+                                + (f": integer codes look like a normal-map image; {NORMAL_MAP_DECODING}"
+                                   if np.issubdtype(array.dtype, np.integer) else ""))
         array = array.astype(np.float32)
     elif suffix == ".exr":
         _check_magic(path, "exr")
         array = read_exr_vectors(path)
+    elif suffix in IMAGE_SUFFIXES:
+        # A PNG/JPEG/TIFF (8/16-bit codes) or HDR/PFM normal map: colours c = (n + 1)/2, not vectors.
+        raise InvlightError(f"{path}: a {IMAGE_SUFFIXES[suffix].upper()} image, and normal maps are .npy or .exr "
+                            f"files of unit vectors; if it holds normals stored as colours c = (n + 1)/2 (a "
+                            f"normal-map image), {NORMAL_MAP_DECODING}")
     else:
         raise InvlightError(f"{path}: normal maps are .npy or .exr files; got suffix {suffix!r}")
     if array.ndim not in (3, 4) or array.shape[-1] != 3:
@@ -413,6 +422,23 @@ def read_normal_map(path) -> np.ndarray:
         )
     check_normal_encoding(array, name=str(path))
     return array
+
+
+#: How a normal-map image becomes a normal map invlight reads (the end of the messages that find one).
+NORMAL_MAP_DECODING = (
+    "decode it with n = 2 c - 1 (8-bit codes: c = code / 255, 16-bit: code / 65535), set the background to "
+    "(0, 0, 0), and save the unit vectors as float32 .npy (numpy.save) or .exr (invlight.io.write_exr) "
+    "(docs/conventions.md, normal maps)")
+
+
+def check_some_normal(normals, name: str) -> None:
+    """An error naming ``name`` (a file) when no pixel of ``normals`` (..., 3) has a valid normal."""
+    array = np.asarray(normals)
+    with np.errstate(all="ignore"):
+        valid = np.isfinite(array).all(axis=-1) & np.any(array != 0, axis=-1)
+    if not valid.any():
+        raise InvlightError(f"{name}: no pixel has a valid normal (all {valid.size} are (0, 0, 0) or not finite): "
+                            "normals mark the background with (0, 0, 0); is this the normal map?")
 
 
 def write_preview(path, image, *, exposure: float = 0.0, method: str = "reinhard") -> Path:

@@ -21,7 +21,7 @@ import numpy as np
 from invlight.errors import InvlightError, describe_shape
 from invlight.io._dataset import collect_image_paths, parse_albedo, read_mask
 from invlight.io._files import check_readable
-from invlight.io._images import read_image_with_info, read_normal_map
+from invlight.io._images import check_some_normal, read_image_with_info, read_normal_map
 from invlight.io._limits import check_array_size
 
 __all__ = ["ImageStream", "NpyMaps", "prefetched", "PREFETCH_BYTES"]
@@ -158,6 +158,7 @@ class ImageStream:
                                 "give one (H, W, 3) map for all images or one per image")
         if len(shape) == 3:
             maps = np.asarray(maps, np.float32)
+            check_some_normal(maps, str(normals) if not isinstance(normals, np.ndarray) else self.normals_name)
         self.maps, self.height, self.width = maps, shape[-3], shape[-2]
         self.mask = None
         if mask is not None:
