@@ -138,7 +138,7 @@ def test_manifest_rows_are_checked_row_by_row(tmp_path):
     assert good.fit_arguments() == {"robust": "huber", "robust_scale": 0.1, "clip_level": 1.0,
                                     "nonnegative": True, "frame": "rh01"}
     assert "--robust huber" in good.command() and "--nonnegative" in good.command()
-    assert items[1].error == "row 1: robust must be one of none, huber, cauchy; got 'l2'"
+    assert items[1].error == "id 'b' (line 3): robust must be one of none, huber, cauchy; got 'l2'"
     assert "robust-scale must be a positive number" in items[2].error
     assert "nonnegative is a switch" in items[3].error
     assert "frame must be one of world" in items[4].error
@@ -184,16 +184,14 @@ def test_manifest_json_lines_and_whole_manifest_errors(tmp_path):
     manifest = tmp_path / "m.jsonl"
     manifest.write_text('{"id": "a", "images": ["x.exr", "y.exr"], "normals": "n.npy", "ridge": 0.01}\n'
                         "\n{not json\n"
-                        '{"id": "b", "images": "x.exr", "normals": "n.npy", "per-image": true}\n'
-                        '{"id": "c", "images": "x.exr", "normals": "n.npy", "shininess": 3}\n')
-    a, broken, b, c = batch.read_manifest(manifest)
+                        '{"id": "b", "images": "x.exr", "normals": "n.npy", "per-image": true}\n')
+    a, broken, b = batch.read_manifest(manifest)
     assert a.images == (str(tmp_path / "x.exr"), str(tmp_path / "y.exr")) and a.options == {"ridge": 0.01}
     assert broken.id == "000001" and "line 3 is not JSON" in broken.error
-    assert "per-image: a batch item is one fit" in b.error
-    assert "unknown option 'shininess'" in c.error
+    assert b.error == "id 'b' (line 4): per-image: a batch item is one fit: give one row per image"
     twice = tmp_path / "twice.csv"
     twice.write_text("id,images,normals\nx,a.exr,n.npy\nx,b.exr,n.npy\n")
-    with pytest.raises(InvlightError, match="rows 0 and 1 have the same id 'x'"):
+    with pytest.raises(InvlightError, match="lines 2 and 3 have the same id 'x'"):
         batch.read_manifest(twice)
     with pytest.raises(InvlightError, match="needs a header row with an images column"):
         (tmp_path / "no_header.csv").write_text("a.exr,n.npy\n")
@@ -256,7 +254,7 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     errors = {r["id"]: r["error"] for r in result.failed}
     assert errors["missing"] == f"{folder / 'nope.exr'}: no such file"
     assert "view16_0.exr: image is 16×16 pixels but the normal map" in errors["shape"]
-    assert errors["option"] == "row 4: robust must be one of none, huber, cauchy; got 'l2'"
+    assert errors["option"] == "id 'option' (row 5): robust must be one of none, huber, cauchy; got 'l2'"
     assert errors["black"].startswith(f"{tmp_path / 'black.exr'}: no signal: the ")  # as invlight fit
     assert not (outdir / "black.json").exists()
     for i in range(4):

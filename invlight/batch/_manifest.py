@@ -274,8 +274,43 @@ def _column(key) -> str:
     return str(key).strip().lstrip("-").replace("_", "-").lower()
 
 
-def _item(row: int, values: Mapping[str, Any], base: Path) -> FitItem:
-    """The item of one row (with ``error`` set when the row is bad)."""
+#: The columns a row may have besides the options: what to fit.
+ROW_COLUMNS = ("id", "images", "normals")
+
+
+def known_columns() -> tuple[str, ...]:
+    """Every column a manifest may name: :data:`ROW_COLUMNS`, the capture and fit options, and
+    the options of ``invlight fit`` a row cannot set (:data:`NOT_PER_ROW`: their rows fail
+    saying why)."""
+    return (*ROW_COLUMNS, *CAPTURE_OPTIONS, *FIT_OPTIONS, *NOT_PER_ROW)
+
+
+def check_columns(columns: Iterable, where: str) -> None:
+    """An error naming the first unknown column (and the known one it is nearest to, if any):
+    ``"unknown column 'normal'; did you mean 'normals'?"``; ``where`` prefixes the message."""
+    import difflib
+
+    known = known_columns()
+    for raw in columns:
+        if raw is None:
+            raise InvlightError(f"{where}: a row has more cells than the header has columns")
+        name = _column(raw)
+        if name in known:
+            continue
+        close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+        suggestion = f"; did you mean {close[0]!r}?" if close else (
+            f"; a manifest's columns are {', '.join(ROW_COLUMNS)} (or {', '.join(CAPTURE_OPTIONS)}) and "
+            f"{', '.join(FIT_OPTIONS)}")
+        raise InvlightError(f"{where}: unknown column {str(raw).strip()!r}{suggestion}")
+
+
+def _where(item_id: str, row: int, line: Optional[int]) -> str:
+    """How a row's error names it: its id and its 1-based line in the file (or row, from a list)."""
+    return f"id {item_id!r} ({f'line {line}' if line is not None else f'row {row + 1}'})"
+
+
+def _item(row: int, values: Mapping[str, Any], base: Path, line: Optional[int] = None) -> FitItem:
+    """The item of one row (with ``error`` set when the row is bad); ``line``: its line in the file."""
     cells = {_column(k): v for k, v in values.items() if k is not None and v is not None and v != ""}
     raw_id = cells.pop("id", None)
     item_id = default_id(row) if raw_id is None else str(raw_id).strip()
@@ -314,7 +349,7 @@ def _item(row: int, values: Mapping[str, Any], base: Path) -> FitItem:
         for name, value in cells.items():
             if name in NOT_PER_ROW:
                 raise InvlightError(f"{name}: {NOT_PER_ROW[name]}")
-            if name not in FIT_OPTIONS:
+            if name not in FIT_OPTIONS:  # (manifest_items refused unknown columns before any row)
                 raise InvlightError(f"unknown option {name!r}; a row takes id, images, normals (or "
                                     f"{', '.join(CAPTURE_OPTIONS)}) and {', '.join(FIT_OPTIONS)}")
             options[name] = FIT_OPTIONS[name][0](name, value, base)
@@ -322,10 +357,11 @@ def _item(row: int, values: Mapping[str, Any], base: Path) -> FitItem:
                        normals=None if normals is None else str(_resolve(_text("normals", normals), base)),
                        options=options, mesh=mesh, cameras=cameras, capture=capture)
     except InvlightError as error:
-        return FitItem(id=item_id, row=row, error=f"row {row}: {error}")
+        return FitItem(id=item_id, row=row, error=f"{_where(item_id, row, line)}: {error}")
 
 
-def manifest_items(rows: Iterable[Mapping[str, Any]], *, base=".", name: str = "the manifest") -> list[FitItem]:
+def manifest_items(rows: Iterable[Mapping[str, Any]], *, base=".", name: str = "the manifest",
+                   lines: Optional[list] = None) -> list[FitItem]:
     """The items of manifest rows (mappings column → value), paths relative to ``base``.
 
     Parameters
@@ -336,33 +372,46 @@ def manifest_items(rows: Iterable[Mapping[str, Any]], *, base=".", name: str = "
         Folder that relative paths are relative to.
     name : str, keyword-only
         How messages name the manifest.
+    lines : list of int, keyword-only, optional
+        Each row's 1-based line in the manifest file, for messages (default: rows are named by
+        their 1-based position).
 
     Returns
     -------
     list of FitItem
-        One per row; a bad row gives an item with ``error`` set.
+        One per row; a bad row gives an item with ``error`` set, naming the row's id and line
+        (``"id 'b' (line 3): robust must be one of ..."``).
 
     Raises
     ------
     InvlightError
-        Two rows with one id (they would write one file).
+        A column no row may have (checked before any row is read: ``"unknown column 'normal';
+        did you mean 'normals'?"``), or two rows with one id (they would write one file).
     """
     base = Path(base)
+    rows = list(rows)
+    lines = [None] * len(rows) if lines is None else list(lines)
+    for row, values in enumerate(rows):
+        if isinstance(values, Mapping):
+            where = f"{name}, line {lines[row]}" if lines[row] is not None else f"{name}, row {row + 1}"
+            check_columns(values.keys(), where)
     items = []
     for row, values in enumerate(rows):
+        where = _where(default_id(row), row, lines[row])
         if isinstance(values, UnreadableRow):
-            items.append(FitItem(id=default_id(row), row=row, error=f"row {row}: {values.message}"))
+            items.append(FitItem(id=default_id(row), row=row, error=f"{where}: {values.message}"))
             continue
         if not isinstance(values, Mapping):
             items.append(FitItem(id=default_id(row), row=row,
-                                 error=f"row {row}: expected an object of columns; got {values!r}"))
+                                 error=f"{where}: expected an object of columns; got {values!r}"))
             continue
-        items.append(_item(row, values, base))
+        items.append(_item(row, values, base, lines[row]))
     seen: dict[str, int] = {}
     for item in items:
         if item.id in seen:
-            raise InvlightError(f"{name}: rows {seen[item.id]} and {item.row} have the same "
-                                f"id {item.id!r} (each id names one output file)")
+            both = (f"lines {lines[seen[item.id]]} and {lines[item.row]}" if lines[item.row] is not None
+                    else f"rows {seen[item.id] + 1} and {item.row + 1}")
+            raise InvlightError(f"{name}: {both} have the same id {item.id!r} (each id names one output file)")
         seen[item.id] = item.row
     return items
 
@@ -392,8 +441,9 @@ def read_manifest(path) -> list[FitItem]:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as error:
         raise InvlightError(f"{path}: not a text manifest ({error})") from None
+    rows: list = []
+    lines: list[int] = []  # each row's 1-based line in the file
     if path.suffix.lower() in (".jsonl", ".ndjson", ".json"):
-        rows: list = []
         for line_number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
@@ -401,15 +451,20 @@ def read_manifest(path) -> list[FitItem]:
                 rows.append(json.loads(line))
             except json.JSONDecodeError as error:
                 rows.append(UnreadableRow(f"line {line_number} is not JSON ({error.msg})"))
+            lines.append(line_number)
     elif path.suffix.lower() == ".csv":
-        reader = csv.DictReader(line for line in text.splitlines() if line.strip())
+        numbered = [(number, line) for number, line in enumerate(text.splitlines(), start=1) if line.strip()]
+        reader = csv.DictReader(line for _, line in numbered)
         columns = [_column(c) for c in (reader.fieldnames or [])]
         if "images" not in columns:
             raise InvlightError(f"{path}: a CSV manifest needs a header row with an images column "
                                 f"(and normals); got columns {reader.fieldnames}")
-        rows = list(reader)
+        check_columns(reader.fieldnames, f"{path}, line {numbered[0][0]}")  # the header: before any row
+        for values in reader:
+            rows.append(values)
+            lines.append(numbered[reader.line_num - 1][0])
     else:
         raise InvlightError(f"{path}: a manifest ends in .csv or .jsonl (JSON lines); got {path.suffix!r}")
     if not rows:
         raise InvlightError(f"{path}: the manifest has no rows")
-    return manifest_items(rows, base=path.parent, name=str(path))
+    return manifest_items(rows, base=path.parent, name=str(path), lines=lines)

@@ -10,12 +10,12 @@ from typing import List, Optional
 import typer
 
 import invlight as il
-from invlight.cli._common import Group, app, fail, run_command, stderr
+from invlight.cli._common import Group, Typer, app, fail, run_command, stderr
 from invlight.errors import InvlightError
 from invlight.cli._options import FRAME_NAMES, MAP_FORMATS, check_frame, check_map_format, listing
 from invlight.vocabulary import BATCH_CAPTURE_COLUMNS, BATCH_FIT_COLUMNS, CONNECT_TIMEOUT
 
-batch_app = typer.Typer(
+batch_app = Typer(
     name="batch",
     help="Many fits or maps at once on a Dask cluster (local worker processes by default): one "
     "coefficient file per item, summary.parquet and summary.csv.",
