@@ -482,7 +482,10 @@ def fit(
     with option_values():
         check_clip_level(clip, "--clip")
         check_ridge(ridge, "--ridge")
-        memory = MemorySettings.from_option(memory_budget)
+        if memory_budget is not None:
+            memory = MemorySettings.from_option(memory_budget)
+    if memory_budget is None:  # the environment's budget: a bad value is bad input (exit 1), not usage
+        memory = MemorySettings.from_option(None)
     _check_output("--output", output, (".json", ".npy"))
     _check_output("--irradiance-map", irradiance_map, (".exr", ".pfm", ".hdr"))
     _check_output("--preview", preview, (".png",))
