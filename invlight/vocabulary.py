@@ -17,6 +17,8 @@ __all__ = [
     "FRAME_NAMES",
     "COLORSPACES",
     "IMAGE_WRITE_SUFFIXES",
+    "IMAGE_READ_SUFFIXES",
+    "NORMAL_MAP_DECODING",
     "MESH_OUTPUT_SUFFIXES",
     "PROJECTIONS",
     "PRIMITIVES",
@@ -54,6 +56,14 @@ FRAME_NAMES = ("world", "rh01", "openexr", "gltf", "unity")
 COLORSPACES = ("auto", "srgb", "linear")
 #: The suffixes ``invlight.io.write_image`` writes.
 IMAGE_WRITE_SUFFIXES = (".exr", ".pfm", ".hdr", ".png")
+#: The suffixes ``invlight.io.read_image`` reads (the keys of ``invlight.io.IMAGE_SUFFIXES``).
+IMAGE_READ_SUFFIXES = (".exr", ".hdr", ".pic", ".rgbe", ".pfm", ".png", ".jpg", ".jpeg", ".tif", ".tiff")
+#: How a normal-map image becomes a normal map invlight reads (the end of the messages that find
+#: one: a picture given as NORMALS, a .npy of integer codes).
+NORMAL_MAP_DECODING = (
+    "decode it with n = 2 c - 1 (8-bit codes: c = code / 255, 16-bit: code / 65535), set the background to "
+    "(0, 0, 0), and save the unit vectors as float32 .npy (numpy.save) or .exr (invlight.io.write_exr) "
+    "(docs/conventions.md, normal maps)")
 #: The suffixes ``invlight.io.write_mesh`` writes (meshes with 8-bit RGBA vertex colours).
 MESH_OUTPUT_SUFFIXES = (".ply", ".glb")
 

@@ -259,8 +259,14 @@ def test_batch_usage_lines_name_the_arguments():
 
 # -- memory that does not grow with the views -------------------------------------------------------
 
+def test_image_suffixes_of_the_vocabulary_are_the_readers():
+    from invlight.vocabulary import IMAGE_READ_SUFFIXES
+
+    assert set(IMAGE_READ_SUFFIXES) == set(il.io.IMAGE_SUFFIXES)
+
+
 def test_memory_budget_settings():
-    from invlight.cli._memory import MemorySettings, available_memory, parse_size
+    from invlight.cli import MemorySettings, available_memory, parse_size
 
     assert parse_size("512M", "x") == 512 * 10**6 and parse_size("1.5GB", "x") == 1.5e9
     assert parse_size("2GiB", "x") == 2 * 2**30 and parse_size("1000", "x") == 1000
@@ -317,15 +323,13 @@ def test_a_value_an_option_does_not_take_exits_2(views, tmp_path, option):
 def test_an_unwritable_output_names_the_output_not_a_temporary_file(views, tmp_path, monkeypatch):
     import os
 
-    import invlight.io._files as files
-
     folder, paths, _, _, _ = views
     output = tmp_path / "c.json"
 
     def refuse(source, target):
         raise PermissionError(13, "Permission denied", str(source))
 
-    monkeypatch.setattr(files.os, "replace", refuse)
+    monkeypatch.setattr(os, "replace", refuse)  # the rename of invlight.io.atomic_write
     line = one_line_error(invoke("fit", *paths, folder / "normals.npy", "-o", output))
     assert line == f"invlight: error: {output}: cannot be written (permission denied)"
     assert os.listdir(tmp_path) == []  # neither the output nor the temporary file
@@ -344,8 +348,8 @@ def test_progress_on_a_terminal_never_shows_none(views, tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     shown = buffer.getvalue()
     assert "reading" in shown and "None" not in shown and "none loss" not in shown, shown
-    assert fit_command._solving_label(3, "none") == "solving (3 images, least squares)"
-    assert fit_command._solving_label(1, "huber") == "solving (1 image, huber loss)"
+    assert fit_command.solving_label(3, "none") == "solving (3 images, least squares)"
+    assert fit_command.solving_label(1, "huber") == "solving (1 image, huber loss)"
 
 
 def test_prefilter_preview_shows_the_map_at_its_resolution(tmp_path, monkeypatch):

@@ -80,7 +80,7 @@ def test_prefilter_writes_irradiance_reference_and_preview(latlong_map, tmp_path
 @pytest.mark.parametrize(
     "arguments,message",
     [
-        (["--format", "sphere"], "--format must be one of"),
+        (["--format", "sphere"], "--format must be one of"),  # values the options do not take: exit 2
         (["--frame", "y-up"], "--frame must be one of"),
         (["--order", "3", "--matrices"], "--matrices needs --order 2"),
         (["--irradiance-size", "big"], "--irradiance-size must be WIDTHxHEIGHT"),
@@ -91,7 +91,8 @@ def test_prefilter_writes_irradiance_reference_and_preview(latlong_map, tmp_path
 def test_bad_input_is_one_line_and_exit_one(latlong_map, arguments, message):
     path, _ = latlong_map
     result = runner.invoke(app, ["prefilter", str(path), *arguments])
-    assert result.exit_code == 1
+    usage = message.startswith(("--format must", "--frame must", "--irradiance-size must"))
+    assert result.exit_code == (2 if usage else 1)
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert "Traceback" not in result.output

@@ -93,7 +93,8 @@ def test_bad_input_gives_one_line_and_no_output(tmp_path, monkeypatch, coefficie
     np.save("normals4.npy", np.zeros((2, 4, 4, 3), np.float32))
     names = {"LIGHT": str(coefficient_file[0]), "NORMALS": "normals.npy", "NORMALS4": "normals4.npy"}
     result = runner.invoke(app, [names.get(argument, argument) for argument in arguments])
-    assert result.exit_code == 1
+    # A value the option does not take (--eye 1,2, an unknown recipe) is a wrong command line: exit 2.
+    assert result.exit_code == (2 if message in ("--eye must be three numbers", "recipe must be one of") else 1)
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("invlight: error:") and message in lines[0], result.stderr
     assert not (tmp_path / "out.exr").exists() and not (tmp_path / "ds").exists()

@@ -216,5 +216,5 @@ def test_a_command_that_fails_on_its_arguments_imports_no_jax(tmp_path):
     env = dict(os.environ, INVLIGHT_COMPILATION_CACHE=str(tmp_path / "cache"))
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     done = _python(code, env=env)
-    assert done.stdout.split()[-2:] == ["1", "False"], done.stdout + done.stderr
+    assert done.stdout.split()[-2:] == ["2", "False"], done.stdout + done.stderr  # a value --robust does not take
     assert "invlight: error: --robust must be one of" in done.stderr

@@ -248,18 +248,18 @@ def test_cli_export_and_import(lighting, tmp_path):
     np.testing.assert_allclose(back, coeffs, atol=1e-12)
 
 
-@pytest.mark.parametrize("arguments, message", [
-    (["import", "{tmp}/sh.json", "--from", "arcore", "-o", "{tmp}/out.json"], "expected 27 floats"),
-    (["import", "{tmp}/sh.json", "--from", "glsl", "-o", "{tmp}/out.json"], "export-only"),
-    (["export", "{tmp}/c.json", "--to", "unity", "-o", "{tmp}/out.txt"], "a unity file ends in .json"),
-    (["export", "{tmp}/c.json", "--to", "vray", "-o", "{tmp}/out.json"], "--to must be one of"),
+@pytest.mark.parametrize("arguments, message, code", [
+    (["import", "{tmp}/sh.json", "--from", "arcore", "-o", "{tmp}/out.json"], "expected 27 floats", 1),
+    (["import", "{tmp}/sh.json", "--from", "glsl", "-o", "{tmp}/out.json"], "export-only", 2),  # not a --from value
+    (["export", "{tmp}/c.json", "--to", "unity", "-o", "{tmp}/out.txt"], "a unity file ends in .json", 1),
+    (["export", "{tmp}/c.json", "--to", "vray", "-o", "{tmp}/out.json"], "--to must be one of", 2),
 ])
-def test_cli_bad_input_is_one_line_and_no_file(lighting, tmp_path, arguments, message):
+def test_cli_bad_input_is_one_line_and_no_file(lighting, tmp_path, arguments, message, code):
     coeffs, _ = lighting
     il.write_coefficients(tmp_path / "c.json", coeffs)
     (tmp_path / "sh.json").write_text(json.dumps([0.5] * 26))
     result = runner.invoke(app, [a.format(tmp=tmp_path) for a in arguments])
-    assert result.exit_code == 1
+    assert result.exit_code == code
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("invlight: error:") and message in lines[0]
     assert not list(tmp_path.glob("out.*"))

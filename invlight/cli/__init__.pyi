@@ -16,6 +16,13 @@ from ._common import (
     compilation_cache_folder as compilation_cache_folder,
     enable_compilation_cache as enable_compilation_cache,
 )
+# the memory budget above which a plain `invlight fit` streams by itself
+from ._memory import (
+    MemorySettings as MemorySettings,
+    MEMORY_BUDGET_VARIABLE as MEMORY_BUDGET_VARIABLE,
+    parse_size as parse_size,
+    available_memory as available_memory,
+)
 # the progress of a long computation on stderr, on a terminal or not
 from ._progress import (
     ProgressReport as ProgressReport,

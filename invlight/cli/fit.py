@@ -25,6 +25,7 @@ from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_f
 from invlight.cli.render import parse_vector
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, EXPOSURES, MODELS, ROBUST_LOSSES
+from invlight.vocabulary import IMAGE_READ_SUFFIXES, NORMAL_MAP_DECODING
 
 _PREVIEW_SIZE = 128
 
@@ -67,10 +68,8 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
 def _check_order(image_sources: list[Path], normals_path: Path) -> None:
     """IMAGES then NORMALS: a .npy among the images, or an image file (not .exr, which can be
     either) as NORMALS, is the arguments in the wrong order (or a normal-map picture), said so."""
-    from invlight.io import IMAGE_SUFFIXES
-
     maps = [path for path in image_sources if path.suffix.lower() == ".npy"]
-    image_last = normals_path.suffix.lower() in IMAGE_SUFFIXES and normals_path.suffix.lower() != ".exr"
+    image_last = normals_path.suffix.lower() in IMAGE_READ_SUFFIXES and normals_path.suffix.lower() != ".exr"
     if maps and (image_last or normals_path.suffix.lower() == ".exr"):
         others = [str(path) for path in image_sources if path is not maps[0]] + [str(normals_path)]
         raise InvlightError(
@@ -82,7 +81,7 @@ def _check_order(image_sources: list[Path], normals_path: Path) -> None:
         raise InvlightError(
             f"{normals_path}: NORMALS (the last path) must be a normal map (.npy or .exr of unit vectors); got a "
             f"{normals_path.suffix.lower()[1:].upper()} image. If it is a normal-map picture (colours c = (n + 1)/2), "
-            f"{il.io.NORMAL_MAP_DECODING}")
+            f"{NORMAL_MAP_DECODING}")
 
 
 #: The two views of ``--preview``: (panel title, eye of an orthographic camera looking at the
@@ -215,7 +214,7 @@ def _read_update(progress, task):
                                                      description=f"{done}/{total} {path.name}")
 
 
-def _solving_label(count: int, robust: str) -> str:
+def solving_label(count: int, robust: str) -> str:
     """The status line of the solve: "solving (4 images, least squares)", "(…, huber loss)"."""
     loss = "least squares" if robust == "none" else f"{robust} loss"
     return f"solving ({count} image{'s' if count > 1 else ''}, {loss})"
@@ -246,7 +245,7 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
     count = inputs.images.shape[0]
     _report_alpha(inputs.alpha_masked)
 
-    with stderr().status(_solving_label(count, robust)):
+    with stderr().status(solving_label(count, robust)):
         fit, models = il.fit, il.lights
         light_model = models.SH(light_order) if model == "sh" else models.Directional(lights, ambient)
         loss = fit.loss_named(robust, robust_scale)

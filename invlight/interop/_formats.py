@@ -19,6 +19,7 @@ from invlight.convert import to_convention
 from invlight.errors import InvlightError
 from invlight.frames import FRAMES, frame_matrix
 from invlight.interop._conventions import (
+    IMPORT_SOURCES,
     MAIN_LIGHT_KEYS,
     TARGETS,
     check_target,
@@ -609,8 +610,6 @@ def detect_source(path, data: bytes) -> str:
         The file does not say its tool (or names one that cannot be read): the message lists the
         ``--from`` values.
     """
-    from invlight.vocabulary import IMPORT_SOURCES
-
     def unknown(what: str) -> InvlightError:
         return InvlightError(f"{path}: {what}; give the tool that wrote it (invlight import --from, "
                              f"source= in Python): "

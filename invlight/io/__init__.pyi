@@ -17,7 +17,6 @@ from ._images import (
     read_image_with_info as read_image_with_info,
     read_normal_map as read_normal_map,
     check_some_normal as check_some_normal,
-    NORMAL_MAP_DECODING as NORMAL_MAP_DECODING,
     write_image as write_image,
     write_preview as write_preview,
 )

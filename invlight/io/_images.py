@@ -43,7 +43,7 @@ from invlight.io._hdr import RGBE_DECODES, read_hdr, rgbe_header, write_hdr
 from invlight.io._pfm import read_pfm, write_pfm
 from invlight.io._raster import png_bytes, raster_header, read_raster, write_png
 # COLORSPACES: how the readers decode 8/16-bit codes (colorspace=); IMAGE_WRITE_SUFFIXES: what write_image writes.
-from invlight.vocabulary import COLORSPACES, IMAGE_WRITE_SUFFIXES
+from invlight.vocabulary import COLORSPACES, IMAGE_WRITE_SUFFIXES, NORMAL_MAP_DECODING
 
 __all__ = [
     "image_size",
@@ -59,7 +59,6 @@ __all__ = [
     "write_png",
     "write_preview",
     "check_some_normal",
-    "NORMAL_MAP_DECODING",
     "COLORSPACES",
     "IMAGE_WRITE_SUFFIXES",
 ]
@@ -422,13 +421,6 @@ def read_normal_map(path) -> np.ndarray:
         )
     check_normal_encoding(array, name=str(path))
     return array
-
-
-#: How a normal-map image becomes a normal map invlight reads (the end of the messages that find one).
-NORMAL_MAP_DECODING = (
-    "decode it with n = 2 c - 1 (8-bit codes: c = code / 255, 16-bit: code / 65535), set the background to "
-    "(0, 0, 0), and save the unit vectors as float32 .npy (numpy.save) or .exr (invlight.io.write_exr) "
-    "(docs/conventions.md, normal maps)")
 
 
 def check_some_normal(normals, name: str) -> None:
