@@ -8,7 +8,7 @@ dominant direction of an l ≤ 1 fit and four rotations of it, each refined on a
 ``FitThresholds.start_pixels`` pixels, the best on all pixels (a guard against local minima). A robust loss
 runs Levenberg–Marquardt on sign(r)·√(2ρ(r)) from the least-squares fit, falling back Cauchy →
 Huber → least squares (``FitResult.fallback``). The ambient's mean radiance A00 is bounded
-below by 0 (:func:`nonnegative_ambient`); a solve out of steps at a :func:`stationary` point is
+below by 0 (:func:`bound_start`); a solve out of steps at a :func:`stationary` point is
 converged. Why each part and the measurements: docs/design/fit.md ("The directional model").
 """
 
@@ -51,6 +51,9 @@ class DirectionalConfig(eqx.Module):
     shadow_lit_cosine: float = eqx.field(static=True, default=Selection().shadow_lit_cosine)
     #: ``FitThresholds.start_pixels``: the start search's subsample.
     start_pixels: int = eqx.field(static=True, default=START_PIXELS)
+    #: Rows of the start search's subsample (:func:`subsample_rows`): the most any pixel count of
+    #: the shape bucket takes (``invlight.fit._parametric.subsample_size``); None: 2 ``start_pixels``.
+    start_rows: int | None = eqx.field(static=True, default=None)
 
 
 def tangent_basis(direction):
@@ -102,13 +105,18 @@ def linear_part(directions, values, weights, normals, albedo, ambient: str, robu
 def predict(params, origins, normals, albedo, ambient: str, active=None):
     """(P, C) model values a/π (Σ I max(0, n·ω) + ambient) (:meth:`invlight.lights.Directional.shade`);
     ``active`` (C,) 0/1 zeroes the ambient of the channels held at the bound A00 = 0
-    (:func:`nonnegative_ambient`)."""
+    (:func:`bound_start`)."""
     directions = directions_of(params["angles"], origins)
     coefficients = params["ambient"] if active is None else params["ambient"] * active
     model = Directional(directions.shape[0], ambient)
     visibility = None if normals.shape[-1] == 3 else normals[..., 3:]
     return model.shade({"directions": directions, "intensities": params["intensities"], "ambient": coefficients},
                        normals[..., :3], albedo=albedo, visibility=visibility)
+
+
+#: The losses of :func:`transformed`, by their code in :func:`least_squares` (a traced integer,
+#: so that every solve of a fit, whatever its loss, is one traced and compiled program).
+LOSSES = ("none", "huber", "cauchy")
 
 
 def transformed(residuals, sigma, robust: str):
@@ -130,19 +138,36 @@ def transformed(residuals, sigma, robust: str):
     return jnp.where(small, residuals, bent)
 
 
-def least_squares(params, origins, values, weights, normals, albedo, sigma, robust, config, max_steps, active=None,
-                  certify=True):
+def coded_transform(residuals, sigma, code, losses: tuple):
+    """:func:`transformed` for the loss ``losses[code]``, ``code`` a traced integer: each of the
+    ``losses`` (static, those the program needs) computed and the one of ``code`` kept (a select,
+    so every branch's derivative is finite, as in :func:`transformed`)."""
+    if len(losses) == 1:
+        return transformed(residuals, sigma, losses[0])
+    out = transformed(residuals, sigma, losses[0])
+    for index, robust in enumerate(losses[1:], start=1):
+        out = jnp.where(code == index, transformed(residuals, sigma, robust), out)
+    return out
+
+
+def least_squares(params, origins, values, weights, normals, albedo, sigma, loss, config, active=None, certify=True,
+                  losses=("none",)):
     """One Levenberg–Marquardt solve from ``params``: (params, FitStatus, steps, loss).
 
-    ``certify``: a solve that ran out of steps at a :func:`stationary` point is successful (the
-    start search, which ignores the status, skips the test)."""
+    ``loss``: the index in ``losses`` (static) of the loss, a Python or traced integer; ``active``
+    (C,) 0/1 or None (:func:`bound_start`). The parameters are solved as one flat vector
+    and the residuals as one flat vector: optimistix then traces one array per quantity instead
+    of one per pytree leaf (a smaller program, the same iterates). ``certify``: a solve that ran
+    out of steps at a :func:`stationary` point is successful (the start search, which ignores
+    the status, skips the test)."""
     import optimistix as optx  # heavy: loaded when a nonlinear solver runs
 
     root = jnp.sqrt(weights)[:, None]
+    flat, unflatten = ravel_pytree(params)
 
-    def residual_fn(y, args):
+    def residual_tree(y):
         model = predict(y, origins, normals, albedo, config.ambient, active)
-        pixels = root * transformed(values - model, sigma, robust)
+        pixels = root * coded_transform(values - model, sigma, loss, losses)
         if active is None:
             return pixels
         # A held channel's ambient no longer moves the model: a residual (1 − active)·A pins it
@@ -150,22 +175,25 @@ def least_squares(params, origins, values, weights, normals, albedo, sigma, robu
         # adjoint (a zero Jacobian column made the gradient's linear solve non-finite).
         return pixels, (1.0 - active) * y["ambient"]
 
+    def residual_fn(f, args):
+        return ravel_pytree(residual_tree(unflatten(f)))[0]
+
     solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
-    solution = optx.least_squares(residual_fn, solver, params, max_steps=max_steps, throw=False)
-    value = solution.value
-    loss = sum(jnp.sum(leaf**2) for leaf in jax.tree_util.tree_leaves(residual_fn(value, None)))
+    solution = optx.least_squares(residual_fn, solver, flat, max_steps=config.max_steps, throw=False)
+    value = unflatten(solution.value)
+    loss_value = jnp.sum(residual_fn(solution.value, None) ** 2)
     status = from_optimistix(solution.result)
     if certify:
         # Out of steps at a stationary point is converged (see :func:`stationary`).
-        at_rest = stationary(lambda y: residual_fn(y, None), jax.lax.stop_gradient(value))
+        at_rest = stationary(residual_tree, jax.lax.stop_gradient(value))
         status = FitStatus.where((status == FitStatus.nonlinear_max_steps_reached) & at_rest,
                                  FitStatus.successful, status)
-    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(value)]))
-    status = FitStatus.where(finite & jnp.isfinite(loss), status, FitStatus.nonfinite)
-    return value, status, solution.stats["num_steps"], loss
+    finite = jnp.all(jnp.isfinite(solution.value))
+    status = FitStatus.where(finite & jnp.isfinite(loss_value), status, FitStatus.nonfinite)
+    return value, status, solution.stats["num_steps"], loss_value
 
 
-def nonnegative_ambient(params, status, steps, active, solve):
+def bound_start(params, active):
     """Hold the ambient at the bound A00 ≥ 0: an ambient's mean radiance cannot be negative.
 
     On a single view with every light near the viewing direction the ambient's columns (Y00, and
@@ -175,23 +203,14 @@ def nonnegative_ambient(params, status, steps, active, solve):
     photos: docs/design/fit.md, "Non-negative ambient"). A channel whose A00 comes out negative
     has its whole ambient fixed at 0 (an l ≤ 1 radiance with zero mean and non-negative everywhere
     is zero) and the fit is repeated from there with that channel's ambient masked (an active-set
-    step for a bound, one pass). ``solve(params, mask)`` is the Levenberg–Marquardt solve with the
-    mask applied. Returns (params, status, steps, active (C,) 0/1).
+    step for a bound, one pass: a stage of :func:`solve_directional`). Returns the channels held
+    (``active`` (C,) 0/1 less those whose A00 came out negative), the start with their ambient
+    at 0, and whether the re-solve is needed.
     """
     dtype = params["ambient"].dtype
     held = active * (params["ambient"][0] >= 0).astype(dtype)
     clamped = {**params, "ambient": params["ambient"] * held}
-    refit = jnp.any(held < active)
-
-    def again():
-        value, again_status, again_steps, _ = solve(clamped, held)
-        return value, again_status, steps + again_steps
-
-    def keep():
-        return params, status, steps
-
-    value, status, steps = jax.lax.cond(refit, again, keep)
-    return value, status, steps, held
+    return held, clamped, jnp.any(held < active)
 
 
 def cast_shadow_pixels(params, origins, values, weights, normals, albedo, ambient: str, active, ratio: float,
@@ -241,11 +260,34 @@ def start_directions(values, weights, normals, albedo, config):
     return jnp.stack(starts)
 
 
-def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None):
+def subsample_rows(count, pixels, start_pixels: int, rows: int | None = None):
+    """The start search's subsample: every ⌊P / ``start_pixels``⌋-th of the first ``pixels`` = P
+    rows (a traced count: the rows past it are a shape bucket's padding,
+    ``invlight.fit._parametric.pixel_bucket``) of ``count`` (static) rows. Returns (R,) row
+    indices, R = ``rows`` (static, at least ⌈P / ⌊P / s⌋⌉ for every P the program takes; default
+    min(count, 2 ``start_pixels``), which always is), and which of them are in the subsample
+    (R,) bool (the others are weighted 0)."""
+    stride = jnp.maximum(1, pixels // start_pixels)
+    rows = min(count, 2 * start_pixels) if rows is None else rows
+    index = jnp.arange(rows) * stride
+    inside = index < pixels
+    return jnp.where(inside, index, 0), inside
+
+
+def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None, pixels=None):
     """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → FitResult.
 
     ``origins`` (K, 3): one start there instead of the start search (the cast-shadow loop's
-    re-solves, :mod:`invlight.fit._visibility`)."""
+    re-solves, :mod:`invlight.fit._visibility`). ``pixels``: the rows that are pixels, a traced
+    count (default P; the rest are a shape bucket's padding, weight 0): the start search's
+    subsample is taken from them.
+
+    Every Levenberg–Marquardt solve on all pixels (the least-squares fit, its bound on the
+    ambient, its cast-shadow repeat, the robust fit, its repeat at the re-estimated σ, its bound,
+    Cauchy's Huber fallback) is one stage of a ``lax.fori_loop`` over the stages the
+    configuration has, each stage's start, weights, σ, loss and active ambient chosen from the
+    loop's state (``lax.switch``): the program holds one traced solve instead of one per stage
+    (with the start search's, two in all)."""
     dtype = values.dtype
     channels = values.shape[-1]
     used = jnp.sum(weights)
@@ -264,99 +306,191 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     if search:
         origins_all = start_directions(values, weights, normals, albedo, config)  # (S, K, 3)
 
-    # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
-    stride = max(1, values.shape[0] // config.start_pixels)
-    sub = slice(None, None, stride)
-
-    def refine_start(origins):
-        params, status, _, loss = least_squares(
-            initial(origins), origins, values[sub], weights[sub], normals[sub], albedo[sub], no_sigma, "none", config,
-            config.max_steps, certify=False)
-        # A start whose solve went non-finite never wins (one that ran out of steps may still).
-        return directions_of(params["angles"], origins), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
-
     if search and config.starts > 1:
+        # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
+        rows, inside = subsample_rows(values.shape[0], values.shape[0] if pixels is None else pixels,
+                                      config.start_pixels, config.start_rows)
+        sub_values, sub_normals, sub_albedo = values[rows], normals[rows], albedo[rows]
+        sub_weights = jnp.where(inside, weights[rows], 0.0)
+
+        def refine_start(origins):
+            intensities, ambient = linear_part(origins, sub_values, sub_weights, sub_normals, sub_albedo,
+                                               config.ambient)
+            start = {"angles": jnp.zeros((config.lights, 2), dtype), "intensities": intensities, "ambient": ambient}
+            params, _, _, loss = least_squares(start, origins, sub_values, sub_weights, sub_normals, sub_albedo,
+                                               no_sigma, 0, config, certify=False)
+            # A start whose solve went non-finite never wins (one that ran out of steps may still).
+            return directions_of(params["angles"], origins), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
+
         candidates, losses = jax.vmap(refine_start)(origins_all)
         best = jnp.argmin(losses)
         origins = jax.lax.stop_gradient(candidates[best])
     elif search:
         origins = origins_all[0]
 
-    params, status, steps, _ = least_squares(
-        initial(origins), origins, values, weights, normals, albedo, no_sigma, "none", config, config.max_steps)
-    active = None
-    if Directional(config.lights, config.ambient).ambient_terms:
-        params, status, steps, active = nonnegative_ambient(
-            params, status, steps, jnp.ones((channels,), dtype),
-            lambda start, mask: least_squares(start, origins, values, weights, normals, albedo, no_sigma, "none",
-                                              config, config.max_steps, mask))
+    bounded = Directional(config.lights, config.ambient).ambient_terms > 0
+    robust = config.robust != "none"
+    losses = ("none",) + ((config.robust,) if robust else ()) + (("huber",) if config.robust == "cauchy" else ())
+    robust_code = losses.index(config.robust)
+    ones = jnp.ones((channels,), dtype)
+    successful = FitStatus.where(True, FitStatus.successful, FitStatus.successful)
+    zero_steps = jnp.zeros((), jnp.int32)
+    start = initial(origins)
+
+    def slot(params):
+        return {"params": params, "status": successful, "steps": zero_steps, "active": ones}
+
+    state = {"current": slot(start), "least": slot(start), "huber": slot(start), "weights": weights,
+             "sigma": jnp.full((channels,), jnp.nan, dtype)}
+
+    def mad_sigma(params, active, weights):
+        residuals = values - predict(params, origins, normals, albedo, config.ambient, active)
+        return jnp.maximum(MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], jnp.sum(weights)), 1e-4)
+
+    # The stages, each a pair: prepare(state) → (state, solve), solve = (start, weights, σ, loss
+    # code, active, run) the arguments of the stage's Levenberg–Marquardt solve, and
+    # finish(state, solve, solution) → state, solution = (params, status, steps). A stage whose
+    # ``run`` is False keeps its start (``lax.cond``: the solve is skipped).
+    stages = []
+
+    def solve_of(start, weights, sigma, code, active, run=True):
+        return start, weights, sigma, jnp.asarray(code, jnp.int32), active, jnp.asarray(run)
+
+    def least_prepare(state):
+        return state, solve_of(state["current"]["params"], state["weights"], no_sigma, 0, ones)
+
+    def least_finish(state, solve, solution):
+        params, status, steps = solution
+        return {**state, "current": {**state["current"], "params": params, "status": status, "steps": steps}}
+
+    stages.append((least_prepare, least_finish))
+
+    def bound_stage(code):
+        def prepare(state):
+            held, clamped, refit = bound_start(state["current"]["params"], state["current"]["active"])
+            return state, solve_of(clamped, state["weights"], state["sigma"] if code else no_sigma, code, held, refit)
+
+        def finish(state, solve, solution):
+            held, refit = solve[4], solve[5]
+            current = state["current"]
+            params, status, steps = solution
+            params, status = (jax.tree_util.tree_map(lambda a, b: jnp.where(refit, a, b), new, old)
+                              for new, old in ((params, current["params"]), (status, current["status"])))
+            return {**state, "current": {"params": params, "status": status, "active": held,
+                                         "steps": current["steps"] + jnp.where(refit, steps, 0)}}
+
+        return prepare, finish
+
+    if bounded:
+        stages.append(bound_stage(0))
+
     if config.shadow_ratio is not None:
-        # Cast-shadow pixels of the least-squares fit out, and that fit repeated once from there.
-        shadowed = cast_shadow_pixels(params, origins, values, weights, normals, albedo, config.ambient, active,
-                                      config.shadow_ratio, config.shadow_lit_cosine)
-        weights = jnp.where(shadowed, 0.0, weights).astype(dtype)
-        used = jnp.sum(weights)
-        n = jnp.maximum(used, 1.0)
-        params, again_status, again_steps, _ = least_squares(
-            params, origins, values, weights, normals, albedo, no_sigma, "none", config, config.max_steps, active)
-        status = FitStatus.where(status == FitStatus.successful, again_status, status)
-        steps = steps + again_steps
-    fallback = jnp.asarray(0)
-    sigma = jnp.full((channels,), jnp.nan, dtype)
-    if config.robust != "none":
-        if config.robust_scale is not None:
-            sigma = jnp.full((channels,), config.robust_scale, dtype) / scale
-        else:
-            residuals = values - predict(params, origins, normals, albedo, config.ambient, active)
-            sigma = MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used)
-        sigma = jnp.maximum(sigma, 1e-4)
-        least = (params, status, steps)
-        # The robust fits start with every channel's ambient free: the least-squares fit's bound
-        # may come from the outliers (a highlight inflates the intensity against the ambient).
-        free = None if active is None else jnp.ones_like(active)
-        robust_params, robust_status, robust_steps, _ = least_squares(
-            params, origins, values, weights, normals, albedo, sigma, config.robust, config, config.max_steps, free)
+        def shadow_prepare(state):
+            current = state["current"]
+            # Cast-shadow pixels of the least-squares fit out, and that fit repeated once from there.
+            shadowed = cast_shadow_pixels(current["params"], origins, values, state["weights"], normals, albedo,
+                                          config.ambient, current["active"], config.shadow_ratio,
+                                          config.shadow_lit_cosine)
+            state = {**state, "weights": jnp.where(shadowed, 0.0, state["weights"]).astype(dtype)}
+            return state, solve_of(current["params"], state["weights"], no_sigma, 0, current["active"])
+
+        def shadow_finish(state, solve, solution):
+            params, again_status, again_steps = solution
+            current = state["current"]
+            status = FitStatus.where(current["status"] == FitStatus.successful, again_status, current["status"])
+            return {**state, "current": {**current, "params": params, "status": status,
+                                         "steps": current["steps"] + again_steps}}
+
+        stages.append((shadow_prepare, shadow_finish))
+
+    def robust_finish(state, solve, solution):
+        params, status, steps = solution
+        return {**state, "current": {"params": params, "status": status, "steps": steps, "active": ones}}
+
+    if robust:
+        def robust_prepare(state):
+            current = state["current"]
+            if config.robust_scale is not None:
+                sigma = jnp.maximum(jnp.full((channels,), config.robust_scale, dtype) / scale, 1e-4)
+            else:
+                sigma = mad_sigma(current["params"], current["active"], state["weights"])
+            # The robust fits start with every channel's ambient free: the least-squares fit's bound
+            # may come from the outliers (a highlight inflates the intensity against the ambient).
+            state = {**state, "least": current, "sigma": sigma}
+            return state, solve_of(current["params"], state["weights"], sigma, robust_code, ones)
+
+        stages.append((robust_prepare, robust_finish))
         if config.robust_scale is None:
             # The least-squares residuals' scale is inflated by the outliers (highlights): σ is
             # re-estimated once from the robust fit's residuals and the fit repeated from there.
-            residuals = values - predict(robust_params, origins, normals, albedo, config.ambient, free)
-            sigma = jnp.maximum(MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], used), 1e-4)
-            again, again_status, again_steps, _ = least_squares(
-                robust_params, origins, values, weights, normals, albedo, sigma, config.robust, config,
-                config.max_steps, free)
-            first_ok = robust_status == FitStatus.successful
-            robust_params = again
-            robust_status = FitStatus.where(first_ok, again_status, robust_status)
-            robust_steps = robust_steps + again_steps
-        if active is not None:
-            robust_sigma = sigma
-            robust_params, robust_status, robust_steps, robust_active = nonnegative_ambient(
-                robust_params, robust_status, robust_steps, free,
-                lambda start, mask: least_squares(start, origins, values, weights, normals, albedo, robust_sigma,
-                                                  config.robust, config, config.max_steps, mask))
-        ok = robust_status == FitStatus.successful
+            def again_prepare(state):
+                current = state["current"]
+                state = {**state, "sigma": mad_sigma(current["params"], ones, state["weights"])}
+                return state, solve_of(current["params"], state["weights"], state["sigma"], robust_code, ones)
+
+            def again_finish(state, solve, solution):
+                params, again_status, again_steps = solution
+                current = state["current"]
+                first_ok = current["status"] == FitStatus.successful
+                return {**state, "current": {**current, "params": params,
+                                             "status": FitStatus.where(first_ok, again_status, current["status"]),
+                                             "steps": current["steps"] + again_steps}}
+
+            stages.append((again_prepare, again_finish))
+        if bounded:
+            stages.append(bound_stage(robust_code))
         if config.robust == "cauchy":
-            huber_params, huber_status, huber_steps, _ = least_squares(
-                params, origins, values, weights, normals, albedo, sigma, "huber", config, config.max_steps, free)
-            huber_ok = huber_status == FitStatus.successful
+            def huber_prepare(state):
+                return state, solve_of(state["least"]["params"], state["weights"], state["sigma"],
+                                       losses.index("huber"), ones)
+
+            def huber_finish(state, solve, solution):
+                return {**state, "huber": robust_finish(state, solve, solution)["current"]}
+
+            stages.append((huber_prepare, huber_finish))
+
+    def stage(index, state):
+        state, solve = jax.lax.switch(index, [prepare for prepare, _ in stages], state)
+        begin, weights, sigma, code, active, run = solve
+
+        def solved():
+            params, status, steps, _ = least_squares(begin, origins, values, weights, normals, albedo, sigma, code,
+                                                     config, active, losses=losses)
+            return params, status, jnp.asarray(steps, jnp.int32)
+
+        solution = jax.lax.cond(run, solved, lambda: (begin, successful, zero_steps))
+        return jax.lax.switch(index, [finish for _, finish in stages], state, solve, solution)
+
+    state = jax.lax.fori_loop(0, len(stages), stage, state)
+    current, weights = state["current"], state["weights"]
+    params, status, steps, active = current["params"], current["status"], current["steps"], current["active"]
+    used = jnp.sum(weights)
+    n = jnp.maximum(used, 1.0)
+    sigma = state["sigma"]
+    fallback = jnp.asarray(0)
+    if robust:
+        least = state["least"]
+        ok = status == FitStatus.successful
+        if config.robust == "cauchy":
+            huber = state["huber"]
+            huber_ok = huber["status"] == FitStatus.successful
             pick_huber = ~ok & huber_ok
-            robust_params = jax.tree_util.tree_map(lambda h, r: jnp.where(pick_huber, h, r), huber_params, robust_params)
-            robust_steps = jnp.where(pick_huber, huber_steps, robust_steps)
-            robust_status = FitStatus.where(pick_huber, huber_status, robust_status)
+            params = jax.tree_util.tree_map(lambda h, r: jnp.where(pick_huber, h, r), huber["params"], params)
+            steps = jnp.where(pick_huber, huber["steps"], steps)
+            status = FitStatus.where(pick_huber, huber["status"], status)
             fallback = jnp.where(pick_huber, 1, fallback)
+            active = jnp.where(pick_huber, ones, active)
             ok = ok | huber_ok
         # Neither robust fit converged: the least-squares fit, said in ``fallback``.
-        params = jax.tree_util.tree_map(lambda r, s: jnp.where(ok, r, s), robust_params, least[0])
-        status = FitStatus.where(ok, robust_status, least[1])
-        steps = jnp.where(ok, robust_steps, least[2])
+        params = jax.tree_util.tree_map(lambda r, s: jnp.where(ok, r, s), params, least["params"])
+        status = FitStatus.where(ok, status, least["status"])
+        steps = jnp.where(ok, steps, least["steps"])
         fallback = jnp.where(ok, fallback, 2)
-        if active is not None:
-            # The robust fit's own bound where it is returned, none for a Huber fallback, the
-            # least-squares one for the least-squares fallback.
-            if config.robust == "cauchy":
-                active = jnp.where(ok & ~pick_huber, robust_active, jnp.where(pick_huber, free, active))
-            else:
-                active = jnp.where(ok, robust_active, active)
+        # The robust fit's own bound where it is returned, none for a Huber fallback, the
+        # least-squares one for the least-squares fallback.
+        active = jnp.where(ok, active, least["active"])
+    if not bounded:
+        active = None
     directions = directions_of(params["angles"], origins)
 
     # Covariance in coordinates around the solution: Gauss–Newton (JᵀJ)⁻¹ s² of the (transformed)

@@ -18,7 +18,7 @@ from invlight.fit._directional import DirectionalConfig, directional_inputs, sol
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Selection
 from invlight.fit._visibility import fit_shadowed_directional
-from invlight.fit._vocabulary import START_PIXELS
+from invlight.fit._vocabulary import PIXEL_BUCKETS, START_PIXELS
 
 
 def eroded_mask(normals, mask=None, *, erode: int):
@@ -57,12 +57,12 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
                     robust_scale=None, per_image=False, lights=1, ambient="constant", starts=5, max_steps=256,
                     rtol=None, atol=None, throw=False, erode=0, shadow_ratio=None,
                     shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS,
-                    image_group=8) -> FitResult:
+                    image_group=8, pixel_buckets=PIXEL_BUCKETS) -> FitResult:
     """``fit_lighting(..., model="directional")``: see :func:`invlight.fit.fit_lighting`.
 
     The option checks common to both models are :func:`fit_lighting`'s; these are the model's.
     ``shadow_lit_cosine`` is ``Selection.shadow_lit_cosine``, ``start_pixels``
-    ``FitThresholds.start_pixels``.
+    ``FitThresholds.start_pixels``, ``pixel_buckets`` ``FitThresholds.pixel_buckets``.
     """
     if isinstance(erode, bool) or not isinstance(erode, (int, np.integer)) or int(erode) < 0:
         raise InvlightError(f"erode must be a non-negative integer (pixels taken off the silhouette); got {erode!r}")
@@ -95,7 +95,17 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
         shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, batch=image_group)
     mask = None if mask is None else to_jax(mask).astype(bool)
     saturated = None if saturated is None else to_jax(saturated).astype(bool)
-    result = fit_directional_jit(images, normals, mask, saturated, albedo, config)
+    if jax.config.jax_enable_x64 and images.dtype != jnp.float64:
+        # With x64 on, optimistix's Levenberg–Marquardt keeps its step size in float64 and so
+        # promotes the damping rows of float32 parameters, which lineax then refuses ("vector and
+        # operator structures do not match"): the model is solved in float64 (as numpy would).
+        images, normals, albedo = (leaf.astype(jnp.float64) for leaf in (images, normals, albedo))
+    count = 1 if images.ndim == 3 else images.shape[0]
+    pixels = height * width * (1 if per_image else count)
+    bucket = pixel_bucket(pixels, pixel_buckets)
+    rows = directional_rows(images, normals, mask, saturated, albedo, config, bucket)
+    result = fit_directional_jit(*rows, jnp.asarray(pixels, jnp.int32),
+                                 solve_config(config, bucket_floor(bucket, pixel_buckets), bucket))
     if concrete and not np.all(np.asarray(result.success)):
         check_fit_inputs(**inputs, per_image=per_image)
         if throw:
@@ -111,7 +121,7 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
 
 def fit_directional_model(images, normals, *, visibility, erode, sh_options: bool, max_steps, shadow_ratio=None,
                           shadow_lit_cosine=Selection().shadow_lit_cosine, start_pixels=START_PIXELS,
-                          image_group=8, shadow_loop=None, **options):
+                          image_group=8, pixel_buckets=PIXEL_BUCKETS, shadow_loop=None, **options):
     """``fit_lighting(model="directional")`` after its shared checks: the SH model's options
     refused (``sh_options``: any of them given), then the fit with cast shadows
     (:func:`fit_shadowed_directional`, ``visibility`` given; ``shadow_loop``, a dict of its
@@ -133,10 +143,95 @@ def fit_directional_model(images, normals, *, visibility, erode, sh_options: boo
                                         **options)
     return fit_directional(images, normals, max_steps=max_steps, erode=erode, shadow_ratio=shadow_ratio,
                            shadow_lit_cosine=shadow_lit_cosine, start_pixels=start_pixels, image_group=image_group,
+                           pixel_buckets=pixel_buckets,
                            **options)
 
 
-def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) -> FitResult:
+def pixel_bucket(pixels: int, steps: int = PIXEL_BUCKETS) -> int:
+    """The row count of the compiled program for ``pixels`` rows: the smallest m·2^e ≥ ``pixels``
+    with ``steps`` ≤ m < 2 ``steps`` (``steps`` sizes per doubling; ``FitThresholds.pixel_buckets``),
+    ``pixels`` itself for ``steps`` 0 or below 2 ``steps`` rows."""
+    pixels, steps = int(pixels), int(steps)
+    if steps < 1 or pixels <= 2 * steps:
+        return pixels
+    exponent = (pixels - 1).bit_length() - steps.bit_length()  # 2^e · steps ≤ pixels - 1 < 2^e · 2 steps
+    while steps << exponent > pixels - 1:
+        exponent -= 1
+    unit = 1 << exponent
+    return -(-pixels // unit) * unit
+
+
+def bucket_floor(bucket: int, steps: int = PIXEL_BUCKETS) -> int:
+    """The smallest pixel count whose :func:`pixel_bucket` is ``bucket`` (a bisection)."""
+    low, high = 1, bucket
+    while low < high:
+        middle = (low + high) // 2
+        if pixel_bucket(middle, steps) >= bucket:
+            high = middle
+        else:
+            low = middle + 1
+    return low
+
+
+def subsample_size(low: int, high: int, start_pixels: int) -> int:
+    """The most rows ⌈P / s⌉, s = max(1, ⌊P / ``start_pixels``⌋), of the start search's
+    subsample over the pixel counts P in [``low``, ``high``] (a bucket's): the static row count of
+    its gather (``invlight.fit._directional.subsample_rows``). Within one stride s the rows grow
+    with P, so each stride's largest P in the range is a candidate."""
+    most = 0
+    for stride in range(max(1, low // start_pixels), max(1, high // start_pixels) + 1):
+        largest = min(high, (stride + 1) * start_pixels - 1) if stride > 1 else min(high, 2 * start_pixels - 1)
+        if largest >= low:
+            most = max(most, -(-largest // stride))
+    return most
+
+
+def solve_config(config: DirectionalConfig, low: int, high: int) -> DirectionalConfig:
+    """``config`` less what does not change the solve's program, so that it is not in the compiled
+    program's cache key (the albedo's layout, which the rows carry; the image group of a joint
+    fit; the lit cosine without ``shadow_ratio``), with the start search's subsample size for the
+    pixel counts [``low``, ``high``] of the bucket (:func:`subsample_size`)."""
+    return dataclasses.replace(
+        config, albedo_layout=(), batch=config.batch if config.per_image else 1,
+        start_rows=subsample_size(low, high, config.start_pixels),
+        shadow_lit_cosine=config.shadow_lit_cosine if config.shadow_ratio is not None else Selection().shadow_lit_cosine)
+
+
+@partial(jax.jit, static_argnames=("config", "bucket"))
+def directional_rows(images, normals, mask, saturated, albedo, config: DirectionalConfig, bucket: int):
+    """The solve's rows, padded to ``bucket`` rows (:func:`pixel_bucket`) with rows of weight 0:
+    values (G, B, C) (0 where unused), weights (G, B) 0/1, unit normals (B, 3) or (G, B, 3) (0 where
+    unused), albedo (1 or G, B, C); G the images of a ``per_image`` fit, 1 for a joint fit (every
+    image's pixels stacked). A small program per input shape; the solve's is per bucket."""
+    if images.ndim == 3:
+        images = images[None]
+    count, height, width, channels = images.shape
+    pixels = height * width
+    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count).reshape(count, pixels)
+    values = images.reshape(count, pixels, channels)
+    values = jnp.where(weights[..., None], values, 0.0)
+    weights = weights.astype(images.dtype)
+    normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
+    normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1, keepdims=True), 1e-30)
+    normals = jnp.where(jnp.isfinite(normals), normals, 0.0)
+    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
+    albedo = jnp.broadcast_to(albedo, (albedo.shape[0], pixels, channels))
+    if not config.per_image:
+        # One joint problem over all images: their pixels stacked.
+        normals = jnp.broadcast_to(normals, (count, pixels, 3)).reshape(count * pixels, 3)
+        albedo = jnp.broadcast_to(albedo, (count, pixels, channels)).reshape(1, count * pixels, channels)
+        values, weights = values.reshape(1, count * pixels, channels), weights.reshape(1, count * pixels)
+    extra = bucket - values.shape[1]
+
+    def pad(array, axis):
+        widths = [(0, 0)] * array.ndim
+        widths[axis] = (0, extra)
+        return jnp.pad(array, widths)
+
+    return pad(values, 1), pad(weights, 1), pad(normals, normals.ndim - 2), pad(albedo, 1)
+
+
+def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig, pixels=None) -> FitResult:
     """One :func:`solve_directional` per image, ``config.batch`` images vectorised at a time.
 
     values (N, P, C), weights (N, P), normals (N, P, 3) or (P, 3), albedo (N, P, C) or (1, P, C)
@@ -147,7 +242,7 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
     slowest one stops (and a vmapped ``cond`` runs both branches), so one hard photo made all of
     them pay its steps; a group bounds both. N is padded to a multiple of the group with copies of
     the last image (their fits are dropped), so there is one compiled shape, not a second one for
-    the remainder.
+    the remainder. ``pixels``: :func:`solve_directional`'s (a bucket's pixel rows).
     """
     count = values.shape[0]
     batch = max(1, min(config.batch, count))
@@ -166,7 +261,7 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
 
     def one(item):
         return solve_directional(item["values"], item["weights"], item.get("normals", normals),
-                                 item.get("albedo", albedo[0]), config)
+                                 item.get("albedo", albedo[0]), config, pixels=pixels)
 
     # The groups by hand, not jax.lax.map(batch_size=): its reshape of the outputs infers a -1
     # axis, which fails on the zero-size ambient of ambient="none".
@@ -177,28 +272,9 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig) 
 
 
 @partial(jax.jit, static_argnames=("config",))
-def fit_directional_jit(images, normals, mask, saturated, albedo, config: DirectionalConfig) -> FitResult:
-    if jax.config.jax_enable_x64 and images.dtype != jnp.float64:
-        # With x64 on, optimistix's Levenberg–Marquardt keeps its step size in float64 and so
-        # promotes the damping rows of float32 parameters, which lineax then refuses ("vector and
-        # operator structures do not match"): the model is solved in float64 (as numpy would).
-        images, normals, albedo = (leaf.astype(jnp.float64) for leaf in (images, normals, albedo))
-    if images.ndim == 3:
-        images = images[None]
-    count, height, width, channels = images.shape
-    pixels = height * width
-    weights = used_pixels(normals, mask=mask, saturated=saturated, count=count).reshape(count, pixels)
-    values = images.reshape(count, pixels, channels)
-    values = jnp.where(weights[..., None], values, 0.0)
-    weights = weights.astype(images.dtype)
-    normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
-    normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1, keepdims=True), 1e-30)
-    normals = jnp.where(jnp.isfinite(normals), normals, 0.0)
-    albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
-    albedo = jnp.broadcast_to(albedo, (albedo.shape[0], pixels, channels))
+def fit_directional_jit(values, weights, normals, albedo, pixels, config: DirectionalConfig) -> FitResult:
+    """The directional fit of :func:`directional_rows`' rows; ``pixels`` (traced) the rows of
+    each problem that are pixels (the rest are the bucket's padding)."""
     if config.per_image:
-        return per_image_fits(values, weights, normals, albedo, config)
-    # One joint problem over all images: stack their pixels.
-    normals = jnp.broadcast_to(normals, (count, pixels, 3)).reshape(count * pixels, 3)
-    albedo = jnp.broadcast_to(albedo, (count, pixels, channels)).reshape(count * pixels, channels)
-    return solve_directional(values.reshape(count * pixels, channels), weights.reshape(-1), normals, albedo, config)
+        return per_image_fits(values, weights, normals, albedo, config, pixels)
+    return solve_directional(values[0], weights[0], normals, albedo[0], config, pixels=pixels)

@@ -118,6 +118,7 @@ def fit_with_options(
             shadow_lit_cosine=shadow_lit_cosine,
             start_pixels=(FitThresholds() if thresholds is None else thresholds).start_pixels,
             image_group=(FitThresholds() if thresholds is None else thresholds).image_group,
+            pixel_buckets=(FitThresholds() if thresholds is None else thresholds).pixel_buckets,
             shadow_loop=dict(shadow_iterations=shadow_iterations, shadow_band=shadow_band,
                              shadow_band_directions=shadow_band_directions),
             mask=mask, albedo=albedo, albedo_known=albedo_known,

@@ -81,6 +81,8 @@ FLOAT_COUNT_PIXELS = 2**24
 #: Pixels of the regular subsample on which each start of the directional model is refined
 #: before the best start sees all pixels (docs/design/fit.md, "The directional model").
 START_PIXELS = 4096
+#: Shape buckets of the directional model's program per doubling of the pixel count.
+PIXEL_BUCKETS = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +121,12 @@ class FitThresholds:
         Directional model, ``per_image``: images fitted vectorised together (a vmapped
         Levenberg–Marquardt loop runs every lane until the slowest stops; the last group is padded
         with copies of its last image, dropped). 8.
+    pixel_buckets : int
+        Directional model: its compiled program is keyed by the pixel count rounded up to the
+        next of ``pixel_buckets`` sizes per doubling (m 2^e, ``pixel_buckets`` ≤ m <
+        2 ``pixel_buckets``), the rows past the photo's padding of weight 0, so photos of
+        different sizes share one program (exact: padded rows add 0 to every sum; at most 25%
+        more rows at 4). 0: the exact pixel count (one program per size). 4.
     refinement_steps : int
         Iterative-refinement steps after the normal-equation solve of the design-matrix solver
         (and of the robust fit's judged last stage). 2.
@@ -136,6 +144,7 @@ class FitThresholds:
     float_count_pixels: int = FLOAT_COUNT_PIXELS
     start_pixels: int = START_PIXELS
     image_group: int = 8
+    pixel_buckets: int = PIXEL_BUCKETS
     refinement_steps: int = REFINEMENT_STEPS
     from_sums_fraction: float = FROM_SUMS_FRACTION
 
