@@ -178,7 +178,15 @@ def least_squares(params, origins, values, weights, normals, albedo, sigma, loss
     def residual_fn(f, args):
         return ravel_pytree(residual_tree(unflatten(f)))[0]
 
-    solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
+    # The damped steps by Cholesky of the normal equations (JᵀJ + λI) δ = Jᵀr, not optimistix's
+    # default QR of [J; √λ I]: on the CPU, XLA's QR of a photo's (3P + p) × p Jacobian costs ~25
+    # times its Gram matrix (158 ms against 6 ms for 86 000 pixels, p = 8) and was most of each
+    # step. The squared condition number only perturbs the step, not the fixed point (the
+    # residuals and Jᵀr are exact): the fits equal the QR ones to float32 rounding
+    # (benchmarks/README.md, bench_directional).
+    import lineax as lx
+
+    solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol, linear_solver=lx.Normal(lx.Cholesky()))
     solution = optx.least_squares(residual_fn, solver, flat, max_steps=config.max_steps, throw=False)
     value = unflatten(solution.value)
     loss_value = jnp.sum(residual_fn(solution.value, None) ** 2)
