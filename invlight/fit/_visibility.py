@@ -46,7 +46,7 @@ def layout(images, normals, visibility, mask, saturated, albedo, config: Directi
     values = jnp.where(weights[..., None], images.reshape(count, pixels, channels), 0.0)
     weights = weights.astype(images.dtype)
     normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
-    # The directional fit's own normalisation (_parametric.fit_directional_jit): background rows become 0.
+    # The directional fit's own normalisation (_parametric.directional_rows): background rows become 0.
     normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1,
                                                     keepdims=True), 1e-30)
     normals = jnp.where(jnp.isfinite(normals), normals, 0.0)
