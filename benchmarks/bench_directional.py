@@ -1,0 +1,189 @@
+"""Per-photo directional fits: invlight against a plain SciPy Levenberg–Marquardt fit, compile
+time and run time apart.
+
+On DiLiGenT photos (``../shared/data/diligent/OBJECT``, 16-bit linear PNGs, their normal maps; the
+objects found there), each photo fitted on its own with ``Directional()`` (one distant light and
+a constant ambient, attached shadows), timed in the same run:
+
+- invlight: ``fit_lighting(image, normals, model=Directional())``. Its first call in the process
+  is split by JAX's compile log (``jax_log_compiles``) into tracing, lowering to StableHLO and
+  XLA compilation (what a persistent cache would load instead) and the rest (the run); the other
+  photos of the object reuse the compiled program (one per pixel-count bucket). Warm time: best
+  of ``--repeats`` calls per photo;
+- SciPy: ``scipy.optimize.least_squares(method="lm")`` (MINPACK's Levenberg–Marquardt, its
+  Jacobian by forward differences: the plain use) of the same model on the same used pixels,
+  from invlight's first start (the dominant direction of an l ≤ 1 fit, computed in the timed
+  part), parametrised by the light's spherical angles, its RGB intensity and the RGB ambient;
+  best of ``--repeats``.
+
+Wall and CPU times (this process's, every thread) are both given: on a shared machine the CPU
+time is the steadier one.
+
+Printed per object: the photos' median warm time of each and their ratio, and the largest angle
+between the two fits' directions (they fit the same model: a large angle is a different minimum,
+invlight's start search being the difference). Run:
+
+    python benchmarks/bench_directional.py                 # 4 photos of each object
+    python benchmarks/bench_directional.py --photos 12 --objects cat
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import re
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("INVLIGHT_SHARED_DATA") or REPOSITORY.parent / "shared" / "data")
+DILIGENT = SHARED / "diligent"
+
+_LOGGED = re.compile(r"Finished (tracing|jaxpr to MLIR module conversion|XLA compilation) .* in ([0-9.eE+-]+) sec")
+
+
+class CompileLog(logging.Handler):
+    """Seconds JAX logs for tracing, lowering and XLA compilation while installed."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.seconds = {"tracing": 0.0, "jaxpr to MLIR module conversion": 0.0, "XLA compilation": 0.0}
+
+    def emit(self, record):
+        for kind, seconds in _LOGGED.findall(record.getMessage()):
+            self.seconds[kind] += float(seconds)
+
+
+def read_photo(path: Path, normals_path: Path):
+    from invlight.io import read_fit_inputs
+
+    return read_fit_inputs([path], normals_path, colorspace="linear")
+
+
+def invlight_fit(inputs):
+    from invlight.fit import fit_lighting
+    from invlight.lights import Directional
+
+    return fit_lighting(inputs.images, inputs.normals, model=Directional(), mask=inputs.mask,
+                        saturated=inputs.saturated)
+
+
+def scipy_problem(inputs):
+    """The used pixels' values (M, 3), unit normals (M, 3) and constant-ambient column (M,), in numpy."""
+    from invlight.fit import used_pixels
+    from invlight.lights import ambient_columns
+
+    normals = np.asarray(inputs.normals, np.float64)
+    used = np.asarray(used_pixels(normals, mask=inputs.mask, saturated=inputs.saturated, count=1))[0]
+    values = np.asarray(inputs.images, np.float64)[0][used]
+    unit = normals[used] / np.linalg.norm(normals[used], axis=-1, keepdims=True)
+    column = np.asarray(ambient_columns(unit, "constant"))[:, 0]
+    return values, unit, column
+
+
+def scipy_fit(values, normals, column):
+    """The plain SciPy fit: (direction (3,), intensity (3,), ambient (3,))."""
+    from scipy.optimize import least_squares
+
+    # The start: the dominant direction of the l ≤ 1 fit (columns Â_l Y_lm(n) / π, l ≤ 1), as invlight's first.
+    first = np.concatenate([column[:, None], normals * (2.0 * np.pi / 3.0) * np.sqrt(3.0 / (4.0 * np.pi))], axis=1)
+    coefficients = np.linalg.lstsq(first / np.pi, values, rcond=None)[0]  # (4, 3): constant, x, y, z
+    vector = coefficients[1:] @ np.array([0.2126, 0.7152, 0.0722])
+    start = vector / np.linalg.norm(vector)
+    theta, phi = np.arccos(np.clip(start[2], -1, 1)), np.arctan2(start[1], start[0])
+
+    def direction(x):
+        return np.array([np.sin(x[0]) * np.cos(x[1]), np.sin(x[0]) * np.sin(x[1]), np.cos(x[0])])
+
+    def residuals(x):
+        cosine = np.maximum(normals @ direction(x), 0.0)
+        model = (cosine[:, None] * x[2:5] + column[:, None] * x[5:8]) / np.pi
+        return (values - model).ravel()
+
+    shading = np.maximum(normals @ start, 0.0)
+    linear = np.linalg.lstsq(np.stack([shading, column], axis=1) / np.pi, values, rcond=None)[0]  # (2, 3)
+    solution = least_squares(residuals, np.concatenate([[theta, phi], linear[0], linear[1]]), method="lm")
+    return direction(solution.x), solution.x[2:5], solution.x[5:8]
+
+
+def best_times(function, repeats: int) -> tuple[float, float]:
+    """Best wall and best CPU seconds (this process, every thread) of ``repeats`` calls after one
+    warm-up: on a shared machine the CPU time is the steadier figure."""
+    import jax
+
+    jax.block_until_ready(function())
+    walls, cpus = [], []
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        jax.block_until_ready(function())
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
+    return min(walls), min(cpus)
+
+
+def angle(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1.0, 1.0))))
+
+
+def bench_object(name: str, photos: int, repeats: int) -> dict:
+    import jax
+
+    folder = DILIGENT / name
+    paths = sorted((folder / "images").glob("*.png"))[:photos]
+    inputs = [read_photo(path, folder / "normals.npy") for path in paths]
+    log = CompileLog()
+    jax.config.update("jax_log_compiles", True)
+    logging.getLogger("jax").addHandler(log)
+    start = time.perf_counter()
+    jax.block_until_ready(invlight_fit(inputs[0]))
+    first = time.perf_counter() - start
+    logging.getLogger("jax").removeHandler(log)
+    jax.config.update("jax_log_compiles", False)
+    ours, theirs, angles = [], [], []
+    for photo in inputs:
+        ours.append(best_times(lambda photo=photo: invlight_fit(photo), repeats))
+        problem = scipy_problem(photo)
+        theirs.append(best_times(lambda problem=problem: scipy_fit(*problem), repeats))
+        result = invlight_fit(photo)
+        angles.append(angle(np.asarray(result.params["directions"])[0], scipy_fit(*problem)[0]))
+    split = log.seconds
+    compiled = sum(split.values())
+    shape = inputs[0].images.shape[1:3]
+    print(f"\n{name}: {len(inputs)} photos of {shape[0]} × {shape[1]} (load {os.getloadavg()[0]:.1f})")
+    print(f"  invlight first call {first:6.2f} s: compilation {compiled:.2f} s (trace {split['tracing']:.2f}, lower "
+          f"{split['jaxpr to MLIR module conversion']:.2f}, XLA {split['XLA compilation']:.2f}), run "
+          f"{first - compiled:.2f} s")
+    figures = {"first": first, "compile": dict(split), "angle": max(angles)}
+    for index, kind in enumerate(("wall", "CPU")):
+        ours_median = statistics.median(t[index] for t in ours)
+        theirs_median = statistics.median(t[index] for t in theirs)
+        print(f"  warm per photo, median {kind}: invlight {ours_median:.3f} s, scipy LM {theirs_median:.3f} s: "
+              f"invlight = {ours_median / theirs_median:.2f}× scipy "
+              f"({'faster' if ours_median < theirs_median else 'slower'})")
+        figures[kind] = {"invlight": ours_median, "scipy": theirs_median}
+    print(f"  largest angle between the two fits' directions: {max(angles):.4f}°")
+    return figures
+
+
+def main(objects=("ball", "bear", "cat", "reading"), photos: int = 4, repeats: int = 3) -> dict:
+    figures = {}
+    for name in objects:
+        if not (DILIGENT / name / "normals.npy").is_file():
+            print(f"{DILIGENT / name} not found: skipped")
+            continue
+        figures[name] = bench_object(name, photos, repeats)
+    return figures
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--photos", type=int, default=4, help="photos of each object")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls per photo and fit (the best is kept)")
+    parser.add_argument("--objects", default="ball,bear,cat,reading", help="comma-separated DiLiGenT objects")
+    options = parser.parse_args()
+    main(options.objects.split(","), options.photos, options.repeats)
