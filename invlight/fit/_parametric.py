@@ -14,7 +14,8 @@ import numpy as np
 
 from invlight.errors import InvlightError
 from invlight.fit._result import FitResult
-from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional
+from invlight.fit._directional import solve_directional
+from invlight.fit._directional_config import DirectionalConfig, directional_inputs
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Selection
 from invlight.fit._visibility import fit_shadowed_directional

@@ -24,7 +24,8 @@ import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
 from invlight.fit._result import FitResult
-from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional, start_directions
+from invlight.fit._directional import solve_directional, start_directions
+from invlight.fit._directional_config import DirectionalConfig, directional_inputs
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Solver
 
