@@ -139,9 +139,9 @@ def bench_object(name: str, photos: int, repeats: int) -> dict:
     log = CompileLog()
     jax.config.update("jax_log_compiles", True)
     logging.getLogger("jax").addHandler(log)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     jax.block_until_ready(invlight_fit(inputs[0]))
-    first = time.perf_counter() - start
+    first, first_cpu = time.perf_counter() - start, time.process_time() - cpu
     logging.getLogger("jax").removeHandler(log)
     jax.config.update("jax_log_compiles", False)
     ours, theirs, angles = [], [], []
@@ -155,10 +155,10 @@ def bench_object(name: str, photos: int, repeats: int) -> dict:
     compiled = sum(split.values())
     shape = inputs[0].images.shape[1:3]
     print(f"\n{name}: {len(inputs)} photos of {shape[0]} × {shape[1]} (load {os.getloadavg()[0]:.1f})")
-    print(f"  invlight first call {first:6.2f} s: compilation {compiled:.2f} s (trace {split['tracing']:.2f}, lower "
+    print(f"  invlight first call {first:6.2f} s wall, {first_cpu:.2f} s CPU: compilation {compiled:.2f} s (trace {split['tracing']:.2f}, lower "
           f"{split['jaxpr to MLIR module conversion']:.2f}, XLA {split['XLA compilation']:.2f}), run "
           f"{first - compiled:.2f} s")
-    figures = {"first": first, "compile": dict(split), "angle": max(angles)}
+    figures = {"first": first, "first CPU": first_cpu, "compile": dict(split), "angle": max(angles)}
     for index, kind in enumerate(("wall", "CPU")):
         ours_median = statistics.median(t[index] for t in ours)
         theirs_median = statistics.median(t[index] for t in theirs)
