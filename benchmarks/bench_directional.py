@@ -155,7 +155,8 @@ def bench_object(name: str, photos: int, repeats: int) -> dict:
     compiled = sum(split.values())
     shape = inputs[0].images.shape[1:3]
     print(f"\n{name}: {len(inputs)} photos of {shape[0]} × {shape[1]} (load {os.getloadavg()[0]:.1f})")
-    print(f"  invlight first call {first:6.2f} s wall, {first_cpu:.2f} s CPU: compilation {compiled:.2f} s (trace {split['tracing']:.2f}, lower "
+    print(f"  invlight first call {first:6.2f} s wall, {first_cpu:.2f} s CPU: compilation {compiled:.2f} s "
+          f"(trace {split['tracing']:.2f}, lower "
           f"{split['jaxpr to MLIR module conversion']:.2f}, XLA {split['XLA compilation']:.2f}), run "
           f"{first - compiled:.2f} s")
     figures = {"first": first, "first CPU": first_cpu, "compile": dict(split), "angle": max(angles)}

@@ -323,7 +323,8 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
 
     def mad_sigma(params, active, weights):
         residuals = values - predict(params, origins, normals, albedo, config.ambient, active)
-        return jnp.maximum(MAD_TO_SIGMA * weighted_median_abs(residuals[None], weights[None], jnp.sum(weights)), 1e-4)
+        spread = weighted_median_abs(residuals[None], weights[None], jnp.sum(weights))
+        return jnp.maximum(MAD_TO_SIGMA * spread, 1e-4)
 
     # The stages, each a pair: prepare(state) → (state, solve), solve = (start, weights, σ, loss
     # code, active, run) the arguments of the stage's Levenberg–Marquardt solve, and
@@ -346,7 +347,8 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
     def bound_stage(code):
         def prepare(state):
             held, clamped, refit = bound_start(state["current"]["params"], state["current"]["active"])
-            return state, solve_of(clamped, state["weights"], state["sigma"] if code else no_sigma, code, held, refit)
+            sigma = state["sigma"] if code else no_sigma
+            return state, solve_of(clamped, state["weights"], sigma, code, held, refit)
 
         def finish(state, solve, solution):
             held, refit = solve[4], solve[5]

@@ -195,7 +195,8 @@ def solve_config(config: DirectionalConfig, low: int, high: int) -> DirectionalC
     return dataclasses.replace(
         config, albedo_layout=(), batch=config.batch if config.per_image else 1,
         start_rows=subsample_size(low, high, config.start_pixels),
-        shadow_lit_cosine=config.shadow_lit_cosine if config.shadow_ratio is not None else Selection().shadow_lit_cosine)
+        shadow_lit_cosine=(config.shadow_lit_cosine if config.shadow_ratio is not None
+                           else Selection().shadow_lit_cosine))
 
 
 @partial(jax.jit, static_argnames=("config", "bucket"))
@@ -213,7 +214,8 @@ def directional_rows(images, normals, mask, saturated, albedo, config: Direction
     values = jnp.where(weights[..., None], values, 0.0)
     weights = weights.astype(images.dtype)
     normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
-    normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1, keepdims=True), 1e-30)
+    length = jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1, keepdims=True)
+    normals = normals / jnp.maximum(length, 1e-30)
     normals = jnp.where(jnp.isfinite(normals), normals, 0.0)
     albedo = jnp.broadcast_to(albedo.reshape(config.albedo_layout), config.albedo_layout)
     albedo = jnp.broadcast_to(albedo, (albedo.shape[0], pixels, channels))
