@@ -148,10 +148,16 @@ def test_with_jax_imported_the_options_go_to_jax_config(tmp_path, monkeypatch):
     from invlight.cli import CACHE_OPTIONS, enable_compilation_cache
 
     saved = {name: getattr(jax.config, name) for name in CACHE_OPTIONS}
-    if saved["jax_compilation_cache_dir"]:
-        pytest.skip("this test process already has a JAX compilation cache")
     monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", str(tmp_path / "cache"))
+    for name in CACHE_OPTIONS:  # the suite's own cache, for its subprocesses (tests/conftest.py)
+        monkeypatch.delenv(name.upper(), raising=False)
     try:
+        # The suite's own cache (tests/conftest.py) is a cache JAX was already given, which
+        # enable_compilation_cache leaves alone: JAX's defaults instead until `finally` (nothing
+        # compiles in between, and JAX opens its cache folder once, at the process's first compile).
+        for name, default in {"jax_compilation_cache_dir": None, "jax_persistent_cache_min_compile_time_secs": 1.0,
+                              "jax_persistent_cache_min_entry_size_bytes": 0}.items():
+            jax.config.update(name, default)
         assert enable_compilation_cache() == tmp_path / "cache"
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "cache")
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 0
