@@ -17,7 +17,8 @@ import numpy as np
 
 import invlight as il
 
-__all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "multiview",
+__all__ = ["A_HAT", "VIEWS", "eq3_basis", "eq3_exact", "design_numpy", "rotation_to", "sphere_view", "sphere_normals",
+           "multiview",
            "random_lighting", "render", "directional_derivatives", "capture_views", "write_capture_cameras",
            "render_capture", "unit_vectors", "shared_data_references", "stub_exports", "a_hat",
            "delta_response_minimum"]
@@ -87,6 +88,25 @@ def sphere_view(size, direction=(0.0, 0.0, 1.0), dtype=np.float32):
     world = local @ rotation_to(direction).T
     world[r2 >= 1] = 0
     return world.astype(dtype)
+
+
+def sphere_normals(size, inside=1.0, dtype=np.float32):
+    """Normals (size, size, 3) of a unit sphere seen orthographically along -z: x along the
+    columns, y up the rows, +z towards the camera; zero where x² + y² >= ``inside`` (1: the
+    whole disc; below 1, a rim left out).
+
+    The one sphere of the fit tests (the directional, robust, albedo and photo tests): a
+    compiled fit is keyed by its shapes, so tests that fit the same model at the same size share
+    one program (in a worker, and across workers and runs through the suite's compilation cache,
+    tests/conftest.py). :func:`sphere_view` is this sphere from any direction (its +z view is
+    this one turned by 90° about z).
+    """
+    c = (np.arange(size) + 0.5) / size * 2 - 1
+    x, y = np.meshgrid(c, -c)
+    r2 = x * x + y * y
+    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
+    normals[r2 >= inside] = 0
+    return normals.astype(dtype)
 
 
 #: Six views: the normals cover the whole sphere.

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from helpers import sphere_normals
 import invlight as il
 from invlight.cli import app
 from invlight.errors import InvlightError
@@ -34,19 +35,14 @@ def _no_persistent_cache(monkeypatch):
     monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
 
 
-def sphere_normals(size=SIZE):
-    c = (np.arange(size) + 0.5) / size * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
-    normals[r2 >= 1] = 0
-    return normals.astype(np.float32)
+def sphere():
+    return sphere_normals(SIZE)
 
 
 @pytest.fixture(scope="module")
 def scene():
     """(images (6, H, W, 3) float32, normals, true albedo (H, W, 3), lighting (6, 9, 3))."""
-    normals = sphere_normals()
+    normals = sphere()
     rows, columns = np.mgrid[0:SIZE, 0:SIZE]
     albedo = np.empty((SIZE, SIZE, 3))
     albedo[...] = (0.8, 0.6, 0.5)

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import sphere_normals  # float32, +z towards the camera
 from invlight.envmap import pixel_directions, solid_angles
 from invlight.errors import InvlightError
 from invlight.fit import FALLBACKS, Albedo, Cauchy, FitResult, Ridge, Solver, fit_lighting
@@ -26,16 +27,6 @@ from invlight.lights import Directional
 from invlight.render import render_image
 from invlight.sh import sh_basis
 from invlight.synth import add_sun
-
-
-def sphere_normals(size):
-    """One orthographic view of a unit sphere, (size, size, 3), +z towards the camera."""
-    c = (np.arange(size) + 0.5) / size * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1).astype(np.float32)
-    normals[r2 >= 1] = 0
-    return normals
 
 
 def angle_degrees(a, b):

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from helpers import sphere_normals
 from invlight.cli import app
 from invlight.errors import InvlightError
 from invlight.fit import Selection, Solver, eroded_mask, fit_lighting
@@ -21,12 +22,7 @@ from invlight.lights import Directional
 
 def sphere(size):
     """Unit-sphere normals (size, size, 3) float64, +z towards the camera, zero outside the disc."""
-    c = (np.arange(size) + 0.5) / size * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
-    normals[r2 >= 1] = 0
-    return normals
+    return sphere_normals(size, dtype=np.float64)
 
 
 def test_eroded_mask_is_the_pixels_whose_disk_is_inside():

@@ -11,17 +11,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers import sphere_normals
 from invlight.errors import InvlightError
 from invlight.fit import Selection, fit_lighting
 from invlight.lights import Directional
 
 
 def shadowed_sphere(size=32):
+    normals = sphere_normals(size, dtype=np.float64)
     c = (np.arange(size) + 0.5) / size * 2 - 1
     x, y = np.meshgrid(c, -c)
     r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
-    normals[r2 >= 1] = 0
     light = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
     intensity = np.array([2.0, 1.6, 1.2])
     image = np.maximum(normals @ light, 0)[..., None] * intensity / np.pi

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers import sphere_normals
 from invlight.errors import InvlightError
 from invlight.lights import Directional
 from invlight.photos import AlbedoSettings, HighlightSettings
@@ -30,12 +31,7 @@ LIGHTS = 12
 
 
 def sphere(size=SIZE):
-    c = (np.arange(size) + 0.5) / size * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
-    normals[r2 >= 0.95] = 0
-    return normals
+    return sphere_normals(size, inside=0.95, dtype=np.float64)
 
 
 def scene(no_highlight=(), size=SIZE, count=LIGHTS, seed=0):

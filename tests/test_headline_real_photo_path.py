@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from helpers import sphere_normals
 from invlight.cli import app
 from invlight.io import write_exr
 from invlight.lights import Directional
@@ -29,13 +30,9 @@ SIZE, PHOTOS = 48, 12
 runner = CliRunner()
 
 
-def sphere_normals():
-    c = (np.arange(SIZE) + 0.5) / SIZE * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
-    normals[r2 >= 0.97] = 0
-    return normals
+def sphere():
+    """The sphere's normals, float64, its outer rim (x² + y² >= 0.97) left out."""
+    return sphere_normals(SIZE, inside=0.97, dtype=np.float64)
 
 
 def lights():
@@ -57,7 +54,7 @@ def paints(normals):
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
-    normals = sphere_normals()
+    normals = sphere()
     valid = np.any(normals != 0, axis=-1)
     albedo = paints(normals)
     directions, intensities = lights()

@@ -20,6 +20,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from helpers import sphere_normals
 from invlight.errors import InvlightError
 from invlight.fit import FitThresholds, Selection, Solver, fit_lighting
 from invlight.lights import Directional
@@ -198,11 +199,7 @@ def test_segment_min_size_reaches_the_segmentation():
 
 
 def sphere_image(size=16):
-    c = (np.arange(size) + 0.5) / size * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1)
-    normals[r2 >= 0.95] = 0
+    normals = sphere_normals(size, inside=0.95, dtype=np.float64)
     light = np.array([0.3, 0.2, 0.93]) / np.linalg.norm([0.3, 0.2, 0.93])
     image = (2.0 * np.maximum(normals @ light, 0.0) + 0.2)[..., None] * np.ones(3) / np.pi
     return image * np.any(normals != 0, -1)[..., None], normals
