@@ -27,20 +27,9 @@ from invlight.errors import InvlightError
 from invlight.io import read_coefficients, write_coefficients, write_image
 from invlight.irradiance import quadratic_form_entries, stack_matrix
 
-from helpers import capture_views, random_lighting, render_capture, write_capture_cameras
+from helpers import capture_views, random_lighting, render_capture, sphere_normals, write_capture_cameras
 
 SIZE = 16
-
-
-def sphere_normals(size: int) -> np.ndarray:
-    """(size, size, 3) orthographic view of the unit sphere from +z, zero off the disc."""
-    rows, columns = np.mgrid[0:size, 0:size]
-    u = 2 * (columns + 0.5) / size - 1
-    v = 1 - 2 * (rows + 0.5) / size
-    r2 = u * u + v * v
-    normals = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1).astype(np.float32)
-    normals[r2 >= 1] = 0
-    return normals
 
 
 def make_views(folder: Path, count: int, size: int, *, seed: int) -> list[np.ndarray]:
@@ -73,11 +62,13 @@ def data(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    """A local cluster of 2 worker processes, sharing a fresh JAX compilation cache (so that a
-    worker restarted after the kill test loads the fit instead of compiling it again)."""
+    """A local cluster of 2 worker processes, sharing a JAX compilation cache (so that a worker
+    restarted after the kill test loads the fit instead of compiling it again): the suite's
+    (tests/conftest.py, warm from earlier runs), or a fresh one when the suite runs without."""
     from dask.distributed import Client, LocalCluster
 
-    cache = tmp_path_factory.mktemp("jax_cache")
+    suite = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    cache = suite if suite and os.environ.get("INVLIGHT_COMPILATION_CACHE") == suite else tmp_path_factory.mktemp("jax_cache")
     env = {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
