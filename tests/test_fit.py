@@ -315,7 +315,7 @@ def test_robust_fit_resists_outliers_where_least_squares_does_not(loss):
 
 def test_robust_fit_on_clean_data_is_least_squares():
     truth = random_lighting(16)
-    normals = multiview(24)
+    normals = multiview(40)  # the outlier test's size: its Huber and Cauchy programs, compiled once
     images = render(truth, normals)
     for loss in (Huber(), Cauchy()):
         result = fit_lighting(images, normals, loss=loss)
@@ -410,7 +410,7 @@ def test_traced_non_finite_input_is_reported_not_returned_silently():
 def test_statistics_are_json_ready():
     import json
 
-    normals = sphere_view(16, (0, 0, 1))
+    normals = sphere_view(32, (0, 0, 1))  # tests/test_fit_robust.py's Huber program (one float32 32² view)
     result = fit_lighting(render(random_lighting(22), normals), normals, loss=Huber())
     stats = result.statistics()
     text = json.dumps(stats, allow_nan=False)

@@ -14,17 +14,15 @@ import json
 import numpy as np
 import pytest
 
+from helpers import sphere_normals
 from invlight.fit import FALLBACKS, Albedo, Cauchy, Solver, fit_lighting
 from invlight.irradiance import shade
 
 
-def outlier_image(size=24, seed=3):
+def outlier_image(size=32, seed=3):
+    """One float32 view (32²: tests/test_fit_robust.py's Cauchy program) with 15% highlights."""
     generator = np.random.default_rng(seed)
-    c = (np.arange(size) + 0.5) / size * 2 - 1
-    x, y = np.meshgrid(c, -c)
-    r2 = x * x + y * y
-    normals = np.stack([x, y, np.sqrt(np.clip(1 - r2, 0, None))], -1).astype(np.float32)
-    normals[r2 >= 1] = 0
+    normals = sphere_normals(size)
     coeffs = np.zeros((9, 3), np.float32)
     coeffs[0] = 1.5
     coeffs[1:4] = [[0.3, 0.2, 0.1], [0.6, 0.5, 0.4], [0.2, 0.3, 0.2]]
