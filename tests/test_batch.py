@@ -68,7 +68,8 @@ def client(tmp_path_factory):
     from dask.distributed import Client, LocalCluster
 
     suite = os.environ.get("JAX_COMPILATION_CACHE_DIR")
-    cache = suite if suite and os.environ.get("INVLIGHT_COMPILATION_CACHE") == suite else tmp_path_factory.mktemp("jax_cache")
+    on = suite and os.environ.get("INVLIGHT_COMPILATION_CACHE") == suite
+    cache = suite if on else tmp_path_factory.mktemp("jax_cache")
     env = {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
