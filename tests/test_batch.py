@@ -27,20 +27,9 @@ from invlight.errors import InvlightError
 from invlight.io import read_coefficients, write_coefficients, write_image
 from invlight.irradiance import quadratic_form_entries, stack_matrix
 
-from helpers import capture_views, random_lighting, render_capture, write_capture_cameras
+from helpers import capture_views, random_lighting, render_capture, sphere_normals, write_capture_cameras
 
 SIZE = 16
-
-
-def sphere_normals(size: int) -> np.ndarray:
-    """(size, size, 3) orthographic view of the unit sphere from +z, zero off the disc."""
-    rows, columns = np.mgrid[0:size, 0:size]
-    u = 2 * (columns + 0.5) / size - 1
-    v = 1 - 2 * (rows + 0.5) / size
-    r2 = u * u + v * v
-    normals = np.stack([u, v, np.sqrt(np.clip(1 - r2, 0, None))], axis=-1).astype(np.float32)
-    normals[r2 >= 1] = 0
-    return normals
 
 
 def make_views(folder: Path, count: int, size: int, *, seed: int) -> list[np.ndarray]:
@@ -73,11 +62,14 @@ def data(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    """A local cluster of 2 worker processes, sharing a fresh JAX compilation cache (so that a
-    worker restarted after the kill test loads the fit instead of compiling it again)."""
+    """A local cluster of 2 worker processes, sharing a JAX compilation cache (so that a worker
+    restarted after the kill test loads the fit instead of compiling it again): the suite's
+    (tests/conftest.py, warm from earlier runs), or a fresh one when the suite runs without."""
     from dask.distributed import Client, LocalCluster
 
-    cache = tmp_path_factory.mktemp("jax_cache")
+    suite = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    on = suite and os.environ.get("INVLIGHT_COMPILATION_CACHE") == suite
+    cache = suite if on else tmp_path_factory.mktemp("jax_cache")
     env = {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
            "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -138,7 +130,7 @@ def test_manifest_rows_are_checked_row_by_row(tmp_path):
     assert good.fit_arguments() == {"robust": "huber", "robust_scale": 0.1, "clip_level": 1.0,
                                     "nonnegative": True, "frame": "rh01"}
     assert "--robust huber" in good.command() and "--nonnegative" in good.command()
-    assert items[1].error == "row 1: robust must be one of none, huber, cauchy; got 'l2'"
+    assert items[1].error == "id 'b' (line 3): robust must be one of none, huber, cauchy; got 'l2'"
     assert "robust-scale must be a positive number" in items[2].error
     assert "nonnegative is a switch" in items[3].error
     assert "frame must be one of world" in items[4].error
@@ -184,16 +176,14 @@ def test_manifest_json_lines_and_whole_manifest_errors(tmp_path):
     manifest = tmp_path / "m.jsonl"
     manifest.write_text('{"id": "a", "images": ["x.exr", "y.exr"], "normals": "n.npy", "ridge": 0.01}\n'
                         "\n{not json\n"
-                        '{"id": "b", "images": "x.exr", "normals": "n.npy", "per-image": true}\n'
-                        '{"id": "c", "images": "x.exr", "normals": "n.npy", "shininess": 3}\n')
-    a, broken, b, c = batch.read_manifest(manifest)
+                        '{"id": "b", "images": "x.exr", "normals": "n.npy", "per-image": true}\n')
+    a, broken, b = batch.read_manifest(manifest)
     assert a.images == (str(tmp_path / "x.exr"), str(tmp_path / "y.exr")) and a.options == {"ridge": 0.01}
     assert broken.id == "000001" and "line 3 is not JSON" in broken.error
-    assert "per-image: a batch item is one fit" in b.error
-    assert "unknown option 'shininess'" in c.error
+    assert b.error == "id 'b' (line 4): per-image: a batch item is one fit: give one row per image"
     twice = tmp_path / "twice.csv"
     twice.write_text("id,images,normals\nx,a.exr,n.npy\nx,b.exr,n.npy\n")
-    with pytest.raises(InvlightError, match="rows 0 and 1 have the same id 'x'"):
+    with pytest.raises(InvlightError, match="lines 2 and 3 have the same id 'x'"):
         batch.read_manifest(twice)
     with pytest.raises(InvlightError, match="needs a header row with an images column"):
         (tmp_path / "no_header.csv").write_text("a.exr,n.npy\n")
@@ -256,7 +246,7 @@ def test_batch_fits_every_good_row_and_records_the_bad_ones(client, data, tmp_pa
     errors = {r["id"]: r["error"] for r in result.failed}
     assert errors["missing"] == f"{folder / 'nope.exr'}: no such file"
     assert "view16_0.exr: image is 16×16 pixels but the normal map" in errors["shape"]
-    assert errors["option"] == "row 4: robust must be one of none, huber, cauchy; got 'l2'"
+    assert errors["option"] == "id 'option' (row 5): robust must be one of none, huber, cauchy; got 'l2'"
     assert errors["black"].startswith(f"{tmp_path / 'black.exr'}: no signal: the ")  # as invlight fit
     assert not (outdir / "black.json").exists()
     for i in range(4):

@@ -19,11 +19,13 @@ import typer
 
 import invlight as il
 from invlight.cli._capture import ray_casting_progress, stage_progress
-from invlight.cli._common import app, run_command, stderr, stdout
+from invlight.cli._common import app, option_values, run_command, stderr, stdout
+from invlight.cli._memory import MemorySettings, format_bytes
 from invlight.cli._options import COLORSPACES, FRAME_HELP, check_choice, check_frame, listing
 from invlight.cli.render import parse_vector
 from invlight.errors import InvlightError, check_clip_level, check_ridge
 from invlight.fit import AMBIENT_MODELS, EXPOSURES, MODELS, ROBUST_LOSSES
+from invlight.vocabulary import IMAGE_READ_SUFFIXES, NORMAL_MAP_DECODING
 
 _PREVIEW_SIZE = 128
 
@@ -51,6 +53,7 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
             raise InvlightError("give IMAGES (a folder or image files) and then NORMALS, or "
                                 "IMAGES with --mesh MESH --cameras FILE")
         *image_sources, normals_path = paths
+        _check_order(image_sources, normals_path)
         return image_sources, normals_path
     # With --mesh every positional path is an image; a normal map among them is a mistake.
     for index, path in enumerate(paths):
@@ -60,6 +63,25 @@ def _split_paths(paths: List[Path], mesh: Optional[str]) -> tuple[list[Path], Op
                                 f"--cameras FILE computes the normals, so give IMAGES only (a "
                                 f"folder or image files)")
     return list(paths), None
+
+
+def _check_order(image_sources: list[Path], normals_path: Path) -> None:
+    """IMAGES then NORMALS: a .npy among the images, or an image file (not .exr, which can be
+    either) as NORMALS, is the arguments in the wrong order (or a normal-map picture), said so."""
+    maps = [path for path in image_sources if path.suffix.lower() == ".npy"]
+    image_last = normals_path.suffix.lower() in IMAGE_READ_SUFFIXES and normals_path.suffix.lower() != ".exr"
+    if maps and (image_last or normals_path.suffix.lower() == ".exr"):
+        others = [str(path) for path in image_sources if path is not maps[0]] + [str(normals_path)]
+        raise InvlightError(
+            f"{maps[0]} is a normal map and {normals_path} an image: the arguments are in the wrong order; give "
+            f"IMAGES first and NORMALS last ({shlex.join(['invlight', 'fit', *others, str(maps[0])])} -o ...)")
+    if maps:
+        raise InvlightError(f"{maps[0]}: a .npy among IMAGES; NORMALS (the normal map) comes last, after the images")
+    if image_last:
+        raise InvlightError(
+            f"{normals_path}: NORMALS (the last path) must be a normal map (.npy or .exr of unit vectors); got a "
+            f"{normals_path.suffix.lower()[1:].upper()} image. If it is a normal-map picture (colours c = (n + 1)/2), "
+            f"{NORMAL_MAP_DECODING}")
 
 
 #: The two views of ``--preview``: (panel title, eye of an orthographic camera looking at the
@@ -178,10 +200,24 @@ def _check_light_order(light_order: int, *, shadows: bool, model: str, output: P
 
 
 def _reading_progress():
+    """A bar over the files read, on a terminal only (elsewhere a transient bar leaves a blank
+    line); the caller's updates write "done/total name" as the description (never "0/None")."""
     from rich.progress import BarColumn, Progress, TextColumn
 
-    return Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.completed}/{task.total} {task.description}"),
-                    console=stderr(), transient=True)
+    return Progress(TextColumn("reading"), BarColumn(), TextColumn("{task.description}"),
+                    console=stderr(), transient=True, disable=not stderr().is_terminal)
+
+
+def _read_update(progress, task):
+    """The ``progress(done, total, path)`` callback of the readers, on ``task`` of ``progress``."""
+    return lambda done, total, path: progress.update(task, completed=done, total=total,
+                                                     description=f"{done}/{total} {path.name}")
+
+
+def solving_label(count: int, robust: str) -> str:
+    """The status line of the solve: "solving (4 images, least squares)", "(…, huber loss)"."""
+    loss = "least squares" if robust == "none" else f"{robust} loss"
+    return f"solving ({count} image{'s' if count > 1 else ''}, {loss})"
 
 
 def _report_alpha(alpha_masked) -> None:
@@ -203,13 +239,13 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
             albedo=None if estimate else albedo,
             colorspace=colorspace,
             clip_level=clip,
-            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name),
+            progress=_read_update(progress, task),
             normals_label=f"the normals of {mesh}" if mesh is not None else "the normal map",
         )
     count = inputs.images.shape[0]
     _report_alpha(inputs.alpha_masked)
 
-    with stderr().status(f"solving ({count} image{'s' if count > 1 else ''}, {robust} loss)"):
+    with stderr().status(solving_label(count, robust)):
         fit, models = il.fit, il.lights
         light_model = models.SH(light_order) if model == "sh" else models.Directional(lights, ambient)
         loss = fit.loss_named(robust, robust_scale)
@@ -263,7 +299,7 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
         task = progress.add_task("", total=None)
         stream = il.io.ImageStream(
             image_paths, normals_path, mask=mask, albedo=albedo, colorspace=colorspace, clip_level=clip,
-            progress=lambda done, total, path: progress.update(task, completed=done, total=total, description=path.name))
+            progress=_read_update(progress, task))
         albedo = il.fit.Albedo(1.0, known=stream.albedo_known)
         result = il.fit.fit_lighting(stream, None, albedo=albedo, priors=il.fit.Ridge(ridge))
         if stream.saturated_seen and stream.clip_level is not None:
@@ -272,6 +308,19 @@ def _fit_streamed(image_paths, normals_path, *, mask, albedo, colorspace, clip, 
                                          select=il.fit.Selection(clip_level=stream.clip_level))
     _report_alpha(stream.alpha_masked)
     return stream, result
+
+
+def _streams_by_itself(image_paths, memory: MemorySettings) -> bool:
+    """Whether a plain fit's images would exceed the memory budget (the first image's size
+    times their number: all must share it); if so, one line on stderr says it streams."""
+    width, height = il.io.image_size(image_paths[0])
+    needed, limit = memory.needed(len(image_paths), width, height), memory.limit()
+    if needed <= limit:
+        return False
+    stderr().print(f"{len(image_paths)} images of {width}×{height} need about {format_bytes(needed)} in memory, above "
+                   f"the memory budget of {format_bytes(limit)} (--memory-budget): reading them one at a time, as "
+                   "--stream", markup=False, highlight=False, soft_wrap=True)
+    return True
 
 
 @app.command()
@@ -387,7 +436,13 @@ def fit(
     stream: bool = typer.Option(
         False, "--stream", help="Read the images one at a time (and an (N, H, W, 3) .npy map by map), "
         "accumulating the fit's normal equations: memory does not grow with the number of images. The plain "
-        "least-squares SH fit only (no --robust, --nonnegative, --per-image, --residuals, --report, --mesh)."
+        "least-squares SH fit only (no --robust, --nonnegative, --per-image, --residuals, --report, --mesh). "
+        "Such a fit streams by itself when the images would not fit in --memory-budget."
+    ),
+    memory_budget: Optional[str] = typer.Option(
+        None, "--memory-budget", help="Memory a plain fit (one --stream takes) may use before it streams by itself: "
+        "a size such as 512M, 1.5GB or 2GiB. Default $INVLIGHT_MEMORY_BUDGET, else half of the available memory, "
+        "at most 1 GB (docs/conventions.md, memory)."
     ),
 ) -> None:
     """Recover the 9 × 3 lighting coefficients from images of a Lambertian object of known normals."""
@@ -425,8 +480,13 @@ def fit(
     check_choice("--colorspace", colorspace, COLORSPACES)
     frame_given = frame is not None
     frame = check_frame("--frame", frame) if frame_given else "world"
-    check_clip_level(clip, "--clip")
-    check_ridge(ridge, "--ridge")
+    with option_values():
+        check_clip_level(clip, "--clip")
+        check_ridge(ridge, "--ridge")
+        if memory_budget is not None:
+            memory = MemorySettings.from_option(memory_budget)
+    if memory_budget is None:  # the environment's budget: a bad value is bad input (exit 1), not usage
+        memory = MemorySettings.from_option(None)
     _check_output("--output", output, (".json", ".npy"))
     _check_output("--irradiance-map", irradiance_map, (".exr", ".pfm", ".hdr"))
     _check_output("--preview", preview, (".png",))
@@ -460,16 +520,19 @@ def fit(
 
     _check_light_order(light_order, shadows=shadows, model=model, output=output, report_page=report_page)
 
+    unstreamable = dict(mesh=mesh, robust=robust if robust != "none" else None, robust_scale=robust_scale,
+                        nonnegative=nonnegative or None, per_image=per_image or None, residuals=residuals,
+                        report_page=report_page, model=model if model != "sh" else None,
+                        exposure=exposure if exposure != "shared" else None, estimate=estimate or None)
     if stream:
-        _check_streamable(mesh=mesh, robust=robust if robust != "none" else None, robust_scale=robust_scale,
-                          nonnegative=nonnegative or None, per_image=per_image or None, residuals=residuals,
-                          report_page=report_page, model=model if model != "sh" else None,
-                          exposure=exposure if exposure != "shared" else None, estimate=estimate or None)
+        _check_streamable(**unstreamable)
     if shadows and samples < 1:
         raise InvlightError(f"--samples must be a positive integer; got {samples}")
     normals, transfer, visibility = normals_path, None, None
     if mesh is None:
         image_paths = il.io.collect_image_paths(image_sources)
+        if not stream and all(value is None for value in unstreamable.values()):
+            stream = _streams_by_itself(image_paths, memory)
     else:
         with ray_casting_progress() as bar:
             # --model directional --shadows: each light's visibility, re-cast at the fit's directions.
@@ -549,6 +612,7 @@ def fit(
         frame_title = f"{frame} frame, as --frame says {normals_path.name} is"
     else:
         frame_title = f"the frame of {normals_path.name}, taken as world; --frame names another"
+    hints = command_hints(mesh=mesh, shadows=shadows)
     written: list[Path] = []
     try:
         for i, single in enumerate(fits):
@@ -556,9 +620,10 @@ def fit(
             # Plain text (no rich markup or highlighting): the library's report, as str(result).
             if model == "sh":
                 report = il.fit.format_report(single, title=f"lighting coefficients L_lm ({frame_title}), {title}",
-                                              image_names=[p.name for p in inputs.paths])
+                                              image_names=[p.name for p in inputs.paths], hints=hints)
             else:
-                report = il.fit.format_lights(single, title=f"directional lights ({frame_title}), {title}")
+                report = il.fit.format_lights(single, title=f"directional lights ({frame_title}), {title}",
+                                              hints=hints)
             stdout().print(report, markup=False, highlight=False, soft_wrap=True)
             # Light of order > 2 (--light-order): the file's "coefficients" are its order-2 part,
             # what every reader of 9 × 3 files takes; the whole light is an entry of its own.
@@ -582,7 +647,7 @@ def fit(
             metadata = {
                 **({} if model == "sh" else {"lights": single.lights()}),
                 **({} if exposure == "shared" else {"per_image_exposure": single.exposure_entry([p.name for p in inputs.paths])}),
-                "fit": single.statistics(),
+                "fit": single.statistics(hints),
                 "source": source if not per_image else dict(source, images=[source["images"][i]]),
                 "command": command,
             }
@@ -614,6 +679,14 @@ def reflectance_note(reflectance) -> str:
     return (f"; lights, albedo and a white GGX lobe fitted jointly (specular albedo {reflectance.specular:.4g}, "
             f"roughness {reflectance.roughness:.3g}; {reflectance.robust} loss, {reflectance.rounds} rounds on "
             f"{reflectance.pixels} pixels: {reflectance.message})")
+
+
+def command_hints(*, mesh, shadows: bool):
+    """The verdict's remedies as this command's options (:class:`invlight.fit.Hints`): a robust
+    loss, the prior, and ``--shadows`` when the images came with ``--mesh`` and ``--cameras``
+    (so cast shadows can be modelled) and were fitted without it."""
+    return il.fit.Hints(robust="--robust huber or --robust cauchy", nonnegative="--nonnegative",
+                        shadows="--shadows" if mesh is not None and not shadows else None)
 
 
 def highlights_note(highlights, count: int) -> str:

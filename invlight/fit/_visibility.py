@@ -24,7 +24,8 @@ import numpy as np
 
 from invlight.errors import InvlightError, describe_shape
 from invlight.fit._result import FitResult
-from invlight.fit._directional import DirectionalConfig, directional_inputs, solve_directional, start_directions
+from invlight.fit._directional import solve_directional, start_directions
+from invlight.fit._directional_config import DirectionalConfig, directional_inputs
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Solver
 
@@ -46,7 +47,7 @@ def layout(images, normals, visibility, mask, saturated, albedo, config: Directi
     values = jnp.where(weights[..., None], images.reshape(count, pixels, channels), 0.0)
     weights = weights.astype(images.dtype)
     normals = normals.reshape(normals.shape[:-3] + (pixels, 3))
-    # The directional fit's own normalisation (_parametric.fit_directional_jit): background rows become 0.
+    # The directional fit's own normalisation (_parametric.directional_rows): background rows become 0.
     normals = normals / jnp.maximum(jnp.linalg.norm(jnp.where(jnp.isfinite(normals), normals, 0.0), axis=-1,
                                                     keepdims=True), 1e-30)
     normals = jnp.where(jnp.isfinite(normals), normals, 0.0)

@@ -43,7 +43,7 @@ from invlight.io._hdr import RGBE_DECODES, read_hdr, rgbe_header, write_hdr
 from invlight.io._pfm import read_pfm, write_pfm
 from invlight.io._raster import png_bytes, raster_header, read_raster, write_png
 # COLORSPACES: how the readers decode 8/16-bit codes (colorspace=); IMAGE_WRITE_SUFFIXES: what write_image writes.
-from invlight.vocabulary import COLORSPACES, IMAGE_WRITE_SUFFIXES
+from invlight.vocabulary import COLORSPACES, IMAGE_WRITE_SUFFIXES, NORMAL_MAP_DECODING
 
 __all__ = [
     "image_size",
@@ -58,6 +58,7 @@ __all__ = [
     "write_pfm",
     "write_png",
     "write_preview",
+    "check_some_normal",
     "COLORSPACES",
     "IMAGE_WRITE_SUFFIXES",
 ]
@@ -399,11 +400,18 @@ def read_normal_map(path) -> np.ndarray:
     if suffix == ".npy":
         array = load_npy(path)
         if not np.issubdtype(array.dtype, np.floating):
-            raise InvlightError(f"{path}: normal map must hold floats; got dtype {array.dtype}")
+            raise InvlightError(f"{path}: normal map must hold floats; got dtype {array.dtype}"
+                                + (f": integer codes look like a normal-map image; {NORMAL_MAP_DECODING}"
+                                   if np.issubdtype(array.dtype, np.integer) else ""))
         array = array.astype(np.float32)
     elif suffix == ".exr":
         _check_magic(path, "exr")
         array = read_exr_vectors(path)
+    elif suffix in IMAGE_SUFFIXES:
+        # A PNG/JPEG/TIFF (8/16-bit codes) or HDR/PFM normal map: colours c = (n + 1)/2, not vectors.
+        raise InvlightError(f"{path}: a {IMAGE_SUFFIXES[suffix].upper()} image, and normal maps are .npy or .exr "
+                            f"files of unit vectors; if it holds normals stored as colours c = (n + 1)/2 (a "
+                            f"normal-map image), {NORMAL_MAP_DECODING}")
     else:
         raise InvlightError(f"{path}: normal maps are .npy or .exr files; got suffix {suffix!r}")
     if array.ndim not in (3, 4) or array.shape[-1] != 3:
@@ -413,6 +421,16 @@ def read_normal_map(path) -> np.ndarray:
         )
     check_normal_encoding(array, name=str(path))
     return array
+
+
+def check_some_normal(normals, name: str) -> None:
+    """An error naming ``name`` (a file) when no pixel of ``normals`` (..., 3) has a valid normal."""
+    array = np.asarray(normals)
+    with np.errstate(all="ignore"):
+        valid = np.isfinite(array).all(axis=-1) & np.any(array != 0, axis=-1)
+    if not valid.any():
+        raise InvlightError(f"{name}: no pixel has a valid normal (all {valid.size} are (0, 0, 0) or not finite): "
+                            "normals mark the background with (0, 0, 0); is this the normal map?")
 
 
 def write_preview(path, image, *, exposure: float = 0.0, method: str = "reinhard") -> Path:
