@@ -7,10 +7,13 @@ A new public name is one line here.
 
 from ._alternation import (
     estimate_albedo as estimate_albedo,
+)
+from ._result import (
     AlbedoResult as AlbedoResult,
 )
 from ._joint import (
     JointFit as JointFit,
+    Reflectance as Reflectance,
 )
 from ._settings import (
     AlbedoSettings as AlbedoSettings,

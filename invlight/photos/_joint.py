@@ -39,9 +39,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from invlight.fit import robust_weights
-from invlight.lights import first_order_fit
-from invlight.lights._ggx import specular_lobe
+import lineax as lx
+
+from invlight.errors import InvlightError
+from invlight.fit import CAUCHY_TUNING, HUBER_TUNING, FitResult, FitStatus, robust_weights, used_pixels
+from invlight.lights import GGX, Directional, first_order_fit, specular_lobe
+from invlight.photos._result import AlbedoResult
 
 #: A pixel and channel whose projected normal-equation entry Σ_i w (I_ic cos/π)² is below this
 #: (in units of the largest) has no albedo estimate: it is never lit where it is unsaturated.
@@ -189,8 +192,6 @@ def normal_equations(values, weights, normals, directions, intensities, specular
 def damped_step(schur, gradient, hold, damping, directions, intensities, specular, log_roughness):
     """One Levenberg–Marquardt trial: (S + λ diag S) δ = g with the ``hold`` (bool, 5N + 2)
     parameters fixed, solved by lineax's Cholesky, and the parameters it leads to."""
-    import lineax as lx
-
     matrix = jnp.where(hold[:, None] | hold[None, :], 0.0, schur)
     diagonal = jnp.diag(matrix)
     matrix = matrix + jnp.diag(damping * diagonal + 1e-12 * jnp.max(diagonal) + hold.astype(matrix.dtype))
@@ -216,8 +217,6 @@ def lambertian_start(values, weights, normals):
     """Each photo's light from its own l ≤ 1 fit with a uniform albedo (:func:`first_order_fit`
     over its observed pixels): the dominant direction, and the intensity of a unit albedo under
     it; values, weights (N, P, C), normals (P, 3) → (N, 3), (N, C)."""
-    from invlight.lights import Directional
-
     model = Directional(1, "none")
     seen = jnp.all(weights > 0, axis=-1).astype(values.dtype)  # (N, P)
 
@@ -395,8 +394,6 @@ def covariance_of(schur, weights, residuals, fixed, albedo_unknowns, inflation=N
 def m_estimator_inflation(residuals, weights, sigma, robust):
     """σ² mean(ψ(u)²) / mean(ψ'(u))² over the observed entries, u = r/σ per channel: the variance
     factor of an M-estimator (1 for least squares and Gaussian residuals)."""
-    from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
-
     seen = np.asarray(weights) > 0
     sigma = np.broadcast_to(np.asarray(sigma), np.shape(residuals))
     u = (np.asarray(residuals) / sigma)[seen]
@@ -422,8 +419,6 @@ def angles_degrees(a, b):
 
 def robust_objective(residuals, weights, sigma, robust):
     """Σ w ρ(r) of the loss at scale ``sigma`` (C,): r²/2, Huber's or Cauchy's (invlight.fit's constants)."""
-    from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
-
     r = np.asarray(residuals) / np.asarray(sigma)
     w = np.asarray(weights)
     if robust == "cauchy":
@@ -517,8 +512,6 @@ class Reflectance:
 def _light_statistics(values, weights, normals, directions, intensities, specular, roughness, blocks, view):
     """Each photo's SH projection (N, 9, C) and its standard errors by the delta method through
     the photo's (u, v, I) covariance block, the residuals' RMS and mean value (N, C), pixels used (N,)."""
-    from invlight.lights import Directional
-
     count, _, channels = values.shape
     model = Directional(1, "none")
 
@@ -543,9 +536,6 @@ def _light_statistics(values, weights, normals, directions, intensities, specula
 def lighting_result(fit: JointFit, values, weights, normals, *, robust: str, view):
     """The lights of ``fit`` as one batched :class:`~invlight.fit.FitResult` (leading N) of
     ``Directional(1, "none")``: what a per-photo fit returns, so that files and reports are the same."""
-    from invlight.fit import FitResult, FitStatus
-    from invlight.lights import Directional
-
     count, _, channels = values.shape
     k = 2 + channels
     blocks = np.stack([fit.covariance[i * k:(i + 1) * k, i * k:(i + 1) * k] for i in range(count)])
@@ -574,11 +564,6 @@ def lighting_result(fit: JointFit, values, weights, normals, *, robust: str, vie
 def estimate_joint(images, normals, *, mask, saturated, loss, settings):
     """:func:`invlight.photos.estimate_albedo` by the joint estimator: an
     :class:`~invlight.photos.AlbedoResult` whose ``reflectance`` is set."""
-    from invlight.errors import InvlightError
-    from invlight.fit import used_pixels
-    from invlight.lights import GGX
-    from invlight.photos._alternation import AlbedoResult
-
     images = np.asarray(images)
     count, height, width, channels = images.shape
     weights = np.asarray(used_pixels(normals, mask=mask, saturated=saturated, count=count)).reshape(count, -1)
