@@ -41,6 +41,7 @@ __all__ = [
     "capture_source",
     "check_image_sizes",
     "depth_normals",
+    "surface_normals",
     "sphere_normals_from_photo",
     "read_depth_map",
     "camera_label",
@@ -363,7 +364,8 @@ def depth_normals(depth, camera, *, max_relative_jump: float = 0.05, grow: int =
 
     Each pixel centre is back-projected along its camera ray (lens distortion undone) to the
     point at the given z-depth; the normal is the cross product of the central differences of
-    those points along the image rows and columns, oriented towards the camera. A pixel
+    those points along the image rows and columns, oriented towards camera
+    (:func:`surface_normals`, the one rule, shared with :mod:`invlight.refine`). A pixel
     whose left or right (upper or lower) neighbour is missing is background by default: a
     one-sided difference there is first-order and at a silhouette, where the surface is seen
     edge-on, it is off by degrees (``one_sided=True`` keeps such pixels). The normal is in
@@ -407,6 +409,7 @@ def depth_normals(depth, camera, *, max_relative_jump: float = 0.05, grow: int =
         Wrong shape, a depth map of another size than the camera, no finite positive depth,
         no pixel with a normal.
     """
+    import jax
     from skimage.morphology import dilation
 
     depth = np.asarray(depth)
@@ -455,36 +458,85 @@ def depth_normals(depth, camera, *, max_relative_jump: float = 0.05, grow: int =
         distance = np.where(valid, z / along, 0.0)
     points = origins + distance[..., None] * directions
 
-    def difference(axis: int) -> tuple[np.ndarray, np.ndarray]:
-        """Central difference of the points along ``axis``, one-sided where needed."""
-        padded_valid = np.pad(valid, [(1, 1) if k == axis else (0, 0) for k in range(2)])
-        padded = np.pad(points, [(1, 1) if k == axis else (0, 0) for k in range(3)])
-        take = (lambda array, offset: np.take(array, np.arange(offset, offset + valid.shape[axis]),
-                                              axis=axis))
-        before_ok, after_ok = take(padded_valid, 0), take(padded_valid, 2)
-        before, after = take(padded, 0), take(padded, 2)
-        central = before_ok & after_ok
-        result = np.where(central[..., None], after - before,
-                          np.where(after_ok[..., None], after - points,
-                                   np.where(before_ok[..., None], points - before, 0.0)))
-        return result, valid & ((before_ok | after_ok) if one_sided else central)
-
-    along_rows, ok_rows = difference(0)  # downwards in the image (OpenCV +y)
-    along_columns, ok_columns = difference(1)  # to the right (OpenCV +x)
-    normals = np.cross(along_rows, along_columns)  # +y × +x = −z: towards the camera
-    length = np.linalg.norm(normals, axis=-1)
-    scale = np.where(valid, np.linalg.norm(along_rows, axis=-1) * np.linalg.norm(along_columns, axis=-1), 0.0)
-    good = ok_rows & ok_columns & (length > 1e-12 * scale) & (length > 0)
-    normals = np.where(good[..., None], normals / np.where(length > 0, length, 1.0)[..., None], 0.0)
-    # Towards the camera: against the viewing ray (a mirrored pixel grid flips the cross product).
-    flip = np.sum(normals * directions, axis=-1) > 0
-    normals[flip] *= -1.0
+    with jax.enable_x64(True):  # the shared rule, in float64 as the points are
+        normals, good = surface_normals(points, valid, directions, one_sided=one_sided)
+        normals, good = np.asarray(normals), np.asarray(good)
     if not good.any():
         raise InvlightError(f"depth map gives no normal: no pixel has a valid neighbour along "
                             f"both image axes ({int(valid.sum())} valid depths after removing "
                             f"discontinuities)")
     return CaptureNormals(normals.astype(np.float32), good,
                           np.where(good, depth, 0.0).astype(np.float32))
+
+
+def surface_normals(points, valid, directions, *, one_sided: bool = False):
+    """Normals of a surface sampled on the pixel grid: the one finite-difference rule.
+
+    The rule of :func:`depth_normals` (and so of ``invlight normals --depth`` and ``invlight
+    refine``), written once in ``jax.numpy`` so that it is traceable and differentiable w.r.t.
+    ``points`` (``jax.grad``, ``jax.jit``; :mod:`invlight.refine` differentiates through it).
+    The tangent along the image rows (downwards) and along the columns (to the right) is the
+    central difference of the neighbouring points, ``p[i+1] − p[i−1]``; where only one
+    neighbour is valid it is the one-sided difference with ``one_sided=True``, else the pixel has
+    no normal. The normal is rows × columns, normalised and turned against the viewing direction
+    (towards the camera).
+
+    Parameters
+    ----------
+    points : (H, W, 3) float
+        The surface point each pixel sees (any value where ``valid`` is False).
+    valid : (H, W) bool
+        Pixels with a point (not a hole, not a discontinuity).
+    directions : (H, W, 3) float
+        Each pixel's viewing direction (from the camera into the scene); only its sign against
+        the normal is used.
+    one_sided : bool, keyword-only
+        One-sided differences where a pixel has a neighbour on one side only along an axis.
+
+    Returns
+    -------
+    normals : (H, W, 3) jax array
+        Unit normals of the dtype of ``points``, (0, 0, 0) where ``good`` is False.
+    good : (H, W) bool jax array
+        Pixels with a normal: valid, a difference along both axes, a non-degenerate cross product.
+    """
+    import jax.numpy as jnp
+    from jax import lax
+
+    points = jnp.asarray(points)
+    valid = jnp.asarray(valid, bool)
+    directions = jnp.asarray(directions)
+
+    def length(vectors):
+        # |v| with a finite gradient at v = 0 (the background's zero vectors)
+        square = jnp.sum(vectors * vectors, axis=-1)
+        return jnp.where(square > 0, jnp.sqrt(jnp.where(square > 0, square, 1.0)), 0.0)
+
+    def difference(axis: int):
+        """Central difference of the points along ``axis``, one-sided where needed."""
+        size = valid.shape[axis]
+        padded_valid = jnp.pad(valid, [(1, 1) if k == axis else (0, 0) for k in range(2)])
+        padded = jnp.pad(points, [(1, 1) if k == axis else (0, 0) for k in range(3)])
+        before_ok = lax.slice_in_dim(padded_valid, 0, size, axis=axis)
+        after_ok = lax.slice_in_dim(padded_valid, 2, size + 2, axis=axis)
+        before = lax.slice_in_dim(padded, 0, size, axis=axis)
+        after = lax.slice_in_dim(padded, 2, size + 2, axis=axis)
+        central = before_ok & after_ok
+        result = jnp.where(central[..., None], after - before,
+                           jnp.where(after_ok[..., None], after - points,
+                                     jnp.where(before_ok[..., None], points - before, 0.0)))
+        return result, valid & ((before_ok | after_ok) if one_sided else central)
+
+    along_rows, ok_rows = difference(0)  # downwards in the image (OpenCV +y)
+    along_columns, ok_columns = difference(1)  # to the right (OpenCV +x)
+    normals = jnp.cross(along_rows, along_columns)  # +y × +x = −z: towards the camera
+    size = length(normals)
+    scale = jnp.where(valid, length(along_rows) * length(along_columns), 0.0)
+    good = ok_rows & ok_columns & (size > 1e-12 * scale) & (size > 0)
+    normals = jnp.where(good[..., None], normals / jnp.where(size > 0, size, 1.0)[..., None], 0.0)
+    # Towards the camera: against the viewing ray (a mirrored pixel grid flips the cross product).
+    flip = jnp.sum(normals * directions, axis=-1) > 0
+    return jnp.where(flip[..., None], -normals, normals), good
 
 
 def _positive_size(size, what: str = "size") -> tuple[int, int]:
