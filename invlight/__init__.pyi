@@ -25,6 +25,7 @@ from . import (
     lights as lights,
     photos as photos,
     prefiltering as prefiltering,
+    refine as refine,
     render as render,
     sensor as sensor,
     sh as sh,
@@ -160,6 +161,10 @@ from .lights import (
 )
 from .photos import (
     estimate_albedo as estimate_albedo,
+)
+# shading-based depth refinement (jax.grad through the fit)
+from .refine import (
+    refine_depth as refine_depth,
 )
 # the viewer page
 from .viewer import (

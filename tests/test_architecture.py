@@ -39,7 +39,7 @@ LAYERS = {
     "io": ("io",),
     "scene": ("geometry", "render", "sensor", "synth", "capture", "transfer"),
     "fit": ("fit",),
-    "photos": ("photos",),
+    "photos": ("photos", "refine"),
     "tools": ("batch", "interop", "viewer"),
     "cli": ("cli", "__main__"),
 }
@@ -64,6 +64,7 @@ SIDEWAYS = {
     ("synth", "geometry"): "a synthetic dataset renders primitives",
     ("synth", "render"): "a synthetic dataset's images are rendered",
     ("synth", "sensor"): "a synthetic dataset's images go through the sensor model",
+    ("refine", "photos"): "an unknown albedo shared by the photos is estimate_albedo's, at the initial normals",
     ("__main__", "cli"): "`python -m invlight` runs the command line",
 }
 

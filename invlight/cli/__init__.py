@@ -13,5 +13,5 @@ import lazy_loader as _lazy
 __getattr__, __dir__, __all__ = _lazy.attach_stub(__name__, __file__)
 
 # Each module adds its command to `app` when imported.
-for _name in ("info", "prefilter", "render", "synth", "fit", "normals", "interop", "view", "batch"):
+for _name in ("info", "prefilter", "render", "synth", "fit", "normals", "interop", "view", "batch", "refine"):
     _importlib.import_module(f"invlight.cli.{_name}")

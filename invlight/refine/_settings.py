@@ -1,0 +1,109 @@
+"""The settings of shading-based depth refinement, as one frozen object validated when built.
+
+Plain Python (no numpy, no JAX): the command line reads the vocabulary and the defaults from
+here when it starts (``invlight refine --help`` imports no JAX, ``tests/test_cli_startup.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+
+from invlight.errors import InvlightError
+
+#: The choices of :attr:`RefineSettings.method`: the lighting re-fitted inside the objective
+#: (the bilevel form), or fitted once from the initial normals and held fixed (the baseline).
+METHODS = ("bilevel", "alternating")
+#: The choices of :attr:`RefineSettings.loss`, the data term's loss.
+LOSSES = ("least-squares", "huber", "cauchy")
+
+
+def _number(name, value, low, *, low_open=False):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
+            or (value <= low if low_open else value < low):
+        raise InvlightError(f"RefineSettings({name}=...) must be a number {'>' if low_open else '>='} {low}; "
+                            f"got {value!r}")
+    return float(value)
+
+
+def _integer(name, value, low):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        raise InvlightError(f"RefineSettings({name}=...) must be an integer >= {low}; got {value!r}")
+    return int(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineSettings:
+    """Every tunable of :func:`invlight.refine.refine_depth`, with its default.
+
+    The objective, over the depth d of the valid pixels (docs/guide/refine.md)::
+
+        F(d) = mean_{photos, pixels, channels} ρ((v − a E_L(n(d)) / π) / s)
+               + depth_weight · mean_p ((d_p − d0_p) / f_p)²
+               + smooth_weight · mean_p (Δd_p / f_p)²
+
+    with n(d) the normals of :func:`invlight.capture.surface_normals`, L the lighting of each
+    photo (bilevel: ``fit_lighting(images, n(d), per_image=True)`` inside F; alternating: fitted
+    from n(d0) and fixed), s the mean used pixel value (the data term has no units), f_p the
+    pixel footprint (the pixel size of an orthographic view, d0_p / √(fx fy) of a perspective one:
+    the depth terms are in pixel footprints) and Δ the 5-point Laplacian where all four
+    neighbours are valid.
+
+    Attributes
+    ----------
+    method : {"bilevel", "alternating"}
+        The lighting inside the objective, differentiated through the fit's implicit adjoint
+        ("bilevel", default), or fitted once from the initial normals ("alternating": ``rounds``
+        times depth-then-lighting).
+    depth_weight : float
+        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-4.
+    smooth_weight : float
+        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-3.
+    loss : {"least-squares", "huber", "cauchy"}
+        ρ of the data term (default "cauchy": specular highlights and shadows count little).
+    loss_scale : float
+        The robust loss's scale, relative to the mean used pixel value (> 0). 0.1.
+    ridge : float
+        A ridge prior λ ‖L‖² of each photo's fit (``invlight.fit.Ridge``; 0: none). With one
+        photo, whose normals see one hemisphere, it steadies the fit's near-null direction. 0.
+    max_steps : int
+        Steps of the L-BFGS solve (optimistix), each one evaluation of F and its gradient. 200.
+    rtol, atol : float
+        The solve's tolerances (optimistix's Cauchy termination on F and on the depth, in pixel
+        footprints). 1e-6 and 1e-8.
+    history : int
+        L-BFGS memory (pairs of steps kept). 10.
+    levels : int
+        Grids of the hierarchical basis the solver moves (the image's, then halved down to 4
+        pixels): a preconditioner, smooth shape as easy to move as detail (1: the pixels only). 12.
+    rounds : int
+        Alternating method: depth solves, each after a fit of the lighting from the current
+        normals (1: the lighting of the initial normals only). 1.
+    """
+
+    method: str = "bilevel"
+    depth_weight: float = 1e-4
+    smooth_weight: float = 1e-3
+    loss: str = "cauchy"
+    loss_scale: float = 0.1
+    ridge: float = 0.0
+    max_steps: int = 200
+    rtol: float = 1e-6
+    atol: float = 1e-8
+    history: int = 10
+    levels: int = 12
+    rounds: int = 1
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InvlightError(f"RefineSettings(method=...) must be one of {', '.join(METHODS)}; got {self.method!r}")
+        if self.loss not in LOSSES:
+            raise InvlightError(f"RefineSettings(loss=...) must be one of {', '.join(LOSSES)}; got {self.loss!r}")
+        for name in ("depth_weight", "smooth_weight", "ridge"):
+            object.__setattr__(self, name, _number(name, getattr(self, name), 0.0))
+        for name in ("loss_scale", "rtol"):
+            object.__setattr__(self, name, _number(name, getattr(self, name), 0.0, low_open=True))
+        object.__setattr__(self, "atol", _number("atol", self.atol, 0.0))
+        for name, low in (("max_steps", 1), ("history", 1), ("levels", 1), ("rounds", 1)):
+            object.__setattr__(self, name, _integer(name, getattr(self, name), low))
