@@ -112,6 +112,8 @@ def refine(
     smooth_weight: float = typer.Option(_DEFAULTS.smooth_weight, "--smooth-weight",
                                         help="Penalty on the depth's Laplacian, per squared pixel footprint."),
     loss: str = typer.Option(_DEFAULTS.loss, "--loss", help=f"The data term's loss: {listing(LOSSES)}."),
+    ridge: float = typer.Option(_DEFAULTS.ridge, "--ridge", help="Ridge prior of each photo's lighting fit "
+                                "(0: none; steadies a fit whose normals span a narrow range)."),
     max_steps: int = typer.Option(_DEFAULTS.max_steps, "--max-steps", help="L-BFGS steps."),
 ) -> None:
     """Refine a depth map from photos of its view (shading-based refinement)."""
@@ -128,7 +130,7 @@ def refine(
     if clip is not None and not (math.isfinite(clip) and clip > 0):
         raise InvlightError(f"--clip must be a number > 0; got {clip!r}")
     settings = RefineSettings(method=method, depth_weight=depth_weight, smooth_weight=smooth_weight, loss=loss,
-                              max_steps=max_steps)
+                              ridge=ridge, max_steps=max_steps)
     suffix = depth.suffix.lower()
     if suffix not in (".npy", ".exr"):
         raise InvlightError(f"{depth}: --depth must be a .npy or .exr file")

@@ -313,6 +313,10 @@ def _solve(problem: RefineProblem, start, settings: RefineSettings, steps_left: 
     y = start
     state = init(y, problem)
     history = [float(value(y, problem))]
+    if not math.isfinite(history[0]):
+        raise InvlightError("the objective is not finite at the input depth: a photo's lighting cannot be fitted "
+                            "from the initial normals (too narrow a range of directions for 9 coefficients; "
+                            "a ridge prior, RefineSettings(ridge=...), steadies it)")
     accepted, steps = 0, 0
     success, message = False, f"stopped after {steps_left} steps (max_steps) before the tolerances were met"
     while steps < steps_left:

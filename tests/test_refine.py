@@ -1,0 +1,143 @@
+"""Shading-based depth refinement (invlight.refine): convergence on a known shape and lighting,
+the objective's gradient (through fit_lighting) against central differences, the input checks."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from invlight.capture import depth_normals, surface_normals
+from invlight.errors import InvlightError
+from invlight.irradiance import shade
+from invlight.refine import RefineSettings, depth_view, refine_depth, refine_problem
+
+from helpers import directional_derivatives
+
+
+def _scene(size, dtype=np.float32):
+    """A bumpy cap (orthographic, pixel size 1, depth ~100 pixel units) and four photos of it
+    under known SH lighting (lights from the camera's side, OpenCV axes: towards the camera is −z)."""
+    rows, columns = np.mgrid[0:size, 0:size] + 0.5
+    centre, radius = size / 2, 0.45 * size
+    r2 = (columns - centre) ** 2 + (rows - centre) ** 2
+    inside = r2 < (0.95 * radius) ** 2
+    truth = 100.0 - np.sqrt(np.maximum(radius ** 2 - r2, 0)) + np.sin(columns / 3) * np.cos(rows / 4)
+    truth = np.where(inside, truth, 0.0)
+    points = np.stack([columns, rows, truth], axis=-1)
+    with jax.enable_x64(True):
+        normals, good = surface_normals(points, inside, np.broadcast_to([0.0, 0.0, 1.0], points.shape))
+        normals, good = np.asarray(normals), np.asarray(good)
+    rng = np.random.default_rng(7)
+    coeffs = []
+    for _ in range(4):
+        direction = rng.normal(size=3)
+        direction[2] = -abs(direction[2]) - 1.0
+        direction /= np.linalg.norm(direction)
+        light = np.zeros((9, 3))
+        light[0] = 1.0
+        light[1:4] = 0.8 * np.array([direction[1], direction[2], direction[0]])[:, None]  # (y, z, x) rows
+        light[4:] = 0.1 * rng.normal(size=(5, 1))
+        coeffs.append(light)
+    images = np.stack([np.asarray(shade(jnp.asarray(c, dtype), jnp.asarray(normals, dtype), albedo=0.7))
+                       for c in coeffs]).astype(dtype)
+    return truth, inside, normals, good, images, rng
+
+
+def _angles(a, b, where):
+    return np.degrees(np.arccos(np.clip(np.sum(a[where] * b[where], axis=-1), -1, 1)))
+
+
+@pytest.mark.slow
+def test_refined_depth_converges_to_the_truth():
+    """A noisy depth (σ = 0.3 pixel footprints, white) of a known bumpy cap and four noiseless
+    photos under known lighting, the lighting not given: the bilevel refinement brings the depth
+    to the truth. Measured (48 × 48): normals 11° → 0.2° mean error, depth RMS 0.30 → 0.02
+    footprints (15× closer); the alternating baseline, its lighting from the noisy normals,
+    stops at 1.7°. Asserted with margins: ≤ 0.5° and ≤ 1/5 of the input's depth error."""
+    truth, inside, normals, good, images, rng = _scene(48)
+    noisy = np.where(inside, truth + 0.3 * rng.normal(size=truth.shape), 0.0)
+    settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, max_steps=200)
+    result = refine_depth(images, noisy, orthographic=1.0, albedo=0.7, settings=settings)
+    before = _angles(result.initial_normals, normals, good).mean()
+    after = _angles(result.normals, normals, good).mean()
+    depth_before = np.sqrt(np.mean((noisy - truth)[good] ** 2))
+    depth_after = np.sqrt(np.mean((result.depth - truth)[good] ** 2))
+    assert before > 8.0
+    assert after < 0.5, (before, after)
+    assert depth_after < 0.2 * depth_before, (depth_before, depth_after)
+    assert result.objective[-1] < 0.05 * result.objective[0]
+    assert np.all(np.diff(result.objective) <= 1e-6 * result.objective[0])  # accepted steps only go down
+    # the holes stay holes, the lighting found is the truth's shading
+    assert np.all(result.depth[~inside] == 0)
+    alternating = refine_depth(images, noisy, orthographic=1.0, albedo=0.7,
+                               settings=RefineSettings(method="alternating", depth_weight=1e-4, smooth_weight=0.0,
+                                                       max_steps=200))
+    assert after < _angles(alternating.normals, normals, good).mean()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["bilevel", "alternating"])
+def test_objective_gradient_matches_central_differences(method):
+    """The gradient of the refinement objective w.r.t. the depth (bilevel: through the fit's
+    implicit adjoint and the finite-difference normals) against central differences of the
+    objective, in float64, along random directions over the valid pixels."""
+    with jax.enable_x64(True):
+        truth, inside, normals, good, images, rng = _scene(20, np.float64)
+        depth = np.where(inside, truth + 0.2 * rng.normal(size=truth.shape), 0.0)
+        settings = RefineSettings(method=method, depth_weight=1e-3, smooth_weight=1e-3, loss="cauchy")
+        problem = refine_problem(images.astype(np.float64), depth, orthographic=1.0, albedo=0.7, settings=settings)
+        objective = problem.objective
+        arguments = (jnp.asarray(depth),)
+        gradient = np.asarray(jax.grad(objective)(*arguments))
+        assert np.all(np.isfinite(gradient))
+        assert np.all(gradient[~inside] == 0)  # holes do not move
+        assert np.abs(gradient).max() > 0
+        for seed in range(3):
+            direction = np.random.default_rng(seed).normal(size=depth.shape) * inside
+            analytic, numeric = directional_derivatives(objective, arguments, 0, gradient, direction, step=1e-5)
+            assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-10), (analytic, numeric)
+
+
+def test_the_normals_are_those_of_invlight_normals_depth():
+    """The refinement's normals of a perspective depth are depth_normals' (one rule)."""
+    rows, columns = np.mgrid[0:30, 0:40]
+    depth = 2.0 + 0.01 * columns + 0.2 * np.sin(rows / 5.0)
+    camera = (40.0, 41.0, 20.0, 15.0)
+    problem = refine_problem(np.ones((30, 40, 3), np.float32), depth, intrinsics=camera)
+    expected = depth_normals(depth, camera)
+    ours = np.asarray(problem.normals(problem.depth0))
+    np.testing.assert_array_equal(np.any(ours != 0, axis=-1), expected.mask)
+    np.testing.assert_allclose(ours, expected.normals, atol=1e-5)  # float32 points against float64
+
+
+@pytest.mark.parametrize(("arguments", "message"), [
+    ({"orthographic": 0.0}, "pixel size must be a finite number > 0"),
+    ({"orthographic": -1.0}, "pixel size must be a finite number > 0"),
+    ({"intrinsics": (1.0, 2.0)}, "intrinsics must be four finite numbers"),
+    ({"intrinsics": (0.0, 2.0, 1.0, 1.0)}, "fx, fy > 0"),
+    ({}, "give exactly one of"),
+    ({"orthographic": 1.0, "intrinsics": (1.0, 1.0, 1.0, 1.0)}, "give exactly one of"),
+])
+def test_bad_views(arguments, message):
+    with pytest.raises(InvlightError, match=message):
+        depth_view((4, 5), **arguments)
+
+
+def test_bad_inputs():
+    images = np.ones((2, 10, 12, 3), np.float32)
+    with pytest.raises(InvlightError, match="the depth map is 11x10 but the photos are 12x10"):
+        refine_problem(images, np.ones((10, 11)), orthographic=1.0)
+    with pytest.raises(InvlightError, match="no valid pixel"):
+        refine_problem(images, np.full((10, 12), np.nan), orthographic=1.0)
+    with pytest.raises(InvlightError, match="gives no normal"):
+        refine_problem(images, np.eye(10, 12), orthographic=1.0)
+    with pytest.raises(InvlightError, match="linear float"):
+        refine_problem(images.astype(np.uint8), np.ones((10, 12)), orthographic=1.0)
+    with pytest.raises(InvlightError, match="needs two or more photos"):
+        refine_problem(images[0], np.ones((10, 12)), orthographic=1.0, albedo="estimate")
+    with pytest.raises(InvlightError, match="method"):
+        RefineSettings(method="newton")
+    with pytest.raises(InvlightError, match="depth_weight"):
+        RefineSettings(depth_weight=-1.0)
