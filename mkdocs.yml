@@ -71,12 +71,14 @@ nav:
       - Many fits at once: guide/batch.md
       - Files: guide/files.md
       - The forward model in Python: guide/forward-model.md
+      - Refining depth through the fit (jax.grad): guide/refine.md
   - Notebooks:
       - Quickstart: notebooks/quickstart.ipynb
       - Prefiltering: notebooks/prefilter.ipynb
       - Rendering: notebooks/render.ipynb
       - From a capture to a fit: notebooks/capture.ipynb
       - Real photographs (DiLiGenT): notebooks/real_photos.ipynb
+      - Depth refinement through the fit: notebooks/refine.ipynb
   - Command line: cli.md
   - API reference:
       - invlight: api/invlight.md
@@ -96,6 +98,7 @@ nav:
       - invlight.sensor: api/sensor.md
       - invlight.synth: api/synth.md
       - invlight.fit: api/fit.md
+      - invlight.refine: api/refine.md
       - invlight.errors: api/errors.md
   - Measured figures: figures.md
   - Synthetic datasets: data_synth/README.md
