@@ -7,8 +7,8 @@ cost of one gradient of the objective against one evaluation.
    mask's neighbouring pairs, slopes clipped to ±``--max-slope``, pixel size 1), then degraded
    as a consumer depth camera would: a Gaussian blur of σ = 3 px inside the mask (normalised
    convolution), white noise of ``--noise`` (0.05) pixel units, quantised to ``--step`` (0.1)
-   pixel units. Refined from the 12 photos (albedo estimated, shared: ``albedo="estimate"``) and
-   from the first photo alone (albedo 1), saturated pixels (code 65535) out, by the bilevel form
+   pixel units. Refined from the 12 photos (albedo 1, or ``--albedo estimate``: shared, at the
+   initial normals) and from the first photo alone (albedo 1), saturated pixels (code 65535) out, by the bilevel form
    and the alternating baseline. Reported per object: the mean angular error against the true
    normals of the degraded depth's normals, of the refined ones, their ratio (targets ≤ 0.50
    with 12 photos, ≤ 0.75 with one; bilevel ≤ alternating), and the floor (the integrated,
@@ -113,7 +113,7 @@ def diligent(objects, arguments):
         floor_normals, floor_good = normals_of(depth, mask)
         degraded = degrade(depth, mask, sigma=3.0, noise=arguments.noise, step=arguments.step, seed=29)
         start_normals, _ = normals_of(degraded, mask)
-        for label, images, sat, albedo in (("12 photos", photos, saturated, "estimate"),
+        for label, images, sat, albedo in (("12 photos", photos, saturated, arguments.albedo),
                                            ("1 photo", photos[:1], saturated[:1], 1.0)):
             line = {"object": name, "photos": label}
             for method in ("bilevel", "alternating"):
@@ -196,6 +196,8 @@ def main():
     parser.add_argument("--smooth-weight", type=float, default=RefineSettings().smooth_weight)
     parser.add_argument("--ridge", type=float, default=0.0, help="the one-photo fits' ridge prior")
     parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--albedo", type=lambda t: t if t == "estimate" else float(t), default=1.0,
+                        help="12 photos: a constant, or estimate (shared, at the initial normals)")
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--skip-diligent", action="store_true")

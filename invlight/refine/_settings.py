@@ -57,9 +57,12 @@ class RefineSettings:
         ("bilevel", default), or fitted once from the initial normals ("alternating": ``rounds``
         times depth-then-lighting).
     depth_weight : float
-        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-4.
+        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-2 (on DiLiGenT's
+        bear at half size, 12 photos, 1e-2 brought the normals' error from 5.25° to 4.27°, 1e-4
+        made it worse, 5.92°: the shading's misfits (highlights, shadows, the 9-term truncation)
+        otherwise move the shape).
     smooth_weight : float
-        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-3.
+        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2.
     loss : {"least-squares", "huber", "cauchy"}
         ρ of the data term (default "cauchy": specular highlights and shadows count little).
     loss_scale : float
@@ -83,8 +86,8 @@ class RefineSettings:
     """
 
     method: str = "bilevel"
-    depth_weight: float = 1e-4
-    smooth_weight: float = 1e-3
+    depth_weight: float = 1e-2
+    smooth_weight: float = 1e-2
     loss: str = "cauchy"
     loss_scale: float = 0.1
     ridge: float = 0.0
