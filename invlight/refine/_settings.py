@@ -57,10 +57,9 @@ class RefineSettings:
         ("bilevel", default), or fitted once from the initial normals ("alternating": ``rounds``
         times depth-then-lighting).
     depth_weight : float
-        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-2 (on DiLiGenT's
-        bear at half size, 12 photos, 1e-2 brought the normals' error from 5.25° to 4.27°, 1e-4
-        made it worse, 5.92°: the shading's misfits (highlights, shadows, the 9-term truncation)
-        otherwise move the shape).
+        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-2 (on real
+        photos a weaker pull let the shading's misfits, highlights, shadows and the 9-term
+        truncation, move the shape: benchmarks/README.md, "Depth refinement").
     smooth_weight : float
         λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2.
     loss : {"least-squares", "huber", "cauchy"}
