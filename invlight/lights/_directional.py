@@ -56,6 +56,21 @@ def dominant_direction(band1, channels: int):
     return jnp.where(length > 1e-12, vector / jnp.maximum(length, 1e-30), fallback)
 
 
+def light_entries(params, errors=None) -> list[dict]:
+    """The ``{"type": "directional", "direction", "intensity"[, "direction_error_degrees",
+    "intensity_error"]}`` entries of a coefficient file for the lights of ``params``
+    ("directions" (K, 3), "intensities" (K, C)); ``errors`` the same keys, directions in degrees."""
+    lights = []
+    for k in range(len(params["directions"])):
+        item = {"type": "directional", "direction": np.asarray(params["directions"][k]).tolist(),
+                "intensity": np.asarray(params["intensities"][k]).tolist()}
+        if errors is not None:
+            item["direction_error_degrees"] = float(np.asarray(errors["directions"])[k])
+            item["intensity_error"] = np.asarray(errors["intensities"][k]).tolist()
+        lights.append(item)
+    return lights
+
+
 @dataclasses.dataclass(frozen=True)
 class Directional(LightModel):
     """``count`` distant lights (direction ω_k, intensity I_k per channel) plus an ``ambient``:
@@ -114,14 +129,7 @@ class Directional(LightModel):
         "intensity"[, "direction_error_degrees", "intensity_error"]}, ...,
         {"type": "ambient", "model", "coefficients"[, "coefficient_errors"]}]}``; ``errors``
         holds "directions" as (K,) degrees."""
-        lights = []
-        for k in range(self.count):
-            item = {"type": "directional", "direction": np.asarray(params["directions"][k]).tolist(),
-                    "intensity": np.asarray(params["intensities"][k]).tolist()}
-            if errors is not None:
-                item["direction_error_degrees"] = float(np.asarray(errors["directions"])[k])
-                item["intensity_error"] = np.asarray(errors["intensities"][k]).tolist()
-            lights.append(item)
+        lights = light_entries(params, errors)
         if self.ambient_terms:
             item = {"type": "ambient", "model": self.ambient, "coefficients": np.asarray(params["ambient"]).tolist()}
             if errors is not None:

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.lights._directional import attached_cosines, dominant_direction
+from invlight.lights._directional import attached_cosines, dominant_direction, light_entries
 from invlight.lights._model import LightModel
 from invlight.sh import sh_basis
 
@@ -130,14 +130,7 @@ class GGX(LightModel):
     def entry(self, params, errors=None) -> dict:
         """``{"model": "ggx", "view", "lights": [{"type": "directional", ...}, ...],
         "reflectance": {"type": "ggx", "specular_albedo", "roughness"[, their "_error"s]}}``."""
-        lights = []
-        for k in range(self.count):
-            item = {"type": "directional", "direction": np.asarray(params["directions"][k]).tolist(),
-                    "intensity": np.asarray(params["intensities"][k]).tolist()}
-            if errors is not None:
-                item["direction_error_degrees"] = float(np.asarray(errors["directions"])[k])
-                item["intensity_error"] = np.asarray(errors["intensities"][k]).tolist()
-            lights.append(item)
+        lights = light_entries(params, errors)
         reflectance = {"type": "ggx", "specular_albedo": float(params["specular"]),
                        "roughness": float(params["roughness"])}
         if errors is not None:
