@@ -23,7 +23,7 @@ def test_version():
     assert result.stdout.strip() == f"invlight {invlight.__version__}"
 
 
-COMMANDS = ("fit", "info", "normals", "prefilter", "render", "synth", "export", "import", "view")
+COMMANDS = ("fit", "info", "normals", "prefilter", "refine", "render", "synth", "export", "import", "view")
 
 
 def test_help_lists_commands():

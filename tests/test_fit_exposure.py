@@ -250,12 +250,12 @@ def test_command_line_writes_the_exposure_entry_and_a_robust_fit_ignores_outlier
             read_coefficients(path)
 
 
-@pytest.mark.parametrize("extra, message", [
-    (["--exposure", "per-image", "--per-image"], "does not combine with --per-image"),
-    (["--exposure", "per-image", "--model", "directional"], "not supported with --model directional"),
-    (["--exposure", "sometimes"], "--exposure"),
+@pytest.mark.parametrize("extra, message, code", [
+    (["--exposure", "per-image", "--per-image"], "does not combine with --per-image", 1),
+    (["--exposure", "per-image", "--model", "directional"], "not supported with --model directional", 1),
+    (["--exposure", "sometimes"], "--exposure", 2),  # a value the option does not take: a usage error
 ])
-def test_command_line_bad_exposure_options_give_one_line(tmp_path, extra, message):
+def test_command_line_bad_exposure_options_give_one_line(tmp_path, extra, message, code):
     normals = multiview(8)[:2]
     (tmp_path / "images").mkdir()
     for index in range(2):  # refused before any fit: the values do not matter
@@ -264,7 +264,7 @@ def test_command_line_bad_exposure_options_give_one_line(tmp_path, extra, messag
     output = tmp_path / "c.json"
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"), "-o", str(output),
                                  *extra])
-    assert result.exit_code == 1
+    assert result.exit_code == code
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("invlight: error:") and message in lines[0], result.output
     assert not output.exists()

@@ -218,7 +218,8 @@ def test_cli_fit_prints_one_line_and_exits_1(tmp_path, monkeypatch, name):
     monkeypatch.setenv("INVLIGHT_COMPILATION_CACHE", "")
     (tmp_path / "images").mkdir()
     path = IMAGES[name][0](tmp_path / "images" / name)
-    write_npy(tmp_path / "normals.npy", np.zeros((4, 4, 3), np.float32))
+    # A valid normal map (the map is checked before the images are read): the image is what fails.
+    write_npy(tmp_path / "normals.npy", np.tile(np.float32([0, 0, 1]), (4, 4, 1)))
     result = runner.invoke(app, ["fit", str(tmp_path / "images"), str(tmp_path / "normals.npy"),
                                  "-o", str(tmp_path / "coeffs.json")])
     assert result.exit_code == 1

@@ -353,8 +353,20 @@ def refine_depth(images, depth, *, intrinsics=None, orthographic=None, mask=None
 
     Parameters
     ----------
-    images, depth, intrinsics, orthographic, mask, saturated, albedo, settings
-        As :func:`refine_problem`.
+    images : (H, W), (H, W, C) or (N, H, W, C) float
+        Linear photos of one view, each under its own lighting.
+    depth : (H, W) float
+        z-depth along the optical axis; 0, negative, NaN or Inf are holes.
+    intrinsics, orthographic : keyword-only
+        The view, exactly one: (fx, fy, cx, cy) or the pixel size (as :func:`refine_problem`).
+    mask : (H, W) bool, keyword-only, optional
+        Pixels to refine (True).
+    saturated : (H, W) or (N, H, W) bool, keyword-only, optional
+        Clipped pixels, left out of that photo's data term and fit.
+    albedo : float, (C,), (H, W[, C]) float or "estimate", keyword-only
+        Known albedo, or "estimate" (as :func:`refine_problem`).
+    settings : RefineSettings, keyword-only
+        The objective's weights, the method and the solver's limits.
     progress : callable, keyword-only, optional
         ``progress(step, max_steps, objective)`` after every solver step.
 
