@@ -77,6 +77,11 @@ from ._robust import (
 from ._linalg import (
     stationary as stationary,
 )
+# a direction moved by two tangent-plane angles (the directional fit's parametrisation; the
+# joint real-photo estimator's too)
+from ._directional_model import (
+    directions_of as directions_of,
+)
 # the directional model's cast-shadow loop: one re-cast of each light's visibility and its band
 from ._visibility import (
     cone_directions as cone_directions,

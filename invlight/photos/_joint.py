@@ -42,7 +42,8 @@ import numpy as np
 import lineax as lx
 
 from invlight.errors import InvlightError
-from invlight.fit import CAUCHY_TUNING, HUBER_TUNING, FitResult, FitStatus, robust_weights, used_pixels
+from invlight.fit import (CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, FitResult, FitStatus, directions_of, robust_weights,
+                          used_pixels)
 from invlight.lights import GGX, Directional, first_order_fit, specular_lobe
 from invlight.photos._result import AlbedoResult
 
@@ -100,27 +101,12 @@ class JointFit:
     message: str
 
 
-def tangent_basis(direction):
-    """Two unit vectors (3,), (3,) orthogonal to the unit ``direction`` and to each other."""
-    helper = jnp.where(jnp.abs(direction[2]) < 0.9, jnp.array([0.0, 0.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
-    first = jnp.cross(direction, helper)
-    first = first / jnp.linalg.norm(first)
-    return first, jnp.cross(direction, first)
-
-
-def moved(direction, angles):
-    """The unit direction ``direction`` moved by the tangent-plane ``angles`` (2,)."""
-    first, second = tangent_basis(direction)
-    out = direction + angles[0] * first + angles[1] * second
-    return out / jnp.linalg.norm(out)
-
-
 def _photo_terms(normals, direction, log_roughness, view):
     """The diffuse term cos⁺/π (P,) and the lobe f (P,) of one photo, and their derivatives
     (2, P, 3) with respect to the two tangent angles and log α."""
 
     def terms(x):
-        d = moved(direction, x[:2])
+        d = directions_of(x[None, :2], direction[None])[0]
         diffuse = jnp.maximum(normals @ d, 0.0) / jnp.pi
         lobe = specular_lobe(normals, d[None], view, jnp.exp(log_roughness + x[2]))[:, 0]
         return jnp.stack([diffuse, lobe])
@@ -200,16 +186,16 @@ def damped_step(schur, gradient, hold, damping, directions, intensities, specula
     count, channels = intensities.shape
     k = 2 + channels
     local = step[: count * k].reshape(count, k)
-    return (jax.vmap(moved)(directions, local[:, :2]), intensities + local[:, 2:], specular + step[count * k],
+    return (directions_of(local[:, :2], directions), intensities + local[:, 2:], specular + step[count * k],
             log_roughness + step[count * k + 1])
 
 
 def robust_scale(residuals, weights):
-    """1.4826 × the median |r| over the observed entries, per channel (C,)."""
+    """MAD_TO_SIGMA × the median |r| over the observed entries, per channel (C,)."""
     channels = residuals.shape[-1]
     flat = np.abs(residuals).reshape(-1, channels)
     seen = weights.reshape(-1, channels) > 0
-    return np.array([1.4826 * np.median(flat[seen[:, c], c]) for c in range(channels)])
+    return np.array([MAD_TO_SIGMA * np.median(flat[seen[:, c], c]) for c in range(channels)])
 
 
 @jax.jit
@@ -516,7 +502,7 @@ def _light_statistics(values, weights, normals, directions, intensities, specula
     model = Directional(1, "none")
 
     def coefficients(direction, local):
-        return model.sh_coefficients({"directions": moved(direction, local[:2])[None],
+        return model.sh_coefficients({"directions": directions_of(local[None, :2], direction[None]),
                                       "intensities": local[None, 2:], "ambient": jnp.zeros((0, channels))})
 
     local = jnp.concatenate([jnp.zeros((count, 2)), intensities], axis=1)
