@@ -76,6 +76,95 @@ def test_without_the_lobe_the_same_photos_give_worse_lights():
     assert result.reflectance.specular == 0.0
 
 
+def test_an_albedo_per_region_of_one_pixel_each_is_the_per_pixel_solve():
+    """The region form of the projected normal equations (``labels``), with every pixel its own
+    region, is the per-pixel form: the same objective, Schur complement and gradient."""
+    import jax
+
+    from invlight.photos.joint import normal_equations
+
+    normals, photos, directions, intensities, _ = scene(count=4)
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    values = photos[:, inside]
+    weights = np.ones_like(values)
+    with jax.enable_x64(True):
+        arguments = (values, weights, normals[inside], directions + 0.01, np.concatenate([intensities, 0.1 * intensities], 1),
+                     0.3, np.log(0.1), np.array(VIEW))
+        per_pixel = normal_equations(*arguments)
+        regions = normal_equations(*arguments, labels=np.arange(values.shape[1]), regions=values.shape[1])
+    for a, b in zip(per_pixel, regions):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-12)
+
+
+def test_the_projected_gradient_is_the_objectives_derivative():
+    """The gradient side of the normal equations (Jᵀ W r with the albedo projected out, the
+    variable-projection gradient) against central differences of the projected objective, in
+    every parameter: both tangent angles, I and the ambient T of every photo and channel, k_s
+    and log α."""
+    import jax
+
+    from invlight.fit import directions_of
+    from invlight.photos.joint import normal_equations, objective_terms
+
+    normals, photos, directions, intensities, _ = scene(count=3)
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    values = photos[:, inside]
+    weights = np.ones_like(values)
+    with jax.enable_x64(True):
+        start = (directions + 0.02, np.concatenate([intensities, 0.1 * intensities], 1), 0.3, np.log(0.1))
+        start = (np.asarray(directions_of(np.zeros((3, 2)), start[0])),) + start[1:]
+        common = (values, weights, normals[inside])
+        _, _, gradient, _, _ = normal_equations(*common, *start, np.array(VIEW))
+        count, columns = start[1].shape
+        k = 2 + columns
+
+        def objective(theta):
+            local = theta[: count * k].reshape(count, k)
+            moved = directions_of(local[:, :2], start[0])
+            return float(objective_terms(*common, moved, start[1] + local[:, 2:], start[2] + theta[-2],
+                                         start[3] + theta[-1], np.array(VIEW))[0])
+
+        h = 1e-6
+        numeric = np.array([(objective(h * e) - objective(-h * e)) / (2 * h) for e in np.eye(count * k + 2)])
+    # S δ = g is the Gauss–Newton step: g = −∂(½ Σ w r²)/∂θ.
+    np.testing.assert_allclose(np.asarray(gradient), -numeric, rtol=1e-5, atol=1e-7 * np.abs(numeric).max())
+
+
+def test_a_constant_ambient_is_fitted_with_the_lights():
+    """Photos with an ambient light (pixel += albedo × T_i): with ``ambient="constant"`` the
+    lights and the ambients' ratios to the intensities come back exactly; without, the lights
+    are off."""
+    normals, photos, directions, intensities, albedo = scene()
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    ambient = 0.05 * intensities[::-1]
+    photos = photos + inside[None, ..., None] * albedo[None] * ambient[:, None, None, :]
+    settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE, ambient="constant"))
+    result = estimate_albedo(photos, normals, model=Directional(1), settings=settings)
+    fitted = np.asarray(result.lighting.params["directions"][:, 0], np.float64)
+    assert angles(fitted, directions).max() < 0.01
+    assert result.lighting.model == Directional(1, "constant")
+    found = np.asarray(result.lighting.params["ambient"][:, 0], np.float64) * (0.5 / np.sqrt(np.pi))
+    light = np.asarray(result.lighting.params["intensities"][:, 0], np.float64)
+    np.testing.assert_allclose(found / light, ambient / intensities, rtol=2e-3)
+    plain = estimate_albedo(photos, normals, model=Directional(1), settings=SETTINGS)
+    assert angles(np.asarray(plain.lighting.params["directions"][:, 0], np.float64), directions).mean() > 0.1
+
+
+def test_superpixel_regions_keep_the_lights_of_a_two_paint_object():
+    """``segments``: the light solve's albedo is constant on superpixels of a first albedo
+    estimate; on an object painted in two flat paints the superpixels follow the paints and the
+    lights come back as with a per-pixel albedo."""
+    normals, photos, directions, _, _ = scene()
+    for segments in (1, 30):
+        settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE, segments=segments))
+        result = estimate_albedo(photos, normals, model=Directional(1), settings=settings)
+        error = angles(np.asarray(result.lighting.params["directions"][:, 0], np.float64), directions)
+        if segments == 1:
+            assert error.mean() > 0.1  # one albedo for two paints: the model is wrong
+        else:
+            assert error.max() < 0.01, error
+
+
 @pytest.mark.slow
 def test_standard_errors_match_the_spread_over_noise_draws():
     """20 draws of Gaussian noise (σ = 0.5% of the mean pixel): each light's direction error

@@ -81,6 +81,7 @@ from ._linalg import (
 # joint real-photo estimator's too)
 from ._directional_model import (
     directions_of as directions_of,
+    tangent_basis as tangent_basis,
 )
 # the directional model's cast-shadow loop: one re-cast of each light's visibility and its band
 from ._visibility import (

@@ -24,6 +24,7 @@ from ._directional import (
 )
 from ._ggx import (
     GGX as GGX,
+    GRAZING_COSINE as GRAZING_COSINE,
     ggx_distribution as ggx_distribution,
     smith_masking as smith_masking,
     specular_lobe as specular_lobe,

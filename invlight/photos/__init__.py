@@ -10,8 +10,10 @@
 
 Its steps are public modules, usable on their own: :mod:`~invlight.photos.steps` (the
 alternation's two blocks), :mod:`~invlight.photos.regions` (albedo regions),
-:mod:`~invlight.photos.albedo_map` (the robust per-pixel map) and
-:mod:`~invlight.photos.highlights` (the specular-highlight cue).
+:mod:`~invlight.photos.albedo_map` (the robust per-pixel map),
+:mod:`~invlight.photos.highlights` (the specular-highlight cue) and
+:mod:`~invlight.photos.joint` (the joint estimator of lights, albedo and a specular lobe, the
+default for one directional light per photo).
 
 Above :mod:`invlight.fit` in the layers (docs/architecture.md): it calls the fit's public API and
 nothing calls back into it. The design notes and the measurements behind the defaults:

@@ -11,7 +11,7 @@ from ._alternation import (
 from ._result import (
     AlbedoResult as AlbedoResult,
 )
-from ._joint import (
+from .joint import (
     JointFit as JointFit,
     Reflectance as Reflectance,
 )

@@ -30,7 +30,7 @@ from invlight.photos.highlights import Highlights, corrected_fit, cue_status, li
 from invlight.fit import LeastSquares, Solver, fit_lighting, used_pixels
 from invlight.fit import LOSS_TYPES, check_group
 from invlight.lights import SH, Directional, LightModel
-from invlight.photos._joint import estimate_joint
+from invlight.photos.joint import estimate_joint
 from invlight.photos._result import AlbedoResult
 from invlight.photos._settings import AlbedoSettings
 from invlight.photos.regions import albedo_regions, normalised, region_albedo
@@ -41,7 +41,7 @@ def estimate_albedo(images, normals, *, model: LightModel = SH(), loss=None, pri
 
     With ``model=Directional(1)`` (and ``settings.method="joint"``, the default) the joint
     estimator: the lights, the albedo and a white GGX specular lobe by one robust objective
-    (:mod:`invlight.photos._joint`; the lobe needs ``settings.view``). Otherwise the alternation of
+    (:mod:`invlight.photos.joint`; the lobe needs ``settings.view``). Otherwise the alternation of
     the module docstring: per-photo light fits (:func:`invlight.fit.fit_lighting` with
     ``per_image=True``) given the albedo, and the albedo in closed form given the lights (the
     methods and their measurements: docs/design/photos.md).

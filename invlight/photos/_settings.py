@@ -118,7 +118,7 @@ class HighlightSettings:
 
 @dataclasses.dataclass(frozen=True)
 class SpecularSettings:
-    """The tunables of the joint estimator (:mod:`invlight.photos._joint`: the lights, the albedo
+    """The tunables of the joint estimator (:mod:`invlight.photos.joint`: the lights, the albedo
     and a white GGX lobe fitted together), the field ``specular`` of :class:`AlbedoSettings`;
     how the defaults were chosen: docs/design/photos.md ("The joint estimator").
 
@@ -148,12 +148,18 @@ class SpecularSettings:
         round's), then held. 2.
     tolerance : float
         Converged when a round moves no light direction by more than this many of its own
-        standard errors ... 0.1.
+        standard errors (those of the last round that re-estimated the scale) ... 0.1.
     tolerance_floor : float
         ... or by more than this many degrees, whichever is larger (real photographs' standard
         errors are far below their model errors). 0.002.
     step_tolerance : float
         A round's steps stop when one lowers the objective by less than this fraction. 1e-8.
+    segments : int
+        0: the light solve's albedo is one value per pixel; K > 0: one per region of about K
+        superpixels of a first albedo estimate (1: one albedo for the object). 0.
+    ambient : {"none", "constant"}
+        "constant": each photo also has a constant ambient light per channel (pixel += albedo ×
+        T), fitted with the rest. "none".
     """
 
     lobe: str = "ggx"
@@ -168,10 +174,15 @@ class SpecularSettings:
     tolerance: float = 0.1
     tolerance_floor: float = 0.002
     step_tolerance: float = 1e-8
+    segments: int = 0
+    ambient: str = "none"
 
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         owner = "SpecularSettings"
+        put("segments", _integer("segments", self.segments, 0, owner=owner))
+        if self.ambient not in ("none", "constant"):
+            raise InvlightError(f"SpecularSettings(ambient=...) must be none or constant; got {self.ambient!r}")
         if self.lobe not in LOBES:
             raise InvlightError(f"SpecularSettings(lobe=...) must be one of {', '.join(LOBES)}; got {self.lobe!r}")
         put("solve_pixels", _integer("solve_pixels", self.solve_pixels, 16, owner=owner))

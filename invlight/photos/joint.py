@@ -43,13 +43,15 @@ import lineax as lx
 
 from invlight.errors import InvlightError
 from invlight.fit import (CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, FitResult, FitStatus, directions_of, robust_weights,
-                          used_pixels)
-from invlight.lights import GGX, Directional, first_order_fit, specular_lobe
+                          tangent_basis, used_pixels)
+from invlight.lights import GGX, GRAZING_COSINE, Directional, first_order_fit, ggx_distribution, smith_masking, specular_lobe
 from invlight.photos._result import AlbedoResult
 
 #: A pixel and channel whose projected normal-equation entry Σ_i w (I_ic cos/π)² is below this
 #: (in units of the largest) has no albedo estimate: it is never lit where it is unsaturated.
 UNLIT = 1e-10
+#: Y_00 = 1 / (2 √π): a constant ambient radiance A_00 Y_00 gives the pixel albedo × A_00 Y_00.
+Y00 = 0.5 / math.sqrt(math.pi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +84,9 @@ class JointFit:
         The robust loss's residual scale (pixel units) in the last round.
     message : str
         How the fit ended, and any round that did not lower its objective.
+    ambient, ambient_errors : (N, C) or None
+        Each photo's constant ambient T (pixel += albedo × T: the ambient's irradiance / π) and
+        its standard errors, when fitted (``SpecularSettings.ambient``).
     """
 
     directions: np.ndarray
@@ -99,62 +104,142 @@ class JointFit:
     steps: int
     sigma: np.ndarray
     message: str
+    ambient: np.ndarray | None = None
+    ambient_errors: np.ndarray | None = None
+
+    @property
+    def light_columns(self) -> np.ndarray:
+        """(N, C) intensities, or (N, 2C) intensities then ambient when it is fitted: the
+        array the model functions take."""
+        return self.intensities if self.ambient is None else np.concatenate([self.intensities, self.ambient], 1)
 
 
-def _photo_terms(normals, direction, log_roughness, view):
-    """The diffuse term cos⁺/π (P,) and the lobe f (P,) of one photo, and their derivatives
-    (2, P, 3) with respect to the two tangent angles and log α."""
-
-    def terms(x):
-        d = directions_of(x[None, :2], direction[None])[0]
-        diffuse = jnp.maximum(normals @ d, 0.0) / jnp.pi
-        lobe = specular_lobe(normals, d[None], view, jnp.exp(log_roughness + x[2]))[:, 0]
-        return jnp.stack([diffuse, lobe])
-
-    zero = jnp.zeros(3, normals.dtype)
-    return terms(zero), jax.jacfwd(terms)(zero)
+def _dots(vectors, normals):
+    """(N, P) n_p · x_i of ``vectors`` (N, 3) and ``normals`` (P, 3), written out (a matrix
+    product with an inner size of 3 is slow in XLA on the CPU; this fuses with what follows)."""
+    return sum(vectors[:, None, j] * normals[None, :, j] for j in range(3))
 
 
-def _project(values, weights, diffuse, lobe, intensities, specular):
-    """The albedo (P, C) that minimises the weighted squared residuals for given lights and lobe,
-    the residuals (N, P, C) and the diagonal normal-equation block A (P, C)."""
-    a = intensities[:, None, :] * diffuse[..., None]  # ∂ model / ∂ albedo
-    b = specular * intensities[:, None, :] * lobe[..., None]  # the lobe's part
-    block = jnp.sum(weights * a * a, axis=0)
+def _shading_terms(normals, directions, log_roughness, view, derivatives=False):
+    """The diffuse term cos⁺/π (N, P) and the lobe f (N, P) of each photo's light, and (with
+    ``derivatives``) their derivatives with respect to the photo's two tangent angles, (2, N, P)
+    and (2, N, P), and the lobe's with respect to log α (N, P). The lobe is
+    :func:`~invlight.lights.specular_lobe`'s formula as a function of n·ω, n·h and log α, so
+    that each derivative is one forward-mode pass of an elementwise function."""
+    view = jnp.asarray(view, normals.dtype)
+    cos_v = jnp.clip(normals @ view, GRAZING_COSINE, 1.0)[None, :]
+    cos_l = _dots(directions, normals)
+    raw_half = directions + view
+    length = jnp.linalg.norm(raw_half, axis=-1, keepdims=True)  # (N, 1)
+    half = raw_half / length
+    cos_h = _dots(half, normals)
+
+    def lobe_of(cl, ch, log_alpha):
+        roughness = jnp.exp(log_alpha)
+        lit = cl > 0.0
+        value = ggx_distribution(jnp.clip(ch, 0.0, 1.0), roughness) \
+            * smith_masking(jnp.where(lit, cl, 0.0), cos_v, roughness) / (4.0 * cos_v)
+        return jnp.where(lit, value, 0.0)
+
+    diffuse = jnp.maximum(cos_l, 0.0) / jnp.pi
+    lobe = lobe_of(cos_l, cos_h, log_roughness)
+    if not derivatives:
+        return diffuse, lobe
+    # ω moves as ω + u t₁ + v t₂ (normalised; invlight.fit.directions_of): d(n·ω) = n·t and
+    # d(n·h) = (n·t − (n·h)(h·t)) / |ω + v|.
+    tangents = jax.vmap(tangent_basis)(directions)
+    lit = cos_l > 0.0
+    zero = jnp.zeros((), cos_l.dtype)
+    d_diffuse, d_lobe = [], []
+    for t in tangents:
+        along = _dots(t, normals)
+        d_half = (along - cos_h * jnp.sum(half * t, axis=-1, keepdims=True)) / length
+        d_diffuse.append(jnp.where(lit, along, 0.0) / jnp.pi)
+        d_lobe.append(jax.jvp(lobe_of, (cos_l, cos_h, log_roughness), (along, d_half, zero))[1])
+    d_alpha = jax.jvp(lambda a: lobe_of(cos_l, cos_h, a), (log_roughness,), (jnp.ones((), cos_l.dtype),))[1]
+    return diffuse, lobe, jnp.stack(d_diffuse), jnp.stack(d_lobe), d_alpha
+
+
+def _by_region(x, labels, regions, axis):
+    """Sums of ``x`` over the pixels (its ``axis``) of each albedo region: (…, R, …); per pixel
+    (``regions`` None) ``x`` itself."""
+    if regions is None:
+        return x
+    moved = jnp.moveaxis(x, axis, 0)
+    return jnp.moveaxis(jax.ops.segment_sum(moved, labels, num_segments=regions), 0, axis)
+
+
+def _project(values, weights, diffuse, lobe, intensities, specular, labels=None, regions=None):
+    """The albedo (P, C) that minimises the weighted squared residuals for given lights and lobe
+    (one value per pixel, or per region of ``labels`` (P,) in [0, ``regions``)), the residuals
+    (N, P, C), the diagonal normal-equation block A (R, C) and which of its entries are lit."""
+    channels = values.shape[-1]
+    light, ambient = intensities[:, None, :channels], intensities[:, None, channels:]
+    a = light * diffuse[..., None]  # ∂ model / ∂ albedo
+    if ambient.shape[-1]:
+        a = a + ambient  # a constant ambient's irradiance / π per photo and channel
+    b = specular * light * lobe[..., None]  # the lobe's part
+    block = _by_region(jnp.sum(weights * a * a, axis=0), labels, regions, 0)
     lit = block > UNLIT * jnp.max(block)
-    albedo = jnp.where(lit, jnp.sum(weights * a * (values - b), axis=0) / jnp.where(lit, block, 1.0), 0.0)
+    numerator = _by_region(jnp.sum(weights * a * (values - b), axis=0), labels, regions, 0)
+    albedo = jnp.where(lit, numerator / jnp.where(lit, block, 1.0), 0.0)
+    if regions is not None:
+        albedo = albedo[labels]
     return albedo, values - a * albedo - b, block, lit, a
 
 
-@jax.jit
-def objective_terms(values, weights, normals, directions, intensities, specular, log_roughness, view):
+@functools.partial(jax.jit, static_argnames=("regions",))
+def objective_terms(values, weights, normals, directions, intensities, specular, log_roughness, view, labels=None,
+                    regions=None):
     """½ Σ w r² at the projected albedo, and the residuals (N, P, C)."""
-    terms = jax.vmap(lambda d: _photo_terms(normals, d, log_roughness, view)[0])(directions)
-    _, residuals, _, _, _ = _project(values, weights, terms[:, 0], terms[:, 1], intensities, specular)
+    diffuse, lobe = _shading_terms(normals, directions, log_roughness, view)
+    _, residuals, _, _, _ = _project(values, weights, diffuse, lobe, intensities, specular, labels, regions)
     return 0.5 * jnp.sum(weights * residuals**2), residuals
 
 
-@jax.jit
-def normal_equations(values, weights, normals, directions, intensities, specular, log_roughness, view):
+@functools.partial(jax.jit, static_argnames=("regions",))
+def normal_equations(values, weights, normals, directions, intensities, specular, log_roughness, view, labels=None,
+                     regions=None):
     """The Gauss–Newton system of the projected problem: ½ Σ w r², the Schur complement S
     (5N + 2)², the gradient side g (5N + 2) (S δ = g is the step), the albedo (P, C) and the
     residuals (N, P, C). Parameter order: (u_i, v_i, I_i0..) per photo, k_s, log α."""
     count, pixels, channels = values.shape
-    (terms, derivatives) = jax.vmap(lambda d: _photo_terms(normals, d, log_roughness, view))(directions)
-    diffuse, lobe = terms[:, 0], terms[:, 1]  # (N, P)
-    albedo, residuals, block, lit, a = _project(values, weights, diffuse, lobe, intensities, specular)
-    e = intensities[:, None, :]
-    # ∂ model / ∂ (u, v): I (a ∂diffuse + k_s ∂lobe); ∂ / ∂ I_c: a diffuse + k_s lobe (its channel only).
-    angle = e[..., None] * (albedo[None, :, :, None] * derivatives[:, 0, :, None, :2]
-                            + specular * derivatives[:, 1, :, None, :2])  # (N, P, C, 2)
-    shading = albedo[None] * diffuse[..., None] + specular * lobe[..., None]  # (N, P, C)
-    local = jnp.concatenate([angle, shading[..., None] * jnp.eye(channels, dtype=values.dtype)], axis=-1)
-    shared = jnp.stack([e * lobe[..., None], e * specular * derivatives[:, 1, :, None, 2]], axis=-1)  # (N, P, C, 2)
-    k = 2 + channels
-    # The full normal equations' θθ block D …
-    d_local = jnp.einsum("npc,npck,npcl->nkl", weights, local, local)
-    d_cross = jnp.einsum("npc,npck,npcl->nkl", weights, local, shared).reshape(count * k, 2)
-    d_shared = jnp.einsum("npc,npck,npcl->kl", weights, shared, shared)
+    diffuse, lobe, d_diffuse, d_lobe, d_alpha = _shading_terms(normals, directions, log_roughness, view, True)
+    albedo, residuals, block, lit, a = _project(values, weights, diffuse, lobe, intensities, specular, labels, regions)
+    e = intensities[:, None, :channels]
+    ambient = intensities.shape[1] > channels
+    # The Jacobian in compact form: each residual (i, p, c) depends on its photo's two angles, on
+    # I_ic and (with an ambient) T_ic of its own channel only, and on k_s and log α. Its nonzero
+    # entries, (N, P, C) each: ∂/∂(u, v) = I (a ∂diffuse + k_s ∂lobe), ∂/∂I_c = a diffuse + k_s
+    # lobe, ∂/∂T_c = a; ∂/∂k_s = I lobe, ∂/∂log α = I k_s ∂lobe/∂log α. The normal equations are
+    # sums of their products (a dense (N, P, C, k) Jacobian would be mostly zeros).
+    columns = [e * (albedo[None] * d_diffuse[j][..., None] + specular * d_lobe[j][..., None]) for j in range(2)]
+    columns.append(albedo[None] * diffuse[..., None] + specular * lobe[..., None])
+    if ambient:
+        columns.append(jnp.broadcast_to(albedo[None], values.shape))
+    shared = [e * lobe[..., None], e * specular * d_alpha[..., None]]
+    m = len(columns)
+    k = 2 + intensities.shape[1]
+    eye = jnp.eye(channels, dtype=values.dtype)
+
+    def per_photo(q):
+        """(N, m, C) → (N, k): the angle rows summed over channels, the channel rows as they are."""
+        return jnp.concatenate([jnp.sum(q[:, :2], axis=-1)] + [q[:, j] for j in range(2, m)], axis=-1)
+
+    weighted = [weights * q for q in columns]
+    gram = jnp.stack([jnp.stack([jnp.sum(weighted[i] * columns[j], axis=1) for j in range(m)], 1)
+                      for i in range(m)], 1)  # (N, m, m, C)
+    # The θθ block of photo i from its channel sums: angle × angle over all channels, angle ×
+    # I_c / T_c per channel, and channel × channel diagonal in c.
+    angle_angle = jnp.sum(gram[:, :2, :2], axis=-1)  # (N, 2, 2)
+    angle_channel = jnp.concatenate([gram[:, :2, j] for j in range(2, m)], axis=-1)  # (N, 2, (m-2)C)
+    channel_channel = jnp.concatenate([jnp.concatenate([gram[:, i, j][..., None] * eye for j in range(2, m)], -1)
+                                       for i in range(2, m)], 1)  # (N, (m-2)C, (m-2)C)
+    d_local = jnp.concatenate([jnp.concatenate([angle_angle, angle_channel], -1),
+                               jnp.concatenate([jnp.swapaxes(angle_channel, 1, 2), channel_channel], -1)], 1)
+    d_cross = jnp.stack([per_photo(jnp.stack([jnp.sum(w * s_, axis=1) for w in weighted], 1)) for s_ in shared],
+                        -1).reshape(count * k, 2)
+    d_shared = jnp.stack([jnp.stack([jnp.sum(weights * s1 * s2) for s2 in shared]) for s1 in shared])
     size = count * k + 2
     matrix = jnp.zeros((size, size), values.dtype)
     index = (jnp.arange(count)[:, None] * k + jnp.arange(k)[None]).reshape(count, k)
@@ -162,15 +247,21 @@ def normal_equations(values, weights, normals, directions, intensities, specular
     matrix = matrix.at[: count * k, count * k:].set(d_cross)
     matrix = matrix.at[count * k:, : count * k].set(d_cross.T)
     matrix = matrix.at[count * k:, count * k:].set(d_shared)
-    # … minus the albedo's part (B A⁻¹ Bᵀ, A diagonal): S = D − Wᵀ W, W = B A^-1/2.
-    scale = jnp.where(lit, jax.lax.rsqrt(jnp.where(lit, block, 1.0)), 0.0)  # (P, C)
-    cross_local = (weights * a)[..., None] * local * scale[None, ..., None]  # (N, P, C, k)
-    cross_shared = jnp.sum((weights * a)[..., None] * shared, axis=0) * scale[..., None]  # (P, C, 2)
-    coupling = jnp.concatenate([cross_local.transpose(1, 2, 0, 3).reshape(pixels * channels, count * k),
-                                cross_shared.reshape(pixels * channels, 2)], axis=1)
+    # … minus the albedo's part (B A⁻¹ Bᵀ, A diagonal): S = D − Wᵀ W, W = B A^-1/2, one row of W
+    # per albedo unknown (region r, channel c): its photo i's angle columns, and I_ic, T_ic.
+    scale = jnp.where(lit, jax.lax.rsqrt(jnp.where(lit, block, 1.0)), 0.0)  # (R, C)
+    rows = scale.shape[0] * channels
+    wa = weights * a
+    cross = [_by_region(wa * q, labels, regions, 1) * scale[None] for q in columns]  # m × (N, R, C)
+    pieces = [cross[0][..., None], cross[1][..., None]] + [cross[j][..., None] * eye for j in range(2, m)]
+    cross_local = jnp.concatenate(pieces, axis=-1)  # (N, R, C, k)
+    cross_shared = jnp.stack([_by_region(jnp.sum(wa * s_, axis=0), labels, regions, 0) for s_ in shared],
+                             -1) * scale[..., None]  # (R, C, 2)
+    coupling = jnp.concatenate([cross_local.transpose(1, 2, 0, 3).reshape(rows, count * k),
+                                cross_shared.reshape(rows, 2)], axis=1)
     schur = matrix - coupling.T @ coupling
-    gradient = jnp.concatenate([jnp.einsum("npc,npck,npc->nk", weights, local, residuals).reshape(-1),
-                                jnp.einsum("npc,npck,npc->k", weights, shared, residuals)])
+    gradient = jnp.concatenate([per_photo(jnp.stack([jnp.sum(w * residuals, axis=1) for w in weighted], 1)).reshape(-1),
+                                jnp.stack([jnp.sum(weights * s_ * residuals) for s_ in shared])])
     return 0.5 * jnp.sum(weights * residuals**2), schur, gradient, albedo, residuals
 
 
@@ -215,25 +306,33 @@ def lambertian_start(values, weights, normals):
 
 
 def joint_fit(values, weights, normals, *, view, settings, loss_name: str = "cauchy", scale=None,
-              progress=None) -> JointFit:
+              progress=None, labels=None, regions=None) -> JointFit:
     """The joint estimate (module docstring) on ``values`` (N, P, C) with ``weights`` (N, P, C)
     (0: not observed, e.g. saturated), unit ``normals`` (P, 3) and the unit ``view`` (3,) (None:
     no lobe, k_s = 0). ``settings`` is a :class:`~invlight.photos.SpecularSettings`; ``scale`` the
     robust loss's σ in pixel units (None: estimated, ``SpecularSettings.scale_rounds``)."""
     with jax.enable_x64(True):
-        return _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress)
+        return _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress, labels, regions)
 
 
-def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress):
+def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress, labels, regions):
     count, _, channels = values.shape
+    grouping = {} if regions is None else {"labels": jnp.asarray(labels, jnp.int32), "regions": int(regions)}
+    normal_equations_at = functools.partial(normal_equations, **grouping)
+    objective_terms_at = functools.partial(objective_terms, **grouping)
+    albedo_unknowns = (values.shape[1] if regions is None else int(regions)) * channels
     lobe_on = view is not None and settings.lobe == "ggx"
     view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
     values, weights, normals = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
     directions, intensities = lambertian_start(values, weights, normals)
+    ambient_on = settings.ambient == "constant"
+    columns = 2 * channels if ambient_on else channels
+    if ambient_on:
+        intensities = jnp.concatenate([intensities, jnp.zeros_like(intensities)], axis=1)
     low, high = math.log(settings.min_roughness), math.log(settings.max_roughness)
     specular = jnp.zeros(())
     log_roughness = jnp.asarray(min(max(math.log(settings.initial_roughness), low), high), jnp.float64)
-    size = count * (2 + channels) + 2
+    size = count * (2 + columns) + 2
     fixed = np.zeros(size, bool)
     if not lobe_on:
         fixed[-2:] = True
@@ -244,7 +343,7 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
         directions, intensities, specular, log_roughness = state
         accepted = 0
         for _ in range(steps):
-            cost, schur, gradient, _, _ = normal_equations(values, weights_now, normals, directions, intensities,
+            cost, schur, gradient, _, _ = normal_equations_at(values, weights_now, normals, directions, intensities,
                                                            specular, log_roughness, view_array)
             free = fixed.copy()
             for _attempt in range(12):
@@ -262,7 +361,7 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
                     if leaving[-1]:
                         log_roughness = jnp.asarray(np.clip(float(log_roughness), low, high), jnp.float64)
                     continue
-                trial, _ = objective_terms(values, weights_now, normals, *new, view_array)
+                trial, _ = objective_terms_at(values, weights_now, normals, *new, view_array)
                 if float(trial) < float(cost):
                     directions, intensities, specular, log_roughness = new
                     damping = max(damping / 3.0, 1e-9)
@@ -283,21 +382,21 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
         best = None
         for alpha in np.geomspace(settings.min_roughness, settings.max_roughness, 5)[1:]:
             log_alpha = jnp.asarray(math.log(alpha), jnp.float64)
-            _, residuals = objective_terms(values, weights, normals, directions, intensities, jnp.zeros(()), log_alpha,
+            _, residuals = objective_terms_at(values, weights, normals, directions, intensities, jnp.zeros(()), log_alpha,
                                            view_array)
             # The residual is affine in k_s (the albedo projected out): r(k_s) = r(0) − k_s (r(0) − r(1)).
-            _, with_lobe = objective_terms(values, weights, normals, directions, intensities, jnp.ones(()), log_alpha,
+            _, with_lobe = objective_terms_at(values, weights, normals, directions, intensities, jnp.ones(()), log_alpha,
                                            view_array)
             column = residuals - with_lobe  # the projected lobe column for k_s = 1
             k_s = max(float(jnp.sum(weights * column * residuals) / jnp.maximum(jnp.sum(weights * column**2), 1e-30)),
                       0.0)
-            cost, _ = objective_terms(values, weights, normals, directions, intensities, jnp.asarray(k_s, jnp.float64), log_alpha,
+            cost, _ = objective_terms_at(values, weights, normals, directions, intensities, jnp.asarray(k_s, jnp.float64), log_alpha,
                                       view_array)
             if best is None or float(cost) < best[0]:
                 best = (float(cost), k_s, log_alpha)
         state = (directions, intensities, jnp.asarray(best[1], jnp.float64), best[2])
     state, steps, _ = step_round(weights, settings.first_steps, state)
-    cost, residuals = objective_terms(values, weights, normals, *state, view_array)
+    cost, residuals = objective_terms_at(values, weights, normals, *state, view_array)
     objective = [float(cost)]
     messages = []
     rounds, converged = 0, False
@@ -318,14 +417,18 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
         steps += accepted
         # The albedo projected at this round's weights: the reweighted objective majorises the
         # robust one there, so a round's steps cannot raise it unless the steps failed.
-        _, residuals = objective_terms(values, weights_now, normals, *state, view_array)
+        _, residuals = objective_terms_at(values, weights_now, normals, *state, view_array)
         after = robust_objective(residuals, weights, sigma, robust)
         objective.append(after)
         if after > before * (1.0 + 1e-9):
             messages.append(f"round {rounds} raised the robust objective ({before:.6g} → {after:.6g})")
         moves = angles_degrees(np.asarray(previous), np.asarray(state[0]))
-        errors = direction_errors(covariance_of(schur, weights_now, residuals, fixed, values.shape[1] * channels),
-                                  count, channels)
+        if rounds <= settings.scale_rounds:
+            # The tolerance's standard errors, from the rounds whose scale is re-estimated; then
+            # held, as the scale is (they change little between rounds, and each costs an
+            # eigendecomposition of S).
+            errors = direction_errors(covariance_of(schur, weights_now, residuals, fixed, albedo_unknowns),
+                                      count, columns)
         change = float(np.max(moves))
         if progress is not None:
             progress(rounds, settings.rounds, change)
@@ -337,26 +440,29 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
     directions, intensities, specular, log_roughness = state
     weights_now = weights if robust == "none" else weights * robust_weights(residuals, jnp.asarray(sigma), robust)
     if robust == "none":
-        _, schur, _, _, residuals = normal_equations(values, weights, normals, *state, view_array)
-        covariance = covariance_of(schur, weights, residuals, fixed, values.shape[1] * channels)
+        _, schur, _, _, residuals = normal_equations_at(values, weights, normals, *state, view_array)
+        covariance = covariance_of(schur, weights, residuals, fixed, albedo_unknowns)
     else:
         # An M-estimator's covariance (Huber 1981, eq 7.6.4): σ² E[ψ²] / E[ψ']² (JᵀJ)⁻¹, the
         # Gauss–Newton matrix of the plain residuals (the albedo projected out), ψ in units of σ.
-        _, schur, _, _, plain = normal_equations(values, weights, normals, *state, view_array)
-        covariance = covariance_of(schur, weights, plain, fixed, values.shape[1] * channels,
+        _, schur, _, _, plain = normal_equations_at(values, weights, normals, *state, view_array)
+        covariance = covariance_of(schur, weights, plain, fixed, albedo_unknowns,
                                    inflation=m_estimator_inflation(residuals, weights, sigma, robust))
     variances = np.diag(covariance)
-    k = 2 + channels
+    k = 2 + columns
     local = variances[: count * k].reshape(count, k)
     roughness = float(np.exp(log_roughness))
     message = ("converged" if converged else f"stopped after {rounds} rounds (a direction still moved by "
                f"{change:.3g} degrees in the last)") + ("; " + "; ".join(messages) if messages else "")
+    columns_found = np.asarray(intensities)
     return JointFit(
-        directions=np.asarray(directions), intensities=np.asarray(intensities), specular=float(specular),
-        roughness=roughness, direction_errors=direction_errors(covariance, count, channels),
-        intensity_errors=np.sqrt(local[:, 2:]), specular_error=float(np.sqrt(variances[-2])),
+        directions=np.asarray(directions), intensities=columns_found[:, :channels], specular=float(specular),
+        roughness=roughness, direction_errors=direction_errors(covariance, count, columns),
+        intensity_errors=np.sqrt(local[:, 2:2 + channels]), specular_error=float(np.sqrt(variances[-2])),
         roughness_error=float(roughness * np.sqrt(variances[-1])), covariance=covariance, objective=tuple(objective),
-        rounds=int(rounds), converged=bool(converged), steps=int(steps), sigma=np.asarray(sigma), message=message)
+        rounds=int(rounds), converged=bool(converged), steps=int(steps), sigma=np.asarray(sigma), message=message,
+        ambient=columns_found[:, channels:] if ambient_on else None,
+        ambient_errors=np.sqrt(local[:, 2 + channels:]) if ambient_on else None)
 
 
 def covariance_of(schur, weights, residuals, fixed, albedo_unknowns, inflation=None):
@@ -392,9 +498,10 @@ def m_estimator_inflation(residuals, weights, sigma, robust):
     return float(np.mean((scale * psi) ** 2) / max(np.mean(slope), 1e-12) ** 2)
 
 
-def direction_errors(covariance, count, channels):
-    """(N,) degrees: √(var u + var v) of each photo's two tangent angles."""
-    local = np.diag(covariance)[: count * (2 + channels)].reshape(count, 2 + channels)
+def direction_errors(covariance, count, columns):
+    """(N,) degrees: √(var u + var v) of each photo's two tangent angles (``columns`` intensity
+    and ambient parameters per photo after them)."""
+    local = np.diag(covariance)[: count * (2 + columns)].reshape(count, 2 + columns)
     return np.degrees(np.sqrt(np.maximum(local[:, 0] + local[:, 1], 0.0)))
 
 
@@ -445,7 +552,7 @@ def albedo_map(values, weights, normals, fit: JointFit, *, view, robust: str, mi
         directions = jnp.asarray(fit.directions)
         view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
         diffuse, lobe = shading_terms(normals, directions, view_array, jnp.asarray(fit.roughness))
-        albedo, lit, observations = _albedo_iterations(values, weights, diffuse, lobe, jnp.asarray(fit.intensities),
+        albedo, lit, observations = _albedo_iterations(values, weights, diffuse, lobe, jnp.asarray(fit.light_columns),
                                                        jnp.asarray(fit.specular), jnp.asarray(fit.sigma),
                                                        3 if robust != "none" else 1, robust)
         known = np.asarray(jnp.all(lit, axis=-1) & (observations >= min_observations))
@@ -497,13 +604,15 @@ class Reflectance:
 @jax.jit
 def _light_statistics(values, weights, normals, directions, intensities, specular, roughness, blocks, view):
     """Each photo's SH projection (N, 9, C) and its standard errors by the delta method through
-    the photo's (u, v, I) covariance block, the residuals' RMS and mean value (N, C), pixels used (N,)."""
+    the photo's (u, v, I[, T]) covariance block, the residuals' RMS and mean value (N, C), pixels used (N,)."""
     count, _, channels = values.shape
-    model = Directional(1, "none")
+    ambient = intensities.shape[1] > channels
+    model = Directional(1, "constant" if ambient else "none")
 
     def coefficients(direction, local):
         return model.sh_coefficients({"directions": directions_of(local[None, :2], direction[None]),
-                                      "intensities": local[None, 2:], "ambient": jnp.zeros((0, channels))})
+                                      "intensities": local[None, 2:2 + channels],
+                                      "ambient": local[None, 2 + channels:] / Y00})
 
     local = jnp.concatenate([jnp.zeros((count, 2)), intensities], axis=1)
     coeffs = jax.vmap(coefficients)(directions, local)  # (N, 9, C)
@@ -521,30 +630,64 @@ def _light_statistics(values, weights, normals, directions, intensities, specula
 
 def lighting_result(fit: JointFit, values, weights, normals, *, robust: str, view):
     """The lights of ``fit`` as one batched :class:`~invlight.fit.FitResult` (leading N) of
-    ``Directional(1, "none")``: what a per-photo fit returns, so that files and reports are the same."""
+    ``Directional(1, "none")`` (``"constant"`` when an ambient was fitted: its A_00 = T / Y_00): what
+    a per-photo fit returns, so that files and reports are the same."""
     count, _, channels = values.shape
-    k = 2 + channels
+    k = 2 + fit.light_columns.shape[1]
     blocks = np.stack([fit.covariance[i * k:(i + 1) * k, i * k:(i + 1) * k] for i in range(count)])
     with jax.enable_x64(True):
         view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
         coeffs, coeff_errors, rms, mean_value, used = _light_statistics(
-            *(jnp.asarray(a, jnp.float64) for a in (values, weights, normals, fit.directions, fit.intensities,
+            *(jnp.asarray(a, jnp.float64) for a in (values, weights, normals, fit.directions, fit.light_columns,
                                                      fit.specular, fit.roughness, blocks)), view_array)
         status = jax.vmap(lambda _: FitStatus.successful)(jnp.arange(count))
-        model = Directional(1, "none")
+        model = Directional(1, "none" if fit.ambient is None else "constant")
+        no_ambient = np.zeros((count, 0, channels), np.float32)
         return FitResult(
             coeffs=np.asarray(coeffs, np.float32), standard_errors=np.asarray(coeff_errors, np.float32),
             model_parameters={"directions": fit.directions[:, None, :].astype(np.float32),
                               "intensities": fit.intensities[:, None, :].astype(np.float32),
-                              "ambient": np.zeros((count, 0, channels), np.float32)},
+                              "ambient": no_ambient if fit.ambient is None
+                              else (fit.ambient[:, None, :] / Y00).astype(np.float32)},
             model_errors={"directions": fit.direction_errors[:, None].astype(np.float32),
                           "intensities": fit.intensity_errors[:, None, :].astype(np.float32),
-                          "ambient": np.zeros((count, 0, channels), np.float32)},
+                          "ambient": no_ambient if fit.ambient is None
+                          else (fit.ambient_errors[:, None, :] / Y00).astype(np.float32)},
             model=model, success=np.ones(count, bool), result=status, iterations=np.full(count, fit.steps, np.int32),
             pixels_used=np.asarray(used, np.int32),
             rms=np.asarray(rms, np.float32), mean_value=np.asarray(mean_value, np.float32),
             robust_scale=np.tile(np.asarray(fit.sigma, np.float32), (count, 1)),
             fallback=np.zeros(count, np.int32), robust=robust, scale_ambiguous=True)
+
+
+def albedo_segments(values, weights, normals, index, shape, segments, sample):
+    """The albedo regions of the light solve: (labels (S,), R) for the ``sample`` pixels, or
+    (None, None) per pixel (``segments`` 0). The regions are SLIC superpixels (scikit-image) of
+    a first albedo estimate (the Lambertian start's lights, each pixel's closed form)."""
+    if segments == 0:
+        return None, None
+    if segments == 1:
+        return np.zeros(sample.size, np.int32), 1
+    import skimage.segmentation
+
+    with jax.enable_x64(True):
+        v, w, n = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
+        directions, intensities = lambertian_start(v, w, n)
+        diffuse = jnp.maximum(n @ directions.T, 0.0).T / jnp.pi
+        albedo, lit, _ = _albedo_iterations(v, w, diffuse, jnp.zeros_like(diffuse), intensities, jnp.zeros(()),
+                                            jnp.ones(v.shape[-1]), 1, "none")
+    albedo = np.asarray(albedo)
+    height, width = shape
+    image = np.zeros((height * width, albedo.shape[-1]))
+    image[index] = albedo / max(float(np.mean(albedo[np.all(np.asarray(lit), axis=-1)])), 1e-30)
+    inside = np.zeros(height * width, bool)
+    inside[index] = True
+    labels = skimage.segmentation.slic(image.reshape(height, width, -1), n_segments=segments, compactness=0.1,
+                                       mask=inside.reshape(height, width), channel_axis=-1, start_label=0,
+                                       enforce_connectivity=True)
+    chosen = labels.reshape(-1)[index[sample]]
+    _, relabelled = np.unique(chosen, return_inverse=True)
+    return relabelled.astype(np.int32), int(relabelled.max()) + 1
 
 
 def estimate_joint(images, normals, *, mask, saturated, loss, settings):
@@ -573,8 +716,9 @@ def estimate_joint(images, normals, *, mask, saturated, loss, settings):
     sample = np.unique(np.linspace(0, index.size - 1, min(index.size, specular.solve_pixels)).round().astype(int))
     view = settings.view_vector
     robust = "cauchy" if loss is None else loss.name
+    labels, regions = albedo_segments(values, observed, n, index, (height, width), specular.segments, sample)
     fit = joint_fit(values[:, sample], observed[:, sample], n[sample], view=view, settings=specular,
-                    loss_name=robust, scale=None if loss is None else loss.scale)
+                    loss_name=robust, scale=None if loss is None else loss.scale, labels=labels, regions=regions)
     albedo, known = albedo_map(values, observed, n, fit, view=view, robust=robust,
                                min_observations=min(settings.min_observations, count))
     if not np.any(known):
@@ -583,6 +727,8 @@ def estimate_joint(images, normals, *, mask, saturated, loss, settings):
     # The overall scale: mean albedo 1 over the estimated pixels and channels (intensities × t, k_s / t).
     scale = float(np.mean(albedo[known]))
     albedo = np.where(known[:, None], albedo / scale, 0.0)
+    if fit.ambient is not None:
+        fit = dataclasses.replace(fit, ambient=fit.ambient * scale, ambient_errors=fit.ambient_errors * scale)
     fit = dataclasses.replace(fit, intensities=fit.intensities * scale, intensity_errors=fit.intensity_errors * scale,
                               specular=fit.specular / scale, specular_error=fit.specular_error / scale)
     lighting = lighting_result(fit, values[:, sample], observed[:, sample], n[sample], robust=robust, view=view)
