@@ -9,6 +9,7 @@ import pytest
 
 from helpers import sphere_view, unit_vectors
 from invlight.errors import InvlightError
+from invlight.fit import LeastSquares
 from invlight.lights import GGX, Directional
 from invlight.photos import AlbedoSettings, SpecularSettings, estimate_albedo
 
@@ -148,6 +149,28 @@ def test_a_constant_ambient_is_fitted_with_the_lights():
     np.testing.assert_allclose(found / light, ambient / intensities, rtol=2e-3)
     plain = estimate_albedo(photos, normals, model=Directional(1), settings=SETTINGS)
     assert angles(np.asarray(plain.lighting.params["directions"][:, 0], np.float64), directions).mean() > 0.1
+
+
+def test_a_relative_residual_scale_keeps_an_exact_model_exact():
+    """``residual_scale="relative"`` weighs each residual by the model's brightness there; on
+    photos the model explains exactly, the lights come back as with the constant scale, and a
+    cast shadow (a dark band in some photos) is discounted as with it."""
+    normals, photos, directions, _, _ = scene()
+    band = np.zeros(photos.shape[1:3], bool)
+    band[24:30, 5:35] = True
+    shadowed = photos.copy()
+    shadowed[::3, band] *= 0.2
+    for residual_scale in ("constant", "relative"):
+        settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE,
+                                                                       residual_scale=residual_scale))
+        exact = estimate_albedo(photos, normals, model=Directional(1), settings=settings)
+        error = angles(np.asarray(exact.lighting.params["directions"][:, 0], np.float64), directions)
+        assert error.max() < 0.01, (residual_scale, error)
+        robust = estimate_albedo(shadowed, normals, model=Directional(1), settings=settings)
+        plain = estimate_albedo(shadowed, normals, model=Directional(1), loss=LeastSquares(), settings=settings)
+        robust_error = angles(np.asarray(robust.lighting.params["directions"][:, 0], np.float64), directions)
+        plain_error = angles(np.asarray(plain.lighting.params["directions"][:, 0], np.float64), directions)
+        assert robust_error.mean() < 0.5 * plain_error.mean(), (residual_scale, robust_error, plain_error)
 
 
 def test_superpixel_regions_keep_the_lights_of_a_two_paint_object():

@@ -157,6 +157,13 @@ class SpecularSettings:
     segments : int
         0: the light solve's albedo is one value per pixel; K > 0: one per region of about K
         superpixels of a first albedo estimate (1: one albedo for the object). 0.
+    residual_scale : {"constant", "relative"}
+        The robust loss's residual scale: "constant", one σ per channel; "relative", σ times
+        the spread s of each pixel's model value (s = model + ``relative_floor`` × the photo's
+        mean, normalised), so that the loss judges each residual against the brightness the model
+        predicts there (model errors of shading and highlights are multiplicative). "constant".
+    relative_floor : float
+        The floor of that spread, as a fraction of each photo's mean value. 0.1.
     ambient : {"none", "constant"}
         "constant": each photo also has a constant ambient light per channel (pixel += albedo ×
         T), fitted with the rest. "none".
@@ -176,6 +183,8 @@ class SpecularSettings:
     step_tolerance: float = 1e-8
     segments: int = 0
     ambient: str = "none"
+    residual_scale: str = "constant"
+    relative_floor: float = 0.1
 
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
@@ -183,6 +192,10 @@ class SpecularSettings:
         put("segments", _integer("segments", self.segments, 0, owner=owner))
         if self.ambient not in ("none", "constant"):
             raise InvlightError(f"SpecularSettings(ambient=...) must be none or constant; got {self.ambient!r}")
+        if self.residual_scale not in ("constant", "relative"):
+            raise InvlightError("SpecularSettings(residual_scale=...) must be constant or relative; got "
+                                f"{self.residual_scale!r}")
+        put("relative_floor", _number("relative_floor", self.relative_floor, 0.0, np.inf, low_open=True, owner=owner))
         if self.lobe not in LOBES:
             raise InvlightError(f"SpecularSettings(lobe=...) must be one of {', '.join(LOBES)}; got {self.lobe!r}")
         put("solve_pixels", _integer("solve_pixels", self.solve_pixels, 16, owner=owner))

@@ -281,6 +281,18 @@ def damped_step(schur, gradient, hold, damping, directions, intensities, specula
             log_roughness + step[count * k + 1])
 
 
+def residual_spread(values, residuals, weights, floor):
+    """(N, P, C) the relative residual scale's spread s: the model's value max(0, y − r) plus
+    ``floor`` × the photo's mean observed value (per channel), over its mean on the observed
+    entries (so that s is 1 on average). Residuals in units of s are the model's relative
+    errors, with the floor standing for the noise of the darkest pixels."""
+    seen = weights > 0
+    mean_value = jnp.sum(jnp.where(seen, values, 0.0), axis=1, keepdims=True) / jnp.maximum(
+        jnp.sum(seen, axis=1, keepdims=True), 1)
+    spread = jnp.maximum(values - residuals, 0.0) + floor * mean_value
+    return spread / (jnp.sum(jnp.where(seen, spread, 0.0)) / jnp.maximum(jnp.sum(seen), 1))
+
+
 def robust_scale(residuals, weights):
     """MAD_TO_SIGMA × the median |r| over the observed entries, per channel (C,)."""
     channels = residuals.shape[-1]
@@ -402,23 +414,26 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
     rounds, converged = 0, False
     sigma = robust_scale(np.asarray(residuals), np.asarray(weights))
     robust = loss_name if loss_name in ("huber", "cauchy") else "none"
+    spread = jnp.ones(())
     for rounds in range(1, settings.rounds + 1 if robust != "none" else 1):
+        if settings.residual_scale == "relative":
+            spread = residual_spread(values, residuals, weights, settings.relative_floor)
         if scale is not None:
             sigma = np.full(channels, float(scale))
         elif rounds <= settings.scale_rounds:
             # The residual scale from the least-squares residuals, re-estimated after the first
             # robust round, then held (as invlight.fit's robust fits): a scale that kept shrinking
             # with the fit would discount the highlights the lobe does not fit exactly.
-            sigma = robust_scale(np.asarray(residuals), np.asarray(weights))
-        weights_now = weights * robust_weights(residuals, jnp.asarray(sigma), robust)
-        before = robust_objective(residuals, weights, sigma, robust)
+            sigma = robust_scale(np.asarray(residuals / spread), np.asarray(weights))
+        weights_now = weights * robust_weights(residuals / spread, jnp.asarray(sigma), robust) / spread**2
+        before = robust_objective(residuals / spread, weights, sigma, robust)
         previous = state[0]
         state, accepted, schur = step_round(weights_now, settings.round_steps, state)
         steps += accepted
         # The albedo projected at this round's weights: the reweighted objective majorises the
         # robust one there, so a round's steps cannot raise it unless the steps failed.
         _, residuals = objective_terms_at(values, weights_now, normals, *state, view_array)
-        after = robust_objective(residuals, weights, sigma, robust)
+        after = robust_objective(residuals / spread, weights, sigma, robust)
         objective.append(after)
         if after > before * (1.0 + 1e-9):
             messages.append(f"round {rounds} raised the robust objective ({before:.6g} → {after:.6g})")
@@ -438,16 +453,16 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
     if robust == "none":
         converged = True
     directions, intensities, specular, log_roughness = state
-    weights_now = weights if robust == "none" else weights * robust_weights(residuals, jnp.asarray(sigma), robust)
     if robust == "none":
         _, schur, _, _, residuals = normal_equations_at(values, weights, normals, *state, view_array)
         covariance = covariance_of(schur, weights, residuals, fixed, albedo_unknowns)
     else:
         # An M-estimator's covariance (Huber 1981, eq 7.6.4): σ² E[ψ²] / E[ψ']² (JᵀJ)⁻¹, the
         # Gauss–Newton matrix of the plain residuals (the albedo projected out), ψ in units of σ.
-        _, schur, _, _, plain = normal_equations_at(values, weights, normals, *state, view_array)
+        # With a relative residual scale, of the residuals in units of their spread s (weights w / s²).
+        _, schur, _, _, plain = normal_equations_at(values, weights / spread**2, normals, *state, view_array)
         covariance = covariance_of(schur, weights, plain, fixed, albedo_unknowns,
-                                   inflation=m_estimator_inflation(residuals, weights, sigma, robust))
+                                   inflation=m_estimator_inflation(residuals / spread, weights, sigma, robust))
     variances = np.diag(covariance)
     k = 2 + columns
     local = variances[: count * k].reshape(count, k)
