@@ -226,6 +226,13 @@ def test_bad_inputs_are_refused_with_a_clear_error():
         estimate_albedo(photos, normals, model=Directional(1), saturated=saturated, settings=SETTINGS)
     with pytest.raises(InvlightError, match="SpecularSettings"):
         SpecularSettings(min_roughness=0.2, max_roughness=0.1)
+    for bad, message in ((dict(loss="l2"), "loss=...\\) must be cauchy, huber or none; got 'l2'"),
+                         (dict(segments=-1), "segments=...\\) must be an integer >= 0; got -1"),
+                         (dict(ambient="sky"), "ambient=...\\) must be none or constant; got 'sky'"),
+                         (dict(residual_scale="log"), "residual_scale=...\\) must be constant or relative"),
+                         (dict(relative_floor=0.0), "relative_floor=...\\) must be a number in \\(0")):
+        with pytest.raises(InvlightError, match=message):
+            SpecularSettings(**bad)
 
 
 def one_command(folder, out):

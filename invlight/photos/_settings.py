@@ -157,6 +157,10 @@ class SpecularSettings:
     segments : int
         0: the light solve's albedo is one value per pixel; K > 0: one per region of about K
         superpixels of a first albedo estimate (1: one albedo for the object). 0.
+    loss : {"cauchy", "huber", "none"}
+        The robust loss when :func:`~invlight.photos.estimate_albedo` is given none (``loss=None``;
+        the command line's ``--robust`` default): Cauchy's, Huber's (invlight.fit's tuning
+        constants, σ from the least-squares residuals) or least squares. "cauchy".
     residual_scale : {"constant", "relative"}
         The robust loss's residual scale: "constant", one σ per channel; "relative", σ times
         the spread s of each pixel's model value (s = model + ``relative_floor`` × the photo's
@@ -183,6 +187,7 @@ class SpecularSettings:
     step_tolerance: float = 1e-8
     segments: int = 0
     ambient: str = "none"
+    loss: str = "cauchy"
     residual_scale: str = "constant"
     relative_floor: float = 0.1
 
@@ -192,6 +197,8 @@ class SpecularSettings:
         put("segments", _integer("segments", self.segments, 0, owner=owner))
         if self.ambient not in ("none", "constant"):
             raise InvlightError(f"SpecularSettings(ambient=...) must be none or constant; got {self.ambient!r}")
+        if self.loss not in ("cauchy", "huber", "none"):
+            raise InvlightError(f"SpecularSettings(loss=...) must be cauchy, huber or none; got {self.loss!r}")
         if self.residual_scale not in ("constant", "relative"):
             raise InvlightError("SpecularSettings(residual_scale=...) must be constant or relative; got "
                                 f"{self.residual_scale!r}")

@@ -730,7 +730,7 @@ def estimate_joint(images, normals, *, mask, saturated, loss, settings):
     specular = settings.specular
     sample = np.unique(np.linspace(0, index.size - 1, min(index.size, specular.solve_pixels)).round().astype(int))
     view = settings.view_vector
-    robust = "cauchy" if loss is None else loss.name
+    robust = specular.loss if loss is None else loss.name
     labels, regions = albedo_segments(values, observed, n, index, (height, width), specular.segments, sample)
     fit = joint_fit(values[:, sample], observed[:, sample], n[sample], view=view, settings=specular,
                     loss_name=robust, scale=None if loss is None else loss.scale, labels=labels, regions=regions)
