@@ -9,7 +9,7 @@ import pytest
 
 from helpers import sphere_view, unit_vectors
 from invlight.errors import InvlightError
-from invlight.fit import LeastSquares
+from invlight.fit import Cauchy, LeastSquares
 from invlight.lights import GGX, Directional
 from invlight.photos import AlbedoSettings, SpecularSettings, estimate_albedo
 
@@ -62,7 +62,7 @@ def test_the_joint_estimate_recovers_lights_albedo_and_lobe_from_noiseless_photo
     assert reflectance.specular * ratio.mean() == pytest.approx(TRUTH["specular"], rel=1e-3)
     inside = result.used
     assert np.allclose(result.albedo[inside] * ratio.mean(), albedo[inside], rtol=1e-3)
-    assert reflectance.converged and reflectance.robust == "cauchy"
+    assert reflectance.converged and reflectance.robust == "huber"
     assert result.lighting.model == Directional(1, "none") and result.lighting.scale_ambiguous
 
 
@@ -154,7 +154,7 @@ def test_a_constant_ambient_is_fitted_with_the_lights():
 def test_a_relative_residual_scale_keeps_an_exact_model_exact():
     """``residual_scale="relative"`` weighs each residual by the model's brightness there; on
     photos the model explains exactly, the lights come back as with the constant scale, and a
-    cast shadow (a dark band in some photos) is discounted as with it."""
+    cast shadow (a dark band in some photos) is discounted by a Cauchy loss as with it."""
     normals, photos, directions, _, _ = scene()
     band = np.zeros(photos.shape[1:3], bool)
     band[24:30, 5:35] = True
@@ -166,7 +166,7 @@ def test_a_relative_residual_scale_keeps_an_exact_model_exact():
         exact = estimate_albedo(photos, normals, model=Directional(1), settings=settings)
         error = angles(np.asarray(exact.lighting.params["directions"][:, 0], np.float64), directions)
         assert error.max() < 0.01, (residual_scale, error)
-        robust = estimate_albedo(shadowed, normals, model=Directional(1), settings=settings)
+        robust = estimate_albedo(shadowed, normals, model=Directional(1), loss=Cauchy(), settings=settings)
         plain = estimate_albedo(shadowed, normals, model=Directional(1), loss=LeastSquares(), settings=settings)
         robust_error = angles(np.asarray(robust.lighting.params["directions"][:, 0], np.float64), directions)
         plain_error = angles(np.asarray(plain.lighting.params["directions"][:, 0], np.float64), directions)
@@ -176,16 +176,18 @@ def test_a_relative_residual_scale_keeps_an_exact_model_exact():
 def test_superpixel_regions_keep_the_lights_of_a_two_paint_object():
     """``segments``: the light solve's albedo is constant on superpixels of a first albedo
     estimate; on an object painted in two flat paints the superpixels follow the paints and the
-    lights come back as with a per-pixel albedo."""
+    lights come back nearly as with a per-pixel albedo."""
     normals, photos, directions, _, _ = scene()
     for segments in (1, 30):
         settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE, segments=segments))
         result = estimate_albedo(photos, normals, model=Directional(1), settings=settings)
         error = angles(np.asarray(result.lighting.params["directions"][:, 0], np.float64), directions)
         if segments == 1:
-            assert error.mean() > 0.1  # one albedo for two paints: the model is wrong
+            assert error.mean() > 0.02  # one albedo for two paints: the model is wrong
         else:
-            assert error.max() < 0.01, error
+            # Most lights exact; a superpixel that straddles the paints' border is a wrong model
+            # for its pixels, which the (Huber) loss only bounds: 0.05° on one of the ten.
+            assert np.median(error) < 1e-3 and error.max() < 0.1, error
 
 
 @pytest.mark.slow

@@ -160,7 +160,8 @@ class SpecularSettings:
     loss : {"cauchy", "huber", "none"}
         The robust loss when :func:`~invlight.photos.estimate_albedo` is given none (``loss=None``;
         the command line's ``--robust`` default): Cauchy's, Huber's (invlight.fit's tuning
-        constants, σ from the least-squares residuals) or least squares. "cauchy".
+        constants, σ from the least-squares residuals) or least squares. "huber" (chosen on the
+        four DiLiGenT objects of ../shared, every photo: docs/design/photos.md).
     residual_scale : {"constant", "relative"}
         The robust loss's residual scale: "constant", one σ per channel; "relative", σ times
         the spread s of each pixel's model value (s = model + ``relative_floor`` × the photo's
@@ -187,7 +188,7 @@ class SpecularSettings:
     step_tolerance: float = 1e-8
     segments: int = 0
     ambient: str = "none"
-    loss: str = "cauchy"
+    loss: str = "huber"
     residual_scale: str = "constant"
     relative_floor: float = 0.1
 

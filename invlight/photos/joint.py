@@ -5,7 +5,7 @@ intensity), one albedo map shared by the photos and a white GGX specular lobe
     min  Σ_i Σ_p Σ_c  ρ( y_ipc − I_ic [ a_pc max(0, n_p·ω_i)/π + k_s f(n_p, ω_i, v; α) ] )
 
 over the lights (ω_i, I_i), the albedo a (one value per pixel and channel), the specular albedo
-k_s and the roughness α; ρ is a robust loss (Cauchy by default: cast shadows and interreflections
+k_s and the roughness α; ρ is a robust loss (Huber's by default, ``SpecularSettings.loss``: cast shadows and interreflections
 are outliers of this model, not rules), solved by iteratively reweighted Gauss–Newton.
 
 Why hand-written and not ``optimistix.LevenbergMarquardt`` on the whole problem: the albedo is
