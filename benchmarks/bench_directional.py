@@ -21,10 +21,20 @@ time is the steadier one.
 
 Printed per object: the photos' median warm time of each and their ratio, and the largest angle
 between the two fits' directions (they fit the same model: a large angle is a different minimum,
-invlight's start search being the difference). Run:
+invlight's start search being the difference).
+
+``--fresh``: issue 30's three waits, each in a fresh process on the first photo of the first
+object, alternating this tree with ``--baseline TREE`` (another checkout, e.g. main's, run by
+this interpreter with ``PYTHONPATH=TREE``) ``--rounds`` times: ``invlight fit PHOTO NORMALS
+--model directional --colorspace linear`` cold (an empty ``INVLIGHT_COMPILATION_CACHE`` folder)
+and then warm (the same folder), and the first ``fit_lighting(model=Directional())`` call of a
+Python process (no cache: the library's own first call), with the machine's load beside each.
+Compiled Python bytecode is used (``PYTHONDONTWRITEBYTECODE`` unset, as an installed tool runs).
+Run:
 
     python benchmarks/bench_directional.py                 # 4 photos of each object
     python benchmarks/bench_directional.py --photos 12 --objects cat
+    python benchmarks/bench_directional.py --fresh --baseline ../main --objects cat
 """
 
 from __future__ import annotations
@@ -33,8 +43,11 @@ import argparse
 import logging
 import os
 import re
+import resource
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -171,6 +184,78 @@ def bench_object(name: str, photos: int, repeats: int) -> dict:
     return figures
 
 
+#: The first ``fit_lighting`` call of a fresh process (``--fresh``): its wall and CPU seconds as JSON.
+FIRST_CALL = """
+import json, sys, time
+from invlight.io import read_fit_inputs
+from invlight.fit import fit_lighting
+from invlight.lights import Directional
+inputs = read_fit_inputs([sys.argv[1]], sys.argv[2], colorspace="linear")
+wall, cpu = time.perf_counter(), time.process_time()
+result = fit_lighting(inputs.images, inputs.normals, model=Directional(), mask=inputs.mask, saturated=inputs.saturated)
+result.coeffs.block_until_ready()
+print(json.dumps({"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu,
+                  "direction": [float(v) for v in result.params["directions"][0]]}))
+"""
+
+
+def _environment(tree: Path, **variables) -> dict:
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE", "INVLIGHT_COMPILATION_CACHE"))}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # an installed tool runs from bytecode
+    env.update(PYTHONPATH=str(tree), **variables)
+    return env
+
+
+def _run(command: list[str], env: dict) -> dict:
+    """Wall and CPU seconds (user + system) of a child process; its stdout."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, env=env, cwd=env["PYTHONPATH"])
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed: {done.stderr.strip().splitlines()[-3:]}")
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+    return {"wall": wall, "cpu": cpu, "stdout": done.stdout, "load": os.getloadavg()[0]}
+
+
+def fresh(name: str, baseline: Path | None, rounds: int) -> dict:
+    """Issue 30's three waits in fresh processes, this tree and ``baseline`` alternately."""
+    import json
+
+    folder = DILIGENT / name
+    photo = str(sorted((folder / "images").glob("*.png"))[0])
+    normals = str(folder / "normals.npy")
+    trees = {"this tree": REPOSITORY} | ({"baseline": baseline.resolve()} if baseline is not None else {})
+    for tree in trees.values():  # the bytecode written once, outside the timings
+        _run([sys.executable, "-c", "import invlight.cli, invlight.io, invlight.fit._api"], _environment(tree))
+    figures = {label: {"cold": [], "warm": [], "first call": []} for label in trees}
+    print(f"\nfresh processes: {Path(photo).parent.parent.name}/{Path(photo).name} ({os.cpu_count()} cores)")
+    for round_ in range(rounds):
+        for label, tree in trees.items():
+            with tempfile.TemporaryDirectory(prefix="invlight-bench-directional-") as scratch:
+                env = _environment(tree, INVLIGHT_COMPILATION_CACHE=str(Path(scratch) / "cache"))
+                command = [sys.executable, "-m", "invlight", "fit", photo, normals, "--model", "directional",
+                           "--colorspace", "linear", "-o", str(Path(scratch) / "lights.json")]
+                cold, warm = _run(command, env), _run(command, env)
+            first = _run([sys.executable, "-c", FIRST_CALL, photo, normals], _environment(tree))
+            call = json.loads(first["stdout"].strip().splitlines()[-1])
+            for kind, run in (("cold", cold), ("warm", warm)):
+                figures[label][kind].append(run)
+            figures[label]["first call"].append(dict(call, load=first["load"], process_cpu=first["cpu"]))
+            print(f"  round {round_ + 1}, {label:9s}: CLI cold {cold['wall']:5.2f} s wall {cold['cpu']:5.2f} s CPU "
+                  f"(load {cold['load']:.1f}); warm {warm['wall']:5.2f} s wall {warm['cpu']:5.2f} s CPU (load "
+                  f"{warm['load']:.1f}); first fit_lighting call {call['wall']:5.2f} s wall {call['cpu']:5.2f} s CPU "
+                  f"(load {first['load']:.1f}; its process {first['cpu']:.2f} s CPU)")
+    for label, runs in figures.items():
+        medians = {kind: (statistics.median(r["wall"] for r in runs[kind]), statistics.median(r["cpu"] for r in runs[kind]))
+                   for kind in runs}
+        print(f"  median, {label:9s}: " + ", ".join(f"{kind} {wall:.2f} s wall / {cpu:.2f} s CPU"
+                                                     for kind, (wall, cpu) in medians.items()))
+    return figures
+
+
 def main(objects=("ball", "bear", "cat", "reading"), photos: int = 4, repeats: int = 3) -> dict:
     figures = {}
     for name in objects:
@@ -186,5 +271,12 @@ if __name__ == "__main__":
     parser.add_argument("--photos", type=int, default=4, help="photos of each object")
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per photo and fit (the best is kept)")
     parser.add_argument("--objects", default="ball,bear,cat,reading", help="comma-separated DiLiGenT objects")
+    parser.add_argument("--fresh", action="store_true",
+                        help="issue 30's waits in fresh processes (CLI cold and warm, the first library call)")
+    parser.add_argument("--baseline", type=Path, default=None, help="with --fresh: another checkout timed alternately")
+    parser.add_argument("--rounds", type=int, default=2, help="with --fresh: rounds of the alternation")
     options = parser.parse_args()
-    main(options.objects.split(","), options.photos, options.repeats)
+    if options.fresh:
+        fresh(options.objects.split(",")[0], options.baseline, options.rounds)
+    else:
+        main(options.objects.split(","), options.photos, options.repeats)

@@ -267,7 +267,9 @@ def enable_compilation_cache() -> Optional[Path]:
 def run_command(function: Callable) -> Callable:
     """Decorate a command so that bad input ends in one line and a non-zero exit.
 
-    The command runs with JAX's persistent compilation cache on (:func:`enable_compilation_cache`);
+    The command runs with JAX's persistent compilation cache on (:func:`enable_compilation_cache`)
+    and, in the same folder unless ``$INVLIGHT_COMPILATION_CACHE`` turns the cache off, the
+    directional fit's lowered programs kept (``invlight.fit._programs.program_cache``);
     ``--help`` and usage errors end before it, so they import no JAX.
 
     :class:`InvlightError` (bad input, failed fit) and the OS errors of reading/writing files
@@ -280,8 +282,12 @@ def run_command(function: Callable) -> Callable:
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
         try:
-            enable_compilation_cache()
-            return function(*args, **kwargs)
+            folder = enable_compilation_cache()
+            # The directional fit's traced program kept beside the compiled ones (off with them).
+            from invlight.fit._programs import program_cache
+
+            with program_cache(folder if compilation_cache_folder() is not None else None):
+                return function(*args, **kwargs)
         except UsageError as error:
             fail(f"{error}{_help_hint()}", code=EXIT_USAGE)
         except InvlightError as error:

@@ -6,6 +6,7 @@ erosion (``erode``, :func:`eroded_mask`), and the dispatch to the plain solve
 from __future__ import annotations
 
 import dataclasses
+import functools
 from functools import partial
 
 import jax
@@ -18,8 +19,10 @@ from invlight.fit._directional import solve_directional
 from invlight.fit._directional_config import DirectionalConfig, directional_inputs
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Selection
+from invlight.fit._programs import cached_call, compiler_options, decode_fit, encode_fit
 from invlight.fit._visibility import fit_shadowed_directional
 from invlight.fit._vocabulary import PIXEL_BUCKETS, START_PIXELS
+from invlight.lights import Directional
 
 
 def eroded_mask(normals, mask=None, *, erode: int):
@@ -105,8 +108,15 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     pixels = height * width * (1 if per_image else count)
     bucket = pixel_bucket(pixels, pixel_buckets)
     rows = directional_rows(images, normals, mask, saturated, albedo, config, bucket)
-    result = fit_directional_jit(*rows, jnp.asarray(pixels, jnp.int32),
-                                 solve_config(config, bucket_floor(bucket, pixel_buckets), bucket))
+    program_config = solve_config(config, bucket_floor(bucket, pixel_buckets), bucket)
+    arguments = (*rows, jnp.asarray(pixels, jnp.int32))
+    if concrete:
+        # Its lowered program kept on disk within the command line's cache (_programs).
+        result = cached_call("fit_directional", fit_directional_jit, jitted_directional(), program_config, arguments, encode_fit,
+                             partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
+                                     robust=program_config.robust))
+    else:
+        result = jitted_directional()(*arguments, program_config)
     if concrete and not np.all(np.asarray(result.success)):
         check_fit_inputs(**inputs, per_image=per_image)
         if throw:
@@ -274,10 +284,17 @@ def per_image_fits(values, weights, normals, albedo, config: DirectionalConfig, 
     return jax.tree_util.tree_map(lambda leaf: leaf.reshape((padded,) + leaf.shape[2:])[:count], result)
 
 
-@partial(jax.jit, static_argnames=("config",))
 def fit_directional_jit(values, weights, normals, albedo, pixels, config: DirectionalConfig) -> FitResult:
-    """The directional fit of :func:`directional_rows`' rows; ``pixels`` (traced) the rows of
-    each problem that are pixels (the rest are the bucket's padding)."""
+    """The directional fit of :func:`directional_rows`' rows (the program :func:`jitted_directional`
+    compiles); ``pixels`` (traced) the rows of each problem that are pixels (the rest are the
+    bucket's padding)."""
     if config.per_image:
         return per_image_fits(values, weights, normals, albedo, config, pixels)
     return solve_directional(values[0], weights[0], normals, albedo[0], config, pixels=pixels)
+
+
+@functools.cache
+def jitted_directional():
+    """:func:`fit_directional_jit` jitted (``config`` static), with ``_programs.compiler_options``
+    (known once JAX's backend is: hence made at the first call)."""
+    return jax.jit(fit_directional_jit, static_argnames=("config",), compiler_options=compiler_options() or None)
