@@ -207,7 +207,7 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
             # A start whose solve went non-finite never wins (one that ran out of steps may still).
             return directions_of(params["angles"], origins), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
 
-        candidates, losses = jax.vmap(refine_start)(origins_all)
+        candidates, losses = jax.lax.map(refine_start, origins_all)
         best = jnp.argmin(losses)
         origins = jax.lax.stop_gradient(candidates[best])
     elif search:

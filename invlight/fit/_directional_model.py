@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 
 from invlight.fit._robust import CAUCHY_TUNING, HUBER_TUNING
 from invlight.lights import Directional, ambient_columns, attached_cosines
@@ -53,7 +54,10 @@ def linear_part(directions, values, weights, normals, albedo, ambient: str, robu
     # A tiny Tikhonov term relative to the diagonal: two lights started at one direction (or an
     # ambient equal to a light's cosine on these normals) would make the system singular.
     jitter = 1e-7 * jnp.trace(gram, axis1=1, axis2=2)[:, None, None] / size * jnp.eye(size, dtype=gram.dtype)
-    solution = jnp.linalg.solve(gram + jitter, rhs[..., None])[..., 0]  # (C, K + A)
+    # Cholesky, not jnp.linalg.solve's LU: the system is symmetric positive definite, and LU's
+    # pivoting (a loop over the pivots per system) was ~40 of the program's ~390 kernels.
+    factor = jax.scipy.linalg.cho_factor(gram + jitter)
+    solution = jax.scipy.linalg.cho_solve(factor, rhs[..., None])[..., 0]  # (C, K + A)
     return solution[:, : directions.shape[0]].T, solution[:, directions.shape[0]:].T
 
 
