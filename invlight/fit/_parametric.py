@@ -9,17 +9,18 @@ import dataclasses
 import functools
 from functools import partial
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from invlight.errors import InvlightError
-from invlight.fit._result import FitResult
+from invlight.fit._result import FitResult, FitStatus
 from invlight.fit._directional import solve_directional
 from invlight.fit._directional_config import DirectionalConfig, directional_inputs
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Selection
-from invlight.fit._programs import cached_call, compiler_options, decode_fit, encode_fit
+from invlight.fit._programs import cached_call, compiler_options
 from invlight.fit._visibility import fit_shadowed_directional
 from invlight.fit._vocabulary import PIXEL_BUCKETS, START_PIXELS
 from invlight.lights import Directional
@@ -116,7 +117,7 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
                              partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
                                      robust=program_config.robust))
     else:
-        result = jitted_directional()(*arguments, program_config)
+        result = jitted_directional(top_level=False)(*arguments, program_config)
     if concrete and not np.all(np.asarray(result.success)):
         check_fit_inputs(**inputs, per_image=per_image)
         if throw:
@@ -293,8 +294,26 @@ def fit_directional_jit(values, weights, normals, albedo, pixels, config: Direct
     return solve_directional(values[0], weights[0], normals, albedo[0], config, pixels=pixels)
 
 
+def encode_fit(result: FitResult) -> dict:
+    """A FitResult as what ``jax.export`` serializes (``_programs.cached_call``): its array fields
+    by name (nested dicts and None kept), the status (an equinox enumeration item) as its integer."""
+    fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result) if not f.metadata.get("static")}
+    fields["result"] = fields["result"]._value
+    return fields
+
+
+def decode_fit(fields: dict, **static) -> FitResult:
+    """:func:`encode_fit`'s inverse; ``static`` the result's static fields (``model``, ``robust``:
+    what the configuration says, not in the program's output)."""
+    status = eqx.tree_at(lambda item: item._value, FitStatus.successful, fields["result"])
+    return FitResult(**{**fields, "result": status}, **static)
+
+
 @functools.cache
-def jitted_directional():
+def jitted_directional(top_level: bool = True):
     """:func:`fit_directional_jit` jitted (``config`` static), with ``_programs.compiler_options``
-    (known once JAX's backend is: hence made at the first call)."""
-    return jax.jit(fit_directional_jit, static_argnames=("config",), compiler_options=compiler_options() or None)
+    (known once JAX's backend is: hence made at the first call) where it is compiled on its own
+    (``top_level``); inside another trace (``jax.jit``, ``jax.grad`` of ``fit_lighting``) JAX takes
+    compiler options only from the outermost program, so there it has none."""
+    options = compiler_options() if top_level else {}
+    return jax.jit(fit_directional_jit, static_argnames=("config",), compiler_options=options or None)

@@ -93,8 +93,6 @@ def compiler_options() -> dict:
 @functools.cache
 def _environment_digest() -> str:
     """The versions of what the program is built from and the bytes of invlight's source files."""
-    import invlight
-
     digest = hashlib.sha256(f"format {FORMAT}".encode())
     for name in ("jax", "jaxlib", "optimistix", "lineax", "equinox", "numpy"):
         try:
@@ -102,7 +100,7 @@ def _environment_digest() -> str:
         except importlib.metadata.PackageNotFoundError:
             version = "absent"
         digest.update(f"{name} {version}\n".encode())
-    root = Path(invlight.__file__).resolve().parent
+    root = Path(__file__).resolve().parents[1]  # the invlight package
     for path in sorted(root.rglob("*.py")):
         digest.update(str(path.relative_to(root)).encode())
         digest.update(path.read_bytes())
@@ -193,21 +191,3 @@ def _can_serialize() -> bool:
 
     return importlib.util.find_spec("flatbuffers") is not None
 
-
-def encode_fit(result) -> dict:
-    """A :class:`~invlight.fit.FitResult` as what ``jax.export`` serializes: its array fields by
-    name (nested dicts and None kept), the status (an equinox enumeration item) as its integer."""
-    fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result) if not f.metadata.get("static")}
-    fields["result"] = fields["result"]._value
-    return fields
-
-
-def decode_fit(fields: dict, **static):
-    """:func:`encode_fit`'s inverse; ``static`` the result's static fields (``model``,
-    ``robust``, ...: what the configuration says, not in the program's output)."""
-    import equinox as eqx
-
-    from invlight.fit._result import FitResult, FitStatus
-
-    status = eqx.tree_at(lambda item: item._value, FitStatus.successful, fields["result"])
-    return FitResult(**{**fields, "result": status}, **static)
