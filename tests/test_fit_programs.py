@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import os
 import subprocess
 import sys
@@ -46,32 +45,27 @@ def fit(image, normals):
     return fit_lighting(image, normals, model=Directional(), solver=SOLVER)
 
 
-class TraceLog(logging.Handler):
-    """How many times the directional fit's program is traced while installed (JAX's compile log)."""
+class Traces:
+    """How many times the directional fit's program is traced while installed (calls of the
+    Python function that ``jax.export`` and ``jax.jit`` trace)."""
 
-    def __init__(self):
-        super().__init__(logging.DEBUG)
-        self.traces = 0
+    def __init__(self, monkeypatch):
+        import invlight.fit._parametric as parametric
 
-    def emit(self, record):
-        message = record.getMessage()
-        if message.startswith("Finished tracing") and "fit_directional_jit" in message:
-            self.traces += 1
+        self.count = 0
+        original = parametric.fit_directional_jit
 
-    def __enter__(self):
-        self._saved = jax.config.jax_log_compiles
-        jax.config.update("jax_log_compiles", True)
-        logging.getLogger("jax").addHandler(self)
-        return self
+        def counted(*arguments):
+            self.count += 1
+            return original(*arguments)
 
-    def __exit__(self, *exc):
-        logging.getLogger("jax").removeHandler(self)
-        jax.config.update("jax_log_compiles", self._saved)
+        monkeypatch.setattr(parametric, "fit_directional_jit", counted)
 
 
 def assert_same_fit(a, b):
     assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
-    assert a.model == b.model and a.robust == b.robust and bool(a.success) and bool(b.success)
+    assert a.model == b.model and a.robust == b.robust and bool(a.success) == bool(b.success)
+    assert a.message == b.message
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-9)
 
@@ -87,16 +81,20 @@ def forget(monkeypatch):
     return lambda: _programs._loaded.clear()
 
 
-def test_a_kept_program_runs_without_tracing_and_gives_the_same_fit(tmp_path, forget):
+@pytest.mark.parametrize("steps", [SOLVER.max_steps, 1])
+def test_a_kept_program_runs_without_tracing_and_gives_the_same_fit(tmp_path, forget, monkeypatch, steps):
+    # One step: a fit that stops short (its status, not "successful", read back too).
     image, normals = photo()
-    plain = fit(image, normals)
+    solver = Solver(max_steps=steps)
+    plain = fit_lighting(image, normals, model=Directional(), solver=solver)
+    traces = Traces(monkeypatch)
     with _programs.program_cache(tmp_path):
-        written = fit(image, normals)
-        assert len(entries(tmp_path)) == 1
+        written = fit_lighting(image, normals, model=Directional(), solver=solver)
+        assert len(entries(tmp_path)) == 1 and traces.count == 1
         forget()
-        with TraceLog() as log:
-            loaded = fit(image, normals)
-    assert log.traces == 0
+        loaded = fit_lighting(image, normals, model=Directional(), solver=solver)
+    assert traces.count == 1
+    assert bool(plain.success) == (steps > 1)
     assert_same_fit(written, plain)
     assert_same_fit(loaded, plain)
 
