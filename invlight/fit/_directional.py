@@ -207,6 +207,9 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
             # A start whose solve went non-finite never wins (one that ran out of steps may still).
             return directions_of(params["angles"], origins), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
 
+        # One start after another (lax.map), not vmapped: a vmapped while loop selects every leaf
+        # of the solver's state at each step (~35 more kernels to compile, a third of the solve's)
+        # and steps every start until the slowest stops; traced, it cost 0.6 s more.
         candidates, losses = jax.lax.map(refine_start, origins_all)
         best = jnp.argmin(losses)
         origins = jax.lax.stop_gradient(candidates[best])
