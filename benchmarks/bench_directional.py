@@ -35,6 +35,12 @@ Run:
     python benchmarks/bench_directional.py                 # 4 photos of each object
     python benchmarks/bench_directional.py --photos 12 --objects cat
     python benchmarks/bench_directional.py --fresh --baseline ../main --objects cat
+
+``--agreement --baseline TREE``: the fits of this tree against those of TREE (each in its own
+process): photos 0 and 5 of each object, least squares, and on the first object also Huber and
+a linear ambient; the largest relative difference of the SH coefficients, intensities, ambient
+and direction components (relative to the largest magnitude of each), and the largest
+difference of the intensities and ambient in units of their standard errors.
 """
 
 from __future__ import annotations
@@ -199,6 +205,70 @@ print(json.dumps({"wall": time.perf_counter() - wall, "cpu": time.process_time()
 """
 
 
+#: The fits that ``--agreement`` compares, written as an npz (one entry per fit and quantity).
+AGREEMENT_FITS = """
+import sys
+import numpy as np
+from invlight.io import read_fit_inputs
+from invlight.fit import Huber, fit_lighting
+from invlight.lights import Directional
+objects, folder, out = sys.argv[1].split(","), sys.argv[2], sys.argv[3]
+arrays = {}
+for index, name in enumerate(objects):
+    for photo in (0, 5):
+        path = sorted(__import__("pathlib").Path(folder, name, "images").glob("*.png"))[photo]
+        inputs = read_fit_inputs([path], f"{folder}/{name}/normals.npy", colorspace="linear")
+        variants = {"least squares": {}}
+        if index == 0:
+            variants.update({"huber": {"loss": Huber()}, "linear ambient": {"model": Directional(1, "linear")}})
+        for label, options in variants.items():
+            options = {"model": Directional(), **options}
+            result = fit_lighting(inputs.images, inputs.normals, mask=inputs.mask, saturated=inputs.saturated,
+                                  **options)
+            key = f"{name}/{path.name}/{label}"
+            arrays[key + "/coeffs"] = np.asarray(result.coeffs)
+            for quantity, value in result.model_parameters.items():
+                arrays[f"{key}/{quantity}"] = np.asarray(value)
+            for quantity in ("intensities", "ambient"):
+                arrays[f"{key}/se/{quantity}"] = np.asarray(result.model_errors[quantity])
+np.savez(out, **arrays)
+"""
+
+
+def agreement(objects, baseline: Path) -> dict:
+    """This tree's fits against ``baseline``'s (``AGREEMENT_FITS``): the largest differences."""
+    fits = {}
+    with tempfile.TemporaryDirectory(prefix="invlight-bench-agreement-") as scratch:
+        for label, tree in (("this tree", REPOSITORY), ("baseline", baseline.resolve())):
+            out = Path(scratch) / f"{label.replace(' ', '_')}.npz"
+            _run([sys.executable, "-c", AGREEMENT_FITS, ",".join(objects), str(DILIGENT), str(out)], _environment(tree))
+            with np.load(out) as data:
+                fits[label] = dict(data)
+    ours, theirs = fits["this tree"], fits["baseline"]
+    worst = {}
+
+    def record(quantity, figure, fit):
+        if figure > worst.get(quantity, (-1.0, ""))[0]:
+            worst[quantity] = (figure, fit)
+
+    for key, value in theirs.items():
+        if "/se/" in key:
+            continue
+        fit, quantity = key.rsplit("/", 1)
+        if value.size:
+            record(quantity, float(np.max(np.abs(ours[key] - value)) / max(float(np.max(np.abs(value))), 1e-30)), fit)
+            if quantity in ("intensities", "ambient"):
+                se = theirs[f"{fit}/se/{quantity}"]
+                shown = se > 0  # a channel held at the bound A00 = 0 has none
+                if np.any(shown):
+                    record(f"{quantity} / se", float(np.max(np.abs(ours[key] - value)[shown] / se[shown])), fit)
+    print(f"\nagreement with {baseline} ({len({k.rsplit('/', 1)[0] for k in theirs if '/se/' not in k})} fits):")
+    for quantity, (figure, fit) in sorted(worst.items()):
+        kind = "standard errors" if quantity.endswith("/ se") else "relative"
+        print(f"  {quantity:18s} largest difference {figure:.2e} {kind} ({fit})")
+    return worst
+
+
 def _environment(tree: Path, **variables) -> dict:
     env = {k: v for k, v in os.environ.items()
            if not k.startswith(("JAX_COMPILATION_CACHE", "JAX_PERSISTENT_CACHE", "INVLIGHT_COMPILATION_CACHE"))}
@@ -275,8 +345,11 @@ if __name__ == "__main__":
                         help="issue 30's waits in fresh processes (CLI cold and warm, the first library call)")
     parser.add_argument("--baseline", type=Path, default=None, help="with --fresh: another checkout timed alternately")
     parser.add_argument("--rounds", type=int, default=2, help="with --fresh: rounds of the alternation")
+    parser.add_argument("--agreement", action="store_true", help="this tree's fits against --baseline's")
     options = parser.parse_args()
-    if options.fresh:
+    if options.agreement:
+        agreement(options.objects.split(","), options.baseline)
+    elif options.fresh:
         fresh(options.objects.split(",")[0], options.baseline, options.rounds)
     else:
         main(options.objects.split(","), options.photos, options.repeats)
