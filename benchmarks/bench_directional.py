@@ -319,8 +319,8 @@ def fresh(name: str, baseline: Path | None, rounds: int) -> dict:
                   f"{warm['load']:.1f}); first fit_lighting call {call['wall']:5.2f} s wall {call['cpu']:5.2f} s CPU "
                   f"(load {first['load']:.1f}; its process {first['cpu']:.2f} s CPU)")
     for label, runs in figures.items():
-        medians = {kind: (statistics.median(r["wall"] for r in runs[kind]), statistics.median(r["cpu"] for r in runs[kind]))
-                   for kind in runs}
+        medians = {kind: (statistics.median(r["wall"] for r in runs[kind]),
+                          statistics.median(r["cpu"] for r in runs[kind])) for kind in runs}
         print(f"  median, {label:9s}: " + ", ".join(f"{kind} {wall:.2f} s wall / {cpu:.2f} s CPU"
                                                      for kind, (wall, cpu) in medians.items()))
     return figures

@@ -113,9 +113,10 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     arguments = (*rows, jnp.asarray(pixels, jnp.int32))
     if concrete:
         # Its lowered program kept on disk within the command line's cache (_programs).
-        result = cached_call("fit_directional", fit_directional_jit, jitted_directional(), program_config, arguments, encode_fit,
-                             partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
-                                     robust=program_config.robust))
+        decode = partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
+                         robust=program_config.robust)
+        result = cached_call("fit_directional", fit_directional_jit, jitted_directional(), program_config, arguments,
+                             encode_fit, decode)
     else:
         result = jitted_directional(top_level=False)(*arguments, program_config)
     if concrete and not np.all(np.asarray(result.success)):
