@@ -151,7 +151,8 @@ class SpecularSettings:
         standard errors (those of the last round that re-estimated the scale) ... 0.1.
     tolerance_floor : float
         ... or by more than this many degrees, whichever is larger (real photographs' standard
-        errors are far below their model errors). 0.002.
+        errors are far below their model errors, which are ≥ 1°). 0.01 (on DiLiGenT's ball, every
+        photo: 16 rounds and the same errors to 0.01°, against 24 rounds at 0.002°).
     step_tolerance : float
         A round's steps stop when one lowers the objective by less than this fraction. 1e-8.
     segments : int
@@ -184,7 +185,7 @@ class SpecularSettings:
     round_steps: int = 3
     scale_rounds: int = 2
     tolerance: float = 0.1
-    tolerance_floor: float = 0.002
+    tolerance_floor: float = 0.01
     step_tolerance: float = 1e-8
     segments: int = 0
     ambient: str = "none"
