@@ -79,8 +79,10 @@ LOCAL_IMPORTS_ALLOWED = {
 }
 
 #: Private imports into ``invlight.fit`` by tests and benchmarks that may wait for a later change,
-#: (file, module) pairs; empty since issue 27 (an entry no longer imported fails the test).
-PENDING_FIT_SPLIT: set = set()
+#: (file, module) pairs (an entry no longer imported fails the test). The kept programs' tests
+#: count the traces of the directional fit's jitted function and build its configuration.
+PENDING_FIT_SPLIT: set = {("tests/test_fit_programs.py", "invlight.fit._parametric"),
+                          ("tests/test_fit_programs.py", "invlight.fit._directional_config")}
 
 
 # --- reading the imports --------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The directional fit's kept programs (invlight/fit/_programs.py): a serialized ``jax.export``
+"""The directional fit's kept programs (invlight/fit/programs.py): a serialized ``jax.export``
 entry per key in the command line's cache folder.
 
 Checks: within ``program_cache`` a fit writes one entry and a later fit (the process's memory of
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from invlight.fit import Solver, fit_lighting
-from invlight.fit import _programs
+from invlight.fit import programs
 from invlight.fit._directional_config import DirectionalConfig
 from invlight.lights import Directional
 
@@ -71,14 +71,14 @@ def assert_same_fit(a, b):
 
 
 def entries(folder: Path):
-    return sorted((folder / _programs.PROGRAMS_FOLDER).glob("*.exported"))
+    return sorted((folder / programs.PROGRAMS_FOLDER).glob("*.exported"))
 
 
 @pytest.fixture
 def forget(monkeypatch):
     """The process's loaded programs emptied for the test (as in a new process), restored after."""
-    monkeypatch.setattr(_programs, "_loaded", {})
-    return lambda: _programs._loaded.clear()
+    monkeypatch.setattr(programs, "loaded_programs", {})
+    return lambda: programs.loaded_programs.clear()
 
 
 @pytest.mark.parametrize("steps", [SOLVER.max_steps, 1])
@@ -88,7 +88,7 @@ def test_a_kept_program_runs_without_tracing_and_gives_the_same_fit(tmp_path, fo
     solver = Solver(max_steps=steps)
     plain = fit_lighting(image, normals, model=Directional(), solver=solver)
     traces = Traces(monkeypatch)
-    with _programs.program_cache(tmp_path):
+    with programs.program_cache(tmp_path):
         written = fit_lighting(image, normals, model=Directional(), solver=solver)
         assert len(entries(tmp_path)) == 1 and traces.count == 1
         forget()
@@ -102,7 +102,7 @@ def test_a_kept_program_runs_without_tracing_and_gives_the_same_fit(tmp_path, fo
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "empty"])
 def test_a_corrupt_entry_is_ignored_and_written_again(tmp_path, forget, damage):
     image, normals = photo()
-    with _programs.program_cache(tmp_path):
+    with programs.program_cache(tmp_path):
         first = fit(image, normals)
         (entry,) = entries(tmp_path)
         blob = entry.read_bytes()
@@ -118,47 +118,47 @@ def test_the_key_follows_the_configuration_the_shapes_and_the_sources(monkeypatc
     config = DirectionalConfig(lights=1, ambient="constant", robust="none", robust_scale=None, per_image=False,
                                per_image_normals=False, albedo_layout=(), max_steps=61, rtol=1e-4, atol=1e-6)
     arguments = [jax.ShapeDtypeStruct((1, 448, 3), np.float32), jax.ShapeDtypeStruct((), np.int32)]
-    key = _programs.program_key("fit", config, arguments)
-    assert key == _programs.program_key("fit", config, list(arguments))
-    assert key != _programs.program_key("fit", dataclasses.replace(config, max_steps=62), arguments)
-    assert key != _programs.program_key("fit", dataclasses.replace(config, robust="huber"), arguments)
-    assert key != _programs.program_key("fit", config, [jax.ShapeDtypeStruct((1, 512, 3), np.float32),
+    key = programs.program_key("fit", config, arguments)
+    assert key == programs.program_key("fit", config, list(arguments))
+    assert key != programs.program_key("fit", dataclasses.replace(config, max_steps=62), arguments)
+    assert key != programs.program_key("fit", dataclasses.replace(config, robust="huber"), arguments)
+    assert key != programs.program_key("fit", config, [jax.ShapeDtypeStruct((1, 512, 3), np.float32),
                                                         arguments[1]])
-    assert key != _programs.program_key("fit", config, [jax.ShapeDtypeStruct((1, 448, 3), np.float64),
+    assert key != programs.program_key("fit", config, [jax.ShapeDtypeStruct((1, 448, 3), np.float64),
                                                         arguments[1]])
-    assert key != _programs.program_key("other", config, arguments)
-    monkeypatch.setattr(_programs, "_environment_digest", lambda: "an edited checkout")
-    assert key != _programs.program_key("fit", config, arguments)
+    assert key != programs.program_key("other", config, arguments)
+    monkeypatch.setattr(programs, "environment_digest", lambda: "an edited checkout")
+    assert key != programs.program_key("fit", config, arguments)
 
 
 def test_the_source_digest_reads_every_source_file(tmp_path, monkeypatch):
     # An edit anywhere in the package's sources is a new key: the digest of a copy with one byte
     # changed in one module differs.
-    root = Path(_programs.__file__).resolve().parents[1]
-    assert _programs._environment_digest() == _programs._environment_digest.__wrapped__()
+    root = Path(programs.__file__).resolve().parents[1]
+    assert programs.environment_digest() == programs.environment_digest.__wrapped__()
     copy = tmp_path / "invlight"
     for path in root.rglob("*.py"):
         target = copy / path.relative_to(root)
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(path.read_bytes())
-    monkeypatch.setattr(_programs, "__file__", str(copy / "fit" / "_programs.py"))
-    same = _programs._environment_digest.__wrapped__()
+    monkeypatch.setattr(programs, "__file__", str(copy / "fit" / "programs.py"))
+    same = programs.environment_digest.__wrapped__()
     (copy / "lights" / "_directional.py").write_text((copy / "lights" / "_directional.py").read_text() + "\n#")
-    assert _programs._environment_digest.__wrapped__() != same
-    assert same == _programs._environment_digest()
+    assert programs.environment_digest.__wrapped__() != same
+    assert same == programs.environment_digest()
 
 
 def test_outside_the_block_and_for_traced_inputs_nothing_is_kept(tmp_path, forget):
     image, normals = photo()
     fit(image, normals)
-    assert not (tmp_path / _programs.PROGRAMS_FOLDER).exists()
-    with _programs.program_cache(tmp_path):
+    assert not (tmp_path / programs.PROGRAMS_FOLDER).exists()
+    with programs.program_cache(tmp_path):
         traced = jax.jit(lambda im: fit(im, normals).model_parameters["directions"])(image)
     assert entries(tmp_path) == []
     np.testing.assert_allclose(np.asarray(traced), np.asarray(fit(image, normals).params["directions"]), atol=1e-6)
-    with _programs.program_cache(None):
-        assert _programs.program_folder() is None
-    assert _programs.program_folder() is None
+    with programs.program_cache(None):
+        assert programs.program_folder() is None
+    assert programs.program_folder() is None
 
 
 def test_the_command_line_keeps_programs_in_its_cache_and_not_with_it_off(tmp_path):

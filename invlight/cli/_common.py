@@ -12,6 +12,7 @@ from typing import Callable, Optional
 import typer
 import typer.core
 
+import invlight as il
 from invlight import __version__
 from invlight.errors import InvlightError
 
@@ -269,7 +270,7 @@ def run_command(function: Callable) -> Callable:
 
     The command runs with JAX's persistent compilation cache on (:func:`enable_compilation_cache`)
     and, in the same folder unless ``$INVLIGHT_COMPILATION_CACHE`` turns the cache off, the
-    directional fit's lowered programs kept (``invlight.fit._programs.program_cache``);
+    directional fit's lowered programs kept (``invlight.fit.programs.program_cache``);
     ``--help`` and usage errors end before it, so they import no JAX.
 
     :class:`InvlightError` (bad input, failed fit) and the OS errors of reading/writing files
@@ -284,9 +285,7 @@ def run_command(function: Callable) -> Callable:
         try:
             folder = enable_compilation_cache()
             # The directional fit's traced program kept beside the compiled ones (off with them).
-            from invlight.fit._programs import program_cache
-
-            with program_cache(folder if compilation_cache_folder() is not None else None):
+            with il.fit.program_cache(folder if compilation_cache_folder() is not None else None):
                 return function(*args, **kwargs)
         except UsageError as error:
             fail(f"{error}{_help_hint()}", code=EXIT_USAGE)

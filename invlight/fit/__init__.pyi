@@ -83,6 +83,10 @@ from ._directional_model import (
     directions_of as directions_of,
     tangent_basis as tangent_basis,
 )
+# the directional fit's lowered programs kept on disk within the command line's cache
+from .programs import (
+    program_cache as program_cache,
+)
 # the directional model's cast-shadow loop: one re-cast of each light's visibility and its band
 from ._visibility import (
     cone_directions as cone_directions,

@@ -20,7 +20,7 @@ from invlight.fit._directional import solve_directional
 from invlight.fit._directional_config import DirectionalConfig, directional_inputs
 from invlight.fit._inputs import check_fit_inputs, check_light_options, input_layout, is_traced, to_jax, used_pixels
 from invlight.fit._options import Selection
-from invlight.fit._programs import cached_call, compiler_options
+from invlight.fit.programs import cached_call, compiler_options
 from invlight.fit._visibility import fit_shadowed_directional
 from invlight.fit._vocabulary import PIXEL_BUCKETS, START_PIXELS
 from invlight.lights import Directional
@@ -112,7 +112,7 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     program_config = solve_config(config, bucket_floor(bucket, pixel_buckets), bucket)
     arguments = (*rows, jnp.asarray(pixels, jnp.int32))
     if concrete:
-        # Its lowered program kept on disk within the command line's cache (_programs).
+        # Its lowered program kept on disk within the command line's cache (invlight.fit.programs).
         decode = partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
                          robust=program_config.robust)
         result = cached_call("fit_directional", fit_directional_jit, jitted_directional(), program_config, arguments,
@@ -296,7 +296,7 @@ def fit_directional_jit(values, weights, normals, albedo, pixels, config: Direct
 
 
 def encode_fit(result: FitResult) -> dict:
-    """A FitResult as what ``jax.export`` serializes (``_programs.cached_call``): its array fields
+    """A FitResult as what ``jax.export`` serializes (``programs.cached_call``): its array fields
     by name (nested dicts and None kept), the status (an equinox enumeration item) as its integer."""
     fields = {f.name: getattr(result, f.name) for f in dataclasses.fields(result) if not f.metadata.get("static")}
     fields["result"] = fields["result"]._value
@@ -312,7 +312,7 @@ def decode_fit(fields: dict, **static) -> FitResult:
 
 @functools.cache
 def jitted_directional(top_level: bool = True):
-    """:func:`fit_directional_jit` jitted (``config`` static), with ``_programs.compiler_options``
+    """:func:`fit_directional_jit` jitted (``config`` static), with ``programs.compiler_options``
     (known once JAX's backend is: hence made at the first call) where it is compiled on its own
     (``top_level``); inside another trace (``jax.jit``, ``jax.grad`` of ``fit_lighting``) JAX takes
     compiler options only from the outermost program, so there it has none."""

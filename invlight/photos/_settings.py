@@ -151,8 +151,8 @@ class SpecularSettings:
         standard errors (those of the last round that re-estimated the scale) ... 0.1.
     tolerance_floor : float
         ... or by more than this many degrees, whichever is larger (real photographs' standard
-        errors are far below their model errors, which are ≥ 1°). 0.01 (on DiLiGenT's ball, every
-        photo: 16 rounds and the same errors to 0.01°, against 24 rounds at 0.002°).
+        errors are far below their model errors, which are ≥ 1°). 0.01 (on real photos: fewer
+        rounds and the same errors to 0.01° as 0.002°; docs/design/photos.md).
     step_tolerance : float
         A round's steps stop when one lowers the objective by less than this fraction. 1e-8.
     segments : int
@@ -161,8 +161,8 @@ class SpecularSettings:
     loss : {"cauchy", "huber", "none"}
         The robust loss when :func:`~invlight.photos.estimate_albedo` is given none (``loss=None``;
         the command line's ``--robust`` default): Cauchy's, Huber's (invlight.fit's tuning
-        constants, σ from the least-squares residuals) or least squares. "huber" (chosen on the
-        four DiLiGenT objects of ../shared, every photo: docs/design/photos.md).
+        constants, σ from the least-squares residuals) or least squares. "huber" (chosen on real
+        photos: docs/design/photos.md, "Options measured and not the default").
     residual_scale : {"constant", "relative"}
         The robust loss's residual scale: "constant", one σ per channel; "relative", σ times
         the spread s of each pixel's model value (s = model + ``relative_floor`` × the photo's

@@ -50,7 +50,7 @@ CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 
 _folder: Path | None = None
 #: This process's loaded programs, by key: the callable and its output's decoding.
-_loaded: dict = {}
+loaded_programs: dict = {}
 
 
 @contextlib.contextmanager
@@ -91,7 +91,7 @@ def compiler_options() -> dict:
 
 
 @functools.cache
-def _environment_digest() -> str:
+def environment_digest() -> str:
     """The versions of what the program is built from and the bytes of invlight's source files."""
     digest = hashlib.sha256(f"format {FORMAT}".encode())
     for name in ("jax", "jaxlib", "optimistix", "lineax", "equinox", "numpy"):
@@ -108,7 +108,7 @@ def _environment_digest() -> str:
 
 
 def program_key(name: str, config, arguments) -> str:
-    """The entry's key: SHA-256 (hex) of :func:`_environment_digest`, ``name``, the configuration
+    """The entry's key: SHA-256 (hex) of :func:`environment_digest`, ``name``, the configuration
     (every field of the dataclass ``config``), the arguments' shapes and dtypes, JAX's options
     that change tracing, the backend and :func:`compiler_options`."""
     import jax
@@ -118,7 +118,7 @@ def program_key(name: str, config, arguments) -> str:
     options = [(option, repr(getattr(jax.config, option, None))) for option in (
         "jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_dtype_promotion", "jax_numpy_rank_promotion",
         "jax_default_prng_impl", "jax_debug_nans", "jax_debug_infs")]
-    text = repr((_environment_digest(), name, type(config).__qualname__, fields, shapes, options,
+    text = repr((environment_digest(), name, type(config).__qualname__, fields, shapes, options,
                  jax.default_backend(), sorted(compiler_options().items())))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -171,7 +171,7 @@ def cached_call(name: str, function, jitted, config, arguments, encode, decode):
     if folder is None or not _can_serialize():
         return jitted(*arguments, config)
     key = program_key(name, config, arguments)
-    call = _loaded.get(key)
+    call = loaded_programs.get(key)
     if call is None:
         path = folder / f"{name}-{key}.exported"
         exported = _read(path, arguments)
@@ -180,7 +180,7 @@ def cached_call(name: str, function, jitted, config, arguments, encode, decode):
             exported = jax.export.export(jax.jit(lambda *a: encode(function(*a, config))))(*specs)
             _write(path, exported)
         call = jax.jit(exported.call, compiler_options=compiler_options() or None)
-        _loaded[key] = call
+        loaded_programs[key] = call
     return decode(call(*arguments))
 
 
