@@ -11,6 +11,7 @@ the reduction and read back by name."""
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +26,43 @@ from invlight.fit._statistics import assemble_result, sandwich_scores_subsampled
 def is_wide(arrays) -> bool:
     """Whether any of ``arrays`` is 64-bit (the float64 sums of a float32 program)."""
     return any(jnp.dtype(array.dtype).itemsize == 8 for array in arrays)
+
+
+def float64_derivatives(function):
+    """``function`` (arrays → a pytree of arrays of the data's dtype, float64 inside) with its
+    derivatives taken inside ``jax.enable_x64`` when the caller's x64 mode is off.
+
+    A float32 program that computes in float64 inside an ``enable_x64`` block (the summed
+    solver) is differentiated later, outside that block: JAX traces custom JVP rules, the
+    linearisation of a ``jit`` and every transpose rule (a gather's scatter, the identity of a
+    Cholesky's JVP) when ``jax.grad`` runs, where x64 is off, and their float64 constants come out
+    float32 (a dtype error, or silently narrowed values). Here the derivative is a ``custom_vjp``
+    whose forward pass (``jax.vjp`` of ``function``) and backward pass both run under x64, so
+    everything JAX builds for the derivative is built in float64 mode. Reverse mode only
+    (``jax.grad``, ``jax.vjp``) when x64 is off; with x64 on, ``function`` itself, forward mode included.
+    """
+    def wide(*args):
+        with jax.enable_x64(True):
+            return function(*args)
+
+    @jax.custom_vjp
+    def differentiable(*args):
+        return wide(*args)
+
+    def forward(*args):
+        with jax.enable_x64(True):
+            return jax.vjp(function, *args)
+
+    def backward(pullback, cotangents):
+        with jax.enable_x64(True):
+            return pullback(cotangents)
+
+    differentiable.defvjp(forward, backward)
+
+    def call(*args):
+        return wide(*args) if jax.config.jax_enable_x64 else differentiable(*args)
+
+    return call
 
 
 def variadic_sum(arrays, axis: int):
@@ -146,6 +184,32 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=blocked_s
     ``sum_pixels`` takes the passes' sums (:func:`blocked_sums` by default; for pixels sharded
     over devices, per-device sums added by ``psum``: :mod:`invlight.fit._sharded`).
     """
+    parts = float64_derivatives(partial(_summed_parts, config=config, sum_pixels=sum_pixels))(
+        values, selected, normals, albedo, clip_rule)
+    coeffs_t, gram, hessian, scores, shared, used, scale, rms, mean_value = parts
+    channels, dtype = values.shape[-1], values.dtype
+    return assemble_result(
+        coeffs_t.T,
+        gram=gram,
+        hessian=hessian,
+        scores=scores,
+        shared=shared,
+        used=used,
+        scale=scale,
+        rms=rms,
+        mean_value=mean_value,
+        robust_scale=jnp.full((channels,), jnp.nan, dtype),
+        outlier_fraction=jnp.full((channels,), jnp.nan, dtype),
+        status=FitStatus.successful,
+        iterations=1,
+        robust=config.robust,
+        ridge=config.ridge,
+    )
+
+
+def _summed_parts(values, selected, normals, albedo, clip_rule, *, config, sum_pixels):
+    """The arrays of :func:`solve_summed`'s result, in the data's dtype: coefficients (C, 9) in units of the
+    scale, Gram matrix, Hessian, scores, shared Gram (9, 9), count, scale, RMS (C,), mean value (C,)."""
     dtype = values.dtype
     channels = values.shape[-1]
     eps = jnp.finfo(dtype).eps
@@ -277,20 +341,4 @@ def solve_summed(values, selected, normals, albedo, config, sum_pixels=blocked_s
         hessian = gram + (ridge * jnp.eye(9, dtype=wide)).astype(dtype)
         used, scale, rms, mean_value = (a.astype(dtype) for a in (used, scale, rms, mean_value))
 
-    return assemble_result(
-        coeffs_t.T,
-        gram=gram,
-        hessian=hessian,
-        scores=scores,
-        shared=shared,
-        used=used,
-        scale=scale,
-        rms=rms,
-        mean_value=mean_value,
-        robust_scale=jnp.full((channels,), jnp.nan, dtype),
-        outlier_fraction=jnp.full((channels,), jnp.nan, dtype),
-        status=FitStatus.successful,
-        iterations=1,
-        robust=config.robust,
-        ridge=config.ridge,
-    )
+    return coeffs_t, gram, hessian, scores, shared, used, scale, rms, mean_value

@@ -21,7 +21,7 @@ import optimistix as optx
 
 from invlight.capture import surface_normals
 from invlight.errors import InvlightError, describe_shape
-from invlight.fit import FitThresholds, LeastSquares, Ridge, Solver, fit_lighting
+from invlight.fit import LeastSquares, Ridge, Solver, fit_lighting
 from invlight.irradiance import shade
 from invlight.photos import estimate_albedo
 from invlight.refine._settings import RefineSettings
@@ -129,10 +129,7 @@ class RefineProblem(eqx.Module):
     def lighting(self, normals):
         """(N, 9, C) each photo's least-squares lighting for these normals."""
         priors = (Ridge(self.settings.ridge),) if self.settings.ridge > 0 else ()
-        # The design-matrix solver at every size: the summed solver's float64 sums have no
-        # float32 derivative today (its custom JVP rules run outside their enable_x64 block and
-        # fail on the dtypes), and the answer is the same to rounding (FitThresholds).
-        solver = Solver(throw=False, thresholds=FitThresholds(summed_pixels=2 ** 62))
+        solver = Solver(throw=False)
         fit = fit_lighting(self.images, normals, albedo=self.albedo, per_image=True, mask=self.used,
                            loss=LeastSquares(), priors=priors, solver=solver)
         return fit.coeffs
