@@ -118,7 +118,9 @@ def diligent(objects, arguments):
             line = {"object": name, "photos": label}
             for method in ("bilevel", "alternating"):
                 settings = RefineSettings(method=method, depth_weight=arguments.depth_weight,
-                                          smooth_weight=arguments.smooth_weight, max_steps=arguments.max_steps,
+                                          smooth_weight=arguments.smooth_weight, depth_blur=arguments.depth_blur,
+                                          loss=arguments.loss, loss_scale=arguments.loss_scale,
+                                          max_steps=arguments.max_steps,
                                           ridge=arguments.ridge if images.shape[0] == 1 else 0.0)
                 began = time.perf_counter()
                 result = refine_depth(images, degraded, orthographic=1.0, mask=mask, saturated=sat, albedo=albedo,
@@ -194,6 +196,9 @@ def main():
     parser.add_argument("--max-slope", type=float, default=5.0)
     parser.add_argument("--depth-weight", type=float, default=RefineSettings().depth_weight)
     parser.add_argument("--smooth-weight", type=float, default=RefineSettings().smooth_weight)
+    parser.add_argument("--depth-blur", type=float, default=RefineSettings().depth_blur)
+    parser.add_argument("--loss", default=RefineSettings().loss)
+    parser.add_argument("--loss-scale", type=float, default=RefineSettings().loss_scale)
     parser.add_argument("--ridge", type=float, default=0.0, help="the one-photo fits' ridge prior")
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--albedo", type=lambda t: t if t == "estimate" else float(t), default=1.0,

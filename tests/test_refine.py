@@ -3,13 +3,16 @@ the objective's gradient (through fit_lighting) against central differences, the
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.ndimage
 
 from invlight.capture import depth_normals, surface_normals
 from invlight.errors import InvlightError
+from invlight.fit import fit_lighting
 from invlight.irradiance import shade
 from invlight.refine import RefineSettings, depth_view, refine_depth, refine_problem
 
@@ -58,7 +61,7 @@ def test_refined_depth_converges_to_the_truth():
     stops at 1.7°. Asserted with margins: ≤ 0.5° and ≤ 1/5 of the input's depth error."""
     truth, inside, normals, good, images, rng = _scene(48)
     noisy = np.where(inside, truth + 0.3 * rng.normal(size=truth.shape), 0.0)
-    settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, max_steps=200)
+    settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0, max_steps=200)
     result = refine_depth(images, noisy, orthographic=1.0, albedo=0.7, settings=settings)
     before = _angles(result.initial_normals, normals, good).mean()
     after = _angles(result.normals, normals, good).mean()
@@ -72,22 +75,24 @@ def test_refined_depth_converges_to_the_truth():
     # the holes stay holes, the lighting found is the truth's shading
     assert np.all(result.depth[~inside] == 0)
     alternating = refine_depth(images, noisy, orthographic=1.0, albedo=0.7,
-                               settings=RefineSettings(method="alternating", depth_weight=1e-4, smooth_weight=0.0,
+                               settings=RefineSettings(method="alternating", depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0,
                                                        max_steps=200))
     assert after < _angles(alternating.normals, normals, good).mean()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["bilevel", "alternating"])
-def test_objective_gradient_matches_central_differences(method):
+@pytest.mark.parametrize(("method", "blur", "albedo"), [("bilevel", 0.0, 0.7), ("alternating", 0.0, 0.7),
+                                                        ("bilevel", 2.0, "estimate")])
+def test_objective_gradient_matches_central_differences(method, blur, albedo):
     """The gradient of the refinement objective w.r.t. the depth (bilevel: through the fit's
-    implicit adjoint and the finite-difference normals) against central differences of the
-    objective, in float64, along random directions over the valid pixels."""
+    implicit adjoint and the finite-difference normals; with the camera's blur in the depth term
+    and the profiled albedo) against central differences of the objective, in float64, along
+    random directions over the valid pixels."""
     with jax.enable_x64(True):
         truth, inside, normals, good, images, rng = _scene(20, np.float64)
         depth = np.where(inside, truth + 0.2 * rng.normal(size=truth.shape), 0.0)
-        settings = RefineSettings(method=method, depth_weight=1e-3, smooth_weight=1e-3, loss="cauchy")
-        problem = refine_problem(images.astype(np.float64), depth, orthographic=1.0, albedo=0.7, settings=settings)
+        settings = RefineSettings(method=method, depth_weight=1e-3, smooth_weight=1e-3, depth_blur=blur, loss="cauchy")
+        problem = refine_problem(images.astype(np.float64), depth, orthographic=1.0, albedo=albedo, settings=settings)
         objective = problem.objective
         arguments = (jnp.asarray(depth),)
         gradient = np.asarray(jax.grad(objective)(*arguments))
@@ -98,6 +103,43 @@ def test_objective_gradient_matches_central_differences(method):
             direction = np.random.default_rng(seed).normal(size=depth.shape) * inside
             analytic, numeric = directional_derivatives(objective, arguments, 0, gradient, direction, step=1e-5)
             assert analytic == pytest.approx(numeric, rel=1e-5, abs=1e-10), (analytic, numeric)
+
+
+def test_the_blurred_depth_term_is_zero_where_the_camera_blur_of_the_depth_is_the_measurement():
+    """depth_blur = σ: the depth term compares G_σ ∗ d (normalised over the valid pixels) with the
+    measured d0. For d0 made from a shape t by scipy's Gaussian filter (the same normalised
+    convolution, an independent implementation), the term vanishes at t and not at d0 itself."""
+    truth, inside, normals, good, images, rng = _scene(40)
+    weight = scipy.ndimage.gaussian_filter(inside.astype(float), 2.5, mode="constant")
+    measured = np.where(inside, scipy.ndimage.gaussian_filter(np.where(inside, truth, 0.0), 2.5, mode="constant")
+                        / np.maximum(weight, 1e-12), 0.0)
+    with jax.enable_x64(True):
+        problem = refine_problem(images.astype(np.float64), measured, orthographic=1.0, albedo=0.7,
+                                 settings=RefineSettings(depth_blur=2.5))
+        at = {name: float(jnp.sum(problem.residuals(problem.offsets(jnp.asarray(d)))[1] ** 2))
+              for name, d in (("truth", truth), ("measured", measured))}
+    assert at["truth"] < 1e-20 and at["measured"] > 1e-4, at
+
+
+def test_the_profiled_albedo_is_the_least_squares_albedo_of_each_pixel():
+    """albedo="estimate": the data term's albedo is Σ_i v_i E_i / Σ_i E_i² per pixel and channel
+    (E_i the photo's shading), so photos of a painted surface are explained at the true shape and
+    lighting: there the profiled albedo is the paint and the data residuals vanish."""
+    truth, inside, normals, good, images, rng = _scene(32, np.float64)
+    paint = 0.4 + 0.5 * rng.random(images.shape[1:])
+    painted = images / 0.7 * paint  # the scene's photos are rendered with albedo 0.7
+    with jax.enable_x64(True):
+        problem = refine_problem(painted, truth, orthographic=1.0, albedo="estimate",
+                                 settings=RefineSettings(method="alternating", depth_blur=0.0))
+        normals_ = problem.normals(problem.depth0)
+        # The true lighting: the unpainted photos' exact fit (noiseless 9-term renders).
+        coeffs = fit_lighting(images, normals_, albedo=0.7, per_image=True, mask=problem.used).coeffs
+        albedo = np.asarray(problem.profile_albedo(coeffs, normals_))
+        problem = eqx.tree_at(lambda p: p.fixed_coeffs, problem, coeffs)
+        data = np.asarray(problem.residuals(jnp.zeros(problem.rows.shape))[0])
+    used = np.asarray(problem.used[0])
+    np.testing.assert_allclose(albedo[used], paint[used], rtol=1e-6)
+    assert np.max(np.abs(data)) < 1e-6
 
 
 def test_the_normals_are_those_of_invlight_normals_depth():

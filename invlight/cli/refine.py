@@ -111,6 +111,9 @@ def refine(
                                        help="Pull to the measured depth, per squared pixel footprint."),
     smooth_weight: float = typer.Option(_DEFAULTS.smooth_weight, "--smooth-weight",
                                         help="Penalty on the depth's Laplacian, per squared pixel footprint."),
+    depth_blur: float = typer.Option(_DEFAULTS.depth_blur, "--depth-blur",
+                                     help="The depth camera's blur, a Gaussian sigma in pixels: the depth term "
+                                     "compares the refined depth so blurred with the measured one (0: pointwise)."),
     loss: str = typer.Option(_DEFAULTS.loss, "--loss", help=f"The data term's loss: {listing(LOSSES)}."),
     ridge: float = typer.Option(_DEFAULTS.ridge, "--ridge", help="Ridge prior of each photo's lighting fit "
                                 "(0: none; steadies a fit whose normals span a narrow range)."),
@@ -129,8 +132,8 @@ def refine(
         raise InvlightError(f"--orthographic must be a pixel size > 0; got {orthographic!r}")
     if clip is not None and not (math.isfinite(clip) and clip > 0):
         raise InvlightError(f"--clip must be a number > 0; got {clip!r}")
-    settings = RefineSettings(method=method, depth_weight=depth_weight, smooth_weight=smooth_weight, loss=loss,
-                              ridge=ridge, max_steps=max_steps)
+    settings = RefineSettings(method=method, depth_weight=depth_weight, smooth_weight=smooth_weight,
+                              depth_blur=depth_blur, loss=loss, ridge=ridge, max_steps=max_steps)
     suffix = depth.suffix.lower()
     if suffix not in (".npy", ".exr"):
         raise InvlightError(f"{depth}: --depth must be a .npy or .exr file")

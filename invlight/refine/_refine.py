@@ -109,8 +109,11 @@ class RefineProblem(eqx.Module):
     laplacian_ok: jax.Array  # (H, W) bool: all four neighbours valid
     laplacian_footprint: jax.Array  # (H, W), 1 where not laplacian_ok
     scale: jax.Array  # the mean used pixel value
+    blur_kernel: Optional[jax.Array]  # (K,): the depth camera's Gaussian (settings.depth_blur), or None
+    blur_weight: Optional[jax.Array]  # (H, W): the blur of the valid pixels' indicator (the normalisation)
     fixed_coeffs: Optional[jax.Array]  # (N, 9, C): the alternating method's lighting
     settings: RefineSettings = eqx.field(static=True)
+    profiled: bool = eqx.field(static=True, default=False)  # albedo="estimate": the data term's albedo per pixel
 
     def depth(self, x):
         """(H, W) the depth map of the offsets x (V,)."""
@@ -134,6 +137,26 @@ class RefineProblem(eqx.Module):
                            loss=LeastSquares(), priors=priors, solver=solver)
         return fit.coeffs
 
+    def shading(self, coeffs, normals):
+        """(N, H, W, C) the predicted photos: albedo · E_L(n)/π per photo. With a profiled albedo
+        (``albedo="estimate"``) the albedo of each pixel and channel is the least-squares one of
+        its used photos for this shading, Σ_i v_i E_i / Σ_i E_i² (so the data term sees only how
+        the photos' shading varies from photo to photo, not a painted pattern's brightness)."""
+        if not self.profiled:
+            return jax.vmap(lambda c: shade(c, normals, albedo=self.albedo))(coeffs)
+        return jax.vmap(lambda c: shade(c, normals))(coeffs) * self.profile_albedo(coeffs, normals)[None]
+
+    def profile_albedo(self, coeffs, normals):
+        """(H, W, C) the least-squares albedo of each pixel for the lighting ``coeffs`` (profiled
+        albedo), the fixed albedo where no photo's shading is positive."""
+        white = jax.vmap(lambda c: shade(c, normals))(coeffs)
+        used = self.used[..., None]
+        numerator = jnp.sum(jnp.where(used, self.images * white, 0.0), axis=0)
+        denominator = jnp.sum(jnp.where(used, white * white, 0.0), axis=0)
+        fallback = jnp.broadcast_to(jnp.asarray(self.albedo, numerator.dtype), numerator.shape)
+        ok = denominator > 1e-6 * jnp.max(denominator)
+        return jnp.where(ok, numerator / jnp.where(ok, denominator, 1.0), fallback)
+
     def residuals(self, x):
         """The objective's residuals at offsets x (V,): ``value(x) = ½ Σ residuals²`` (a tuple:
         the data term's (N, H, W, C), the depth term's (V,), the smoothness term's (H, W))."""
@@ -141,13 +164,18 @@ class RefineProblem(eqx.Module):
         depth = self.depth(x)
         normals = self.normals(depth)
         coeffs = self.fixed_coeffs if self.fixed_coeffs is not None else self.lighting(normals)
-        shading = jax.vmap(lambda c: shade(c, normals, albedo=self.albedo))(coeffs)
+        shading = self.shading(coeffs, normals)
         residual = jnp.where(self.used[..., None], (self.images - shading) / self.scale, 0.0)
         # Summed over the pixels (and averaged over photos and channels per pixel), so that the
         # gradient per pixel does not shrink with the image size (the solver's tolerances).
         weight = 1.0 / math.sqrt(self.images.shape[0] * self.images.shape[-1])
         data = weight * _robust_residual(settings.loss, settings.loss_scale, residual)
-        prior = math.sqrt(2 * settings.depth_weight) * x
+        if self.blur_kernel is None:
+            prior = math.sqrt(2 * settings.depth_weight) * x
+        else:  # the camera's view of this depth, G ∗ d over the valid pixels, against the measured depth
+            inside = jnp.where(self.valid, depth, 0.0)
+            seen = _blurred(inside, self.blur_kernel) / self.blur_weight
+            prior = math.sqrt(2 * settings.depth_weight) * (seen - self.depth0)[self.rows, self.columns] / self.footprint
         padded = jnp.pad(depth, 1, mode="edge")
         laplacian = (padded[:-2, 1:-1] + padded[2:, 1:-1] + padded[1:-1, :-2] + padded[1:-1, 2:] - 4 * depth)
         smooth = math.sqrt(2 * settings.smooth_weight) * jnp.where(self.laplacian_ok,
@@ -190,6 +218,23 @@ def _images(images) -> np.ndarray:
     if images.ndim != 4:
         raise InvlightError(f"images must have shape (H, W), (H, W, C) or (N, H, W, C); got {describe_shape(images.shape)}")
     return images
+
+
+def _gaussian_kernel(sigma: float) -> np.ndarray:
+    """The 1-D Gaussian of σ pixels, to ±4σ, summing to 1."""
+    offsets = np.arange(-math.ceil(4 * sigma), math.ceil(4 * sigma) + 1)
+    kernel = np.exp(-0.5 * (offsets / sigma) ** 2)
+    return kernel / kernel.sum()
+
+
+def _blurred(image, kernel):
+    """(H, W) ``image`` convolved with the separable ``kernel`` (K,) along both axes, zero beyond
+    the edges (``lax.conv``: O(H W K), differentiable)."""
+    size = kernel.shape[0]
+    out = image[None, None]
+    for shape in ((size, 1), (1, size)):
+        out = jax.lax.conv_general_dilated(out, kernel.reshape((1, 1) + shape), (1, 1), "SAME")
+    return out[0, 0]
 
 
 def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=None, saturated=None, albedo=1.0,
@@ -269,6 +314,7 @@ def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=No
     scale = float(np.mean(clean[used]))
     if not scale > 0:
         raise InvlightError("the photos are black (mean 0) at the pixels with a normal")
+    profiled = isinstance(albedo, str) and albedo == "estimate"
     if isinstance(albedo, str):
         if albedo != "estimate":
             raise InvlightError(f"albedo must be a number, an array or 'estimate'; got {albedo!r}")
@@ -287,13 +333,18 @@ def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=No
     four = np.zeros_like(valid)
     four[1:-1, 1:-1] = valid[1:-1, 1:-1] & valid[:-2, 1:-1] & valid[2:, 1:-1] & valid[1:-1, :-2] & valid[1:-1, 2:]
     cast = lambda array: jnp.asarray(np.asarray(array, dtype))  # noqa: E731
+    kernel = _gaussian_kernel(settings.depth_blur) if settings.depth_blur > 0 else None
     problem = RefineProblem(
         images=cast(clean), used=jnp.asarray(used), albedo=albedo if isinstance(albedo, (int, float)) else cast(albedo),
         depth0=cast(z), valid=jnp.asarray(valid), rows=jnp.asarray(rows), columns=jnp.asarray(columns),
         footprint=cast(footprint[rows, columns]), base=cast(view.base), slope=cast(view.slope),
         directions=cast(view.directions), laplacian_ok=jnp.asarray(four),
-        laplacian_footprint=cast(np.where(four, footprint, 1.0)), scale=cast(scale), fixed_coeffs=None,
-        settings=settings)
+        laplacian_footprint=cast(np.where(four, footprint, 1.0)), scale=cast(scale),
+        blur_kernel=None if kernel is None else cast(kernel), blur_weight=None if kernel is None else cast(
+            np.where(valid, np.maximum(np.asarray(_blurred(jnp.asarray(valid, dtype), jnp.asarray(kernel, dtype))),
+                                       1e-12), 1.0)),
+        fixed_coeffs=None,
+        settings=settings, profiled=profiled)
     if settings.method == "alternating":
         problem = eqx.tree_at(lambda p: p.fixed_coeffs, problem,
                               problem.lighting(problem.normals(problem.depth0)), is_leaf=lambda v: v is None)
@@ -400,6 +451,10 @@ def refine_depth(images, depth, *, intrinsics=None, orthographic=None, mask=None
     if not np.all(np.isfinite(output)[valid]) or not np.all(np.isfinite(values)):
         raise InvlightError("the refinement diverged (non-finite depth or objective); try larger depth_weight "
                             "or smooth_weight")
-    albedo_used = problem.albedo if isinstance(problem.albedo, float) else np.asarray(problem.albedo, np.float32)
+    if problem.profiled:  # the data term's albedo at the refined shape and its lighting
+        albedo_used = np.asarray(eqx.filter_jit(lambda p, c, n: p.profile_albedo(c, n))(problem, coeffs, normals),
+                                 np.float32)
+    else:
+        albedo_used = problem.albedo if isinstance(problem.albedo, float) else np.asarray(problem.albedo, np.float32)
     return RefineResult(output, np.asarray(normals, np.float32), good, np.asarray(initial, np.float32),
                         np.asarray(coeffs, np.float32), albedo_used, values, steps, success, message)

@@ -61,7 +61,14 @@ class RefineSettings:
         photos a weaker pull let the shading's misfits, highlights, shadows and the 9-term
         truncation, move the shape: benchmarks/README.md, "Depth refinement").
     smooth_weight : float
-        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2.
+        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-3.
+    depth_blur : float
+        The depth camera's blur, a Gaussian σ in pixels (≥ 0). With σ > 0 the depth term
+        compares the refined depth *so blurred* (a normalised convolution over the valid pixels,
+        as the camera averages) with the measured one, G_σ ∗ d − d0, instead of d − d0: the
+        measured depth then holds the shape's coarse scales, and the photos alone give the detail
+        finer than σ. 0: the depth pointwise. 3 (the benchmark's camera: benchmarks/README.md, "Depth
+        refinement"; set it to your camera's, 0 for a depth map that is already sharp).
     loss : {"least-squares", "huber", "cauchy"}
         ρ of the data term (default "cauchy": specular highlights and shadows count little).
     loss_scale : float
@@ -86,7 +93,8 @@ class RefineSettings:
 
     method: str = "bilevel"
     depth_weight: float = 1e-2
-    smooth_weight: float = 1e-2
+    smooth_weight: float = 1e-3
+    depth_blur: float = 3.0
     loss: str = "cauchy"
     loss_scale: float = 0.1
     ridge: float = 0.0
@@ -102,7 +110,7 @@ class RefineSettings:
             raise InvlightError(f"RefineSettings(method=...) must be one of {', '.join(METHODS)}; got {self.method!r}")
         if self.loss not in LOSSES:
             raise InvlightError(f"RefineSettings(loss=...) must be one of {', '.join(LOSSES)}; got {self.loss!r}")
-        for name in ("depth_weight", "smooth_weight", "ridge"):
+        for name in ("depth_weight", "smooth_weight", "depth_blur", "ridge"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0))
         for name in ("loss_scale", "rtol"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0, low_open=True))
