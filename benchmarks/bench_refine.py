@@ -115,6 +115,8 @@ def diligent(objects, arguments):
         start_normals, _ = normals_of(degraded, mask)
         for label, images, sat, albedo in (("12 photos", photos, saturated, arguments.albedo),
                                            ("1 photo", photos[:1], saturated[:1], 1.0)):
+            if str(images.shape[0]) not in arguments.photos.split(","):
+                continue
             line = {"object": name, "photos": label}
             for method in ("bilevel", "alternating"):
                 settings = RefineSettings(method=method, depth_weight=arguments.depth_weight,
@@ -203,6 +205,7 @@ def main():
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--albedo", type=lambda t: t if t == "estimate" else float(t), default=1.0,
                         help="12 photos: a constant, or estimate (shared, at the initial normals)")
+    parser.add_argument("--photos", default="12,1", help="which runs: 12 photos, 1 photo or both")
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--skip-diligent", action="store_true")

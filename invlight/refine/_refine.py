@@ -21,7 +21,7 @@ import optimistix as optx
 
 from invlight.capture import surface_normals
 from invlight.errors import InvlightError, describe_shape
-from invlight.fit import LeastSquares, Ridge, Solver, fit_lighting
+from invlight.fit import FitThresholds, LeastSquares, Ridge, Solver, fit_lighting
 from invlight.irradiance import shade
 from invlight.photos import estimate_albedo
 from invlight.refine._settings import RefineSettings
@@ -132,7 +132,12 @@ class RefineProblem(eqx.Module):
     def lighting(self, normals):
         """(N, 9, C) each photo's least-squares lighting for these normals."""
         priors = (Ridge(self.settings.ridge),) if self.settings.ridge > 0 else ()
-        solver = Solver(throw=False)
+        # The design-matrix solver at every size: differentiable in float32 through either solver
+        # (tests/test_fit_summed_gradient.py), but inside this objective the design's is the faster,
+        # of the value and more so of the gradient (12 photos of 128²: 0.15 s and 0.70 s for value and
+        # value-and-gradient against the summed solver's 0.31 s and 1.62 s; at 512² the summed one's
+        # gradient cost 14 evaluations). The answer is the same to rounding (FitThresholds).
+        solver = Solver(throw=False, thresholds=FitThresholds(summed_pixels=2 ** 62))
         fit = fit_lighting(self.images, normals, albedo=self.albedo, per_image=True, mask=self.used,
                            loss=LeastSquares(), priors=priors, solver=solver)
         return fit.coeffs

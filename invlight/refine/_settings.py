@@ -57,11 +57,14 @@ class RefineSettings:
         ("bilevel", default), or fitted once from the initial normals ("alternating": ``rounds``
         times depth-then-lighting).
     depth_weight : float
-        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-2 (on real
-        photos a weaker pull let the shading's misfits, highlights, shadows and the 9-term
-        truncation, move the shape: benchmarks/README.md, "Depth refinement").
+        λ_d, the pull to the measured depth (its blur, ``depth_blur``), per squared pixel
+        footprint (≥ 0). 1e-1: with the blur modelled this term holds only the coarse scales, and
+        holds them firmly (chosen on DiLiGenT with the smoothness below: benchmarks/README.md,
+        "Depth refinement").
     smooth_weight : float
-        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-3.
+        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2: the
+        detail finer than the camera's blur comes from the photos alone, and this keeps the shading's
+        misfits (paint, highlights, shadows, the 9-term truncation) from turning into shape.
     depth_blur : float
         The depth camera's blur, a Gaussian σ in pixels (≥ 0). With σ > 0 the depth term
         compares the refined depth *so blurred* (a normalised convolution over the valid pixels,
@@ -92,8 +95,8 @@ class RefineSettings:
     """
 
     method: str = "bilevel"
-    depth_weight: float = 1e-2
-    smooth_weight: float = 1e-3
+    depth_weight: float = 1e-1
+    smooth_weight: float = 1e-2
     depth_blur: float = 3.0
     loss: str = "cauchy"
     loss_scale: float = 0.1
