@@ -75,8 +75,8 @@ def test_refined_depth_converges_to_the_truth():
     # the holes stay holes, the lighting found is the truth's shading
     assert np.all(result.depth[~inside] == 0)
     alternating = refine_depth(images, noisy, orthographic=1.0, albedo=0.7,
-                               settings=RefineSettings(method="alternating", depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0,
-                                                       max_steps=200))
+                               settings=RefineSettings(method="alternating", depth_weight=1e-4, smooth_weight=0.0,
+                                                       depth_blur=0.0, max_steps=200))
     assert after < _angles(alternating.normals, normals, good).mean()
 
 

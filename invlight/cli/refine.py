@@ -95,8 +95,9 @@ def refine(
     mask: Optional[Path] = typer.Option(None, "--mask", help="Pixels to refine (.npy bools or an image)."),
     colorspace: str = typer.Option("auto", "--colorspace", help=f"8/16-bit images: {listing(COLORSPACES)} "
                                    "(auto and srgb linearise). EXR/HDR/PFM are linear."),
-    albedo: str = typer.Option("1", "--albedo", help="A constant (> 0), 'estimate' (one map shared by "
-                               "the photos, from the initial normals) or a map file (image or .npy)."),
+    albedo: str = typer.Option("1", "--albedo", help="A constant (> 0), 'estimate' (each pixel's "
+                               "least-squares albedo of the current shading, 2+ photos) or a map file "
+                               "(image or .npy)."),
     clip: Optional[float] = typer.Option(None, "--clip", help="Pixels with a channel at or above this "
                                          "value are saturated (left out)."),
     normals_out: Optional[Path] = typer.Option(None, "--normals-out", help="Also write the refined "

@@ -48,7 +48,7 @@ class RefineResult(NamedTuple):
         Each photo's lighting, radiance SH, in the frame of the normals: fitted from the refined
         normals (both methods).
     albedo : float or (H, W, C) float32
-        The albedo used (an estimate: :func:`invlight.photos.estimate_albedo` at the initial normals).
+        The albedo used (``albedo="estimate"``: the profiled albedo at the refined normals and lighting).
     objective : (K,) float64
         The objective after each accepted step, the initial value first.
     steps : int
@@ -180,7 +180,8 @@ class RefineProblem(eqx.Module):
         else:  # the camera's view of this depth, G ∗ d over the valid pixels, against the measured depth
             inside = jnp.where(self.valid, depth, 0.0)
             seen = _blurred(inside, self.blur_kernel) / self.blur_weight
-            prior = math.sqrt(2 * settings.depth_weight) * (seen - self.depth0)[self.rows, self.columns] / self.footprint
+            prior = (math.sqrt(2 * settings.depth_weight) * (seen - self.depth0)[self.rows, self.columns]
+                     / self.footprint)
         padded = jnp.pad(depth, 1, mode="edge")
         laplacian = (padded[:-2, 1:-1] + padded[2:, 1:-1] + padded[1:-1, :-2] + padded[1:-1, 2:] - 4 * depth)
         smooth = math.sqrt(2 * settings.smooth_weight) * jnp.where(self.laplacian_ok,
@@ -260,8 +261,9 @@ def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=No
     saturated : (H, W) or (N, H, W) bool, keyword-only, optional
         Clipped pixels, left out of that photo's data term and fit.
     albedo : float, (C,), (H, W[, C]) float or "estimate", keyword-only
-        Known albedo, or "estimate": one map shared by the photos (N ≥ 2),
-        :func:`invlight.photos.estimate_albedo` at the initial normals, then held fixed.
+        Known albedo, or "estimate" (N ≥ 2 photos): in the data term each pixel's least-squares
+        albedo of the current shading (profiled, :meth:`RefineProblem.shading`); the lighting fits
+        use one map, :func:`invlight.photos.estimate_albedo` at the initial normals.
     settings : RefineSettings, keyword-only
 
     Returns

@@ -40,15 +40,15 @@ class RefineSettings:
     The objective, over the depth d of the valid pixels (docs/guide/refine.md)::
 
         F(d) = mean_{photos, pixels, channels} ρ((v − a E_L(n(d)) / π) / s)
-               + depth_weight · mean_p ((d_p − d0_p) / f_p)²
+               + depth_weight · mean_p (((G_σ ∗ d)_p − d0_p) / f_p)²
                + smooth_weight · mean_p (Δd_p / f_p)²
 
     with n(d) the normals of :func:`invlight.capture.surface_normals`, L the lighting of each
     photo (bilevel: ``fit_lighting(images, n(d), per_image=True)`` inside F; alternating: fitted
     from n(d0) and fixed), s the mean used pixel value (the data term has no units), f_p the
     pixel footprint (the pixel size of an orthographic view, d0_p / √(fx fy) of a perspective one:
-    the depth terms are in pixel footprints) and Δ the 5-point Laplacian where all four
-    neighbours are valid.
+    the depth terms are in pixel footprints), G_σ the depth camera's blur (``depth_blur``; the
+    identity for σ = 0) and Δ the 5-point Laplacian where all four neighbours are valid.
 
     Attributes
     ----------
