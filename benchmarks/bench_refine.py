@@ -7,8 +7,10 @@ cost of one gradient of the objective against one evaluation.
    mask's neighbouring pairs, slopes clipped to ±``--max-slope``, pixel size 1), then degraded
    as a consumer depth camera would: a Gaussian blur of σ = 3 px inside the mask (normalised
    convolution), white noise of ``--noise`` (0.05) pixel units, quantised to ``--step`` (0.1)
-   pixel units. Refined from the 12 photos (albedo 1, or ``--albedo estimate``: shared, at the
-   initial normals) and from the first photo alone (albedo 1), saturated pixels (code 65535) out, by the bilevel form
+   pixel units. Refined from the 12 photos (albedo 1, or ``--albedo estimate``: profiled per
+   pixel) and from the first photo alone (albedo 1), saturated pixels (code 65535) out, with
+   ``RefineSettings`` defaults unless ``--depth-blur``/``--depth-weight``/... say otherwise
+   (``--photos 12`` or ``1`` runs one of the two), by the bilevel form
    and the alternating baseline. Reported per object: the mean angular error against the true
    normals of the degraded depth's normals, of the refined ones, their ratio (targets ≤ 0.50
    with 12 photos, ≤ 0.75 with one; bilevel ≤ alternating), and the floor (the integrated,
