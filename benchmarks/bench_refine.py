@@ -7,8 +7,10 @@ cost of one gradient of the objective against one evaluation.
    mask's neighbouring pairs, slopes clipped to ±``--max-slope``, pixel size 1), then degraded
    as a consumer depth camera would: a Gaussian blur of σ = 3 px inside the mask (normalised
    convolution), white noise of ``--noise`` (0.05) pixel units, quantised to ``--step`` (0.1)
-   pixel units. Refined from the 12 photos (albedo 1, or ``--albedo estimate``: shared, at the
-   initial normals) and from the first photo alone (albedo 1), saturated pixels (code 65535) out, by the bilevel form
+   pixel units. Refined from the 12 photos (albedo 1, or ``--albedo estimate``: profiled per
+   pixel) and from the first photo alone (albedo 1), saturated pixels (code 65535) out, with
+   ``RefineSettings`` defaults unless ``--depth-blur``/``--depth-weight``/... say otherwise
+   (``--photos 12`` or ``1`` runs one of the two), by the bilevel form
    and the alternating baseline. Reported per object: the mean angular error against the true
    normals of the degraded depth's normals, of the refined ones, their ratio (targets ≤ 0.50
    with 12 photos, ≤ 0.75 with one; bilevel ≤ alternating), and the floor (the integrated,
@@ -115,10 +117,14 @@ def diligent(objects, arguments):
         start_normals, _ = normals_of(degraded, mask)
         for label, images, sat, albedo in (("12 photos", photos, saturated, arguments.albedo),
                                            ("1 photo", photos[:1], saturated[:1], 1.0)):
+            if str(images.shape[0]) not in arguments.photos.split(","):
+                continue
             line = {"object": name, "photos": label}
             for method in ("bilevel", "alternating"):
                 settings = RefineSettings(method=method, depth_weight=arguments.depth_weight,
-                                          smooth_weight=arguments.smooth_weight, max_steps=arguments.max_steps,
+                                          smooth_weight=arguments.smooth_weight, depth_blur=arguments.depth_blur,
+                                          loss=arguments.loss, loss_scale=arguments.loss_scale,
+                                          max_steps=arguments.max_steps,
                                           ridge=arguments.ridge if images.shape[0] == 1 else 0.0)
                 began = time.perf_counter()
                 result = refine_depth(images, degraded, orthographic=1.0, mask=mask, saturated=sat, albedo=albedo,
@@ -194,10 +200,14 @@ def main():
     parser.add_argument("--max-slope", type=float, default=5.0)
     parser.add_argument("--depth-weight", type=float, default=RefineSettings().depth_weight)
     parser.add_argument("--smooth-weight", type=float, default=RefineSettings().smooth_weight)
+    parser.add_argument("--depth-blur", type=float, default=RefineSettings().depth_blur)
+    parser.add_argument("--loss", default=RefineSettings().loss)
+    parser.add_argument("--loss-scale", type=float, default=RefineSettings().loss_scale)
     parser.add_argument("--ridge", type=float, default=0.0, help="the one-photo fits' ridge prior")
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--albedo", type=lambda t: t if t == "estimate" else float(t), default=1.0,
                         help="12 photos: a constant, or estimate (shared, at the initial normals)")
+    parser.add_argument("--photos", default="12,1", help="which runs: 12 photos, 1 photo or both")
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--skip-speed", action="store_true")
     parser.add_argument("--skip-diligent", action="store_true")

@@ -40,15 +40,15 @@ class RefineSettings:
     The objective, over the depth d of the valid pixels (docs/guide/refine.md)::
 
         F(d) = mean_{photos, pixels, channels} ρ((v − a E_L(n(d)) / π) / s)
-               + depth_weight · mean_p ((d_p − d0_p) / f_p)²
+               + depth_weight · mean_p (((G_σ ∗ d)_p − d0_p) / f_p)²
                + smooth_weight · mean_p (Δd_p / f_p)²
 
     with n(d) the normals of :func:`invlight.capture.surface_normals`, L the lighting of each
     photo (bilevel: ``fit_lighting(images, n(d), per_image=True)`` inside F; alternating: fitted
     from n(d0) and fixed), s the mean used pixel value (the data term has no units), f_p the
     pixel footprint (the pixel size of an orthographic view, d0_p / √(fx fy) of a perspective one:
-    the depth terms are in pixel footprints) and Δ the 5-point Laplacian where all four
-    neighbours are valid.
+    the depth terms are in pixel footprints), G_σ the depth camera's blur (``depth_blur``; the
+    identity for σ = 0) and Δ the 5-point Laplacian where all four neighbours are valid.
 
     Attributes
     ----------
@@ -57,11 +57,21 @@ class RefineSettings:
         ("bilevel", default), or fitted once from the initial normals ("alternating": ``rounds``
         times depth-then-lighting).
     depth_weight : float
-        λ_d, the pull to the measured depth, per squared pixel footprint (≥ 0). 1e-2 (on real
-        photos a weaker pull let the shading's misfits, highlights, shadows and the 9-term
-        truncation, move the shape: benchmarks/README.md, "Depth refinement").
+        λ_d, the pull to the measured depth (its blur, ``depth_blur``), per squared pixel
+        footprint (≥ 0). 1e-1: with the blur modelled this term holds only the coarse scales, and
+        holds them firmly (chosen on DiLiGenT with the smoothness below: benchmarks/README.md,
+        "Depth refinement").
     smooth_weight : float
-        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2.
+        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2: the
+        detail finer than the camera's blur comes from the photos alone, and this keeps the shading's
+        misfits (paint, highlights, shadows, the 9-term truncation) from turning into shape.
+    depth_blur : float
+        The depth camera's blur, a Gaussian σ in pixels (≥ 0). With σ > 0 the depth term
+        compares the refined depth *so blurred* (a normalised convolution over the valid pixels,
+        as the camera averages) with the measured one, G_σ ∗ d − d0, instead of d − d0: the
+        measured depth then holds the shape's coarse scales, and the photos alone give the detail
+        finer than σ. 0: the depth pointwise. 3 (the benchmark's camera: benchmarks/README.md, "Depth
+        refinement"; set it to your camera's, 0 for a depth map that is already sharp).
     loss : {"least-squares", "huber", "cauchy"}
         ρ of the data term (default "cauchy": specular highlights and shadows count little).
     loss_scale : float
@@ -85,8 +95,9 @@ class RefineSettings:
     """
 
     method: str = "bilevel"
-    depth_weight: float = 1e-2
+    depth_weight: float = 1e-1
     smooth_weight: float = 1e-2
+    depth_blur: float = 3.0
     loss: str = "cauchy"
     loss_scale: float = 0.1
     ridge: float = 0.0
@@ -102,7 +113,7 @@ class RefineSettings:
             raise InvlightError(f"RefineSettings(method=...) must be one of {', '.join(METHODS)}; got {self.method!r}")
         if self.loss not in LOSSES:
             raise InvlightError(f"RefineSettings(loss=...) must be one of {', '.join(LOSSES)}; got {self.loss!r}")
-        for name in ("depth_weight", "smooth_weight", "ridge"):
+        for name in ("depth_weight", "smooth_weight", "depth_blur", "ridge"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0))
         for name in ("loss_scale", "rtol"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0, low_open=True))
