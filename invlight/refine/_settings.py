@@ -59,7 +59,7 @@ class RefineSettings:
     depth_weight : float
         λ_d, the pull to the measured depth (its blur, ``depth_blur``), per squared pixel
         footprint (≥ 0). 1e-1: with the blur modelled this term holds only the coarse scales, and
-        holds them firmly (chosen on DiLiGenT with the smoothness below: benchmarks/README.md,
+        holds them firmly (chosen on real photos with the smoothness below: benchmarks/README.md,
         "Depth refinement").
     smooth_weight : float
         λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2: the
