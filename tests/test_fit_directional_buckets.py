@@ -21,7 +21,8 @@ from invlight.lights import Directional
 LIGHT = np.array([0.3, -0.2, 0.93]) / np.linalg.norm([0.3, -0.2, 0.93])
 #: An unusual step limit: no other test compiles this configuration, so the first fit here compiles.
 SOLVER = Solver(max_steps=57)
-SOLVE_PROGRAM = "fit_directional_jit"
+#: The directional fit's programs: on the used rows alone (a concrete joint fit), or on every row.
+SOLVE_PROGRAMS = ("fit_used_rows_jit", "fit_directional_jit")
 
 
 def sphere_photo(height, width, seed=0):
@@ -60,7 +61,7 @@ class CompileLog(logging.Handler):
         jax.config.update("jax_log_compiles", self._saved)
 
     def solves(self):
-        return sum(SOLVE_PROGRAM in name for name in self.names)
+        return sum(any(program in name for program in SOLVE_PROGRAMS) for name in self.names)
 
 
 def fit(image, normals, **thresholds):
@@ -69,9 +70,10 @@ def fit(image, normals, **thresholds):
 
 
 def test_two_sizes_in_one_bucket_compile_the_solve_once():
-    # 20 × 20 = 400 and 21 × 20 = 420 pixels: both in the bucket of 448 rows (7 · 2⁶, 4 per
-    # doubling); 24 × 24 = 576 is in the next one (640).
-    first, second, third = sphere_photo(20, 20), sphere_photo(21, 20, seed=1), sphere_photo(24, 24, seed=2)
+    # 21 × 20 = 420 and 22 × 20 = 440 pixels: both in the bucket of 448 rows (7 · 2⁶, 4 per
+    # doubling), and their used pixels (the sphere: 328 and 344) in the bucket of 384, the rows a
+    # concrete fit solves on; 24 × 24 = 576 (448 used) is in other buckets.
+    first, second, third = sphere_photo(21, 20), sphere_photo(22, 20, seed=1), sphere_photo(24, 24, seed=2)
     with CompileLog() as log:
         a = fit(*first)
         compiled_first = log.solves()

@@ -53,13 +53,15 @@ class Traces:
         import invlight.fit._parametric as parametric
 
         self.count = 0
-        original = parametric.fit_directional_jit
+        # Both of the directional fit's programs: on the used rows alone, and on every row.
+        for name in ("fit_used_rows_jit", "fit_directional_jit"):
+            original = getattr(parametric, name)
 
-        def counted(*arguments):
-            self.count += 1
-            return original(*arguments)
+            def counted(*arguments, original=original):
+                self.count += 1
+                return original(*arguments)
 
-        monkeypatch.setattr(parametric, "fit_directional_jit", counted)
+            monkeypatch.setattr(parametric, name, counted)
 
 
 def assert_same_fit(a, b):

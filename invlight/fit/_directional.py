@@ -159,13 +159,16 @@ def subsample_rows(count, pixels, start_pixels: int, rows: int | None = None):
     return jnp.where(inside, index, 0), inside
 
 
-def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None, pixels=None):
+def solve_directional(values, weights, normals, albedo, config: DirectionalConfig, origins=None, pixels=None,
+                      subsample=None):
     """One problem: values (P, C), weights (P,), normals (P, 3), albedo (P, C) → FitResult.
 
     ``origins`` (K, 3): one start there instead of the start search (the cast-shadow loop's
     re-solves, :mod:`invlight.fit._visibility`). ``pixels``: the rows that are pixels, a traced
     count (default P; the rest are a shape bucket's padding, weight 0): the start search's
-    subsample is taken from them.
+    subsample is taken from them. ``subsample``: the start search's rows given instead, (values
+    (R, C), weights (R,), normals (R, 3), albedo (R, C)) as :func:`subsample_rows` takes them
+    from the rows of every pixel (``invlight.fit._parametric``'s fit of the used rows alone).
 
     Every Levenberg–Marquardt solve on all pixels (the least-squares fit, its bound on the
     ambient, its cast-shadow repeat, the robust fit, its repeat at the re-estimated σ, its bound,
@@ -193,10 +196,15 @@ def solve_directional(values, weights, normals, albedo, config: DirectionalConfi
 
     if search and config.starts > 1:
         # Every start on a regular subsample (the used pixels, in order), the best on all pixels.
-        rows, inside = subsample_rows(values.shape[0], values.shape[0] if pixels is None else pixels,
-                                      config.start_pixels, config.start_rows)
-        sub_values, sub_normals, sub_albedo = values[rows], normals[rows], albedo[rows]
-        sub_weights = jnp.where(inside, weights[rows], 0.0)
+        if subsample is None:
+            rows, inside = subsample_rows(values.shape[0], values.shape[0] if pixels is None else pixels,
+                                          config.start_pixels, config.start_rows)
+            sub_values, sub_normals, sub_albedo = values[rows], normals[rows], albedo[rows]
+            sub_weights = jnp.where(inside, weights[rows], 0.0)
+        else:  # the same rows, prepared as the rows above are
+            sub_values, sub_weights, sub_normals, sub_albedo = subsample
+            sub_values = sub_values / scale
+            sub_normals = jnp.where(sub_weights[:, None] > 0, sub_normals, 0.0)
 
         def refine_start(origins):
             intensities, ambient = linear_part(origins, sub_values, sub_weights, sub_normals, sub_albedo,

@@ -108,17 +108,26 @@ def fit_directional(images, normals, *, mask=None, albedo=1.0, albedo_known=True
     count = 1 if images.ndim == 3 else images.shape[0]
     pixels = height * width * (1 if per_image else count)
     bucket = pixel_bucket(pixels, pixel_buckets)
-    rows = directional_rows(images, normals, mask, saturated, albedo, config, bucket)
     program_config = solve_config(config, bucket_floor(bucket, pixel_buckets), bucket)
-    arguments = (*rows, jnp.asarray(pixels, jnp.int32))
-    if concrete:
+    decode = partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
+                     robust=program_config.robust)
+    arguments = None
+    if concrete and not per_image and pixel_buckets > 0:
+        # The used rows alone (used_rows; None when there are none).
+        arguments = used_rows(directional_rows(images, normals, mask, saturated, albedo, config, pixels), pixels,
+                              program_config, pixel_buckets)
+    if arguments is not None:
         # Its lowered program kept on disk within the command line's cache (invlight.fit.programs).
-        decode = partial(decode_fit, model=Directional(program_config.lights, program_config.ambient),
-                         robust=program_config.robust)
-        result = cached_call("fit_directional", fit_directional_jit, jitted_directional(), program_config, arguments,
+        result = cached_call("fit_used_rows", fit_used_rows_jit, jitted_used_rows(), program_config, arguments,
                              encode_fit, decode)
     else:
-        result = jitted_directional(top_level=False)(*arguments, program_config)
+        rows = directional_rows(images, normals, mask, saturated, albedo, config, bucket)
+        arguments = (*rows, jnp.asarray(pixels, jnp.int32))
+        if concrete:
+            result = cached_call("fit_directional", fit_directional_jit, jitted_directional(), program_config,
+                                 arguments, encode_fit, decode)
+        else:
+            result = jitted_directional(top_level=False)(*arguments, program_config)
     if concrete and not np.all(np.asarray(result.success)):
         check_fit_inputs(**inputs, per_image=per_image)
         if throw:
@@ -293,6 +302,48 @@ def fit_directional_jit(values, weights, normals, albedo, pixels, config: Direct
     if config.per_image:
         return per_image_fits(values, weights, normals, albedo, config, pixels)
     return solve_directional(values[0], weights[0], normals, albedo[0], config, pixels=pixels)
+
+
+def used_rows(rows, pixels: int, config: DirectionalConfig, pixel_buckets: int):
+    """A joint fit's rows (:func:`directional_rows`, unpadded: ``pixels`` rows) less those of weight
+    0 (background, masked, saturated), padded to their own bucket (:func:`pixel_bucket`), and
+    the start search's subsample taken from all ``pixels`` rows as :func:`solve_directional`
+    takes it (``_directional.subsample_rows``, ``config.start_rows`` rows): the arguments of
+    :func:`fit_used_rows_jit`, numpy arrays; None when no row is used.
+
+    The same fit as on all rows (the rows of weight 0 add 0 to every sum and the start search
+    sees the same rows) for half the work on a photo whose object covers half the view."""
+    values, weights, normals, albedo = (np.asarray(array) for array in rows)
+    used = np.flatnonzero(weights[0] > 0)
+    if used.size == 0:
+        return None
+    stride = max(1, pixels // config.start_pixels)
+    index = np.arange(config.start_rows) * stride
+    inside = index < pixels
+    index = np.where(inside, index, 0)
+    subsample = (values[0][index], np.where(inside, weights[0][index], 0).astype(weights.dtype), normals[index],
+                 albedo[0][index])
+    extra = pixel_bucket(used.size, pixel_buckets) - used.size
+
+    def padded(array):
+        return np.pad(array[used], [(0, extra)] + [(0, 0)] * (array.ndim - 1))
+
+    return (padded(values[0]), padded(weights[0]), padded(normals), padded(albedo[0])) + subsample
+
+
+def fit_used_rows_jit(values, weights, normals, albedo, sub_values, sub_weights, sub_normals, sub_albedo,
+                      config: DirectionalConfig) -> FitResult:
+    """The joint directional fit of :func:`used_rows`' rows: values (B, C), weights (B,),
+    normals (B, 3), albedo (B, C) and the start search's subsample (R rows of each)."""
+    return solve_directional(values, weights, normals, albedo, config,
+                             subsample=(sub_values, sub_weights, sub_normals, sub_albedo))
+
+
+@functools.cache
+def jitted_used_rows():
+    """:func:`fit_used_rows_jit` jitted (``config`` static), with ``_programs.compiler_options``."""
+    options = compiler_options()
+    return jax.jit(fit_used_rows_jit, static_argnames=("config",), compiler_options=options or None)
 
 
 def encode_fit(result: FitResult) -> dict:
