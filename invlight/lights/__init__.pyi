@@ -26,6 +26,7 @@ from ._ggx import (
     GGX as GGX,
     GRAZING_COSINE as GRAZING_COSINE,
     ggx_distribution as ggx_distribution,
+    lobe_of_cosines as lobe_of_cosines,
     smith_masking as smith_masking,
     specular_lobe as specular_lobe,
 )

@@ -58,12 +58,16 @@ def specular_lobe(normals, directions, view, roughness):
     view = jnp.asarray(view, normals.dtype)
     half = directions + view
     half = half / jnp.linalg.norm(half, axis=-1, keepdims=True)
-    cos_l = normals @ directions.T
-    lit = cos_l > 0.0
-    cos_l = jnp.where(lit, cos_l, 0.0)
     cos_v = jnp.clip(normals @ view, GRAZING_COSINE, 1.0)[..., None]
-    cos_h = jnp.clip(normals @ half.T, 0.0, 1.0)
-    lobe = ggx_distribution(cos_h, roughness) * smith_masking(cos_l, cos_v, roughness) / (4.0 * cos_v)
+    return lobe_of_cosines(normals @ directions.T, normals @ half.T, cos_v, roughness)
+
+
+def lobe_of_cosines(cos_l, cos_h, cos_v, roughness):
+    """:func:`specular_lobe` from its cosines (broadcast together): n·ω, n·h (clipped to [0, 1]
+    here) and n·v (already clamped at :data:`GRAZING_COSINE`); zero where n·ω ≤ 0."""
+    lit = cos_l > 0.0
+    lobe = ggx_distribution(jnp.clip(cos_h, 0.0, 1.0), roughness) \
+        * smith_masking(jnp.where(lit, cos_l, 0.0), cos_v, roughness) / (4.0 * cos_v)
     return jnp.where(lit, lobe, 0.0)
 
 

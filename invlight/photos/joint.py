@@ -44,7 +44,7 @@ import lineax as lx
 from invlight.errors import InvlightError
 from invlight.fit import (CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, FitResult, FitStatus, directions_of, robust_weights,
                           tangent_basis, used_pixels)
-from invlight.lights import GGX, GRAZING_COSINE, Directional, first_order_fit, ggx_distribution, smith_masking, specular_lobe
+from invlight.lights import GGX, GRAZING_COSINE, Directional, first_order_fit, lobe_of_cosines
 from invlight.photos._result import AlbedoResult
 
 #: A pixel and channel whose projected normal-equation entry Σ_i w (I_ic cos/π)² is below this
@@ -70,8 +70,9 @@ class JointFit:
         √(var u + var v) of the two tangent-plane angles of each direction.
     intensity_errors : (N, C), specular_error, roughness_error : float
         Standard errors in the least-norm gauge (module docstring).
-    covariance : (5N + 2, 5N + 2)
-        The parameters' covariance in the order (u_i, v_i, I_i0..I_iC-1 for each photo), k_s, log α.
+    covariance : (kN + 2, kN + 2)
+        The parameters' covariance in the order (u_i, v_i, I_i0..I_iC-1[, T_i0..T_iC-1] for each
+        photo: k = 2 + C, or 2 + 2C with an ambient), k_s, log α.
     objective : tuple of float
         The robust objective after each round (round 0: least squares), each at its round's scale.
     rounds : int
@@ -135,11 +136,7 @@ def _shading_terms(normals, directions, log_roughness, view, derivatives=False):
     cos_h = _dots(half, normals)
 
     def lobe_of(cl, ch, log_alpha):
-        roughness = jnp.exp(log_alpha)
-        lit = cl > 0.0
-        value = ggx_distribution(jnp.clip(ch, 0.0, 1.0), roughness) \
-            * smith_masking(jnp.where(lit, cl, 0.0), cos_v, roughness) / (4.0 * cos_v)
-        return jnp.where(lit, value, 0.0)
+        return lobe_of_cosines(cl, ch, cos_v, jnp.exp(log_alpha))
 
     diffuse = jnp.maximum(cos_l, 0.0) / jnp.pi
     lobe = lobe_of(cos_l, cos_h, log_roughness)
@@ -544,8 +541,7 @@ def robust_objective(residuals, weights, sigma, robust):
 def shading_terms(normals, directions, view, roughness):
     """The diffuse term cos⁺/π and the lobe f, both (N, P), of unit ``normals`` (P, 3) under each
     of the ``directions`` (N, 3)."""
-    diffuse = jnp.maximum(normals @ directions.T, 0.0).T / jnp.pi
-    return diffuse, specular_lobe(normals, directions, view, roughness).T
+    return _shading_terms(normals, directions, jnp.log(roughness), view)
 
 
 @functools.partial(jax.jit, static_argnums=(7, 8))
@@ -688,7 +684,7 @@ def albedo_segments(values, weights, normals, index, shape, segments, sample):
     with jax.enable_x64(True):
         v, w, n = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
         directions, intensities = lambertian_start(v, w, n)
-        diffuse = jnp.maximum(n @ directions.T, 0.0).T / jnp.pi
+        diffuse, _ = shading_terms(n, directions, jnp.asarray((0.0, 0.0, 1.0)), jnp.asarray(0.1))
         albedo, lit, _ = _albedo_iterations(v, w, diffuse, jnp.zeros_like(diffuse), intensities, jnp.zeros(()),
                                             jnp.ones(v.shape[-1]), 1, "none")
     albedo = np.asarray(albedo)
