@@ -251,7 +251,7 @@ def _fit_in_memory(image_paths, normals, *, mesh, mask, albedo, colorspace, clip
         loss = fit.loss_named(robust, robust_scale)
         priors = ((fit.Ridge(ridge),) if ridge else ()) + ((fit.NonNegative(),) if nonnegative else ())
         if estimate:
-            # The joint estimator's own loss (Cauchy) unless one is asked for.
+            # The joint estimator's own loss (SpecularSettings.loss, Huber's) unless one is asked for.
             loss = None if robust == "none" and model == "directional" else loss
             result = il.photos.estimate_albedo(inputs.images, inputs.normals, model=light_model, loss=loss,
                                                priors=priors, mask=inputs.mask, saturated=inputs.saturated,
@@ -382,7 +382,8 @@ def fit(
         "(integer images: the top code always is)."
     ),
     robust: str = typer.Option(
-        "none", "--robust", help=f"Loss for outliers (highlights, cast shadows): {listing(ROBUST_LOSSES)}."
+        "none", "--robust", help=f"Loss for outliers (highlights, cast shadows): {listing(ROBUST_LOSSES)}. With --albedo "
+        "estimate --model directional, none is the joint estimator's own loss (Huber's)."
     ),
     robust_scale: Optional[float] = typer.Option(
         None, "--robust-scale", help="Residual scale of the robust loss (pixel units); default estimated."
