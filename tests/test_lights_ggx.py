@@ -55,6 +55,13 @@ def test_shading_is_the_lambertian_term_plus_the_lobe_written_out():
     expected = (albedo * np.maximum(n @ light, 0)[:, None] / np.pi
                 + 0.25 * lobe_by_hand(n, light, view, 0.12)[:, None]) * params["intensities"]
     assert np.allclose(shaded, expected, rtol=1e-9, atol=1e-12)
+    # A diffuse grazing coefficient k: the cosine becomes c (1 + k (1 − c)⁵) (Burley's light-side
+    # factor), the lobe unchanged.
+    c = np.maximum(n @ light, 0)
+    shaded = GGX(1, tuple(view)).shade_numpy({**params, "grazing": -0.7}, n, albedo=albedo)
+    expected = (albedo * (c * (1 - 0.7 * (1 - c) ** 5))[:, None] / np.pi
+                + 0.25 * lobe_by_hand(n, light, view, 0.12)[:, None]) * params["intensities"]
+    assert np.allclose(shaded, expected, rtol=1e-9, atol=1e-12)
 
 
 def test_the_lobe_peaks_where_the_normal_is_the_half_vector():
@@ -99,8 +106,16 @@ def test_the_model_validates_its_view_and_round_trips_its_entry():
     params = {"directions": np.array([[0.0, 0.6, 0.8]]), "intensities": np.array([[1.0, 2.0, 3.0]]),
               "specular": np.asarray(0.2), "roughness": np.asarray(0.1)}
     back = model.from_entry(model.entry(params))
+    assert set(back) == set(params)
     for key in params:
         assert np.allclose(back[key], params[key])
+    with_grazing = {**params, "grazing": np.asarray(-0.3)}
+    errors = {"directions": np.array([0.5]), "intensities": np.array([[0.1, 0.1, 0.1]]), "specular": 0.01,
+              "roughness": 0.02, "grazing": 0.005}
+    entry = model.entry(with_grazing, errors=errors)
+    assert entry["reflectance"]["diffuse_grazing"] == pytest.approx(-0.3)
+    assert entry["reflectance"]["diffuse_grazing_error"] == pytest.approx(0.005)
+    assert float(model.from_entry(entry)["grazing"]) == pytest.approx(-0.3)
     # The SH projection is the lights' alone: the lobe belongs to the surface.
     coeffs = np.asarray(model.sh_coefficients(params))
     assert coeffs.shape == (9, 3) and coeffs[0, 0] == pytest.approx(0.5 / np.sqrt(np.pi))

@@ -90,7 +90,7 @@ def test_an_albedo_per_region_of_one_pixel_each_is_the_per_pixel_solve():
     weights = np.ones_like(values)
     with jax.enable_x64(True):
         arguments = (values, weights, normals[inside], directions + 0.01, np.concatenate([intensities, 0.1 * intensities], 1),
-                     0.3, np.log(0.1), np.array(VIEW))
+                     0.3, np.log(0.1), -0.4, np.array(VIEW))
         per_pixel = normal_equations(*arguments)
         regions = normal_equations(*arguments, labels=np.arange(values.shape[1]), regions=values.shape[1])
     for a, b in zip(per_pixel, regions):
@@ -100,8 +100,8 @@ def test_an_albedo_per_region_of_one_pixel_each_is_the_per_pixel_solve():
 def test_the_projected_gradient_is_the_objectives_derivative():
     """The gradient side of the normal equations (Jᵀ W r with the albedo projected out, the
     variable-projection gradient) against central differences of the projected objective, in
-    every parameter: both tangent angles, I and the ambient T of every photo and channel, k_s
-    and log α."""
+    every parameter: both tangent angles, I and the ambient T of every photo and channel, k_s,
+    log α and the diffuse term's grazing coefficient k."""
     import jax
 
     from invlight.fit import directions_of
@@ -112,7 +112,7 @@ def test_the_projected_gradient_is_the_objectives_derivative():
     values = photos[:, inside]
     weights = np.ones_like(values)
     with jax.enable_x64(True):
-        start = (directions + 0.02, np.concatenate([intensities, 0.1 * intensities], 1), 0.3, np.log(0.1))
+        start = (directions + 0.02, np.concatenate([intensities, 0.1 * intensities], 1), 0.3, np.log(0.1), -0.4)
         start = (np.asarray(directions_of(np.zeros((3, 2)), start[0])),) + start[1:]
         common = (values, weights, normals[inside])
         _, _, gradient, _, _ = normal_equations(*common, *start, np.array(VIEW))
@@ -122,11 +122,11 @@ def test_the_projected_gradient_is_the_objectives_derivative():
         def objective(theta):
             local = theta[: count * k].reshape(count, k)
             moved = directions_of(local[:, :2], start[0])
-            return float(objective_terms(*common, moved, start[1] + local[:, 2:], start[2] + theta[-2],
-                                         start[3] + theta[-1], np.array(VIEW))[0])
+            return float(objective_terms(*common, moved, start[1] + local[:, 2:], start[2] + theta[-3],
+                                         start[3] + theta[-2], start[4] + theta[-1], np.array(VIEW))[0])
 
         h = 1e-6
-        numeric = np.array([(objective(h * e) - objective(-h * e)) / (2 * h) for e in np.eye(count * k + 2)])
+        numeric = np.array([(objective(h * e) - objective(-h * e)) / (2 * h) for e in np.eye(count * k + 3)])
     # S δ = g is the Gauss–Newton step: g = −∂(½ Σ w r²)/∂θ.
     np.testing.assert_allclose(np.asarray(gradient), -numeric, rtol=1e-5, atol=1e-7 * np.abs(numeric).max())
 
@@ -217,6 +217,34 @@ def test_standard_errors_match_the_spread_over_noise_draws():
     assert 0.7 < ratio < 1.3, ratio
 
 
+@pytest.mark.parametrize("grazing", [-0.6, 0.8])
+def test_a_diffuse_falloff_other_than_lamberts_is_fitted_with_the_lights(grazing):
+    """Photos whose diffuse term is c (1 + k (1 − c)⁵) (a glazed surface's faster falloff, k < 0,
+    or a rough one's slower, k > 0): with ``diffuse="fitted"`` k, the lobe and the lights come
+    back exactly and the photos are explained to rounding; Lambert's cosine leaves a residual of
+    a few parts in a thousand of the pixel values. (On this sphere the falloff alone moves the
+    Lambertian fit's lights by < 0.01°: the term explains pixels, it is not a direction fix.)"""
+    normals, _, directions, intensities, albedo = scene()
+    inside = np.linalg.norm(normals, axis=-1) > 0
+    photos = np.zeros((len(directions), SIZE, SIZE, 3))
+    for i in range(len(directions)):
+        params = {"directions": directions[i:i + 1], "intensities": intensities[i:i + 1], **TRUTH,
+                  "grazing": np.asarray(grazing)}
+        photos[i][inside] = GGX(1, VIEW).shade_numpy(params, normals[inside], albedo=albedo[inside])
+    fitted_settings = AlbedoSettings(view=VIEW, specular=SpecularSettings(solve_pixels=SIZE * SIZE, diffuse="fitted"))
+    result = estimate_albedo(photos, normals, model=Directional(1), settings=fitted_settings)
+    fitted = np.asarray(result.lighting.params["directions"][:, 0], np.float64)
+    assert angles(fitted, directions).max() < 1e-3
+    assert result.reflectance.grazing == pytest.approx(grazing, abs=1e-4)
+    assert 0.0 < result.reflectance.grazing_error < 1e-2
+    assert result.reflectance.roughness == pytest.approx(TRUTH["roughness"], rel=1e-3)
+    mean_value = photos[:, inside].mean()
+    assert np.max(result.lighting.rms) < 1e-6 * mean_value
+    lambert = estimate_albedo(photos, normals, model=Directional(1), settings=SETTINGS)
+    assert lambert.reflectance.grazing == 0.0 and lambert.reflectance.grazing_error == 0.0
+    assert np.mean(lambert.lighting.rms) > 1e-3 * mean_value
+
+
 def test_bad_inputs_are_refused_with_a_clear_error():
     normals, photos, _, _, _ = scene(count=3)
     with pytest.raises(InvlightError, match="N >= 2 images"):
@@ -232,7 +260,10 @@ def test_bad_inputs_are_refused_with_a_clear_error():
                          (dict(segments=-1), "segments=...\\) must be an integer >= 0; got -1"),
                          (dict(ambient="sky"), "ambient=...\\) must be none or constant; got 'sky'"),
                          (dict(residual_scale="log"), "residual_scale=...\\) must be constant or relative"),
-                         (dict(relative_floor=0.0), "relative_floor=...\\) must be a number in \\(0")):
+                         (dict(relative_floor=0.0), "relative_floor=...\\) must be a number in \\(0"),
+                         (dict(diffuse="oren-nayar"), "diffuse=...\\) must be lambert or fitted; got 'oren-nayar'"),
+                         (dict(min_grazing=-1.5), "min_grazing=...\\) must be a number in \\[-1.0, 0.0\\]"),
+                         (dict(max_grazing=-0.1), "max_grazing=...\\) must be a number in \\[0.0")):
         with pytest.raises(InvlightError, match=message):
             SpecularSettings(**bad)
 

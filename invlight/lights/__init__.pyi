@@ -25,6 +25,7 @@ from ._directional import (
 from ._ggx import (
     GGX as GGX,
     GRAZING_COSINE as GRAZING_COSINE,
+    diffuse_of_cosines as diffuse_of_cosines,
     ggx_distribution as ggx_distribution,
     lobe_of_cosines as lobe_of_cosines,
     smith_masking as smith_masking,

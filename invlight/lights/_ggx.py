@@ -14,7 +14,9 @@ independently of the albedo. Attached shadows are exact (both terms vanish for n
 the cast-shadow visibility when given. No ambient: one light per photograph in a dark room.
 
 Parameters: ``{"directions": (K, 3) unit, towards the light; "intensities": (K, C);
-"specular": () k_s; "roughness": () α}``. The Lambertian part alone is :meth:`irradiance` (what a
+"specular": () k_s; "roughness": () α}`` and, optionally, ``"grazing": ()``: the diffuse term's
+grazing coefficient k, which replaces max(0, n·ω_k) by :func:`diffuse_of_cosines` (0, Lambert's,
+when absent; :mod:`invlight.photos` fits it with ``SpecularSettings(diffuse="fitted")``). The Lambertian part alone is :meth:`irradiance` (what a
 light probe would record); :meth:`shade` adds the lobe. :mod:`invlight.photos` fits it to many
 photographs of one view (``estimate_albedo``).
 """
@@ -34,6 +36,19 @@ from invlight.sh import sh_basis
 #: cos θ_v below which the view is taken as grazing: 1/(4 n·v) is bounded there (silhouette
 #: normals are the least accurate ones, and a rim pixel's lobe would otherwise be unbounded).
 GRAZING_COSINE = 1e-2
+
+
+def diffuse_of_cosines(cos_l, grazing):
+    """The diffuse term's shape d(n·ω) = c (1 + k (1 − c)⁵), c = max(0, n·ω), k = ``grazing``
+    (broadcast together): Lambert's cosine for k = 0; the light-side factor of Burley's diffuse
+    model (Burley 2012, "Physically Based Shading at Disney", §5.3: k = F_D90 − 1, > 0 for a rough
+    surface, brighter towards the shadow edge) and, for k = −1, Schlick's form of the Fresnel
+    transmission 1 − F(θ_l) of a smooth dielectric coat (Wolff 1994: light entering a glaze or
+    a plastic is partly reflected, the more so at grazing incidence; the constant 1 − F₀ is
+    the albedo's). Affine in k; the view-side factor depends on the pixel alone and is the
+    albedo's."""
+    c = jnp.maximum(cos_l, 0.0)
+    return c * (1.0 + grazing * (1.0 - jnp.minimum(c, 1.0)) ** 5)
 
 
 def ggx_distribution(cos_h, roughness):
@@ -114,9 +129,19 @@ class GGX(LightModel):
             lobe = lobe * visibility
         return params["specular"] * (lobe @ params["intensities"])
 
+    def diffuse(self, params, normals, *, visibility=None):
+        """(..., C) Σ_k V_k I_k d(n·ω_k; k) of the diffuse term (:func:`diffuse_of_cosines`; the
+        irradiance when ``params`` has no "grazing" or it is 0)."""
+        if "grazing" not in params:
+            return self.irradiance(params, normals, visibility=visibility)
+        cosines = diffuse_of_cosines(normals @ params["directions"].T, params["grazing"])
+        if visibility is not None:
+            cosines = cosines * visibility
+        return cosines @ params["intensities"]
+
     def shade(self, params, normals, *, albedo=1.0, visibility=None):
-        """(..., C) albedo · E(n)/π plus the specular lobe (module docstring)."""
-        return (albedo * self.irradiance(params, normals, visibility=visibility) / jnp.pi
+        """(..., C) albedo · (the diffuse term)/π plus the specular lobe (module docstring)."""
+        return (albedo * self.diffuse(params, normals, visibility=visibility) / jnp.pi
                 + self.specular(params, normals, visibility=visibility))
 
     def sh_coefficients(self, params, order: int = 2):
@@ -137,9 +162,13 @@ class GGX(LightModel):
         lights = light_entries(params, errors)
         reflectance = {"type": "ggx", "specular_albedo": float(params["specular"]),
                        "roughness": float(params["roughness"])}
+        if "grazing" in params:
+            reflectance["diffuse_grazing"] = float(params["grazing"])
         if errors is not None:
             reflectance["specular_albedo_error"] = float(errors["specular"])
             reflectance["roughness_error"] = float(errors["roughness"])
+            if "grazing" in params and "grazing" in errors:
+                reflectance["diffuse_grazing_error"] = float(errors["grazing"])
         return {"model": self.name, "view": list(self.view), "lights": lights, "reflectance": reflectance}
 
     def from_entry(self, entry: dict) -> dict:
@@ -149,7 +178,10 @@ class GGX(LightModel):
         reflectance = entry.get("reflectance") or {}
         if "specular_albedo" not in reflectance or "roughness" not in reflectance:
             raise InvlightError("a GGX entry needs a 'reflectance' object with 'specular_albedo' and 'roughness'")
-        return {"directions": np.asarray([item["direction"] for item in lights], np.float64),
-                "intensities": np.asarray([item["intensity"] for item in lights], np.float64),
-                "specular": np.asarray(reflectance["specular_albedo"], np.float64),
-                "roughness": np.asarray(reflectance["roughness"], np.float64)}
+        params = {"directions": np.asarray([item["direction"] for item in lights], np.float64),
+                  "intensities": np.asarray([item["intensity"] for item in lights], np.float64),
+                  "specular": np.asarray(reflectance["specular_albedo"], np.float64),
+                  "roughness": np.asarray(reflectance["roughness"], np.float64)}
+        if "diffuse_grazing" in reflectance:
+            params["grazing"] = np.asarray(reflectance["diffuse_grazing"], np.float64)
+        return params

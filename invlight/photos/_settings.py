@@ -173,6 +173,14 @@ class SpecularSettings:
     ambient : {"none", "constant"}
         "constant": each photo also has a constant ambient light per channel (pixel += albedo ×
         T), fitted with the rest. "none".
+    diffuse : {"lambert", "fitted"}
+        The diffuse term's shape: Lambert's cosine, or c (1 + k (1 − c)⁵) with the grazing
+        coefficient k fitted with the rest (:func:`invlight.lights.diffuse_of_cosines`: Burley's
+        diffuse factor; k < 0 a glazed or smooth dielectric surface whose shading falls off
+        faster than the cosine, k > 0 a rough one whose falls off slower). "lambert".
+    min_grazing, max_grazing : float
+        The bounds of k: −1 (Schlick's Fresnel transmission; below it the term would turn
+        negative at grazing light) and 1.5 (Burley's roughest, F_D90 = 2.5).
     """
 
     lobe: str = "ggx"
@@ -192,6 +200,9 @@ class SpecularSettings:
     loss: str = "huber"
     residual_scale: str = "constant"
     relative_floor: float = 0.1
+    diffuse: str = "lambert"
+    min_grazing: float = -1.0
+    max_grazing: float = 1.5
 
     def __post_init__(self):
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
@@ -205,6 +216,10 @@ class SpecularSettings:
             raise InvlightError("SpecularSettings(residual_scale=...) must be constant or relative; got "
                                 f"{self.residual_scale!r}")
         put("relative_floor", _number("relative_floor", self.relative_floor, 0.0, np.inf, low_open=True, owner=owner))
+        if self.diffuse not in ("lambert", "fitted"):
+            raise InvlightError(f"SpecularSettings(diffuse=...) must be lambert or fitted; got {self.diffuse!r}")
+        put("min_grazing", _number("min_grazing", self.min_grazing, -1.0, 0.0, high_open=False, owner=owner))
+        put("max_grazing", _number("max_grazing", self.max_grazing, 0.0, np.inf, owner=owner))
         if self.lobe not in LOBES:
             raise InvlightError(f"SpecularSettings(lobe=...) must be one of {', '.join(LOBES)}; got {self.lobe!r}")
         put("solve_pixels", _integer("solve_pixels", self.solve_pixels, 16, owner=owner))

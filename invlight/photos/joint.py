@@ -2,10 +2,12 @@
 intensity), one albedo map shared by the photos and a white GGX specular lobe
 (:class:`invlight.lights.GGX`), all at once.
 
-    min  Σ_i Σ_p Σ_c  ρ( y_ipc − I_ic [ a_pc max(0, n_p·ω_i)/π + k_s f(n_p, ω_i, v; α) ] )
+    min  Σ_i Σ_p Σ_c  ρ( y_ipc − I_ic [ a_pc d(n_p·ω_i; k)/π + k_s f(n_p, ω_i, v; α) ] )
 
 over the lights (ω_i, I_i), the albedo a (one value per pixel and channel), the specular albedo
-k_s and the roughness α; ρ is a robust loss (Huber's by default, ``SpecularSettings.loss``: cast shadows and interreflections
+k_s, the roughness α and the diffuse term's grazing coefficient k (d(c; k) = c⁺ (1 + k (1 − c⁺)⁵),
+:func:`invlight.lights.diffuse_of_cosines`; k = 0 is Lambert's cosine, and is held there unless
+``SpecularSettings.diffuse`` is "fitted"); ρ is a robust loss (Huber's by default, ``SpecularSettings.loss``: cast shadows and interreflections
 are outliers of this model, not rules), solved by iteratively reweighted Gauss–Newton.
 
 Why hand-written and not ``optimistix.LevenbergMarquardt`` on the whole problem: the albedo is
@@ -44,7 +46,7 @@ import lineax as lx
 from invlight.errors import InvlightError
 from invlight.fit import (CAUCHY_TUNING, HUBER_TUNING, MAD_TO_SIGMA, FitResult, FitStatus, directions_of, robust_weights,
                           tangent_basis, used_pixels)
-from invlight.lights import GGX, GRAZING_COSINE, Directional, first_order_fit, lobe_of_cosines
+from invlight.lights import GGX, GRAZING_COSINE, Directional, diffuse_of_cosines, first_order_fit, lobe_of_cosines
 from invlight.photos._result import AlbedoResult
 
 #: A pixel and channel whose projected normal-equation entry Σ_i w (I_ic cos/π)² is below this
@@ -70,9 +72,10 @@ class JointFit:
         √(var u + var v) of the two tangent-plane angles of each direction.
     intensity_errors : (N, C), specular_error, roughness_error : float
         Standard errors in the least-norm gauge (module docstring).
-    covariance : (kN + 2, kN + 2)
+    covariance : (kN + 3, kN + 3)
         The parameters' covariance in the order (u_i, v_i, I_i0..I_iC-1[, T_i0..T_iC-1] for each
-        photo: k = 2 + C, or 2 + 2C with an ambient), k_s, log α.
+        photo: k = 2 + C, or 2 + 2C with an ambient), k_s, log α, k (zero rows and columns for
+        the parameters held: the lobe's without a view, k's with a Lambertian diffuse term).
     objective : tuple of float
         The robust objective after each round (round 0: least squares), each at its round's scale.
     rounds : int
@@ -88,6 +91,9 @@ class JointFit:
     ambient, ambient_errors : (N, C) or None
         Each photo's constant ambient T (pixel += albedo × T: the ambient's irradiance / π) and
         its standard errors, when fitted (``SpecularSettings.ambient``).
+    grazing, grazing_error : float
+        The diffuse term's grazing coefficient k (:func:`invlight.lights.diffuse_of_cosines`; 0:
+        Lambert's) and its standard error (0 when held, ``SpecularSettings.diffuse``).
     """
 
     directions: np.ndarray
@@ -107,6 +113,8 @@ class JointFit:
     message: str
     ambient: np.ndarray | None = None
     ambient_errors: np.ndarray | None = None
+    grazing: float = 0.0
+    grazing_error: float = 0.0
 
     @property
     def light_columns(self) -> np.ndarray:
@@ -121,12 +129,14 @@ def _dots(vectors, normals):
     return sum(vectors[:, None, j] * normals[None, :, j] for j in range(3))
 
 
-def _shading_terms(normals, directions, log_roughness, view, derivatives=False):
-    """The diffuse term cos⁺/π (N, P) and the lobe f (N, P) of each photo's light, and (with
-    ``derivatives``) their derivatives with respect to the photo's two tangent angles, (2, N, P)
-    and (2, N, P), and the lobe's with respect to log α (N, P). The lobe is
-    :func:`~invlight.lights.specular_lobe`'s formula as a function of n·ω, n·h and log α, so
-    that each derivative is one forward-mode pass of an elementwise function."""
+def _shading_terms(normals, directions, log_roughness, view, derivatives=False, grazing=0.0):
+    """The diffuse term d = cos⁺ (1 + k (1 − cos⁺)⁵)/π (N, P) (k = ``grazing``,
+    :func:`~invlight.lights.diffuse_of_cosines`) and the lobe f (N, P) of each photo's light, and
+    (with ``derivatives``) their derivatives with respect to the photo's two tangent angles,
+    (2, N, P) and (2, N, P), the lobe's with respect to log α (N, P) and the diffuse term's with
+    respect to k (N, P). The lobe is :func:`~invlight.lights.specular_lobe`'s formula as a
+    function of n·ω, n·h and log α, so that each derivative is one forward-mode pass of an
+    elementwise function."""
     view = jnp.asarray(view, normals.dtype)
     cos_v = jnp.clip(normals @ view, GRAZING_COSINE, 1.0)[None, :]
     cos_l = _dots(directions, normals)
@@ -138,7 +148,10 @@ def _shading_terms(normals, directions, log_roughness, view, derivatives=False):
     def lobe_of(cl, ch, log_alpha):
         return lobe_of_cosines(cl, ch, cos_v, jnp.exp(log_alpha))
 
-    diffuse = jnp.maximum(cos_l, 0.0) / jnp.pi
+    def diffuse_of(cl):
+        return diffuse_of_cosines(cl, grazing) / jnp.pi
+
+    diffuse = diffuse_of(cos_l)
     lobe = lobe_of(cos_l, cos_h, log_roughness)
     if not derivatives:
         return diffuse, lobe
@@ -151,10 +164,11 @@ def _shading_terms(normals, directions, log_roughness, view, derivatives=False):
     for t in tangents:
         along = _dots(t, normals)
         d_half = (along - cos_h * jnp.sum(half * t, axis=-1, keepdims=True)) / length
-        d_diffuse.append(jnp.where(lit, along, 0.0) / jnp.pi)
+        d_diffuse.append(jax.jvp(diffuse_of, (cos_l,), (along,))[1])
         d_lobe.append(jax.jvp(lobe_of, (cos_l, cos_h, log_roughness), (along, d_half, zero))[1])
     d_alpha = jax.jvp(lambda a: lobe_of(cos_l, cos_h, a), (log_roughness,), (jnp.ones((), cos_l.dtype),))[1]
-    return diffuse, lobe, jnp.stack(d_diffuse), jnp.stack(d_lobe), d_alpha
+    d_grazing = diffuse_of_cosines(cos_l, 1.0) / jnp.pi - diffuse_of_cosines(cos_l, 0.0) / jnp.pi  # d is affine in k
+    return diffuse, lobe, jnp.stack(d_diffuse), jnp.stack(d_lobe), d_alpha, d_grazing
 
 
 def _by_region(x, labels, regions, axis):
@@ -186,35 +200,37 @@ def _project(values, weights, diffuse, lobe, intensities, specular, labels=None,
 
 
 @functools.partial(jax.jit, static_argnames=("regions",))
-def objective_terms(values, weights, normals, directions, intensities, specular, log_roughness, view, labels=None,
-                    regions=None):
+def objective_terms(values, weights, normals, directions, intensities, specular, log_roughness, grazing, view,
+                    labels=None, regions=None):
     """½ Σ w r² at the projected albedo, and the residuals (N, P, C)."""
-    diffuse, lobe = _shading_terms(normals, directions, log_roughness, view)
+    diffuse, lobe = _shading_terms(normals, directions, log_roughness, view, grazing=grazing)
     _, residuals, _, _, _ = _project(values, weights, diffuse, lobe, intensities, specular, labels, regions)
     return 0.5 * jnp.sum(weights * residuals**2), residuals
 
 
 @functools.partial(jax.jit, static_argnames=("regions",))
-def normal_equations(values, weights, normals, directions, intensities, specular, log_roughness, view, labels=None,
-                     regions=None):
+def normal_equations(values, weights, normals, directions, intensities, specular, log_roughness, grazing, view,
+                     labels=None, regions=None):
     """The Gauss–Newton system of the projected problem: ½ Σ w r², the Schur complement S
-    (5N + 2)², the gradient side g (5N + 2) (S δ = g is the step), the albedo (P, C) and the
-    residuals (N, P, C). Parameter order: (u_i, v_i, I_i0..) per photo, k_s, log α."""
+    (5N + 3)², the gradient side g (5N + 3) (S δ = g is the step), the albedo (P, C) and the
+    residuals (N, P, C). Parameter order: (u_i, v_i, I_i0..) per photo, k_s, log α, k (the
+    diffuse term's grazing coefficient)."""
     count, pixels, channels = values.shape
-    diffuse, lobe, d_diffuse, d_lobe, d_alpha = _shading_terms(normals, directions, log_roughness, view, True)
+    diffuse, lobe, d_diffuse, d_lobe, d_alpha, d_grazing = _shading_terms(normals, directions, log_roughness, view,
+                                                                          True, grazing)
     albedo, residuals, block, lit, a = _project(values, weights, diffuse, lobe, intensities, specular, labels, regions)
     e = intensities[:, None, :channels]
     ambient = intensities.shape[1] > channels
     # The Jacobian in compact form: each residual (i, p, c) depends on its photo's two angles, on
     # I_ic and (with an ambient) T_ic of its own channel only, and on k_s and log α. Its nonzero
     # entries, (N, P, C) each: ∂/∂(u, v) = I (a ∂diffuse + k_s ∂lobe), ∂/∂I_c = a diffuse + k_s
-    # lobe, ∂/∂T_c = a; ∂/∂k_s = I lobe, ∂/∂log α = I k_s ∂lobe/∂log α. The normal equations are
+    # lobe, ∂/∂T_c = a; ∂/∂k_s = I lobe, ∂/∂log α = I k_s ∂lobe/∂log α, ∂/∂k = I a ∂diffuse/∂k. The normal equations are
     # sums of their products (a dense (N, P, C, k) Jacobian would be mostly zeros).
     columns = [e * (albedo[None] * d_diffuse[j][..., None] + specular * d_lobe[j][..., None]) for j in range(2)]
     columns.append(albedo[None] * diffuse[..., None] + specular * lobe[..., None])
     if ambient:
         columns.append(jnp.broadcast_to(albedo[None], values.shape))
-    shared = [e * lobe[..., None], e * specular * d_alpha[..., None]]
+    shared = [e * lobe[..., None], e * specular * d_alpha[..., None], e * albedo[None] * d_grazing[..., None]]
     m = len(columns)
     k = 2 + intensities.shape[1]
     eye = jnp.eye(channels, dtype=values.dtype)
@@ -235,9 +251,9 @@ def normal_equations(values, weights, normals, directions, intensities, specular
     d_local = jnp.concatenate([jnp.concatenate([angle_angle, angle_channel], -1),
                                jnp.concatenate([jnp.swapaxes(angle_channel, 1, 2), channel_channel], -1)], 1)
     d_cross = jnp.stack([per_photo(jnp.stack([jnp.sum(w * s_, axis=1) for w in weighted], 1)) for s_ in shared],
-                        -1).reshape(count * k, 2)
+                        -1).reshape(count * k, len(shared))
     d_shared = jnp.stack([jnp.stack([jnp.sum(weights * s1 * s2) for s2 in shared]) for s1 in shared])
-    size = count * k + 2
+    size = count * k + len(shared)
     matrix = jnp.zeros((size, size), values.dtype)
     index = (jnp.arange(count)[:, None] * k + jnp.arange(k)[None]).reshape(count, k)
     matrix = matrix.at[index[:, :, None], index[:, None, :]].set(d_local)
@@ -253,9 +269,9 @@ def normal_equations(values, weights, normals, directions, intensities, specular
     pieces = [cross[0][..., None], cross[1][..., None]] + [cross[j][..., None] * eye for j in range(2, m)]
     cross_local = jnp.concatenate(pieces, axis=-1)  # (N, R, C, k)
     cross_shared = jnp.stack([_by_region(jnp.sum(wa * s_, axis=0), labels, regions, 0) for s_ in shared],
-                             -1) * scale[..., None]  # (R, C, 2)
+                             -1) * scale[..., None]  # (R, C, 3)
     coupling = jnp.concatenate([cross_local.transpose(1, 2, 0, 3).reshape(rows, count * k),
-                                cross_shared.reshape(rows, 2)], axis=1)
+                                cross_shared.reshape(rows, len(shared))], axis=1)
     schur = matrix - coupling.T @ coupling
     gradient = jnp.concatenate([per_photo(jnp.stack([jnp.sum(w * residuals, axis=1) for w in weighted], 1)).reshape(-1),
                                 jnp.stack([jnp.sum(weights * s_ * residuals) for s_ in shared])])
@@ -263,8 +279,8 @@ def normal_equations(values, weights, normals, directions, intensities, specular
 
 
 @jax.jit
-def damped_step(schur, gradient, hold, damping, directions, intensities, specular, log_roughness):
-    """One Levenberg–Marquardt trial: (S + λ diag S) δ = g with the ``hold`` (bool, 5N + 2)
+def damped_step(schur, gradient, hold, damping, directions, intensities, specular, log_roughness, grazing):
+    """One Levenberg–Marquardt trial: (S + λ diag S) δ = g with the ``hold`` (bool, 5N + 3)
     parameters fixed, solved by lineax's Cholesky, and the parameters it leads to."""
     matrix = jnp.where(hold[:, None] | hold[None, :], 0.0, schur)
     diagonal = jnp.diag(matrix)
@@ -275,7 +291,7 @@ def damped_step(schur, gradient, hold, damping, directions, intensities, specula
     k = 2 + channels
     local = step[: count * k].reshape(count, k)
     return (directions_of(local[:, :2], directions), intensities + local[:, 2:], specular + step[count * k],
-            log_roughness + step[count * k + 1])
+            log_roughness + step[count * k + 1], grazing + step[count * k + 2])
 
 
 def residual_spread(values, residuals, weights, floor):
@@ -341,38 +357,47 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
     low, high = math.log(settings.min_roughness), math.log(settings.max_roughness)
     specular = jnp.zeros(())
     log_roughness = jnp.asarray(min(max(math.log(settings.initial_roughness), low), high), jnp.float64)
-    size = count * (2 + columns) + 2
+    grazing_on = settings.diffuse == "fitted"
+    grazing_low, grazing_high = settings.min_grazing, settings.max_grazing
+    grazing = jnp.zeros((), jnp.float64)
+    size = count * (2 + columns) + 3
     fixed = np.zeros(size, bool)
     if not lobe_on:
-        fixed[-2:] = True
+        fixed[-3:-1] = True
+    if not grazing_on:
+        fixed[-1] = True
 
     def step_round(weights_now, steps, state):
         """Up to ``steps`` damped Gauss–Newton steps at fixed weights; the accepted count."""
         nonlocal damping
-        directions, intensities, specular, log_roughness = state
+        directions, intensities, specular, log_roughness, grazing = state
         accepted = 0
         for _ in range(steps):
             cost, schur, gradient, _, _ = normal_equations_at(values, weights_now, normals, directions, intensities,
-                                                           specular, log_roughness, view_array)
+                                                           specular, log_roughness, grazing, view_array)
             free = fixed.copy()
             for _attempt in range(12):
-                new = damped_step(schur, gradient, jnp.asarray(free), jnp.asarray(damping, jnp.float64), directions, intensities,
-                                  specular, log_roughness)
-                # Bounds (k_s ≥ 0, α in [min, max]): a parameter that would leave them is held there.
+                new = damped_step(schur, gradient, jnp.asarray(free), jnp.asarray(damping, jnp.float64), directions,
+                                  intensities, specular, log_roughness, grazing)
+                # Bounds (k_s ≥ 0, α and k in [min, max]): a parameter that would leave them is held there.
                 leaving = np.zeros(size, bool)
                 if lobe_on:
-                    leaving[-2] = float(new[2]) < 0.0
-                    leaving[-1] = not low <= float(new[3]) <= high
+                    leaving[-3] = float(new[2]) < 0.0
+                    leaving[-2] = not low <= float(new[3]) <= high
+                if grazing_on:
+                    leaving[-1] = not grazing_low <= float(new[4]) <= grazing_high
                 if leaving.any() and not (free | ~leaving).all():
                     free |= leaving
-                    if leaving[-2]:
+                    if leaving[-3]:
                         specular = jnp.zeros(())
-                    if leaving[-1]:
+                    if leaving[-2]:
                         log_roughness = jnp.asarray(np.clip(float(log_roughness), low, high), jnp.float64)
+                    if leaving[-1]:
+                        grazing = jnp.asarray(np.clip(float(grazing), grazing_low, grazing_high), jnp.float64)
                     continue
                 trial, _ = objective_terms_at(values, weights_now, normals, *new, view_array)
                 if float(trial) < float(cost):
-                    directions, intensities, specular, log_roughness = new
+                    directions, intensities, specular, log_roughness, grazing = new
                     damping = max(damping / 3.0, 1e-9)
                     accepted += 1
                     break
@@ -381,10 +406,10 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
                 break
             if float(cost - trial) <= settings.step_tolerance * float(cost):
                 break
-        return (directions, intensities, specular, log_roughness), accepted, schur
+        return (directions, intensities, specular, log_roughness, grazing), accepted, schur
 
     damping = 1e-3
-    state = (directions, intensities, specular, log_roughness)
+    state = (directions, intensities, specular, log_roughness, grazing)
     if lobe_on:
         # The lobe's start: k_s by linear least squares at the start's lights for each roughness of
         # a coarse grid, the best kept (at k_s = 0 the roughness has no gradient).
@@ -392,18 +417,18 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
         for alpha in np.geomspace(settings.min_roughness, settings.max_roughness, 5)[1:]:
             log_alpha = jnp.asarray(math.log(alpha), jnp.float64)
             _, residuals = objective_terms_at(values, weights, normals, directions, intensities, jnp.zeros(()), log_alpha,
-                                           view_array)
+                                              grazing, view_array)
             # The residual is affine in k_s (the albedo projected out): r(k_s) = r(0) − k_s (r(0) − r(1)).
             _, with_lobe = objective_terms_at(values, weights, normals, directions, intensities, jnp.ones(()), log_alpha,
-                                           view_array)
+                                              grazing, view_array)
             column = residuals - with_lobe  # the projected lobe column for k_s = 1
             k_s = max(float(jnp.sum(weights * column * residuals) / jnp.maximum(jnp.sum(weights * column**2), 1e-30)),
                       0.0)
-            cost, _ = objective_terms_at(values, weights, normals, directions, intensities, jnp.asarray(k_s, jnp.float64), log_alpha,
-                                      view_array)
+            cost, _ = objective_terms_at(values, weights, normals, directions, intensities, jnp.asarray(k_s, jnp.float64),
+                                         log_alpha, grazing, view_array)
             if best is None or float(cost) < best[0]:
                 best = (float(cost), k_s, log_alpha)
-        state = (directions, intensities, jnp.asarray(best[1], jnp.float64), best[2])
+        state = (directions, intensities, jnp.asarray(best[1], jnp.float64), best[2], grazing)
     state, steps, _ = step_round(weights, settings.first_steps, state)
     cost, residuals = objective_terms_at(values, weights, normals, *state, view_array)
     objective = [float(cost)]
@@ -449,7 +474,7 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
             break
     if robust == "none":
         converged = True
-    directions, intensities, specular, log_roughness = state
+    directions, intensities, specular, log_roughness, grazing = state
     if robust == "none":
         _, schur, _, _, residuals = normal_equations_at(values, weights, normals, *state, view_array)
         covariance = covariance_of(schur, weights, residuals, fixed, albedo_unknowns)
@@ -470,8 +495,9 @@ def _joint_fit(values, weights, normals, view, settings, loss_name, scale, progr
     return JointFit(
         directions=np.asarray(directions), intensities=columns_found[:, :channels], specular=float(specular),
         roughness=roughness, direction_errors=direction_errors(covariance, count, columns),
-        intensity_errors=np.sqrt(local[:, 2:2 + channels]), specular_error=float(np.sqrt(variances[-2])),
-        roughness_error=float(roughness * np.sqrt(variances[-1])), covariance=covariance, objective=tuple(objective),
+        intensity_errors=np.sqrt(local[:, 2:2 + channels]), specular_error=float(np.sqrt(variances[-3])),
+        roughness_error=float(roughness * np.sqrt(variances[-2])), grazing=float(grazing),
+        grazing_error=float(np.sqrt(variances[-1])), covariance=covariance, objective=tuple(objective),
         rounds=int(rounds), converged=bool(converged), steps=int(steps), sigma=np.asarray(sigma), message=message,
         ambient=columns_found[:, channels:] if ambient_on else None,
         ambient_errors=np.sqrt(local[:, 2 + channels:]) if ambient_on else None)
@@ -538,10 +564,10 @@ def robust_objective(residuals, weights, sigma, robust):
 
 
 @jax.jit
-def shading_terms(normals, directions, view, roughness):
-    """The diffuse term cos⁺/π and the lobe f, both (N, P), of unit ``normals`` (P, 3) under each
-    of the ``directions`` (N, 3)."""
-    return _shading_terms(normals, directions, jnp.log(roughness), view)
+def shading_terms(normals, directions, view, roughness, grazing=0.0):
+    """The diffuse term cos⁺ (1 + k (1 − cos⁺)⁵)/π (k = ``grazing``) and the lobe f, both (N, P),
+    of unit ``normals`` (P, 3) under each of the ``directions`` (N, 3)."""
+    return _shading_terms(normals, directions, jnp.log(roughness), view, grazing=grazing)
 
 
 @functools.partial(jax.jit, static_argnums=(7, 8))
@@ -562,7 +588,8 @@ def albedo_map(values, weights, normals, fit: JointFit, *, view, robust: str, mi
         values, weights, normals = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
         directions = jnp.asarray(fit.directions)
         view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
-        diffuse, lobe = shading_terms(normals, directions, view_array, jnp.asarray(fit.roughness))
+        diffuse, lobe = shading_terms(normals, directions, view_array, jnp.asarray(fit.roughness),
+                                      jnp.asarray(fit.grazing))
         albedo, lit, observations = _albedo_iterations(values, weights, diffuse, lobe, jnp.asarray(fit.light_columns),
                                                        jnp.asarray(fit.specular), jnp.asarray(fit.sigma),
                                                        3 if robust != "none" else 1, robust)
@@ -582,6 +609,11 @@ class Reflectance:
         The lobe's specular albedo k_s (relative to the albedo map's scale) and GGX roughness α.
     specular_error, roughness_error : float
         Their standard errors.
+    grazing, grazing_error : float
+        The diffuse term's grazing coefficient k (pixel = I [a cos⁺ (1 + k (1 − cos⁺)⁵)/π + k_s f]:
+        0 Lambert's, < 0 darker towards the shadow edge (a glazed or smooth dielectric surface),
+        > 0 brighter (a rough one); :func:`invlight.lights.diffuse_of_cosines`) and its standard
+        error (0 when held: ``SpecularSettings.diffuse``).
     objective : tuple of float
         The objective after each round (round 0: least squares; then the robust loss's).
     rounds, steps : int
@@ -610,10 +642,12 @@ class Reflectance:
     robust_scale: np.ndarray
     pixels: int
     message: str
+    grazing: float = 0.0
+    grazing_error: float = 0.0
 
 
 @jax.jit
-def _light_statistics(values, weights, normals, directions, intensities, specular, roughness, blocks, view):
+def _light_statistics(values, weights, normals, directions, intensities, specular, roughness, grazing, blocks, view):
     """Each photo's SH projection (N, 9, C) and its standard errors by the delta method through
     the photo's (u, v, I[, T]) covariance block, the residuals' RMS and mean value (N, C), pixels used (N,)."""
     count, _, channels = values.shape
@@ -630,7 +664,7 @@ def _light_statistics(values, weights, normals, directions, intensities, specula
     jacobian = jax.vmap(jax.jacfwd(lambda d, x: coefficients(d, x).reshape(-1), argnums=1))(directions, local)
     coeff_errors = jnp.sqrt(jnp.maximum(jnp.einsum("nip,npq,niq->ni", jacobian, blocks, jacobian),
                                         0.0)).reshape(coeffs.shape)
-    diffuse, lobe = shading_terms(normals, directions, view, roughness)
+    diffuse, lobe = shading_terms(normals, directions, view, roughness, grazing)
     _, residuals, _, _, _ = _project(values, weights, diffuse, lobe, intensities, specular)
     seen = weights > 0
     used = jnp.maximum(jnp.sum(seen, axis=1), 1)
@@ -650,7 +684,7 @@ def lighting_result(fit: JointFit, values, weights, normals, *, robust: str, vie
         view_array = jnp.asarray(view if view is not None else (0.0, 0.0, 1.0), jnp.float64)
         coeffs, coeff_errors, rms, mean_value, used = _light_statistics(
             *(jnp.asarray(a, jnp.float64) for a in (values, weights, normals, fit.directions, fit.light_columns,
-                                                     fit.specular, fit.roughness, blocks)), view_array)
+                                                     fit.specular, fit.roughness, fit.grazing, blocks)), view_array)
         status = jax.vmap(lambda _: FitStatus.successful)(jnp.arange(count))
         model = Directional(1, "none" if fit.ambient is None else "constant")
         no_ambient = np.zeros((count, 0, channels), np.float32)
@@ -684,7 +718,7 @@ def albedo_segments(values, weights, normals, index, shape, segments, sample):
     with jax.enable_x64(True):
         v, w, n = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
         directions, intensities = lambertian_start(v, w, n)
-        diffuse, _ = shading_terms(n, directions, jnp.asarray((0.0, 0.0, 1.0)), jnp.asarray(0.1))
+        diffuse, _ = shading_terms(n, directions, jnp.asarray((0.0, 0.0, 1.0)), jnp.asarray(0.1), jnp.zeros(()))
         albedo, lit, _ = _albedo_iterations(v, w, diffuse, jnp.zeros_like(diffuse), intensities, jnp.zeros(()),
                                             jnp.ones(v.shape[-1]), 1, "none")
     albedo = np.asarray(albedo)
@@ -752,6 +786,7 @@ def estimate_joint(images, normals, *, mask, saturated, loss, settings):
         model=model, specular=fit.specular, roughness=fit.roughness, specular_error=fit.specular_error,
         roughness_error=fit.roughness_error, objective=fit.objective, rounds=fit.rounds, steps=fit.steps,
         converged=fit.converged, robust=robust, robust_scale=fit.sigma, pixels=int(sample.size),
+        grazing=fit.grazing, grazing_error=fit.grazing_error,
         message=fit.message if view is not None else fit.message + "; no view direction given: no specular lobe")
     return AlbedoResult(lighting=lighting, albedo=full.reshape(height, width, channels),
                         used=estimated.reshape(height, width), unestimated=int(np.sum(~known)), rounds=fit.rounds,
