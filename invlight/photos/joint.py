@@ -570,20 +570,29 @@ def shading_terms(normals, directions, view, roughness, grazing=0.0):
     return _shading_terms(normals, directions, jnp.log(roughness), view, grazing=grazing)
 
 
-@functools.partial(jax.jit, static_argnums=(7, 8))
-def _albedo_iterations(values, weights, diffuse, lobe, intensities, specular, sigma, iterations, robust):
+@functools.partial(jax.jit, static_argnums=(7, 8, 9))
+def _albedo_iterations(values, weights, diffuse, lobe, intensities, specular, sigma, iterations, robust,
+                       relative_floor=None):
     weights_now = weights
     for _ in range(iterations):
         albedo, residuals, _, lit, _ = _project(values, weights_now, diffuse, lobe, intensities, specular)
         if robust != "none":
-            weights_now = weights * robust_weights(residuals, sigma, robust)
+            if relative_floor is None:
+                weights_now = weights * robust_weights(residuals, sigma, robust)
+            else:
+                # The fit's relative residual scale: residuals in units of their spread s, weights w / s².
+                spread = residual_spread(values, residuals, weights, relative_floor)
+                weights_now = weights * robust_weights(residuals / spread, sigma, robust) / spread**2
     return albedo, lit, jnp.sum((weights[..., 0] > 0) & (diffuse > 1e-3), axis=0)
 
 
-def albedo_map(values, weights, normals, fit: JointFit, *, view, robust: str, min_observations: int):
+def albedo_map(values, weights, normals, fit: JointFit, *, view, robust: str, min_observations: int,
+               relative_floor=None):
     """The albedo (P, C) of every pixel given the fitted lights and lobe, by a few reweighted
-    closed-form steps (the fit's loss at its final scale), and which pixels have one (P,): at
-    least ``min_observations`` observed photos light them."""
+    closed-form steps (the fit's loss at its final scale; with ``relative_floor``, on the
+    residuals in units of the relative scale's spread, as ``SpecularSettings(residual_scale=
+    "relative")`` fits them), and which pixels have one (P,): at least ``min_observations``
+    observed photos light them."""
     with jax.enable_x64(True):
         values, weights, normals = (jnp.asarray(a, jnp.float64) for a in (values, weights, normals))
         directions = jnp.asarray(fit.directions)
@@ -592,7 +601,7 @@ def albedo_map(values, weights, normals, fit: JointFit, *, view, robust: str, mi
                                       jnp.asarray(fit.grazing))
         albedo, lit, observations = _albedo_iterations(values, weights, diffuse, lobe, jnp.asarray(fit.light_columns),
                                                        jnp.asarray(fit.specular), jnp.asarray(fit.sigma),
-                                                       3 if robust != "none" else 1, robust)
+                                                       3 if robust != "none" else 1, robust, relative_floor)
         known = np.asarray(jnp.all(lit, axis=-1) & (observations >= min_observations))
         return np.asarray(albedo), known
 
@@ -764,7 +773,8 @@ def estimate_joint(images, normals, *, mask, saturated, loss, settings):
     labels, regions = albedo_segments(values, observed, n, index, (height, width), specular.segments, sample)
     fit = joint_fit(values[:, sample], observed[:, sample], n[sample], view=view, settings=specular,
                     loss_name=robust, scale=None if loss is None else loss.scale, labels=labels, regions=regions)
-    albedo, known = albedo_map(values, observed, n, fit, view=view, robust=robust,
+    relative_floor = specular.relative_floor if specular.residual_scale == "relative" else None
+    albedo, known = albedo_map(values, observed, n, fit, view=view, robust=robust, relative_floor=relative_floor,
                                min_observations=min(settings.min_observations, count))
     if not np.any(known):
         raise InvlightError("estimate_albedo: no pixel has an albedo estimate (none is lit and unsaturated in "
