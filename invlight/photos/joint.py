@@ -40,6 +40,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import threadpoolctl
 
 import lineax as lx
 
@@ -517,7 +518,11 @@ def covariance_of(schur, weights, residuals, fixed, albedo_unknowns, inflation=N
     else:
         variance = inflation * observed / freedom
     covariance = np.zeros_like(schur)
-    covariance[np.ix_(keep, keep)] = np.linalg.pinv(schur[np.ix_(keep, keep)], hermitian=True) * variance
+    # One BLAS thread: OpenBLAS's own threads make this (5N + 3)² eigendecomposition 50× slower
+    # when the cores are busy (2.2 s against 0.04 s for N = 96 at a load of 5; pyproject.toml).
+    with threadpoolctl.threadpool_limits(1, user_api="blas"):
+        inverse = np.linalg.pinv(schur[np.ix_(keep, keep)], hermitian=True)
+    covariance[np.ix_(keep, keep)] = inverse * variance
     return covariance
 
 
