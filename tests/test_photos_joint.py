@@ -97,6 +97,61 @@ def test_an_albedo_per_region_of_one_pixel_each_is_the_per_pixel_solve():
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-12)
 
 
+def test_the_schur_complement_is_the_dense_jacobians():
+    """The compact normal equations against the textbook form of variable projection written
+    with a dense Jacobian of the unprojected model (independent of the compact assembly): with
+    J_θ and J_a the Jacobians of the pixels with respect to the other parameters and to the
+    albedo, S = J_θᵀWJ_θ − J_θᵀWJ_a (J_aᵀWJ_a)⁻¹ J_aᵀWJ_θ and g = J_θᵀW r at the projected
+    albedo, for random weights, an ambient, a lobe and a grazing coefficient."""
+    import jax
+    import jax.numpy as jnp
+
+    from invlight.fit import directions_of
+    from invlight.photos.joint import normal_equations
+
+    rng = np.random.default_rng(5)
+    count, pixels, channels = 3, 40, 3
+    normals = unit_vectors(400, seed=5)
+    normals = normals[normals[:, 2] > 0.2][:pixels]
+    start = unit_vectors(400, seed=6)
+    start = start[start[:, 2] > 0.8][:count]
+    values = rng.uniform(0.1, 1.0, (count, pixels, channels))
+    weights = rng.uniform(0.2, 1.0, (count, pixels, channels))
+    columns = np.concatenate([rng.uniform(0.5, 1.5, (count, channels)), rng.uniform(0.0, 0.1, (count, channels))], 1)
+    specular, log_alpha, grazing = 0.3, np.log(0.1), -0.4
+    k = 2 + 2 * channels
+    model = GGX(1, VIEW)
+    with jax.enable_x64(True):
+        _, schur, gradient, albedo, residuals = normal_equations(values, weights, normals, start, columns, specular,
+                                                                 log_alpha, grazing, np.array(VIEW))
+
+        def pixels_of(theta, albedo):
+            local = theta[: count * k].reshape(count, k)
+            directions = directions_of(local[:, :2], jnp.asarray(start))
+            out = []
+            for i in range(count):
+                params = {"directions": directions[i:i + 1], "intensities": local[i:i + 1, 2:2 + channels],
+                          "specular": theta[-3], "roughness": jnp.exp(theta[-2]), "grazing": theta[-1]}
+                out.append(model.shade(params, jnp.asarray(normals), albedo=albedo) + albedo * local[i, 2 + channels:])
+            return jnp.stack(out).reshape(-1)
+
+        theta = jnp.concatenate([jnp.concatenate([jnp.zeros((count, 2)), jnp.asarray(columns)], 1).reshape(-1),
+                                 jnp.asarray([specular, log_alpha, grazing])])
+        a = jnp.asarray(albedo)
+        j_theta = np.asarray(jax.jacfwd(pixels_of, 0)(theta, a))
+        j_albedo = np.asarray(jax.jacfwd(pixels_of, 1)(theta, a)).reshape(j_theta.shape[0], -1)
+        r = values.reshape(-1) - np.asarray(pixels_of(theta, a))
+    w = weights.reshape(-1)
+    np.testing.assert_allclose(np.asarray(residuals).reshape(-1), r, atol=1e-12)
+    np.testing.assert_allclose(j_albedo.T @ (w * r), 0.0, atol=1e-10)  # the albedo is projected
+    a_block = j_albedo.T @ (w[:, None] * j_albedo)
+    cross = j_theta.T @ (w[:, None] * j_albedo)
+    dense = j_theta.T @ (w[:, None] * j_theta) - cross @ np.linalg.solve(a_block, cross.T)
+    np.testing.assert_allclose(np.asarray(schur), dense, rtol=1e-9, atol=1e-9 * np.abs(dense).max())
+    np.testing.assert_allclose(np.asarray(gradient), j_theta.T @ (w * r), rtol=1e-9,
+                               atol=1e-9 * np.abs(j_theta.T @ (w * r)).max())
+
+
 def test_the_projected_gradient_is_the_objectives_derivative():
     """The gradient side of the normal equations (Jᵀ W r with the albedo projected out, the
     variable-projection gradient) against central differences of the projected objective, in

@@ -40,6 +40,9 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+# jaxlib's CPU linear algebra calls SciPy's LAPACK, whose OpenBLAS loads on first use: loaded
+# here, so that joint_fit's limit on BLAS threads reaches it.
+import scipy.linalg  # noqa: F401
 import threadpoolctl
 
 import lineax as lx
@@ -337,7 +340,10 @@ def joint_fit(values, weights, normals, *, view, settings, loss_name: str = "cau
     (0: not observed, e.g. saturated), unit ``normals`` (P, 3) and the unit ``view`` (3,) (None:
     no lobe, k_s = 0). ``settings`` is a :class:`~invlight.photos.SpecularSettings`; ``scale`` the
     robust loss's σ in pixel units (None: estimated, ``SpecularSettings.scale_rounds``)."""
-    with jax.enable_x64(True):
+    # One BLAS thread for the dense (5N + 3)² solves (lineax's Cholesky is LAPACK's, through
+    # jaxlib) and eigendecompositions (numpy's pinv): OpenBLAS's own threads made a 483² Cholesky
+    # 0.24 s against 2 ms single-threaded, a pinv 2.2 s against 0.04 s, on 2 busy cores.
+    with jax.enable_x64(True), threadpoolctl.threadpool_limits(1, user_api="blas"):
         return _joint_fit(values, weights, normals, view, settings, loss_name, scale, progress, labels, regions)
 
 
@@ -518,11 +524,7 @@ def covariance_of(schur, weights, residuals, fixed, albedo_unknowns, inflation=N
     else:
         variance = inflation * observed / freedom
     covariance = np.zeros_like(schur)
-    # One BLAS thread: OpenBLAS's own threads make this (5N + 3)² eigendecomposition 50× slower
-    # when the cores are busy (2.2 s against 0.04 s for N = 96 at a load of 5; pyproject.toml).
-    with threadpoolctl.threadpool_limits(1, user_api="blas"):
-        inverse = np.linalg.pinv(schur[np.ix_(keep, keep)], hermitian=True)
-    covariance[np.ix_(keep, keep)] = inverse * variance
+    covariance[np.ix_(keep, keep)] = np.linalg.pinv(schur[np.ix_(keep, keep)], hermitian=True) * variance
     return covariance
 
 
