@@ -267,19 +267,49 @@ def normal_equations(values, weights, normals, directions, intensities, specular
     # … minus the albedo's part (B A⁻¹ Bᵀ, A diagonal): S = D − Wᵀ W, W = B A^-1/2, one row of W
     # per albedo unknown (region r, channel c): its photo i's angle columns, and I_ic, T_ic.
     scale = jnp.where(lit, jax.lax.rsqrt(jnp.where(lit, block, 1.0)), 0.0)  # (R, C)
-    rows = scale.shape[0] * channels
     wa = weights * a
     cross = [_by_region(wa * q, labels, regions, 1) * scale[None] for q in columns]  # m × (N, R, C)
-    pieces = [cross[0][..., None], cross[1][..., None]] + [cross[j][..., None] * eye for j in range(2, m)]
-    cross_local = jnp.concatenate(pieces, axis=-1)  # (N, R, C, k)
     cross_shared = jnp.stack([_by_region(jnp.sum(wa * s_, axis=0), labels, regions, 0) for s_ in shared],
                              -1) * scale[..., None]  # (R, C, 3)
-    coupling = jnp.concatenate([cross_local.transpose(1, 2, 0, 3).reshape(rows, count * k),
-                                cross_shared.reshape(rows, len(shared))], axis=1)
-    schur = matrix - coupling.T @ coupling
+    schur = matrix - _coupling_gram(jnp.stack(cross), cross_shared)
     gradient = jnp.concatenate([per_photo(jnp.stack([jnp.sum(w * residuals, axis=1) for w in weighted], 1)).reshape(-1),
                                 jnp.stack([jnp.sum(weights * s_ * residuals) for s_ in shared])])
     return 0.5 * jnp.sum(weights * residuals**2), schur, gradient, albedo, residuals
+
+
+def _coupling_gram(cross, cross_shared):
+    """WᵀW of the albedo's coupling W (one row per albedo unknown (r, c); columns: each photo's
+    k parameters, then the shared ones), from its nonzero entries: ``cross`` (m, N, R, C), the
+    entry of photo i's column type t (the two angles, then I and, with an ambient, T) at (r, c)
+    — a channel parameter I_ic' or T_ic' couples only to the rows of its channel c = c' — and
+    ``cross_shared`` (R, C, S). The dense W would be (R C) × (N k + S) and mostly zeros; this is
+    one batched product per channel, (m N)² R C operations instead of (N k + S)² R C."""
+    types, count, _, channels = cross.shape
+    k = 2 + (types - 2) * channels
+    products = jnp.einsum("pirc,qjrc->pqijc", cross, cross)  # (m, m, N, N, C)
+    kinds = [(slot, None) if slot < 2 else (2 + (slot - 2) // channels, (slot - 2) % channels) for slot in range(k)]
+    blocks = []
+    for kind_a, channel_a in kinds:
+        row = []
+        for kind_b, channel_b in kinds:
+            h = products[kind_a, kind_b]
+            if channel_a is None and channel_b is None:
+                row.append(jnp.sum(h, axis=-1))
+            elif channel_a is None or channel_b is None:
+                row.append(h[..., channel_b if channel_a is None else channel_a])
+            elif channel_a == channel_b:
+                row.append(h[..., channel_a])
+            else:
+                row.append(jnp.zeros((count, count), cross.dtype))
+        blocks.append(jnp.stack(row))
+    local = jnp.stack(blocks).transpose(2, 0, 3, 1).reshape(count * k, count * k)  # (N k, N k)
+    with_shared = jnp.einsum("pirc,rcs->pics", cross, cross_shared)  # (m, N, C, S)
+    columns = [jnp.sum(with_shared[kind], axis=1) if channel is None else with_shared[kind][:, channel]
+               for kind, channel in kinds]  # k × (N, S)
+    local_shared = jnp.stack(columns, 1).reshape(count * k, -1)
+    shared_shared = jnp.einsum("rcs,rct->st", cross_shared, cross_shared)
+    return jnp.concatenate([jnp.concatenate([local, local_shared], 1),
+                            jnp.concatenate([local_shared.T, shared_shared], 1)], 0)
 
 
 @jax.jit
