@@ -677,11 +677,9 @@ def reflectance_note(reflectance) -> str:
     """What ``source.albedo`` says of the joint estimator ("" for the alternation)."""
     if reflectance is None:
         return ""
-    diffuse = ("" if reflectance.grazing_error == 0.0 and reflectance.grazing == 0.0
-               else f", diffuse grazing coefficient {reflectance.grazing:.3g} ± {reflectance.grazing_error:.2g}")
     return (f"; lights, albedo and a white GGX lobe fitted jointly (specular albedo {reflectance.specular:.4g}, "
-            f"roughness {reflectance.roughness:.3g}{diffuse}; {reflectance.robust} loss, {reflectance.rounds} rounds "
-            f"on {reflectance.pixels} pixels: {reflectance.message})")
+            f"roughness {reflectance.roughness:.3g}; {reflectance.robust} loss, {reflectance.rounds} rounds on "
+            f"{reflectance.pixels} pixels: {reflectance.message})")
 
 
 def command_hints(*, mesh, shadows: bool):
