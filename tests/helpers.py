@@ -146,6 +146,16 @@ def directional_derivatives(loss, arguments, index, gradient, direction, step=1e
     return float(np.sum(gradient * direction)), numeric
 
 
+def one_line_error(result, code=1):
+    """The one stderr line of a failed command-line run (typer's ``CliRunner`` result): exit
+    ``code``, a single "invlight: error: ..." line (no blank line before it), no traceback."""
+    assert result.exit_code == code, result.output
+    lines = result.stderr.splitlines()  # not stripped: no blank line before the error
+    assert len(lines) == 1 and lines[0].startswith("invlight: error: "), result.stderr
+    assert "Traceback" not in result.output
+    return lines[0]
+
+
 def capture_views(width, height):
     """Four (image name, PinholeCamera) of a capture around the origin, one with lens distortion
     (k1) and one with another up vector; not in name order (c, a, d, b), as a folder is read."""

@@ -18,7 +18,8 @@ from invlight import geometry
 from invlight.cli import app
 from invlight.io import write_exr
 
-from helpers import capture_views, multiview, random_lighting, render, render_capture, write_capture_cameras
+from helpers import (capture_views, multiview, one_line_error, random_lighting, render, render_capture,
+                     write_capture_cameras)
 
 runner = CliRunner()
 
@@ -31,14 +32,6 @@ def _no_persistent_cache(monkeypatch):
 
 def invoke(*arguments):
     return runner.invoke(app, [str(a) for a in arguments])
-
-
-def one_line_error(result, code=1):
-    assert result.exit_code == code, result.output
-    lines = result.stderr.splitlines()  # not stripped: no blank line before the error
-    assert len(lines) == 1 and lines[0].startswith("invlight: error: "), result.stderr
-    assert "Traceback" not in result.output
-    return lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import invlight as il
 from invlight.cli import app
 from invlight.io import read_image, write_exr
 
-from helpers import multiview, random_lighting, render
+from helpers import multiview, one_line_error, random_lighting, render
 
 runner = CliRunner()
 
@@ -23,14 +23,6 @@ def _no_persistent_cache(monkeypatch):
 
 def invoke(*arguments):
     return runner.invoke(app, [str(a) for a in arguments])
-
-
-def one_line_error(result, code=1):
-    assert result.exit_code == code, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("invlight: error: "), result.stderr
-    assert "Traceback" not in result.output
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
