@@ -11,18 +11,18 @@ k_s, the roughness α and the diffuse term's grazing coefficient k (d(c; k) = c�
 are outliers of this model, not rules), solved by iteratively reweighted Gauss–Newton.
 
 Why hand-written and not ``optimistix.LevenbergMarquardt`` on the whole problem: the albedo is
-3P unknowns (P pixels) beside 5N + 2 others, and optimistix solves the normal equations through a
-lineax operator of the full Jacobian ((N·P·C) × (3P + 5N + 2): 1.7 M × 18 k for 96 photos of 6000
+3P unknowns (P pixels) beside 5N + 3 others, and optimistix solves the normal equations through a
+lineax operator of the full Jacobian ((N·P·C) × (3P + 5N + 3): 1.7 M × 18 k for 96 photos of 6000
 pixels). Here the albedo enters linearly and each a_pc only its own pixel's residuals, so it is
 *projected out* (variable projection, Golub & Pereyra 1973): for given lights and lobe it has a
 closed form, and the Gauss–Newton system of the rest is the Schur complement of its diagonal block
-(as bundle adjustment eliminates the points), a dense (5N + 2)² matrix that lineax's Cholesky
+(as bundle adjustment eliminates the points), a dense (5N + 3)² matrix that lineax's Cholesky
 solves. A Levenberg–Marquardt damping and step acceptance on the projected objective make each
 reweighted round a descent; what every round did is kept (:class:`JointFit`), and a round that
 does not lower the objective is reported in the result's message, never replaced by another.
 
 Standard errors: σ̂² times the inverse of the Schur complement (the albedo marginalised out), with
-σ̂² the weighted residual variance over the degrees of freedom left (residuals − 3P − 5N − 2).
+σ̂² the weighted residual variance over the degrees of freedom left (residuals − 3P − the free others: 5N + 2, with k fitted 5N + 3).
 The overall scale (albedo × s, intensities / s, k_s × s) is not observable: the pseudo-inverse
 takes the least-norm gauge, which leaves every scale-free quantity (directions, intensity ratios
 between photos, the lobe's roughness) exact.
