@@ -16,9 +16,9 @@ the cast-shadow visibility when given. No ambient: one light per photograph in a
 Parameters: ``{"directions": (K, 3) unit, towards the light; "intensities": (K, C);
 "specular": () k_s; "roughness": () α}`` and, optionally, ``"grazing": ()``: the diffuse term's
 grazing coefficient k, which replaces max(0, n·ω_k) by :func:`diffuse_of_cosines` (0, Lambert's,
-when absent; :mod:`invlight.photos` fits it with ``SpecularSettings(diffuse="fitted")``). The Lambertian part alone is :meth:`irradiance` (what a
-light probe would record); :meth:`shade` adds the lobe. :mod:`invlight.photos` fits it to many
-photographs of one view (``estimate_albedo``).
+when absent; :mod:`invlight.photos` fits it with ``SpecularSettings(diffuse="fitted")``). The
+Lambertian part alone is :meth:`irradiance` (what a light probe would record); :meth:`shade` adds
+the lobe. :mod:`invlight.photos` fits it to many photographs of one view (``estimate_albedo``).
 """
 
 from __future__ import annotations

@@ -7,8 +7,9 @@ intensity), one albedo map shared by the photos and a white GGX specular lobe
 over the lights (ω_i, I_i), the albedo a (one value per pixel and channel), the specular albedo
 k_s, the roughness α and the diffuse term's grazing coefficient k (d(c; k) = c⁺ (1 + k (1 − c⁺)⁵),
 :func:`invlight.lights.diffuse_of_cosines`; k = 0 is Lambert's cosine, and is held there unless
-``SpecularSettings.diffuse`` is "fitted"); ρ is a robust loss (Huber's by default, ``SpecularSettings.loss``: cast shadows and interreflections
-are outliers of this model, not rules), solved by iteratively reweighted Gauss–Newton.
+``SpecularSettings.diffuse`` is "fitted"); ρ is a robust loss (Huber's by default,
+``SpecularSettings.loss``: cast shadows and interreflections are outliers of this model, not
+rules), solved by iteratively reweighted Gauss–Newton.
 
 Why hand-written and not ``optimistix.LevenbergMarquardt`` on the whole problem: the albedo is
 3P unknowns (P pixels) beside 5N + 3 others, and optimistix solves the normal equations through a
@@ -22,7 +23,8 @@ reweighted round a descent; what every round did is kept (:class:`JointFit`), an
 does not lower the objective is reported in the result's message, never replaced by another.
 
 Standard errors: σ̂² times the inverse of the Schur complement (the albedo marginalised out), with
-σ̂² the weighted residual variance over the degrees of freedom left (residuals − 3P − the free others: 5N + 2, with k fitted 5N + 3).
+σ̂² the weighted residual variance over the degrees of freedom left (residuals − 3P − the other
+free parameters: 5N + 2, or 5N + 3 with k fitted).
 The overall scale (albedo × s, intensities / s, k_s × s) is not observable: the pseudo-inverse
 takes the least-norm gauge, which leaves every scale-free quantity (directions, intensity ratios
 between photos, the lobe's roughness) exact.
@@ -228,8 +230,9 @@ def normal_equations(values, weights, normals, directions, intensities, specular
     # The Jacobian in compact form: each residual (i, p, c) depends on its photo's two angles, on
     # I_ic and (with an ambient) T_ic of its own channel only, and on k_s and log α. Its nonzero
     # entries, (N, P, C) each: ∂/∂(u, v) = I (a ∂diffuse + k_s ∂lobe), ∂/∂I_c = a diffuse + k_s
-    # lobe, ∂/∂T_c = a; ∂/∂k_s = I lobe, ∂/∂log α = I k_s ∂lobe/∂log α, ∂/∂k = I a ∂diffuse/∂k. The normal equations are
-    # sums of their products (a dense (N, P, C, k) Jacobian would be mostly zeros).
+    # lobe, ∂/∂T_c = a; ∂/∂k_s = I lobe, ∂/∂log α = I k_s ∂lobe/∂log α, ∂/∂k = I a ∂diffuse/∂k.
+    # The normal equations are sums of their products (a dense (N, P, C, k) Jacobian would be
+    # mostly zeros).
     columns = [e * (albedo[None] * d_diffuse[j][..., None] + specular * d_lobe[j][..., None]) for j in range(2)]
     columns.append(albedo[None] * diffuse[..., None] + specular * lobe[..., None])
     if ambient:
