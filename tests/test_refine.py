@@ -81,6 +81,60 @@ def test_refined_depth_converges_to_the_truth():
 
 
 @pytest.mark.slow
+def test_levenberg_marquardt_converges_to_the_truth():
+    """The same noisy cap as above, refined by the Levenberg–Marquardt solver (RefineSettings(
+    solver="levenberg-marquardt")): the bilevel refinement brings the depth to the truth in far
+    fewer steps than L-BFGS's. Measured (48 × 48, 25 steps): normals 11° → 0.3°, depth RMS
+    0.30 → 0.02 footprints; asserted as for L-BFGS (≤ 0.5°, ≤ 1/5 of the input's depth error), and
+    the objective falls at every accepted step."""
+    truth, inside, normals, good, images, rng = _scene(48)
+    noisy = np.where(inside, truth + 0.3 * rng.normal(size=truth.shape), 0.0)
+    settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0, max_steps=25,
+                              solver="levenberg-marquardt")
+    result = refine_depth(images, noisy, orthographic=1.0, albedo=0.7, settings=settings)
+    after = _angles(result.normals, normals, good).mean()
+    depth_before = np.sqrt(np.mean((noisy - truth)[good] ** 2))
+    depth_after = np.sqrt(np.mean((result.depth - truth)[good] ** 2))
+    assert _angles(result.initial_normals, normals, good).mean() > 8.0
+    assert after < 0.5, after
+    assert depth_after < 0.2 * depth_before, (depth_before, depth_after)
+    assert result.steps <= 25 and len(result.objective) >= 2
+    assert np.all(np.diff(result.objective) < 0)
+    assert result.objective[-1] < 0.05 * result.objective[0]
+
+
+@pytest.mark.slow
+def test_a_levenberg_marquardt_step_is_the_damped_least_squares_step():
+    """One step of the Levenberg–Marquardt solver from offsets y with damping μ is the minimiser
+    of ‖r + J δ‖² + μ ‖δ‖², here solved densely (numpy's lstsq of [J; √μ I] δ = [−r; 0], J by
+    jax.jacfwd of the residuals) against the solver's matrix-free LSMR (iterations enough to
+    converge), and the damping falls after a step that lowers F (Nielsen's rule, μ ≥ μ/3)."""
+    from invlight.refine._refine import _lm_step
+
+    with jax.enable_x64(True):
+        truth, inside, normals, good, images, rng = _scene(12, np.float64)
+        depth = np.where(inside, truth + 0.2 * rng.normal(size=truth.shape), 0.0)
+        settings = RefineSettings(depth_weight=1e-2, smooth_weight=1e-3, depth_blur=0.0, levels=1,
+                                  solver="levenberg-marquardt", cg_steps=400, cg_rtol=1e-13)
+        problem = refine_problem(images.astype(np.float64), depth, orthographic=1.0, albedo=0.7, settings=settings)
+        y = (jnp.zeros(problem.valid.shape, jnp.float64),)
+        flat = lambda z: jnp.concatenate([r.ravel() for r in problem.residuals(problem.combine(z))])  # noqa: E731
+        jacobian = np.asarray(jax.jacfwd(lambda v: flat((v.reshape(problem.valid.shape),)))(y[0].ravel()))
+        residual = np.asarray(flat(y))
+        damping = 0.05
+        stacked = np.vstack([jacobian, np.sqrt(damping) * np.eye(jacobian.shape[1])])
+        expected = np.linalg.lstsq(stacked, np.concatenate([-residual, np.zeros(jacobian.shape[1])]), rcond=None)[0]
+        moved, value, new_damping, _, accept, iterations, before = _lm_step(
+            problem, y, jnp.asarray(damping), jnp.asarray(2.0))
+    assert bool(accept) and float(value) < float(before)
+    assert float(before) == pytest.approx(0.5 * np.sum(residual ** 2), rel=1e-12)
+    step = np.asarray(moved[0]).ravel()
+    assert np.abs(expected).max() > 1e-3  # a real step
+    np.testing.assert_allclose(step, expected, rtol=1e-6, atol=1e-8 * np.abs(expected).max())
+    assert damping / 3 - 1e-15 <= float(new_damping) < damping
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize(("method", "blur", "albedo"), [("bilevel", 0.0, 0.7), ("alternating", 0.0, 0.7),
                                                         ("bilevel", 2.0, "estimate")])
 def test_objective_gradient_matches_central_differences(method, blur, albedo):
@@ -183,3 +237,10 @@ def test_bad_inputs():
         RefineSettings(method="newton")
     with pytest.raises(InvlightError, match="depth_weight"):
         RefineSettings(depth_weight=-1.0)
+    with pytest.raises(InvlightError, match=r"solver=\.\.\.\) must be one of lbfgs, levenberg-marquardt; got 'newton'"):
+        RefineSettings(solver="newton")
+    with pytest.raises(InvlightError, match=r"cg_steps=\.\.\.\) must be an integer >= 1; got 0"):
+        RefineSettings(cg_steps=0)
+    for name in ("damping", "cg_rtol"):
+        with pytest.raises(InvlightError, match=name + r"=\.\.\.\) must be a number > 0"):
+            RefineSettings(**{name: 0.0})

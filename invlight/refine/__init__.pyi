@@ -15,6 +15,7 @@ from ._settings import (
     RefineSettings as RefineSettings,
     METHODS as METHODS,
     LOSSES as LOSSES,
+    SOLVERS as SOLVERS,
 )
 from ._views import (
     depth_view as depth_view,

@@ -1,7 +1,8 @@
 """Shading-based depth refinement: a coarse depth map and photos of its view give back fine shape.
 
 The objective of :class:`~invlight.refine.RefineSettings` is minimised over the depth of the
-valid pixels by L-BFGS (optimistix), one compiled step at a time (so that a caller can show
+valid pixels by Levenberg–Marquardt on its residuals (LSMR inside each step, lineax) or by L-BFGS
+(optimistix), ``RefineSettings.solver``, one compiled step at a time (so that a caller can show
 progress). In the bilevel form the lighting of each photo is ``fit_lighting(images, n(d),
 per_image=True).coeffs`` inside the objective, and its gradient w.r.t. the depth comes through
 the fit (its normal equations' implicit adjoint) and through :func:`invlight.capture.surface_normals`,
@@ -17,6 +18,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import lineax as lx
 import optimistix as optx
 
 from invlight.capture import surface_normals
@@ -52,7 +54,8 @@ class RefineResult(NamedTuple):
     objective : (K,) float64
         The objective after each accepted step, the initial value first.
     steps : int
-        Solver steps (objective and gradient evaluations), over all rounds.
+        Solver steps (L-BFGS: objective and gradient evaluations; Levenberg–Marquardt: damped
+        Gauss–Newton steps, accepted or not), over all rounds.
     success : bool
         The solve met its tolerances before ``max_steps``.
     message : str
@@ -358,8 +361,8 @@ def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=No
     return problem
 
 
-def _solve(problem: RefineProblem, start, settings: RefineSettings, steps_left: int, progress, done: int):
-    """L-BFGS over the hierarchical basis from ``start``, one compiled step at a time:
+def _lbfgs(problem: RefineProblem, start, settings: RefineSettings, steps_left: int, progress, done: int):
+    """L-BFGS (optimistix) over the hierarchical basis from ``start``, one compiled step at a time:
     (coefficients, objective values, steps, success, message)."""
     solver = optx.LBFGS(rtol=settings.rtol, atol=settings.atol, history_length=settings.history)
     fn = lambda y, args: (args.value(args.combine(y)), None)  # noqa: E731 - optimistix's fn(y, args) -> (f, aux)
@@ -368,14 +371,9 @@ def _solve(problem: RefineProblem, start, settings: RefineSettings, steps_left: 
     init = eqx.filter_jit(lambda y, p: solver.init(fn, y, p, options, f_struct, None, tags))
     step = eqx.filter_jit(lambda y, p, s: solver.step(fn, y, p, options, s, tags))
     terminate = eqx.filter_jit(lambda y, p, s: solver.terminate(fn, y, p, options, s, tags))
-    value = eqx.filter_jit(lambda y, p: fn(y, p)[0])
     y = start
     state = init(y, problem)
-    history = [float(value(y, problem))]
-    if not math.isfinite(history[0]):
-        raise InvlightError("the objective is not finite at the input depth: a photo's lighting cannot be fitted "
-                            "from the initial normals (too narrow a range of directions for 9 coefficients; "
-                            "a ridge prior, RefineSettings(ridge=...), steadies it)")
+    history = [_first_value(problem, y)]
     accepted, steps = 0, 0
     success, message = False, f"stopped after {steps_left} steps (max_steps) before the tolerances were met"
     while steps < steps_left:
@@ -394,14 +392,104 @@ def _solve(problem: RefineProblem, start, settings: RefineSettings, steps_left: 
     return y, history, steps, success, message
 
 
+def _first_value(problem: RefineProblem, y) -> float:
+    value = float(eqx.filter_jit(lambda y, p: p.value(p.combine(y)))(y, problem))
+    if not math.isfinite(value):
+        raise InvlightError("the objective is not finite at the input depth: a photo's lighting cannot be fitted "
+                            "from the initial normals (too narrow a range of directions for 9 coefficients; "
+                            "a ridge prior, RefineSettings(ridge=...), steadies it)")
+    return value
+
+
+def _squares(tree):
+    return sum(jnp.sum(leaf * leaf) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+@eqx.filter_jit
+def _lm_step(problem: RefineProblem, y, damping, growth):
+    """One Levenberg–Marquardt step from y with damping μ (Nielsen's update, Madsen, Nielsen &
+    Tingleff, "Methods for non-linear least squares problems", 2004, §3.2): the step δ minimises
+    ‖r + J δ‖² + μ ‖δ‖², solved matrix-free by LSMR on [J; √μ I] δ = [−r; 0] (lineax: one JVP and
+    one VJP of the residuals per LSMR iteration, J never formed), truncated at ``cg_steps``
+    iterations (an inexact Gauss–Newton step); accepted if F falls. Returns (y, F, μ, ν, accepted,
+    LSMR iterations, F at the start)."""
+    settings = problem.settings
+    residuals = lambda z: problem.residuals(problem.combine(z))  # noqa: E731
+    r, jvp = jax.linearize(residuals, y)
+    before = 0.5 * _squares(r)
+    root = jnp.sqrt(damping)
+    operator = lx.FunctionLinearOperator(lambda d: (jvp(d), jax.tree_util.tree_map(lambda v: root * v, d)),
+                                         jax.eval_shape(lambda: y))
+    target = (jax.tree_util.tree_map(jnp.negative, r), jax.tree_util.tree_map(jnp.zeros_like, y))
+    solution = lx.linear_solve(operator, target, lx.LSMR(rtol=settings.cg_rtol, atol=0.0, max_steps=settings.cg_steps),
+                               throw=False)
+    delta = solution.value
+    trial = jax.tree_util.tree_map(jnp.add, y, delta)
+    after = 0.5 * _squares(residuals(trial))
+    # the reduction the linear model predicts: F − ½‖r + Jδ‖² − ½μ‖δ‖² (≥ 0 for the model's minimiser)
+    predicted = before - 0.5 * _squares(jax.tree_util.tree_map(jnp.add, r, jvp(delta))) - 0.5 * damping * _squares(delta)
+    gain = (before - after) / jnp.maximum(predicted, jnp.finfo(before.dtype).tiny)
+    accept = jnp.isfinite(after) & (after < before) & (predicted > 0)
+    new_damping = jnp.where(accept, damping * jnp.maximum(1 / 3, 1 - (2 * gain - 1) ** 3), damping * growth)
+    new_growth = jnp.where(accept, 2.0, 2 * growth)
+    y = jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), trial, y)
+    return (y, jnp.where(accept, after, before), jnp.clip(new_damping, 1e-12, 1e12), jnp.minimum(new_growth, 1e6),
+            accept, solution.stats["num_steps"], before)
+
+
+def _levenberg_marquardt(problem: RefineProblem, start, settings: RefineSettings, steps_left: int, progress,
+                         done: int):
+    """Levenberg–Marquardt over the hierarchical basis from ``start`` (:func:`_lm_step`), one
+    compiled step at a time: (coefficients, objective values, steps, success, message).
+
+    Hand-written around lineax's LSMR rather than ``optimistix.LevenbergMarquardt``: optimistix's
+    first step tests its trust region on the zero-filled linearisation its ``init`` makes, and
+    through the lighting fit inside the residuals that is a singular linear solve, whose JVP lineax
+    checks unconditionally (it raises). Stops when an accepted step lowers F by less than
+    ``rtol`` · F (the step's size then below ``atol`` too, in the basis' coefficients)."""
+    y = start
+    history = [_first_value(problem, y)]
+    damping = jnp.asarray(settings.damping, problem.depth0.dtype)
+    growth = jnp.asarray(2.0, problem.depth0.dtype)
+    steps, success = 0, False
+    message = f"stopped after {steps_left} steps (max_steps) before the tolerances were met"
+    while steps < steps_left:
+        previous = y
+        y, value, damping, growth, accept, _, before = _lm_step(problem, y, damping, growth)
+        steps += 1
+        if bool(accept):
+            history.append(float(value))
+        if progress is not None:
+            progress(done + steps, history[-1])
+        if bool(accept):
+            size = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(y),
+                                                                     jax.tree_util.tree_leaves(previous)))
+            if float(before) - float(value) <= settings.rtol * float(before) and size <= settings.atol + \
+                    settings.rtol * max(float(jnp.max(jnp.abs(a))) for a in jax.tree_util.tree_leaves(y)):
+                success, message = True, "converged"
+                break
+        elif float(damping) >= 1e12:
+            message = "the solver stopped without meeting its tolerances (no step lowers the objective)"
+            break
+    return y, history, steps, success, message
+
+
+def _solve(problem: RefineProblem, start, settings: RefineSettings, steps_left: int, progress, done: int):
+    """The solver of ``settings.solver`` from ``start``: (coefficients, objective values, steps,
+    success, message)."""
+    solve = _lbfgs if settings.solver == "lbfgs" else _levenberg_marquardt
+    return solve(problem, start, settings, steps_left, progress, done)
+
+
 def refine_depth(images, depth, *, intrinsics=None, orthographic=None, mask=None, saturated=None, albedo=1.0,
                  settings: RefineSettings = RefineSettings(),
                  progress: Optional[Callable[[int, int, float], None]] = None) -> RefineResult:
     """Refine a coarse depth map from photos of its view (shading-based refinement).
 
     Minimises the objective of :class:`RefineSettings` over the depth of the valid pixels, by
-    L-BFGS (``optimistix.LBFGS``, each step compiled) over a hierarchical basis of the depth
-    offsets (:meth:`RefineProblem.combine`). Bilevel (default): each photo's lighting
+    ``settings.solver`` (Levenberg–Marquardt on the objective's residuals, each damped
+    Gauss–Newton step solved matrix-free by lineax's LSMR, or ``optimistix.LBFGS``; each step
+    compiled) over a hierarchical basis of the depth offsets (:meth:`RefineProblem.combine`). Bilevel (default): each photo's lighting
     is ``invlight.fit.fit_lighting(images, n(depth), per_image=True)`` inside the objective, its
     gradient through the fit; alternating: the lighting fitted from the current normals and held
     fixed during each depth solve (``settings.rounds`` of them).

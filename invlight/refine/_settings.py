@@ -17,6 +17,8 @@ from invlight.errors import InvlightError
 METHODS = ("bilevel", "alternating")
 #: The choices of :attr:`RefineSettings.loss`, the data term's loss.
 LOSSES = ("least-squares", "huber", "cauchy")
+#: The choices of :attr:`RefineSettings.solver`.
+SOLVERS = ("lbfgs", "levenberg-marquardt")
 
 
 def _number(name, value, low, *, low_open=False):
@@ -79,13 +81,33 @@ class RefineSettings:
     ridge : float
         A ridge prior λ ‖L‖² of each photo's fit (``invlight.fit.Ridge``; 0: none). With one
         photo, whose normals see one hemisphere, it steadies the fit's near-null direction. 0.
+    solver : {"lbfgs", "levenberg-marquardt"}
+        How F is minimised over the hierarchical basis (``levels``). "lbfgs": optimistix's L-BFGS
+        on F, one value and gradient a step. "levenberg-marquardt": a damped Gauss–Newton method on
+        F's residuals (F = ½ Σ r², the data term's r in ρ's square-root form r·√(2ρ(r)/r²)), each
+        step ‖r + J δ‖² + μ‖δ‖² solved matrix-free by LSMR (lineax; one JVP and one VJP of the
+        residuals, the lighting fit inside them, an iteration), μ adapted by the step's gain
+        (Nielsen's rule). "lbfgs" (the default, until measured otherwise: benchmarks/README.md,
+        "Depth refinement").
     max_steps : int
-        Steps of the L-BFGS solve (optimistix), each one evaluation of F and its gradient. 200.
+        Steps of the solve, each one evaluation of F and its gradient (L-BFGS) or one damped
+        Gauss–Newton step of up to ``cg_steps`` LSMR iterations (Levenberg–Marquardt). 200.
     rtol, atol : float
-        The solve's tolerances (optimistix's Cauchy termination on F and on the depth, in pixel
-        footprints). 1e-6 and 1e-8.
+        The solve's tolerances: L-BFGS, optimistix's Cauchy termination on F and on the depth (in
+        pixel footprints); Levenberg–Marquardt, an accepted step that lowers F by at most rtol · F
+        and moves the basis' coefficients by at most atol + rtol · their size. 1e-6 and 1e-8.
     history : int
         L-BFGS memory (pairs of steps kept). 10.
+    cg_steps : int
+        Levenberg–Marquardt: LSMR iterations at most per step (≥ 1; a truncated, inexact
+        Gauss–Newton step: more steps of fewer iterations move the shape's coarse scales first).
+        50.
+    cg_rtol : float
+        Levenberg–Marquardt: LSMR's relative tolerance (> 0; lineax's ``LSMR(rtol=...)``). 1e-6
+        (with 1e-2 LSMR stops after 3–12 iterations and the steps gain little).
+    damping : float
+        Levenberg–Marquardt: the first step's damping μ (> 0), in F's units per squared basis
+        coefficient (then adapted every step). 1.
     levels : int
         Grids of the hierarchical basis the solver moves (the image's, then halved down to 4
         pixels): a preconditioner, smooth shape as easy to move as detail (1: the pixels only). 12.
@@ -107,16 +129,22 @@ class RefineSettings:
     history: int = 10
     levels: int = 12
     rounds: int = 1
+    solver: str = "lbfgs"
+    cg_steps: int = 50
+    cg_rtol: float = 1e-6
+    damping: float = 1.0
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise InvlightError(f"RefineSettings(method=...) must be one of {', '.join(METHODS)}; got {self.method!r}")
+        if self.solver not in SOLVERS:
+            raise InvlightError(f"RefineSettings(solver=...) must be one of {', '.join(SOLVERS)}; got {self.solver!r}")
         if self.loss not in LOSSES:
             raise InvlightError(f"RefineSettings(loss=...) must be one of {', '.join(LOSSES)}; got {self.loss!r}")
         for name in ("depth_weight", "smooth_weight", "depth_blur", "ridge"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0))
-        for name in ("loss_scale", "rtol"):
+        for name in ("loss_scale", "rtol", "cg_rtol", "damping"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0, low_open=True))
         object.__setattr__(self, "atol", _number("atol", self.atol, 0.0))
-        for name, low in (("max_steps", 1), ("history", 1), ("levels", 1), ("rounds", 1)):
+        for name, low in (("max_steps", 1), ("history", 1), ("levels", 1), ("rounds", 1), ("cg_steps", 1)):
             object.__setattr__(self, name, _integer(name, getattr(self, name), low))
