@@ -51,30 +51,57 @@ DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "diligen
 OBJECTS = ("ball", "bear", "cat", "reading")
 
 
-def integrate(normals, mask, max_slope):
-    """Least-squares depth (orthographic, pixel size 1, OpenCV axes) of a normal field: the
-    differences of neighbouring mask pixels against the mean slope of the two, plus a tiny pull
-    to 0 for the constant."""
+def integrate(normals, mask, max_slope, *, integration="robust", scale=0.2, rounds=20, coupling=0.1):
+    """Depth (orthographic, pixel size 1, OpenCV axes) of a normal field, by least squares over the
+    mask's pixels with the slopes (−n_x/n_z, −n_y/n_z) clipped to ±``max_slope``.
+
+    ``integration="pairs"`` (the earlier benchmark's): each pair of neighbouring mask pixels'
+    difference against the mean slope of the two (forward differences; Quéau, Durou & Aujol,
+    "Normal integration: a survey", JMIV 2018, §3's discrete functional). ``"robust"`` (default):
+    the central differences z[i+1] − z[i−1] against 2 × the slope at i, the rule's own stencil
+    (:func:`invlight.capture.surface_normals`, the metric's), plus the pairs at weight ``coupling``
+    (central differences alone leave the odd and even pixels uncoupled: the checkerboard of
+    Quéau et al. §3), each equation weighted by Cauchy's IRLS weight 1 / (1 + (e / scale)²) of its
+    residual e (``rounds`` re-weightings): a non-quadratic, discontinuity-preserving estimator
+    (Quéau et al. §5; Durou, Aujol & Courteille, EMMCVPR 2009), so that the normal field's
+    non-integrable parts (occlusion edges, creases) stay where they are instead of being spread
+    by least squares over the surface. A tiny pull to 0 fixes the constant."""
     nz = np.minimum(normals[..., 2], -1e-3)
-    zx = np.clip(normals[..., 0] / -nz, -max_slope, max_slope)
-    zy = np.clip(normals[..., 1] / -nz, -max_slope, max_slope)
+    slopes = (np.clip(normals[..., 1] / -nz, -max_slope, max_slope),  # along the rows (y)
+              np.clip(normals[..., 0] / -nz, -max_slope, max_slope))  # along the columns (x)
     index = -np.ones(mask.shape, int)
     index[mask] = np.arange(mask.sum())
-    heads, tails, targets = [], [], []
-    for slope, (di, dj) in ((zx, (0, 1)), (zy, (1, 0))):
-        pairs = mask[: mask.shape[0] - di, : mask.shape[1] - dj] & mask[di:, dj:]
+    heads, tails, targets, weights = [], [], [], []
+    height, width = mask.shape
+    for slope, (di, dj) in zip(slopes, ((1, 0), (0, 1))):
+        pairs = mask[: height - di, : width - dj] & mask[di:, dj:]
         i, j = np.nonzero(pairs)
         heads.append(index[i + di, j + dj])
         tails.append(index[i, j])
         targets.append(0.5 * (slope[i, j] + slope[i + di, j + dj]))
-    heads, tails, targets = map(np.concatenate, (heads, tails, targets))
+        weights.append(np.full(len(i), 1.0 if integration == "pairs" else coupling))
+        if integration == "pairs":
+            continue
+        central = np.zeros_like(mask)
+        central[di: height - di, dj: width - dj] = (mask[di: height - di, dj: width - dj]
+                                                     & mask[: height - 2 * di, : width - 2 * dj] & mask[2 * di:, 2 * dj:])
+        i, j = np.nonzero(central)
+        heads.append(index[i + di, j + dj])
+        tails.append(index[i - di, j - dj])
+        targets.append(2.0 * slope[i, j])
+        weights.append(np.ones(len(i)))
+    heads, tails, targets, base = map(np.concatenate, (heads, tails, targets, weights))
     count = len(targets)
     matrix = scipy.sparse.csr_matrix(
         (np.concatenate([np.ones(count), -np.ones(count)]),
          (np.concatenate([np.arange(count)] * 2), np.concatenate([heads, tails]))),
         shape=(count, int(mask.sum())))
-    normal = (matrix.T @ matrix + 1e-8 * scipy.sparse.eye(matrix.shape[1])).tocsc()
-    z = scipy.sparse.linalg.spsolve(normal, matrix.T @ targets)
+    weights = base
+    for _ in range(1 if integration == "pairs" else rounds):
+        normal = (matrix.T @ scipy.sparse.diags_array(weights) @ matrix
+                  + 1e-8 * scipy.sparse.eye_array(matrix.shape[1])).tocsc()
+        z = scipy.sparse.linalg.spsolve(normal, matrix.T @ (weights * targets))
+        weights = base / (1.0 + ((matrix @ z - targets) / scale) ** 2)
     depth = np.zeros(mask.shape)
     depth[mask] = z - z.min() + 100.0
     return depth
@@ -111,10 +138,21 @@ def diligent(objects, arguments):
             p.name for p in (folder / "images").glob("*.png"))
         photos = np.stack([read_image(folder / "images" / Path(f).name, colorspace="linear") for f in files])
         saturated = np.any(photos >= 1.0, axis=-1)
-        depth = integrate(truth, mask, arguments.max_slope)
+        if arguments.crop:
+            r0, r1, c0, c1 = map(int, arguments.crop.split(","))
+            mask, truth, photos, saturated = (mask[r0:r1, c0:c1], truth[r0:r1, c0:c1], photos[:, r0:r1, c0:c1],
+                                              saturated[:, r0:r1, c0:c1])
+        depth = integrate(truth, mask, arguments.max_slope, integration=arguments.integration)
         floor_normals, floor_good = normals_of(depth, mask)
         degraded = degrade(depth, mask, sigma=3.0, noise=arguments.noise, step=arguments.step, seed=29)
         start_normals, _ = normals_of(degraded, mask)
+        if arguments.floor_only:
+            _, start_good = normals_of(degraded, mask)
+            where = floor_good & start_good
+            print(json.dumps({"object": name, "integration": arguments.integration, "max slope": arguments.max_slope,
+                              "floor": float(angles(floor_normals, truth, where).mean()),
+                              "degraded": float(angles(start_normals, truth, where).mean())}), flush=True)
+            continue
         for label, images, sat, albedo in (("12 photos", photos, saturated, arguments.albedo),
                                            ("1 photo", photos[:1], saturated[:1], 1.0)):
             if str(images.shape[0]) not in arguments.photos.split(","):
@@ -124,7 +162,8 @@ def diligent(objects, arguments):
                 settings = RefineSettings(method=method, depth_weight=arguments.depth_weight,
                                           smooth_weight=arguments.smooth_weight, depth_blur=arguments.depth_blur,
                                           loss=arguments.loss, loss_scale=arguments.loss_scale,
-                                          max_steps=arguments.max_steps,
+                                          max_steps=arguments.max_steps, solver=arguments.solver,
+                                          cg_steps=arguments.cg_steps,
                                           ridge=arguments.ridge if images.shape[0] == 1 else 0.0)
                 began = time.perf_counter()
                 result = refine_depth(images, degraded, orthographic=1.0, mask=mask, saturated=sat, albedo=albedo,
@@ -135,6 +174,8 @@ def diligent(objects, arguments):
                 line["floor"] = float(angles(floor_normals, truth, where).mean())
                 line[method] = float(angles(result.normals, truth, where).mean())
                 line[method + " steps"] = result.steps
+                line[method + " F"] = [float(result.objective[0]), float(result.objective[-1])]
+                line[method + " converged"] = result.success
                 line[method + " s"] = round(seconds, 1)
             line["ratio bilevel"] = line["bilevel"] / line["degraded"]
             line["ratio alternating"] = line["alternating"] / line["degraded"]
@@ -198,6 +239,9 @@ def main():
     parser.add_argument("--noise", type=float, default=0.05)
     parser.add_argument("--step", type=float, default=0.1)
     parser.add_argument("--max-slope", type=float, default=5.0)
+    parser.add_argument("--integration", choices=("robust", "pairs"), default="robust",
+                        help="how the true normals become the depth (integrate's docstring)")
+    parser.add_argument("--floor-only", action="store_true", help="the floor and the degraded error only, no refinement")
     parser.add_argument("--depth-weight", type=float, default=RefineSettings().depth_weight)
     parser.add_argument("--smooth-weight", type=float, default=RefineSettings().smooth_weight)
     parser.add_argument("--depth-blur", type=float, default=RefineSettings().depth_blur)
@@ -205,6 +249,9 @@ def main():
     parser.add_argument("--loss-scale", type=float, default=RefineSettings().loss_scale)
     parser.add_argument("--ridge", type=float, default=0.0, help="the one-photo fits' ridge prior")
     parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--solver", default=RefineSettings().solver)
+    parser.add_argument("--cg-steps", type=int, default=RefineSettings().cg_steps)
+    parser.add_argument("--crop", default=None, help="rows and columns r0,r1,c0,c1 of every object (quick checks)")
     parser.add_argument("--albedo", type=lambda t: t if t == "estimate" else float(t), default=1.0,
                         help="12 photos: a constant, or estimate (shared, at the initial normals)")
     parser.add_argument("--photos", default="12,1", help="which runs: 12 photos, 1 photo or both")
