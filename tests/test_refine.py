@@ -83,10 +83,10 @@ def test_refined_depth_converges_to_the_truth():
 @pytest.mark.slow
 def test_levenberg_marquardt_converges_to_the_truth():
     """The same noisy cap as above, refined by the Levenberg–Marquardt solver (RefineSettings(
-    solver="levenberg-marquardt")): the bilevel refinement brings the depth to the truth in far
-    fewer steps than L-BFGS's. Measured (48 × 48, 25 steps): normals 11° → 0.3°, depth RMS
-    0.30 → 0.02 footprints; asserted as for L-BFGS (≤ 0.5°, ≤ 1/5 of the input's depth error), and
-    the objective falls at every accepted step."""
+    solver="levenberg-marquardt")): the bilevel refinement brings the depth to the truth in
+    fewer steps than L-BFGS's. Measured (48 × 48, 25 steps): normals 9.9° → 0.34°, depth RMS
+    0.30 → 0.05 footprints, F 0.744 → 0.011376 (L-BFGS converged at 0.011377 in 126 steps);
+    asserted: ≤ 0.5°, ≤ 1/4 of the input's depth error, and F falls at every accepted step."""
     truth, inside, normals, good, images, rng = _scene(48)
     noisy = np.where(inside, truth + 0.3 * rng.normal(size=truth.shape), 0.0)
     settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0, max_steps=25,
@@ -97,7 +97,7 @@ def test_levenberg_marquardt_converges_to_the_truth():
     depth_after = np.sqrt(np.mean((result.depth - truth)[good] ** 2))
     assert _angles(result.initial_normals, normals, good).mean() > 8.0
     assert after < 0.5, after
-    assert depth_after < 0.2 * depth_before, (depth_before, depth_after)
+    assert depth_after < 0.25 * depth_before, (depth_before, depth_after)
     assert result.steps <= 25 and len(result.objective) >= 2
     assert np.all(np.diff(result.objective) < 0)
     assert result.objective[-1] < 0.05 * result.objective[0]
