@@ -23,7 +23,7 @@ from invlight.cli._common import app, run_command, stderr
 from invlight.cli._options import COLORSPACES, check_choice, listing
 from invlight.cli._progress import ProgressReport
 from invlight.errors import InvlightError
-from invlight.refine import LOSSES, METHODS, RefineSettings
+from invlight.refine import LOSSES, METHODS, SOLVERS, RefineSettings
 
 _DEFAULTS = RefineSettings()
 
@@ -118,7 +118,10 @@ def refine(
     loss: str = typer.Option(_DEFAULTS.loss, "--loss", help=f"The data term's loss: {listing(LOSSES)}."),
     ridge: float = typer.Option(_DEFAULTS.ridge, "--ridge", help="Ridge prior of each photo's lighting fit "
                                 "(0: none; steadies a fit whose normals span a narrow range)."),
-    max_steps: int = typer.Option(_DEFAULTS.max_steps, "--max-steps", help="L-BFGS steps."),
+    solver: str = typer.Option(_DEFAULTS.solver, "--solver", help=f"{listing(SOLVERS)}: damped Gauss-Newton "
+                               "steps on the residuals, or L-BFGS on the objective."),
+    max_steps: int = typer.Option(_DEFAULTS.max_steps, "--max-steps", help="Solver steps (L-BFGS needs ~10x "
+                                  "more than Levenberg-Marquardt)."),
 ) -> None:
     """Refine a depth map from photos of its view (shading-based refinement)."""
     import numpy as np
@@ -126,6 +129,7 @@ def refine(
     check_choice("--colorspace", colorspace, COLORSPACES)
     check_choice("--method", method, METHODS)
     check_choice("--loss", loss, LOSSES)
+    check_choice("--solver", solver, SOLVERS)
     if (intrinsics is None) == (orthographic is None):
         raise InvlightError("give exactly one of --intrinsics fx,fy,cx,cy or --orthographic PIXEL_SIZE")
     camera = _intrinsics(intrinsics) if intrinsics is not None else None
@@ -134,7 +138,7 @@ def refine(
     if clip is not None and not (math.isfinite(clip) and clip > 0):
         raise InvlightError(f"--clip must be a number > 0; got {clip!r}")
     settings = RefineSettings(method=method, depth_weight=depth_weight, smooth_weight=smooth_weight,
-                              depth_blur=depth_blur, loss=loss, ridge=ridge, max_steps=max_steps)
+                              depth_blur=depth_blur, loss=loss, ridge=ridge, max_steps=max_steps, solver=solver)
     suffix = depth.suffix.lower()
     if suffix not in (".npy", ".exr"):
         raise InvlightError(f"{depth}: --depth must be a .npy or .exr file")
