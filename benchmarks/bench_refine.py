@@ -83,8 +83,8 @@ def integrate(normals, mask, max_slope, *, integration="robust", scale=0.2, roun
         if integration == "pairs":
             continue
         central = np.zeros_like(mask)
-        central[di: height - di, dj: width - dj] = (mask[di: height - di, dj: width - dj]
-                                                     & mask[: height - 2 * di, : width - 2 * dj] & mask[2 * di:, 2 * dj:])
+        central[di: height - di, dj: width - dj] = (
+            mask[di: height - di, dj: width - dj] & mask[: height - 2 * di, : width - 2 * dj] & mask[2 * di:, 2 * dj:])
         i, j = np.nonzero(central)
         heads.append(index[i + di, j + dj])
         tails.append(index[i - di, j - dj])
@@ -241,7 +241,8 @@ def main():
     parser.add_argument("--max-slope", type=float, default=5.0)
     parser.add_argument("--integration", choices=("robust", "pairs"), default="robust",
                         help="how the true normals become the depth (integrate's docstring)")
-    parser.add_argument("--floor-only", action="store_true", help="the floor and the degraded error only, no refinement")
+    parser.add_argument("--floor-only", action="store_true",
+                        help="the floor and the degraded error only, no refinement")
     parser.add_argument("--depth-weight", type=float, default=RefineSettings().depth_weight)
     parser.add_argument("--smooth-weight", type=float, default=RefineSettings().smooth_weight)
     parser.add_argument("--depth-blur", type=float, default=RefineSettings().depth_blur)

@@ -54,14 +54,15 @@ def _angles(a, b, where):
 
 @pytest.mark.slow
 def test_refined_depth_converges_to_the_truth():
-    """A noisy depth (σ = 0.3 pixel footprints, white) of a known bumpy cap and four noiseless
-    photos under known lighting, the lighting not given: the bilevel refinement brings the depth
-    to the truth. Measured (48 × 48): normals 11° → 0.2° mean error, depth RMS 0.30 → 0.02
-    footprints (15× closer); the alternating baseline, its lighting from the noisy normals,
-    stops at 1.7°. Asserted with margins: ≤ 0.5° and ≤ 1/5 of the input's depth error."""
+    """L-BFGS (RefineSettings(solver="lbfgs")): a noisy depth (σ = 0.3 pixel footprints, white)
+    of a known bumpy cap and four noiseless photos under known lighting, the lighting not given:
+    the bilevel refinement brings the depth to the truth. Measured (48 × 48): normals 11° → 0.2°
+    mean error, depth RMS 0.30 → 0.02 footprints (15× closer); the alternating baseline, its
+    lighting from the noisy normals, stops at 1.7°. Asserted with margins: ≤ 0.5° and ≤ 1/5 of
+    the input's depth error."""
     truth, inside, normals, good, images, rng = _scene(48)
     noisy = np.where(inside, truth + 0.3 * rng.normal(size=truth.shape), 0.0)
-    settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0, max_steps=200)
+    settings = RefineSettings(depth_weight=1e-4, smooth_weight=0.0, depth_blur=0.0, max_steps=200, solver="lbfgs")
     result = refine_depth(images, noisy, orthographic=1.0, albedo=0.7, settings=settings)
     before = _angles(result.initial_normals, normals, good).mean()
     after = _angles(result.normals, normals, good).mean()
@@ -76,7 +77,7 @@ def test_refined_depth_converges_to_the_truth():
     assert np.all(result.depth[~inside] == 0)
     alternating = refine_depth(images, noisy, orthographic=1.0, albedo=0.7,
                                settings=RefineSettings(method="alternating", depth_weight=1e-4, smooth_weight=0.0,
-                                                       depth_blur=0.0, max_steps=200))
+                                                       depth_blur=0.0, max_steps=200, solver="lbfgs"))
     assert after < _angles(alternating.normals, normals, good).mean()
 
 

@@ -421,13 +421,14 @@ def _lm_step(problem: RefineProblem, y, damping, growth):
     operator = lx.FunctionLinearOperator(lambda d: (jvp(d), jax.tree_util.tree_map(lambda v: root * v, d)),
                                          jax.eval_shape(lambda: y))
     target = (jax.tree_util.tree_map(jnp.negative, r), jax.tree_util.tree_map(jnp.zeros_like, y))
-    solution = lx.linear_solve(operator, target, lx.LSMR(rtol=settings.cg_rtol, atol=0.0, max_steps=settings.cg_steps),
-                               throw=False)
+    lsmr = lx.LSMR(rtol=settings.cg_rtol, atol=0.0, max_steps=settings.cg_steps)
+    solution = lx.linear_solve(operator, target, lsmr, throw=False)
     delta = solution.value
     trial = jax.tree_util.tree_map(jnp.add, y, delta)
     after = 0.5 * _squares(residuals(trial))
-    # the reduction the linear model predicts: F − ½‖r + Jδ‖² − ½μ‖δ‖² (≥ 0 for the model's minimiser)
-    predicted = before - 0.5 * _squares(jax.tree_util.tree_map(jnp.add, r, jvp(delta))) - 0.5 * damping * _squares(delta)
+    # the reduction the linear model predicts, F − ½‖r + Jδ‖² − ½μ‖δ‖² (≥ 0 at its minimiser)
+    model = 0.5 * _squares(jax.tree_util.tree_map(jnp.add, r, jvp(delta))) + 0.5 * damping * _squares(delta)
+    predicted = before - model
     gain = (before - after) / jnp.maximum(predicted, jnp.finfo(before.dtype).tiny)
     accept = jnp.isfinite(after) & (after < before) & (predicted > 0)
     new_damping = jnp.where(accept, damping * jnp.maximum(1 / 3, 1 - (2 * gain - 1) ** 3), damping * growth)
@@ -489,10 +490,11 @@ def refine_depth(images, depth, *, intrinsics=None, orthographic=None, mask=None
     Minimises the objective of :class:`RefineSettings` over the depth of the valid pixels, by
     ``settings.solver`` (Levenberg–Marquardt on the objective's residuals, each damped
     Gauss–Newton step solved matrix-free by lineax's LSMR, or ``optimistix.LBFGS``; each step
-    compiled) over a hierarchical basis of the depth offsets (:meth:`RefineProblem.combine`). Bilevel (default): each photo's lighting
-    is ``invlight.fit.fit_lighting(images, n(depth), per_image=True)`` inside the objective, its
-    gradient through the fit; alternating: the lighting fitted from the current normals and held
-    fixed during each depth solve (``settings.rounds`` of them).
+    compiled) over a hierarchical basis of the depth offsets (:meth:`RefineProblem.combine`).
+    Bilevel (default): each photo's lighting is ``invlight.fit.fit_lighting(images, n(depth),
+    per_image=True)`` inside the objective, its gradient through the fit; alternating: the
+    lighting fitted from the current normals and held fixed during each depth solve
+    (``settings.rounds`` of them).
 
     Parameters
     ----------
