@@ -249,7 +249,7 @@ def main():
     parser.add_argument("--loss", default=RefineSettings().loss)
     parser.add_argument("--loss-scale", type=float, default=RefineSettings().loss_scale)
     parser.add_argument("--ridge", type=float, default=0.0, help="the one-photo fits' ridge prior")
-    parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--max-steps", type=int, default=RefineSettings().max_steps)
     parser.add_argument("--solver", default=RefineSettings().solver)
     parser.add_argument("--cg-steps", type=int, default=RefineSettings().cg_steps)
     parser.add_argument("--crop", default=None, help="rows and columns r0,r1,c0,c1 of every object (quick checks)")

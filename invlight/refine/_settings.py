@@ -63,10 +63,14 @@ class RefineSettings:
         footprint (≥ 0). 1e-1: with the blur modelled this term holds only the coarse scales, and
         holds them firmly (chosen on real photos with the smoothness below: benchmarks/README.md,
         "Depth refinement").
-    smooth_weight : float
-        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0). 1e-2: the
-        detail finer than the camera's blur comes from the photos alone, and this keeps the shading's
+    smooth_weight : float or None
+        λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0): the detail
+        finer than the camera's blur comes from the photos alone, and this keeps the shading's
         misfits (paint, highlights, shadows, the 9-term truncation) from turning into shape.
+        None (default): 1e-1 for one photo, 1e-2 for two or more (:meth:`resolved`): from one
+        photo the converged refinement turns more of the misfit into shape, and needs the
+        stronger smoothness (measured on DiLiGenT's four objects, 1 and 12 photos:
+        benchmarks/README.md, "Depth refinement"; 2–11 photos were not measured).
     depth_blur : float
         The depth camera's blur, a Gaussian σ in pixels (≥ 0). With σ > 0 the depth term
         compares the refined depth *so blurred* (a normalised convolution over the valid pixels,
@@ -87,11 +91,12 @@ class RefineSettings:
         F's residuals (F = ½ Σ r², the data term's r in ρ's square-root form r·√(2ρ(r)/r²)), each
         step ‖r + J δ‖² + μ‖δ‖² solved matrix-free by LSMR (lineax; one JVP and one VJP of the
         residuals, the lighting fit inside them, an iteration), μ adapted by the step's gain
-        (Nielsen's rule). "lbfgs" (the default, until measured otherwise: benchmarks/README.md,
-        "Depth refinement").
+        (Nielsen's rule). "levenberg-marquardt" (default: in 4–15 steps a lower F than L-BFGS in
+        120, and on DiLiGenT better normals: benchmarks/README.md, "Depth refinement").
     max_steps : int
         Steps of the solve, each one evaluation of F and its gradient (L-BFGS) or one damped
-        Gauss–Newton step of up to ``cg_steps`` LSMR iterations (Levenberg–Marquardt). 200.
+        Gauss–Newton step of up to ``cg_steps`` LSMR iterations (Levenberg–Marquardt). 15 (as
+        measured; L-BFGS needs ~10× more, 200 or so).
     rtol, atol : float
         The solve's tolerances: L-BFGS, optimistix's Cauchy termination on F and on the depth (in
         pixel footprints); Levenberg–Marquardt, an accepted step that lowers F by at most rtol · F
@@ -118,18 +123,18 @@ class RefineSettings:
 
     method: str = "bilevel"
     depth_weight: float = 1e-1
-    smooth_weight: float = 1e-2
+    smooth_weight: float | None = None
     depth_blur: float = 3.0
     loss: str = "cauchy"
     loss_scale: float = 0.1
     ridge: float = 0.0
-    max_steps: int = 200
+    max_steps: int = 15
     rtol: float = 1e-6
     atol: float = 1e-8
     history: int = 10
     levels: int = 12
     rounds: int = 1
-    solver: str = "lbfgs"
+    solver: str = "levenberg-marquardt"
     cg_steps: int = 50
     cg_rtol: float = 1e-6
     damping: float = 1.0
@@ -141,10 +146,18 @@ class RefineSettings:
             raise InvlightError(f"RefineSettings(solver=...) must be one of {', '.join(SOLVERS)}; got {self.solver!r}")
         if self.loss not in LOSSES:
             raise InvlightError(f"RefineSettings(loss=...) must be one of {', '.join(LOSSES)}; got {self.loss!r}")
-        for name in ("depth_weight", "smooth_weight", "depth_blur", "ridge"):
+        for name in ("depth_weight", "depth_blur", "ridge") + (("smooth_weight",) if self.smooth_weight is not None
+                                                               else ()):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0))
         for name in ("loss_scale", "rtol", "cg_rtol", "damping"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0, low_open=True))
         object.__setattr__(self, "atol", _number("atol", self.atol, 0.0))
         for name, low in (("max_steps", 1), ("history", 1), ("levels", 1), ("rounds", 1), ("cg_steps", 1)):
             object.__setattr__(self, name, _integer(name, getattr(self, name), low))
+
+    def resolved(self, photos: int) -> "RefineSettings":
+        """These settings for ``photos`` photos: ``smooth_weight`` None made its default (1e-1 for
+        one photo, 1e-2 for more); otherwise unchanged."""
+        if self.smooth_weight is not None:
+            return self
+        return dataclasses.replace(self, smooth_weight=1e-1 if photos == 1 else 1e-2)
