@@ -3,8 +3,10 @@ cost of one gradient of the objective against one evaluation.
 
 1. **DiLiGenT** (ball, bear, cat, reading in ``../shared/data/diligent``; orthographic, linear
    16-bit PNGs, normals in DiLiGenT's frame x right, y up, z towards the camera, turned here to
-   OpenCV's (x, −y, −z)): the depth is integrated from the true normals (least squares over the
-   mask's neighbouring pairs, slopes clipped to ±``--max-slope``, pixel size 1), then degraded
+   OpenCV's (x, −y, −z)): the depth is integrated from the true normals (``integrate``: robust,
+   discontinuity-preserving least squares on the rule's central differences by default, or
+   ``--integration pairs``, the earlier plain least squares over neighbouring pairs; slopes
+   clipped to ±``--max-slope``, pixel size 1), then degraded
    as a consumer depth camera would: a Gaussian blur of σ = 3 px inside the mask (normalised
    convolution), white noise of ``--noise`` (0.05) pixel units, quantised to ``--step`` (0.1)
    pixel units. Refined from the 12 photos (albedo 1, or ``--albedo estimate``: profiled per
