@@ -197,23 +197,6 @@ def test_the_profiled_albedo_is_the_least_squares_albedo_of_each_pixel():
     assert np.max(np.abs(data)) < 1e-6
 
 
-def test_the_default_smoothness_follows_the_photos_count():
-    """smooth_weight=None (the default) is 1e-1 for one photo and 1e-2 for more, in the problem's
-    settings and so in its smoothness residuals (their square scales with λ_s); a value given is kept."""
-    rows, columns = np.mgrid[0:12, 0:14]
-    depth = 5.0 + 0.3 * np.sin(rows / 2.0) * np.cos(columns / 3.0)
-    images = np.ones((2, 12, 14, 3), np.float32)
-    one = refine_problem(images[:1], depth, orthographic=1.0, settings=RefineSettings(method="alternating"))
-    two = refine_problem(images, depth, orthographic=1.0, settings=RefineSettings(method="alternating"))
-    assert one.settings.smooth_weight == 1e-1 and two.settings.smooth_weight == 1e-2
-    zero = jnp.zeros(one.rows.shape)
-    ratio = float(jnp.sum(one.residuals(zero)[2] ** 2) / jnp.sum(two.residuals(zero)[2] ** 2))
-    assert ratio == pytest.approx(10.0, rel=1e-5)
-    given = RefineSettings(smooth_weight=0.3)
-    assert refine_problem(images[:1], depth, orthographic=1.0, settings=given).settings.smooth_weight == 0.3
-    assert refine_problem(images, depth, orthographic=1.0, settings=given).settings.smooth_weight == 0.3
-
-
 def test_the_normals_are_those_of_invlight_normals_depth():
     """The refinement's normals of a perspective depth are depth_normals' (one rule)."""
     rows, columns = np.mgrid[0:30, 0:40]

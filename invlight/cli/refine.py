@@ -110,9 +110,8 @@ def refine(
                                "re-fitted inside the objective, or fixed from the initial normals."),
     depth_weight: float = typer.Option(_DEFAULTS.depth_weight, "--depth-weight",
                                        help="Pull to the measured depth, per squared pixel footprint."),
-    smooth_weight: Optional[float] = typer.Option(_DEFAULTS.smooth_weight, "--smooth-weight",
-                                                  help="Penalty on the depth's Laplacian, per squared pixel "
-                                                  "footprint (default: 0.1 for one photo, 0.01 for more)."),
+    smooth_weight: float = typer.Option(_DEFAULTS.smooth_weight, "--smooth-weight",
+                                        help="Penalty on the depth's Laplacian, per squared pixel footprint."),
     depth_blur: float = typer.Option(_DEFAULTS.depth_blur, "--depth-blur",
                                      help="The depth camera's blur, a Gaussian sigma in pixels: the depth term "
                                      "compares the refined depth so blurred with the measured one (0: pointwise)."),

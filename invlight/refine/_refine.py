@@ -283,7 +283,6 @@ def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=No
         raise InvlightError(f"settings must be a RefineSettings; got {type(settings).__name__}")
     images = _images(images)
     count, height, width, channels = images.shape
-    settings = settings.resolved(count)
     depth = np.asarray(depth)
     if depth.ndim == 3 and depth.shape[-1] == 1:
         depth = depth[..., 0]
@@ -527,7 +526,6 @@ def refine_depth(images, depth, *, intrinsics=None, orthographic=None, mask=None
     """
     problem = refine_problem(images, depth, intrinsics=intrinsics, orthographic=orthographic, mask=mask,
                              saturated=saturated, albedo=albedo, settings=settings)
-    settings = problem.settings  # resolved for the photos' count (RefineSettings.resolved)
     total = settings.max_steps * (settings.rounds if settings.method == "alternating" else 1)
     report = None if progress is None else (lambda done, value: progress(done, total, value))
     y = tuple(jnp.zeros(shape, problem.depth0.dtype) for shape in problem.levels())

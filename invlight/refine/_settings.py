@@ -63,14 +63,13 @@ class RefineSettings:
         footprint (≥ 0). 1e-1: with the blur modelled this term holds only the coarse scales, and
         holds them firmly (chosen on real photos with the smoothness below: benchmarks/README.md,
         "Depth refinement").
-    smooth_weight : float or None
+    smooth_weight : float
         λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0): the detail
         finer than the camera's blur comes from the photos alone, and this keeps the shading's
-        misfits (paint, highlights, shadows, the 9-term truncation) from turning into shape.
-        None (default): 1e-1 for one photo, 1e-2 for two or more (:meth:`resolved`): from one
-        photo the converged refinement turns more of the misfit into shape, and needs the
-        stronger smoothness (measured on DiLiGenT's four objects, 1 and 12 photos:
-        benchmarks/README.md, "Depth refinement"; 2–11 photos were not measured).
+        misfits (paint, highlights, shadows, the 9-term truncation) from turning into shape. 1e-1
+        (chosen on DiLiGenT's four objects with the converging solver, 1 and 12 photos: 1e-2 is
+        better on the ball and the bear with 12 photos but far worse on the cat and from one
+        photo; benchmarks/README.md, "Depth refinement").
     depth_blur : float
         The depth camera's blur, a Gaussian σ in pixels (≥ 0). With σ > 0 the depth term
         compares the refined depth *so blurred* (a normalised convolution over the valid pixels,
@@ -123,7 +122,7 @@ class RefineSettings:
 
     method: str = "bilevel"
     depth_weight: float = 1e-1
-    smooth_weight: float | None = None
+    smooth_weight: float = 1e-1
     depth_blur: float = 3.0
     loss: str = "cauchy"
     loss_scale: float = 0.1
@@ -146,18 +145,10 @@ class RefineSettings:
             raise InvlightError(f"RefineSettings(solver=...) must be one of {', '.join(SOLVERS)}; got {self.solver!r}")
         if self.loss not in LOSSES:
             raise InvlightError(f"RefineSettings(loss=...) must be one of {', '.join(LOSSES)}; got {self.loss!r}")
-        for name in ("depth_weight", "depth_blur", "ridge") + (("smooth_weight",) if self.smooth_weight is not None
-                                                               else ()):
+        for name in ("depth_weight", "smooth_weight", "depth_blur", "ridge"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0))
         for name in ("loss_scale", "rtol", "cg_rtol", "damping"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 0.0, low_open=True))
         object.__setattr__(self, "atol", _number("atol", self.atol, 0.0))
         for name, low in (("max_steps", 1), ("history", 1), ("levels", 1), ("rounds", 1), ("cg_steps", 1)):
             object.__setattr__(self, name, _integer(name, getattr(self, name), low))
-
-    def resolved(self, photos: int) -> "RefineSettings":
-        """These settings for ``photos`` photos: ``smooth_weight`` None made its default (1e-1 for
-        one photo, 1e-2 for more); otherwise unchanged."""
-        if self.smooth_weight is not None:
-            return self
-        return dataclasses.replace(self, smooth_weight=1e-1 if photos == 1 else 1e-2)
