@@ -110,7 +110,7 @@ def test_a_levenberg_marquardt_step_is_the_damped_least_squares_step():
     of ‖r + J δ‖² + μ ‖δ‖², here solved densely (numpy's lstsq of [J; √μ I] δ = [−r; 0], J by
     jax.jacfwd of the residuals) against the solver's matrix-free LSMR (iterations enough to
     converge), and the damping falls after a step that lowers F (Nielsen's rule, μ ≥ μ/3)."""
-    from invlight.refine._refine import _lm_step
+    from invlight.refine import levenberg_marquardt_step
 
     with jax.enable_x64(True):
         truth, inside, normals, good, images, rng = _scene(12, np.float64)
@@ -125,7 +125,7 @@ def test_a_levenberg_marquardt_step_is_the_damped_least_squares_step():
         damping = 0.05
         stacked = np.vstack([jacobian, np.sqrt(damping) * np.eye(jacobian.shape[1])])
         expected = np.linalg.lstsq(stacked, np.concatenate([-residual, np.zeros(jacobian.shape[1])]), rcond=None)[0]
-        moved, value, new_damping, _, accept, iterations, before = _lm_step(
+        moved, value, new_damping, _, accept, iterations, before = levenberg_marquardt_step(
             problem, y, jnp.asarray(damping), jnp.asarray(2.0))
     assert bool(accept) and float(value) < float(before)
     assert float(before) == pytest.approx(0.5 * np.sum(residual ** 2), rel=1e-12)

@@ -7,6 +7,7 @@ A new public name is one line here.
 
 from ._refine import (
     refine_depth as refine_depth,
+    levenberg_marquardt_step as levenberg_marquardt_step,
     refine_problem as refine_problem,
     RefineProblem as RefineProblem,
     RefineResult as RefineResult,

@@ -406,9 +406,12 @@ def _squares(tree):
 
 
 @eqx.filter_jit
-def _lm_step(problem: RefineProblem, y, damping, growth):
-    """One Levenberg–Marquardt step from y with damping μ (Nielsen's update, Madsen, Nielsen &
-    Tingleff, "Methods for non-linear least squares problems", 2004, §3.2): the step δ minimises
+def levenberg_marquardt_step(problem: RefineProblem, y, damping, growth):
+    """One Levenberg–Marquardt step of :func:`refine_depth`'s solver (public, so that a caller
+    can run its own loop around it) from the offsets y (a tuple of arrays of the hierarchical
+    basis, ``problem.combine(y)`` the depth) with damping μ and growth ν, scalar arrays
+    (Nielsen's update, Madsen, Nielsen & Tingleff, "Methods for non-linear least squares
+    problems", 2004, §3.2): the step δ minimises
     ‖r + J δ‖² + μ ‖δ‖², solved matrix-free by LSMR on [J; √μ I] δ = [−r; 0] (lineax: one JVP and
     one VJP of the residuals per LSMR iteration, J never formed), truncated at ``cg_steps``
     iterations (an inexact Gauss–Newton step); accepted if F falls. Returns (y, F, μ, ν, accepted,
@@ -440,7 +443,7 @@ def _lm_step(problem: RefineProblem, y, damping, growth):
 
 def _levenberg_marquardt(problem: RefineProblem, start, settings: RefineSettings, steps_left: int, progress,
                          done: int):
-    """Levenberg–Marquardt over the hierarchical basis from ``start`` (:func:`_lm_step`), one
+    """Levenberg–Marquardt over the hierarchical basis from ``start`` (:func:`levenberg_marquardt_step`), one
     compiled step at a time: (coefficients, objective values, steps, success, message).
 
     Hand-written around lineax's LSMR rather than ``optimistix.LevenbergMarquardt``: optimistix's
@@ -456,7 +459,7 @@ def _levenberg_marquardt(problem: RefineProblem, start, settings: RefineSettings
     message = f"stopped after {steps_left} steps (max_steps) before the tolerances were met"
     while steps < steps_left:
         previous = y
-        y, value, damping, growth, accept, _, before = _lm_step(problem, y, damping, growth)
+        y, value, damping, growth, accept, _, before = levenberg_marquardt_step(problem, y, damping, growth)
         steps += 1
         if bool(accept):
             history.append(float(value))

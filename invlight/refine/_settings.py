@@ -67,8 +67,8 @@ class RefineSettings:
         λ_s, the penalty on the depth's Laplacian, per squared pixel footprint (≥ 0): the detail
         finer than the camera's blur comes from the photos alone, and this keeps the shading's
         misfits (paint, highlights, shadows, the 9-term truncation) from turning into shape. 1e-1
-        (chosen on DiLiGenT's four objects with the converging solver, 1 and 12 photos: 1e-2 is
-        better on the ball and the bear with 12 photos but far worse on the cat and from one
+        (chosen on real photos with the converging solver, from 1 and from 12 photos: 1e-2 is
+        better on two of the four objects with 12 photos but far worse on another and from one
         photo; benchmarks/README.md, "Depth refinement").
     depth_blur : float
         The depth camera's blur, a Gaussian σ in pixels (≥ 0). With σ > 0 the depth term
@@ -91,7 +91,7 @@ class RefineSettings:
         step ‖r + J δ‖² + μ‖δ‖² solved matrix-free by LSMR (lineax; one JVP and one VJP of the
         residuals, the lighting fit inside them, an iteration), μ adapted by the step's gain
         (Nielsen's rule). "levenberg-marquardt" (default: in 4–15 steps a lower F than L-BFGS in
-        120, and on DiLiGenT better normals: benchmarks/README.md, "Depth refinement").
+        120, and on real photos better normals: benchmarks/README.md, "Depth refinement").
     max_steps : int
         Steps of the solve, each one evaluation of F and its gradient (L-BFGS) or one damped
         Gauss–Newton step of up to ``cg_steps`` LSMR iterations (Levenberg–Marquardt). 15 (as
