@@ -152,12 +152,16 @@ class RefineProblem(eqx.Module):
         the photos' shading varies from photo to photo, not a painted pattern's brightness)."""
         if not self.profiled:
             return jax.vmap(lambda c: shade(c, normals, albedo=self.albedo))(coeffs)
-        return jax.vmap(lambda c: shade(c, normals))(coeffs) * self.profile_albedo(coeffs, normals)[None]
+        white = jax.vmap(lambda c: shade(c, normals))(coeffs)
+        return white * self._albedo_of(white)[None]
 
     def profile_albedo(self, coeffs, normals):
         """(H, W, C) the least-squares albedo of each pixel for the lighting ``coeffs`` (profiled
         albedo), the fixed albedo where no photo's shading is positive."""
-        white = jax.vmap(lambda c: shade(c, normals))(coeffs)
+        return self._albedo_of(jax.vmap(lambda c: shade(c, normals))(coeffs))
+
+    def _albedo_of(self, white):
+        """:meth:`profile_albedo` of the photos' shading at albedo 1, ``white`` (N, H, W, C)."""
         used = self.used[..., None]
         numerator = jnp.sum(jnp.where(used, self.images * white, 0.0), axis=0)
         denominator = jnp.sum(jnp.where(used, white * white, 0.0), axis=0)
@@ -344,17 +348,17 @@ def refine_problem(images, depth, *, intrinsics=None, orthographic=None, mask=No
     four[1:-1, 1:-1] = valid[1:-1, 1:-1] & valid[:-2, 1:-1] & valid[2:, 1:-1] & valid[1:-1, :-2] & valid[1:-1, 2:]
     cast = lambda array: jnp.asarray(np.asarray(array, dtype))  # noqa: E731
     kernel = _gaussian_kernel(settings.depth_blur) if settings.depth_blur > 0 else None
+    # The normalised convolution's denominator: the blur of the valid pixels' indicator.
+    blur_weight = None if kernel is None else np.where(
+        valid, np.maximum(np.asarray(_blurred(jnp.asarray(valid, dtype), jnp.asarray(kernel, dtype))), 1e-12), 1.0)
     problem = RefineProblem(
         images=cast(clean), used=jnp.asarray(used), albedo=albedo if isinstance(albedo, (int, float)) else cast(albedo),
         depth0=cast(z), valid=jnp.asarray(valid), rows=jnp.asarray(rows), columns=jnp.asarray(columns),
         footprint=cast(footprint[rows, columns]), base=cast(view.base), slope=cast(view.slope),
         directions=cast(view.directions), laplacian_ok=jnp.asarray(four),
         laplacian_footprint=cast(np.where(four, footprint, 1.0)), scale=cast(scale),
-        blur_kernel=None if kernel is None else cast(kernel), blur_weight=None if kernel is None else cast(
-            np.where(valid, np.maximum(np.asarray(_blurred(jnp.asarray(valid, dtype), jnp.asarray(kernel, dtype))),
-                                       1e-12), 1.0)),
-        fixed_coeffs=None,
-        settings=settings, profiled=profiled)
+        blur_kernel=None if kernel is None else cast(kernel), blur_weight=None if kernel is None else cast(blur_weight),
+        fixed_coeffs=None, settings=settings, profiled=profiled)
     if settings.method == "alternating":
         problem = eqx.tree_at(lambda p: p.fixed_coeffs, problem,
                               problem.lighting(problem.normals(problem.depth0)), is_leaf=lambda v: v is None)
@@ -411,10 +415,10 @@ def levenberg_marquardt_step(problem: RefineProblem, y, damping, growth):
     can run its own loop around it) from the offsets y (a tuple of arrays of the hierarchical
     basis, ``problem.combine(y)`` the depth) with damping μ and growth ν, scalar arrays
     (Nielsen's update, Madsen, Nielsen & Tingleff, "Methods for non-linear least squares
-    problems", 2004, §3.2): the step δ minimises
-    ‖r + J δ‖² + μ ‖δ‖², solved matrix-free by LSMR on [J; √μ I] δ = [−r; 0] (lineax: one JVP and
-    one VJP of the residuals per LSMR iteration, J never formed), truncated at ``cg_steps``
-    iterations (an inexact Gauss–Newton step); accepted if F falls. Returns (y, F, μ, ν, accepted,
+    problems", 2004, §3.2): the step δ minimises ‖r + J δ‖² + μ ‖δ‖², solved matrix-free by LSMR
+    on [J; √μ I] δ = [−r; 0] (lineax: one JVP and one VJP of the residuals per LSMR iteration, J
+    never formed), truncated at ``cg_steps`` iterations (an inexact Gauss–Newton step); accepted
+    if F falls. Returns (y, F, μ, ν, accepted,
     LSMR iterations, F at the start)."""
     settings = problem.settings
     residuals = lambda z: problem.residuals(problem.combine(z))  # noqa: E731
